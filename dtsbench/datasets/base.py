@@ -1,0 +1,116 @@
+"""The reader interface every format implements, and ``open_dataset`` that picks one by layout."""
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar, Iterator
+
+import numpy as np
+
+from dtsbench.errors import DataError
+from dtsbench.labels import ClassSet
+from dtsbench.scan import Scan
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """A scan with the ground truth that travels beside it (never handed to an agent).
+
+    labels     (N,) int64 class ids of the data set's class set, IGNORE (-1) where not scored;
+               None for a scan without ground truth (a test split, an unlabelled frame).
+    instances  (N,) int64 instance ids (0 = none) where the data has them, else None.
+    """
+
+    scan: Scan
+    labels: np.ndarray | None = None
+    instances: np.ndarray | None = None
+
+
+class Sequence(ABC):
+    """One sequence of a data set, read lazily scan by scan (never loaded whole)."""
+
+    id: str
+
+    @abstractmethod
+    def __len__(self) -> int: ...
+
+    @abstractmethod
+    def frame(self, index: int) -> Frame:
+        """The index-th frame (0-based position in the sequence, not the file number)."""
+
+    @property
+    def has_labels(self) -> bool:
+        """Whether any frame of this sequence has ground truth."""
+        return True
+
+    def frames(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self.frame(i)
+
+    def __iter__(self) -> Iterator[tuple[Scan, np.ndarray | None]]:
+        for f in self.frames():
+            yield f.scan, f.labels
+
+
+class Dataset(ABC):
+    """A data set on disk: a format, a class set and named sequences."""
+
+    format: ClassVar[str]          # entry-point name, e.g. "kitti_tracking"
+    description: ClassVar[str]     # one line, shown when no layout matches
+
+    def __init__(self, root: str | os.PathLike[str], classes: str | None = None):
+        self.root = Path(root)
+
+    @classmethod
+    @abstractmethod
+    def detect(cls, root: Path) -> bool:
+        """Whether ``root`` is laid out in this format (cheap: looks at names only)."""
+
+    @property
+    @abstractmethod
+    def classes(self) -> ClassSet: ...
+
+    @property
+    @abstractmethod
+    def sequences(self) -> list[str]: ...
+
+    @abstractmethod
+    def sequence(self, seq_id: str) -> Sequence: ...
+
+    def __iter__(self) -> Iterator[Sequence]:
+        for s in self.sequences:
+            yield self.sequence(s)
+
+
+def open_dataset(
+    path: str | os.PathLike[str], format: str | None = None, classes: str | None = None
+) -> Dataset:
+    """Open a data set folder, choosing the reader from its layout (or ``format`` by name).
+
+    ``classes`` picks the class set where a format offers several (SemanticKITTI: "objects" —
+    the car / pedestrian / cyclist reduction — or "semantic-kitti-19").
+    """
+    from dtsbench import plugins
+
+    root = Path(path)
+    if not root.exists():
+        raise DataError(root, "no such file or folder")
+    if not root.is_dir():
+        raise DataError(root, "not a folder: give the data set's root folder")
+    readers = plugins.available("datasets")
+    if format is not None:
+        cls = plugins.load("datasets", format)
+        return cls(root, classes=classes)
+    looked = []
+    # Most specific layouts first; the plain folder of scans is the fallback.
+    order = sorted(readers, key=lambda n: (n == "folder", n))
+    for name in order:
+        cls = plugins.load("datasets", name)
+        looked.append(f"{name} ({cls.description})")
+        if cls.detect(root):
+            return cls(root, classes=classes)
+    if not any(root.iterdir()):
+        raise DataError(root, "the folder is empty")
+    raise DataError(root, "no known data set layout; looked for: " + "; ".join(looked))

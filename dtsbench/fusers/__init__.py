@@ -1,0 +1,1 @@
+"""Temporal fusers: per-scan probabilities in, beliefs fused over the sequence out."""

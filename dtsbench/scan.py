@@ -1,0 +1,51 @@
+"""The Scan record: one LiDAR sweep, the one type every stage of the pipeline shares."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One sweep in the sensor frame.
+
+    points    (N, 4) float32: x, y, z (metres, sensor frame: x forward, y left, z up), intensity
+    pose      (4, 4) float64: sensor-to-world transform (world = the first scan's sensor frame
+              for the KITTI readers)
+    timestamp seconds since the start of the sequence
+    sequence  sequence id (a string such as "0004" or "00")
+    frame     frame index within the sequence
+    source    the file the points came from (for error messages), or None
+    """
+
+    points: np.ndarray
+    pose: np.ndarray = field(default_factory=lambda: np.eye(4))
+    timestamp: float = 0.0
+    sequence: str = ""
+    frame: int = 0
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points)
+        if pts.ndim != 2 or pts.shape[1] != 4:
+            raise ValueError(f"Scan.points must be (N, 4), got {pts.shape}")
+        if pts.dtype != np.float32:
+            pts = pts.astype(np.float32)
+        pose = np.asarray(self.pose, dtype=np.float64)
+        if pose.shape != (4, 4):
+            raise ValueError(f"Scan.pose must be 4x4, got {pose.shape}")
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "pose", pose)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def xyz(self) -> np.ndarray:
+        """(N, 3) float32 view of the coordinates."""
+        return self.points[:, :3]
+
+    @property
+    def intensity(self) -> np.ndarray:
+        return self.points[:, 3]

@@ -1,0 +1,1 @@
+"""Segmenters: a scan in, per-point class probabilities out (see ``base.Segmenter``)."""

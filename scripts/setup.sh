@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Set up dtsbench on a fresh Debian machine: system packages, the CPU torch wheel, then the
+# project (editable) with its test extras. Idempotent: a second run installs nothing new.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
+  # open3d imports only with libusb-1.0 present
+  if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null
+fi
+PY=${PYTHON:-python3}
+# The CPU wheel first: a bare torch requirement would pull a multi-GB CUDA build.
+if ! "$PY" -c "import torch" 2>/dev/null; then
+  "$PY" -m pip install -q torch==2.13.0
+fi
+"$PY" -m pip install -q -e ".[dev]"
