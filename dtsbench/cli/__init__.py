@@ -24,7 +24,7 @@ app = typer.Typer(
 )
 
 # Each module adds its commands to ``app`` on import. A module that does not exist yet is skipped.
-_COMMAND_MODULES = ("data", "evaluate", "train", "render")
+_COMMAND_MODULES = ("data", "sim", "evaluate", "train", "render")
 for _name in _COMMAND_MODULES:
     try:
         importlib.import_module(f"dtsbench.cli.{_name}")
