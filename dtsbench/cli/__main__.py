@@ -1,0 +1,3 @@
+from dtsbench.cli import entry
+
+entry()
