@@ -1,0 +1,223 @@
+"""Points <-> range image: spherical projection with each point's pixel kept for the way back.
+
+A ``View`` is an image size and a field of view. Rows come from the pitch, columns from the yaw
+(the RangeNet++ convention)::
+
+    yaw   = atan2(y, x)                   pitch = asin(z / r),  r = |xyz|
+    col   = (0.5 - yaw / hfov) * W        row   = (fov_up - pitch) / (fov_up - fov_down) * H
+
+so column 0 is the left edge of the view (yaw = +hfov/2, the sensor's left) and row 0 its top
+(pitch = fov_up). The full view (hfov 360 deg) wraps: yaw = +-180 deg is column 0.
+Pixel indices are the floors of these values. A point is *in view* when its range is > 0 and
+finite and both values fall inside the image; points outside the vertical or horizontal field of
+view (behind the sensor for a front view) are reported with ``in_view`` False and row/col -1, never
+clamped onto the border.
+
+The nearest point owns a pixel (the smallest range; between equal ranges the lowest point index),
+chosen without a Python loop and without relying on the order of repeated-index writes. The image
+channels are x, y, z, intensity, range of the owning point, 0 where the pixel is empty; ``mask``
+marks the filled pixels. ``gather`` takes any per-pixel array back to the points (each point reads
+its own pixel, whether it owns it or not); ``scatter`` writes per-point values into the image
+through the owners.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["View", "VIEWS", "Projection", "project", "get_view"]
+
+
+@dataclass(frozen=True)
+class View:
+    """Image size and field of view of a range image.
+
+    height, width   pixels
+    fov_up_deg      pitch of the top edge (degrees, positive up)
+    fov_down_deg    pitch of the bottom edge (degrees, negative below the horizon)
+    hfov_deg        horizontal extent in degrees, centred on the sensor's +x axis (360 = full turn)
+    """
+
+    height: int
+    width: int
+    fov_up_deg: float = 3.0
+    fov_down_deg: float = -25.0
+    hfov_deg: float = 360.0
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.height <= 0 or self.width <= 0:
+            raise ValueError(f"View size must be positive, got {self.height}x{self.width}")
+        if not self.fov_up_deg > self.fov_down_deg:
+            raise ValueError("View.fov_up_deg must be above fov_down_deg")
+        if not 0.0 < self.hfov_deg <= 360.0:
+            raise ValueError(f"View.hfov_deg must be in (0, 360], got {self.hfov_deg}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
+
+    @property
+    def full_turn(self) -> bool:
+        return self.hfov_deg >= 360.0
+
+
+VIEWS: dict[str, View] = {
+    "squeezeseg": View(64, 512, 3.0, -25.0, 90.0, "squeezeseg"),
+    "kitti-tracking": View(64, 324, 3.0, -25.0, 90.0, "kitti-tracking"),
+    "full": View(64, 2048, 3.0, -25.0, 360.0, "full"),
+}
+"""The paper's views: the SqueezeSeg front view (64x512, front 90 deg), the KITTI-tracking front
+view (64x324, front 90 deg) and the RangeNet++ full turn (64x2048)."""
+
+
+def get_view(view: "str | View") -> View:
+    """A View, or the one named in ``VIEWS``."""
+    if isinstance(view, View):
+        return view
+    try:
+        return VIEWS[view]
+    except KeyError:
+        raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class Projection:
+    """A projected scan: the image, and for every point the pixel it fell on.
+
+    image    (H, W, 5) float32: x, y, z, intensity, range of the owning point (0 where empty)
+    mask     (H, W) bool: pixel has an owner
+    rows     (N,) int32 row of each point, -1 outside the view
+    cols     (N,) int32 column of each point, -1 outside the view
+    in_view  (N,) bool
+    owner    (H, W) int64 index of the point that owns the pixel (the nearest), -1 where empty
+    """
+
+    view: View
+    image: np.ndarray
+    mask: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    in_view: np.ndarray
+    owner: np.ndarray
+
+    @property
+    def num_points(self) -> int:
+        return int(self.rows.shape[0])
+
+    def gather(self, per_pixel: np.ndarray, fill=0) -> np.ndarray:
+        """Per-pixel values (H, W, ...) -> per-point values (N, ...): each point reads its pixel.
+
+        Points outside the view get ``fill``.
+        """
+        per_pixel = np.asarray(per_pixel)
+        if per_pixel.shape[:2] != self.mask.shape:
+            raise ValueError(
+                f"gather: expected an array of shape {self.mask.shape} + (...), got {per_pixel.shape}"
+            )
+        out = np.empty((self.num_points,) + per_pixel.shape[2:], dtype=per_pixel.dtype)
+        inside = self.in_view
+        out[inside] = per_pixel[self.rows[inside], self.cols[inside]]
+        out[~inside] = fill
+        return out
+
+    def scatter(self, per_point: np.ndarray, fill=0) -> np.ndarray:
+        """Per-point values (N, ...) -> per-pixel values (H, W, ...) of each pixel's owner.
+
+        Empty pixels get ``fill``. Used to build label images for training.
+        """
+        per_point = np.asarray(per_point)
+        if per_point.shape[0] != self.num_points:
+            raise ValueError(f"scatter: expected {self.num_points} values, got {per_point.shape[0]}")
+        out = np.full(self.mask.shape + per_point.shape[1:], fill, dtype=per_point.dtype)
+        out[self.mask] = per_point[self.owner[self.mask]]
+        return out
+
+
+def pixel_coordinates(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, in_view, range) of points (N, >=3), without choosing owners.
+
+    Computed in float32 (the points' own precision); range is float32 too.
+    """
+    xyz = np.asarray(xyz)
+    x = np.ascontiguousarray(xyz[:, 0], dtype=np.float32)
+    y = np.ascontiguousarray(xyz[:, 1], dtype=np.float32)
+    z = np.ascontiguousarray(xyz[:, 2], dtype=np.float32)
+    n = x.shape[0]
+    up = np.float32(np.radians(view.fov_up_deg))
+    down = np.float32(np.radians(view.fov_down_deg))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rng = np.sqrt(x * x + y * y + z * z)
+        u = np.arctan2(y, x)
+        u *= np.float32(-view.width / np.radians(view.hfov_deg))
+        u += np.float32(0.5 * view.width)
+        v = np.arcsin(z / rng)
+        v -= up
+        v *= np.float32(-view.height / (up - down))
+        ok = (rng > 0) & (rng < np.inf) & (v >= 0) & (v < view.height)
+        if view.full_turn:
+            ok &= np.isfinite(u)
+        else:
+            ok &= (u >= 0) & (u < view.width)
+    cols = np.full(n, -1, dtype=np.int32)
+    rows = np.full(n, -1, dtype=np.int32)
+    uc = u[ok].astype(np.int32)  # non-negative here, so truncation is the floor
+    if view.full_turn:
+        # u lies in [0, W]; yaw = -180 deg (u == W) is the same direction as column 0.
+        uc[uc >= view.width] -= view.width
+        uc[uc < 0] += view.width
+    cols[ok] = uc
+    rows[ok] = v[ok].astype(np.int32)
+    return rows, cols, ok, rng
+
+
+def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
+    """Project points (N, 3) or (N, >=4: x, y, z, intensity, ...) into a range image of ``view``."""
+    view = get_view(view)
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"project: points must be (N, 3) or (N, 4), got {points.shape}")
+    h, w = view.height, view.width
+    rows, cols, ok, rng = pixel_coordinates(points, view)
+
+    n = rows.shape[0]
+    size = h * w
+    # Nearest wins, lowest index among equal ranges: one min-reduction per pixel over the key
+    # (float32 bits of the range << 32 | point index); non-negative float32 bit patterns sort as
+    # the values do. Points outside the view go to a spare bin past the image. ufunc.at is
+    # unbuffered, so repeated pixels are resolved exactly.
+    flat = rows.astype(np.int64)
+    flat *= w
+    flat += cols
+    flat[~ok] = size
+    key = rng.view(np.int32).astype(np.int64)
+    key <<= 32
+    key |= np.arange(n, dtype=np.int64)
+    empty = np.iinfo(np.int64).max
+    best = np.full(size + 1, empty, dtype=np.int64)
+    np.minimum.at(best, flat, key)
+    best = best[:size]
+    filled = best != empty
+    owner_flat = np.where(filled, best & 0xFFFFFFFF, -1)
+    pix = np.flatnonzero(filled)
+    owners = owner_flat[pix]
+
+    image = np.zeros((size, 5), dtype=np.float32)
+    values = np.empty((pix.shape[0], 5), dtype=np.float32)
+    nc = min(points.shape[1], 4)
+    values[:, :nc] = points.take(owners, axis=0)[:, :nc]
+    if nc < 4:
+        values[:, 3] = 0.0
+    values[:, 4] = rng[owners]
+    image[pix] = values
+    mask_flat = filled
+    return Projection(
+        view=view,
+        image=image.reshape(h, w, 5),
+        mask=mask_flat.reshape(h, w),
+        rows=rows,
+        cols=cols,
+        in_view=ok,
+        owner=owner_flat.reshape(h, w),
+    )
