@@ -1,0 +1,282 @@
+"""DBLiDARNet as a PyTorch module: the dense-block encoder-decoder of the paper's Table I.
+
+The default configuration is the one the authors' code builds (see ``shared/design/FACTS.md``):
+
+    conv_0, conv_1   3x3 conv, 48 maps, bias, no normalisation or activation
+    db_0 (6 layers)  full stack 144  -> max-pool 2x2
+    db_1 (8)         full stack 272  -> max-pool 2x2
+    db_2 (10)        full stack 432
+    db_3 (15)        only its 240 new maps
+    up_conv_0        3x3 transposed conv, stride 2, 240 maps; concat db_1's stack -> 512
+    db_4 (8)         depth-separable, only its 128 new maps
+    up_conv_1        3x3 transposed conv, stride 2, 128 maps; concat db_0's stack -> 272
+    db_5 (6)         depth-separable, only its 96 new maps
+    conv_2           1x1 conv to the class maps
+
+A dense layer is BatchNorm -> ReLU -> 3x3 conv (16 maps, bias) -> dropout. A depth-separable
+layer replaces the conv with a 3x3 depthwise conv (multiplier 1, no bias) and a 1x1 pointwise
+conv (bias). The transposed convs have a bias. This reproduces the paper's counts exactly:
+2,867,972 parameters (5 inputs, 4 classes) and 3,631,476 with standard convs everywhere.
+
+The ablations of the paper's Table III are presets of ``DBLiDARNetConfig`` (``PRESETS``).
+Inputs whose height or width is not a multiple of the down-sampling factor are zero-padded at
+the bottom / right and the output cropped back, so any image size works.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class DBLiDARNetConfig:
+    """Every architectural choice of DBLiDARNet and its ablations.
+
+    encoder_layers   dense layers of the encoder blocks db_0 .. db_{E-1}
+    num_pools        down-sampling steps, after db_0 .. db_{num_pools-1}; the remaining
+                     encoder blocks work at the lowest resolution, the last one passes on only
+                     its new maps
+    decoder_layers   one block per up-sampling step (db_E, db_E+1, ...); each passes on only its
+                     new maps
+    pool             (rows, cols) factor of each down-sampling step: (2, 2), or (1, 2) for
+                     width-only
+    downsample       "maxpool" (DBLiDARNet) or "td" (Tiramisu transition-down: BN -> ReLU ->
+                     1x1 conv -> dropout -> max-pool)
+    depth_separable  names of the blocks built from depth-separable layers
+    """
+
+    in_channels: int = 5
+    num_classes: int = 4
+    stem_channels: int = 48
+    growth: int = 16
+    encoder_layers: tuple[int, ...] = (6, 8, 10, 15)
+    num_pools: int = 2
+    decoder_layers: tuple[int, ...] = (8, 6)
+    pool: tuple[int, int] = (2, 2)
+    downsample: str = "maxpool"
+    depth_separable: tuple[str, ...] = ("db_4", "db_5")
+    dropout: float = 0.2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "encoder_layers", tuple(int(n) for n in self.encoder_layers))
+        object.__setattr__(self, "decoder_layers", tuple(int(n) for n in self.decoder_layers))
+        object.__setattr__(self, "pool", tuple(int(p) for p in self.pool))
+        object.__setattr__(self, "depth_separable", tuple(str(n) for n in self.depth_separable))
+        if self.downsample not in ("maxpool", "td"):
+            raise ValueError(f"downsample must be 'maxpool' or 'td', got {self.downsample!r}")
+        if not 1 <= self.num_pools <= len(self.encoder_layers) - 1:
+            raise ValueError("num_pools must leave at least one encoder block at the bottom")
+        if len(self.decoder_layers) != self.num_pools:
+            raise ValueError(
+                f"one decoder block per down-sampling step: {self.num_pools} pools but "
+                f"{len(self.decoder_layers)} decoder blocks"
+            )
+        if len(self.pool) != 2 or min(self.pool) < 1:
+            raise ValueError(f"pool must be (rows, cols) >= 1, got {self.pool}")
+        names = set(self.block_names())
+        unknown = [n for n in self.depth_separable if n not in names]
+        if unknown:
+            raise ValueError(f"depth_separable names unknown blocks {unknown}; blocks: {sorted(names)}")
+
+    def block_names(self) -> list[str]:
+        return [f"db_{i}" for i in range(len(self.encoder_layers) + len(self.decoder_layers))]
+
+    @property
+    def factor(self) -> tuple[int, int]:
+        """Total down-sampling (rows, cols): input sizes are padded to multiples of this."""
+        return (self.pool[0] ** self.num_pools, self.pool[1] ** self.num_pools)
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DBLiDARNetConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown DBLiDARNet config keys {extra}")
+        return cls(**d)
+
+
+DEFAULT_CONFIG = DBLiDARNetConfig()
+
+PRESETS: dict[str, DBLiDARNetConfig] = {
+    # The paper's network (Table I as the authors' code builds it): 2,867,972 parameters.
+    "dblidarnet": DEFAULT_CONFIG,
+    # Standard convolutions in the decoder too: the paper's "3.6M" (3,631,476).
+    "no-depth-separable": replace(DEFAULT_CONFIG, depth_separable=()),
+    # Table III: Tiramisu transition-down blocks instead of max-pooling.
+    "td-block": replace(DEFAULT_CONFIG, downsample="td"),
+    # Table III: down-sample 8x: a third max-pool after db_2, and a third up-sampling stage
+    # (up_conv_0 + db_2's stack -> db_4 with 10 layers, then db_5 8, db_6 6), all depth-separable.
+    "downsample-8x": replace(
+        DEFAULT_CONFIG, num_pools=3, decoder_layers=(10, 8, 6),
+        depth_separable=("db_4", "db_5", "db_6"),
+    ),
+    # Table III: down-sample 4x along the width only (pool 1x2 twice), as SqueezeSeg does.
+    "downsample-width-4x": replace(DEFAULT_CONFIG, pool=(1, 2)),
+    # Table III: db_3 depth-separable as well (1,896,932 parameters).
+    "db3-depth-separable": replace(DEFAULT_CONFIG, depth_separable=("db_3", "db_4", "db_5")),
+    # Table III: db_2 and db_3 depth-separable as well (1,487,572 parameters).
+    "db3-db2-depth-separable": replace(
+        DEFAULT_CONFIG, depth_separable=("db_2", "db_3", "db_4", "db_5")
+    ),
+}
+
+
+class DenseLayer(nn.Module):
+    """BN -> ReLU -> 3x3 conv (or depthwise 3x3 + pointwise 1x1) -> dropout: ``growth`` new maps."""
+
+    def __init__(self, in_channels: int, growth: int, depth_separable: bool, dropout: float):
+        super().__init__()
+        self.depth_separable = depth_separable
+        self.norm = nn.BatchNorm2d(in_channels)
+        if depth_separable:
+            self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=1,
+                                       groups=in_channels, bias=False)
+            self.pointwise = nn.Conv2d(in_channels, growth, 1, bias=True)
+        else:
+            self.conv = nn.Conv2d(in_channels, growth, 3, padding=1, bias=True)
+        self.drop = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = F.relu(self.norm(x))
+        if self.depth_separable:
+            x = self.pointwise(self.depthwise(x))
+        else:
+            x = self.conv(x)
+        return self.drop(x)
+
+
+class DenseBlock(nn.Module):
+    """Dense layers, each fed the concatenation of the block input and all earlier new maps.
+
+    Returns the whole stack (input + new maps) or, with ``new_only``, just the new maps.
+    """
+
+    def __init__(self, in_channels: int, num_layers: int, growth: int, depth_separable: bool,
+                 dropout: float, new_only: bool):
+        super().__init__()
+        self.in_channels = in_channels
+        self.growth = growth
+        self.new_only = new_only
+        self.depth_separable = depth_separable
+        self.layers = nn.ModuleList(
+            DenseLayer(in_channels + i * growth, growth, depth_separable, dropout)
+            for i in range(num_layers)
+        )
+
+    @property
+    def out_channels(self) -> int:
+        new = len(self.layers) * self.growth
+        return new if self.new_only else self.in_channels + new
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        stack = x
+        new: list[torch.Tensor] = []
+        for layer in self.layers:
+            y = layer(stack)
+            new.append(y)
+            stack = torch.cat([stack, y], dim=1)
+        return torch.cat(new, dim=1) if self.new_only else stack
+
+
+class TransitionDown(nn.Module):
+    """Tiramisu's transition down: BN -> ReLU -> 1x1 conv -> dropout -> max-pool."""
+
+    def __init__(self, channels: int, pool: tuple[int, int], dropout: float):
+        super().__init__()
+        self.norm = nn.BatchNorm2d(channels)
+        self.conv = nn.Conv2d(channels, channels, 1, bias=True)
+        self.drop = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.pool = nn.MaxPool2d(pool, stride=pool)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.pool(self.drop(self.conv(F.relu(self.norm(x)))))
+
+
+def up_conv(channels: int, stride: tuple[int, int]) -> nn.ConvTranspose2d:
+    """3x3 transposed conv that multiplies the size by ``stride`` exactly (TF 'SAME')."""
+    return nn.ConvTranspose2d(
+        channels, channels, 3, stride=stride, padding=1,
+        output_padding=(stride[0] - 1, stride[1] - 1), bias=True,
+    )
+
+
+class DBLiDARNet(nn.Module):
+    """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits.
+
+    Sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...)
+    so forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``).
+    """
+
+    def __init__(self, in_channels: int = 5, num_classes: int = 4,
+                 config: DBLiDARNetConfig | None = None):
+        super().__init__()
+        cfg = config or DEFAULT_CONFIG
+        cfg = replace(cfg, in_channels=in_channels, num_classes=num_classes)
+        self.config = cfg
+        g, c = cfg.growth, cfg.stem_channels
+        self.conv_0 = nn.Conv2d(in_channels, c, 3, padding=1, bias=True)
+        self.conv_1 = nn.Conv2d(c, c, 3, padding=1, bias=True)
+        n_enc = len(cfg.encoder_layers)
+        self.encoder = []  # names, in order
+        self.skip_channels: list[int] = []
+        for i, n in enumerate(cfg.encoder_layers):
+            name = f"db_{i}"
+            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout,
+                               new_only=(i == n_enc - 1))
+            self.add_module(name, block)
+            c = block.out_channels
+            if i < cfg.num_pools:
+                self.skip_channels.append(c)
+                if cfg.downsample == "td":
+                    self.add_module(f"td_{i}", TransitionDown(c, cfg.pool, cfg.dropout))
+                else:
+                    self.add_module(f"pool_{i}", nn.MaxPool2d(cfg.pool, stride=cfg.pool))
+        for j, n in enumerate(cfg.decoder_layers):
+            self.add_module(f"up_conv_{j}", up_conv(c, cfg.pool))
+            c = c + self.skip_channels[cfg.num_pools - 1 - j]
+            name = f"db_{n_enc + j}"
+            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout, new_only=True)
+            self.add_module(name, block)
+            c = block.out_channels
+        self.conv_2 = nn.Conv2d(c, num_classes, 1, bias=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        h, w = x.shape[-2:]
+        fh, fw = cfg.factor
+        ph, pw = (-h) % fh, (-w) % fw
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph))
+        x = self.conv_1(self.conv_0(x))
+        skips = []
+        for i in range(len(cfg.encoder_layers)):
+            x = getattr(self, f"db_{i}")(x)
+            if i < cfg.num_pools:
+                skips.append(x)
+                x = getattr(self, f"td_{i}" if cfg.downsample == "td" else f"pool_{i}")(x)
+        n_enc = len(cfg.encoder_layers)
+        for j in range(len(cfg.decoder_layers)):
+            x = getattr(self, f"up_conv_{j}")(x)
+            x = torch.cat([x, skips[cfg.num_pools - 1 - j]], dim=1)
+            x = getattr(self, f"db_{n_enc + j}")(x)
+        x = self.conv_2(x)
+        if ph or pw:
+            x = x[..., :h, :w]
+        return x
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def build(preset: str = "dblidarnet", in_channels: int = 5, num_classes: int = 4) -> DBLiDARNet:
+    """A DBLiDARNet for one of ``PRESETS``."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown DBLiDARNet preset {preset!r}; known: {', '.join(PRESETS)}")
+    return DBLiDARNet(in_channels, num_classes, PRESETS[preset])
