@@ -1,0 +1,308 @@
+"""Temporal consistency: how often a point's predicted label flips between scans while its ground truth does not.
+
+Two consecutive scans are linked point to point by the same data association the fusers use
+(``dtsbench.fusers.association.associate``: each current point's nearest previous point within
+a gate, after ego-motion compensation). A linked pair counts when the ground truth says it is
+the same surface: the same class in both scans (not IGNORE) and, where the data has instance
+ids, the same instance. Over those pairs:
+
+* **flip rate** = the fraction whose *predicted* label differs between the two scans, per
+  ground-truth class and pooled over any set of classes (0 is perfectly steady);
+* **VC_n** (after the video-segmentation measure of Liu et al., 2020) = over windows of n
+  consecutive scans along which a point's chain of links stays unbroken and its ground truth
+  constant, the share whose prediction also stays constant over all n scans (1 is perfectly
+  steady). VC_2 = 1 - flip rate.
+
+``TemporalConsistency`` holds the counts like the confusion matrix holds its matrix:
+``update`` scan by scan over a sequence, ``compute``, ``merge`` the parts of several sequences
+(or workers), ``reset``. The chain state (the previous scan) is per sequence and never merged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from dtsbench.labels import IGNORE
+from dtsbench.scan import Scan
+
+Associate = Callable[[Scan, Scan], np.ndarray]
+"""``associate(prev, cur) -> (N_cur,) int64`` indices into prev's points, -1 where unmatched."""
+
+
+def default_associate(gate: float | None = None) -> Associate:
+    """The fusers' association (``dtsbench.fusers.association.associate``) with a fixed gate."""
+    from dtsbench.fusers import association
+
+    g = association.DEFAULT_GATE if gate is None else float(gate)
+
+    def _associate(prev: Scan, cur: Scan) -> np.ndarray:
+        return association.associate(prev, cur, gate=g)
+
+    return _associate
+
+
+def same_surface(
+    match: np.ndarray,
+    gt_prev: np.ndarray,
+    gt_cur: np.ndarray,
+    inst_prev: np.ndarray | None = None,
+    inst_cur: np.ndarray | None = None,
+) -> np.ndarray:
+    """(N_cur,) bool: the current point is linked to a previous one that the ground truth calls the same surface.
+
+    Linked (``match >= 0``), the same class in both ground truths, that class not IGNORE, and
+    — when both scans carry instance ids — the same instance.
+    """
+    ok = match >= 0
+    src = np.where(ok, match, 0)
+    if len(gt_prev) == 0:
+        return np.zeros(len(gt_cur), dtype=bool)
+    ok &= gt_cur != IGNORE
+    ok &= gt_prev[src] == gt_cur
+    if inst_prev is not None and inst_cur is not None:
+        ok &= inst_prev[src] == inst_cur
+    return ok
+
+
+def flip_counts(
+    match: np.ndarray,
+    gt_prev: np.ndarray,
+    pred_prev: np.ndarray,
+    gt_cur: np.ndarray,
+    pred_cur: np.ndarray,
+    num_classes: int,
+    inst_prev: np.ndarray | None = None,
+    inst_cur: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per ground-truth class: (pairs, flips) between two scans. Both (num_classes,) int64."""
+    pair = same_surface(match, gt_prev, gt_cur, inst_prev, inst_cur)
+    src = np.where(pair, match, 0)
+    flipped = pair & (pred_prev[src] != pred_cur)
+    pairs = np.bincount(gt_cur[pair], minlength=num_classes)[:num_classes]
+    flips = np.bincount(gt_cur[flipped], minlength=num_classes)[:num_classes]
+    return pairs.astype(np.int64), flips.astype(np.int64)
+
+
+def _pooled(num: np.ndarray, den: np.ndarray, classes: Iterable[int] | None) -> float:
+    idx = slice(None) if classes is None else np.asarray(list(classes), dtype=np.int64)
+    d = int(np.sum(den[idx]))
+    return float(np.sum(num[idx]) / d) if d else float("nan")
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    out = np.full(num.shape, np.nan)
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+@dataclass(frozen=True)
+class ConsistencyResult:
+    """Counts and rates; NaN where a class had no pairs (absent, not perfect).
+
+    pairs, flips   (C,) linked same-surface pairs of consecutive scans, and how many flipped
+    ns             the window lengths n of VC_n
+    windows        (len(ns), C) n-scan windows with a constant ground truth, by class
+    steady         (len(ns), C) of those, windows whose prediction stayed constant too
+    """
+
+    pairs: np.ndarray
+    flips: np.ndarray
+    ns: tuple[int, ...]
+    windows: np.ndarray
+    steady: np.ndarray
+
+    @property
+    def num_classes(self) -> int:
+        return int(self.pairs.shape[0])
+
+    @property
+    def flip_rate_per_class(self) -> np.ndarray:
+        return _ratio(self.flips, self.pairs)
+
+    def flip_rate(self, classes: Iterable[int] | None = None) -> float:
+        """Flips / pairs pooled over ``classes`` (default all); NaN when there were no pairs."""
+        return _pooled(self.flips, self.pairs, classes)
+
+    def vc_per_class(self, n: int) -> np.ndarray:
+        k = self.ns.index(int(n))
+        return _ratio(self.steady[k], self.windows[k])
+
+    def vc(self, n: int, classes: Iterable[int] | None = None) -> float:
+        """VC_n pooled over ``classes`` (default all); NaN when no window qualified."""
+        k = self.ns.index(int(n))
+        return _pooled(self.steady[k], self.windows[k], classes)
+
+    def as_record(
+        self, names: Sequence[str], scored: Iterable[int] | None = None
+    ) -> dict:
+        """JSON-ready numbers: pooled over the scored classes, over all classes, and per class."""
+        scored = None if scored is None else list(scored)
+
+        def clean(x: float) -> float | None:
+            return None if np.isnan(x) else round(float(x), 6)
+
+        rec: dict = {
+            "flip_rate": clean(self.flip_rate(scored)),
+            "flip_rate_all": clean(self.flip_rate()),
+            "flip_rate_per_class": {
+                n: clean(v) for n, v in zip(names, self.flip_rate_per_class)
+            },
+            "flip_pairs": {n: int(v) for n, v in zip(names, self.pairs)},
+        }
+        for n in self.ns:
+            if n == 2:
+                continue
+            rec[f"vc{n}"] = clean(self.vc(n, scored))
+            rec[f"vc{n}_per_class"] = {
+                name: clean(v) for name, v in zip(names, self.vc_per_class(n))
+            }
+        return rec
+
+
+class TemporalConsistency:
+    """Flip rate and VC_n accumulated over the scans of a sequence, mergeable across sequences.
+
+    ``update(frame, pred)`` with a ``dtsbench.datasets.base.Frame`` (its scan, ground-truth
+    labels and, if present, instances) and the agent's (N,) labels for that scan, in order.
+    A new sequence id starts a new chain by itself; ``end_sequence()`` does so explicitly.
+    Frames without ground truth keep the chain of predictions going but count nothing and
+    break the ground-truth chain.
+
+    ``n``         window length(s) of VC_n (each >= 2); VC_2 is 1 - flip rate and always kept
+    ``associate`` ``(prev, cur) -> (N_cur,) indices``; default the fusers' ``associate``
+    ``gate``      the association gate in metres for the default associator
+    ``use_instances`` require the same instance id too, where the data has instance ids
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        n: int | Sequence[int] = 5,
+        *,
+        associate: Associate | None = None,
+        gate: float | None = None,
+        use_instances: bool = True,
+    ) -> None:
+        ns = {int(n)} if np.isscalar(n) else {int(v) for v in n}
+        if any(v < 2 for v in ns):
+            raise ValueError(f"VC_n needs windows of n >= 2 scans, got {sorted(ns)}")
+        self.num_classes = int(num_classes)
+        self.ns = tuple(sorted(ns | {2}))
+        self._associate = associate
+        self._gate = gate
+        self.use_instances = use_instances
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget all counts and the chain."""
+        c, k = self.num_classes, len(self.ns)
+        self.windows = np.zeros((k, c), dtype=np.int64)
+        self.steady = np.zeros((k, c), dtype=np.int64)
+        self.end_sequence()
+
+    def end_sequence(self) -> None:
+        """Break the chain: the next update starts a new sequence (counts are kept)."""
+        self._prev: tuple | None = None
+
+    def merge(self, other: "TemporalConsistency") -> "TemporalConsistency":
+        """Add another accumulator's counts into this one (same classes and windows)."""
+        if other.num_classes != self.num_classes or other.ns != self.ns:
+            raise ValueError("cannot merge consistency counts of different classes or windows")
+        self.windows += other.windows
+        self.steady += other.steady
+        return self
+
+    def associator(self) -> Associate:
+        if self._associate is None:
+            self._associate = default_associate(self._gate)
+        return self._associate
+
+    # -- accumulation --------------------------------------------------------------------
+    def update(self, frame, pred: np.ndarray) -> None:
+        scan: Scan = frame.scan
+        n_pts = len(scan)
+        pred = np.asarray(pred)
+        if pred.shape != (n_pts,):
+            raise ValueError(f"predicted labels must be ({n_pts},), got {pred.shape}")
+        gt = frame.labels
+        gt = np.full(n_pts, IGNORE, dtype=np.int64) if gt is None else np.asarray(gt, np.int64)
+        if gt.shape != (n_pts,):
+            raise ValueError(f"ground-truth labels must be ({n_pts},), got {gt.shape}")
+        inst = getattr(frame, "instances", None) if self.use_instances else None
+        inst = None if inst is None else np.asarray(inst, dtype=np.int64)
+
+        valid = (gt != IGNORE) & (gt >= 0) & (gt < self.num_classes)
+        gt_run = valid.astype(np.int64)
+        pred_run = np.ones(n_pts, dtype=np.int64)
+        prev = self._prev
+        if prev is not None and prev[0].sequence != scan.sequence:
+            prev = None
+        if prev is not None and n_pts:
+            p_scan, p_gt, p_inst, p_pred, p_gt_run, p_pred_run = prev
+            match = np.asarray(self.associator()(p_scan, scan), dtype=np.int64)
+            if match.shape != (n_pts,):
+                raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
+            linked = match >= 0
+            src = np.where(linked, match, 0)
+            if len(p_scan):
+                inst_pair = (p_inst, inst) if (p_inst is not None and inst is not None) else (None, None)
+                same = same_surface(match, p_gt, gt, *inst_pair) & valid
+                gt_run = np.where(same, p_gt_run[src] + 1, gt_run)
+                keep = linked & (p_pred[src] == pred)
+                pred_run = np.where(keep, p_pred_run[src] + 1, 1)
+        if n_pts:
+            cls = np.where(valid, gt, 0)
+            for k, win in enumerate(self.ns):
+                in_window = gt_run >= win
+                self.windows[k] += np.bincount(cls[in_window], minlength=self.num_classes)
+                self.steady[k] += np.bincount(
+                    cls[in_window & (pred_run >= win)], minlength=self.num_classes
+                )
+        self._prev = (scan, gt, inst, pred, gt_run, pred_run)
+
+    def compute(self) -> ConsistencyResult:
+        k2 = self.ns.index(2)
+        pairs = self.windows[k2].copy()
+        return ConsistencyResult(
+            pairs=pairs,
+            flips=pairs - self.steady[k2],
+            ns=self.ns,
+            windows=self.windows.copy(),
+            steady=self.steady.copy(),
+        )
+
+
+def consistency_of(
+    frames: Iterable, preds: Iterable[np.ndarray], num_classes: int, **options
+) -> ConsistencyResult:
+    """Convenience: one sequence's frames and the agent's labels for each -> its result."""
+    tc = TemporalConsistency(num_classes, **options)
+    for frame, pred in zip(frames, preds):
+        tc.update(frame, pred)
+    return tc.compute()
+
+
+def merged(parts: Iterable[TemporalConsistency]) -> TemporalConsistency | None:
+    """The sum of several accumulators (e.g. one per sequence), or None for none."""
+    out = None
+    for p in parts:
+        if out is None:
+            out = TemporalConsistency(p.num_classes, p.ns, associate=p._associate)
+        out.merge(p)
+    return out
+
+
+__all__ = [
+    "Associate",
+    "ConsistencyResult",
+    "TemporalConsistency",
+    "consistency_of",
+    "default_associate",
+    "flip_counts",
+    "merged",
+    "same_surface",
+]
+
