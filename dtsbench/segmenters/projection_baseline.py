@@ -1,0 +1,280 @@
+"""The projection baseline: a training-free segmenter from range-image geometry and object sizes.
+
+``--segmenter projection``. It needs no weights and runs on any scan:
+
+1. **Project** the scan onto a range image (``dtsbench.projection``, view ``view``, by default
+   the 360-degree 64 x 2048 "full" view).
+2. **Remove the ground** (``ground.label_ground``): the flat run at the bottom of each
+   range-image column (slope under ``ground_slope_deg``) seeds a local ground-height map on a
+   ``ground_cell`` metre grid; every return less than ``ground_height_tol`` above it is ground.
+3. **Cut objects apart** by range discontinuities (``range_segments.segment_range_image``):
+   connected components of the non-ground pixels over horizontal and vertical neighbour pairs
+   whose Bogoslavskyi-Stachniss angle beta exceeds ``min_beta_deg`` and whose gap is under
+   ``max_gap`` metres (up to ``max_skip`` empty pixels are looked past).
+4. **Describe** each segment, vectorised over segments (``np.bincount`` / ``np.*.reduceat``):
+   point count, its extents along the two principal axes of its footprint (``length`` >=
+   ``width``, from the 2-D covariance of x, y), its top and bottom height above the local ground.
+5. **Classify** each segment by size with soft scores. For class c and feature f the likelihood
+   is a *soft box*: 1 inside the class's interval ``[lo, hi]`` (``SIZE_PRIORS``; intervals allow
+   for an object seen from one side only), and ``exp(-0.5 (distance outside / softness)^2)``
+   outside it, with ``softness`` metres of tolerance. A class's score is the product of its
+   feature likelihoods times a point-count confidence ``n^2 / (n^2 + min_points^2)``. Scores are
+   turned into probabilities next to a constant ``background_weight``:
+   ``p_c = s_c / (background_weight + sum_k s_k)``, ``p_background`` the rest.
+
+Points on the ground, in no segment, outside the view, or hidden behind the return that owns
+their pixel (range more than ``occlusion_tol`` + 2 % off the owner's) get the background
+probabilities ``[1, 0, 0, 0]``. Output: (N, 4) float32 over ``OBJECTS`` (background, car,
+pedestrian, cyclist), rows summing to 1.
+
+On the three labelled real SemanticKITTI scans (sequence 00, frames 0-2) this reaches a car IoU
+of about 0.5-0.6; see ``scripts/eval_projection_baseline.py`` for the measured figure and the
+time per scan.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtsbench.errors import PluginError
+from dtsbench.labels import OBJECTS
+from dtsbench.scan import Scan
+from dtsbench.segmenters.ground import label_ground
+from dtsbench.segmenters.range_segments import absorb_fragments, segment_range_image
+from dtsbench.segmenters.segment_features import SegmentFeatures, segment_features, surface_roughness
+
+
+@dataclass(frozen=True)
+class SizePrior:
+    """Intervals (metres) of a class's visible size: footprint extents and heights above ground."""
+
+    length: tuple[float, float]  # larger footprint extent
+    width: tuple[float, float]  # smaller footprint extent
+    top: tuple[float, float]  # highest point above the local ground
+    bottom: tuple[float, float]  # lowest point above the local ground (after ground removal)
+    rough: tuple[float, float]  # share of the segment's pixels on a rough surface (0..1)
+
+
+SIZE_PRIORS: dict[str, SizePrior] = {
+    # A car seen from behind shows ~1.6 m x 0.3 m; from the side ~4.5 m; from a corner an L.
+    "car": SizePrior(length=(1.3, 5.6), width=(0.0, 2.4), top=(1.2, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.35)),
+    "pedestrian": SizePrior(length=(0.2, 1.1), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.6)),
+    "cyclist": SizePrior(length=(1.0, 2.2), width=(0.0, 1.0), top=(1.1, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.6)),
+}
+"""Default size intervals per object class (column order follows ``OBJECTS`` 1..3)."""
+
+
+def soft_box(x: np.ndarray, lo: float, hi: float, softness: float) -> np.ndarray:
+    """1 inside [lo, hi], a Gaussian fall-off of width ``softness`` outside."""
+    d = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+    return np.exp(-0.5 * (d / softness) ** 2)
+
+
+def classify_segments(
+    f: SegmentFeatures,
+    priors: dict[str, SizePrior],
+    softness: float,
+    rough_softness: float,
+    min_points: float,
+    background_weight: float,
+    class_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+) -> np.ndarray:
+    """(S, 4) float64 probabilities over OBJECTS for segments with features ``f``."""
+    conf = f.count**2 / (f.count**2 + min_points**2)
+    scores = np.empty((f.count.size, 3))
+    for k, name in enumerate(OBJECTS.names[1:]):
+        p = priors[name]
+        scores[:, k] = (
+            soft_box(f.length, *p.length, softness)
+            * soft_box(f.width, *p.width, softness)
+            * soft_box(f.top, *p.top, softness)
+            * soft_box(f.bottom, *p.bottom, softness)
+            * soft_box(f.rough, *p.rough, rough_softness)
+            * conf
+            * class_weights[k]
+        )
+    total = background_weight + scores.sum(axis=1, keepdims=True)
+    out = np.empty((f.count.size, 4))
+    out[:, 1:] = scores / total
+    out[:, 0] = background_weight / total[:, 0]
+    return out
+
+
+@dataclass(frozen=True)
+class SceneSegments:
+    """What steps 1-3 give per point: segment id (-1 none), ground flag, roughness flag."""
+
+    segment: np.ndarray  # (N,) int64
+    ground: np.ndarray  # (N,) bool
+    rough: np.ndarray  # (N,) int8: 1 rough, 0 smooth, -1 undefined
+    ground_z: np.ndarray  # (N,) float32 local ground height under each point
+
+
+def _invalid(key: str, val: object, why: str) -> PluginError:
+    return PluginError(f"projection segmenter: option {key} {why}, got {val!r}")
+
+
+class ProjectionSegmenter:
+    """Ground removal + range-image segmentation + size classification; no weights, no state.
+
+    Keyword options (all optional) are the parameters documented in the module docstring.
+    """
+
+    name = "projection"
+    classes = OBJECTS
+
+    def __init__(
+        self,
+        *,
+        view: str = "full",
+        ground_slope_deg: float = 10.0,
+        ground_step_tol: float = 0.05,
+        ground_height_tol: float = 0.25,
+        ground_cell: float = 1.0,
+        min_beta_deg: float = 10.0,
+        max_gap: float = 1.0,
+        max_skip: int = 2,
+        fragment_points: int = 20,
+        fragment_radius: float = 0.5,
+        occlusion_tol: float = 0.5,
+        rough_tol: float = 0.05,
+        softness: float = 0.15,
+        rough_softness: float = 0.1,
+        min_points: float = 10.0,
+        background_weight: float = 0.25,
+        class_weights: tuple[float, float, float] = (1.0, 0.8, 0.5),
+        priors: dict[str, SizePrior] | None = None,
+    ) -> None:
+        from dtsbench.projection import VIEWS
+
+        if view not in VIEWS:
+            raise _invalid("view", view, f"must be one of {', '.join(VIEWS)}")
+        positive = {
+            "ground_cell": ground_cell,
+            "ground_height_tol": ground_height_tol,
+            "max_gap": max_gap,
+            "softness": softness,
+            "rough_softness": rough_softness,
+            "rough_tol": rough_tol,
+        }
+        non_negative = {
+            "ground_step_tol": ground_step_tol,
+            "occlusion_tol": occlusion_tol,
+            "min_points": min_points,
+            "background_weight": background_weight,
+            "max_skip": max_skip,
+            "fragment_points": fragment_points,
+            "fragment_radius": fragment_radius,
+        }
+        for key, val in positive.items():
+            if not (isinstance(val, (int, float)) and val > 0):
+                raise _invalid(key, val, "must be a number > 0")
+        for key, val in non_negative.items():
+            if not (isinstance(val, (int, float)) and val >= 0):
+                raise _invalid(key, val, "must be a number >= 0")
+        for key, val in {"ground_slope_deg": ground_slope_deg, "min_beta_deg": min_beta_deg}.items():
+            if not (isinstance(val, (int, float)) and 0 < val < 90):
+                raise _invalid(key, val, "must be an angle in (0, 90) degrees")
+        self.view = VIEWS[view]
+        self.ground_slope_deg = float(ground_slope_deg)
+        self.ground_step_tol = float(ground_step_tol)
+        self.ground_height_tol = float(ground_height_tol)
+        self.ground_cell = float(ground_cell)
+        self.min_beta_deg = float(min_beta_deg)
+        self.max_gap = float(max_gap)
+        self.max_skip = int(max_skip)
+        self.fragment_points = int(fragment_points)
+        self.fragment_radius = float(fragment_radius)
+        self.occlusion_tol = float(occlusion_tol)
+        self.rough_tol = float(rough_tol)
+        self.softness = float(softness)
+        self.rough_softness = float(rough_softness)
+        self.min_points = float(min_points)
+        self.background_weight = float(background_weight)
+        self.class_weights = tuple(float(w) for w in class_weights)
+        if len(self.class_weights) != 3 or min(self.class_weights) < 0:
+            raise _invalid("class_weights", class_weights, "must be three numbers >= 0 (car, pedestrian, cyclist)")
+        self.priors = dict(SIZE_PRIORS if priors is None else priors)
+        missing = [c for c in OBJECTS.names[1:] if c not in self.priors]
+        if missing:
+            raise _invalid("priors", sorted(self.priors), f"lacks {', '.join(missing)}")
+
+    def reset(self) -> None:
+        """No state is kept between scans."""
+
+    def segment(self, scan: Scan) -> SceneSegments:
+        """Steps 1-3 of the module docstring, per point."""
+        from dtsbench.projection import project
+
+        pts = scan.points
+        n = pts.shape[0]
+        if n == 0:
+            return SceneSegments(
+                np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32)
+            )
+        proj = project(pts, self.view)
+        xyz = proj.image[..., :3]
+        rng = proj.image[..., 4]
+        ground, gmap = label_ground(
+            xyz,
+            proj.mask,
+            max_slope_deg=self.ground_slope_deg,
+            step_tol=self.ground_step_tol,
+            height_tol=self.ground_height_tol,
+            cell_size=self.ground_cell,
+        )
+        seg = segment_range_image(
+            xyz,
+            rng,
+            proj.mask & ~ground,
+            ground,
+            min_beta_deg=self.min_beta_deg,
+            max_gap=self.max_gap,
+            max_skip=self.max_skip,
+            wrap=self.view.hfov_deg >= 360.0,
+        )
+        rough = surface_roughness(rng, seg, self.rough_tol)
+        # A point takes its pixel's segment only when it is about as far as the pixel's owner
+        # (several points may share a pixel; one far behind belongs to whatever it hit).
+        iv = proj.in_view
+        r_pt = np.linalg.norm(pts[:, :3], axis=1)
+        r_pix = proj.gather(rng, 0.0)
+        near_owner = iv & (np.abs(r_pt - r_pix) <= self.occlusion_tol + 0.02 * r_pix)
+        ground_z = gmap.height_at(pts[:, 0], pts[:, 1])
+        seg_pt = np.where(near_owner, proj.gather(seg, -1), -1)
+        seg_pt = absorb_fragments(pts[:, :3], seg_pt, self.fragment_points, self.fragment_radius)
+        return SceneSegments(
+            segment=seg_pt,
+            ground=np.where(near_owner, proj.gather(ground, False), pts[:, 2] - ground_z < self.ground_height_tol),
+            rough=np.where(near_owner, proj.gather(rough, -1), -1).astype(np.int8),
+            ground_z=ground_z,
+        )
+
+    def describe(self, scan: Scan, segments: SceneSegments) -> tuple[np.ndarray, np.ndarray, SegmentFeatures]:
+        """(point indices in a segment, their segment number 0..S-1, features of the S segments)."""
+        idx = np.flatnonzero(segments.segment >= 0)
+        ids, seg = np.unique(segments.segment[idx], return_inverse=True)
+        feats = segment_features(
+            scan.points[idx, :3], segments.ground_z[idx], segments.rough[idx], seg.reshape(-1), ids.size
+        )
+        return idx, seg.reshape(-1), feats
+
+    def predict(self, scan: Scan) -> np.ndarray:
+        """(N, 4) float32 probabilities over background, car, pedestrian, cyclist."""
+        n = scan.points.shape[0]
+        out = np.zeros((n, 4), np.float32)
+        out[:, 0] = 1.0
+        if n == 0:
+            return out
+        idx, seg, feats = self.describe(scan, self.segment(scan))
+        if idx.size == 0:
+            return out
+        probs = classify_segments(
+            feats, self.priors, self.softness, self.rough_softness, self.min_points, self.background_weight,
+            self.class_weights,
+        )
+        out[idx] = probs[seg].astype(np.float32)
+        # Renormalise in float32 so each row sums to 1 to float precision.
+        out /= out.sum(axis=1, keepdims=True)
+        return out

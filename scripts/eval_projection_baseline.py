@@ -1,0 +1,113 @@
+"""Per-class IoU and time per scan of the projection baseline on real (and simulated) scans.
+
+    python scripts/eval_projection_baseline.py                      # the real SemanticKITTI frames
+    python scripts/eval_projection_baseline.py --sim 20             # + 20 frames of sim-v1's test split
+    python scripts/eval_projection_baseline.py --option softness=0.2
+
+IoU sums intersections and unions over all labelled frames before dividing (as the paper's
+evaluation does); ignored points (label -1) are not scored. Timing is the median wall time of
+``predict`` over ``--repeat`` passes over the frames, one scan at a time, after one warm-up call.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench import open_dataset
+from dtsbench.labels import OBJECTS
+from dtsbench.segmenters.projection_baseline import ProjectionSegmenter
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti"
+
+
+def labelled_frames(path: Path, limit: int | None = None, fmt: str | None = None):
+    """(scan, labels) of every labelled frame of a data set, in order, at most ``limit``."""
+    ds = open_dataset(path, format=fmt, classes="objects")
+    if ds.classes.names != OBJECTS.names:
+        raise SystemExit(f"{path}: class set {ds.classes.name} is not the objects set")
+    out = []
+    for sid in ds.sequences:
+        seq = ds.sequence(sid)
+        for i in range(len(seq)):
+            fr = seq.frame(i)
+            if fr.labels is not None:
+                out.append((fr.scan, fr.labels))
+            if limit is not None and len(out) >= limit:
+                return out
+    return out
+
+
+def confusion(frames, seg: ProjectionSegmenter) -> tuple[np.ndarray, list[float]]:
+    """Confusion matrix (rows truth, columns prediction) and per-scan times in ms."""
+    c = len(OBJECTS)
+    cm = np.zeros((c, c), np.int64)
+    times = []
+    seg.predict(frames[0][0])  # warm-up
+    for scan, labels in frames:
+        t0 = time.perf_counter()
+        probs = seg.predict(scan)
+        times.append((time.perf_counter() - t0) * 1e3)
+        pred = probs.argmax(1)
+        ok = labels >= 0
+        cm += np.bincount(labels[ok] * c + pred[ok], minlength=c * c).reshape(c, c)
+    return cm, times
+
+
+def iou(cm: np.ndarray) -> np.ndarray:
+    inter = np.diag(cm).astype(np.float64)
+    union = cm.sum(0) + cm.sum(1) - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / union, np.nan)
+
+
+def report(title: str, frames, seg: ProjectionSegmenter, repeat: int) -> None:
+    cm, times = confusion(frames, seg)
+    for _ in range(repeat - 1):
+        times += confusion(frames, seg)[1]
+    scores = iou(cm)
+    npts = [len(s) for s, _ in frames]
+    print(f"== {title}: {len(frames)} labelled scans, {int(np.median(npts)):,} points median")
+    for k, name in enumerate(OBJECTS.names):
+        present = int(cm[k].sum())
+        predicted = int(cm[:, k].sum())
+        txt = "   n/a" if np.isnan(scores[k]) else f"{scores[k]:6.3f}"
+        print(f"  IoU {name:<11s} {txt}   ({present:,} labelled, {predicted:,} predicted points)")
+    present = cm.sum(1)[1:] > 0
+    if present.any():
+        print(f"  mIoU over the object classes with labelled points: {scores[1:][present].mean():.3f}")
+    print(f"  time per scan: median {statistics.median(times):.1f} ms, "
+          f"min {min(times):.1f} ms, max {max(times):.1f} ms over {len(times)} calls")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="SemanticKITTI-layout folder")
+    ap.add_argument("--repeat", type=int, default=5, help="timing passes over the frames")
+    ap.add_argument("--sim", type=int, default=0, metavar="N", help="also N frames of the simulator's test split")
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="segmenter option")
+    args = ap.parse_args(argv)
+    opts = {}
+    for item in args.option:
+        key, _, val = item.partition("=")
+        opts[key] = ast.literal_eval(val)
+    seg = ProjectionSegmenter(**opts)
+    if args.data.is_dir():
+        report(f"real SemanticKITTI {args.data}", labelled_frames(args.data, fmt="semantic_kitti"), seg, args.repeat)
+    else:
+        print(f"{args.data}: not found, skipping the real scans", file=sys.stderr)
+    if args.sim:
+        from dtsbench.sim.benchmark import benchmark_path
+
+        root = benchmark_path(split="test")
+        report(f"simulator {root}", labelled_frames(root, limit=args.sim), seg, max(1, args.repeat // 2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
