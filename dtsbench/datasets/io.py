@@ -1,0 +1,242 @@
+"""Reading and writing single scan and label files, with the checks every reader shares.
+
+Formats:
+
+- ``.bin`` (KITTI velodyne): little-endian float32 records x, y, z, reflectance, 16 bytes a point;
+  a size that is not a multiple of 16 is refused.
+- ``.label`` (SemanticKITTI, and dtsbench's ``point_labels``): one little-endian uint32 per point
+  of the matching ``.bin``, lower 16 bits the class, upper 16 bits the instance; a count that
+  differs from the scan's is refused ("label file has X points, scan has Y").
+- ``.pcd`` / ``.ply``: through open3d's tensor I/O, positions plus an ``intensity`` attribute when
+  the file has one (0 otherwise).
+
+Non-finite coordinates (NaN or +-inf) are *dropped with a warning* naming the file
+(``warnings.warn``, category ``NonFiniteWarning``): ``finite_points`` returns the points kept and the
+boolean mask of kept points, and readers apply the same mask to the labels so the two stay aligned.
+A point with a non-finite intensity only is kept, with intensity 0.
+
+Writes are atomic: a temporary file in the target folder, then ``os.replace``.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.errors import DataError
+
+SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
+LABEL_IGNORE_16 = 0xFFFF
+
+
+class NonFiniteWarning(UserWarning):
+    """A scan held NaN or infinite coordinates; those points were dropped."""
+
+
+def read_bin(path: "str | os.PathLike[str]") -> np.ndarray:
+    """A KITTI ``.bin`` scan as (N, 4) float32 (x, y, z, reflectance), checked for size."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise DataError(path, "scan file not found") from None
+    if size % 16:
+        raise DataError(
+            path, f"file size {size} bytes is not a multiple of 16 (4 float32 per point): not a KITTI .bin scan"
+        )
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
+def read_label(path: "str | os.PathLike[str]", num_points: int | None = None) -> np.ndarray:
+    """A ``.label`` file as (N,) uint32, checked against the scan's point count."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise DataError(path, "label file not found") from None
+    if size % 4:
+        raise DataError(path, f"file size {size} bytes is not a multiple of 4 (one uint32 per point)")
+    if num_points is not None and size // 4 != num_points:
+        raise DataError(path, f"label file has {size // 4} points, scan has {num_points}")
+    return np.fromfile(path, dtype="<u4")
+
+
+def split_label(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(class ids, instance ids) of raw uint32 labels: lower and upper 16 bits."""
+    raw = np.asarray(raw, dtype=np.uint32)
+    return raw & np.uint32(0xFFFF), raw >> np.uint32(16)
+
+
+def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> tuple[np.ndarray, np.ndarray | None]:
+    """Drop points with non-finite coordinates (warning naming ``path``).
+
+    Returns (points, keep) where ``keep`` is the boolean mask of kept points, or None when every
+    point was kept (the common case costs one pass and no copy).
+    """
+    xyz_ok = np.isfinite(points[:, :3]).all(axis=1)
+    inten = points[:, 3]
+    bad_intensity = ~np.isfinite(inten)
+    if bad_intensity.any():
+        points = points.copy()
+        points[bad_intensity, 3] = 0.0
+    if xyz_ok.all():
+        return points, None
+    dropped = int((~xyz_ok).sum())
+    warnings.warn(
+        f"{os.fspath(path) if path is not None else '<points>'}: dropped {dropped} of {len(points)} "
+        "points with NaN or infinite coordinates",
+        NonFiniteWarning,
+        stacklevel=3,
+    )
+    return points[xyz_ok], xyz_ok
+
+
+def read_points(path: "str | os.PathLike[str]") -> np.ndarray:
+    """A scan file of any supported format as (N, 4) float32 (non-finite points not yet dropped)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".bin":
+        return read_bin(path)
+    if suffix in (".pcd", ".ply"):
+        return read_open3d(path)
+    raise DataError(path, f"unsupported scan format {suffix!r}; supported: {', '.join(SCAN_SUFFIXES)}")
+
+
+def read_open3d(path: Path) -> np.ndarray:
+    """A ``.pcd`` / ``.ply`` point cloud through open3d: (N, 4) float32 with intensity (or 0)."""
+    if not path.is_file():
+        raise DataError(path, "scan file not found")
+    import open3d as o3d
+
+    try:
+        pcd = o3d.t.io.read_point_cloud(str(path))
+    except Exception as exc:  # open3d raises RuntimeError on a corrupt file
+        raise DataError(path, f"open3d cannot read it: {exc}") from None
+    attrs = pcd.point
+    if "positions" not in attrs:
+        raise DataError(path, "no points in the file (open3d read no positions)")
+    xyz = attrs["positions"].numpy()
+    out = np.zeros((xyz.shape[0], 4), dtype=np.float32)
+    out[:, :3] = xyz
+    for key in ("intensity", "intensities", "reflectance", "scalar_intensity"):
+        if key in attrs:
+            out[:, 3] = attrs[key].numpy().reshape(-1)
+            break
+    return out
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_bin(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
+    """Write (N, 4) points as a KITTI ``.bin`` (atomic)."""
+    pts = np.ascontiguousarray(points, dtype="<f4")
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise ValueError(f"write_bin: points must be (N, 4), got {pts.shape}")
+    _atomic_write(Path(path), lambda tmp: pts.tofile(tmp))
+
+
+def write_label(
+    path: "str | os.PathLike[str]", classes: np.ndarray, instances: np.ndarray | None = None
+) -> None:
+    """Write a ``.label`` file: class ids (0..65535; negative -> 0xFFFF ignore) and instances."""
+    cls = np.asarray(classes, dtype=np.int64)
+    cls = np.where(cls < 0, LABEL_IGNORE_16, cls)
+    if (cls > 0xFFFF).any():
+        raise ValueError("write_label: class ids must fit in 16 bits")
+    raw = cls.astype(np.uint32)
+    if instances is not None:
+        inst = np.asarray(instances, dtype=np.int64)
+        if inst.shape != cls.shape or (inst < 0).any() or (inst > 0xFFFF).any():
+            raise ValueError("write_label: instances must be (N,) ids in 0..65535")
+        raw |= inst.astype(np.uint32) << np.uint32(16)
+    out = raw.astype("<u4")
+    _atomic_write(Path(path), lambda tmp: out.tofile(tmp))
+
+
+def write_open3d(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
+    """Write (N, 4) points as ``.pcd`` (binary) or ``.ply`` with an ``intensity`` attribute (atomic)."""
+    import open3d as o3d
+
+    path = Path(path)
+    if path.suffix.lower() not in (".pcd", ".ply"):
+        raise ValueError(f"write_open3d: {path.suffix} is neither .pcd nor .ply")
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    pcd = o3d.t.geometry.PointCloud()
+    pcd.point.positions = o3d.core.Tensor(np.ascontiguousarray(pts[:, :3]))
+    pcd.point.intensity = o3d.core.Tensor(np.ascontiguousarray(pts[:, 3:4]))
+
+    def write(tmp: str) -> None:
+        if not o3d.t.io.write_point_cloud(tmp, pcd, write_ascii=False):
+            raise OSError(f"{path}: open3d failed to write the point cloud")
+
+    _atomic_write(path, write)
+
+
+def write_points(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
+    """Write a scan in the format its suffix names (.bin, .pcd, .ply)."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".bin":
+        write_bin(path, points)
+    elif suffix in (".pcd", ".ply"):
+        write_open3d(path, points)
+    else:
+        raise ValueError(f"write_points: unsupported format {suffix!r}")
+
+
+def read_matrix_lines(path: Path) -> np.ndarray:
+    """A text file of rows of numbers (poses.txt, times.txt) as a float64 array (rows, cols)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataError(path, "file not found") from None
+    rows = []
+    width = None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if width is None:
+            width = len(fields)
+        elif len(fields) != width:
+            raise DataError(path, f"line {lineno}: {len(fields)} fields, expected {width}")
+        try:
+            rows.append([float(f) for f in fields])
+        except ValueError:
+            raise DataError(path, f"line {lineno}: not a number in {line.strip()[:60]!r}") from None
+    return np.asarray(rows, dtype=np.float64).reshape(len(rows), width or 0)
+
+
+def frame_number(path: Path) -> int:
+    """The frame number in a file name such as ``000042.bin`` (DataError if the stem is not digits)."""
+    stem = path.stem
+    digits = stem.rsplit("_", 1)[-1]
+    if not digits.isdigit():
+        raise DataError(path, "file name is not a frame number (expected e.g. 000042" + path.suffix + ")")
+    return int(digits)
+
+
+def list_frames(folder: Path, suffixes: "tuple[str, ...]" = (".bin",)) -> list[Path]:
+    """Scan files of a folder sorted by frame number (or by name where names are not numbers)."""
+    try:
+        files = [p for p in folder.iterdir() if p.suffix.lower() in suffixes and p.is_file()]
+    except FileNotFoundError:
+        raise DataError(folder, "folder not found") from None
+    try:
+        return sorted(files, key=lambda p: (frame_number(p), p.name))
+    except DataError:
+        return sorted(files, key=lambda p: p.name)

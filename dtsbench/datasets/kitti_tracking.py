@@ -1,0 +1,350 @@
+"""KITTI tracking reader: scans, poses from oxts, and point labels from the 3D boxes of label_02.
+
+Layout (the root is the folder holding ``training/`` and/or ``testing/``, or one of those split
+folders itself; ``split=`` picks one, else ``training`` when present)::
+
+    training/velodyne/SSSS/FFFFFF.bin        float32 x, y, z, reflectance
+    training/label_02/SSSS.txt               17 fields a line: frame track_id type truncated
+                                             occluded alpha x1 y1 x2 y2 h w l x y z rotation_y
+    training/calib/SSSS.txt                  P0..P3, R_rect, Tr_velo_cam, Tr_imu_velo (either spelling)
+    training/oxts/SSSS.txt                   one GPS/IMU line per frame
+    training/point_labels/SSSS/FFFFFF.label  optional exact labels (dtsbench's simulator writes them)
+
+Ground truth (class set OBJECTS: background, car, pedestrian, cyclist):
+
+- From boxes: points go into the rectified camera frame (R_rect @ Tr_velo_cam); a point is inside
+  a box when, in the box frame (origin at the bottom centre, rotated by rotation_y about the camera
+  y axis, which points down), |x| <= l/2, |z| <= w/2 and -h <= y <= 0. The type -> class map is
+  data (``dtsbench/data/kitti-tracking.yaml``): Car, Pedestrian, Cyclist are scored; a point in a
+  box of any other type (Van, Truck, Tram, Person(_sitting), Misc) is IGNORE unless it also lies in
+  a scored box; DontCare lines carry only 2D regions, and points projecting into one are IGNORE
+  (switch ``dontcare_regions``). A point inside several scored boxes takes the first box's class
+  (file order). Points in no box are background. Instances: track id + 1 of the first box holding
+  the point, 0 for none.
+- From ``point_labels/SSSS/FFFFFF.label`` where that file exists (lower 16 bits the OBJECTS class,
+  0xFFFF ignore; upper 16 bits the instance = track id + 1). It replaces the boxes for that frame.
+- Either way, points outside the left colour camera's image (P2 into 1242 x 375, in front of the
+  camera) are IGNORE: KITTI labels nothing there.
+
+Decisions on missing files:
+
+- ``calib/SSSS.txt`` is required for every sequence (poses and labels need it).
+- A labelled split (named ``training``, or holding ``label_02/`` or ``point_labels/``) needs
+  ``label_02/SSSS.txt`` for each sequence, unless ``point_labels/SSSS/`` exists; a frame with
+  neither a point-label file nor a label_02 file is refused. An unlabelled split (``testing``)
+  gives labels None.
+- ``oxts/SSSS.txt`` is required in a labelled split; in an unlabelled split a missing oxts file
+  gives identity poses and a warning. The oxts file must have a line for every scan's frame number.
+- Poses: T_world_velo = T_world_imu @ inv(Tr_imu_velo) with the devkit's Mercator projection
+  (``dtsbench.datasets.oxts``), relative to the sequence's first scan. Timestamps: frame * 0.1 s.
+- Non-finite coordinates are dropped with a warning, the labels with them.
+"""
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.datasets.base import Dataset, Frame, Sequence
+from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
+from dtsbench.datasets.io import LABEL_IGNORE_16, finite_points, frame_number, list_frames, read_bin, read_label
+from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
+from dtsbench.errors import DataError
+from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.scan import Scan
+
+LABEL_FIELDS = 17
+SPLITS = ("training", "testing")
+
+
+@lru_cache(maxsize=None)
+def type_map() -> dict[str, int]:
+    """KITTI object type -> OBJECTS class id, or IGNORE (from kitti-tracking.yaml)."""
+    cfg = load_yaml("kitti-tracking")
+    return {t: (IGNORE if c == "ignore" else OBJECTS.index(c)) for t, c in cfg["types"].items()}
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """The label_02 objects of one frame (B boxes), in the rectified camera frame."""
+
+    cls: np.ndarray        # (B,) int64 OBJECTS id or IGNORE
+    track: np.ndarray      # (B,) int64 track id (-1 for DontCare)
+    dontcare: np.ndarray   # (B,) bool: a DontCare line (2D region only)
+    box2d: np.ndarray      # (B, 4) x1 y1 x2 y2 pixels
+    dims: np.ndarray       # (B, 3) h w l metres
+    loc: np.ndarray        # (B, 3) x y z bottom centre
+    ry: np.ndarray         # (B,) rotation about the camera y axis
+
+    def __len__(self) -> int:
+        return int(self.cls.shape[0])
+
+
+def _empty_boxes() -> Boxes:
+    z = np.zeros
+    return Boxes(z(0, np.int64), z(0, np.int64), z(0, bool), z((0, 4)), z((0, 3)), z((0, 3)), z(0))
+
+
+def read_label_02(path: "str | Path") -> dict[int, Boxes]:
+    """A label_02 file as frame number -> Boxes (checks every line's field count and type)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataError(path, "label file not found") from None
+    types = type_map()
+    frames, tracks, names, nums = [], [], [], []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        f = line.split()
+        if not f:
+            continue
+        if len(f) != LABEL_FIELDS:
+            raise DataError(path, f"line {lineno}: {len(f)} fields, expected {LABEL_FIELDS}")
+        if f[2] not in types:
+            raise DataError(path, f"line {lineno}: unknown object type {f[2]!r}; known: {', '.join(types)}")
+        try:
+            frames.append(int(f[0]))
+            tracks.append(int(f[1]))
+            nums.append([float(v) for v in f[3:]])
+        except ValueError:
+            raise DataError(path, f"line {lineno}: not a number where one is expected") from None
+        names.append(f[2])
+    if not frames:
+        return {}
+    frame_arr = np.asarray(frames)
+    track_arr = np.asarray(tracks, dtype=np.int64)
+    num = np.asarray(nums, dtype=np.float64)  # truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
+    cls = np.asarray([types[n] for n in names], dtype=np.int64)
+    dontcare = np.asarray([n == "DontCare" for n in names])
+    out: dict[int, Boxes] = {}
+    order = np.argsort(frame_arr, kind="stable")
+    uniq, starts = np.unique(frame_arr[order], return_index=True)
+    for fr, sel in zip(uniq, np.split(order, starts[1:])):
+        out[int(fr)] = Boxes(
+            cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
+            dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13],
+        )
+    return out
+
+
+def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(in_fov (N,) bool, rectified camera coordinates (N, 3), pixel coordinates (N, 2)).
+
+    A point is in the field of view when it lies in front of the camera and projects with P2 into
+    the image of ``image_size`` (width, height).
+    """
+    V = calib.velo_to_rect
+    rect = xyz.astype(np.float64) @ V[:3, :3].T + V[:3, 3]
+    P = calib.P2
+    proj = rect @ P[:, :3].T + P[:, 3]
+    depth = proj[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = proj[:, :2] / depth[:, None]
+    w, h = image_size
+    in_fov = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return in_fov, rect, uv
+
+
+def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> np.ndarray:
+    """(N, B) bool: point n inside 3D box b (DontCare boxes hold nothing)."""
+    if len(boxes) == 0 or rect.shape[0] == 0:
+        return np.zeros((rect.shape[0], len(boxes)), dtype=bool)
+    d = rect[:, None, :] - boxes.loc[None, :, :]                    # (N, B, 3)
+    c, s = np.cos(boxes.ry), np.sin(boxes.ry)
+    lx = c * d[..., 0] - s * d[..., 2]                              # R_y(ry)^T (p - loc)
+    lz = s * d[..., 0] + c * d[..., 2]
+    ly = d[..., 1]
+    h, w, l = boxes.dims[:, 0], boxes.dims[:, 1], boxes.dims[:, 2]
+    inside = (np.abs(lx) <= l / 2) & (np.abs(lz) <= w / 2) & (ly <= 0) & (ly >= -h)
+    inside &= ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
+    return inside
+
+
+def box_labels(
+    xyz: np.ndarray, boxes: Boxes, calib: TrackingCalib, *, image_size=(1242, 375), dontcare_regions: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels, instances) of points (N, 3) in the velodyne frame from one frame's boxes."""
+    n = xyz.shape[0]
+    in_fov, rect, uv = camera_fov(xyz, calib, image_size)
+    labels = np.full(n, IGNORE, dtype=np.int64)
+    instances = np.zeros(n, dtype=np.int64)
+    idx = np.flatnonzero(in_fov)
+    lab = np.zeros(idx.shape[0], dtype=np.int64)
+    if len(boxes):
+        inside = points_in_boxes(rect[idx], boxes)                   # (M, B)
+        scored = inside & (boxes.cls > 0)[None, :]
+        in_scored = scored.any(axis=1)
+        first_scored = scored.argmax(axis=1)
+        in_ignored = (inside & (boxes.cls == IGNORE)[None, :]).any(axis=1)
+        if dontcare_regions and boxes.dontcare.any():
+            b = boxes.box2d[boxes.dontcare]
+            u, v = uv[idx, 0:1], uv[idx, 1:2]
+            in_ignored |= ((u >= b[:, 0]) & (u <= b[:, 2]) & (v >= b[:, 1]) & (v <= b[:, 3])).any(axis=1)
+        lab[in_ignored] = IGNORE
+        lab[in_scored] = boxes.cls[first_scored[in_scored]]
+        with_track = inside & (boxes.track >= 0)[None, :]
+        has = with_track.any(axis=1)
+        inst = np.zeros(idx.shape[0], dtype=np.int64)
+        inst[has] = boxes.track[with_track.argmax(axis=1)[has]] + 1
+        instances[idx] = inst
+    labels[idx] = lab
+    return labels, instances
+
+
+def _resolve_split(root: Path, split: str | None) -> Path:
+    if split is not None:
+        if split not in SPLITS:
+            raise DataError(root, f"unknown split {split!r}; splits: {', '.join(SPLITS)}")
+        if not (root / split).is_dir():
+            raise DataError(root / split, "split folder not found")
+        return root / split
+    for s in SPLITS:
+        if (root / s).is_dir():
+            return root / s
+    return root
+
+
+def _is_split_folder(path: Path) -> bool:
+    return (path / "calib").is_dir() and ((path / "velodyne").is_dir() or (path / "label_02").is_dir())
+
+
+class KittiTrackingSequence(Sequence):
+    """One KITTI tracking sequence SSSS, read scan by scan."""
+
+    def __init__(self, split_dir: Path, seq_id: str, labelled: bool):
+        self.id = seq_id
+        self.split_dir = split_dir
+        self.labelled = labelled
+        cfg = load_yaml("kitti-tracking")
+        self.image_size = tuple(int(v) for v in cfg.get("image_size", (1242, 375)))
+        self.dontcare_regions = bool(cfg.get("dontcare_regions", True))
+        self.scans = list_frames(split_dir / "velodyne" / seq_id, (".bin",))
+        self.numbers = [frame_number(p) for p in self.scans]
+        self.calib = read_tracking_calib(split_dir / "calib" / f"{seq_id}.txt")
+        self.point_label_dir = split_dir / "point_labels" / seq_id
+        self.label_path = split_dir / "label_02" / f"{seq_id}.txt"
+        self._boxes: dict[int, Boxes] | None = None
+        self.poses = self._read_poses()
+
+    def _read_poses(self) -> np.ndarray:
+        path = self.split_dir / "oxts" / f"{self.id}.txt"
+        n = len(self.scans)
+        if not n:
+            return np.zeros((0, 4, 4))
+        if not path.is_file():
+            if self.labelled:
+                raise DataError(path, "oxts file not found (needed for the poses of a labelled split)")
+            warnings.warn(f"{path}: not found; every pose of sequence {self.id} is the identity", stacklevel=3)
+            return np.tile(np.eye(4), (n, 1, 1))
+        oxts = read_oxts(path)
+        need = max(self.numbers) + 1
+        if oxts.shape[0] < need:
+            raise DataError(path, f"has {oxts.shape[0]} lines, the scans go up to frame {need - 1}")
+        poses = velodyne_poses(oxts, self.calib.Tr_imu_velo)
+        return relative_to_first(poses[self.numbers])
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    @property
+    def has_labels(self) -> bool:
+        return self.labelled
+
+    def boxes(self, frame_no: int) -> Boxes:
+        """The label_02 boxes of a frame number (read once per sequence)."""
+        if self._boxes is None:
+            self._boxes = read_label_02(self.label_path)
+        return self._boxes.get(frame_no, _empty_boxes())
+
+    def frame(self, index: int) -> Frame:
+        path = self.scans[index]
+        raw_points = read_bin(path)
+        points, keep = finite_points(raw_points, path)
+        number = self.numbers[index]
+        scan = Scan(
+            points=points, pose=self.poses[index], timestamp=number * 0.1,
+            sequence=self.id, frame=number, source=os.fspath(path),
+        )
+        if not self.labelled:
+            return Frame(scan, None, None)
+        lpath = self.point_label_dir / f"{path.stem}.label"
+        if lpath.is_file():
+            raw = read_label(lpath, raw_points.shape[0])
+            if keep is not None:
+                raw = raw[keep]
+            cls16 = (raw & np.uint32(0xFFFF)).astype(np.int64)
+            bad = (cls16 >= len(OBJECTS)) & (cls16 != LABEL_IGNORE_16)
+            if bad.any():
+                raise DataError(lpath, f"class id {int(cls16[bad][0])} is not one of 0..{len(OBJECTS) - 1} or 0xFFFF")
+            labels = np.where(cls16 == LABEL_IGNORE_16, IGNORE, cls16)
+            instances = (raw >> np.uint32(16)).astype(np.int64)
+            in_fov, _, _ = camera_fov(points[:, :3], self.calib, self.image_size)
+            labels[~in_fov] = IGNORE
+            return Frame(scan, labels, instances)
+        if not self.label_path.is_file():
+            raise DataError(lpath, f"label file not found (and no {self.label_path} to derive it from)")
+        labels, instances = box_labels(
+            points[:, :3], self.boxes(number), self.calib,
+            image_size=self.image_size, dontcare_regions=self.dontcare_regions,
+        )
+        return Frame(scan, labels, instances)
+
+
+class KittiTrackingDataset(Dataset):
+    """The KITTI tracking benchmark (and dtsbench's simulated benchmarks, which share its layout)."""
+
+    format = "kitti_tracking"
+    description = (
+        "training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
+        "oxts/SSSS.txt (KITTI tracking)"
+    )
+
+    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, split: str | None = None):
+        super().__init__(root, classes)
+        if classes not in (None, "objects"):
+            raise DataError(self.root, f"KITTI tracking offers the class set 'objects' only, not {classes!r}")
+        self.split_dir = _resolve_split(self.root, split)
+        self.split = self.split_dir.name
+        velo = self.split_dir / "velodyne"
+        if not velo.is_dir():
+            raise DataError(velo, "folder not found: this KITTI tracking folder holds no scans")
+        self.labelled = self.split != "testing" and (
+            self.split == "training"
+            or (self.split_dir / "label_02").is_dir()
+            or (self.split_dir / "point_labels").is_dir()
+        )
+        self._ids = sorted(p.name for p in velo.iterdir() if p.is_dir())
+        if not self._ids:
+            raise DataError(velo, "no sequence folders (velodyne/SSSS/)")
+        for sid in self._ids:
+            calib = self.split_dir / "calib" / f"{sid}.txt"
+            if not calib.is_file():
+                raise DataError(calib, "calibration file not found")
+            if self.labelled:
+                label = self.split_dir / "label_02" / f"{sid}.txt"
+                if not label.is_file() and not (self.split_dir / "point_labels" / sid).is_dir():
+                    raise DataError(label, "label file not found (this split is labelled)")
+        self._cache: dict[str, KittiTrackingSequence] = {}
+
+    @classmethod
+    def detect(cls, root: Path) -> bool:
+        return any(_is_split_folder(root / s) for s in SPLITS) or _is_split_folder(root)
+
+    @property
+    def classes(self) -> ClassSet:
+        return OBJECTS
+
+    @property
+    def sequences(self) -> list[str]:
+        return list(self._ids)
+
+    def sequence(self, seq_id: str) -> KittiTrackingSequence:
+        if seq_id not in self._ids:
+            raise DataError(self.split_dir, f"no sequence {seq_id!r}; sequences: {', '.join(self._ids)}")
+        if seq_id not in self._cache:
+            self._cache[seq_id] = KittiTrackingSequence(self.split_dir, seq_id, self.labelled)
+        return self._cache[seq_id]

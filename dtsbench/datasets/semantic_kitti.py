@@ -1,0 +1,219 @@
+"""SemanticKITTI reader: ``sequences/NN/{velodyne,labels}``, ``poses.txt``, ``calib.txt``, ``times.txt``.
+
+Layout (the root may be the folder holding ``sequences/``, the ``sequences/`` folder itself, or one
+sequence folder ``NN/``)::
+
+    sequences/00/velodyne/000000.bin   float32 x, y, z, reflectance
+    sequences/00/labels/000000.label   uint32: lower 16 bits raw class id, upper 16 instance id
+    sequences/00/poses.txt             one row-major 3x4 camera-0 pose per frame
+    sequences/00/calib.txt             P0..P3 and Tr (velodyne -> camera 0)
+    sequences/00/times.txt             one timestamp (s) per frame (optional)
+
+Decisions:
+
+- Classes: ``classes="objects"`` (default) is the paper's car / pedestrian / cyclist task
+  (person -> pedestrian, bicyclist and motorcyclist -> cyclist, every other class background,
+  ``dtsbench/data/semantic-kitti-objects.yaml``); ``classes="semantic-kitti-19"`` is the official
+  19-class task numbered 0..18 (learning id - 1). Raw ids go through the official learning map
+  (``dtsbench/data/semantic-kitti.yaml``), so moving classes count as their static class; learning
+  id 0 ("unlabeled", "outlier", "other-structure", "other-object") and raw ids the map does not know
+  are IGNORE.
+- A frame without a ``.label`` file has labels None (test splits, the unlabelled frames of a
+  partly labelled folder); a ``.label`` whose point count differs from the scan is refused.
+- Poses: velodyne poses inv(Tr) @ P_i @ Tr, then relative to the sequence's first scan (its pose
+  is the identity). Without ``poses.txt`` every pose is the identity (a warning says so); with
+  ``poses.txt`` but without ``calib.txt`` the sequence is refused (the poses cannot be brought into
+  the velodyne frame).
+- Timestamps from ``times.txt`` relative to the first scan, else frame number * 0.1 s.
+- Non-finite coordinates are dropped with a warning and the labels are dropped with them
+  (``dtsbench.datasets.io.finite_points``).
+"""
+from __future__ import annotations
+
+import os
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.datasets.base import Dataset, Frame, Sequence
+from dtsbench.datasets.calib import read_odometry_calib
+from dtsbench.datasets.io import finite_points, frame_number, list_frames, read_bin, read_label, read_matrix_lines
+from dtsbench.datasets.oxts import relative_to_first
+from dtsbench.errors import DataError
+from dtsbench.labels import IGNORE, OBJECTS, ClassSet, get_class_set, load_yaml, register_class_set
+from dtsbench.scan import Scan
+
+CLASS_SETS = ("objects", "semantic-kitti-19")
+
+
+def _semantic_kitti_19() -> ClassSet:
+    cfg = load_yaml("semantic-kitti")
+    inv = cfg["learning_map_inv"]
+    ids = sorted(k for k in inv if k != 0)
+    names = tuple(cfg["labels"][inv[k]] for k in ids)
+    colors = tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids)  # BGR -> RGB
+    return ClassSet(name="semantic-kitti-19", names=names, colors=colors)
+
+
+SEMANTIC_KITTI_19 = register_class_set(_semantic_kitti_19())
+"""The official 19-class SemanticKITTI task, ids 0..18 (car, bicycle, ..., traffic-sign)."""
+
+
+@lru_cache(maxsize=None)
+def label_lut(classes: str) -> np.ndarray:
+    """(65536,) int64 lookup table: raw SemanticKITTI id (lower 16 bits) -> class id or IGNORE."""
+    cfg = load_yaml("semantic-kitti")
+    lut = np.full(1 << 16, IGNORE, dtype=np.int64)
+    learn = {int(k): int(v) for k, v in cfg["learning_map"].items()}
+    ignored = {int(k) for k, v in cfg["learning_ignore"].items() if v}
+    if classes == "semantic-kitti-19":
+        for raw, lid in learn.items():
+            lut[raw] = IGNORE if lid in ignored else lid - 1
+    elif classes == "objects":
+        red = load_yaml("semantic-kitti-objects")
+        default = OBJECTS.index(red["default"])
+        by_name = {SEMANTIC_KITTI_19.names[i]: i + 1 for i in range(len(SEMANTIC_KITTI_19))}
+        to_obj = {by_name[k]: OBJECTS.index(v) for k, v in red["map"].items()}
+        for raw, lid in learn.items():
+            lut[raw] = IGNORE if lid in ignored else to_obj.get(lid, default)
+    else:
+        raise ValueError(classes)
+    lut.setflags(write=False)
+    return lut
+
+
+def _sequence_root(root: Path) -> tuple[Path, list[Path]]:
+    """(folder holding the sequence folders, the sequence folders) for any accepted root."""
+    if (root / "velodyne").is_dir():
+        return root.parent, [root]
+    base = root / "sequences" if (root / "sequences").is_dir() else root
+    seqs = sorted(p for p in base.iterdir() if p.is_dir() and (p / "velodyne").is_dir())
+    return base, seqs
+
+
+class SemanticKittiSequence(Sequence):
+    """One ``sequences/NN`` folder, read scan by scan."""
+
+    def __init__(self, folder: Path, classes: str):
+        self.id = folder.name
+        self.folder = folder
+        self._lut = label_lut(classes)
+        self.scans = list_frames(folder / "velodyne", (".bin",))
+        self.numbers = [frame_number(p) for p in self.scans]
+        self.label_dir = folder / "labels"
+        self.poses = self._read_poses()
+        self.times = self._read_times()
+
+    def _read_poses(self) -> np.ndarray | None:
+        poses_path = self.folder / "poses.txt"
+        if not self.scans:
+            return None
+        if not poses_path.is_file():
+            warnings.warn(f"{poses_path}: not found; every pose of sequence {self.id} is the identity", stacklevel=3)
+            return None
+        calib_path = self.folder / "calib.txt"
+        if not calib_path.is_file():
+            raise DataError(calib_path, "calibration file not found (needed to read poses.txt in the velodyne frame)")
+        Tr = read_odometry_calib(calib_path)
+        rows = read_matrix_lines(poses_path)
+        if rows.shape[1] != 12:
+            raise DataError(poses_path, f"{rows.shape[1]} values a line, expected 12 (a row-major 3x4 pose)")
+        need = max(self.numbers) + 1
+        if rows.shape[0] < need:
+            raise DataError(poses_path, f"has {rows.shape[0]} poses, the scans go up to frame {need - 1}")
+        cam = np.tile(np.eye(4), (rows.shape[0], 1, 1))
+        cam[:, :3, :4] = rows.reshape(-1, 3, 4)
+        velo = np.linalg.inv(Tr) @ cam @ Tr
+        return relative_to_first(velo[self.numbers])
+
+    def _read_times(self) -> np.ndarray:
+        numbers = np.asarray(self.numbers, dtype=np.float64)
+        times_path = self.folder / "times.txt"
+        if not self.scans:
+            return numbers
+        if times_path.is_file():
+            t = read_matrix_lines(times_path)
+            if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
+                raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
+            t = t[self.numbers, 0]
+            return t - t[0]
+        return numbers * 0.1
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    @property
+    def has_labels(self) -> bool:
+        return self.label_dir.is_dir() and any(self.label_dir.glob("*.label"))
+
+    def label_path(self, index: int) -> Path:
+        return self.label_dir / (self.scans[index].stem + ".label")
+
+    def frame(self, index: int) -> Frame:
+        path = self.scans[index]
+        raw_points = read_bin(path)
+        points, keep = finite_points(raw_points, path)
+        scan = Scan(
+            points=points,
+            pose=self.poses[index] if self.poses is not None else np.eye(4),
+            timestamp=float(self.times[index]),
+            sequence=self.id,
+            frame=self.numbers[index],
+            source=os.fspath(path),
+        )
+        lpath = self.label_path(index)
+        if not lpath.is_file():
+            return Frame(scan, None, None)
+        raw = read_label(lpath, raw_points.shape[0])
+        if keep is not None:
+            raw = raw[keep]
+        labels = self._lut[raw & np.uint32(0xFFFF)]
+        instances = (raw >> np.uint32(16)).astype(np.int64)
+        return Frame(scan, labels, instances)
+
+
+class SemanticKittiDataset(Dataset):
+    """SemanticKITTI (and KITTI odometry) sequences."""
+
+    format = "semantic_kitti"
+    description = "sequences/NN/velodyne/*.bin with labels/*.label, poses.txt, calib.txt (SemanticKITTI)"
+
+    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None):
+        super().__init__(root, classes)
+        self._class_name = classes or "objects"
+        if self._class_name not in CLASS_SETS:
+            raise DataError(
+                self.root, f"SemanticKITTI offers the class sets {', '.join(CLASS_SETS)}, not {classes!r}"
+            )
+        base, folders = _sequence_root(self.root)
+        if not folders:
+            raise DataError(self.root, "no SemanticKITTI sequence folders (sequences/NN/velodyne/)")
+        self._folders = {p.name: p for p in folders}
+        self._cache: dict[str, SemanticKittiSequence] = {}
+
+    @classmethod
+    def detect(cls, root: Path) -> bool:
+        if (root / "velodyne").is_dir():
+            return any((root / n).exists() for n in ("labels", "poses.txt", "calib.txt"))
+        base = root / "sequences" if (root / "sequences").is_dir() else root
+        try:
+            return any(p.is_dir() and (p / "velodyne").is_dir() for p in base.iterdir())
+        except OSError:
+            return False
+
+    @property
+    def classes(self) -> ClassSet:
+        return get_class_set(self._class_name)
+
+    @property
+    def sequences(self) -> list[str]:
+        return list(self._folders)
+
+    def sequence(self, seq_id: str) -> SemanticKittiSequence:
+        if seq_id not in self._folders:
+            raise DataError(self.root, f"no sequence {seq_id!r}; sequences: {', '.join(self._folders)}")
+        if seq_id not in self._cache:
+            self._cache[seq_id] = SemanticKittiSequence(self._folders[seq_id], self._class_name)
+        return self._cache[seq_id]

@@ -1,0 +1,150 @@
+"""SqueezeSeg range-image set reader: one ``.npy`` per scan, 64 x 512 x 6 float32.
+
+Layout: ``*.npy`` files directly in the root, or in ``lidar_2d/`` below it (the set's own
+layout), named ``<drive>_<frame>.npy`` such as ``2011_09_26_0001_0000000010.npy`` (drive
+``2011_09_26_0001``, frame 10). Channels: x, y, z, intensity, range, label.
+
+Decisions:
+
+- A scan is the image's valid pixels (range > 0), in row-major pixel order; its points are the
+  pixels' x, y, z, intensity. Pixels with non-finite coordinates are dropped with a warning.
+- Labels: the label channel through ``dtsbench/data/squeezeseg.yaml``: 0 ("unknown" in that set,
+  the background class the paper trains on) -> background, 1 car, 2 pedestrian, 3 cyclist; any
+  other value is refused. No instances.
+- A sequence is one drive, its frames ordered by frame number.
+- The set carries no poses: every pose is the identity (so temporal fusion across its frames has
+  no ego-motion to work with), and timestamps are frame number * 0.1 s.
+- An array that is not (H, W, 6) is refused naming the file.
+"""
+from __future__ import annotations
+
+import os
+import re
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.datasets.base import Dataset, Frame, Sequence
+from dtsbench.datasets.io import finite_points
+from dtsbench.errors import DataError
+from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.scan import Scan
+
+_NAME = re.compile(r"^(?P<drive>.+)_(?P<frame>\d+)$")
+
+
+@lru_cache(maxsize=None)
+def label_lut() -> np.ndarray:
+    """Label channel value -> OBJECTS id (values outside the map -> a sentinel checked by the reader)."""
+    cfg = load_yaml("squeezeseg")
+    lut = np.full(256, -2, dtype=np.int64)
+    for value, name in cfg["labels"].items():
+        lut[int(value)] = IGNORE if name == "ignore" else OBJECTS.index(name)
+    lut.setflags(write=False)
+    return lut
+
+
+def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N, 4) float32, labels (N,) int64) of one SqueezeSeg ``.npy``."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DataError(path, "file not found") from None
+    except (ValueError, OSError) as exc:
+        raise DataError(path, f"not a readable .npy array ({exc})") from None
+    if arr.ndim != 3 or arr.shape[2] != 6:
+        raise DataError(path, f"array of shape {arr.shape}, expected (64, 512, 6): x y z intensity range label")
+    pix = arr.reshape(-1, 6)
+    with np.errstate(invalid="ignore"):
+        valid = pix[:, 4] > 0
+    pix = pix[valid]
+    points = np.ascontiguousarray(pix[:, :4], dtype=np.float32)
+    raw = pix[:, 5]
+    ok = np.isfinite(raw) & (raw >= 0) & (raw < 256) & (raw == np.round(raw))
+    lab = np.full(raw.shape[0], -2, dtype=np.int64)
+    lab[ok] = label_lut()[raw[ok].astype(np.int64)]
+    if (lab == -2).any():
+        bad = raw[lab == -2][0]
+        raise DataError(path, f"label value {bad!r} is not one of {sorted(load_yaml('squeezeseg')['labels'])}")
+    return points, lab
+
+
+class SqueezeSegSequence(Sequence):
+    """The frames of one drive."""
+
+    def __init__(self, drive: str, files: list[tuple[int, Path]]):
+        self.id = drive
+        self.files = sorted(files)
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def frame(self, index: int) -> Frame:
+        number, path = self.files[index]
+        points, labels = read_npy_scan(path)
+        points, keep = finite_points(points, path)
+        if keep is not None:
+            labels = labels[keep]
+        scan = Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id,
+                    frame=number, source=os.fspath(path))
+        return Frame(scan, labels, None)
+
+
+def _npy_folder(root: Path) -> Path:
+    return root / "lidar_2d" if (root / "lidar_2d").is_dir() else root
+
+
+class SqueezeSegDataset(Dataset):
+    """The SqueezeSeg / DBLiDARNet front-view range images (car, pedestrian, cyclist)."""
+
+    format = "squeezeseg"
+    description = "*.npy range images 64x512x6 named <drive>_<frame>.npy, or in lidar_2d/ (SqueezeSeg)"
+
+    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None):
+        super().__init__(root, classes)
+        if classes not in (None, "objects"):
+            raise DataError(self.root, f"the SqueezeSeg set offers the class set 'objects' only, not {classes!r}")
+        folder = _npy_folder(self.root)
+        drives: dict[str, list[tuple[int, Path]]] = {}
+        for p in folder.glob("*.npy"):
+            m = _NAME.match(p.stem)
+            if m is None:
+                raise DataError(p, "file name is not <drive>_<frame>.npy")
+            drives.setdefault(m["drive"], []).append((int(m["frame"]), p))
+        if not drives:
+            raise DataError(folder, "no .npy range images")
+        self._drives = {d: drives[d] for d in sorted(drives)}
+
+    @classmethod
+    def detect(cls, root: Path) -> bool:
+        return any(True for _ in _npy_folder(root).glob("*.npy"))
+
+    @property
+    def classes(self) -> ClassSet:
+        return OBJECTS
+
+    @property
+    def sequences(self) -> list[str]:
+        return list(self._drives)
+
+    def sequence(self, seq_id: str) -> SqueezeSegSequence:
+        if seq_id not in self._drives:
+            raise DataError(self.root, f"no drive {seq_id!r}; drives: {', '.join(self._drives)}")
+        return SqueezeSegSequence(seq_id, self._drives[seq_id])
+
+
+def write_npy_scan(path: "str | os.PathLike[str]", image: np.ndarray) -> None:
+    """Write a (H, W, 6) float32 range image as a SqueezeSeg ``.npy`` (atomic)."""
+    from dtsbench.datasets.io import _atomic_write
+
+    arr = np.ascontiguousarray(image, dtype=np.float32)
+    if arr.ndim != 3 or arr.shape[2] != 6:
+        raise ValueError(f"write_npy_scan: expected (H, W, 6), got {arr.shape}")
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, arr)
+
+    _atomic_write(Path(path), write)
+
