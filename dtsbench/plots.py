@@ -1,0 +1,343 @@
+"""Figures (PNG, headless): the range-image strip of the paper's Figure 1, a bird's-eye view, and per-sequence bars.
+
+Every function takes plain arrays or records (not a CLI object), writes one PNG atomically and
+returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them.
+Class colours come from the class set (for the paper's OBJECTS: ``dtsbench.labels.OBJECT_COLORS``,
+car green, pedestrian orange, cyclist blue, background grey) and are the same in every figure;
+wrong points are red, points the ground truth does not score are dark grey.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from dtsbench.labels import IGNORE, OBJECTS, ClassSet
+
+WRONG = (0.86, 0.0, 0.0)
+"""Colour of a wrongly labelled point."""
+UNSCORED = (0.45, 0.45, 0.45)
+"""Colour of a point whose ground truth is IGNORE (not scored)."""
+EMPTY = (1.0, 1.0, 1.0)
+"""Colour of a range-image pixel with no return."""
+MISSED = (0.0, 0.0, 0.0)
+"""Colour of a point that had no label in time (streaming) or a class id outside the set."""
+FUSER_COLORS = ("#8c8c8c", "#6a3d9a", "#b15928", "#e7298a", "#66a61e", "#1f78b4", "#a6761d")
+"""Bars of fusers (kept apart from the class colours)."""
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | os.PathLike[str], dpi: int = 100) -> Path:
+    """Write ``fig`` as a PNG atomically (temp file in the same folder, then ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=dpi)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        _pyplot().close(fig)
+    return path
+
+
+def class_palette(classes: ClassSet) -> np.ndarray:
+    """(C + 3, 3) colours: the classes, then WRONG, UNSCORED, MISSED (index C, C+1, C+2)."""
+    return np.vstack([classes.color_array(), WRONG, UNSCORED, MISSED]).astype(np.float64)
+
+
+def point_color_index(
+    labels: np.ndarray, gt: np.ndarray | None, classes: ClassSet, errors: bool
+) -> np.ndarray:
+    """(N,) index into ``class_palette``: a class colour, or WRONG / UNSCORED / MISSED.
+
+    ``errors`` False colours ``labels`` by class (ground truth, or a plain prediction);
+    True colours a prediction against ``gt``: right = its class colour, wrong = red.
+    """
+    c = len(classes)
+    labels = np.asarray(labels, dtype=np.int64)
+    idx = np.where((labels >= 0) & (labels < c), labels, c + 2)
+    if gt is not None:
+        gt = np.asarray(gt, dtype=np.int64)
+        if errors:
+            idx = np.where(labels != gt, c, idx)
+        idx = np.where(gt == IGNORE, c + 1, idx)
+    elif labels is not None:
+        idx = np.where(labels == IGNORE, c + 1, idx)
+    return idx
+
+
+def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.ndarray, view) -> np.ndarray:
+    """(H, W, 3) image: each pixel in the colour of the point that owns it (nearest), EMPTY where none."""
+    from dtsbench.projection import project
+
+    proj = project(np.asarray(points), view)
+    idx = proj.scatter(np.asarray(color_index, dtype=np.int64), fill=-1)
+    rgb = np.empty(idx.shape + (3,), dtype=np.float64)
+    rgb[:] = EMPTY
+    rgb[idx >= 0] = palette[idx[idx >= 0]]
+    return rgb
+
+
+def _legend(fig, classes: ClassSet, extra: Sequence[tuple[str, tuple]], y: float = 0.01) -> None:
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=col, label=name) for name, col in zip(classes.names, classes.colors)]
+    handles += [Patch(color=col, label=name) for name, col in extra]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False,
+               fontsize=9, bbox_to_anchor=(0.5, y))
+
+
+def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
+    if gt is None:
+        return ""
+    keep = np.asarray(gt) != IGNORE
+    if not keep.any():
+        return ""
+    wrong = int(np.count_nonzero(np.asarray(pred)[keep] != np.asarray(gt)[keep]))
+    return f"{wrong} wrong"
+
+
+def figure_strip(
+    points: Sequence[np.ndarray],
+    ground_truth: Sequence[np.ndarray | None],
+    predictions: Mapping[str, Sequence[np.ndarray]],
+    path: str | os.PathLike[str],
+    *,
+    classes: ClassSet = OBJECTS,
+    view="kitti-tracking",
+    frames: Sequence[int] | None = None,
+    title: str | None = None,
+    row_stretch: float = 1.6,
+) -> Path:
+    """The paper's Figure 1: consecutive scans as range images, one row per labelling.
+
+    ``points``        per scan, (N, >=3) points in the sensor frame
+    ``ground_truth``  per scan, (N,) labels (IGNORE where unscored) or None
+    ``predictions``   row title -> per scan (N,) labels, e.g. {"segmenter": [...], "fused (bayes)": [...]}
+    The ground-truth row is in class colours; a prediction row shows correct points in their
+    class colour and wrong ones in red (against the ground truth), each panel titled with its
+    count of wrong points. ``row_stretch`` scales rows so that a degree looks the same both ways.
+    """
+    from dtsbench.projection import get_view
+
+    plt = _pyplot()
+    v = get_view(view)
+    n = len(points)
+    if n == 0:
+        raise ValueError("figure_strip needs at least one scan")
+    if len(ground_truth) != n or any(len(p) != n for p in predictions.values()):
+        raise ValueError("every row needs one labelling per scan")
+    palette = class_palette(classes)
+    rows = [("ground truth", None)] + list(predictions.items())
+    have_gt = any(g is not None for g in ground_truth)
+    if not have_gt:
+        rows = rows[1:]
+    panel_w, panel_h = v.width / 100.0, v.height * row_stretch / 100.0
+    left, top, bottom = 1.5, 0.55 if title else 0.3, 0.45
+    fig_w = left + n * (panel_w + 0.08) + 0.1
+    fig_h = top + len(rows) * (panel_h + 0.28) + bottom
+    fig, axes = plt.subplots(len(rows), n, figsize=(fig_w, fig_h), squeeze=False)
+    fig.subplots_adjust(left=left / fig_w, right=1 - 0.1 / fig_w, top=1 - top / fig_h,
+                        bottom=bottom / fig_h, wspace=0.08 / panel_w, hspace=0.28 / panel_h)
+    for r, (name, labelling) in enumerate(rows):
+        for k in range(n):
+            ax = axes[r, k]
+            gt = ground_truth[k]
+            if labelling is None:
+                ci = point_color_index(gt, None, classes, errors=False)
+                note = ""
+            else:
+                pred = labelling[k]
+                ci = point_color_index(pred, gt, classes, errors=True)
+                note = _accuracy(pred, gt)
+            img = range_image_rgb(points[k], ci, palette, v)
+            ax.imshow(img, interpolation="nearest", aspect=row_stretch)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            for s in ax.spines.values():
+                s.set_linewidth(0.5)
+            head = f"frame {frames[k]}" if frames is not None and r == 0 else ""
+            ax.set_title("   ".join(t for t in (head, note) if t), fontsize=8, pad=2)
+            if k == 0:
+                ax.set_ylabel(name, fontsize=9, rotation=0, ha="right", va="center", labelpad=6)
+    if title:
+        fig.suptitle(title, fontsize=10, y=1 - 0.12 / fig_h, va="top")
+    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
+    return save_figure(fig, path)
+
+
+def figure_bev(
+    points: np.ndarray,
+    ground_truth: np.ndarray | None,
+    prediction: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    classes: ClassSet = OBJECTS,
+    extent: tuple[float, float, float, float] | None = None,
+    title: str | None = None,
+    show_errors: bool = True,
+) -> Path:
+    """A bird's-eye view of one scan coloured by class: ground truth beside the prediction.
+
+    ``extent`` (x_min, x_max, y_min, y_max) metres in the sensor frame (x forward, drawn up);
+    default: the scored points' bounding box with a margin (all points when nothing is scored),
+    within 60 m. With ``show_errors`` a third panel shows the wrong points in red.
+    """
+    plt = _pyplot()
+    pts = np.asarray(points)
+    xy = pts[:, :2]
+    pred = np.asarray(prediction, dtype=np.int64)
+    gt = None if ground_truth is None else np.asarray(ground_truth, dtype=np.int64)
+    if extent is None:
+        ref = xy if gt is None or not (gt != IGNORE).any() else xy[gt != IGNORE]
+        lo = np.maximum(np.percentile(ref, 0.5, axis=0) - 3.0, -60.0)
+        hi = np.minimum(np.percentile(ref, 99.5, axis=0) + 3.0, 60.0)
+        extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+    x0, x1, y0, y1 = extent
+    inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+    palette = class_palette(classes)
+    panels = []
+    if gt is not None:
+        panels.append(("ground truth", point_color_index(gt, None, classes, errors=False)))
+    panels.append(("prediction", point_color_index(pred, None, classes, errors=False)))
+    if gt is not None and show_errors:
+        right = np.where(pred == gt, 0, len(classes))  # background grey / red
+        right = np.where(gt == IGNORE, len(classes) + 1, right)
+        panels.append(("errors", right))
+    w_in = 4.2 * (y1 - y0) / max(x1 - x0, 1e-6)
+    w_in = float(np.clip(w_in, 2.5, 6.0))
+    fig, axes = plt.subplots(1, len(panels), figsize=(w_in * len(panels) + 0.4, 5.0), squeeze=False)
+    c = len(classes)
+    for ax, (name, ci) in zip(axes[0], panels):
+        sel = inside
+        # background first, small; objects and errors on top, larger
+        is_obj = (ci >= 1) & (ci != c + 1) if name != "errors" else (ci == c)
+        for mask, size in ((sel & ~is_obj, 0.3), (sel & is_obj, 1.6)):
+            # plot -y on the horizontal axis so the sensor's left is on the left, x forward up
+            ax.scatter(-xy[mask, 1], xy[mask, 0], s=size, c=palette[ci[mask]], marker=".",
+                       linewidths=0, rasterized=True)
+        ax.plot([0], [0], marker="^", color="k", markersize=5)
+        ax.set_xlim(-y1, -y0)
+        ax.set_ylim(x0, x1)
+        ax.set_aspect("equal")
+        ax.set_title(name + ("" if name == "ground truth" else f"  ({_accuracy(pred, gt)})" if gt is not None else ""),
+                     fontsize=9)
+        ax.set_xlabel("to the right of the sensor (m)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].set_ylabel("ahead of the sensor (m)", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.95 if title else 1))
+    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
+    return save_figure(fig, path, dpi=110)
+
+
+def _num(x) -> float:
+    return float("nan") if x is None else float(x)
+
+
+def figure_bars(
+    records: Sequence[Mapping],
+    path: str | os.PathLike[str],
+    *,
+    iou_key: str = "miou",
+    flip_key: str = "flip_rate",
+    stream_key: str | None = None,
+    title: str | None = None,
+    baseline: str | None = None,
+) -> Path:
+    """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the baseline annotated.
+
+    ``records``: one mapping per (sequence, fuser) with ``sequence``, ``fuser``, ``iou_key``
+    (a fraction in [0, 1]) and ``flip_key`` (fraction); missing or None values leave a gap.
+    ``baseline``: the fuser gains are measured against (default: the first fuser seen).
+    ``stream_key``: also draw streaming mIoU as a hatched bar beside each fuser's offline one.
+    """
+    plt = _pyplot()
+    if not records:
+        raise ValueError("figure_bars needs at least one record")
+    seqs = list(dict.fromkeys(str(r["sequence"]) for r in records))
+    fusers = list(dict.fromkeys(str(r["fuser"]) for r in records))
+    base = baseline if baseline in fusers else fusers[0]
+    table = {(str(r["sequence"]), str(r["fuser"])): r for r in records}
+
+    def value(s, f, key):
+        rec = table.get((s, f))
+        return float("nan") if rec is None or key is None else _num(rec.get(key))
+
+    has_stream = stream_key is not None and any(
+        not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
+    fig_w = max(6.0, 1.0 + len(seqs) * (0.45 * len(fusers) * (2 if has_stream else 1) + 0.5))
+    fig, (ax_iou, ax_flip) = plt.subplots(2, 1, figsize=(min(fig_w, 24.0), 6.4), sharex=True)
+    x = np.arange(len(seqs), dtype=np.float64)
+    per = len(fusers) * (2 if has_stream else 1)
+    width = 0.8 / per
+    for i, f in enumerate(fusers):
+        colour = FUSER_COLORS[i % len(FUSER_COLORS)]
+        slot = i * (2 if has_stream else 1)
+        off = (slot - (per - 1) / 2) * width
+        iou = np.array([value(s, f, iou_key) for s in seqs]) * 100
+        ax_iou.bar(x + off, iou, width, color=colour, label=f"{f}")
+        if has_stream:
+            siou = np.array([value(s, f, stream_key) for s in seqs]) * 100
+            ax_iou.bar(x + off + width, siou, width, color=colour, alpha=0.45, hatch="///",
+                       edgecolor="white", label=f"{f} (streaming)")
+        flips = np.array([value(s, f, flip_key) for s in seqs]) * 100
+        foff = off + (width / 2 if has_stream else 0.0)  # centred under the fuser's pair
+        ax_flip.bar(x + foff, flips, width, color=colour)
+        if f != base:
+            gain = iou - np.array([value(s, base, iou_key) for s in seqs]) * 100
+            for xi, yi, g in zip(x + off, iou, gain):
+                if not np.isnan(g):
+                    ax_iou.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
+                                    ha="center", va="bottom", fontsize=7,
+                                    color="#006d2c" if g >= 0 else WRONG)
+            fbase = np.array([value(s, base, flip_key) for s in seqs]) * 100
+            for xi, yi, g in zip(x + foff, flips, flips - fbase):
+                if not np.isnan(g):
+                    ax_flip.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
+                                     ha="center", va="bottom", fontsize=7,
+                                     color="#006d2c" if g <= 0 else WRONG)
+    ax_iou.set_ylabel("mIoU (%)")
+    top = np.nanmax([value(s, f, k) for s in seqs for f in fusers for k in (iou_key, stream_key) if k] + [0.01])
+    ax_iou.set_ylim(0, min(100.0, top * 100 * 1.18 + 2))
+    ax_iou.grid(axis="y", alpha=0.3)
+    ax_iou.legend(fontsize=8, ncol=min(per, 4), loc="upper left", frameon=False)
+    ax_iou.set_title(title or f"mIoU and flip rate per sequence (gain vs {base})", fontsize=10)
+    ax_flip.set_ylabel("flip rate (%)\nlower is steadier")
+    ftop = np.nanmax([value(s, f, flip_key) for s in seqs for f in fusers] + [0.001])
+    ax_flip.set_ylim(0, ftop * 100 * 1.25 + 0.1)
+    ax_flip.grid(axis="y", alpha=0.3)
+    ax_flip.set_xticks(x)
+    ax_flip.set_xticklabels(seqs, fontsize=8)
+    ax_flip.set_xlabel("sequence")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+__all__ = [
+    "class_palette",
+    "figure_bars",
+    "figure_bev",
+    "figure_strip",
+    "point_color_index",
+    "range_image_rgb",
+    "save_figure",
+]
