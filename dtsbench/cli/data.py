@@ -1,0 +1,149 @@
+"""``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dtsbench.cli import app
+
+
+def _default_path() -> Path:
+    from dtsbench.errors import DtsbenchError
+
+    try:
+        from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
+    except ImportError as exc:
+        raise DtsbenchError(
+            f"the embedded benchmark is not available ({exc}); give a data set folder: dtsbench inspect PATH"
+        ) from None
+    typer.echo(f"inspecting the embedded benchmark {DEFAULT_BENCHMARK!r} (test split)", err=True)
+    return Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=sys.stderr.isatty()))
+
+
+def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, progress: bool = False) -> dict:
+    """A JSON-ready summary of a data set, reading its scans one at a time."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from dtsbench.errors import DataError
+
+    names = list(ds.classes.names)
+    seq_ids = ds.sequences
+    if sequences:
+        unknown = [s for s in sequences if s not in seq_ids]
+        if unknown:
+            raise DataError(ds.root, f"no sequence {unknown[0]!r}; sequences: {', '.join(seq_ids)}")
+        seq_ids = [s for s in seq_ids if s in sequences]
+    out_seqs = []
+    total_hist = np.zeros(len(names) + 1, dtype=np.int64)  # last bin: ignore
+    for sid in seq_ids:
+        seq = ds.sequence(sid)
+        n = len(seq) if limit is None else min(limit, len(seq))
+        counts, labelled = [], 0
+        hist = np.zeros(len(names) + 1, dtype=np.int64)
+        frames = tqdm(range(n), desc=f"sequence {sid}", unit="scan", disable=not progress, file=sys.stderr, leave=False)
+        for i in frames:
+            fr = seq.frame(i)
+            counts.append(len(fr.scan))
+            if fr.labels is not None:
+                labelled += 1
+                lab = fr.labels
+                hist += np.bincount(np.where(lab < 0, len(names), lab), minlength=len(names) + 1)
+        total_hist += hist
+        c = np.asarray(counts) if counts else np.zeros(0, dtype=np.int64)
+        out_seqs.append({
+            "id": sid,
+            "scans": len(seq),
+            "scans_read": n,
+            "labelled_scans": labelled,
+            "points": {
+                "min": int(c.min()) if c.size else 0,
+                "median": float(np.median(c)) if c.size else 0.0,
+                "max": int(c.max()) if c.size else 0,
+                "total": int(c.sum()),
+            },
+            "labels": {**{names[k]: int(hist[k]) for k in range(len(names))}, "ignore": int(hist[-1])},
+        })
+    return {
+        "path": str(ds.root),
+        "format": ds.format,
+        "class_set": ds.classes.name,
+        "classes": names,
+        "sequences": out_seqs,
+        "labels": {**{names[k]: int(total_hist[k]) for k in range(len(names))}, "ignore": int(total_hist[-1])},
+    }
+
+
+def _print_tables(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(
+        f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan], "
+        f"class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)"
+    )
+    seqs = Table(title="Sequences", show_lines=False)
+    for col in ("sequence", "scans", "labelled", "points min", "points median", "points max"):
+        seqs.add_column(col, justify="right" if col != "sequence" else "left")
+    for s in summary["sequences"]:
+        read = "" if s["scans_read"] == s["scans"] else f" ({s['scans_read']} read)"
+        p = s["points"]
+        seqs.add_row(s["id"], f"{s['scans']}{read}", str(s["labelled_scans"]), f"{p['min']:,}",
+                     f"{p['median']:,.0f}", f"{p['max']:,}")
+    console.print(seqs)
+    labels = summary["labels"]
+    total = sum(labels.values())
+    if total == 0:
+        console.print("no labelled scans: nothing to histogram")
+        return
+    hist = Table(title="Labelled points per class")
+    hist.add_column("class")
+    hist.add_column("points", justify="right")
+    hist.add_column("share", justify="right")
+    for name, count in labels.items():
+        hist.add_row(name, f"{count:,}", f"{100.0 * count / total:.2f} %")
+    console.print(hist)
+
+
+@app.command()
+def inspect(
+    path: Optional[Path] = typer.Argument(
+        None,
+        help="Data set root folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy, or a folder of "
+        ".bin/.pcd/.ply scans). Default: the embedded simulated benchmark (generated on first use).",
+        show_default=False,
+    ),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout instead of tables."),
+    classes: Optional[str] = typer.Option(
+        None, "--classes", help="Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'."
+    ),
+    format: Optional[str] = typer.Option(
+        None, "--format", help="Reader name (kitti_tracking, semantic_kitti, squeezeseg, folder); default: detect from the layout."
+    ),
+    sequence: Optional[list[str]] = typer.Option(
+        None, "--sequence", "-s", help="Only this sequence (repeat for several). Default: all."
+    ),
+    limit: Optional[int] = typer.Option(
+        None, "--limit", min=1, help="Read at most this many scans per sequence (for a quick look at a big set)."
+    ),
+    progress: Optional[bool] = typer.Option(
+        None, "--progress/--no-progress", help="Progress bar on stderr. Default: only when stderr is a terminal."
+    ),
+) -> None:
+    """Show what a data set holds: the format detected, its sequences, scans per sequence, points
+    per scan (min / median / max) and the labelled points per class. Scans are read one at a time."""
+    from dtsbench.datasets.base import open_dataset
+
+    root = path if path is not None else _default_path()
+    ds = open_dataset(root, format=format, classes=classes)
+    show = sys.stderr.isatty() if progress is None else progress
+    summary = summarise(ds, limit=limit, sequences=sequence, progress=show)
+    if json_out:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        _print_tables(summary)
