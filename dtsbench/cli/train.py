@@ -1,0 +1,100 @@
+"""``dtsbench train``: train DBLiDARNet on a data set folder or an embedded benchmark's train split."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dtsbench.cli import app
+
+
+@app.command()
+def train(
+    data: Optional[Path] = typer.Option(
+        None, "--data", help="Data set root in any format the readers read (KITTI tracking, "
+        "SemanticKITTI, SqueezeSeg .npy, a folder of scans)."),
+    benchmark: Optional[str] = typer.Option(
+        None, "--benchmark", help="Train on an embedded benchmark's TRAIN split (e.g. sim-v1); "
+        "generated into the cache on first use. Never its test split."),
+    fmt: Optional[str] = typer.Option(None, "--format", help="Reader name, when the layout is ambiguous."),
+    classes: Optional[str] = typer.Option(None, "--classes", help="Class set, where a format offers several."),
+    out: Path = typer.Option(Path("dblidarnet.pt"), "--out", help="Working checkpoint (float32 + "
+                             "optimiser state), rewritten every --checkpoint-every steps and each epoch."),
+    best_out: Optional[Path] = typer.Option(
+        None, "--best-out", help="Also keep a half-precision copy of the best-validating model here "
+        "(the file to ship / pass to --weights)."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from this checkpoint "
+                                          "(a working checkpoint, or any DBLiDARNet checkpoint: "
+                                          "then Adam starts afresh)."),
+    view: str = typer.Option("kitti-tracking", "--view", help="Range-image view: squeezeseg (64x512), "
+                             "kitti-tracking (64x324), full (64x2048)."),
+    preset: str = typer.Option("dblidarnet", "--preset", help="Architecture: dblidarnet, or a Table III "
+                               "ablation (td-block, downsample-8x, downsample-width-4x, "
+                               "db3-depth-separable, db3-db2-depth-separable, no-depth-separable)."),
+    epochs: int = typer.Option(10, "--epochs", min=1, help="Passes over the training frames."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Stop after this many optimiser steps."),
+    max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop after this much wall time."),
+    batch_size: int = typer.Option(2, "--batch-size", min=1, help="Batch size (paper: 2)."),
+    lr: float = typer.Option(1e-4, "--lr", help="Adam learning rate (paper: 1e-4)."),
+    l2: float = typer.Option(5e-4, "--l2", help="L2 factor on sum(w^2)/2 of the conv weights (paper: 5e-4)."),
+    class_weights: str = typer.Option(
+        "inverse-sqrt", "--class-weights", help="inverse-sqrt | median-freq (from the training "
+        "pixels) | squeezeseg (1,4,10,20) | none | explicit 'a,b,c,d'."),
+    crop_width: Optional[int] = typer.Option(None, "--crop-width", min=8, help="Train on random "
+                                             "horizontal crops this wide (cheaper steps)."),
+    object_crop_prob: float = typer.Option(0.5, "--object-crop-prob", help="Chance a crop is "
+                                           "centred on an object pixel."),
+    no_flip: bool = typer.Option(False, "--no-flip", help="No random left-right mirroring."),
+    dropout: float = typer.Option(0.2, "--dropout", help="Dropout after each dense layer."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="Use at most this many "
+                                             "training frames, evenly spaced."),
+    val_fraction: float = typer.Option(0.1, "--val-fraction", help="Tail of each sequence held out "
+                                       "for validation."),
+    max_val_frames: int = typer.Option(64, "--max-val-frames", min=1, help="Validation frames at most."),
+    seed: int = typer.Option(0, "--seed", help="Seed for initialisation, order, crops."),
+    checkpoint_every: int = typer.Option(200, "--checkpoint-every", min=1, help="Steps between checkpoints."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda if present)."),
+    progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
+                                            help="Progress bar (default: when stderr is a terminal)."),
+) -> None:
+    """Train DBLiDARNet with the paper's recipe (weighted softmax CE, L2 5e-4, Adam 1e-4, batch 2).
+
+    Frames are projected to the view; each pixel takes its nearest point's label; empty and
+    ignored pixels are not scored. The last --val-fraction of every sequence is held out and its
+    pixel IoU per class reported after each epoch.
+    """
+    from dtsbench.errors import DtsbenchError
+    from dtsbench.train import TrainConfig, train_on_dataset
+
+    if (data is None) == (benchmark is None):
+        raise DtsbenchError("give exactly one of --data PATH or --benchmark NAME")
+    record = {}
+    if benchmark is not None:
+        from dtsbench.sim.benchmark import benchmark_path
+
+        data = benchmark_path(benchmark, split="train")
+        record = {"benchmark": benchmark, "split": "train"}
+    cfg = TrainConfig(
+        view=view, preset=preset, epochs=epochs, steps=steps, max_minutes=max_minutes,
+        batch_size=batch_size, lr=lr, l2=l2, class_weights=class_weights, crop_width=crop_width,
+        object_crop_prob=object_crop_prob, flip=not no_flip, dropout=dropout, max_frames=max_frames,
+        val_fraction=val_fraction, max_val_frames=max_val_frames, seed=seed,
+        checkpoint_every=checkpoint_every, threads=threads, device=device,
+    )
+    from dtsbench.projection import VIEWS
+    from dtsbench.segmenters.dblidarnet_net import PRESETS
+
+    if view not in VIEWS:
+        raise DtsbenchError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+    if preset not in PRESETS:
+        raise DtsbenchError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+    show = sys.stderr.isatty() if progress is None else progress
+    meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out,
+                            resume=resume, progress=show,
+                            log=lambda m: typer.echo(m, err=True), record=record)
+    last = meta["history"][-1] if meta["history"] else {}
+    typer.echo(f"wrote {out} (step {meta['step']}, best validation mIoU {meta['best_val_miou']:.3f}; "
+               f"last {last.get('val_iou')})")

@@ -1,0 +1,150 @@
+"""DBLiDARNet checkpoints: one file holds the weights and everything needed to use them.
+
+A checkpoint is a ``torch.save``d dict::
+
+    format      "dtsbench-dblidarnet"        (anything else is refused)
+    version     1
+    config      DBLiDARNetConfig.to_dict()   (architecture, ablation switches)
+    classes     {"name": class-set name, "names": [...]}
+    view        the range-image View's fields (height, width, fov_up_deg, fov_down_deg, hfov_deg, name)
+    norm        {"mean": [5 floats], "std": [5 floats]}: input normalisation, per channel
+    state_dict  the network's tensors (float32, or float16 for a shipped file)
+    meta        free-form training record (data, frames, steps, recipe, validation IoU ...)
+    optimizer   (optional) the optimiser state, for ``dtsbench train --resume``
+    progress    (optional) {"step", "epoch", "rng"}: where training stopped
+
+Files are written atomically (temp file in the same folder, then ``os.replace``). Loading never
+unpickles arbitrary objects (``weights_only=True``), and every fault is a one-line
+``CheckpointError`` naming the file.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dtsbench.errors import CheckpointError
+
+FORMAT = "dtsbench-dblidarnet"
+VERSION = 1
+_REQUIRED = ("config", "classes", "view", "norm", "state_dict")
+
+
+def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, view, norm: dict,
+         meta: dict | None = None, optimizer: dict | None = None, progress: dict | None = None,
+         half: bool = False) -> Path:
+    """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16."""
+    path = Path(path)
+    state = {}
+    for k, v in model.state_dict().items():
+        v = v.detach().to("cpu")
+        if half and v.is_floating_point():
+            v = v.half()
+        state[k] = v.clone()
+    obj: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": model.config.to_dict(),
+        "classes": {"name": classes.name, "names": list(classes.names)},
+        "view": {k: v for k, v in asdict(view).items()},
+        "norm": {"mean": [float(x) for x in norm["mean"]], "std": [float(x) for x in norm["std"]]},
+        "state_dict": state,
+        "meta": meta or {},
+    }
+    if optimizer is not None:
+        obj["optimizer"] = optimizer
+    if progress is not None:
+        obj["progress"] = progress
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def load(path: "str | os.PathLike[str]") -> dict:
+    """Read and validate a checkpoint dict (tensors on CPU); CheckpointError on any fault."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: not a file")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(
+            f"{path}: not a readable PyTorch checkpoint ({type(exc).__name__}: {reason[:120]})"
+        ) from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a DBLiDARNet checkpoint (no '{FORMAT}' format tag)")
+    if obj.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path}: DBLiDARNet checkpoint version {obj.get('version')!r}, this dtsbench reads {VERSION}"
+        )
+    missing = [k for k in _REQUIRED if k not in obj]
+    if missing:
+        raise CheckpointError(f"{path}: DBLiDARNet checkpoint lacks {', '.join(missing)}")
+    return obj
+
+
+def build_model(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>") -> torch.nn.Module:
+    """The DBLiDARNet a loaded checkpoint describes, with its weights (float32, eval mode)."""
+    from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DBLiDARNetConfig
+
+    try:
+        cfg = DBLiDARNetConfig.from_dict(dict(obj["config"]))
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: bad DBLiDARNet config in checkpoint: {exc}") from None
+    model = DBLiDARNet(cfg.in_channels, cfg.num_classes, cfg)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise CheckpointError(f"{path}: weights do not fit the stored architecture ({first[:160]})") from None
+    return model.eval()
+
+
+def view_of(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>"):
+    """The range-image View stored in a checkpoint."""
+    from dtsbench.projection import View
+
+    try:
+        return View(**obj["view"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: bad view in checkpoint: {exc}") from None
+
+
+def check_compatible(obj: dict, path, *, view=None, num_classes: int | None = None) -> None:
+    """Refuse a checkpoint made for another view or class count than the caller needs."""
+    if num_classes is not None and len(obj["classes"]["names"]) != num_classes:
+        raise CheckpointError(
+            f"{path}: checkpoint has {len(obj['classes']['names'])} classes "
+            f"({', '.join(obj['classes']['names'])}), {num_classes} needed"
+        )
+    if view is not None:
+        stored = view_of(obj, path)
+        if stored != view:
+            raise CheckpointError(
+                f"{path}: checkpoint is for view {stored.name or stored} "
+                f"({stored.height}x{stored.width}), not {view.name or view} ({view.height}x{view.width})"
+            )
+
+
+def sha256(path: "str | os.PathLike[str]") -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

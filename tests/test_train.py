@@ -1,0 +1,147 @@
+"""Training DBLiDARNet: the recipe's pieces, and a seconds-long run that learns and checkpoints."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dtsbench.labels import IGNORE, OBJECTS
+from dtsbench.projection import View, project
+from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.train import (
+    Batcher,
+    TrainConfig,
+    class_weights,
+    conv_weight_l2,
+    pixel_labels,
+    project_frames,
+    split_frames,
+    train,
+    weighted_loss,
+)
+
+TINY = View(16, 64, 3.0, -25.0, 90.0, "tiny")
+
+
+def synthetic_scan(rng: np.random.Generator, view: View = TINY):
+    """One point per pixel centre: ground / wall at 12 m, a 'car' block at 5 m, a 'pedestrian'
+    column at 4 m, and a few points behind the sensor (outside the view, IGNORE-free)."""
+    h, w = view.height, view.width
+    rows, cols = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    pitch = np.radians(view.fov_up_deg - rows / h * (view.fov_up_deg - view.fov_down_deg))
+    yaw = np.radians((0.5 - cols / w) * view.hfov_deg)
+    rng_m = np.full((h, w), 12.0)
+    lab = np.zeros((h, w), np.int64)
+    c0 = int(rng.integers(4, w - 20))
+    lab[h // 3:, c0:c0 + 12] = 1
+    rng_m[lab == 1] = 5.0
+    p0 = int(rng.integers(4, w - 6))
+    if abs(p0 - c0) > 14:
+        lab[h // 4:, p0:p0 + 3] = 2
+        rng_m[lab == 2] = 4.0
+    lab[0, :3] = IGNORE
+    x = rng_m * np.cos(pitch) * np.cos(yaw)
+    y = rng_m * np.cos(pitch) * np.sin(yaw)
+    z = rng_m * np.sin(pitch)
+    inten = np.where(lab > 0, 0.8, 0.2) + rng.normal(0, 0.02, (h, w))
+    pts = np.stack([x, y, z, inten], -1).reshape(-1, 4).astype(np.float32)
+    behind = np.array([[-5.0, 0.0, 0.0, 0.1], [-3.0, 1.0, 0.0, 0.1]], np.float32)
+    return np.concatenate([pts, behind]), np.concatenate([lab.reshape(-1), [0, 0]])
+
+
+def _frames(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return [(*synthetic_scan(rng), ("s", i)) for i in range(n)]
+
+
+def test_pixel_labels_take_the_owner_label_and_ignore_empty():
+    pts = np.array([[10, 0, 0, 0], [5, 0, 0, 0], [0, 10, 0, 0]], np.float32)
+    proj = project(pts, TINY)
+    lab = pixel_labels(proj, np.array([2, 1, 3]))
+    r, c = proj.rows[1], proj.cols[1]
+    assert lab[r, c] == 1  # the nearer point owns the pixel
+    assert (lab == IGNORE).sum() == lab.size - 1  # only that pixel is filled in view
+
+
+def test_split_holds_out_each_sequence_tail_and_thins_evenly():
+    train_ids, val_ids = split_frames({"a": 10, "b": 20}, 0.1, None, None)
+    assert val_ids == [("a", 9), ("b", 18), ("b", 19)]
+    assert not set(train_ids) & set(val_ids) and len(train_ids) == 27
+    thin, _ = split_frames({"a": 100}, 0.1, 10, None)
+    assert len(thin) == 10 and thin[0] == ("a", 0) and thin[-1] == ("a", 89)
+
+
+def test_class_weights():
+    f = np.array([0.9, 0.09, 0.01, 0.0])
+    w = class_weights("inverse-sqrt", f)
+    assert w[0] == 1.0 and np.isclose(w[1], np.sqrt(10)) and np.isclose(w[2], np.sqrt(90))
+    assert w[3] == w[2]  # absent class gets the largest weight
+    assert list(class_weights("squeezeseg", f)) == [1, 4, 10, 20]
+    assert list(class_weights("1,2,3,4", f)) == [1, 2, 3, 4]
+    from dtsbench.errors import DtsbenchError
+
+    with pytest.raises(DtsbenchError):
+        class_weights("1,2", f)
+    with pytest.raises(DtsbenchError):
+        class_weights("bogus", f)
+
+
+def test_loss_ignores_unscored_pixels_and_l2_is_conv_weights_only():
+    logits = torch.randn(1, 4, 2, 2)
+    target = torch.tensor([[[1, IGNORE], [IGNORE, IGNORE]]])
+    w = torch.ones(4)
+    expect = torch.nn.functional.cross_entropy(logits[:, :, 0, 0], target[:, 0, 0])
+    assert torch.isclose(weighted_loss(logits, target, w), expect)
+    assert weighted_loss(logits, torch.full((1, 2, 2), IGNORE), w) == 0
+    from dtsbench.segmenters.dblidarnet_net import DBLiDARNet
+
+    m = DBLiDARNet()
+    expect = sum((mod.weight ** 2).sum() / 2 for mod in m.modules()
+                 if isinstance(mod, (torch.nn.Conv2d, torch.nn.ConvTranspose2d)))
+    assert torch.isclose(conv_weight_l2(m), expect)
+
+
+def test_crops_and_flips_keep_image_and_labels_aligned():
+    ex = project_frames(_frames(2), TINY)
+    cfg = TrainConfig(view=TINY, crop_width=32, object_crop_prob=1.0, flip=True)
+    norm = {"mean": [0.0] * 5, "std": [1.0] * 5}
+    b = Batcher(ex, norm, cfg, np.random.default_rng(0))
+    for _ in range(10):
+        img, lab = b.item(0)
+        assert img.shape == (16, 32, 5) and lab.shape == (16, 32)
+        assert (lab > 0).any()  # object-centred crop
+        # the car block is at 5 m in the range channel wherever its label is
+        assert np.allclose(img[..., 4][lab == 1], 5.0, atol=0.05)
+
+
+@pytest.mark.slow
+def test_short_training_run_learns_and_checkpoint_loads_and_resumes(tmp_path: Path):
+    torch.manual_seed(0)
+    frames = _frames(14)
+    tr = project_frames(frames[:12], TINY)
+    va = project_frames(frames[12:], TINY)
+    cfg = TrainConfig(view=TINY, epochs=1, lr=3e-3, batch_size=2, crop_width=32,
+                      checkpoint_every=4, seed=1, dropout=0.0)
+    out, best = tmp_path / "w.pt", tmp_path / "best.pt"
+    logs: list[str] = []
+    meta = train(tr, va, OBJECTS, cfg, out, best_out=best, log=logs.append)
+    assert meta["step"] == 6 and meta["epoch"] == 1  # 12 frames, batch 2
+    cfg.epochs = 2
+    meta = train(tr, va, OBJECTS, cfg, out, best_out=best, resume=out, log=logs.append)
+    assert any("resumed" in m for m in logs)
+    assert meta["step"] == 12 and [h["epoch"] for h in meta["history"]] == [1, 2]
+    losses = [h["train_loss"] for h in meta["history"]]
+    assert losses[-1] < losses[0]
+    assert set(meta["history"][-1]["val_iou"]) == set(OBJECTS.names)
+    obj = ckpt.load(out)
+    assert "optimizer" in obj and obj["progress"]["step"] == 12
+    assert obj["meta"]["train_config"]["lr"] == 3e-3
+    small = ckpt.load(best)
+    assert "optimizer" not in small
+    assert all(v.dtype == torch.float16 for v in small["state_dict"].values() if v.is_floating_point())
+    model = ckpt.build_model(obj, out)
+    assert ckpt.view_of(obj) == TINY
+    with torch.no_grad():
+        assert model(torch.zeros(1, 5, 16, 64)).shape == (1, 4, 16, 64)
