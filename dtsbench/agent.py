@@ -1,0 +1,207 @@
+"""The agent: one segmenter feeding one or more fusers, checked and timed at every scan.
+
+``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities
+to every fuser, so several fusers are compared on identical network outputs. Every call into a
+plugin is guarded: an exception, or an output of the wrong shape, a non-float dtype or a
+non-finite value, becomes a one-line ``PluginError`` that names the plugin, the scan and the
+fault. Each stage is timed with ``time.perf_counter``; ``AgentStep.timings`` holds seconds per
+stage for that scan ("segment", and "fuse:<name>" for each fuser).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError, PluginError
+from dtsbench.scan import Scan
+
+
+@dataclass
+class AgentStep:
+    """What the agent produced for one scan."""
+
+    probs: np.ndarray                                   # (N, C) segmenter output
+    fused: dict[str, np.ndarray] = field(default_factory=dict)   # fuser -> (N, C) scores
+    labels: dict[str, np.ndarray] = field(default_factory=dict)  # fuser -> (N,) int64 arg-max
+    timings: dict[str, float] = field(default_factory=dict)      # stage -> seconds
+
+
+def plugin_label(obj: Any, kind: str, name: str | None = None) -> str:
+    """How error messages name a plugin: ``fuser 'bayes' (dtsbench.fusers.bayes.BayesFuser)``."""
+    cls = type(obj)
+    return f"{kind} {name or getattr(obj, 'name', cls.__name__)!r} ({cls.__module__}.{cls.__qualname__})"
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _fuser_name(f: Any) -> str:
+    return str(getattr(f, "name", None) or type(f).__name__)
+
+
+class Agent:
+    """A segmenter and its fusers, driven scan by scan.
+
+    ``fusers``: a mapping name -> fuser, or a list of fusers (named by their ``name`` attribute,
+    else their class name). The first fuser's labels are ``act``'s answer.
+    """
+
+    def __init__(self, segmenter: Any, fusers: Mapping[str, Any] | list[Any] | Any):
+        self.segmenter = segmenter
+        if isinstance(fusers, Mapping):
+            items = [(str(k), v) for k, v in fusers.items()]
+        elif isinstance(fusers, (list, tuple)):
+            items = [(_fuser_name(f), f) for f in fusers]
+        else:
+            items = [(_fuser_name(fusers), fusers)]
+        if not items:
+            raise DtsbenchError("an agent needs at least one fuser (use 'none' for no fusion)")
+        names = [n for n, _ in items]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise DtsbenchError(f"fuser names must be unique, got {', '.join(dup)} twice")
+        self.fusers: dict[str, Any] = dict(items)
+        self.seg_name = str(getattr(segmenter, "name", type(segmenter).__name__))
+        self._scan_where = ""
+
+    @property
+    def fuser_names(self) -> list[str]:
+        return list(self.fusers)
+
+    @property
+    def needs_ground_truth(self) -> bool:
+        return bool(getattr(self.segmenter, "needs_ground_truth", False))
+
+    # -- guarded plugin calls -------------------------------------------------------------------
+    def _call(self, label: str, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except DtsbenchError as exc:
+            if isinstance(exc, PluginError) and label in str(exc):
+                raise
+            raise PluginError(f"{label} failed in {what}{self._scan_where}: {_one_line(exc)}") from exc
+        except Exception as exc:
+            raise PluginError(f"{label} raised in {what}{self._scan_where}: {_one_line(exc)}") from exc
+
+    def _check(self, label: str, what: str, out: Any, n: int, c: int | None) -> np.ndarray:
+        def fault(msg: str) -> PluginError:
+            return PluginError(f"{label} returned a bad result from {what}{self._scan_where}: {msg}")
+
+        if not isinstance(out, np.ndarray):
+            raise fault(f"expected a numpy array, got {type(out).__name__}")
+        if out.ndim != 2 or out.shape[0] != n or (c is not None and out.shape[1] != c):
+            want = f"({n}, {c})" if c is not None else f"({n}, C)"
+            raise fault(f"shape {tuple(out.shape)}, expected {want}")
+        if not np.issubdtype(out.dtype, np.floating):
+            raise fault(f"dtype {out.dtype}, expected float32 scores")
+        if out.size and not np.isfinite(out).all():
+            bad = int((~np.isfinite(out)).any(axis=1).sum())
+            raise fault(f"{bad} of {n} points have NaN or infinite scores")
+        return out
+
+    # -- the per-sequence protocol --------------------------------------------------------------
+    def reset(self) -> None:
+        """A new sequence starts: reset the segmenter and every fuser."""
+        self._scan_where = ""
+        self._call(plugin_label(self.segmenter, "segmenter", self.seg_name), "reset()", self.segmenter.reset)
+        for name, f in self.fusers.items():
+            self._call(plugin_label(f, "fuser", name), "reset()", f.reset)
+
+    def observe_ground_truth(self, labels: np.ndarray | None) -> None:
+        """Hand this scan's ground truth to a segmenter that asks for it (the oracle); else no-op."""
+        if self.needs_ground_truth:
+            label = plugin_label(self.segmenter, "segmenter", self.seg_name)
+            self._call(label, "observe_ground_truth()", self.segmenter.observe_ground_truth, labels)
+
+    def step(self, scan: Scan) -> AgentStep:
+        """Segment once, fuse with every fuser, take each fuser's arg-max."""
+        self._scan_where = f" at scan {scan.sequence}/{scan.frame}" if scan.sequence else f" at frame {scan.frame}"
+        n = len(scan)
+        classes = getattr(self.segmenter, "classes", None)
+        c = None if classes is None else len(classes)
+        seg_label = plugin_label(self.segmenter, "segmenter", self.seg_name)
+        t0 = time.perf_counter()
+        probs = self._call(seg_label, "predict()", self.segmenter.predict, scan)
+        t1 = time.perf_counter()
+        probs = self._check(seg_label, "predict()", probs, n, c)
+        c = probs.shape[1]
+        result = AgentStep(probs=probs, timings={"segment": t1 - t0})
+        for name, f in self.fusers.items():
+            label = plugin_label(f, "fuser", name)
+            t0 = time.perf_counter()
+            fused = self._call(label, "update()", f.update, scan, probs)
+            fused = self._check(label, "update()", fused, n, c)
+            labels = fused.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
+            t1 = time.perf_counter()
+            result.fused[name] = fused
+            result.labels[name] = labels.astype(np.int64, copy=False)
+            result.timings[f"fuse:{name}"] = t1 - t0
+        return result
+
+    def act(self, scan: Scan) -> np.ndarray:
+        """The first fuser's (N,) int64 labels for ``scan`` (the Gymnasium action)."""
+        return self.step(scan).labels[next(iter(self.fusers))]
+
+
+def build_agent(
+    segmenter: str | Any = "dblidarnet",
+    fusers: str | list[Any] | Mapping[str, Any] = ("none",),
+    segmenter_opts: Mapping[str, Any] | None = None,
+    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Agent:
+    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects.
+
+    ``fusers`` may be "a,b", a list of names / objects, or a mapping name -> object;
+    ``fuser_opts`` maps a fuser name to its keyword options.
+    """
+    from dtsbench import plugins
+
+    seg = segmenter
+    if isinstance(segmenter, str):
+        cls = plugins.load("segmenters", segmenter)
+        seg = _construct(cls, "segmenter", segmenter, dict(segmenter_opts or {}))
+        if not getattr(seg, "name", None):
+            seg.name = segmenter
+    fuser_opts = dict(fuser_opts or {})
+    if isinstance(fusers, str):
+        fusers = [s.strip() for s in fusers.split(",") if s.strip()]
+    if isinstance(fusers, Mapping):
+        built: Any = dict(fusers)
+    else:
+        built = {}
+        for f in fusers:
+            if isinstance(f, str):
+                cls = plugins.load("fusers", f)
+                name = _short_name(f)
+                if name in built:
+                    raise DtsbenchError(f"fuser {name!r} given twice")
+                built[name] = _construct(cls, "fuser", f, dict(fuser_opts.get(name, fuser_opts.get(f, {}))))
+            else:
+                built[_fuser_name(f)] = f
+    unknown = set(fuser_opts) - set(built) - {f for f in (fusers if not isinstance(fusers, Mapping) else []) if isinstance(f, str)}
+    if unknown:
+        raise DtsbenchError(f"options given for fuser(s) not in the run: {', '.join(sorted(unknown))}")
+    return Agent(seg, built)
+
+
+def _short_name(spec: str) -> str:
+    """The name a fuser spec is reported under: ``bayes``, or ``MyFuser`` for ``file.py:MyFuser``."""
+    if ":" in spec and spec.rpartition(":")[0].endswith(".py"):
+        return spec.rpartition(":")[2]
+    return spec
+
+
+def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
+    try:
+        return cls(**opts)
+    except DtsbenchError:
+        raise
+    except TypeError as exc:
+        raise PluginError(f"{kind} {name!r}: bad options {opts}: {_one_line(exc)}") from exc
+    except Exception as exc:
+        raise PluginError(f"{kind} {name!r} could not be built: {_one_line(exc)}") from exc

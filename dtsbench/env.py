@@ -1,0 +1,288 @@
+"""The stream: a Gymnasium environment that hands an agent one LiDAR scan per step.
+
+``StreamEnv`` plays one sequence of a data set, scan by scan. Importing this module registers
+one id per reader (``gymnasium.make("dtsbench/SemanticKitti-v0", path=..., sequence="00")``;
+``gymnasium.make("dtsbench.env:dtsbench/KittiTracking-v0", ...)`` imports it for you):
+
+    dtsbench/KittiTracking-v0   KITTI tracking layout         (kwargs: path, sequence, ...)
+    dtsbench/SemanticKitti-v0   SemanticKITTI layout           (classes="objects" | "semantic-kitti-19")
+    dtsbench/SqueezeSeg-v0      the SqueezeSeg .npy range-image set
+    dtsbench/Folder-v0          a plain folder of scans, no ground truth (reward 0, info["has_labels"] False)
+    dtsbench/Synthetic-v0       the embedded simulated benchmark (kwargs: benchmark, split, sequence)
+
+Spaces (fixed-size, because Gymnasium spaces are; the variable length is explicit):
+
+observation  Dict(points: Box(-1e6, 1e6, (max_points, 4), float32)  x y z intensity; rows
+                          from num_points on are zero padding;
+                  num_points: Discrete(max_points + 1)  how many rows are real;
+                  pose: Box(-1e9, 1e9, (4, 4), float64)  sensor-to-world;
+                  timestamp: Box(0, 1e9, (1,), float64)  seconds)
+             (Finite bounds so that the spaces can be sampled; a scan outside them is refused.
+             gymnasium.spaces.Sequence would carry the length itself, but its ``contains`` checks
+             points one by one in Python, and a sampled variable-length action could not match
+             the scan's point count, so check_env could not pass on it.)
+             The observation never holds ground truth. ``StreamEnv.scan_from_obs(obs)`` turns it
+             back into a ``Scan`` of exactly num_points points. A scan with more than max_points
+             points is refused (DataError naming the file), never truncated: raise max_points.
+             After the last scan the observation is empty (num_points 0).
+action       MultiDiscrete([C] * max_points): one class id per point of the current scan;
+             entries from num_points on are ignored. A (num_points,) array is accepted too.
+reward       that scan's mean IoU over the classes present in it (in its ground truth or in the
+             action), all classes of the class set counted, background included; 0.0 for a scan
+             without ground truth (info["has_labels"] False). The benchmark's own scores (IoU
+             summed over the sequence, mean over car / pedestrian / cyclist) are in
+             ``dtsbench.evaluate``; ``env.confusion`` accumulates the sequence's matrix.
+info         frame (index in the sequence), sequence, num_points, has_labels, and confusion: the
+             scan's (C, C) int64 matrix (rows ground truth, columns action; ignored points dropped).
+terminated   True on the step that scores the sequence's last scan. truncated: never.
+
+Ground truth is reachable only through ``env.unwrapped.ground_truth`` (the current scan's labels),
+which the evaluation loop hands to the diagnostic oracle alone.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dtsbench.errors import DataError, DtsbenchError
+from dtsbench.metrics.confusion import ConfusionMatrix
+from dtsbench.scan import Scan
+
+DEFAULT_MAX_POINTS = 2 ** 18
+"""Observation capacity: 262,144 points (an HDL-64E sweep holds about 120,000)."""
+COORD_LIMIT = 1.0e6
+"""Bound of the points box (metres / intensity units): finite, so the space can be sampled."""
+POSE_LIMIT = 1.0e9
+
+
+class StreamEnv(gym.Env):
+    """One sequence of a data set as a Gymnasium environment (see the module docstring)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str] | None = None,
+        sequence: str | None = None,
+        *,
+        format: str | None = None,
+        classes: str | None = None,
+        dataset: Any = None,
+        max_points: int = DEFAULT_MAX_POINTS,
+        max_frames: int | None = None,
+    ):
+        super().__init__()
+        if dataset is None:
+            if path is None:
+                raise DtsbenchError("StreamEnv needs path= (a data set folder) or dataset=")
+            from dtsbench.datasets.base import open_dataset
+
+            dataset = open_dataset(path, format=format, classes=classes)
+        self.dataset = dataset
+        self.classes = dataset.classes
+        seqs = list(dataset.sequences)
+        if not seqs:
+            raise DataError(getattr(dataset, "root", None), "the data set holds no sequences")
+        if sequence is None:
+            sequence = seqs[0]
+        sequence = str(sequence)
+        if sequence not in seqs:
+            raise DataError(getattr(dataset, "root", None), f"no sequence {sequence!r}; it holds {', '.join(seqs)}")
+        self.sequence_id = sequence
+        self.sequence = dataset.sequence(sequence)
+        n = len(self.sequence)
+        self.num_frames = n if max_frames is None else min(n, int(max_frames))
+        if self.num_frames < 1:
+            raise DataError(getattr(dataset, "root", None), f"sequence {sequence!r} has no scans")
+        self.max_points = int(max_points)
+        c = self.classes.num_classes
+        self.observation_space = spaces.Dict(
+            {
+                "points": spaces.Box(-COORD_LIMIT, COORD_LIMIT, shape=(self.max_points, 4), dtype=np.float32),
+                "num_points": spaces.Discrete(self.max_points + 1),
+                "pose": spaces.Box(-POSE_LIMIT, POSE_LIMIT, shape=(4, 4), dtype=np.float64),
+                "timestamp": spaces.Box(0.0, POSE_LIMIT, shape=(1,), dtype=np.float64),
+            }
+        )
+        self.action_space = spaces.MultiDiscrete(np.full(self.max_points, c, dtype=np.int64))
+        self.confusion = ConfusionMatrix(c)
+        self._index = 0
+        self._frame = None
+        self._done = True
+        self._last_pose = np.eye(4)
+        self._last_ts = 0.0
+
+    # -- helpers --------------------------------------------------------------------------------
+    @staticmethod
+    def scan_from_obs(obs: dict[str, Any], sequence: str = "", frame: int = 0) -> Scan:
+        """The Scan an observation stands for (the padding cut off)."""
+        n = int(obs["num_points"])
+        return Scan(
+            points=np.asarray(obs["points"][:n], dtype=np.float32),
+            pose=np.asarray(obs["pose"], dtype=np.float64),
+            timestamp=float(np.asarray(obs["timestamp"]).reshape(-1)[0]),
+            sequence=sequence,
+            frame=frame,
+        )
+
+    @property
+    def current_scan(self) -> Scan | None:
+        """The scan the next action must label (None after the sequence's end)."""
+        return None if self._frame is None else self._frame.scan
+
+    @property
+    def ground_truth(self) -> np.ndarray | None:
+        """The current scan's labels: for the diagnostic oracle only, never part of an observation."""
+        return None if self._frame is None else self._frame.labels
+
+    @property
+    def frame_index(self) -> int:
+        return self._index
+
+    def _load(self, index: int) -> None:
+        frame = self.sequence.frame(index)
+        n = len(frame.scan)
+        if n > self.max_points:
+            raise DataError(
+                frame.scan.source,
+                f"scan has {n} points, more than the environment's max_points={self.max_points}; "
+                "make the environment with a larger max_points",
+            )
+        if n and float(np.abs(frame.scan.points).max()) > COORD_LIMIT:
+            raise DataError(frame.scan.source, f"scan has a coordinate or intensity beyond +-{COORD_LIMIT:g}")
+        self._frame = frame
+
+    def _obs(self) -> dict[str, Any]:
+        points = np.zeros((self.max_points, 4), dtype=np.float32)
+        if self._frame is None:
+            pose, ts, n = self._last_pose.copy(), self._last_ts, 0
+        else:
+            scan = self._frame.scan
+            n = len(scan)
+            points[:n] = scan.points
+            pose = scan.pose.copy()
+            ts = float(scan.timestamp)
+            self._last_pose, self._last_ts = pose, ts
+        return {
+            "points": points,
+            "num_points": n,
+            "pose": pose,
+            "timestamp": np.array([max(ts, 0.0)], dtype=np.float64),
+        }
+
+    # -- Gymnasium API --------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start the sequence again at its first scan (``options={"start": k}`` starts at k)."""
+        super().reset(seed=seed)
+        start = int((options or {}).get("start", 0))
+        if not 0 <= start < self.num_frames:
+            raise DtsbenchError(f"reset start={start} outside 0..{self.num_frames - 1}")
+        self._index = start
+        self.confusion.reset()
+        self._load(start)
+        self._done = False
+        return self._obs(), self._info()
+
+    def _info(self, confusion: np.ndarray | None = None) -> dict[str, Any]:
+        f = self._frame
+        info: dict[str, Any] = {
+            "frame": self._index,
+            "sequence": self.sequence_id,
+            "num_points": 0 if f is None else len(f.scan),
+            "has_labels": f is not None and f.labels is not None,
+        }
+        if confusion is not None:
+            info["confusion"] = confusion
+        return info
+
+    def step(self, action: Any):
+        if self._done:
+            raise DtsbenchError("the sequence has ended: call reset() before step()")
+        frame = self._frame
+        n = len(frame.scan)
+        act = np.asarray(action)
+        if act.ndim != 1 or act.shape[0] not in (n, self.max_points):
+            raise DtsbenchError(
+                f"action must hold one class id per point: ({n},) or ({self.max_points},), got {act.shape}"
+            )
+        labels = act[:n].astype(np.int64, copy=False)
+        c = self.classes.num_classes
+        if n and (labels.min() < 0 or labels.max() >= c):
+            raise DtsbenchError(f"action ids must be in 0..{c - 1}")
+        has_labels = frame.labels is not None
+        if has_labels:
+            cm = self.confusion.counts(frame.labels, labels)
+            self.confusion.matrix += cm
+            scan_cm = ConfusionMatrix(c, cm)
+            iou = scan_cm.compute()
+            present = ~np.isnan(iou)
+            reward = float(iou[present].mean()) if present.any() else 0.0
+        else:
+            cm = np.zeros((c, c), dtype=np.int64)
+            reward = 0.0
+        scored_index = self._index
+        self._index += 1
+        terminated = self._index >= self.num_frames
+        if terminated:
+            self._frame = None
+            self._done = True
+        else:
+            self._load(self._index)
+        obs = self._obs()
+        info = {
+            "frame": scored_index,
+            "sequence": self.sequence_id,
+            "num_points": n,
+            "has_labels": has_labels,
+            "confusion": cm,
+        }
+        return obs, reward, terminated, False, info
+
+
+# -- registration -------------------------------------------------------------------------------
+def _synthetic_env(
+    sequence: str | None = None,
+    *,
+    benchmark: str | None = None,
+    split: str = "test",
+    path: str | os.PathLike[str] | None = None,
+    **kwargs: Any,
+) -> StreamEnv:
+    """The embedded simulated benchmark (generated into the cache on first use)."""
+    if path is None:
+        from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
+
+        path = benchmark_path(benchmark or DEFAULT_BENCHMARK, split, progress=False)
+    kwargs.setdefault("format", "kitti_tracking")
+    return StreamEnv(path, sequence, **kwargs)
+
+
+ENV_IDS = {
+    "dtsbench/KittiTracking-v0": "kitti_tracking",
+    "dtsbench/SemanticKitti-v0": "semantic_kitti",
+    "dtsbench/SqueezeSeg-v0": "squeezeseg",
+    "dtsbench/Folder-v0": "folder",
+    "dtsbench/Synthetic-v0": None,
+}
+
+
+def register_envs() -> None:
+    """Register every id (idempotent; runs on ``import dtsbench.env``)."""
+    for env_id, fmt in ENV_IDS.items():
+        if env_id in gym.registry:
+            continue
+        if fmt is None:
+            gym.register(id=env_id, entry_point="dtsbench.env:_synthetic_env")
+        else:
+            gym.register(
+                id=env_id,
+                entry_point="dtsbench.env:StreamEnv",
+                kwargs={"format": fmt},
+            )
+
+
+register_envs()

@@ -1,0 +1,147 @@
+"""The IoU scorer: a confusion matrix accumulated over scans, merged over sequences, read as IoU.
+
+Rows are ground truth, columns predictions. Ground truth ``IGNORE`` (-1) is dropped before
+counting (the SemanticKITTI convention), so ignored points are neither true nor false.
+IoU of class c is TP / (TP + FP + FN) on the summed counts: intersections and unions are summed
+over every scan of a sequence (and over every sequence for a total) before dividing, which is the
+paper's and the authors' convention, not a mean of per-scan IoUs. A class absent from both the
+ground truth and the predictions has no IoU: NaN here, "-" in tables, ``null`` in JSON.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from dtsbench.labels import IGNORE, ClassSet
+
+
+def scored_classes(classes: ClassSet) -> tuple[int, ...]:
+    """The class ids that enter the mean IoU of a class set.
+
+    Every class except one named ``background``: for the paper's OBJECTS set that is car,
+    pedestrian and cyclist (1..3) — background is a class of the matrix and is reported, but
+    the paper's mean leaves it out; for ``semantic-kitti-19`` all 19 classes.
+    """
+    return tuple(i for i, n in enumerate(classes.names) if n != "background")
+
+
+class ConfusionMatrix:
+    """A (C, C) int64 count matrix with ``update``, ``compute``, ``merge`` and ``reset``."""
+
+    def __init__(self, num_classes: int, matrix: np.ndarray | None = None):
+        if int(num_classes) < 1:
+            raise ValueError(f"num_classes must be at least 1, got {num_classes}")
+        self.num_classes = int(num_classes)
+        if matrix is None:
+            self.matrix = np.zeros((self.num_classes, self.num_classes), dtype=np.int64)
+        else:
+            m = np.asarray(matrix, dtype=np.int64)
+            if m.shape != (self.num_classes, self.num_classes):
+                raise ValueError(f"matrix must be {self.num_classes}x{self.num_classes}, got {m.shape}")
+            self.matrix = m.copy()
+
+    # -- accumulation ---------------------------------------------------------------------------
+    def update(self, gt: np.ndarray, pred: np.ndarray) -> "ConfusionMatrix":
+        """Count one scan: ``gt`` and ``pred`` are (N,) class ids; gt == IGNORE is dropped."""
+        self.matrix += self.counts(gt, pred)
+        return self
+
+    def counts(self, gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
+        """The (C, C) matrix of one scan, without accumulating it."""
+        gt = np.asarray(gt).reshape(-1)
+        pred = np.asarray(pred).reshape(-1)
+        if gt.shape != pred.shape:
+            raise ValueError(f"ground truth has {gt.size} points but the prediction {pred.size}")
+        c = self.num_classes
+        keep = gt != IGNORE
+        if not keep.all():
+            gt = gt[keep]
+            pred = pred[keep]
+        if gt.size == 0:
+            return np.zeros((c, c), dtype=np.int64)
+        gt = gt.astype(np.int64, copy=False)
+        pred = pred.astype(np.int64, copy=False)
+        if gt.min() < 0 or gt.max() >= c:
+            raise ValueError(f"ground truth ids must be in 0..{c - 1} or IGNORE ({IGNORE})")
+        if pred.min() < 0 or pred.max() >= c:
+            raise ValueError(f"predicted ids must be in 0..{c - 1}, got {pred.min()}..{pred.max()}")
+        return np.bincount(gt * c + pred, minlength=c * c).reshape(c, c)
+
+    def merge(self, other: "ConfusionMatrix") -> "ConfusionMatrix":
+        """Add another matrix's counts into this one (in place; returns self)."""
+        if other.num_classes != self.num_classes:
+            raise ValueError(f"cannot merge a {other.num_classes}-class matrix into a {self.num_classes}-class one")
+        self.matrix += other.matrix
+        return self
+
+    def __add__(self, other: "ConfusionMatrix") -> "ConfusionMatrix":
+        return ConfusionMatrix(self.num_classes, self.matrix).merge(other)
+
+    def reset(self) -> None:
+        self.matrix[:] = 0
+
+    def copy(self) -> "ConfusionMatrix":
+        return ConfusionMatrix(self.num_classes, self.matrix)
+
+    @classmethod
+    def sum(cls, matrices: Iterable["ConfusionMatrix"], num_classes: int) -> "ConfusionMatrix":
+        total = cls(num_classes)
+        for m in matrices:
+            total.merge(m)
+        return total
+
+    # -- reading --------------------------------------------------------------------------------
+    @property
+    def tp(self) -> np.ndarray:
+        return np.diag(self.matrix).copy()
+
+    @property
+    def fp(self) -> np.ndarray:
+        return self.matrix.sum(axis=0) - np.diag(self.matrix)
+
+    @property
+    def fn(self) -> np.ndarray:
+        return self.matrix.sum(axis=1) - np.diag(self.matrix)
+
+    @property
+    def total(self) -> int:
+        """Number of scored points counted."""
+        return int(self.matrix.sum())
+
+    def present(self) -> np.ndarray:
+        """(C,) bool: class occurs in the ground truth or the predictions."""
+        return (self.matrix.sum(axis=0) + self.matrix.sum(axis=1)) > 0
+
+    def compute(self) -> np.ndarray:
+        """(C,) float64 IoU per class; NaN where a class is absent from gt and predictions."""
+        tp = np.diag(self.matrix).astype(np.float64)
+        union = self.matrix.sum(axis=0) + self.matrix.sum(axis=1) - np.diag(self.matrix)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
+        return iou
+
+    iou = compute
+
+    def miou(self, classes: Sequence[int] | None = None) -> float:
+        """Mean IoU over ``classes`` (default all) that are present; NaN if none is."""
+        iou = self.compute()
+        if classes is not None:
+            iou = iou[list(classes)]
+        iou = iou[~np.isnan(iou)]
+        return float(iou.mean()) if iou.size else float("nan")
+
+    # -- serialisation --------------------------------------------------------------------------
+    def tolist(self) -> list[list[int]]:
+        return self.matrix.tolist()
+
+    @classmethod
+    def fromlist(cls, rows: list[list[int]]) -> "ConfusionMatrix":
+        m = np.asarray(rows, dtype=np.int64)
+        return cls(m.shape[0], m)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ConfusionMatrix) and np.array_equal(self.matrix, other.matrix)
+
+    def __repr__(self) -> str:
+        return f"ConfusionMatrix({self.num_classes}, total={self.total})"

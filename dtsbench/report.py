@@ -1,0 +1,307 @@
+"""Reports of an evaluation: atomic results.json / results.csv, the Table-IV-shaped tables, the IoU figure.
+
+IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's
+ground truth and predictions shows "-" (``null`` in JSON, an empty cell in CSV). The diagnostic
+oracle is always named "oracle (diagnostic)".
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable
+
+
+# -- atomic files -------------------------------------------------------------------------------
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write to a temporary file in the same folder, then ``os.replace`` it over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _clean(value: Any) -> Any:
+    """NaN / inf as null so the JSON is strict."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def _flat(prefix: str, value: Any, out: dict[str, Any]) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flat(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(value, (list, tuple)):
+        return  # matrices and lists stay in the JSON
+    else:
+        out[prefix] = value
+
+
+CSV_SKIP = {"confusion", "scored_classes", "sequences", "iou", "timings_ms", "timings_mean_ms"}
+
+
+def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[dict[str, Any]]:
+    rows = []
+    for r in records:
+        row: dict[str, Any] = {
+            "sequence": r["sequence"],
+            "segmenter": r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else ""),
+            "fuser": r["fuser"],
+            "classes": r["classes"],
+            "miou": r["miou"],
+        }
+        for n in class_names:
+            row[f"iou_{n}"] = r["iou"].get(n)
+        for k in ("scans", "scored_scans", "scored_points", "scans_per_s"):
+            row[k] = r.get(k)
+        for k, v in (r.get("timings_ms") or {}).items():
+            row[f"ms_{k}"] = v
+        for k, v in r.items():
+            if k in CSV_SKIP or k in row or k in ("segmenter", "diagnostic"):
+                continue
+            if isinstance(v, dict):
+                _flat(k, v, row)
+        rows.append(row)
+    return rows
+
+
+def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
+    """results.json (everything) and results.csv (one row per record, totals last), atomically."""
+    out = Path(out)
+    atomic_write_text(out / "results.json", json.dumps(_clean(results), indent=1, allow_nan=False) + "\n")
+    records = list(results.get("records", [])) + list(results.get("totals", []))
+    rows = csv_rows(records, results.get("class_names", []))
+    fields: list[str] = []
+    for row in rows:
+        for k in row:
+            if k not in fields:
+                fields.append(k)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v)) for k, v in row.items()})
+    atomic_write_text(out / "results.csv", buf.getvalue())
+
+
+def load_results(out: str | os.PathLike[str]) -> dict[str, Any]:
+    return json.loads((Path(out) / "results.json").read_text())
+
+
+# -- tables -------------------------------------------------------------------------------------
+def pct(v: float | None) -> str:
+    return "-" if v is None else f"{100.0 * v:.1f}"
+
+
+def gain(a: float | None, b: float | None) -> str:
+    if a is None or b is None:
+        return "-"
+    return f"{100.0 * (b - a):+.1f}"
+
+
+def seg_title(records: list[dict[str, Any]]) -> str:
+    r = records[0]
+    return r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else "")
+
+
+def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
+    """The paper's Table IV: per sequence, class IoU of each fuser side by side, then the gain
+    of every other fuser over the first; the totals as the last row."""
+    from rich.table import Table
+
+    if not records:
+        return Table(title="no records")
+    fusers = list(dict.fromkeys(r["fuser"] for r in records))
+    scored = records[0]["scored_classes"]
+    seqs = list(dict.fromkeys(r["sequence"] for r in records))
+    by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
+    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}")
+    table.add_column("Seq.", justify="left")
+    for f in fusers:
+        for c in scored + ["mIoU"]:
+            table.add_column(f"{f}\n{c}", justify="right")
+    base = fusers[0]
+    for f in fusers[1:]:
+        for c in scored + ["mIoU"]:
+            table.add_column(f"{f} - {base}\n{c}", justify="right", style="cyan")
+    rows = seqs + (["total"] if totals else [])
+    for s in rows:
+        cells = [s]
+        values = {f: [by[(s, f)]["iou"].get(c) for c in scored] + [by[(s, f)]["miou"]] for f in fusers if (s, f) in by}
+        for f in fusers:
+            vals = values.get(f, [None] * (len(scored) + 1))
+            for j, v in enumerate(vals):
+                text = pct(v)
+                if len(fusers) > 1 and v is not None:
+                    best = max((values[g][j] for g in values if values[g][j] is not None), default=None)
+                    if best is not None and v == best:
+                        text = f"[bold]{text}[/bold]"
+                cells.append(text)
+        for f in fusers[1:]:
+            for j in range(len(scored) + 1):
+                a = values.get(base, [None] * (len(scored) + 1))[j]
+                b = values.get(f, [None] * (len(scored) + 1))[j]
+                cells.append(gain(a, b))
+        if s == "total":
+            table.add_section()
+        table.add_row(*cells)
+    return table
+
+
+def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
+    """Totals per fuser: every class (background included), mIoU over the scored classes, speed."""
+    from rich.table import Table
+
+    table = Table(title="Totals (intersections and unions summed over all sequences)")
+    table.add_column("segmenter")
+    table.add_column("fuser")
+    for n in class_names:
+        table.add_column(n, justify="right")
+    table.add_column("mIoU", justify="right")
+    table.add_column("scans (scored)", justify="right")
+    table.add_column("ms/scan", justify="right")
+    for r in totals:
+        ms = (r.get("timings_ms") or {}).get("end_to_end")
+        table.add_row(
+            seg_title([r]), r["fuser"], *[pct(r["iou"].get(n)) for n in class_names], pct(r["miou"]),
+            f"{r['scans']} ({r['scored_scans']})", "-" if ms is None else f"{ms:.1f}",
+        )
+    return table
+
+
+def extra_tables(totals: list[dict[str, Any]]):
+    """One table per extra scorer: the scalar values of its total per fuser."""
+    from rich.table import Table
+
+    known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "scans",
+             "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
+             "confusion", "sequences", "scored_classes"}
+    tables = []
+    names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
+    for name in names:
+        keys: list[str] = []
+        flat_rows = []
+        for r in totals:
+            flat: dict[str, Any] = {}
+            _flat("", r.get(name, {}), flat)
+            flat = {k: v for k, v in flat.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+            flat_rows.append((r["fuser"], flat))
+            keys += [k for k in flat if k not in keys]
+        if not keys:
+            continue
+        t = Table(title=f"{name} (totals)")
+        t.add_column("fuser")
+        for k in keys:
+            t.add_column(k, justify="right")
+        for f, flat in flat_rows:
+            t.add_row(f, *[("-" if flat.get(k) is None else f"{flat[k]:.4g}") for k in keys])
+        tables.append(t)
+    return tables
+
+
+def bench_table(result: dict[str, Any]):
+    from rich.table import Table
+
+    seg = result["segmenter"] + (" (diagnostic)" if result.get("diagnostic") else "")
+    t = Table(title=(f"dtsbench bench: {seg} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
+                     f"{result['scans']} scans of ~{result['points_median']} points"))
+    t.add_column("stage")
+    t.add_column("median ms", justify="right")
+    t.add_column("scans/s", justify="right")
+    order = ["read", "project", "segment"] + [k for k in result["stages"] if k.startswith("fuse:")] + \
+        [k for k in result["stages"] if k.startswith("score:")] + ["end_to_end"]
+    for k in order:
+        if k not in result["stages"]:
+            continue
+        st = result["stages"][k]
+        label = k if k != "project" else f"project ({result.get('view')}; inside segment)"
+        if k == "end_to_end":
+            t.add_section()
+            label = "end to end"
+        sps = st["scans_per_s"]
+        t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
+    rtf = result.get("real_time_factor")
+    t.caption = (f"real-time factor vs a {result['sensor_hz']:g} Hz sensor: "
+                 + ("-" if rtf is None else f"{rtf:.2f}x") + " (above 1: faster than the sensor)")
+    return t
+
+
+# -- figure -------------------------------------------------------------------------------------
+def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> Path:
+    """Per-sequence IoU bars per fuser, one panel per scored class (PNG, Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from dtsbench.labels import OBJECT_COLORS
+
+    records = results["records"] + results.get("totals", [])
+    fusers = list(dict.fromkeys(r["fuser"] for r in records))
+    seqs = list(dict.fromkeys(r["sequence"] for r in records))
+    scored = records[0]["scored_classes"]
+    by = {(r["sequence"], r["fuser"]): r for r in records}
+    ncls = len(scored)
+    cols = min(ncls, 3)
+    rows = int(math.ceil(ncls / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(max(4.0, 0.5 * len(seqs) * len(fusers) + 2) * cols / 1.5,
+                                                  3.2 * rows), squeeze=False)
+    width = 0.8 / max(len(fusers), 1)
+    x = np.arange(len(seqs))
+    hatches = ["", "//", "..", "xx", "\\\\", "oo"]
+    for k, cls in enumerate(scored):
+        ax = axes[k // cols][k % cols]
+        color = OBJECT_COLORS.get(cls)
+        if color is None:
+            color = plt.get_cmap("tab20")(k % 20)
+        for j, f in enumerate(fusers):
+            vals = [by.get((s, f), {}).get("iou", {}).get(cls) for s in seqs]
+            h = [100 * v if v is not None else 0.0 for v in vals]
+            bars = ax.bar(x + (j - (len(fusers) - 1) / 2) * width, h, width, color=color,
+                          alpha=1.0 - 0.5 * j / max(len(fusers), 1), hatch=hatches[j % len(hatches)],
+                          edgecolor="black", linewidth=0.4, label=f)
+            for b, v in zip(bars, vals):
+                if v is None:
+                    ax.text(b.get_x() + b.get_width() / 2, 1, "-", ha="center", va="bottom", fontsize=7)
+        ax.set_title(cls)
+        ax.set_xticks(x)
+        ax.set_xticklabels(seqs, rotation=45 if len(seqs) > 6 else 0, fontsize=8)
+        ax.set_ylim(0, 105)
+        ax.set_ylabel("IoU (%)")
+        ax.grid(axis="y", alpha=0.3)
+        if k == 0:
+            ax.legend(fontsize=7, title="fuser", title_fontsize=7)
+    for k in range(ncls, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    fig.suptitle(f"IoU per sequence: {seg_title(records)} on {records[0]['classes']}", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
