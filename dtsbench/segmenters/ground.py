@@ -42,9 +42,18 @@ class GroundMap:
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground z under each (x, y), clamped to the grid's border cells."""
         g = self.heights.shape[0]
-        ix = np.clip(((x + self.half_extent) / self.cell_size).astype(np.int64), 0, g - 1)
-        iy = np.clip(((y + self.half_extent) / self.cell_size).astype(np.int64), 0, g - 1)
-        return self.heights[ix, iy]
+        ix = _cell(x, self.half_extent, self.cell_size, g)
+        iy = _cell(y, self.half_extent, self.cell_size, g)
+        ix *= g
+        ix += iy
+        return self.heights.reshape(-1).take(ix)
+
+
+def _cell(v: np.ndarray, half_extent: float, cell_size: float, g: int) -> np.ndarray:
+    """Grid index along one axis, clamped to 0..g-1 (int64, same shape as ``v``)."""
+    t = (v + half_extent) * (1.0 / cell_size)
+    np.clip(t, 0, g - 1, out=t)
+    return t.astype(np.int64)
 
 
 def _lower_neighbour(mask: np.ndarray) -> np.ndarray:
@@ -68,22 +77,25 @@ def _upper_neighbour(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def flat_pixels(xyz: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float) -> np.ndarray:
-    """(H, W) bool: valid pixels whose step to the next lower return in their column is flat."""
-    h, w = mask.shape
-    cols = np.broadcast_to(np.arange(w), (h, w))
+def flat_pixels(
+    z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float
+) -> np.ndarray:
+    """(H, W) bool: valid pixels whose step to the next lower return in their column is flat.
+
+    ``z`` and ``rho`` (H, W): height and horizontal distance of each pixel's return.
+    """
+    h = mask.shape[0]
     below = _lower_neighbour(mask)
     above = _upper_neighbour(mask)
     # The lowest return of a column looks upwards instead.
     other = np.where(below < h, below, above)
-    has_other = mask & (other >= 0) & (other < h)
+    has_other = mask & (other >= 0)
     o = np.clip(other, 0, h - 1)
-    z = xyz[..., 2]
-    rho = np.hypot(xyz[..., 0], xyz[..., 1])
-    dz = np.abs(z - z[o, cols])
-    drho = np.abs(rho - rho[o, cols])
-    slope_ok = dz <= np.tan(np.radians(max_slope_deg)) * drho
-    return has_other & (slope_ok | (dz < step_tol))
+    dz = np.abs(z - np.take_along_axis(z, o, axis=0))
+    drho = np.abs(rho - np.take_along_axis(rho, o, axis=0))
+    flat = dz <= np.float32(np.tan(np.radians(max_slope_deg))) * drho
+    flat |= dz < step_tol
+    return flat & has_other
 
 
 def bottom_runs(flat: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -115,9 +127,7 @@ def ground_map(
 ) -> GroundMap:
     """A ground-height map from seed returns (x, y, z) (1-D arrays, any length; empty -> z = 0)."""
     g = int(np.ceil(2 * half_extent / cell_size))
-    ix = np.clip(((x + half_extent) / cell_size).astype(np.int64), 0, g - 1)
-    iy = np.clip(((y + half_extent) / cell_size).astype(np.int64), 0, g - 1)
-    flat_idx = ix * g + iy
+    flat_idx = _cell(x, half_extent, cell_size, g) * g + _cell(y, half_extent, cell_size, g)
     sum_z = np.bincount(flat_idx, weights=z, minlength=g * g).reshape(g, g)
     count = np.bincount(flat_idx, minlength=g * g).reshape(g, g)
     return GroundMap(_fill_grid(sum_z, count, min_filter), cell_size, half_extent)
@@ -141,14 +151,16 @@ def label_ground(
     ``xyz`` (H, W, 3) per-pixel coordinates, ``mask`` (H, W) valid pixels.
     Returns ((H, W) bool ground, GroundMap).
     """
-    flat = flat_pixels(xyz, mask, max_slope_deg, step_tol)
+    x = np.ascontiguousarray(xyz[..., 0])
+    y = np.ascontiguousarray(xyz[..., 1])
+    z = np.ascontiguousarray(xyz[..., 2])
+    flat = flat_pixels(z, np.hypot(x, y), mask, max_slope_deg, step_tol)
     seeds = bottom_runs(flat, mask)
-    gmap = ground_map(xyz[seeds][:, 0], xyz[seeds][:, 1], xyz[seeds][:, 2], cell_size, half_extent, min_filter)
+    gmap = ground_map(x[seeds], y[seeds], z[seeds], cell_size, half_extent, min_filter)
+    tol = np.where(flat, np.float32(height_tol), np.float32(steep_height_tol))
     ground = np.zeros_like(mask)
     for it in range(refine + 1):
-        above = xyz[..., 2] - gmap.height_at(xyz[..., 0], xyz[..., 1])
-        ground = mask & (above < np.where(flat, height_tol, steep_height_tol))
+        ground = mask & (z - gmap.height_at(x, y) < tol)
         if it < refine:
-            pts = xyz[ground]
-            gmap = ground_map(pts[:, 0], pts[:, 1], pts[:, 2], cell_size, half_extent, min_filter)
+            gmap = ground_map(x[ground], y[ground], z[ground], cell_size, half_extent, min_filter)
     return ground, gmap

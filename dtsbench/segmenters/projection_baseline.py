@@ -137,6 +137,7 @@ class ProjectionSegmenter:
         max_skip: int = 2,
         fragment_points: int = 20,
         fragment_radius: float = 0.5,
+        fragment_window: int = 2,
         occlusion_tol: float = 0.5,
         rough_tol: float = 0.05,
         softness: float = 0.15,
@@ -166,6 +167,7 @@ class ProjectionSegmenter:
             "max_skip": max_skip,
             "fragment_points": fragment_points,
             "fragment_radius": fragment_radius,
+            "fragment_window": fragment_window,
         }
         for key, val in positive.items():
             if not (isinstance(val, (int, float)) and val > 0):
@@ -186,6 +188,7 @@ class ProjectionSegmenter:
         self.max_skip = int(max_skip)
         self.fragment_points = int(fragment_points)
         self.fragment_radius = float(fragment_radius)
+        self.fragment_window = int(fragment_window)
         self.occlusion_tol = float(occlusion_tol)
         self.rough_tol = float(rough_tol)
         self.softness = float(softness)
@@ -214,8 +217,8 @@ class ProjectionSegmenter:
                 np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32)
             )
         proj = project(pts, self.view)
-        xyz = proj.image[..., :3]
-        rng = proj.image[..., 4]
+        xyz = np.ascontiguousarray(proj.image[..., :3])
+        rng = np.ascontiguousarray(proj.image[..., 4])
         ground, gmap = label_ground(
             xyz,
             proj.mask,
@@ -232,20 +235,21 @@ class ProjectionSegmenter:
             min_beta_deg=self.min_beta_deg,
             max_gap=self.max_gap,
             max_skip=self.max_skip,
-            wrap=self.view.hfov_deg >= 360.0,
+            wrap=self.view.full_turn,
+        )
+        seg = absorb_fragments(
+            xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, wrap=self.view.full_turn
         )
         rough = surface_roughness(rng, seg, self.rough_tol)
         # A point takes its pixel's segment only when it is about as far as the pixel's owner
         # (several points may share a pixel; one far behind belongs to whatever it hit).
         iv = proj.in_view
-        r_pt = np.linalg.norm(pts[:, :3], axis=1)
+        r_pt = np.sqrt(np.einsum("ij,ij->i", pts[:, :3], pts[:, :3]))
         r_pix = proj.gather(rng, 0.0)
         near_owner = iv & (np.abs(r_pt - r_pix) <= self.occlusion_tol + 0.02 * r_pix)
         ground_z = gmap.height_at(pts[:, 0], pts[:, 1])
-        seg_pt = np.where(near_owner, proj.gather(seg, -1), -1)
-        seg_pt = absorb_fragments(pts[:, :3], seg_pt, self.fragment_points, self.fragment_radius)
         return SceneSegments(
-            segment=seg_pt,
+            segment=np.where(near_owner, proj.gather(seg, -1), -1),
             ground=np.where(near_owner, proj.gather(ground, False), pts[:, 2] - ground_z < self.ground_height_tol),
             rough=np.where(near_owner, proj.gather(rough, -1), -1).astype(np.int8),
             ground_z=ground_z,
@@ -254,11 +258,14 @@ class ProjectionSegmenter:
     def describe(self, scan: Scan, segments: SceneSegments) -> tuple[np.ndarray, np.ndarray, SegmentFeatures]:
         """(point indices in a segment, their segment number 0..S-1, features of the S segments)."""
         idx = np.flatnonzero(segments.segment >= 0)
-        ids, seg = np.unique(segments.segment[idx], return_inverse=True)
-        feats = segment_features(
-            scan.points[idx, :3], segments.ground_z[idx], segments.rough[idx], seg.reshape(-1), ids.size
-        )
-        return idx, seg.reshape(-1), feats
+        raw = segments.segment[idx]
+        # Renumber the segments that have points 0..S-1 (a lookup table, no sort).
+        present = np.bincount(raw) > 0 if raw.size else np.zeros(0, bool)
+        lookup = np.cumsum(present) - 1
+        seg = lookup[raw]
+        num = int(present.sum())
+        feats = segment_features(scan.points[idx, :3], segments.ground_z[idx], segments.rough[idx], seg, num)
+        return idx, seg, feats
 
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, 4) float32 probabilities over background, car, pedestrian, cyclist."""

@@ -88,17 +88,20 @@ def segment_range_image(
     a_v, b_v = _pairs_along(obj, ground, axis=0, max_skip=max_skip, wrap=False)
     a = np.concatenate([a_h, a_v])
     b = np.concatenate([b_h, b_v])
-    p = xyz.reshape(-1, 3).astype(np.float64)
-    r = rng.reshape(-1).astype(np.float64)
+    p = np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1, 3)
+    r = np.ascontiguousarray(rng, dtype=np.float32).reshape(-1)
     pa, pb = p[a], p[b]
     ra, rb = r[a], r[b]
-    cos_alpha = np.clip(np.einsum("ij,ij->i", pa, pb) / np.maximum(ra * rb, 1e-12), -1.0, 1.0)
-    alpha = np.arccos(cos_alpha)
+    # alpha from the two rays; beta from the law of sines (see the module docstring).
+    cos_alpha = np.einsum("ij,ij->i", pa, pb) / np.maximum(ra * rb, np.float32(1e-12))
+    np.clip(cos_alpha, -1.0, 1.0, out=cos_alpha)
+    sin_alpha = np.sqrt(1.0 - cos_alpha * cos_alpha)
     d1 = np.maximum(ra, rb)
     d2 = np.minimum(ra, rb)
-    beta = np.arctan2(d2 * np.sin(alpha), d1 - d2 * cos_alpha)
-    gap = np.linalg.norm(pa - pb, axis=1)
-    keep = (beta > np.radians(min_beta_deg)) & (gap < max_gap)
+    beta = np.arctan2(d2 * sin_alpha, d1 - d2 * cos_alpha)
+    diff = pa - pb
+    gap2 = np.einsum("ij,ij->i", diff, diff)
+    keep = (beta > np.float32(np.radians(min_beta_deg))) & (gap2 < np.float32(max_gap * max_gap))
     a, b = a[keep], b[keep]
     nodes = np.flatnonzero(obj.reshape(-1))
     # Compact node numbering: only object pixels are graph nodes.
@@ -111,31 +114,52 @@ def segment_range_image(
     return labels
 
 
-def absorb_fragments(xyz: np.ndarray, seg: np.ndarray, max_points: int, radius: float) -> np.ndarray:
-    """Points of small segments join the nearest larger segment within ``radius`` metres.
+def absorb_fragments(
+    xyz: np.ndarray, labels: np.ndarray, max_pixels: int, radius: float, window: int = 3, wrap: bool = True
+) -> np.ndarray:
+    """Pixels of small segments join the nearest larger segment close by in image and space.
 
     A roof seen at a grazing angle, or the top ring across a car, breaks off in fragments of a
-    few returns that the beta test cannot join (the rings lie metres apart there). Every point
-    of a segment with fewer than ``max_points`` points takes the segment of its nearest point
-    (3-D, k-d tree) in a segment with at least ``max_points``, if one lies within ``radius``.
-    ``seg`` (N,) segment ids, -1 for none; returns the new ids (N,).
+    few returns that the beta test cannot join (the rings lie metres apart there). Every pixel
+    of a segment with fewer than ``max_pixels`` pixels looks at the pixels up to ``window`` rows
+    and columns away and takes the segment of the nearest one (3-D distance) that belongs to a
+    segment with at least ``max_pixels`` pixels, if it lies within ``radius`` metres.
+    The work is over (small pixels x window offsets), not over the image.
+    ``labels`` (H, W) segment ids, -1 for none; returns the new (H, W) ids.
     """
-    out = seg.copy()
-    inseg = seg >= 0
-    if max_points <= 1 or not inseg.any():
+    out = labels.copy()
+    h, w = labels.shape
+    inseg = labels >= 0
+    if max_pixels <= 1 or window < 1 or not inseg.any():
         return out
-    counts = np.bincount(seg[inseg])
-    size = np.zeros(seg.shape, np.int64)
-    size[inseg] = counts[seg[inseg]]
-    big = inseg & (size >= max_points)
-    small = np.flatnonzero(inseg & (size < max_points))
-    if small.size == 0 or not big.any():
+    counts = np.bincount(labels[inseg])
+    size = np.zeros(labels.shape, np.int64)
+    size[inseg] = counts[labels[inseg]]
+    big = inseg & (size >= max_pixels)
+    rs, cs = np.nonzero(inseg & ~big)
+    if rs.size == 0 or not big.any():
         return out
-    from scipy.spatial import cKDTree
-
-    big_idx = np.flatnonzero(big)
-    tree = cKDTree(xyz[big_idx])
-    dist, nearest = tree.query(xyz[small], k=1, distance_upper_bound=radius)
-    found = np.isfinite(dist)
-    out[small[found]] = seg[big_idx[nearest[found]]]
+    offs = np.arange(-window, window + 1)
+    dr, dc = np.meshgrid(offs, offs, indexing="ij")
+    keep = (dr != 0) | (dc != 0)
+    dr, dc = dr[keep], dc[keep]
+    nr = rs[:, None] + dr[None, :]
+    nc = cs[:, None] + dc[None, :]
+    ok = (nr >= 0) & (nr < h)
+    if wrap:
+        nc %= w
+    else:
+        ok &= (nc >= 0) & (nc < w)
+    nr = np.clip(nr, 0, h - 1)
+    nc = np.clip(nc, 0, w - 1)
+    nb = nr * w + nc
+    ok &= big.reshape(-1)[nb]
+    p = np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1, 3)
+    diff = p[nb] - p[rs * w + cs][:, None, :]
+    d2 = np.einsum("ijk,ijk->ij", diff, diff)
+    d2[~ok] = np.inf
+    best = np.argmin(d2, axis=1)
+    rows = np.arange(rs.size)
+    found = d2[rows, best] < radius * radius
+    out[rs[found], cs[found]] = labels.reshape(-1)[nb[rows, best]][found]
     return out
