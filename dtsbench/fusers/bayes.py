@@ -1,0 +1,101 @@
+"""The paper's fuser: per point and class a binary Bayes filter with a static state, in log odds.
+
+For every point of scan t and every class c (``dtsbench.fusers.logodds``):
+
+    l_t = logit(xi_t) + l_{t-1}[match] - l_0
+
+``match`` is the point's nearest previous point within ``gate`` metres after motion compensation
+(``dtsbench.fusers.association.Associator``); a point without one starts from the prior
+(l_{t-1} = l_0). Inference is the class with the largest log odds.
+
+``update`` returns softmax(l_t) over the classes (``output="softmax"``, default): rows that sum
+to 1 like a segmenter's, whose arg-max is the class of largest log odds — the paper's inference.
+Exact ties (two classes both at the clamp bound) are broken by the current measurement.
+``output="belief"`` returns the per-class beliefs sigmoid(l_t) (each in [0, 1], rows do not sum
+to 1), ``output="logodds"`` l_t itself. ``fuser.logodds`` always holds the current l_t.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dtsbench.fusers import logodds as lo
+from dtsbench.fusers.association import DEFAULT_GATE, Associator
+from dtsbench.fusers.options import as_float, as_optional_bound, as_prior, check_probs
+from dtsbench.scan import Scan
+
+OUTPUTS = ("softmax", "belief", "logodds")
+_TIE_BREAK = 1e-3  # log-odds weight of the current measurement in the returned scores only
+
+
+class BayesFuser:
+    """Binary Bayes filters (one per point and class) carried through data association.
+
+    prior   "uniform" (default: 1/C per class, so a measurement of 1/C leaves the belief where it
+            was), one probability for every class, or one per class ("0.7,0.1,0.1,0.1").
+    gate    metres; nearest-neighbour matches farther than this are dropped (default 0.5).
+    clamp   |log odds| bound, or "none" for unbounded (default 10: a belief at the bound is
+            overturned by ~2-4 confident contrary measurements instead of as many as built it).
+    eps     probabilities are clipped to [eps, 1 - eps] before the logit (default 1e-4).
+    motion  "ego" (the scans' relative pose) or "object" (also per-object motion compensation).
+    pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp".
+    method  association search, "projection" (fast) or "kdtree" (exact).
+    output  "softmax" (default), "belief" or "logodds": what ``update`` returns.
+    """
+
+    name = "bayes"
+
+    def __init__(self, prior: Any = "uniform", gate: Any = DEFAULT_GATE, clamp: Any = lo.DEFAULT_CLAMP,
+                 eps: Any = lo.DEFAULT_EPS, motion: str = "ego", pose: str = "auto",
+                 method: str = "projection", output: str = "softmax"):
+        self.prior = as_prior(prior)
+        self.clamp = as_optional_bound(clamp, "clamp")
+        self.eps = as_float(eps, "eps", positive=True)
+        if not self.eps < 0.5:
+            raise ValueError(f"eps must be below 0.5, got {eps!r}")
+        if output not in OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, got {output!r}")
+        self.output = output
+        self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
+                                     pose=pose, method=method)
+        if not isinstance(self.prior, str):  # a bad probability fails now, not at the first scan
+            lo.prior_logodds(self.prior, np.size(self.prior))
+        self.reset()
+
+    @property
+    def gate(self) -> float:
+        return self.associator.gate
+
+    def reset(self) -> None:
+        self.associator.reset()
+        self.logodds: np.ndarray | None = None
+        self._l0: np.ndarray | None = None
+
+    def update(self, scan: Scan, probs: np.ndarray) -> np.ndarray:
+        xi = check_probs(scan, probs)
+        n, c = xi.shape
+        if self._l0 is None or self._l0.shape[0] != c:
+            if self.logodds is not None and self._l0 is not None:
+                raise ValueError(f"the number of classes changed from {self._l0.shape[0]} to {c} within a sequence")
+            self._l0 = lo.prior_logodds(self.prior, c).astype(np.float32)
+        l0 = self._l0
+        match = self.associator.step(scan)
+        if self.logodds is None:
+            l_prev = np.broadcast_to(l0, (n, c))
+        else:
+            l_prev = np.where((match >= 0)[:, None], self.logodds[np.maximum(match, 0)], l0)
+        l_t = lo.update(l_prev, xi, l0, eps=self.eps, clamp=self.clamp).astype(np.float32, copy=False)
+        self.logodds = l_t
+        return self._scores(l_t, xi)
+
+    def _scores(self, l_t: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        if self.output == "logodds":
+            return l_t.copy()
+        if self.output == "belief":
+            return lo.sigmoid(l_t).astype(np.float32)
+        z = l_t + np.float32(_TIE_BREAK) * xi
+        z -= z.max(axis=1, keepdims=True)
+        np.exp(z, out=z)
+        z /= z.sum(axis=1, keepdims=True)
+        return z

@@ -1,0 +1,49 @@
+"""Exponential moving average of class probabilities through the data association.
+
+p_t = alpha * probs_t + (1 - alpha) * p_{t-1}[match] for a matched point, probs_t for a point
+without a match; rows stay probability distributions. A simple baseline against the Bayes
+filter: bounded memory by construction (an old measurement's weight decays as (1 - alpha)^age).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dtsbench.fusers.association import DEFAULT_GATE, Associator
+from dtsbench.fusers.options import as_float, check_probs
+from dtsbench.scan import Scan
+
+
+class EMAFuser:
+    """Exponential moving average of probabilities along each point's chain of matches.
+
+    alpha   weight of the current scan's probabilities, in (0, 1] (default 0.5; 1 = no fusion).
+    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``).
+    """
+
+    name = "ema"
+
+    def __init__(self, alpha: Any = 0.5, gate: Any = DEFAULT_GATE, motion: str = "ego",
+                 pose: str = "auto", method: str = "projection"):
+        self.alpha = as_float(alpha, "alpha", positive=True)
+        if self.alpha > 1:
+            raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
+        self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
+                                     pose=pose, method=method)
+        self.reset()
+
+    def reset(self) -> None:
+        self.associator.reset()
+        self.state: np.ndarray | None = None
+
+    def update(self, scan: Scan, probs: np.ndarray) -> np.ndarray:
+        p = check_probs(scan, probs)
+        match = self.associator.step(scan)
+        out = p.copy()
+        if self.state is not None:
+            ok = match >= 0
+            a = np.float32(self.alpha)
+            out[ok] = a * p[ok] + (np.float32(1) - a) * self.state[match[ok]]
+        self.state = out
+        return out.copy()

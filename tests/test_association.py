@@ -1,0 +1,205 @@
+"""Data association: self-matching under rigid motion, the gate, poses, ICP, object motion."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from dtsbench.fusers import association as A
+from dtsbench.fusers.association import DEFAULT_GATE, Associator, associate
+from dtsbench.scan import Scan
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti" / "sequences" / "00"
+
+
+def _rot(yaw, pitch, roll):
+    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return Rz @ Ry @ Rx
+
+
+def _pose(yaw, pitch, roll, t):
+    T = np.eye(4)
+    T[:3, :3] = _rot(yaw, pitch, roll)
+    T[:3, 3] = t
+    return T
+
+
+def _lidar_like(rng, n):
+    """n points in a 5-50 m shell, elevations -25..+3 deg, as a LiDAR sees them."""
+    r = rng.uniform(5, 50, n)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    el = np.radians(rng.uniform(-25, 3, n))
+    xyz = np.stack([r * np.cos(el) * np.cos(yaw), r * np.cos(el) * np.sin(yaw), r * np.sin(el)], 1)
+    return np.concatenate([xyz, rng.uniform(0, 1, (n, 1))], 1).astype(np.float32)
+
+
+motions = st.tuples(
+    st.floats(-np.pi, np.pi), st.floats(-0.05, 0.05), st.floats(-0.05, 0.05),
+    st.tuples(*[st.floats(-3, 3)] * 2 + [st.floats(-0.3, 0.3)]),
+)
+
+
+def _cells_crowded(xyz: np.ndarray, layers: int) -> bool:
+    """Whether some cell of the projection grid holds more points than it keeps (``layers``)."""
+    x, y, z = (np.ascontiguousarray(xyz[:, k]) for k in range(3))
+    pitch = np.arctan2(z, np.hypot(x, y))
+    r, c = A._cells(x, y, z, A.GRID_ROWS, A.GRID_COLS, float(pitch.min()) - 1e-3, float(pitch.max()) + 1e-3)
+    return np.bincount(r * A.GRID_COLS + c).max() > layers
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), motions, motions, st.sampled_from(["kdtree", "projection"]))
+def test_scan_matched_against_itself_under_rigid_motion_recovers_every_point(seed, m_prev, m_cur, method):
+    rng = np.random.default_rng(seed)
+    pts = _lidar_like(rng, 400)
+    P_prev = _pose(m_prev[0], m_prev[1], m_prev[2], m_prev[3])
+    P_cur = _pose(m_cur[0], m_cur[1], m_cur[2], m_cur[3])
+    prev = Scan(pts, pose=P_prev)
+    # the same world points, seen from the current sensor pose, in another order
+    world = pts[:, :3].astype(np.float64) @ P_prev[:3, :3].T + P_prev[:3, 3]
+    local = (world - P_cur[:3, 3]) @ P_cur[:3, :3]
+    perm = rng.permutation(len(pts))
+    cur_pts = np.concatenate([local[perm], pts[perm, 3:]], 1).astype(np.float32)
+    if method == "projection":
+        assume(not _cells_crowded(cur_pts[:, :3], A.DEFAULT_LAYERS))
+    cur = Scan(cur_pts, pose=P_cur)
+    match = associate(prev, cur, method=method)
+    np.testing.assert_array_equal(match, perm)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.05, 3.0), st.floats(-np.pi, np.pi), st.floats(-1.0, 1.0),
+       st.sampled_from(["kdtree", "projection"]))
+def test_points_beyond_the_gate_are_unmatched(dist, az, el, method):
+    gate = 0.5
+    assume(abs(dist - gate) > 1e-3)
+    # a sparse lattice (5 m apart): a point's own previous copy is its nearest previous point
+    g = np.arange(-20, 21, 5.0)
+    xyz = np.stack(np.meshgrid(g, g, [-1.0, 2.0]), -1).reshape(-1, 3)
+    xyz = xyz[np.linalg.norm(xyz[:, :2], axis=1) > 3]
+    shift = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    prev = Scan(np.concatenate([xyz, np.zeros((len(xyz), 1))], 1))
+    cur = Scan(np.concatenate([xyz + shift, np.zeros((len(xyz), 1))], 1))
+    match, d2 = associate(prev, cur, gate=gate, method=method, return_distance=True)
+    if dist > gate:
+        assert (match == -1).all()
+    else:
+        assert ((match == -1) | (match == np.arange(len(xyz)))).all()
+        if method == "kdtree":  # exact: every point within the gate is found
+            np.testing.assert_array_equal(match, np.arange(len(xyz)))
+    assert (np.sqrt(d2[match >= 0]) <= gate + 1e-5).all()
+
+
+def test_relative_pose_convention():
+    P_prev = _pose(0.3, 0, 0, [1, 2, 0])
+    P_cur = _pose(-0.2, 0, 0, [4, -1, 0])
+    T = A.relative_pose(Scan(np.zeros((1, 4)), pose=P_prev), Scan(np.zeros((1, 4)), pose=P_cur))
+    p = np.array([3.0, -1.0, 0.5, 1.0])
+    np.testing.assert_allclose(P_cur @ (T @ p), P_prev @ p)
+
+
+def test_empty_scans_and_bad_arguments():
+    empty = Scan(np.zeros((0, 4), np.float32))
+    some = Scan(np.ones((3, 4), np.float32))
+    for method in A.METHODS:
+        assert associate(empty, some, method=method).tolist() == [-1, -1, -1]
+        assert associate(some, empty, method=method).shape == (0,)
+    with pytest.raises(ValueError, match="method"):
+        associate(some, some, method="magic")
+    with pytest.raises(ValueError, match="gate"):
+        associate(some, some, gate=0)
+    with pytest.raises(ValueError, match="pose"):
+        Associator(pose="gps")
+
+
+def test_associator_first_scan_is_unmatched_then_matches_the_previous_scan():
+    rng = np.random.default_rng(3)
+    pts = _lidar_like(rng, 300)
+    a = Associator(pose="data")
+    assert (a.step(Scan(pts)) == -1).all()
+    np.testing.assert_array_equal(a.step(Scan(pts)), np.arange(300))
+    a.reset()
+    assert (a.step(Scan(pts)) == -1).all()
+
+
+def _moving_box_scene(shift: float):
+    """Ground, two walls and one car-sized box that moves ``shift`` metres sideways (along y)."""
+    rng = np.random.default_rng(0)
+    gx, gy = np.meshgrid(np.arange(-30, 30, 0.4), np.arange(-15, 15, 0.4))
+    ground = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, -1.7)], 1)
+    wx, wz = np.meshgrid(np.arange(-30, 30, 0.2), np.arange(-1.6, 3, 0.2))
+    walls = np.concatenate([np.stack([wx.ravel(), np.full(wx.size, s), wz.ravel()], 1) for s in (-15.0, 15.0)])
+    bx, by, bz = np.meshgrid(np.arange(0, 4, 0.1), np.arange(0, 1.8, 0.1), np.arange(0, 1.5, 0.1))
+    box = np.stack([bx.ravel(), by.ravel(), bz.ravel()], 1)
+    surface = (np.isclose(box, box.min(0)) | np.isclose(box, box.max(0))).any(1)
+    box = box[surface] + np.array([8.0, 3.0, -1.6])
+
+    def scan(dx):
+        xyz = np.concatenate([ground, walls, box + [0, dx, 0]])
+        xyz = xyz + rng.normal(0, 0.01, xyz.shape)
+        inst = np.r_[np.zeros(len(ground) + len(walls), int), np.ones(len(box), int)]
+        return Scan(np.concatenate([xyz, np.zeros((len(xyz), 1))], 1)), inst
+
+    return scan(0.0), scan(shift)
+
+
+def test_object_motion_compensation_matches_a_moving_car_to_itself():
+    (prev, inst_p), (cur, inst_c) = _moving_box_scene(1.0)
+    on_car = inst_c == 1
+    same = {}
+    for motion in ("ego", "object"):
+        a = Associator(pose="data", motion=motion, method="kdtree")
+        a.step(prev)
+        m = a.step(cur)
+        ok = m[on_car] >= 0
+        same[motion] = float(np.mean(ok & (inst_p[np.maximum(m[on_car], 0)] == 1)))
+        if motion == "object":
+            assert a.last_objects.moved, "the moving box was not detected"
+            moved_idx = np.concatenate([i for i, _ in a.last_objects.moved])
+            assert (inst_p[moved_idx] == 1).mean() > 0.9  # it moved the car, not the walls
+    assert same["ego"] < 0.6  # a metre away: the gate drops most of the car's old points
+    assert same["object"] > 0.95
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")
+def test_real_kitti_scans_projection_agrees_with_exact_matching():
+    calib = {k: np.array(v.split(), float) for k, v in
+             (line.split(":", 1) for line in (DATA / "calib.txt").read_text().splitlines() if ":" in line)}
+    Tr = np.eye(4)
+    Tr[:3] = calib["Tr"].reshape(3, 4)
+    poses = [np.linalg.inv(Tr) @ np.vstack([np.array(l.split(), float).reshape(3, 4), [0, 0, 0, 1]]) @ Tr
+             for l in (DATA / "poses.txt").read_text().splitlines()[:2]]
+    scans = [Scan(np.fromfile(DATA / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4), pose=poses[i])
+             for i in range(2)]
+    labels = np.fromfile(DATA / "labels" / "000000.label", np.uint32) & 0xFFFF
+    exact = associate(*scans, method="kdtree")
+    fast = associate(*scans, method="projection")
+    both = (exact >= 0) & (fast >= 0)
+    # the label the fuser would carry over is the exact match's label for nearly every point
+    assert np.mean(labels[fast[both]] == labels[exact[both]]) > 0.98
+    assert np.mean(fast >= 0) > 0.9 * np.mean(exact >= 0)
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")
+def test_icp_recovers_the_motion_between_real_scans():
+    from dtsbench.fusers.registration import estimate_relative_pose
+
+    a = np.fromfile(DATA / "velodyne" / "000000.bin", np.float32).reshape(-1, 4)
+    rng = np.random.default_rng(0)
+    T_true = _pose(0.05, 0.0, 0.0, [0.9, -0.2, 0.02])
+    b = (a[:, :3].astype(np.float64) @ T_true[:3, :3].T + T_true[:3, 3])
+    b = b[rng.permutation(len(b))[: len(b) // 2]]  # a different sampling of the same scene
+    T = estimate_relative_pose(a[:, :3], b)
+    assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.05
+    assert np.allclose(T[:3, :3], T_true[:3, :3], atol=5e-3)
+    # and the Associator uses it when the data has no poses (every pose the identity)
+    assoc = Associator(pose="auto", method="kdtree")
+    assoc.step(Scan(a))
+    assoc.step(Scan(np.concatenate([b, np.zeros((len(b), 1))], 1)))
+    assert np.linalg.norm(assoc.last_T[:3, 3] - T_true[:3, 3]) < 0.05
