@@ -1,0 +1,156 @@
+"""Shapes of the road users: a car (body, cabin, roof, 4 wheels), a pedestrian (legs, torso, arms,
+head; legs and arms swing with the gait) and a cyclist (a bicycle of tubes and two tyres, a rider
+whose legs follow the pedals).
+
+Every builder returns parts in the object's local frame: origin at the bottom centre of its
+3D box, x forward (length), y left (width), z up (height); the parts stay inside the box
+``l x w x h``, which is what the label_02 file records.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from dtsbench.sim.mesh import (
+    Material,
+    Part,
+    box,
+    ellipsoid,
+    segment_cylinder,
+    tapered_box,
+    torus,
+    wheel,
+)
+
+TYRE = Material(0.05, 0.25)
+GLASS = Material(0.07, 0.45)
+SKIN = Material(0.45)
+METAL = Material(0.5, 0.2)
+
+# Near-infrared reflectivity of common car paints (black ... white).
+CAR_PAINTS = (0.06, 0.12, 0.2, 0.3, 0.45, 0.6, 0.75)
+CLOTHES = (0.08, 0.15, 0.25, 0.35, 0.5, 0.65)
+
+
+def sample_car_dims(rng: np.random.Generator) -> tuple[float, float, float]:
+    """(h, w, l) around KITTI's mean car (1.53 x 1.63 x 3.88 m)."""
+    l = float(np.clip(rng.normal(3.9, 0.4), 3.2, 4.9))
+    w = float(np.clip(rng.normal(1.63, 0.1), 1.45, 1.9))
+    h = float(np.clip(rng.normal(1.52, 0.12), 1.35, 1.9))
+    return h, w, l
+
+
+def sample_pedestrian_dims(rng: np.random.Generator) -> tuple[float, float, float]:
+    """(h, w, l) around KITTI's mean pedestrian (1.76 x 0.66 x 0.84 m)."""
+    h = float(np.clip(rng.normal(1.74, 0.1), 1.45, 2.0))
+    w = float(np.clip(rng.normal(0.64, 0.06), 0.5, 0.8))
+    l = float(np.clip(rng.normal(0.8, 0.1), 0.55, 1.05))
+    return h, w, l
+
+
+def sample_cyclist_dims(rng: np.random.Generator) -> tuple[float, float, float]:
+    """(h, w, l) around KITTI's mean cyclist (1.74 x 0.6 x 1.76 m)."""
+    h = float(np.clip(rng.normal(1.74, 0.07), 1.55, 1.95))
+    w = float(np.clip(rng.normal(0.6, 0.05), 0.5, 0.75))
+    l = float(np.clip(rng.normal(1.77, 0.08), 1.6, 1.95))
+    return h, w, l
+
+
+def car_parts(h: float, w: float, l: float, paint: float, style: float) -> list[Part]:
+    """A car inside the box l x w x h (a few cm of margin, as annotated boxes have); ``style`` in
+    [0, 1] runs from a long-bonnet saloon to a hatchback."""
+    h, w, l = h - 0.03, w - 0.08, l - 0.1
+    body_mat = Material(paint)
+    r = float(np.clip(0.17 * h + 0.06, 0.29, 0.36))   # wheel radius
+    clearance = 0.18
+    belt = 0.55 * h + 0.05 * style * h                 # top of the lower body
+    parts = [
+        tapered_box(l, w, l - 0.12, w - 0.06, clearance, belt, body_mat),
+    ]
+    cab_len = (0.5 + 0.15 * style) * l
+    cab_top = cab_len * (0.62 + 0.1 * style)
+    cab_x = -0.06 * l + 0.04 * style * l
+    roof_h = 0.04
+    parts.append(
+        tapered_box(cab_len, w - 0.08, cab_top, w - 0.26, belt, h - roof_h, GLASS,
+                    x_top_shift=-0.05 * l, x0=cab_x)
+    )
+    parts.append(box((cab_top, w - 0.26, roof_h), (cab_x - 0.05 * l, 0.0, h - roof_h / 2), body_mat))
+    axle = 0.5 * l - 0.2 * l
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            parts.append(wheel(r, 0.21, (sx * axle, sy * (w / 2 - 0.12), r), TYRE))
+    return parts
+
+
+def pedestrian_parts(h: float, w: float, l: float, phase: float, stride: float,
+                     cloth_top: float, cloth_legs: float) -> list[Part]:
+    """A walking person; ``phase`` is the gait phase (radians), ``stride`` the swing amplitude
+    (0 standing ... 1 brisk walk)."""
+    top = Material(cloth_top)
+    legs = Material(cloth_legs)
+    hip_z = 0.52 * h
+    shoulder_z = 0.81 * h
+    hw = 0.28 * w            # half shoulder width
+    swing = 0.42 * stride * np.sin(phase)
+    leg_len = hip_z - 0.02
+    parts: list[Part] = []
+    for side, s in ((1.0, swing), (-1.0, -swing)):
+        hip = np.array([0.0, side * 0.1, hip_z])
+        foot = hip + leg_len * np.array([np.sin(s), 0.0, -np.cos(s)])
+        parts.append(segment_cylinder(hip, foot, 0.075, legs, segments=7))
+        shoulder = np.array([0.0, side * (hw + 0.035), shoulder_z - 0.02])
+        a = -0.8 * s
+        hand = shoulder + 0.36 * h * np.array([np.sin(a), 0.05 * side, -np.cos(a)])
+        parts.append(segment_cylinder(shoulder, hand, 0.045, top, segments=6))
+    parts.append(tapered_box(0.22, 2 * hw * 0.8, 0.24, 2 * hw, hip_z - 0.04, shoulder_z, top))
+    parts.append(ellipsoid((0.1, 0.085, 0.115), (0.015, 0.0, 0.935 * h), SKIN, rings=5, segments=8))
+    return parts
+
+
+def cyclist_parts(h: float, w: float, l: float, phase: float, cloth: float, frame_albedo: float) -> list[Part]:
+    """A rider on a bicycle, scaled into the box l x w x h; ``phase`` is the crank angle."""
+    s = (h - 0.03) / 1.75        # the rider scales with height; the bicycle with length
+    b = (l - 0.08) / 1.77
+    frame = Material(frame_albedo, 0.2)
+    rider = Material(cloth)
+    rw = 0.34 * b                # wheel radius
+    rear = np.array([-0.53 * b, 0.0, rw])
+    front = np.array([0.53 * b, 0.0, rw])
+    bb = np.array([-0.05 * b, 0.0, 0.3 * b])
+    seat = np.array([-0.2 * b, 0.0, 0.86 * s])
+    head_tube = np.array([0.36 * b, 0.0, 0.84 * s])
+    bar = np.array([0.33 * b, 0.0, 0.98 * s])
+    parts: list[Part] = [
+        torus(rw - 0.02, 0.025, rear, TYRE, segments=16, tube=4),
+        torus(rw - 0.02, 0.025, front, TYRE, segments=16, tube=4),
+    ]
+    for p, q in ((rear, bb), (bb, seat), (seat, head_tube), (bb, head_tube), (rear, seat),
+                 (head_tube, front), (head_tube, bar)):
+        parts.append(segment_cylinder(p, q, 0.022, frame, segments=5))
+    parts.append(segment_cylinder(bar + [0, -0.26 * w / 0.6, 0], bar + [0, 0.26 * w / 0.6, 0], 0.018, frame, segments=5))
+    # Rider: hips on the saddle, torso leaning forward, arms to the bar, legs to the pedals.
+    hip = seat + np.array([-0.02, 0.0, 0.06 * s])
+    shoulder = np.array([0.12 * b, 0.0, 1.42 * s])
+    parts.append(segment_cylinder(hip, shoulder, 0.15 * s, rider, segments=8))
+    parts.append(ellipsoid((0.1 * s, 0.085 * s, 0.115 * s), (0.22 * b, 0.0, 1.75 * s - 0.115 * s), SKIN, rings=5, segments=8))
+    thigh, shin = 0.44 * s, 0.46 * s
+    for side, ph in ((1.0, phase), (-1.0, phase + np.pi)):
+        pedal = bb + np.array([0.17 * np.cos(ph), side * 0.11, 0.17 * np.sin(ph)])
+        hp = hip + np.array([0.0, side * 0.1, 0.0])
+        d = pedal - hp
+        dist = float(np.linalg.norm(d))
+        reach = min(dist, thigh + shin - 1e-3)
+        # Knee by the law of cosines, bent forward (+x) in the x-z plane.
+        cos_a = (thigh ** 2 + reach ** 2 - shin ** 2) / (2 * thigh * reach)
+        a = np.arccos(np.clip(cos_a, -1.0, 1.0))
+        u = d / max(dist, 1e-9)
+        perp = np.array([-u[2], 0.0, u[0]])
+        if perp[0] < 0:
+            perp = -perp
+        knee = hp + thigh * (np.cos(a) * u + np.sin(a) * perp)
+        parts.append(segment_cylinder(hp, knee, 0.07 * s, rider, segments=6))
+        parts.append(segment_cylinder(knee, pedal, 0.055 * s, rider, segments=6))
+        sh = shoulder + np.array([0.0, side * 0.19 * s, -0.03])
+        hand = bar + np.array([0.0, side * 0.22 * w / 0.6, 0.0])
+        parts.append(segment_cylinder(sh, hand, 0.045 * s, rider, segments=6))
+    return parts

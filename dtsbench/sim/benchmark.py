@@ -1,0 +1,135 @@
+"""The embedded benchmark: named, versioned sets of simulated sequences, generated on first use
+into the user's cache folder and reused after.
+
+A benchmark has a fixed seed per split, so its bytes are fixed by its name and the simulator's
+code for that name; a name, once published, never changes what it generates (a better simulator
+gets a new name). The cache folder is ``$DTSBENCH_CACHE`` if set, else
+``$XDG_CACHE_HOME/dtsbench``, else ``~/.cache/dtsbench``; a split lives in
+``<cache>/<name>/<split>/`` as a KITTI tracking root, complete once its marker file
+``.complete`` exists (written last). An incomplete folder (an interrupted run) is regenerated.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from dtsbench.errors import DtsbenchError
+
+MARKER = ".complete"
+
+
+@dataclass(frozen=True)
+class SplitSpec:
+    seed: int
+    sequences: int
+    frames: int
+
+
+@dataclass(frozen=True)
+class BenchmarkSpec:
+    name: str
+    description: str
+    splits: dict[str, SplitSpec]
+    sim_version: int = 1
+
+
+BENCHMARKS: dict[str, BenchmarkSpec] = {
+    "sim-v1": BenchmarkSpec(
+        name="sim-v1",
+        description=(
+            "Simulated HDL-64E drives through procedural streets (cars, pedestrians, cyclists), "
+            "KITTI tracking layout with exact point labels; train 12 x 100 scans, test 4 x 100 scans."
+        ),
+        splits={
+            "train": SplitSpec(seed=20240101, sequences=12, frames=100),
+            "test": SplitSpec(seed=20240202, sequences=4, frames=100),
+        },
+        sim_version=1,
+    ),
+}
+DEFAULT_BENCHMARK = "sim-v1"
+
+
+def cache_dir() -> Path:
+    """The folder benchmarks are generated into."""
+    env = os.environ.get("DTSBENCH_CACHE")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "dtsbench"
+
+
+def get_benchmark(name: str) -> BenchmarkSpec:
+    try:
+        return BENCHMARKS[name]
+    except KeyError:
+        raise DtsbenchError(f"unknown benchmark {name!r}; known: {', '.join(sorted(BENCHMARKS))}") from None
+
+
+def _split(spec: BenchmarkSpec, split: str) -> SplitSpec:
+    try:
+        return spec.splits[split]
+    except KeyError:
+        raise DtsbenchError(
+            f"benchmark {spec.name!r} has no split {split!r}; splits: {', '.join(sorted(spec.splits))}"
+        ) from None
+
+
+def is_complete(root: Path, spec: BenchmarkSpec, split: str) -> bool:
+    marker = root / MARKER
+    try:
+        info = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return False
+    return info.get("name") == spec.name and info.get("split") == split and info.get("spec") == asdict(_split(spec, split))
+
+
+def benchmark_path(name: str = DEFAULT_BENCHMARK, split: str = "test", progress: bool = True) -> Path:
+    """The KITTI-tracking root of a benchmark split, generated into the cache on first use.
+
+    ``progress`` shows a progress bar on a terminal while generating. Safe against concurrent
+    callers (a file lock) and interrupted runs (generated in a temporary folder, renamed when done).
+    """
+    spec = get_benchmark(name)
+    sp = _split(spec, split)
+    base = cache_dir() / spec.name
+    root = base / split
+    if is_complete(root, spec, split):
+        return root
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DtsbenchError(f"{base}: cannot create the benchmark cache folder ({exc.strerror}); set DTSBENCH_CACHE") from None
+    with open(base / f".{split}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if is_complete(root, spec, split):
+            return root
+        generate(spec, split, root, progress=progress)
+    return root
+
+
+def generate(spec: BenchmarkSpec, split: str, root: Path, progress: bool = True) -> Path:
+    """(Re)generate one split into ``root`` (replacing whatever is there)."""
+    from dtsbench.sim.writer import simulate
+
+    sp = _split(spec, split)
+    for stale in root.parent.glob(f".{root.name}.partial-*"):   # left by interrupted runs
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
+    show = bool(progress) and sys.stderr.isatty()
+    if show:
+        print(f"dtsbench: generating benchmark {spec.name} split {split} into {root} (once)", file=sys.stderr)
+    simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=show,
+             sim_version=spec.sim_version)
+    marker = {"name": spec.name, "split": split, "spec": asdict(sp)}
+    (tmp / MARKER).write_text(json.dumps(marker, sort_keys=True) + "\n")
+    if root.exists():
+        shutil.rmtree(root)
+    os.replace(tmp, root)
+    return root

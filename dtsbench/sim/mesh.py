@@ -1,0 +1,223 @@
+"""Triangle-mesh primitives in numpy (boxes, tapered boxes, cylinders, ellipsoids, tori) and their merging.
+
+A ``Part`` is one piece of an object with one material: vertices (V, 3) float64 in the owner's
+local frame, triangles (T, 3) int64. Objects are lists of parts; a frame's scene is every part,
+posed, merged into one triangle soup whose per-triangle attributes (class, instance, material)
+let the sensor label each ray hit exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Material:
+    """Surface response: ``albedo`` (near-infrared reflectivity, 0..1) and ``dropout`` (extra
+    probability that a return is lost, e.g. glass or black rubber)."""
+
+    albedo: float
+    dropout: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    vertices: np.ndarray
+    triangles: np.ndarray
+    material: Material
+
+    def transformed(self, rot: np.ndarray, trans: np.ndarray) -> "Part":
+        return Part(self.vertices @ rot.T + trans, self.triangles, self.material)
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_y(pitch: float) -> np.ndarray:
+    c, s = np.cos(pitch), np.sin(pitch)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_x(roll: float) -> np.ndarray:
+    c, s = np.cos(roll), np.sin(roll)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+# Faces of a hexahedron whose corners are numbered bottom 0-3, top 4-7 (counter-clockwise seen
+# from above, starting at -x -y): outward-facing triangles.
+_HEX_TRIS = np.array(
+    [
+        [0, 2, 1], [0, 3, 2],  # bottom
+        [4, 5, 6], [4, 6, 7],  # top
+        [0, 1, 5], [0, 5, 4],  # -y side
+        [1, 2, 6], [1, 6, 5],  # +x side
+        [2, 3, 7], [2, 7, 6],  # +y side
+        [3, 0, 4], [3, 4, 7],  # -x side
+    ],
+    dtype=np.int64,
+)
+
+
+def hexahedron(bottom: np.ndarray, top: np.ndarray, material: Material) -> Part:
+    """A six-faced solid from 4 bottom and 4 top corners (each (4, 3), ordered as ``_HEX_TRIS``)."""
+    v = np.concatenate([np.asarray(bottom, float), np.asarray(top, float)], axis=0)
+    return Part(v, _HEX_TRIS.copy(), material)
+
+
+def box(size, center, material: Material) -> Part:
+    """An axis-aligned box of ``size`` (sx, sy, sz) centred at ``center``."""
+    sx, sy, sz = (float(s) / 2 for s in size)
+    cx, cy, cz = (float(c) for c in center)
+    rect = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]])
+    bottom = np.column_stack([rect[:, 0] + cx, rect[:, 1] + cy, np.full(4, cz - sz)])
+    top = np.column_stack([rect[:, 0] + cx, rect[:, 1] + cy, np.full(4, cz + sz)])
+    return hexahedron(bottom, top, material)
+
+
+def tapered_box(
+    bottom_len: float, bottom_wid: float, top_len: float, top_wid: float,
+    z0: float, z1: float, material: Material, x_top_shift: float = 0.0, x0: float = 0.0,
+) -> Part:
+    """A box whose top face is smaller (a car's cabin, a hood): bottom centred at x0, top at
+    x0 + x_top_shift, spanning z0..z1."""
+    def rect(length, width, cx, z):
+        hl, hw = length / 2, width / 2
+        return np.array([[cx - hl, -hw, z], [cx + hl, -hw, z], [cx + hl, hw, z], [cx - hl, hw, z]])
+
+    return hexahedron(rect(bottom_len, bottom_wid, x0, z0), rect(top_len, top_wid, x0 + x_top_shift, z1), material)
+
+
+@lru_cache(maxsize=None)
+def _unit_cylinder(segments: int) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.column_stack([np.cos(a), np.sin(a)])
+    v = np.concatenate([np.column_stack([ring, np.zeros(segments)]), np.column_stack([ring, np.ones(segments)]),
+                        [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    cb, ct = 2 * segments, 2 * segments + 1
+    sides = np.concatenate([np.column_stack([i, j, j + segments]), np.column_stack([i, j + segments, i + segments])])
+    caps = np.concatenate([np.column_stack([np.full(segments, cb), j, i]),
+                           np.column_stack([np.full(segments, ct), i + segments, j + segments])])
+    v.setflags(write=False)
+    t = np.concatenate([sides, caps]).astype(np.int64)
+    t.setflags(write=False)
+    return v, t
+
+
+def cylinder(radius: float, height: float, material: Material, segments: int = 12) -> Part:
+    """A closed cylinder along +z from z=0 to z=height, centred on the z axis."""
+    v, t = _unit_cylinder(segments)
+    return Part(v * np.array([radius, radius, height]), t, material)
+
+
+def segment_cylinder(p0, p1, radius: float, material: Material, segments: int = 8) -> Part:
+    """A cylinder of ``radius`` from point p0 to point p1 (a limb, a bicycle tube)."""
+    p0 = np.asarray(p0, float)
+    d = np.asarray(p1, float) - p0
+    length = max(float(np.sqrt(d @ d)), 1e-6)
+    z = d / length
+    # Any unit x perpendicular to z, then y = z cross x.
+    if abs(z[0]) < 0.9:
+        x = np.array([0.0, z[2], -z[1]])      # (1, 0, 0) x z
+    else:
+        x = np.array([-z[2], 0.0, z[0]])      # (0, 1, 0) x z
+    x /= np.sqrt(x @ x)
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    v, t = _unit_cylinder(segments)
+    M = np.column_stack([x * radius, y * radius, z * length])
+    return Part(v @ M.T + p0, t, material)
+
+
+def wheel(radius: float, width: float, center, material: Material, segments: int = 14) -> Part:
+    """A disc wheel: a cylinder whose axis is the y axis, centred at ``center``."""
+    c = cylinder(radius, width, material, segments)
+    # z axis -> y axis, centred on its width.
+    rot = rot_x(-np.pi / 2)
+    return c.transformed(rot, np.asarray(center, float) - np.array([0.0, width / 2, 0.0]))
+
+
+def ellipsoid(radii, center, material: Material, rings: int = 6, segments: int = 10) -> Part:
+    """An ellipsoid (a tree crown, a bush, a head) of semi-axes ``radii`` at ``center``."""
+    rx, ry, rz = (float(r) for r in radii)
+    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]          # polar angles of the inner rings
+    phi = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    ring_v = np.stack([rx * st * np.cos(phi), ry * st * np.sin(phi), rz * ct * np.ones_like(phi)], -1).reshape(-1, 3)
+    v = np.concatenate([[[0, 0, rz]], ring_v, [[0, 0, -rz]]]) + np.asarray(center, float)
+    n_r = rings - 1
+    top, bot = 0, 1 + n_r * segments
+    j = np.arange(segments)
+    jn = (j + 1) % segments
+    tris = [np.column_stack([np.full(segments, top), 1 + j, 1 + jn])]
+    for r in range(n_r - 1):
+        a = 1 + r * segments
+        b = a + segments
+        tris.append(np.column_stack([a + j, b + j, b + jn]))
+        tris.append(np.column_stack([a + j, b + jn, a + jn]))
+    last = 1 + (n_r - 1) * segments
+    tris.append(np.column_stack([np.full(segments, bot), last + jn, last + j]))
+    return Part(v, np.concatenate(tris).astype(np.int64), material)
+
+
+def torus(major: float, minor: float, center, material: Material, segments: int = 16, tube: int = 5) -> Part:
+    """A ring in the x-z plane (a bicycle tyre seen from the side), axis along y."""
+    u = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    w = np.linspace(0.0, 2 * np.pi, tube, endpoint=False)
+    U, W = np.meshgrid(u, w, indexing="ij")
+    rr = major + minor * np.cos(W)
+    v = np.stack([rr * np.cos(U), minor * np.sin(W), rr * np.sin(U)], -1).reshape(-1, 3)
+    i = np.arange(segments)[:, None]
+    k = np.arange(tube)[None, :]
+    a = i * tube + k
+    b = ((i + 1) % segments) * tube + k
+    c = ((i + 1) % segments) * tube + (k + 1) % tube
+    d = i * tube + (k + 1) % tube
+    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return Part(v + np.asarray(center, float), tris.astype(np.int64), material)
+
+
+def quad(corners, material: Material) -> Part:
+    """A flat quadrilateral (ground, a road marking) from 4 corners, facing +z when ccw from above."""
+    return Part(np.asarray(corners, float), np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64), material)
+
+
+@dataclass(frozen=True, eq=False)
+class TriangleSoup:
+    """Merged parts: vertices (V, 3) float32, triangles (T, 3) uint32, and per triangle the
+    owner's class id, instance id (KITTI track id + 1, 0 = none), albedo and extra drop-out."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    tri_class: np.ndarray
+    tri_instance: np.ndarray
+    tri_albedo: np.ndarray
+    tri_dropout: np.ndarray
+
+
+def merge(groups: list[tuple[list[Part], int, int]]) -> TriangleSoup:
+    """Merge (parts, class id, instance id) groups into one soup."""
+    verts, tris, cls, inst, alb, drop = [], [], [], [], [], []
+    offset = 0
+    for parts, class_id, instance in groups:
+        for p in parts:
+            n_t = len(p.triangles)
+            verts.append(p.vertices)
+            tris.append(p.triangles + offset)
+            offset += len(p.vertices)
+            cls.append(np.full(n_t, class_id, np.int64))
+            inst.append(np.full(n_t, instance, np.int64))
+            alb.append(np.full(n_t, p.material.albedo, np.float64))
+            drop.append(np.full(n_t, p.material.dropout, np.float64))
+    return TriangleSoup(
+        np.concatenate(verts).astype(np.float32),
+        np.concatenate(tris).astype(np.uint32),
+        np.concatenate(cls),
+        np.concatenate(inst),
+        np.concatenate(alb),
+        np.concatenate(drop),
+    )

@@ -1,0 +1,158 @@
+"""Simulate sequences and write them in the KITTI tracking layout, with exact per-point labels.
+
+One sequence, ``SSSS``, under ``root/training/``:
+  velodyne/SSSS/FFFFFF.bin       float32 x y z intensity per point (sensor frame)
+  point_labels/SSSS/FFFFFF.label uint32 per point: class id (OBJECTS; 0xFFFF outside the camera
+                                 image, as KITTI scores only there) | instance id << 16
+                                 (instance = KITTI track id + 1, 0 = none)
+  label_02/SSSS.txt              KITTI boxes of the objects with points inside the camera image
+  calib/SSSS.txt                 KITTI's tracking calibration (sequence 0000's values)
+  oxts/SSSS.txt                  poses as oxts records (see kitti_format.oxts_records)
+Every file is written to a temporary name in its folder, then renamed: an interrupted run never
+leaves half a file. The same seed gives the same bytes.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.sim import kitti_format as K
+from dtsbench.sim.scene import KITTI_TYPES, Scene
+from dtsbench.sim.sensor import IGNORE_LABEL, Lidar, SensorModel
+
+FRAME_DT = 0.1
+SIM_VERSIONS = (1,)
+"""Versions of the generated data; a benchmark names one, and a version's bytes never change."""
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+@dataclass(frozen=True, eq=False)
+class SimFrame:
+    """One simulated frame: points (N, 4) float32 in the sensor frame, pose (4x4 sensor-to-world
+    of the scene), per-point class (OBJECTS ids, no ignore) and instance, the camera field-of-view
+    mask, and the frame's label_02 lines."""
+
+    points: np.ndarray
+    pose: np.ndarray
+    classes: np.ndarray
+    instances: np.ndarray
+    in_fov: np.ndarray
+    label_lines: list[str]
+
+    def label_words(self) -> np.ndarray:
+        """The .label side-file words: class (0xFFFF outside the camera image) | instance << 16."""
+        cls = np.where(self.in_fov, self.classes, IGNORE_LABEL).astype(np.uint32)
+        return (cls | (self.instances.astype(np.uint32) << np.uint32(16))).astype("<u4")
+
+
+class SequenceSimulator:
+    """A scene and a sensor for one sequence, both drawn from one seed."""
+
+    def __init__(self, seed: int | np.random.SeedSequence, frames: int, sensor: SensorModel | None = None,
+                 sim_version: int = 1):
+        if sim_version not in SIM_VERSIONS:
+            raise DtsbenchError(f"unknown simulator version {sim_version}; known: {', '.join(map(str, SIM_VERSIONS))}")
+        self.sim_version = sim_version
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+        scene_ss, sensor_ss = ss.spawn(2)
+        self.frames = int(frames)
+        self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT)
+        self.lidar = Lidar(sensor)
+        self.rng = np.random.default_rng(sensor_ss)
+        az = np.arctan2(self.lidar._dirs[:, 1], self.lidar._dirs[:, 0])
+        self._front_rays = np.abs(az) < np.deg2rad(50.0)   # a margin around the camera's 81 deg
+
+    def frame(self, index: int) -> SimFrame:
+        t = index * FRAME_DT
+        geo = self.scene.frame(t)
+        pose = self.scene.sensor_pose(t)
+        sweep = self.lidar.scan(geo.soup, pose, self.rng)
+        fov = K.camera_fov(sweep.points)
+        lines = self._labels(index, geo, pose, sweep, fov)
+        return SimFrame(sweep.points, pose, sweep.classes, sweep.instances, fov, lines)
+
+    def _labels(self, index, geo, pose, sweep, fov) -> list[str]:
+        inst_fov = sweep.instances[fov & (sweep.instances > 0)]
+        present = np.unique(inst_fov)
+        if len(present) == 0:
+            return []
+        visible = np.bincount(sweep.raw_instances, minlength=int(present.max()) + 1)
+        through = self.lidar.rays_through(geo.soup, pose, self._front_rays, present)
+        T_velo_world = np.linalg.inv(pose)
+        lines = []
+        for inst in present:
+            track = int(inst) - 1
+            bottom, yaw, dims = geo.boxes[track]
+            loc, ry = K.box_to_camera(bottom, yaw, T_velo_world)
+            corners = K.box_corners_cam(loc, ry, dims)
+            bbox, trunc = K.image_box(corners)
+            trunc_level = 0 if trunc < 0.1 else (1 if trunc < 0.5 else 2)
+            frac = visible[inst] / max(through.get(int(inst), 0), 1)
+            occ = 0 if frac >= 0.75 else (1 if frac >= 0.35 else 2)
+            alpha = K.wrap_angle(ry - np.arctan2(loc[0], loc[2]))
+            lines.append(K.label_line(index, track, KITTI_TYPES[geo.classes[track]], trunc_level, occ,
+                                      alpha, bbox, dims, loc, K.wrap_angle(ry)))
+        return lines
+
+
+def write_sequence(root: str | os.PathLike[str], seq_id: str, seed, frames: int,
+                   progress=None, sensor: SensorModel | None = None, sim_version: int = 1) -> Path:
+    """Simulate ``frames`` frames from ``seed`` and write sequence ``seq_id`` under root/training."""
+    train = Path(root) / "training"
+    sim = SequenceSimulator(seed, frames, sensor, sim_version=sim_version)
+    atomic_write(train / "calib" / f"{seq_id}.txt", K.calib_text().encode())
+    poses, label_lines = [], []
+    for i in range(sim.frames):
+        fr = sim.frame(i)
+        atomic_write(train / "velodyne" / seq_id / f"{i:06d}.bin", fr.points.astype("<f4").tobytes())
+        atomic_write(train / "point_labels" / seq_id / f"{i:06d}.label", fr.label_words().tobytes())
+        poses.append(fr.pose)
+        label_lines.extend(fr.label_lines)
+        if progress is not None:
+            progress(1)
+    atomic_write(train / "label_02" / f"{seq_id}.txt", ("\n".join(label_lines) + ("\n" if label_lines else "")).encode())
+    atomic_write(train / "oxts" / f"{seq_id}.txt", K.oxts_text(K.oxts_records(np.asarray(poses))).encode())
+    return train
+
+
+def sequence_seed(seed: int, index: int) -> np.random.SeedSequence:
+    """The seed of the index-th sequence of a run seeded with ``seed``."""
+    return np.random.SeedSequence([int(seed), int(index)])
+
+
+def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100, seed: int = 0,
+             progress: bool = False, first_index: int = 0, sim_version: int = 1) -> Path:
+    """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
+    tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    bar = tqdm(total=sequences * frames, desc="simulating", unit="scan", disable=not progress)
+    try:
+        for k in range(sequences):
+            idx = first_index + k
+            write_sequence(out, f"{idx:04d}", sequence_seed(seed, idx), frames, progress=bar.update,
+                           sim_version=sim_version)
+    finally:
+        bar.close()
+    return out
