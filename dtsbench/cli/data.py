@@ -1,14 +1,28 @@
 """``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from dtsbench.cli import app
+
+
+@contextlib.contextmanager
+def one_line_warnings():
+    """Show Python warnings (dropped NaN points, missing poses) as ``dtsbench: warning: ...`` lines."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"dtsbench: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
 
 
 def _default_path() -> Path:
@@ -140,9 +154,10 @@ def inspect(
     from dtsbench.datasets.base import open_dataset
 
     root = path if path is not None else _default_path()
-    ds = open_dataset(root, format=format, classes=classes)
     show = sys.stderr.isatty() if progress is None else progress
-    summary = summarise(ds, limit=limit, sequences=sequence, progress=show)
+    with one_line_warnings():
+        ds = open_dataset(root, format=format, classes=classes)
+        summary = summarise(ds, limit=limit, sequences=sequence, progress=show)
     if json_out:
         typer.echo(json.dumps(summary, indent=2))
     else:

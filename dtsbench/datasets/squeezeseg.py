@@ -65,7 +65,7 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     lab = np.full(raw.shape[0], -2, dtype=np.int64)
     lab[ok] = label_lut()[raw[ok].astype(np.int64)]
     if (lab == -2).any():
-        bad = raw[lab == -2][0]
+        bad = float(raw[lab == -2][0])
         raise DataError(path, f"label value {bad!r} is not one of {sorted(load_yaml('squeezeseg')['labels'])}")
     return points, lab
 
