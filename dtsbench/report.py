@@ -195,7 +195,8 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
 
 
 def extra_tables(totals: list[dict[str, Any]]):
-    """One table per extra scorer: the scalar values of its total per fuser."""
+    """One table per extra scorer: the top-level scalar values of its total per fuser
+    (nested per-class values and raw counts stay in results.json / results.csv)."""
     from rich.table import Table
 
     known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "scans",
@@ -207,9 +208,8 @@ def extra_tables(totals: list[dict[str, Any]]):
         keys: list[str] = []
         flat_rows = []
         for r in totals:
-            flat: dict[str, Any] = {}
-            _flat("", r.get(name, {}), flat)
-            flat = {k: v for k, v in flat.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+            flat = {k: v for k, v in (r.get(name) or {}).items()
+                    if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None}
             flat_rows.append((r["fuser"], flat))
             keys += [k for k in flat if k not in keys]
         if not keys:
@@ -270,8 +270,8 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
     ncls = len(scored)
     cols = min(ncls, 3)
     rows = int(math.ceil(ncls / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(max(4.0, 0.5 * len(seqs) * len(fusers) + 2) * cols / 1.5,
-                                                  3.2 * rows), squeeze=False)
+    panel_w = max(3.5, 0.22 * len(seqs) * len(fusers) + 1.5)
+    fig, axes = plt.subplots(rows, cols, figsize=(panel_w * cols, 3.0 * rows + 0.6), squeeze=False)
     width = 0.8 / max(len(fusers), 1)
     x = np.arange(len(seqs))
     hatches = ["", "//", "..", "xx", "\\\\", "oo"]
@@ -295,13 +295,55 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
         ax.set_ylim(0, 105)
         ax.set_ylabel("IoU (%)")
         ax.grid(axis="y", alpha=0.3)
-        if k == 0:
-            ax.legend(fontsize=7, title="fuser", title_fontsize=7)
     for k in range(ncls, rows * cols):
         axes[k // cols][k % cols].axis("off")
-    fig.suptitle(f"IoU per sequence: {seg_title(records)} on {records[0]['classes']}", fontsize=10)
-    fig.tight_layout()
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=(0.6, 0.6, 0.6), alpha=1.0 - 0.5 * j / max(len(fusers), 1),
+                     hatch=hatches[j % len(hatches)], edgecolor="black", linewidth=0.4) for j in range(len(fusers))]
+    fig.legend(handles, fusers, loc="upper right", ncol=len(fusers), fontsize=8, title="fuser", title_fontsize=8)
+    fig.suptitle(f"IoU per sequence: {seg_title(records)} on {records[0]['classes']}", fontsize=10, x=0.02, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 0.84 if rows == 1 else 0.93))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+# -- temporal consistency and streaming beside IoU (streaming engineer; the logic lives in
+# dtsbench.metrics.consistency / dtsbench.metrics.streaming, this only lays out their numbers) ----
+def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
+    """Per sequence and fuser: mIoU beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
+    from rich.table import Table
+
+    rows_in = list(records) + list(totals or [])
+    if not any("consistency" in r or "streaming" in r for r in rows_in):
+        return None
+    fusers = list(dict.fromkeys(r["fuser"] for r in rows_in))
+    seqs = list(dict.fromkeys(r["sequence"] for r in rows_in))
+    by = {(r["sequence"], r["fuser"]): r for r in rows_in}
+    vc_keys = list(dict.fromkeys(k for r in rows_in for k in (r.get("consistency") or {})
+                                 if k.startswith("vc") and not k.endswith("_per_class")))
+    stream = any("streaming" in r for r in rows_in)
+    cols = [("mIoU", lambda r: r.get("miou")),
+            ("flip", lambda r: (r.get("consistency") or {}).get("flip_rate"))]
+    cols += [(k.upper().replace("VC", "VC_"), lambda r, k=k: (r.get("consistency") or {}).get(k)) for k in vc_keys]
+    if stream:
+        cols.append(("stream mIoU", lambda r: (r.get("streaming") or {}).get("stream_miou")))
+    title = "Temporal consistency (%): flip rate (lower is steadier), VC_n (higher is steadier)"
+    if stream:
+        title += ", streaming mIoU"
+    table = Table(title=f"{title}: segmenter {seg_title(rows_in)}")
+    table.add_column("Seq.")
+    for f in fusers:
+        for name, _ in cols:
+            table.add_column(f"{f}\n{name}", justify="right")
+    for s in seqs:
+        if s == "total":
+            table.add_section()
+        cells = [s]
+        for f in fusers:
+            r = by.get((s, f), {})
+            cells += [pct(get(r)) for _, get in cols]
+        table.add_row(*cells)
+    return table

@@ -125,6 +125,28 @@ def evaluate(
     progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
                                             help="Progress bars on stderr (default: when stderr is a terminal)."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON instead of tables."),
+    clock: str = typer.Option("offline", "--clock",
+                              help="offline: each scan is scored against the agent's own output for it. stream: also "
+                                   "replay the sensor at its real rate (10 Hz, from the timestamps) and score every scan "
+                                   "against the latest output ready before the next scan arrives, carried into it by "
+                                   "the data association (streaming IoU beside offline IoU, after Li et al. 2020)."),
+    latency: str = typer.Option("simulated", "--latency",
+                                help="With --clock stream: simulated (fixed per-stage times divided by --speed: "
+                                     "reproducible on a loaded machine) or measured (each scan's own time / --speed)."),
+    speed: float = typer.Option(1.0, "--speed",
+                                help="With --clock stream: divide every latency by this factor (10 = what a 10x "
+                                     "faster machine would get)."),
+    stage_ms: Optional[str] = typer.Option(None, "--stage-ms",
+                                           help="With --latency simulated: per-stage median ms as segment=630,fuse=6 "
+                                                "(fuse:NAME=MS for one fuser) or a 'dtsbench bench --json' file. Default: "
+                                                "those of the results being resumed in --out, else measured by a short "
+                                                "bench run first (printed, so a rerun can pass them)."),
+    vc_n: int = typer.Option(5, "--vc-n", min=2,
+                             help="Window of the VC_n consistency score: the share of points whose label stays "
+                                  "constant over n scans while their ground truth does."),
+    figures: bool = typer.Option(False, "--figures",
+                                 help="Also write strip.png (range images: ground truth / segmenter / fused, wrong "
+                                      "points red; the paper's Figure 1), bev.png and consistency.png into --out."),
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -143,14 +165,31 @@ def evaluate(
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
         else " ".join(sys.argv)
+    # Temporal consistency (always) and streaming IoU (--clock stream): dtsbench.metrics scorers.
+    from dtsbench.metrics.streaming import evaluation_scorers
+
+    seg_opts_parsed = parse_opts(segmenter_opt, "--segmenter-opt")
+    fuser_opts_parsed = parse_fuser_opts(fuser_opt, fusers)
+    scorers = evaluation_scorers(
+        fusers, fuser_opts_parsed, clock=clock, latency=latency, speed=speed, stage_ms=stage_ms, vc_n=vc_n,
+        out=out, log=lambda m: typer.echo(m, err=True),
+        bench_options=dict(data=data, benchmark=benchmark, split=split, format=data_format, classes=classes,
+                           segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
+                           sequence=(split_list(sequences) or [None])[0]))
     run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
         segmenter=segmenter, segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights,
         fusers=fusers, fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, out=out,
         save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
-        format=data_format,
+        format=data_format, scorers=scorers,
     )
     results = load_results(out)
+    if figures:
+        from dtsbench.cli.render import evaluation_figures
+
+        evaluation_figures(out, results, data=data, benchmark=benchmark, split=split, format=data_format,
+                           classes=classes, segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
+                           fusers=fusers, fuser_opts=fuser_opts_parsed)
     if as_json:
         typer.echo(json.dumps(results["records"] + results["totals"], indent=1))
         return
@@ -159,9 +198,15 @@ def evaluate(
     console = _console(max(_table_width(t) for t in tables))
     for t in tables:
         console.print(t)
+    from dtsbench.report import temporal_table
+
+    temporal = temporal_table(results["records"], results["totals"])
+    if temporal is not None:
+        console.print(temporal)
     for t in extra_tables(results["totals"]):
         console.print(t)
-    console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}")
+    console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
+                  + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else ""))
 
 
 @app.command()

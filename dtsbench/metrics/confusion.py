@@ -54,19 +54,21 @@ class ConfusionMatrix:
         if gt.shape != pred.shape:
             raise ValueError(f"ground truth has {gt.size} points but the prediction {pred.size}")
         c = self.num_classes
-        keep = gt != IGNORE
-        if not keep.all():
-            gt = gt[keep]
-            pred = pred[keep]
         if gt.size == 0:
             return np.zeros((c, c), dtype=np.int64)
         gt = gt.astype(np.int64, copy=False)
         pred = pred.astype(np.int64, copy=False)
-        if gt.min() < 0 or gt.max() >= c:
+        lo, hi = int(gt.min()), int(gt.max())
+        if (lo < 0 and lo != IGNORE) or hi >= c:
             raise ValueError(f"ground truth ids must be in 0..{c - 1} or IGNORE ({IGNORE})")
-        if pred.min() < 0 or pred.max() >= c:
-            raise ValueError(f"predicted ids must be in 0..{c - 1}, got {pred.min()}..{pred.max()}")
-        return np.bincount(gt * c + pred, minlength=c * c).reshape(c, c)
+        plo, phi = int(pred.min()), int(pred.max())
+        if plo < 0 or phi >= c:
+            raise ValueError(f"predicted ids must be in 0..{c - 1}, got {plo}..{phi}")
+        # Ignored points go to one extra bin that is cut off (cheaper than masking both arrays).
+        cell = gt * c + pred
+        if lo == IGNORE:
+            cell = np.where(gt == IGNORE, c * c, cell)
+        return np.bincount(cell, minlength=c * c + 1)[: c * c].reshape(c, c)
 
     def merge(self, other: "ConfusionMatrix") -> "ConfusionMatrix":
         """Add another matrix's counts into this one (in place; returns self)."""

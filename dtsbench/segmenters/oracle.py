@@ -57,10 +57,7 @@ class OracleSegmenter:
             return np.full((n, c), 1.0 / c, dtype=np.float32)
         if labels.shape != (n,):
             raise PluginError(f"segmenter 'oracle': ground truth has {labels.size} points, the scan {n}")
-        probs = np.zeros((n, c), dtype=np.float32)
-        known = labels != IGNORE
-        idx = np.flatnonzero(known)
-        probs[idx, labels[idx].astype(np.int64)] = 1.0
-        if not known.all():
-            probs[~known] = 1.0 / c
-        return probs
+        # One-hot rows gathered from an identity matrix whose extra last row is uniform (IGNORE).
+        table = np.vstack([np.eye(c, dtype=np.float32), np.full((1, c), 1.0 / c, dtype=np.float32)])
+        index = np.where(labels == IGNORE, c, labels).astype(np.int64, copy=False)
+        return np.take(table, index, axis=0)
