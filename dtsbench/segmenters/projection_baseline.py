@@ -1,35 +1,44 @@
 """The projection baseline: a training-free segmenter from range-image geometry and object sizes.
 
-``--segmenter projection``. It needs no weights and runs on any scan:
+``--segmenter projection``. It needs no weights, keeps no state and runs on any scan:
 
-1. **Project** the scan onto a range image (``dtsbench.projection``, view ``view``, by default
+1. **Project** the scan onto a range image (``dtsbench.projection``; option ``view``, by default
    the 360-degree 64 x 2048 "full" view).
-2. **Remove the ground** (``ground.label_ground``): the flat run at the bottom of each
-   range-image column (slope under ``ground_slope_deg``) seeds a local ground-height map on a
-   ``ground_cell`` metre grid; every return less than ``ground_height_tol`` above it is ground.
-3. **Cut objects apart** by range discontinuities (``range_segments.segment_range_image``):
-   connected components of the non-ground pixels over horizontal and vertical neighbour pairs
-   whose Bogoslavskyi-Stachniss angle beta exceeds ``min_beta_deg`` and whose gap is under
-   ``max_gap`` metres (up to ``max_skip`` empty pixels are looked past).
-4. **Describe** each segment, vectorised over segments (``np.bincount`` / ``np.*.reduceat``):
-   point count, its extents along the two principal axes of its footprint (``length`` >=
-   ``width``, from the 2-D covariance of x, y), its top and bottom height above the local ground.
-5. **Classify** each segment by size with soft scores. For class c and feature f the likelihood
-   is a *soft box*: 1 inside the class's interval ``[lo, hi]`` (``SIZE_PRIORS``; intervals allow
-   for an object seen from one side only), and ``exp(-0.5 (distance outside / softness)^2)``
-   outside it, with ``softness`` metres of tolerance. A class's score is the product of its
-   feature likelihoods times a point-count confidence ``n^2 / (n^2 + min_points^2)``. Scores are
-   turned into probabilities next to a constant ``background_weight``:
-   ``p_c = s_c / (background_weight + sum_k s_k)``, ``p_background`` the rest.
+2. **Remove the ground** (``ground.label_ground``): per range-image column, the flat run that
+   climbs from the lowest return (slope to the next lower return under ``ground_slope_deg``, or
+   a step under ``ground_step_tol`` metres) seeds a local ground-height map on a ``ground_cell``
+   metre grid (empty cells from their nearest seeded cell, then a 3 x 3 minimum filter). A
+   return is ground when it lies less than ``ground_height_tol`` above that map and is flat, or
+   less than ``ground_steep_tol`` above it when it is steep (so the feet of cars and people stay with them).
+3. **Cut objects apart** by range discontinuities (``range_segments``): connected components of
+   the non-ground pixels over horizontal (wrapping around in azimuth) and vertical neighbour
+   pairs whose Bogoslavskyi-Stachniss angle beta exceeds ``min_beta_deg`` and whose gap is
+   under ``max_gap`` metres, looking past up to ``max_skip`` empty pixels but never across
+   ground. Pixels of segments smaller than ``fragment_points`` join the nearest larger segment
+   within ``fragment_window`` pixels and ``fragment_radius`` metres (roof rings seen at grazing
+   angles).
+4. **Describe** each segment, vectorised over segments (``segment_features``): point count,
+   the extents of its footprint along its two principal axes (``length`` >= ``width``), its
+   highest and lowest point above the local ground (``top``, ``bottom``), and the share of its
+   pixels on a rough surface (second difference of range along the row over ``rough_tol``
+   metres: foliage is rough, car bodies are smooth).
+5. **Classify** each segment with soft scores. For every class (``SIZE_PRIORS``, option
+   ``priors``) and feature there is an interval of plausible visible values; the likelihood is
+   1 inside and falls off as a Gaussian outside: on a log scale with relative tolerance
+   ``size_softness`` for the extents, by ``softness`` metres for the heights, by
+   ``rough_softness`` for the roughness share. A class's score is the product of its
+   likelihoods, a point-count confidence ``n^2 / (n^2 + min_points^2)`` and its
+   ``class_weights`` entry (car, pedestrian, cyclist); next to a constant
+   ``background_weight`` the scores become probabilities:
+   ``p_c = s_c / (background_weight + sum_k s_k)``, background the rest.
 
 Points on the ground, in no segment, outside the view, or hidden behind the return that owns
-their pixel (range more than ``occlusion_tol`` + 2 % off the owner's) get the background
-probabilities ``[1, 0, 0, 0]``. Output: (N, 4) float32 over ``OBJECTS`` (background, car,
-pedestrian, cyclist), rows summing to 1.
+their pixel (range more than ``occlusion_tol`` + 2 % away from the owner's) get ``[1, 0, 0, 0]``.
+Output: (N, 4) float32 over ``OBJECTS`` (background, car, pedestrian, cyclist), rows summing to 1.
 
-On the three labelled real SemanticKITTI scans (sequence 00, frames 0-2) this reaches a car IoU
-of about 0.5-0.6; see ``scripts/eval_projection_baseline.py`` for the measured figure and the
-time per scan.
+The defaults were set by hand on the three labelled real SemanticKITTI scans of
+``../shared/data/semantickitti`` and on a few simulated scans (not the benchmark's test split);
+``scripts/eval_projection_baseline.py`` prints the per-class IoU and the time per scan.
 """
 from __future__ import annotations
 
@@ -47,38 +56,58 @@ from dtsbench.segmenters.segment_features import SegmentFeatures, segment_featur
 
 @dataclass(frozen=True)
 class SizePrior:
-    """Intervals (metres) of a class's visible size: footprint extents and heights above ground."""
+    """Intervals of a class's *visible* size (metres) and surface roughness.
+
+    Intervals allow for an object seen from one side only (a car from behind shows about
+    1.6 m x 0.3 m, from the side about 4.5 m, from a corner an L).
+    """
 
     length: tuple[float, float]  # larger footprint extent
     width: tuple[float, float]  # smaller footprint extent
     top: tuple[float, float]  # highest point above the local ground
     bottom: tuple[float, float]  # lowest point above the local ground (after ground removal)
-    rough: tuple[float, float]  # share of the segment's pixels on a rough surface (0..1)
+    rough: tuple[float, float] = (0.0, 1.0)  # share of the segment's pixels on a rough surface
 
 
 SIZE_PRIORS: dict[str, SizePrior] = {
-    # A car seen from behind shows ~1.6 m x 0.3 m; from the side ~4.5 m; from a corner an L.
     "car": SizePrior(length=(1.3, 5.6), width=(0.0, 2.4), top=(1.2, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.35)),
-    "pedestrian": SizePrior(length=(0.2, 1.1), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.6)),
-    "cyclist": SizePrior(length=(1.0, 2.2), width=(0.0, 1.0), top=(1.1, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.6)),
+    # Limbs and clothing make people and riders rough in the range image: no roughness limit.
+    "pedestrian": SizePrior(length=(0.35, 1.0), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5)),
+    "cyclist": SizePrior(length=(1.0, 2.2), width=(0.0, 1.0), top=(1.3, 2.0), bottom=(-0.5, 0.5)),
 }
-"""Default size intervals per object class (column order follows ``OBJECTS`` 1..3)."""
+"""Default intervals per object class (column order follows ``OBJECTS`` 1..3)."""
 
 
 def soft_box(x: np.ndarray, lo: float, hi: float, softness: float) -> np.ndarray:
-    """1 inside [lo, hi], a Gaussian fall-off of width ``softness`` outside."""
+    """1 inside [lo, hi], a Gaussian fall-off of width ``softness`` (same unit as x) outside."""
     d = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+    return np.exp(-0.5 * (d / softness) ** 2)
+
+
+def soft_box_relative(x: np.ndarray, lo: float, hi: float, softness: float) -> np.ndarray:
+    """As ``soft_box`` on a log scale: ``softness`` is a relative tolerance (0.2 = about 20 %).
+
+    ``lo <= 0`` means no lower limit. Extents are scale quantities: 10 cm short of a 35 cm
+    lower limit is a lot, 10 cm short of 1.3 m is not.
+    """
+    xs = np.maximum(x, 1e-6)
+    d = np.log(hi) - np.log(xs)
+    d = np.maximum(-d, 0.0)  # above hi
+    if lo > 0:
+        d = np.maximum(d, np.log(lo) - np.log(xs))
     return np.exp(-0.5 * (d / softness) ** 2)
 
 
 def classify_segments(
     f: SegmentFeatures,
     priors: dict[str, SizePrior],
+    *,
     softness: float,
+    size_softness: float,
     rough_softness: float,
     min_points: float,
     background_weight: float,
-    class_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    class_weights: tuple[float, float, float],
 ) -> np.ndarray:
     """(S, 4) float64 probabilities over OBJECTS for segments with features ``f``."""
     conf = f.count**2 / (f.count**2 + min_points**2)
@@ -86,8 +115,8 @@ def classify_segments(
     for k, name in enumerate(OBJECTS.names[1:]):
         p = priors[name]
         scores[:, k] = (
-            soft_box(f.length, *p.length, softness)
-            * soft_box(f.width, *p.width, softness)
+            soft_box_relative(f.length, *p.length, size_softness)
+            * soft_box_relative(f.width, *p.width, size_softness)
             * soft_box(f.top, *p.top, softness)
             * soft_box(f.bottom, *p.bottom, softness)
             * soft_box(f.rough, *p.rough, rough_softness)
@@ -131,6 +160,7 @@ class ProjectionSegmenter:
         ground_slope_deg: float = 10.0,
         ground_step_tol: float = 0.05,
         ground_height_tol: float = 0.25,
+        ground_steep_tol: float = 0.1,
         ground_cell: float = 1.0,
         min_beta_deg: float = 10.0,
         max_gap: float = 1.0,
@@ -141,10 +171,11 @@ class ProjectionSegmenter:
         occlusion_tol: float = 0.5,
         rough_tol: float = 0.05,
         softness: float = 0.15,
+        size_softness: float = 0.2,
         rough_softness: float = 0.1,
         min_points: float = 10.0,
-        background_weight: float = 0.25,
-        class_weights: tuple[float, float, float] = (1.0, 0.8, 0.5),
+        background_weight: float = 0.4,
+        class_weights: tuple[float, float, float] = (1.0, 0.8, 0.8),
         priors: dict[str, SizePrior] | None = None,
     ) -> None:
         from dtsbench.projection import VIEWS
@@ -154,8 +185,10 @@ class ProjectionSegmenter:
         positive = {
             "ground_cell": ground_cell,
             "ground_height_tol": ground_height_tol,
+            "ground_steep_tol": ground_steep_tol,
             "max_gap": max_gap,
             "softness": softness,
+            "size_softness": size_softness,
             "rough_softness": rough_softness,
             "rough_tol": rough_tol,
         }
@@ -182,6 +215,7 @@ class ProjectionSegmenter:
         self.ground_slope_deg = float(ground_slope_deg)
         self.ground_step_tol = float(ground_step_tol)
         self.ground_height_tol = float(ground_height_tol)
+        self.ground_steep_tol = float(ground_steep_tol)
         self.ground_cell = float(ground_cell)
         self.min_beta_deg = float(min_beta_deg)
         self.max_gap = float(max_gap)
@@ -192,6 +226,7 @@ class ProjectionSegmenter:
         self.occlusion_tol = float(occlusion_tol)
         self.rough_tol = float(rough_tol)
         self.softness = float(softness)
+        self.size_softness = float(size_softness)
         self.rough_softness = float(rough_softness)
         self.min_points = float(min_points)
         self.background_weight = float(background_weight)
@@ -225,6 +260,7 @@ class ProjectionSegmenter:
             max_slope_deg=self.ground_slope_deg,
             step_tol=self.ground_step_tol,
             height_tol=self.ground_height_tol,
+            steep_height_tol=self.ground_steep_tol,
             cell_size=self.ground_cell,
         )
         seg = segment_range_image(
@@ -267,6 +303,19 @@ class ProjectionSegmenter:
         feats = segment_features(scan.points[idx, :3], segments.ground_z[idx], segments.rough[idx], seg, num)
         return idx, seg, feats
 
+    def classify(self, feats: SegmentFeatures) -> np.ndarray:
+        """(S, 4) probabilities of segments with features ``feats`` (step 5)."""
+        return classify_segments(
+            feats,
+            self.priors,
+            softness=self.softness,
+            size_softness=self.size_softness,
+            rough_softness=self.rough_softness,
+            min_points=self.min_points,
+            background_weight=self.background_weight,
+            class_weights=self.class_weights,
+        )
+
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, 4) float32 probabilities over background, car, pedestrian, cyclist."""
         n = scan.points.shape[0]
@@ -277,10 +326,7 @@ class ProjectionSegmenter:
         idx, seg, feats = self.describe(scan, self.segment(scan))
         if idx.size == 0:
             return out
-        probs = classify_segments(
-            feats, self.priors, self.softness, self.rough_softness, self.min_points, self.background_weight,
-            self.class_weights,
-        )
+        probs = self.classify(feats)
         out[idx] = probs[seg].astype(np.float32)
         # Renormalise in float32 so each row sums to 1 to float precision.
         out /= out.sum(axis=1, keepdims=True)
