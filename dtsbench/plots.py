@@ -332,7 +332,19 @@ def figure_bars(
     return save_figure(fig, path)
 
 
+def bar_records(records: Sequence[Mapping]) -> list[dict]:
+    """Evaluation records -> the plain rows ``figure_bars`` draws (mIoU, flip rate, streaming mIoU)."""
+    rows = []
+    for r in records:
+        cons = r.get("consistency") or {}
+        stream = r.get("streaming") or {}
+        rows.append({"sequence": r["sequence"], "fuser": r["fuser"], "miou": r.get("miou"),
+                     "flip_rate": cons.get("flip_rate"), "stream_miou": stream.get("stream_miou")})
+    return rows
+
+
 __all__ = [
+    "bar_records",
     "class_palette",
     "figure_bars",
     "figure_bev",

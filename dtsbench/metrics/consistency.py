@@ -221,7 +221,8 @@ class TemporalConsistency:
         return self._associate
 
     # -- accumulation --------------------------------------------------------------------
-    def update(self, frame, pred: np.ndarray) -> None:
+    def update(self, frame, pred: np.ndarray, match: np.ndarray | None = None) -> None:
+        """Count one scan; ``match`` = a precomputed association with the previous scan."""
         scan: Scan = frame.scan
         n_pts = len(scan)
         pred = np.asarray(pred)
@@ -242,7 +243,9 @@ class TemporalConsistency:
             prev = None
         if prev is not None and n_pts:
             p_scan, p_gt, p_inst, p_pred, p_gt_run, p_pred_run = prev
-            match = np.asarray(self.associator()(p_scan, scan), dtype=np.int64)
+            if match is None:
+                match = self.associator()(p_scan, scan)
+            match = np.asarray(match, dtype=np.int64)
             if match.shape != (n_pts,):
                 raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
             linked = match >= 0
@@ -306,3 +309,92 @@ __all__ = [
     "same_surface",
 ]
 
+
+
+# -- the per-fuser scorer of ``dtsbench.evaluate`` ------------------------------------------------
+def _result_from_counts(counts: dict) -> ConsistencyResult:
+    ns = tuple(int(v) for v in counts["ns"])
+    windows = np.asarray(counts["windows"], dtype=np.int64)
+    steady = np.asarray(counts["steady"], dtype=np.int64)
+    k2 = ns.index(2)
+    return ConsistencyResult(windows[k2].copy(), windows[k2] - steady[k2], ns, windows, steady)
+
+
+class ConsistencyScorer:
+    """Flip rate and VC_n of every fuser, as an extra scorer of ``dtsbench.evaluate``.
+
+    The association between consecutive scans is computed once per scan and shared by all
+    fusers. Each record gets ``record["consistency"]``: ``flip_rate`` (pooled over the scored
+    classes), ``flip_rate_all`` (all classes, background included), ``vc<n>``, per-class values
+    and the raw ``counts`` that the totals are summed from.
+    """
+
+    name = "consistency"
+
+    def __init__(self, n: int | Sequence[int] = 5, *, gate: float | None = None,
+                 associate: Associate | None = None, use_instances: bool = True) -> None:
+        self.n = n
+        self.gate = gate
+        self.use_instances = use_instances
+        self._associate = associate
+        self._names: tuple[str, ...] = ()
+        self._scored: tuple[int, ...] | None = None
+        self._tc: dict[str, TemporalConsistency] = {}
+        self._prev: Scan | None = None
+
+    @property
+    def config(self) -> dict:
+        probe = TemporalConsistency(1, self.n, associate=lambda a, b: None)
+        return {"consistency": {"n": list(probe.ns), "gate": self.gate,
+                                "use_instances": self.use_instances}}
+
+    def reset(self, sequence, classes, fusers) -> None:
+        from dtsbench.metrics.confusion import scored_classes
+
+        if self._associate is None:
+            self._associate = default_associate(self.gate)
+        self._names = tuple(classes.names)
+        self._scored = scored_classes(classes)
+        self._tc = {f: TemporalConsistency(len(classes), self.n, associate=self._associate,
+                                           use_instances=self.use_instances) for f in fusers}
+        self._prev = None
+
+    def update(self, scored) -> None:
+        scan = scored.scan
+        match = None
+        if self._prev is not None and len(scan) and self._prev.sequence == scan.sequence:
+            match = self._associate(self._prev, scan)
+        for f, tc in self._tc.items():
+            tc.update(scored.frame, scored.step.labels[f], match=match)
+        self._prev = scan
+
+    def _record(self, r: ConsistencyResult, names=None, scored=None) -> dict:
+        names = self._names if names is None else tuple(names)
+        scored = self._scored if scored is None else tuple(scored)
+        rec = r.as_record(names, scored)
+        rec.pop("flip_pairs", None)
+        rec["counts"] = {"ns": list(r.ns), "windows": r.windows.tolist(), "steady": r.steady.tolist(),
+                         "classes": list(names), "scored": list(scored)}
+        return rec
+
+    def result(self) -> dict[str, dict]:
+        return {f: self._record(tc.compute()) for f, tc in self._tc.items()}
+
+    def total(self, per_sequence: list[dict]) -> dict[str, dict]:
+        sums: dict[str, dict] = {}
+        for seq in per_sequence:
+            for f, rec in seq.items():
+                counts = (rec or {}).get("counts")
+                if not counts:
+                    continue
+                if f not in sums:
+                    sums[f] = {"ns": counts["ns"], "windows": np.asarray(counts["windows"], np.int64),
+                               "steady": np.asarray(counts["steady"], np.int64),
+                               "classes": counts["classes"], "scored": counts["scored"]}
+                else:
+                    sums[f]["windows"] = sums[f]["windows"] + np.asarray(counts["windows"], np.int64)
+                    sums[f]["steady"] = sums[f]["steady"] + np.asarray(counts["steady"], np.int64)
+        return {f: self._record(_result_from_counts(c), c["classes"], c["scored"]) for f, c in sums.items()}
+
+
+__all__ += ["ConsistencyScorer"]
