@@ -640,10 +640,10 @@ def _bench_view(seg: Any):
     except ImportError:
         return None, None
     view = getattr(seg, "view", None)
-    if view is None:
-        return projection.VIEWS["full"], "full"
-    if isinstance(view, str):
+    if isinstance(view, str) and view in projection.VIEWS:
         return projection.VIEWS[view], view
+    if view is None or isinstance(view, str) or not hasattr(view, "height"):
+        return projection.VIEWS["full"], "full"
     return view, getattr(view, "name", "custom")
 
 

@@ -367,3 +367,28 @@ def test_cli_options_parse_as_yaml_scalars():
         parse_fuser_opts(["gate=0.3"], ["none"])  # NoFuser takes no options
     with pytest.raises(DtsbenchError, match="no fuser 'bayes'"):
         parse_fuser_opts(["bayes:gate=0.3"], ["none"])
+
+
+def test_default_data_is_the_embedded_benchmark_test_split(tmp_path, monkeypatch):
+    bm = pytest.importorskip("dtsbench.sim.benchmark")
+    pytest.importorskip("dtsbench.sim.kitti_format")
+    root = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=2, n_points=100)
+    calls = []
+
+    def fake(name=bm.DEFAULT_BENCHMARK, split="test", progress=True):
+        calls.append((name, split))
+        return root
+
+    monkeypatch.setattr(bm, "benchmark_path", fake)
+    records = evaluate(segmenter="oracle", fusers="none", progress=False)
+    assert calls == [(bm.DEFAULT_BENCHMARK, "test")] and records[0]["miou"] == 1.0
+    evaluate(benchmark=bm.DEFAULT_BENCHMARK, split="train", segmenter="oracle", fusers="none", progress=False)
+    assert calls[-1] == (bm.DEFAULT_BENCHMARK, "train")
+    import gymnasium as gym
+
+    import dtsbench.env  # noqa: F401
+
+    env = gym.make("dtsbench/Synthetic-v0", max_points=1024).unwrapped
+    assert calls[-1] == (bm.DEFAULT_BENCHMARK, "test") and env.sequence_id == "0000"
+    with pytest.raises(DtsbenchError, match="not both"):
+        evaluate(root, benchmark="sim-v1", segmenter="oracle", fusers="none", progress=False)

@@ -103,7 +103,7 @@ def evaluate(
     split: str = typer.Option("test", "--split", help="Split of the embedded benchmark: test or train."),
     data_format: Optional[str] = typer.Option(None, "--format",
                                               help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder) instead of detecting the layout."),
-    sequences: Optional[list[str]] = typer.Option(None, "--sequences", "--sequence", "-s",
+    sequences: Optional[list[str]] = typer.Option(None, "--sequences", "-s",
                                                   help="Sequence ids to run (repeat or comma-separate; default all)."),
     segmenter: str = typer.Option("dblidarnet", "--segmenter",
                                   help="Segmenter plugin name (dblidarnet, projection, oracle, ...) or file.py:Class."),
@@ -150,10 +150,9 @@ def evaluate(
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
-    The segmenter runs once per scan and every fuser gets the same probabilities. IoU sums
-    intersections and unions over all scans of a sequence before dividing; a class absent from a
-    sequence shows "-". Scans without ground truth still stream through the agent but are not
-    scored. The oracle segmenter (ground truth as one-hot) is a diagnostic and marked as such.
+    The segmenter runs once per scan and every fuser gets the same probabilities. IoU sums intersections and unions over all scans of a sequence (and over all sequences for the totals) before dividing; a class absent from a sequence shows "-". Scans without ground truth still stream through the agent but are not scored. The oracle segmenter (the ground truth as one-hot probabilities) is a diagnostic and is marked as such.
+
+    Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the embedded benchmark's test split (sim-v1, generated into the cache on first use).
     """
     from dtsbench.evaluate import evaluate as run_evaluate
     from dtsbench.report import extra_tables, iou_table, load_results, totals_table
@@ -226,11 +225,9 @@ def bench(
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
 ) -> None:
-    """Time each stage per scan — read, project, segment, fuse, score — and end to end.
+    """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
-    Prints the median ms and scans/s of every stage, and the real-time factor against the sensor
-    (10 Hz: a factor of 1 keeps up exactly). Projection is timed apart for reference; a segmenter
-    projects inside its own predict, so it is not added to the end-to-end time.
+    Prints the median ms and scans/s of every stage and the real-time factor against the sensor (10 Hz: a factor of 1 keeps up exactly). The projection is timed apart, for the segmenter's own view (else the full 360-degree view); a segmenter projects inside its predict, so it is not added to the end-to-end time.
     """
     from dtsbench.evaluate import bench as run_bench
     from dtsbench.report import bench_table
