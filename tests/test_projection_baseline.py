@@ -98,6 +98,18 @@ def test_empty_scan(segmenter):
     assert probs.shape == (0, 4) and probs.dtype == np.float32
 
 
+def test_non_finite_points_are_background(segmenter, scene):
+    pts = scene[0][:5000].copy()
+    pts[::7, 0] = np.nan
+    pts[::11, 1] = np.inf
+    pts[::13, :3] = 1e9
+    bad = ~np.isfinite(pts[:, :3]).all(1) | (np.abs(pts[:, :3]) > 1e8).any(1)
+    with np.errstate(invalid="raise", divide="raise"):
+        probs = segmenter.predict(Scan(pts))
+    assert np.isfinite(probs).all() and np.allclose(probs.sum(1), 1.0, atol=1e-5)
+    assert (probs[bad, 0] == 1.0).all()
+
+
 def test_points_outside_view_are_background(segmenter):
     # Straight up and at the origin: outside the 64-row view.
     pts = np.array([[0, 0, 10, 0], [0, 0, 0, 0], [1, 0, 20, 0]], np.float32)

@@ -50,9 +50,10 @@ class GroundMap:
 
 
 def _cell(v: np.ndarray, half_extent: float, cell_size: float, g: int) -> np.ndarray:
-    """Grid index along one axis, clamped to 0..g-1 (int64, same shape as ``v``)."""
+    """Grid index along one axis, clamped to 0..g-1 (int64, same shape as ``v``; NaN -> 0)."""
     t = (v + half_extent) * (1.0 / cell_size)
-    np.clip(t, 0, g - 1, out=t)
+    np.fmax(t, 0, out=t)  # fmax/fmin drop NaN in favour of the bound
+    np.fmin(t, g - 1, out=t)
     return t.astype(np.int64)
 
 

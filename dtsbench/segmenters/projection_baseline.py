@@ -9,7 +9,8 @@
    a step under ``ground_step_tol`` metres) seeds a local ground-height map on a ``ground_cell``
    metre grid (empty cells from their nearest seeded cell, then a 3 x 3 minimum filter). A
    return is ground when it lies less than ``ground_height_tol`` above that map and is flat, or
-   less than ``ground_steep_tol`` above it when it is steep (so the feet of cars and people stay with them).
+   less than ``ground_steep_tol`` above it when it is steep (so the feet of cars and people
+   stay with them).
 3. **Cut objects apart** by range discontinuities (``range_segments``): connected components of
    the non-ground pixels over horizontal (wrapping around in azimuth) and vertical neighbour
    pairs whose Bogoslavskyi-Stachniss angle beta exceeds ``min_beta_deg`` and whose gap is
