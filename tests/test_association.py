@@ -48,8 +48,7 @@ motions = st.tuples(
 def _cells_crowded(xyz: np.ndarray, layers: int) -> bool:
     """Whether some cell of the projection grid holds more points than it keeps (``layers``)."""
     x, y, z = (np.ascontiguousarray(xyz[:, k]) for k in range(3))
-    pitch = np.arctan2(z, np.hypot(x, y))
-    r, c = A._cells(x, y, z, A.GRID_ROWS, A.GRID_COLS, float(pitch.min()) - 1e-3, float(pitch.max()) + 1e-3)
+    r, c = A._cells(x, y, z, A.GRID_ROWS, A.GRID_COLS, *A._tan_range(x, y, z))
     return np.bincount(r * A.GRID_COLS + c).max() > layers
 
 

@@ -60,14 +60,25 @@ def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
 
 
 def _cells(x, y, z, rows: int, cols: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column of each point in the spherical grid (elevation lo..hi rad over ``rows``)."""
+    """Row and column of each point in the spherical grid: columns by azimuth over 360 degrees,
+    rows by the tangent of the elevation z / hypot(x, y) over lo..hi (near-uniform in elevation
+    over a LiDAR's field of view, and cheaper than an arctan)."""
     yaw = np.arctan2(y, x)
-    pitch = np.arctan2(z, np.hypot(x, y))
     c = ((np.float32(np.pi) - yaw) * np.float32(cols / (2 * np.pi))).astype(np.int64)
     c %= cols
-    r = ((np.float32(hi) - pitch) * np.float32(rows / max(hi - lo, 1e-6))).astype(np.int64)
+    rho = x * x
+    rho += y * y
+    np.sqrt(rho, out=rho)
+    np.maximum(rho, np.float32(1e-6), out=rho)
+    tan = z / rho
+    r = ((np.float32(hi) - tan) * np.float32(rows / max(hi - lo, 1e-6))).astype(np.int64)
     np.clip(r, 0, rows - 1, out=r)
     return r, c
+
+
+def _tan_range(x, y, z) -> tuple[float, float]:
+    tan = z / np.maximum(np.sqrt(x * x + y * y), np.float32(1e-6))
+    return float(tan.min()) - 1e-3, float(tan.max()) + 1e-3
 
 
 def _match_projection(
@@ -81,8 +92,7 @@ def _match_projection(
     wr, wc = int(window[0]), int(window[1])
     hr, hc = wr // 2, wc // 2
     # Elevation range from the current scan (any sensor), slightly padded.
-    cur_pitch = np.arctan2(cz, np.hypot(cx, cy))
-    lo, hi = float(cur_pitch.min()) - 1e-3, float(cur_pitch.max()) + 1e-3
+    lo, hi = _tan_range(cx, cy, cz)
     rp, cp = _cells(px, py, pz, rows, cols, lo, hi)
     rc, cc = _cells(cx, cy, cz, rows, cols, lo, hi)
     Wp = cols + 2 * hc
@@ -98,6 +108,17 @@ def _match_projection(
         own[f] = remaining
         kept = own[f] == remaining
         remaining = remaining[~kept]
+        # a point that lost its cell takes a free one beside it in the same row, if any: the
+        # window search still sees it, and fewer layers need searching
+        for shift in (1, -1, 2, -2):
+            if remaining.size == 0:
+                break
+            f = flat_p[remaining] + shift
+            free = own[f] < 0
+            own[f[free]] = remaining[free]
+            kept = np.zeros(remaining.size, bool)
+            kept[free] = own[f[free]] == remaining[free]
+            remaining = remaining[~kept]
         own2 = own.reshape(Hp, Wp)
         if hc:  # the columns wrap around 360 degrees
             own2[:, :hc] = own2[:, cols : cols + hc]
