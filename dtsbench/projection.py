@@ -15,7 +15,8 @@ clamped onto the border.
 
 The nearest point owns a pixel (the smallest range; between equal ranges the lowest point index),
 chosen without a Python loop and without relying on the order of repeated-index writes. The image
-channels are x, y, z, intensity, range of the owning point, 0 where the pixel is empty; ``mask``
+channels are x, y, z, intensity, range of the owning point, 0 where the pixel is empty (stored
+channel-first, so ``image.transpose(2, 0, 1)`` is a contiguous (5, H, W) array); ``mask``
 marks the filled pixels. ``gather`` takes any per-pixel array back to the points (each point reads
 its own pixel, whether it owns it or not); ``scatter`` writes per-point values into the image
 through the owners.
@@ -135,41 +136,56 @@ class Projection:
         return out
 
 
-def pixel_coordinates(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(rows, cols, in_view, range) of points (N, >=3), without choosing owners.
+def _visible(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(index, row, col, range) of the points in view, computed in float32 (the points' precision).
 
-    Computed in float32 (the points' own precision); range is float32 too.
+    For a front view (hfov <= 180 deg) the trigonometry runs only on points that a cheap test
+    (x > 0, |y| < x tan(hfov/2 + 1 deg)) leaves as candidates; the exact test follows on those.
     """
-    xyz = np.asarray(xyz)
-    x = np.ascontiguousarray(xyz[:, 0], dtype=np.float32)
-    y = np.ascontiguousarray(xyz[:, 1], dtype=np.float32)
-    z = np.ascontiguousarray(xyz[:, 2], dtype=np.float32)
-    n = x.shape[0]
-    up = np.float32(np.radians(view.fov_up_deg))
-    down = np.float32(np.radians(view.fov_down_deg))
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    with np.errstate(invalid="ignore", over="ignore"):
+        if view.hfov_deg <= 180.0:
+            slack = np.tan(np.radians(min(view.hfov_deg / 2 + 1.0, 90.0)))
+            idx = np.flatnonzero((x > 0) & (np.abs(y) <= x * np.float32(slack)))
+            x, y, z = x[idx], y[idx], z[idx]
+        else:
+            idx = None
         rng = np.sqrt(x * x + y * y + z * z)
+    up = np.radians(view.fov_up_deg)
+    down = np.radians(view.fov_down_deg)
+    with np.errstate(invalid="ignore", divide="ignore"):
         u = np.arctan2(y, x)
         u *= np.float32(-view.width / np.radians(view.hfov_deg))
         u += np.float32(0.5 * view.width)
         v = np.arcsin(z / rng)
-        v -= up
+        v -= np.float32(up)
         v *= np.float32(-view.height / (up - down))
         ok = (rng > 0) & (rng < np.inf) & (v >= 0) & (v < view.height)
         if view.full_turn:
-            ok &= np.isfinite(u)
+            ok &= u >= 0  # false for NaN
         else:
             ok &= (u >= 0) & (u < view.width)
-    cols = np.full(n, -1, dtype=np.int32)
-    rows = np.full(n, -1, dtype=np.int32)
-    uc = u[ok].astype(np.int32)  # non-negative here, so truncation is the floor
+    sel = np.flatnonzero(ok)
+    rows = v[sel].astype(np.int32)  # non-negative, so truncation is the floor
+    cols = u[sel].astype(np.int32)
     if view.full_turn:
-        # u lies in [0, W]; yaw = -180 deg (u == W) is the same direction as column 0.
-        uc[uc >= view.width] -= view.width
-        uc[uc < 0] += view.width
-    cols[ok] = uc
-    rows[ok] = v[ok].astype(np.int32)
-    return rows, cols, ok, rng
+        cols[cols >= view.width] -= view.width  # yaw = -180 deg (u == W) is column 0's direction
+    index = sel if idx is None else idx[sel]
+    return index, rows, cols, rng[sel]
+
+
+def pixel_coordinates(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, in_view) of points (N, >=3) without choosing owners; -1 / False outside the view."""
+    xyz = np.asarray(xyz)
+    n = xyz.shape[0]
+    index, r, c, _ = _visible(xyz, view)
+    rows = np.full(n, -1, dtype=np.int32)
+    cols = np.full(n, -1, dtype=np.int32)
+    in_view = np.zeros(n, dtype=bool)
+    rows[index] = r
+    cols[index] = c
+    in_view[index] = True
+    return rows, cols, in_view
 
 
 def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
@@ -178,46 +194,47 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"project: points must be (N, 3) or (N, 4), got {points.shape}")
+    if points.shape[0] >= 2**31:
+        raise ValueError("project: at most 2**31 - 1 points")
     h, w = view.height, view.width
-    rows, cols, ok, rng = pixel_coordinates(points, view)
+    n, size = points.shape[0], h * w
+    index, r, c, rng = _visible(points, view)
+    rows = np.full(n, -1, dtype=np.int32)
+    cols = np.full(n, -1, dtype=np.int32)
+    in_view = np.zeros(n, dtype=bool)
+    rows[index] = r
+    cols[index] = c
+    in_view[index] = True
 
-    n = rows.shape[0]
-    size = h * w
     # Nearest wins, lowest index among equal ranges: one min-reduction per pixel over the key
     # (float32 bits of the range << 32 | point index); non-negative float32 bit patterns sort as
-    # the values do. Points outside the view go to a spare bin past the image. ufunc.at is
-    # unbuffered, so repeated pixels are resolved exactly.
-    flat = rows.astype(np.int64)
-    flat *= w
-    flat += cols
-    flat[~ok] = size
-    key = rng.view(np.int32).astype(np.int64)
+    # the values do. ufunc.at is unbuffered, so repeated pixels are resolved exactly.
+    flat = r.astype(np.int64) * w + c
+    key = rng.astype(np.float32).view(np.int32).astype(np.int64)
     key <<= 32
-    key |= np.arange(n, dtype=np.int64)
+    key |= index
     empty = np.iinfo(np.int64).max
-    best = np.full(size + 1, empty, dtype=np.int64)
+    best = np.full(size, empty, dtype=np.int64)
     np.minimum.at(best, flat, key)
-    best = best[:size]
-    filled = best != empty
-    owner_flat = np.where(filled, best & 0xFFFFFFFF, -1)
-    pix = np.flatnonzero(filled)
-    owners = owner_flat[pix]
+    pix = np.flatnonzero(best != empty)
+    owners = best[pix] & 0xFFFFFFFF
+    owner = np.full(size, -1, dtype=np.int64)
+    owner[pix] = owners
+    mask = np.zeros(size, dtype=bool)
+    mask[pix] = True
 
-    image = np.zeros((size, 5), dtype=np.float32)
-    values = np.empty((pix.shape[0], 5), dtype=np.float32)
-    nc = min(points.shape[1], 4)
-    values[:, :nc] = points.take(owners, axis=0)[:, :nc]
-    if nc < 4:
-        values[:, 3] = 0.0
-    values[:, 4] = rng[owners]
-    image[pix] = values
-    mask_flat = filled
+    # Channel-first storage: image.transpose(2, 0, 1) is the contiguous (5, H, W) a network takes.
+    planes = np.zeros((5, size), dtype=np.float32)
+    for ch in range(min(points.shape[1], 4)):
+        planes[ch, pix] = points[owners, ch]
+    # the owner's range: look it up among the visible points by the owner's key
+    planes[4, pix] = (best[pix] >> 32).astype(np.int32).view(np.float32)
     return Projection(
         view=view,
-        image=image.reshape(h, w, 5),
-        mask=mask_flat.reshape(h, w),
+        image=planes.reshape(5, h, w).transpose(1, 2, 0),
+        mask=mask.reshape(h, w),
         rows=rows,
         cols=cols,
-        in_view=ok,
-        owner=owner_flat.reshape(h, w),
+        in_view=in_view,
+        owner=owner.reshape(h, w),
     )

@@ -157,3 +157,21 @@ def test_real_scan_full_view_keeps_nearly_all_points():
     front = project(pts, "squeezeseg")
     # The front 90 degrees hold roughly a quarter of a scan.
     assert 0.1 < front.in_view.mean() < 0.4
+
+
+@settings(max_examples=30, deadline=None)
+@given(point_arrays, views)
+def test_owners_match_a_brute_force_search(pts, view):
+    # Duplicate some points so that ties (equal range in one pixel) occur: the lowest index wins.
+    pts = np.concatenate([pts, pts[: len(pts) // 3]])
+    p = project(pts, view)
+    rng = np.sqrt((pts[:, :3] ** 2).sum(axis=1, dtype=np.float32))
+    inside = np.flatnonzero(p.in_view)
+    want = {}
+    for i in inside.tolist():
+        key = (int(p.rows[i]), int(p.cols[i]))
+        if key not in want or (rng[i], i) < (rng[want[key]], want[key]):
+            want[key] = i
+    got = {(int(r), int(c)): int(p.owner[r, c]) for r, c in zip(*np.nonzero(p.mask))}
+    assert got == want
+    assert p.image.transpose(2, 0, 1).flags["C_CONTIGUOUS"]

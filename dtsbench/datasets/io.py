@@ -76,9 +76,10 @@ def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> 
     Returns (points, keep) where ``keep`` is the boolean mask of kept points, or None when every
     point was kept (the common case costs one pass and no copy).
     """
-    xyz_ok = np.isfinite(points[:, :3]).all(axis=1)
-    inten = points[:, 3]
-    bad_intensity = ~np.isfinite(inten)
+    if np.isfinite(points).all():  # the common case: one contiguous pass, no copy
+        return points, None
+    xyz_ok = np.isfinite(points[:, 0]) & np.isfinite(points[:, 1]) & np.isfinite(points[:, 2])
+    bad_intensity = ~np.isfinite(points[:, 3])
     if bad_intensity.any():
         points = points.copy()
         points[bad_intensity, 3] = 0.0

@@ -132,33 +132,46 @@ def read_label_02(path: "str | Path") -> dict[int, Boxes]:
 
 
 def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(in_fov (N,) bool, rectified camera coordinates (N, 3), pixel coordinates (N, 2)).
+    """(in_fov (N,) bool, rectified camera coordinates (M, 3) and pixels (M, 2) of the M points in it).
 
     A point is in the field of view when it lies in front of the camera and projects with P2 into
-    the image of ``image_size`` (width, height).
+    the image of ``image_size`` (width, height). Computed in float32 (the points' precision),
+    column by column: a BLAS call for a 3x3 transform is slower than this on a busy machine.
     """
-    V = calib.velo_to_rect
-    rect = xyz.astype(np.float64) @ V[:3, :3].T + V[:3, 3]
-    P = calib.P2
-    proj = rect @ P[:, :3].T + P[:, 3]
-    depth = proj[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = proj[:, :2] / depth[:, None]
+    V = calib.velo_to_rect.astype(np.float32)
+    M = (calib.P2 @ calib.velo_to_rect).astype(np.float32)  # velodyne -> homogeneous pixels
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    depth = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+    cand = np.flatnonzero(depth > 0)  # in front of the camera; only these get the full transform
+    xc, yc, zc, inv = x[cand], y[cand], z[cand], 1.0 / depth[cand]
+    u = (M[0, 0] * xc + M[0, 1] * yc + M[0, 2] * zc + M[0, 3]) * inv
+    v = (M[1, 0] * xc + M[1, 1] * yc + M[1, 2] * zc + M[1, 3]) * inv
     w, h = image_size
-    in_fov = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    return in_fov, rect, uv
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    sel = cand[ok]
+    xs, ys, zs = x[sel], y[sel], z[sel]
+    rect = np.empty((sel.shape[0], 3), dtype=np.float32)
+    for r in range(3):
+        rect[:, r] = V[r, 0] * xs + V[r, 1] * ys + V[r, 2] * zs + V[r, 3]
+    in_fov = np.zeros(xyz.shape[0], dtype=bool)
+    in_fov[sel] = True
+    return in_fov, rect, np.column_stack([u[ok], v[ok]])
 
 
 def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> np.ndarray:
     """(N, B) bool: point n inside 3D box b (DontCare boxes hold nothing)."""
     if len(boxes) == 0 or rect.shape[0] == 0:
         return np.zeros((rect.shape[0], len(boxes)), dtype=bool)
-    d = rect[:, None, :] - boxes.loc[None, :, :]                    # (N, B, 3)
-    c, s = np.cos(boxes.ry), np.sin(boxes.ry)
-    lx = c * d[..., 0] - s * d[..., 2]                              # R_y(ry)^T (p - loc)
-    lz = s * d[..., 0] + c * d[..., 2]
-    ly = d[..., 1]
-    h, w, l = boxes.dims[:, 0], boxes.dims[:, 1], boxes.dims[:, 2]
+    rect = rect.astype(np.float32, copy=False)
+    loc = boxes.loc.astype(np.float32)
+    dx = rect[:, 0:1] - loc[:, 0]                                   # (N, B)
+    dy = rect[:, 1:2] - loc[:, 1]
+    dz = rect[:, 2:3] - loc[:, 2]
+    c, s = np.cos(boxes.ry).astype(np.float32), np.sin(boxes.ry).astype(np.float32)
+    lx = c * dx - s * dz                                            # R_y(ry)^T (p - loc)
+    lz = s * dx + c * dz
+    ly = dy
+    h, w, l = (boxes.dims[:, k].astype(np.float32) for k in range(3))
     inside = (np.abs(lx) <= l / 2) & (np.abs(lz) <= w / 2) & (ly <= 0) & (ly >= -h)
     inside &= ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
     return inside
@@ -175,14 +188,14 @@ def box_labels(
     idx = np.flatnonzero(in_fov)
     lab = np.zeros(idx.shape[0], dtype=np.int64)
     if len(boxes):
-        inside = points_in_boxes(rect[idx], boxes)                   # (M, B)
+        inside = points_in_boxes(rect, boxes)                        # (M, B)
         scored = inside & (boxes.cls > 0)[None, :]
         in_scored = scored.any(axis=1)
         first_scored = scored.argmax(axis=1)
         in_ignored = (inside & (boxes.cls == IGNORE)[None, :]).any(axis=1)
         if dontcare_regions and boxes.dontcare.any():
-            b = boxes.box2d[boxes.dontcare]
-            u, v = uv[idx, 0:1], uv[idx, 1:2]
+            b = boxes.box2d[boxes.dontcare].astype(np.float32)
+            u, v = uv[:, 0:1], uv[:, 1:2]
             in_ignored |= ((u >= b[:, 0]) & (u <= b[:, 2]) & (v >= b[:, 1]) & (v <= b[:, 3])).any(axis=1)
         lab[in_ignored] = IGNORE
         lab[in_scored] = boxes.cls[first_scored[in_scored]]

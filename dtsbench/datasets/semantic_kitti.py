@@ -169,7 +169,7 @@ class SemanticKittiSequence(Sequence):
         raw = read_label(lpath, raw_points.shape[0])
         if keep is not None:
             raw = raw[keep]
-        labels = self._lut[raw & np.uint32(0xFFFF)]
+        labels = self._lut.take((raw & np.uint32(0xFFFF)).astype(np.intp))
         instances = (raw >> np.uint32(16)).astype(np.int64)
         return Frame(scan, labels, instances)
 
