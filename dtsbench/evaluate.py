@@ -435,7 +435,7 @@ def evaluate(
         chosen = sequences
 
     config = {
-        "data": os.fspath(getattr(dataset, "root", "")) if isinstance(source, Dataset) else os.fspath(source),
+        "data": os.fspath(getattr(dataset, "root", "")) if isinstance(source, Dataset) else os.path.abspath(source),
         "format": getattr(dataset, "format", None),
         "benchmark": None if data is not None else (benchmark or "default") + f":{split}",
         "classes": cs.name,

@@ -194,7 +194,7 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
     return table
 
 
-def extra_tables(totals: list[dict[str, Any]]):
+def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
     """One table per extra scorer: the top-level scalar values of its total per fuser
     (nested per-class values and raw counts stay in results.json / results.csv)."""
     from rich.table import Table
@@ -203,6 +203,7 @@ def extra_tables(totals: list[dict[str, Any]]):
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
              "confusion", "sequences", "scored_classes"}
     tables = []
+    known |= set(exclude)
     names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
     for name in names:
         keys: list[str] = []

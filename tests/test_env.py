@@ -61,6 +61,12 @@ def test_every_id_registered():
         assert env_id in gym.registry
 
 
+@pytest.mark.skipif(not SEMANTIC_KITTI.is_dir(), reason="shared SemanticKITTI sample absent")
+def test_module_prefixed_id_imports_the_registry():
+    env = gym.make("dtsbench.env:dtsbench/SemanticKitti-v0", path=SEMANTIC_KITTI, max_frames=2)
+    assert env.unwrapped.sequence_id == "00" and env.unwrapped.num_frames == 2
+
+
 def test_check_env_in_memory_and_oracle_scores_one():
     env = StreamEnv(dataset=ToyDataset(n_seqs=2, n_frames=3, n_points=300), sequence="0001", max_points=1024)
     _check(env)

@@ -202,7 +202,8 @@ def evaluate(
     temporal = temporal_table(results["records"], results["totals"])
     if temporal is not None:
         console.print(temporal)
-    for t in extra_tables(results["totals"]):
+    shown = ("consistency", "streaming") if temporal is not None else ()
+    for t in extra_tables(results["totals"], exclude=shown):
         console.print(t)
     console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
                   + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else ""))
