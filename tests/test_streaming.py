@@ -242,3 +242,85 @@ def test_with_the_real_association():
     assert slow.miou() < fast.miou()
     # a static world carried by ego-motion: after the first output, almost nothing is missed
     assert slow.missing / slow.points < 0.35
+
+
+# -- the evaluate scorers, driven by hand ---------------------------------------------------------
+class _Step:
+    def __init__(self, probs, labels, fuse_s):
+        self.probs = probs
+        self.labels = labels
+        self.timings = {"segment": 0.01, **{f"fuse:{f}": fuse_s for f in labels}}
+
+
+class _Scored:
+    def __init__(self, frame, step):
+        self.frame = frame
+        self.step = step
+        self.timings = dict(step.timings)
+
+    @property
+    def scan(self):
+        return self.frame.scan
+
+
+class _Copy:
+    """A fuser that passes the segmenter's probabilities on (and counts its updates)."""
+
+    def __init__(self):
+        self.updates = 0
+
+    def reset(self):
+        self.updates = 0
+
+    def update(self, scan, probs):
+        self.updates += 1
+        return probs
+
+
+def _drive(scorer, sequences):
+    from dtsbench.labels import OBJECTS
+
+    results = []
+    for frames in sequences:
+        scorer.reset(frames[0].scan.sequence, OBJECTS, ["copy"])
+        for f in frames:
+            probs = np.eye(C, dtype=np.float32)[np.where(f.labels < 0, 0, f.labels)]
+            scorer.update(_Scored(f, _Step(probs, {"copy": probs.argmax(1)}, 0.001)))
+        results.append(scorer.result())
+    return results
+
+
+def test_evaluate_scorers_merge_sequences_into_totals():
+    import json
+
+    from dtsbench.metrics.consistency import ConsistencyScorer
+    from dtsbench.metrics.streaming import StreamingIoUScorer
+
+    fa = moving_frames(10, seed=1)
+    fb = [Frame(Scan(f.scan.points, timestamp=f.scan.timestamp, sequence="t", frame=f.scan.frame), f.labels)
+          for f in moving_frames(10, seed=2)]
+    made = []
+
+    def make():
+        made.append(_Copy())
+        return {"copy": made[-1]}
+
+    stream = StreamingIoUScorer(make, stage_ms={"segment": 230.0}, associate=identity)
+    per_seq = json.loads(json.dumps(_drive(stream, [fa, fb])))  # as read back from results.json
+    assert [m.updates for m in made] == [5, 5]  # the replayed fuser saw only the scans taken
+    total = stream.total(per_seq)["copy"]
+    whole = StreamingScorer(C, associate=identity)
+    for frames in (fa, fb):
+        for f in frames:
+            if whole.wants(f.scan):
+                whole.submit(f.scan, np.where(f.labels < 0, 0, f.labels), 0.23)
+            whole.score(f)
+    assert total["counts"]["confusion"] == whole.compute().confusion.tolist()
+    assert total["stream_latency_ms"] == 230.0 and total["stream_scans_processed"] == 10
+
+    cons = ConsistencyScorer(n=3, associate=identity)
+    per_seq = json.loads(json.dumps(_drive(cons, [fa, fb])))
+    tot = cons.total(per_seq)["copy"]
+    assert tot["flip_rate"] == 0.0 and tot["vc3"] == 1.0  # the oracle's labels never flip
+    pairs = sum(np.asarray(s["copy"]["counts"]["windows"])[0].sum() for s in per_seq)
+    assert np.asarray(tot["counts"]["windows"])[0].sum() == pairs > 0
