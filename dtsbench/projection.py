@@ -216,19 +216,16 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     empty = np.iinfo(np.int64).max
     best = np.full(size, empty, dtype=np.int64)
     np.minimum.at(best, flat, key)
-    pix = np.flatnonzero(best != empty)
-    owners = best[pix] & 0xFFFFFFFF
-    owner = np.full(size, -1, dtype=np.int64)
-    owner[pix] = owners
-    mask = np.zeros(size, dtype=bool)
-    mask[pix] = True
+    mask = best != empty
+    owner = np.where(mask, best & 0xFFFFFFFF, -1)
+    pix = np.flatnonzero(mask)
+    owners = owner[pix]
 
     # Channel-first storage: image.transpose(2, 0, 1) is the contiguous (5, H, W) a network takes.
     planes = np.zeros((5, size), dtype=np.float32)
-    for ch in range(min(points.shape[1], 4)):
-        planes[ch, pix] = points[owners, ch]
-    # the owner's range: look it up among the visible points by the owner's key
-    planes[4, pix] = (best[pix] >> 32).astype(np.int32).view(np.float32)
+    nc = min(points.shape[1], 4)
+    planes[:nc, pix] = points.take(owners, axis=0)[:, :nc].T
+    planes[4, pix] = (best[pix] >> 32).astype(np.int32).view(np.float32)  # the owner's range, from its key
     return Projection(
         view=view,
         image=planes.reshape(5, h, w).transpose(1, 2, 0),

@@ -169,8 +169,9 @@ class SemanticKittiSequence(Sequence):
         raw = read_label(lpath, raw_points.shape[0])
         if keep is not None:
             raw = raw[keep]
-        labels = self._lut.take((raw & np.uint32(0xFFFF)).astype(np.intp))
-        instances = (raw >> np.uint32(16)).astype(np.int64)
+        halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
+        labels = self._lut.take(halves[0::2])
+        instances = halves[1::2].astype(np.int64)
         return Frame(scan, labels, instances)
 
 
