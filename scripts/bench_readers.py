@@ -4,7 +4,7 @@
     python scripts/bench_readers.py [--reps 50]
 
 Wall time and the thread's CPU time (the latter is steadier on a shared machine).
-Side by side in one loop (interleaved, file cache warm): a bare ``numpy.fromfile`` of the .bin,
+Side by side in one loop (interleaved in a shuffled order, file cache warm): a bare ``numpy.fromfile`` of the .bin,
 the SemanticKITTI reader's frame (scan + labels + label map + Scan record), the KITTI tracking
 reader's frame with labels from the real boxes of label_02 sequence 0000 frame 0 (same scan,
 written into a temporary tracking folder), and ``project`` into each view.
@@ -12,6 +12,7 @@ written into a temporary tracking folder), and ``project`` into each view.
 from __future__ import annotations
 
 import argparse
+import random
 import shutil
 import statistics
 import tempfile
@@ -64,8 +65,12 @@ def main() -> None:
         cpu = {k: [] for k in jobs}
         for job in jobs.values():  # warm up
             job()
+        order = list(jobs)
+        rng = random.Random(0)
         for _ in range(args.reps):
-            for k, job in jobs.items():
+            rng.shuffle(order)  # no job always runs right after the same other one
+            for k in order:
+                job = jobs[k]
                 t0, c0 = time.perf_counter(), time.thread_time()
                 job()
                 times[k].append(time.perf_counter() - t0)

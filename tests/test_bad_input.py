@@ -44,6 +44,13 @@ def test_bin_size_not_a_multiple_of_16(tmp_path, capsys):
     assert str(bad) in line and "not a multiple of 16" in line
 
 
+def test_corrupt_pcd(tmp_path, capsys):
+    bad = tmp_path / "000000.pcd"
+    bad.write_text("this is not a point cloud\n")
+    line = run_inspect(capsys, tmp_path)
+    assert str(bad) in line and "open3d read no points" in line
+
+
 def test_label_count_differs_from_scan(tmp_path, capsys):
     seq, _ = semantic_sequence(tmp_path, n_points=10)
     write_label(seq / "labels" / "000000.label", np.full(12, 10))

@@ -118,7 +118,7 @@ def read_open3d(path: Path) -> np.ndarray:
         raise DataError(path, f"open3d cannot read it: {exc}") from None
     attrs = pcd.point
     if "positions" not in attrs:
-        raise DataError(path, "no points in the file (open3d read no positions)")
+        raise DataError(path, f"open3d read no points from it (not a valid {path.suffix} file, or an empty one)")
     xyz = attrs["positions"].numpy()
     out = np.zeros((xyz.shape[0], 4), dtype=np.float32)
     out[:, :3] = xyz
@@ -232,9 +232,13 @@ def frame_number(path: Path) -> int:
 
 
 def list_frames(folder: Path, suffixes: "tuple[str, ...]" = (".bin",)) -> list[Path]:
-    """Scan files of a folder sorted by frame number (or by name where names are not numbers)."""
+    """Scan files of a folder (not hidden ones) sorted by frame number, or by name where names are not numbers."""
     try:
-        files = [p for p in folder.iterdir() if p.suffix.lower() in suffixes and p.is_file()]
+        # hidden files are skipped: among them the temporaries of an atomic write in progress
+        files = [
+            p for p in folder.iterdir()
+            if p.suffix.lower() in suffixes and not p.name.startswith(".") and p.is_file()
+        ]
     except FileNotFoundError:
         raise DataError(folder, "folder not found") from None
     try:
