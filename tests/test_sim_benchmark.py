@@ -14,7 +14,7 @@ def tiny(monkeypatch, tmp_path):
     spec = B.BenchmarkSpec("tiny-test", "a test benchmark", {
         "train": B.SplitSpec(seed=1, sequences=1, frames=2),
         "test": B.SplitSpec(seed=2, sequences=1, frames=2),
-    })
+    }, sim_version=B.BENCHMARKS[B.DEFAULT_BENCHMARK].sim_version)
     monkeypatch.setitem(B.BENCHMARKS, "tiny-test", spec)
     return spec
 
@@ -27,7 +27,7 @@ def test_registry_has_the_default():
 
 
 def test_unknown_names_list_the_known_ones(tiny):
-    with pytest.raises(DtsbenchError, match="known: .*sim-v1"):
+    with pytest.raises(DtsbenchError, match="known: .*" + B.DEFAULT_BENCHMARK):
         B.benchmark_path("nope")
     with pytest.raises(DtsbenchError, match="no split 'val'"):
         B.benchmark_path("tiny-test", split="val")

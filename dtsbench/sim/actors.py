@@ -26,8 +26,9 @@ GLASS = Material(0.07, 0.45)
 SKIN = Material(0.45)
 METAL = Material(0.5, 0.2)
 
-# Near-infrared reflectivity of common car paints (black ... white).
-CAR_PAINTS = (0.06, 0.12, 0.2, 0.3, 0.45, 0.6, 0.75)
+# Diffuse near-infrared return of car paints (black ... white): low, as KITTI's car points are
+# (mean reflectance about 0.15), since glossy paint reflects mostly specularly.
+CAR_PAINTS = (0.03, 0.06, 0.1, 0.15, 0.22, 0.3, 0.45)
 CLOTHES = (0.08, 0.15, 0.25, 0.35, 0.5, 0.65)
 
 
@@ -40,7 +41,10 @@ def sample_car_dims(rng: np.random.Generator) -> tuple[float, float, float]:
 
 
 def sample_pedestrian_dims(rng: np.random.Generator) -> tuple[float, float, float]:
-    """(h, w, l) around KITTI's mean pedestrian (1.76 x 0.66 x 0.84 m)."""
+    """(h, w, l) around KITTI's mean pedestrian (1.76 x 0.66 x 0.84 m); one in 12 is a child."""
+    if rng.random() < 1 / 12:
+        h = float(rng.uniform(1.05, 1.45))
+        return h, float(rng.uniform(0.42, 0.55)), float(rng.uniform(0.45, 0.7))
     h = float(np.clip(rng.normal(1.74, 0.1), 1.45, 2.0))
     w = float(np.clip(rng.normal(0.64, 0.06), 0.5, 0.8))
     l = float(np.clip(rng.normal(0.8, 0.1), 0.55, 1.05))
@@ -86,11 +90,25 @@ def pedestrian_parts(h: float, w: float, l: float, phase: float, stride: float,
                      cloth_top: float, cloth_legs: float) -> list[Part]:
     """A walking person; ``phase`` is the gait phase (radians), ``stride`` the swing amplitude
     (0 standing ... 1 brisk walk)."""
+    return pedestrian_body(h, w, l, cloth_top) + pedestrian_limbs(h, w, l, phase, stride, cloth_top, cloth_legs)
+
+
+def pedestrian_body(h: float, w: float, l: float, cloth_top: float) -> list[Part]:
+    """The parts of a person that do not move with the gait: torso and head."""
+    top = Material(cloth_top)
+    hip_z, shoulder_z, hw = 0.52 * h, 0.81 * h, 0.28 * w
+    return [
+        tapered_box(0.22, 2 * hw * 0.8, 0.24, 2 * hw, hip_z - 0.04, shoulder_z, top),
+        ellipsoid((0.1, 0.085, 0.115), (0.015, 0.0, 0.935 * h), SKIN, rings=5, segments=8),
+    ]
+
+
+def pedestrian_limbs(h: float, w: float, l: float, phase: float, stride: float,
+                     cloth_top: float, cloth_legs: float) -> list[Part]:
+    """Legs and arms, swinging in opposition with the gait phase."""
     top = Material(cloth_top)
     legs = Material(cloth_legs)
-    hip_z = 0.52 * h
-    shoulder_z = 0.81 * h
-    hw = 0.28 * w            # half shoulder width
+    hip_z, shoulder_z, hw = 0.52 * h, 0.81 * h, 0.28 * w
     swing = 0.42 * stride * np.sin(phase)
     leg_len = hip_z - 0.02
     parts: list[Part] = []
@@ -102,41 +120,64 @@ def pedestrian_parts(h: float, w: float, l: float, phase: float, stride: float,
         a = -0.8 * s
         hand = shoulder + 0.36 * h * np.array([np.sin(a), 0.05 * side, -np.cos(a)])
         parts.append(segment_cylinder(shoulder, hand, 0.045, top, segments=6))
-    parts.append(tapered_box(0.22, 2 * hw * 0.8, 0.24, 2 * hw, hip_z - 0.04, shoulder_z, top))
-    parts.append(ellipsoid((0.1, 0.085, 0.115), (0.015, 0.0, 0.935 * h), SKIN, rings=5, segments=8))
     return parts
 
 
-def cyclist_parts(h: float, w: float, l: float, phase: float, cloth: float, frame_albedo: float) -> list[Part]:
-    """A rider on a bicycle, scaled into the box l x w x h; ``phase`` is the crank angle."""
+def _cyclist_frame(h: float, w: float, l: float):
     s = (h - 0.03) / 1.75        # the rider scales with height; the bicycle with length
     b = (l - 0.08) / 1.77
+    rw = 0.34 * b                # wheel radius
+    pts = {
+        "rear": np.array([-0.53 * b, 0.0, rw]),
+        "front": np.array([0.53 * b, 0.0, rw]),
+        "bb": np.array([-0.05 * b, 0.0, 0.3 * b]),
+        "seat": np.array([-0.2 * b, 0.0, 0.86 * s]),
+        "head_tube": np.array([0.36 * b, 0.0, 0.84 * s]),
+        "bar": np.array([0.33 * b, 0.0, 0.98 * s]),
+    }
+    pts["hip"] = pts["seat"] + np.array([-0.02, 0.0, 0.06 * s])
+    pts["shoulder"] = np.array([0.12 * b, 0.0, 1.42 * s])
+    return s, b, rw, pts
+
+
+def cyclist_parts(h: float, w: float, l: float, phase: float, cloth: float, frame_albedo: float) -> list[Part]:
+    """A rider on a bicycle inside the box l x w x h; ``phase`` is the crank angle."""
+    return cyclist_rigid(h, w, l, cloth, frame_albedo) + cyclist_legs(h, w, l, phase, cloth)
+
+
+def cyclist_rigid(h: float, w: float, l: float, cloth: float, frame_albedo: float) -> list[Part]:
+    """Bicycle (two tyres, tubes, handlebar) and the rider's torso, head and arms."""
+    s, b, rw, P = _cyclist_frame(h, w, l)
     frame = Material(frame_albedo, 0.2)
     rider = Material(cloth)
-    rw = 0.34 * b                # wheel radius
-    rear = np.array([-0.53 * b, 0.0, rw])
-    front = np.array([0.53 * b, 0.0, rw])
-    bb = np.array([-0.05 * b, 0.0, 0.3 * b])
-    seat = np.array([-0.2 * b, 0.0, 0.86 * s])
-    head_tube = np.array([0.36 * b, 0.0, 0.84 * s])
-    bar = np.array([0.33 * b, 0.0, 0.98 * s])
     parts: list[Part] = [
-        torus(rw - 0.02, 0.025, rear, TYRE, segments=16, tube=4),
-        torus(rw - 0.02, 0.025, front, TYRE, segments=16, tube=4),
+        torus(rw - 0.02, 0.025, P["rear"], TYRE, segments=16, tube=4),
+        torus(rw - 0.02, 0.025, P["front"], TYRE, segments=16, tube=4),
     ]
-    for p, q in ((rear, bb), (bb, seat), (seat, head_tube), (bb, head_tube), (rear, seat),
-                 (head_tube, front), (head_tube, bar)):
-        parts.append(segment_cylinder(p, q, 0.022, frame, segments=5))
-    parts.append(segment_cylinder(bar + [0, -0.26 * w / 0.6, 0], bar + [0, 0.26 * w / 0.6, 0], 0.018, frame, segments=5))
-    # Rider: hips on the saddle, torso leaning forward, arms to the bar, legs to the pedals.
-    hip = seat + np.array([-0.02, 0.0, 0.06 * s])
-    shoulder = np.array([0.12 * b, 0.0, 1.42 * s])
-    parts.append(segment_cylinder(hip, shoulder, 0.15 * s, rider, segments=8))
+    for a, c in (("rear", "bb"), ("bb", "seat"), ("seat", "head_tube"), ("bb", "head_tube"), ("rear", "seat"),
+                 ("head_tube", "front"), ("head_tube", "bar")):
+        parts.append(segment_cylinder(P[a], P[c], 0.022, frame, segments=5))
+    half_bar = np.array([0.0, 0.26 * w / 0.6, 0.0])
+    parts.append(segment_cylinder(P["bar"] - half_bar, P["bar"] + half_bar, 0.018, frame, segments=5))
+    # Rider: hips on the saddle, torso leaning forward, arms to the bar.
+    parts.append(segment_cylinder(P["hip"], P["shoulder"], 0.15 * s, rider, segments=8))
     parts.append(ellipsoid((0.1 * s, 0.085 * s, 0.115 * s), (0.22 * b, 0.0, 1.75 * s - 0.115 * s), SKIN, rings=5, segments=8))
+    for side in (1.0, -1.0):
+        sh = P["shoulder"] + np.array([0.0, side * 0.19 * s, -0.03])
+        hand = P["bar"] + np.array([0.0, side * 0.22 * w / 0.6, 0.0])
+        parts.append(segment_cylinder(sh, hand, 0.045 * s, rider, segments=6))
+    return parts
+
+
+def cyclist_legs(h: float, w: float, l: float, phase: float, cloth: float) -> list[Part]:
+    """The rider's legs, hip to knee to pedal, the pedals on cranks at angle ``phase``."""
+    s, b, rw, P = _cyclist_frame(h, w, l)
+    rider = Material(cloth)
     thigh, shin = 0.44 * s, 0.46 * s
+    parts: list[Part] = []
     for side, ph in ((1.0, phase), (-1.0, phase + np.pi)):
-        pedal = bb + np.array([0.17 * np.cos(ph), side * 0.11, 0.17 * np.sin(ph)])
-        hp = hip + np.array([0.0, side * 0.1, 0.0])
+        pedal = P["bb"] + np.array([0.17 * np.cos(ph), side * 0.11, 0.17 * np.sin(ph)])
+        hp = P["hip"] + np.array([0.0, side * 0.1, 0.0])
         d = pedal - hp
         dist = float(np.linalg.norm(d))
         reach = min(dist, thigh + shin - 1e-3)
@@ -150,7 +191,4 @@ def cyclist_parts(h: float, w: float, l: float, phase: float, cloth: float, fram
         knee = hp + thigh * (np.cos(a) * u + np.sin(a) * perp)
         parts.append(segment_cylinder(hp, knee, 0.07 * s, rider, segments=6))
         parts.append(segment_cylinder(knee, pedal, 0.055 * s, rider, segments=6))
-        sh = shoulder + np.array([0.0, side * 0.19 * s, -0.03])
-        hand = bar + np.array([0.0, side * 0.22 * w / 0.6, 0.0])
-        parts.append(segment_cylinder(sh, hand, 0.045 * s, rider, segments=6))
     return parts

@@ -35,24 +35,27 @@ class BenchmarkSpec:
     name: str
     description: str
     splits: dict[str, SplitSpec]
-    sim_version: int = 1
+    sim_version: int = 2
 
 
 BENCHMARKS: dict[str, BenchmarkSpec] = {
-    "sim-v1": BenchmarkSpec(
-        name="sim-v1",
+    # sim-v1 (the first commit) was withdrawn before anything depended on its bytes: its cache
+    # folders were written while the simulator was still changing.
+    "sim-v2": BenchmarkSpec(
+        name="sim-v2",
         description=(
-            "Simulated HDL-64E drives through procedural streets (cars, pedestrians, cyclists), "
-            "KITTI tracking layout with exact point labels; train 12 x 100 scans, test 4 x 100 scans."
+            "Simulated HDL-64E drives through procedural streets with side streets (cars, "
+            "pedestrians, cyclists), KITTI tracking layout with exact point labels; "
+            "train 12 x 100 scans, test 4 x 100 scans."
         ),
         splits={
             "train": SplitSpec(seed=20240101, sequences=12, frames=100),
             "test": SplitSpec(seed=20240202, sequences=4, frames=100),
         },
-        sim_version=1,
+        sim_version=2,
     ),
 }
-DEFAULT_BENCHMARK = "sim-v1"
+DEFAULT_BENCHMARK = "sim-v2"
 
 
 def cache_dir() -> Path:
@@ -87,7 +90,8 @@ def is_complete(root: Path, spec: BenchmarkSpec, split: str) -> bool:
         info = json.loads(marker.read_text())
     except (OSError, ValueError):
         return False
-    return info.get("name") == spec.name and info.get("split") == split and info.get("spec") == asdict(_split(spec, split))
+    return (info.get("name") == spec.name and info.get("split") == split
+            and info.get("spec") == asdict(_split(spec, split)) and info.get("sim_version") == spec.sim_version)
 
 
 def benchmark_path(name: str = DEFAULT_BENCHMARK, split: str = "test", progress: bool = True) -> Path:
@@ -127,7 +131,7 @@ def generate(spec: BenchmarkSpec, split: str, root: Path, progress: bool = True)
         print(f"dtsbench: generating benchmark {spec.name} split {split} into {root} (once)", file=sys.stderr)
     simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=show,
              sim_version=spec.sim_version)
-    marker = {"name": spec.name, "split": split, "spec": asdict(sp)}
+    marker = {"name": spec.name, "split": split, "spec": asdict(sp), "sim_version": spec.sim_version}
     (tmp / MARKER).write_text(json.dumps(marker, sort_keys=True) + "\n")
     if root.exists():
         shutil.rmtree(root)

@@ -64,10 +64,10 @@ def calib_text() -> str:
 
 def camera_fov(points_velo: np.ndarray) -> np.ndarray:
     """(N,) bool: which Velodyne-frame points fall inside the left colour camera's image (P2)."""
-    n = len(points_velo)
-    hom = np.concatenate([np.asarray(points_velo[:, :3], float), np.ones((n, 1))], axis=1)
-    cam = hom @ velo_to_cam_rect().T
-    uvw = cam @ p2().T
+    from dtsbench.sim.mesh import apply
+
+    cam = apply(velo_to_cam_rect(), points_velo[:, :3])
+    uvw = apply(p2(), cam)
     z = uvw[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = uvw[:, 0] / z

@@ -199,25 +199,31 @@ class TriangleSoup:
     tri_dropout: np.ndarray
 
 
+def apply(M: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``pts @ M[:3, :3].T + M[:3, 3]`` (M 3x3, 3x4 or 4x4) as element-wise products: no BLAS
+    call, which on a busy machine costs more than the arithmetic for (N, 3) arrays."""
+    p = np.asarray(pts, np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    t = M[:3, 3] if M.shape[1] > 3 else np.zeros(3)
+    return np.stack([M[i, 0] * x + M[i, 1] * y + M[i, 2] * z + t[i] for i in range(3)], axis=1)
+
+
 def merge(groups: list[tuple[list[Part], int, int]]) -> TriangleSoup:
     """Merge (parts, class id, instance id) groups into one soup."""
-    verts, tris, cls, inst, alb, drop = [], [], [], [], [], []
-    offset = 0
-    for parts, class_id, instance in groups:
-        for p in parts:
-            n_t = len(p.triangles)
-            verts.append(p.vertices)
-            tris.append(p.triangles + offset)
-            offset += len(p.vertices)
-            cls.append(np.full(n_t, class_id, np.int64))
-            inst.append(np.full(n_t, instance, np.int64))
-            alb.append(np.full(n_t, p.material.albedo, np.float64))
-            drop.append(np.full(n_t, p.material.dropout, np.float64))
+    parts = [p for ps, _, _ in groups for p in ps]
+    n_tri = np.array([len(p.triangles) for p in parts], dtype=np.int64)
+    n_vert = np.array([len(p.vertices) for p in parts], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(n_vert)[:-1]])
+    tris = np.concatenate([p.triangles for p in parts]) + np.repeat(offsets, n_tri)[:, None]
+    per_part_class = np.array([c for ps, c, _ in groups for _ in ps], dtype=np.int64)
+    per_part_inst = np.array([i for ps, _, i in groups for _ in ps], dtype=np.int64)
+    albedo = np.array([p.material.albedo for p in parts], dtype=np.float64)
+    dropout = np.array([p.material.dropout for p in parts], dtype=np.float64)
     return TriangleSoup(
-        np.concatenate(verts).astype(np.float32),
-        np.concatenate(tris).astype(np.uint32),
-        np.concatenate(cls),
-        np.concatenate(inst),
-        np.concatenate(alb),
-        np.concatenate(drop),
+        np.concatenate([p.vertices for p in parts]).astype(np.float32),
+        tris.astype(np.uint32),
+        np.repeat(per_part_class, n_tri),
+        np.repeat(per_part_inst, n_tri),
+        np.repeat(albedo, n_tri),
+        np.repeat(dropout, n_tri),
     )

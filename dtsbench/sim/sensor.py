@@ -6,10 +6,11 @@ evenly from +2.0 to -8.33 degrees (about 1/3 degree apart), the lower block's 32
 lasers do. 2,000 azimuth steps per revolution (0.18 degrees, the sensor at 10 Hz); the whole
 revolution is cast from the pose at the scan's time stamp (no rolling-shutter skew).
 
-Per return: Gaussian range noise (2 cm); a return is kept with probability falling with range,
-with the incidence angle (grazing hits are lost) and with the surface's reflectivity, and lost
-outright with the material's own drop-out probability (glass, tyres, foliage); intensity in
-[0, 1] from the material's albedo and the incidence angle's cosine, with a little noise.
+Per return: Gaussian range noise (2 cm); a return is kept with a probability that falls with
+the returned energy (albedo, incidence angle, 1/r^2: dark, distant and grazing hits are lost),
+with the material's own drop-out probability (glass, tyres, foliage) and a soft cut-off near
+80 m (KITTI's files hold nothing beyond 80 m; the hard limit is 120 m); intensity in [0, 1]
+from the material's albedo and the incidence angle's cosine, with a little noise.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dtsbench.sim.mesh import TriangleSoup
+from dtsbench.sim.mesh import TriangleSoup, apply
 
 IGNORE_LABEL = 0xFFFF
 
@@ -36,6 +37,8 @@ class SensorModel:
     min_range: float = 2.0
     range_noise: float = 0.02
     base_dropout: float = 0.02
+    detect_energy: float = 0.015  # returned energy at which a hit is kept with probability 1 - 1/e
+    soft_range: float = 78.0      # where the range cut-off halves the detection probability
     seed_offsets: int = 7       # seed of the fixed per-laser azimuth offsets
 
     def directions(self) -> np.ndarray:
@@ -69,65 +72,92 @@ class Lidar:
     def __init__(self, model: SensorModel | None = None):
         self.model = model or SensorModel()
         self._dirs = self.model.directions().astype(np.float64)
+        self._rays = None   # the open3d tensor of the rays, made on first use
 
     def scan(self, soup: TriangleSoup, pose: np.ndarray, rng: np.random.Generator) -> Sweep:
         import open3d as o3d
 
         m = self.model
-        R, t = pose[:3, :3], pose[:3, 3]
-        dirs_w = self._dirs @ R.T
-        # Cast in a frame centred on the sensor (world axes), so float32 keeps mm precision.
-        verts = (soup.vertices.astype(np.float64) - t).astype(np.float32)
+        # Cast in the sensor frame: the scene's vertices move, the rays stay fixed.
+        verts = apply(np.linalg.inv(pose), soup.vertices).astype(np.float32)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(soup.triangles))
-        rays = np.concatenate([np.zeros_like(dirs_w), dirs_w], axis=1).astype(np.float32)
-        hit = scene.cast_rays(o3d.core.Tensor(rays))
-        rng_t = hit["t_hit"].numpy().astype(np.float64)
-        prim = hit["primitive_ids"].numpy().astype(np.int64)
-        normals = hit["primitive_normals"].numpy().astype(np.float64)
+        if self._rays is None:
+            rays = np.concatenate([np.zeros_like(self._dirs), self._dirs], axis=1).astype(np.float32)
+            self._rays = o3d.core.Tensor(rays)
+        hit = scene.cast_rays(self._rays)
+        rng_t = hit["t_hit"].numpy()
         ok = np.isfinite(rng_t) & (rng_t < m.max_range) & (rng_t > m.min_range)
         idx = np.flatnonzero(ok)
-        r = rng_t[idx]
-        tri = prim[idx]
-        cos_inc = np.abs(np.einsum("ij,ij->i", normals[idx], dirs_w[idx]))
+        r = rng_t[idx].astype(np.float64)
+        tri = hit["primitive_ids"].numpy()[idx].astype(np.int64)
+        n = hit["primitive_normals"].numpy()[idx]
+        d = self._dirs[idx]
+        cos_inc = np.abs(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])
         albedo = soup.tri_albedo[tri]
-        # Detection: returned energy ~ albedo * cos(incidence) / r^2 against a soft threshold,
-        # times the material's and the sensor's own drop-out.
-        energy = albedo * np.maximum(cos_inc, 1e-3) * (20.0 / np.maximum(r, 1.0)) ** 2
-        p_keep = (1.0 - np.exp(-energy / 0.0015)) * (1.0 - soup.tri_dropout[tri]) * (1.0 - m.base_dropout)
-        p_keep *= 1.0 - 0.25 * (r / m.max_range) ** 2
-        raw_inst = soup.tri_instance[tri].astype(np.int64)
+        # Detection: returned energy ~ albedo * (0.3 + 0.7 cos(incidence)) / r^2 against a soft
+        # threshold, times the material's and the sensor's own drop-out, and a soft cut-off near
+        # 80 m (KITTI's files hold no return beyond 80 m).
+        energy = albedo * (0.3 + 0.7 * cos_inc) * (20.0 / np.maximum(r, 1.0)) ** 2
+        p_keep = (1.0 - np.exp(-energy / m.detect_energy)) * (1.0 - soup.tri_dropout[tri]) * (1.0 - m.base_dropout)
+        p_keep /= 1.0 + np.exp((r - m.soft_range) / 4.0)
+        raw_inst = soup.tri_instance[tri]
         keep = rng.random(len(idx)) < p_keep
         noise = rng.normal(0.0, m.range_noise, len(idx))
         intensity_noise = rng.normal(0.0, 0.03, len(idx))
         idx, r, tri, cos_inc, albedo = idx[keep], r[keep] + noise[keep], tri[keep], cos_inc[keep], albedo[keep]
-        inten = np.clip(albedo * (0.35 + 0.65 * cos_inc) + intensity_noise[keep], 0.0, 1.0)
-        xyz = self._dirs[idx] * r[:, None]
-        pts = np.concatenate([xyz, inten[:, None]], axis=1).astype(np.float32)
-        return Sweep(pts, soup.tri_class[tri].astype(np.int64), soup.tri_instance[tri].astype(np.int64), raw_inst)
+        inten = np.clip(albedo * (0.7 + 0.3 * cos_inc) + intensity_noise[keep], 0.0, 1.0)
+        pts = np.empty((len(idx), 4), np.float32)
+        pts[:, :3] = self._dirs[idx] * r[:, None]
+        pts[:, 3] = inten
+        return Sweep(pts, soup.tri_class[tri], soup.tri_instance[tri], raw_inst)
 
-    def rays_through(self, soup: TriangleSoup, pose: np.ndarray, ray_mask: np.ndarray,
-                     instances: np.ndarray) -> dict[int, int]:
-        """instance -> number of rays (of those in ``ray_mask``) that pass through it, with
-        nothing else in the way counted: the hits it would get if it were not occluded."""
+    def rays_through(self, soup: TriangleSoup, pose: np.ndarray, boxes: dict[int, np.ndarray]) -> dict[int, int]:
+        """instance -> how many rays pass through it (nothing else in the way counted): the hits
+        it would get unoccluded. ``boxes`` maps instance -> (8, 3) box corners in the sensor
+        frame; only the rays within each box's angular extent are cast."""
         import open3d as o3d
 
+        if not boxes:
+            return {}
+        m = self.model
+        W = m.azimuth_steps
+        step = 2 * np.pi / W
+        el = np.deg2rad(hdl64e_elevations())
+        rows_cols = []
+        for c in boxes.values():
+            az = np.arctan2(c[:, 1], c[:, 0])
+            if az.max() - az.min() > np.pi:          # straddles the back (+-180 deg): skip, not in the camera
+                continue
+            elv = np.arctan2(c[:, 2], np.hypot(c[:, 0], c[:, 1]))
+            c0 = int(np.floor((np.pi - az.max()) / step)) - 2
+            c1 = int(np.ceil((np.pi - az.min()) / step)) + 2
+            beams = np.flatnonzero((el >= elv.min() - 0.01) & (el <= elv.max() + 0.01))
+            cols = np.arange(max(c0, 0), min(c1, W))
+            rows_cols.append((beams[:, None] * W + cols[None, :]).reshape(-1))
+        if not rows_cols:
+            return {}
+        ray_idx = np.unique(np.concatenate(rows_cols))
+        instances = np.fromiter(boxes.keys(), dtype=np.int64)
         sel = np.isin(soup.tri_instance, instances)
         if not sel.any():
             return {}
         tris = soup.triangles[sel]
         used, inverse = np.unique(tris.reshape(-1), return_inverse=True)
-        verts = (soup.vertices[used].astype(np.float64) - pose[:3, 3]).astype(np.float32)
+        verts = apply(np.linalg.inv(pose), soup.vertices[used]).astype(np.float32)
         tri_inst = soup.tri_instance[sel]
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(inverse.reshape(-1, 3).astype(np.uint32)))
-        dirs_w = self._dirs[ray_mask] @ pose[:3, :3].T
-        rays = np.concatenate([np.zeros_like(dirs_w), dirs_w], axis=1).astype(np.float32)
+        d = self._dirs[ray_idx]
+        rays = np.concatenate([np.zeros_like(d), d], axis=1).astype(np.float32)
         lx = scene.list_intersections(o3d.core.Tensor(rays))
         ray_ids = lx["ray_ids"].numpy().astype(np.int64)
         t_hit = lx["t_hit"].numpy()
         inst = tri_inst[lx["primitive_ids"].numpy().astype(np.int64)]
-        ok = (t_hit > self.model.min_range) & (t_hit < self.model.max_range)
-        pairs = np.unique(ray_ids[ok] * (int(inst.max()) + 1) + inst[ok])
-        counts = np.bincount(pairs % (int(inst.max()) + 1))
+        ok = (t_hit > m.min_range) & (t_hit < m.max_range)
+        if not ok.any():
+            return {}
+        base = int(inst.max()) + 1
+        pairs = np.unique(ray_ids[ok] * base + inst[ok])
+        counts = np.bincount(pairs % base)
         return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}

@@ -26,8 +26,10 @@ from dtsbench.sim.scene import KITTI_TYPES, Scene
 from dtsbench.sim.sensor import IGNORE_LABEL, Lidar, SensorModel
 
 FRAME_DT = 0.1
-SIM_VERSIONS = (1,)
-"""Versions of the generated data; a benchmark names one, and a version's bytes never change."""
+SIM_VERSIONS = (2,)
+"""Versions of the generated data; a benchmark names one, and a version's bytes never change
+once published (a later change to the simulator goes behind a new version). Version 1 was the
+first commit's, withdrawn before it was used."""
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -69,7 +71,7 @@ class SequenceSimulator:
     """A scene and a sensor for one sequence, both drawn from one seed."""
 
     def __init__(self, seed: int | np.random.SeedSequence, frames: int, sensor: SensorModel | None = None,
-                 sim_version: int = 1):
+                 sim_version: int = 2):
         if sim_version not in SIM_VERSIONS:
             raise DtsbenchError(f"unknown simulator version {sim_version}; known: {', '.join(map(str, SIM_VERSIONS))}")
         self.sim_version = sim_version
@@ -79,8 +81,6 @@ class SequenceSimulator:
         self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT)
         self.lidar = Lidar(sensor)
         self.rng = np.random.default_rng(sensor_ss)
-        az = np.arctan2(self.lidar._dirs[:, 1], self.lidar._dirs[:, 0])
-        self._front_rays = np.abs(az) < np.deg2rad(50.0)   # a margin around the camera's 81 deg
 
     def frame(self, index: int) -> SimFrame:
         t = index * FRAME_DT
@@ -97,14 +97,19 @@ class SequenceSimulator:
         if len(present) == 0:
             return []
         visible = np.bincount(sweep.raw_instances, minlength=int(present.max()) + 1)
-        through = self.lidar.rays_through(geo.soup, pose, self._front_rays, present)
         T_velo_world = np.linalg.inv(pose)
-        lines = []
+        cam_to_velo = np.linalg.inv(K.velo_to_cam_rect())
+        placed = {}
         for inst in present:
             track = int(inst) - 1
             bottom, yaw, dims = geo.boxes[track]
             loc, ry = K.box_to_camera(bottom, yaw, T_velo_world)
             corners = K.box_corners_cam(loc, ry, dims)
+            placed[int(inst)] = (track, dims, loc, ry, corners)
+        through = self.lidar.rays_through(
+            geo.soup, pose, {i: corners @ cam_to_velo[:3, :3].T + cam_to_velo[:3, 3] for i, (*_, corners) in placed.items()})
+        lines = []
+        for inst, (track, dims, loc, ry, corners) in placed.items():
             bbox, trunc = K.image_box(corners)
             trunc_level = 0 if trunc < 0.1 else (1 if trunc < 0.5 else 2)
             frac = visible[inst] / max(through.get(int(inst), 0), 1)
@@ -116,7 +121,7 @@ class SequenceSimulator:
 
 
 def write_sequence(root: str | os.PathLike[str], seq_id: str, seed, frames: int,
-                   progress=None, sensor: SensorModel | None = None, sim_version: int = 1) -> Path:
+                   progress=None, sensor: SensorModel | None = None, sim_version: int = 2) -> Path:
     """Simulate ``frames`` frames from ``seed`` and write sequence ``seq_id`` under root/training."""
     train = Path(root) / "training"
     sim = SequenceSimulator(seed, frames, sensor, sim_version=sim_version)
@@ -141,7 +146,7 @@ def sequence_seed(seed: int, index: int) -> np.random.SeedSequence:
 
 
 def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100, seed: int = 0,
-             progress: bool = False, first_index: int = 0, sim_version: int = 1) -> Path:
+             progress: bool = False, first_index: int = 0, sim_version: int = 2) -> Path:
     """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
     tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
     from tqdm import tqdm
