@@ -1,0 +1,65 @@
+"""``dtsbench simulate`` end to end, ``dtsbench inspect`` on its output, and the frozen bytes of
+the published simulator version."""
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dtsbench.cli import main
+
+
+def _digest(root: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_simulate_then_inspect(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", str(out), "--sequences", "2", "--frames", "2", "--seed", "9", "--no-progress"]) == 0
+    train = out / "training"
+    assert sorted(p.name for p in (train / "velodyne").iterdir()) == ["0000", "0001"]
+    assert len(list((train / "velodyne" / "0001").glob("*.bin"))) == 2
+    capsys.readouterr()
+    assert main(["inspect", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["format"] == "kitti_tracking"
+    assert info["classes"] == ["background", "car", "pedestrian", "cyclist"]
+    assert info["labels"]["car"] > 0 and info["labels"]["background"] > 0
+    assert info["labels"]["ignore"] > info["labels"]["background"]   # most of a scan is outside the camera
+
+
+def test_simulate_errors_are_one_line(tmp_path):
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    r = subprocess.run([sys.executable, "-m", "dtsbench.cli", "simulate", str(f), "--frames", "1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.startswith("dtsbench: error:") and "Traceback" not in r.stderr
+
+
+# sha256 of ``simulate(d, sequences=1, frames=2, seed=2024)`` (every file's path and bytes):
+# the published simulator version must not change what it writes. Float results may differ on
+# other numpy / open3d builds, so the check runs only on the versions that recorded it.
+FROZEN = {("2.4.6", "0.20.0"): "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f"}
+
+
+def test_published_version_writes_the_same_bytes(tmp_path):
+    import open3d
+
+    key = (np.__version__, open3d.__version__)
+    if key not in FROZEN:
+        pytest.skip(f"bytes recorded with numpy/open3d {list(FROZEN)}, not {key}")
+    from dtsbench.sim.writer import simulate
+
+    simulate(tmp_path, sequences=1, frames=2, seed=2024)
+    assert _digest(tmp_path) == FROZEN[key]
