@@ -171,8 +171,14 @@ def _match_projection(
     for li, own in enumerate(owners):
         sel = found & (layer_of == li)
         match[sel] = own[q_best[sel]]
-    dist2 = np.where(found, (best & mask).view(np.float32), np.inf).astype(np.float32)
-    # a packed distance can exceed the gate by the rounding of the low bits: re-check exactly
+    # exact distances of the winners (the packed ones lost their low bits), and the gate exactly
+    sel = np.flatnonzero(match >= 0)
+    m = match[sel]
+    d2 = (px[m] - cx[sel]) ** 2 + (py[m] - cy[sel]) ** 2 + (pz[m] - cz[sel]) ** 2
+    dist2 = np.full(n_cur, np.inf, np.float32)
+    dist2[sel] = d2
+    match[sel[d2 > gate2]] = -1
+    dist2[sel[d2 > gate2]] = np.inf
     return match, dist2
 
 

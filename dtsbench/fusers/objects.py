@@ -69,16 +69,23 @@ def _apply(T: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def fit_cluster_motion(P: np.ndarray, Q: np.ndarray, iterations: int = 10,
-                       max_distance: float = 2.0) -> tuple[np.ndarray, float, float]:
+                       max_distance: float = 2.0, static_residual: float = 0.05,
+                       max_points: int = 256) -> tuple[np.ndarray, float, float]:
     """ICP of cluster points P (previous) onto Q (current): (4x4, residual before, after),
     residuals as the mean nearest-neighbour distance truncated at 1 m (a median would miss an
-    object sliding along itself, whose long faces still overlap)."""
+    object sliding along itself, whose long faces still overlap). A cluster already within
+    ``static_residual`` without motion is not fitted (identity); at most ``max_points`` evenly
+    spaced points of P take part."""
     from scipy.spatial import cKDTree
 
+    if P.shape[0] > max_points:
+        P = P[np.linspace(0, P.shape[0] - 1, max_points).astype(np.int64)]
     tree = cKDTree(Q)
     d0, _ = tree.query(P)
     before = float(np.minimum(d0, 1.0).mean())
     T = np.eye(4)
+    if before <= static_residual:
+        return T, before, before
     T[:3, 3] = Q.mean(0) - P.mean(0)
     T[2, 3] = 0.0
     for _ in range(iterations):
