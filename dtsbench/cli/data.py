@@ -122,6 +122,11 @@ def _print_tables(summary: dict) -> None:
     for name, count in labels.items():
         hist.add_row(name, f"{count:,}", f"{100.0 * count / total:.2f} %")
     console.print(hist)
+    if summary["format"] == "kitti_tracking" and labels.get("ignore"):
+        console.print(
+            "ignore: points outside the left camera's image (KITTI labels nothing there), and points "
+            "in boxes of unscored types (Van, Truck, Tram, Misc, ...) or DontCare regions"
+        )
 
 
 @app.command()

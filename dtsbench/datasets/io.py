@@ -113,7 +113,9 @@ def read_open3d(path: Path) -> np.ndarray:
     import open3d as o3d
 
     try:
-        pcd = o3d.t.io.read_point_cloud(str(path))
+        # open3d's own warnings go to stdout; the DataError below says what went wrong instead
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            pcd = o3d.t.io.read_point_cloud(str(path))
     except Exception as exc:  # open3d raises RuntimeError on a corrupt file
         raise DataError(path, f"open3d cannot read it: {exc}") from None
     attrs = pcd.point
