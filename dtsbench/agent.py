@@ -130,6 +130,10 @@ class Agent:
         t1 = time.perf_counter()
         probs = self._check(seg_label, "predict()", probs, n, c)
         c = probs.shape[1]
+        if len(self.fusers) > 1 and probs.flags.writeable:
+            # Every fuser gets the same array: read-only, so that no fuser can change another's input.
+            probs = probs.view()
+            probs.flags.writeable = False
         result = AgentStep(probs=probs, timings={"segment": t1 - t0})
         for name, f in self.fusers.items():
             label = plugin_label(f, "fuser", name)

@@ -392,3 +392,18 @@ def test_default_data_is_the_embedded_benchmark_test_split(tmp_path, monkeypatch
     assert calls[-1] == (bm.DEFAULT_BENCHMARK, "test") and env.sequence_id == "0000"
     with pytest.raises(DtsbenchError, match="not both"):
         evaluate(root, benchmark="sim-v1", segmenter="oracle", fusers="none", progress=False)
+
+
+def test_fusers_cannot_change_each_others_input():
+    class InPlace(SeeingFuser):
+        name = "inplace"
+
+        def update(self, scan, probs):
+            probs *= 0.5
+            return probs
+
+    ds = ToyDataset(n_seqs=1, n_frames=2, n_points=50)
+    with pytest.raises(PluginError, match="inplace.*read-only"):
+        evaluate(ds, segmenter="oracle", fusers=["none", InPlace()], progress=False)
+    alone = evaluate(ds, segmenter="oracle", fusers=[InPlace()], progress=False)  # its own copy to spoil
+    assert alone[0]["miou"] == 1.0
