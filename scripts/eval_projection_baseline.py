@@ -1,7 +1,7 @@
 """Per-class IoU and time per scan of the projection baseline on real (and simulated) scans.
 
     python scripts/eval_projection_baseline.py                      # the real SemanticKITTI frames
-    python scripts/eval_projection_baseline.py --sim 20             # + 20 frames of sim-v1's test split
+    python scripts/eval_projection_baseline.py --sim 40             # + 40 frames of the benchmark's test split
     python scripts/eval_projection_baseline.py --option softness=0.2
 
 IoU sums intersections and unions over all labelled frames before dividing (as the paper's
@@ -27,19 +27,23 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semant
 
 
 def labelled_frames(path: Path, limit: int | None = None, fmt: str | None = None):
-    """(scan, labels) of every labelled frame of a data set, in order, at most ``limit``."""
+    """(scan, labels) of the labelled frames of a data set, in order.
+
+    With ``limit``, at most that many, spread evenly over all the frames of all sequences.
+    """
     ds = open_dataset(path, format=fmt, classes="objects")
     if ds.classes.names != OBJECTS.names:
         raise SystemExit(f"{path}: class set {ds.classes.name} is not the objects set")
+    seqs = [ds.sequence(sid) for sid in ds.sequences]
+    index = [(q, i) for q in seqs for i in range(len(q))]
+    if limit is not None and limit < len(index):
+        picks = np.linspace(0, len(index) - 1, limit).round().astype(int)
+        index = [index[k] for k in picks]
     out = []
-    for sid in ds.sequences:
-        seq = ds.sequence(sid)
-        for i in range(len(seq)):
-            fr = seq.frame(i)
-            if fr.labels is not None:
-                out.append((fr.scan, fr.labels))
-            if limit is not None and len(out) >= limit:
-                return out
+    for seq, i in index:
+        fr = seq.frame(i)
+        if fr.labels is not None:
+            out.append((fr.scan, fr.labels))
     return out
 
 
@@ -89,8 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="SemanticKITTI-layout folder")
     ap.add_argument("--repeat", type=int, default=5, help="timing passes over the frames")
-    ap.add_argument("--sim", type=int, default=0, metavar="N", help="also N frames of the simulator's test split")
-    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="segmenter option")
+    ap.add_argument("--sim", type=int, default=0, metavar="N",
+                    help="also N frames of the embedded benchmark's test split, spread over its sequences")
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="segmenter option (a Python literal), repeatable")
     args = ap.parse_args(argv)
     opts = {}
     for item in args.option:
@@ -98,14 +104,16 @@ def main(argv: list[str] | None = None) -> int:
         opts[key] = ast.literal_eval(val)
     seg = ProjectionSegmenter(**opts)
     if args.data.is_dir():
-        report(f"real SemanticKITTI {args.data}", labelled_frames(args.data, fmt="semantic_kitti"), seg, args.repeat)
+        frames = labelled_frames(args.data, fmt="semantic_kitti")
+        report(f"real SemanticKITTI {args.data}", frames, seg, args.repeat)
     else:
         print(f"{args.data}: not found, skipping the real scans", file=sys.stderr)
     if args.sim:
-        from dtsbench.sim.benchmark import benchmark_path
+        from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
 
-        root = benchmark_path(split="test")
-        report(f"simulator {root}", labelled_frames(root, limit=args.sim), seg, max(1, args.repeat // 2))
+        root = benchmark_path(DEFAULT_BENCHMARK, split="test")
+        frames = labelled_frames(root, limit=args.sim)
+        report(f"simulator {DEFAULT_BENCHMARK} test split {root}", frames, seg, max(1, args.repeat // 2))
     return 0
 
 
