@@ -187,7 +187,8 @@ def build_agent(
                 built[name] = _construct(cls, "fuser", f, dict(fuser_opts.get(name, fuser_opts.get(f, {}))))
             else:
                 built[_fuser_name(f)] = f
-    unknown = set(fuser_opts) - set(built) - {f for f in (fusers if not isinstance(fusers, Mapping) else []) if isinstance(f, str)}
+    given = set(built) | {f for f in ([] if isinstance(fusers, Mapping) else fusers) if isinstance(f, str)}
+    unknown = set(fuser_opts) - given
     if unknown:
         raise DtsbenchError(f"options given for fuser(s) not in the run: {', '.join(sorted(unknown))}")
     return Agent(seg, built)
