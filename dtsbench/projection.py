@@ -136,20 +136,21 @@ class Projection:
         return out
 
 
-def _visible(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(index, row, col, range) of the points in view, computed in float32 (the points' precision).
+def _pixels(xyz: np.ndarray, view: View) -> tuple:
+    """Pixel coordinates of candidate points, in float32 (the points' precision).
 
-    For a front view (hfov <= 180 deg) the trigonometry runs only on points that a cheap test
-    (x > 0, |y| < x tan(hfov/2 + 1 deg)) leaves as candidates; the exact test follows on those.
+    Returns (cand, rows, cols, rng, ok): ``cand`` the indices of the candidate points (None: all
+    points), and for each candidate its row, column, range and whether it is in view (rows and
+    cols are garbage where not). For a front view (hfov <= 180 deg) the candidates are the points
+    a cheap test (x > 0, |y| < x tan(hfov/2 + 1 deg)) keeps; the exact test follows on those.
     """
     x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    cand = None
     with np.errstate(invalid="ignore", over="ignore"):
         if view.hfov_deg <= 180.0:
             slack = np.tan(np.radians(min(view.hfov_deg / 2 + 1.0, 90.0)))
-            idx = np.flatnonzero((x > 0) & (np.abs(y) <= x * np.float32(slack)))
-            x, y, z = x[idx], y[idx], z[idx]
-        else:
-            idx = None
+            cand = np.flatnonzero((x > 0) & (np.abs(y) <= x * np.float32(slack)))
+            x, y, z = x[cand], y[cand], z[cand]
         rng = np.sqrt(x * x + y * y + z * z)
     up = np.radians(view.fov_up_deg)
     down = np.radians(view.fov_down_deg)
@@ -160,32 +161,39 @@ def _visible(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.nd
         v = np.arcsin(z / rng)
         v -= np.float32(up)
         v *= np.float32(-view.height / (up - down))
-        ok = (rng > 0) & (rng < np.inf) & (v >= 0) & (v < view.height)
-        if view.full_turn:
-            ok &= u >= 0  # false for NaN
-        else:
-            ok &= (u >= 0) & (u < view.width)
-    sel = np.flatnonzero(ok)
-    rows = v[sel].astype(np.int32)  # non-negative, so truncation is the floor
-    cols = u[sel].astype(np.int32)
+        ok = (rng > 0) & (rng < np.inf) & (v >= 0) & (v < view.height) & (u >= 0)  # False for NaN
+        if not view.full_turn:
+            ok &= u < view.width
+    with np.errstate(invalid="ignore"):
+        rows = v.astype(np.int32)  # non-negative where in view, so truncation is the floor
+        cols = u.astype(np.int32)
     if view.full_turn:
         cols[cols >= view.width] -= view.width  # yaw = -180 deg (u == W) is column 0's direction
-    index = sel if idx is None else idx[sel]
-    return index, rows, cols, rng[sel]
+    return cand, rows, cols, rng, ok
+
+
+def _full_arrays(n: int, cand, rows, cols, ok) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, in_view) for all n points, -1 / False outside the view."""
+    if cand is None:
+        out = ~ok
+        rows[out] = -1
+        cols[out] = -1
+        return rows, cols, ok
+    sel = cand[ok]
+    all_rows = np.full(n, -1, dtype=np.int32)
+    all_cols = np.full(n, -1, dtype=np.int32)
+    in_view = np.zeros(n, dtype=bool)
+    all_rows[sel] = rows[ok]
+    all_cols[sel] = cols[ok]
+    in_view[sel] = True
+    return all_rows, all_cols, in_view
 
 
 def pixel_coordinates(xyz: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, in_view) of points (N, >=3) without choosing owners; -1 / False outside the view."""
     xyz = np.asarray(xyz)
-    n = xyz.shape[0]
-    index, r, c, _ = _visible(xyz, view)
-    rows = np.full(n, -1, dtype=np.int32)
-    cols = np.full(n, -1, dtype=np.int32)
-    in_view = np.zeros(n, dtype=bool)
-    rows[index] = r
-    cols[index] = c
-    in_view[index] = True
-    return rows, cols, in_view
+    cand, rows, cols, _, ok = _pixels(xyz, get_view(view))
+    return _full_arrays(xyz.shape[0], cand, rows, cols, ok)
 
 
 def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
@@ -198,34 +206,37 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
         raise ValueError("project: at most 2**31 - 1 points")
     h, w = view.height, view.width
     n, size = points.shape[0], h * w
-    index, r, c, rng = _visible(points, view)
-    rows = np.full(n, -1, dtype=np.int32)
-    cols = np.full(n, -1, dtype=np.int32)
-    in_view = np.zeros(n, dtype=bool)
-    rows[index] = r
-    cols[index] = c
-    in_view[index] = True
+    cand, r, c, rng, ok = _pixels(points, view)
 
     # Nearest wins, lowest index among equal ranges: one min-reduction per pixel over the key
-    # (float32 bits of the range << 32 | point index); non-negative float32 bit patterns sort as
-    # the values do. ufunc.at is unbuffered, so repeated pixels are resolved exactly.
-    flat = r.astype(np.int64) * w + c
-    key = rng.astype(np.float32).view(np.int32).astype(np.int64)
+    # (float32 bits of the range << 32 | candidate position); non-negative float32 bit patterns
+    # sort as the values do. Candidates outside the view go to a spare bin past the image. ufunc.at is
+    # unbuffered, so repeated pixels are resolved exactly.
+    flat = r.astype(np.int64)
+    flat *= w
+    flat += c
+    flat[~ok] = size
+    key = rng.astype(np.float32, copy=False).view(np.int32).astype(np.int64)
     key <<= 32
-    key |= index
+    key |= np.arange(key.shape[0], dtype=np.int64)  # candidate position: ordered as point index
     empty = np.iinfo(np.int64).max
-    best = np.full(size, empty, dtype=np.int64)
+    best = np.full(size + 1, empty, dtype=np.int64)
     np.minimum.at(best, flat, key)
+    best = best[:size]
     mask = best != empty
-    owner = np.where(mask, best & 0xFFFFFFFF, -1)
     pix = np.flatnonzero(mask)
-    owners = owner[pix]
+    won = best[pix] & 0xFFFFFFFF  # candidate positions of the owners
+    owners = won if cand is None else cand[won]
+    owner = np.full(size, -1, dtype=np.int64)
+    owner[pix] = owners
+    rows, cols, in_view = _full_arrays(n, cand, r, c, ok)
 
     # Channel-first storage: image.transpose(2, 0, 1) is the contiguous (5, H, W) a network takes.
     planes = np.zeros((5, size), dtype=np.float32)
-    nc = min(points.shape[1], 4)
-    planes[:nc, pix] = points.take(owners, axis=0)[:, :nc].T
-    planes[4, pix] = (best[pix] >> 32).astype(np.int32).view(np.float32)  # the owner's range, from its key
+    gathered = points.take(owners, axis=0)
+    for ch in range(min(points.shape[1], 4)):
+        planes[ch, pix] = gathered[:, ch]
+    planes[4, pix] = rng[won]
     return Projection(
         view=view,
         image=planes.reshape(5, h, w).transpose(1, 2, 0),
