@@ -72,6 +72,15 @@ def segmenter():
     return ProjectionSegmenter()
 
 
+def test_priors_decide_the_class(scene):
+    pts, truth = scene
+    priors = {name: dict(length=[0.3, 1.0], width=[0, 0.8], top=[1, 2], bottom=[-0.5, 0.5])
+              for name in OBJECTS.names[1:]}
+    priors["car"] = dict(length=[40, 50], width=[0, 1], top=[10, 20], bottom=[-1, 1])
+    pred = ProjectionSegmenter(priors=priors).predict(Scan(pts)).argmax(1)
+    assert (pred[truth == 1] == 1).mean() < 0.05
+
+
 def test_synthetic_scene_classes(scene, segmenter):
     pts, truth = scene
     assert (truth == 1).sum() > 500 and (truth == 2).sum() > 100
@@ -128,6 +137,19 @@ def test_registered_and_options():
         cls(softness=0)
     with pytest.raises(PluginError, match="view"):
         cls(view="nope")
+    with pytest.raises(PluginError, match="max_gap"):
+        cls(max_gap=True)
+    with pytest.raises(PluginError, match="class_weights"):
+        cls(class_weights=[1.0, 2.0])
+    # Priors as plain data (YAML / JSON): the car interval moved far away -> no car any more.
+    priors = {name: dict(length=[0.3, 1.0], width=[0, 1], top=[1, 2], bottom=[-1, 1]) for name in OBJECTS.names[1:]}
+    priors["car"] = dict(length=[40, 50], width=[0, 1], top=[10, 20], bottom=[-1, 1])
+    seg = cls(priors=priors)
+    assert seg.priors["car"].length == (40.0, 50.0)
+    with pytest.raises(PluginError, match="priors"):
+        cls(priors={"car": priors["car"]})
+    with pytest.raises(PluginError, match="priors"):
+        cls(priors={**priors, "car": {"length": "long"}})
 
 
 def test_soft_box():

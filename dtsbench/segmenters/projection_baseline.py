@@ -43,6 +43,7 @@ The defaults were set by hand on the three labelled real SemanticKITTI scans of
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,24 @@ def _invalid(key: str, val: object, why: str) -> PluginError:
     return PluginError(f"projection segmenter: option {key} {why}, got {val!r}")
 
 
+def _is_number(val: object) -> bool:
+    return isinstance(val, numbers.Real) and not isinstance(val, bool) and bool(np.isfinite(val))
+
+
+def _as_prior(name: str, val: object) -> SizePrior:
+    """A SizePrior, or one from a mapping such as ``{"length": [1.3, 5.6], ...}`` (YAML, JSON)."""
+    if isinstance(val, SizePrior):
+        return val
+    fields = ("length", "width", "top", "bottom", "rough")
+    if isinstance(val, dict) and set(val) <= set(fields):
+        try:
+            kw = {k: (float(v[0]), float(v[1])) for k, v in val.items()}
+            return SizePrior(**kw)
+        except (TypeError, ValueError, IndexError, KeyError):
+            pass
+    raise _invalid(f"priors[{name!r}]", val, f"must map {', '.join(fields)} to [low, high] intervals")
+
+
 class ProjectionSegmenter:
     """Ground removal + range-image segmentation + size classification; no weights, no state.
 
@@ -204,13 +223,13 @@ class ProjectionSegmenter:
             "fragment_window": fragment_window,
         }
         for key, val in positive.items():
-            if not (isinstance(val, (int, float)) and val > 0):
+            if not (_is_number(val) and val > 0):
                 raise _invalid(key, val, "must be a number > 0")
         for key, val in non_negative.items():
-            if not (isinstance(val, (int, float)) and val >= 0):
+            if not (_is_number(val) and val >= 0):
                 raise _invalid(key, val, "must be a number >= 0")
         for key, val in {"ground_slope_deg": ground_slope_deg, "min_beta_deg": min_beta_deg}.items():
-            if not (isinstance(val, (int, float)) and 0 < val < 90):
+            if not (_is_number(val) and 0 < val < 90):
                 raise _invalid(key, val, "must be an angle in (0, 90) degrees")
         self.view = VIEWS[view]
         self.ground_slope_deg = float(ground_slope_deg)
@@ -231,13 +250,15 @@ class ProjectionSegmenter:
         self.rough_softness = float(rough_softness)
         self.min_points = float(min_points)
         self.background_weight = float(background_weight)
-        self.class_weights = tuple(float(w) for w in class_weights)
-        if len(self.class_weights) != 3 or min(self.class_weights) < 0:
-            raise _invalid("class_weights", class_weights, "must be three numbers >= 0 (car, pedestrian, cyclist)")
-        self.priors = dict(SIZE_PRIORS if priors is None else priors)
-        missing = [c for c in OBJECTS.names[1:] if c not in self.priors]
+        weights = list(class_weights) if isinstance(class_weights, (list, tuple)) else []
+        if len(weights) != 3 or not all(_is_number(w) and w >= 0 for w in weights):
+            raise _invalid("class_weights", class_weights, "must be three numbers >= 0 (car, ped., cyclist)")
+        self.class_weights = tuple(float(w) for w in weights)
+        given = dict(SIZE_PRIORS if priors is None else priors)
+        missing = [c for c in OBJECTS.names[1:] if c not in given]
         if missing:
-            raise _invalid("priors", sorted(self.priors), f"lacks {', '.join(missing)}")
+            raise _invalid("priors", sorted(given), f"lacks {', '.join(missing)}")
+        self.priors = {name: _as_prior(name, val) for name, val in given.items()}
 
     def reset(self) -> None:
         """No state is kept between scans."""
