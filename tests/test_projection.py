@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dtsbench.projection import VIEWS, View, get_view, project
+from dtsbench.projection import VIEWS, View, get_view, pixel_coordinates, project
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -76,6 +76,8 @@ def test_three_column_points_get_zero_intensity():
 @given(point_arrays, views)
 def test_every_point_is_inside_the_image_or_reported_outside(pts, view):
     p = project(pts, view)
+    rows, cols, in_view = pixel_coordinates(pts, view)
+    assert np.array_equal(rows, p.rows) and np.array_equal(cols, p.cols) and np.array_equal(in_view, p.in_view)
     rng = np.linalg.norm(pts[:, :3].astype(np.float64), axis=1)
     inside = p.in_view
     assert not inside[rng == 0].any()
