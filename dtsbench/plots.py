@@ -19,7 +19,7 @@ from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 
 WRONG = (0.86, 0.0, 0.0)
 """Colour of a wrongly labelled point."""
-UNSCORED = (0.45, 0.45, 0.45)
+UNSCORED = (0.91, 0.91, 0.88)
 """Colour of a point whose ground truth is IGNORE (not scored)."""
 EMPTY = (1.0, 1.0, 1.0)
 """Colour of a range-image pixel with no return."""
@@ -284,7 +284,7 @@ def figure_bars(
 
     has_stream = stream_key is not None and any(
         not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
-    fig_w = max(6.0, 1.0 + len(seqs) * (0.45 * len(fusers) * (2 if has_stream else 1) + 0.5))
+    fig_w = max(6.0, 1.2 + len(seqs) * (0.32 * len(fusers) * (2 if has_stream else 1) + 0.4))
     fig, (ax_iou, ax_flip) = plt.subplots(2, 1, figsize=(min(fig_w, 24.0), 6.4), sharex=True)
     x = np.arange(len(seqs), dtype=np.float64)
     per = len(fusers) * (2 if has_stream else 1)
