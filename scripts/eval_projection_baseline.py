@@ -6,12 +6,15 @@
 
 IoU sums intersections and unions over all labelled frames before dividing (as the paper's
 evaluation does); ignored points (label -1) are not scored. Timing is the median wall time of
-``predict`` over ``--repeat`` passes over the frames, one scan at a time, after one warm-up call.
+``predict`` over ``--repeat`` passes over the frames, one scan at a time, after one warm-up call;
+the process's CPU time per scan is printed beside it (on a busy shared machine it is the
+steadier figure: the work is single-threaded numpy).
 """
 from __future__ import annotations
 
 import argparse
 import ast
+import os
 import statistics
 import sys
 import time
@@ -47,20 +50,21 @@ def labelled_frames(path: Path, limit: int | None = None, fmt: str | None = None
     return out
 
 
-def confusion(frames, seg: ProjectionSegmenter) -> tuple[np.ndarray, list[float]]:
-    """Confusion matrix (rows truth, columns prediction) and per-scan times in ms."""
+def confusion(frames, seg: ProjectionSegmenter) -> tuple[np.ndarray, list[float], list[float]]:
+    """Confusion matrix (rows truth, columns prediction), per-scan wall and CPU times in ms."""
     c = len(OBJECTS)
     cm = np.zeros((c, c), np.int64)
-    times = []
+    times, cpu = [], []
     seg.predict(frames[0][0])  # warm-up
     for scan, labels in frames:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         probs = seg.predict(scan)
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
         pred = probs.argmax(1)
         ok = labels >= 0
         cm += np.bincount(labels[ok] * c + pred[ok], minlength=c * c).reshape(c, c)
-    return cm, times
+    return cm, times, cpu
 
 
 def iou(cm: np.ndarray) -> np.ndarray:
@@ -71,9 +75,11 @@ def iou(cm: np.ndarray) -> np.ndarray:
 
 
 def report(title: str, frames, seg: ProjectionSegmenter, repeat: int) -> None:
-    cm, times = confusion(frames, seg)
+    cm, times, cpu = confusion(frames, seg)
     for _ in range(repeat - 1):
-        times += confusion(frames, seg)[1]
+        _, more, more_cpu = confusion(frames, seg)
+        times += more
+        cpu += more_cpu
     scores = iou(cm)
     npts = [len(s) for s, _ in frames]
     print(f"== {title}: {len(frames)} labelled scans, {int(np.median(npts)):,} points median")
@@ -85,8 +91,9 @@ def report(title: str, frames, seg: ProjectionSegmenter, repeat: int) -> None:
     present = cm.sum(1)[1:] > 0
     if present.any():
         print(f"  mIoU over the object classes with labelled points: {scores[1:][present].mean():.3f}")
-    print(f"  time per scan: median {statistics.median(times):.1f} ms, "
-          f"min {min(times):.1f} ms, max {max(times):.1f} ms over {len(times)} calls")
+    print(f"  time per scan: median {statistics.median(times):.1f} ms wall "
+          f"(min {min(times):.1f}, max {max(times):.1f}) over {len(times)} calls; "
+          f"median CPU time {statistics.median(cpu):.1f} ms; load average {os.getloadavg()[0]:.1f}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -51,7 +51,7 @@ import numpy as np
 from dtsbench.errors import PluginError
 from dtsbench.labels import OBJECTS
 from dtsbench.scan import Scan
-from dtsbench.segmenters.ground import label_ground
+from dtsbench.segmenters.ground import GroundMap, label_ground
 from dtsbench.segmenters.range_segments import absorb_fragments, segment_range_image
 from dtsbench.segmenters.segment_features import SegmentFeatures, segment_features, surface_roughness
 
@@ -134,12 +134,12 @@ def classify_segments(
 
 @dataclass(frozen=True)
 class SceneSegments:
-    """What steps 1-3 give per point: segment id (-1 none), ground flag, roughness flag."""
+    """What steps 1-3 give: per-point segment ids and roughness flags, and the ground map."""
 
-    segment: np.ndarray  # (N,) int64
-    ground: np.ndarray  # (N,) bool
+    segment: np.ndarray  # (N,) int64 segment id, -1 for none (ground, outside the view, hidden)
     rough: np.ndarray  # (N,) int8: 1 rough, 0 smooth, -1 undefined
-    ground_z: np.ndarray  # (N,) float32 local ground height under each point
+    ground: GroundMap  # the local ground-height map
+    ground_pixels: np.ndarray  # (H, W) bool ground pixels of the range image
 
 
 def _invalid(key: str, val: object, why: str) -> PluginError:
@@ -264,15 +264,10 @@ class ProjectionSegmenter:
         """No state is kept between scans."""
 
     def segment(self, scan: Scan) -> SceneSegments:
-        """Steps 1-3 of the module docstring, per point."""
+        """Steps 1-3 of the module docstring."""
         from dtsbench.projection import project
 
         pts = scan.points
-        n = pts.shape[0]
-        if n == 0:
-            return SceneSegments(
-                np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, np.int8), np.zeros(0, np.float32)
-            )
         proj = project(pts, self.view)
         xyz = np.ascontiguousarray(proj.image[..., :3])
         rng = np.ascontiguousarray(proj.image[..., 4])
@@ -285,6 +280,7 @@ class ProjectionSegmenter:
             steep_height_tol=self.ground_steep_tol,
             cell_size=self.ground_cell,
         )
+        full_turn = self.view.full_turn
         seg = segment_range_image(
             xyz,
             rng,
@@ -293,25 +289,25 @@ class ProjectionSegmenter:
             min_beta_deg=self.min_beta_deg,
             max_gap=self.max_gap,
             max_skip=self.max_skip,
-            wrap=self.view.full_turn,
+            wrap=full_turn,
         )
-        seg = absorb_fragments(
-            xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, wrap=self.view.full_turn
-        )
+        seg = absorb_fragments(xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, full_turn)
         rough = surface_roughness(rng, seg, self.rough_tol)
-        # A point takes its pixel's segment only when it is about as far as the pixel's owner
-        # (several points may share a pixel; one far behind belongs to whatever it hit).
-        iv = proj.in_view
+        # Each point reads its pixel (one flat index per point; points outside the view read a
+        # spare slot holding "no segment"). A point takes its pixel's segment only when it is
+        # about as far as the pixel's owner: several points may share a pixel, and one far
+        # behind the owner belongs to whatever it hit, not to the owner's segment.
+        h, w = proj.mask.shape
+        pix = np.where(proj.in_view, proj.rows.astype(np.int64) * w + proj.cols, h * w)
+        seg_flat = np.append(seg.reshape(-1), -1)
+        rng_flat = np.append(rng.reshape(-1), np.float32(np.nan))  # quiet NaN: never "near"
+        rough_flat = np.append(rough.reshape(-1), np.int8(-1))
         r_pt = np.sqrt(np.einsum("ij,ij->i", pts[:, :3], pts[:, :3]))
-        r_pix = proj.gather(rng, 0.0)
-        near_owner = iv & (np.abs(r_pt - r_pix) <= self.occlusion_tol + 0.02 * r_pix)
-        ground_z = gmap.height_at(pts[:, 0], pts[:, 1])
-        return SceneSegments(
-            segment=np.where(near_owner, proj.gather(seg, -1), -1),
-            ground=np.where(near_owner, proj.gather(ground, False), pts[:, 2] - ground_z < self.ground_height_tol),
-            rough=np.where(near_owner, proj.gather(rough, -1), -1).astype(np.int8),
-            ground_z=ground_z,
-        )
+        r_pix = rng_flat[pix]
+        hidden = ~(np.abs(r_pt - r_pix) <= self.occlusion_tol + 0.02 * r_pix)
+        seg_pt = seg_flat[pix]
+        seg_pt[hidden] = -1
+        return SceneSegments(segment=seg_pt, rough=rough_flat[pix], ground=gmap, ground_pixels=ground)
 
     def describe(self, scan: Scan, segments: SceneSegments) -> tuple[np.ndarray, np.ndarray, SegmentFeatures]:
         """(point indices in a segment, their segment number 0..S-1, features of the S segments)."""
@@ -322,7 +318,9 @@ class ProjectionSegmenter:
         lookup = np.cumsum(present) - 1
         seg = lookup[raw]
         num = int(present.sum())
-        feats = segment_features(scan.points[idx, :3], segments.ground_z[idx], segments.rough[idx], seg, num)
+        xyz = scan.points[idx, :3]
+        ground_z = segments.ground.height_at(xyz[:, 0], xyz[:, 1])
+        feats = segment_features(xyz, ground_z, segments.rough[idx], seg, num)
         return idx, seg, feats
 
     def classify(self, feats: SegmentFeatures) -> np.ndarray:
@@ -348,8 +346,8 @@ class ProjectionSegmenter:
         idx, seg, feats = self.describe(scan, self.segment(scan))
         if idx.size == 0:
             return out
-        probs = self.classify(feats)
-        out[idx] = probs[seg].astype(np.float32)
+        probs = self.classify(feats).astype(np.float32)
         # Renormalise in float32 so each row sums to 1 to float precision.
-        out /= out.sum(axis=1, keepdims=True)
+        probs /= probs.sum(axis=1, keepdims=True)
+        out[idx] = probs[seg]
         return out
