@@ -394,7 +394,7 @@ def evaluate(
     """Evaluate a segmenter with one or more fusers; returns the records (see the module doc).
 
     data        a data set folder (or a Dataset object); None: the embedded benchmark
-                ``benchmark`` (default ``sim-v1``), split ``split``
+                ``benchmark`` (default ``DEFAULT_BENCHMARK``), split ``split``
     sequences   ids to run (default all)
     segmenter   plugin name or object; ``segmenter_opts`` its keyword options, ``weights`` its
                 checkpoint (passed as the ``weights`` option)

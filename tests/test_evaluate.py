@@ -391,7 +391,7 @@ def test_default_data_is_the_embedded_benchmark_test_split(tmp_path, monkeypatch
     env = gym.make("dtsbench/Synthetic-v0", max_points=1024).unwrapped
     assert calls[-1] == (bm.DEFAULT_BENCHMARK, "test") and env.sequence_id == "0000"
     with pytest.raises(DtsbenchError, match="not both"):
-        evaluate(root, benchmark="sim-v1", segmenter="oracle", fusers="none", progress=False)
+        evaluate(root, benchmark=bm.DEFAULT_BENCHMARK, segmenter="oracle", fusers="none", progress=False)
 
 
 def test_fusers_cannot_change_each_others_input():

@@ -14,7 +14,7 @@ from dtsbench.cli import app
 from dtsbench.errors import DtsbenchError
 
 DATA_HELP = "Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of scans); the layout is detected."
-BENCH_HELP = "An embedded simulated benchmark by name (default when neither --data nor --benchmark: sim-v1, test split)."
+BENCH_HELP = "An embedded simulated benchmark by name (with neither --data nor --benchmark: the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK, test split)."
 
 
 def parse_value(text: str) -> Any:
@@ -152,7 +152,7 @@ def evaluate(
 
     The segmenter runs once per scan and every fuser gets the same probabilities. IoU sums intersections and unions over all scans of a sequence (and over all sequences for the totals) before dividing; a class absent from a sequence shows "-". Scans without ground truth still stream through the agent but are not scored. The oracle segmenter (the ground truth as one-hot probabilities) is a diagnostic and is marked as such.
 
-    Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the embedded benchmark's test split (sim-v1, generated into the cache on first use).
+    Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the default embedded benchmark's test split (generated into the cache on first use).
     """
     from dtsbench.evaluate import evaluate as run_evaluate
     from dtsbench.report import extra_tables, iou_table, load_results, totals_table
