@@ -225,3 +225,32 @@ def test_real_semantickitti_car_iou(segmenter):
         inter += int((gt_car & pr_car).sum())
         union += int((gt_car | pr_car).sum())
     assert inter / union >= 0.5
+
+
+def test_beta_criterion_cuts_at_depth_jumps():
+    from dtsbench.segmenters.range_segments import segment_range_image
+
+    # A 16 x 64 patch of rays; a wall at 10 m, and 3 m in front of it a block of columns 20..39.
+    h, w = 16, 64
+    el = np.radians(np.linspace(2, -10, h))[:, None]
+    az = np.radians(np.linspace(20, -20, w))[None, :]
+    d = np.stack(np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), -1)
+    rng = np.full((h, w), 10.0, np.float32)
+    rng[:, 20:40] = 7.0
+    xyz = (d * rng[..., None]).astype(np.float32)
+    obj = np.ones((h, w), bool)
+    none = np.zeros((h, w), bool)
+    labels = segment_range_image(xyz, rng, obj, none, wrap=False)
+    assert labels.min() >= 0
+    assert len(np.unique(labels)) == 3  # wall left, block, wall right (the block hides the link)
+    assert len(np.unique(labels[:, 20:40])) == 1
+    assert labels[0, 0] != labels[0, 25] != labels[0, 50]
+    # Without the jump it is one surface; with the wall wrapping around in azimuth, left and
+    # right parts of a full-turn image would join.
+    flat = segment_range_image((d * 10.0).astype(np.float32), np.full((h, w), 10.0, np.float32), obj, none)
+    assert len(np.unique(flat)) == 1
+    # Empty pixels are looked past (up to max_skip), ground pixels are not.
+    gap = obj.copy()
+    gap[:, 10] = False
+    assert len(np.unique(segment_range_image(xyz, rng, gap, none, wrap=False)[gap])) == 3
+    assert len(np.unique(segment_range_image(xyz, rng, gap, ~gap, wrap=False)[gap])) == 4

@@ -10,16 +10,15 @@ The method is a vectorised variant of the column-wise angle test of Bogoslavskyi
    (close to the sensor successive rings lie centimetres apart and noise dominates the angle).
    The lowest return of a column takes the slope towards the return above it.
 2. Seeds: the flat run that starts at the lowest return of each column and climbs until the
-   first steep step (a cumulative count along the column from the bottom). A car side, a wall or a
-   trunk ends the run, so roofs and canopies never seed.
+   first steep step (a cumulative count along the column from the bottom). A car side, a wall
+   or a trunk ends the run, so roofs and canopies never seed.
 3. A Cartesian grid of ``cell_size`` metres gets the mean seed height per cell; cells without a
    seed take the value of the nearest seeded cell (Euclidean distance transform), and the map
    is smoothed by a small minimum filter (a roof-height cell next to road cells takes the road).
 4. A return is ground when it lies less than ``height_tol`` above the map and is flat, or less
    than ``steep_height_tol`` above it when it is not (the foot of a wall, a wheel or a leg
-   stays with its object). Steps 3-4 are
-   repeated ``refine`` times with all ground returns as seeds, which reaches road behind
-   objects and gently sloping terrain.
+   stays with its object). Steps 3-4 are repeated ``refine`` times with all ground returns as
+   seeds, which reaches road behind objects and gently sloping terrain.
 
 Everything is whole-array numpy / scipy.ndimage; there is no loop over pixels or points.
 """

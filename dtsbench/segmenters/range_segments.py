@@ -1,5 +1,7 @@
 """Range-image segmentation: connected components over neighbour pairs that pass the beta test.
 
+(``absorb_fragments`` then joins the small fragments these leave to a larger neighbour.)
+
 Bogoslavskyi & Stachniss's criterion: for two neighbouring returns at ranges d1 >= d2 whose
 rays are an angle alpha apart, the angle
 
@@ -30,7 +32,7 @@ def _pairs_along(
     h, w = obj.shape
     idx = np.arange(h * w).reshape(h, w)
     firsts, seconds = [], []
-    # ``clear`` marks pixels between a and b that are empty and not ground (skippable).
+    # Pixels the search may look past: empty and not ground.
     skippable = ~obj & ~blocked
     between_ok = np.ones_like(obj)
     for k in range(1, max_skip + 2):
