@@ -324,3 +324,28 @@ def test_evaluate_scorers_merge_sequences_into_totals():
     assert tot["flip_rate"] == 0.0 and tot["vc3"] == 1.0  # the oracle's labels never flip
     pairs = sum(np.asarray(s["copy"]["counts"]["windows"])[0].sum() for s in per_seq)
     assert np.asarray(tot["counts"]["windows"])[0].sum() == pairs > 0
+
+
+def test_measured_latency_scorer_and_speed():
+    from dtsbench.metrics.streaming import StreamingIoUScorer
+
+    frames = moving_frames(10, seed=3)
+    offline = offline_iou(frames, Oracle(frames))
+    # measured: 10 ms segment (from the evaluation's timings) + the replayed fuser's own time
+    fast = StreamingIoUScorer(lambda: {"copy": _Copy()}, latency="measured", associate=identity)
+    rec = _drive(fast, [frames])[0]["copy"]
+    assert rec["stream_scans_processed"] == 10
+    np.testing.assert_array_equal(_iou_of(rec), offline)
+    # simulated 400 ms at speed 8 is 50 ms: in time for every scan
+    quick = StreamingIoUScorer(lambda: {"copy": _Copy()}, stage_ms={"segment": 400.0}, speed=8,
+                               associate=identity)
+    rec = _drive(quick, [frames])[0]["copy"]
+    assert rec["stream_latency_ms"] == 50.0 and rec["stream_missing_fraction"] == 0.0
+    with pytest.raises(ValueError, match="segment"):
+        StreamingIoUScorer(lambda: {}, stage_ms={"fuse": 3.0})
+
+
+def _iou_of(rec) -> np.ndarray:
+    from dtsbench.metrics.streaming import StreamingResult
+
+    return StreamingResult.from_counts(rec["counts"]).iou
