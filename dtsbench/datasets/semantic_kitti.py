@@ -99,7 +99,7 @@ class SemanticKittiSequence(Sequence):
     def __init__(self, folder: Path, classes: str):
         self.id = folder.name
         self.folder = folder
-        self._lut = label_lut(classes)
+        self._lut8 = label_lut(classes).astype(np.int8)  # small enough to stay in cache
         self.scans = list_frames(folder / "velodyne", (".bin",))
         self.numbers = [frame_number(p) for p in self.scans]
         self.label_dir = folder / "labels"
@@ -170,7 +170,7 @@ class SemanticKittiSequence(Sequence):
         if keep is not None:
             raw = raw[keep]
         halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
-        labels = self._lut.take(halves[0::2])
+        labels = self._lut8.take(halves[0::2]).astype(np.int64)
         instances = halves[1::2].astype(np.int64)
         return Frame(scan, labels, instances)
 
