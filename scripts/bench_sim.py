@@ -28,10 +28,15 @@ def main() -> None:
 
     sim = SequenceSimulator(sequence_seed(args.seed, 0), frames=max(args.repeats, 2))
     sim.frame(0)  # warm up (open3d import, ray tensor)
-    stages = {"scene geometry": [], "ray cast + sensor model": [], "fov + labels": [], "whole frame": []}
+    import open3d as o3d
+
+    stages = {"scene geometry": [], "open3d BVH + cast alone": [], "ray cast + sensor model": [],
+              "fov + labels": [], "whole frame": []}
+    cpu = []
     npts = []
     for i in range(1, args.repeats):
         t = i * 0.1
+        c0 = time.process_time()
         t0 = time.perf_counter()
         geo = sim.scene.frame(t)
         pose = sim.scene.sensor_pose(t)
@@ -41,6 +46,13 @@ def main() -> None:
         fov = K.camera_fov(sweep.points)
         sim._labels(i, geo, pose, sweep, fov)
         t3 = time.perf_counter()
+        cpu.append(time.process_time() - c0)
+        # The ray cast alone (Embree builds its BVH lazily, inside the first cast).
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(geo.soup.vertices), o3d.core.Tensor(geo.soup.triangles))
+        t4 = time.perf_counter()
+        scene.cast_rays(sim.lidar._rays)
+        stages["open3d BVH + cast alone"].append(time.perf_counter() - t4)
         stages["scene geometry"].append(t1 - t0)
         stages["ray cast + sensor model"].append(t2 - t1)
         stages["fov + labels"].append(t3 - t2)
@@ -49,6 +61,7 @@ def main() -> None:
     print(f"one frame, median of {args.repeats - 1} (triangles {len(geo.soup.triangles):,}, points {int(np.median(npts)):,}):")
     for k, v in stages.items():
         print(f"  {k:26s} {1e3 * statistics.median(v):7.1f} ms")
+    print(f"  {'CPU time of a frame':26s} {1e3 * statistics.median(cpu):7.1f} ms (all threads)")
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

@@ -183,3 +183,38 @@ def test_pose_round_trip_through_oxts_reference():
     # Not exact: KITTI's Tr_imu_velo is orthonormal only to ~1e-7 (7 printed digits).
     assert np.abs(back[:, :3, 3] - want[:, :3, 3]).max() < 1e-4
     assert np.abs(back[:, :3, :3] - want[:, :3, :3]).max() < 1e-6
+
+
+def test_rolling_shutter_skews_the_scan_by_the_ego_motion():
+    """A wall 10 m behind a sensor moving at 10 m/s along +x: the columns just left of straight
+    back were fired 0.05 s before the stamp, those just right 0.05 s after, so the wall appears
+    10 m/s x 0.1 s = 1 m apart across the seam; with no rolling shutter it does not."""
+    from dtsbench.sim.mesh import box
+    from dtsbench.sim.sensor import SensorModel
+
+    wall = box((0.2, 40, 10), (-10.0, 0.0, 0.0), Material(0.5))
+    soup = merge([([wall], 0, 0)])
+    model = SensorModel(rolling_shutter=True)
+    cols = model.column_times()
+    poses = np.tile(np.eye(4), (len(cols), 1, 1))
+    poses[:, 0, 3] = 10.0 * cols
+    rng = np.random.default_rng(0)
+    for shutter, gap in ((True, 1.0), (False, 0.0)):
+        lid = Lidar(SensorModel(rolling_shutter=shutter, range_noise=0.0))
+        sw = lid.scan(soup, np.eye(4), rng, column_poses=poses if shutter else None)
+        p = sw.points
+        near_back = (np.abs(p[:, 1]) < 0.3) & (p[:, 0] < 0)
+        left = p[near_back & (p[:, 1] > 0), 0].mean()    # fired first (t - 0.05 s)
+        right = p[near_back & (p[:, 1] < 0), 0].mean()   # fired last (t + 0.05 s)
+        assert left - right == pytest.approx(gap, abs=0.05)
+
+
+def test_version_3_differs_from_version_2_only_in_the_sensor():
+    a = SequenceSimulator(sequence_seed(5, 0), frames=2, sim_version=2)
+    b = SequenceSimulator(sequence_seed(5, 0), frames=2, sim_version=3)
+    assert [x.dims for x in a.scene.actors] == [x.dims for x in b.scene.actors]
+    fb = b.frame(1)
+    assert 100_000 <= len(fb.points) <= 130_000
+    assert not np.array_equal(a.frame(1).points[:1000], fb.points[:1000])
+    with pytest.raises(dtsbench.errors.DtsbenchError, match="unknown simulator version"):
+        SequenceSimulator(0, frames=1, sim_version=99)

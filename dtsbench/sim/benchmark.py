@@ -54,6 +54,22 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
         },
         sim_version=2,
     ),
+    # Not the default: the same streets, traffic and seeds as sim-v2, seen by a sensor with a
+    # rolling shutter (the scan skewed by the ego's motion, moving objects seen when the beam
+    # passes them) and per-laser range offsets and intensity gains; for robustness checks of
+    # what was trained on sim-v2.
+    "sim-v3": BenchmarkSpec(
+        name="sim-v3",
+        description=(
+            "sim-v2's streets and seeds with a rolling-shutter sensor and per-laser range offsets "
+            "and intensity gains; train 12 x 100 scans, test 4 x 100 scans."
+        ),
+        splits={
+            "train": SplitSpec(seed=20240101, sequences=12, frames=100),
+            "test": SplitSpec(seed=20240202, sequences=4, frames=100),
+        },
+        sim_version=3,
+    ),
 }
 DEFAULT_BENCHMARK = "sim-v2"
 

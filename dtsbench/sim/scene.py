@@ -132,6 +132,7 @@ class FrameGeometry:
     soup: TriangleSoup
     boxes: dict[int, tuple[np.ndarray, float, tuple[float, float, float]]]  # track id -> (bottom centre, yaw, dims)
     classes: dict[int, int]  # track id -> class id
+    times: dict[int, float] = field(default_factory=dict)  # track id -> time it is posed at (rolling shutter)
 
 
 class Scene:
@@ -564,28 +565,49 @@ class Scene:
                 self._new_actor(CYCLIST, A.sample_cyclist_dims(r), wp, 0.0 if direction > 0 else np.pi, style)
 
     # ---------------------------------------------------------------- one instant
-    def frame(self, t: float) -> FrameGeometry:
-        """The merged geometry within ``CULL_RANGE`` of the sensor at time t, and the actors' boxes."""
+    def ego_poses(self, ts: np.ndarray) -> np.ndarray:
+        """(len(ts), 4, 4) Velodyne-to-world poses at times ts (``sensor_pose`` for many times)."""
+        t = np.asarray(ts, float)
+        v0, dv, wv, pv = self.ego_speed, self.ego_dv, self.ego_wv, self.ego_pv
+        x = v0 * t + dv / wv * (np.cos(pv) - np.cos(wv * t + pv))
+        y = self.ego_lane_y + self.ego_ay * np.sin(self.ego_wy * t + self.ego_py)
+        yaw = np.arctan2(self.ego_ay * self.ego_wy * np.cos(self.ego_wy * t + self.ego_py), v0 + dv * np.sin(wv * t + pv))
+        T = np.tile(np.eye(4), (len(t), 1, 1))
+        c, s = np.cos(yaw), np.sin(yaw)
+        T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+        T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = x, y, SENSOR_HEIGHT
+        return T
+
+    def frame(self, t: float, time_of=None) -> FrameGeometry:
+        """The merged geometry within ``CULL_RANGE`` of the sensor at time t, and the actors' boxes.
+
+        ``time_of`` (rolling shutter): a function of an actor's world position at t giving the
+        time at which the sensor sees it; the actor is posed (and boxed) at that time instead."""
         sx, sy, _ = self.ego_xy(t)
         groups: list[tuple[list[Part], int, int]] = []
         for xc, soup in self._static_chunks:
             if abs(xc - sx) < CULL_RANGE + 15.0:
                 groups.append(soup)  # type: ignore[arg-type]
-        boxes, classes = {}, {}
+        boxes, classes, times = {}, {}, {}
         actor_groups = []
         for a in self.actors:
             pos, yaw, _ = a.state(t)
             if np.hypot(pos[0] - sx, pos[1] - sy) > CULL_RANGE:
                 continue
+            ta = t
+            if time_of is not None:
+                ta = float(time_of(pos))
+                pos, yaw, _ = a.state(ta)
             rot = rot_z(yaw)
-            posed = [p.transformed(rot, pos) for p in a.parts(t)]
+            posed = [p.transformed(rot, pos) for p in a.parts(ta)]
             actor_groups.append((posed, a.class_id, a.track_id + 1))
             boxes[a.track_id] = (pos, yaw, a.dims)
             classes[a.track_id] = a.class_id
+            times[a.track_id] = ta
         static = _concat_soups(groups)
         dynamic = merge(actor_groups) if actor_groups else None
         soup = static if dynamic is None else _concat_soups([static, dynamic])
-        return FrameGeometry(soup, boxes, classes)
+        return FrameGeometry(soup, boxes, classes, times)
 
 
 def _concat_soups(soups: list[TriangleSoup]) -> TriangleSoup:

@@ -39,6 +39,12 @@ class SensorModel:
     base_dropout: float = 0.02
     detect_energy: float = 0.015  # returned energy at which a hit is kept with probability 1 - 1/e
     soft_range: float = 78.0      # where the range cut-off halves the detection probability
+    # Off in sim-v2, on from sim-v3: each column fired at its own time as the head spins (the
+    # caller gives the column poses), and per-laser range offsets (m, standard deviation) and
+    # intensity gains (relative spread), fixed per sensor like its calibration.
+    rolling_shutter: bool = False
+    laser_range_bias: float = 0.0
+    laser_gain_spread: float = 0.0
     seed_offsets: int = 7       # seed of the fixed per-laser azimuth offsets
 
     def directions(self) -> np.ndarray:
@@ -52,6 +58,19 @@ class SensorModel:
         E = np.broadcast_to(el[:, None], A.shape)
         d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
         return d.reshape(-1, 3)
+
+    def laser_constants(self) -> tuple[np.ndarray, np.ndarray]:
+        """(64,) range offsets (m) and (64,) intensity gains of the lasers."""
+        g = np.random.default_rng(self.seed_offsets + 1)
+        bias = g.normal(0.0, 1.0, 64) * self.laser_range_bias
+        gain = 1.0 + g.uniform(-1.0, 1.0, 64) * self.laser_gain_spread
+        return bias, gain
+
+    def column_times(self) -> np.ndarray:
+        """(azimuth_steps,) firing time of each column relative to the scan's time stamp (s):
+        the head turns clockwise once per 0.1 s and passes straight ahead (+x) at the stamp."""
+        W = self.azimuth_steps
+        return ((np.arange(W) + 0.5) / W - 0.5) * 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +93,12 @@ class Lidar:
         self._dirs = self.model.directions().astype(np.float64)
         self._rays = None   # the open3d tensor of the rays, made on first use
 
-    def scan(self, soup: TriangleSoup, pose: np.ndarray, rng: np.random.Generator) -> Sweep:
+    def scan(self, soup: TriangleSoup, pose: np.ndarray, rng: np.random.Generator,
+             column_poses: np.ndarray | None = None) -> Sweep:
+        """One revolution from ``pose`` (sensor-to-world at the scan's time stamp). With
+        ``column_poses`` ((azimuth_steps, 4, 4), rolling shutter) each column is cast from its
+        own pose and its points are given in the sensor frame of that instant, as a real
+        Velodyne's raw points are."""
         import open3d as o3d
 
         m = self.model
@@ -82,17 +106,27 @@ class Lidar:
         verts = apply(np.linalg.inv(pose), soup.vertices).astype(np.float32)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(soup.triangles))
-        if self._rays is None:
-            rays = np.concatenate([np.zeros_like(self._dirs), self._dirs], axis=1).astype(np.float32)
-            self._rays = o3d.core.Tensor(rays)
-        hit = scene.cast_rays(self._rays)
+        if column_poses is not None:
+            rel = np.linalg.inv(pose)[None] @ np.asarray(column_poses, float)   # column -> scan frame
+            col = np.arange(len(self._dirs)) % m.azimuth_steps
+            R, o = rel[col, :3, :3], rel[col, :3, 3]
+            d = self._dirs
+            dirs = np.stack([R[:, i, 0] * d[:, 0] + R[:, i, 1] * d[:, 1] + R[:, i, 2] * d[:, 2] for i in range(3)], 1)
+            hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, dirs], 1).astype(np.float32)))
+            cast_dirs = dirs
+        else:
+            if self._rays is None:
+                rays = np.concatenate([np.zeros_like(self._dirs), self._dirs], axis=1).astype(np.float32)
+                self._rays = o3d.core.Tensor(rays)
+            hit = scene.cast_rays(self._rays)
+            cast_dirs = self._dirs
         rng_t = hit["t_hit"].numpy()
         ok = np.isfinite(rng_t) & (rng_t < m.max_range) & (rng_t > m.min_range)
         idx = np.flatnonzero(ok)
         r = rng_t[idx].astype(np.float64)
         tri = hit["primitive_ids"].numpy()[idx].astype(np.int64)
         n = hit["primitive_normals"].numpy()[idx]
-        d = self._dirs[idx]
+        d = cast_dirs[idx]
         cos_inc = np.abs(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])
         albedo = soup.tri_albedo[tri]
         # Detection: returned energy ~ albedo * (0.3 + 0.7 cos(incidence)) / r^2 against a soft
@@ -106,7 +140,13 @@ class Lidar:
         noise = rng.normal(0.0, m.range_noise, len(idx))
         intensity_noise = rng.normal(0.0, 0.03, len(idx))
         idx, r, tri, cos_inc, albedo = idx[keep], r[keep] + noise[keep], tri[keep], cos_inc[keep], albedo[keep]
-        inten = np.clip(albedo * (0.7 + 0.3 * cos_inc) + intensity_noise[keep], 0.0, 1.0)
+        inten = albedo * (0.7 + 0.3 * cos_inc) + intensity_noise[keep]
+        if m.laser_range_bias or m.laser_gain_spread:
+            bias, gain = m.laser_constants()
+            beam = idx // m.azimuth_steps
+            r = r + bias[beam]
+            inten = inten * gain[beam]
+        inten = np.clip(inten, 0.0, 1.0)
         pts = np.empty((len(idx), 4), np.float32)
         pts[:, :3] = self._dirs[idx] * r[:, None]
         pts[:, 3] = inten

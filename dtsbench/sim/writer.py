@@ -26,10 +26,16 @@ from dtsbench.sim.scene import KITTI_TYPES, Scene
 from dtsbench.sim.sensor import IGNORE_LABEL, Lidar, SensorModel
 
 FRAME_DT = 0.1
-SIM_VERSIONS = (2,)
+SENSORS = {
+    2: SensorModel(),
+    3: SensorModel(rolling_shutter=True, laser_range_bias=0.012, laser_gain_spread=0.15),
+}
+SIM_VERSIONS = tuple(SENSORS)
 """Versions of the generated data; a benchmark names one, and a version's bytes never change
 once published (a later change to the simulator goes behind a new version). Version 1 was the
-first commit's, withdrawn before it was used."""
+first commit's, withdrawn before it was used. Version 3 adds the rolling shutter (each column
+at its own time: the ego's motion skews the scan, moving objects are seen when the beam passes
+them) and per-laser range offsets and intensity gains."""
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -79,14 +85,29 @@ class SequenceSimulator:
         scene_ss, sensor_ss = ss.spawn(2)
         self.frames = int(frames)
         self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT)
+        if sensor is None:
+            sensor = SENSORS[sim_version]
         self.lidar = Lidar(sensor)
         self.rng = np.random.default_rng(sensor_ss)
 
     def frame(self, index: int) -> SimFrame:
         t = index * FRAME_DT
-        geo = self.scene.frame(t)
         pose = self.scene.sensor_pose(t)
-        sweep = self.lidar.scan(geo.soup, pose, self.rng)
+        if self.lidar.model.rolling_shutter:
+            m = self.lidar.model
+            dt = m.column_times()
+            T_inv = np.linalg.inv(pose)
+
+            def time_of(p):
+                q = T_inv[:3, :3] @ p + T_inv[:3, 3]
+                col = int(np.clip((np.pi - np.arctan2(q[1], q[0])) / (2 * np.pi) * m.azimuth_steps, 0, m.azimuth_steps - 1))
+                return t + dt[col]
+
+            geo = self.scene.frame(t, time_of=time_of)
+            sweep = self.lidar.scan(geo.soup, pose, self.rng, column_poses=self.scene.ego_poses(t + dt))
+        else:
+            geo = self.scene.frame(t)
+            sweep = self.lidar.scan(geo.soup, pose, self.rng)
         fov = K.camera_fov(sweep.points)
         lines = self._labels(index, geo, pose, sweep, fov)
         return SimFrame(sweep.points, pose, sweep.classes, sweep.instances, fov, lines)
@@ -103,7 +124,12 @@ class SequenceSimulator:
         for inst in present:
             track = int(inst) - 1
             bottom, yaw, dims = geo.boxes[track]
-            loc, ry = K.box_to_camera(bottom, yaw, T_velo_world)
+            T_vw = T_velo_world
+            if self.lidar.model.rolling_shutter:
+                # Its points were measured (and are given) in the sensor frame of the instant
+                # the beam passed it: box it in that frame, as an annotator of the points would.
+                T_vw = np.linalg.inv(self.scene.sensor_pose(geo.times[track]))
+            loc, ry = K.box_to_camera(bottom, yaw, T_vw)
             corners = K.box_corners_cam(loc, ry, dims)
             placed[int(inst)] = (track, dims, loc, ry, corners)
         through = self.lidar.rays_through(
