@@ -158,23 +158,38 @@ def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) ->
     return in_fov, rect, np.column_stack([u[ok], v[ok]])
 
 
-def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> np.ndarray:
-    """(N, B) bool: point n inside 3D box b (DontCare boxes hold nothing)."""
-    if len(boxes) == 0 or rect.shape[0] == 0:
-        return np.zeros((rect.shape[0], len(boxes)), dtype=bool)
+def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
+    """The (point, box) pairs with point inside 3D box (DontCare boxes hold nothing).
+
+    Returns (points, boxes) index arrays, sorted by point then box. A cheap test against each
+    box's bounding circle in the ground plane and its height range keeps the candidate pairs;
+    the exact test in the box frame runs on those only.
+    """
+    m, b = rect.shape[0], len(boxes)
+    none = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
+    if m == 0 or b == 0:
+        return none
+    h, w, l = (boxes.dims[:, k].astype(np.float32) for k in range(3))
+    valid = ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
+    if not valid.any():
+        return none
     rect = rect.astype(np.float32, copy=False)
     loc = boxes.loc.astype(np.float32)
-    dx = rect[:, 0:1] - loc[:, 0]                                   # (N, B)
-    dy = rect[:, 1:2] - loc[:, 1]
+    radius = 0.5 * np.sqrt(l * l + w * w)
+    dx = rect[:, 0:1] - loc[:, 0]                                   # (M, B)
+    near = np.abs(dx) <= radius
     dz = rect[:, 2:3] - loc[:, 2]
-    c, s = np.cos(boxes.ry).astype(np.float32), np.sin(boxes.ry).astype(np.float32)
-    lx = c * dx - s * dz                                            # R_y(ry)^T (p - loc)
-    lz = s * dx + c * dz
-    ly = dy
-    h, w, l = (boxes.dims[:, k].astype(np.float32) for k in range(3))
-    inside = (np.abs(lx) <= l / 2) & (np.abs(lz) <= w / 2) & (ly <= 0) & (ly >= -h)
-    inside &= ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
-    return inside
+    near &= np.abs(dz) <= radius
+    dy = rect[:, 1:2] - loc[:, 1]
+    near &= (dy <= 0) & (dy >= -h)
+    near &= valid
+    pi, bi = np.nonzero(near)
+    c, s = np.cos(boxes.ry[bi]).astype(np.float32), np.sin(boxes.ry[bi]).astype(np.float32)
+    px, pz = dx[pi, bi], dz[pi, bi]
+    lx = c * px - s * pz                                            # R_y(ry)^T (p - loc)
+    lz = s * px + c * pz
+    ok = (np.abs(lx) <= l[bi] / 2) & (np.abs(lz) <= w[bi] / 2)
+    return pi[ok], bi[ok]
 
 
 def box_labels(
@@ -188,21 +203,21 @@ def box_labels(
     idx = np.flatnonzero(in_fov)
     lab = np.zeros(idx.shape[0], dtype=np.int64)
     if len(boxes):
-        inside = points_in_boxes(rect, boxes)                        # (M, B)
-        scored = inside & (boxes.cls > 0)[None, :]
-        in_scored = scored.any(axis=1)
-        first_scored = scored.argmax(axis=1)
-        in_ignored = (inside & (boxes.cls == IGNORE)[None, :]).any(axis=1)
         if dontcare_regions and boxes.dontcare.any():
-            b = boxes.box2d[boxes.dontcare].astype(np.float32)
+            r = boxes.box2d[boxes.dontcare].astype(np.float32)
             u, v = uv[:, 0:1], uv[:, 1:2]
-            in_ignored |= ((u >= b[:, 0]) & (u <= b[:, 2]) & (v >= b[:, 1]) & (v <= b[:, 3])).any(axis=1)
-        lab[in_ignored] = IGNORE
-        lab[in_scored] = boxes.cls[first_scored[in_scored]]
-        with_track = inside & (boxes.track >= 0)[None, :]
-        has = with_track.any(axis=1)
+            lab[((u >= r[:, 0]) & (u <= r[:, 2]) & (v >= r[:, 1]) & (v <= r[:, 3])).any(axis=1)] = IGNORE
+        pi, bi = points_in_boxes(rect, boxes)
+        cls = boxes.cls[bi]
+        lab[pi[cls == IGNORE]] = IGNORE
+        # Pairs come sorted by point, then box: a point's first pair is its first box in file order.
+        sc = cls > 0
+        pts_sc, first = np.unique(pi[sc], return_index=True)
+        lab[pts_sc] = cls[sc][first]
+        tr = boxes.track[bi] >= 0
+        pts_tr, first = np.unique(pi[tr], return_index=True)
         inst = np.zeros(idx.shape[0], dtype=np.int64)
-        inst[has] = boxes.track[with_track.argmax(axis=1)[has]] + 1
+        inst[pts_tr] = boxes.track[bi[tr][first]] + 1
         instances[idx] = inst
     labels[idx] = lab
     return labels, instances
