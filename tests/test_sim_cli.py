@@ -41,10 +41,13 @@ def test_simulate_then_inspect(tmp_path, capsys):
 def test_simulate_errors_are_one_line(tmp_path):
     f = tmp_path / "a-file"
     f.write_text("x")
-    r = subprocess.run([sys.executable, "-m", "dtsbench.cli", "simulate", str(f), "--frames", "1"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2
-    assert r.stderr.startswith("dtsbench: error:") and "Traceback" not in r.stderr
+    for extra in ([], ["--sim-version", "7"]):
+        target = f if not extra else tmp_path / "out"
+        r = subprocess.run([sys.executable, "-m", "dtsbench.cli", "simulate", str(target), "--frames", "1", *extra],
+                           capture_output=True, text=True)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.startswith("dtsbench: error:") and "Traceback" not in r.stderr
+    assert "unknown simulator version 7" in r.stderr
 
 
 # sha256 of ``simulate(d, sequences=1, frames=2, seed=2024)`` (every file's path and bytes):
