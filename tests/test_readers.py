@@ -411,3 +411,30 @@ def test_inspect_without_path_uses_the_embedded_benchmark(monkeypatch, tmp_path,
     assert main(["inspect", "--json"]) == 0
     assert calls == [(bench.DEFAULT_BENCHMARK, "test")]
     assert json.loads(capsys.readouterr().out)["sequences"][0]["points"]["max"] == 3
+
+
+@pytest.mark.slow
+def test_box_labels_agree_with_the_simulators_exact_labels(tmp_path):
+    """Reader and simulator share the KITTI conventions: labels derived from the label_02 boxes
+    the simulator writes match its exact point labels (all but points inside a box that belong to
+    something else, e.g. the ground under a car)."""
+    writer = pytest.importorskip("dtsbench.sim.writer")
+    from dtsbench.datasets.kitti_tracking import box_labels
+
+    writer.write_sequence(tmp_path, "0000", 0, 2)
+    seq = dtsbench.open_dataset(tmp_path).sequence("0000")
+    agree = total = objects = 0
+    for i in range(len(seq)):
+        f = seq.frame(i)
+        assert len(f.scan) == seq.scans[i].stat().st_size // 16
+        derived, inst = box_labels(f.scan.points[:, :3], seq.boxes(f.scan.frame), seq.calib)
+        agree += int((derived == f.labels).sum())
+        total += len(derived)
+        objects += int((f.labels > 0).sum())
+        # every exact object point lies in a box of its class
+        obj = f.labels > 0
+        assert (derived[obj] == f.labels[obj]).mean() > 0.99
+        assert (inst[obj] == f.instances[obj]).mean() > 0.99
+    assert objects > 0 and agree / total > 0.99
+    step = np.linalg.norm(seq.frame(1).scan.pose[:3, 3] - seq.frame(0).scan.pose[:3, 3])
+    assert step < 2.0
