@@ -50,19 +50,24 @@ def test_simulate_errors_are_one_line(tmp_path):
     assert "unknown simulator version 7" in r.stderr
 
 
-# sha256 of ``simulate(d, sequences=1, frames=2, seed=2024)`` (every file's path and bytes):
-# the published simulator version must not change what it writes. Float results may differ on
-# other numpy / open3d builds, so the check runs only on the versions that recorded it.
-FROZEN = {("2.4.6", "0.20.0"): "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f"}
+# sha256 of ``simulate(d, sequences=1, frames=2, seed=2024, sim_version=v)`` (every file's path
+# and bytes): a published simulator version must not change what it writes. Float results may
+# differ on other numpy / open3d builds, so the check runs only on the versions that recorded it.
+FROZEN_ON = ("2.4.6", "0.20.0")
+FROZEN = {
+    2: "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f",
+    3: "69e882c0c0f27267bbec1fe1e3c5c6b5182bcdba4db5b8b8fe4f4c20c03b0f29",
+}
 
 
-def test_published_version_writes_the_same_bytes(tmp_path):
+@pytest.mark.parametrize("version", sorted(FROZEN))
+def test_published_version_writes_the_same_bytes(tmp_path, version):
     import open3d
 
     key = (np.__version__, open3d.__version__)
-    if key not in FROZEN:
-        pytest.skip(f"bytes recorded with numpy/open3d {list(FROZEN)}, not {key}")
+    if key != FROZEN_ON:
+        pytest.skip(f"bytes recorded with numpy/open3d {FROZEN_ON}, not {key}")
     from dtsbench.sim.writer import simulate
 
-    simulate(tmp_path, sequences=1, frames=2, seed=2024)
-    assert _digest(tmp_path) == FROZEN[key]
+    simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)
+    assert _digest(tmp_path) == FROZEN[version]
