@@ -52,8 +52,9 @@ def test_simulate_errors_are_one_line(tmp_path):
 
 # sha256 of ``simulate(d, sequences=1, frames=2, seed=2024, sim_version=v)`` (every file's path
 # and bytes): a published simulator version must not change what it writes. Float results may
-# differ on other numpy / open3d builds, so the check runs only on the versions that recorded it.
-FROZEN_ON = ("2.4.6", "0.20.0")
+# differ on other numpy / open3d builds and on CPUs where Embree takes another vector code path,
+# so the check runs only where it was recorded (numpy, open3d, machine, AVX-512).
+FROZEN_ON = ("2.4.6", "0.20.0", "x86_64", True)
 FROZEN = {
     2: "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f",
     3: "69e882c0c0f27267bbec1fe1e3c5c6b5182bcdba4db5b8b8fe4f4c20c03b0f29",
@@ -62,11 +63,17 @@ FROZEN = {
 
 @pytest.mark.parametrize("version", sorted(FROZEN))
 def test_published_version_writes_the_same_bytes(tmp_path, version):
+    import platform
+
     import open3d
 
-    key = (np.__version__, open3d.__version__)
+    try:
+        avx512 = " avx512f" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        avx512 = False
+    key = (np.__version__, open3d.__version__, platform.machine(), avx512)
     if key != FROZEN_ON:
-        pytest.skip(f"bytes recorded with numpy/open3d {FROZEN_ON}, not {key}")
+        pytest.skip(f"bytes recorded on numpy, open3d, machine, AVX-512 = {FROZEN_ON}, not {key}")
     from dtsbench.sim.writer import simulate
 
     simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)
