@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import warnings
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from dtsbench.datasets.oxts import EARTH_RADIUS, imu_poses, read_oxts
 from dtsbench.datasets.semantic_kitti import SEMANTIC_KITTI_19, label_lut
 from dtsbench.labels import IGNORE, OBJECTS, get_class_set
 from dtsbench.projection import project
-from readers_fixtures import RAW, REAL_CALIB, SEMKITTI, TRACKING, build_tracking, imu_motion
+from readers_fixtures import RAW, REAL_CALIB, SEMKITTI, TRACKING, build_tracking
 
 needs_semkitti = pytest.mark.skipif(not SEMKITTI.exists(), reason="shared SemanticKITTI files absent")
 needs_tracking = pytest.mark.skipif(not TRACKING.exists(), reason="shared KITTI tracking labels absent")
@@ -438,3 +437,11 @@ def test_box_labels_agree_with_the_simulators_exact_labels(tmp_path):
     assert objects > 0 and agree / total > 0.99
     step = np.linalg.norm(seq.frame(1).scan.pose[:3, 3] - seq.frame(0).scan.pose[:3, 3])
     assert step < 2.0
+
+
+@needs_semkitti
+def test_odometry_calib_tr():
+    Tr = read_odometry_calib(SEMKITTI / "sequences" / "00" / "calib.txt")
+    assert Tr.shape == (4, 4) and Tr[0, 0] == 4.276802385584e-04 and Tr[0, 1] == -9.999672484946e-01
+    assert np.allclose(Tr[:3, :3] @ Tr[:3, :3].T, np.eye(3), atol=1e-6)
+    assert (Tr[:3, :3] @ [1.0, 0.0, 0.0])[2] > 0.99  # velodyne forward is camera depth
