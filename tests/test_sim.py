@@ -218,3 +218,21 @@ def test_version_3_differs_from_version_2_only_in_the_sensor():
     assert not np.array_equal(a.frame(1).points[:1000], fb.points[:1000])
     with pytest.raises(dtsbench.errors.DtsbenchError, match="unknown simulator version"):
         SequenceSimulator(0, frames=1, sim_version=99)
+
+
+def test_occlusion_counts_the_rays_an_object_would_get():
+    """``rays_through`` counts the rays through a car whether or not something is in front, so
+    hits / rays_through is the visible share that sets label_02's occluded level."""
+    h, w, l = 1.5, 1.6, 3.9
+    far = [p.transformed(np.eye(3), np.array([20.0, 0.0, -SENSOR_HEIGHT])) for p in A.car_parts(h, w, l, 0.45, 0.5)]
+    near = [p.transformed(np.eye(3), np.array([10.0, 0.6, -SENSOR_HEIGHT])) for p in A.car_parts(h, w, l, 0.45, 0.5)]
+    lid = Lidar()
+    corners = K.box_corners_cam(np.zeros(3), -np.pi / 2, (h, w, l))   # heading along velodyne +x
+    box_velo = np.column_stack([corners[:, 2] + 20.0, -corners[:, 0], -corners[:, 1] - SENSOR_HEIGHT])
+    alone = merge([(far, CAR, 1)])
+    both = merge([(far, CAR, 1), (near, CAR, 2)])
+    hits_alone = np.sum(lid.scan(alone, np.eye(4), np.random.default_rng(0)).raw_instances == 1)
+    hits_both = np.sum(lid.scan(both, np.eye(4), np.random.default_rng(0)).raw_instances == 1)
+    through = lid.rays_through(both, np.eye(4), {1: box_velo})[1]
+    assert through == lid.rays_through(alone, np.eye(4), {1: box_velo})[1] == hits_alone
+    assert hits_both < 0.75 * through
