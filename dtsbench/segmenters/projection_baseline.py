@@ -74,8 +74,8 @@ class SizePrior:
 SIZE_PRIORS: dict[str, SizePrior] = {
     "car": SizePrior(length=(1.3, 5.6), width=(0.0, 2.4), top=(1.2, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.35)),
     # Limbs and clothing make people and riders rough in the range image: no roughness limit.
-    "pedestrian": SizePrior(length=(0.35, 1.0), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5)),
-    "cyclist": SizePrior(length=(1.0, 2.2), width=(0.0, 1.0), top=(1.3, 2.0), bottom=(-0.5, 0.5)),
+    "pedestrian": SizePrior(length=(0.35, 0.9), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5)),
+    "cyclist": SizePrior(length=(0.9, 2.2), width=(0.0, 1.0), top=(1.3, 2.0), bottom=(-0.5, 0.5)),
 }
 """Default intervals per object class (column order follows ``OBJECTS`` 1..3)."""
 
