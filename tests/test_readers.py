@@ -6,6 +6,8 @@ import shutil
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import dtsbench
 from dtsbench.datasets.calib import format_tracking_calib, read_calib_file, read_odometry_calib, read_tracking_calib
@@ -445,3 +447,39 @@ def test_odometry_calib_tr():
     assert Tr.shape == (4, 4) and Tr[0, 0] == 4.276802385584e-04 and Tr[0, 1] == -9.999672484946e-01
     assert np.allclose(Tr[:3, :3] @ Tr[:3, :3].T, np.eye(3), atol=1e-6)
     assert (Tr[:3, :3] @ [1.0, 0.0, 0.0])[2] > 0.99  # velodyne forward is camera depth
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-20, 20), st.floats(-2, 3), st.floats(2, 60),             # box bottom centre x y z
+    st.floats(0.5, 4), st.floats(0.4, 3), st.floats(0.4, 12),           # h w l
+    st.floats(-np.pi, np.pi),                                           # rotation_y
+    st.integers(0, 2**32 - 1),
+)
+def test_points_in_boxes_property(x, y, z, h, w, l, ry, seed):
+    from dtsbench.datasets.kitti_tracking import Boxes, points_in_boxes
+
+    rng = np.random.default_rng(seed)
+    n = 200
+    local = np.column_stack([rng.uniform(-0.48, 0.48, n) * l, -rng.uniform(0.02, 0.98, n) * h,
+                             rng.uniform(-0.48, 0.48, n) * w])
+    # outside: push one coordinate past a face by 2 % of the size or more
+    out = local.copy()
+    axis = rng.integers(0, 3, n)
+    size = np.array([l, h, w])
+    sign = rng.choice([-1.0, 1.0], n)
+    out[np.arange(n), axis] = np.where(
+        axis == 1,
+        np.where(sign > 0, rng.uniform(0.02, 1, n) * h, -h - rng.uniform(0.02, 1, n) * h),
+        sign * (0.52 + rng.uniform(0, 1, n)) * size[axis],
+    )
+    c, s = np.cos(ry), np.sin(ry)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # rotation about the camera y axis
+    pts = np.concatenate([local, out]) @ R.T + [x, y, z]
+    boxes = Boxes(cls=np.array([1]), track=np.array([0]), dontcare=np.array([False]),
+                  box2d=np.zeros((1, 4)), dims=np.array([[h, w, l]]), loc=np.array([[x, y, z]]),
+                  ry=np.array([ry]))
+    pi, bi = points_in_boxes(pts, boxes)
+    inside = np.zeros(2 * n, dtype=bool)
+    inside[pi] = True
+    assert inside[:n].all() and not inside[n:].any()
