@@ -62,6 +62,9 @@ class TrainConfig:
     max_val_frames: int | None = 64
     seed: int = 0
     checkpoint_every: int = 200         # steps
+    val_every: int | None = None        # steps between extra validations (besides each epoch end)
+    lr_drop_at: float | None = None     # fraction of the run (steps, or max_minutes) after which
+    lr_drop_factor: float = 0.1         # the learning rate is multiplied by lr_drop_factor
     threads: int | None = None
     device: str | None = None
 
@@ -421,6 +424,30 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         return rec
 
     limit_steps = cfg.steps if cfg.steps is not None else cfg.epochs * steps_per_epoch
+    dropped = [False]
+    if state is not None and cfg.lr_drop_at is not None:
+        dropped[0] = bool(state.get("meta", {}).get("lr_dropped", False))
+        if dropped[0]:
+            for g in opt.param_groups:
+                g["lr"] = cfg.lr * cfg.lr_drop_factor
+
+    def progress_fraction() -> float:
+        f = step / max(limit_steps, 1)
+        if cfg.max_minutes:
+            f = max(f, (time.monotonic() - t0) / 60 / cfg.max_minutes)
+        return f
+
+    def checkpoint_and_validate(partial: bool) -> None:
+        rec = validate()
+        rec["train_loss"] = None if running is None else round(running, 4)
+        if partial:
+            rec["partial_epoch"] = True
+        history.append(rec)
+        meta_base["lr_dropped"] = dropped[0]
+        log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}")
+        save_working()
+        if rec.get("best") and best_out is not None:
+            ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     stop_reason = "epochs done"
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
                disable=not progress, dynamic_ncols=True)
@@ -449,20 +476,21 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 running = lv if running is None else 0.95 * running + 0.05 * lv
                 bar.update(1)
                 bar.set_postfix(loss=f"{running:.3f}", epoch=epoch)
-                if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
+                if cfg.lr_drop_at is not None and not dropped[0] and progress_fraction() >= cfg.lr_drop_at:
+                    for g in opt.param_groups:
+                        g["lr"] = cfg.lr * cfg.lr_drop_factor
+                    dropped[0] = True
+                    log(f"step {step}: learning rate dropped to {cfg.lr * cfg.lr_drop_factor:g}")
+                if cfg.val_every and step % cfg.val_every == 0 and step % steps_per_epoch != 0:
+                    checkpoint_and_validate(partial=True)
+                elif cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                     save_working()
                 if cfg.max_minutes is not None and (time.monotonic() - t0) / 60 >= cfg.max_minutes:
                     stop_reason = "time limit"
                     break
             else:
                 epoch += 1
-                rec = validate()
-                rec["train_loss"] = None if running is None else round(running, 4)
-                history.append(rec)
-                log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}")
-                save_working()
-                if rec.get("best") and best_out is not None:
-                    ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+                checkpoint_and_validate(partial=False)
                 continue
             if stop_reason == "time limit":
                 break
@@ -472,13 +500,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         bar.close()
     # a final validation when stopping mid-epoch, so the last weights are scored too
     if not history or history[-1]["step"] != step:
-        rec = validate()
-        rec["train_loss"] = None if running is None else round(running, 4)
-        rec["partial_epoch"] = True
-        history.append(rec)
-        log(f"stopped ({stop_reason}) at step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}")
-        if rec.get("best") and best_out is not None:
-            ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+        log(f"stopped ({stop_reason}) at step {step}")
+        checkpoint_and_validate(partial=True)
     meta_base["stop_reason"] = stop_reason
     meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
     save_working()

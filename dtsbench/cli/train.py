@@ -55,6 +55,12 @@ def train(
     max_val_frames: int = typer.Option(64, "--max-val-frames", min=1, help="Validation frames at most."),
     seed: int = typer.Option(0, "--seed", help="Seed for initialisation, order, crops."),
     checkpoint_every: int = typer.Option(200, "--checkpoint-every", min=1, help="Steps between checkpoints."),
+    val_every: Optional[int] = typer.Option(None, "--val-every", min=1, help="Also validate (and "
+                                            "checkpoint) every this many steps, not only each epoch."),
+    lr_drop_at: Optional[float] = typer.Option(None, "--lr-drop-at", help="After this fraction of the "
+                                               "run (of --steps/--epochs, or of --max-minutes), "
+                                               "multiply the learning rate by --lr-drop-factor."),
+    lr_drop_factor: float = typer.Option(0.1, "--lr-drop-factor", help="See --lr-drop-at."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda if present)."),
     progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
@@ -82,7 +88,8 @@ def train(
         batch_size=batch_size, lr=lr, l2=l2, class_weights=class_weights, crop_width=crop_width,
         object_crop_prob=object_crop_prob, flip=not no_flip, dropout=dropout, max_frames=max_frames,
         val_fraction=val_fraction, max_val_frames=max_val_frames, seed=seed,
-        checkpoint_every=checkpoint_every, threads=threads, device=device,
+        checkpoint_every=checkpoint_every, val_every=val_every, lr_drop_at=lr_drop_at,
+        lr_drop_factor=lr_drop_factor, threads=threads, device=device,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS

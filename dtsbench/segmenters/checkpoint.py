@@ -65,6 +65,9 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
     os.close(fd)
     try:
         torch.save(obj, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a checkpoint is a normal file
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

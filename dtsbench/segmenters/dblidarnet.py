@@ -1,0 +1,137 @@
+"""``--segmenter dblidarnet``: a trained DBLiDARNet checkpoint as a per-scan segmenter.
+
+Scan -> range image in the checkpoint's view -> the checkpoint's input normalisation ->
+network -> softmax -> every point reads its pixel's probabilities (points sharing a pixel share
+its prediction).
+
+Points outside the view's field of view (behind the sensor for a front view, above / below the
+vertical field of view, or with no valid range) are not seen by the network; they get probability
+1 for class 0 (background). For KITTI-style scoring they are IGNORE anyway (outside the camera
+image). ``outside="uniform"`` gives them 1/C for every class instead.
+
+By default it loads the shipped weights ``baselines/weights/{DEFAULT_WEIGHTS}`` (trained on the
+embedded benchmark's train split; see the model card there); ``weights=PATH`` loads any other
+DBLiDARNet checkpoint. Runs on CUDA when present, else on the CPU with the fast runner
+(``dblidarnet_fast``; ``fast=False`` uses the plain module).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dtsbench.errors import CheckpointError
+from dtsbench.labels import OBJECTS, ClassSet
+from dtsbench.scan import Scan
+
+DEFAULT_WEIGHTS = "dblidarnet-sim-v1-kitti-tracking.pt"
+
+
+def shipped_weights_path() -> Path:
+    """Where the shipped checkpoint lives in a source checkout (repo/baselines/weights/)."""
+    return Path(__file__).resolve().parents[2] / "baselines" / "weights" / DEFAULT_WEIGHTS
+
+
+def _class_set(names: list[str], name: str) -> ClassSet:
+    if tuple(names) == OBJECTS.names:
+        return OBJECTS
+    grey = (0.5, 0.5, 0.5)
+    return ClassSet(name=name or "checkpoint", names=tuple(names), colors=tuple(grey for _ in names))
+
+
+class DBLiDARNetSegmenter:
+    """DBLiDARNet segmenter.
+
+    weights      checkpoint path (default: the shipped weights)
+    device       "cpu", "cuda", ... (default: cuda if available, else cpu)
+    fast         CPU only: use the fast eval runner (same outputs, several times quicker)
+    threads      torch CPU threads (default: torch's own choice)
+    outside      "background" (default) or "uniform": probabilities of points outside the view
+    num_classes  refuse a checkpoint with another class count
+    view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
+    """
+
+    name = "dblidarnet"
+
+    def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
+                 fast: bool = True, threads: int | None = None, outside: str = "background",
+                 num_classes: int | None = None, view: str | None = None):
+        import torch
+
+        from dtsbench.projection import get_view
+        from dtsbench.segmenters import checkpoint as ckpt
+
+        path = Path(weights) if weights is not None else shipped_weights_path()
+        if weights is None and not path.exists():
+            raise CheckpointError(
+                f"{path}: the shipped DBLiDARNet weights are missing; pass weights=PATH "
+                "(--weights) or train some with `dtsbench train`"
+            )
+        if outside not in ("background", "uniform"):
+            raise CheckpointError(f"outside must be 'background' or 'uniform', got {outside!r}")
+        obj = ckpt.load(path)
+        try:
+            want_view = get_view(view) if view is not None else None
+        except ValueError as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
+        ckpt.check_compatible(obj, path, view=want_view, num_classes=num_classes)
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.path = path
+        self.view = ckpt.view_of(obj, path)
+        self.classes = _class_set(list(obj["classes"]["names"]), obj["classes"].get("name", ""))
+        self.meta = obj.get("meta", {})
+        mean = np.asarray(obj["norm"]["mean"], np.float32)
+        std = np.asarray(obj["norm"]["std"], np.float32)
+        if mean.shape != (5,) or std.shape != (5,) or not (std > 0).all():
+            raise CheckpointError(f"{path}: bad input normalisation in checkpoint")
+        self._mean, self._std = mean, std
+        self.model = ckpt.build_model(obj, path)
+        if self.model.config.in_channels != 5:
+            raise CheckpointError(f"{path}: network takes {self.model.config.in_channels} channels, "
+                                  "range images have 5")
+        if self.model.config.num_classes != len(self.classes):
+            raise CheckpointError(f"{path}: network has {self.model.config.num_classes} outputs for "
+                                  f"{len(self.classes)} classes")
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.outside = outside
+        self._runner = None
+        if self.device.type == "cpu" and fast:
+            from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+            self._runner = FastDBLiDARNet(self.model)
+        else:
+            self.model = self.model.to(self.device)
+
+    def reset(self) -> None:
+        """No state between scans."""
+
+    def pixel_probabilities(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 5) raw range image -> (H, W, C) float32 softmax probabilities."""
+        import torch
+
+        x = (np.asarray(image, np.float32) - self._mean) / self._std
+        t = torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
+        with torch.inference_mode():
+            if self._runner is not None:
+                logits = self._runner(t)
+            else:
+                logits = self.model(t.to(self.device))
+            probs = torch.softmax(logits.float(), dim=1)[0].permute(1, 2, 0)
+            return probs.cpu().numpy().astype(np.float32, copy=False)
+
+    def predict(self, scan: Scan) -> np.ndarray:
+        """(N, C) float32 probabilities for the scan's points."""
+        from dtsbench.projection import project
+
+        proj = project(scan.points, self.view)
+        probs = self.pixel_probabilities(proj.image)
+        c = len(self.classes)
+        out = proj.gather(probs, fill=0.0).astype(np.float32, copy=False)
+        outside = ~proj.in_view
+        if outside.any():
+            out[outside] = 1.0 / c if self.outside == "uniform" else 0.0
+            if self.outside == "background":
+                out[outside, 0] = 1.0
+        return out

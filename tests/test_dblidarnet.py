@@ -1,0 +1,211 @@
+"""The DBLiDARNet segmenter, its checkpoints and its fast CPU runner."""
+from __future__ import annotations
+
+import pickle
+from dataclasses import replace
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dtsbench import plugins
+from dtsbench.errors import CheckpointError
+from dtsbench.labels import OBJECTS
+from dtsbench.projection import View, project
+from dtsbench.scan import Scan
+from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet, build
+
+TINY = View(16, 64, 3.0, -25.0, 90.0, "tiny")
+# A slimmed network (2 dense layers a block) with the full structure, to keep tests quick.
+SLIM = replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2), decoder_layers=(2, 2))
+NORM = {"mean": [5.0, 0.0, -1.0, 0.3, 8.0], "std": [4.0, 3.0, 1.0, 0.2, 5.0]}
+
+
+def randomise(model: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
+    """Non-trivial BatchNorm statistics, including negative and zero scales."""
+    g = torch.Generator().manual_seed(seed)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            n = m.num_features
+            m.running_mean.copy_(torch.randn(n, generator=g) * 0.5)
+            m.running_var.copy_(torch.rand(n, generator=g) + 0.2)
+            w = torch.randn(n, generator=g)
+            w[::7] = 0.0
+            m.weight.data.copy_(w)
+            m.bias.data.copy_(torch.randn(n, generator=g) * 0.5)
+    return model.eval()
+
+
+def tiny_checkpoint(path: Path, seed: int = 0, half: bool = False, **kw) -> Path:
+    torch.manual_seed(seed)
+    model = randomise(DBLiDARNet(config=SLIM), seed)
+    return ckpt.save(path, model, classes=OBJECTS, view=kw.pop("view", TINY), norm=NORM,
+                     meta={"note": "test"}, half=half, **kw)
+
+
+def random_scan(n: int = 3000, seed: int = 0) -> Scan:
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-20, 20, (n, 3)).astype(np.float32)
+    xyz[:, 2] = rng.uniform(-2, 1, n)
+    pts = np.concatenate([xyz, rng.uniform(0, 1, (n, 1)).astype(np.float32)], 1)
+    pts[:5] = pts[5]  # points sharing a pixel
+    pts[5:10, :3] = [[-10, 0, 0]] * 5  # behind the sensor: outside the front view
+    return Scan(pts)
+
+
+# ---- fast runner -------------------------------------------------------------------------------
+
+def _close(out: torch.Tensor, ref: torch.Tensor) -> bool:
+    return out.shape == ref.shape and torch.allclose(
+        out, ref, atol=1e-4 * float(ref.abs().max()), rtol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fold", [True, False])
+def test_fast_matches_plain_full_network_64x64(fold):
+    torch.manual_seed(1)
+    model = randomise(build(), 1)
+    x = torch.randn(1, 5, 64, 64)
+    with torch.no_grad():
+        ref = model(x)
+    assert _close(FastDBLiDARNet(model, fold_depthwise=fold)(x), ref)
+
+
+@pytest.mark.parametrize("preset", ["dblidarnet", "td-block", "downsample-8x",
+                                    "downsample-width-4x", "db3-db2-depth-separable"])
+def test_fast_matches_plain_on_every_ablation(preset):
+    """Each architecture switch, on a slimmed network (2 layers a block) to keep it quick."""
+    cfg = replace(PRESETS[preset], encoder_layers=(2, 2, 2, 2),
+                  decoder_layers=(2,) * PRESETS[preset].num_pools)
+    torch.manual_seed(3)
+    model = randomise(DBLiDARNet(5, 4, cfg), 3)
+    x = torch.randn(2, 5, 13, 37)  # batch of two, a size that needs padding
+    with torch.no_grad():
+        ref = model(x)
+    for fold in (True, False):
+        out = FastDBLiDARNet(model, fold_depthwise=fold)(x)
+        assert _close(out, ref), (preset, fold)
+    assert not torch.equal(out[0], out[1])
+
+
+# ---- checkpoints -------------------------------------------------------------------------------
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
+    torch.manual_seed(0)
+    model = randomise(DBLiDARNet(config=replace(SLIM, depth_separable=("db_3", "db_4", "db_5"))))
+    path = ckpt.save(tmp_path / "m.pt", model, classes=OBJECTS, view=TINY, norm=NORM)
+    obj = ckpt.load(path)
+    again = ckpt.build_model(obj, path)
+    x = torch.randn(1, 5, 16, 64)
+    with torch.no_grad():
+        assert torch.equal(model(x), again(x))
+    assert again.config == model.config and ckpt.view_of(obj) == TINY
+    assert obj["norm"] == NORM
+
+
+def test_half_checkpoint_is_small_and_close(tmp_path):
+    full = tiny_checkpoint(tmp_path / "f.pt")
+    half = tiny_checkpoint(tmp_path / "h.pt", half=True)
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    a = ckpt.build_model(ckpt.load(full))
+    b = ckpt.build_model(ckpt.load(half))
+    x = torch.randn(1, 5, 16, 64)
+    with torch.no_grad():
+        ya, yb = a(x), b(x)
+    assert torch.allclose(ya, yb, atol=0.05 * float(ya.abs().max()))
+
+
+def _refused(path, **kw) -> str:
+    with pytest.raises(CheckpointError) as info:
+        DBLiDARNetSegmenter(weights=path, **kw)
+    msg = str(info.value)
+    assert "\n" not in msg and str(path) in msg
+    return msg
+
+
+def test_bad_checkpoints_are_refused_with_one_line(tmp_path):
+    assert "no such" in _refused(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00not a checkpoint" * 10)
+    assert "not a readable" in _refused(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": DBLiDARNet(config=SLIM).state_dict()}, other)
+    assert "not a DBLiDARNet checkpoint" in _refused(other)
+    plain = tmp_path / "plain.pt"
+    torch.save(DBLiDARNet(config=SLIM).state_dict(), plain)
+    assert "not a DBLiDARNet checkpoint" in _refused(plain)
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(pickle.dumps({"format": ckpt.FORMAT, "x": object()}))
+    _refused(evil)
+    good = tiny_checkpoint(tmp_path / "good.pt")
+    assert "view" in _refused(good, view="squeezeseg")
+    assert "classes" in _refused(good, num_classes=20)
+    obj = ckpt.load(good)
+    obj["version"] = 99
+    torch.save(obj, tmp_path / "v99.pt")
+    assert "version" in _refused(tmp_path / "v99.pt")
+    obj = ckpt.load(good)
+    del obj["state_dict"]["conv_2.bias"]
+    torch.save(obj, tmp_path / "broken.pt")
+    assert "do not fit" in _refused(tmp_path / "broken.pt")
+    obj = ckpt.load(good)
+    obj["config"]["encoder_layers"] = [1]
+    torch.save(obj, tmp_path / "cfg.pt")
+    assert "config" in _refused(tmp_path / "cfg.pt")
+
+
+# ---- the segmenter -----------------------------------------------------------------------------
+
+def test_registered_as_a_segmenter_plugin():
+    assert plugins.load("segmenters", "dblidarnet") is DBLiDARNetSegmenter
+
+
+def test_predict_probabilities_per_point(tmp_path):
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    seg = DBLiDARNetSegmenter(weights=path, device="cpu")
+    assert seg.classes is OBJECTS and seg.view == TINY and seg.name == "dblidarnet"
+    scan = random_scan()
+    seg.reset()
+    p = seg.predict(scan)
+    assert p.shape == (len(scan), 4) and p.dtype == np.float32
+    assert np.allclose(p.sum(1), 1, atol=1e-5) and (p >= 0).all()
+    proj = project(scan.points, TINY)
+    assert np.array_equal(p[~proj.in_view], np.tile([1, 0, 0, 0], ((~proj.in_view).sum(), 1)))
+    assert np.array_equal(p[0], p[4])  # same pixel, same prediction
+    # the probabilities are the network's softmax on the normalised image, read at each pixel
+    model = ckpt.build_model(ckpt.load(path))
+    x = (proj.image - np.asarray(NORM["mean"], np.float32)) / np.asarray(NORM["std"], np.float32)
+    with torch.no_grad():
+        ref = torch.softmax(model(torch.from_numpy(x.transpose(2, 0, 1).copy())[None]), 1)[0]
+    ref = ref.permute(1, 2, 0).numpy()
+    inside = proj.in_view
+    assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
+    plain = DBLiDARNetSegmenter(weights=path, device="cpu", fast=False).predict(scan)
+    assert np.allclose(plain, p, atol=1e-5)
+    uni = DBLiDARNetSegmenter(weights=path, outside="uniform").predict(scan)
+    assert np.allclose(uni[~inside], 0.25)
+
+
+def test_empty_scan(tmp_path):
+    seg = DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"))
+    assert seg.predict(Scan(np.zeros((0, 4), np.float32))).shape == (0, 4)
+
+
+def test_shipped_weights_load_when_present():
+    from dtsbench.segmenters.dblidarnet import shipped_weights_path
+
+    if not shipped_weights_path().exists():
+        with pytest.raises(CheckpointError):
+            DBLiDARNetSegmenter()
+        pytest.skip("no shipped weights in this checkout")
+    seg = DBLiDARNetSegmenter()
+    assert seg.classes is OBJECTS and seg.view.name == "kitti-tracking"
+    assert shipped_weights_path().stat().st_size <= 12 * 1024 * 1024
+    p = seg.predict(random_scan(500))
+    assert p.shape == (500, 4)
