@@ -85,6 +85,7 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     return {
         "path": str(ds.root),
         "format": ds.format,
+        "split": getattr(ds, "split", None),
         "class_set": ds.classes.name,
         "classes": names,
         "sequences": out_seqs,
@@ -98,8 +99,10 @@ def _print_tables(summary: dict) -> None:
 
     console = Console()
     console.print(
-        f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan], "
-        f"class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)"
+        f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
+        + (f" ({summary['split']} split)" if summary.get("split") else "")
+        + ", "
+        + f"class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)"
     )
     seqs = Table(title="Sequences", show_lines=False)
     for col in ("sequence", "scans", "labelled", "points min", "points median", "points max"):
