@@ -94,6 +94,14 @@ def test_calib_without_a_needed_key(tmp_path, capsys):
 
 
 @needs_tracking
+def test_missing_tracking_calib_folder(tmp_path, capsys):
+    built = build_tracking(tmp_path, frames=1)
+    shutil.rmtree(built["split"] / "calib")
+    line = run_inspect(capsys, tmp_path)
+    assert str(built["split"] / "calib" / "0000.txt") in line and "calibration file not found" in line
+
+
+@needs_tracking
 def test_missing_label_file_of_a_labelled_split(tmp_path, capsys):
     built = build_tracking(tmp_path, frames=1)
     label = built["split"] / "label_02" / "0000.txt"

@@ -237,7 +237,14 @@ def _resolve_split(root: Path, split: str | None) -> Path:
 
 
 def _is_split_folder(path: Path) -> bool:
-    return (path / "calib").is_dir() and ((path / "velodyne").is_dir() or (path / "label_02").is_dir())
+    """calib/ beside velodyne/ or label_02/, or velodyne/ holding sequence folders (SSSS/)."""
+    if (path / "calib").is_dir() and ((path / "velodyne").is_dir() or (path / "label_02").is_dir()):
+        return True
+    velo = path / "velodyne"
+    try:
+        return velo.is_dir() and any(p.is_dir() for p in velo.iterdir())
+    except OSError:
+        return False
 
 
 class KittiTrackingSequence(Sequence):

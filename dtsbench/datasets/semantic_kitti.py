@@ -84,12 +84,20 @@ def label_lut(classes: str) -> np.ndarray:
     return lut
 
 
+def _has_scans(folder: Path) -> bool:
+    """Whether a folder holds .bin files directly (SemanticKITTI's velodyne/, not KITTI tracking's)."""
+    try:
+        return folder.is_dir() and any(p.suffix == ".bin" for p in folder.iterdir())
+    except OSError:
+        return False
+
+
 def _sequence_root(root: Path) -> tuple[Path, list[Path]]:
     """(folder holding the sequence folders, the sequence folders) for any accepted root."""
     if (root / "velodyne").is_dir():
         return root.parent, [root]
     base = root / "sequences" if (root / "sequences").is_dir() else root
-    seqs = sorted(p for p in base.iterdir() if p.is_dir() and (p / "velodyne").is_dir())
+    seqs = sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
     return base, seqs
 
 
@@ -200,7 +208,7 @@ class SemanticKittiDataset(Dataset):
             return any((root / n).exists() for n in ("labels", "poses.txt", "calib.txt"))
         base = root / "sequences" if (root / "sequences").is_dir() else root
         try:
-            return any(p.is_dir() and (p / "velodyne").is_dir() for p in base.iterdir())
+            return any(p.is_dir() and _has_scans(p / "velodyne") for p in base.iterdir())
         except OSError:
             return False
 
