@@ -1,8 +1,7 @@
 """Per-segment shape features: footprint extents, heights above ground, surface roughness.
 
-All statistics are computed for every segment at once (``np.bincount`` sums and
-``np.maximum/minimum.reduceat`` over the points sorted by segment id); nothing loops over
-segments or points.
+All statistics are computed for every segment at once (``np.bincount`` sums and unbuffered
+``np.maximum.at`` / ``np.minimum.at`` reductions); nothing loops over segments or points.
 """
 from __future__ import annotations
 
@@ -76,13 +75,11 @@ def segment_features(
     u = dx * c + dy * s
     v = dy * c - dx * s
 
-    order = np.argsort(seg, kind="stable")
-    present = count > 0
-    starts = np.searchsorted(seg[order], np.arange(num))[present]
-
     def reduce(a: np.ndarray, fn: np.ufunc) -> np.ndarray:
-        out = np.zeros(num)
-        out[present] = fn.reduceat(a[order], starts)
+        # Unbuffered ufunc.at: one pass over the points, no sort (fast in numpy >= 1.25).
+        out = np.full(num, -np.inf if fn is np.maximum else np.inf)
+        fn.at(out, seg, a)
+        out[count == 0] = 0.0
         return out
 
     ext_u = reduce(u, np.maximum) - reduce(u, np.minimum)
