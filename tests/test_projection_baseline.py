@@ -254,3 +254,22 @@ def test_beta_criterion_cuts_at_depth_jumps():
     gap[:, 10] = False
     assert len(np.unique(segment_range_image(xyz, rng, gap, none, wrap=False)[gap])) == 3
     assert len(np.unique(segment_range_image(xyz, rng, gap, ~gap, wrap=False)[gap])) == 4
+
+
+def test_simulated_scans(tmp_path):
+    """The simulator's scans (KITTI tracking layout, exact point labels): cars are found."""
+    from dtsbench import open_dataset
+    from dtsbench.sim.writer import simulate
+
+    root = simulate(tmp_path / "sim", sequences=1, frames=2, seed=4242)
+    ds = open_dataset(root, classes="objects")
+    seg = ProjectionSegmenter()
+    inter = union = 0
+    for scan, labels in ds.sequence(ds.sequences[0]):
+        probs = seg.predict(scan)
+        assert probs.shape == (len(scan), 4) and np.allclose(probs.sum(1), 1.0, atol=1e-5)
+        pred = probs.argmax(1)
+        ok = labels >= 0
+        inter += int(((pred == 1) & (labels == 1) & ok).sum())
+        union += int((((pred == 1) | (labels == 1)) & ok).sum())
+    assert union > 0 and inter / union >= 0.6
