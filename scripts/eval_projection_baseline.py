@@ -1,7 +1,7 @@
 """Per-class IoU and time per scan of the projection baseline on real (and simulated) scans.
 
-    python scripts/eval_projection_baseline.py                      # the real SemanticKITTI frames
-    python scripts/eval_projection_baseline.py --sim 40             # + 40 frames of the benchmark's test split
+    python scripts/eval_projection_baseline.py              # the real SemanticKITTI frames
+    python scripts/eval_projection_baseline.py --sim 40     # + 40 frames of the benchmark's test split
     python scripts/eval_projection_baseline.py --option softness=0.2
 
 IoU sums intersections and unions over all labelled frames before dividing (as the paper's

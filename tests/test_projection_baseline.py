@@ -142,7 +142,9 @@ def test_registered_and_options():
     with pytest.raises(PluginError, match="class_weights"):
         cls(class_weights=[1.0, 2.0])
     # Priors as plain data (YAML / JSON): the car interval moved far away -> no car any more.
-    priors = {name: dict(length=[0.3, 1.0], width=[0, 1], top=[1, 2], bottom=[-1, 1]) for name in OBJECTS.names[1:]}
+    priors = {
+        name: dict(length=[0.3, 1.0], width=[0, 1], top=[1, 2], bottom=[-1, 1]) for name in OBJECTS.names[1:]
+    }
     priors["car"] = dict(length=[40, 50], width=[0, 1], top=[10, 20], bottom=[-1, 1])
     seg = cls(priors=priors)
     assert seg.priors["car"].length == (40.0, 50.0)

@@ -72,7 +72,9 @@ class SizePrior:
 
 
 SIZE_PRIORS: dict[str, SizePrior] = {
-    "car": SizePrior(length=(1.3, 5.6), width=(0.0, 2.4), top=(1.2, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.35)),
+    "car": SizePrior(
+        length=(1.3, 5.6), width=(0.0, 2.4), top=(1.2, 2.0), bottom=(-0.5, 0.5), rough=(0.0, 0.35)
+    ),
     # Limbs and clothing make people and riders rough in the range image: no roughness limit.
     "pedestrian": SizePrior(length=(0.35, 0.9), width=(0.0, 0.8), top=(1.0, 2.0), bottom=(-0.5, 0.5)),
     "cyclist": SizePrior(length=(0.9, 2.2), width=(0.0, 1.0), top=(1.3, 2.0), bottom=(-0.5, 0.5)),
@@ -291,7 +293,9 @@ class ProjectionSegmenter:
             max_skip=self.max_skip,
             wrap=full_turn,
         )
-        seg = absorb_fragments(xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, full_turn)
+        seg = absorb_fragments(
+            xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, full_turn
+        )
         rough = surface_roughness(rng, seg, self.rough_tol)
         # Each point reads its pixel (one flat index per point; points outside the view read a
         # spare slot holding "no segment"). A point takes its pixel's segment only when it is
