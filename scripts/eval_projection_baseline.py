@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dtsbench import open_dataset
+from dtsbench.errors import DtsbenchError
 from dtsbench.labels import OBJECTS
 from dtsbench.segmenters.projection_baseline import ProjectionSegmenter
 
@@ -107,9 +108,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     opts = {}
     for item in args.option:
-        key, _, val = item.partition("=")
-        opts[key] = ast.literal_eval(val)
-    seg = ProjectionSegmenter(**opts)
+        key, eq, val = item.partition("=")
+        if not eq or not key:
+            ap.error(f"--option {item!r}: give KEY=VALUE")
+        try:
+            opts[key.strip()] = ast.literal_eval(val.strip())
+        except (ValueError, SyntaxError):
+            opts[key.strip()] = val.strip()  # a bare word: a string such as view=full
+    try:
+        seg = ProjectionSegmenter(**opts)
+    except TypeError as exc:
+        ap.error(f"bad segmenter option: {exc}")
+    except DtsbenchError as exc:
+        ap.error(str(exc))
     if args.data.is_dir():
         frames = labelled_frames(args.data, fmt="semantic_kitti")
         report(f"real SemanticKITTI {args.data}", frames, seg, args.repeat)
