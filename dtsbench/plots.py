@@ -244,7 +244,7 @@ def figure_bev(
     axes[0, 0].set_ylabel("ahead of the sensor (m)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.95 if title else 1))
+    fig.tight_layout(rect=(0, 0.1, 1, 0.95 if title else 1))
     _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
     return save_figure(fig, path, dpi=110)
 
@@ -317,10 +317,11 @@ def figure_bars(
                                      color="#006d2c" if g <= 0 else WRONG)
     ax_iou.set_ylabel("mIoU (%)")
     top = np.nanmax([value(s, f, k) for s in seqs for f in fusers for k in (iou_key, stream_key) if k] + [0.01])
-    ax_iou.set_ylim(0, min(100.0, top * 100 * 1.18 + 2))
+    ax_iou.set_ylim(0, min(100.0, top * 100 * 1.12 + 2))
     ax_iou.grid(axis="y", alpha=0.3)
-    ax_iou.legend(fontsize=8, ncol=min(per, 4), loc="upper left", frameon=False)
-    ax_iou.set_title(title or f"mIoU and flip rate per sequence (gain vs {base})", fontsize=10)
+    ax_iou.legend(fontsize=8, ncol=min(per, 8), loc="lower left", bbox_to_anchor=(0.0, 1.0),
+                  frameon=False, borderaxespad=0.2)
+    fig.suptitle((title or "mIoU and flip rate per sequence") + f" (gains vs {base})", fontsize=10)
     ax_flip.set_ylabel("flip rate (%)\nlower is steadier")
     ftop = np.nanmax([value(s, f, flip_key) for s in seqs for f in fusers] + [0.001])
     ax_flip.set_ylim(0, ftop * 100 * 1.25 + 0.1)

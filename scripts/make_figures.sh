@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Make the committed figures in docs/figures/ with the commands below (on the embedded sim-v1
+# Make the committed figures in docs/figures/ with the commands below (on the default embedded
 # benchmark, generated into the cache on first use). SEG picks the segmenter (default the
 # geometric projection baseline, which needs no weights; SEG=dblidarnet once weights ship).
 #   bash scripts/make_figures.sh            # all three figures, a few minutes on 2 cores
@@ -14,15 +14,19 @@ dtsbench() { python3 -m dtsbench.cli "$@"; }
 
 # strip.png (the paper's Figure 1: six consecutive scans as range images, rows ground truth /
 # segmenter / Bayes filter, wrong points red) and bev.png (the last of them from above).
-dtsbench render --benchmark sim-v1 --sequence 0000 --frames 10:16 --warmup 10 \
+dtsbench render --sequence 0000 --frames 10:16 --warmup 10 \
   --segmenter "$SEG" --fuser none,bayes --out "$TMP/render"
 cp "$TMP/render/strip.png" "$OUT/strip.png"
 cp "$TMP/render/bev.png" "$OUT/bev.png"
 
-# consistency.png: per sequence, mIoU (offline, and streaming at the measured speed of this
-# machine) and flip rate of every fuser, with the gain over no fusion.
-dtsbench evaluate --benchmark sim-v1 --segmenter "$SEG" --fuser none,bayes,vote,ema \
-  --clock stream --latency simulated --max-frames 40 --no-progress --figures --out "$TMP/eval"
+# consistency.png: per sequence, mIoU (offline, and streaming) and flip rate of every fuser,
+# with the gain over no fusion. The streaming clock is simulated from per-stage median times
+# that `dtsbench bench --segmenter projection --fuser none,bayes,vote,ema --frames 10` measured
+# on the 2-core development machine while it was quiet (a loaded machine measured 3x more), pinned
+# here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json file).
+STAGE_MS=${STAGE_MS:-segment=42.2,fuse:none=1.5,fuse:bayes=60.4,fuse:vote=88.9,fuse:ema=68.0}
+dtsbench evaluate --segmenter "$SEG" --fuser none,bayes,vote,ema --max-frames 40 \
+  --clock stream --latency simulated --stage-ms "$STAGE_MS" --no-progress --figures --out "$TMP/eval"
 cp "$TMP/eval/consistency.png" "$OUT/consistency.png"
 
 ls -l "$OUT"/*.png
