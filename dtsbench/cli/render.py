@@ -164,7 +164,7 @@ def render(
     fuser: str = typer.Option("bayes", "--fuser",
                               help="Fuser(s), comma-separated; each one other than 'none' gets a 'fused' row."),
     fuser_opt: Optional[list[str]] = typer.Option(None, "--fuser-opt",
-                                                  help="Fuser option [fuser:]key=value; repeatable."),
+                                                  help="Fuser option key=value (to every fuser that takes it) or fuser:key=value; repeatable."),
     warmup: int = typer.Option(10, "--warmup", min=0,
                                help="Scans before A run through the agent (not drawn), so the fusers have a history."),
     benchmark: Optional[str] = typer.Option(None, "--benchmark", help="An embedded benchmark by name, instead of PATH."),
