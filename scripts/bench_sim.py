@@ -32,7 +32,7 @@ def main() -> None:
 
     stages = {"scene geometry": [], "open3d BVH + cast alone": [], "ray cast + sensor model": [],
               "fov + labels": [], "whole frame": []}
-    cpu = []
+    cpu, cast_cpu = [], []
     npts = []
     for i in range(1, args.repeats):
         t = i * 0.1
@@ -50,9 +50,10 @@ def main() -> None:
         # The ray cast alone (Embree builds its BVH lazily, inside the first cast).
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(geo.soup.vertices), o3d.core.Tensor(geo.soup.triangles))
-        t4 = time.perf_counter()
+        c4, t4 = time.process_time(), time.perf_counter()
         scene.cast_rays(sim.lidar._rays)
         stages["open3d BVH + cast alone"].append(time.perf_counter() - t4)
+        cast_cpu.append(time.process_time() - c4)
         stages["scene geometry"].append(t1 - t0)
         stages["ray cast + sensor model"].append(t2 - t1)
         stages["fov + labels"].append(t3 - t2)
@@ -61,7 +62,8 @@ def main() -> None:
     print(f"one frame, median of {args.repeats - 1} (triangles {len(geo.soup.triangles):,}, points {int(np.median(npts)):,}):")
     for k, v in stages.items():
         print(f"  {k:26s} {1e3 * statistics.median(v):7.1f} ms")
-    print(f"  {'CPU time of a frame':26s} {1e3 * statistics.median(cpu):7.1f} ms (all threads)")
+    print(f"  {'CPU time of a frame':26s} {1e3 * statistics.median(cpu):7.1f} ms (all threads; cast alone "
+          f"{1e3 * statistics.median(cast_cpu):.1f} ms)")
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
