@@ -19,6 +19,7 @@ from dtsbench.fusers.bayes import BayesFuser
 from dtsbench.fusers.ema import EMAFuser
 from dtsbench.fusers.none import NoFuser
 from dtsbench.fusers.vote import MajorityVoteFuser
+from dtsbench.sim.benchmark import DEFAULT_BENCHMARK
 
 CONFIGS = {
     "none": lambda: NoFuser(),
@@ -33,6 +34,22 @@ CONFIGS = {
     "bayes gate=1.0": lambda: BayesFuser(gate=1.0),
     "bayes motion=object": lambda: BayesFuser(motion="object"),
     "bayes kdtree": lambda: BayesFuser(method="kdtree"),
+    "bayes clamp=1": lambda: BayesFuser(clamp=1),
+    "bayes clamp=2": lambda: BayesFuser(clamp=2),
+    "bayes clamp=3": lambda: BayesFuser(clamp=3),
+    "bayes clamp=3 gate=0.25": lambda: BayesFuser(clamp=3, gate=0.25),
+    "bayes clamp=3 prior=0.5": lambda: BayesFuser(clamp=3, prior=0.5),
+    "bayes clamp=3 motion=object": lambda: BayesFuser(clamp=3, motion="object"),
+    "bayes clamp=5 motion=object": lambda: BayesFuser(clamp=5, motion="object"),
+    "bayes eps=0.01": lambda: BayesFuser(eps=0.01),
+    "bayes eps=0.05": lambda: BayesFuser(eps=0.05),
+    "bayes eps=0.05 clamp=5": lambda: BayesFuser(eps=0.05, clamp=5),
+    "bayes eps=0.1 clamp=5": lambda: BayesFuser(eps=0.1, clamp=5),
+    "bayes eps=0.05 motion=object": lambda: BayesFuser(eps=0.05, motion="object"),
+    "vote k=3": lambda: MajorityVoteFuser(k=3),
+    "vote k=9": lambda: MajorityVoteFuser(k=9),
+    "ema alpha=0.3": lambda: EMAFuser(alpha=0.3),
+    "ema alpha=0.7": lambda: EMAFuser(alpha=0.7),
 }
 
 
@@ -72,7 +89,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--segmenter", default="projection")
     ap.add_argument("--weights", default=None)
-    ap.add_argument("--benchmark", default="sim-v1")
+    ap.add_argument("--benchmark", default=DEFAULT_BENCHMARK)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--sequences", default=None)
     ap.add_argument("--configs", default=None, help="comma-separated subset of: " + ", ".join(CONFIGS))

@@ -20,6 +20,7 @@ import numpy as np
 
 from dtsbench.datasets.base import open_dataset
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
+from dtsbench.sim.benchmark import DEFAULT_BENCHMARK
 
 
 def moving_instances(prev, cur, inst_p, inst_c, threshold):
@@ -42,7 +43,7 @@ def moving_instances(prev, cur, inst_p, inst_c, threshold):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--benchmark", default="sim-v1")
+    ap.add_argument("--benchmark", default=DEFAULT_BENCHMARK)
     ap.add_argument("--split", default="test")
     ap.add_argument("--sequences", default=None, help="comma-separated ids (default all)")
     ap.add_argument("--frames", type=int, default=30, help="scans per sequence")

@@ -22,7 +22,7 @@ import numpy as np
 
 from dtsbench.fusers import logodds as lo
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
-from dtsbench.fusers.options import as_float, as_optional_bound, as_prior, check_probs
+from dtsbench.fusers.options import as_float, as_optional_bound, as_prior, check_probs, row_sum, take_rows
 from dtsbench.scan import Scan
 
 OUTPUTS = ("softmax", "belief", "logodds")
@@ -84,7 +84,8 @@ class BayesFuser:
         if self.logodds is None:
             l_prev = np.broadcast_to(l0, (n, c))
         else:
-            l_prev = np.where((match >= 0)[:, None], self.logodds[np.maximum(match, 0)], l0)
+            l_prev = take_rows(self.logodds, np.maximum(match, 0))
+            l_prev[match < 0] = l0  # no correspondence: start from the prior
         l_t = lo.update(l_prev, xi, l0, eps=self.eps, clamp=self.clamp).astype(np.float32, copy=False)
         self.logodds = l_t
         return self._scores(l_t, xi)
@@ -95,7 +96,8 @@ class BayesFuser:
         if self.output == "belief":
             return lo.sigmoid(l_t).astype(np.float32)
         z = l_t + np.float32(_TIE_BREAK) * xi
-        z -= z.max(axis=1, keepdims=True)
+        if self.clamp is None or self.clamp > 80:  # exp could overflow: shift by the row maximum
+            z -= z.max(axis=1, keepdims=True)
         np.exp(z, out=z)
-        z /= z.sum(axis=1, keepdims=True)
+        z /= row_sum(z)[:, None]
         return z

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
-from dtsbench.fusers.options import as_float, check_probs
+from dtsbench.fusers.options import as_float, check_probs, take_rows
 from dtsbench.scan import Scan
 
 
@@ -44,6 +44,8 @@ class EMAFuser:
         if self.state is not None:
             ok = match >= 0
             a = np.float32(self.alpha)
-            out[ok] = a * p[ok] + (np.float32(1) - a) * self.state[match[ok]]
+            prev = take_rows(self.state, np.maximum(match, 0))
+            blend = a * p + (np.float32(1) - a) * prev
+            out[ok] = blend[ok]
         self.state = out
         return out.copy()

@@ -31,7 +31,7 @@ def logit(p: np.ndarray, eps: float = DEFAULT_EPS) -> np.ndarray:
     if p.dtype not in (np.float32, np.float64):
         p = p.astype(np.float64)
     p = np.clip(np.nan_to_num(p, nan=0.5), eps, 1.0 - eps)
-    return np.log(p) - np.log1p(-p)
+    return np.log(p / (1.0 - p))
 
 
 def sigmoid(l: np.ndarray) -> np.ndarray:

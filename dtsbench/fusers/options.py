@@ -70,3 +70,22 @@ def check_probs(scan: Scan, probs: np.ndarray) -> np.ndarray:
     if probs.ndim != 2 or probs.shape[0] != len(scan):
         raise ValueError(f"probs must be (N, C) with N = {len(scan)} points, got {probs.shape}")
     return probs.astype(np.float32, copy=False)
+
+
+def take_rows(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[idx]`` for a C-contiguous (N, C) array, as one gather of C-wide records (several times
+    faster than numpy's row fancy-indexing for small C)."""
+    a = np.ascontiguousarray(a)
+    if a.ndim != 2 or a.shape[1] == 0:
+        return a[idx]
+    rec = a.view(np.dtype((np.void, a.shape[1] * a.itemsize))).reshape(-1)
+    return rec.take(idx).view(a.dtype).reshape(len(idx), a.shape[1])
+
+
+def row_sum(a: np.ndarray) -> np.ndarray:
+    """Sum over the (few) columns of an (N, C) array, column by column (numpy's axis-1
+    reduction is slow for small C)."""
+    s = a[:, 0].copy()
+    for c in range(1, a.shape[1]):
+        s += a[:, c]
+    return s

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
-from dtsbench.fusers.options import as_float, as_int, check_probs
+from dtsbench.fusers.options import as_float, as_int, check_probs, row_sum, take_rows
 from dtsbench.scan import Scan
 
 
@@ -44,13 +44,13 @@ class MajorityVoteFuser:
         hist[:, 0] = p.argmax(axis=1) if n else 0
         if self.history is not None and self.k > 1:
             ok = match >= 0
-            hist[ok, 1:] = self.history[match[ok], : self.k - 1]
+            carried = take_rows(self.history, np.maximum(match, 0))[:, : self.k - 1]
+            hist[ok, 1:] = carried[ok]
         self.history = hist
-        votes = np.zeros((n, c), np.float32)
-        rows = np.repeat(np.arange(n), self.k)
-        cols = hist.reshape(-1).astype(np.int64)
-        valid = cols >= 0
-        np.add.at(votes, (rows[valid], cols[valid]), 1.0)
+        flat = hist.astype(np.int64)
+        flat += (np.arange(n, dtype=np.int64) * c)[:, None]
+        flat = flat[hist >= 0]
+        votes = np.bincount(flat, minlength=n * c).reshape(n, c).astype(np.float32)
         votes += 0.5 * p
-        votes /= votes.sum(axis=1, keepdims=True)
+        votes /= row_sum(votes)[:, None]
         return votes
