@@ -60,6 +60,7 @@ def main() -> None:
             "semantic_kitti frame (read+labels)": lambda: sk.frame(0),
             "kitti_tracking frame (read+box labels)": lambda: kt.frame(0),
             **{f"project {name} {v.height}x{v.width}": (lambda v=v: project(pts, v)) for name, v in VIEWS.items()},
+            "semantic_kitti frame + project full": lambda: project(sk.frame(0).scan.points, "full"),
         }
         times = {k: [] for k in jobs}
         cpu = {k: [] for k in jobs}
