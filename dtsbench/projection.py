@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["View", "VIEWS", "Projection", "project", "get_view"]
+__all__ = ["View", "VIEWS", "Projection", "project", "pixel_coordinates", "get_view"]
 
 
 @dataclass(frozen=True)
