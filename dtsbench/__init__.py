@@ -7,11 +7,8 @@ from dtsbench.datasets.base import open_dataset  # noqa: E402
 from dtsbench.labels import IGNORE, OBJECTS  # noqa: E402
 from dtsbench.scan import Scan  # noqa: E402
 
+# Imported eagerly (it is light: no torch, open3d or matplotlib at import) so that the package
+# attribute ``dtsbench.evaluate`` is the function, not the submodule of the same name.
+from dtsbench.evaluate import evaluate  # noqa: E402
+
 __all__ = ["Scan", "open_dataset", "IGNORE", "OBJECTS", "__version__", "evaluate"]
-
-
-def evaluate(*args, **kwargs):
-    """Run an evaluation and return its records (see ``dtsbench.evaluate.evaluate``)."""
-    from dtsbench.evaluate import evaluate as _evaluate
-
-    return _evaluate(*args, **kwargs)

@@ -645,15 +645,3 @@ def _bench_view(seg: Any):
     if view is None or isinstance(view, str) or not hasattr(view, "height"):
         return projection.VIEWS["full"], "full"
     return view, getattr(view, "name", "custom")
-
-
-# -- ``dtsbench.evaluate(...)`` keeps working once this module is imported ----------------------
-# Importing the submodule ``dtsbench.evaluate`` rebinds the package attribute ``dtsbench.evaluate``
-# from the forwarding function in ``dtsbench/__init__.py`` to this module; making the module
-# callable keeps ``dtsbench.evaluate(...)`` the documented API either way.
-class _CallableModule(type(sys)):
-    def __call__(self, *args: Any, **kwargs: Any) -> list[dict[str, Any]]:
-        return evaluate(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
