@@ -23,33 +23,23 @@ from dtsbench.sim.benchmark import DEFAULT_BENCHMARK
 
 CONFIGS = {
     "none": lambda: NoFuser(),
-    "bayes": lambda: BayesFuser(),
-    "vote": lambda: MajorityVoteFuser(k=5),
-    "ema": lambda: EMAFuser(alpha=0.5),
-    "bayes prior=0.5": lambda: BayesFuser(prior=0.5),
-    "bayes clamp=none": lambda: BayesFuser(clamp="none"),
-    "bayes clamp=5": lambda: BayesFuser(clamp=5),
-    "bayes clamp=20": lambda: BayesFuser(clamp=20),
-    "bayes gate=0.25": lambda: BayesFuser(gate=0.25),
-    "bayes gate=1.0": lambda: BayesFuser(gate=1.0),
-    "bayes motion=object": lambda: BayesFuser(motion="object"),
-    "bayes kdtree": lambda: BayesFuser(method="kdtree"),
-    "bayes clamp=1": lambda: BayesFuser(clamp=1),
-    "bayes clamp=2": lambda: BayesFuser(clamp=2),
-    "bayes clamp=3": lambda: BayesFuser(clamp=3),
-    "bayes clamp=3 gate=0.25": lambda: BayesFuser(clamp=3, gate=0.25),
-    "bayes clamp=3 prior=0.5": lambda: BayesFuser(clamp=3, prior=0.5),
-    "bayes clamp=3 motion=object": lambda: BayesFuser(clamp=3, motion="object"),
-    "bayes clamp=5 motion=object": lambda: BayesFuser(clamp=5, motion="object"),
-    "bayes eps=0.01": lambda: BayesFuser(eps=0.01),
-    "bayes eps=0.05": lambda: BayesFuser(eps=0.05),
-    "bayes eps=0.05 clamp=5": lambda: BayesFuser(eps=0.05, clamp=5),
-    "bayes eps=0.1 clamp=5": lambda: BayesFuser(eps=0.1, clamp=5),
-    "bayes eps=0.05 motion=object": lambda: BayesFuser(eps=0.05, motion="object"),
-    "vote k=3": lambda: MajorityVoteFuser(k=3),
-    "vote k=9": lambda: MajorityVoteFuser(k=9),
-    "ema alpha=0.3": lambda: EMAFuser(alpha=0.3),
-    "ema alpha=0.7": lambda: EMAFuser(alpha=0.7),
+    # the paper's filter as written: unbounded log odds, ego-motion association
+    "bayes paper (clamp=none eps=1e-4 ego)": lambda: BayesFuser(clamp="none", eps=1e-4, motion="ego"),
+    "bayes clamp=10 eps=1e-4 ego": lambda: BayesFuser(clamp=10, eps=1e-4, motion="ego"),
+    "bayes clamp=3 eps=0.05 ego": lambda: BayesFuser(clamp=3, eps=0.05, motion="ego"),
+    "bayes clamp=3 eps=0.05 ego gate=0.25": lambda: BayesFuser(clamp=3, eps=0.05, motion="ego", gate=0.25),
+    "bayes clamp=3 eps=0.05 ego prior=0.5": lambda: BayesFuser(clamp=3, eps=0.05, motion="ego", prior=0.5),
+    "bayes clamp=3 eps=0.05 ego kdtree": lambda: BayesFuser(clamp=3, eps=0.05, motion="ego", method="kdtree"),
+    "bayes clamp=3 eps=0.05 object": lambda: BayesFuser(clamp=3, eps=0.05, motion="object"),
+    "bayes clamp=3 eps=1e-4 object": lambda: BayesFuser(clamp=3, eps=1e-4, motion="object"),
+    "bayes clamp=10 eps=1e-4 object": lambda: BayesFuser(clamp=10, eps=1e-4, motion="object"),
+    "bayes clamp=1 eps=0.05 object": lambda: BayesFuser(clamp=1, eps=0.05, motion="object"),
+    "bayes clamp=3 eps=0.05 object gate=0.25": lambda: BayesFuser(clamp=3, eps=0.05, motion="object", gate=0.25),
+    "bayes clamp=3 eps=0.05 object gate=1.0": lambda: BayesFuser(clamp=3, eps=0.05, motion="object", gate=1.0),
+    "vote k=5 ego": lambda: MajorityVoteFuser(k=5, motion="ego"),
+    "vote k=5 object": lambda: MajorityVoteFuser(k=5, motion="object"),
+    "ema alpha=0.5 ego": lambda: EMAFuser(alpha=0.5, motion="ego"),
+    "ema alpha=0.5 object": lambda: EMAFuser(alpha=0.5, motion="object"),
 }
 
 
@@ -57,7 +47,7 @@ def _fmt(v):
     return "-" if v is None else f"{100 * v:.1f}"
 
 
-def markdown(records, classes, title) -> str:
+def markdown(records, classes, title, compare="bayes") -> str:
     scored = [c for c in classes if c != "background"]
     totals = [r for r in records if r["sequence"] == "total"]
     base = {r["sequence"]: r for r in records if r["fuser"] == "none"}
@@ -71,10 +61,10 @@ def markdown(records, classes, title) -> str:
                      + f" | {_fmt(r['miou'])} | {_fmt(r['iou'].get('background'))} | "
                      + ("-" if gain is None else f"{100 * gain:+.1f}") + " | "
                      + ("-" if ms is None else f"{ms:.1f}") + " |")
-    lines += ["", "## Per sequence: none -> bayes (IoU %, gain)", "",
+    lines += ["", f"## Per sequence: none -> {compare} (IoU %, gain)", "",
               "| sequence | " + " | ".join(scored) + " |", "|---|" + "---|" * len(scored)]
     for r in records:
-        if r["fuser"] != "bayes" or r["sequence"] == "total":
+        if r["fuser"] != compare or r["sequence"] == "total":
             continue
         b = base[r["sequence"]]
         cells = []
@@ -95,6 +85,8 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default=None, help="comma-separated subset of: " + ", ".join(CONFIGS))
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--md", type=Path, default=None)
+    ap.add_argument("--compare", default="bayes clamp=3 eps=0.05 object",
+                    help="the configuration whose per-sequence gains over none the markdown lists")
     args = ap.parse_args(argv)
     from dtsbench.evaluate import evaluate
 
@@ -109,7 +101,7 @@ def main(argv=None) -> int:
         frames = f"first {args.max_frames} scans of each" if args.max_frames else "every scan of each"
         title = (f"Fusers on {args.benchmark} test ({frames} sequence), segmenter {args.segmenter}")
         tmp = args.md.with_suffix(".md.tmp")
-        tmp.write_text(markdown(records, classes, title))
+        tmp.write_text(markdown(records, classes, title, args.compare))
         os.replace(tmp, args.md)
     return 0
 

@@ -10,7 +10,7 @@ from dtsbench.fusers import logodds as lo
 from dtsbench.fusers.bayes import BayesFuser
 from dtsbench.scan import Scan
 
-EPS = lo.DEFAULT_EPS
+EPS = 1e-4  # passed explicitly: the properties hold for any eps, with priors inside [eps, 1-eps]
 # Measurements inside the clipping range, so the closed forms below hold exactly.
 meas = st.floats(min_value=EPS, max_value=1 - EPS, allow_nan=False)
 priors = st.floats(min_value=0.01, max_value=0.99)
@@ -25,7 +25,7 @@ def _logit(p):
 
 def _fuse(xs, p0, clamp=None):
     l0 = np.array([_logit(p0)])
-    return float(lo.fuse([np.array([x]) for x in xs], l0, clamp=clamp)[0])
+    return float(lo.fuse([np.array([x]) for x in xs], l0, eps=EPS, clamp=clamp)[0])
 
 
 def _static_scan(n: int, frame: int) -> Scan:
@@ -48,16 +48,16 @@ def test_logodds_additivity_closed_form(xs, p0):
 @given(seqs, seqs, priors)
 def test_fusing_a_then_b_equals_their_concatenation(a, b, p0):
     l0 = np.array([_logit(p0)])
-    la = lo.fuse([np.array([x]) for x in a], l0, clamp=None)
-    lab = lo.fuse([np.array([x]) for x in b], l0, clamp=None, l_start=la)
+    la = lo.fuse([np.array([x]) for x in a], l0, eps=EPS, clamp=None)
+    lab = lo.fuse([np.array([x]) for x in b], l0, eps=EPS, clamp=None, l_start=la)
     assert float(lab[0]) == pytest.approx(_fuse(a + b, p0), rel=1e-9, abs=1e-9)
 
 
 @given(seqs, priors)
 def test_measurement_equal_to_prior_leaves_belief_unchanged(xs, p0):
     l0 = np.array([_logit(p0)])
-    l = lo.fuse([np.array([x]) for x in xs], l0, clamp=None)
-    after = lo.update(l, np.array([p0]), l0, clamp=None)
+    l = lo.fuse([np.array([x]) for x in xs], l0, eps=EPS, clamp=None)
+    after = lo.update(l, np.array([p0]), l0, eps=EPS, clamp=None)
     assert float(after[0]) == pytest.approx(float(l[0]), abs=1e-9)
 
 
@@ -75,7 +75,7 @@ def test_uniform_class_prior_is_one_over_c(c):
     l0 = lo.prior_logodds("uniform", c)
     np.testing.assert_allclose(l0, _logit(1.0 / c))
     l = np.linspace(-3, 3, c)
-    np.testing.assert_allclose(lo.update(l, np.full(c, 1.0 / c), l0, clamp=None), l, atol=1e-12)
+    np.testing.assert_allclose(lo.update(l, np.full(c, 1.0 / c), l0, eps=EPS, clamp=None), l, atol=1e-12)
 
 
 @given(seqs, priors, st.randoms(use_true_random=False))
@@ -93,7 +93,7 @@ def test_repeated_measurements_above_prior_converge_monotonically_to_one(p0, fra
     l0 = np.array([_logit(p0)])
     l, trace = l0, []
     for _ in range(n):
-        l = lo.update(l, np.array([x]), l0, clamp=None)
+        l = lo.update(l, np.array([x]), l0, eps=EPS, clamp=None)
         trace.append(float(l[0]))
     assert all(b > a for a, b in zip(trace, trace[1:]))  # strictly up in log odds
     beliefs = lo.sigmoid(np.array(trace))
@@ -113,7 +113,7 @@ def test_repeated_measurements_below_prior_converge_monotonically_to_zero(p0, fr
     l0 = np.array([_logit(p0)])
     l, trace = l0, []
     for _ in range(n):
-        l = lo.update(l, np.array([x]), l0, clamp=None)
+        l = lo.update(l, np.array([x]), l0, eps=EPS, clamp=None)
         trace.append(float(l[0]))
     assert all(b < a for a, b in zip(trace, trace[1:]))  # strictly down in log odds
     beliefs = lo.sigmoid(np.array(trace))
@@ -134,7 +134,7 @@ def test_clamped_filter_reaches_and_holds_the_clamp_bound(p0, frac, clamp):
         n = int(np.ceil((clamp + abs(l0[0])) / step)) + 2
         l, trace = l0, []
         for _ in range(n):
-            l = lo.update(l, np.array([x]), l0, clamp=clamp)
+            l = lo.update(l, np.array([x]), l0, eps=EPS, clamp=clamp)
             trace.append(float(l[0]))
         assert all(abs(t) <= clamp + 1e-12 for t in trace)
         assert trace[-1] == pytest.approx(bound)
@@ -177,7 +177,7 @@ def test_no_nan_or_inf_for_any_input_in_unit_interval(rows, steps, clamp):
 @given(st.lists(st.lists(meas, min_size=4, max_size=4), min_size=1, max_size=8))
 def test_fuser_update_on_a_static_scan_follows_the_closed_form(measurements):
     """Through the public update(): n points seen in n scans, each matched to itself."""
-    f = BayesFuser(clamp="none", output="logodds", pose="data")
+    f = BayesFuser(clamp="none", eps=EPS, output="logodds", pose="data")
     l0 = _logit(0.25)
     probs = [np.tile(np.array(m, np.float32), (3, 1)) for m in measurements]
     for t, p in enumerate(probs):
@@ -199,7 +199,7 @@ def test_fuser_inference_is_arg_max_log_odds_and_softmax_rows_sum_to_one():
 
 def test_unmatched_point_starts_from_the_prior():
     """A point with no correspondence: l_t = logit(xi_t) (l_{t-1} = l_0 cancels)."""
-    f = BayesFuser(clamp="none", output="logodds", pose="data")
+    f = BayesFuser(clamp="none", eps=EPS, output="logodds", pose="data")
     a = _static_scan(2, 0)
     f.update(a, np.full((2, 4), 0.9, np.float32))
     far = Scan(a.points + np.float32([100, 0, 0, 0]), pose=np.eye(4), frame=1)

@@ -35,10 +35,12 @@ class BayesFuser:
     prior   "uniform" (default: 1/C per class, so a measurement of 1/C leaves the belief where it
             was), one probability for every class, or one per class ("0.7,0.1,0.1,0.1").
     gate    metres; nearest-neighbour matches farther than this are dropped (default 0.5).
-    clamp   |log odds| bound, or "none" for unbounded (default 10: a belief at the bound is
-            overturned by ~2-4 confident contrary measurements instead of as many as built it).
-    eps     probabilities are clipped to [eps, 1 - eps] before the logit (default 1e-4).
-    motion  "ego" (the scans' relative pose) or "object" (also per-object motion compensation).
+    clamp   |log odds| bound, or "none" for unbounded as in the paper (default 3: a belief at
+            the bound is overturned by one or two confident contrary measurements).
+    eps     probabilities are clipped to [eps, 1 - eps] before the logit (default 0.05: one
+            measurement is worth at most 2.94 in log odds).
+    motion  "object" (default: ego-motion plus each moving object's own rigid motion, as the
+            paper's point-wise motion does) or "ego" (the scans' relative pose only; faster).
     pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp".
     method  association search, "projection" (fast) or "kdtree" (exact).
     output  "softmax" (default), "belief" or "logodds": what ``update`` returns.
@@ -47,7 +49,7 @@ class BayesFuser:
     name = "bayes"
 
     def __init__(self, prior: Any = "uniform", gate: Any = DEFAULT_GATE, clamp: Any = lo.DEFAULT_CLAMP,
-                 eps: Any = lo.DEFAULT_EPS, motion: str = "ego", pose: str = "auto",
+                 eps: Any = lo.DEFAULT_EPS, motion: str = "object", pose: str = "auto",
                  method: str = "projection", output: str = "softmax"):
         self.prior = as_prior(prior)
         self.clamp = as_optional_bound(clamp, "clamp")

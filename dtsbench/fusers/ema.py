@@ -19,12 +19,13 @@ class EMAFuser:
     """Exponential moving average of probabilities along each point's chain of matches.
 
     alpha   weight of the current scan's probabilities, in (0, 1] (default 0.5; 1 = no fusion).
-    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``).
+    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``; motion
+            "object" by default there and here, so that the fusers compare on one association).
     """
 
     name = "ema"
 
-    def __init__(self, alpha: Any = 0.5, gate: Any = DEFAULT_GATE, motion: str = "ego",
+    def __init__(self, alpha: Any = 0.5, gate: Any = DEFAULT_GATE, motion: str = "object",
                  pose: str = "auto", method: str = "projection"):
         self.alpha = as_float(alpha, "alpha", positive=True)
         if self.alpha > 1:

@@ -20,12 +20,13 @@ class MajorityVoteFuser:
     """Majority of the last ``k`` labels along each point's chain of matches.
 
     k       votes kept per point, the current scan's included (default 5).
-    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``).
+    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``; motion
+            "object" by default there and here, so that the fusers compare on one association).
     """
 
     name = "vote"
 
-    def __init__(self, k: Any = 5, gate: Any = DEFAULT_GATE, motion: str = "ego",
+    def __init__(self, k: Any = 5, gate: Any = DEFAULT_GATE, motion: str = "object",
                  pose: str = "auto", method: str = "projection"):
         self.k = as_int(k, "k")
         self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
