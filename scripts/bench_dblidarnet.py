@@ -3,8 +3,10 @@
     python scripts/bench_dblidarnet.py [--repeats 7] [--threads 2] [--weights PATH]
 
 Random weights with BatchNorm statistics perturbed away from identity (or a checkpoint's), random
-normalised inputs, batch 1, float32. Runs the plain module and the fast runner alternately so
-both see the same machine load.
+normalised inputs, batch 1, float32. Runs the plain module and the fast runners alternately so
+all see the same machine load, and reports medians, minima and the median of the per-repeat
+ratios (on a machine shared with other jobs, one thread is both faster and steadier than two:
+with two, every parallel op can wait a scheduler slice for its second thread).
 """
 from __future__ import annotations
 
@@ -31,8 +33,8 @@ def randomise_bn(model: torch.nn.Module, seed: int = 0) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=11)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--sizes", default="64x512,64x324")
     args = ap.parse_args()
@@ -60,11 +62,13 @@ def main() -> None:
                 for k, f in variants.items():
                     t = time.perf_counter(); f(x); times[k].append(time.perf_counter() - t)
         med = {k: statistics.median(v) * 1000 for k, v in times.items()}
-        line = f"{h}x{w}: plain {med['plain']:.1f} ms"
+        best = {k: min(v) * 1000 for k, v in times.items()}
+        line = f"{h}x{w}: plain median {med['plain']:.0f} ms (min {best['plain']:.0f})"
         for k in variants:
-            line += (f" | {k} {med[k]:.1f} ms ({med['plain'] / med[k]:.2f}x, max|diff| "
-                     f"{diffs[k]:.2e})")
-        print(line + f" | max|logit| {float(ref.abs().max()):.2f}")
+            pair = statistics.median(p / f for p, f in zip(times["plain"], times[k]))
+            line += (f" | {k} median {med[k]:.0f} ms (min {best[k]:.0f}): {med['plain'] / med[k]:.2f}x "
+                     f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}")
+        print(line + f" | max|logit| {float(ref.abs().max()):.2f}", flush=True)
 
 
 if __name__ == "__main__":

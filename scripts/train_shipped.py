@@ -2,7 +2,7 @@
 
     nohup python scripts/train_shipped.py [--minutes 90] [--resume] > /work/train.log 2>&1 &
 
-Trains DBLiDARNet on the embedded benchmark's TRAIN split (sim-v1; never its test split) in the
+Trains DBLiDARNet on the embedded benchmark's TRAIN split (sim-v2; never its test split) in the
 64x324 KITTI-tracking front view on the CPU. The budget (2 shared CPU cores, about 1.5 hours)
 forces deviations from the paper's recipe, all recorded in the checkpoint's meta and the model
 card: Adam 1e-3 (paper 1e-4) dropped to 1e-4 for the last 20 % of the run, random 128-column
@@ -10,9 +10,9 @@ crops (half of them centred on an object), left-right mirroring. Everything else
 weighted softmax CE (inverse-sqrt frequency weights from the training pixels), L2 5e-4 on the conv
 weights, batch 2, 4x max-pool down-sampling, depth-separable db_4 / db_5.
 
-Writes ``baselines/weights/dblidarnet-sim-v1-kitti-tracking.resume.pt`` (float32 + Adam state,
+Writes ``baselines/weights/dblidarnet-sim-v2-kitti-tracking.resume.pt`` (float32 + Adam state,
 every 100 steps and at each validation) and the shipped half-precision
-``dblidarnet-sim-v1-kitti-tracking.pt`` (rewritten whenever validation mIoU improves).
+``dblidarnet-sim-v2-kitti-tracking.pt`` (rewritten whenever validation mIoU improves).
 ``--resume`` continues from the working file (or, without it, from the shipped file with a fresh
 Adam).
 """
@@ -24,13 +24,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "baselines" / "weights"
-SHIPPED = WEIGHTS / "dblidarnet-sim-v1-kitti-tracking.pt"
-WORKING = WEIGHTS / "dblidarnet-sim-v1-kitti-tracking.resume.pt"
+SHIPPED = WEIGHTS / "dblidarnet-sim-v2-kitti-tracking.pt"
+WORKING = WEIGHTS / "dblidarnet-sim-v2-kitti-tracking.resume.pt"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=90.0, help="wall-time budget of this run")
+    ap.add_argument("--minutes", type=float, default=85.0, help="wall-time budget of this run")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-frames", type=int, default=None)
@@ -41,7 +41,7 @@ def main() -> None:
     from dtsbench.sim.benchmark import benchmark_path
     from dtsbench.train import TrainConfig, train_on_dataset
 
-    data = benchmark_path("sim-v1", split="train")
+    data = benchmark_path("sim-v2", split="train")
     cfg = TrainConfig(
         view="kitti-tracking", preset="dblidarnet", epochs=1000, max_minutes=args.minutes,
         batch_size=2, lr=args.lr, l2=5e-4, class_weights="inverse-sqrt",
@@ -57,7 +57,7 @@ def main() -> None:
     meta = train_on_dataset(
         data, cfg, WORKING, best_out=SHIPPED, resume=resume, progress=False,
         log=lambda m: print(m, flush=True),
-        record={"benchmark": "sim-v1", "split": "train", "command": " ".join(sys.argv)},
+        record={"benchmark": "sim-v2", "split": "train", "command": " ".join(sys.argv)},
     )
     print("done:", meta["stop_reason"] if "stop_reason" in meta else "", "best val mIoU",
           meta["best_val_miou"], flush=True)

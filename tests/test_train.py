@@ -145,3 +145,36 @@ def test_short_training_run_learns_and_checkpoint_loads_and_resumes(tmp_path: Pa
     assert ckpt.view_of(obj) == TINY
     with torch.no_grad():
         assert model(torch.zeros(1, 5, 16, 64)).shape == (1, 4, 16, 64)
+
+
+def test_cli_needs_exactly_one_data_source(capsys):
+    from dtsbench.cli import main
+
+    assert main(["train", "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dtsbench: error:") and "--data" in err and "\n" not in err
+    assert main(["train", "--data", "/no/such/folder"]) == 2
+    assert "/no/such/folder" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_path: Path):
+    from dtsbench import open_dataset
+    from dtsbench.cli import main
+    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.sim.writer import simulate
+
+    root = simulate(tmp_path / "sim", sequences=1, frames=3, seed=7)
+    out, best = tmp_path / "w.pt", tmp_path / "best.pt"
+    rc = main(["train", "--data", str(root), "--steps", "2", "--crop-width", "32",
+               "--max-val-frames", "1", "--out", str(out), "--best-out", str(best),
+               "--lr", "1e-3", "--seed", "3", "--no-progress"])
+    assert rc == 0 and out.exists() and best.exists()
+    meta = ckpt.load(out)["meta"]
+    assert meta["step"] == 2 and meta["data"]["train_frames"] == 2 and meta["data"]["val_frames"] == 1
+    assert meta["train_config"]["crop_width"] == 32
+    seg = DBLiDARNetSegmenter(weights=best)
+    assert seg.view.name == "kitti-tracking" and seg.classes is OBJECTS
+    frame = open_dataset(root).sequence("0000").frame(2)
+    p = seg.predict(frame.scan)
+    assert p.shape == (len(frame.scan), 4) and np.allclose(p.sum(1), 1, atol=1e-5)

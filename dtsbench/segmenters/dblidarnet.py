@@ -25,7 +25,7 @@ from dtsbench.errors import CheckpointError
 from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.scan import Scan
 
-DEFAULT_WEIGHTS = "dblidarnet-sim-v1-kitti-tracking.pt"
+DEFAULT_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
 
 
 def shipped_weights_path() -> Path:

@@ -1,0 +1,107 @@
+"""Write baselines/weights/MODEL_CARD.md from the shipped checkpoint's own record.
+
+    python scripts/model_card.py [--weights baselines/weights/dblidarnet-sim-v2-kitti-tracking.pt]
+                                 [--results baselines/results/dblidarnet-sim-v2-test.json]
+
+Everything in the card is read from the checkpoint (its meta: data, frames, recipe, validation
+history) or measured from the file (sha256, size, parameter count); ``--notes FILE`` appends
+hand-written notes (deviations, caveats). Written atomically.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT = REPO / "baselines" / "weights" / "dblidarnet-sim-v2-kitti-tracking.pt"
+
+
+def fmt_iou(d: dict | None) -> str:
+    if not d:
+        return "-"
+    return " / ".join(f"{k} {'-' if v is None else f'{100 * v:.1f}'}" for k, v in d.items())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--weights", type=Path, default=DEFAULT)
+    ap.add_argument("--working", type=Path, default=None,
+                    help="the run's working checkpoint, for the full history (default: <weights>.resume.pt)")
+    ap.add_argument("--notes", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+
+    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet_net import count_parameters
+
+    obj = ckpt.load(args.weights)
+    model = ckpt.build_model(obj, args.weights)
+    meta = obj["meta"]
+    working = args.working or args.weights.with_suffix(".resume.pt")
+    history = meta.get("history", [])
+    if working.exists():
+        history = ckpt.load(working)["meta"].get("history", history)
+    cfg = meta.get("train_config", {})
+    data = meta.get("data", {})
+    best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None),
+               key=lambda h: h["val_miou"], default=None)
+    v = obj["view"]
+    lines = [
+        "# DBLiDARNet, trained on the embedded benchmark (model card)",
+        "",
+        f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
+        f"(float16 tensors), sha256 `{ckpt.sha256(args.weights)}`",
+        f"- Network: DBLiDARNet preset `{cfg.get('preset', 'dblidarnet')}`, "
+        f"{count_parameters(model):,} parameters, {obj['config']['in_channels']} input channels "
+        f"(x, y, z, intensity, range), classes {', '.join(obj['classes']['names'])}",
+        f"- View: `{v['name']}` {v['height']}x{v['width']}, vertical {v['fov_up_deg']} / "
+        f"{v['fov_down_deg']} deg, horizontal {v['hfov_deg']} deg centred on +x",
+        f"- Input normalisation (per channel, over filled pixels of the training frames): "
+        f"mean {[round(x, 3) for x in obj['norm']['mean']]}, std {[round(x, 3) for x in obj['norm']['std']]}",
+        f"- Data: benchmark `{data.get('benchmark', '?')}` split `{data.get('split', '?')}` "
+        f"({data.get('path', '')}); {data.get('frames_available', '?')} labelled frames in "
+        f"{len(data.get('sequences', []))} sequences; {data.get('train_frames', '?')} used for "
+        f"training, {data.get('val_frames', '?')} held out for validation (the last "
+        f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
+        f"{cfg.get('max_val_frames', '?')}). The test split was never read.",
+        f"- Training: {meta.get('step', '?')} steps of batch {cfg.get('batch_size', '?')} "
+        f"({meta.get('epoch', '?')} full epochs of {meta.get('steps_per_epoch', '?')} steps), "
+        f"{meta.get('minutes', '?')} min on the CPU (torch {meta.get('torch', '?')}, "
+        f"{cfg.get('threads', '?')} threads); this file is the best validation point: "
+        f"step {best['step'] if best else '?'}.",
+        f"- Recipe: {meta.get('recipe', '')}; class weights "
+        f"{[round(w, 2) for w in meta.get('class_weights', [])]} ({cfg.get('class_weights')}) from "
+        f"training-pixel frequencies {[round(f, 4) for f in meta.get('class_frequencies', [])]}; "
+        f"dropout {cfg.get('dropout')}; random {cfg.get('crop_width')}-column crops "
+        f"(object-centred with probability {cfg.get('object_crop_prob')}), mirroring "
+        f"{'on' if cfg.get('flip') else 'off'}; learning rate x{cfg.get('lr_drop_factor')} after "
+        f"{cfg.get('lr_drop_at')} of the run; seed {cfg.get('seed')}.",
+        "",
+        "## Validation (pixel IoU %, intersections and unions summed over the held-out frames)",
+        "",
+        "| step | epoch | minutes | train loss | background | car | pedestrian | cyclist | mIoU (1..3) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for h in history:
+        iou = h.get("val_iou") or {}
+        cells = [f"{100 * iou[n]:.1f}" if iou.get(n) is not None else "-" for n in obj["classes"]["names"]]
+        mark = " (shipped)" if best and h["step"] == best["step"] else ""
+        lines.append(f"| {h['step']}{mark} | {h['epoch']} | {h.get('minutes', '')} | {h.get('train_loss', '')} | "
+                     + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |")
+    if args.notes and args.notes.exists():
+        lines += ["", args.notes.read_text().rstrip()]
+    text = "\n".join(lines) + "\n"
+    out = args.out or args.weights.parent / "MODEL_CARD.md"
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".card.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, out)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
