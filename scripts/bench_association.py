@@ -5,7 +5,8 @@ it times, in one run and interleaved:
   kdtree      scipy cKDTree built on the previous scan (moved into the current frame) + query,
               the exact reference;
   projection  ``associate(..., method="projection")`` for each (window, layers) setting;
-  fuse        a full ``BayesFuser.update`` (association + filter update) with the defaults;
+  bayes update  a full ``BayesFuser.update`` (association + filter update), with ego-motion
+              only and with per-object motion compensation (the default);
 and reports how the fast matches compare with the exact nearest neighbour within the gate:
   index agree   same previous point (or both unmatched);
   dist agree    a match as close as the exact one to 1 cm (ties and near-ties count), or both
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
         return 2
     seq = open_dataset(args.data, classes="semantic-kitti-19").sequence("00")
     frames = [seq.frame(i) for i in range(len(seq))]
-    times: dict[str, list[float]] = {"kdtree": [], "fuse(bayes, defaults)": []}
+    times: dict[str, list[float]] = {"kdtree": []}
     stats: dict[str, dict[str, list[float]]] = {}
     n_points = []
     for a, b in zip(frames, frames[1:]):
@@ -86,17 +87,18 @@ def main(argv=None) -> int:
                 both = (m >= 0) & (ref >= 0)
                 st["label agree"].append(float(np.mean(a.labels[m[both]] == a.labels[ref[both]])))
         stats.setdefault("kdtree", {"matched": []})["matched"].append(float(np.mean(ref >= 0)))
-        fuser = BayesFuser()
         probs = np.random.default_rng(0).dirichlet(np.ones(4), len(cur)).astype(np.float32)
-        fuser.update(prev, np.random.default_rng(1).dirichlet(np.ones(4), len(prev)).astype(np.float32))
-        state = (fuser.logodds, fuser.associator._prev)
+        for key, motion in (("bayes update, motion=ego", "ego"), ("bayes update, motion=object", "object")):
+            fuser = BayesFuser(motion=motion)
+            fuser.update(prev, np.random.default_rng(1).dirichlet(np.ones(4), len(prev)).astype(np.float32))
+            state = (fuser.logodds, fuser.associator._prev)
 
-        def one_update():
-            fuser.logodds, fuser.associator._prev = state
-            return fuser.update(cur, probs)
+            def one_update():
+                fuser.logodds, fuser.associator._prev = state
+                return fuser.update(cur, probs)
 
-        _, ts = _time(one_update, args.repeat)
-        times["fuse(bayes, defaults)"] += ts
+            _, ts = _time(one_update, args.repeat)
+            times.setdefault(key, []).extend(ts)
     kd = float(np.median(times["kdtree"]))
     print(f"{len(frames) - 1} consecutive pairs of real KITTI scans (sequence 00), "
           f"{int(np.mean(n_points))} points per scan on average, gate {args.gate} m, "
