@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dtsbench.fusers import association as A
-from dtsbench.fusers.association import DEFAULT_GATE, Associator, associate
+from dtsbench.fusers.association import Associator, associate, match_points
 from dtsbench.scan import Scan
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti" / "sequences" / "00"
@@ -93,6 +93,17 @@ def test_points_beyond_the_gate_are_unmatched(dist, az, el, method):
         if method == "kdtree":  # exact: every point within the gate is found
             np.testing.assert_array_equal(match, np.arange(len(xyz)))
     assert (np.sqrt(d2[match >= 0]) <= gate + 1e-5).all()
+
+
+def test_match_points_on_arrays_is_associate_without_poses():
+    rng = np.random.default_rng(5)
+    pts = _lidar_like(rng, 500)
+    cur = pts.copy()
+    cur[:, :3] += rng.normal(0, 0.05, (500, 3)).astype(np.float32)
+    for method in A.METHODS:
+        m, d2 = match_points(pts[:, :3], cur[:, :3], method=method, return_distance=True)
+        np.testing.assert_array_equal(m, associate(Scan(pts), Scan(cur), method=method))
+        assert np.isinf(d2[m < 0]).all() and (d2[m >= 0] <= A.DEFAULT_GATE ** 2 + 1e-6).all()
 
 
 def test_relative_pose_convention():
