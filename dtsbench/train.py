@@ -387,7 +387,11 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     batcher = Batcher(train_ex, norm, cfg, rng)
     steps_per_epoch = math.ceil(len(train_ex) / cfg.batch_size)
     t0 = time.monotonic()
+    # every call of train() on this checkpoint (a resumed run may change the budget options)
+    runs = list(state.get("meta", {}).get("runs", [])) if state is not None else []
+    runs.append({"start_step": step, "train_config": asdict(cfg)})
     meta_base = {
+        "runs": runs,
         "train_config": asdict(cfg),
         "data": data_record or {},
         "class_names": list(classes.names),

@@ -91,6 +91,33 @@ def main() -> None:
         mark = " (shipped)" if best and h["step"] == best["step"] else ""
         lines.append(f"| {h['step']}{mark} | {h['epoch']} | {h.get('minutes', '')} | {h.get('train_loss', '')} | "
                      + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |")
+    dev = []
+    if cfg.get("lr") != 1e-4:
+        dev.append(f"Adam learning rate {cfg.get('lr'):g} (paper 1e-4): the CPU budget allows only "
+                   f"{meta.get('step', '?')} steps, far fewer than a converged run")
+    if cfg.get("lr_drop_at") is not None:
+        dev.append(f"learning rate multiplied by {cfg.get('lr_drop_factor')} after "
+                   f"{cfg.get('lr_drop_at')} of the run (the paper keeps it constant)")
+    if cfg.get("crop_width"):
+        dev.append(f"random {cfg.get('crop_width')}-column crops of the {v['width']}-column image "
+                   f"(the network is fully convolutional; validation and inference use the whole "
+                   f"image), half of them centred on an object pixel")
+    if cfg.get("flip"):
+        dev.append("random left-right mirroring (columns reversed, y negated)")
+    if cfg.get("class_weights") != "squeezeseg":
+        dev.append(f"class weights {cfg.get('class_weights')} from this data's pixel frequencies "
+                   "(the paper's [1, 4, 10, 20] were for the SqueezeSeg data)")
+    dev.append("trained on simulated scans only; never on real KITTI")
+    lines += ["", "## Deviations from the paper's recipe", ""] + [f"- {d}" for d in dev]
+    lines += [
+        "",
+        "## Use",
+        "",
+        "`dtsbench evaluate --segmenter dblidarnet` loads this file by default; "
+        "`--weights PATH` loads another checkpoint. Points outside the 90-degree front view get "
+        "probability 1 for background (the network does not see them; KITTI-style scoring "
+        "ignores them anyway: they are outside the camera image).",
+    ]
     if args.notes and args.notes.exists():
         lines += ["", args.notes.read_text().rstrip()]
     text = "\n".join(lines) + "\n"

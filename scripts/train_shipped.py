@@ -4,9 +4,11 @@
 
 Trains DBLiDARNet on the embedded benchmark's TRAIN split (sim-v2; never its test split) in the
 64x324 KITTI-tracking front view on the CPU. The budget (2 shared CPU cores, about 1.5 hours)
-forces deviations from the paper's recipe, all recorded in the checkpoint's meta and the model
-card: Adam 1e-3 (paper 1e-4) dropped to 1e-4 for the last 20 % of the run, random 128-column
-crops (half of them centred on an object), left-right mirroring. Everything else is the paper's:
+forces deviations from the paper's recipe, all recorded in the checkpoint's meta (one entry per
+run in ``meta["runs"]``) and the model card: Adam 1e-3 (paper 1e-4) dropped to 1e-4 for the last
+20 % of the run, random 96-column crops (three in four centred on an object pixel; the first
+300 steps of the shipped run used 128 columns and one in two), left-right mirroring, one torch
+thread (on the shared 2-core machine two threads were four times slower per step). Everything else is the paper's:
 weighted softmax CE (inverse-sqrt frequency weights from the training pixels), L2 5e-4 on the conv
 weights, batch 2, 4x max-pool down-sampling, depth-separable db_4 / db_5.
 
@@ -35,7 +37,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--crop-width", type=int, default=128)
+    ap.add_argument("--crop-width", type=int, default=96)
+    ap.add_argument("--object-crop-prob", type=float, default=0.75)
     args = ap.parse_args()
 
     from dtsbench.sim.benchmark import benchmark_path
@@ -45,7 +48,7 @@ def main() -> None:
     cfg = TrainConfig(
         view="kitti-tracking", preset="dblidarnet", epochs=1000, max_minutes=args.minutes,
         batch_size=2, lr=args.lr, l2=5e-4, class_weights="inverse-sqrt",
-        crop_width=args.crop_width, object_crop_prob=0.5, flip=True, dropout=0.2,
+        crop_width=args.crop_width, object_crop_prob=args.object_crop_prob, flip=True, dropout=0.2,
         max_frames=args.max_frames, val_fraction=0.1, max_val_frames=24, seed=0,
         checkpoint_every=100, val_every=250, lr_drop_at=0.8, lr_drop_factor=0.1,
         threads=args.threads, device="cpu",

@@ -1,6 +1,8 @@
 """DBLiDARNet's architecture: the paper's parameter counts, Table I's shapes, the ablations."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -147,8 +149,11 @@ def test_ablation_depth_separable_blocks(preset, ds_blocks):
 
 
 def test_every_preset_runs_on_a_width_not_a_power_of_two():
-    for name in PRESETS:  # 324 / 4 = 81: the KITTI-tracking view's width, scaled down
-        assert _shapes(build(name), 8, 36)["output"] == (8, 36, 4), name
+    """Each preset's structure (slimmed to 2 layers a block for speed) at 8 x 36, a size that
+    needs padding (324 / 4 = 81: the KITTI-tracking view's width, scaled down)."""
+    for name, cfg in PRESETS.items():
+        slim = replace(cfg, encoder_layers=(2, 2, 2, 2), decoder_layers=(2,) * cfg.num_pools)
+        assert _shapes(DBLiDARNet(5, 4, slim), 8, 36)["output"] == (8, 36, 4), name
 
 
 def test_odd_sizes_are_padded_and_cropped():
