@@ -48,14 +48,17 @@ def main() -> None:
         model = build()
         randomise_bn(model)
     model.eval()
-    variants = {"fast": FastDBLiDARNet(model), "fast-separable": FastDBLiDARNet(model, fold_depthwise=False)}
+    variants = {"fast": FastDBLiDARNet(model), "fast-separable": FastDBLiDARNet(model, fold_depthwise=False),
+                "fast-bf16 (opt-in, not float32-exact)": FastDBLiDARNet(model, precision="bfloat16")}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch 1, float32")
     for size in args.sizes.split(","):
         h, w = (int(v) for v in size.split("x"))
         x = torch.randn(1, 5, h, w)
         with torch.inference_mode():
             ref = model(x)
-            diffs = {k: float((f(x) - ref).abs().max()) for k, f in variants.items()}
+            outs = {k: f(x) for k, f in variants.items()}
+            diffs = {k: float((o - ref).abs().max()) for k, o in outs.items()}
+            agree = {k: float((o.argmax(1) == ref.argmax(1)).float().mean()) for k, o in outs.items()}
             times = {"plain": [], **{k: [] for k in variants}}
             for _ in range(args.repeats):
                 t = time.perf_counter(); model(x); times["plain"].append(time.perf_counter() - t)
@@ -67,7 +70,8 @@ def main() -> None:
         for k in variants:
             pair = statistics.median(p / f for p, f in zip(times["plain"], times[k]))
             line += (f" | {k} median {med[k]:.0f} ms (min {best[k]:.0f}): {med['plain'] / med[k]:.2f}x "
-                     f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}")
+                     f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}, "
+                     f"argmax agreement {100 * agree[k]:.2f} %")
         print(line + f" | max|logit| {float(ref.abs().max()):.2f}", flush=True)
 
 

@@ -94,6 +94,20 @@ def test_fast_matches_plain_on_every_ablation(preset):
     assert not torch.equal(out[0], out[1])
 
 
+def test_fast_bfloat16_is_close_and_refuses_unknown_precisions():
+    cfg = replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2), decoder_layers=(2, 2))
+    torch.manual_seed(4)
+    model = randomise(DBLiDARNet(5, 4, cfg), 4)
+    x = torch.randn(1, 5, 16, 32)
+    with torch.no_grad():
+        ref = model(x)
+    out = FastDBLiDARNet(model, precision="bfloat16")(x)
+    assert out.dtype == torch.float32 and out.shape == ref.shape
+    assert float((out - ref).abs().max()) < 0.05 * float(ref.abs().max())
+    with pytest.raises(ValueError):
+        FastDBLiDARNet(model, precision="float16")
+
+
 # ---- checkpoints -------------------------------------------------------------------------------
 
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):

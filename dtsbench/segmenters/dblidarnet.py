@@ -50,13 +50,17 @@ class DBLiDARNetSegmenter:
     outside      "background" (default) or "uniform": probabilities of points outside the view
     num_classes  refuse a checkpoint with another class count
     view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
+    precision    CPU fast runner only: "float32" (default; the module's outputs to float
+                 rounding) or "bfloat16" (opt-in: bfloat16 convolutions, faster on CPUs with
+                 AMX / AVX512-BF16, probabilities within about 1e-2 of float32)
     """
 
     name = "dblidarnet"
 
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
                  fast: bool = True, threads: int | None = None, outside: str = "background",
-                 num_classes: int | None = None, view: str | None = None):
+                 num_classes: int | None = None, view: str | None = None,
+                 precision: str = "float32"):
         import torch
 
         from dtsbench.projection import get_view
@@ -98,9 +102,11 @@ class DBLiDARNetSegmenter:
         self.outside = outside
         self._runner = None
         if self.device.type == "cpu" and fast:
-            from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+            from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
 
-            self._runner = FastDBLiDARNet(self.model)
+            if precision not in PRECISIONS:
+                raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+            self._runner = FastDBLiDARNet(self.model, precision=precision)
         else:
             self.model = self.model.to(self.device)
 

@@ -31,6 +31,12 @@ from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DenseBlock
 
 _CL = torch.channels_last
 
+PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+"""Convolution precisions: float32 (the default: outputs equal the module's to float rounding)
+or bfloat16 (opt-in: convolutions in bfloat16 with float32 accumulation, which oneDNN runs on
+AMX / AVX512-BF16 units where the CPU has them; outputs then differ from the module's by about
+1e-2 relative, see ``scripts/bench_dblidarnet.py`` for the measured difference and agreement)."""
+
 
 def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
     inv = torch.rsqrt(bn.running_var.double() + bn.eps)
@@ -54,7 +60,8 @@ class _Layer:
     (the clamp) instead of an affine pass and a ReLU pass.
     """
 
-    def __init__(self, layer, fold_depthwise: bool):
+    def __init__(self, layer, fold_depthwise: bool, dtype: torch.dtype = torch.float32):
+        self.dtype = dtype
         scale, shift = _bn_affine(layer.norm)
         s, b = scale.double(), shift.double()
         self.c = c = s.numel()
@@ -70,12 +77,13 @@ class _Layer:
             self.bias64 = layer.pointwise.bias.detach().double()
             self.w64 = pw[:, :, 0, 0, None, None] * dw[:, 0][None]  # the same map as one 3x3 conv
             if not fold_depthwise:
+                # the 1x1 pointwise conv runs as a matrix product on the NHWC pixels
                 self.separable = ((dw * s[:, None, None, None]).float().contiguous(memory_format=_CL),
-                                  pw.float().contiguous(memory_format=_CL))
+                                  pw[:, :, 0, 0].t().float().contiguous())
         else:
             self.w64 = layer.conv.weight.detach().double()
             self.bias64 = layer.conv.bias.detach().double()
-        self.weight = (self.w64 * s[None, :, None, None]).float().contiguous(memory_format=_CL)
+        self.weight = (self.w64 * s[None, :, None, None]).to(dtype).contiguous(memory_format=_CL)
         self._const: dict[tuple[int, int], tuple] = {}
 
     def constant(self, h: int, w: int):
@@ -102,11 +110,20 @@ class _Layer:
         """The layer's new maps (B, g, H, W) from the clamped stack ``y`` (channels-last)."""
         h, w = y.shape[-2:]
         bias, borders, full = self.constant(h, w)
-        if self.separable is None:
+        if self.dtype != torch.float32:
+            # reduced-precision convolution (oneDNN / AMX), bias and border terms in float32
+            out = F.conv2d(y, self.weight, None, padding=1).float()
+            if bias is not None:
+                out += bias[:, None, None]
+        elif self.separable is None:
             out = F.conv2d(y, self.weight, bias, padding=1)
         else:
-            dw, pw = self.separable
-            out = F.conv2d(F.conv2d(y, dw, None, padding=1, groups=self.c), pw, bias)
+            dw, pw_t = self.separable
+            d = F.conv2d(y, dw, None, padding=1, groups=self.c)      # (B, c, H, W) channels-last
+            b_, _, hh, ww = d.shape
+            flat = d.permute(0, 2, 3, 1).reshape(-1, self.c)
+            out = (torch.addmm(bias, flat, pw_t) if bias is not None else flat @ pw_t)
+            out = out.view(b_, hh, ww, -1).permute(0, 3, 1, 2)
         if full is not None:
             out += full
         else:
@@ -119,11 +136,11 @@ class _Layer:
 
 
 class _Block:
-    def __init__(self, block: DenseBlock, fold_depthwise: bool):
+    def __init__(self, block: DenseBlock, fold_depthwise: bool, dtype: torch.dtype = torch.float32):
         self.cin = block.in_channels
         self.g = block.growth
         self.new_only = block.new_only
-        self.layers = [_Layer(l, fold_depthwise) for l in block.layers]
+        self.layers = [_Layer(l, fold_depthwise, dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
     def run(self, buf: torch.Tensor, scratch: torch.Tensor) -> torch.Tensor:
@@ -149,14 +166,20 @@ class FastDBLiDARNet:
     The runner copies the weights when built; rebuild it after changing the module.
     """
 
-    def __init__(self, model: DBLiDARNet, fold_depthwise: bool = True):
+    def __init__(self, model: DBLiDARNet, fold_depthwise: bool = True, precision: str = "float32"):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        self.precision = precision
+        self.dtype = dt = PRECISIONS[precision]
+        if dt != torch.float32:
+            fold_depthwise = True  # reduced-precision depthwise convs are slower than the folded ones
         self.config = cfg = model.config
-        self.conv_0 = (model.conv_0.weight.detach().float().contiguous(memory_format=_CL),
+        self.conv_0 = (model.conv_0.weight.detach().to(dt).contiguous(memory_format=_CL),
                        model.conv_0.bias.detach().float())
-        self.conv_1 = (model.conv_1.weight.detach().float().contiguous(memory_format=_CL),
+        self.conv_1 = (model.conv_1.weight.detach().to(dt).contiguous(memory_format=_CL),
                        model.conv_1.bias.detach().float())
         n_enc = len(cfg.encoder_layers)
-        self.blocks = [_Block(getattr(model, f"db_{i}"), fold_depthwise)
+        self.blocks = [_Block(getattr(model, f"db_{i}"), fold_depthwise, dt)
                        for i in range(n_enc + len(cfg.decoder_layers))]
         self.td = []
         for i in range(cfg.num_pools):
@@ -170,16 +193,23 @@ class FastDBLiDARNet:
         self.up = []
         for j in range(len(cfg.decoder_layers)):
             m = getattr(model, f"up_conv_{j}")
-            self.up.append((m.weight.detach().float().contiguous(memory_format=_CL),
+            self.up.append((m.weight.detach().to(dt).contiguous(memory_format=_CL),
                             m.bias.detach().float(), m.stride, m.padding, m.output_padding))
         self.conv_2 = (model.conv_2.weight.detach().float().contiguous(memory_format=_CL),
                        model.conv_2.bias.detach().float())
         self.num_classes = model.conv_2.out_channels
         self._scratch: torch.Tensor | None = None
 
+    def _conv(self, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, **kw) -> torch.Tensor:
+        if self.dtype == torch.float32:
+            return F.conv2d(x, w, b, **kw)
+        out = F.conv2d(x.to(self.dtype), w, None, **kw).float()
+        out += b[:, None, None]
+        return out
+
     def _scratch_for(self, numel: int) -> torch.Tensor:
         if self._scratch is None or self._scratch.numel() < numel:
-            self._scratch = torch.empty(numel, dtype=torch.float32)
+            self._scratch = torch.empty(numel, dtype=self.dtype)
         return self._scratch
 
     def _down(self, i: int, x: torch.Tensor) -> torch.Tensor:
@@ -208,8 +238,8 @@ class FastDBLiDARNet:
         max_c = max(blk.ctot for blk in self.blocks)
         scratch = self._scratch_for(b * hh * ww * max_c)
 
-        x = F.conv2d(x, *self.conv_0, padding=1)
-        x = F.conv2d(x, *self.conv_1, padding=1)
+        x = self._conv(x, *self.conv_0, padding=1)
+        x = self._conv(x, *self.conv_1, padding=1)
         n_enc = len(cfg.encoder_layers)
         skips = []
         for i in range(n_enc):
@@ -223,8 +253,13 @@ class FastDBLiDARNet:
                 x = self._down(i, x)
         for j in range(len(cfg.decoder_layers)):
             wt, bias, stride, padding, out_pad = self.up[j]
-            up = F.conv_transpose2d(x, wt, bias, stride=stride, padding=padding,
-                                    output_padding=out_pad)
+            if self.dtype == torch.float32:
+                up = F.conv_transpose2d(x, wt, bias, stride=stride, padding=padding,
+                                        output_padding=out_pad)
+            else:
+                up = F.conv_transpose2d(x.to(self.dtype), wt, None, stride=stride, padding=padding,
+                                        output_padding=out_pad).float()
+                up += bias[:, None, None]
             skip = skips[cfg.num_pools - 1 - j]
             blk = self.blocks[n_enc + j]
             bh, bw = up.shape[-2:]
