@@ -28,8 +28,10 @@ DEFAULT_CLAMP = 3.0
 """Log-odds bound (|l| <= 3, belief in [0.047, 0.953]), as occupancy mapping bounds its cells:
 a belief at the bound is overturned by one or two confident contrary measurements, so an error
 that the data association carries over (a point matched to the wrong object) does not persist.
-Same benchmark: clamp 3 -> mIoU 61.3, clamp 1 -> 58.4, clamp 10 (eps 1e-4) -> 49.6, unbounded
-(the paper's filter as written, ego-motion only) -> 40.5, against 55.7 without fusion."""
+sim-v2 test, motion="object", eps 0.05, mIoU gain over no fusion for clamp 3 / 5 / 7 / 10:
+projection baseline +5.5 / +3.3 / +1.5 / -0.6, DBLiDARNet (intermediate checkpoint) +3.8 / +4.7 /
++5.1 / +5.7. 3 has the best worst case and the best sum; a well-calibrated network gains more
+with a larger bound (``clamp=10``). See README "Bayes filter defaults"."""
 
 
 def logit(p: np.ndarray, eps: float = DEFAULT_EPS) -> np.ndarray:
