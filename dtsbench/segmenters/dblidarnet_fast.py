@@ -33,9 +33,10 @@ _CL = torch.channels_last
 
 PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 """Convolution precisions: float32 (the default: outputs equal the module's to float rounding)
-or bfloat16 (opt-in: convolutions in bfloat16 with float32 accumulation, which oneDNN runs on
-AMX / AVX512-BF16 units where the CPU has them; outputs then differ from the module's by about
-1e-2 relative, see ``scripts/bench_dblidarnet.py`` for the measured difference and agreement)."""
+or bfloat16 (opt-in: the dense-block buffers and the convolutions in bfloat16, with float32
+accumulation, bias and border terms; oneDNN runs them on AMX / AVX512-BF16 units where the CPU
+has them; outputs then differ from the module's by up to about 1e-2 relative, see
+``scripts/bench_dblidarnet.py`` for the measured difference and argmax agreement)."""
 
 
 def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -67,8 +68,8 @@ class _Layer:
         self.c = c = s.numel()
         inf = torch.tensor(float("inf"), dtype=torch.float64)
         thr = torch.where(s != 0, -b / torch.where(s != 0, s, torch.ones_like(s)), torch.zeros_like(s))
-        self.lo = torch.where(s > 0, thr, torch.where(s < 0, -inf, torch.zeros_like(s))).float()
-        self.hi = torch.where(s < 0, thr, torch.where(s > 0, inf, torch.zeros_like(s))).float()
+        self.lo = torch.where(s > 0, thr, torch.where(s < 0, -inf, torch.zeros_like(s))).to(dtype)
+        self.hi = torch.where(s < 0, thr, torch.where(s > 0, inf, torch.zeros_like(s))).to(dtype)
         self.d = torch.where(s != 0, b, b.clamp_min(0.0))
         self.separable = None
         if layer.depth_separable:
@@ -245,7 +246,7 @@ class FastDBLiDARNet:
         for i in range(n_enc):
             blk = self.blocks[i]
             bh, bw = x.shape[-2:]
-            buf = torch.empty(b, bh, bw, blk.ctot)
+            buf = torch.empty(b, bh, bw, blk.ctot, dtype=self.dtype)
             buf[..., : blk.cin].copy_(x.permute(0, 2, 3, 1))
             x = blk.run(buf, scratch)
             if i < cfg.num_pools:
@@ -263,12 +264,12 @@ class FastDBLiDARNet:
             skip = skips[cfg.num_pools - 1 - j]
             blk = self.blocks[n_enc + j]
             bh, bw = up.shape[-2:]
-            buf = torch.empty(b, bh, bw, blk.ctot)
+            buf = torch.empty(b, bh, bw, blk.ctot, dtype=self.dtype)
             cu = up.shape[1]
             buf[..., :cu].copy_(up.permute(0, 2, 3, 1))
             buf[..., cu: blk.cin].copy_(skip.permute(0, 2, 3, 1))
             x = blk.run(buf, scratch)
-        x = F.conv2d(x, *self.conv_2)
+        x = F.conv2d(x.float(), *self.conv_2)
         if ph or pw:
             x = x[..., :h, :w]
         return x.contiguous()
