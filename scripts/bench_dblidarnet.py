@@ -48,7 +48,7 @@ def main() -> None:
         model = build()
         randomise_bn(model)
     model.eval()
-    variants = {"fast": FastDBLiDARNet(model), "fast-separable": FastDBLiDARNet(model, fold_depthwise=False),
+    variants = {"fast": FastDBLiDARNet(model), "fast-all-folded": FastDBLiDARNet(model, fold_depthwise=True),
                 "fast-bf16 (opt-in, not float32-exact)": FastDBLiDARNet(model, precision="bfloat16")}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch 1, float32")
     for size in args.sizes.split(","):

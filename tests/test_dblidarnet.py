@@ -67,7 +67,7 @@ def _close(out: torch.Tensor, ref: torch.Tensor) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fold", [True, False])
+@pytest.mark.parametrize("fold", [True, False, "auto"])
 def test_fast_matches_plain_full_network_64x64(fold):
     torch.manual_seed(1)
     model = randomise(build(), 1)
@@ -88,7 +88,7 @@ def test_fast_matches_plain_on_every_ablation(preset):
     x = torch.randn(2, 5, 13, 37)  # batch of two, a size that needs padding
     with torch.no_grad():
         ref = model(x)
-    for fold in (True, False):
+    for fold in (True, False, "auto"):
         out = FastDBLiDARNet(model, fold_depthwise=fold)(x)
         assert _close(out, ref), (preset, fold)
     assert not torch.equal(out[0], out[1])

@@ -16,7 +16,9 @@ pass per dense layer. This runner, built once from a module's weights:
   shared stack, so this cannot be done once per channel for all consumers);
 - folds a depth-separable pair (3x3 depthwise without bias, then 1x1 pointwise with bias) into
   one ordinary 3x3 convolution with weights ``pointwise[o, j] * depthwise[j]`` where that is
-  faster (``fold_depthwise``): mathematically the same map, computed in one oneDNN call;
+  faster (``fold_depthwise``, by default per block, see ``AUTO_FOLD_MAX_CHANNELS``):
+  mathematically the same map, computed in one oneDNN call; unfolded, the pointwise conv runs as
+  a matrix product on the NHWC pixels;
 - runs under ``torch.inference_mode``; dropout is the identity in eval mode and is skipped.
 
 Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
@@ -136,12 +138,22 @@ class _Layer:
         return out
 
 
+AUTO_FOLD_MAX_CHANNELS = 400
+"""``fold_depthwise="auto"`` folds a depth-separable block whose widest layer input has fewer
+channels than this (db_5: 272-352) and keeps the wider ones separable (db_4: 512-624): measured
+on the 2-core development machine (one thread), the folded convolution is faster for db_5 at
+64x512 and the separable pair (depthwise conv + matrix product) 1.3-1.5x faster for db_4."""
+
+
 class _Block:
-    def __init__(self, block: DenseBlock, fold_depthwise: bool, dtype: torch.dtype = torch.float32):
+    def __init__(self, block: DenseBlock, fold_depthwise, dtype: torch.dtype = torch.float32):
         self.cin = block.in_channels
         self.g = block.growth
         self.new_only = block.new_only
-        self.layers = [_Layer(l, fold_depthwise, dtype) for l in block.layers]
+        if fold_depthwise == "auto":
+            widest = block.in_channels + (len(block.layers) - 1) * block.growth
+            fold_depthwise = widest < AUTO_FOLD_MAX_CHANNELS
+        self.layers = [_Layer(l, bool(fold_depthwise), dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
     def run(self, buf: torch.Tensor, scratch: torch.Tensor) -> torch.Tensor:
@@ -167,7 +179,7 @@ class FastDBLiDARNet:
     The runner copies the weights when built; rebuild it after changing the module.
     """
 
-    def __init__(self, model: DBLiDARNet, fold_depthwise: bool = True, precision: str = "float32"):
+    def __init__(self, model: DBLiDARNet, fold_depthwise="auto", precision: str = "float32"):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         self.precision = precision
