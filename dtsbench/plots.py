@@ -9,12 +9,12 @@ wrong points are red, points the ground truth does not score are dark grey.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from dtsbench.atomic import atomic_path
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 
 WRONG = (0.86, 0.0, 0.0)
@@ -40,21 +40,12 @@ def _pyplot():
 
 def save_figure(fig, path: str | os.PathLike[str], dpi: int = 100) -> Path:
     """Write ``fig`` as a PNG atomically (temp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=dpi)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=dpi)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         _pyplot().close(fig)
-    return path
+    return Path(path)
 
 
 def class_palette(classes: ClassSet) -> np.ndarray:

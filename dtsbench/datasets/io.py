@@ -20,12 +20,12 @@ Writes are atomic: a temporary file in the target folder, then ``os.replace``.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from dtsbench.atomic import atomic_write_with
 from dtsbench.errors import DataError
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
@@ -132,17 +132,7 @@ def read_open3d(path: Path) -> np.ndarray:
 
 
 def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_with(path, lambda tmp: write(str(tmp)))
 
 
 def write_bin(path: "str | os.PathLike[str]", points: np.ndarray) -> None:

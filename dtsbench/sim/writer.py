@@ -14,12 +14,12 @@ leaves half a file. The same seed gives the same bytes.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from dtsbench.atomic import atomic_write_bytes
 from dtsbench.errors import DtsbenchError
 from dtsbench.sim import kitti_format as K
 from dtsbench.sim.scene import KITTI_TYPES, Scene
@@ -40,18 +40,7 @@ them) and per-laser range offsets and intensity gains."""
 
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_bytes(path, data)
 
 
 @dataclass(frozen=True, eq=False)
