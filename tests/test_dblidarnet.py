@@ -147,7 +147,7 @@ def test_bad_checkpoints_are_refused_with_one_line(tmp_path):
     assert "no such" in _refused(tmp_path / "missing.pt")
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00not a checkpoint" * 10)
-    assert "not a readable" in _refused(junk)
+    assert "not a PyTorch checkpoint" in _refused(junk)
     other = tmp_path / "other.pt"
     torch.save({"state_dict": DBLiDARNet(config=SLIM).state_dict()}, other)
     assert "not a DBLiDARNet checkpoint" in _refused(other)
@@ -157,6 +157,9 @@ def test_bad_checkpoints_are_refused_with_one_line(tmp_path):
     evil = tmp_path / "evil.pt"
     evil.write_bytes(pickle.dumps({"format": ckpt.FORMAT, "x": object()}))
     _refused(evil)
+    evil_zip = tmp_path / "evil_zip.pt"
+    torch.save({"format": ckpt.FORMAT, "x": Path("/")}, evil_zip)  # a pickled non-tensor object
+    assert "refused without unpickling" in _refused(evil_zip)
     good = tiny_checkpoint(tmp_path / "good.pt")
     assert "view" in _refused(good, view="squeezeseg")
     assert "classes" in _refused(good, num_classes=20)
@@ -223,3 +226,17 @@ def test_shipped_weights_load_when_present():
     assert shipped_weights_path().stat().st_size <= 12 * 1024 * 1024
     p = seg.predict(random_scan(500))
     assert p.shape == (500, 4)
+
+
+def test_cli_refuses_a_bad_weights_file_in_one_line(tmp_path, capsys):
+    from dtsbench.cli import main
+    from dtsbench.sim.writer import simulate
+
+    root = simulate(tmp_path / "sim", sequences=1, frames=1, seed=3)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not weights")
+    rc = main(["evaluate", "--data", str(root), "--segmenter", "dblidarnet", "--weights", str(junk),
+               "--fuser", "none", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("dtsbench: error:") and str(junk) in err
+    assert len(err.splitlines()) == 1

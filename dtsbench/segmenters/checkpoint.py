@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
+import zipfile
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
@@ -82,12 +84,19 @@ def load(path: "str | os.PathLike[str]") -> dict:
         raise CheckpointError(f"{path}: no such checkpoint file")
     if not path.is_file():
         raise CheckpointError(f"{path}: not a file")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"{path}: not a PyTorch checkpoint (not a torch.save zip archive)")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    except pickle.UnpicklingError:
         raise CheckpointError(
-            f"{path}: not a readable PyTorch checkpoint ({type(exc).__name__}: {reason[:120]})"
+            f"{path}: not a DBLiDARNet checkpoint (holds objects other than tensors and plain "
+            "data; refused without unpickling them)"
+        ) from None
+    except Exception as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(
+            f"{path}: not a readable PyTorch checkpoint ({type(exc).__name__}{': ' + reason[:120] if reason else ''})"
         ) from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a DBLiDARNet checkpoint (no '{FORMAT}' format tag)")
