@@ -45,11 +45,12 @@ motions = st.tuples(
 )
 
 
-def _cells_crowded(xyz: np.ndarray, layers: int) -> bool:
-    """Whether some cell of the projection grid holds more points than it keeps (``layers``)."""
-    x, y, z = (np.ascontiguousarray(xyz[:, k]) for k in range(3))
-    r, c = A._cells(x, y, z, A.GRID_ROWS, A.GRID_COLS, *A._tan_range(x, y, z))
-    return np.bincount(r * A.GRID_COLS + c).max() > layers
+def _assert_same_as_exact(match, d2, ref, ref_d2):
+    """The same index as the exact search, or (a tie) a match at the same distance."""
+    same = match == ref
+    tie = (match >= 0) & (ref >= 0) & np.isclose(np.sqrt(d2), np.sqrt(ref_d2), rtol=0, atol=1e-6)
+    bad = np.flatnonzero(~(same | tie))
+    assert bad.size == 0, f"{bad.size} points differ, e.g. {bad[:5]}: {match[bad[:5]]} vs {ref[bad[:5]]}"
 
 
 @settings(max_examples=40, deadline=None)
@@ -65,8 +66,6 @@ def test_scan_matched_against_itself_under_rigid_motion_recovers_every_point(see
     local = (world - P_cur[:3, 3]) @ P_cur[:3, :3]
     perm = rng.permutation(len(pts))
     cur_pts = np.concatenate([local[perm], pts[perm, 3:]], 1).astype(np.float32)
-    if method == "projection":
-        assume(not _cells_crowded(cur_pts[:, :3], A.DEFAULT_LAYERS))
     cur = Scan(cur_pts, pose=P_cur)
     match = associate(prev, cur, method=method)
     np.testing.assert_array_equal(match, perm)
@@ -89,9 +88,7 @@ def test_points_beyond_the_gate_are_unmatched(dist, az, el, method):
     if dist > gate:
         assert (match == -1).all()
     else:
-        assert ((match == -1) | (match == np.arange(len(xyz)))).all()
-        if method == "kdtree":  # exact: every point within the gate is found
-            np.testing.assert_array_equal(match, np.arange(len(xyz)))
+        np.testing.assert_array_equal(match, np.arange(len(xyz)))  # exact: every one is found
     assert (np.sqrt(d2[match >= 0]) <= gate + 1e-5).all()
 
 
@@ -112,6 +109,68 @@ def test_relative_pose_convention():
     T = A.relative_pose(Scan(np.zeros((1, 4)), pose=P_prev), Scan(np.zeros((1, 4)), pose=P_cur))
     p = np.array([3.0, -1.0, 0.5, 1.0])
     np.testing.assert_allclose(P_cur @ (T @ p), P_prev @ p)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 3000), st.integers(1, 3000),
+       st.sampled_from([0.05, 0.3, 0.5, 2.0]), st.sampled_from(["lidar", "blob", "mixed"]))
+def test_projection_equals_the_kdtree_on_random_clouds(seed, n_prev, n_cur, gate, kind):
+    rng = np.random.default_rng(seed)
+
+    def cloud(n):
+        if kind == "lidar":
+            return _lidar_like(rng, n)[:, :3]
+        if kind == "blob":  # a dense blob anywhere, the sensor inside it or not
+            return (rng.normal(0, rng.uniform(0.1, 5), (n, 3)) + rng.normal(0, 3, 3)).astype(np.float32)
+        # LiDAR-like, plus points next to the sensor and above / below it (the poles)
+        pts = _lidar_like(rng, n)[:, :3]
+        k = max(1, n // 5)
+        pts[:k] = rng.normal(0, 0.5, (k, 3))
+        pts[k : 2 * k, :2] *= 1e-3
+        return pts.astype(np.float32)
+
+    prev, cur = cloud(n_prev), cloud(n_cur)
+    cur[: n_cur // 2] = prev[rng.integers(0, n_prev, n_cur // 2)] + rng.normal(0, gate / 2, (n_cur // 2, 3))
+    ref, ref_d2 = match_points(prev, cur, gate=gate, method="kdtree", return_distance=True)
+    m, d2 = match_points(prev, cur, gate=gate, method="projection", return_distance=True)
+    _assert_same_as_exact(m, d2, ref, ref_d2)
+
+
+def test_projection_gate_is_inclusive_and_exact():
+    prev = np.array([[10.0, 0, 0], [0, -20.0, 0], [0, 0, 0]], np.float32)
+    gate = 0.5
+    cur = np.array([[10.5, 0, 0], [0, np.nextafter(np.float32(-20.5), np.float32(-21)), 0],
+                    [0.25, 0, 0], [0, 0, 0.5], [30, 0, 0]], np.float32)
+    for method in ("projection", "kdtree"):
+        m, d2 = match_points(prev, cur, gate=gate, method=method, return_distance=True)
+        assert m.tolist() == [0, -1, 2, 2, -1], method  # exactly the gate: matched; beyond: not
+        assert d2[0] == 0.25 and np.isinf(d2[[1, 4]]).all()
+
+
+def test_projection_near_points_by_brute_force_and_by_the_kdtree_fallback(monkeypatch):
+    from dtsbench.fusers import nn_search
+
+    rng = np.random.default_rng(7)
+    prev = rng.normal(0, 1.0, (2000, 3)).astype(np.float32)  # most within 4 gates of the sensor
+    cur = (prev + rng.normal(0, 0.2, prev.shape)).astype(np.float32)
+    ref, ref_d2 = match_points(prev, cur, method="kdtree", return_distance=True)
+    m, d2 = match_points(prev, cur, method="projection", return_distance=True)
+    _assert_same_as_exact(m, d2, ref, ref_d2)
+    monkeypatch.setattr(nn_search, "BRUTE_LIMIT", 10)
+    m, d2 = match_points(prev, cur, method="projection", return_distance=True)
+    _assert_same_as_exact(m, d2, ref, ref_d2)
+
+
+def test_polynomial_arctangent_is_within_the_angle_margin():
+    from dtsbench.fusers.nn_search import ANGLE_MARGIN, _atan2
+
+    ang = np.linspace(-np.pi, np.pi, 20001)
+    for r in (1e-3, 1.0, 100.0):
+        y, x = r * np.sin(ang), r * np.cos(ang)
+        approx = np.array([_atan2(a, b) for a, b in zip(y, x)])
+        err = np.abs(np.angle(np.exp(1j * (approx - np.arctan2(y, x)))))
+        # the margin covers a binned point's error plus a query's
+        assert err.max() < 1.2e-5 and 2 * err.max() < ANGLE_MARGIN / 2
 
 
 def test_empty_scans_and_bad_arguments():
@@ -178,7 +237,7 @@ def test_object_motion_compensation_matches_a_moving_car_to_itself():
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")
-def test_real_kitti_scans_projection_agrees_with_exact_matching():
+def test_real_kitti_scans_projection_equals_exact_matching():
     calib = {k: np.array(v.split(), float) for k, v in
              (line.split(":", 1) for line in (DATA / "calib.txt").read_text().splitlines() if ":" in line)}
     Tr = np.eye(4)
@@ -188,12 +247,14 @@ def test_real_kitti_scans_projection_agrees_with_exact_matching():
     scans = [Scan(np.fromfile(DATA / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4), pose=poses[i])
              for i in range(2)]
     labels = np.fromfile(DATA / "labels" / "000000.label", np.uint32) & 0xFFFF
-    exact = associate(*scans, method="kdtree")
-    fast = associate(*scans, method="projection")
-    both = (exact >= 0) & (fast >= 0)
-    # the label the fuser would carry over is the exact match's label for nearly every point
-    assert np.mean(labels[fast[both]] == labels[exact[both]]) > 0.98
-    assert np.mean(fast >= 0) > 0.9 * np.mean(exact >= 0)
+    exact, exact_d2 = associate(*scans, method="kdtree", return_distance=True)
+    fast, fast_d2 = associate(*scans, method="projection", return_distance=True)
+    _assert_same_as_exact(fast, fast_d2, exact, exact_d2)
+    # the earlier window search: approximate, but the label it carries over is nearly always right
+    win = associate(*scans, method="window")
+    both = (exact >= 0) & (win >= 0)
+    assert np.mean(labels[win[both]] == labels[exact[both]]) > 0.98
+    assert np.mean(win >= 0) > 0.9 * np.mean(exact >= 0)
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")

@@ -4,20 +4,26 @@
 the relative pose ``inv(cur.pose) @ prev.pose`` and matches every current point to its nearest
 previous point (Euclidean, 3D) within ``gate`` metres; -1 where none is that close.
 
-Two methods:
+Three methods:
 
-``"projection"`` (default, O(N))
-    The transformed previous scan is written into a small spherical grid (64 rows over the
-    current scan's elevation range x 2048 columns over 360 degrees; ``layers`` points per cell,
-    and a point that finds its cell full takes a free cell beside it), and each current point
-    looks for the nearest previous point in 3D among the cells of a ``window`` (rows x columns,
-    default 3 x 5) around its own cell. Vectorised: one gather per window cell and layer, no
-    Python loop over points. It is approximate: a nearest neighbour outside the window, or a
-    point that found no cell, is missed; the distance and the gate are exact. Measured against
-    the exact search on real KITTI scans by ``scripts/bench_association.py``: the matched
-    previous point carries the exact match's label for 99.7% of points.
+``"projection"`` (default, O(N), exact)
+    The transformed previous scan is binned into a grid over directions seen from the current
+    sensor (rows by elevation, columns by azimuth, about one point per cell) and each current
+    point searches the cells outwards from its own until a lower bound on the distance to every
+    cell not yet searched exceeds the best match found (or the gate): the exact nearest neighbour
+    within the gate, compiled with numba (``dtsbench.fusers.nn_search``). The first call in a
+    fresh environment compiles it (seconds; cached on disk after that).
+``"window"``
+    The earlier, approximate numpy search: the previous scan written into a 64 x 2048 spherical
+    grid (``layers`` points per cell) and each current point compared with a fixed ``window``
+    (rows x columns, default 3 x 5) of cells around its own. It misses a nearest neighbour
+    outside the window (13% of points on real KITTI scans at the 0.5 m gate, where near the
+    sensor the gate spans dozens of columns); kept for comparison.
 ``"kdtree"``
     scipy's ``cKDTree`` on the previous scan, queried with the gate: the exact reference.
+
+Every method matches a point at distance <= ``gate`` and none farther (``scripts/bench_association.py``
+measures speed and agreement on real KITTI scans).
 
 ``Associator`` wraps this with state (the previous scan), pose estimation by ICP where the data
 has no poses, and optional per-object motion compensation (``dtsbench.fusers.objects``).
@@ -38,7 +44,7 @@ GRID_ROWS = 64
 GRID_COLS = 2048
 DEFAULT_WINDOW = (3, 5)
 DEFAULT_LAYERS = 2
-METHODS = ("projection", "kdtree")
+METHODS = ("projection", "window", "kdtree")
 
 _FAR = np.float32(1e6)  # coordinates of an empty cell: never within any gate
 _CHUNK = 16384  # current points per pass of the window search
@@ -50,16 +56,12 @@ def relative_pose(prev: Scan, cur: Scan) -> np.ndarray:
 
 
 def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, z float32 columns of ``xyz`` (N, 3) moved by the 4x4 ``T`` (column-wise, no copy of
-    an (N, 3) strided matmul, which is slow in numpy)."""
-    R = T[:3, :3].astype(np.float32)
-    t = T[:3, 3].astype(np.float32)
-    x, y, z = (np.ascontiguousarray(xyz[:, k], dtype=np.float32) for k in range(3))
-    return (
-        R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0],
-        R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1],
-        R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2],
-    )
+    """x, y, z float32 columns of ``xyz`` (N, >=3) moved by the 4x4 ``T`` (one compiled pass;
+    float32 arithmetic in the order of the numpy expression R @ p + t)."""
+    from dtsbench.fusers.nn_search import transform_points
+
+    out = transform_points(xyz, T)
+    return out[0], out[1], out[2]
 
 
 def _cells(x, y, z, rows: int, cols: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
@@ -216,6 +218,20 @@ def _match_projection(
     return match, dist2
 
 
+def _match(px, py, pz, cur_points, gate, method, window, layers, return_distance):
+    """(match, squared distance or None) of the current points against the moved previous
+    columns px, py, pz with ``method``."""
+    if method == "kdtree":
+        return _match_kdtree(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
+    cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
+    if method == "projection":
+        from dtsbench.fusers.nn_search import nearest_within
+
+        return nearest_within((px, py, pz), (cx, cy, cz), gate)
+    return _match_projection(px, py, pz, cx, cy, cz, gate=gate, window=window, layers=layers,
+                             return_distance=return_distance)
+
+
 def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
     from scipy.spatial import cKDTree
 
@@ -223,7 +239,8 @@ def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
     if prev_xyz.shape[0] == 0 or n_cur == 0:
         return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
     tree = cKDTree(prev_xyz)
-    d, i = tree.query(cur_xyz, distance_upper_bound=gate)
+    # cKDTree keeps distances strictly below the bound: nudge it so that exactly the gate matches
+    d, i = tree.query(cur_xyz, distance_upper_bound=np.nextafter(gate, np.inf))
     ok = np.isfinite(d) & (d <= gate)
     match = np.where(ok, i, -1).astype(np.int64)
     return match, np.where(ok, d * d, np.inf).astype(np.float32)
@@ -243,12 +260,8 @@ def match_points(
         raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
     prev_xyz = np.asarray(prev_xyz, np.float32)
     cur_xyz = np.asarray(cur_xyz, np.float32)
-    if method == "kdtree":
-        match, d2 = _match_kdtree(prev_xyz, cur_xyz, gate)
-    else:
-        cols = [np.ascontiguousarray(a[:, k]) for a in (prev_xyz, cur_xyz) for k in range(3)]
-        match, d2 = _match_projection(*cols, gate=gate, window=window, layers=layers,
-                                      return_distance=return_distance)
+    px, py, pz = (np.ascontiguousarray(prev_xyz[:, k]) for k in range(3))
+    match, d2 = _match(px, py, pz, cur_xyz, gate, method, window, layers, return_distance)
     return (match, d2) if return_distance else match
 
 
@@ -265,13 +278,8 @@ def associate(
     if not gate > 0:
         raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
     T = relative_pose(prev, cur) if T is None else np.asarray(T, np.float64)
-    px, py, pz = transform(prev.xyz, T)
-    if method == "kdtree":
-        match, d2 = _match_kdtree(np.stack([px, py, pz], 1), cur.xyz, gate)
-    else:
-        cx, cy, cz = (np.ascontiguousarray(cur.points[:, k]) for k in range(3))
-        match, d2 = _match_projection(px, py, pz, cx, cy, cz, gate=gate, window=window, layers=layers,
-                                      return_distance=return_distance)
+    px, py, pz = transform(prev.points, T)
+    match, d2 = _match(px, py, pz, cur.points, gate, method, window, layers, return_distance)
     return (match, d2) if return_distance else match
 
 
@@ -290,7 +298,7 @@ class Associator:
             folder), then ICP — started from the previous estimate (constant velocity).
     motion  "ego" (default): the relative pose only; "object": also move each moving object of
             the previous scan by its own fitted rigid motion (``dtsbench.fusers.objects``).
-    gate, method, window, layers: as for ``associate``.
+    gate, method, window, layers: as for ``associate`` (window and layers: method "window" only).
     After each step, ``last_T`` is the relative pose used and ``last_objects`` what was moved.
     """
 
@@ -336,16 +344,12 @@ class Associator:
             return np.full(len(scan), -1, np.int64)
         T = self.relative_pose(prev, scan)
         self.last_T = T
-        px, py, pz = transform(prev.xyz, T)
+        px, py, pz = transform(prev.points, T)
         if self.motion == "object":
             from dtsbench.fusers.objects import compensate_objects
 
             moved, self.last_objects = compensate_objects(np.stack([px, py, pz], 1), scan.xyz)
             px, py, pz = (np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
-        if self.method == "kdtree":
-            match, _ = _match_kdtree(np.stack([px, py, pz], 1), scan.xyz, self.gate)
-        else:
-            cx, cy, cz = (np.ascontiguousarray(scan.points[:, k]) for k in range(3))
-            match, _ = _match_projection(px, py, pz, cx, cy, cz, gate=self.gate, window=self.window,
-                                         layers=self.layers, return_distance=False)
+        match, _ = _match(px, py, pz, scan.points, self.gate, self.method, self.window,
+                          self.layers, False)
         return match
