@@ -311,7 +311,8 @@ def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, start, order, sx,
 
 
 _B = 16  # current points per block (one AVX-512 float32 vector)
-_CPAD = 3  # columns searched beside a block's own
+_CPAD = 6  # columns searched beside a block's own
+_RPAD = 2  # rows searched above and below a block's own
 _SPAN = 40  # widest block (columns) searched as a block
 _CHUNK = 64  # blocks per parallel task
 
@@ -330,6 +331,21 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
     g2f = np.float32(gate2 * (1.0 + 1e-5))
     colscale = cols / (2.0 * _PI)
     inv_h = 1.0 / h
+    # per point: horizontal range, range, row, column coordinate (branch-free, vectorised)
+    qrho = np.empty(n, np.float64)
+    qr = np.empty(n, np.float64)
+    qiq = np.empty(n, np.int64)
+    qu = np.empty(n, np.float64)
+    for q in prange(n):
+        x = np.float64(cx[q])
+        y = np.float64(cy[q])
+        z = np.float64(cz[q])
+        rho = math.sqrt(x * x + y * y)
+        qrho[q] = rho
+        qr[q] = math.sqrt(rho * rho + z * z)
+        e = (_atan2_jit(z, rho) - lo) * inv_h
+        qiq[q] = min(max(int(e if e > -1.0 else -1.0), -1), rows)
+        qu[q] = (_atan2_jit(y, x) + _PI) * colscale
     nblk = (n + _B - 1) // _B
     ntask = (nblk + _CHUNK - 1) // _CHUNK
     for task in prange(ntask):
@@ -338,9 +354,8 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
         qz = np.empty(_B, np.float32)
         bd = np.empty(_B, np.float32)
         bt = np.empty(_B, np.int64)
-        qi = np.empty(_B, np.int64)
         qj = np.empty(_B, np.int64)
-        qu = np.empty(_B, np.float64)
+        live = np.empty(_B, np.bool_)
         for blk in range(task * _CHUNK, min(nblk, (task + 1) * _CHUNK)):
             q0 = blk * _B
             nq = min(n, q0 + _B) - q0
@@ -354,15 +369,11 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                 qz[k] = np.float32(1e30)
                 bd[k] = g2f
                 bt[k] = -1
-                qi[k] = -1
+                live[k] = False
                 if k >= nq:
                     continue
                 q = q0 + k
-                x = np.float64(cx[q])
-                y = np.float64(cy[q])
-                z = np.float64(cz[q])
-                rho = math.sqrt(x * x + y * y)
-                r = math.sqrt(rho * rho + z * z)
+                r = qr[q]
                 match[q] = -1
                 dist2[q] = np.inf
                 if not r < np.inf:
@@ -370,12 +381,11 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                 if r < near:
                     match[q] = -2
                     continue
-                iq = min(max(int(math.floor((_atan2_jit(z, rho) - lo) * inv_h)), 0), rows - 1)
-                uq = (_atan2_jit(y, x) + _PI) * colscale
-                jq = min(int(uq), cols - 1)
-                qi[k] = iq
+                live[k] = True
+                iq = min(max(qiq[q], 0), rows - 1)
+                qiq[q] = iq
+                jq = min(int(qu[q]), cols - 1)
                 qj[k] = jq
-                qu[k] = uq
                 qx[k] = cx[q]
                 qy[k] = cy[q]
                 qz[k] = cz[q]
@@ -386,11 +396,13 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
             if rmax < 0:
                 continue
             blockwise = rmax - rmin <= 2 and jmax - jmin <= _SPAN
-            R0 = max(rmin - 1, 0)
-            R1 = min(rmax + 1, rows - 1)
+            R0 = max(rmin - _RPAD, 0)
+            R1 = min(rmax + _RPAD, rows - 1)
             C0 = jmin - _CPAD
             C1 = jmax + _CPAD
             allcols = C1 - C0 + 1 >= cols
+            jr = (C1 + 1) % cols  # first column right of the rectangle, last one left of it
+            jl = (C0 - 1) % cols
             if blockwise:
                 for i in range(R0, R1 + 1):
                     base = i * cols
@@ -405,14 +417,14 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                     else:
                         _block_scan(start[base + a], start[base + b + 1], sx, sy, sz, qx, qy, qz, bd, bt)
             for k in range(nq):
-                if qi[k] < 0:
+                if not live[k]:
                     continue
                 q = q0 + k
                 x = np.float64(cx[q])
                 y = np.float64(cy[q])
                 z = np.float64(cz[q])
-                rho = math.sqrt(x * x + y * y)
-                r = math.sqrt(rho * rho + z * z)
+                rho = qrho[q]
+                r = qr[q]
                 best = gate2
                 bi = -1
                 t = bt[k]
@@ -436,13 +448,11 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                         i = R0 - 1
                         done = _bound(ruc[i] * z - rus[i] * rho, ruc[i] * rho + rus[i] * z, r) - tol > d
                     if done and not allcols:
-                        j = (C1 + 1) % cols
-                        done = _bound(cls_[j] * x - clc[j] * y, clc[j] * x + cls_[j] * y, rho) - tol > d
+                        done = _bound(cls_[jr] * x - clc[jr] * y, clc[jr] * x + cls_[jr] * y, rho) - tol > d
                         if done:
-                            j = (C0 - 1) % cols
-                            done = _bound(cuc[j] * y - cus[j] * x, cuc[j] * x + cus[j] * y, rho) - tol > d
+                            done = _bound(cuc[jl] * y - cus[jl] * x, cuc[jl] * x + cus[jl] * y, rho) - tol > d
                 if not done:
-                    best, bi = _search_one(x, y, z, rho, r, qi[k], qu[k], qj[k], best, bi, blockwise,
+                    best, bi = _search_one(x, y, z, rho, r, qiq[q], qu[q], qj[k], best, bi, blockwise,
                                            start, order, sx, sy, sz, rows, cols, margin, rls, rlc, rus, ruc)
                 match[q] = bi
                 dist2[q] = best if bi >= 0 else np.inf
