@@ -5,6 +5,7 @@ it times, in one run and interleaved, on the same moved previous scan:
   kdtree      scipy cKDTree built on the previous scan (moved into the current frame) + query
               with the gate: the exact reference;
   projection  ``associate(..., method="projection")``: the compiled exact grid search (default);
+  projection, N threads  the same search run in parallel on numba's threads (the machine's cores);
   window      ``associate(..., method="window")``: the earlier approximate numpy window search;
   bayes update  a full ``BayesFuser.update`` (association + filter update + scores), with
               ego-motion only and with per-object motion compensation (the fusers' default);
@@ -28,6 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from dtsbench.datasets.base import open_dataset
@@ -101,6 +103,14 @@ def main(argv=None) -> int:
         n_points.append(len(cur))
         (ref, refd), ts = _time(lambda: kdtree_query(prev, cur, args.gate), args.repeat)
         times["kdtree"] += ts
+        def parallel():
+            from dtsbench.fusers.nn_search import nearest_within
+
+            px, py, pz = transform(prev.points, relative_pose(prev, cur))
+            return nearest_within((px, py, pz), cur.xyz, args.gate, parallel=True)
+
+        _, ts = _time(parallel, args.repeat)
+        times.setdefault(f"projection, {numba.get_num_threads()} threads", []).extend(ts)
         for method in ("projection", "window"):
             (m, d2), ts = _time(lambda: associate(prev, cur, gate=args.gate, method=method,
                                                   return_distance=True), args.repeat)
