@@ -19,6 +19,14 @@ origin. The search:
    cosines (no trigonometry per cell) and with the edges widened by ``ANGLE_MARGIN``, more than
    the error of the polynomial arctangent that bins the points. So the result is the exact
    nearest neighbour within the gate; ties go to the lowest index.
+   To make this fast, blocks of 16 consecutive cur points (neighbours in a LiDAR scan's order)
+   are first compared in float32, 16 lanes at a time, with every prev point of a rectangle of
+   cells around the block (its rows +- up to 3, each outer row only if a point's row bound
+   needs it; its columns +- 6); a point whose best then provably beats every cell outside the
+   rectangle (the same bounds, at the rectangle's edges) is done, and only the others (about
+   8% of a KITTI scan) run the per-point search above, seeded with the block's best. A
+   float32 winner is re-measured in float64 against the gate; a float32 near-tie can pick a
+   point at the same distance to ~1e-7 relative.
 3. Points with r < ``near`` (default 4 gates), for which an angular bound says little, are
    matched by brute force against the prev points with range < near + gate (the triangle
    inequality: nothing else can be within the gate), or, if there are very many of both, by a
@@ -312,7 +320,7 @@ def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, start, order, sx,
 
 _B = 16  # current points per block (one AVX-512 float32 vector)
 _CPAD = 6  # columns searched beside a block's own
-_RPAD = 2  # rows searched above and below a block's own
+_RPAD = 3  # most rows searched above and below a block's own (each only if a point of the block needs it)
 _SPAN = 40  # widest block (columns) searched as a block
 _CHUNK = 64  # blocks per parallel task
 
@@ -404,18 +412,48 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
             jr = (C1 + 1) % cols  # first column right of the rectangle, last one left of it
             jl = (C0 - 1) % cols
             if blockwise:
-                for i in range(R0, R1 + 1):
-                    base = i * cols
-                    if allcols:
-                        _block_scan(start[base], start[base + cols], sx, sy, sz, qx, qy, qz, bd, bt)
-                        continue
-                    a = C0 % cols
-                    b = a + (C1 - C0)
-                    if b >= cols:
-                        _block_scan(start[base + a], start[base + cols], sx, sy, sz, qx, qy, qz, bd, bt)
-                        _block_scan(start[base], start[base + b - cols + 1], sx, sy, sz, qx, qy, qz, bd, bt)
-                    else:
-                        _block_scan(start[base + a], start[base + b + 1], sx, sy, sz, qx, qy, qz, bd, bt)
+                # the block's own rows, then rows outwards while some point's bound needs them
+                for kk in range(_RPAD + 1):
+                    for side in range(2):
+                        if kk == 0:
+                            if side == 1:
+                                continue
+                            i_a = rmin
+                            i_b = rmax
+                        else:
+                            i_a = rmax + kk if side == 0 else rmin - kk
+                            i_b = i_a
+                            if i_a < 0 or i_a >= rows:
+                                continue
+                            need = False
+                            for l in range(nq):
+                                if not live[l]:
+                                    continue
+                                ql = q0 + l
+                                zl = np.float64(cz[ql])
+                                rl = qr[ql]
+                                rhol = qrho[ql]
+                                if side == 0:
+                                    rb = _bound(rls[i_a] * rhol - rlc[i_a] * zl, rlc[i_a] * rhol + rls[i_a] * zl, rl)
+                                else:
+                                    rb = _bound(ruc[i_a] * zl - rus[i_a] * rhol, ruc[i_a] * rhol + rus[i_a] * zl, rl)
+                                if rb <= math.sqrt(np.float64(bd[l])) * (1.0 + 1e-5) + 1e-9 * (rl + 1.0):
+                                    need = True
+                                    break
+                            if not need:
+                                continue
+                        for i in range(i_a, i_b + 1):
+                            base = i * cols
+                            if allcols:
+                                _block_scan(start[base], start[base + cols], sx, sy, sz, qx, qy, qz, bd, bt)
+                                continue
+                            a = C0 % cols
+                            b = a + (C1 - C0)
+                            if b >= cols:
+                                _block_scan(start[base + a], start[base + cols], sx, sy, sz, qx, qy, qz, bd, bt)
+                                _block_scan(start[base], start[base + b - cols + 1], sx, sy, sz, qx, qy, qz, bd, bt)
+                            else:
+                                _block_scan(start[base + a], start[base + b + 1], sx, sy, sz, qx, qy, qz, bd, bt)
             for k in range(nq):
                 if not live[k]:
                     continue
