@@ -42,8 +42,19 @@ def main() -> None:
     meta = obj["meta"]
     working = args.working or args.weights.with_suffix(".resume.pt")
     history = meta.get("history", [])
+    wmeta = meta
     if working.exists():
-        history = ckpt.load(working)["meta"].get("history", history)
+        wmeta = ckpt.load(working)["meta"]
+        history = wmeta.get("history", history)
+    # "minutes" restart at 0 in every resumed run: make them cumulative
+    offset, last, total = 0.0, 0.0, []
+    for h in history:
+        m = float(h.get("minutes") or 0.0)
+        if m < last:
+            offset += last
+        last = m
+        total.append(round(offset + m, 1))
+    runs = wmeta.get("runs", [])
     cfg = meta.get("train_config", {})
     data = meta.get("data", {})
     best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None),
@@ -67,11 +78,12 @@ def main() -> None:
         f"training, {data.get('val_frames', '?')} held out for validation (the last "
         f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
         f"{cfg.get('max_val_frames', '?')}). The test split was never read.",
-        f"- Training: {meta.get('step', '?')} steps of batch {cfg.get('batch_size', '?')} "
-        f"({meta.get('epoch', '?')} full epochs of {meta.get('steps_per_epoch', '?')} steps), "
-        f"{meta.get('minutes', '?')} min on the CPU (torch {meta.get('torch', '?')}, "
-        f"{cfg.get('threads', '?')} threads); this file is the best validation point: "
-        f"step {best['step'] if best else '?'}.",
+        f"- Training: {wmeta.get('step', '?')} steps of batch {cfg.get('batch_size', '?')} "
+        f"({wmeta.get('epoch', '?')} full epochs of {wmeta.get('steps_per_epoch', '?')} steps) in "
+        f"about {total[-1] if total else '?'} min on the CPU (torch {meta.get('torch', '?')}, "
+        f"{cfg.get('threads', '?')} thread(s), {len(runs) or 1} resumed run(s) recorded); this "
+        f"file is the best validation point, step {best['step'] if best else '?'} "
+        f"(validation mean IoU over car / pedestrian / cyclist).",
         f"- Recipe: {meta.get('recipe', '')}; class weights "
         f"{[round(w, 2) for w in meta.get('class_weights', [])]} ({cfg.get('class_weights')}) from "
         f"training-pixel frequencies {[round(f, 4) for f in meta.get('class_frequencies', [])]}; "
@@ -85,23 +97,23 @@ def main() -> None:
         "| step | epoch | minutes | train loss | background | car | pedestrian | cyclist | mIoU (1..3) |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for h in history:
+    for h, tm in zip(history, total):
         iou = h.get("val_iou") or {}
         cells = [f"{100 * iou[n]:.1f}" if iou.get(n) is not None else "-" for n in obj["classes"]["names"]]
         mark = " (shipped)" if best and h["step"] == best["step"] else ""
-        lines.append(f"| {h['step']}{mark} | {h['epoch']} | {h.get('minutes', '')} | {h.get('train_loss', '')} | "
+        lines.append(f"| {h['step']}{mark} | {h['epoch']} | {tm} | {h.get('train_loss', '')} | "
                      + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |")
     dev = []
     if cfg.get("lr") != 1e-4:
         dev.append(f"Adam learning rate {cfg.get('lr'):g} (paper 1e-4): the CPU budget allows only "
-                   f"{meta.get('step', '?')} steps, far fewer than a converged run")
+                   f"{wmeta.get('step', '?')} steps, far fewer than a converged run")
     if cfg.get("lr_drop_at") is not None:
         dev.append(f"learning rate multiplied by {cfg.get('lr_drop_factor')} after "
                    f"{cfg.get('lr_drop_at')} of the run (the paper keeps it constant)")
     if cfg.get("crop_width"):
         dev.append(f"random {cfg.get('crop_width')}-column crops of the {v['width']}-column image "
                    f"(the network is fully convolutional; validation and inference use the whole "
-                   f"image), half of them centred on an object pixel")
+                   f"image), a share {cfg.get('object_crop_prob')} of them centred on an object pixel")
     if cfg.get("flip"):
         dev.append("random left-right mirroring (columns reversed, y negated)")
     if cfg.get("class_weights") != "squeezeseg":
