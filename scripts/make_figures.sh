@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Make the committed figures in docs/figures/ with the commands below (on the default embedded
 # benchmark, generated into the cache on first use). SEG picks the segmenter (default the
-# geometric projection baseline, which needs no weights; SEG=dblidarnet once weights ship).
+# shipped DBLiDARNet; SEG=projection for the geometric baseline, which needs no weights).
 #   bash scripts/make_figures.sh            # all three figures, a few minutes on 2 cores
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SEG=${SEG:-projection}
+SEG=${SEG:-dblidarnet}
 OUT=docs/figures
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
@@ -24,9 +24,16 @@ cp "$TMP/render/bev.png" "$OUT/bev.png"
 # that `dtsbench bench --segmenter projection --fuser none,bayes,vote,ema --frames 10` measured
 # on the 2-core development machine while it was quiet (a loaded machine measured 3x more), pinned
 # here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json file).
-STAGE_MS=${STAGE_MS:-segment=42.2,fuse:none=1.5,fuse:bayes=60.4,fuse:vote=88.9,fuse:ema=68.0}
+# dblidarnet: the medians that `dtsbench evaluate --segmenter dblidarnet --segmenter-opt threads=1`
+# recorded for baselines/results/dblidarnet (one torch thread, shared 2-core machine).
+case "$SEG" in
+  projection) DEFAULT_STAGE_MS=segment=42.2,fuse:none=1.5,fuse:bayes=60.4,fuse:vote=88.9,fuse:ema=68.0 ;;
+  dblidarnet) DEFAULT_STAGE_MS=segment=360.5,fuse:none=1.5,fuse:bayes=107.3,fuse:vote=111.5,fuse:ema=103.8 ;;
+  *) DEFAULT_STAGE_MS= ;;
+esac
+STAGE_MS=${STAGE_MS:-$DEFAULT_STAGE_MS}
 dtsbench evaluate --segmenter "$SEG" --fuser none,bayes,vote,ema --max-frames 40 \
-  --clock stream --latency simulated --stage-ms "$STAGE_MS" --no-progress --figures --out "$TMP/eval"
+  --clock stream --latency simulated ${STAGE_MS:+--stage-ms "$STAGE_MS"} --no-progress --figures --out "$TMP/eval"
 cp "$TMP/eval/consistency.png" "$OUT/consistency.png"
 
 ls -l "$OUT"/*.png
