@@ -191,22 +191,28 @@ def write_points(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
         raise ValueError(f"write_points: unsupported format {suffix!r}")
 
 
-def read_matrix_lines(path: Path) -> np.ndarray:
-    """A text file of rows of numbers (poses.txt, times.txt) as a float64 array (rows, cols)."""
+def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np.ndarray:
+    """A text file of rows of numbers (poses.txt, times.txt, oxts) as a float64 array (rows, cols).
+
+    Every non-blank line must hold the same number of fields, at least ``min_fields``; ``what``
+    names the file in the error ("oxts file not found").
+    """
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise DataError(path, "file not found") from None
+        raise DataError(path, f"{what} not found") from None
     rows = []
     width = None
     for lineno, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
         if not fields:
             continue
+        if len(fields) < min_fields:
+            raise DataError(path, f"line {lineno}: {len(fields)} fields, expected at least {min_fields}")
         if width is None:
             width = len(fields)
         elif len(fields) != width:
-            raise DataError(path, f"line {lineno}: {len(fields)} fields, expected {width}")
+            raise DataError(path, f"line {lineno}: {len(fields)} fields, expected {width} like the lines before")
         try:
             rows.append([float(f) for f in fields])
         except ValueError:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtsbench.datasets.io import read_matrix_lines
 from dtsbench.errors import DataError
 
 EARTH_RADIUS = 6378137.0
@@ -32,29 +33,10 @@ OXTS_FIELDS = 30
 def read_oxts(path: "str | Path") -> np.ndarray:
     """(F, K>=6) float64 rows of an oxts file (K = 30 for KITTI's own files)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(path, "oxts file not found") from None
-    rows = []
-    width = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        fields = line.split()
-        if not fields:
-            continue
-        if len(fields) < 6:
-            raise DataError(path, f"line {lineno}: {len(fields)} fields, expected {OXTS_FIELDS} (at least 6)")
-        if width is None:
-            width = len(fields)
-        elif len(fields) != width:
-            raise DataError(path, f"line {lineno}: {len(fields)} fields, the lines before have {width}")
-        try:
-            rows.append([float(f) for f in fields])
-        except ValueError:
-            raise DataError(path, f"line {lineno}: not a number in {line.strip()[:60]!r}") from None
-    if not rows:
+    rows = read_matrix_lines(path, what="oxts file", min_fields=6)
+    if not len(rows):
         raise DataError(path, "oxts file is empty")
-    return np.asarray(rows, dtype=np.float64)
+    return rows
 
 
 def _rotation(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
