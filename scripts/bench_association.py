@@ -4,8 +4,10 @@ For each consecutive pair of the SemanticKITTI folder in ../shared/data (real sc
 it times, in one run and interleaved, on the same moved previous scan:
   kdtree      scipy cKDTree built on the previous scan (moved into the current frame) + query
               with the gate: the exact reference;
-  projection  ``associate(..., method="projection")``: the compiled exact grid search (default);
-  projection, N threads  the same search run in parallel on numba's threads (the machine's cores);
+  projection  ``associate(..., method="projection")``: the compiled grid search (the default),
+              on all numba threads and on one;
+  exact       ``associate(..., method="exact")``: the same search with every match proven the
+              nearest, on all threads and on one;
   window      ``associate(..., method="window")``: the earlier approximate numpy window search;
   bayes update  a full ``BayesFuser.update`` (association + filter update + scores), with
               ego-motion only and with per-object motion compensation (the fusers' default);
@@ -21,6 +23,7 @@ states the first-call time in a fresh process with an empty numba cache.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import subprocess
@@ -103,41 +106,42 @@ def main(argv=None) -> int:
         n_points.append(len(cur))
         (ref, refd), ts = _time(lambda: kdtree_query(prev, cur, args.gate), args.repeat)
         times["kdtree"] += ts
-        def parallel():
-            from dtsbench.fusers.nn_search import nearest_within
-
-            px, py, pz = transform(prev.points, relative_pose(prev, cur))
-            return nearest_within((px, py, pz), cur.xyz, args.gate, parallel=True)
-
-        _, ts = _time(parallel, args.repeat)
-        times.setdefault(f"projection, {numba.get_num_threads()} threads", []).extend(ts)
-        for method in ("projection", "window"):
-            (m, d2), ts = _time(lambda: associate(prev, cur, gate=args.gate, method=method,
-                                                  return_distance=True), args.repeat)
-            times.setdefault(method, []).extend(ts)
-            st = stats.setdefault(method, {"index agree": [], "dist agree": [], "match agree": [],
-                                           "matched": []})
-            st["index agree"].append(float(np.mean(m == ref)))
-            both = (m >= 0) & (ref >= 0)
-            tie = np.zeros(len(m), bool)
-            tie[both] = np.abs(np.sqrt(d2[both].astype(np.float64)) - refd[both]) <= 1e-6
-            st["dist agree"].append(float(np.mean((m == ref) | tie)))
-            st["match agree"].append(float(np.mean((m >= 0) == (ref >= 0))))
-            st["matched"].append(float(np.mean(m >= 0)))
+        threads = numba.get_num_threads()
+        for method in ("projection", "exact", "window"):
+            for nt in ((threads, 1) if method != "window" else (threads,)):
+                key = method if nt == threads or method == "window" else f"{method}, 1 thread"
+                numba.set_num_threads(nt)
+                (m, d2), ts = _time(lambda: associate(prev, cur, gate=args.gate, method=method,
+                                                      return_distance=True), args.repeat)
+                numba.set_num_threads(threads)
+                times.setdefault(key, []).extend(ts)
+                if key != method:
+                    continue
+                st = stats.setdefault(method, {"index agree": [], "dist agree": [], "match agree": [],
+                                               "matched": []})
+                st["index agree"].append(float(np.mean(m == ref)))
+                both = (m >= 0) & (ref >= 0)
+                tie = np.zeros(len(m), bool)
+                tie[both] = np.abs(np.sqrt(d2[both].astype(np.float64)) - refd[both]) <= 1e-6
+                st["dist agree"].append(float(np.mean((m == ref) | tie)))
+                st["match agree"].append(float(np.mean((m >= 0) == (ref >= 0))))
+                st["matched"].append(float(np.mean(m >= 0)))
         stats.setdefault("kdtree", {"matched": []})["matched"].append(float(np.mean(ref >= 0)))
         probs = np.random.default_rng(0).dirichlet(np.ones(4), len(cur)).astype(np.float32)
         for key, motion in (("bayes update, motion=ego", "ego"), ("bayes update, motion=object", "object")):
-            fuser = BayesFuser(motion=motion)
-            fuser.update(prev, np.random.default_rng(1).dirichlet(np.ones(4), len(prev)).astype(np.float32))
-            state = (fuser.logodds, fuser.associator._prev)
+            base = BayesFuser(motion=motion)
+            base.update(prev, np.random.default_rng(1).dirichlet(np.ones(4), len(prev)).astype(np.float32))
 
-            def one_update():
-                fuser.logodds, fuser.associator._prev = state
-                return fuser.update(cur, probs)
+            def one_update():  # from the same state every time (update replaces, never mutates, it)
+                f = copy.copy(base)
+                f.associator = copy.copy(base.associator)
+                return f.update(cur, probs)
 
             _, ts = _time(one_update, args.repeat)
             times.setdefault(key, []).extend(ts)
     kd = float(np.median(times["kdtree"]))
+    print(f"numba threads: {numba.get_num_threads()} ({numba.threading_layer()} layer); the rows "
+          f"without a thread count use them all")
     print(f"{len(frames) - 1} consecutive pairs of real KITTI scans (sequence 00, real poses), "
           f"{int(np.mean(n_points))} points per scan on average, gate {args.gate} m, "
           f"{args.repeat} runs each, interleaved")

@@ -215,3 +215,29 @@ def test_bad_options_are_refused():
     f = BayesFuser(prior=[0.5, 0.5], pose="data")
     with pytest.raises(ValueError, match="2 values for 4 classes"):
         f.update(_static_scan(1, 0), np.full((1, 4), 0.25, np.float32))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.lists(any_prob, min_size=4, max_size=4), min_size=1, max_size=12),
+    st.floats(min_value=0.5, max_value=30.0),
+    st.floats(min_value=1e-6, max_value=0.2),
+    st.sampled_from(["uniform", 0.3, [0.6, 0.2, 0.1, 0.1]]),
+)
+def test_clamped_fuser_in_odds_equals_the_log_odds_filter(measurements, clamp, eps, prior):
+    """With a clamp the fuser runs in odds (one compiled pass); it is the same filter as the
+    log-odds functions, step by step, to float32 rounding, and its softmax ranks as l_t does."""
+    f = BayesFuser(clamp=clamp, eps=eps, prior=prior, output="logodds", pose="data")
+    l0 = lo.prior_logodds(prior, 4)
+    l_ref = None
+    for t, m in enumerate(measurements):
+        xi = np.tile(np.array(m, np.float32), (3, 1))
+        out = f.update(_static_scan(3, t), xi)
+        l_ref = lo.update(l0 if l_ref is None else l_ref, xi.astype(np.float64), l0, eps=eps, clamp=clamp)
+        np.testing.assert_allclose(out, l_ref, rtol=1e-5, atol=2e-5 * (1 + clamp))
+    soft = BayesFuser(clamp=clamp, eps=eps, prior=prior, pose="data")
+    for t, m in enumerate(measurements):
+        s = soft.update(_static_scan(3, t), np.tile(np.array(m, np.float32), (3, 1)))
+    np.testing.assert_allclose(s.sum(1), 1.0, rtol=1e-5)
+    top = l_ref[0].max()
+    assert np.all(l_ref[0][s[0].argmax()] >= top - 1e-4 * (1 + clamp))

@@ -13,12 +13,22 @@ to 1 like a segmenter's, whose arg-max is the class of largest log odds — the 
 Exact ties (two classes both at the clamp bound) are broken by the current measurement.
 ``output="belief"`` returns the per-class beliefs sigmoid(l_t) (each in [0, 1], rows do not sum
 to 1), ``output="logodds"`` l_t itself. ``fuser.logodds`` always holds the current l_t.
+
+With a clamp (the default), the update runs in odds, o = exp(l), as one compiled pass over the
+points: o_t = xi / (1 - xi) * o_{t-1}[match] / o_0, clipped to [exp(-clamp), exp(clamp)] — the
+same filter (exp of the log-odds update; ``tests/test_bayes_props.py`` checks them against each
+other) without a logarithm or exponential per point and class, and softmax(l_t) is o_t over its
+row sum. Unbounded (``clamp="none"``, the paper's filter) it runs in log odds with numpy, where
+odds could overflow.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
+import numba as nb
 import numpy as np
+from numba import prange
 
 from dtsbench.fusers import logodds as lo
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
@@ -27,6 +37,36 @@ from dtsbench.scan import Scan
 
 OUTPUTS = ("softmax", "belief", "logodds")
 _TIE_BREAK = 1e-3  # log-odds weight of the current measurement in the returned scores only
+_ODDS_MAX_CLAMP = 30.0  # largest clamp run in odds (float32 odds stay far from overflow)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _odds_step(prev, match, xi, inv_o0, o_lo, o_hi, eps, tie, out, scores):
+    """One filter step of every point in odds. ``prev`` and ``out`` are (N+1, C): row 0 holds the
+    prior's odds (where a point without a match starts), row 1 + i point i's odds. ``scores``
+    gets softmax(l_t) = o_t * (1 + tie * xi) / row sum (the tie factor only breaks exact ties,
+    as exp(tie * xi) would). NaN probabilities count as 0.5, as ``logodds.logit`` does."""
+    n, c = xi.shape
+    e0 = np.float32(eps)
+    e1 = np.float32(1.0 - eps)
+    one = np.float32(1.0)
+    for k in range(c):
+        out[0, k] = prev[0, k]
+    for i in prange(n):
+        m = match[i] + 1
+        total = np.float32(0.0)
+        for k in range(c):
+            p = xi[i, k]
+            p = np.float32(0.5) if p != p else min(max(p, e0), e1)
+            o = p / (one - p) * prev[m, k] * inv_o0[k]
+            o = min(max(o, o_lo), o_hi)
+            out[i + 1, k] = o
+            v = o + o * tie * p
+            scores[i, k] = v
+            total += v
+        inv = one / total
+        for k in range(c):
+            scores[i, k] *= inv
 
 
 class BayesFuser:
@@ -42,7 +82,9 @@ class BayesFuser:
     motion  "object" (default: ego-motion plus each moving object's own rigid motion, as the
             paper's point-wise motion does) or "ego" (the scans' relative pose only; faster).
     pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp".
-    method  association search, "projection" (fast) or "kdtree" (exact).
+    method  association search: "projection" (default; the compiled grid search, the exact
+            nearest neighbour for 99.7 % of points), "exact" (the same, proven exact) or
+            "kdtree" (scipy, exact); see ``dtsbench.fusers.association``.
     output  "softmax" (default), "belief" or "logodds": what ``update`` returns.
     """
 
@@ -71,26 +113,60 @@ class BayesFuser:
 
     def reset(self) -> None:
         self.associator.reset()
-        self.logodds: np.ndarray | None = None
+        self._logodds: np.ndarray | None = None
+        self._odds: np.ndarray | None = None  # (N+1, C): prior odds, then each point's
         self._l0: np.ndarray | None = None
+
+    @property
+    def logodds(self) -> np.ndarray | None:
+        """(N, C) log odds l_t of the last scan's points (None before the first update)."""
+        if self._logodds is None and self._odds is not None:
+            self._logodds = np.log(self._odds[1:])
+        return self._logodds
+
+    @property
+    def _in_odds(self) -> bool:
+        return self.clamp is not None and self.clamp <= _ODDS_MAX_CLAMP
 
     def update(self, scan: Scan, probs: np.ndarray) -> np.ndarray:
         xi = check_probs(scan, probs)
         n, c = xi.shape
         if self._l0 is None or self._l0.shape[0] != c:
-            if self.logodds is not None and self._l0 is not None:
+            if (self._logodds is not None or self._odds is not None) and self._l0 is not None:
                 raise ValueError(f"the number of classes changed from {self._l0.shape[0]} to {c} within a sequence")
             self._l0 = lo.prior_logodds(self.prior, c).astype(np.float32)
         l0 = self._l0
         match = self.associator.step(scan)
-        if self.logodds is None:
+        if self._in_odds:
+            return self._update_odds(match, xi)
+        if self._logodds is None:
             l_prev = np.broadcast_to(l0, (n, c))
         else:
-            l_prev = take_rows(self.logodds, np.maximum(match, 0))
+            l_prev = take_rows(self._logodds, np.maximum(match, 0))
             l_prev[match < 0] = l0  # no correspondence: start from the prior
         l_t = lo.update(l_prev, xi, l0, eps=self.eps, clamp=self.clamp).astype(np.float32, copy=False)
-        self.logodds = l_t
+        self._logodds = l_t
         return self._scores(l_t, xi)
+
+    def _update_odds(self, match: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        n, c = xi.shape
+        prev = self._odds
+        if prev is None:  # first scan: every point starts from the prior (match is all -1)
+            prev = np.exp(self._l0.astype(np.float64)).astype(np.float32)[None, :]
+            match = np.full(n, -1, np.int64)
+        out = np.empty((n + 1, c), np.float32)
+        scores = np.empty((n, c), np.float32)
+        inv_o0 = np.exp(-self._l0.astype(np.float64)).astype(np.float32)
+        _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), np.ascontiguousarray(xi),
+                   inv_o0, np.float32(math.exp(-self.clamp)), np.float32(math.exp(self.clamp)),
+                   np.float32(self.eps), np.float32(_TIE_BREAK), out, scores)
+        self._odds, self._logodds = out, None
+        if self.output == "logodds":
+            return self.logodds.copy()
+        if self.output == "belief":
+            o = out[1:]
+            return o / (np.float32(1.0) + o)
+        return scores
 
     def _scores(self, l_t: np.ndarray, xi: np.ndarray) -> np.ndarray:
         if self.output == "logodds":

@@ -118,7 +118,7 @@ def _build(px, py, pz, rows, cols, near, near_keep):
     ci = np.empty(n, np.int64)
     rr = np.empty(n, np.float64)
     colscale = cols / (2.0 * _PI)
-    for i in range(n):  # branch-free, vectorised by LLVM
+    for i in prange(n):  # branch-free, vectorised by LLVM
         x = np.float64(px[i])
         y = np.float64(py[i])
         z = np.float64(pz[i])
@@ -182,7 +182,8 @@ def _build(px, py, pz, rows, cols, near, near_keep):
     return start, order, sx, sy, sz, lo, h, near_idx
 
 
-_build_jit = nb.njit(cache=True, nogil=True)(_build)
+_build_serial = nb.njit(cache=True, nogil=True)(_build)
+_build_parallel = nb.njit(cache=True, nogil=True, parallel=True)(_build)
 
 
 def _edge_tables(lo, h, rows, cols, margin):
@@ -322,18 +323,20 @@ _B = 16  # current points per block (one AVX-512 float32 vector)
 _CPAD = 6  # columns searched beside a block's own
 _RPAD = 3  # most rows searched above and below a block's own (each only if a point of the block needs it)
 _SPAN = 40  # widest block (columns) searched as a block
-_CHUNK = 64  # blocks per parallel task
+_TASKS = 256  # parallel tasks (each takes every 256th block)
 
 
 def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, margin,
-           rls, rlc, rus, ruc, cls_, clc, cus, cuc, match, dist2):
+           rls, rlc, rus, ruc, cls_, clc, cus, cuc, prove, match, dist2):
     """Search of every cur point (see the module docstring); cur points nearer than ``near``
     get match -2 (left to the brute-force pass).
 
     Blocks of 16 consecutive cur points (neighbours in a LiDAR scan's order) are first compared,
     in float32 and 16 lanes at a time, with every prev point of the rows and columns around the
     block; a point whose best then provably beats everything outside that rectangle is done,
-    the others continue with the exact per-point search (``_search_one``)."""
+    the others continue with the exact per-point search (``_search_one``). Unless ``prove``, a
+    point that found a match in the rectangle keeps it unproven (only points without one search
+    on, so an "unmatched" answer stays exact)."""
     n = cx.shape[0]
     gate2 = gate * gate
     g2f = np.float32(gate2 * (1.0 + 1e-5))
@@ -355,7 +358,9 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
         qiq[q] = min(max(int(e if e > -1.0 else -1.0), -1), rows)
         qu[q] = (_atan2_jit(y, x) + _PI) * colscale
     nblk = (n + _B - 1) // _B
-    ntask = (nblk + _CHUNK - 1) // _CHUNK
+    # tasks take every ntask-th block: the cost per block varies along a scan (near rings are
+    # dearer), and interleaving spreads it evenly over the threads' static shares
+    ntask = min(nblk, _TASKS)
     for task in prange(ntask):
         qx = np.empty(_B, np.float32)
         qy = np.empty(_B, np.float32)
@@ -364,7 +369,7 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
         bt = np.empty(_B, np.int64)
         qj = np.empty(_B, np.int64)
         live = np.empty(_B, np.bool_)
-        for blk in range(task * _CHUNK, min(nblk, (task + 1) * _CHUNK)):
+        for blk in range(task, nblk, ntask):
             q0 = blk * _B
             nq = min(n, q0 + _B) - q0
             rmin = rows
@@ -489,7 +494,7 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                         done = _bound(cls_[jr] * x - clc[jr] * y, clc[jr] * x + cls_[jr] * y, rho) - tol > d
                         if done:
                             done = _bound(cuc[jl] * y - cus[jl] * x, cuc[jl] * x + cus[jl] * y, rho) - tol > d
-                if not done:
+                if not done and (prove or bi < 0):
                     best, bi = _search_one(x, y, z, rho, r, qiq[q], qu[q], qj[k], best, bi, blockwise,
                                            start, order, sx, sy, sz, rows, cols, margin, rls, rlc, rus, ruc)
                 match[q] = bi
@@ -555,13 +560,17 @@ def grid_shape(n: int) -> tuple[int, int]:
 
 def nearest_within(
     prev_xyz, cur_xyz, gate: float, *, grid: tuple[int, int] | None = None,
-    parallel: bool = False, near: float | None = None,
+    parallel: bool = False, near: float | None = None, exact: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each ``cur`` point its nearest ``prev`` point at distance <= ``gate``: ((N_cur,) int64
     index or -1, (N_cur,) float32 squared distance or inf). ``prev_xyz`` and ``cur_xyz`` are each
     (N, 3) arrays or a tuple of three (N,) float32 columns, in one frame with the sensor at the
     origin. ``grid`` (rows, cols) defaults to ``grid_shape(len(prev))``; ``parallel`` runs the
-    search on all numba threads; ``near`` (metres, default 4 gates) as in the module docstring."""
+    search on all numba threads; ``near`` (metres, default 4 gates) as in the module docstring.
+    ``exact=False`` skips the proofs (step 2): a point keeps the nearest match of its block's
+    rectangle even where a nearer one might lie outside it (on real KITTI pairs 99.7 % of points
+    still get the exact answer, ``scripts/bench_association.py``); a point with no match in its
+    rectangle still searches exactly, so every -1 is exact and every match lies within the gate."""
     px, py, pz = _columns(prev_xyz)
     cx, cy, cz = _columns(cur_xyz)
     gate = float(gate)
@@ -573,11 +582,12 @@ def nearest_within(
     rows, cols = grid_shape(px.shape[0]) if grid is None else (int(grid[0]), int(grid[1]))
     near = NEAR_GATES * gate if near is None else float(near)
     keep = near + gate + 1e-6 * (near + gate) + 1e-9
-    start, order, sx, sy, sz, lo, h, near_p = _build_jit(px, py, pz, rows, cols, near, keep)
+    build = _build_parallel if parallel else _build_serial
+    start, order, sx, sy, sz, lo, h, near_p = build(px, py, pz, rows, cols, near, keep)
     tables = _edge_tables(lo, h, rows, cols, ANGLE_MARGIN)
     query = _query_parallel if parallel else _query_serial
     query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, ANGLE_MARGIN, *tables,
-          match, dist2)
+          bool(exact), match, dist2)
     near_q = np.flatnonzero(match == -2)
     if near_q.size:
         if near_q.size * near_p.size <= BRUTE_LIMIT:
