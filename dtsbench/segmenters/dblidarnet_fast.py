@@ -26,9 +26,11 @@ check the largest absolute difference).
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dtsbench.segmenters import dblidarnet_kernels as _kern
 from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DenseBlock
 
 _CL = torch.channels_last
@@ -145,32 +147,112 @@ on the 2-core development machine (one thread), the folded convolution is faster
 64x512 and the separable pair (depthwise conv + matrix product) 1.3-1.5x faster for db_4."""
 
 
+class _FusedLayer:
+    """One dense layer for the numba kernels: its BN as (s, b), its convolution unchanged.
+
+    Standard: ``z = bn_relu(x)`` in one pass into a scratch buffer, then the oneDNN 3x3 conv of
+    ``z`` with the layer's own weights and bias (zero padding of ``z`` is exactly the module's).
+    Depth-separable: the 3x3 depthwise taps as (9, c) for ``separable_bands`` and the pointwise
+    weights as a (c, g) matrix for one product a band.
+    """
+
+    def __init__(self, layer):
+        scale, shift = _bn_affine(layer.norm)
+        self.c = scale.numel()
+        self.s, self.b = scale.detach().numpy(), shift.detach().numpy()
+        self.separable = layer.depth_separable
+        if self.separable:
+            dw = layer.depthwise.weight.detach().float()[:, 0]        # (c, 3, 3)
+            self.taps = np.ascontiguousarray(dw.reshape(self.c, 9).t().numpy())
+            self.pw_t = layer.pointwise.weight.detach().float()[:, :, 0, 0].t().contiguous()
+            self.bias = layer.pointwise.bias.detach().float().contiguous()
+        else:
+            self.weight = layer.conv.weight.detach().float().contiguous(memory_format=_CL)
+            self.bias = layer.conv.bias.detach().float().contiguous()
+
+
 class _Block:
-    def __init__(self, block: DenseBlock, fold_depthwise, dtype: torch.dtype = torch.float32):
+    def __init__(self, block: DenseBlock, fold_depthwise, dtype: torch.dtype = torch.float32,
+                 kernels: str = "torch"):
         self.cin = block.in_channels
         self.g = block.growth
         self.new_only = block.new_only
+        self.kernels = kernels
+        if kernels == "numba":
+            self.layers = [_FusedLayer(l) for l in block.layers]
+            self.ctot = self.cin + len(self.layers) * self.g
+            self._passes: dict = {}
+            return
         if fold_depthwise == "auto":
             widest = block.in_channels + (len(block.layers) - 1) * block.growth
             fold_depthwise = widest < AUTO_FOLD_MAX_CHANNELS
         self.layers = [_Layer(l, bool(fold_depthwise), dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
-    def run(self, buf: torch.Tensor, scratch: torch.Tensor) -> torch.Tensor:
-        """``buf`` (B, H, W, ctot) holds the block input in its first ``cin`` channels.
+    def run(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> torch.Tensor:
+        """Run the block on the stack ``parent[..., off:off + ctot]`` of a contiguous
+        (B, H, W, P) buffer, whose first ``cin`` channels hold the block input.
 
-        Returns the block output as an NCHW-shaped, channels-last-strided view of ``buf``.
+        Returns the block output as an NCHW-shaped, channels-last-strided view of ``parent``.
         """
-        b, h, w, _ = buf.shape
-        c = self.cin
-        for layer in self.layers:
-            s = scratch[: b * h * w * c].view(b, h, w, c)
-            torch.clamp(buf[..., :c], layer.lo, layer.hi, out=s)
-            y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
-            buf[..., c:c + self.g].copy_(y.permute(0, 2, 3, 1))
-            c += self.g
-        out = buf[..., self.cin:] if self.new_only else buf
-        return out.permute(0, 3, 1, 2)
+        if self.kernels == "numba":
+            self._run_fused(parent, off, scratch)
+        else:
+            buf = parent[..., off:off + self.ctot]
+            b, h, w, _ = buf.shape
+            c = self.cin
+            for layer in self.layers:
+                s = scratch[: b * h * w * c].view(b, h, w, c)
+                torch.clamp(buf[..., :c], layer.lo, layer.hi, out=s)
+                y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
+                buf[..., c:c + self.g].copy_(y.permute(0, 2, 3, 1))
+                c += self.g
+        first = off + (self.cin if self.new_only else 0)
+        return parent[..., first:off + self.ctot].permute(0, 3, 1, 2)
+
+    def _run_fused(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> None:
+        """``run`` with the numba kernels (``dblidarnet_kernels``), image by image."""
+        b, h, w, _ = parent.shape
+        n = _kern.threads()
+        for i in range(b):
+            img = parent[i]
+            x = img.numpy()
+            c = self.cin
+            for layer in self.layers:
+                if layer.separable:
+                    self._separable(layer, img, x, off, c, n)
+                else:
+                    z = scratch[: h * w * c].view(1, h, w, c)
+                    _kern.bn_relu(x, off, c, layer.s, layer.b, z[0].numpy())
+                    y = F.conv2d(z.permute(0, 3, 1, 2), layer.weight, layer.bias, padding=1)
+                    img[..., off + c:off + c + self.g].copy_(y[0].permute(1, 2, 0))
+                c += self.g
+
+    def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
+                   n: int) -> None:
+        """One depth-separable layer: depthwise bands from the kernel, pointwise by addmm."""
+        h, w, _ = img.shape
+        key = (h, w, n)
+        sp = self._passes.get(key)
+        if sp is None:
+            sp = self._passes[key] = _kern.SeparablePass(h, w, self.ctot, n)
+        rings, d = sp.buffers(c)
+        d_t = torch.from_numpy(d).view(-1, c)
+        out = torch.empty(d_t.shape[0], self.g)
+        rows_per = sp.band * w
+        dst = img[..., off + c:off + c + self.g]
+        for step in range(sp.steps):
+            sp.run(x, off, c, layer.s, layer.b, layer.taps, rings, d, step)
+            torch.addmm(layer.bias, d_t, layer.pw_t, out=out)
+            for t, r0, r1 in sp.shares(step):
+                part = out[t * rows_per: t * rows_per + (r1 - r0) * w]
+                dst[r0:r1].copy_(part.view(r1 - r0, w, self.g))
+
+
+KERNELS = ("numba", "torch")
+"""Dense-layer kernels of ``FastDBLiDARNet``: "numba" (the default: fused BN + ReLU passes and a
+fused depth-separable pass, ``dblidarnet_kernels``) or "torch" (torch ops only: a per-channel
+clamp with BN folded into the weights, see ``_Layer``)."""
 
 
 class FastDBLiDARNet:
@@ -179,20 +261,25 @@ class FastDBLiDARNet:
     The runner copies the weights when built; rebuild it after changing the module.
     """
 
-    def __init__(self, model: DBLiDARNet, fold_depthwise="auto", precision: str = "float32"):
+    def __init__(self, model: DBLiDARNet, fold_depthwise="auto", precision: str = "float32",
+                 kernels: str = "numba"):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        if kernels not in KERNELS:
+            raise ValueError(f"kernels must be one of {', '.join(KERNELS)}, got {kernels!r}")
         self.precision = precision
         self.dtype = dt = PRECISIONS[precision]
         if dt != torch.float32:
             fold_depthwise = True  # reduced-precision depthwise convs are slower than the folded ones
+            kernels = "torch"      # the numba kernels are float32
+        self.kernels = kernels
         self.config = cfg = model.config
         self.conv_0 = (model.conv_0.weight.detach().to(dt).contiguous(memory_format=_CL),
                        model.conv_0.bias.detach().float())
         self.conv_1 = (model.conv_1.weight.detach().to(dt).contiguous(memory_format=_CL),
                        model.conv_1.bias.detach().float())
         n_enc = len(cfg.encoder_layers)
-        self.blocks = [_Block(getattr(model, f"db_{i}"), fold_depthwise, dt)
+        self.blocks = [_Block(getattr(model, f"db_{i}"), fold_depthwise, dt, kernels)
                        for i in range(n_enc + len(cfg.decoder_layers))]
         self.td = []
         for i in range(cfg.num_pools):
@@ -210,8 +297,11 @@ class FastDBLiDARNet:
                             m.bias.detach().float(), m.stride, m.padding, m.output_padding))
         self.conv_2 = (model.conv_2.weight.detach().float().contiguous(memory_format=_CL),
                        model.conv_2.bias.detach().float())
+        self.conv_2_t = (model.conv_2.weight.detach().float()[:, :, 0, 0].t().contiguous(),
+                         model.conv_2.bias.detach().float())
         self.num_classes = model.conv_2.out_channels
         self._scratch: torch.Tensor | None = None
+        self._bufs: tuple | None = None
 
     def _conv(self, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, **kw) -> torch.Tensor:
         if self.dtype == torch.float32:
@@ -238,6 +328,35 @@ class FastDBLiDARNet:
         with torch.inference_mode():
             return self._forward(x)
 
+    def _buffers(self, b: int, hh: int, ww: int) -> list[tuple[torch.Tensor, int]]:
+        """(parent, channel offset) of every block's stack for a (b, hh, ww) padded input.
+
+        A decoder block's buffer holds, in order, the up-convolution output, the skip stack and
+        its new maps; the encoder block whose stack is that skip works inside it (offset = the
+        up-convolution's channels), so skips are never copied. Kept for the last input size:
+        fresh buffers of this size would cost a page fault per 4 KiB on every call.
+        """
+        key = (b, hh, ww)
+        if self._bufs is not None and self._bufs[0] == key:
+            return self._bufs[1]
+        self._bufs = None
+        cfg = self.config
+        n_enc = len(cfg.encoder_layers)
+        sizes = [(hh // cfg.pool[0] ** min(i, cfg.num_pools), ww // cfg.pool[1] ** min(i, cfg.num_pools))
+                 for i in range(n_enc)]
+        out: list = [None] * len(self.blocks)
+        for j in range(len(cfg.decoder_layers)):
+            i = cfg.num_pools - 1 - j
+            blk = self.blocks[n_enc + j]
+            parent = torch.empty(b, *sizes[i], blk.ctot, dtype=self.dtype)
+            out[n_enc + j] = (parent, 0)
+            out[i] = (parent, self.up[j][0].shape[1])
+        for i in range(n_enc):
+            if out[i] is None:
+                out[i] = (torch.empty(b, *sizes[i], self.blocks[i].ctot, dtype=self.dtype), 0)
+        self._bufs = (key, out)
+        return out
+
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         cfg = self.config
         x = x.float()
@@ -250,20 +369,25 @@ class FastDBLiDARNet:
         b, _, hh, ww = x.shape
         max_c = max(blk.ctot for blk in self.blocks)
         scratch = self._scratch_for(b * hh * ww * max_c)
+        bufs = self._buffers(b, hh, ww)
 
         x = self._conv(x, *self.conv_0, padding=1)
         x = self._conv(x, *self.conv_1, padding=1)
         n_enc = len(cfg.encoder_layers)
-        skips = []
         for i in range(n_enc):
             blk = self.blocks[i]
-            bh, bw = x.shape[-2:]
-            buf = torch.empty(b, bh, bw, blk.ctot, dtype=self.dtype)
-            buf[..., : blk.cin].copy_(x.permute(0, 2, 3, 1))
-            x = blk.run(buf, scratch)
+            parent, off = bufs[i]
+            if x is not None:
+                parent[..., off:off + blk.cin].copy_(x.permute(0, 2, 3, 1))
+            x = blk.run(parent, off, scratch)
             if i < cfg.num_pools:
-                skips.append(x)
-                x = self._down(i, x)
+                if self.kernels == "numba" and cfg.downsample == "maxpool":
+                    nxt, noff = bufs[i + 1]
+                    for k in range(b):
+                        _kern.max_pool(parent[k].numpy(), off, blk.ctot, cfg.pool, nxt[k].numpy(), noff)
+                    x = None  # already in the next block's buffer
+                else:
+                    x = self._down(i, x)
         for j in range(len(cfg.decoder_layers)):
             wt, bias, stride, padding, out_pad = self.up[j]
             if self.dtype == torch.float32:
@@ -273,15 +397,19 @@ class FastDBLiDARNet:
                 up = F.conv_transpose2d(x.to(self.dtype), wt, None, stride=stride, padding=padding,
                                         output_padding=out_pad).float()
                 up += bias[:, None, None]
-            skip = skips[cfg.num_pools - 1 - j]
             blk = self.blocks[n_enc + j]
-            bh, bw = up.shape[-2:]
-            buf = torch.empty(b, bh, bw, blk.ctot, dtype=self.dtype)
-            cu = up.shape[1]
-            buf[..., :cu].copy_(up.permute(0, 2, 3, 1))
-            buf[..., cu: blk.cin].copy_(skip.permute(0, 2, 3, 1))
-            x = blk.run(buf, scratch)
-        x = F.conv2d(x.float(), *self.conv_2)
+            parent, off = bufs[n_enc + j]
+            parent[..., off:off + up.shape[1]].copy_(up.permute(0, 2, 3, 1))
+            x = blk.run(parent, off, scratch)
+        if self.kernels == "numba":
+            # the 1x1 conv_2 as one product straight from the (strided) stack channels
+            parent, off = bufs[-1]
+            blk = self.blocks[-1]
+            flat = parent[..., off + blk.cin:off + blk.ctot].reshape(-1, blk.ctot - blk.cin)
+            x = torch.addmm(self.conv_2_t[1], flat, self.conv_2_t[0])
+            x = x.view(b, hh, ww, -1).permute(0, 3, 1, 2)
+        else:
+            x = F.conv2d(x.float(), *self.conv_2)
         if ph or pw:
             x = x[..., :h, :w]
         return x.contiguous()
