@@ -47,24 +47,23 @@ def _odds_step(prev, match, xi, inv_o0, o_lo, o_hi, eps, tie, out, scores):
     gets softmax(l_t) = o_t * (1 + tie * xi) / row sum (the tie factor only breaks exact ties,
     as exp(tie * xi) would). NaN probabilities count as 0.5, as ``logodds.logit`` does."""
     n, c = xi.shape
-    e0 = np.float32(eps)
-    e1 = np.float32(1.0 - eps)
-    one = np.float32(1.0)
+    e0 = eps
+    e1 = 1.0 - eps
     for k in range(c):
         out[0, k] = prev[0, k]
     for i in prange(n):
         m = match[i] + 1
-        total = np.float32(0.0)
+        total = 0.0
         for k in range(c):
-            p = xi[i, k]
-            p = np.float32(0.5) if p != p else min(max(p, e0), e1)
-            o = p / (one - p) * prev[m, k] * inv_o0[k]
+            p = np.float64(xi[i, k])  # float64: 1 - p keeps its digits for p near 1
+            p = 0.5 if p != p else min(max(p, e0), e1)
+            o = p / (1.0 - p) * np.float64(prev[m, k]) * inv_o0[k]
             o = min(max(o, o_lo), o_hi)
             out[i + 1, k] = o
             v = o + o * tie * p
             scores[i, k] = v
             total += v
-        inv = one / total
+        inv = 1.0 / total
         for k in range(c):
             scores[i, k] *= inv
 
@@ -156,10 +155,10 @@ class BayesFuser:
             match = np.full(n, -1, np.int64)
         out = np.empty((n + 1, c), np.float32)
         scores = np.empty((n, c), np.float32)
-        inv_o0 = np.exp(-self._l0.astype(np.float64)).astype(np.float32)
+        inv_o0 = np.exp(-self._l0.astype(np.float64))
         _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), np.ascontiguousarray(xi),
-                   inv_o0, np.float32(math.exp(-self.clamp)), np.float32(math.exp(self.clamp)),
-                   np.float32(self.eps), np.float32(_TIE_BREAK), out, scores)
+                   inv_o0, math.exp(-self.clamp), math.exp(self.clamp), float(self.eps),
+                   _TIE_BREAK, out, scores)
         self._odds, self._logodds = out, None
         if self.output == "logodds":
             return self.logodds.copy()
