@@ -292,3 +292,35 @@ def test_icp_recovers_the_motion_between_real_scans():
     assoc.step(Scan(a))
     assoc.step(Scan(np.concatenate([b, np.zeros((len(b), 1))], 1)))
     assert np.linalg.norm(assoc.last_T[:3, 3] - T_true[:3, 3]) < 0.05
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 5))
+def test_batched_icp_recovers_each_clusters_own_motion(seed, k):
+    """fit_cluster_motions fits every cluster at once; each gets its own rigid motion back, and a
+    cluster that did not move stays at the identity, however close the others are."""
+    from dtsbench.fusers.objects import fit_cluster_motions
+
+    rng = np.random.default_rng(seed)
+    P, Q, pc, qc, truth = [], [], [], [], []
+    for c in range(k):
+        box = rng.uniform([-2, -0.8, 0], [2, 0.8, 1.5], (300, 3)) + [6.0 * c, 0, 0]
+        T = np.eye(4)
+        if c > 0:  # cluster 0 is static
+            yaw = rng.uniform(-0.1, 0.1)
+            T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+            T[:2, 3] = rng.choice([-1, 1], 2) * rng.uniform(0.3, 1.0, 2)  # clearly moving
+        centre = box.mean(0)
+        moved = (box - centre) @ T[:3, :3].T + centre + T[:3, 3]
+        P.append(box), Q.append(moved), pc.append(np.full(300, c)), qc.append(np.full(300, c))
+        Tc = np.eye(4)  # the same motion about the origin
+        Tc[:3, :3] = T[:3, :3]
+        Tc[:3, 3] = centre + T[:3, 3] - T[:3, :3] @ centre
+        truth.append(Tc)
+    Tfit, before, after = fit_cluster_motions(np.concatenate(P), np.concatenate(pc), np.concatenate(Q),
+                                              np.concatenate(qc), k, iterations=30)
+    np.testing.assert_allclose(Tfit[0], np.eye(4), atol=1e-9)
+    for c in range(1, k):
+        moved = np.concatenate(P)[np.concatenate(pc) == c] @ Tfit[c][:3, :3].T + Tfit[c][:3, 3]
+        assert np.abs(moved - Q[c]).max() < 0.05, (c, before[c], after[c])
+        assert after[c] < 0.2 * before[c] + 1e-6

@@ -18,12 +18,13 @@ takes the previous scan already in the current frame (ego-compensated) and the c
    that cluster's previous points by it (all points over the cluster's cells, the low ones that
    step 1 dropped included).
 
-Vectorised over points; the loop is over clusters (tens per scan).
+Vectorised over points and clusters: one ICP for all clusters at once (``fit_cluster_motions``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 
@@ -39,28 +40,49 @@ class ObjectMotion:
         return int(sum(len(i) for i, _ in self.moved))
 
 
+@nb.njit(cache=True, nogil=True)
+def _cell_min(key, z, ncell):
+    """Lowest z of every cell key (inf where empty), one pass."""
+    low = np.full(ncell, np.inf, np.float32)
+    for i in range(key.shape[0]):
+        k = key[i]
+        if z[i] < low[k]:
+            low[k] = z[i]
+    return low
+
+
 def _ground_mask(z: np.ndarray, x: np.ndarray, y: np.ndarray, clearance: float,
                  cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
     n = int(2 * extent / cell)
     ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
     iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)
     key = ix * n + iy
-    low = np.full(n * n, np.inf, np.float32)
-    np.minimum.at(low, key, z.astype(np.float32))
+    low = _cell_min(key, z.astype(np.float32), n * n)
     return z < low[key] + clearance
 
 
-def _kabsch_2d(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """4x4 rigid motion (yaw about z, x/y/z shift) minimising |R P + t - Q| for paired rows."""
-    cp, cq = P.mean(0), Q.mean(0)
-    A = (P[:, :2] - cp[:2]).T @ (Q[:, :2] - cq[:2])
+def _kabsch_2d(P: np.ndarray, Q: np.ndarray, cid: np.ndarray, k: int) -> np.ndarray:
+    """(k, 4, 4) rigid motions (yaw about z, x/y/z shift), the one of cluster c minimising
+    |R P + t - Q| over the paired rows of ``cid == c`` (identity where a cluster has none)."""
+    cnt = np.bincount(cid, minlength=k).astype(np.float64)
+    w = np.maximum(cnt, 1.0)
+    cp = np.stack([np.bincount(cid, P[:, j], k) for j in range(3)], 1) / w[:, None]
+    cq = np.stack([np.bincount(cid, Q[:, j], k) for j in range(3)], 1) / w[:, None]
+    a = P[:, :2] - cp[cid, :2]
+    b = Q[:, :2] - cq[cid, :2]
+    A = np.stack([np.bincount(cid, a[:, i] * b[:, j], k) for i in range(2) for j in range(2)],
+                 1).reshape(k, 2, 2)
     U, _, Vt = np.linalg.svd(A)
-    D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R2 = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:2, :2] = R2
-    T[:2, 3] = cq[:2] - R2 @ cp[:2]
-    T[2, 3] = cq[2] - cp[2]
+    V = np.swapaxes(Vt, 1, 2)
+    Ut = np.swapaxes(U, 1, 2)
+    sign = np.sign(np.linalg.det(V @ Ut))
+    V[:, :, 1] *= np.where(sign == 0, 1.0, sign)[:, None]
+    R2 = V @ Ut
+    T = np.tile(np.eye(4), (k, 1, 1))
+    has = cnt > 0
+    T[has, :2, :2] = R2[has]
+    T[has, :2, 3] = cq[has, :2] - np.einsum("kij,kj->ki", R2[has], cp[has, :2])
+    T[has, 2, 3] = cq[has, 2] - cp[has, 2]
     return T
 
 
@@ -68,38 +90,69 @@ def _apply(T: np.ndarray, P: np.ndarray) -> np.ndarray:
     return P @ T[:3, :3].T + T[:3, 3]
 
 
-def fit_cluster_motion(P: np.ndarray, Q: np.ndarray, iterations: int = 10,
-                       max_distance: float = 2.0, static_residual: float = 0.05,
-                       max_points: int = 256) -> tuple[np.ndarray, float, float]:
-    """ICP of cluster points P (previous) onto Q (current): (4x4, residual before, after),
-    residuals as the mean nearest-neighbour distance truncated at 1 m (a median would miss an
-    object sliding along itself, whose long faces still overlap). A cluster already within
-    ``static_residual`` without motion is not fitted (identity); at most ``max_points`` evenly
-    spaced points of P take part."""
+def _apply_each(T: np.ndarray, P: np.ndarray, cid: np.ndarray) -> np.ndarray:
+    """Row i of P moved by T[cid[i]] (T: (k, 4, 4))."""
+    return np.einsum("nij,nj->ni", T[cid, :3, :3], P) + T[cid, :3, 3]
+
+
+def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: np.ndarray,
+                        k: int, iterations: int = 10, max_distance: float = 2.0,
+                        static_residual: float = 0.05, max_points: int = 256,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ICP of every cluster's previous points onto its current points, all clusters at once:
+    ((k, 4, 4) motions, residual before, residual after), residuals as the mean
+    nearest-neighbour distance truncated at 1 m (a median would miss an object sliding along
+    itself, whose long faces still overlap). Rows of P and Q belong to cluster ``p_cid`` /
+    ``q_cid`` (0..k-1, each cluster's rows contiguous in P); one cKDTree holds every cluster's
+    Q with the cluster number as a fourth, far-apart coordinate, so no match crosses clusters.
+    A cluster already within ``static_residual`` without motion is not fitted (identity); at
+    most ``max_points`` evenly spaced points of each cluster's P take part. Each cluster starts
+    from its centroid shift (x, y) and stops when its step moves less than 1 mm."""
     from scipy.spatial import cKDTree
 
-    if P.shape[0] > max_points:
-        P = P[np.linspace(0, P.shape[0] - 1, max_points).astype(np.int64)]
-    tree = cKDTree(Q)
-    d0, _ = tree.query(P)
-    before = float(np.minimum(d0, 1.0).mean())
-    T = np.eye(4)
-    if before <= static_residual:
-        return T, before, before
-    T[:3, 3] = Q.mean(0) - P.mean(0)
-    T[2, 3] = 0.0
+    # at most max_points evenly spaced rows of each cluster's P
+    cnt = np.bincount(p_cid, minlength=k)
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    take = np.minimum(cnt, max_points)
+    cid = np.repeat(np.arange(k), take)
+    rank = np.arange(cid.size) - np.repeat(np.cumsum(take) - take, take)
+    step = (cnt[cid] - 1) / np.maximum(take[cid] - 1, 1)
+    P = P[first[cid] + (rank * step).astype(np.int64)]
+    far = 10.0 * (max_distance + 1.0) + 1e3 * (1.0 + np.abs(Q).max(initial=0.0))
+    tree = cKDTree(np.concatenate([Q, (q_cid * far)[:, None]], 1))
+
+    def nearest(X, ids, bound):
+        # bounded queries prune most of the tree; a distance beyond the bound comes back inf
+        return tree.query(np.concatenate([X, (ids * far)[:, None]], 1), distance_upper_bound=bound)
+
+    def residual(d):
+        return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
+
+    d0, _ = nearest(P, cid, 1.0)
+    before = residual(d0)
+    T = np.tile(np.eye(4), (k, 1, 1))
+    active = before > static_residual
+    wq = np.maximum(np.bincount(q_cid, minlength=k), 1)
+    shift = np.stack([np.bincount(q_cid, Q[:, j], k) / wq - np.bincount(cid, P[:, j], k)
+                      / np.maximum(np.bincount(cid, minlength=k), 1) for j in range(2)], 1)
+    T[active, :2, 3] = shift[active]
     for _ in range(iterations):
-        Pm = _apply(T, P)
-        d, j = tree.query(Pm)
-        keep = d < max(max_distance, 1e-3)
-        if keep.sum() < 3:
+        rows = np.flatnonzero(active[cid])
+        if rows.size == 0:
             break
-        T_step = _kabsch_2d(Pm[keep], Q[j[keep]])
-        T = T_step @ T
-        if np.linalg.norm(T_step[:3, 3]) < 1e-3:
-            break
-    d1, _ = tree.query(_apply(T, P))
-    return T, before, float(np.minimum(d1, 1.0).mean())
+        Pm = _apply_each(T, P[rows], cid[rows])
+        bound = max(max_distance, 1e-3)
+        d, j = nearest(Pm, cid[rows], bound)
+        keep = d < bound
+        n_keep = np.bincount(cid[rows][keep], minlength=k)
+        active &= n_keep >= 3
+        sel = keep & active[cid[rows]]
+        T_step = _kabsch_2d(Pm[sel], Q[j[sel]], cid[rows][sel], k)
+        T[active] = T_step[active] @ T[active]
+        active &= np.linalg.norm(T_step[:, :3, 3], axis=1) >= 1e-3
+    d1, _ = nearest(_apply_each(T, P, cid), cid, 1.0)
+    after = np.where(before > static_residual, residual(d1), before)
+    return T, before, after
 
 
 def compensate_objects(
@@ -132,7 +185,8 @@ def compensate_objects(
     info.clusters = int(n_comp)
     if n_comp == 0:
         return out, info
-    label = np.where(keep, comp[ix, iy], 0)
+    comp_all = np.where(inside, comp[ix, iy], 0)  # the cluster under each point, ground included
+    label = np.where(keep, comp_all, 0)
     lab_prev, lab_cur = label[:n_prev], label[n_prev:]
     cnt_prev = np.bincount(lab_prev, minlength=n_comp + 1)
     cnt_cur = np.bincount(lab_cur, minlength=n_comp + 1)
@@ -144,21 +198,30 @@ def compensate_objects(
     candidates = np.flatnonzero(ok)
     if candidates.size == 0:
         return out, info
-    # Group point indices by cluster once (argsort), not one scan per cluster.
-    order_p = np.argsort(lab_prev, kind="stable")
-    start_p = np.searchsorted(lab_prev[order_p], np.arange(n_comp + 2))
-    order_c = np.argsort(lab_cur, kind="stable")
-    start_c = np.searchsorted(lab_cur[order_c], np.arange(n_comp + 2))
-    comp_prev_all = np.where(inside[:n_prev], comp[ix[:n_prev], iy[:n_prev]], 0)
-    for c in candidates:
-        ip = order_p[start_p[c]:start_p[c + 1]]
-        ic = order_c[start_c[c]:start_c[c + 1]]
-        T, before, after = fit_cluster_motion(prev_xyz[ip], cur_xyz[ic])
-        centre = prev_xyz[ip].mean(0)
-        shift = float(np.linalg.norm(_apply(T, centre[None])[0, :2] - centre[:2]))
-        if shift >= min_shift and after < improvement * before:
-            # move every previous point over the cluster's cells, its low (ground-level) points too
-            cells = np.flatnonzero(comp_prev_all == c)
-            out[cells] = _apply(T, prev_xyz[cells])
-            info.moved.append((cells, T))
+    # the candidates' points, grouped by cluster (numbered 0..k-1 in label order)
+    number = np.full(n_comp + 1, -1, np.int64)
+    number[candidates] = np.arange(candidates.size)
+    ip = np.flatnonzero(ok[lab_prev])
+    ip = ip[np.argsort(lab_prev[ip], kind="stable")]
+    ic = np.flatnonzero(ok[lab_cur])
+    T, before, after = fit_cluster_motions(prev_xyz[ip], number[lab_prev[ip]], cur_xyz[ic],
+                                           number[lab_cur[ic]], candidates.size)
+    k = candidates.size
+    p_cid = number[lab_prev[ip]]
+    centre = np.stack([np.bincount(p_cid, prev_xyz[ip, j], k) for j in range(3)], 1) \
+        / np.maximum(np.bincount(p_cid, minlength=k), 1)[:, None]
+    moved_centre = np.einsum("kij,kj->ki", T[:, :3, :3], centre) + T[:, :3, 3]
+    shift = np.linalg.norm(moved_centre[:, :2] - centre[:, :2], axis=1)
+    moving = (shift >= min_shift) & (after < improvement * before)
+    if not moving.any():
+        return out, info
+    # move every previous point over a moving cluster's cells, its low (ground-level) points too
+    cl_prev = number[comp_all[:n_prev]]
+    pts = np.flatnonzero((cl_prev >= 0) & moving[np.maximum(cl_prev, 0)])
+    out[pts] = _apply_each(T, prev_xyz[pts], cl_prev[pts])
+    order = np.argsort(cl_prev[pts], kind="stable")
+    bounds = np.searchsorted(cl_prev[pts][order], np.flatnonzero(moving), side="left")
+    ends = np.searchsorted(cl_prev[pts][order], np.flatnonzero(moving), side="right")
+    for c, a, b in zip(np.flatnonzero(moving), bounds, ends):
+        info.moved.append((pts[order[a:b]], T[c]))
     return out, info
