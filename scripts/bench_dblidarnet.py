@@ -1,16 +1,27 @@
 """Plain vs fast DBLiDARNet CPU inference, side by side in one run (median ms, max abs diff).
 
-    python scripts/bench_dblidarnet.py [--repeats 7] [--threads 2] [--weights PATH]
+    python scripts/bench_dblidarnet.py [--repeats 11] [--threads 1] [--weights PATH] [--bf16] [--onnx]
 
 Random weights with BatchNorm statistics perturbed away from identity (or a checkpoint's), random
 normalised inputs, batch 1, float32. Runs the plain module and the fast runners alternately so
 all see the same machine load, and reports medians, minima and the median of the per-repeat
-ratios (on a machine shared with other jobs, one thread is both faster and steadier than two:
-with two, every parallel op can wait a scheduler slice for its second thread).
+ratios. "fast" is the default runner (numba kernels), "fast-torch-kernels" the torch-only one;
+``--onnx`` adds ONNX Runtime on the exported plain graph, ``--bf16`` the opt-in bfloat16 runner.
+On a machine shared with other jobs, one thread is both faster and steadier than two: with two,
+every parallel op can wait a scheduler slice for its second thread.
+
+Page faults: with glibc's default malloc, the plain module's large activations (up to 48 MB at
+64x512) are fresh mmaps on every call, about 440,000 minor page faults (1.7 GB first-touched) a
+call, a large share of its time; the fast runners keep their buffers and fault nothing. The
+script prints the faults a call of each runner. The plain module without that cost (malloc never
+mmaps or trims: ``GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=4000000000``)
+is the stricter baseline; ``--onnx`` also leaves the heap in a state where the plain module stops
+faulting, so its plain figure is that stricter one.
 """
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import time
 
@@ -31,12 +42,43 @@ def randomise_bn(model: torch.nn.Module, seed: int = 0) -> None:
             m.bias.data.copy_(torch.randn(n, generator=g) * 0.1)
 
 
+def onnx_variant(model: torch.nn.Module, sizes: list[str], threads: int) -> dict:
+    """{"onnxruntime (plain graph)": run(x)}: the plain module exported per input size and run by
+    ONNX Runtime's CPU provider with all graph optimisations, ``threads`` intra-op threads."""
+    import os
+    import tempfile
+
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sessions = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            h, w = (int(v) for v in size.split("x"))
+            path = os.path.join(tmp, f"{h}x{w}.onnx")
+            torch.onnx.export(model, (torch.randn(1, 5, h, w),), path, input_names=["x"],
+                              output_names=["logits"], opset_version=17, dynamo=False)
+            sessions[(h, w)] = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        sess = sessions[tuple(x.shape[-2:])]
+        return torch.from_numpy(sess.run(None, {"x": x.numpy()})[0])
+
+    return {"onnxruntime (plain graph)": run}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--sizes", default="64x512,64x324")
+    ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 runner")
+    ap.add_argument("--onnx", action="store_true",
+                    help="also time ONNX Runtime on the exported plain graph (needs onnxruntime, onnx)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.weights:
@@ -48,8 +90,11 @@ def main() -> None:
         model = build()
         randomise_bn(model)
     model.eval()
-    variants = {"fast": FastDBLiDARNet(model), "fast-all-folded": FastDBLiDARNet(model, fold_depthwise=True),
-                "fast-bf16 (opt-in, not float32-exact)": FastDBLiDARNet(model, precision="bfloat16")}
+    variants = {"fast": FastDBLiDARNet(model), "fast-torch-kernels": FastDBLiDARNet(model, kernels="torch")}
+    if args.bf16:
+        variants["fast-bf16 (opt-in, not float32-exact)"] = FastDBLiDARNet(model, precision="bfloat16")
+    if args.onnx:
+        variants.update(onnx_variant(model, args.sizes.split(","), args.threads))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch 1, float32")
     for size in args.sizes.split(","):
         h, w = (int(v) for v in size.split("x"))
@@ -59,20 +104,26 @@ def main() -> None:
             outs = {k: f(x) for k, f in variants.items()}
             diffs = {k: float((o - ref).abs().max()) for k, o in outs.items()}
             agree = {k: float((o.argmax(1) == ref.argmax(1)).float().mean()) for k, o in outs.items()}
-            times = {"plain": [], **{k: [] for k in variants}}
+            runners = {"plain": model, **variants}
+            times = {k: [] for k in runners}
+            faults = {k: 0 for k in runners}
             for _ in range(args.repeats):
-                t = time.perf_counter(); model(x); times["plain"].append(time.perf_counter() - t)
-                for k, f in variants.items():
-                    t = time.perf_counter(); f(x); times[k].append(time.perf_counter() - t)
+                for k, f in runners.items():
+                    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+                    t = time.perf_counter()
+                    f(x)
+                    times[k].append(time.perf_counter() - t)
+                    faults[k] += resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
         med = {k: statistics.median(v) * 1000 for k, v in times.items()}
         best = {k: min(v) * 1000 for k, v in times.items()}
-        line = f"{h}x{w}: plain median {med['plain']:.0f} ms (min {best['plain']:.0f})"
+        print(f"{h}x{w}: plain median {med['plain']:.0f} ms (min {best['plain']:.0f}), "
+              f"{faults['plain'] // args.repeats} page faults a call, max|logit| {float(ref.abs().max()):.2f}")
         for k in variants:
             pair = statistics.median(p / f for p, f in zip(times["plain"], times[k]))
-            line += (f" | {k} median {med[k]:.0f} ms (min {best[k]:.0f}): {med['plain'] / med[k]:.2f}x "
-                     f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}, "
-                     f"argmax agreement {100 * agree[k]:.2f} %")
-        print(line + f" | max|logit| {float(ref.abs().max()):.2f}", flush=True)
+            print(f"  {k}: median {med[k]:.0f} ms (min {best[k]:.0f}): {med['plain'] / med[k]:.2f}x "
+                  f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}, "
+                  f"argmax agreement {100 * agree[k]:.2f} %, {faults[k] // args.repeats} page faults a call",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -225,7 +225,8 @@ class _Block:
                     z = scratch[: h * w * c].view(1, h, w, c)
                     _kern.bn_relu(x, off, c, layer.s, layer.b, z[0].numpy())
                     y = F.conv2d(z.permute(0, 3, 1, 2), layer.weight, layer.bias, padding=1)
-                    img[..., off + c:off + c + self.g].copy_(y[0].permute(1, 2, 0))
+                    _kern.put_rows(y[0].permute(1, 2, 0).reshape(h * w, self.g).numpy(), x, 0, h,
+                                   off + c)
                 c += self.g
 
     def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
@@ -240,13 +241,12 @@ class _Block:
         d_t = torch.from_numpy(d).view(-1, c)
         out = torch.empty(d_t.shape[0], self.g)
         rows_per = sp.band * w
-        dst = img[..., off + c:off + c + self.g]
+        out_np = out.numpy()
         for step in range(sp.steps):
             sp.run(x, off, c, layer.s, layer.b, layer.taps, rings, d, step)
             torch.addmm(layer.bias, d_t, layer.pw_t, out=out)
             for t, r0, r1 in sp.shares(step):
-                part = out[t * rows_per: t * rows_per + (r1 - r0) * w]
-                dst[r0:r1].copy_(part.view(r1 - r0, w, self.g))
+                _kern.put_rows(out_np[t * rows_per:], x, r0, r1, off + c)
 
 
 KERNELS = ("numba", "torch")

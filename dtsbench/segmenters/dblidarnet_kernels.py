@@ -7,6 +7,7 @@ kernels here cut the passes:
 
 - ``bn_relu``: the BN + ReLU of a stack prefix in one pass, into a contiguous buffer that the
   (oneDNN) 3x3 convolution of a standard dense layer then reads;
+- ``put_rows``: a layer's new maps into the stack (torch copies 16 strided values at a time);
 - ``max_pool``: the down-sampling max-pool from a block's stack straight into the next block's
   buffer (no contiguous copy of the stack, no copy of the pooled maps);
 - ``separable_bands``: a depth-separable layer's BN + ReLU and 3x3 depthwise convolution in
@@ -45,6 +46,23 @@ def _bn_relu(x, c0, c, s, b, out):
 
 bn_relu_serial = nb.njit(**_JIT)(_bn_relu)
 bn_relu_parallel = nb.njit(parallel=True, **_JIT)(_bn_relu)
+
+
+def _put_rows(src, dst, r0, r1, ch0):
+    """dst[r0:r1, :, ch0:ch0 + g] = src rows, for a contiguous ((r1 - r0) * W, g) src: a layer's
+    new maps into its block's stack (a strided copy torch does 16 values at a time)."""
+    width = dst.shape[1]
+    g = src.shape[1]
+    for r in prange(r1 - r0):
+        for w in range(width):
+            si = src[r * width + w]
+            di = dst[r0 + r, w, ch0:ch0 + g]
+            for o in range(g):
+                di[o] = si[o]
+
+
+put_rows_serial = nb.njit(**_JIT)(_put_rows)
+put_rows_parallel = nb.njit(parallel=True, **_JIT)(_put_rows)
 
 
 def _max_pool(x, c0, c, ph, pw, out, d0):
@@ -185,6 +203,15 @@ def bn_relu(x: np.ndarray, c0: int, c: int, s: np.ndarray, b: np.ndarray, out: n
         bn_relu_parallel(x, c0, c, s, b, out)
     else:
         bn_relu_serial(x, c0, c, s, b, out)
+
+
+def put_rows(src: np.ndarray, dst: np.ndarray, r0: int, r1: int, ch0: int) -> None:
+    """dst[r0:r1, :, ch0:ch0 + g] = src viewed as (r1 - r0, W, g); src contiguous (rows * W, g)."""
+    if threads() > 1 and r1 - r0 > 8:
+        nb.set_num_threads(threads())
+        put_rows_parallel(src, dst, r0, r1, ch0)
+    else:
+        put_rows_serial(src, dst, r0, r1, ch0)
 
 
 def max_pool(x: np.ndarray, c0: int, c: int, pool: tuple[int, int], out: np.ndarray, d0: int) -> None:
