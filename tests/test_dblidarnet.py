@@ -66,15 +66,19 @@ def _close(out: torch.Tensor, ref: torch.Tensor) -> bool:
         out, ref, atol=1e-4 * float(ref.abs().max()), rtol=1e-4)
 
 
+RUNNERS = [dict(kernels="numba"), dict(kernels="torch", fold_depthwise=True),
+           dict(kernels="torch", fold_depthwise=False), dict(kernels="torch", fold_depthwise="auto")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("fold", [True, False, "auto"])
-def test_fast_matches_plain_full_network_64x64(fold):
+@pytest.mark.parametrize("opts", RUNNERS)
+def test_fast_matches_plain_full_network_64x64(opts):
     torch.manual_seed(1)
     model = randomise(build(), 1)
     x = torch.randn(1, 5, 64, 64)
     with torch.no_grad():
         ref = model(x)
-    assert _close(FastDBLiDARNet(model, fold_depthwise=fold)(x), ref)
+    assert _close(FastDBLiDARNet(model, **opts)(x), ref)
 
 
 @pytest.mark.parametrize("preset", ["dblidarnet", "td-block", "downsample-8x",
@@ -88,9 +92,9 @@ def test_fast_matches_plain_on_every_ablation(preset):
     x = torch.randn(2, 5, 13, 37)  # batch of two, a size that needs padding
     with torch.no_grad():
         ref = model(x)
-    for fold in (True, False, "auto"):
-        out = FastDBLiDARNet(model, fold_depthwise=fold)(x)
-        assert _close(out, ref), (preset, fold)
+    for opts in RUNNERS:
+        out = FastDBLiDARNet(model, **opts)(x)
+        assert _close(out, ref), (preset, opts)
     assert not torch.equal(out[0], out[1])
 
 

@@ -11,8 +11,8 @@ image). ``outside="uniform"`` gives them 1/C for every class instead.
 
 By default it loads the shipped weights ``baselines/weights/{DEFAULT_WEIGHTS}`` (trained on the
 embedded benchmark's train split; see the model card there); ``weights=PATH`` loads any other
-DBLiDARNet checkpoint. Runs on CUDA when present, else on the CPU with the fast runner
-(``dblidarnet_fast``; ``fast=False`` uses the plain module).
+DBLiDARNet checkpoint. Runs on CUDA when present, else on the CPU with the fastest exact
+backend (``BACKENDS``; ``backend=`` picks one, ``fast=False`` is ``backend="plain"``).
 """
 from __future__ import annotations
 
@@ -26,6 +26,15 @@ from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.scan import Scan
 
 DEFAULT_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
+
+BACKENDS = {
+    "fast": "the fast runner with its numba kernels (dblidarnet_fast, kernels='numba'); the "
+            "default, or fast-torch where numba cannot be imported",
+    "fast-torch": "the fast runner with torch ops only (kernels='torch')",
+    "plain": "the plain PyTorch module",
+}
+"""CPU inference backends, all equal to the plain module to float32 rounding; their speeds side
+by side are in the README ("CPU speed", from ``scripts/bench_dblidarnet.py``)."""
 
 
 def shipped_weights_path() -> Path:
@@ -45,7 +54,8 @@ class DBLiDARNetSegmenter:
 
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
-    fast         CPU only: use the fast eval runner (same outputs, several times quicker)
+    backend      CPU only: "fast" (default), "fast-torch" or "plain", see ``BACKENDS``
+    fast         False: the plain module (``backend="plain"``), kept for older callers
     threads      torch CPU threads (default: torch's own choice)
     outside      "background" (default) or "uniform": probabilities of points outside the view
     num_classes  refuse a checkpoint with another class count
@@ -60,7 +70,7 @@ class DBLiDARNetSegmenter:
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
                  fast: bool = True, threads: int | None = None, outside: str = "background",
                  num_classes: int | None = None, view: str | None = None,
-                 precision: str = "float32"):
+                 precision: str = "float32", backend: str | None = None):
         import torch
 
         from dtsbench.projection import get_view
@@ -101,14 +111,41 @@ class DBLiDARNetSegmenter:
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.outside = outside
         self._runner = None
-        if self.device.type == "cpu" and fast:
+        self.backend = self._pick_backend(backend, fast)
+        if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
 
             if precision not in PRECISIONS:
                 raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-            self._runner = FastDBLiDARNet(self.model, precision=precision)
+            kernels = "numba" if self.backend == "fast" else "torch"
+            self._runner = FastDBLiDARNet(self.model, precision=precision, kernels=kernels)
         else:
+            if self.device.type != "cpu":
+                self.backend = "plain"
             self.model = self.model.to(self.device)
+
+    @staticmethod
+    def _pick_backend(backend: str | None, fast: bool) -> str:
+        """The backend to use: the requested one (refused in one line if unknown or not
+        installed), else "fast", or "fast-torch" where numba cannot be imported."""
+        from dtsbench.segmenters.dblidarnet_fast import numba_kernels
+
+        if backend is None:
+            if not fast:
+                return "plain"
+            try:
+                numba_kernels()
+            except ImportError:
+                return "fast-torch"
+            return "fast"
+        if backend not in BACKENDS:
+            raise CheckpointError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if backend == "fast":
+            try:
+                numba_kernels()
+            except ImportError as exc:
+                raise CheckpointError(f"backend 'fast': {exc}") from None
+        return backend
 
     def reset(self) -> None:
         """No state between scans."""

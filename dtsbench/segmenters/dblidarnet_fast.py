@@ -1,28 +1,31 @@
-"""Fast CPU inference for a trained DBLiDARNet (eval mode only): same outputs, fewer copies.
+"""Fast CPU inference for a trained DBLiDARNet (eval mode only): same outputs, fewer passes.
 
-What the plain module spends its time on, at 64x512 on 2 cores: NCHW depthwise convolutions
-(db_4, db_5), the dense blocks' repeated ``torch.cat`` copies, and a separate BatchNorm and ReLU
-pass per dense layer. This runner, built once from a module's weights:
+What the plain module spends its time on, at 64x512: page faults of its fresh activations (with
+glibc's default malloc, ~440,000 a call), NCHW depthwise convolutions (db_4, db_5), the dense
+blocks' repeated ``torch.cat`` copies, and separate BatchNorm and ReLU passes per dense layer.
+This runner, built once from a module's weights:
 
 - keeps every feature map channels-last (NHWC), where oneDNN's convolutions are several times
-  faster on CPU than NCHW, depthwise ones above all;
-- gives each dense block one preallocated NHWC buffer for its whole stack: the block input is
-  written into the first channels, every layer writes its 16 new maps into the next slice, so
-  nothing is concatenated; a decoder block's buffer takes the up-convolution output and the skip
-  stack directly, and the encoder's skip stacks are simply kept buffers;
-- folds each layer's BatchNorm and ReLU into one per-channel clamp, written straight into a
-  scratch buffer, and the BN scale into the layer's conv weights (see ``_Layer``): one pass over
-  the stack per layer instead of a BN pass and a ReLU pass. (Each layer has its own BN of the
-  shared stack, so this cannot be done once per channel for all consumers);
-- folds a depth-separable pair (3x3 depthwise without bias, then 1x1 pointwise with bias) into
-  one ordinary 3x3 convolution with weights ``pointwise[o, j] * depthwise[j]`` where that is
-  faster (``fold_depthwise``, by default per block, see ``AUTO_FOLD_MAX_CHANNELS``):
-  mathematically the same map, computed in one oneDNN call; unfolded, the pointwise conv runs as
-  a matrix product on the NHWC pixels;
+  faster on CPU than NCHW;
+- gives each dense block one NHWC buffer for its whole stack, kept between calls for the last
+  input size (no page faults): the block input is written into the first channels, every layer
+  writes its 16 new maps into the next slice, so nothing is concatenated; a decoder block's
+  buffer takes the up-convolution output, then the skip stack, whose encoder block works inside
+  it, so skips are never copied;
+- with ``kernels="numba"`` (the default, ``dblidarnet_kernels``): a standard dense layer is one
+  fused BN + ReLU pass into a scratch buffer, the oneDNN 3x3 convolution with the layer's own
+  weights, and a store of the new maps; a depth-separable layer (db_4, db_5) is one fused
+  BN + ReLU + 3x3 depthwise pass over row bands that stay in cache, each band multiplied by the
+  pointwise weights (``torch.addmm``) while hot; max-pools write straight into the next block's
+  buffer and the final 1x1 conv is one product on the stack's channels;
+- with ``kernels="torch"`` (torch ops only): each layer's BatchNorm and ReLU become one
+  per-channel clamp with the BN scale folded into the conv weights (see ``_Layer``), and a
+  depth-separable pair is folded into one 3x3 convolution where that is faster
+  (``fold_depthwise``, by default per block, see ``AUTO_FOLD_MAX_CHANNELS``);
 - runs under ``torch.inference_mode``; dropout is the identity in eval mode and is skipped.
 
 Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
-check the largest absolute difference).
+check the largest absolute difference). A runner is not thread-safe (it reuses its buffers).
 """
 from __future__ import annotations
 
@@ -30,7 +33,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dtsbench.segmenters import dblidarnet_kernels as _kern
 from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DenseBlock
 
 _CL = torch.channels_last
@@ -213,6 +215,7 @@ class _Block:
     def _run_fused(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> None:
         """``run`` with the numba kernels (``dblidarnet_kernels``), image by image."""
         b, h, w, _ = parent.shape
+        _kern = numba_kernels()
         n = _kern.threads()
         for i in range(b):
             img = parent[i]
@@ -232,6 +235,7 @@ class _Block:
     def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
                    n: int) -> None:
         """One depth-separable layer: depthwise bands from the kernel, pointwise by addmm."""
+        _kern = numba_kernels()
         h, w, _ = img.shape
         key = (h, w, n)
         sp = self._passes.get(key)
@@ -247,6 +251,16 @@ class _Block:
             torch.addmm(layer.bias, d_t, layer.pw_t, out=out)
             for t, r0, r1 in sp.shares(step):
                 _kern.put_rows(out_np[t * rows_per:], x, r0, r1, off + c)
+
+
+def numba_kernels():
+    """The ``dblidarnet_kernels`` module, or ImportError with one line saying why (no numba)."""
+    try:
+        from dtsbench.segmenters import dblidarnet_kernels
+    except ImportError as exc:
+        raise ImportError(f"the numba kernels need numba ({exc}); pip install numba, "
+                          "or use kernels='torch'") from None
+    return dblidarnet_kernels
 
 
 KERNELS = ("numba", "torch")
@@ -272,6 +286,8 @@ class FastDBLiDARNet:
         if dt != torch.float32:
             fold_depthwise = True  # reduced-precision depthwise convs are slower than the folded ones
             kernels = "torch"      # the numba kernels are float32
+        if kernels == "numba":
+            numba_kernels()        # fail here, in one line, rather than on the first call
         self.kernels = kernels
         self.config = cfg = model.config
         self.conv_0 = (model.conv_0.weight.detach().to(dt).contiguous(memory_format=_CL),
@@ -382,6 +398,7 @@ class FastDBLiDARNet:
             x = blk.run(parent, off, scratch)
             if i < cfg.num_pools:
                 if self.kernels == "numba" and cfg.downsample == "maxpool":
+                    _kern = numba_kernels()
                     nxt, noff = bufs[i + 1]
                     for k in range(b):
                         _kern.max_pool(parent[k].numpy(), off, blk.ctot, cfg.pool, nxt[k].numpy(), noff)

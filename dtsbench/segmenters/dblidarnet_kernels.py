@@ -271,7 +271,7 @@ class SeparablePass:
     def run(self, x, c0, c, s, b, k, rings, d, step: int) -> None:
         """Band ``step`` of depthwise(BN + ReLU(x[..., c0:c0 + c])) of every share into ``d``."""
         if self.n > 1:
-            nb.set_num_threads(self.n)
+            nb.set_num_threads(min(self.n, nb.config.NUMBA_NUM_THREADS))
             separable_bands_parallel(x, c0, c, s, b, k, rings, d, self.starts, step, self.band)
         else:
             separable_bands_serial(x, c0, c, s, b, k, rings, d, self.starts, step, self.band)
