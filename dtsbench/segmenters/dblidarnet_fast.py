@@ -373,6 +373,17 @@ class FastDBLiDARNet:
         self._bufs = (key, out)
         return out
 
+    def _place(self, x: torch.Tensor, parent: torch.Tensor, off: int) -> None:
+        """parent[..., off:off + C] = the (B, C, H, W) maps x (a block input)."""
+        c = x.shape[1]
+        if self.kernels != "numba":
+            parent[..., off:off + c].copy_(x.permute(0, 2, 3, 1))
+            return
+        put = numba_kernels().put_rows
+        for k in range(x.shape[0]):
+            rows = x[k].permute(1, 2, 0).reshape(-1, c)  # a view when x is channels-last
+            put(rows.numpy(), parent[k].numpy(), 0, parent.shape[1], off)
+
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         cfg = self.config
         x = x.float()
@@ -394,7 +405,7 @@ class FastDBLiDARNet:
             blk = self.blocks[i]
             parent, off = bufs[i]
             if x is not None:
-                parent[..., off:off + blk.cin].copy_(x.permute(0, 2, 3, 1))
+                self._place(x, parent, off)
             x = blk.run(parent, off, scratch)
             if i < cfg.num_pools:
                 if self.kernels == "numba" and cfg.downsample == "maxpool":
@@ -416,7 +427,7 @@ class FastDBLiDARNet:
                 up += bias[:, None, None]
             blk = self.blocks[n_enc + j]
             parent, off = bufs[n_enc + j]
-            parent[..., off:off + up.shape[1]].copy_(up.permute(0, 2, 3, 1))
+            self._place(up, parent, off)
             x = blk.run(parent, off, scratch)
         if self.kernels == "numba":
             # the 1x1 conv_2 as one product straight from the (strided) stack channels
