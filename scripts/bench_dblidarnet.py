@@ -11,12 +11,12 @@ On a machine shared with other jobs, one thread is both faster and steadier than
 every parallel op can wait a scheduler slice for its second thread.
 
 Page faults: with glibc's default malloc, the plain module's large activations (up to 48 MB at
-64x512) are fresh mmaps on every call, about 440,000 minor page faults (1.7 GB first-touched) a
+64x512) are fresh mmaps on every call, about 480,000 minor page faults (2 GB first-touched) a
 call, a large share of its time; the fast runners keep their buffers and fault nothing. The
 script prints the faults a call of each runner. The plain module without that cost (malloc never
 mmaps or trims: ``GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=4000000000``)
-is the stricter baseline; ``--onnx`` also leaves the heap in a state where the plain module stops
-faulting, so its plain figure is that stricter one.
+is the stricter baseline. The ``--onnx`` export also changes the heap so that the plain module
+faults less afterwards: with ``--onnx`` its plain figure lies between the two.
 """
 from __future__ import annotations
 

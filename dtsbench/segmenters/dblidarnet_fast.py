@@ -1,7 +1,7 @@
 """Fast CPU inference for a trained DBLiDARNet (eval mode only): same outputs, fewer passes.
 
 What the plain module spends its time on, at 64x512: page faults of its fresh activations (with
-glibc's default malloc, ~440,000 a call), NCHW depthwise convolutions (db_4, db_5), the dense
+glibc's default malloc, ~480,000 a call), NCHW depthwise convolutions (db_4, db_5), the dense
 blocks' repeated ``torch.cat`` copies, and separate BatchNorm and ReLU passes per dense layer.
 This runner, built once from a module's weights:
 
