@@ -2,7 +2,7 @@
 
 A dense layer reads a prefix of its block's stack, applies its own eval BatchNorm and ReLU
 (``z = max(s * x + b, 0)`` per channel) and convolves. Done as separate torch ops, every step is
-a full pass over the stack through memory, which at 64x512 costs more than the arithmetic. Two
+a full pass over the stack through memory, which at 64x512 costs more than the arithmetic. The
 kernels here cut the passes:
 
 - ``bn_relu``: the BN + ReLU of a stack prefix in one pass, into a contiguous buffer that the
@@ -15,8 +15,8 @@ kernels here cut the passes:
   ring of four rows (zero columns at both ends are the convolution's zero padding), the
   depthwise sums of the band's rows go into a small buffer that stays in cache, and the caller
   multiplies that by the 1x1 pointwise weights (one matrix product a band) while it is hot.
-  With several threads, each thread walks its own contiguous share of the rows, one band a call,
-  so a call's bands together form one matrix product.
+  With several threads, each thread takes its own contiguous share of the rows as one band, so
+  a layer is one parallel call and one matrix product (``SeparablePass``).
 
 Float32 throughout; ``fastmath`` only lets LLVM vectorise and contract the sums (a different
 summation order: results equal torch's to float rounding). Compiled on first use and cached on
