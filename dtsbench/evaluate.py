@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Protocol
+from typing import Any, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -551,8 +551,15 @@ def bench(
     split: str = "test",
     sensor_hz: float = 10.0,
     format: str | None = None,
+    backends: bool = False,
+    backend_sizes: Sequence[tuple[int, int]] = ((64, 512),),
+    backend_repeats: int = 7,
 ) -> dict[str, Any]:
     """Median ms and scans/s of each stage on one sequence, end to end, and the real-time factor.
+
+    ``backends``: for a segmenter with a DBLiDARNet ``model`` (CPU), also time its inference
+    backends side by side on random inputs of its own view's size and ``backend_sizes``
+    (``dtsbench.segmenters.dblidarnet_speed.compare_backends``), as ``result["backends"]``.
 
     Stages per scan: read (the reader's frame(i): points, pose, labels), project (the range
     projection for the segmenter's ``view`` if it has one, else the full 360-degree view;
@@ -617,6 +624,9 @@ def bench(
         med = float(np.median(v))
         stages[k] = {"median_ms": med * 1000.0, "scans_per_s": (1.0 / med) if med > 0 else None}
     e2e = float(np.median(times["end_to_end"]))
+    backend_rows = None
+    if backends:
+        backend_rows = _time_backends(seg, view, backend_sizes, backend_repeats)
     return {
         "data": os.fspath(getattr(dataset, "root", "")),
         "sequence": seq_id,
@@ -629,8 +639,21 @@ def bench(
         "stages": stages,
         "sensor_hz": sensor_hz,
         "real_time_factor": (1.0 / sensor_hz) / e2e if e2e > 0 else None,
+        **({"backends": backend_rows} if backend_rows is not None else {}),
         "versions": versions(),
     }
+
+
+def _time_backends(seg: Any, view: Any, sizes: Sequence[tuple[int, int]], repeats: int) -> list[dict]:
+    model = getattr(seg, "model", None)
+    device = getattr(getattr(seg, "device", None), "type", "cpu")
+    if model is None or not hasattr(model, "conv_0") or device != "cpu":
+        raise DtsbenchError("--backends: the segmenter has no DBLiDARNet network on the CPU to time")
+    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+
+    own = (view.height, view.width) if view is not None else None
+    todo = list(dict.fromkeys([*([own] if own else []), *[tuple(map(int, s)) for s in sizes]]))
+    return compare_backends(model, todo, repeats=repeats)
 
 
 def _bench_view(seg: Any):

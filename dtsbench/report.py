@@ -231,6 +231,24 @@ def bench_table(result: dict[str, Any]):
     return t
 
 
+def backends_table(rows: list[dict[str, Any]]):
+    """DBLiDARNet's inference backends side by side (``dblidarnet_speed.compare_backends`` rows)."""
+    import torch
+    from rich.table import Table
+
+    t = Table(title=f"DBLiDARNet CPU inference, batch 1, float32, {torch.get_num_threads()} torch thread(s), "
+                    "runners alternated in one run")
+    for name, justify in (("size", "left"), ("backend", "left"), ("median ms", "right"),
+                          ("vs plain", "right"), ("max |logit diff|", "right"), ("arg-max agree", "right"),
+                          ("page faults a call", "right")):
+        t.add_column(name, justify=justify)
+    for r in rows:
+        t.add_row(r["size"], r["runner"], f"{r['median_ms']:.0f}", f"{r['ratio_vs_plain']:.2f}x",
+                  f"{r['max_abs_diff']:.1e}", f"{100 * r['argmax_agreement']:.2f} %", str(r["page_faults"]))
+    t.caption = "vs plain: median of the per-repeat ratios (each repeat runs every backend once)"
+    return t
+
+
 # -- figure -------------------------------------------------------------------------------------
 def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> Path:
     """Per-sequence IoU bars per fuser, one panel per scored class (PNG, Agg backend)."""

@@ -21,14 +21,12 @@ faults less afterwards: with ``--onnx`` its plain figure lies between the two.
 from __future__ import annotations
 
 import argparse
-import resource
-import statistics
-import time
 
 import torch
 
 from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
 from dtsbench.segmenters.dblidarnet_net import build
+from dtsbench.segmenters.dblidarnet_speed import compare_backends, default_runners
 
 
 def randomise_bn(model: torch.nn.Module, seed: int = 0) -> None:
@@ -90,40 +88,22 @@ def main() -> None:
         model = build()
         randomise_bn(model)
     model.eval()
-    variants = {"fast": FastDBLiDARNet(model), "fast-torch-kernels": FastDBLiDARNet(model, kernels="torch")}
+    variants = default_runners(model)
     if args.bf16:
         variants["fast-bf16 (opt-in, not float32-exact)"] = FastDBLiDARNet(model, precision="bfloat16")
     if args.onnx:
         variants.update(onnx_variant(model, args.sizes.split(","), args.threads))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch 1, float32")
-    for size in args.sizes.split(","):
-        h, w = (int(v) for v in size.split("x"))
-        x = torch.randn(1, 5, h, w)
-        with torch.inference_mode():
-            ref = model(x)
-            outs = {k: f(x) for k, f in variants.items()}
-            diffs = {k: float((o - ref).abs().max()) for k, o in outs.items()}
-            agree = {k: float((o.argmax(1) == ref.argmax(1)).float().mean()) for k, o in outs.items()}
-            runners = {"plain": model, **variants}
-            times = {k: [] for k in runners}
-            faults = {k: 0 for k in runners}
-            for _ in range(args.repeats):
-                for k, f in runners.items():
-                    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-                    t = time.perf_counter()
-                    f(x)
-                    times[k].append(time.perf_counter() - t)
-                    faults[k] += resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
-        med = {k: statistics.median(v) * 1000 for k, v in times.items()}
-        best = {k: min(v) * 1000 for k, v in times.items()}
-        print(f"{h}x{w}: plain median {med['plain']:.0f} ms (min {best['plain']:.0f}), "
-              f"{faults['plain'] // args.repeats} page faults a call, max|logit| {float(ref.abs().max()):.2f}")
-        for k in variants:
-            pair = statistics.median(p / f for p, f in zip(times["plain"], times[k]))
-            print(f"  {k}: median {med[k]:.0f} ms (min {best[k]:.0f}): {med['plain'] / med[k]:.2f}x "
-                  f"by medians, {pair:.2f}x median of paired runs, max|diff| {diffs[k]:.1e}, "
-                  f"argmax agreement {100 * agree[k]:.2f} %, {faults[k] // args.repeats} page faults a call",
-                  flush=True)
+    sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",")]
+    for row in compare_backends(model, sizes, repeats=args.repeats, runners=variants):
+        if row["runner"] == "plain":
+            print(f"{row['size']}: plain median {row['median_ms']:.0f} ms (min {row['min_ms']:.0f}), "
+                  f"{row['page_faults']} page faults a call, max|logit| {row['max_abs_logit']:.2f}")
+            continue
+        print(f"  {row['runner']}: median {row['median_ms']:.0f} ms (min {row['min_ms']:.0f}): "
+              f"{row['ratio_vs_plain']:.2f}x median of paired runs, max|diff| {row['max_abs_diff']:.1e}, "
+              f"argmax agreement {100 * row['argmax_agreement']:.2f} %, {row['page_faults']} page faults a call",
+              flush=True)
 
 
 if __name__ == "__main__":

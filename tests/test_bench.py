@@ -43,3 +43,42 @@ def test_bench_cli_table(tmp_path):
     assert p.returncode == 0, p.stderr
     for word in ("read", "segment", "fuse:none", "score:none", "end to end", "real-time factor", "diagnostic"):
         assert word in p.stdout
+
+
+def test_backends_are_timed_side_by_side_and_equal_the_plain_module():
+    import torch
+
+    from dtsbench.segmenters.dblidarnet_net import build
+    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+
+    torch.manual_seed(0)
+    model = build().eval()
+    for m in model.modules():  # BN away from the identity, so that folding it matters
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 1.5)
+    rows = compare_backends(model, [(16, 32)], repeats=1)
+    assert [r["runner"] for r in rows] == ["plain", "fast", "fast-torch"]
+    for r in rows:
+        assert r["size"] == "16x32" and r["median_ms"] > 0 and r["ratio_vs_plain"] > 0
+        assert r["max_abs_diff"] <= 1e-4 * max(1.0, r["max_abs_logit"]) and r["argmax_agreement"] == 1.0
+    assert rows[0]["ratio_vs_plain"] == pytest.approx(1.0)
+
+
+def test_bench_backends_need_a_dblidarnet_network():
+    from dtsbench.errors import DtsbenchError
+
+    ds = ToyDataset(n_seqs=1, n_frames=3, n_points=500)
+    with pytest.raises(DtsbenchError, match="--backends"):
+        bench(ds, segmenter="oracle", fusers=["none"], frames=1, warmup=0, backends=True)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
+def test_bench_cli_backends_table_with_the_shipped_network():
+    p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(SHARED_DATA / "semantickitti"),
+                        "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1", "--backends"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    for word in ("DBLiDARNet CPU inference", "plain", "fast-torch", "64x324", "64x512", "vs plain"):
+        assert word in p.stdout, word

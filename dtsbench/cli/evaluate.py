@@ -225,6 +225,7 @@ def bench(
     frames: int = typer.Option(50, "--frames", "-n", min=1, help="Scans to time (after 2 warm-up scans)."),
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
+    backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-torch) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
@@ -238,9 +239,13 @@ def bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
         fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format,
+        format=data_format, backends=backends,
     )
     if as_json:
         typer.echo(json.dumps(result, indent=1))
     else:
         _console(100).print(bench_table(result))
+        if "backends" in result:
+            from dtsbench.report import backends_table
+
+            _console(100).print(backends_table(result["backends"]))
