@@ -4,10 +4,10 @@ For each consecutive pair of the SemanticKITTI folder in ../shared/data (real sc
 it times, in one run and interleaved, on the same moved previous scan:
   kdtree      scipy cKDTree built on the previous scan (moved into the current frame) + query
               with the gate: the exact reference;
-  projection  ``associate(..., method="projection")``: the compiled grid search (the default),
-              on all numba threads and on one;
-  exact       ``associate(..., method="exact")``: the same search with every match proven the
-              nearest, on all threads and on one;
+  projection  ``associate(..., method="projection")``: the compiled exact grid search (the
+              default), on all numba threads and on one;
+  fast        ``associate(..., method="fast")``: the same search without the proofs, on all
+              threads and on one;
   window      ``associate(..., method="window")``: the earlier approximate numpy window search;
   bayes update  a full ``BayesFuser.update`` (association + filter update + scores), with
               ego-motion only and with per-object motion compensation (the fusers' default);
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
         (ref, refd), ts = _time(lambda: kdtree_query(prev, cur, args.gate), args.repeat)
         times["kdtree"] += ts
         threads = numba.get_num_threads()
-        for method in ("projection", "exact", "window"):
+        for method in ("projection", "fast", "window"):
             for nt in ((threads, 1) if method != "window" else (threads,)):
                 key = method if nt == threads or method == "window" else f"{method}, 1 thread"
                 numba.set_num_threads(nt)

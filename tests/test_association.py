@@ -54,7 +54,7 @@ def _assert_same_as_exact(match, d2, ref, ref_d2):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31 - 1), motions, motions, st.sampled_from(["kdtree", "exact", "projection"]))
+@given(st.integers(0, 2**31 - 1), motions, motions, st.sampled_from(["kdtree", "projection", "fast"]))
 def test_scan_matched_against_itself_under_rigid_motion_recovers_every_point(seed, m_prev, m_cur, method):
     rng = np.random.default_rng(seed)
     pts = _lidar_like(rng, 400)
@@ -73,7 +73,7 @@ def test_scan_matched_against_itself_under_rigid_motion_recovers_every_point(see
 
 @settings(max_examples=40, deadline=None)
 @given(st.floats(0.05, 3.0), st.floats(-np.pi, np.pi), st.floats(-1.0, 1.0),
-       st.sampled_from(["kdtree", "exact", "projection"]))
+       st.sampled_from(["kdtree", "projection", "fast"]))
 def test_points_beyond_the_gate_are_unmatched(dist, az, el, method):
     gate = 0.5
     assume(abs(dist - gate) > 1e-3)
@@ -132,9 +132,9 @@ def test_grid_search_equals_the_kdtree_on_random_clouds(seed, n_prev, n_cur, gat
     prev, cur = cloud(n_prev), cloud(n_cur)
     cur[: n_cur // 2] = prev[rng.integers(0, n_prev, n_cur // 2)] + rng.normal(0, gate / 2, (n_cur // 2, 3))
     ref, ref_d2 = match_points(prev, cur, gate=gate, method="kdtree", return_distance=True)
-    m, d2 = match_points(prev, cur, gate=gate, method="exact", return_distance=True)
+    m, d2 = match_points(prev, cur, gate=gate, method="projection", return_distance=True)
     _assert_same_as_exact(m, d2, ref, ref_d2)
-    _assert_fast_is_sound(*match_points(prev, cur, gate=gate, method="projection", return_distance=True),
+    _assert_fast_is_sound(*match_points(prev, cur, gate=gate, method="fast", return_distance=True),
                           ref, ref_d2, gate)
 
 
@@ -152,7 +152,7 @@ def test_projection_gate_is_inclusive_and_exact():
     gate = 0.5
     cur = np.array([[10.5, 0, 0], [0, np.nextafter(np.float32(-20.5), np.float32(-21)), 0],
                     [0.25, 0, 0], [0, 0, 0.5], [30, 0, 0]], np.float32)
-    for method in ("projection", "exact", "kdtree"):
+    for method in ("fast", "projection", "kdtree"):
         m, d2 = match_points(prev, cur, gate=gate, method=method, return_distance=True)
         assert m.tolist() == [0, -1, 2, 2, -1], method  # exactly the gate: matched; beyond: not
         assert d2[0] == 0.25 and np.isinf(d2[[1, 4]]).all()
@@ -165,10 +165,10 @@ def test_projection_near_points_by_brute_force_and_by_the_kdtree_fallback(monkey
     prev = rng.normal(0, 1.0, (2000, 3)).astype(np.float32)  # most within 4 gates of the sensor
     cur = (prev + rng.normal(0, 0.2, prev.shape)).astype(np.float32)
     ref, ref_d2 = match_points(prev, cur, method="kdtree", return_distance=True)
-    m, d2 = match_points(prev, cur, method="exact", return_distance=True)
+    m, d2 = match_points(prev, cur, method="projection", return_distance=True)
     _assert_same_as_exact(m, d2, ref, ref_d2)
     monkeypatch.setattr(nn_search, "BRUTE_LIMIT", 10)
-    m, d2 = match_points(prev, cur, method="exact", return_distance=True)
+    m, d2 = match_points(prev, cur, method="projection", return_distance=True)
     _assert_same_as_exact(m, d2, ref, ref_d2)
 
 
@@ -259,9 +259,9 @@ def test_real_kitti_scans_exact_search_equals_kdtree_and_default_agrees_on_99_pe
              for i in range(2)]
     labels = np.fromfile(DATA / "labels" / "000000.label", np.uint32) & 0xFFFF
     exact, exact_d2 = associate(*scans, method="kdtree", return_distance=True)
-    grid, grid_d2 = associate(*scans, method="exact", return_distance=True)
+    grid, grid_d2 = associate(*scans, method="projection", return_distance=True)
     _assert_same_as_exact(grid, grid_d2, exact, exact_d2)
-    fast, fast_d2 = associate(*scans, method="projection", return_distance=True)
+    fast, fast_d2 = associate(*scans, method="fast", return_distance=True)
     _assert_fast_is_sound(fast, fast_d2, exact, exact_d2, A.DEFAULT_GATE)
     tie = (fast >= 0) & np.isclose(np.sqrt(fast_d2), np.sqrt(exact_d2), rtol=0, atol=1e-6)
     assert np.mean((fast == exact) | tie) >= 0.99

@@ -6,21 +6,22 @@ previous point (Euclidean, 3D) within ``gate`` metres; -1 where none is that clo
 
 Four methods:
 
-``"projection"`` (default, O(N))
+``"projection"`` (default, O(N), exact)
     The transformed previous scan is binned into a grid over directions seen from the current
     sensor (rows by elevation, columns by azimuth, about one point per cell); blocks of 16
     consecutive current points compare themselves with every previous point of a small
-    rectangle of cells around them, and a point that finds no match there searches the cells
-    outwards until a lower bound on the distance to every cell not yet searched exceeds the
-    gate. Compiled with numba and run on numba's threads (``dtsbench.fusers.nn_search``,
-    ``exact=False``). A match always lies within the gate and every "no match" is exact; the
-    match is the exact nearest neighbour for 99.7 % of the points of real KITTI scan pairs
-    (``scripts/bench_association.py``), the others get a previous point slightly farther than
-    the nearest. The first call in a fresh environment compiles (seconds; cached on disk).
-``"exact"``
-    The same search, but each point that found a match in its rectangle also proves that no
-    cell outside it holds a nearer point, searching on where the proof fails: the exact nearest
-    neighbour within the gate (ties to the lowest index), about twice the time.
+    rectangle of cells around them, and each point then proves that no cell outside the
+    rectangle can hold a nearer point (a lower bound on the distance to every cell not yet
+    searched), searching on outwards where the proof fails: the exact nearest neighbour within
+    the gate, ties to the lowest index. Compiled with numba and run on numba's threads
+    (``dtsbench.fusers.nn_search``); the first call in a fresh environment compiles (seconds;
+    cached on disk).
+``"fast"``
+    The same search without the proofs: a point keeps its rectangle's nearest match. A match
+    still lies within the gate and every "no match" is still exact (a point with nothing in its
+    rectangle searches on); the match is the exact nearest neighbour for 99.7 % of the points
+    of real KITTI scan pairs, for the others a previous point a little farther away. 10-25 %
+    faster on one thread, about the same on this 2-core machine's two.
 ``"window"``
     The earlier, approximate numpy search: the previous scan written into a 64 x 2048 spherical
     grid (``layers`` points per cell) and each current point compared with a fixed ``window``
@@ -52,7 +53,7 @@ GRID_ROWS = 64
 GRID_COLS = 2048
 DEFAULT_WINDOW = (3, 5)
 DEFAULT_LAYERS = 2
-METHODS = ("projection", "exact", "window", "kdtree")
+METHODS = ("projection", "fast", "window", "kdtree")
 
 PARALLEL = True
 """Run the compiled grid search on all numba threads (``numba.set_num_threads`` or the
@@ -236,10 +237,10 @@ def _match(px, py, pz, cur_points, gate, method, window, layers, return_distance
     if method == "kdtree":
         return _match_kdtree(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
     cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
-    if method in ("projection", "exact"):
+    if method in ("projection", "fast"):
         from dtsbench.fusers.nn_search import nearest_within
 
-        return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "exact",
+        return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection",
                               parallel=PARALLEL)
     return _match_projection(px, py, pz, cx, cy, cz, gate=gate, window=window, layers=layers,
                              return_distance=return_distance)

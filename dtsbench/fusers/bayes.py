@@ -81,8 +81,8 @@ class BayesFuser:
     motion  "object" (default: ego-motion plus each moving object's own rigid motion, as the
             paper's point-wise motion does) or "ego" (the scans' relative pose only; faster).
     pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp".
-    method  association search: "projection" (default; the compiled grid search, the exact
-            nearest neighbour for 99.7 % of points), "exact" (the same, proven exact) or
+    method  association search: "projection" (default; the compiled exact grid search), "fast"
+            (the same without proofs: the exact nearest neighbour for 99.7 % of points) or
             "kdtree" (scipy, exact); see ``dtsbench.fusers.association``.
     output  "softmax" (default), "belief" or "logodds": what ``update`` returns.
     """
