@@ -5,7 +5,7 @@
 Random weights with BatchNorm statistics perturbed away from identity (or a checkpoint's), random
 normalised inputs, batch 1, float32. Runs the plain module and the fast runners alternately so
 all see the same machine load, and reports medians, minima and the median of the per-repeat
-ratios. "fast" is the default runner (numba kernels), "fast-torch-kernels" the torch-only one;
+ratios. "fast" is the default runner (torch ops), "fast-numba" the one with numba kernels;
 ``--onnx`` adds ONNX Runtime on the exported plain graph, ``--bf16`` the opt-in bfloat16 runner.
 On a machine shared with other jobs, one thread is both faster and steadier than two: with two,
 every parallel op can wait a scheduler slice for its second thread.

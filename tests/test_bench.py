@@ -58,7 +58,7 @@ def test_backends_are_timed_side_by_side_and_equal_the_plain_module():
             m.running_mean.uniform_(-0.2, 0.2)
             m.running_var.uniform_(0.5, 1.5)
     rows = compare_backends(model, [(16, 32)], repeats=1)
-    assert [r["runner"] for r in rows] == ["plain", "fast", "fast-torch"]
+    assert [r["runner"] for r in rows] == ["plain", "fast", "fast-numba"]
     for r in rows:
         assert r["size"] == "16x32" and r["median_ms"] > 0 and r["ratio_vs_plain"] > 0
         assert r["max_abs_diff"] <= 1e-4 * max(1.0, r["max_abs_logit"]) and r["argmax_agreement"] == 1.0
@@ -80,5 +80,5 @@ def test_bench_cli_backends_table_with_the_shipped_network():
                         "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1", "--backends"],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
-    for word in ("DBLiDARNet CPU inference", "plain", "fast-torch", "64x324", "64x512", "vs plain"):
+    for word in ("DBLiDARNet CPU inference", "plain", "fast-numba", "64x324", "64x512", "vs plain"):
         assert word in p.stdout, word

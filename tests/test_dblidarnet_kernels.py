@@ -133,7 +133,7 @@ def test_segmenter_backends_agree(tmp_path):
 
 def test_segmenter_backend_errors_and_fallback(tmp_path, monkeypatch):
     path = tiny_checkpoint(tmp_path / "m.pt")
-    with pytest.raises(CheckpointError, match="backend must be one of fast, fast-torch, plain"):
+    with pytest.raises(CheckpointError, match="backend must be one of fast, fast-numba, plain"):
         DBLiDARNetSegmenter(weights=path, device="cpu", backend="onnx")
 
     def missing():
@@ -141,7 +141,7 @@ def test_segmenter_backend_errors_and_fallback(tmp_path, monkeypatch):
 
     monkeypatch.setattr(dblidarnet_fast, "numba_kernels", missing)
     with pytest.raises(CheckpointError) as err:
-        DBLiDARNetSegmenter(weights=path, device="cpu", backend="fast")
+        DBLiDARNetSegmenter(weights=path, device="cpu", backend="fast-numba")
     assert "\n" not in str(err.value) and "numba" in str(err.value)
-    seg = DBLiDARNetSegmenter(weights=path, device="cpu")
-    assert seg.backend == "fast-torch" and seg._runner.kernels == "torch"
+    seg = DBLiDARNetSegmenter(weights=path, device="cpu")  # the default needs no numba
+    assert seg.backend == "fast" and seg._runner.kernels == "torch"

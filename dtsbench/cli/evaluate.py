@@ -225,7 +225,7 @@ def bench(
     frames: int = typer.Option(50, "--frames", "-n", min=1, help="Scans to time (after 2 warm-up scans)."),
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
-    backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-torch) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
+    backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-numba) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 

@@ -28,9 +28,9 @@ from dtsbench.scan import Scan
 DEFAULT_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
 
 BACKENDS = {
-    "fast": "the fast runner with its numba kernels (dblidarnet_fast, kernels='numba'); the "
-            "default, or fast-torch where numba cannot be imported",
-    "fast-torch": "the fast runner with torch ops only (kernels='torch')",
+    "fast": "the fast runner with torch ops only (dblidarnet_fast, kernels='torch'); the default",
+    "fast-numba": "the fast runner with its numba kernels (kernels='numba'); faster than 'fast' "
+                  "only on a loaded machine, slower on a quiet one (README, CPU speed)",
     "plain": "the plain PyTorch module",
 }
 """CPU inference backends, all equal to the plain module to float32 rounding; their speeds side
@@ -54,7 +54,7 @@ class DBLiDARNetSegmenter:
 
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
-    backend      CPU only: "fast" (default), "fast-torch" or "plain", see ``BACKENDS``
+    backend      CPU only: "fast" (default), "fast-numba" or "plain", see ``BACKENDS``
     fast         False: the plain module (``backend="plain"``), kept for older callers
     threads      torch CPU threads (default: torch's own choice)
     outside      "background" (default) or "uniform": probabilities of points outside the view
@@ -117,7 +117,7 @@ class DBLiDARNetSegmenter:
 
             if precision not in PRECISIONS:
                 raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-            kernels = "numba" if self.backend == "fast" else "torch"
+            kernels = "numba" if self.backend == "fast-numba" else "torch"
             self._runner = FastDBLiDARNet(self.model, precision=precision, kernels=kernels)
         else:
             if self.device.type != "cpu":
@@ -127,24 +127,18 @@ class DBLiDARNetSegmenter:
     @staticmethod
     def _pick_backend(backend: str | None, fast: bool) -> str:
         """The backend to use: the requested one (refused in one line if unknown or not
-        installed), else "fast", or "fast-torch" where numba cannot be imported."""
+        installed), else "fast" ("plain" for ``fast=False``)."""
         from dtsbench.segmenters.dblidarnet_fast import numba_kernels
 
         if backend is None:
-            if not fast:
-                return "plain"
-            try:
-                numba_kernels()
-            except ImportError:
-                return "fast-torch"
-            return "fast"
+            return "fast" if fast else "plain"
         if backend not in BACKENDS:
             raise CheckpointError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-        if backend == "fast":
+        if backend == "fast-numba":
             try:
                 numba_kernels()
             except ImportError as exc:
-                raise CheckpointError(f"backend 'fast': {exc}") from None
+                raise CheckpointError(f"backend 'fast-numba': {exc}") from None
         return backend
 
     def reset(self) -> None:

@@ -19,10 +19,11 @@ import torch
 
 
 def default_runners(model: torch.nn.Module) -> dict[str, Callable[[torch.Tensor], torch.Tensor]]:
-    """The segmenter's CPU backends for ``model`` (eval mode): fast (numba kernels), fast-torch."""
+    """The segmenter's CPU backends for ``model`` (eval mode): fast (torch ops, the default),
+    fast-numba (numba kernels)."""
     from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
 
-    return {"fast": FastDBLiDARNet(model), "fast-torch": FastDBLiDARNet(model, kernels="torch")}
+    return {"fast": FastDBLiDARNet(model, kernels="torch"), "fast-numba": FastDBLiDARNet(model, kernels="numba")}
 
 
 def compare_backends(model: torch.nn.Module, sizes: list[tuple[int, int]], *, repeats: int = 11,
