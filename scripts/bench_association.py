@@ -36,7 +36,7 @@ import numba
 import numpy as np
 
 from dtsbench.datasets.base import open_dataset
-from dtsbench.fusers.association import DEFAULT_GATE, Associator, associate, relative_pose, transform
+from dtsbench.fusers.association import DEFAULT_GATE, associate, relative_pose, transform
 from dtsbench.fusers.bayes import BayesFuser
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti"
@@ -133,7 +133,6 @@ def main(argv=None) -> int:
             base.update(prev, np.random.default_rng(1).dirichlet(np.ones(4), len(prev)).astype(np.float32))
 
             def one_update():  # from the same state every time (update replaces, never mutates, it)
-                Associator._last = None  # no reuse of the previous run's association
                 f = copy.copy(base)
                 f.associator = copy.copy(base.associator)
                 return f.update(cur, probs)

@@ -324,28 +324,3 @@ def test_batched_icp_recovers_each_clusters_own_motion(seed, k):
         moved = np.concatenate(P)[np.concatenate(pc) == c] @ Tfit[c][:3, :3].T + Tfit[c][:3, 3]
         assert np.abs(moved - Q[c]).max() < 0.05, (c, before[c], after[c])
         assert after[c] < 0.2 * before[c] + 1e-6
-
-
-def test_fusers_of_one_agent_share_an_association_of_the_same_scans():
-    """The second associator with the same settings reuses the first's result for the same pair
-    of Scan objects (and only then): the same matches, without a second search."""
-    rng = np.random.default_rng(3)
-    a = Scan(_lidar_like(rng, 500), pose=np.eye(4))
-    b = Scan(a.points + np.float32([0.05, 0, 0, 0]), pose=np.eye(4))
-    one, two, other = Associator(pose="data"), Associator(pose="data"), Associator(pose="data", gate=0.01)
-    for x in (one, two, other):
-        x.step(a)
-    m1 = one.step(b)
-    calls = []
-    real = A._match
-    A._match = lambda *args: calls.append(1) or real(*args)
-    try:
-        m2 = two.step(b)
-        assert calls == [] and np.array_equal(m1, m2)
-        m3 = other.step(b)  # other settings: searched again
-        assert calls == [1] and (m3 < 0).all()
-        c = Scan(b.points.copy(), pose=np.eye(4))  # equal points, another scan: searched again
-        one.step(c)
-        assert calls == [1, 1]
-    finally:
-        A._match = real

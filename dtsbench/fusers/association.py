@@ -332,8 +332,6 @@ class Associator:
         self.window, self.layers = tuple(int(w) for w in window), int(layers)
         self.reset()
 
-    _last = None  # (key, result) of the latest step of any Associator, see ``step``
-
     def reset(self) -> None:
         self._prev: Scan | None = None
         self._velocity = np.eye(4)
@@ -353,22 +351,11 @@ class Associator:
         self._velocity = T
         return T
 
-    def _settings(self) -> tuple:
-        return (self.gate, self.method, self.pose, self.motion, self.window, self.layers)
-
     def step(self, scan: Scan) -> np.ndarray:
         prev, self._prev = self._prev, scan
         if prev is None:
             self.last_T, self.last_objects = None, None
             return np.full(len(scan), -1, np.int64)
-        # Several fusers of one agent associate the same pair of scans with the same settings:
-        # the last result is kept (keyed by the very Scan objects and the settings, state
-        # included) and handed to the next associator that asks for it.
-        key = (prev, scan, self._settings(), self._velocity.tobytes())
-        hit = Associator._last
-        if hit is not None and hit[0][0] is prev and hit[0][1] is scan and hit[0][2:] == key[2:]:
-            self.last_T, self.last_objects, self._velocity, match = hit[1]
-            return match.copy()
         T = self.relative_pose(prev, scan)
         self.last_T = T
         px, py, pz = transform(prev.points, T)
@@ -379,5 +366,4 @@ class Associator:
             px, py, pz = (np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
         match, _ = _match(px, py, pz, scan.points, self.gate, self.method, self.window,
                           self.layers, False)
-        Associator._last = (key, (self.last_T, self.last_objects, self._velocity, match.copy()))
         return match
