@@ -25,10 +25,10 @@ cp "$TMP/render/bev.png" "$OUT/bev.png"
 # on the 2-core development machine while it was quiet (a loaded machine measured 3x more), pinned
 # here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json file).
 # dblidarnet: the medians that `dtsbench evaluate --segmenter dblidarnet --segmenter-opt threads=1`
-# recorded for baselines/results/dblidarnet (one torch thread, shared 2-core machine).
+# recorded for baselines/results/dblidarnet (one torch thread, 2-core machine, nothing else running).
 case "$SEG" in
   projection) DEFAULT_STAGE_MS=segment=42.2,fuse:none=1.5,fuse:bayes=60.4,fuse:vote=88.9,fuse:ema=68.0 ;;
-  dblidarnet) DEFAULT_STAGE_MS=segment=360.5,fuse:none=1.5,fuse:bayes=107.3,fuse:vote=111.5,fuse:ema=103.8 ;;
+  dblidarnet) DEFAULT_STAGE_MS=segment=218.6,fuse:none=1.5,fuse:bayes=87.6,fuse:vote=96.5,fuse:ema=90.4 ;;
   *) DEFAULT_STAGE_MS= ;;
 esac
 STAGE_MS=${STAGE_MS:-$DEFAULT_STAGE_MS}
