@@ -12,6 +12,12 @@ from dtsbench.evaluate import bench
 from toydata_benchmark import SHARED_DATA, ConstantFuser, ToyDataset, write_semantic_kitti
 
 
+def _bench_cli(data, *args, timeout=120):
+    """``dtsbench bench --data DATA ARGS`` in a fresh interpreter."""
+    return subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(data), *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
 def test_bench_api_stages_and_real_time_factor():
     ds = ToyDataset(n_seqs=1, n_frames=6, n_points=2000)
     r = bench(ds, segmenter="oracle", fusers=["none", ConstantFuser(1)], frames=4, warmup=2)
@@ -27,9 +33,7 @@ def test_bench_api_stages_and_real_time_factor():
 
 @pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
 def test_bench_cli_json_real_scans():
-    p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(SHARED_DATA / "semantickitti"),
-                        "--segmenter", "oracle", "--fuser", "none", "--frames", "3", "--json"],
-                       capture_output=True, text=True, timeout=120)
+    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "oracle", "--fuser", "none", "--frames", "3", "--json")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     assert r["scans"] == 3 and r["points_median"] > 100_000
@@ -38,8 +42,7 @@ def test_bench_cli_json_real_scans():
 
 def test_bench_cli_table(tmp_path):
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=1, n_frames=4, n_points=500)
-    p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(root), "--segmenter", "oracle",
-                        "--fuser", "none", "--frames", "2"], capture_output=True, text=True, timeout=120)
+    p = _bench_cli(root, "--segmenter", "oracle", "--fuser", "none", "--frames", "2")
     assert p.returncode == 0, p.stderr
     for word in ("read", "segment", "fuse:none", "score:none", "end to end", "real-time factor", "diagnostic"):
         assert word in p.stdout
@@ -76,9 +79,8 @@ def test_bench_backends_need_a_dblidarnet_network():
 @pytest.mark.slow
 @pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
 def test_bench_cli_backends_table_with_the_shipped_network():
-    p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(SHARED_DATA / "semantickitti"),
-                        "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1", "--backends"],
-                       capture_output=True, text=True, timeout=600)
+    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1",
+                   "--backends", timeout=600)
     assert p.returncode == 0, p.stderr
     for word in ("DBLiDARNet CPU inference", "plain", "fast-numba", "64x324", "64x512", "vs plain"):
         assert word in p.stdout, word

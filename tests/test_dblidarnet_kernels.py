@@ -87,7 +87,7 @@ def test_numba_runner_reuses_buffers_across_sizes_and_batches():
     cfg = replace(PRESETS["dblidarnet"], encoder_layers=(2, 3, 2, 2), decoder_layers=(3, 2))
     torch.manual_seed(5)
     model = randomise(DBLiDARNet(5, 4, cfg), 5)
-    fast = FastDBLiDARNet(model)
+    fast = FastDBLiDARNet(model, kernels="numba")
     assert fast.kernels == "numba"
     for shape in [(1, 5, 16, 40), (2, 5, 9, 23), (1, 5, 16, 40)]:
         x = torch.randn(*shape)
@@ -102,7 +102,7 @@ def test_numba_runner_output_is_not_a_view_of_its_buffers():
     torch.manual_seed(6)
     model = randomise(DBLiDARNet(5, 4, replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2),
                                                 decoder_layers=(2, 2))), 6)
-    fast = FastDBLiDARNet(model)
+    fast = FastDBLiDARNet(model, kernels="numba")
     x1, x2 = torch.randn(1, 5, 16, 32), torch.randn(1, 5, 16, 32)
     a = fast(x1)
     keep = a.clone()

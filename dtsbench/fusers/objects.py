@@ -86,10 +86,6 @@ def _kabsch_2d(P: np.ndarray, Q: np.ndarray, cid: np.ndarray, k: int) -> np.ndar
     return T
 
 
-def _apply(T: np.ndarray, P: np.ndarray) -> np.ndarray:
-    return P @ T[:3, :3].T + T[:3, 3]
-
-
 def _apply_each(T: np.ndarray, P: np.ndarray, cid: np.ndarray) -> np.ndarray:
     """Row i of P moved by T[cid[i]] (T: (k, 4, 4))."""
     return np.einsum("nij,nj->ni", T[cid, :3, :3], P) + T[cid, :3, 3]

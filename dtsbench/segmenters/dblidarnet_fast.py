@@ -12,13 +12,13 @@ This runner, built once from a module's weights:
   writes its 16 new maps into the next slice, so nothing is concatenated; a decoder block's
   buffer takes the up-convolution output, then the skip stack, whose encoder block works inside
   it, so skips are never copied;
-- with ``kernels="numba"`` (the default, ``dblidarnet_kernels``): a standard dense layer is one
+- with ``kernels="numba"`` (``dblidarnet_kernels``; the segmenter's ``backend="fast-numba"``): a standard dense layer is one
   fused BN + ReLU pass into a scratch buffer, the oneDNN 3x3 convolution with the layer's own
   weights, and a store of the new maps; a depth-separable layer (db_4, db_5) is one fused
   BN + ReLU + 3x3 depthwise pass over row bands that stay in cache, each band multiplied by the
   pointwise weights (``torch.addmm``) while hot; max-pools write straight into the next block's
   buffer and the final 1x1 conv is one product on the stack's channels;
-- with ``kernels="torch"`` (torch ops only): each layer's BatchNorm and ReLU become one
+- with ``kernels="torch"`` (the default, torch ops only; faster on a quiet machine): each layer's BatchNorm and ReLU become one
   per-channel clamp with the BN scale folded into the conv weights (see ``_Layer``), and a
   depth-separable pair is folded into one 3x3 convolution where that is faster
   (``fold_depthwise``, by default per block, see ``AUTO_FOLD_MAX_CHANNELS``);
@@ -264,9 +264,9 @@ def numba_kernels():
 
 
 KERNELS = ("numba", "torch")
-"""Dense-layer kernels of ``FastDBLiDARNet``: "numba" (the default: fused BN + ReLU passes and a
-fused depth-separable pass, ``dblidarnet_kernels``) or "torch" (torch ops only: a per-channel
-clamp with BN folded into the weights, see ``_Layer``)."""
+"""Dense-layer kernels of ``FastDBLiDARNet``: "torch" (the default: torch ops only, a per-channel
+clamp with BN folded into the weights, see ``_Layer``) or "numba" (fused BN + ReLU passes and a
+fused depth-separable pass, ``dblidarnet_kernels``)."""
 
 
 class FastDBLiDARNet:
@@ -276,7 +276,7 @@ class FastDBLiDARNet:
     """
 
     def __init__(self, model: DBLiDARNet, fold_depthwise="auto", precision: str = "float32",
-                 kernels: str = "numba"):
+                 kernels: str = "torch"):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         if kernels not in KERNELS:

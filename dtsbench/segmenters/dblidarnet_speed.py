@@ -23,7 +23,7 @@ def default_runners(model: torch.nn.Module) -> dict[str, Callable[[torch.Tensor]
     fast-numba (numba kernels)."""
     from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
 
-    return {"fast": FastDBLiDARNet(model, kernels="torch"), "fast-numba": FastDBLiDARNet(model, kernels="numba")}
+    return {"fast": FastDBLiDARNet(model), "fast-numba": FastDBLiDARNet(model, kernels="numba")}
 
 
 def compare_backends(model: torch.nn.Module, sizes: list[tuple[int, int]], *, repeats: int = 11,
