@@ -324,3 +324,38 @@ def test_batched_icp_recovers_each_clusters_own_motion(seed, k):
         moved = np.concatenate(P)[np.concatenate(pc) == c] @ Tfit[c][:3, :3].T + Tfit[c][:3, 3]
         assert np.abs(moved - Q[c]).max() < 0.05, (c, before[c], after[c])
         assert after[c] < 0.2 * before[c] + 1e-6
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.floats(0.05, 3.0), st.floats(0.05, 1.0))
+def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k, bound, cell):
+    """_ClusterGrid (the ICP's neighbour search) answers like one cKDTree per cluster queried with
+    distance_upper_bound: the same distances (strictly below the bound, else inf) and, where
+    the nearest point is unique, the same index; never a point of another cluster."""
+    from scipy.spatial import cKDTree
+
+    from dtsbench.fusers.objects import _ClusterGrid
+
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(0, 60, k)
+    q_cid = np.repeat(np.arange(k), sizes)
+    Q = rng.normal(0, 1.0, (q_cid.size, 3)) + np.repeat(rng.uniform(-4, 4, (k, 3)), sizes, 0)
+    Q[: q_cid.size // 4] = np.round(Q[: q_cid.size // 4], 1)  # points on cell edges
+    ids = rng.integers(0, k, 200)
+    X = rng.normal(0, 2.0, (200, 3)) + rng.uniform(-4, 4, 3)
+    d, j = _ClusterGrid(Q, q_cid, k, cell=cell).nearest(X, ids, bound)
+    for c in range(k):
+        rows = np.flatnonzero(ids == c)
+        mine = np.flatnonzero(q_cid == c)
+        if mine.size == 0:
+            assert np.all(np.isinf(d[rows])) and np.all(j[rows] == len(Q))
+            continue
+        dd, jj = cKDTree(Q[mine]).query(X[rows], distance_upper_bound=bound)
+        np.testing.assert_allclose(d[rows], dd, rtol=1e-12)
+        hit = np.isfinite(dd)
+        assert np.all(q_cid[j[rows][hit]] == c) and np.all(j[rows][~hit] == len(Q))
+        assert np.all(d[rows][hit] < bound)
+        # same point unless another one of the cluster lies at the same distance
+        d_all = np.linalg.norm(Q[mine][None] - X[rows][hit][:, None], axis=2)
+        unique = (np.sort(d_all, 1)[:, 1] > np.sort(d_all, 1)[:, 0]) if mine.size > 1 else np.ones(hit.sum(), bool)
+        assert np.all(j[rows][hit][unique] == mine[jj[hit][unique]])

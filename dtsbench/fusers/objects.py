@@ -18,14 +18,21 @@ takes the previous scan already in the current frame (ego-compensated) and the c
    that cluster's previous points by it (all points over the cluster's cells, the low ones that
    step 1 dropped included).
 
-Vectorised over points and clusters: one ICP for all clusters at once (``fit_cluster_motions``).
+Vectorised over points and clusters: one ICP for all clusters at once (``fit_cluster_motions``),
+its nearest neighbours searched exactly within each cluster in per-cluster dense grids
+(``_ClusterGrid``, numba) and its Kabsch steps in closed form; the ground pass, the point moves
+and the per-cluster sums are compiled loops (numba caches them on disk). On the real KITTI pairs
+of ``../shared/data`` this gives the same moved points as the earlier cKDTree / SVD version to
+3e-14 m in about half the time (``scripts/bench_association.py``, row motion=object).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
+from numba import prange
 
 
 @dataclass
@@ -40,55 +47,232 @@ class ObjectMotion:
         return int(sum(len(i) for i, _ in self.moved))
 
 
+GRID_CELL = 0.3
+"""Metres: cell size of the per-cluster grids that the ICP's nearest-neighbour searches use."""
+
+
 @nb.njit(cache=True, nogil=True)
-def _cell_min(key, z, ncell):
-    """Lowest z of every cell key (inf where empty), one pass."""
-    low = np.full(ncell, np.inf, np.float32)
-    for i in range(key.shape[0]):
-        k = key[i]
-        if z[i] < low[k]:
-            low[k] = z[i]
-    return low
+def _grid_build(Q, q_cid, k, cell):
+    """Every cluster's current points counting-sorted into its own dense 3-D grid of ``cell``
+    metres over its bounding box: (lo (k, 3), dims (k, 3), base (k,), start, order)."""
+    n = Q.shape[0]
+    lo = np.full((k, 3), np.inf)
+    hi = np.full((k, 3), -np.inf)
+    for i in range(n):
+        c = q_cid[i]
+        for a in range(3):
+            v = Q[i, a]
+            if v < lo[c, a]:
+                lo[c, a] = v
+            if v > hi[c, a]:
+                hi[c, a] = v
+    dims = np.zeros((k, 3), np.int64)
+    base = np.zeros(k + 1, np.int64)
+    for c in range(k):
+        if lo[c, 0] <= hi[c, 0]:
+            for a in range(3):
+                dims[c, a] = int((hi[c, a] - lo[c, a]) / cell) + 1
+        base[c + 1] = base[c] + dims[c, 0] * dims[c, 1] * dims[c, 2]
+    key = np.empty(n, np.int64)
+    start = np.zeros(base[k] + 1, np.int64)
+    for i in range(n):
+        c = q_cid[i]
+        ix = min(int((Q[i, 0] - lo[c, 0]) / cell), dims[c, 0] - 1)
+        iy = min(int((Q[i, 1] - lo[c, 1]) / cell), dims[c, 1] - 1)
+        iz = min(int((Q[i, 2] - lo[c, 2]) / cell), dims[c, 2] - 1)
+        key[i] = base[c] + (ix * dims[c, 1] + iy) * dims[c, 2] + iz
+        start[key[i] + 1] += 1
+    for t in range(base[k]):
+        start[t + 1] += start[t]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        t = fill[key[i]]
+        fill[key[i]] = t + 1
+        order[t] = i
+    return lo, dims, base, start, order
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _grid_nearest(X, ids, bound, Q, lo, dims, base, start, order, cell, dist, index):
+    """For every row of X its nearest Q point of cluster ids[row] at distance < bound: the
+    distance (inf if none) and the Q index (len(Q) if none); ties go to the lowest index.
+
+    Shells of cells (Chebyshev radius 0, 1, ...) around the query's cell, each clipped to the
+    cluster's grid; after shell s every unvisited point is at least (s + m) * cell away, m the
+    query's smallest distance to its own cell's faces (in cells), which ends the search."""
+    n_q = Q.shape[0]
+    for r in prange(X.shape[0]):
+        c = ids[r]
+        x = X[r, 0]
+        y = X[r, 1]
+        z = X[r, 2]
+        best = bound * bound
+        bi = -1
+        u = (x - lo[c, 0]) / cell
+        v = (y - lo[c, 1]) / cell
+        w = (z - lo[c, 2]) / cell
+        ix = int(math.floor(u))
+        iy = int(math.floor(v))
+        iz = int(math.floor(w))
+        m = min(u - ix, 1.0 - (u - ix), v - iy, 1.0 - (v - iy), w - iz, 1.0 - (w - iz))
+        nx = dims[c, 0]
+        ny = dims[c, 1]
+        nz = dims[c, 2]
+        s = 0
+        while True:
+            for a in range(max(ix - s, 0), min(ix + s, nx - 1) + 1):
+                ea = a == ix - s or a == ix + s
+                for b in range(max(iy - s, 0), min(iy + s, ny - 1) + 1):
+                    eb = ea or b == iy - s or b == iy + s
+                    if eb:
+                        z0 = max(iz - s, 0)
+                        z1 = min(iz + s, nz - 1)
+                        step = 1
+                    else:  # only the top and bottom cells of this column lie on the shell
+                        z0 = iz - s
+                        z1 = iz + s
+                        step = 2 * s
+                    g = z0
+                    while g <= z1:
+                        if 0 <= g < nz:
+                            cc = base[c] + (a * ny + b) * nz + g
+                            for t in range(start[cc], start[cc + 1]):
+                                j = order[t]
+                                dx = x - Q[j, 0]
+                                dy = y - Q[j, 1]
+                                dz = z - Q[j, 2]
+                                d2 = dx * dx + dy * dy + dz * dz
+                                if d2 < best or (d2 == best and bi >= 0 and j < bi):
+                                    best = d2
+                                    bi = j
+                        g += step
+            reach = (s + m) * cell
+            if reach >= bound or (bi >= 0 and reach * reach > best):
+                break
+            s += 1
+        if bi >= 0:
+            dist[r] = math.sqrt(best)
+            index[r] = bi
+        else:
+            dist[r] = np.inf
+            index[r] = n_q
+
+
+class _ClusterGrid:
+    """Nearest current point of the same cluster, exactly, from per-cluster dense grids."""
+
+    def __init__(self, Q: np.ndarray, q_cid: np.ndarray, k: int, cell: float = GRID_CELL):
+        self.Q = np.ascontiguousarray(Q, dtype=np.float64)
+        self.cell = float(cell)
+        self.parts = _grid_build(self.Q, np.ascontiguousarray(q_cid, dtype=np.int64), int(k), self.cell)
+
+    def nearest(self, X: np.ndarray, ids: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, index) like ``cKDTree.query(..., distance_upper_bound=bound)`` on each
+        query's own cluster: a distance below ``bound`` or inf, the index or len(Q)."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        dist = np.empty(X.shape[0], np.float64)
+        index = np.empty(X.shape[0], np.int64)
+        if X.shape[0]:
+            _grid_nearest(X, np.ascontiguousarray(ids, dtype=np.int64), float(bound), self.Q,
+                          *self.parts, self.cell, dist, index)
+        return dist, index
+
+
+@nb.njit(cache=True, nogil=True)
+def _ground_mask_kernel(x, y, z, clearance, cell, extent, out):
+    """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance."""
+    n = int(2 * extent / cell)
+    m = x.shape[0]
+    key = np.empty(m, np.int64)
+    low = np.full(n * n, np.inf, np.float32)
+    for i in range(m):
+        ix = min(max(int((x[i] + extent) / cell), 0), n - 1)
+        iy = min(max(int((y[i] + extent) / cell), 0), n - 1)
+        k = ix * n + iy
+        key[i] = k
+        zf = np.float32(z[i])
+        if zf < low[k]:
+            low[k] = zf
+    c32 = np.float32(clearance)
+    for i in range(m):
+        out[i] = z[i] < low[key[i]] + c32
 
 
 def _ground_mask(z: np.ndarray, x: np.ndarray, y: np.ndarray, clearance: float,
                  cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
-    n = int(2 * extent / cell)
-    ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
-    iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)
-    key = ix * n + iy
-    low = _cell_min(key, z.astype(np.float32), n * n)
-    return z < low[key] + clearance
+    """Points less than ``clearance`` above the lowest point of their 2 m bird's-eye cell."""
+    out = np.empty(z.shape[0], np.bool_)
+    _ground_mask_kernel(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
+                        np.ascontiguousarray(z, np.float64), float(clearance), float(cell),
+                        float(extent), out)
+    return out
 
 
-def _kabsch_2d(P: np.ndarray, Q: np.ndarray, cid: np.ndarray, k: int) -> np.ndarray:
+@nb.njit(cache=True, nogil=True)
+def _kabsch_2d(P, Q, cid, k):
     """(k, 4, 4) rigid motions (yaw about z, x/y/z shift), the one of cluster c minimising
-    |R P + t - Q| over the paired rows of ``cid == c`` (identity where a cluster has none)."""
-    cnt = np.bincount(cid, minlength=k).astype(np.float64)
-    w = np.maximum(cnt, 1.0)
-    cp = np.stack([np.bincount(cid, P[:, j], k) for j in range(3)], 1) / w[:, None]
-    cq = np.stack([np.bincount(cid, Q[:, j], k) for j in range(3)], 1) / w[:, None]
-    a = P[:, :2] - cp[cid, :2]
-    b = Q[:, :2] - cq[cid, :2]
-    A = np.stack([np.bincount(cid, a[:, i] * b[:, j], k) for i in range(2) for j in range(2)],
-                 1).reshape(k, 2, 2)
-    U, _, Vt = np.linalg.svd(A)
-    V = np.swapaxes(Vt, 1, 2)
-    Ut = np.swapaxes(U, 1, 2)
-    sign = np.sign(np.linalg.det(V @ Ut))
-    V[:, :, 1] *= np.where(sign == 0, 1.0, sign)[:, None]
-    R2 = V @ Ut
-    T = np.tile(np.eye(4), (k, 1, 1))
-    has = cnt > 0
-    T[has, :2, :2] = R2[has]
-    T[has, :2, 3] = cq[has, :2] - np.einsum("kij,kj->ki", R2[has], cp[has, :2])
-    T[has, 2, 3] = cq[has, 2] - cp[has, 2]
+    |R P + t - Q| over the paired rows of ``cid == c`` (identity where a cluster has none).
+
+    In the plane the best rotation has the closed form yaw = atan2(H01 - H10, H00 + H11), H the
+    cross-covariance sum of (p - mean p)(q - mean q)^T (what the SVD of Kabsch's method gives,
+    without reflections)."""
+    cnt = np.zeros(k, np.int64)
+    cp = np.zeros((k, 3))
+    cq = np.zeros((k, 3))
+    for i in range(cid.shape[0]):
+        c = cid[i]
+        cnt[c] += 1
+        for a in range(3):
+            cp[c, a] += P[i, a]
+            cq[c, a] += Q[i, a]
+    for c in range(k):
+        w = max(cnt[c], 1)
+        for a in range(3):
+            cp[c, a] /= w
+            cq[c, a] /= w
+    H = np.zeros((k, 4))
+    for i in range(cid.shape[0]):
+        c = cid[i]
+        a0 = P[i, 0] - cp[c, 0]
+        a1 = P[i, 1] - cp[c, 1]
+        b0 = Q[i, 0] - cq[c, 0]
+        b1 = Q[i, 1] - cq[c, 1]
+        H[c, 0] += a0 * b0
+        H[c, 1] += a0 * b1
+        H[c, 2] += a1 * b0
+        H[c, 3] += a1 * b1
+    T = np.zeros((k, 4, 4))
+    for c in range(k):
+        for a in range(4):
+            T[c, a, a] = 1.0
+        if cnt[c] == 0:
+            continue
+        yaw = math.atan2(H[c, 1] - H[c, 2], H[c, 0] + H[c, 3])
+        co = math.cos(yaw)
+        si = math.sin(yaw)
+        T[c, 0, 0] = co
+        T[c, 0, 1] = -si
+        T[c, 1, 0] = si
+        T[c, 1, 1] = co
+        T[c, 0, 3] = cq[c, 0] - (co * cp[c, 0] - si * cp[c, 1])
+        T[c, 1, 3] = cq[c, 1] - (si * cp[c, 0] + co * cp[c, 1])
+        T[c, 2, 3] = cq[c, 2] - cp[c, 2]
     return T
 
 
-def _apply_each(T: np.ndarray, P: np.ndarray, cid: np.ndarray) -> np.ndarray:
+@nb.njit(cache=True, nogil=True)
+def _apply_each(T, P, cid):
     """Row i of P moved by T[cid[i]] (T: (k, 4, 4))."""
-    return np.einsum("nij,nj->ni", T[cid, :3, :3], P) + T[cid, :3, 3]
+    out = np.empty((P.shape[0], 3))
+    for i in range(P.shape[0]):
+        c = cid[i]
+        x = P[i, 0]
+        y = P[i, 1]
+        z = P[i, 2]
+        for a in range(3):
+            out[i, a] = T[c, a, 0] * x + T[c, a, 1] * y + T[c, a, 2] * z + T[c, a, 3]
+    return out
 
 
 def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: np.ndarray,
@@ -99,13 +283,11 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     ((k, 4, 4) motions, residual before, residual after), residuals as the mean
     nearest-neighbour distance truncated at 1 m (a median would miss an object sliding along
     itself, whose long faces still overlap). Rows of P and Q belong to cluster ``p_cid`` /
-    ``q_cid`` (0..k-1, each cluster's rows contiguous in P); one cKDTree holds every cluster's
-    Q with the cluster number as a fourth, far-apart coordinate, so no match crosses clusters.
+    ``q_cid`` (0..k-1, each cluster's rows contiguous in P); every nearest neighbour is searched
+    among the current points of the same cluster only (``_ClusterGrid``).
     A cluster already within ``static_residual`` without motion is not fitted (identity); at
     most ``max_points`` evenly spaced points of each cluster's P take part. Each cluster starts
     from its centroid shift (x, y) and stops when its step moves less than 1 mm."""
-    from scipy.spatial import cKDTree
-
     # at most max_points evenly spaced rows of each cluster's P
     cnt = np.bincount(p_cid, minlength=k)
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -114,12 +296,10 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     rank = np.arange(cid.size) - np.repeat(np.cumsum(take) - take, take)
     step = (cnt[cid] - 1) / np.maximum(take[cid] - 1, 1)
     P = P[first[cid] + (rank * step).astype(np.int64)]
-    far = 10.0 * (max_distance + 1.0) + 1e3 * (1.0 + np.abs(Q).max(initial=0.0))
-    tree = cKDTree(np.concatenate([Q, (q_cid * far)[:, None]], 1))
+    grid = _ClusterGrid(Q, q_cid, k)
 
     def nearest(X, ids, bound):
-        # bounded queries prune most of the tree; a distance beyond the bound comes back inf
-        return tree.query(np.concatenate([X, (ids * far)[:, None]], 1), distance_upper_bound=bound)
+        return grid.nearest(X, ids, bound)
 
     def residual(d):
         return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
