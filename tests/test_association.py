@@ -343,7 +343,12 @@ def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k
     Q[: q_cid.size // 4] = np.round(Q[: q_cid.size // 4], 1)  # points on cell edges
     ids = rng.integers(0, k, 200)
     X = rng.normal(0, 2.0, (200, 3)) + rng.uniform(-4, 4, 3)
-    d, j = _ClusterGrid(Q, q_cid, k, cell=cell).nearest(X, ids, bound)
+    grid = _ClusterGrid(Q, q_cid, k, cell=cell)
+    d, j = grid.nearest(X, ids, bound)
+    # a query that is not a point, or far outside every grid, finds nothing and ends
+    bad = np.array([[np.nan, 0, 0], [np.inf, 0, 0], [1e300, -1e300, 0]])
+    db, jb = grid.nearest(bad, np.zeros(3, np.int64), bound)
+    assert np.all(np.isinf(db)) and np.all(jb == len(Q))
     for c in range(k):
         rows = np.flatnonzero(ids == c)
         mine = np.flatnonzero(q_cid == c)

@@ -24,7 +24,8 @@ origin. The search:
    cells around the block (its rows +- up to 3, each outer row only if a point's row bound
    needs it; its columns +- 6); a point whose best then provably beats every cell outside the
    rectangle (the same bounds, at the rectangle's edges) is done, and only the others (about
-   8% of a KITTI scan) run the per-point search above, seeded with the block's best. A
+   8% of a KITTI scan) run the per-point search above, seeded with the block's best and
+   skipping the rectangle's cells (already searched). A
    float32 winner is re-measured in float64 against the gate; a float32 near-tie can pick a
    point at the same distance to ~1e-7 relative.
 3. Points with r < ``near`` (default 4 gates), for which an angular bound says little, are
@@ -256,11 +257,13 @@ def _scan_cols(base, jlo, jhi, cols, start, x, y, z, sx, sy, sz, order, best, bi
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, start, order, sx, sy, sz, rows, cols,
-                margin, rls, rlc, rus, ruc):
+def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, R0, R1, C0, C1, start, order, sx, sy,
+                sz, rows, cols, margin, rls, rlc, rus, ruc):
     """Exact search of one point from (best, bi): rows outwards while the row bound allows, in
-    each the columns the current best allows. Unless ``seeded`` (the cells of rows iq - 1 ..
-    iq + 1, columns jq - 1 .. jq + 1 already scanned into best), it scans those first."""
+    each the columns the current best allows. ``seeded``: best already covers the block's
+    rectangle (rows R0..R1, columns C0..C1 in the unwrapped column numbers around jq: every
+    cell there was scanned or provably holds nothing nearer), so those cells are skipped;
+    otherwise the cells of rows iq - 1 .. iq + 1, columns jq - 1 .. jq + 1 are scanned first."""
     colscale = cols / (2.0 * _PI)
     tol = 1e-9 * (r + 1.0)
     if not seeded:
@@ -303,7 +306,20 @@ def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, start, order, sx,
                 w = (_asin_upper_jit(sn) + margin) * colscale
                 jlo = int(math.floor(uq - w))
                 jhi = int(math.floor(uq + w))
-            if k <= 1 and jhi - jlo + 1 < cols:  # columns jq - 1 .. jq + 1 are in best already
+            if seeded and R0 <= i <= R1:
+                # the rectangle's columns of this row are in best already: scan what lies
+                # beside them (a window round the whole circle ends where the rectangle starts)
+                if C1 - C0 + 1 < cols:
+                    if jhi - jlo + 1 >= cols:
+                        jlo = C1 + 1
+                        jhi = C0 - 1 + cols
+                    if jlo < C0:
+                        best, bi = _scan_cols(i * cols, jlo, min(jhi, C0 - 1), cols, start, x, y, z,
+                                              sx, sy, sz, order, best, bi)
+                    if jhi > C1:
+                        best, bi = _scan_cols(i * cols, max(jlo, C1 + 1), jhi, cols, start, x, y, z,
+                                              sx, sy, sz, order, best, bi)
+            elif not seeded and k <= 1 and jhi - jlo + 1 < cols:  # columns jq - 1 .. jq + 1 are in best already
                 if jlo < jq - 1:
                     best, bi = _scan_cols(i * cols, jlo, jq - 2, cols, start, x, y, z, sx, sy, sz,
                                           order, best, bi)
@@ -496,7 +512,8 @@ def _query(cx, cy, cz, start, order, sx, sy, sz, lo, h, rows, cols, gate, near, 
                             done = _bound(cuc[jl] * y - cus[jl] * x, cuc[jl] * x + cus[jl] * y, rho) - tol > d
                 if not done and (prove or bi < 0):
                     best, bi = _search_one(x, y, z, rho, r, qiq[q], qu[q], qj[k], best, bi, blockwise,
-                                           start, order, sx, sy, sz, rows, cols, margin, rls, rlc, rus, ruc)
+                                           R0, R1, C0, C1, start, order, sx, sy, sz, rows, cols, margin,
+                                           rls, rlc, rus, ruc)
                 match[q] = bi
                 dist2[q] = best if bi >= 0 else np.inf
 

@@ -109,16 +109,22 @@ def _grid_nearest(X, ids, bound, Q, lo, dims, base, start, order, cell, dist, in
         z = X[r, 2]
         best = bound * bound
         bi = -1
-        u = (x - lo[c, 0]) / cell
-        v = (y - lo[c, 1]) / cell
-        w = (z - lo[c, 2]) / cell
-        ix = int(math.floor(u))
-        iy = int(math.floor(v))
-        iz = int(math.floor(w))
-        m = min(u - ix, 1.0 - (u - ix), v - iy, 1.0 - (v - iy), w - iz, 1.0 - (w - iz))
+        dist[r] = np.inf
+        index[r] = n_q
         nx = dims[c, 0]
         ny = dims[c, 1]
         nz = dims[c, 2]
+        if nx == 0 or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            continue  # a cluster without points, or a query that is not a point
+        u = min(max((x - lo[c, 0]) / cell, -1e9), 1e9)
+        v = min(max((y - lo[c, 1]) / cell, -1e9), 1e9)
+        w = min(max((z - lo[c, 2]) / cell, -1e9), 1e9)
+        ix = int(math.floor(u))
+        iy = int(math.floor(v))
+        iz = int(math.floor(w))
+        m = min(max(min(u - ix, 1.0 - (u - ix), v - iy, 1.0 - (v - iy), w - iz, 1.0 - (w - iz)), 0.0), 0.5)
+        # beyond this shell radius no cell of the grid is left
+        last = max(abs(ix) + nx, abs(iy) + ny, abs(iz) + nz)
         s = 0
         while True:
             for a in range(max(ix - s, 0), min(ix + s, nx - 1) + 1):
@@ -148,15 +154,12 @@ def _grid_nearest(X, ids, bound, Q, lo, dims, base, start, order, cell, dist, in
                                     bi = j
                         g += step
             reach = (s + m) * cell
-            if reach >= bound or (bi >= 0 and reach * reach > best):
+            if reach >= bound or (bi >= 0 and reach * reach > best) or s >= last:
                 break
             s += 1
         if bi >= 0:
             dist[r] = math.sqrt(best)
             index[r] = bi
-        else:
-            dist[r] = np.inf
-            index[r] = n_q
 
 
 class _ClusterGrid:
