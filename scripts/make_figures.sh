@@ -20,15 +20,15 @@ cp "$TMP/render/strip.png" "$OUT/strip.png"
 cp "$TMP/render/bev.png" "$OUT/bev.png"
 
 # consistency.png: per sequence, mIoU (offline, and streaming) and flip rate of every fuser,
-# with the gain over no fusion. The streaming clock is simulated from per-stage median times
-# that `dtsbench bench --segmenter projection --fuser none,bayes,vote,ema --frames 10` measured
-# on the 2-core development machine while it was quiet (a loaded machine measured 3x more), pinned
-# here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json file).
-# dblidarnet: the medians that `dtsbench evaluate --segmenter dblidarnet --segmenter-opt threads=1`
-# recorded for baselines/results/dblidarnet (one torch thread, 2-core machine, nothing else running).
+# with the gain over no fusion. The streaming clock is simulated from per-stage median times,
+# pinned here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json
+# file). They are the medians that the recorded runs measured on the 2-core development machine
+# with nothing else running: `dtsbench evaluate --segmenter dblidarnet --segmenter-opt threads=1`
+# for baselines/results/dblidarnet, `dtsbench evaluate --segmenter projection` for
+# baselines/results/fusers_projection (every fuser with its own association and object motion).
 case "$SEG" in
-  projection) DEFAULT_STAGE_MS=segment=42.2,fuse:none=1.5,fuse:bayes=60.4,fuse:vote=88.9,fuse:ema=68.0 ;;
-  dblidarnet) DEFAULT_STAGE_MS=segment=218.6,fuse:none=1.5,fuse:bayes=87.6,fuse:vote=96.5,fuse:ema=90.4 ;;
+  projection) DEFAULT_STAGE_MS=segment=36.3,fuse:none=1.4,fuse:bayes=50.9,fuse:vote=61.7,fuse:ema=54.2 ;;
+  dblidarnet) DEFAULT_STAGE_MS=segment=178.4,fuse:none=1.4,fuse:bayes=48.3,fuse:vote=56.6,fuse:ema=50.5 ;;
   *) DEFAULT_STAGE_MS= ;;
 esac
 STAGE_MS=${STAGE_MS:-$DEFAULT_STAGE_MS}
