@@ -67,7 +67,8 @@ def _close(out: torch.Tensor, ref: torch.Tensor) -> bool:
 
 
 RUNNERS = [dict(kernels="numba"), dict(kernels="torch", fold_depthwise=True),
-           dict(kernels="torch", fold_depthwise=False), dict(kernels="torch", fold_depthwise="auto")]
+           dict(kernels="torch", fold_depthwise=False), dict(kernels="torch", fold_depthwise="banded"),
+           dict(kernels="torch", fold_depthwise="auto")]
 
 
 @pytest.mark.slow
@@ -244,3 +245,19 @@ def test_cli_refuses_a_bad_weights_file_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("dtsbench: error:") and str(junk) in err
     assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3, 64])
+def test_banded_depth_separable_layers_match_plain_for_any_band_height(monkeypatch, rows):
+    """The banded depth-separable layers (the default) give the module's outputs whatever the
+    band height: one-row bands, bands that do not divide the image, one band for all."""
+    import dtsbench.segmenters.dblidarnet_fast as fast
+
+    monkeypatch.setattr(fast, "BAND_ROWS", rows)
+    cfg = replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2), decoder_layers=(2, 2))
+    torch.manual_seed(5)
+    model = randomise(DBLiDARNet(5, 4, cfg), 5)
+    x = torch.randn(2, 5, 21, 40)
+    with torch.no_grad():
+        ref = model(x)
+    assert _close(FastDBLiDARNet(model, fold_depthwise="banded")(x), ref)

@@ -19,9 +19,11 @@ This runner, built once from a module's weights:
   pointwise weights (``torch.addmm``) while hot; max-pools write straight into the next block's
   buffer and the final 1x1 conv is one product on the stack's channels;
 - with ``kernels="torch"`` (the default, torch ops only; faster on a quiet machine): each layer's BatchNorm and ReLU become one
-  per-channel clamp with the BN scale folded into the conv weights (see ``_Layer``), and a
-  depth-separable pair is folded into one 3x3 convolution where that is faster
-  (``fold_depthwise``, by default per block, see ``AUTO_FOLD_MAX_CHANNELS``);
+  per-channel clamp with the BN scale folded into the conv weights (see ``_Layer``); a
+  depth-separable layer (db_4, db_5) runs a band of ``BAND_ROWS`` rows at a time (BN + ReLU of
+  the band, its depthwise convolution and the pointwise product while it is in cache:
+  ``fold_depthwise="banded"``, the default), or folded into one 3x3 convolution (``True``), or
+  as whole-image depthwise and pointwise passes (``False``);
 - runs under ``torch.inference_mode``; dropout is the identity in eval mode and is skipped.
 
 Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
@@ -67,9 +69,18 @@ class _Layer:
     (the clamp) instead of an affine pass and a ReLU pass.
     """
 
-    def __init__(self, layer, fold_depthwise: bool, dtype: torch.dtype = torch.float32):
+    def __init__(self, layer, fold_depthwise, dtype: torch.dtype = torch.float32):
         self.dtype = dtype
         scale, shift = _bn_affine(layer.norm)
+        self.banded = None
+        if layer.depth_separable and fold_depthwise == "banded":
+            # BN + ReLU, depthwise and pointwise as the module has them, run band by band
+            self.c = scale.numel()
+            self.banded = (scale, shift,
+                           layer.depthwise.weight.detach().float().contiguous(memory_format=_CL),
+                           layer.pointwise.weight.detach().float()[:, :, 0, 0].t().contiguous(),
+                           layer.pointwise.bias.detach().float().contiguous())
+            return
         s, b = scale.double(), shift.double()
         self.c = c = s.numel()
         inf = torch.tensor(float("inf"), dtype=torch.float64)
@@ -142,11 +153,13 @@ class _Layer:
         return out
 
 
-AUTO_FOLD_MAX_CHANNELS = 400
-"""``fold_depthwise="auto"`` folds a depth-separable block whose widest layer input has fewer
-channels than this (db_5: 272-352) and keeps the wider ones separable (db_4: 512-624): measured
-on the 2-core development machine (one thread), the folded convolution is faster for db_5 at
-64x512 and the separable pair (depthwise conv + matrix product) 1.3-1.5x faster for db_4."""
+BAND_ROWS = 8
+"""Output rows a band of the banded depth-separable layers (``fold_depthwise="banded"``, what
+"auto" picks in float32). Measured on the 2-core development machine, shipped weights, 64x512:
+the banded layers made the whole runner 5-10 % faster than folding db_5 into 3x3 convolutions
+and running db_4 as whole-image depthwise + pointwise passes (one thread 416 vs 446 ms, two
+threads 240 vs 257 ms, in one interleaved run). On one db_5 layer, 4 rows a band were faster
+on one thread and slower on two, 2 and 16 rows slower on both."""
 
 
 class _FusedLayer:
@@ -186,9 +199,10 @@ class _Block:
             self._passes: dict = {}
             return
         if fold_depthwise == "auto":
-            widest = block.in_channels + (len(block.layers) - 1) * block.growth
-            fold_depthwise = widest < AUTO_FOLD_MAX_CHANNELS
-        self.layers = [_Layer(l, bool(fold_depthwise), dtype) for l in block.layers]
+            fold_depthwise = "banded" if dtype == torch.float32 else True
+        if fold_depthwise != "banded":
+            fold_depthwise = bool(fold_depthwise)
+        self.layers = [_Layer(l, fold_depthwise, dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
     def run(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> torch.Tensor:
@@ -204,6 +218,10 @@ class _Block:
             b, h, w, _ = buf.shape
             c = self.cin
             for layer in self.layers:
+                if layer.banded is not None:
+                    self._banded(layer, buf, c, scratch)
+                    c += self.g
+                    continue
                 s = scratch[: b * h * w * c].view(b, h, w, c)
                 torch.clamp(buf[..., :c], layer.lo, layer.hi, out=s)
                 y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
@@ -211,6 +229,31 @@ class _Block:
                 c += self.g
         first = off + (self.cin if self.new_only else 0)
         return parent[..., first:off + self.ctot].permute(0, 3, 1, 2)
+
+    def _banded(self, layer: "_Layer", buf: torch.Tensor, c: int, scratch: torch.Tensor) -> None:
+        """One depth-separable layer a band of ``BAND_ROWS`` output rows at a time: BN + ReLU of
+        the band's rows and their neighbours (zero rows beyond the image: the module's padding),
+        the 3x3 depthwise convolution of those, the 1x1 pointwise product, all while the band is
+        in cache; then the new maps into the stack."""
+        scale, shift, dw, pw_t, pw_b = layer.banded
+        b, h, w, _ = buf.shape
+        rows = min(BAND_ROWS, h)
+        band = scratch[: b * (rows + 2) * w * c].view(b, rows + 2, w, c)
+        for r0 in range(0, h, rows):
+            r1 = min(r0 + rows, h)
+            a, e = max(r0 - 1, 0), min(r1 + 1, h)
+            top = 1 if r0 == 0 else 0                  # band row of image row a
+            z = band[:, top:top + e - a]
+            torch.addcmul(shift, buf[:, a:e, :, :c], scale, out=z)
+            z.clamp_min_(0.0)
+            if r0 == 0:
+                band[:, 0].zero_()
+            if r1 == h:
+                band[:, top + e - a].zero_()
+            n = r1 - r0
+            d = F.conv2d(band[:, :n + 2].permute(0, 3, 1, 2), dw, None, padding=(0, 1), groups=c)
+            out = torch.addmm(pw_b, d.permute(0, 2, 3, 1).reshape(-1, c), pw_t)
+            buf[:, r0:r1, :, c:c + self.g].copy_(out.view(b, n, w, self.g))
 
     def _run_fused(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> None:
         """``run`` with the numba kernels (``dblidarnet_kernels``), image by image."""
