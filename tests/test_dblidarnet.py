@@ -99,13 +99,18 @@ def test_fast_matches_plain_on_every_ablation(preset):
     assert not torch.equal(out[0], out[1])
 
 
-def test_fast_bfloat16_is_close_and_refuses_unknown_precisions():
+def _slim(seed: int, shape: tuple[int, ...]):
+    """(model, input, plain output): DBLiDARNet with 2 layers a block, random weights and BN."""
     cfg = replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2), decoder_layers=(2, 2))
-    torch.manual_seed(4)
-    model = randomise(DBLiDARNet(5, 4, cfg), 4)
-    x = torch.randn(1, 5, 16, 32)
+    torch.manual_seed(seed)
+    model = randomise(DBLiDARNet(5, 4, cfg), seed)
+    x = torch.randn(*shape)
     with torch.no_grad():
-        ref = model(x)
+        return model, x, model(x)
+
+
+def test_fast_bfloat16_is_close_and_refuses_unknown_precisions():
+    model, x, ref = _slim(4, (1, 5, 16, 32))
     out = FastDBLiDARNet(model, precision="bfloat16")(x)
     assert out.dtype == torch.float32 and out.shape == ref.shape
     assert float((out - ref).abs().max()) < 0.05 * float(ref.abs().max())
@@ -254,10 +259,5 @@ def test_banded_depth_separable_layers_match_plain_for_any_band_height(monkeypat
     import dtsbench.segmenters.dblidarnet_fast as fast
 
     monkeypatch.setattr(fast, "BAND_ROWS", rows)
-    cfg = replace(PRESETS["dblidarnet"], encoder_layers=(2, 2, 2, 2), decoder_layers=(2, 2))
-    torch.manual_seed(5)
-    model = randomise(DBLiDARNet(5, 4, cfg), 5)
-    x = torch.randn(2, 5, 21, 40)
-    with torch.no_grad():
-        ref = model(x)
+    model, x, ref = _slim(5, (2, 5, 21, 40))
     assert _close(FastDBLiDARNet(model, fold_depthwise="banded")(x), ref)
