@@ -183,31 +183,32 @@ class _ClusterGrid:
 
 
 @nb.njit(cache=True, nogil=True)
-def _ground_mask_kernel(x, y, z, clearance, cell, extent, out):
-    """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance."""
+def _ground_mask_kernel(xyz, clearance, cell, extent, out):
+    """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance,
+    for the rows (x, y, z) of ``xyz``."""
     n = int(2 * extent / cell)
-    m = x.shape[0]
+    m = xyz.shape[0]
     key = np.empty(m, np.int64)
     low = np.full(n * n, np.inf, np.float32)
     for i in range(m):
-        ix = min(max(int((x[i] + extent) / cell), 0), n - 1)
-        iy = min(max(int((y[i] + extent) / cell), 0), n - 1)
+        ix = min(max(int((xyz[i, 0] + extent) / cell), 0), n - 1)
+        iy = min(max(int((xyz[i, 1] + extent) / cell), 0), n - 1)
         k = ix * n + iy
         key[i] = k
-        zf = np.float32(z[i])
+        zf = np.float32(xyz[i, 2])
         if zf < low[k]:
             low[k] = zf
     c32 = np.float32(clearance)
     for i in range(m):
-        out[i] = z[i] < low[key[i]] + c32
+        out[i] = xyz[i, 2] < low[key[i]] + c32
 
 
-def _ground_mask(z: np.ndarray, x: np.ndarray, y: np.ndarray, clearance: float,
-                 cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
-    """Points less than ``clearance`` above the lowest point of their 2 m bird's-eye cell."""
-    out = np.empty(z.shape[0], np.bool_)
-    _ground_mask_kernel(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
-                        np.ascontiguousarray(z, np.float64), float(clearance), float(cell),
+def _ground_mask(xyz: np.ndarray, clearance: float, cell: float = 2.0,
+                 extent: float = 100.0) -> np.ndarray:
+    """Points (rows of the (N, 3) float64 ``xyz``) less than ``clearance`` above the lowest point
+    of their 2 m bird's-eye cell."""
+    out = np.empty(xyz.shape[0], np.bool_)
+    _ground_mask_kernel(np.ascontiguousarray(xyz, np.float64), float(clearance), float(cell),
                         float(extent), out)
     return out
 
@@ -299,10 +300,7 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     rank = np.arange(cid.size) - np.repeat(np.cumsum(take) - take, take)
     step = (cnt[cid] - 1) / np.maximum(take[cid] - 1, 1)
     P = P[first[cid] + (rank * step).astype(np.int64)]
-    grid = _ClusterGrid(Q, q_cid, k)
-
-    def nearest(X, ids, bound):
-        return grid.nearest(X, ids, bound)
+    nearest = _ClusterGrid(Q, q_cid, k).nearest
 
     def residual(d):
         return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
@@ -354,7 +352,7 @@ def compensate_objects(
     both = np.concatenate([prev_xyz, cur_xyz])
     x, y, z = both[:, 0], both[:, 1], both[:, 2]
     inside = (np.abs(x) < extent) & (np.abs(y) < extent)
-    keep = inside & ~_ground_mask(z, x, y, ground_clearance)
+    keep = inside & ~_ground_mask(both, ground_clearance)
     n = int(np.ceil(2 * extent / cell))
     ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
     iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)

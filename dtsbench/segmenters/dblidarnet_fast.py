@@ -198,8 +198,8 @@ class _Block:
             self.ctot = self.cin + len(self.layers) * self.g
             self._passes: dict = {}
             return
-        if fold_depthwise == "auto":
-            fold_depthwise = "banded" if dtype == torch.float32 else True
+        if fold_depthwise == "auto":  # (reduced precision arrives here as True)
+            fold_depthwise = "banded"
         if fold_depthwise != "banded":
             fold_depthwise = bool(fold_depthwise)
         self.layers = [_Layer(l, fold_depthwise, dtype) for l in block.layers]
