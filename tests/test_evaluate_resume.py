@@ -48,14 +48,17 @@ def test_kill_and_resume(tmp_path):
     try:
         deadline = time.time() + 60
         while time.time() < deadline:
-            if (out / "results.json").exists():
+            # kill once sequence 00 is on disk and sequence 01 has begun (its scans sleep 0.5 s
+            # each, so 01 cannot finish within the next 1.5 s): a kill mid-sequence, every time
+            started = log.exists() and any(line.startswith("01 ") for line in log.read_text().splitlines())
+            if started and (out / "results.json").exists():
                 recs = json.loads((out / "results.json").read_text())["records"]
                 if recs:
                     break
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.05)
         else:
-            pytest.fail("the first sequence never finished")
+            pytest.fail("the first sequence never finished, or the second never began")
         os.kill(proc.pid, signal.SIGKILL)  # a crash: nothing gets to clean up
         proc.wait(timeout=10)
     finally:
