@@ -119,6 +119,33 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
     return ds
 
 
+def with_weights(segmenter_opts: Mapping[str, Any] | None, weights: str | os.PathLike[str] | None) -> dict:
+    """The segmenter's options with the checkpoint ``weights`` (when given) as its ``weights`` option."""
+    opts = dict(segmenter_opts or {})
+    if weights is not None:
+        opts["weights"] = os.fspath(weights)
+    return opts
+
+
+def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | None = None,
+               fuser_opts: Mapping[str, Mapping[str, Any]] | None = None, *,
+               weights: str | os.PathLike[str] | None = None, data: Any = None,
+               benchmark: str | None = None, split: str = "test", classes: str | None = None,
+               format: str | None = None, progress: bool = False) -> tuple[Agent, Dataset, Any]:
+    """The agent and the data set it runs on, as (agent, dataset, source path or Dataset).
+
+    ``weights`` goes to the segmenter as its ``weights`` option; a segmenter without a class set
+    of its own (the oracle) takes the data's.
+    """
+    agent = build_agent(segmenter, fusers, with_weights(segmenter_opts, weights), fuser_opts)
+    seg = agent.segmenter
+    source = resolve_data(data, benchmark, split, progress=progress)
+    dataset = open_for(source, getattr(seg, "classes", None), classes, format)
+    if getattr(seg, "classes", None) is None:
+        seg.classes = dataset.classes  # a segmenter that follows the data (the oracle)
+    return agent, dataset, source
+
+
 def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -410,19 +437,13 @@ def evaluate(
     from dtsbench.report import write_results
 
     sequences = None if sequences is None else [str(s) for s in sequences]
-    seg_opts = dict(segmenter_opts or {})
-    if weights is not None:
-        seg_opts["weights"] = os.fspath(weights)
     scorers = list(scorers)
-    agent = build_agent(segmenter, fusers, seg_opts, fuser_opts)
+    agent, dataset, source = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights,
+                                        data=data, benchmark=benchmark, split=split, classes=classes,
+                                        format=format, progress=_progress_enabled(progress))
     seg = agent.segmenter
     seg_name = agent.seg_name
     diagnostic = bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False))
-
-    source = resolve_data(data, benchmark, split, progress=_progress_enabled(progress))
-    dataset = open_for(source, getattr(seg, "classes", None), classes, format)
-    if getattr(seg, "classes", None) is None:
-        seg.classes = dataset.classes  # a segmenter that follows the data (the oracle)
     cs = dataset.classes
     available = list(dataset.sequences)
     if sequences is None:
@@ -440,7 +461,7 @@ def evaluate(
         "benchmark": None if data is not None else (benchmark or "default") + f":{split}",
         "classes": cs.name,
         "segmenter": segmenter if isinstance(segmenter, str) else seg_name,
-        "segmenter_opts": _jsonable(seg_opts),
+        "segmenter_opts": _jsonable(with_weights(segmenter_opts, weights)),
         "fusers": agent.fuser_names,
         "fuser_opts": _jsonable(dict(fuser_opts or {})),
         "sequences": chosen,
@@ -568,15 +589,9 @@ def bench(
     segment + fuse + score of the first fuser. Real-time factor = sensor period / end to end
     (above 1: faster than the sensor). The first ``warmup`` scans are run but not counted.
     """
-    seg_opts = dict(segmenter_opts or {})
-    if weights is not None:
-        seg_opts["weights"] = os.fspath(weights)
-    agent = build_agent(segmenter, fusers, seg_opts, fuser_opts)
+    agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
+                                   benchmark=benchmark, split=split, classes=classes, format=format)
     seg = agent.segmenter
-    source = resolve_data(data, benchmark, split)
-    dataset = open_for(source, getattr(seg, "classes", None), classes, format)
-    if getattr(seg, "classes", None) is None:
-        seg.classes = dataset.classes
     seq_id = str(sequence) if sequence is not None else dataset.sequences[0]
     if seq_id not in dataset.sequences:
         raise DataError(getattr(dataset, "root", None), f"no sequence {seq_id!r}")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -356,7 +355,7 @@ def test_cli_plugin_error_is_one_line_and_results_stay(tmp_path):
 
 
 def test_cli_options_parse_as_yaml_scalars():
-    from dtsbench.cli.evaluate import parse_fuser_opts, parse_opts
+    from dtsbench.cli.options import parse_fuser_opts, parse_opts
 
     assert parse_opts(["a=0.3", "b=true", "c=3", "d=hello", "e=null"], "x") == \
         {"a": 0.3, "b": True, "c": 3, "d": "hello", "e": None}

@@ -23,14 +23,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# Each module adds its commands to ``app`` on import. A module that does not exist yet is skipped.
+# Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
 _COMMAND_MODULES = ("data", "sim", "evaluate", "train", "render")
 for _name in _COMMAND_MODULES:
-    try:
-        importlib.import_module(f"dtsbench.cli.{_name}")
-    except ModuleNotFoundError as _exc:  # pragma: no cover - only while a module is missing
-        if _exc.name != f"dtsbench.cli.{_name}":
-            raise
+    importlib.import_module(f"dtsbench.cli.{_name}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,6 +11,7 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
+from dtsbench.cli.options import Format, Progress
 
 
 @contextlib.contextmanager
@@ -144,18 +145,14 @@ def inspect(
     classes: Optional[str] = typer.Option(
         None, "--classes", help="Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'."
     ),
-    format: Optional[str] = typer.Option(
-        None, "--format", help="Reader name (kitti_tracking, semantic_kitti, squeezeseg, folder); default: detect from the layout."
-    ),
+    format: Format = None,
     sequence: Optional[list[str]] = typer.Option(
         None, "--sequence", "-s", help="Only this sequence (repeat for several). Default: all."
     ),
     limit: Optional[int] = typer.Option(
         None, "--limit", min=1, help="Read at most this many scans per sequence (for a quick look at a big set)."
     ),
-    progress: Optional[bool] = typer.Option(
-        None, "--progress/--no-progress", help="Progress bar on stderr. Default: only when stderr is a terminal."
-    ),
+    progress: Progress = None,
 ) -> None:
     """Show what a data set holds: the format detected, its sequences, scans per sequence, points
     per scan (min / median / max) and the labelled points per class. Scans are read one at a time."""

@@ -1,81 +1,18 @@
 """``dtsbench evaluate`` (scores a segmenter and its fusers) and ``dtsbench bench`` (times each stage)."""
 from __future__ import annotations
 
-import inspect
 import json
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import typer
 
 from dtsbench.cli import app
-from dtsbench.errors import DtsbenchError
-
-DATA_HELP = "Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of scans); the layout is detected."
-BENCH_HELP = "An embedded simulated benchmark by name (with neither --data nor --benchmark: the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK, test split)."
-
-
-def parse_value(text: str) -> Any:
-    """An option value as a YAML scalar: 0.3 -> float, 3 -> int, true -> bool, null -> None."""
-    import yaml
-
-    try:
-        return yaml.safe_load(text) if text != "" else ""
-    except yaml.YAMLError:
-        return text
-
-
-def parse_opts(items: list[str] | None, what: str) -> dict[str, Any]:
-    opts: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise DtsbenchError(f"{what} {item!r}: write it as key=value")
-        opts[key.strip()] = parse_value(value.strip())
-    return opts
-
-
-def _accepts(cls: type, key: str) -> bool:
-    try:
-        params = inspect.signature(cls).parameters
-    except (TypeError, ValueError):
-        return True
-    return key in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-
-
-def parse_fuser_opts(items: list[str] | None, fusers: list[str]) -> dict[str, dict[str, Any]]:
-    """``fuser:key=value`` goes to that fuser; a plain ``key=value`` to every fuser that takes it."""
-    from dtsbench import plugins
-    from dtsbench.agent import _short_name
-
-    names = {_short_name(f): f for f in fusers}
-    out: dict[str, dict[str, Any]] = {n: {} for n in names}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise DtsbenchError(f"--fuser-opt {item!r}: write it as [fuser:]key=value")
-        target, colon, k = key.strip().rpartition(":")
-        val = parse_value(value.strip())
-        if colon:
-            if target not in names:
-                raise DtsbenchError(f"--fuser-opt {item!r}: no fuser {target!r} in this run ({', '.join(names)})")
-            out[target][k] = val
-            continue
-        takers = [n for n, spec in names.items() if _accepts(plugins.load("fusers", spec), k)]
-        if not takers:
-            raise DtsbenchError(f"--fuser-opt {item!r}: no fuser of this run ({', '.join(names)}) takes {k!r}")
-        for n in takers:
-            out[n][k] = val
-    return {n: o for n, o in out.items() if o}
-
-
-def split_list(values: list[str] | None) -> list[str] | None:
-    if not values:
-        return None
-    return [v.strip() for item in values for v in item.split(",") if v.strip()]
-
+from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, Fusers, Progress, Segmenter,
+                                  SegmenterOpts, Split, Weights, parse_fuser_opts, parse_fusers, parse_opts,
+                                  split_list)
 
 def _table_width(table) -> int:
     """Characters a rich table needs so that no header or cell is cut."""
@@ -98,32 +35,25 @@ def _console(min_width: int = 80):
 
 @app.command()
 def evaluate(
-    data: Optional[Path] = typer.Option(None, "--data", help=DATA_HELP),
-    benchmark: Optional[str] = typer.Option(None, "--benchmark", help=BENCH_HELP),
-    split: str = typer.Option("test", "--split", help="Split of the embedded benchmark: test or train."),
-    data_format: Optional[str] = typer.Option(None, "--format",
-                                              help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder) instead of detecting the layout."),
+    data: Data = None,
+    benchmark: Benchmark = None,
+    split: Split = "test",
+    data_format: Format = None,
     sequences: Optional[list[str]] = typer.Option(None, "--sequences", "-s",
                                                   help="Sequence ids to run (repeat or comma-separate; default all)."),
-    segmenter: str = typer.Option("dblidarnet", "--segmenter",
-                                  help="Segmenter plugin name (dblidarnet, projection, oracle, ...) or file.py:Class."),
-    segmenter_opt: Optional[list[str]] = typer.Option(None, "--segmenter-opt",
-                                                      help="Segmenter option key=value (YAML scalar); repeatable."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="Segmenter checkpoint (its 'weights' option)."),
-    fuser: str = typer.Option("none", "--fuser",
-                              help="Fuser(s), comma-separated (none, bayes, vote, ema, file.py:Class); all run on the same segmenter output."),
-    fuser_opt: Optional[list[str]] = typer.Option(None, "--fuser-opt",
-                                                  help="Fuser option [fuser:]key=value; without 'fuser:' it goes to every fuser that takes the key."),
-    classes: Optional[str] = typer.Option(None, "--classes",
-                                          help="Class set to score on (objects, semantic-kitti-19); default the segmenter's."),
+    segmenter: Segmenter = "dblidarnet",
+    segmenter_opt: SegmenterOpts = None,
+    weights: Weights = None,
+    fuser: Fusers = "none",
+    fuser_opt: FuserOpts = None,
+    classes: Classes = None,
     out: Optional[Path] = typer.Option(None, "--out",
                                        help="Results folder (results.json, results.csv, iou.png); default runs/eval-<time>. "
                                             "Rerun with the same folder to resume."),
     save_predictions: Optional[Path] = typer.Option(None, "--save-predictions",
                                                     help="Write each scan's labels as .label files in the data's own format here."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="At most N scans per sequence."),
-    progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
-                                            help="Progress bars on stderr (default: when stderr is a terminal)."),
+    progress: Progress = None,
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON instead of tables."),
     clock: str = typer.Option("offline", "--clock",
                               help="offline: each scan is scored against the agent's own output for it. stream: also "
@@ -157,9 +87,7 @@ def evaluate(
     from dtsbench.evaluate import evaluate as run_evaluate
     from dtsbench.report import extra_tables, iou_table, load_results, totals_table
 
-    fusers = [f.strip() for f in fuser.split(",") if f.strip()]
-    if not fusers:
-        raise DtsbenchError("--fuser: give at least one fuser (none for no fusion)")
+    fusers = parse_fusers(fuser)
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
@@ -177,8 +105,8 @@ def evaluate(
                            sequence=(split_list(sequences) or [None])[0]))
     run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
-        segmenter=segmenter, segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights,
-        fusers=fusers, fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, out=out,
+        segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
+        fusers=fusers, fuser_opts=fuser_opts_parsed, classes=classes, out=out,
         save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
         format=data_format, scorers=scorers,
     )
@@ -211,17 +139,17 @@ def evaluate(
 
 @app.command()
 def bench(
-    data: Optional[Path] = typer.Option(None, "--data", help=DATA_HELP),
-    benchmark: Optional[str] = typer.Option(None, "--benchmark", help=BENCH_HELP),
-    split: str = typer.Option("test", "--split", help="Split of the embedded benchmark: test or train."),
-    data_format: Optional[str] = typer.Option(None, "--format", help="Reader to use instead of detecting the layout."),
+    data: Data = None,
+    benchmark: Benchmark = None,
+    split: Split = "test",
+    data_format: Format = None,
     sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="Sequence to time (default the first)."),
-    segmenter: str = typer.Option("dblidarnet", "--segmenter", help="Segmenter plugin name or file.py:Class."),
-    segmenter_opt: Optional[list[str]] = typer.Option(None, "--segmenter-opt", help="Segmenter option key=value; repeatable."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="Segmenter checkpoint."),
-    fuser: str = typer.Option("none", "--fuser", help="Fuser(s), comma-separated."),
-    fuser_opt: Optional[list[str]] = typer.Option(None, "--fuser-opt", help="Fuser option [fuser:]key=value; repeatable."),
-    classes: Optional[str] = typer.Option(None, "--classes", help="Class set to score on."),
+    segmenter: Segmenter = "dblidarnet",
+    segmenter_opt: SegmenterOpts = None,
+    weights: Weights = None,
+    fuser: Fusers = "none",
+    fuser_opt: FuserOpts = None,
+    classes: Classes = None,
     frames: int = typer.Option(50, "--frames", "-n", min=1, help="Scans to time (after 2 warm-up scans)."),
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
@@ -234,7 +162,7 @@ def bench(
     from dtsbench.evaluate import bench as run_bench
     from dtsbench.report import bench_table
 
-    fusers = [f.strip() for f in fuser.split(",") if f.strip()]
+    fusers = parse_fusers(fuser)
     result = run_bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,

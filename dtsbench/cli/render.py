@@ -16,6 +16,7 @@ from typing import Any, Mapping, Optional, Sequence
 import typer
 
 from dtsbench.cli import app
+from dtsbench.cli.options import Benchmark, Classes, Format, FuserOpts, Fusers, Segmenter, SegmenterOpts, Split, Weights
 from dtsbench.errors import DtsbenchError
 
 MAX_STRIP = 12
@@ -125,8 +126,7 @@ def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], 
                        sequence: str | None = None, frames: tuple[int, int] | None = None) -> list[Path]:
     """The three figures of ``dtsbench evaluate --figures``: strip.png, bev.png, consistency.png."""
     from dtsbench import plots
-    from dtsbench.agent import build_agent
-    from dtsbench.evaluate import open_for, resolve_data
+    from dtsbench.evaluate import open_agent
 
     out = Path(out)
     records = list(results["records"]) + list(results.get("totals", []))
@@ -134,14 +134,8 @@ def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], 
                                stream_key="stream_miou",
                                title=f"mIoU and flip rate per sequence: {records[0]['segmenter']}"
                                      + (" (diagnostic)" if records[0].get("diagnostic") else ""))]
-    seg_opts = dict(segmenter_opts or {})
-    if weights is not None:
-        seg_opts["weights"] = os.fspath(weights)
-    agent = build_agent(segmenter, list(fusers), seg_opts, fuser_opts)
-    dataset = open_for(resolve_data(data, benchmark, split), getattr(agent.segmenter, "classes", None),
-                       classes, format)
-    if getattr(agent.segmenter, "classes", None) is None:
-        agent.segmenter.classes = dataset.classes
+    agent, dataset, _ = open_agent(segmenter, list(fusers), segmenter_opts, fuser_opts, weights=weights,
+                                   data=data, benchmark=benchmark, split=split, classes=classes, format=format)
     seq_id = sequence or str(records[0]["sequence"])
     start, stop = frames or default_window(len(dataset.sequence(seq_id)))
     window = render_window(agent, dataset, seq_id, start, stop)
@@ -156,21 +150,17 @@ def render(
                                            help="Sequence id (default: the first)."),
     frames: str = typer.Option("10:16", "--frames",
                                help=f"Frames A:B to draw (A to B-1, at most {MAX_STRIP} scans)."),
-    segmenter: str = typer.Option("dblidarnet", "--segmenter",
-                                  help="Segmenter plugin name (dblidarnet, projection, oracle, ...) or file.py:Class."),
-    segmenter_opt: Optional[list[str]] = typer.Option(None, "--segmenter-opt",
-                                                      help="Segmenter option key=value (YAML scalar); repeatable."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="Segmenter checkpoint (its 'weights' option)."),
-    fuser: str = typer.Option("bayes", "--fuser",
-                              help="Fuser(s), comma-separated; each one other than 'none' gets a 'fused' row."),
-    fuser_opt: Optional[list[str]] = typer.Option(None, "--fuser-opt",
-                                                  help="Fuser option key=value (to every fuser that takes it) or fuser:key=value; repeatable."),
+    segmenter: Segmenter = "dblidarnet",
+    segmenter_opt: SegmenterOpts = None,
+    weights: Weights = None,
+    fuser: Fusers = "bayes",
+    fuser_opt: FuserOpts = None,
     warmup: int = typer.Option(10, "--warmup", min=0,
                                help="Scans before A run through the agent (not drawn), so the fusers have a history."),
-    benchmark: Optional[str] = typer.Option(None, "--benchmark", help="An embedded benchmark by name, instead of PATH."),
-    split: str = typer.Option("test", "--split", help="Split of the embedded benchmark: test or train."),
-    data_format: Optional[str] = typer.Option(None, "--format", help="Reader to use instead of detecting the layout."),
-    classes: Optional[str] = typer.Option(None, "--classes", help="Class set to score on; default the segmenter's."),
+    benchmark: Benchmark = None,
+    split: Split = "test",
+    data_format: Format = None,
+    classes: Classes = None,
     view: Optional[str] = typer.Option(None, "--view",
                                        help="Range-image view of the strip: kitti-tracking (64x324, front 90 deg; the default), "
                                             "squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
@@ -183,9 +173,8 @@ def render(
     cyclist blue) and wrong ones are red. bev.png: the last scan from above, ground truth beside
     the first fuser's labels and its errors.
     """
-    from dtsbench.agent import build_agent
-    from dtsbench.cli.evaluate import parse_fuser_opts, parse_opts
-    from dtsbench.evaluate import open_for, resolve_data
+    from dtsbench.cli.options import parse_fuser_opts, parse_fusers, parse_opts
+    from dtsbench.evaluate import open_agent
 
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP:
@@ -195,17 +184,10 @@ def render(
 
         if view not in VIEWS:
             raise DtsbenchError(f"--view {view!r}: known views are {', '.join(VIEWS)}")
-    fusers = [f.strip() for f in fuser.split(",") if f.strip()]
-    if not fusers:
-        raise DtsbenchError("--fuser: give at least one fuser (none for no fusion)")
-    seg_opts = parse_opts(segmenter_opt, "--segmenter-opt")
-    if weights is not None:
-        seg_opts["weights"] = os.fspath(weights)
-    agent = build_agent(segmenter, fusers, seg_opts, parse_fuser_opts(fuser_opt, fusers))
-    dataset = open_for(resolve_data(path, benchmark, split), getattr(agent.segmenter, "classes", None),
-                       classes, data_format)
-    if getattr(agent.segmenter, "classes", None) is None:
-        agent.segmenter.classes = dataset.classes
+    fusers = parse_fusers(fuser)
+    agent, dataset, _ = open_agent(segmenter, fusers, parse_opts(segmenter_opt, "--segmenter-opt"),
+                                   parse_fuser_opts(fuser_opt, fusers), weights=weights, data=path,
+                                   benchmark=benchmark, split=split, classes=classes, format=data_format)
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view)
     for p in draw_window(window, out):

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from dtsbench.cli import app
+from dtsbench.cli.options import Progress
 
 
 @app.command()
@@ -20,9 +20,7 @@ def simulate(
         2, "--sim-version", help="Simulator version: 2 (sim-v2, the default benchmark's) or 3 (adds a rolling "
         "shutter and per-laser range offsets and intensity gains, as sim-v3)."
     ),
-    progress: Optional[bool] = typer.Option(
-        None, "--progress/--no-progress", help="Show a progress bar (default: when stderr is a terminal)."
-    ),
+    progress: Progress = None,
 ) -> None:
     """Simulate a Velodyne HDL-64E driving procedural streets and write KITTI tracking files.
 

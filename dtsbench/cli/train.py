@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
+from dtsbench.cli.options import Format, Progress
 
 
 @app.command()
@@ -18,7 +19,7 @@ def train(
     benchmark: Optional[str] = typer.Option(
         None, "--benchmark", help="Train on an embedded benchmark's TRAIN split (e.g. sim-v1); "
         "generated into the cache on first use. Never its test split."),
-    fmt: Optional[str] = typer.Option(None, "--format", help="Reader name, when the layout is ambiguous."),
+    fmt: Format = None,
     classes: Optional[str] = typer.Option(None, "--classes", help="Class set, where a format offers several."),
     out: Path = typer.Option(Path("dblidarnet.pt"), "--out", help="Working checkpoint (float32 + "
                              "optimiser state), rewritten every --checkpoint-every steps and each epoch."),
@@ -63,8 +64,7 @@ def train(
     lr_drop_factor: float = typer.Option(0.1, "--lr-drop-factor", help="See --lr-drop-at."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda if present)."),
-    progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
-                                            help="Progress bar (default: when stderr is a terminal)."),
+    progress: Progress = None,
 ) -> None:
     """Train DBLiDARNet with the paper's recipe (weighted softmax CE, L2 5e-4, Adam 1e-4, batch 2).
 

@@ -1,0 +1,111 @@
+"""The command-line options several commands share (typer ``Annotated`` aliases) and their parsers.
+
+A command declares e.g. ``weights: Weights = None``; the flag and its help live here once, so that
+``evaluate``, ``bench``, ``render``, ``train`` and ``inspect`` spell them the same way.
+"""
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from dtsbench.errors import DtsbenchError
+
+Data = Annotated[Optional[Path], typer.Option(
+    "--data", help="Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of "
+                   "scans); the layout is detected.")]
+Benchmark = Annotated[Optional[str], typer.Option(
+    "--benchmark", help="An embedded simulated benchmark by name, instead of a data folder (with neither: "
+                        "the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK).")]
+Split = Annotated[str, typer.Option("--split", help="Split of the embedded benchmark: test or train.")]
+Format = Annotated[Optional[str], typer.Option(
+    "--format", help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder) instead of "
+                     "detecting the layout.")]
+Classes = Annotated[Optional[str], typer.Option(
+    "--classes", help="Class set to score on where the data offers several (objects, semantic-kitti-19); "
+                      "default the segmenter's.")]
+Segmenter = Annotated[str, typer.Option(
+    "--segmenter", help="Segmenter plugin name (dblidarnet, projection, oracle, ...) or file.py:Class.")]
+SegmenterOpts = Annotated[Optional[list[str]], typer.Option(
+    "--segmenter-opt", help="Segmenter option key=value (YAML scalar); repeatable.")]
+Weights = Annotated[Optional[Path], typer.Option("--weights", help="Segmenter checkpoint (its 'weights' option).")]
+Fusers = Annotated[str, typer.Option(
+    "--fuser", help="Fuser(s), comma-separated (none, bayes, vote, ema, file.py:Class); all run on the "
+                    "same segmenter output.")]
+FuserOpts = Annotated[Optional[list[str]], typer.Option(
+    "--fuser-opt", help="Fuser option fuser:key=value (to that fuser) or key=value (to every fuser that "
+                        "takes the key); repeatable.")]
+Progress = Annotated[Optional[bool], typer.Option(
+    "--progress/--no-progress", help="Progress bars on stderr (default: when stderr is a terminal).")]
+
+
+def parse_value(text: str) -> Any:
+    """An option value as a YAML scalar: 0.3 -> float, 3 -> int, true -> bool, null -> None."""
+    import yaml
+
+    try:
+        return yaml.safe_load(text) if text != "" else ""
+    except yaml.YAMLError:
+        return text
+
+
+def parse_opts(items: list[str] | None, what: str) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` -> {"a": 1, "b": "x"}; ``what`` names the flag in the error."""
+    opts: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise DtsbenchError(f"{what} {item!r}: write it as key=value")
+        opts[key.strip()] = parse_value(value.strip())
+    return opts
+
+
+def parse_fusers(text: str) -> list[str]:
+    """``"none, bayes"`` -> ["none", "bayes"]; at least one."""
+    fusers = [f.strip() for f in text.split(",") if f.strip()]
+    if not fusers:
+        raise DtsbenchError("--fuser: give at least one fuser (none for no fusion)")
+    return fusers
+
+
+def _accepts(cls: type, key: str) -> bool:
+    try:
+        params = inspect.signature(cls).parameters
+    except (TypeError, ValueError):
+        return True
+    return key in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+
+def parse_fuser_opts(items: list[str] | None, fusers: list[str]) -> dict[str, dict[str, Any]]:
+    """``fuser:key=value`` goes to that fuser; a plain ``key=value`` to every fuser that takes it."""
+    from dtsbench import plugins
+    from dtsbench.agent import _short_name
+
+    names = {_short_name(f): f for f in fusers}
+    out: dict[str, dict[str, Any]] = {n: {} for n in names}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise DtsbenchError(f"--fuser-opt {item!r}: write it as [fuser:]key=value")
+        target, colon, k = key.strip().rpartition(":")
+        val = parse_value(value.strip())
+        if colon:
+            if target not in names:
+                raise DtsbenchError(f"--fuser-opt {item!r}: no fuser {target!r} in this run ({', '.join(names)})")
+            out[target][k] = val
+            continue
+        takers = [n for n, spec in names.items() if _accepts(plugins.load("fusers", spec), k)]
+        if not takers:
+            raise DtsbenchError(f"--fuser-opt {item!r}: no fuser of this run ({', '.join(names)}) takes {k!r}")
+        for n in takers:
+            out[n][k] = val
+    return {n: o for n, o in out.items() if o}
+
+
+def split_list(values: list[str] | None) -> list[str] | None:
+    """Repeated and comma-separated values as one list (None when none were given)."""
+    if not values:
+        return None
+    return [v.strip() for item in values for v in item.split(",") if v.strip()]
