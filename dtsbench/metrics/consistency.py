@@ -381,20 +381,27 @@ class ConsistencyScorer:
         return {f: self._record(tc.compute()) for f, tc in self._tc.items()}
 
     def total(self, per_sequence: list[dict]) -> dict[str, dict]:
-        sums: dict[str, dict] = {}
-        for seq in per_sequence:
-            for f, rec in seq.items():
-                counts = (rec or {}).get("counts")
-                if not counts:
-                    continue
-                if f not in sums:
-                    sums[f] = {"ns": counts["ns"], "windows": np.asarray(counts["windows"], np.int64),
-                               "steady": np.asarray(counts["steady"], np.int64),
-                               "classes": counts["classes"], "scored": counts["scored"]}
-                else:
-                    sums[f]["windows"] = sums[f]["windows"] + np.asarray(counts["windows"], np.int64)
-                    sums[f]["steady"] = sums[f]["steady"] + np.asarray(counts["steady"], np.int64)
-        return {f: self._record(_result_from_counts(c), c["classes"], c["scored"]) for f, c in sums.items()}
+        out = {}
+        for f, cs in counts_by_fuser(per_sequence).items():
+            c = {"ns": cs[0]["ns"], "windows": sum(np.asarray(x["windows"], np.int64) for x in cs),
+                 "steady": sum(np.asarray(x["steady"], np.int64) for x in cs)}
+            out[f] = self._record(_result_from_counts(c), cs[0]["classes"], cs[0]["scored"])
+        return out
+
+
+def counts_by_fuser(per_sequence: list[dict]) -> dict[str, list[dict]]:
+    """A scorer's per-sequence records ({fuser: record}) -> {fuser: the "counts" of each sequence}.
+
+    A scorer's ``total`` sums these raw counts over the sequences and computes its scores once
+    from the sums (never an average of per-sequence scores). Sequences without counts are skipped.
+    """
+    out: dict[str, list[dict]] = {}
+    for seq in per_sequence:
+        for f, rec in seq.items():
+            counts = (rec or {}).get("counts")
+            if counts:
+                out.setdefault(f, []).append(counts)
+    return out
 
 
 __all__ += ["ConsistencyScorer"]

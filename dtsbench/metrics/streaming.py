@@ -27,7 +27,9 @@ the scans it would really have processed (``wants`` -> ``submit`` -> ``score``).
 """
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Mapping, Sequence
@@ -36,7 +38,7 @@ import numpy as np
 
 from dtsbench.labels import IGNORE
 from dtsbench.metrics.confusion import ConfusionMatrix
-from dtsbench.metrics.consistency import Associate, default_associate
+from dtsbench.metrics.consistency import Associate, counts_by_fuser, default_associate
 from dtsbench.scan import Scan
 
 MISSING = -2
@@ -608,15 +610,11 @@ class StreamingIoUScorer:
         return {f: self._record(sc.compute()) for f, sc in self._scorers.items()}
 
     def total(self, per_sequence: list[dict]) -> dict[str, dict]:
-        sums: dict[str, tuple] = {}
-        for seq in per_sequence:
-            for f, rec in seq.items():
-                counts = (rec or {}).get("counts")
-                if not counts:
-                    continue
-                r = StreamingResult.from_counts(counts)
-                sums[f] = (sums[f][0] + r, counts) if f in sums else (r, counts)
-        return {f: self._record(r, c["classes"], c["scored"]) for f, (r, c) in sums.items()}
+        out = {}
+        for f, cs in counts_by_fuser(per_sequence).items():
+            r = functools.reduce(operator.add, (StreamingResult.from_counts(c) for c in cs))
+            out[f] = self._record(r, cs[0]["classes"], cs[0]["scored"])
+        return out
 
 
 def measure_stage_ms(**bench_options) -> dict[str, float]:
