@@ -33,7 +33,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from dtsbench.errors import CheckpointError, DtsbenchError
+from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE, ClassSet
 
 SQUEEZESEG_WEIGHTS = (1.0, 4.0, 10.0, 20.0)
@@ -274,7 +274,6 @@ def conv_weight_l2(model) -> "torch.Tensor":
 
 def weighted_loss(logits, target, weights):
     """Weighted softmax cross-entropy, mean over the weight of the scored pixels (0 if none)."""
-    import torch
     import torch.nn.functional as F
 
     valid = target >= 0

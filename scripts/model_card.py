@@ -10,7 +10,6 @@ hand-written notes (deviations, caveats). Written atomically.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 from pathlib import Path

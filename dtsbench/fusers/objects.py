@@ -350,7 +350,7 @@ def compensate_objects(
     if n_prev == 0 or cur_xyz.shape[0] == 0:
         return out, info
     both = np.concatenate([prev_xyz, cur_xyz])
-    x, y, z = both[:, 0], both[:, 1], both[:, 2]
+    x, y = both[:, 0], both[:, 1]
     inside = (np.abs(x) < extent) & (np.abs(y) < extent)
     keep = inside & ~_ground_mask(both, ground_clearance)
     n = int(np.ceil(2 * extent / cell))

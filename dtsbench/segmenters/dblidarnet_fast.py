@@ -82,7 +82,7 @@ class _Layer:
                            layer.pointwise.bias.detach().float().contiguous())
             return
         s, b = scale.double(), shift.double()
-        self.c = c = s.numel()
+        self.c = s.numel()
         inf = torch.tensor(float("inf"), dtype=torch.float64)
         thr = torch.where(s != 0, -b / torch.where(s != 0, s, torch.ones_like(s)), torch.zeros_like(s))
         self.lo = torch.where(s > 0, thr, torch.where(s < 0, -inf, torch.zeros_like(s))).to(dtype)

@@ -24,7 +24,7 @@ the bottom / right and the output cropped back, so any image size works.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F

@@ -117,7 +117,7 @@ def benchmark_path(name: str = DEFAULT_BENCHMARK, split: str = "test", progress:
     callers (a file lock) and interrupted runs (generated in a temporary folder, renamed when done).
     """
     spec = get_benchmark(name)
-    sp = _split(spec, split)
+    _split(spec, split)  # an unknown split is refused here, before any generation
     base = cache_dir() / spec.name
     root = base / split
     if is_complete(root, spec, split):
