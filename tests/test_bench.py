@@ -60,8 +60,9 @@ def test_backends_are_timed_side_by_side_and_equal_the_plain_module():
         if isinstance(m, torch.nn.BatchNorm2d):
             m.running_mean.uniform_(-0.2, 0.2)
             m.running_var.uniform_(0.5, 1.5)
-    rows = compare_backends(model, [(16, 32)], repeats=1)
+    rows = compare_backends(model, [(16, 32)], repeats=2)
     assert [r["runner"] for r in rows] == ["plain", "fast", "fast-numba"]
+    assert [r["repeats"] for r in rows] == [2, 2, 2]
     for r in rows:
         assert r["size"] == "16x32" and r["median_ms"] > 0 and r["ratio_vs_plain"] > 0
         assert r["max_abs_diff"] <= 1e-4 * max(1.0, r["max_abs_logit"]) and r["argmax_agreement"] == 1.0
@@ -80,7 +81,7 @@ def test_bench_backends_need_a_dblidarnet_network():
 @pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
 def test_bench_cli_backends_table_with_the_shipped_network():
     p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1",
-                   "--backends", timeout=600)
+                   "--backends", "--repeats", "1", timeout=600)
     assert p.returncode == 0, p.stderr
-    for word in ("DBLiDARNet CPU inference", "plain", "fast-numba", "64x324", "64x512", "vs plain"):
+    for word in ("DBLiDARNet CPU inference", "plain", "fast-numba", "64x324", "64x512", "vs plain", "1 repeat(s)"):
         assert word in p.stdout, word

@@ -154,6 +154,7 @@ def bench(
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
     backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-numba) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
+    repeats: int = typer.Option(7, "--repeats", min=1, help="With --backends: timed calls of each backend at each size, alternated (the table shows their median)."),
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
@@ -167,7 +168,7 @@ def bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
         fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format, backends=backends,
+        format=data_format, backends=backends, backend_repeats=repeats,
     )
     if as_json:
         typer.echo(json.dumps(result, indent=1))

@@ -29,7 +29,7 @@ def default_runners(model: torch.nn.Module) -> dict[str, Callable[[torch.Tensor]
 def compare_backends(model: torch.nn.Module, sizes: list[tuple[int, int]], *, repeats: int = 11,
                      runners: Mapping[str, Callable] | None = None, seed: int = 0) -> list[dict]:
     """One row per (size, runner), plain first: {"size", "runner", "median_ms", "min_ms",
-    "ratio_vs_plain", "max_abs_diff", "argmax_agreement", "page_faults"}."""
+    "ratio_vs_plain", "max_abs_diff", "argmax_agreement", "page_faults", "max_abs_logit", "repeats"}."""
     model = model.eval()
     runners = dict(default_runners(model) if runners is None else runners)
     channels = model.conv_0.in_channels
@@ -58,7 +58,8 @@ def compare_backends(model: torch.nn.Module, sizes: list[tuple[int, int]], *, re
                 "ratio_vs_plain": statistics.median(p / q for p, q in zip(times["plain"], times[k])),
                 "max_abs_diff": float((out - ref).abs().max()),
                 "argmax_agreement": float((out.argmax(1) == ref.argmax(1)).float().mean()),
-                "page_faults": faults[k] // max(1, int(repeats)),
+                "page_faults": faults[k] // len(times[k]),
                 "max_abs_logit": float(ref.abs().max()),
+                "repeats": len(times[k]),
             })
     return rows
