@@ -245,9 +245,8 @@ def backends_table(rows: list[dict[str, Any]]):
     for r in rows:
         t.add_row(r["size"], r["runner"], f"{r['median_ms']:.0f}", f"{r['ratio_vs_plain']:.2f}x",
                   f"{r['max_abs_diff']:.1e}", f"{100 * r['argmax_agreement']:.2f} %", str(r["page_faults"]))
-    n = sorted({r.get("repeats") for r in rows if r.get("repeats")})
-    t.caption = (f"{'/'.join(map(str, n)) or '?'} repeat(s); each repeat runs every backend once; "
-                 "vs plain: median of the per-repeat ratios")
+    n = rows[0].get("repeats", "?") if rows else 0  # compare_backends gives every row the same count
+    t.caption = f"{n} repeat(s); each repeat runs every backend once; vs plain: median of the per-repeat ratios"
     return t
 
 
