@@ -97,9 +97,14 @@ def open_dataset(
     root = Path(path)
     if not root.exists():
         raise DataError(root, "no such file or folder")
-    if not root.is_dir():
-        raise DataError(root, "not a folder: give the data set's root folder")
     readers = plugins.available("datasets")
+    if not root.is_dir():
+        # A reader that takes a single file (a ROS bag) says so with ``accepts_files``.
+        for name in ([format] if format is not None else sorted(readers)):
+            cls = plugins.load("datasets", name)
+            if getattr(cls, "accepts_files", False) and (format is not None or cls.detect(root)):
+                return cls(root, classes=classes)
+        raise DataError(root, "not a folder: give the data set's root folder")
     if format is not None:
         cls = plugins.load("datasets", format)
         return cls(root, classes=classes)

@@ -1,0 +1,635 @@
+"""ROS bags as data sets (predict-only): ROS 2 (MCAP or sqlite3) and ROS 1 ``.bag``, through ``rosbags``.
+
+Layout: a bag file (``.mcap``, ``.db3``, ``.bag``), a ROS 2 bag folder (``metadata.yaml`` beside
+its storage files), or a folder holding several of these (one sequence per bag, named after the
+file without its suffix, or the bag folder's name). Needs the optional dependency group ``ros``
+(``pip install 'dtsbench[ros]'``: the pure-Python ``rosbags``; no ROS install).
+
+Per sequence one ``sensor_msgs/PointCloud2`` topic is read: ``topic`` (``--topic``), or the only
+PointCloud2 topic of the bag (several: a one-line error listing them). Each message is one scan,
+streamed message by message (the bag is never loaded whole; a bag larger than memory works):
+
+- points: fields x, y, z and ``intensity`` (else ``reflectivity``, else 0) of any datatype
+  (int8 ... float64), any offsets, any ``point_step`` / ``row_step``, either byte order, decoded
+  at once through a numpy structured dtype; converted to float32 (float32 fields are kept bit for
+  bit); points with a non-finite x, y or z (the NaN padding of organised clouds) are dropped
+  silently; a non-finite intensity becomes 0. Intensities are kept in the sensor's own scale.
+- timestamp: the header stamp (the bag's log time where the stamp is 0), in seconds since the
+  sequence's first message.
+- pose: the cloud's ``header.frame_id`` in the fixed frame (``fixed_frame``, ``--fixed-frame``;
+  default the root of that frame's tree) from ``/tf`` and ``/tf_static`` at the cloud's stamp:
+  the chain of transforms composed, each dynamic one interpolated between the samples around the
+  stamp (linear translation, slerp rotation) and held at its first / last sample outside them.
+  Without transforms for the cloud's frame every pose is the identity (the fusers then estimate
+  the motion by ICP, as for a plain folder of scans); a named fixed frame that the cloud's frame
+  does not reach is refused.
+- labels None (nothing to score); ``--save-predictions`` writes one label file per message,
+  ``<sequence>/<message index:06d>.label``.
+
+Bad input is one ``DataError`` line: a truncated or unreadable bag, a topic that is not a
+PointCloud2, a cloud without x / y / z or whose data is shorter than its header says, a
+non-finite transform.
+
+The reader's options also come from ``reader_options(topic=..., fixed_frame=...)`` (a context
+manager the CLI wraps a command in), so that ``open_dataset`` picks them up. ``write_bag`` is the
+inverse (scans -> a bag with PointCloud2 + tf), used by the tests and ``scripts/bench_rosbag.py``.
+"""
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+
+from dtsbench.datasets.base import Dataset, Frame, Sequence
+from dtsbench.errors import DataError, DtsbenchError
+from dtsbench.labels import OBJECTS, ClassSet, get_class_set
+from dtsbench.scan import Scan
+
+BAG_SUFFIXES = (".mcap", ".db3", ".bag")
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+TFMESSAGE = "tf2_msgs/msg/TFMessage"
+TF_TOPICS = ("/tf", "/tf_static")
+INTENSITY_FIELDS = ("intensity", "reflectivity")
+
+# sensor_msgs/PointField datatypes -> numpy type codes (no byte order)
+POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+_OPTIONS: contextvars.ContextVar[dict] = contextvars.ContextVar("dtsbench_rosbag_options", default={})
+
+
+@contextlib.contextmanager
+def reader_options(topic: str | None = None, fixed_frame: str | None = None) -> Iterator[None]:
+    """Within the block, bags open with this ``topic`` and ``fixed_frame`` (None: the defaults)."""
+    token = _OPTIONS.set({"topic": topic, "fixed_frame": fixed_frame})
+    try:
+        yield
+    finally:
+        _OPTIONS.reset(token)
+
+
+def _rosbags():
+    try:
+        from rosbags.highlevel import AnyReader
+    except ImportError:
+        raise DtsbenchError("reading ROS bags needs the optional dependency group 'ros': "
+                            "pip install 'dtsbench[ros]' (the rosbags package)") from None
+    return AnyReader
+
+
+# -- PointCloud2 -> (N, 4) float32 ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Field:
+    """One sensor_msgs/PointField (name, byte offset in a point, datatype 1..8, count)."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int = 1
+
+
+def cloud_dtype(fields: Iterable[Any], point_step: int, bigendian: bool = False,
+                names: Iterable[str] = ("x", "y", "z", *INTENSITY_FIELDS)) -> np.dtype:
+    """A structured dtype of ``itemsize`` point_step holding the wanted ``names`` among ``fields``.
+
+    The first field of each name counts; other fields are skipped (whatever their datatype).
+    Raises ValueError for a wanted field of an unknown datatype or one that overruns the point.
+    """
+    wanted = set(names)
+    order = ">" if bigendian else "<"
+    out_names, formats, offsets = [], [], []
+    for f in fields:
+        name = str(f.name)
+        if name not in wanted or name in out_names:
+            continue
+        code = POINTFIELD_TYPES.get(int(f.datatype))
+        if code is None:
+            raise ValueError(f"field {name!r} has datatype {int(f.datatype)}, not one of PointField's 1..8")
+        size = np.dtype(code).itemsize
+        off = int(f.offset)
+        if off < 0 or off + size > point_step:
+            raise ValueError(f"field {name!r} ({size} bytes at offset {off}) overruns the point_step of {point_step}")
+        out_names.append(name)
+        formats.append(order + code)
+        offsets.append(off)
+    return np.dtype({"names": out_names, "formats": formats, "offsets": offsets, "itemsize": int(point_step)})
+
+
+def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: int, point_step: int,
+                       row_step: int, is_bigendian: bool = False) -> np.ndarray:
+    """A PointCloud2's points as (N, 4) float32 x, y, z, intensity; non-finite x/y/z dropped.
+
+    ``data`` is the message's byte buffer (bytes or a uint8 array). Vectorised: one strided view
+    of the buffer through ``cloud_dtype``, no loop over points. Raises ValueError (with what is
+    wrong) for a cloud without x, y or z, a bad point_step / row_step, or data shorter than
+    ``height * row_step``.
+    """
+    fields = list(fields)
+    height, width, point_step, row_step = int(height), int(width), int(point_step), int(row_step)
+    have = [str(f.name) for f in fields]
+    missing = [n for n in ("x", "y", "z") if n not in have]
+    if missing:
+        raise ValueError(f"the cloud has no field {', '.join(missing)} (its fields: {', '.join(have) or 'none'})")
+    if height < 0 or width < 0:
+        raise ValueError(f"height {height} and width {width} must not be negative")
+    n = height * width
+    if n == 0:
+        return np.zeros((0, 4), np.float32)
+    if point_step <= 0:
+        raise ValueError(f"point_step {point_step} must be positive")
+    if row_step < width * point_step and height > 1:
+        raise ValueError(f"row_step {row_step} is less than width {width} * point_step {point_step}")
+    buf = np.frombuffer(memoryview(data), dtype=np.uint8) if not isinstance(data, np.ndarray) \
+        else np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)
+    need = (height - 1) * max(row_step, width * point_step) + width * point_step
+    if buf.size < need:
+        raise ValueError(f"the cloud's data has {buf.size} bytes; {height} x {width} points of {point_step} "
+                         f"bytes (row_step {row_step}) need {need}")
+    dt = cloud_dtype(fields, point_step, bool(is_bigendian))
+    stride = row_step if height > 1 else width * point_step
+    rec = np.ndarray((height, width), dtype=dt, buffer=buf, offset=0, strides=(stride, point_step)).reshape(-1)
+    pts = np.empty((n, 4), np.float32)
+    for k, name in enumerate(("x", "y", "z")):
+        pts[:, k] = rec[name]
+    inten = next((name for name in INTENSITY_FIELDS if name in dt.names), None)
+    if inten is None:
+        pts[:, 3] = 0.0
+    else:
+        pts[:, 3] = rec[inten]
+        bad_i = ~np.isfinite(pts[:, 3])
+        if bad_i.any():
+            pts[bad_i, 3] = 0.0
+    keep = np.isfinite(pts[:, :3]).all(axis=1)
+    if not keep.all():
+        pts = pts[keep]
+    return pts
+
+
+def encode_pointcloud2(points: np.ndarray) -> dict[str, Any]:
+    """The PointCloud2 fields of (N, 4) float32 points: x, y, z, intensity float32, 16 bytes a point."""
+    pts = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 4)
+    fields = [Field(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
+    return dict(height=1, width=len(pts), fields=fields, is_bigendian=False, point_step=16,
+                row_step=16 * len(pts), data=pts.view(np.uint8).reshape(-1), is_dense=True)
+
+
+# -- transforms ---------------------------------------------------------------------------------
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(x, y, z, w) quaternion -> 3x3 rotation (normalised first)."""
+    x, y, z, w = np.asarray(q, np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """3x3 rotation -> (x, y, z, w) (through scipy: the nearest rotation of a near-orthonormal R)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.asarray(R, np.float64)).as_quat()
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    q0 = q0 / np.linalg.norm(q0)
+    q1 = q1 / np.linalg.norm(q1)
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        q = q0 + a * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = np.arccos(min(d, 1.0))
+    return (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / np.sin(th)
+
+
+def _strip(frame: str) -> str:
+    return str(frame).lstrip("/")
+
+
+@dataclass
+class _Edge:
+    parent: str
+    static: bool
+    stamps: list = field(default_factory=list)
+    t: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+
+    def finish(self) -> None:
+        order = np.argsort(np.asarray(self.stamps, np.int64), kind="stable")
+        self.stamps = np.asarray(self.stamps, np.int64)[order]
+        self.t = np.asarray(self.t, np.float64).reshape(-1, 3)[order]
+        self.q = np.asarray(self.q, np.float64).reshape(-1, 4)[order]
+
+    def at(self, stamp: int) -> np.ndarray:
+        """parent <- child at ``stamp`` (4x4)."""
+        k = len(self.stamps)
+        j = int(np.searchsorted(self.stamps, stamp))
+        if self.static or k == 1:
+            t, q = self.t[-1], self.q[-1]
+        elif j < k and self.stamps[j] == stamp:
+            t, q = self.t[j], self.q[j]
+        elif j == 0:
+            t, q = self.t[0], self.q[0]
+        elif j == k:
+            t, q = self.t[-1], self.q[-1]
+        else:
+            s0, s1 = self.stamps[j - 1], self.stamps[j]
+            a = float(stamp - s0) / float(s1 - s0)
+            t = self.t[j - 1] + a * (self.t[j] - self.t[j - 1])
+            q = _slerp(self.q[j - 1], self.q[j], a)
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(q)
+        T[:3, 3] = t
+        return T
+
+
+class TfBuffer:
+    """The /tf and /tf_static transforms of a bag: a tree of child -> parent edges over time."""
+
+    def __init__(self) -> None:
+        self.edges: dict[str, _Edge] = {}
+
+    def add(self, parent: str, child: str, stamp: int, t, q, static: bool) -> None:
+        parent, child = _strip(parent), _strip(child)
+        e = self.edges.get(child)
+        if e is None or (static and not e.static):
+            e = self.edges[child] = _Edge(parent, static)
+        elif e.static and not static:
+            return  # a static edge wins over dynamic samples of the same child
+        if e.static:  # the latest static transform of a child holds
+            e.stamps, e.t, e.q = [int(stamp)], [t], [q]
+            e.parent = parent
+            return
+        e.stamps.append(int(stamp))
+        e.t.append(t)
+        e.q.append(q)
+
+    def finish(self) -> "TfBuffer":
+        for e in self.edges.values():
+            e.finish()
+        return self
+
+    def __bool__(self) -> bool:
+        return bool(self.edges)
+
+    def knows(self, frame: str) -> bool:
+        frame = _strip(frame)
+        return frame in self.edges or any(e.parent == frame for e in self.edges.values())
+
+    def chain(self, frame: str) -> list[str]:
+        """``frame``, its parent, ..., the root of its tree."""
+        out = [_strip(frame)]
+        while out[-1] in self.edges:
+            p = self.edges[out[-1]].parent
+            if p in out:  # a loop: stop (tf forbids them; do not hang on a bad bag)
+                break
+            out.append(p)
+        return out
+
+    def _up(self, path: list[str], stamp: int) -> np.ndarray:
+        T = np.eye(4)
+        for child in reversed(path[:-1]):
+            T = T @ self.edges[child].at(stamp)
+        return T
+
+    def lookup(self, target: str, source: str, stamp: int) -> np.ndarray | None:
+        """target <- source at ``stamp`` (4x4), or None where the two frames are not connected."""
+        ps, pt = self.chain(source), self.chain(target)
+        common = next((f for f in ps if f in pt), None)
+        if common is None:
+            return None
+        T_src = self._up(ps[:ps.index(common) + 1], stamp)
+        if common == pt[0]:
+            return T_src
+        T_tgt = self._up(pt[:pt.index(common) + 1], stamp)
+        return np.linalg.inv(T_tgt) @ T_src
+
+
+# -- the reader ---------------------------------------------------------------------------------
+def is_bag(path: Path) -> bool:
+    """A bag file by suffix, or a ROS 2 bag folder (metadata.yaml)."""
+    if path.is_dir():
+        return (path / "metadata.yaml").is_file()
+    return path.suffix in BAG_SUFFIXES and path.is_file()
+
+
+def _stamp_ns(header: Any) -> int:
+    st = header.stamp
+    return int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+
+
+def _read_error(path: Path, exc: BaseException, what: str = "cannot read the bag") -> DataError:
+    text = " ".join(str(a) for a in exc.args) or type(exc).__name__
+    text = text.replace("\n", " ").strip()
+    return DataError(path, f"{what} (truncated or not a ROS bag?): {text}")
+
+
+class RosbagSequence(Sequence):
+    """One PointCloud2 topic of one bag, read message by message."""
+
+    def __init__(self, seq_id: str, path: Path, topic: str | None = None, fixed_frame: str | None = None):
+        self.id = seq_id
+        self.path = Path(path)
+        self.fixed_frame = _strip(fixed_frame) if fixed_frame else None
+        AnyReader = _rosbags()
+        try:
+            with AnyReader([self.path]) as reader:
+                topics = {name: (info.msgtype, info.msgcount) for name, info in reader.topics.items()}
+                self._tf_topics = [t for t in TF_TOPICS if topics.get(t, (None,))[0] == TFMESSAGE]
+        except DtsbenchError:
+            raise
+        except Exception as exc:  # rosbags' reader, storage and type-system errors
+            raise _read_error(self.path, exc) from None
+        clouds = sorted(t for t, (mt, _) in topics.items() if mt == POINTCLOUD2)
+        if topic is None:
+            if not clouds:
+                listed = ", ".join(f"{t} ({mt})" for t, (mt, _) in sorted(topics.items())) or "none"
+                raise DataError(self.path, f"no sensor_msgs/PointCloud2 topic; its topics: {listed}")
+            if len(clouds) > 1:
+                raise DataError(self.path, f"{len(clouds)} PointCloud2 topics ({', '.join(clouds)}); "
+                                           "pick one with --topic")
+            topic = clouds[0]
+        if topic not in topics:
+            raise DataError(self.path, f"no topic {topic!r}; its PointCloud2 topics: {', '.join(clouds) or 'none'}")
+        if topics[topic][0] != POINTCLOUD2:
+            raise DataError(self.path, f"topic {topic} is a {topics[topic][0]}, not a sensor_msgs/msg/PointCloud2")
+        self.topic = topic
+        self.count = int(topics[topic][1])
+        self._tf: TfBuffer | None = None
+        self._reader = None
+        self._it = None
+        self._next = 0
+        self._t0: int | None = None
+        self._warned = False
+
+    def __len__(self) -> int:
+        return self.count
+
+    @property
+    def has_labels(self) -> bool:
+        return False
+
+    # the tf tree: one pass over /tf and /tf_static, on the first frame read
+    def tf(self) -> TfBuffer:
+        if self._tf is not None:
+            return self._tf
+        buf = TfBuffer()
+        if self._tf_topics:
+            AnyReader = _rosbags()
+            k = -1
+            try:
+                with AnyReader([self.path]) as reader:
+                    conns = [c for c in reader.connections if c.topic in self._tf_topics]
+                    for k, (conn, logtime, raw) in enumerate(reader.messages(connections=conns)):
+                        msg = reader.deserialize(raw, conn.msgtype)
+                        static = conn.topic == "/tf_static"
+                        for ts in msg.transforms:
+                            tr, rot = ts.transform.translation, ts.transform.rotation
+                            t = np.array([tr.x, tr.y, tr.z], np.float64)
+                            q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
+                            parent, child = _strip(ts.header.frame_id), _strip(ts.child_frame_id)
+                            if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
+                                raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
+                                                           f"{child} is not finite (or its rotation is zero)")
+                            buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, static)
+            except DtsbenchError:
+                raise
+            except Exception as exc:
+                raise _read_error(self.path, exc, f"cannot read {'/'.join(self._tf_topics)} message {k + 1}") from None
+        self._tf = buf.finish()
+        return self._tf
+
+    def pose(self, frame_id: str, stamp: int) -> np.ndarray:
+        tf = self.tf()
+        frame_id = _strip(frame_id)
+        if self.fixed_frame is not None and not tf.knows(self.fixed_frame):
+            raise DataError(self.path, f"--fixed-frame {self.fixed_frame!r} is not in /tf or /tf_static"
+                                       + (f" (its frames: {', '.join(sorted(self._frames(tf)))})" if tf else
+                                          " (the bag has no transforms)"))
+        if not tf.knows(frame_id):
+            if self.fixed_frame is not None:
+                raise DataError(self.path, f"no transform from the cloud's frame {frame_id!r} to --fixed-frame "
+                                           f"{self.fixed_frame!r}")
+            if tf and not self._warned:
+                warnings.warn(f"{self.path}: no transform for the cloud's frame {frame_id!r} in /tf: every pose "
+                              "is the identity", stacklevel=3)
+                self._warned = True
+            return np.eye(4)
+        target = self.fixed_frame or tf.chain(frame_id)[-1]
+        T = tf.lookup(target, frame_id, stamp)
+        if T is None:
+            raise DataError(self.path, f"the cloud's frame {frame_id!r} is not connected to {target!r} in /tf")
+        if not np.isfinite(T).all():
+            raise DataError(self.path, f"the transform {target} <- {frame_id} at {stamp} ns is not finite")
+        return T
+
+    @staticmethod
+    def _frames(tf: TfBuffer) -> set[str]:
+        return set(tf.edges) | {e.parent for e in tf.edges.values()}
+
+    # message by message
+    def close(self) -> None:
+        if self._reader is not None:
+            with contextlib.suppress(Exception):
+                self._reader.close()
+        self._reader, self._it, self._next = None, None, 0
+
+    def __del__(self) -> None:
+        self.close()
+
+    def _restart(self) -> None:
+        self.close()
+        AnyReader = _rosbags()
+        try:
+            reader = AnyReader([self.path])
+            reader.open()
+        except Exception as exc:
+            raise _read_error(self.path, exc) from None
+        self._reader = reader
+        conns = [c for c in reader.connections if c.topic == self.topic]
+        self._it = reader.messages(connections=conns)
+        self._next = 0
+
+    def _raw(self, index: int):
+        try:
+            item = next(self._it)
+        except StopIteration:
+            self.close()
+            raise DataError(self.path, f"topic {self.topic}: the bag ends after {index} messages, its index "
+                                       f"says {self.count} (truncated?)") from None
+        except DtsbenchError:
+            raise
+        except Exception as exc:
+            self.close()
+            raise _read_error(self.path, exc, f"topic {self.topic}: cannot read message {index}") from None
+        self._next = index + 1
+        return item
+
+    def _decode(self, index: int, item) -> tuple[Any, int]:
+        conn, logtime, raw = item
+        try:
+            msg = self._reader.deserialize(raw, conn.msgtype)
+        except Exception as exc:
+            raise _read_error(self.path, exc, f"topic {self.topic}: cannot decode message {index}") from None
+        stamp = _stamp_ns(msg.header) or int(logtime)
+        return msg, stamp
+
+    def frame(self, index: int) -> Frame:
+        if not 0 <= index < self.count:
+            raise IndexError(index)
+        if self._it is None or index != self._next:
+            self._restart()
+        while self._next < index:  # skip without decoding (a restart or a jump ahead)
+            i = self._next
+            item = self._raw(i)
+            if self._t0 is None and i == 0:
+                self._t0 = self._decode(0, item)[1]
+        msg, stamp = self._decode(index, self._raw(index))
+        if self._t0 is None:
+            if index != 0:
+                raise AssertionError("the first stamp is read before any later message")
+            self._t0 = stamp
+        try:
+            points = decode_pointcloud2(msg.fields, msg.data, height=msg.height, width=msg.width,
+                                        point_step=msg.point_step, row_step=msg.row_step,
+                                        is_bigendian=bool(msg.is_bigendian))
+        except ValueError as exc:
+            raise DataError(self.path, f"topic {self.topic} message {index}: {exc}") from None
+        pose = self.pose(msg.header.frame_id, stamp)
+        if index == self.count - 1:
+            self.close()
+        scan = Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
+                    frame=index, source=f"{self.path}:{self.topic}[{index}]")
+        return Frame(scan, None, None)
+
+
+class RosbagDataset(Dataset):
+    """The PointCloud2 messages of ROS bags, for prediction only."""
+
+    format = "rosbag"
+    description = "a ROS 2 bag (.mcap / .db3, or its folder with metadata.yaml) or ROS 1 .bag, or a folder of bags"
+    accepts_files = True  # open_dataset hands it a bag file, not only a folder
+
+    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, *,
+                 topic: str | None = None, fixed_frame: str | None = None):
+        super().__init__(root, classes)
+        opts = _OPTIONS.get()
+        self.topic = topic if topic is not None else opts.get("topic")
+        self.fixed_frame = fixed_frame if fixed_frame is not None else opts.get("fixed_frame")
+        self._classes = get_class_set(classes) if classes else OBJECTS
+        _rosbags()
+        if not self.root.exists():
+            raise DataError(self.root, "no such file or folder")
+        if is_bag(self.root):
+            bags = [self.root]
+        elif self.root.is_dir():
+            bags = sorted(p for p in self.root.iterdir() if is_bag(p))
+        else:
+            bags = []
+        if not bags:
+            raise DataError(self.root, f"not a ROS bag ({', '.join(BAG_SUFFIXES)} or a folder with metadata.yaml)")
+        self.bags: dict[str, Path] = {}
+        for p in bags:
+            name = p.name if p.is_dir() else p.stem
+            if name in self.bags:
+                name = p.name
+            self.bags[name] = p
+        self._open: dict[str, RosbagSequence] = {}
+
+    @classmethod
+    def detect(cls, root: Path) -> bool:
+        if is_bag(root):
+            return True
+        return root.is_dir() and any(p.suffix in BAG_SUFFIXES or (p / "metadata.yaml").is_file()
+                                     for p in root.iterdir())
+
+    @property
+    def classes(self) -> ClassSet:
+        return self._classes
+
+    @property
+    def sequences(self) -> list[str]:
+        return list(self.bags)
+
+    def sequence(self, seq_id: str) -> RosbagSequence:
+        if seq_id not in self.bags:
+            raise DataError(self.root, f"no sequence {seq_id!r}; its bags: {', '.join(self.bags)}")
+        if seq_id not in self._open:
+            self._open[seq_id] = RosbagSequence(seq_id, self.bags[seq_id], self.topic, self.fixed_frame)
+        return self._open[seq_id]
+
+
+# -- writing (tests, benchmarks, converting a KITTI folder) -------------------------------------
+def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: str = "/points",
+              frame_id: str = "velodyne", odom_frame: str = "odom", map_frame: str = "map",
+              tf: bool = True, storage: str = "mcap", t0_ns: int = 1_317_000_000 * 1_000_000_000) -> Path:
+    """Write ``scans`` as a bag: one PointCloud2 (x, y, z, intensity float32) per scan on ``topic``.
+
+    storage "mcap" or "sqlite3" (ROS 2, ``path`` the bag folder) or "ros1" (``path`` a .bag file).
+    Stamps: ``t0_ns`` + each scan's timestamp. With ``tf``: ``/tf`` ``odom_frame -> frame_id`` at
+    each scan's stamp (its pose) and ``/tf_static`` ``map_frame -> odom_frame`` (the identity).
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    path = Path(path)
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if TFMESSAGE not in ts.types:  # ROS 1's store lacks tf2_msgs: its one-line definition
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TFMESSAGE))
+    T = ts.types
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+        serialize = ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+        writer = Writer(path, version=9, storage_plugin=plugin)
+        serialize = ts.serialize_cdr
+
+    def header(stamp: int, frame: str, seq: int = 0):
+        time = T["builtin_interfaces/msg/Time"](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+        if ros1:
+            return T["std_msgs/msg/Header"](seq=seq, stamp=time, frame_id=frame)
+        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+
+    def transform(parent: str, child: str, stamp: int, pose: np.ndarray):
+        q = matrix_to_quat(pose[:3, :3])
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(stamp, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))
+
+    PointField, PointCloud2, TFMessage = (T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"],
+                                          T["tf2_msgs/msg/TFMessage"])
+    with writer:
+        cloud_conn = writer.add_connection(topic, POINTCLOUD2, typestore=ts)
+        tf_conn = static_conn = None
+        if tf:
+            tf_conn = writer.add_connection("/tf", TFMESSAGE, typestore=ts)
+            static_conn = writer.add_connection("/tf_static", TFMESSAGE, typestore=ts)
+        for i, scan in enumerate(scans):
+            stamp = int(t0_ns + round(float(scan.timestamp) * 1e9))
+            if tf and i == 0:
+                msg = TFMessage(transforms=[transform(map_frame, odom_frame, stamp, np.eye(4))])
+                writer.write(static_conn, stamp, serialize(msg, TFMESSAGE))
+            if tf:
+                msg = TFMessage(transforms=[transform(odom_frame, frame_id, stamp, scan.pose)])
+                writer.write(tf_conn, stamp, serialize(msg, TFMESSAGE))
+            enc = encode_pointcloud2(scan.points)
+            fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in enc.pop("fields")]
+            msg = PointCloud2(header=header(stamp, frame_id, i), fields=fields, **enc)
+            writer.write(cloud_conn, stamp, serialize(msg, POINTCLOUD2))
+    return path
