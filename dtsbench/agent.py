@@ -36,6 +36,8 @@ def plugin_label(obj: Any, kind: str, name: str | None = None) -> str:
 
 
 def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, SystemExit):
+        return f"SystemExit({exc.code!r})"
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
@@ -85,7 +87,7 @@ class Agent:
             if isinstance(exc, PluginError) and label in str(exc):
                 raise
             raise PluginError(f"{label} failed in {what}{self._scan_where}: {_one_line(exc)}") from exc
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # SystemExit too: a plugin's sys.exit() is no success
             raise PluginError(f"{label} raised in {what}{self._scan_where}: {_one_line(exc)}") from exc
 
     def _check(self, label: str, what: str, out: Any, n: int, c: int | None) -> np.ndarray:

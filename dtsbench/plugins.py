@@ -35,8 +35,9 @@ def _load_from_file(spec: str, kind: str) -> type:
     sys.modules[mod_name] = module
     try:
         module_spec.loader.exec_module(module)
-    except Exception as exc:  # a plugin's own import error, shown as one line
-        raise PluginError(f"{path}: importing the plugin failed: {type(exc).__name__}: {exc}") from exc
+    except (Exception, SystemExit) as exc:  # a plugin's own import error (or exit), shown as one line
+        what = f"SystemExit({exc.code!r})" if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {exc}"
+        raise PluginError(f"{path}: importing the plugin failed: {what}") from exc
     try:
         return getattr(module, attr)
     except AttributeError:

@@ -9,6 +9,9 @@ import importlib
 import sys
 
 import typer
+# typer >= 0.29 parses with its own copy of click: its usage errors are these classes, not
+# ``click``'s (pyproject pins typer to the versions that ship ``typer._click``).
+from typer import _click
 
 app = typer.Typer(
     name="dtsbench",
@@ -29,32 +32,55 @@ for _name in _COMMAND_MODULES:
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 
+def _raised_in(exc: BaseException) -> str:
+    """``file:line`` of the frame that raised ``exc`` (the last one of its traceback)."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return f"{tb.tb_frame.f_code.co_filename}:{tb.tb_lineno}" if tb is not None else "<unknown>"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status.
+
+    0 success; 2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be
+    written, or a usage error (click's usage message; bare ``dtsbench`` shows the help); 130 an
+    interrupt (Ctrl-C, or a KeyboardInterrupt from a plugin: "dtsbench: interrupted"). Finished
+    sequences are on disk already (results are written after each), so an interrupt keeps them.
+    """
     from dtsbench.errors import DtsbenchError
 
     try:
-        app(args=argv, standalone_mode=False)
+        # Non-standalone, typer returns the status of an ``Exit`` instead of calling sys.exit, and
+        # it turns a KeyboardInterrupt inside a command into ``Exit(130)``: no command of dtsbench
+        # exits with 130 itself, so 130 is an interrupt.
+        rv = app(args=argv, standalone_mode=False)
     except DtsbenchError as exc:
         typer.echo(f"dtsbench: error: {exc}", err=True)
         return 2
-    except KeyboardInterrupt:
-        typer.echo("dtsbench: interrupted", err=True)
-        return 130
+    except KeyboardInterrupt:  # outside typer's own handling (e.g. while it parses)
+        rv = 130
     except typer.Exit as exc:
-        return int(exc.exit_code or 0)
+        rv = exc.exit_code
+    except _click.exceptions.ClickException as exc:  # usage errors (typer raises its own click's)
+        exc.show()
+        return exc.exit_code
+    except _click.exceptions.Abort:
+        typer.echo("dtsbench: aborted", err=True)
+        return 1
     except SystemExit as exc:
-        return int(exc.code or 0)
-    except Exception as exc:  # click usage errors arrive here in non-standalone mode
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        if isinstance(exc, click.exceptions.Abort):
-            typer.echo("dtsbench: aborted", err=True)
-            return 1
-        raise
-    return 0
+        # Only code dtsbench runs (a plugin, its import) raises SystemExit here: never a silent 0.
+        typer.echo(f"dtsbench: error: {_raised_in(exc)}: raised SystemExit({exc.code!r}) during the run, "
+                   "which stopped it (results of finished sequences are kept)", err=True)
+        return 2
+    except OSError as exc:  # an input or output the system refused (permissions, full disk, ...)
+        where = exc.filename if exc.filename is not None else _raised_in(exc)
+        typer.echo(f"dtsbench: error: {where}: {exc.strerror or exc}", err=True)
+        return 2
+    code = rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+    if code == 130:
+        typer.echo("dtsbench: interrupted", err=True)
+    return code
 
 
 def entry() -> None:

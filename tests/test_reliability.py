@@ -1,0 +1,165 @@
+"""Reliability (issue 12): exit codes, interrupts, concurrent runs, stale resumes, bad poses, outputs.
+
+Every case runs the installed ``dtsbench`` command in a subprocess (or the public API) and checks
+the one-line contract: ``dtsbench: error: FILE: what is wrong`` and exit 2, 130 for an interrupt,
+never a traceback, nothing lost, nothing silently mixed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toydata_benchmark import write_semantic_kitti
+
+DTSBENCH = shutil.which("dtsbench") or "dtsbench"
+
+
+def run(*args, env=None, timeout=120, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          env=env, **kw)
+
+
+def one_error_line(p: subprocess.CompletedProcess, code: int = 2) -> str:
+    """The single ``dtsbench: error:`` line of a failed run (exit ``code``, no traceback)."""
+    assert p.returncode == code, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("dtsbench: warning: ")]
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("dtsbench: error: "), p.stderr
+    return lines[0]
+
+
+def semantic(tmp_path, n_seqs=2, n_frames=3, n_points=200, seed=0) -> Path:
+    return write_semantic_kitti(tmp_path / "sk", n_seqs=n_seqs, n_frames=n_frames, n_points=n_points, seed=seed)
+
+
+def evaluate_args(data, out, *extra):
+    return ["evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress", *extra]
+
+
+# -- 2: usage errors: click's usage message and exit 2, never a traceback ------------------------
+@pytest.mark.parametrize("argv, says", [
+    ([], "Usage: dtsbench"),
+    (["nosuchcmd"], "No such command 'nosuchcmd'"),
+    (["evaluate", "--limit", "3"], "No such option: --limit"),
+    (["evaluate", "--max-frames", "abc"], "Invalid value for '--max-frames'"),
+])
+def test_usage_errors_exit_2_with_the_usage_message(argv, says):
+    p = run(*argv)
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr and "Traceback" not in p.stdout
+    shown = p.stdout + p.stderr  # typer prints the help (bare dtsbench) through rich on stdout
+    assert says in shown and "Usage:" in shown
+
+
+def test_bare_dtsbench_shows_the_help():
+    p = run()
+    shown = p.stdout + p.stderr
+    assert "evaluate" in shown and "Commands" in shown
+
+
+def test_help_exits_0():
+    p = run("--help")
+    assert p.returncode == 0 and "evaluate" in p.stdout
+
+
+# -- 1: interrupts -------------------------------------------------------------------------------
+SLOW_FUSER = '''
+import os, time
+
+class Slow:
+    """Sleeps per scan after the first sequence (so that an interrupt lands mid-sequence)."""
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        if scan.sequence != "00":
+            with open(os.environ["DTSB_MARK"], "a") as fh:
+                fh.write("x")
+            time.sleep(0.5)
+        return probs
+'''
+
+RAISING_FUSER = '''
+class Raises:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        if scan.sequence != "00":
+            raise {exc}
+        return probs
+'''
+
+
+def _wait_for(cond, proc, timeout=120.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if cond():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"exited early with {proc.returncode}: {proc.stderr.read()}")
+        time.sleep(0.05)
+    pytest.fail("the condition never held")
+
+
+@pytest.mark.slow
+def test_sigint_during_evaluate_exits_130_and_keeps_finished_sequences(tmp_path):
+    data = semantic(tmp_path)
+    plugin = tmp_path / "slow.py"
+    plugin.write_text(SLOW_FUSER)
+    out = tmp_path / "run"
+    mark = tmp_path / "mark"
+    proc = subprocess.Popen([DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", f"none,{plugin}:Slow"))],
+                            env=dict(os.environ, DTSB_MARK=str(mark)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: mark.exists() and (out / "results.json").exists(), proc)
+        proc.send_signal(signal.SIGINT)  # a real Ctrl-C
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (proc.returncode, stderr)
+    assert stderr.strip().splitlines()[-1] == "dtsbench: interrupted", stderr
+    assert "Traceback" not in stderr
+    kept = json.loads((out / "results.json").read_text())
+    assert kept["complete"] is False
+    assert {r["sequence"] for r in kept["records"]} == {"00"}  # the finished sequence is kept
+
+
+def test_plugin_raising_keyboard_interrupt_exits_130(tmp_path):
+    data = semantic(tmp_path)
+    plugin = tmp_path / "raises.py"
+    plugin.write_text(RAISING_FUSER.format(exc="KeyboardInterrupt"))
+    out = tmp_path / "run"
+    p = run(*evaluate_args(data, out, "--fuser", f"{plugin}:Raises"))
+    assert p.returncode == 130, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == "dtsbench: interrupted"
+    assert {r["sequence"] for r in json.loads((out / "results.json").read_text())["records"]} == {"00"}
+
+
+@pytest.mark.parametrize("exc", ["SystemExit(0)", "SystemExit", "SystemExit(3)"])
+def test_plugin_raising_system_exit_is_an_error_not_a_silent_success(tmp_path, exc):
+    data = semantic(tmp_path)
+    plugin = tmp_path / "raises.py"
+    plugin.write_text(RAISING_FUSER.format(exc=exc))
+    out = tmp_path / "run"
+    line = one_error_line(run(*evaluate_args(data, out, "--fuser", f"{plugin}:Raises")))
+    assert "Raises" in line and "SystemExit" in line and "01" in line
+    assert {r["sequence"] for r in json.loads((out / "results.json").read_text())["records"]} == {"00"}
+
+
+def test_system_exit_while_importing_a_plugin_names_the_file(tmp_path):
+    data = semantic(tmp_path)
+    plugin = tmp_path / "exits.py"
+    plugin.write_text("import sys\nsys.exit(0)\n")
+    line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", f"{plugin}:X")))
+    assert str(plugin) in line and "SystemExit" in line
