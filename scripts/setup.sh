@@ -14,4 +14,5 @@ PY=${PYTHON:-python3}
 if ! "$PY" -c "import torch" 2>/dev/null; then
   "$PY" -m pip install -q torch==2.13.0
 fi
-"$PY" -m pip install -q -e ".[dev]"
+# ros and viewer: the ROS bag reader and the Rerun recordings, which the tests exercise
+"$PY" -m pip install -q -e ".[dev,ros,viewer]"

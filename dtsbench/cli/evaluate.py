@@ -13,6 +13,7 @@ from dtsbench.cli import app
 from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, Fusers, Progress, Segmenter,
                                   SegmenterOpts, Split, Weights, parse_fuser_opts, parse_fusers, parse_opts,
                                   split_list)
+from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_options
 
 def _table_width(table) -> int:
     """Characters a rich table needs so that no header or cell is cut."""
@@ -35,6 +36,7 @@ def _console(min_width: int = 80):
 
 @app.command()
 def evaluate(
+    ctx: typer.Context,
     data: Data = None,
     benchmark: Benchmark = None,
     split: Split = "test",
@@ -77,6 +79,9 @@ def evaluate(
     figures: bool = typer.Option(False, "--figures",
                                  help="Also write strip.png (range images: ground truth / segmenter / fused, wrong "
                                       "points red; the paper's Figure 1), bev.png and consistency.png into --out."),
+    topic: Topic = None,
+    fixed_frame: FixedFrame = None,
+    rerun: Rerun = None,
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -88,6 +93,7 @@ def evaluate(
     from dtsbench.report import extra_tables, iou_table, load_results, totals_table
 
     fusers = parse_fusers(fuser)
+    bag_options(ctx, topic, fixed_frame)
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
@@ -103,6 +109,12 @@ def evaluate(
         bench_options=dict(data=data, benchmark=benchmark, split=split, format=data_format, classes=classes,
                            segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
                            sequence=(split_list(sequences) or [None])[0]))
+    if rerun is not None:  # the recording is fed like a scorer (dtsbench.recording)
+        from dtsbench.recording import RerunRecorder
+
+        recorder = RerunRecorder(rerun)
+        ctx.call_on_close(recorder.close)
+        scorers = [*scorers, recorder]
     run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
         segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
@@ -134,11 +146,13 @@ def evaluate(
     for t in extra_tables(results["totals"], exclude=shown):
         console.print(t)
     console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
-                  + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else ""))
+                  + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else "")
+                  + (f", {rerun} (open it with: rerun {rerun})" if rerun is not None else ""))
 
 
 @app.command()
 def bench(
+    ctx: typer.Context,
     data: Data = None,
     benchmark: Benchmark = None,
     split: Split = "test",
@@ -155,6 +169,8 @@ def bench(
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
     backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-numba) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
     repeats: int = typer.Option(7, "--repeats", min=1, help="With --backends: timed calls of each backend at each size, alternated (the table shows their median)."),
+    topic: Topic = None,
+    fixed_frame: FixedFrame = None,
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
@@ -164,6 +180,7 @@ def bench(
     from dtsbench.report import bench_table
 
     fusers = parse_fusers(fuser)
+    bag_options(ctx, topic, fixed_frame)
     result = run_bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,

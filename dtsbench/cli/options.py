@@ -39,6 +39,24 @@ FuserOpts = Annotated[Optional[list[str]], typer.Option(
                         "takes the key); repeatable.")]
 Progress = Annotated[Optional[bool], typer.Option(
     "--progress/--no-progress", help="Progress bars on stderr (default: when stderr is a terminal).")]
+Topic = Annotated[Optional[str], typer.Option(
+    "--topic", help="ROS bags: the sensor_msgs/PointCloud2 topic to read (default: the bag's only one).")]
+FixedFrame = Annotated[Optional[str], typer.Option(
+    "--fixed-frame", help="ROS bags: the tf frame the poses are expressed in (default: the root of the "
+                          "cloud frame's /tf tree; without /tf every pose is the identity).")]
+Rerun = Annotated[Optional[Path], typer.Option(
+    "--rerun", help="Also write a Rerun recording (.rrd) here, headless: the points by ground truth, "
+                    "segmenter and each fuser, the label flips, the ego pose, per-scan IoU and flip rate; "
+                    "open it with `rerun FILE` (optional dependency group viewer).")]
+
+
+def bag_options(ctx: typer.Context, topic: str | None, fixed_frame: str | None) -> None:
+    """ROS bags opened by this command use ``topic`` / ``fixed_frame``; undone when the command ends."""
+    from dtsbench.datasets.rosbag import reader_options
+
+    cm = reader_options(topic=topic, fixed_frame=fixed_frame)
+    cm.__enter__()
+    ctx.call_on_close(lambda: cm.__exit__(None, None, None))
 
 
 def parse_value(text: str) -> Any:

@@ -17,6 +17,7 @@ import typer
 
 from dtsbench.cli import app
 from dtsbench.cli.options import Benchmark, Classes, Format, FuserOpts, Fusers, Segmenter, SegmenterOpts, Split, Weights
+from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_options
 from dtsbench.errors import DtsbenchError
 
 MAX_STRIP = 12
@@ -53,8 +54,11 @@ class Window:
 
 
 def render_window(agent, dataset, sequence: str, start: int, stop: int, *, warmup: int = 10,
-                  view: Any = None) -> Window:
-    """Run ``agent`` from frame max(0, start - warmup) to stop - 1; keep frames start..stop-1."""
+                  view: Any = None, on_step: Any = None) -> Window:
+    """Run ``agent`` from frame max(0, start - warmup) to stop - 1; keep frames start..stop-1.
+
+    ``on_step(frame, step, kept)``, when given, sees every scan run (kept: whether it is drawn).
+    """
     import numpy as np
 
     from dtsbench.errors import DataError
@@ -77,6 +81,8 @@ def render_window(agent, dataset, sequence: str, start: int, stop: int, *, warmu
         frame = seq.frame(i)
         agent.observe_ground_truth(frame.labels)
         step = agent.step(frame.scan)
+        if on_step is not None:
+            on_step(frame, step, i >= start)
         if i < start:
             continue
         w.frames.append(int(frame.scan.frame))
@@ -144,6 +150,7 @@ def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], 
 
 @app.command()
 def render(
+    ctx: typer.Context,
     path: Optional[Path] = typer.Argument(None, help="Data set folder (any layout dtsbench reads); "
                                                      "left out: the embedded benchmark."),
     sequence: Optional[str] = typer.Option(None, "--sequence", "-s",
@@ -165,6 +172,9 @@ def render(
                                        help="Range-image view of the strip: kitti-tracking (64x324, front 90 deg; the default), "
                                             "squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
     out: Path = typer.Option(Path("."), "--out", help="Folder for strip.png and bev.png."),
+    topic: Topic = None,
+    fixed_frame: FixedFrame = None,
+    rerun: Rerun = None,
 ) -> None:
     """Draw what the agent does on a few consecutive scans: the paper's Figure 1 and a bird's-eye view.
 
@@ -172,13 +182,24 @@ def render(
     in the prediction rows correct points keep their class colour (car green, pedestrian orange,
     cyclist blue) and wrong ones are red. bev.png: the last scan from above, ground truth beside
     the first fuser's labels and its errors.
+
+    With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number of them; the PNGs
+    are drawn only when the window fits a strip), see dtsbench.recording.
     """
     from dtsbench.cli.options import parse_fuser_opts, parse_fusers, parse_opts
     from dtsbench.evaluate import open_agent
 
     start, stop = parse_frames(frames)
-    if stop - start > MAX_STRIP:
+    if stop - start > MAX_STRIP and rerun is None:
         raise DtsbenchError(f"--frames {frames}: at most {MAX_STRIP} scans fit a strip")
+    bag_options(ctx, topic, fixed_frame)
+    recorder = on_step = None
+    if rerun is not None:
+        from dtsbench.recording import RerunRecorder
+
+        recorder = RerunRecorder(rerun)
+        ctx.call_on_close(recorder.close)
+        on_step = recorder.window_step
     if view is not None:
         from dtsbench.projection import VIEWS
 
@@ -189,6 +210,13 @@ def render(
                                    parse_fuser_opts(fuser_opt, fusers), weights=weights, data=path,
                                    benchmark=benchmark, split=split, classes=classes, format=data_format)
     seq_id = sequence if sequence is not None else dataset.sequences[0]
-    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view)
+    if recorder is not None:
+        recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
+    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view, on_step=on_step)
+    if recorder is not None:
+        recorder.close()
+        typer.echo(str(rerun))
+        if len(window.frames) > MAX_STRIP:
+            return
     for p in draw_window(window, out):
         typer.echo(str(p))

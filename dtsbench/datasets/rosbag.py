@@ -436,7 +436,7 @@ class RosbagSequence(Sequence):
 
     # message by message
     def close(self) -> None:
-        if self._reader is not None:
+        if getattr(self, "_reader", None) is not None:
             with contextlib.suppress(Exception):
                 self._reader.close()
         self._reader, self._it, self._next = None, None, 0

@@ -1,0 +1,219 @@
+"""A run as a Rerun recording (``evaluate --rerun`` / ``render --rerun``): watch the labels over time in 3-D.
+
+Written headless to an ``.rrd`` file (no viewer starts; ``rerun run.rrd`` opens it). Needs the
+optional dependency group ``viewer`` (``pip install 'dtsbench[viewer]'``: ``rerun-sdk``).
+
+Timelines: ``scan`` (the scan's frame number) and ``time`` (its timestamp, seconds). Per sequence
+``S`` and scan:
+
+- ``world/S/ego``: the scan's pose (sensor -> world) as a ``Transform3D``, so the recording
+  drives with the car; every point cloud below it is in the sensor frame;
+- ``world/S/ego/ground_truth`` (labelled scans only), ``world/S/ego/segmenter`` and
+  ``world/S/ego/fused/<fuser>``: the scan's points as ``Points3D`` with class ids, coloured by
+  the class set's ``AnnotationContext`` (logged once, static; not-scored ground truth is the
+  extra id C, "unscored");
+- ``world/S/ego/flips/<row>`` (row = segmenter or a fuser): the points whose label differs from
+  that of their associated point in the previous scan (the fusers' data association:
+  ``dtsbench.fusers.association.associate``, nearest previous point within the gate after ego
+  motion), in red; empty on a sequence's first scan;
+- ``metrics/S/iou/<row>``: the scan's mIoU over the scored classes present (labelled scans only);
+  ``metrics/S/flip_rate/<row>``: flips / associated points of the scan (no ground truth needed:
+  unlike the consistency score it counts every associated point).
+
+So a recording of n scans holds n ``Points3D`` rows on each point-cloud entity (one entity per
+agent row: ground truth, segmenter, each fuser, and the flips of each). ``RerunRecorder`` is also
+an evaluation scorer (``dtsbench.evaluate``'s protocol), which is how ``evaluate --rerun`` feeds it.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.labels import IGNORE, ClassSet
+
+FLIP_COLOR = (220, 0, 0)
+UNSCORED_COLOR = (200, 200, 190)
+
+
+def require_rerun():
+    """The ``rerun`` module, or a one-line error naming the optional dependency group."""
+    try:
+        import rerun
+    except ImportError:
+        raise DtsbenchError("--rerun needs the optional dependency group 'viewer': "
+                            "pip install 'dtsbench[viewer]' (the rerun-sdk package)") from None
+    return rerun
+
+
+def _entity(name: str) -> str:
+    """A sequence or fuser name as one entity-path part."""
+    out = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in str(name))
+    return out or "_"
+
+
+class RerunRecorder:
+    """Logs each scan of a run (points by row, flips, pose, per-scan IoU and flip rate) to an .rrd file."""
+
+    name = "rerun"
+    config = "rerun"  # the file is no setting of the evaluation: a resumed run may write elsewhere
+
+    def __init__(self, path: "str | os.PathLike[str]", *, application_id: str = "dtsbench",
+                 radius: float = 0.03):
+        rr = require_rerun()
+        self.rr = rr
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(application_id)
+        self.rec.save(os.fspath(self.path))
+        self.radius = float(radius)
+        self.sequence = ""
+        self.classes: ClassSet | None = None
+        self._prev = None  # (scan, {row: labels})
+        self.scans = 0
+
+    # -- the scorer protocol ----------------------------------------------------------------
+    def reset(self, sequence: str, classes: ClassSet, fusers) -> None:
+        self.sequence = str(sequence)
+        self.classes = classes
+        self._prev = None
+        self._annotation(classes)
+
+    def update(self, scored) -> None:
+        step = scored.step
+        seg = np.argmax(step.probs, axis=1) if len(scored.scan) else np.zeros(0, np.int64)
+        self.log_scan(scored.frame.scan, scored.frame.labels, seg, step.labels)
+
+    def result(self) -> dict[str, dict]:
+        return {}
+
+    def window_step(self, frame, step, kept: bool) -> None:
+        """``render_window``'s hook: log a drawn scan, remember a warm-up one as the previous scan."""
+        seg = np.argmax(step.probs, axis=1) if len(frame.scan) else np.zeros(0, np.int64)
+        if kept:
+            self.log_scan(frame.scan, frame.labels, seg, step.labels)
+        else:
+            rows = {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}}
+            self.observe(frame.scan, rows)
+
+    # -- logging ----------------------------------------------------------------------------
+    def _annotation(self, classes: ClassSet) -> None:
+        rr = self.rr
+        infos = [rr.AnnotationInfo(id=i, label=n, color=tuple(int(round(255 * c)) for c in col))
+                 for i, (n, col) in enumerate(zip(classes.names, classes.color_array()))]
+        infos.append(rr.AnnotationInfo(id=len(classes.names), label="unscored", color=UNSCORED_COLOR))
+        self.rec.log(f"world/{_entity(self.sequence)}", rr.AnnotationContext(infos), static=True)
+
+    def _ids(self, labels: np.ndarray) -> np.ndarray:
+        c = len(self.classes.names)
+        lab = np.asarray(labels, np.int64)
+        return np.where((lab == IGNORE) | (lab < 0) | (lab >= c), c, lab).astype(np.uint16)
+
+    def observe(self, scan, rows: Mapping[str, np.ndarray]) -> None:
+        """Remember a scan (and its rows' labels) as the previous one without logging it (warm-up)."""
+        self._prev = (scan, {k: np.asarray(v) for k, v in rows.items()})
+
+    def log_scan(self, scan, ground_truth: np.ndarray | None, segmenter: np.ndarray,
+                 fused: Mapping[str, np.ndarray]) -> None:
+        """Log one scan: pose, ground truth, segmenter and fused labels, flips, IoU and flip rate."""
+        rr = self.rr
+        if self.classes is None:
+            raise DtsbenchError("RerunRecorder.reset(sequence, classes, fusers) must come before the first scan")
+        seq = _entity(self.sequence)
+        ego = f"world/{seq}/ego"
+        self.rec.set_time("scan", sequence=int(scan.frame))
+        self.rec.set_time("time", duration=float(scan.timestamp))
+        pose = np.asarray(scan.pose, np.float64)
+        self.rec.log(ego, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+        xyz = np.ascontiguousarray(scan.points[:, :3], dtype=np.float32)
+        if ground_truth is not None:
+            self.rec.log(f"{ego}/ground_truth", rr.Points3D(xyz, class_ids=self._ids(ground_truth), radii=self.radius))
+        rows = {"segmenter": np.asarray(segmenter)}
+        rows.update({f"fused/{_entity(f)}": np.asarray(v) for f, v in fused.items()})
+        for row, labels in rows.items():
+            self.rec.log(f"{ego}/{row}", rr.Points3D(xyz, class_ids=self._ids(labels), radii=self.radius))
+        match = None
+        if self._prev is not None and len(scan) and len(self._prev[0]):
+            from dtsbench.fusers.association import associate
+
+            match = associate(self._prev[0], scan)
+        from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
+
+        scored = scored_classes(self.classes)
+        for row, labels in rows.items():
+            name = row.rsplit("/", 1)[-1]
+            flipped = np.zeros(len(scan), bool)
+            linked = 0
+            prev_labels = None if self._prev is None else self._prev[1].get(row)
+            if match is not None and prev_labels is not None:
+                ok = match >= 0
+                linked = int(ok.sum())
+                flipped[ok] = prev_labels[match[ok]] != labels[ok]
+            self.rec.log(f"{ego}/flips/{_entity(name)}", rr.Points3D(xyz[flipped], colors=FLIP_COLOR,
+                                                                       radii=2 * self.radius))
+            if linked:
+                self.rec.log(f"metrics/{seq}/flip_rate/{_entity(name)}", rr.Scalars(float(flipped.sum()) / linked))
+            if ground_truth is not None and len(scan):
+                cm = ConfusionMatrix(len(self.classes.names)).update(ground_truth, labels)
+                m = cm.miou(scored)
+                if np.isfinite(m):
+                    self.rec.log(f"metrics/{seq}/iou/{_entity(name)}", rr.Scalars(float(m)))
+        self._prev = (scan, rows)
+        self.scans += 1
+
+    def close(self) -> None:
+        """Flush everything to the file (the recording is complete on return)."""
+        if self.rec is None:
+            return
+        try:
+            self.rec.flush(blocking=True)
+        except TypeError:  # older SDKs: flush() without arguments
+            self.rec.flush()
+        try:
+            self.rec.disconnect()
+        except AttributeError:
+            pass
+        self.rec = None
+
+    def __enter__(self) -> "RerunRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_recording(path: "str | os.PathLike[str]") -> dict[str, Any]:
+    """What an .rrd holds, read back through Rerun's own API (``rerun.chunk.RrdReader``).
+
+    Returns {"entities": {entity path: {"rows": rows on the ``scan`` timeline, "components":
+    [names], "scans": sorted scan numbers}}, "static": [entity paths logged static],
+    "application_id": ...}.
+    """
+    require_rerun()
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(os.fspath(path))
+    recs = reader.recordings()
+    if not recs:
+        raise DtsbenchError(f"{path}: no recording in the file")
+    out: dict[str, Any] = {"entities": {}, "static": [], "application_id": recs[0].application_id}
+    for chunk in reader.stream(store=recs[0]):
+        ent = chunk.entity_path
+        if chunk.is_static:
+            out["static"].append(ent)
+            continue
+        if "scan" not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        info = out["entities"].setdefault(ent, {"rows": 0, "components": set(), "scans": []})
+        info["rows"] += chunk.num_rows
+        info["components"].update(n for n in batch.schema.names if ":" in n)
+        info["scans"].extend(int(v) for v in batch.column("scan").to_pylist())
+    for info in out["entities"].values():
+        info["components"] = sorted(info["components"])
+        info["scans"] = sorted(info["scans"])
+    return out
