@@ -163,3 +163,71 @@ def test_system_exit_while_importing_a_plugin_names_the_file(tmp_path):
     plugin.write_text("import sys\nsys.exit(0)\n")
     line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", f"{plugin}:X")))
     assert str(plugin) in line and "SystemExit" in line
+
+
+# -- 7 (and 4): non-finite or non-rigid poses and calibrations are refused in one line -------------
+def _poses_lines(n, bad_frame=None, bad="nan 0 0 0 0 1 0 0 0 0 1 0"):
+    return "".join((bad if f == bad_frame else f"1 0 0 {0.5 * f} 0 1 0 0 0 0 1 0") + "\n" for f in range(n))
+
+
+@pytest.mark.parametrize("bad, says", [
+    ("nan 0 0 0 0 1 0 0 0 0 1 0", "is not finite"),
+    ("1 0 0 inf 0 1 0 0 0 0 1 0", "is not finite"),
+    ("0 0 0 0 0 0 0 0 0 0 0 0", "is not a rigid transform"),     # all zero: was a LinAlgError
+    ("2 0 0 0 0 2 0 0 0 0 2 0", "is not a rigid transform"),     # scaled
+    ("1 0 0 0 0 1 0 0 0 0 -1 0", "is not a rigid transform"),    # a reflection (det -1)
+])
+def test_bad_pose_in_poses_txt_is_refused(tmp_path, bad, says):
+    data = semantic(tmp_path, n_seqs=1, n_frames=3)
+    poses = data / "sequences" / "00" / "poses.txt"
+    poses.write_text(_poses_lines(3, bad_frame=1, bad=bad))
+    line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", "none,bayes")))
+    assert f"{poses}: pose of frame 1 (line 2) {says}" in line
+
+
+def test_singular_tr_in_calib_txt_is_refused(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    calib = data / "sequences" / "00" / "calib.txt"
+    calib.write_text("Tr: 0 0 0 0 0 0 0 0 0 0 0 0\n")
+    line = one_error_line(run("inspect", data))
+    assert f"{calib}: Tr is not a rigid transform" in line
+
+
+def test_nan_in_oxts_is_refused(tmp_path):
+    from toydata_benchmark import write_kitti_tracking
+
+    data = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=3, n_points=100)
+    oxts = data / "training" / "oxts" / "0000.txt"
+    lines = oxts.read_text().splitlines()
+    fields = lines[2].split()
+    fields[5] = "nan"  # yaw of frame 2
+    lines[2] = " ".join(fields)
+    oxts.write_text("\n".join(lines) + "\n")
+    line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", "none,bayes")))
+    assert f"{oxts}: line 3 (frame 2)" in line and "non-finite" in line
+
+
+@pytest.mark.parametrize("key", ["Tr_imu_velo", "Tr_velo_cam"])
+def test_singular_transform_in_a_tracking_calib_is_refused(tmp_path, key):
+    from toydata_benchmark import write_kitti_tracking
+
+    data = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=2, n_points=100)
+    calib = data / "training" / "calib" / "0000.txt"
+    lines = [(f"{key} " + " ".join(["0"] * 12)) if ln.split(" ", 1)[0].rstrip(":") == key else ln
+             for ln in calib.read_text().splitlines()]
+    calib.write_text("\n".join(lines) + "\n")
+    line = one_error_line(run("inspect", data))
+    assert f"{calib}: {key} is not a rigid transform" in line
+
+
+def test_real_kitti_poses_and_calibrations_pass_the_rigidity_check():
+    from readers_fixtures import REAL_CALIB, SEMKITTI
+
+    from dtsbench.datasets.calib import read_tracking_calib
+    from dtsbench.datasets.base import open_dataset
+
+    if not SEMKITTI.exists():
+        pytest.skip("shared SemanticKITTI absent")
+    ds = open_dataset(SEMKITTI)
+    assert all(ds.sequence(s).poses is not None for s in ds.sequences)
+    read_tracking_calib(REAL_CALIB)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtsbench.datasets.io import check_rigid
 from dtsbench.errors import DataError
 
 # canonical name -> accepted spellings
@@ -100,12 +101,9 @@ def read_tracking_calib(path: "str | Path") -> TrackingCalib:
     """A KITTI tracking ``calib/SSSS.txt`` (either key spelling)."""
     path = Path(path)
     v = read_calib_file(path)
-    return TrackingCalib(
-        P2=_matrix(path, v, "P2", (3, 4)),
-        R_rect=homogeneous(_matrix(path, v, "R_rect", (3, 3))),
-        Tr_velo_cam=homogeneous(_matrix(path, v, "Tr_velo_cam", (3, 4))),
-        Tr_imu_velo=homogeneous(_matrix(path, v, "Tr_imu_velo", (3, 4))),
-    )
+    rigid = {name: check_rigid(homogeneous(_matrix(path, v, name, shape)), path, name)
+             for name, shape in (("R_rect", (3, 3)), ("Tr_velo_cam", (3, 4)), ("Tr_imu_velo", (3, 4)))}
+    return TrackingCalib(P2=_matrix(path, v, "P2", (3, 4)), **rigid)
 
 
 def read_odometry_calib(path: "str | Path") -> np.ndarray:
@@ -114,7 +112,7 @@ def read_odometry_calib(path: "str | Path") -> np.ndarray:
     v = read_calib_file(path)
     if "Tr" not in v and "Tr_velo_cam" in v:
         v["Tr"] = v["Tr_velo_cam"]
-    return homogeneous(_matrix(path, v, "Tr", (3, 4)))
+    return check_rigid(homogeneous(_matrix(path, v, "Tr", (3, 4))), path, "Tr")
 
 
 def format_tracking_calib(calib: TrackingCalib, P: "list[np.ndarray] | None" = None) -> str:

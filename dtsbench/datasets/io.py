@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -218,6 +219,43 @@ def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np
         except ValueError:
             raise DataError(path, f"line {lineno}: not a number in {line.strip()[:60]!r}") from None
     return np.asarray(rows, dtype=np.float64).reshape(len(rows), width or 0)
+
+
+RIGID_TOLERANCE = 1e-3
+"""How far a pose's rotation may be from orthonormal (max |R^T R - I|, |det R - 1|): KITTI files
+print rotations with 6-7 significant digits (errors ~1e-6); a scaled, sheared or zero matrix is off
+by far more."""
+
+
+def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: str = "pose",
+                ids: "Sequence[int] | None" = None) -> np.ndarray:
+    """Refuse non-finite or non-rigid (4, 4) transforms read from ``path`` (DataError naming the first).
+
+    ``transforms`` is (F, 4, 4) or (4, 4): every entry finite, the rotation part orthonormal with
+    determinant +1 (within ``RIGID_TOLERANCE``) and the last row 0 0 0 1. ``ids`` (F,) are the
+    frame numbers of a stack read one a line (the message names "{what} {id} (line {id + 1})").
+    A NaN pose would make every fuser match nothing and score like no fusion, silently; an
+    all-zero or scaled one would break the inverses the readers take. Returns ``transforms``.
+    """
+    stack = np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4)
+    finite = np.isfinite(stack).all(axis=(1, 2))
+    R = np.where(finite[:, None, None], stack[:, :3, :3], 0.0)
+    ortho = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    last = np.abs(np.where(finite[:, None], stack[:, 3], 0.0) - (0.0, 0.0, 0.0, 1.0)).max(axis=1)
+    rigid = finite & (ortho <= RIGID_TOLERANCE) & (np.abs(det - 1.0) <= RIGID_TOLERANCE) & (last <= RIGID_TOLERANCE)
+    if rigid.all():
+        return transforms
+    i = int(np.flatnonzero(~rigid)[0])
+    where = what if ids is None else f"{what} {int(ids[i])} (line {int(ids[i]) + 1})"
+    if not finite[i]:
+        fault = "is not finite (NaN or infinite values)"
+    else:
+        fault = (f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
+                 "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
+    bad = int((~rigid).sum())
+    more = f"; {bad} of {len(stack)} are bad" if bad > 1 else ""
+    raise DataError(path, f"{where} {fault}{more}")
 
 
 def frame_number(path: Path) -> int:

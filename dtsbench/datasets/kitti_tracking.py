@@ -51,7 +51,7 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
-from dtsbench.datasets.io import LABEL_IGNORE_16, finite_points, frame_number, list_frames, read_bin, read_label
+from dtsbench.datasets.io import LABEL_IGNORE_16, check_rigid, finite_points, frame_number, list_frames, read_bin, read_label
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
@@ -279,8 +279,13 @@ class KittiTrackingSequence(Sequence):
         need = max(self.numbers) + 1
         if oxts.shape[0] < need:
             raise DataError(path, f"has {oxts.shape[0]} lines, the scans go up to frame {need - 1}")
+        used = oxts[self.numbers, :6]  # lat, lon, alt, roll, pitch, yaw of the scans' frames
+        if not np.isfinite(used).all():
+            i = int(np.flatnonzero(~np.isfinite(used).all(axis=1))[0])
+            raise DataError(path, f"line {self.numbers[i] + 1} (frame {self.numbers[i]}): a non-finite position or "
+                                  "orientation (NaN or infinite); the pose of its scan would be undefined")
         poses = velodyne_poses(oxts, self.calib.Tr_imu_velo)
-        return relative_to_first(poses[self.numbers])
+        return check_rigid(relative_to_first(poses[self.numbers]), path, "pose of frame", ids=self.numbers)
 
     def __len__(self) -> int:
         return len(self.scans)

@@ -39,7 +39,7 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import read_odometry_calib
-from dtsbench.datasets.io import finite_points, frame_number, list_frames, read_bin, read_label, read_matrix_lines
+from dtsbench.datasets.io import check_rigid, finite_points, frame_number, list_frames, read_bin, read_label, read_matrix_lines
 from dtsbench.datasets.oxts import relative_to_first
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, get_class_set, load_yaml, register_class_set
@@ -133,6 +133,7 @@ class SemanticKittiSequence(Sequence):
             raise DataError(poses_path, f"has {rows.shape[0]} poses, the scans go up to frame {need - 1}")
         cam = np.tile(np.eye(4), (rows.shape[0], 1, 1))
         cam[:, :3, :4] = rows.reshape(-1, 3, 4)
+        check_rigid(cam[self.numbers], poses_path, "pose of frame", ids=self.numbers)
         velo = np.linalg.inv(Tr) @ cam @ Tr
         return relative_to_first(velo[self.numbers])
 
