@@ -151,8 +151,9 @@ def figure_strip(
         for k in range(n):
             ax = axes[r, k]
             gt = ground_truth[k]
-            if labelling is None:
-                ci = point_color_index(gt, None, classes, errors=False)
+            if labelling is None:  # a scan without ground truth in a window with some: all "not scored"
+                shown = gt if gt is not None else np.full(len(points[k]), IGNORE, np.int64)
+                ci = point_color_index(shown, None, classes, errors=False)
                 note = ""
             else:
                 pred = labelling[k]
