@@ -2,6 +2,11 @@
 
 A reader never sees a half-written file and an interrupted run leaves the previous version (or
 nothing) behind. Every writer of results, figures, checkpoints and generated data uses this.
+A write the system refuses (read-only file system, full disk, no permission) raises
+``OutputError`` naming the target, and leaves no temporary file behind.
+
+``output_folder`` makes an output folder (refusing a path that cannot be one) and ``folder_lock``
+holds it for one process at a time (``flock``: the kernel releases it when the holder dies).
 """
 from __future__ import annotations
 
@@ -10,6 +15,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
+
+from dtsbench.errors import OutputError
 
 
 def _umask() -> int:
@@ -25,16 +32,99 @@ def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
     The file gets the usual permissions (0666 less the umask), not mkstemp's private 0600.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
+    output_folder(path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise OutputError(path, f"cannot be written: {_reason(exc)}") from exc
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(path, f"cannot be written: {_reason(exc)}") from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def output_folder(path: "str | os.PathLike[str]") -> Path:
+    """Make the output folder ``path`` (and its parents), or refuse it in one ``OutputError`` line."""
+    path = Path(path)
+    if path.is_dir():
+        return path
+    if path.exists() or path.is_symlink():
+        raise OutputError(path, "exists and is not a folder: give a folder for the outputs")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(path, "a part of this path is a file, not a folder") from None
+    except OSError as exc:
+        raise OutputError(path, f"cannot create the output folder: {_reason(exc)}") from exc
+    return path
+
+
+LOCK_NAME = ".dtsbench.lock"
+_held: dict[str, list] = {}  # real path -> [open lock file, depth]: the lock is reentrant in a process
+
+
+@contextmanager
+def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterator[Path]:
+    """Hold the output folder ``folder`` (made if need be) for this process, or refuse in one line.
+
+    An exclusive ``flock`` on ``folder/.dtsbench.lock``, which holds the holder's pid for the
+    message. The kernel drops the lock when its process ends, however it ends (kill -9 included),
+    so a dead run never leaves the folder held; the file itself may stay. Reentrant: the CLI holds
+    the folder for its whole command and ``evaluate`` takes it again inside.
+    """
+    folder = output_folder(folder)
+    key = os.path.realpath(folder)
+    if key in _held:
+        _held[key][1] += 1
+        try:
+            yield folder
+        finally:
+            _held[key][1] -= 1
+        return
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): no lock
+        yield folder
+        return
+    lock_path = folder / LOCK_NAME
+    try:
+        fh = open(lock_path, "a+")
+    except OSError as exc:
+        raise OutputError(lock_path, f"cannot create the lock file of this output folder: {_reason(exc)}") from exc
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        holder = fh.read().strip() or "?"
+        fh.close()
+        raise OutputError(folder, f"another dtsbench run (pid {holder}) is writing into this folder; wait for it to "
+                                  f"finish or give another {what}") from None
+    except OSError as exc:
+        fh.close()
+        raise OutputError(lock_path, f"cannot lock it: {_reason(exc)}") from exc
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+    except OSError:
+        pass  # the pid is only for the message; the lock holds without it
+    _held[key] = [fh, 1]
+    try:
+        yield folder
+    finally:
+        del _held[key]
+        fh.close()  # releases the flock
 
 
 def atomic_write_with(path: "str | os.PathLike[str]", write: Callable[[Path], object]) -> Path:

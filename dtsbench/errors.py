@@ -23,3 +23,12 @@ class PluginError(DtsbenchError):
 
 class CheckpointError(DtsbenchError):
     """A weights file that is not a usable checkpoint for the requested model."""
+
+
+class OutputError(DtsbenchError):
+    """An output that cannot be written: ``OutputError(path, "what is wrong")`` reads ``path: what is wrong``."""
+
+    def __init__(self, path: "str | os.PathLike[str]", message: str):
+        self.path = os.fspath(path)
+        self.message = message
+        super().__init__(f"{self.path}: {message}")

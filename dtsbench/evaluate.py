@@ -313,15 +313,27 @@ class PredictionWriter:
             return self.root / "sequences" / scan.sequence / "predictions" / f"{stem}.label"
         return self.root / scan.sequence / f"{stem}.label"
 
-    def write(self, scan, index: int, labels: np.ndarray) -> Path:
+    @property
+    def dropped_id(self) -> int:
+        """The id written for a point the reader dropped (non-finite coordinates): SemanticKITTI's
+        0 (unlabeled); 0xFFFF (the ignore id of dtsbench's .label files) in the other formats."""
+        return 0 if self.semantic_kitti else 0xFFFF
+
+    def write(self, scan, index: int, labels: np.ndarray, kept: np.ndarray | None = None) -> Path:
+        """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
+        points) spreads them back over every point of the file, a dropped point getting
+        ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
+        from dtsbench.atomic import atomic_write_bytes
+
         ids = labels.astype(np.uint32)
         if self.inverse is not None:
             ids = self.inverse[labels]
+        if kept is not None:
+            full = np.full(len(kept), self.dropped_id, dtype=np.uint32)
+            full[kept] = ids
+            ids = full
         p = self.path(scan, index)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        ids.astype("<u4").tofile(tmp)
-        os.replace(tmp, p)
+        atomic_write_bytes(p, ids.astype("<u4").tobytes())
         return p
 
 
@@ -369,7 +381,7 @@ def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None
                 s.update(scored)
         if writers:
             for f, w in writers.items():
-                w.write(frame.scan, i, step.labels[f])
+                w.write(frame.scan, i, step.labels[f], kept=frame.kept)
         for k, v in timings.items():
             times_ms.setdefault(k, []).append(round(v * 1000.0, 4))
         if bar is not None:
@@ -396,6 +408,29 @@ def _load_previous(out: Path, config: dict) -> dict | None:
     return prev
 
 
+def _holding_out(fn):
+    """Run ``fn`` holding its ``out`` folder (``dtsbench.atomic.folder_lock``): a second run into
+    the same folder is refused in one line while this one writes there, instead of both writing
+    and one printing the other's results."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        out = sig.bind(*args, **kwargs).arguments.get("out")
+        if out is None:
+            return fn(*args, **kwargs)
+        from dtsbench.atomic import folder_lock
+
+        with folder_lock(out):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+@_holding_out
 def evaluate(
     data: Any = None,
     benchmark: str | None = None,
@@ -472,8 +507,7 @@ def evaluate(
     out_dir = None if out is None else Path(out)
     prev = None
     if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        prev = _load_previous(out_dir, config)
+        prev = _load_previous(out_dir, config)  # the folder exists: held by _holding_out
     results: dict[str, Any] = {
         "version": RESULTS_VERSION,
         "command": command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),

@@ -231,3 +231,153 @@ def test_real_kitti_poses_and_calibrations_pass_the_rigidity_check():
     ds = open_dataset(SEMKITTI)
     assert all(ds.sequence(s).poses is not None for s in ds.sequences)
     read_tracking_calib(REAL_CALIB)
+
+
+# -- 3: one run at a time in an --out folder ------------------------------------------------------
+def _start_slow_run(tmp_path, data, out, fusers="none,{plugin}:Slow"):
+    plugin = tmp_path / "slow.py"
+    plugin.write_text(SLOW_FUSER)
+    mark = tmp_path / "mark"
+    if mark.exists():
+        mark.unlink()
+    args = [DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", fusers.format(plugin=plugin)))]
+    proc = subprocess.Popen(args, env=dict(os.environ, DTSB_MARK=str(mark)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _wait_for(lambda: mark.exists(), proc)  # it is inside sequence 01, holding --out
+    return proc, args
+
+
+@pytest.mark.slow
+def test_a_second_run_into_a_held_out_folder_is_refused(tmp_path):
+    data = semantic(tmp_path)
+    out = tmp_path / "run"
+    first, _ = _start_slow_run(tmp_path, data, out)
+    try:
+        second = run(*evaluate_args(data, out, "--fuser", "none"))
+        stdout, stderr = first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    line = one_error_line(second)
+    assert f"{out}: another dtsbench run (pid {first.pid}) is writing into this folder" in line
+    assert "Class IoU" not in second.stdout  # it prints no table, least of all the other run's
+    assert first.returncode == 0, stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] and {r["fuser"] for r in results["records"]} == {"none", "Slow"}
+
+
+@pytest.mark.slow
+def test_a_killed_run_does_not_leave_the_out_folder_held(tmp_path):
+    data = semantic(tmp_path)
+    out = tmp_path / "run"
+    proc, args = _start_slow_run(tmp_path, data, out)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    again = subprocess.run(args[:1] + args[1:], capture_output=True, text=True, timeout=120,
+                           env=dict(os.environ, DTSB_MARK=str(tmp_path / "mark2")))
+    assert again.returncode == 0, again.stderr
+    assert json.loads((out / "results.json").read_text())["complete"] is True
+
+
+def test_the_api_holds_out_too(tmp_path):
+    """evaluate() refuses a folder another process holds (the CLI and the API share the lock)."""
+    from dtsbench.errors import DtsbenchError
+    from dtsbench.evaluate import evaluate
+
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    out = tmp_path / "run"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from dtsbench.atomic import folder_lock\n"
+        f"with folder_lock({str(out)!r}):\n    print('held', flush=True); time.sleep(60)")],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(DtsbenchError, match="another dtsbench run"):
+            evaluate(data=data, segmenter="oracle", fusers="none", out=out, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    records = evaluate(data=data, segmenter="oracle", fusers="none", out=out, progress=False)
+    assert records  # free again once the holder died
+
+
+# -- 5: outputs that cannot be written --------------------------------------------------------------
+def test_out_naming_an_existing_file(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    target = tmp_path / "results.txt"
+    target.write_text("mine\n")
+    line = one_error_line(run(*evaluate_args(data, target)))
+    assert f"{target}: exists and is not a folder" in line
+    assert target.read_text() == "mine\n"
+
+
+def test_out_under_proc(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    line = one_error_line(run(*evaluate_args(data, "/proc/dtsbench-out")))
+    assert "/proc/dtsbench-out" in line and "cannot create the output folder" in line
+
+
+def _in_a_tiny_filesystem(tmp_path, script: str, options: str = "size=256k") -> subprocess.CompletedProcess:
+    """Run the shell ``script`` with $MNT a fresh tmpfs (a user and mount namespace: no root needed)."""
+    if shutil.which("unshare") is None:
+        pytest.skip("unshare absent")
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    probe = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount -t tmpfs -o size=16k tmpfs {mnt}"],
+                           capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs in a user namespace here: {probe.stderr.strip()}")
+    full = f"mount -t tmpfs -o {options} tmpfs {mnt} && MNT={mnt} && {script}"
+    return subprocess.run(["unshare", "-rm", "sh", "-c", full], capture_output=True, text=True, timeout=180)
+
+
+def test_out_on_a_read_only_filesystem(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    args = " ".join(map(str, evaluate_args(data, "$MNT/run")))
+    p = _in_a_tiny_filesystem(tmp_path, f"mount -o remount,ro $MNT && {DTSBENCH} {args}")
+    line = one_error_line(p)
+    assert "/run" in line and "Read-only file system" in line
+
+
+def test_out_on_a_full_disk(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=3000)
+    args = " ".join(map(str, evaluate_args(data, "$MNT/run", "--save-predictions", "$MNT/pred")))
+    # fill the file system but for a few kB, then evaluate into it
+    p = _in_a_tiny_filesystem(tmp_path, f"(dd if=/dev/zero of=$MNT/fill bs=1k count=250 2>/dev/null; true) && "
+                                        f"{DTSBENCH} {args}")
+    line = one_error_line(p)
+    assert "No space left on device" in line and str(tmp_path / "mnt") in line
+    listing = subprocess.run(["unshare", "-rm", "true"])  # noqa: F841  (the tmpfs is gone with its namespace)
+
+
+# -- 10: one predicted label per point of the original file -------------------------------------------
+@pytest.mark.parametrize("classes", ["objects", "semantic-kitti-19"])
+def test_predictions_have_one_label_per_original_point_nan_points_get_0(tmp_path, classes):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=300)
+    scan = data / "sequences" / "00" / "velodyne" / "000001.bin"
+    pts = np.fromfile(scan, dtype="<f4").reshape(-1, 4)
+    bad = np.zeros(len(pts), bool)
+    bad[[0, 7, 100, len(pts) - 1]] = True
+    pts[bad, 1] = np.nan
+    pts[7, 0] = np.inf
+    pts.tofile(scan)
+    pred = tmp_path / "pred"
+    p = run(*evaluate_args(data, tmp_path / "run", "--classes", classes, "--save-predictions", pred))
+    assert p.returncode == 0, p.stderr
+    assert "dropped 4 of 301 points" in p.stderr
+    for f, n in (("000000", 300), ("000001", 301)):
+        written = np.fromfile(pred / "sequences" / "00" / "predictions" / f"{f}.label", dtype="<u4")
+        assert len(written) == n  # as many as the .bin has points: a valid submission
+    written = np.fromfile(pred / "sequences" / "00" / "predictions" / "000001.label", dtype="<u4")
+    assert (written[bad] == 0).all()
+    if classes == "objects":
+        return  # (its background id is item 11's business: test_objects_predictions_*)
+    # the oracle predicts the ground truth: the kept points carry their (mapped) true labels
+    gt = np.fromfile(data / "sequences" / "00" / "labels" / "000001.label", dtype="<u4") & 0xFFFF
+    from dtsbench.datasets.semantic_kitti import label_lut
+
+    lut = label_lut(classes)
+    scored = ~bad & (lut[gt] >= 0)
+    assert scored.sum() > 100
+    assert (lut[written[scored] & 0xFFFF] == lut[gt[scored]]).all()

@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     except _click.exceptions.ClickException as exc:  # usage errors (typer raises its own click's)
         exc.show()
         return exc.exit_code
-    except _click.exceptions.Abort:
+    except typer.Abort:
         typer.echo("dtsbench: aborted", err=True)
         return 1
     except SystemExit as exc:

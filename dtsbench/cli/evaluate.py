@@ -96,6 +96,10 @@ def evaluate(
     bag_options(ctx, topic, fixed_frame)
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
+    from dtsbench.atomic import folder_lock
+
+    # --out is held from its first read (stage times to resume) to the tables printed from it
+    ctx.with_resource(folder_lock(out))
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
         else " ".join(sys.argv)
     # Temporal consistency (always) and streaming IoU (--clock stream): dtsbench.metrics scorers.

@@ -21,11 +21,15 @@ class Frame:
     labels     (N,) int64 class ids of the data set's class set, IGNORE (-1) where not scored;
                None for a scan without ground truth (a test split, an unlabelled frame).
     instances  (N,) int64 instance ids (0 = none) where the data has them, else None.
+    kept       (M,) bool over the M points of the source file: which of them are the scan's N
+               points (the others had non-finite coordinates and were dropped); None when every
+               point was kept. A prediction file holds one label per point of the source file.
     """
 
     scan: Scan
     labels: np.ndarray | None = None
     instances: np.ndarray | None = None
+    kept: np.ndarray | None = None
 
 
 class Sequence(ABC):

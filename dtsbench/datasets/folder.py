@@ -50,14 +50,14 @@ class FolderSequence(Sequence):
 
     def frame(self, index: int) -> Frame:
         path = self.files[index]
-        points, _ = finite_points(read_points(path), path)
+        points, keep = finite_points(read_points(path), path)
         try:
             number = frame_number(path)
         except DataError:
             number = index
         scan = Scan(points=points, pose=np.eye(4), timestamp=index * 0.1, sequence=self.id,
                     frame=number, source=os.fspath(path))
-        return Frame(scan, None, None)
+        return Frame(scan, None, None, kept=keep)
 
 
 class FolderDataset(Dataset):

@@ -310,7 +310,7 @@ class KittiTrackingSequence(Sequence):
             sequence=self.id, frame=number, source=os.fspath(path),
         )
         if not self.labelled:
-            return Frame(scan, None, None)
+            return Frame(scan, None, None, kept=keep)
         lpath = self.point_label_dir / f"{path.stem}.label"
         if lpath.is_file():
             raw = read_label(lpath, raw_points.shape[0])
@@ -324,14 +324,14 @@ class KittiTrackingSequence(Sequence):
             instances = (raw >> np.uint32(16)).astype(np.int64)
             in_fov, _, _ = camera_fov(points[:, :3], self.calib, self.image_size)
             labels[~in_fov] = IGNORE
-            return Frame(scan, labels, instances)
+            return Frame(scan, labels, instances, kept=keep)
         if not self.label_path.is_file():
             raise DataError(lpath, f"label file not found (and no {self.label_path} to derive it from)")
         labels, instances = box_labels(
             points[:, :3], self.boxes(number), self.calib,
             image_size=self.image_size, dontcare_regions=self.dontcare_regions,
         )
-        return Frame(scan, labels, instances)
+        return Frame(scan, labels, instances, kept=keep)
 
 
 class KittiTrackingDataset(Dataset):

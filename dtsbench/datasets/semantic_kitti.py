@@ -174,14 +174,14 @@ class SemanticKittiSequence(Sequence):
         )
         lpath = self.label_path(index)
         if not lpath.is_file():
-            return Frame(scan, None, None)
+            return Frame(scan, None, None, kept=keep)
         raw = read_label(lpath, raw_points.shape[0])
         if keep is not None:
             raw = raw[keep]
         halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
         labels = self._lut8.take(halves[0::2]).astype(np.int64)
         instances = halves[1::2].astype(np.int64)
-        return Frame(scan, labels, instances)
+        return Frame(scan, labels, instances, kept=keep)
 
 
 class SemanticKittiDataset(Dataset):

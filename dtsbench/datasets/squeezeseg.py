@@ -88,7 +88,7 @@ class SqueezeSegSequence(Sequence):
             labels = labels[keep]
         scan = Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id,
                     frame=number, source=os.fspath(path))
-        return Frame(scan, labels, None)
+        return Frame(scan, labels, None, kept=keep)
 
 
 def _npy_folder(root: Path) -> Path:
