@@ -15,13 +15,13 @@ from dtsbench.errors import DtsbenchError
 
 Data = Annotated[Optional[Path], typer.Option(
     "--data", help="Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of "
-                   "scans); the layout is detected.")]
+                   "scans) or a ROS bag (.mcap, .db3, .bag, a ROS 2 bag folder); the layout is detected.")]
 Benchmark = Annotated[Optional[str], typer.Option(
     "--benchmark", help="An embedded simulated benchmark by name, instead of a data folder (with neither: "
                         "the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK).")]
 Split = Annotated[str, typer.Option("--split", help="Split of the embedded benchmark: test or train.")]
 Format = Annotated[Optional[str], typer.Option(
-    "--format", help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder) instead of "
+    "--format", help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder, rosbag) instead of "
                      "detecting the layout.")]
 Classes = Annotated[Optional[str], typer.Option(
     "--classes", help="Class set to score on where the data offers several (objects, semantic-kitti-19); "
