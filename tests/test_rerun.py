@@ -115,6 +115,27 @@ def test_evaluate_rerun_on_a_bag_and_warm_up_scans_are_not_logged(tmp_path, caps
     capsys.readouterr()
 
 
+@needs_semkitti
+def test_render_rerun_beyond_a_strip_writes_the_recording_only(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    from dtsbench.datasets.rosbag import write_bag
+
+    seq = dtsbench.open_dataset(SEMKITTI).sequence("00")
+    scans = []
+    for k in range(14):  # 14 scans: more than a strip holds (every 40th real point, poses driving on)
+        s = seq.frame(k % 10).scan
+        scans.append(Scan(s.points[::40], s.pose, 0.1 * k, "00", k))
+    bag = write_bag(tmp_path / "long", scans, tf=False)
+    path = tmp_path / "long.rrd"
+    assert main(["render", str(bag), "--frames", "0:14", "--segmenter", "projection", "--fuser", "none",
+                 "--rerun", str(path), "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.split() == [str(path)]
+    assert not (tmp_path / "strip.png").exists()
+    assert read_recording(path)["entities"]["/world/long/ego/fused/none"]["scans"] == list(range(14))
+    assert main(["render", str(bag), "--frames", "0:14", "--segmenter", "projection"]) == 2  # no --rerun: too wide
+    assert "at most 12 scans" in capsys.readouterr().err
+
+
 def test_missing_rerun_names_the_viewer_group(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)
     for argv in (["render", "--rerun", str(tmp_path / "x.rrd"), "--segmenter", "projection"],

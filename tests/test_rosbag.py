@@ -116,6 +116,9 @@ def test_bare_mcap_file_folder_of_bags_and_format_by_name(semkitti_bags, tmp_pat
     a, b = many.sequence("drive_a").frame(2), many.sequence("drive_b").frame(2)
     assert same_bits(a.scan.points, b.scan.points)
     assert dtsbench.open_dataset(semkitti_bags["ros1"], format="rosbag").format == "rosbag"
+    db3 = next(semkitti_bags["sqlite3"].glob("*.db3"))  # the sqlite3 storage file alone
+    f = dtsbench.open_dataset(db3).sequence(db3.stem).frame(3)
+    assert same_bits(f.scan.points, many.sequence("drive_c").frame(3).scan.points)
 
 
 @needs_semkitti
