@@ -381,3 +381,89 @@ def test_predictions_have_one_label_per_original_point_nan_points_get_0(tmp_path
     scored = ~bad & (lut[gt] >= 0)
     assert scored.sum() > 100
     assert (lut[written[scored] & 0xFFFF] == lut[gt[scored]]).all()
+
+
+# -- 8: a resume refuses a changed plugin file or checkpoint (content hashes in the settings) ---------
+PLUGIN_FUSER = '''
+class Mine:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        return probs * {scale}
+'''
+
+WEIGHTED_SEGMENTER = '''
+import numpy as np
+from dtsbench.labels import OBJECTS
+
+class Const:
+    """Predicts the one class its 'checkpoint' names (the file's first byte)."""
+    classes = OBJECTS
+    def __init__(self, weights):
+        self.path = weights
+        self.label = open(weights, "rb").read(1)[0] % 4
+    def reset(self):
+        pass
+    def predict(self, scan):
+        out = np.zeros((len(scan), 4), np.float32)
+        out[:, self.label] = 1
+        return out
+'''
+
+
+def test_resume_refuses_an_edited_plugin_file(tmp_path):
+    data = semantic(tmp_path, n_seqs=2, n_frames=2)
+    plugin = tmp_path / "my_fuser.py"
+    plugin.write_text(PLUGIN_FUSER.format(scale=1.0))
+    out = tmp_path / "run"
+    args = evaluate_args(data, out, "--fuser", f"none,{plugin}:Mine")
+    assert run(*args).returncode == 0
+    before = (out / "results.json").read_text()
+    plugin.write_text(PLUGIN_FUSER.format(scale=2.0))  # edited in place, same path
+    line = one_error_line(run(*args))
+    assert f"fuser Mine source {plugin} changed since these results were computed" in line
+    assert (out / "results.json").read_text() == before  # nothing mixed in
+    plugin.write_text(PLUGIN_FUSER.format(scale=1.0))  # put back: the resume is accepted again
+    assert run(*args).returncode == 0
+
+
+def test_resume_refuses_a_checkpoint_replaced_at_the_same_path(tmp_path):
+    data = semantic(tmp_path, n_seqs=2, n_frames=2)
+    seg = tmp_path / "seg.py"
+    seg.write_text(WEIGHTED_SEGMENTER)
+    weights = tmp_path / "model.ckpt"
+    weights.write_bytes(b"\x01rest")
+    out = tmp_path / "run"
+    args = ["evaluate", "--data", data, "--segmenter", f"{seg}:Const", "--weights", weights, "--out", out,
+            "--no-progress"]
+    assert run(*args).returncode == 0
+    weights.write_bytes(b"\x02rest")
+    line = one_error_line(run(*args))
+    assert f"file {weights} changed since these results were computed" in line
+
+
+def test_fingerprints_cover_the_loaded_checkpoint_and_the_dtsbench_version(tmp_path):
+    from dtsbench.agent import build_agent
+    from dtsbench.evaluate import fingerprints
+
+    seg = tmp_path / "seg.py"
+    seg.write_text(WEIGHTED_SEGMENTER)
+    weights = tmp_path / "model.ckpt"
+    weights.write_bytes(b"\x01")
+    agent = build_agent(f"{seg}:Const", "none,bayes", {"weights": str(weights)})
+    fp = fingerprints(agent)
+    assert fp["dtsbench version"]
+    assert f"file {weights}" in fp and f"segmenter source {seg}" in fp
+    assert any(k.startswith("fuser bayes source ") and k.endswith("bayes.py") for k in fp)
+    weights.write_bytes(b"\x02")
+    assert fingerprints(agent)[f"file {weights}"] != fp[f"file {weights}"]
+
+
+@pytest.mark.parametrize("content", ["[1, 2]", '"text"', '{"config": [], "records": []}', "\xff\xfe"])
+def test_resume_from_a_results_json_that_is_not_a_results_object(tmp_path, content):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.json").write_bytes(content.encode("latin-1"))
+    line = one_error_line(run(*evaluate_args(data, out)))
+    assert f"{out / 'results.json'}: cannot resume from it" in line

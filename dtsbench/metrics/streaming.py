@@ -659,7 +659,7 @@ def previous_stage_ms(out) -> dict[str, float] | None:
     path = Path(out) / "results.json"
     try:
         scorers = json.loads(path.read_text()).get("config", {}).get("scorers", [])
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):  # AttributeError: not a JSON object (the resume says so)
         return None
     for entry in scorers:
         if isinstance(entry, dict) and isinstance(entry.get("streaming"), dict):
