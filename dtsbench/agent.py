@@ -9,6 +9,7 @@ stage for that scan ("segment", and "fuse:<name>" for each fuser).
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -32,7 +33,10 @@ class AgentStep:
 def plugin_label(obj: Any, kind: str, name: str | None = None) -> str:
     """How error messages name a plugin: ``fuser 'bayes' (dtsbench.fusers.bayes.BayesFuser)``."""
     cls = type(obj)
-    return f"{kind} {name or getattr(obj, 'name', cls.__name__)!r} ({cls.__module__}.{cls.__qualname__})"
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    if cls.__module__.startswith("dtsbench_user_plugin_"):  # a file.py:Class plugin: name its file
+        where = f"{getattr(sys.modules.get(cls.__module__), '__file__', cls.__module__)}:{cls.__qualname__}"
+    return f"{kind} {name or getattr(obj, 'name', cls.__name__)!r} ({where})"
 
 
 def _one_line(exc: BaseException) -> str:
@@ -40,6 +44,14 @@ def _one_line(exc: BaseException) -> str:
         return f"SystemExit({exc.code!r})"
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _check_methods(obj: Any, kind: str, name: str, methods: tuple[str, ...]) -> None:
+    """Refuse a plugin that lacks one of the methods the agent calls (one line, before any scan)."""
+    missing = [m for m in methods if not callable(getattr(obj, m.partition("(")[0], None))]
+    if missing:
+        raise PluginError(f"{plugin_label(obj, kind, name)} has no {' or '.join(missing)} method; "
+                          f"a {kind} needs {' and '.join(methods)}")
 
 
 def _fuser_name(f: Any) -> str:
@@ -70,6 +82,9 @@ class Agent:
         self.fusers: dict[str, Any] = dict(items)
         self.seg_name = str(getattr(segmenter, "name", type(segmenter).__name__))
         self._scan_where = ""
+        _check_methods(segmenter, "segmenter", self.seg_name, ("reset()", "predict(scan)"))
+        for name, f in self.fusers.items():
+            _check_methods(f, "fuser", name, ("reset()", "update(scan, probs)"))
 
     @property
     def fuser_names(self) -> list[str]:

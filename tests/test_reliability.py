@@ -467,3 +467,114 @@ def test_resume_from_a_results_json_that_is_not_a_results_object(tmp_path, conte
     (out / "results.json").write_bytes(content.encode("latin-1"))
     line = one_error_line(run(*evaluate_args(data, out)))
     assert f"{out / 'results.json'}: cannot resume from it" in line
+
+
+# -- 4: bad input that gave a traceback ends in one line naming the file ------------------------------
+def run_without_root_override(*args) -> subprocess.CompletedProcess:
+    """``dtsbench ARGS`` with file permissions enforced even for root (capsh drops DAC override)."""
+    if os.geteuid() != 0:
+        return run(*args)
+    if shutil.which("capsh") is None:
+        pytest.skip("running as root without capsh: permissions cannot be enforced")
+    import shlex
+
+    cmd = shlex.join([DTSBENCH, *map(str, args)])
+    return subprocess.run(["capsh", "--drop=cap_dac_override,cap_dac_read_search", "--", "-c", cmd],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("which", ["velodyne/000001.bin", "labels/000001.label", "poses.txt", "times.txt"])
+def test_unreadable_input_file(tmp_path, which):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    seq = data / "sequences" / "00"
+    (seq / "times.txt").write_text("0.0\n0.1\n")
+    target = seq / which
+    target.chmod(0)
+    try:
+        line = one_error_line(run_without_root_override("inspect", data))
+    finally:
+        target.chmod(0o644)
+    assert str(target) in line and "Permission denied" in line
+
+
+def test_binary_bytes_in_times_txt(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    times = data / "sequences" / "00" / "times.txt"
+    times.write_bytes(b"0.0\n\xff\xfe\x00\x01\n")
+    line = one_error_line(run("inspect", data))
+    assert f"{times}: times.txt is not text" in line or f"{times}: file is not text" in line
+
+
+def test_binary_bytes_in_oxts(tmp_path):
+    from toydata_benchmark import write_kitti_tracking
+
+    data = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=2, n_points=100)
+    oxts = data / "training" / "oxts" / "0000.txt"
+    oxts.write_bytes(oxts.read_bytes()[:40] + b"\x80\x81\xfe")
+    line = one_error_line(run("inspect", data))
+    assert f"{oxts}: oxts file is not text" in line
+
+
+def test_binary_bytes_in_label_02(tmp_path):
+    from readers_fixtures import TRACKING, build_tracking
+
+    if not TRACKING.exists():
+        pytest.skip("shared KITTI tracking labels absent")
+    built = build_tracking(tmp_path, frames=1)
+    label = built["split"] / "label_02" / "0000.txt"
+    label.write_bytes(b"0 -1 Car \xc3\x28 0 0\n")
+    line = one_error_line(run("inspect", tmp_path))
+    assert f"{label}: label file is not text" in line
+
+
+def _squeezeseg(tmp_path, array=None, raw: bytes | None = None) -> Path:
+    root = tmp_path / "sq"
+    root.mkdir()
+    good = np.zeros((4, 8, 6), np.float32)
+    good[..., 0] = 5.0
+    good[..., 4] = 5.0
+    np.save(root / "2011_09_26_0001_0000000000.npy", good)
+    bad = root / "2011_09_26_0001_0000000001.npy"
+    if raw is not None:
+        bad.write_bytes(raw)
+    else:
+        np.save(bad, array)
+    return bad
+
+
+def _npz_bytes(tmp_path) -> bytes:
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    return (tmp_path / "x.npz").read_bytes()
+
+
+def _huge_header() -> bytes:
+    import io
+
+    from numpy.lib import format as npformat
+
+    buf = io.BytesIO()
+    # 64000 x 512000 x 6 float32 = 732 GiB claimed, 96 bytes present
+    npformat.write_array_header_1_0(buf, {"descr": "<f4", "fortran_order": False, "shape": (64000, 512000, 6)})
+    return buf.getvalue() + bytes(96)
+
+
+@pytest.mark.parametrize("make, says", [
+    (lambda t: dict(array=np.array([["a"] * 6] * 8 * 4).reshape(4, 8, 6)), "dtype <U1"),
+    (lambda t: dict(array=np.zeros((4, 8, 6), dtype=[("x", "<f4")])), "expected numbers"),
+    (lambda t: dict(array=np.zeros((4, 8, 6), dtype="datetime64[s]")), "dtype datetime64[s]"),
+    (lambda t: dict(raw=b""), "not a .npy array: an empty file"),
+    (lambda t: dict(raw=_npz_bytes(t)), "not a .npy array: a .npz archive"),
+    (lambda t: dict(raw=_huge_header()), "header claims shape (64000, 512000, 6)"),
+])
+def test_bad_npy_scan(tmp_path, make, says):
+    bad = _squeezeseg(tmp_path, **make(tmp_path))
+    line = one_error_line(run("inspect", bad.parent))
+    assert f"{bad}: " in line and says in line
+
+
+def test_fuser_without_update(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    plugin = tmp_path / "half.py"
+    plugin.write_text("class Half:\n    def reset(self):\n        pass\n")
+    line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", f"none,{plugin}:Half")))
+    assert f"fuser 'Half' ({plugin}:Half) has no update(scan, probs) method" in line

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dtsbench.datasets.io import check_rigid
+from dtsbench.datasets.io import check_rigid, read_text
 from dtsbench.errors import DataError
 
 # canonical name -> accepted spellings
@@ -34,12 +34,7 @@ _SPELLING = {alias: canon for canon, aliases in _ALIASES.items() for alias in al
 def read_calib_file(path: "str | Path") -> dict[str, np.ndarray]:
     """Every ``KEY[:] numbers`` line of a calibration file, under its canonical name, as 1-D arrays."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(path, "calibration file not found") from None
-    except UnicodeDecodeError:
-        raise DataError(path, "calibration file is not text") from None
+    text = read_text(path, "calibration file")
     out: dict[str, np.ndarray] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.strip()

@@ -37,32 +37,66 @@ class NonFiniteWarning(UserWarning):
     """A scan held NaN or infinite coordinates; those points were dropped."""
 
 
+def cannot_read(path: "str | os.PathLike[str]", exc: OSError, what: str = "file") -> DataError:
+    """The one-line DataError of an OSError while reading ``path`` (not found, no permission, a folder...)."""
+    if isinstance(exc, FileNotFoundError):
+        return DataError(path, f"{what} not found")
+    if isinstance(exc, IsADirectoryError) or os.path.isdir(path):
+        return DataError(path, f"{what} is a folder, not a file")
+    return DataError(path, f"cannot read the {what}: {exc.strerror or exc}")
+
+
+def _file_size(path: Path, what: str) -> int:
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise cannot_read(path, exc, what) from None
+    import stat
+
+    if stat.S_ISDIR(st.st_mode):
+        raise DataError(path, f"{what} is a folder, not a file")
+    return st.st_size
+
+
+def _fromfile(path: Path, dtype: str, what: str) -> np.ndarray:
+    try:
+        return np.fromfile(path, dtype=dtype)
+    except OSError as exc:
+        raise cannot_read(path, exc, what) from None
+
+
+def read_text(path: "str | os.PathLike[str]", what: str = "file") -> str:
+    """A text file's content (UTF-8), or one DataError naming it (missing, unreadable, binary)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataError(path, f"{what} is not text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start} "
+                              "is not UTF-8)") from None
+    except OSError as exc:
+        raise cannot_read(path, exc, what) from None
+
+
 def read_bin(path: "str | os.PathLike[str]") -> np.ndarray:
     """A KITTI ``.bin`` scan as (N, 4) float32 (x, y, z, reflectance), checked for size."""
     path = Path(path)
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError:
-        raise DataError(path, "scan file not found") from None
+    size = _file_size(path, "scan file")
     if size % 16:
         raise DataError(
             path, f"file size {size} bytes is not a multiple of 16 (4 float32 per point): not a KITTI .bin scan"
         )
-    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+    return _fromfile(path, "<f4", "scan file").reshape(-1, 4)
 
 
 def read_label(path: "str | os.PathLike[str]", num_points: int | None = None) -> np.ndarray:
     """A ``.label`` file as (N,) uint32, checked against the scan's point count."""
     path = Path(path)
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError:
-        raise DataError(path, "label file not found") from None
+    size = _file_size(path, "label file")
     if size % 4:
         raise DataError(path, f"file size {size} bytes is not a multiple of 4 (one uint32 per point)")
     if num_points is not None and size // 4 != num_points:
         raise DataError(path, f"label file has {size // 4} points, scan has {num_points}")
-    return np.fromfile(path, dtype="<u4")
+    return _fromfile(path, "<u4", "label file")
 
 
 def split_label(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +170,50 @@ def _atomic_write(path: Path, write) -> None:
     atomic_write_with(path, lambda tmp: write(str(tmp)))
 
 
+def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.ndarray:
+    """A ``.npy`` array of a plain number type, checked before anything is allocated.
+
+    Refused in one line: a missing or unreadable file, a file that is not ``.npy`` (an ``.npz``
+    renamed, a 0-byte file), a dtype that is not bool / integer / float (str, object, structured,
+    datetime), and a header whose shape does not match the file's size (a header claiming
+    hundreds of GiB is refused before any allocation). Never unpickles.
+    """
+    from numpy.lib import format as npformat
+
+    path = Path(path)
+    size = _file_size(path, what)
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise cannot_read(path, exc, what) from None
+    with fh:
+        head = fh.read(6)
+        if head != b"\x93NUMPY":
+            kind = "an empty file" if not head else ("a .npz archive (zip)" if head.startswith(b"PK") else
+                                                     "no .npy magic")
+            raise DataError(path, f"not a .npy array: {kind}")
+        fh.seek(0)
+        try:
+            major, _ = npformat.read_magic(fh)
+            read_header = npformat.read_array_header_1_0 if major == 1 else npformat.read_array_header_2_0
+            shape, fortran, dtype = read_header(fh)
+        except (ValueError, OSError, SyntaxError) as exc:
+            raise DataError(path, f"not a readable .npy array: bad header ({exc})") from None
+        if dtype.kind not in "biuf" or dtype.fields is not None or dtype.subdtype is not None:
+            raise DataError(path, f"array of dtype {dtype} ({dtype.str}): expected numbers (float or integer)")
+        count = int(np.prod(shape, dtype=np.int64)) if len(shape) else 1
+        offset = fh.tell()
+        if any(d < 0 for d in shape) or count * dtype.itemsize != size - offset:
+            raise DataError(path, f"header claims shape {shape} of {dtype} ({count * dtype.itemsize} bytes), "
+                                  f"the file holds {size - offset} bytes of data")
+        try:
+            data = np.fromfile(fh, dtype=dtype, count=count)
+        except OSError as exc:
+            raise cannot_read(path, exc, what) from None
+    order = "F" if fortran else "C"
+    return data.reshape(shape, order=order)
+
+
 def write_bin(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
     """Write (N, 4) points as a KITTI ``.bin`` (atomic)."""
     pts = np.ascontiguousarray(points, dtype="<f4")
@@ -198,10 +276,7 @@ def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np
     Every non-blank line must hold the same number of fields, at least ``min_fields``; ``what``
     names the file in the error ("oxts file not found").
     """
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(path, f"{what} not found") from None
+    text = read_text(path, what)
     rows = []
     width = None
     for lineno, line in enumerate(text.splitlines(), start=1):

@@ -51,7 +51,8 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
-from dtsbench.datasets.io import LABEL_IGNORE_16, check_rigid, finite_points, frame_number, list_frames, read_bin, read_label
+from dtsbench.datasets.io import (LABEL_IGNORE_16, check_rigid, finite_points, frame_number, list_frames, read_bin,
+                                  read_label, read_text)
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
@@ -92,10 +93,7 @@ def _empty_boxes() -> Boxes:
 def read_label_02(path: "str | Path") -> dict[int, Boxes]:
     """A label_02 file as frame number -> Boxes (checks every line's field count and type)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(path, "label file not found") from None
+    text = read_text(path, "label file")
     types = type_map()
     frames, tracks, names, nums = [], [], [], []
     for lineno, line in enumerate(text.splitlines(), start=1):

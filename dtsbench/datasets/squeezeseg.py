@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
-from dtsbench.datasets.io import finite_points
+from dtsbench.datasets.io import finite_points, read_npy
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
 from dtsbench.scan import Scan
@@ -47,12 +47,7 @@ def label_lut() -> np.ndarray:
 
 def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(points (N, 4) float32, labels (N,) int64) of one SqueezeSeg ``.npy``."""
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise DataError(path, "file not found") from None
-    except (ValueError, OSError) as exc:
-        raise DataError(path, f"not a readable .npy array ({exc})") from None
+    arr = read_npy(path, "scan file")
     if arr.ndim != 3 or arr.shape[2] != 6:
         raise DataError(path, f"array of shape {arr.shape}, expected (64, 512, 6): x y z intensity range label")
     pix = arr.reshape(-1, 6)
