@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -389,6 +390,38 @@ def test_empty_and_not_a_bag(tmp_path, capsys):
     one_line_error(capsys, evaluate_args(bad, tmp_path / "o"), str(bad))
     bag = write_messages(tmp_path / "tfonly", [("/tf", TF, 10**9, tf_msg("odom", "velodyne", [0, 0, 0], [0, 0, 0, 1]))])
     one_line_error(capsys, evaluate_args(bag, tmp_path / "o2"), "no sensor_msgs/PointCloud2 topic", "/tf (tf2_msgs/msg/TFMessage)")
+
+
+@needs_semkitti
+@pytest.mark.parametrize("storage", ("mcap", "ros1"))
+def test_corrupted_bytes_give_a_data_error_or_scans(semkitti_frames, tmp_path, storage):
+    """Random bytes of a bag overwritten: the reader reads it or raises DataError (the CLI's one line)."""
+    from dtsbench.errors import DataError
+
+    scans = [dtsbench.Scan(f.scan.points[::400], f.scan.pose, f.scan.timestamp, "00", i)
+             for i, f in enumerate(semkitti_frames[:3])]
+    src = write_bag(bag_path(tmp_path, "small", storage), scans, storage=storage)
+    store = src if storage == "ros1" else next(src.glob("*.mcap"))
+    data = store.read_bytes()
+    rng = np.random.default_rng(7)
+    outcomes = set()
+    for trial in range(25):
+        d = bytearray(data)
+        for pos in rng.integers(0, len(d), rng.integers(1, 6)):
+            d[pos] = rng.integers(0, 256)
+        p = tmp_path / f"bad{trial}{store.suffix}"
+        p.write_bytes(bytes(d))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ds = dtsbench.open_dataset(p)
+                for seq_id in ds.sequences:
+                    list(ds.sequence(seq_id).frames())
+            outcomes.add("read")
+        except DataError as exc:
+            assert "\n" not in str(exc) and str(exc).startswith(str(p)), str(exc)
+            outcomes.add("error")
+    assert outcomes == {"read", "error"}  # both happen: flipped point bytes still read, a broken record does not
 
 
 def test_missing_rosbags_names_the_group(tmp_path, capsys, monkeypatch):

@@ -327,7 +327,9 @@ def _stamp_ns(header: Any) -> int:
 
 def _read_error(path: Path, exc: BaseException, what: str = "cannot read the bag") -> DataError:
     text = " ".join(str(a) for a in exc.args) or type(exc).__name__
-    text = text.replace("\n", " ").strip()
+    text = " ".join("".join(c if c.isprintable() else " " for c in text).split())  # one line, whatever it held
+    if len(text) > 240:
+        text = text[:240] + " ..."
     return DataError(path, f"{what} (truncated or not a ROS bag?): {text}")
 
 
@@ -378,30 +380,32 @@ class RosbagSequence(Sequence):
 
     # the tf tree: one pass over /tf and /tf_static, on the first frame read
     def tf(self) -> TfBuffer:
+        """The bag's transforms, read on the first call (before any cloud: one generator at a time)."""
         if self._tf is not None:
             return self._tf
         buf = TfBuffer()
         if self._tf_topics:
-            AnyReader = _rosbags()
+            reader = self._open_reader()  # stays open for the clouds
             k = -1
             try:
-                with AnyReader([self.path]) as reader:
-                    conns = [c for c in reader.connections if c.topic in self._tf_topics]
-                    for k, (conn, logtime, raw) in enumerate(reader.messages(connections=conns)):
-                        msg = reader.deserialize(raw, conn.msgtype)
-                        static = conn.topic == "/tf_static"
-                        for ts in msg.transforms:
-                            tr, rot = ts.transform.translation, ts.transform.rotation
-                            t = np.array([tr.x, tr.y, tr.z], np.float64)
-                            q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
-                            parent, child = _strip(ts.header.frame_id), _strip(ts.child_frame_id)
-                            if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
-                                raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
-                                                           f"{child} is not finite (or its rotation is zero)")
-                            buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, static)
+                conns = [c for c in reader.connections if c.topic in self._tf_topics]
+                for k, (conn, logtime, raw) in enumerate(reader.messages(connections=conns)):
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    static = conn.topic == "/tf_static"
+                    for ts in msg.transforms:
+                        tr, rot = ts.transform.translation, ts.transform.rotation
+                        t = np.array([tr.x, tr.y, tr.z], np.float64)
+                        q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
+                        parent, child = _strip(ts.header.frame_id), _strip(ts.child_frame_id)
+                        if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
+                            raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
+                                                       f"{child} is not finite (or its rotation is zero)")
+                        buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, static)
             except DtsbenchError:
+                self.close()
                 raise
             except Exception as exc:
+                self.close()
                 raise _read_error(self.path, exc, f"cannot read {'/'.join(self._tf_topics)} message {k + 1}") from None
         self._tf = buf.finish()
         return self._tf
@@ -444,15 +448,22 @@ class RosbagSequence(Sequence):
     def __del__(self) -> None:
         self.close()
 
+    def _open_reader(self):
+        if self._reader is None:
+            AnyReader = _rosbags()
+            try:
+                reader = AnyReader([self.path])
+                reader.open()
+            except Exception as exc:
+                raise _read_error(self.path, exc) from None
+            self._reader = reader
+        return self._reader
+
     def _restart(self) -> None:
-        self.close()
-        AnyReader = _rosbags()
-        try:
-            reader = AnyReader([self.path])
-            reader.open()
-        except Exception as exc:
-            raise _read_error(self.path, exc) from None
-        self._reader = reader
+        """A fresh pass over the cloud messages (the open reader kept; opened where closed)."""
+        reader = self._open_reader()
+        if self._it is not None:
+            self._it.close()
         conns = [c for c in reader.connections if c.topic == self.topic]
         self._it = reader.messages(connections=conns)
         self._next = 0
@@ -484,6 +495,7 @@ class RosbagSequence(Sequence):
     def frame(self, index: int) -> Frame:
         if not 0 <= index < self.count:
             raise IndexError(index)
+        self.tf()
         if self._it is None or index != self._next:
             self._restart()
         while self._next < index:  # skip without decoding (a restart or a jump ahead)
