@@ -219,11 +219,22 @@ def _short_name(spec: str) -> str:
 
 
 def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
+    import inspect
+    import os
+
+    try:
+        inspect.signature(cls).bind(**opts)
+    except TypeError as exc:  # options the class does not take (or lacks a required one)
+        raise PluginError(f"{kind} {name!r}: bad options {opts}: {_one_line(exc)}") from exc
+    except ValueError:  # no signature to check (a builtin): the call below tells
+        pass
     try:
         return cls(**opts)
     except DtsbenchError:
         raise
-    except TypeError as exc:
-        raise PluginError(f"{kind} {name!r}: bad options {opts}: {_one_line(exc)}") from exc
     except Exception as exc:
-        raise PluginError(f"{kind} {name!r} could not be built: {_one_line(exc)}") from exc
+        # A fault inside the constructor: name the files it was given (a checkpoint), if any.
+        files = [f"{k}={v}" for k, v in opts.items()
+                 if isinstance(v, (str, os.PathLike)) and str(v) and os.path.isfile(v)]
+        given = f" from {', '.join(files)}" if files else ""
+        raise PluginError(f"{kind} {name!r} could not be built{given}: {_one_line(exc)}") from exc

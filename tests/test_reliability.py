@@ -578,3 +578,81 @@ def test_fuser_without_update(tmp_path):
     plugin.write_text("class Half:\n    def reset(self):\n        pass\n")
     line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--fuser", f"none,{plugin}:Half")))
     assert f"fuser 'Half' ({plugin}:Half) has no update(scan, probs) method" in line
+
+
+# -- 6: error lines keep the file and the cause; nothing printed around them ---------------------------
+def _shipped_checkpoint():
+    from dtsbench.segmenters.dblidarnet import shipped_weights_path
+
+    path = shipped_weights_path()
+    if not path.exists():
+        pytest.skip("shipped DBLiDARNet weights absent")
+    import torch
+
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+@pytest.mark.parametrize("spoil, says", [
+    (lambda o: o["norm"].pop("mean"), "bad 'norm.mean' in the checkpoint"),
+    (lambda o: o.__setitem__("classes", 5), "bad 'classes' in the checkpoint: expected a mapping"),
+    (lambda o: o["classes"].__setitem__("names", 7), "bad 'classes.names' in the checkpoint"),
+    (lambda o: o["state_dict"].__setitem__("conv_0.weight", 1), "bad 'state_dict.conv_0.weight'"),
+])
+def test_checkpoint_field_errors_name_the_file_and_the_field(tmp_path, spoil, says):
+    import torch
+
+    obj = _shipped_checkpoint()
+    spoil(obj)
+    bad = tmp_path / "bad.pt"
+    torch.save(obj, bad)
+    data = semantic(tmp_path, n_seqs=1, n_frames=1)
+    p = run(*["evaluate", "--data", data, "--weights", bad, "--out", tmp_path / "run", "--no-progress"])
+    line = one_error_line(p)
+    assert line.startswith(f"dtsbench: error: {bad}: {says}")
+    assert "bad options" not in line
+
+
+def test_a_fault_inside_a_plugin_constructor_is_not_called_bad_options(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=1)
+    plugin = tmp_path / "seg.py"
+    plugin.write_text("class S:\n    def __init__(self, weights=None):\n        raise TypeError('inside')\n")
+    ckpt = tmp_path / "w.bin"
+    ckpt.write_bytes(b"x")
+    line = one_error_line(run("evaluate", "--data", data, "--segmenter", f"{plugin}:S", "--weights", ckpt,
+                              "--out", tmp_path / "run", "--no-progress"))
+    assert f"could not be built from weights={ckpt}: TypeError: inside" in line
+    line = one_error_line(run("evaluate", "--data", data, "--segmenter", f"{plugin}:S", "--segmenter-opt",
+                              "nosuch=1", "--out", tmp_path / "run2", "--no-progress"))
+    assert "bad options {'nosuch': 1}" in line
+
+
+def test_open3d_complaints_are_inside_the_one_line(tmp_path):
+    (tmp_path / "000000.ply").write_text("garbage\n")
+    p = run("inspect", tmp_path)
+    line = one_error_line(p)
+    assert p.stdout == ""  # RPly printed "Wrong magic number" on its own before
+    assert "RPly: Wrong magic number" in line and str(tmp_path / "000000.ply") in line
+
+
+WARNING_FUSER = '''
+import warnings
+
+class Warns:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        if scan.frame == 0:
+            warnings.warn("something odd\\nover two lines")
+        return probs
+'''
+
+
+def test_warnings_are_one_line_each(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    plugin = tmp_path / "warns.py"
+    plugin.write_text(WARNING_FUSER)
+    p = run(*evaluate_args(data, tmp_path / "run", "--fuser", f"{plugin}:Warns,bayes"))
+    assert p.returncode == 0, p.stderr
+    assert "dtsbench: warning: something odd over two lines" in p.stderr.splitlines()
+    assert "UserWarning" not in p.stderr and "warnings.warn" not in p.stderr
+    assert "TBB" not in p.stderr

@@ -5,8 +5,10 @@ stderr and exit status 2 (never a traceback for bad input).
 """
 from __future__ import annotations
 
+import contextlib
 import importlib
 import sys
+import warnings
 
 import typer
 # typer >= 0.29 parses with its own copy of click: its usage errors are these classes, not
@@ -32,6 +34,28 @@ for _name in _COMMAND_MODULES:
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 
+@contextlib.contextmanager
+def one_line_warnings():
+    """Every Python warning of a command (dropped NaN points, torch, a plugin's) as ONE line
+    ``dtsbench: warning: ...`` on stderr, written around any progress bar (tqdm.write), instead
+    of Python's two-line ``file:line: Category: message`` + source. numba's notice that its TBB
+    threading layer is too old is dropped: numba falls back to another layer, nothing is wrong."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        try:
+            from tqdm import tqdm
+
+            tqdm.write(f"dtsbench: warning: {text}", file=sys.stderr)
+        except ImportError:
+            print(f"dtsbench: warning: {text}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        warnings.filterwarnings("ignore", message=r"(?s).*TBB threading layer")
+        yield
+
+
 def _raised_in(exc: BaseException) -> str:
     """``file:line`` of the frame that raised ``exc`` (the last one of its traceback)."""
     tb = exc.__traceback__
@@ -54,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         # Non-standalone, typer returns the status of an ``Exit`` instead of calling sys.exit, and
         # it turns a KeyboardInterrupt inside a command into ``Exit(130)``: no command of dtsbench
         # exits with 130 itself, so 130 is an interrupt.
-        rv = app(args=argv, standalone_mode=False)
+        with one_line_warnings():
+            rv = app(args=argv, standalone_mode=False)
     except DtsbenchError as exc:
         typer.echo(f"dtsbench: error: {exc}", err=True)
         return 2

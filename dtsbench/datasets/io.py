@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import os
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -141,21 +142,62 @@ def read_points(path: "str | os.PathLike[str]") -> np.ndarray:
     raise DataError(path, f"unsupported scan format {suffix!r}; supported: {', '.join(SCAN_SUFFIXES)}")
 
 
+@contextmanager
+def _native_output_captured() -> Iterator[list[str]]:
+    """Capture what native code writes to file descriptors 1 and 2 while inside; yields a list
+    that holds the captured text (one string) once the block has ended."""
+    import sys
+    import tempfile
+
+    said: list[str] = []
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = (os.dup(1), os.dup(2))
+    except (OSError, ValueError, AttributeError):  # no real descriptors (embedded): capture nothing
+        yield said
+        return
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+            yield said
+        finally:
+            try:
+                import ctypes
+
+                ctypes.CDLL(None).fflush(None)  # C stdio buffers go to the capture, not later to the terminal
+            except (OSError, AttributeError):
+                pass
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+            tmp.seek(0)
+            said.append(tmp.read().decode("utf-8", errors="replace"))
+
+
 def read_open3d(path: Path) -> np.ndarray:
     """A ``.pcd`` / ``.ply`` point cloud through open3d: (N, 4) float32 with intensity (or 0)."""
     if not path.is_file():
         raise DataError(path, "scan file not found")
     import open3d as o3d
 
-    try:
-        # open3d's own warnings go to stdout; the DataError below says what went wrong instead
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            pcd = o3d.t.io.read_point_cloud(str(path))
-    except Exception as exc:  # open3d raises RuntimeError on a corrupt file
-        raise DataError(path, f"open3d cannot read it: {exc}") from None
+    # open3d (and its RPly) print their complaints from C++ straight to the process's stdout and
+    # stderr: captured here, so that the DataError below is the one line and carries the cause
+    with _native_output_captured() as said:
+        try:
+            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+                pcd = o3d.t.io.read_point_cloud(str(path))
+        except Exception as exc:  # open3d raises RuntimeError on a corrupt file
+            pcd, error = None, exc
+    cause = " ".join(said[0].split())[:160] if said and said[0].strip() else ""
+    if pcd is None:
+        raise DataError(path, f"open3d cannot read it: {error}" + (f" ({cause})" if cause else ""))
     attrs = pcd.point
     if "positions" not in attrs:
-        raise DataError(path, f"open3d read no points from it (not a valid {path.suffix} file, or an empty one)")
+        raise DataError(path, f"open3d read no points from it (not a valid {path.suffix} file, or an empty one"
+                              + (f": {cause})" if cause else ")"))
     xyz = attrs["positions"].numpy()
     out = np.zeros((xyz.shape[0], 4), dtype=np.float32)
     out[:, :3] = xyz

@@ -107,7 +107,35 @@ def load(path: "str | os.PathLike[str]") -> dict:
     missing = [k for k in _REQUIRED if k not in obj]
     if missing:
         raise CheckpointError(f"{path}: DBLiDARNet checkpoint lacks {', '.join(missing)}")
+    _check_fields(obj, path)
     return obj
+
+
+def _check_fields(obj: dict, path: Path) -> None:
+    """Refuse a checkpoint whose fields have the wrong shape, naming the field (not a KeyError later)."""
+
+    def bad(field: str, want: str, got: object) -> CheckpointError:
+        text = type(got).__name__ if not isinstance(got, (str, int, float)) else repr(got)
+        return CheckpointError(f"{path}: bad '{field}' in the checkpoint: expected {want}, got {text[:60]}")
+
+    def numbers(value: object) -> bool:
+        return isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                        for v in value)
+
+    for key in ("config", "classes", "norm", "state_dict", "view"):
+        if key in obj and not isinstance(obj[key], dict):
+            raise bad(key, "a mapping", obj[key])
+    classes = obj.get("classes", {})
+    names = classes.get("names")
+    if not isinstance(names, (list, tuple)) or not names or not all(isinstance(n, str) for n in names):
+        raise bad("classes.names", "a list of class names", names)
+    norm = obj.get("norm", {})
+    for key in ("mean", "std"):
+        if not numbers(norm.get(key)):
+            raise bad(f"norm.{key}", "a list of numbers (one per input channel)", norm.get(key))
+    for key, value in obj.get("state_dict", {}).items():
+        if not isinstance(value, torch.Tensor):
+            raise bad(f"state_dict.{key}", "a tensor", value)
 
 
 def build_model(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>") -> torch.nn.Module:
