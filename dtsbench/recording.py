@@ -6,7 +6,7 @@ optional dependency group ``viewer`` (``pip install 'dtsbench[viewer]'``: ``reru
 Timelines: ``scan`` (the scan's frame number) and ``time`` (its timestamp, seconds). Per sequence
 ``S`` and scan:
 
-- ``world/S/ego``: the scan's pose (sensor -> world) as a ``Transform3D``, so the recording
+- ``world``: ``ViewCoordinates.RIGHT_HAND_Z_UP`` (static); ``world/S/ego``: the scan's pose (sensor -> world) as a ``Transform3D``, so the recording
   drives with the car; every point cloud below it is in the sensor frame;
 - ``world/S/ego/ground_truth`` (labelled scans only), ``world/S/ego/segmenter`` and
   ``world/S/ego/fused/<fuser>``: the scan's points as ``Points3D`` with class ids, coloured by
@@ -70,6 +70,7 @@ class RerunRecorder:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id)
         self.rec.save(os.fspath(self.path))
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the sensor frame: x ahead, z up
         self.radius = float(radius)
         self.sequence = ""
         self.classes: ClassSet | None = None

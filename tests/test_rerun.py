@@ -65,6 +65,7 @@ def test_recording_of_ten_real_scans_holds_every_row_per_scan(tmp_path):
     assert ents["/metrics/00/flip_rate/segmenter"]["scans"] == list(range(1, 10))
     assert ents["/metrics/00/iou/bayes"]["scans"] == [0, 1, 2]
     assert "/world/00" in got["static"]  # the class colours (AnnotationContext)
+    assert "/world" in got["static"]  # z up
     # the ego pose drives the recording: translations are the scans' poses
     tr = np.array(_column(path, "/world/00/ego", "Transform3D:translation")).reshape(10, 3)
     np.testing.assert_allclose(tr, [seq.frame(i).scan.pose[:3, 3] for i in range(10)], atol=1e-5)
