@@ -31,7 +31,6 @@ needs_raw = pytest.mark.skipif(not RAW.exists(), reason="shared raw KITTI scans 
 
 N_SEMKITTI = 4  # scans of SemanticKITTI 00 in the bags (3 labelled + 1)
 STORAGES = ("mcap", "sqlite3", "ros1")
-OBJECTS_TO_SEMANTIC_KITTI = np.array([0, 10, 30, 31], np.uint32)
 
 
 def bag_path(root: Path, name: str, storage: str) -> Path:
@@ -457,6 +456,13 @@ def test_organised_cloud_with_nan_padding_and_float64_reflectivity(tmp_path):
         want = np.column_stack([rec["x"], rec["y"], rec["z"], rec["reflectivity"]]).astype(np.float32)[keep]
         assert same_bits(f.scan.points, want)
         assert np.array_equal(f.scan.pose, np.eye(4))
+        assert np.array_equal(f.kept, keep)  # over the message's 2 x 3 points, row-major
+    # a prediction file holds one label per point of the message, a dropped one 0xFFFF
+    out = tmp_path / "pred"
+    assert main(["evaluate", "--data", str(bag), "--segmenter", "projection", "--fuser", "none",
+                 "--out", str(tmp_path / "o"), "--save-predictions", str(out), "--no-progress", "--json"]) == 0
+    labels = np.fromfile(out / "ouster_ros1" / "000000.label", "<u4")
+    assert len(labels) == 6 and (labels[~keep] == 0xFFFF).all() and (labels[keep] < 4).all()
 
 
 # --- evaluate on a bag == evaluate on the folder -----------------------------------------------
@@ -477,12 +483,15 @@ def test_evaluate_semantic_kitti_bag_gives_the_folders_labels(semkitti_bags, tmp
                  "--save-predictions", str(tmp_path / "pb"), "--topic", "/points", "--fixed-frame", "map",
                  *common]) == 0
     capsys.readouterr()
+    from dtsbench.evaluate import PredictionWriter
+
+    to_semantic_kitti = PredictionWriter(dtsbench.open_dataset(SEMKITTI), tmp_path).inverse  # the folder's ids
     for fuser in ("none", "bayes"):
         folder = _labels(tmp_path / "pf" / fuser / "sequences" / "00" / "predictions")
         bag = _labels(tmp_path / "pb" / fuser / "00")  # one file per message: 000000.label, ...
         assert len(folder) == len(bag) == N_SEMKITTI
         for a, b in zip(folder, bag):
-            assert np.array_equal(a, OBJECTS_TO_SEMANTIC_KITTI[b])  # the SemanticKITTI writer's ids
+            assert np.array_equal(a, to_semantic_kitti[b])  # the SemanticKITTI writer's ids
 
 
 @needs_raw

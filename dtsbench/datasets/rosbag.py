@@ -24,7 +24,8 @@ streamed message by message (the bag is never loaded whole; a bag larger than me
   the motion by ICP, as for a plain folder of scans); a named fixed frame that the cloud's frame
   does not reach is refused.
 - labels None (nothing to score); ``--save-predictions`` writes one label file per message,
-  ``<sequence>/<message index:06d>.label``.
+  ``<sequence>/<message index:06d>.label``, with one label per point of the message (row-major;
+  a dropped NaN point gets 0xFFFF: ``Frame.kept``).
 
 Bad input is one ``DataError`` line: a truncated or unreadable bag, a topic that is not a
 PointCloud2, a cloud without x / y / z or whose data is shorter than its header says, a
@@ -121,8 +122,11 @@ def cloud_dtype(fields: Iterable[Any], point_step: int, bigendian: bool = False,
 
 
 def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: int, point_step: int,
-                       row_step: int, is_bigendian: bool = False) -> np.ndarray:
+                       row_step: int, is_bigendian: bool = False, return_kept: bool = False):
     """A PointCloud2's points as (N, 4) float32 x, y, z, intensity; non-finite x/y/z dropped.
+
+    With ``return_kept``: (points, kept) where ``kept`` is the (height * width,) bool mask of the
+    message's points that were kept (row-major), or None when every point was.
 
     ``data`` is the message's byte buffer (bytes or a uint8 array). Vectorised: one strided view
     of the buffer through ``cloud_dtype``, no loop over points. Raises ValueError (with what is
@@ -139,7 +143,7 @@ def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: 
         raise ValueError(f"height {height} and width {width} must not be negative")
     n = height * width
     if n == 0:
-        return np.zeros((0, 4), np.float32)
+        return (np.zeros((0, 4), np.float32), None) if return_kept else np.zeros((0, 4), np.float32)
     if point_step <= 0:
         raise ValueError(f"point_step {point_step} must be positive")
     if row_step < width * point_step and height > 1:
@@ -165,9 +169,11 @@ def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: 
         if bad_i.any():
             pts[bad_i, 3] = 0.0
     keep = np.isfinite(pts[:, :3]).all(axis=1)
-    if not keep.all():
+    if keep.all():
+        keep = None
+    else:
         pts = pts[keep]
-    return pts
+    return (pts, keep) if return_kept else pts
 
 
 def encode_pointcloud2(points: np.ndarray) -> dict[str, Any]:
@@ -509,9 +515,9 @@ class RosbagSequence(Sequence):
                 raise AssertionError("the first stamp is read before any later message")
             self._t0 = stamp
         try:
-            points = decode_pointcloud2(msg.fields, msg.data, height=msg.height, width=msg.width,
-                                        point_step=msg.point_step, row_step=msg.row_step,
-                                        is_bigendian=bool(msg.is_bigendian))
+            points, kept = decode_pointcloud2(msg.fields, msg.data, height=msg.height, width=msg.width,
+                                              point_step=msg.point_step, row_step=msg.row_step,
+                                              is_bigendian=bool(msg.is_bigendian), return_kept=True)
         except ValueError as exc:
             raise DataError(self.path, f"topic {self.topic} message {index}: {exc}") from None
         pose = self.pose(msg.header.frame_id, stamp)
@@ -519,7 +525,7 @@ class RosbagSequence(Sequence):
             self.close()
         scan = Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
                     frame=index, source=f"{self.path}:{self.topic}[{index}]")
-        return Frame(scan, None, None)
+        return Frame(scan, None, None, kept=kept)
 
 
 class RosbagDataset(Dataset):
