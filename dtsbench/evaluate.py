@@ -184,6 +184,11 @@ def _miou(cm: ConfusionMatrix, scored: tuple[int, ...]) -> float | None:
     return None if np.isnan(m) else m
 
 
+OFFICIAL_MIOU_CLASS_SETS = ("semantic-kitti-19",)
+"""Class sets whose records also carry ``miou_official``: the benchmark's own mean over all its
+classes, an absent class counting 0 (dtsbench's ``miou`` averages the classes present)."""
+
+
 def _stage_stats(times_ms: dict[str, list[float]], fuser: str) -> tuple[dict, dict]:
     stages = {
         "read": times_ms.get("read", []),
@@ -216,6 +221,7 @@ def make_record(
         "scored_classes": [classes.names[i] for i in scored],
         "iou": _iou_dict(cm, classes),
         "miou": _miou(cm, scored),
+        **({"miou_official": cm.miou_absent_zero(scored)} if classes.name in OFFICIAL_MIOU_CLASS_SETS else {}),
         "scans": int(scans),
         "scored_scans": int(scored_scans),
         "scored_points": cm.total,
@@ -276,13 +282,13 @@ class PredictionWriter:
     """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids.
 
     SemanticKITTI: ``sequences/NN/predictions/FFFFFF.label`` with the original SemanticKITTI ids
-    (the layout its benchmark accepts): the 19-class task through the label map's inverse; the
-    objects reduction as car 10, pedestrian 30 (person), cyclist 31 (bicyclist), background 0.
+    (the layout its benchmark accepts): the 19-class task through the label map's inverse
+    (``semantic-kitti.yaml``); the objects reduction through the inverse of the shipped API
+    config ``dtsbench/data/semantic-kitti-objects-api.yaml``: background 40, car 10, pedestrian 30
+    (person), cyclist 31 (bicyclist), which ``evaluate_semantics.py --datacfg`` that file scores.
     Every other format (KITTI tracking, the simulator, SqueezeSeg, folders):
     ``SSSS/FFFFFF.label`` in the class set's ids (the simulator's exact-label format, no instance).
     """
-
-    OBJECTS_TO_SEMANTIC_KITTI = (0, 10, 30, 31)
 
     def __init__(self, dataset: Dataset, root: Path):
         self.root = Path(root)
@@ -297,10 +303,12 @@ class PredictionWriter:
         inv = getattr(dataset, "inverse_label_map", None)
         if inv is not None:
             return np.asarray(inv() if callable(inv) else inv, dtype=np.uint32)
-        if tuple(cs.names) == ("background", "car", "pedestrian", "cyclist"):
-            return np.asarray(cls.OBJECTS_TO_SEMANTIC_KITTI, dtype=np.uint32)
         from dtsbench.labels import load_yaml
 
+        if tuple(cs.names) == ("background", "car", "pedestrian", "cyclist"):
+            # the API config's learning ids are the OBJECTS ids + 1 (0 is its unlabeled)
+            api = {int(k): int(v) for k, v in load_yaml("semantic-kitti-objects-api")["learning_map_inv"].items()}
+            return np.asarray([api[i + 1] for i in range(cs.num_classes)], dtype=np.uint32)
         cfg = load_yaml("semantic-kitti")
         inv_map = {int(k): int(v) for k, v in cfg["learning_map_inv"].items()}
         # learning_map_inv numbers the 19 classes 1..19 (0 is unlabeled); ours are 0..18.

@@ -54,6 +54,8 @@ def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[
             "classes": r["classes"],
             "miou": r["miou"],
         }
+        if "miou_official" in r:
+            row["miou_official"] = r["miou_official"]
         for n in class_names:
             row[f"iou_{n}"] = r["iou"].get(n)
         for k in ("scans", "scored_scans", "scored_points", "scans_per_s"):
@@ -108,32 +110,52 @@ def seg_title(records: list[dict[str, Any]]) -> str:
     return r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else "")
 
 
+MIOU_NOTE = ("mIoU: mean IoU over the scored classes present in a sequence's ground truth or predictions "
+             "(a class absent from both is left out, shown '-').")
+OFFICIAL_NOTE = ("official mIoU: the SemanticKITTI API's mean (evaluate_semantics.py) over all {n} classes, "
+                 "an absent class counting 0.")
+
+
+def _miou_caption(records: list[dict[str, Any]]) -> str:
+    first = records[0] if records else {}
+    note = MIOU_NOTE
+    if "miou_official" in first:
+        note += " " + OFFICIAL_NOTE.format(n=len(first.get("scored_classes", [])))
+    return note
+
+
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
     """The paper's Table IV: per sequence, class IoU of each fuser side by side, then the gain
-    of every other fuser over the first; the totals as the last row."""
+    of every other fuser over the first; the totals as the last row. With ``miou_official`` in
+    the records (semantic-kitti-19) an "official mIoU" column follows each fuser's mIoU."""
     from rich.table import Table
 
     if not records:
         return Table(title="no records")
     fusers = list(dict.fromkeys(r["fuser"] for r in records))
+    official = "miou_official" in records[0]
     scored = records[0]["scored_classes"]
     seqs = list(dict.fromkeys(r["sequence"] for r in records))
     by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
-    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}")
+    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}",
+                  caption=_miou_caption(records))
+    means = ["mIoU"] + (["official mIoU"] if official else [])
     table.add_column("Seq.", justify="left")
     for f in fusers:
-        for c in scored + ["mIoU"]:
+        for c in scored + means:
             table.add_column(f"{f}\n{c}", justify="right")
     base = fusers[0]
     for f in fusers[1:]:
-        for c in scored + ["mIoU"]:
+        for c in scored + means:
             table.add_column(f"{f} - {base}\n{c}", justify="right", style="cyan")
     rows = seqs + (["total"] if totals else [])
     for s in rows:
         cells = [s]
-        values = {f: [by[(s, f)]["iou"].get(c) for c in scored] + [by[(s, f)]["miou"]] for f in fusers if (s, f) in by}
+        values = {f: [by[(s, f)]["iou"].get(c) for c in scored] + [by[(s, f)]["miou"]]
+                  + ([by[(s, f)].get("miou_official")] if official else []) for f in fusers if (s, f) in by}
+        width = len(scored) + len(means)
         for f in fusers:
-            vals = values.get(f, [None] * (len(scored) + 1))
+            vals = values.get(f, [None] * width)
             for j, v in enumerate(vals):
                 text = pct(v)
                 if len(fusers) > 1 and v is not None:
@@ -142,9 +164,9 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
                         text = f"[bold]{text}[/bold]"
                 cells.append(text)
         for f in fusers[1:]:
-            for j in range(len(scored) + 1):
-                a = values.get(base, [None] * (len(scored) + 1))[j]
-                b = values.get(f, [None] * (len(scored) + 1))[j]
+            for j in range(width):
+                a = values.get(base, [None] * width)[j]
+                b = values.get(f, [None] * width)[j]
                 cells.append(gain(a, b))
         if s == "total":
             table.add_section()
@@ -156,18 +178,22 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
     """Totals per fuser: every class (background included), mIoU over the scored classes, speed."""
     from rich.table import Table
 
-    table = Table(title="Totals (intersections and unions summed over all sequences)")
+    official = bool(totals) and "miou_official" in totals[0]
+    table = Table(title="Totals (intersections and unions summed over all sequences)", caption=_miou_caption(totals))
     table.add_column("segmenter")
     table.add_column("fuser")
     for n in class_names:
         table.add_column(n, justify="right")
     table.add_column("mIoU", justify="right")
+    if official:
+        table.add_column("official mIoU", justify="right")
     table.add_column("scans (scored)", justify="right")
     table.add_column("ms/scan", justify="right")
     for r in totals:
         ms = (r.get("timings_ms") or {}).get("end_to_end")
         table.add_row(
             seg_title([r]), r["fuser"], *[pct(r["iou"].get(n)) for n in class_names], pct(r["miou"]),
+            *([pct(r.get("miou_official"))] if official else []),
             f"{r['scans']} ({r['scored_scans']})", "-" if ms is None else f"{ms:.1f}",
         )
     return table
@@ -178,7 +204,7 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
     (nested per-class values and raw counts stay in results.json / results.csv)."""
     from rich.table import Table
 
-    known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "scans",
+    known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "miou_official", "scans",
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
              "confusion", "sequences", "scored_classes"}
     tables = []

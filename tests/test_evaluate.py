@@ -268,7 +268,7 @@ def test_save_predictions_semantic_kitti_original_ids(tmp_path):
     from dtsbench.datasets.semantic_kitti import label_lut
 
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=1, n_frames=3, n_points=200, unlabelled_from=2)
-    for classes, expect in (("semantic-kitti-19", None), ("objects", {0: 0, 1: 10, 2: 30, 3: 31})):
+    for classes, expect in (("semantic-kitti-19", None), ("objects", {0: 40, 1: 10, 2: 30, 3: 31})):
         pred_dir = tmp_path / f"pred-{classes}"
         evaluate(root, segmenter="oracle", fusers="none", classes=classes, save_predictions=pred_dir, progress=False)
         files = sorted((pred_dir / "sequences" / "00" / "predictions").glob("*.label"))

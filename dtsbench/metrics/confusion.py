@@ -133,6 +133,15 @@ class ConfusionMatrix:
         iou = iou[~np.isnan(iou)]
         return float(iou.mean()) if iou.size else float("nan")
 
+    def miou_absent_zero(self, classes: Sequence[int] | None = None) -> float:
+        """Mean IoU over ``classes`` (default all), a class absent from ground truth and
+        predictions counting 0: the SemanticKITTI API's mean (``evaluate_semantics.py``: IoU =
+        tp / (tp + fp + fn + 1e-15) over every included class)."""
+        iou = np.nan_to_num(self.compute(), nan=0.0)
+        if classes is not None:
+            iou = iou[list(classes)]
+        return float(iou.mean()) if iou.size else float("nan")
+
     # -- serialisation --------------------------------------------------------------------------
     def tolist(self) -> list[list[int]]:
         return self.matrix.tolist()
