@@ -34,7 +34,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.labels import IGNORE, ClassSet
+from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 
 SQUEEZESEG_WEIGHTS = (1.0, 4.0, 10.0, 20.0)
 """The authors' class weights on the SqueezeSeg data (background, car, pedestrian, cyclist)."""
@@ -67,6 +67,10 @@ class TrainConfig:
     lr_drop_factor: float = 0.1         # the learning rate is multiplied by lr_drop_factor
     threads: int | None = None
     device: str | None = None
+    augment: bool = False               # sensor augmentation of every training image (``augment``)
+    real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
+    yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
+    teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
 
 
 @dataclass
@@ -224,17 +228,74 @@ def iou_from_confusion(conf: np.ndarray) -> np.ndarray:
         return np.where(union > 0, tp / union, np.nan)
 
 
+def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Sensor randomisation of one raw (H, W, 5) image and its labels (copies; vectorised).
+
+    What differs between the simulator and a real HDL-64E, drawn afresh for every image:
+    - ring drop-out: each row empty with probability 0.04, and a random 0-20 % of the returns
+      dropped (the real range image is 72-78 % filled where the simulated one is 85 %+);
+    - range noise: each return moved along its ray by N(0, sigma), sigma in [0, 3] cm;
+    - intensity: a gain in [0.5, 1.5], a gamma in [0.6, 1.6] and N(0, 0.03) noise, clipped to
+      [0, 1] (KITTI's reflectance is calibrated per laser, the simulator's is a shading model);
+      with probability 0.2 the intensity is replaced by its mean over the image;
+    - height: z shifted by U(-0.1, 0.1) m (sensor mounting).
+    Dropped pixels become empty (all channels 0) and unscored (IGNORE).
+    """
+    img = img.astype(np.float32, copy=True)
+    lab = lab.copy()
+    h, w = lab.shape
+    filled = img[..., 4] > 0
+    drop = rng.random(h) < 0.04
+    keep = ~drop[:, None] & (rng.random((h, w)) >= rng.uniform(0.0, 0.2))
+    gone = filled & ~keep
+    img[gone] = 0.0
+    lab[gone] = IGNORE
+    filled &= keep
+    r = img[..., 4]
+    sigma = rng.uniform(0.0, 0.03)
+    if sigma > 0 and filled.any():
+        rn = np.where(filled, r + rng.normal(0.0, sigma, r.shape).astype(np.float32), r)
+        rn = np.where(filled, np.maximum(rn, 0.05), 0.0)
+        scale = np.divide(rn, r, out=np.ones_like(r), where=filled)
+        img[..., :3] *= scale[..., None]
+        img[..., 4] = rn
+    it = img[..., 3]
+    if rng.random() < 0.2 and filled.any():
+        it_new = np.where(filled, it[filled].mean(), 0.0)
+    else:
+        gain, gamma = rng.uniform(0.5, 1.5), rng.uniform(0.6, 1.6)
+        it_new = gain * np.power(np.clip(it, 0.0, 1.0), gamma) + rng.normal(0.0, 0.03, it.shape)
+        it_new = np.where(filled, np.clip(it_new, 0.0, 1.0), 0.0)
+    img[..., 3] = it_new
+    img[..., 2] = np.where(filled, img[..., 2] + np.float32(rng.uniform(-0.1, 0.1)), 0.0)
+    return img, lab
+
+
 class Batcher:
     """Random batches of (normalised image, labels), with crops and mirroring, from one seed."""
 
-    def __init__(self, ex: Examples, norm: dict, cfg: TrainConfig, rng: np.random.Generator):
-        self.ex, self.cfg, self.rng = ex, cfg, rng
+    def __init__(self, ex: Examples, norm: dict, cfg: TrainConfig, rng: np.random.Generator,
+                 pseudo: "Examples | None" = None):
+        self.cfg, self.rng = cfg, rng
+        self.n_true = len(ex)
+        if pseudo is not None and len(pseudo):
+            ex = Examples(np.concatenate([ex.images, pseudo.images]),
+                          np.concatenate([ex.labels, pseudo.labels]), ex.origin + pseudo.origin)
+        self.ex = ex
         self.mean = np.asarray(norm["mean"], np.float32)
         self.std = np.asarray(norm["std"], np.float32)
         self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
 
     def epoch_order(self) -> np.ndarray:
-        return self.rng.permutation(len(self.ex))
+        """One epoch's example order: a permutation of the labelled examples, where pseudo-labelled
+        ones are present with a share ``real_share`` of the items drawn among them (with repeats)."""
+        n_true, n_all = self.n_true, len(self.ex)
+        if n_all == n_true:
+            return self.rng.permutation(n_true)
+        share = float(np.clip(self.cfg.real_share, 0.0, 0.95))
+        n_pseudo = int(round(n_true * share / (1.0 - share)))
+        extra = self.rng.integers(n_true, n_all, size=n_pseudo)
+        return self.rng.permutation(np.concatenate([np.arange(n_true), extra]))
 
     def item(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         img, lab = self.ex.images[i], self.ex.labels[i]
@@ -248,6 +309,8 @@ class Batcher:
             else:
                 start = int(self.rng.integers(0, w - cw + 1))
             img, lab = img[:, start:start + cw], lab[:, start:start + cw]
+        if self.cfg.augment:
+            img, lab = augment(img, lab, self.rng)
         img = (img - self.mean) / self.std
         if self.cfg.flip and self.rng.random() < 0.5:
             img = img[:, ::-1].copy()
@@ -321,13 +384,18 @@ def _set_rng_state(rng: np.random.Generator, d: dict) -> None:
 
 def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainConfig, out: Path, *,
           best_out: Path | None = None, resume: Path | None = None, data_record: dict | None = None,
-          progress: bool = False, log: Callable[[str], None] = print) -> dict:
+          progress: bool = False, log: Callable[[str], None] = print,
+          pseudo_ex: Examples | None = None, pseudo_val: Examples | None = None) -> dict:
     """Train a DBLiDARNet; returns the final meta record.
 
     ``out``       the working checkpoint (float32 + optimiser state), written every
                   ``checkpoint_every`` steps and at every epoch end; ``--resume`` reads it.
     ``best_out``  a half-precision, optimiser-free copy of the best-validating model (by mean
                   IoU over the classes other than 0), rewritten whenever validation improves.
+    ``pseudo_ex`` teacher-labelled examples of unlabelled scans (``dtsbench.pseudo_labels``),
+                  mixed into every epoch with a share ``cfg.real_share`` of the items;
+                  ``pseudo_val`` held-out ones: their agreement with the teacher is validated
+                  beside ``val_ex``, and the best model is the best mean of the two mIoUs.
     """
     import torch
     from tqdm import tqdm
@@ -348,6 +416,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     rng = np.random.default_rng(cfg.seed)
 
     state = None
+    init_from: dict | None = None
     if resume is not None:
         state = ckpt.load(resume)
         ckpt.check_compatible(state, resume, view=view, num_classes=nc)
@@ -375,21 +444,33 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             for g in opt.param_groups:
                 g["lr"] = cfg.lr
         prog = state.get("progress", {})
-        step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
-        history = list(state.get("meta", {}).get("history", []))
-        best = float(state.get("meta", {}).get("best_val_miou", -1.0))
-        if "rng" in prog:
-            _set_rng_state(rng, prog["rng"])
-        log(f"resumed from {resume} at step {step}, epoch {epoch}"
-            + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
+        if "optimizer" in state or cfg.teacher is None:
+            step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
+            history = list(state.get("meta", {}).get("history", []))
+            best = float(state.get("meta", {}).get("best_val_miou", -1.0))
+            if "rng" in prog:
+                _set_rng_state(rng, prog["rng"])
+            log(f"resumed from {resume} at step {step}, epoch {epoch}"
+                + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
+        else:
+            # fine-tuning finished weights on new data: a new run, scored afresh from step 0
+            log(f"fine-tuning {resume} (a new run; the checkpoint is recorded as 'init_from')")
+            init_from = {"path": str(resume), "sha256": ckpt.sha256(resume),
+                         "best_val_miou": state.get("meta", {}).get("best_val_miou"),
+                         "step": state.get("meta", {}).get("step")}
     w_t = torch.tensor(weights, dtype=torch.float32, device=device)
-    batcher = Batcher(train_ex, norm, cfg, rng)
-    steps_per_epoch = math.ceil(len(train_ex) / cfg.batch_size)
+    batcher = Batcher(train_ex, norm, cfg, rng, pseudo=pseudo_ex)
+    n_items = len(train_ex)
+    if pseudo_ex is not None and len(pseudo_ex):
+        share = float(np.clip(cfg.real_share, 0.0, 0.95))
+        n_items += int(round(len(train_ex) * share / (1.0 - share)))
+    steps_per_epoch = math.ceil(n_items / cfg.batch_size)
     t0 = time.monotonic()
     # every call of train() on this checkpoint (a resumed run may change the budget options)
     runs = list(state.get("meta", {}).get("runs", [])) if state is not None else []
     runs.append({"start_step": step, "train_config": asdict(cfg)})
     meta_base = {
+        **({"init_from": init_from} if init_from else {}),
         "runs": runs,
         "train_config": asdict(cfg),
         "data": data_record or {},
@@ -410,17 +491,26 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                   optimizer=opt.state_dict(),
                   progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)})
 
+    def score(ex: Examples) -> tuple[dict, float]:
+        iou = iou_from_confusion(evaluate_examples(model, ex, norm, nc, device))
+        per = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4)) for c in range(nc)}
+        scored = iou[1:] if nc > 1 else iou
+        return per, (float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0)
+
     def validate() -> dict:
         nonlocal best
         rec: dict = {"epoch": epoch, "step": step, "minutes": round((time.monotonic() - t0) / 60, 2)}
+        scores = []
         if len(val_ex):
-            conf = evaluate_examples(model, val_ex, norm, nc, device)
-            iou = iou_from_confusion(conf)
-            rec["val_iou"] = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4))
-                              for c in range(nc)}
-            scored = iou[1:] if nc > 1 else iou
-            miou = float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0
+            rec["val_iou"], miou = score(val_ex)
             rec["val_miou"] = round(miou, 4)
+            scores.append(miou)
+        if pseudo_val is not None and len(pseudo_val):
+            rec["val_pseudo_iou"], pmiou = score(pseudo_val)
+            rec["val_pseudo_miou"] = round(pmiou, 4)
+            scores.append(pmiou)
+        if scores:
+            miou = float(np.mean(scores))
             if miou > best:
                 best = miou
                 rec["best"] = True
@@ -447,7 +537,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             rec["partial_epoch"] = True
         history.append(rec)
         meta_base["lr_dropped"] = dropped[0]
-        log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}")
+        log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}"
+            + (f" pseudo-label agreement {rec['val_pseudo_iou']}" if "val_pseudo_iou" in rec else ""))
         save_working()
         if rec.get("best") and best_out is not None:
             ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
@@ -517,7 +608,7 @@ def train_on_dataset(data: "str | os.PathLike[str]", cfg: TrainConfig, out: Path
                      format: str | None = None, classes: str | None = None,
                      best_out: Path | None = None, resume: Path | None = None,
                      progress: bool = False, log: Callable[[str], None] = print,
-                     record: dict | None = None) -> dict:
+                     record: dict | None = None, unlabelled: Sequence = ()) -> dict:
     """Open a data set with ``dtsbench.open_dataset``, project its frames, and train."""
     from dtsbench import open_dataset
     from dtsbench.projection import get_view
@@ -528,5 +619,54 @@ def train_on_dataset(data: "str | os.PathLike[str]", cfg: TrainConfig, out: Path
     rec = {"path": str(data), "format": getattr(ds, "format", None), **(record or {}), **rec}
     log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
         f"from {len(rec['sequences'])} sequences of {data}")
+    pseudo_ex = pseudo_val = None
+    if unlabelled:
+        pseudo_ex, pseudo_val, rec["unlabelled"] = load_pseudo_examples(
+            unlabelled, view, cfg, progress=progress, log=log)
+        if ds.classes.names != OBJECTS.names:
+            raise DtsbenchError(f"{data}: pseudo-labels are in the objects class set, the training data "
+                                f"is in {ds.classes.name!r}")
     return train(train_ex, val_ex, ds.classes, cfg, out, best_out=best_out, resume=resume,
-                 data_record=rec, progress=progress, log=log)
+                 data_record=rec, progress=progress, log=log, pseudo_ex=pseudo_ex, pseudo_val=pseudo_val)
+
+
+def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress: bool = False,
+                         log: Callable[[str], None] = print):
+    """Teacher-labelled Examples of the unlabelled data sets: (train, held-out, record).
+
+    The teacher is ``cfg.teacher`` ("segmenter+fuser"). The last pseudo-labelled scan of each
+    sequence is held out (in its unrotated front view) to validate agreement with the teacher;
+    the others are projected at ``cfg.yaw_views`` yaw angles.
+    """
+    from dtsbench.pseudo_labels import teacher_frames, yaw_views
+
+    seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
+    frames = []
+    for data in unlabelled:
+        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress))
+        if not got:
+            raise DtsbenchError(f"{data}: no unlabelled scans to pseudo-label (frames with ground "
+                                f"truth are never fitted)")
+        frames.append(got)
+    train_fr, val_fr = [], []
+    for got in frames:
+        by_seq: dict[str, list] = {}
+        for fr in got:
+            by_seq.setdefault(fr.origin[0], []).append(fr)
+        for seq in by_seq.values():
+            if len(seq) > 1:
+                val_fr.append(seq[-1])
+                seq = seq[:-1]
+            train_fr += seq
+    yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
+    train_ex = project_frames(yaw_views(train_fr, yaws), view)
+    val_ex = project_frames(yaw_views(val_fr, [0.0]), view)
+    labelled = train_ex.labels[train_ex.labels >= 0]
+    record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
+              "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
+              "images": len(train_ex),
+              "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
+                                       / max(labelled.size, 1)).round(4).tolist()}
+    log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
+        f"teacher {cfg.teacher}")
+    return train_ex, val_ex, record

@@ -78,3 +78,25 @@ def test_published_version_writes_the_same_bytes(tmp_path, version):
 
     simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)
     assert _digest(tmp_path) == FROZEN[version]
+
+
+# sim-v4 (simulator version 4) recomputes every hit in float64 and writes points on a 0.1 mm grid
+# so that its bytes do not depend on Embree's vector code path: its digest is checked on every
+# CPU (recorded on an AVX2 machine without AVX-512), only the numpy and open3d builds must match.
+FROZEN_ANY_CPU_ON = ("2.4.6", "0.20.0", "x86_64")
+FROZEN_ANY_CPU = {4: "dfda9c7019d01da313b6db7167163c67cdd538f1f8bb315ed1f6f2dcabf87349"}
+
+
+@pytest.mark.parametrize("version", sorted(FROZEN_ANY_CPU))
+def test_cpu_independent_version_writes_the_same_bytes(tmp_path, version):
+    import platform
+
+    import open3d
+
+    key = (np.__version__, open3d.__version__, platform.machine())
+    if key != FROZEN_ANY_CPU_ON:
+        pytest.skip(f"bytes recorded on numpy, open3d, machine = {FROZEN_ANY_CPU_ON}, not {key}")
+    from dtsbench.sim.writer import simulate
+
+    simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)
+    assert _digest(tmp_path) == FROZEN_ANY_CPU[version]

@@ -64,6 +64,19 @@ def train(
     lr_drop_factor: float = typer.Option(0.1, "--lr-drop-factor", help="See --lr-drop-at."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: cuda if present)."),
+    augment: bool = typer.Option(True, "--augment/--no-augment", help="Sensor randomisation of every "
+                                 "training image: ring and point drop-out, range noise, intensity gain / "
+                                 "gamma / noise, height shift (see dtsbench.train.augment)."),
+    unlabelled: Optional[list[Path]] = typer.Option(None, "--unlabelled", help="Unlabelled scans of the "
+                                                    "target sensor (any readable data set; repeatable): the "
+                                                    "teacher labels them and they are mixed into training."),
+    teacher: str = typer.Option("projection+bayes", "--teacher", help="SEGMENTER+FUSER that pseudo-labels "
+                                "--unlabelled scans (training-free projection baseline, Bayes filter over time)."),
+    real_share: float = typer.Option(0.3, "--real-share", help="Share of training items drawn from the "
+                                     "pseudo-labelled scans."),
+    yaw_views: int = typer.Option(8, "--yaw-views", min=1, help="Projections of each pseudo-labelled scan, "
+                                  "turned 360/N degrees apart (the front view of a turned scan is another "
+                                  "real view)."),
     progress: Progress = None,
 ) -> None:
     """Train DBLiDARNet with the paper's recipe (weighted softmax CE, L2 5e-4, Adam 1e-4, batch 2).
@@ -89,7 +102,8 @@ def train(
         object_crop_prob=object_crop_prob, flip=not no_flip, dropout=dropout, max_frames=max_frames,
         val_fraction=val_fraction, max_val_frames=max_val_frames, seed=seed,
         checkpoint_every=checkpoint_every, val_every=val_every, lr_drop_at=lr_drop_at,
-        lr_drop_factor=lr_drop_factor, threads=threads, device=device,
+        lr_drop_factor=lr_drop_factor, threads=threads, device=device, augment=augment,
+        real_share=real_share, yaw_views=yaw_views, teacher=teacher if unlabelled else None,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS
@@ -101,7 +115,8 @@ def train(
     show = sys.stderr.isatty() if progress is None else progress
     meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out,
                             resume=resume, progress=show,
-                            log=lambda m: typer.echo(m, err=True), record=record)
+                            log=lambda m: typer.echo(m, err=True), record=record,
+                            unlabelled=list(unlabelled or []))
     last = meta["history"][-1] if meta["history"] else {}
     typer.echo(f"wrote {out} (step {meta['step']}, best validation mIoU {meta['best_val_miou']:.3f}; "
                f"last {last.get('val_iou')})")

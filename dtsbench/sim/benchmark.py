@@ -70,6 +70,24 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
         },
         sim_version=3,
     ),
+    # Made to look like KITTI's real scans (issue 16): KITTI's own HDL-64E as measured from its
+    # scans (per-laser elevations and origin heights, reflectance distribution), the rolling
+    # shutter and laser constants of sim-v3, and background clutter of car and person size
+    # (vans, trucks, trailers, utility boxes, hydrants, posts, shrubs, low walls); new seeds.
+    # Hits are recomputed in float64 and points put on a 0.1 mm grid, so that the bytes do not
+    # depend on the CPU's vector code path.
+    "sim-v4": BenchmarkSpec(
+        name="sim-v4",
+        description=(
+            "KITTI's measured HDL-64E (laser elevations and heights, reflectance), rolling shutter, "
+            "streets with van / truck / street-furniture clutter; train 12 x 100, test 4 x 100 scans."
+        ),
+        splits={
+            "train": SplitSpec(seed=20261217, sequences=12, frames=100),
+            "test": SplitSpec(seed=20261218, sequences=4, frames=100),
+        },
+        sim_version=4,
+    ),
 }
 DEFAULT_BENCHMARK = "sim-v2"
 

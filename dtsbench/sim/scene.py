@@ -35,12 +35,12 @@ class FrameGeometry:
 class Scene:
     """A street with its road users over ``duration`` seconds, from ``rng``."""
 
-    def __init__(self, rng: np.random.Generator, duration: float):
+    def __init__(self, rng: np.random.Generator, duration: float, clutter: bool = False):
         self.rng = rng
         self.duration = float(duration)
         self._ego_setup()
         travel = (self.ego_speed + self.ego_dv) * self.duration
-        self.street = Street(rng, -CULL_RANGE - 20.0, travel + CULL_RANGE + 20.0)
+        self.street = Street(rng, -CULL_RANGE - 20.0, travel + CULL_RANGE + 20.0, clutter=clutter)
         self.layout = self.street.layout
         self.static_chunks: list[tuple[float, TriangleSoup]] = self.street.build()
         self.actors: list[Actor] = Traffic(rng, self.street, self.duration,

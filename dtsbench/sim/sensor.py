@@ -46,11 +46,37 @@ class SensorModel:
     laser_range_bias: float = 0.0
     laser_gain_spread: float = 0.0
     seed_offsets: int = 7       # seed of the fixed per-laser azimuth offsets
+    # From sim-v4 on: the real KITTI sensor as measured from its scans (``dtsbench.sim.hdl64e``):
+    # per-laser elevations and origin heights (so the range image's rows are filled as a real
+    # one's are, not with exact gaps), intensity mapped onto KITTI's reflectance distribution,
+    # and with exact_hits the distance and normal of every hit recomputed in float64 from the
+    # triangle Embree reports (Moller-Trumbore), so that Embree's last bits, which differ between
+    # its AVX2 and AVX-512 code paths, do not reach the files.
+    measured_lasers: bool = False
+    kitti_reflectance: bool = False
+    exact_hits: bool = False
+
+    def elevations(self) -> np.ndarray:
+        """(64,) beam elevations in degrees, top to bottom."""
+        if self.measured_lasers:
+            from dtsbench.sim.hdl64e import ELEVATIONS_DEG
+
+            return np.asarray(ELEVATIONS_DEG, np.float64)
+        return hdl64e_elevations()
+
+    def origins(self) -> np.ndarray:
+        """(64, 3) origin of each laser in the sensor frame (all zero unless measured_lasers)."""
+        o = np.zeros((64, 3))
+        if self.measured_lasers:
+            from dtsbench.sim.hdl64e import HEIGHTS_M
+
+            o[:, 2] = HEIGHTS_M
+        return o
 
     def directions(self) -> np.ndarray:
         """(64 * azimuth_steps, 3) unit ray directions in the sensor frame, beam-major (top beam
         first), each beam sweeping azimuth from +180 degrees (behind) down to -180 degrees."""
-        el = np.deg2rad(hdl64e_elevations())
+        el = np.deg2rad(self.elevations())
         offsets = np.random.default_rng(self.seed_offsets).uniform(-0.09, 0.09, 64)
         step = 2 * np.pi / self.azimuth_steps
         az = np.pi - step * (np.arange(self.azimuth_steps) + 0.5)
@@ -73,6 +99,48 @@ class SensorModel:
         return ((np.arange(W) + 0.5) / W - 0.5) * 0.1
 
 
+def rigid_inverse(pose: np.ndarray) -> np.ndarray:
+    """The inverse of a rigid 4x4 transform, [R^T, -R^T t], by element-wise products (no LAPACK)."""
+    R, t = pose[:3, :3], pose[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -(R[0] * t[0] + R[1] * t[1] + R[2] * t[2])
+    return out
+
+
+def exact_hits(verts: np.ndarray, triangles: np.ndarray, prim: np.ndarray, origins: np.ndarray,
+               dirs: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (float64, inf where Embree found nothing) and unit normals of the hits,
+    recomputed from the hit triangles' float32 vertices with Moller-Trumbore in float64.
+
+    Only IEEE-exact float64 arithmetic (no fused or reordered sums), so the result depends on
+    which triangle was hit, not on the CPU's vector width.
+    """
+    n_rays = len(t_hit)
+    t = np.full(n_rays, np.inf)
+    normals = np.zeros((n_rays, 3))
+    ok = np.isfinite(t_hit)
+    idx = np.flatnonzero(ok)
+    tri = np.asarray(triangles)[prim[idx].astype(np.int64)]
+    v = np.asarray(verts, np.float64)
+    v0, v1, v2 = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+    e1, e2 = v1 - v0, v2 - v0
+    o = np.asarray(origins, np.float64)[idx]
+    d = np.asarray(dirs, np.float64)[idx]
+    p = np.cross(d, e2)
+    det = (e1 * p).sum(axis=1)
+    q = np.cross(o - v0, e1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tt = (e2 * q).sum(axis=1) / det
+        nrm = np.cross(e1, e2)
+        nrm /= np.sqrt((nrm * nrm).sum(axis=1))[:, None]
+    # a degenerate triangle: keep the ray's hit out rather than invent a distance
+    good = np.isfinite(tt) & np.isfinite(nrm).all(axis=1)
+    t[idx[good]] = tt[good]
+    normals[idx[good]] = nrm[good]
+    return t, normals
+
+
 @dataclass(frozen=True, eq=False)
 class Sweep:
     """One simulated scan in the sensor frame: points (N, 4) float32, and per point the class id
@@ -91,6 +159,8 @@ class Lidar:
     def __init__(self, model: SensorModel | None = None):
         self.model = model or SensorModel()
         self._dirs = self.model.directions().astype(np.float64)
+        # (64 * azimuth_steps, 3) ray origins, beam-major like the directions
+        self._origins = np.repeat(self.model.origins(), self.model.azimuth_steps, axis=0)
         self._rays = None   # the open3d tensor of the rays, made on first use
 
     def scan(self, soup: TriangleSoup, pose: np.ndarray, rng: np.random.Generator,
@@ -103,29 +173,40 @@ class Lidar:
 
         m = self.model
         # Cast in the sensor frame: the scene's vertices move, the rays stay fixed.
-        verts = apply(np.linalg.inv(pose), soup.vertices).astype(np.float32)
+        inv = rigid_inverse(pose) if m.exact_hits else np.linalg.inv(pose)
+        verts = apply(inv, soup.vertices).astype(np.float32)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(soup.triangles))
         if column_poses is not None:
-            rel = np.linalg.inv(pose)[None] @ np.asarray(column_poses, float)   # column -> scan frame
+            cp = np.asarray(column_poses, float)
+            if m.exact_hits:   # the same product as element-wise sums in a fixed order (no BLAS)
+                rel = sum(inv[None, :, k, None] * cp[:, None, k, :] for k in range(4))
+            else:
+                rel = inv[None] @ cp   # column -> scan frame
             col = np.arange(len(self._dirs)) % m.azimuth_steps
             R, o = rel[col, :3, :3], rel[col, :3, 3]
-            d = self._dirs
+            d, lo = self._dirs, self._origins
             dirs = np.stack([R[:, i, 0] * d[:, 0] + R[:, i, 1] * d[:, 1] + R[:, i, 2] * d[:, 2] for i in range(3)], 1)
+            if m.measured_lasers:
+                o = o + np.stack([R[:, i, 0] * lo[:, 0] + R[:, i, 1] * lo[:, 1] + R[:, i, 2] * lo[:, 2]
+                                  for i in range(3)], 1)
             hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, dirs], 1).astype(np.float32)))
-            cast_dirs = dirs
+            cast_dirs, cast_origins = dirs, o
         else:
             if self._rays is None:
-                rays = np.concatenate([np.zeros_like(self._dirs), self._dirs], axis=1).astype(np.float32)
+                rays = np.concatenate([self._origins, self._dirs], axis=1).astype(np.float32)
                 self._rays = o3d.core.Tensor(rays)
             hit = scene.cast_rays(self._rays)
-            cast_dirs = self._dirs
+            cast_dirs, cast_origins = self._dirs, self._origins
         rng_t = hit["t_hit"].numpy()
+        if m.exact_hits:
+            rng_t, normals = exact_hits(verts, soup.triangles, hit["primitive_ids"].numpy(),
+                                        cast_origins, cast_dirs, rng_t)
         ok = np.isfinite(rng_t) & (rng_t < m.max_range) & (rng_t > m.min_range)
         idx = np.flatnonzero(ok)
         r = rng_t[idx].astype(np.float64)
         tri = hit["primitive_ids"].numpy()[idx].astype(np.int64)
-        n = hit["primitive_normals"].numpy()[idx]
+        n = normals[idx] if m.exact_hits else hit["primitive_normals"].numpy()[idx]
         d = cast_dirs[idx]
         cos_inc = np.abs(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])
         albedo = soup.tri_albedo[tri]
@@ -147,8 +228,18 @@ class Lidar:
             r = r + bias[beam]
             inten = inten * gain[beam]
         inten = np.clip(inten, 0.0, 1.0)
+        if m.kitti_reflectance:
+            from dtsbench.sim.hdl64e import reflectance
+
+            # KITTI stores reflectance in steps of 0.01
+            inten = np.round(reflectance(inten), 2)
         pts = np.empty((len(idx), 4), np.float32)
-        pts[:, :3] = self._dirs[idx] * r[:, None]
+        xyz = self._dirs[idx] * r[:, None]
+        if m.measured_lasers:
+            xyz += self._origins[idx]
+        # exact_hits: on a 0.1 mm grid, so that last-bit differences upstream (vector math
+        # libraries) cannot reach the file's float32 values but with a vanishing probability
+        pts[:, :3] = np.round(xyz, 4) if m.exact_hits else xyz
         pts[:, 3] = inten
         return Sweep(pts, soup.tri_class[tri], soup.tri_instance[tri], raw_inst)
 
@@ -163,7 +254,7 @@ class Lidar:
         m = self.model
         W = m.azimuth_steps
         step = 2 * np.pi / W
-        el = np.deg2rad(hdl64e_elevations())
+        el = np.deg2rad(m.elevations())
         rows_cols = []
         for c in boxes.values():
             az = np.arctan2(c[:, 1], c[:, 0])

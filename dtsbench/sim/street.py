@@ -54,8 +54,9 @@ class Street:
     """A street between x_min and x_max: ``layout`` (drawn on construction), the lane the ego
     vehicle drives (``ego_lane_y``), and ``build()`` for its background geometry."""
 
-    def __init__(self, rng: np.random.Generator, x_min: float, x_max: float):
+    def __init__(self, rng: np.random.Generator, x_min: float, x_max: float, clutter: bool = False):
         self.rng = rng
+        self.clutter = clutter   # sim-v4: vans, trucks, boxes, hydrants, walls (all background)
         self.layout = self._layout(x_min, x_max)
 
     def _layout(self, x_min: float, x_max: float) -> StreetLayout:
@@ -128,6 +129,8 @@ class Street:
                         add(box((b - a, sw, L.kerb_height + 0.05), ((a + b) / 2, side * (edge + sw / 2), (L.kerb_height - 0.05) / 2), SIDEWALK))
             self._facades(add, side, edge + sw)
             self._furniture(add, side, edge, sw)
+            if self.clutter:
+                self._clutter(add, side, edge, sw)
         for j in L.junctions:
             self._side_street(add, j)
         # Chunk by x.
@@ -242,6 +245,52 @@ class Street:
         xc = jx + sx * (front + depth / 2)
         yc = side * (y0 + y1) / 2
         add(box((depth, y1 - y0 - 0.3, height), (xc, yc, height / 2), mat))
+    def _clutter(self, add, side: int, edge: float, sw: float) -> None:
+        """Background things of car and person size that real streets hold and KITTI does not
+        label as car, pedestrian or cyclist: vans, trucks and trailers parked beyond the
+        sidewalk, utility boxes, hydrants, posts with a sign, low walls, people-sized bushes."""
+        r = self.rng
+        L = self.layout
+        kz = L.kerb_height
+        wheel = Material(0.08, 0.3)
+        for x in np.arange(L.x_min + r.uniform(0, 25), L.x_max, float(r.uniform(18, 35))):
+            if self.in_junction(x, side, 6.0):
+                continue
+            kind = r.random()
+            if kind < 0.45:      # a van: a tall box with a short bonnet
+                length, width, height = r.uniform(4.6, 5.6), r.uniform(1.9, 2.1), r.uniform(2.0, 2.6)
+            elif kind < 0.75:    # a truck or a bus
+                length, width, height = r.uniform(7.0, 11.0), r.uniform(2.3, 2.55), r.uniform(2.8, 3.6)
+            else:                # a trailer or a container
+                length, width, height = r.uniform(3.0, 7.0), r.uniform(2.0, 2.5), r.uniform(1.2, 2.8)
+            y = side * (edge + sw + width / 2 + float(r.uniform(0.3, 1.5)))
+            body = Material(float(r.uniform(0.15, 0.8)))
+            clear = 0.35
+            add(box((length, width, height - clear), (x, y, kz + clear + (height - clear) / 2), body))
+            for dx in (-0.35 * length, 0.35 * length):
+                for dy in (-0.45 * width, 0.45 * width):
+                    add(cylinder(0.38, 0.3, wheel, segments=10).transformed(
+                        np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float), np.array([x + dx, y + dy, kz + 0.38])))
+        for x in r.uniform(L.x_min, L.x_max, size=int((L.x_max - L.x_min) / 10)):
+            if self.in_junction(x, side):
+                continue
+            k = r.random()
+            y = side * (edge + float(r.uniform(0.2, sw)))
+            if k < 0.25:         # a utility box
+                add(box((float(r.uniform(0.5, 1.2)), float(r.uniform(0.3, 0.6)), float(r.uniform(1.0, 1.6))),
+                        (x, y, kz + 0.65), Material(float(r.uniform(0.2, 0.7)))))
+            elif k < 0.45:       # a hydrant
+                add(cylinder(0.15, 0.75, Material(0.5), segments=8).transformed(np.eye(3), np.array([x, y, kz])))
+            elif k < 0.65:       # a post with a sign at person height
+                add(cylinder(0.05, 2.0, POLE, segments=6).transformed(np.eye(3), np.array([x, y, kz])))
+                add(box((0.05, 0.5, 0.7), (x, y, kz + 1.5), SIGN))
+            elif k < 0.85:       # a person-sized shrub
+                rr = float(r.uniform(0.3, 0.5))
+                add(ellipsoid((rr, rr, float(r.uniform(0.7, 1.0))), (x, y, kz + 0.9), FOLIAGE))
+            else:                # a low wall along the sidewalk
+                add(box((float(r.uniform(3, 12)), 0.3, float(r.uniform(0.5, 1.4))),
+                        (x, side * (edge + sw - 0.15), kz + 0.5), Material(float(r.uniform(0.3, 0.6)))))
+
     def _furniture(self, add, side: int, edge: float, sw: float) -> None:
         r = self.rng
         L = self.layout

@@ -29,13 +29,17 @@ FRAME_DT = 0.1
 SENSORS = {
     2: SensorModel(),
     3: SensorModel(rolling_shutter=True, laser_range_bias=0.012, laser_gain_spread=0.15),
+    4: SensorModel(rolling_shutter=True, laser_range_bias=0.012, laser_gain_spread=0.15,
+                   measured_lasers=True, kitti_reflectance=True, exact_hits=True),
 }
 SIM_VERSIONS = tuple(SENSORS)
 """Versions of the generated data; a benchmark names one, and a version's bytes never change
 once published (a later change to the simulator goes behind a new version). Version 1 was the
 first commit's, withdrawn before it was used. Version 3 adds the rolling shutter (each column
 at its own time: the ego's motion skews the scan, moving objects are seen when the beam passes
-them) and per-laser range offsets and intensity gains."""
+them) and per-laser range offsets and intensity gains. Version 4 adds KITTI's own HDL-64E as
+measured from its scans (per-laser elevations and origin heights, reflectance distribution;
+``dtsbench.sim.hdl64e``) and hits recomputed exactly, for the same bytes on every CPU."""
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -73,7 +77,8 @@ class SequenceSimulator:
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
         scene_ss, sensor_ss = ss.spawn(2)
         self.frames = int(frames)
-        self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT)
+        self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT,
+                           clutter=sim_version >= 4)
         if sensor is None:
             sensor = SENSORS[sim_version]
         self.lidar = Lidar(sensor)

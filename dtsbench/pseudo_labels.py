@@ -1,0 +1,88 @@
+"""Pseudo-labels for unlabelled scans: a teacher agent (segmenter + temporal fuser) labels them.
+
+Every user has unlabelled scans of their own sensor; a training-free teacher (by default the
+projection baseline with the Bayes filter over time, ``--teacher projection --teacher-fuser
+bayes``) labels them, and DBLiDARNet is fine-tuned on those labels beside the simulator's exact
+ones (``dtsbench train --unlabelled DATA``). The teacher streams through every scan of a
+sequence in order (a fuser needs all of them), and its fused labels become the targets of the
+scans **without** ground truth only: frames that have labels are a user's checking frames and are
+never fitted. A point whose fused probability of its arg-max class is below ``min_confidence``
+gets IGNORE (no loss).
+
+Each pseudo-labelled scan is projected at several yaw angles (``yaw_views``): the front view of a
+rotated scan is a real view of another part of the same street, so 12 real scans give about a
+hundred distinct real range images.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.labels import IGNORE, OBJECTS
+
+
+@dataclass
+class PseudoFrame:
+    """One teacher-labelled scan: points (N, 4) in the sensor frame, labels (N,) int8 with IGNORE."""
+
+    points: np.ndarray
+    labels: np.ndarray
+    origin: tuple[str, int]
+    confidence: np.ndarray = field(repr=False, default=None)
+
+
+def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
+                   min_confidence: float = 0.6, format: str | None = None,
+                   progress: bool = False) -> Iterator[PseudoFrame]:
+    """Stream a data set through the teacher agent; yield the frames without ground truth, labelled.
+
+    Class set: the teacher's (the paper's objects set for the projection baseline). The data set's
+    own labels, where present, are never read into the result: those frames are skipped.
+    """
+    from tqdm import tqdm
+
+    from dtsbench import open_dataset
+    from dtsbench.agent import build_agent
+
+    agent = build_agent(teacher, [fuser])
+    classes = getattr(agent.segmenter, "classes", OBJECTS)
+    if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
+        raise DtsbenchError(f"teacher {teacher!r} predicts {classes}; pseudo-labels need the objects set")
+    ds = open_dataset(data, format=format, classes="objects" if format != "folder" else None)
+    name = os.path.basename(os.path.normpath(os.fspath(data)))
+    for seq_id in ds.sequences:
+        seq = ds.sequence(seq_id)
+        agent.reset()
+        for i in tqdm(range(len(seq)), desc=f"teacher on {name}/{seq_id}", disable=not progress,
+                      leave=False):
+            fr = seq.frame(i)
+            step = agent.step(fr.scan)
+            if fr.labels is not None:
+                continue                  # a labelled frame: for checking, never for fitting
+            fused = step.fused[fuser]
+            lab = fused.argmax(axis=1).astype(np.int8)
+            conf = fused.max(axis=1)
+            lab[conf < min_confidence] = IGNORE
+            yield PseudoFrame(fr.scan.points, lab, (f"{name}/{seq_id}", int(fr.scan.frame)), conf)
+
+
+def rotate_yaw(points: np.ndarray, yaw_deg: float) -> np.ndarray:
+    """The points turned by ``yaw_deg`` about the sensor's z axis (intensity kept)."""
+    a = np.deg2rad(yaw_deg)
+    c, s = np.cos(a), np.sin(a)
+    out = points.copy()
+    out[:, 0] = c * points[:, 0] - s * points[:, 1]
+    out[:, 1] = s * points[:, 0] + c * points[:, 1]
+    return out
+
+
+def yaw_views(frames, yaws_deg) -> Iterator[tuple[np.ndarray, np.ndarray, tuple[str, int]]]:
+    """(points, labels, origin) triples for ``train.project_frames``: every frame at every yaw."""
+    for fr in frames:
+        for yaw in yaws_deg:
+            pts = fr.points if yaw == 0 else rotate_yaw(fr.points, float(yaw))
+            yield pts, fr.labels, (f"{fr.origin[0]}@{yaw:g}", fr.origin[1])

@@ -1,0 +1,85 @@
+"""The real HDL-64E of KITTI, measured from its own scans: laser elevations, heights, reflectance.
+
+A KITTI ``.bin`` holds the 64 lasers one after another, each sweeping its azimuth from straight
+ahead once around, so a point's laser (its *ring*) is found from the order alone: a new ring
+starts where the azimuth turns from negative to non-negative (``rings``). Within a ring every
+return lies on the laser's cone, z = d tan(e) + h (d the horizontal distance), whatever it hits:
+a least-squares line per ring gives the laser's elevation e and the height h of its origin
+(``fit_lasers``). The tables below are the medians over the 15 real scans in ``../shared/data``
+(10 SemanticKITTI 00, 5 KITTI raw 2011_09_26; ``python scripts/measure_hdl64e.py`` recomputes
+and prints them): the upper block's origins sit about 8 cm above the lower block's, which is why
+no row of a real range image is empty where a simulated sensor with one origin leaves exact gaps.
+
+``REFLECTANCE_QUANTILES`` maps the simulator's intensity distribution onto KITTI's (quantile
+matching, measured on the same scans and on sim-v2's train split): KITTI's reflectance has a
+mass of near-zero returns and a peak near 0.3 that the shading model does not produce.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+ELEVATIONS_DEG = (
+    1.937, 1.574, 1.305, 0.872, 0.579, 0.181, -0.089, -0.452, -0.803, -1.201, -1.494, -1.833,
+    -2.208, -2.547, -2.874, -3.236, -3.539, -3.936, -4.215, -4.588, -4.914, -5.251, -5.611, -5.958,
+    -6.329, -6.676, -6.999, -7.287, -7.679, -8.058, -8.310, -8.711, -9.026, -9.573, -10.062,
+    -10.471, -10.957, -11.599, -12.115, -12.562, -13.041, -13.485, -14.048, -14.597, -15.187,
+    -15.656, -16.176, -16.553, -17.187, -17.730, -18.323, -18.796, -19.319, -19.736, -20.222,
+    -20.787, -21.318, -21.934, -22.437, -22.856, -23.322, -23.970, -24.505, -24.998,
+)
+"""(64,) laser elevations in degrees, top to bottom, measured from the real scans."""
+
+HEIGHTS_M = (
+    0.209, 0.209, 0.208, 0.208, 0.207, 0.207, 0.206, 0.206, 0.206, 0.205, 0.205, 0.204, 0.204,
+    0.204, 0.203, 0.203, 0.202, 0.202, 0.202, 0.201, 0.201, 0.201, 0.200, 0.200, 0.200, 0.199,
+    0.199, 0.199, 0.199, 0.198, 0.198, 0.198, 0.126, 0.125, 0.125, 0.125, 0.124, 0.124, 0.124,
+    0.123, 0.123, 0.123, 0.122, 0.122, 0.121, 0.121, 0.121, 0.121, 0.120, 0.120, 0.120, 0.119,
+    0.119, 0.119, 0.119, 0.118, 0.118, 0.117, 0.117, 0.117, 0.117, 0.117, 0.116, 0.116,
+)
+"""(64,) height (m) of each laser's origin above the point cloud's origin, measured likewise."""
+
+REFLECTANCE_QUANTILES: tuple[tuple[float, ...], tuple[float, ...]] = (
+    (0.0, 0.0543, 0.0898, 0.1517, 0.1743, 0.1865, 0.1958, 0.204, 0.2117, 0.2193, 0.2273, 0.2363,
+     0.2473, 0.2623, 0.2846, 0.3169, 0.3704, 0.4257, 0.5029, 0.5865, 0.9883),
+    (0.0, 0.0, 0.0, 0.04, 0.11, 0.16, 0.19, 0.22, 0.25, 0.27, 0.29, 0.3, 0.31, 0.32, 0.34, 0.36,
+     0.38, 0.4, 0.45, 0.53, 0.99),
+)
+"""(simulated, real) intensity at the quantiles 0, 0.05, ..., 1: ``np.interp`` maps one onto
+the other (``reflectance``)."""
+
+
+def reflectance(intensity: np.ndarray) -> np.ndarray:
+    """The simulator's intensity mapped onto KITTI's reflectance distribution (monotone)."""
+    src, dst = REFLECTANCE_QUANTILES
+    # equal source quantiles at the bottom map to the lowest real value; keep np.interp monotone
+    return np.interp(intensity, np.maximum.accumulate(np.asarray(src)), np.asarray(dst))
+
+
+def rings(points: np.ndarray) -> np.ndarray:
+    """(N,) ring (laser) index of each point of a KITTI-ordered scan, 0 = the first laser stored."""
+    az = np.arctan2(points[:, 1], points[:, 0])
+    start = np.zeros(len(points), np.int64)
+    start[1:] = (az[1:] >= 0) & (az[:-1] < 0)
+    return np.cumsum(start)
+
+
+def fit_lasers(points: np.ndarray, min_distance: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per ring: elevation (deg) and origin height (m) from z = d tan(e) + h, least squares.
+
+    Vectorised over rings with per-ring sums; rings with fewer than 10 points get NaN.
+    """
+    ring = rings(points)
+    d = np.hypot(points[:, 0], points[:, 1]).astype(np.float64)
+    z = points[:, 2].astype(np.float64)
+    use = d > min_distance
+    ring, d, z = ring[use], d[use], z[use]
+    n = int(ring.max()) + 1 if len(ring) else 0
+    cnt = np.bincount(ring, minlength=n).astype(np.float64)
+    sd, sz = np.bincount(ring, d, n), np.bincount(ring, z, n)
+    sdd, sdz = np.bincount(ring, d * d, n), np.bincount(ring, d * z, n)
+    det = cnt * sdd - sd * sd
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (cnt * sdz - sd * sz) / det
+        h = (sz - slope * sd) / cnt
+    bad = cnt < 10
+    slope[bad], h[bad] = np.nan, np.nan
+    return np.degrees(np.arctan(slope)), h
