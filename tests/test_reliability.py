@@ -656,3 +656,58 @@ def test_warnings_are_one_line_each(tmp_path):
     assert "dtsbench: warning: something odd over two lines" in p.stderr.splitlines()
     assert "UserWarning" not in p.stderr and "warnings.warn" not in p.stderr
     assert "TBB" not in p.stderr
+
+
+# -- 9: input left out is named once per file and counted by inspect -----------------------------------
+def _inspect_json(p):
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+def test_raw_label_ids_not_in_the_label_map_are_named_and_counted(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=50)
+    label = data / "sequences" / "00" / "labels" / "000001.label"
+    raw = np.fromfile(label, dtype="<u4")
+    raw[:7] = 9999
+    raw[7:9] = 777 | (3 << 16)  # an instance id in the upper half does not hide it
+    raw.tofile(label)
+    p = run("inspect", data, "--json")
+    summary = _inspect_json(p)
+    warned = [ln for ln in p.stderr.splitlines() if ln.startswith("dtsbench: warning: ")]
+    assert warned == [f"dtsbench: warning: {label}: 9 points have raw label ids not in the label map (777, 9999): "
+                      "scored as ignored"]
+    assert summary["left_out"] == {"points": 9, "files": 0}
+
+
+def test_a_label_file_that_is_a_folder_is_named(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=50)
+    label = data / "sequences" / "00" / "labels" / "000001.label"
+    label.unlink()
+    label.mkdir()
+    p = run("inspect", data, "--json")
+    summary = _inspect_json(p)
+    assert f"dtsbench: warning: {label}: not a regular file" in p.stderr
+    assert summary["sequences"][0]["labelled_scans"] == 1 and summary["left_out"]["files"] == 1
+
+
+def test_a_folder_and_a_looping_link_named_like_scans_are_named(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=50)
+    velo = data / "sequences" / "00" / "velodyne"
+    (velo / "000003.bin").mkdir()
+    (velo / "000004.bin").symlink_to(velo / "000004.bin")  # a link to itself: a loop
+    p = run("inspect", data, "--json")
+    summary = _inspect_json(p)
+    assert f"dtsbench: warning: {velo / '000003.bin'}: a folder, not a scan file: skipped" in p.stderr
+    assert f"dtsbench: warning: {velo / '000004.bin'}: a broken or looping link, not a scan file: skipped" in p.stderr
+    assert summary["sequences"][0]["scans"] == 2 and summary["left_out"]["files"] == 2
+
+
+def test_an_unreadable_velodyne_folder_is_named(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=50)
+    velo = data / "sequences" / "00" / "velodyne"
+    velo.chmod(0)
+    try:
+        line = one_error_line(run_without_root_override("inspect", data))
+    finally:
+        velo.chmod(0o755)
+    assert f"{velo}: cannot read the folder: Permission denied" in line

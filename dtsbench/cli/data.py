@@ -15,10 +15,14 @@ from dtsbench.cli.options import Format, Progress
 
 
 @contextlib.contextmanager
-def one_line_warnings():
-    """Show Python warnings (dropped NaN points, missing poses) as ``dtsbench: warning: ...`` lines."""
+def one_line_warnings(ignored: "dict[str, int] | None" = None):
+    """Show Python warnings (dropped NaN points, missing poses) as ``dtsbench: warning: ...`` lines;
+    add the points and files of every IgnoredInputWarning to ``ignored`` ("points", "files")."""
 
     def show(message, category, filename, lineno, file=None, line=None):
+        if ignored is not None:
+            for key in ("points", "files"):
+                ignored[key] = ignored.get(key, 0) + int(getattr(message, key, 0))
         print(f"dtsbench: warning: {message}", file=sys.stderr)
 
     with warnings.catch_warnings():
@@ -114,6 +118,10 @@ def _print_tables(summary: dict) -> None:
         seqs.add_row(s["id"], f"{s['scans']}{read}", str(s["labelled_scans"]), f"{p['min']:,}",
                      f"{p['median']:,.0f}", f"{p['max']:,}")
     console.print(seqs)
+    left = summary.get("left_out") or {}
+    if left.get("points") or left.get("files"):
+        console.print(f"left out (see the warnings): {left.get('points', 0):,} labelled point(s) with raw ids not "
+                      f"in the label map, scored as ignored; {left.get('files', 0):,} file(s) skipped")
     labels = summary["labels"]
     total = sum(labels.values())
     if total == 0:
@@ -160,9 +168,13 @@ def inspect(
 
     root = path if path is not None else _default_path()
     show = sys.stderr.isatty() if progress is None else progress
-    with one_line_warnings():
+    ignored = {"points": 0, "files": 0}
+    with one_line_warnings(ignored):
         ds = open_dataset(root, format=format, classes=classes)
         summary = summarise(ds, limit=limit, sequences=sequence, progress=show)
+    # what the readers left out, each named in a warning above: points with raw ids not in the
+    # label map (scored as ignored), files skipped (folders or broken links named like scans)
+    summary["left_out"] = ignored
     if json_out:
         typer.echo(json.dumps(summary, indent=2))
     else:

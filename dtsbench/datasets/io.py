@@ -38,11 +38,27 @@ class NonFiniteWarning(UserWarning):
     """A scan held NaN or infinite coordinates; those points were dropped."""
 
 
+class IgnoredInputWarning(UserWarning):
+    """Input a reader could not use and left out: ``points`` ground-truth points scored as
+    ignored, or ``files`` files skipped (``dtsbench inspect`` counts them)."""
+
+    def __init__(self, path: "str | os.PathLike[str]", message: str, *, points: int = 0, files: int = 0):
+        super().__init__(f"{os.fspath(path)}: {message}")
+        self.path = os.fspath(path)
+        self.points = int(points)
+        self.files = int(files)
+
+
+def warn_ignored(path: "str | os.PathLike[str]", message: str, *, points: int = 0, files: int = 0) -> None:
+    """Warn (once per file: the message names it) about input left out, counted by inspect."""
+    warnings.warn(IgnoredInputWarning(path, message, points=points, files=files), stacklevel=3)
+
+
 def cannot_read(path: "str | os.PathLike[str]", exc: OSError, what: str = "file") -> DataError:
     """The one-line DataError of an OSError while reading ``path`` (not found, no permission, a folder...)."""
     if isinstance(exc, FileNotFoundError):
         return DataError(path, f"{what} not found")
-    if isinstance(exc, IsADirectoryError) or os.path.isdir(path):
+    if what != "folder" and (isinstance(exc, IsADirectoryError) or os.path.isdir(path)):
         return DataError(path, f"{what} is a folder, not a file")
     return DataError(path, f"cannot read the {what}: {exc.strerror or exc}")
 
@@ -388,12 +404,22 @@ def list_frames(folder: Path, suffixes: "tuple[str, ...]" = (".bin",)) -> list[P
     """Scan files of a folder (not hidden ones) sorted by frame number, or by name where names are not numbers."""
     try:
         # hidden files are skipped: among them the temporaries of an atomic write in progress
-        files = [
-            p for p in folder.iterdir()
-            if p.suffix.lower() in suffixes and not p.name.startswith(".") and p.is_file()
-        ]
+        named = [p for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith(".")]
     except FileNotFoundError:
         raise DataError(folder, "folder not found") from None
+    except OSError as exc:
+        raise cannot_read(folder, exc, "folder") from None
+    files = []
+    for p in named:
+        try:
+            regular = p.is_file()  # follows links: False for a folder, a broken link or a loop
+        except OSError:
+            regular = False
+        if regular:
+            files.append(p)
+        else:
+            kind = "a folder" if p.is_dir() else ("a broken or looping link" if p.is_symlink() else "not a regular file")
+            warn_ignored(p, f"{kind}, not a scan file: skipped", files=1)
     try:
         return sorted(files, key=lambda p: (frame_number(p), p.name))
     except DataError:

@@ -52,7 +52,7 @@ import numpy as np
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
 from dtsbench.datasets.io import (LABEL_IGNORE_16, check_rigid, finite_points, frame_number, list_frames, read_bin,
-                                  read_label, read_text)
+                                  read_label, read_text, warn_ignored)
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
@@ -310,6 +310,9 @@ class KittiTrackingSequence(Sequence):
         if not self.labelled:
             return Frame(scan, None, None, kept=keep)
         lpath = self.point_label_dir / f"{path.stem}.label"
+        if not lpath.is_file() and (lpath.exists() or lpath.is_symlink()):
+            warn_ignored(lpath, "not a regular file (a folder or a broken link): labels come from label_02 "
+                                "instead", files=1)
         if lpath.is_file():
             raw = read_label(lpath, raw_points.shape[0])
             if keep is not None:

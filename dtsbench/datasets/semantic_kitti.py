@@ -39,7 +39,7 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import read_odometry_calib
-from dtsbench.datasets.io import check_rigid, finite_points, frame_number, list_frames, read_bin, read_label, read_matrix_lines
+from dtsbench.datasets.io import cannot_read, check_rigid, finite_points, warn_ignored, frame_number, list_frames, read_bin, read_label, read_matrix_lines
 from dtsbench.datasets.oxts import relative_to_first
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet, get_class_set, load_yaml, register_class_set
@@ -59,6 +59,15 @@ def _semantic_kitti_19() -> ClassSet:
 
 SEMANTIC_KITTI_19 = register_class_set(_semantic_kitti_19())
 """The official 19-class SemanticKITTI task, ids 0..18 (car, bicycle, ..., traffic-sign)."""
+
+
+@lru_cache(maxsize=None)
+def known_raw_ids() -> np.ndarray:
+    """(65536,) bool: the raw ids the SemanticKITTI label map knows (unlabeled 0 included)."""
+    known = np.zeros(1 << 16, dtype=bool)
+    known[[int(k) for k in load_yaml("semantic-kitti")["learning_map"]]] = True
+    known.setflags(write=False)
+    return known
 
 
 @lru_cache(maxsize=None)
@@ -85,9 +94,14 @@ def label_lut(classes: str) -> np.ndarray:
 
 
 def _has_scans(folder: Path) -> bool:
-    """Whether a folder holds .bin files directly (SemanticKITTI's velodyne/, not KITTI tracking's)."""
+    """Whether a folder holds .bin files directly (SemanticKITTI's velodyne/, not KITTI tracking's).
+
+    A velodyne/ folder that exists but cannot be listed is refused naming it (not "no known
+    data set layout")."""
     try:
         return folder.is_dir() and any(p.suffix == ".bin" for p in folder.iterdir())
+    except PermissionError as exc:
+        raise cannot_read(folder, exc, "folder") from None
     except OSError:
         return False
 
@@ -174,12 +188,22 @@ class SemanticKittiSequence(Sequence):
         )
         lpath = self.label_path(index)
         if not lpath.is_file():
+            if lpath.exists() or lpath.is_symlink():
+                warn_ignored(lpath, "not a regular file (a folder or a broken link): the scan is treated as "
+                                    "unlabelled", files=1)
             return Frame(scan, None, None, kept=keep)
         raw = read_label(lpath, raw_points.shape[0])
         if keep is not None:
             raw = raw[keep]
         halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
-        labels = self._lut8.take(halves[0::2]).astype(np.int64)
+        sem = halves[0::2]
+        labels = self._lut8.take(sem).astype(np.int64)
+        unknown = ~known_raw_ids().take(sem)
+        if unknown.any():
+            ids = np.unique(sem[unknown])
+            shown = ", ".join(str(int(i)) for i in ids[:5]) + (", ..." if len(ids) > 5 else "")
+            warn_ignored(lpath, f"{int(unknown.sum())} points have raw label ids not in the label map ({shown}): "
+                                "scored as ignored", points=int(unknown.sum()))
         instances = halves[1::2].astype(np.int64)
         return Frame(scan, labels, instances, kept=keep)
 
