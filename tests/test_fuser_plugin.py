@@ -87,6 +87,12 @@ def test_pip_installed_plugin_is_found_by_name_and_runs_through_evaluate(install
 
 @pytest.mark.slow
 def test_plugin_is_unknown_without_the_install(tmp_path):
+    from importlib.metadata import entry_points
+
+    if any(ep.name == "hysteresis" for ep in entry_points(group="dtsbench.fusers")):
+        # a user who followed the README's `pip install examples/fuser_plugin`: there is no run
+        # "without the install" in this environment (the other tests install it privately)
+        pytest.skip("the example plugin is installed in this Python environment")
     data = _write_semantic_kitti(tmp_path / "data")
     proc = _cli(["evaluate", "--data", str(data), "--segmenter", "oracle", "--fuser", "hysteresis",
                  "--out", str(tmp_path / "out"), "--no-progress"])
