@@ -49,6 +49,20 @@ def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
             os.unlink(tmp)
 
 
+def fsync_folder(path: "str | os.PathLike[str]") -> None:
+    """fsync a folder, so that the renames into it survive a crash (a no-op where unsupported)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def _reason(exc: OSError) -> str:
     return exc.strerror or str(exc) or type(exc).__name__
 

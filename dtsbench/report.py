@@ -72,9 +72,16 @@ def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[
 
 
 def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
-    """results.json (everything) and results.csv (one row per record, totals last), atomically."""
+    """results.json (everything) and results.csv (one row per record, totals last), atomically.
+
+    Both are written in full and fsynced before either replaces its old version; then the CSV is
+    replaced and the JSON (what a resume reads) last, and the folder is fsynced: a crash leaves
+    the old pair, or a new CSV beside the old JSON for the moment between the two renames.
+    """
+    from dtsbench.atomic import atomic_path, fsync_folder
+
     out = Path(out)
-    atomic_write_text(out / "results.json", json.dumps(_clean(results), indent=1, allow_nan=False) + "\n")
+    json_text = json.dumps(_clean(results), indent=1, allow_nan=False) + "\n"
     records = list(results.get("records", [])) + list(results.get("totals", []))
     rows = csv_rows(records, results.get("class_names", []))
     fields: list[str] = []
@@ -87,7 +94,19 @@ def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
     w.writeheader()
     for row in rows:
         w.writerow({k: ("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v)) for k, v in row.items()})
-    atomic_write_text(out / "results.csv", buf.getvalue())
+    with atomic_path(out / "results.json") as tmp_json:
+        _write_synced(tmp_json, json_text)
+        with atomic_path(out / "results.csv") as tmp_csv:
+            _write_synced(tmp_csv, buf.getvalue())
+        # the CSV has replaced its old version here; the JSON does as this block ends
+    fsync_folder(out)
+
+
+def _write_synced(path: Path, text: str) -> None:
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def load_results(out: str | os.PathLike[str]) -> dict[str, Any]:

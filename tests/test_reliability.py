@@ -711,3 +711,41 @@ def test_an_unreadable_velodyne_folder_is_named(tmp_path):
     finally:
         velo.chmod(0o755)
     assert f"{velo}: cannot read the folder: Permission denied" in line
+
+
+# -- small ones: results written after every sequence, synced, the CSV before the JSON ----------------
+@pytest.mark.slow
+def test_iou_png_is_written_after_every_sequence(tmp_path):
+    data = semantic(tmp_path)
+    out = tmp_path / "run"
+    proc, _ = _start_slow_run(tmp_path, data, out)  # sequence 00 finished, 01 under way
+    try:
+        assert (out / "iou.png").is_file()
+        assert {r["sequence"] for r in json.loads((out / "results.json").read_text())["records"]} == {"00"}
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_write_results_syncs_both_files_and_replaces_the_json_last(tmp_path, monkeypatch):
+    from dtsbench.report import write_results
+
+    synced, replaced = [], []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        return real_fsync(fd)
+
+    def replace(src, dst):
+        replaced.append(Path(dst).name)
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    write_results(tmp_path, {"records": [], "totals": [], "class_names": [], "config": {}})
+    assert replaced == ["results.csv", "results.json"]
+    names = [Path(p).name for p in synced]
+    assert any(n.startswith(".results.json.") for n in names) and any(n.startswith(".results.csv.") for n in names)
+    assert str(tmp_path) in synced  # the folder too, after the renames
+    assert json.loads((tmp_path / "results.json").read_text())["records"] == []
