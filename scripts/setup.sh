@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up dtsbench on a fresh Debian machine: system packages, the CPU torch wheel, then the
-# project (editable) with its test extras. Idempotent: a second run installs nothing new.
+# project (editable) with its test, ROS, viewer and docs extras. Idempotent: a second run installs nothing new.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
@@ -14,5 +14,6 @@ PY=${PYTHON:-python3}
 if ! "$PY" -c "import torch" 2>/dev/null; then
   "$PY" -m pip install -q torch==2.13.0
 fi
-# ros and viewer: the ROS bag reader and the Rerun recordings, which the tests exercise
-"$PY" -m pip install -q -e ".[dev,ros,viewer]"
+# ros and viewer: the ROS bag reader and the Rerun recordings, which the tests exercise;
+# docs: mkdocs, Material and mkdocstrings (CI builds the site)
+"$PY" -m pip install -q -e ".[dev,ros,viewer,docs]"
