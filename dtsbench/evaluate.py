@@ -521,6 +521,8 @@ def evaluate(
     figure: bool = True,
     command: str | None = None,
     on_sequence: Any = None,
+    workers: int | None = 1,
+    ray_address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate a segmenter with one or more fusers; returns the records (see the module doc).
 
@@ -537,6 +539,10 @@ def evaluate(
     max_frames  at most this many scans per sequence
     scorers     extra per-fuser scorers (see the module doc)
     on_sequence called with (sequence id, its records) after each finished sequence
+    workers     sequences run at once as Ray tasks (``dtsbench.parallel``); 1 (default): this
+                process, no Ray; None: every usable core (or the cluster's CPUs). The records
+                are the same, in the same order, whatever the count (timings aside)
+    ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
     """
     from dtsbench.report import write_results
 
@@ -617,7 +623,7 @@ def evaluate(
 
     overall = tqdm(total=sum(lengths.values()), desc="all sequences", unit="scan", disable=not show,
                    position=0, file=sys.stderr, dynamic_ncols=True)
-    try:
+    def serial():
         for seq_id in todo:
             with tqdm(total=lengths[seq_id], desc=f"sequence {seq_id}", unit="scan", disable=not show,
                       position=1, leave=False, file=sys.stderr, dynamic_ncols=True) as bar:
@@ -627,9 +633,21 @@ def evaluate(
                         bar.update(k)
                         overall.update(k)
 
-                cms, n, n_scored, times_ms, extra = run_sequence(
+                result = run_sequence(
                     agent, seqs[seq_id], cs, max_frames=max_frames, scorers=scorers,
                     writers=writers, bar=_Both())
+            yield seq_id, result
+
+    finished = serial()
+    if (workers != 1 or ray_address is not None) and todo:  # Ray tasks, one per sequence
+        from dtsbench.parallel import recipe_for, run_sequences
+
+        finished = run_sequences(recipe_for(
+            segmenter=segmenter, fusers=fusers, segmenter_opts=segmenter_opts, fuser_opts=fuser_opts,
+            weights=weights, source=source, classes=classes, format=format, max_frames=max_frames,
+            scorers=scorers, writers=writers), todo, workers=workers, address=ray_address, bar=overall)
+    try:
+        for seq_id, (cms, n, n_scored, times_ms, extra) in finished:
             new = []
             for f in agent.fuser_names:
                 rec = make_record(seq_id, seg_name, f, diagnostic, cs, cms[f], n, n_scored, times_ms)
@@ -649,9 +667,11 @@ def evaluate(
             if on_sequence is not None:
                 on_sequence(seq_id, new)
     finally:
+        finished.close()  # a stopped run: the Ray tasks still running are cancelled
         overall.close()
     order = {s: i for i, s in enumerate(chosen)}
     results["records"].sort(key=lambda r: (order[r["sequence"]], agent.fuser_names.index(r["fuser"])))
+    results["scan_timings_ms"] = {s: results["scan_timings_ms"][s] for s in chosen if s in results["scan_timings_ms"]}
     results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
     results["complete"] = True
     results["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")

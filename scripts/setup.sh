@@ -14,6 +14,6 @@ PY=${PYTHON:-python3}
 if ! "$PY" -c "import torch" 2>/dev/null; then
   "$PY" -m pip install -q torch==2.13.0
 fi
-# ros and viewer: the ROS bag reader and the Rerun recordings, which the tests exercise;
-# docs: mkdocs, Material and mkdocstrings (CI builds the site)
-"$PY" -m pip install -q -e ".[dev,ros,viewer,docs]"
+# ros, viewer and scale: the ROS bag reader, the Rerun recordings and Ray (evaluate --workers),
+# which the tests exercise; docs: mkdocs, Material and mkdocstrings (CI builds the site)
+"$PY" -m pip install -q -e ".[dev,ros,viewer,scale,docs]"

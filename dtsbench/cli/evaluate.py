@@ -14,6 +14,7 @@ from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, F
                                   SegmenterOpts, Split, Weights, parse_fuser_opts, parse_fusers, parse_opts,
                                   split_list)
 from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_options
+from dtsbench.cli.options import RayAddress, Workers
 
 def _table_width(table) -> int:
     """Characters a rich table needs so that no header or cell is cut."""
@@ -82,6 +83,8 @@ def evaluate(
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
     rerun: Rerun = None,
+    workers: Workers = "1",
+    ray_address: RayAddress = None,
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -93,6 +96,12 @@ def evaluate(
     from dtsbench.report import extra_tables, iou_table, load_results, totals_table
 
     fusers = parse_fusers(fuser)
+    from dtsbench.errors import DtsbenchError
+    from dtsbench.parallel import parse_workers
+
+    n_workers = parse_workers(workers)
+    if rerun is not None and (n_workers != 1 or ray_address is not None):
+        raise DtsbenchError("--rerun writes one recording in scan order: run it with --workers 1")
     bag_options(ctx, topic, fixed_frame)
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
@@ -124,7 +133,7 @@ def evaluate(
         segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
         fusers=fusers, fuser_opts=fuser_opts_parsed, classes=classes, out=out,
         save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
-        format=data_format, scorers=scorers,
+        format=data_format, scorers=scorers, workers=n_workers, ray_address=ray_address,
     )
     results = load_results(out)
     if figures:
@@ -175,6 +184,14 @@ def bench(
     repeats: int = typer.Option(7, "--repeats", min=1, help="With --backends: timed calls of each backend at each size, alternated (the table shows their median)."),
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
+    workers: Optional[str] = typer.Option(None, "--workers",
+                                          help="Instead: run the whole evaluation (every sequence, at most --frames "
+                                               "scans each) once per worker count of this list (1,2: this process, "
+                                               "then 2 Ray workers) and print scans/s per count and the scaling "
+                                               "factor, measured in one run (docs/scaling.md)."),
+    save: Optional[Path] = typer.Option(None, "--save", help="With --workers: also write the result (date, machine, "
+                                                             "load, scans/s, scaling) to this JSON file."),
+    progress: Progress = None,
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
@@ -185,6 +202,12 @@ def bench(
 
     fusers = parse_fusers(fuser)
     bag_options(ctx, topic, fixed_frame)
+    if workers is not None:
+        _bench_workers(workers, save, as_json, progress, data=data, benchmark=benchmark, split=split,
+                       format=data_format, sequences=[sequence] if sequence else None, segmenter=segmenter,
+                       segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
+                       fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, max_frames=frames)
+        return
     result = run_bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
@@ -199,3 +222,26 @@ def bench(
             from dtsbench.report import backends_table
 
             _console(100).print(backends_table(result["backends"]))
+
+
+def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: Optional[bool], **kwargs) -> None:
+    """``dtsbench bench --workers 1,2``: the evaluation once per worker count, side by side."""
+    from dtsbench.errors import DtsbenchError
+    from dtsbench.parallel import bench_workers, parse_workers, usable_cores, workers_table
+
+    counts = []
+    for item in split_list([workers]) or []:
+        n = parse_workers(item)
+        counts.append(usable_cores() if n is None else n)
+    if not counts:
+        raise DtsbenchError("--workers: give worker counts, e.g. 1,2")
+    show = sys.stderr.isatty() if progress is None else progress
+    result = bench_workers(counts, progress=show, command="dtsbench bench --workers", **kwargs)
+    if save is not None:
+        from dtsbench.atomic import atomic_write_text
+
+        atomic_write_text(save, json.dumps(result, indent=1) + "\n")
+    if as_json:
+        typer.echo(json.dumps(result, indent=1))
+    else:
+        _console(100).print(workers_table(result))

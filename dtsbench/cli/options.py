@@ -49,6 +49,14 @@ Rerun = Annotated[Optional[Path], typer.Option(
                     "segmenter and each fuser, the label flips, the ego pose, per-scan IoU and flip rate; "
                     "open it with `rerun FILE` (optional dependency group viewer).")]
 
+Workers = Annotated[str, typer.Option(
+    "--workers", help="Sequences evaluated at once, each a Ray task on a single-threaded worker "
+                      "(optional group scale: pip install 'dtsbench[scale]'); auto: one per usable core. "
+                      "1 (default): this process alone, no Ray. Results are the same whatever the count.")]
+RayAddress = Annotated[Optional[str], typer.Option(
+    "--ray-address", help="Join this Ray cluster (auto, or HOST:PORT of its head) instead of starting a "
+                          "local one; the data and --out must be on a file system every node sees.")]
+
 
 def bag_options(ctx: typer.Context, topic: str | None, fixed_frame: str | None) -> None:
     """ROS bags opened by this command use ``topic`` / ``fixed_frame``; undone when the command ends."""

@@ -1,0 +1,191 @@
+"""``evaluate --workers N`` on Ray (dtsbench.parallel): the records equal a serial run's, in the
+same order; resume per finished sequence; a worker that dies is retried once, then the run stops
+naming the sequence with the finished ones kept; ``--workers 1`` starts no Ray at all."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.evaluate import evaluate
+from dtsbench.parallel import parse_workers, usable_cores
+
+from toydata_benchmark import write_semantic_kitti
+
+ray = pytest.importorskip("ray", reason="optional group scale (ray) not installed")
+
+# A fuser plugin loaded by path (so that the Ray workers load it too) that logs every scan to
+# fused.log beside it and, as ctl.json beside it says (read per scan: the workers were started
+# before the test set anything), fails in one sequence: {"raise": SEQ} raises there, {"die": SEQ}
+# kills its worker process there ({"once": FILE}: only while FILE is absent).
+FUSER = '''
+import json, os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+class Flaky:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        with open(os.path.join(HERE, "fused.log"), "a") as fh:
+            fh.write(f"{scan.sequence} {scan.frame}\\n")
+        ctl = os.path.join(HERE, "ctl.json")
+        ctl = json.load(open(ctl)) if os.path.exists(ctl) else {}
+        if ctl.get("raise") == scan.sequence:
+            raise ValueError("flaky fuser fails on purpose")
+        if ctl.get("die") == scan.sequence:
+            once = ctl.get("once")
+            if not once or not os.path.exists(once):
+                if once:
+                    open(once, "w").close()
+                os._exit(1)
+        return probs
+'''
+
+
+def _strip(records):
+    drop = {"timings_ms", "timings_mean_ms", "scans_per_s"}
+    return [{k: v for k, v in r.items() if k not in drop} for r in records]
+
+
+def test_parse_workers():
+    assert parse_workers("1") == 1 and parse_workers(None) == 1 and parse_workers("3") == 3
+    assert parse_workers("auto") is None and parse_workers("0") is None
+    assert usable_cores() >= 1
+    for bad in ("-1", "two"):
+        with pytest.raises(DtsbenchError, match="--workers"):
+            parse_workers(bad)
+
+
+def test_one_worker_starts_no_ray(tmp_path):
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=2, n_points=100, seed=1)
+    code = ("import sys; from dtsbench.evaluate import evaluate; "
+            f"evaluate({str(root)!r}, segmenter='oracle', fusers='none,bayes', progress=False, workers=1); "
+            "print('ray' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "False"
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance for this module: 2 CPUs, no dashboard (RaySession uses it)."""
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield ray
+    if started:
+        ray.shutdown()
+
+
+@pytest.fixture
+def flaky(tmp_path):
+    """(fusers, log, ctl): the fusers with the Flaky plugin, its log, ctl(**settings)."""
+    plugin = tmp_path / "flaky_fuser.py"
+    plugin.write_text(FUSER)
+
+    def ctl(**settings):
+        (tmp_path / "ctl.json").write_text(json.dumps(settings))
+
+    return f"none,bayes,{plugin}:Flaky", tmp_path / "fused.log", ctl
+
+
+def _seen(log):
+    return sorted(line for line in log.read_text().splitlines() if line) if log.exists() else []
+
+
+@pytest.mark.slow
+def test_workers_equal_serial_then_resume_after_a_failure(tmp_path, local_ray, flaky):
+    fusers, log, ctl = flaky
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=3, n_frames=4, n_points=300, seed=3)
+    kw = dict(segmenter="oracle", fusers=fusers, progress=False, figure=False, command="t")
+    serial = evaluate(root, out=tmp_path / "serial", **kw)
+    assert "ray" not in json.dumps(serial)
+
+    # sequence 02 fails inside its task: the run stops with that error, 00 and 01 are kept
+    log.write_text("")
+    out = tmp_path / "par"
+    ctl(**{"raise": "02"})
+    with pytest.raises(DtsbenchError, match="flaky fuser fails on purpose"):
+        evaluate(root, out=out, workers=2, **kw)
+    kept = json.loads((out / "results.json").read_text())
+    assert kept["complete"] is False
+    assert {r["sequence"] for r in kept["records"]} <= {"00", "01"}
+    done = {r["sequence"] for r in kept["records"]}
+
+    # the rerun computes only what had not finished, whichever worker ran the rest
+    ctl()
+    log.write_text("")
+    resumed = evaluate(root, out=out, workers=2, **kw)
+    assert not [line for line in _seen(log) if line.split()[0] in done]
+    assert [r["sequence"] for r in resumed] == [r["sequence"] for r in serial]
+    assert _strip(resumed) == _strip(serial)
+    ref = json.loads((tmp_path / "serial" / "results.json").read_text())
+    got = json.loads((out / "results.json").read_text())
+    assert got["complete"] is True and list(got["scan_timings_ms"]) == list(ref["scan_timings_ms"])
+    assert _strip(got["records"]) == _strip(ref["records"]) and _strip(got["totals"]) == _strip(ref["totals"])
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_retried_once_then_the_run_stops(tmp_path, local_ray, flaky):
+    fusers, log, ctl = flaky
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=5)
+    kw = dict(segmenter="oracle", fusers=fusers, progress=False, figure=False, command="t")
+    serial = evaluate(root, **kw)
+
+    # dies once in 01: retried, and the results are those of a serial run
+    ctl(die="01", once=str(tmp_path / "died"))
+    assert _strip(evaluate(root, out=tmp_path / "once", workers=2, **kw)) == _strip(serial)
+    assert (tmp_path / "died").exists()
+
+    # dies every time in 01: one error naming the sequence; 00 stays in results.json
+    ctl(die="01")
+    out = tmp_path / "twice"
+    with pytest.raises(DtsbenchError, match=r"^sequence 01: its Ray worker died twice"):
+        evaluate(root, out=out, workers=2, **kw)
+    kept = json.loads((out / "results.json").read_text())
+    assert {r["sequence"] for r in kept["records"]} == {"00"}
+
+
+@pytest.mark.slow
+def test_cli_workers_2_same_tables_as_workers_1(tmp_path):
+    """The CLI end to end on a fresh local Ray instance (with the consistency scorer every
+    evaluate runs): the same results.json records as --workers 1, and one progress bar."""
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=7)
+    base = [sys.executable, "-m", "dtsbench.cli", "evaluate", "--data", str(root), "--segmenter", "oracle",
+            "--fuser", "none,bayes", "--json"]
+    p1 = subprocess.run([*base, "--out", str(tmp_path / "w1"), "--no-progress"],
+                        capture_output=True, text=True, timeout=300)
+    assert p1.returncode == 0, p1.stderr
+    p2 = subprocess.run([*base, "--out", str(tmp_path / "w2"), "--workers", "2", "--progress"],
+                        capture_output=True, text=True, timeout=300)
+    assert p2.returncode == 0, p2.stderr
+    assert _strip(json.loads(p2.stdout)) == _strip(json.loads(p1.stdout))
+    assert "starting a local Ray instance with 2 single-threaded workers" in p2.stderr
+    assert "all sequences" in p2.stderr and "sequence 00" not in p2.stderr
+
+    bad = subprocess.run([*base, "--out", str(tmp_path / "w3"), "--workers", "two"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("dtsbench: error: --workers")
+
+
+@pytest.mark.slow
+def test_bench_workers_cli_one_run_side_by_side(tmp_path):
+    """``dtsbench bench --workers 1,2``: scans/s per count and the scaling factor in one run, the
+    records of both counts identical, the JSON with date, machine and load (not a timed test:
+    no speed is asserted)."""
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=9)
+    save = tmp_path / "scaling.json"
+    p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(root), "--segmenter", "oracle",
+                        "--fuser", "none,bayes", "--workers", "1,2", "--frames", "3", "--save", str(save)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "scaling" in p.stdout and "identical records" in p.stdout
+    r = json.loads(save.read_text())
+    assert [w["workers"] for w in r["workers"]] == [1, 2] and r["identical"] is True
+    assert all(w["scans"] == 6 and w["scans_per_s"] > 0 for w in r["workers"])
+    assert r["workers"][0]["scaling"] == 1.0 and r["workers"][1]["ray_start_s"] > 0
+    assert r["date"] and r["machine_before"]["usable_cores"] >= 1 and len(r["machine_before"]["load_1_5_15"]) == 3
