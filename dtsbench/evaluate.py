@@ -347,8 +347,10 @@ class PredictionWriter:
 
 # -- the loop -----------------------------------------------------------------------------------
 def _progress_enabled(progress: bool | None) -> bool:
+    """Progress on unless ``progress`` is False: bars on a terminal, plain lines elsewhere
+    (``dtsbench.progress``: a CI log shows the run is alive)."""
     if progress is None:
-        return sys.stderr.isatty()
+        return True
     return bool(progress)
 
 
@@ -619,7 +621,7 @@ def evaluate(
     show = _progress_enabled(progress)
     seqs = {s: dataset.sequence(s) for s in todo}
     lengths = {s: (len(q) if max_frames is None else min(len(q), int(max_frames))) for s, q in seqs.items()}
-    from tqdm import tqdm
+    from dtsbench.progress import progress_bar as tqdm  # a bar on a terminal, plain lines elsewhere
 
     overall = tqdm(total=sum(lengths.values()), desc="all sequences", unit="scan", disable=not show,
                    position=0, file=sys.stderr, dynamic_ncols=True)

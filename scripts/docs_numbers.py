@@ -1,0 +1,343 @@
+"""Rewrite the measured numbers of README.md and docs/*.md from the JSON files commands wrote.
+
+    python scripts/docs_numbers.py            # rewrite every block in place
+    python scripts/docs_numbers.py --check    # exit 1 (naming them) if a committed block is stale
+
+A block is the text between ``<!-- numbers:NAME -->`` and ``<!-- /numbers:NAME -->`` (each on a
+line of its own); NAME picks one of the generators in ``BLOCKS``. Nothing between the markers is
+typed by hand: every table is computed from a recorded run and stamped with the file, the command
+that wrote it, its date and the versions the file records (machine and load too where the file
+has them). To change a number, rerun the command named in the stamp, then this script
+(``bash scripts/make_docs.sh`` does both for the docs).
+
+Sources (all committed):
+
+- ``baselines/results/*/results.json``: what ``dtsbench evaluate --out DIR`` wrote;
+- ``docs/bench_rosbag.json``: ``python scripts/bench_rosbag.py``;
+- a ``dtsbench bench --json > FILE`` output, where a block names one.
+
+To point the headline table at new runs (new weights, more real data), edit ``HEADLINE`` below.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from datetime import datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "baselines" / "results"
+
+# (data label, results folder under baselines/results): the README's headline table, in order.
+HEADLINE = [
+    ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
+    ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real_semantickitti_dblidarnet"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real_semantickitti_projection"),
+]
+SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",
+                   "oracle": "oracle (diagnostic)"}
+
+
+# -- reading ------------------------------------------------------------------------------------
+def load(rel: str | Path) -> dict:
+    path = ROOT / rel
+    if path.is_dir():
+        path = path / "results.json"
+    return json.loads(path.read_text())
+
+
+def rel(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_absolute() else str(path)
+
+
+def pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def totals(d: dict) -> list[dict]:
+    return [t for t in d["totals"] if t["sequence"] == "total"]
+
+
+def _date(iso: str | None) -> str:
+    if not iso:
+        return "?"
+    try:
+        return datetime.fromisoformat(iso).strftime("%Y-%m-%d %H:%M UTC")
+    except ValueError:
+        return iso
+
+
+def wall_s(d: dict) -> float | None:
+    try:
+        return (datetime.fromisoformat(d["finished"]) - datetime.fromisoformat(d["started"])).total_seconds()
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def stamp(folder: str, d: dict) -> str:
+    """One line: where the numbers come from and what the file records of the run."""
+    v = d.get("versions") or {}
+    vers = ", ".join(f"{k} {v[k]}" for k in ("dtsbench", "torch", "numpy", "python") if k in v)
+    machine = d.get("machine")
+    where = ""
+    if isinstance(machine, dict):
+        where = ", " + ", ".join(str(machine[k]) for k in ("node", "host", "cpus", "cores") if k in machine)
+        if "load_1min" in machine:
+            where += f", load {machine['load_1min']:.1f}"
+    else:
+        where = " (machine and load not recorded)"
+    return (f"`{rel(RESULTS / folder)}/results.json`: `{d.get('command', '?')}`, "
+            f"{_date(d.get('started'))}{where}; {vers}")
+
+
+def _cells(t: dict, scored: list[str]) -> list[str]:
+    return [pct(t["iou"].get(c)) for c in scored] + [pct(t["miou"])]
+
+
+# -- blocks -------------------------------------------------------------------------------------
+def block_headline() -> str:
+    """Segmenter x fuser totals on simulated and real data, with the gain over no fusion."""
+    rows, stamps = [], []
+    scored = None
+    for label, folder in HEADLINE:
+        if not (RESULTS / folder / "results.json").exists():
+            continue
+        d = load(RESULTS / folder)
+        ts = totals(d)
+        scored = scored or ts[0]["scored_classes"]
+        base = next((t for t in ts if t["fuser"] == "none"), ts[0])
+        seg = SEGMENTER_NAMES.get(ts[0]["segmenter"], ts[0]["segmenter"])
+        for t in ts:
+            cells = []
+            for c in scored + ["mIoU"]:
+                a = base["miou"] if c == "mIoU" else base["iou"].get(c)
+                b = t["miou"] if c == "mIoU" else t["iou"].get(c)
+                text = pct(b)
+                if t is not base and a is not None and b is not None:
+                    text += f" ({100 * (b - a):+.1f})"
+                cells.append(text)
+            flip = (t.get("consistency") or {}).get("flip_rate")
+            rows.append(f"| {label} | {seg} | {t['fuser']} | " + " | ".join(cells)
+                        + f" | {'-' if flip is None else f'{100 * flip:.2f}'} | {t['scored_scans']} |")
+        stamps.append(stamp(folder, d))
+    head = ("| data | segmenter | fuser | " + " | ".join(scored or []) + " | mIoU | flip rate % | scored scans |\n"
+            "|---|---|---|" + "---:|" * (len(scored or []) + 3))
+    notes = "\n".join(f"- {s}" for s in stamps)
+    return (f"{head}\n" + "\n".join(rows) + "\n\nPoint IoU % (intersections and unions summed over every scored "
+            "scan, in the camera's field of view), in brackets the change from no fusion; '-' = the class is in "
+            "neither the ground truth nor the prediction. Flip rate: share of same-surface point pairs of "
+            "consecutive scans whose label changes (lower is steadier). Written by `scripts/docs_numbers.py` from:\n\n"
+            + notes)
+
+
+def _stage_rows(d: dict) -> tuple[list[str], dict]:
+    ts = totals(d)
+    first = ts[0]["timings_ms"]
+    rows = [f"| read | {first['read']:.1f} |", f"| segment ({ts[0]['segmenter']}) | {first['segment']:.1f} |"]
+    for t in ts:
+        rows.append(f"| fuse: {t['fuser']} | {t['timings_ms']['fuse']:.1f} |")
+    return rows, first
+
+
+def block_main_job_cost() -> str:
+    """What `evaluate --segmenter dblidarnet --fuser none,bayes` costs, from the reference run."""
+    folder = "dblidarnet"
+    d = load(RESULTS / folder)
+    ts = {t["fuser"]: t for t in totals(d)}
+    none, bayes = ts["none"]["timings_ms"], ts["bayes"]["timings_ms"]
+    scans = ts["none"]["scans"]
+    per_scan = none["read"] + none["segment"] + none["fuse"] + none["score"] + bayes["fuse"] + bayes["score"]
+    wall = wall_s(d)
+    rows, _ = _stage_rows(d)
+    lines = [
+        "| stage | median ms per scan |", "|---|---:|", *rows,
+        f"| score (per fuser) | {none['score']:.1f} |",
+        "",
+        f"The reference run ({len(ts)} fusers, {scans} scans) took **{wall:.0f} s** from start to finish"
+        if wall is not None else f"The reference run ({len(ts)} fusers, {scans} scans):",
+        f"(segmenter once per scan, every fuser on its output). For the main job's two fusers the medians add up to "
+        f"{per_scan:.0f} ms a scan, about **{per_scan * scans / 1000:.0f} s** for the {scans} scans "
+        "(a sum of medians, not a measured run).",
+        "",
+        f"Source: {stamp(folder, d)}. Time it on your machine with `dtsbench bench --json` (per stage) "
+        "or `time dtsbench evaluate ...` (the whole job).",
+    ]
+    return "\n".join(lines)
+
+
+def block_main_job_cost_short() -> str:
+    """The README's one paragraph on what the main job costs (from the same reference run)."""
+    folder = "dblidarnet"
+    d = load(RESULTS / folder)
+    ts = {t["fuser"]: t for t in totals(d)}
+    none, bayes = ts["none"]["timings_ms"], ts["bayes"]["timings_ms"]
+    scans = ts["none"]["scans"]
+    per_scan = none["read"] + none["segment"] + none["fuse"] + none["score"] + bayes["fuse"] + bayes["score"]
+    wall = wall_s(d)
+    return (f"Later runs: the evaluation streams {scans} scans; per scan DBLiDARNet takes {none['segment']:.0f} ms "
+            f"and the Bayes filter {bayes['fuse']:.0f} ms (medians), about {per_scan * scans / 1000:.0f} s for "
+            f"the two fusers (a sum of medians; the recorded four-fuser run took {wall:.0f} s end to end). "
+            "The first run on a fresh machine also generates the simulated test split into the cache and "
+            "compiles the numba kernels, once each (no JSON records their time: measure it with "
+            "`time dtsbench inspect` on an empty `DTSBENCH_CACHE`). "
+            f"From {stamp(folder, d)}. `dtsbench bench --json` times "
+            "your machine.")
+
+
+def block_stage_times() -> str:
+    """Per-stage medians of both reference runs side by side (the Performance page)."""
+    out = []
+    for folder in ("dblidarnet", "fusers_projection"):
+        path = RESULTS / folder / "results.json"
+        if not path.exists():
+            continue
+        d = load(RESULTS / folder)
+        rows, first = _stage_rows(d)
+        ts = totals(d)
+        out += [f"**{SEGMENTER_NAMES.get(ts[0]['segmenter'], ts[0]['segmenter'])}** "
+                f"({ts[0]['scans']} scans; end to end with no fusion {first['end_to_end']:.1f} ms, "
+                f"{1000 / first['end_to_end']:.1f} scans/s)", "",
+                "| stage | median ms per scan |", "|---|---:|", *rows, "",
+                f"Source: {stamp(folder, d)}.", ""]
+    return "\n".join(out).rstrip()
+
+
+def block_fusers_reference() -> str:
+    """The reference run's totals per fuser with VC_5, and the Bayes filter's gain per sequence."""
+    folder = "dblidarnet"
+    d = load(RESULTS / folder)
+    ts = totals(d)
+    scored = ts[0]["scored_classes"]
+    lines = ["| fuser | " + " | ".join(scored) + " | mIoU | background | flip rate % | VC_5 % | fuse ms |",
+             "|---|" + "---:|" * (len(scored) + 5)]
+    for t in ts:
+        c = t.get("consistency") or {}
+        lines.append(f"| {t['fuser']} | " + " | ".join(_cells(t, scored)) + f" | {pct(t['iou'].get('background'))} | "
+                     f"{pct(c.get('flip_rate'))} | {pct(c.get('vc5'))} | {t['timings_ms']['fuse']:.1f} |")
+    by = {(r["sequence"], r["fuser"]): r for r in d["records"]}
+    seqs = sorted({r["sequence"] for r in d["records"]})
+    lines += ["", "Per sequence, none -> bayes (IoU %, change):", "",
+              "| sequence | " + " | ".join(scored) + " |", "|---|" + "---|" * len(scored)]
+    for s in seqs:
+        a, b = by.get((s, "none")), by.get((s, "bayes"))
+        if a is None or b is None:
+            continue
+        cells = []
+        for c in scored:
+            x, y = a["iou"].get(c), b["iou"].get(c)
+            cells.append("-" if x is None or y is None else f"{pct(x)} -> {pct(y)} ({100 * (y - x):+.1f})")
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines += ["", f"Source: {stamp(folder, d)}."]
+    return "\n".join(lines)
+
+
+def _sweep(folder: str) -> list[str]:
+    d = load(RESULTS / folder)
+    ts = totals(d)
+    scored = ts[0]["scored_classes"]
+    base = next((t for t in ts if t["fuser"] == "none"), ts[0])
+    lines = ["| configuration | " + " | ".join(scored) + " | mIoU | gain vs none | fuse ms |",
+             "|---|" + "---:|" * (len(scored) + 3)]
+    for t in ts:
+        lines.append(f"| {t['fuser']} | " + " | ".join(_cells(t, scored))
+                     + f" | {100 * (t['miou'] - base['miou']):+.1f} | {t['timings_ms']['fuse']:.1f} |")
+    lines += ["", f"Source: {stamp(folder, d)}."]
+    return lines
+
+
+def block_bayes_sweep() -> str:
+    """The study behind the Bayes filter's defaults (projection baseline, 4 x 50 scans)."""
+    return "\n".join(_sweep("fusers_projection_sweep") + [""] + _sweep("fusers_projection_clamp"))
+
+
+def block_projection_baseline() -> str:
+    """The projection baseline without fusion on real and simulated data."""
+    lines = ["| data | car | pedestrian | cyclist | mIoU | scored scans |", "|---|---:|---:|---:|---:|---:|"]
+    srcs = []
+    for label, folder in (("SemanticKITTI 00 (real, its defaults were tuned on these frames)",
+                           "real_semantickitti_projection"),
+                          ("sim-v2 test split (simulated)", "fusers_projection")):
+        if not (RESULTS / folder / "results.json").exists():
+            continue
+        d = load(RESULTS / folder)
+        t = next(t for t in totals(d) if t["fuser"] == "none")
+        lines.append(f"| {label} | " + " | ".join(_cells(t, t["scored_classes"])) + f" | {t['scored_scans']} |")
+        srcs.append(f"- {stamp(folder, d)}")
+    return "\n".join(lines + ["", "Sources:", ""] + srcs)
+
+
+def block_rosbag_memory() -> str:
+    """Memory of reading ROS bags (docs/bench_rosbag.json, scripts/bench_rosbag.py)."""
+    path = ROOT / "docs" / "bench_rosbag.json"
+    d = json.loads(path.read_text())
+    m = d.get("machine") or {}
+    lines = ["| storage | mode | bag MiB | scans | reading adds MiB | read MiB/s |", "|---|---|---:|---:|---:|---:|"]
+    for r in d["rows"]:
+        lines.append(f"| {r['storage']} | {r['mode']} | {r['bag_mib']:.0f} | {r['scans']} | "
+                     f"{r['reading_adds_mib']:.1f} | {r['read_mib_per_s']:.0f} |")
+    lines += ["", f"Source: `docs/bench_rosbag.json` (`python scripts/bench_rosbag.py`), {_date(d.get('date'))}, "
+              f"{m.get('node', '?')}, {m.get('cpus', '?')} CPUs, python {m.get('python', '?')}"
+              " (load not recorded). Mode control holds the bag's bytes in memory first."]
+    return "\n".join(lines)
+
+
+BLOCKS = {
+    "headline": block_headline,
+    "main_job_cost": block_main_job_cost,
+    "main_job_cost_short": block_main_job_cost_short,
+    "stage_times": block_stage_times,
+    "fusers_reference": block_fusers_reference,
+    "bayes_sweep": block_bayes_sweep,
+    "projection_baseline": block_projection_baseline,
+    "rosbag_memory": block_rosbag_memory,
+}
+
+_BLOCK = re.compile(r"(<!-- numbers:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /numbers:(?P=name) -->)", re.S)
+
+
+def pages() -> list[Path]:
+    return [ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
+
+
+def render(text: str, where: str = "") -> str:
+    """``text`` with every numbers block rewritten; an unknown name raises KeyError."""
+    cache: dict[str, str] = {}
+
+    def sub(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in BLOCKS:
+            raise KeyError(f"{where}: unknown numbers block {name!r} (known: {', '.join(BLOCKS)})")
+        if name not in cache:
+            cache[name] = BLOCKS[name]().rstrip("\n") + "\n"
+        return m.group(1) + cache[name] + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if a block is stale")
+    ap.add_argument("files", nargs="*", type=Path, help="pages to rewrite (default README.md and docs/**/*.md)")
+    args = ap.parse_args(argv)
+    stale = []
+    for path in args.files or pages():
+        text = path.read_text()
+        new = render(text, rel(path.resolve()))
+        if new != text:
+            stale.append(rel(path.resolve()))
+            if not args.check:
+                path.write_text(new)
+    if args.check and stale:
+        print("docs_numbers: stale numbers in " + ", ".join(stale)
+              + " (run: python scripts/docs_numbers.py)", file=sys.stderr)
+        return 1
+    if not args.check:
+        print("docs_numbers: rewrote " + (", ".join(stale) if stale else "nothing (all current)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

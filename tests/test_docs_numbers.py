@@ -1,0 +1,70 @@
+"""The measured numbers in README.md and docs/*.md are what scripts/docs_numbers.py writes from
+the committed JSON files: a stale number (a JSON rerun, a block edited by hand) fails here."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def numbers():
+    return _script("docs_numbers")
+
+
+def test_committed_blocks_equal_what_the_script_writes(numbers):
+    stale = []
+    for page in numbers.pages():
+        text = page.read_text()
+        if numbers.render(text, str(page)) != text:
+            stale.append(str(page.relative_to(ROOT)))
+    assert not stale, f"stale numbers in {stale}: run python scripts/docs_numbers.py"
+
+
+def test_every_block_is_used_and_the_readme_has_the_headline(numbers):
+    used = set()
+    for page in numbers.pages():
+        used |= {m.group("name") for m in numbers._BLOCK.finditer(page.read_text())}
+    assert "headline" in {m.group("name") for m in numbers._BLOCK.finditer((ROOT / "README.md").read_text())}
+    assert used <= set(numbers.BLOCKS)
+
+
+def test_a_block_is_rewritten_and_an_unknown_one_refused(numbers):
+    text = "before\n<!-- numbers:headline -->\n| typed by hand | 99.9 |\n<!-- /numbers:headline -->\nafter\n"
+    out = numbers.render(text)
+    assert "typed by hand" not in out and out.startswith("before\n") and out.endswith("after\n")
+    assert "baselines/results/dblidarnet/results.json" in out
+    assert numbers.render(out) == out
+    with pytest.raises(KeyError, match="unknown numbers block"):
+        numbers.render("<!-- numbers:nope -->\n<!-- /numbers:nope -->\n")
+
+
+def test_readme_is_short_and_starts_with_the_two_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 200
+    first_block = text.split("```", 2)[1]
+    assert "bash scripts/setup.sh && dtsbench evaluate --segmenter dblidarnet --fuser none,bayes" in first_block
+    assert "bash scripts/setup.sh && python3 -m pytest -n 2" in first_block
+
+
+def test_cli_reference_covers_every_command():
+    import typer
+
+    from dtsbench.cli import app
+
+    text = _script("cli_reference").render()
+    for name, cmd in typer.main.get_command(app).commands.items():
+        assert f"## dtsbench {name}" in text
+        for p in cmd.params:
+            if p.param_type_name == "option" and not p.hidden:
+                assert p.opts[0] in text, (name, p.opts)
