@@ -3,6 +3,7 @@ plugin faults, resume, class sets, saved predictions, the scorer hook, the CLI e
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -347,7 +348,9 @@ def test_cli_plugin_error_is_one_line_and_results_stay(tmp_path):
     out = tmp_path / "run"
     p = _cli("evaluate", "--data", root, "--segmenter", "oracle", "--fuser", f"{plugin}:Bad", "--out", out)
     assert p.returncode == 2
-    lines = p.stderr.strip().splitlines()
+    # without a terminal, progress comes as plain lines "dtsbench: sequence 00: 2/2 scans (0 s)"
+    progress = re.compile(r"^dtsbench: [^:]+: \d+/\S+ scans \(")
+    lines = [ln for ln in p.stderr.strip().splitlines() if not progress.match(ln)]
     assert len(lines) == 1 and lines[0].startswith("dtsbench: error: fuser 'Bad'") and "KeyError" in lines[0]
     assert "Traceback" not in p.stderr
     kept = json.loads((out / "results.json").read_text())

@@ -749,3 +749,16 @@ def test_write_results_syncs_both_files_and_replaces_the_json_last(tmp_path, mon
     assert any(n.startswith(".results.json.") for n in names) and any(n.startswith(".results.csv.") for n in names)
     assert str(tmp_path) in synced  # the folder too, after the renames
     assert json.loads((tmp_path / "results.json").read_text())["records"] == []
+
+
+def test_without_a_terminal_progress_is_plain_lines(tmp_path):
+    data = semantic(tmp_path, n_seqs=2, n_frames=3)
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "run")  # stderr: a pipe
+    assert p.returncode == 0, p.stderr
+    lines = p.stderr.splitlines()
+    assert "\r" not in p.stderr and "\x1b" not in p.stderr
+    for want in ("dtsbench: sequence 00: 0/3 scans", "dtsbench: sequence 00: 3/3 scans",
+                 "dtsbench: sequence 01: 3/3 scans", "dtsbench: all sequences: 6/6 scans"):
+        assert any(ln.startswith(want) for ln in lines), (want, p.stderr)
+    quiet = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "run2", "--no-progress")
+    assert quiet.returncode == 0 and "scans (" not in quiet.stderr
