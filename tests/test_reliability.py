@@ -762,3 +762,22 @@ def test_without_a_terminal_progress_is_plain_lines(tmp_path):
         assert any(ln.startswith(want) for ln in lines), (want, p.stderr)
     quiet = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "run2", "--no-progress")
     assert quiet.returncode == 0 and "scans (" not in quiet.stderr
+
+
+# -- small ones: one spelling for the same option across commands, the old ones as aliases -------------
+def test_inspect_evaluate_and_bench_spell_sequence_and_max_frames_alike(tmp_path):
+    data = semantic(tmp_path, n_seqs=2, n_frames=3, n_points=100)
+    a = _inspect_json(run("inspect", data, "--json", "--sequence", "01", "--max-frames", "2"))
+    b = _inspect_json(run("inspect", data, "--json", "--sequences", "01", "--limit", "2"))
+    assert a == b and [s["id"] for s in a["sequences"]] == ["01"] and a["sequences"][0]["scans_read"] == 2
+    assert [s["id"] for s in _inspect_json(run("inspect", data, "--json", "-s", "00,01"))["sequences"]] == ["00", "01"]
+    for flag in ("--sequence", "--sequences"):
+        out = tmp_path / flag.strip("-")
+        p = run(*evaluate_args(data, out, flag, "01", "--max-frames", "2"))
+        assert p.returncode == 0, p.stderr
+        recs = json.loads((out / "results.json").read_text())["records"]
+        assert [(r["sequence"], r["scans"]) for r in recs] == [("01", 2)]
+    for flag in ("--max-frames", "--frames"):
+        p = run("bench", "--data", data, "--segmenter", "oracle", "--sequence", "01", flag, "1", "--json")
+        assert p.returncode == 0, p.stderr
+        assert json.loads(p.stdout)["scans"] == 1

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import Format, Progress
+from dtsbench.cli.options import Format, Progress, split_list
 
 
 @contextlib.contextmanager
@@ -155,10 +155,13 @@ def inspect(
     ),
     format: Format = None,
     sequence: Optional[list[str]] = typer.Option(
-        None, "--sequence", "-s", help="Only this sequence (repeat for several). Default: all."
+        None, "--sequence", "--sequences", "-s",
+        help="Only this sequence (repeat or comma-separate for several). Default: all. --sequences: the same."
     ),
     limit: Optional[int] = typer.Option(
-        None, "--limit", min=1, help="Read at most this many scans per sequence (for a quick look at a big set)."
+        None, "--max-frames", "--limit", min=1,
+        help="Read at most this many scans per sequence (for a quick look at a big set). --limit: the same "
+             "(old spelling)."
     ),
     progress: Progress = None,
 ) -> None:
@@ -171,7 +174,7 @@ def inspect(
     ignored = {"points": 0, "files": 0}
     with one_line_warnings(ignored):
         ds = open_dataset(root, format=format, classes=classes)
-        summary = summarise(ds, limit=limit, sequences=sequence, progress=show)
+        summary = summarise(ds, limit=limit, sequences=split_list(sequence), progress=show)
     # what the readers left out, each named in a warning above: points with raw ids not in the
     # label map (scored as ignored), files skipped (folders or broken links named like scans)
     summary["left_out"] = ignored
