@@ -4,7 +4,7 @@ Every function takes plain arrays or records (not a CLI object), writes one PNG 
 returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them.
 Class colours come from the class set (for the paper's OBJECTS: ``dtsbench.labels.OBJECT_COLORS``,
 car green, pedestrian orange, cyclist blue, background grey) and are the same in every figure;
-wrong points are red, points the ground truth does not score are dark grey.
+wrong points are red, points the ground truth does not score pale (range images) or sand-coloured (bird's-eye view).
 """
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 WRONG = (0.86, 0.0, 0.0)
 """Colour of a wrongly labelled point."""
 UNSCORED = (0.91, 0.91, 0.88)
-"""Colour of a point whose ground truth is IGNORE (not scored)."""
+"""Colour of a point whose ground truth is IGNORE (not scored), in the range images."""
+UNSCORED_BEV = (0.80, 0.77, 0.66)
+"""Colour of a not-scored point seen from above (darker than UNSCORED, which would vanish on white)."""
 EMPTY = (1.0, 1.0, 1.0)
 """Colour of a range-image pixel with no return."""
 MISSED = (0.0, 0.0, 0.0)
@@ -105,6 +107,29 @@ def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
     return f"{wrong} wrong"
 
 
+def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray | None], view,
+                  margin: int = 2) -> tuple[int, int, int, int]:
+    """(row0, row1, col0, col1): the range-image window that holds every scored point of the scans
+    (ground truth not IGNORE), ``margin`` pixels wider, within the view; the whole view when
+    nothing is scored. A strip cropped to it shows what the scores are about, not the pale rest."""
+    from dtsbench.projection import get_view, project
+
+    v = get_view(view)
+    r0, r1, c0, c1 = v.height, 0, v.width, 0
+    for pts, gt in zip(points, ground_truth):
+        if gt is None or len(pts) == 0:
+            continue
+        proj = project(np.asarray(pts), v)
+        keep = (np.asarray(gt) != IGNORE) & (proj.rows >= 0)
+        if keep.any():
+            rows, cols = proj.rows[keep], proj.cols[keep]
+            r0, r1 = min(r0, int(rows.min())), max(r1, int(rows.max()) + 1)
+            c0, c1 = min(c0, int(cols.min())), max(c1, int(cols.max()) + 1)
+    if r1 <= r0 or c1 <= c0:
+        return 0, v.height, 0, v.width
+    return max(0, r0 - margin), min(v.height, r1 + margin), max(0, c0 - margin), min(v.width, c1 + margin)
+
+
 def figure_strip(
     points: Sequence[np.ndarray],
     ground_truth: Sequence[np.ndarray | None],
@@ -116,15 +141,21 @@ def figure_strip(
     frames: Sequence[int] | None = None,
     title: str | None = None,
     row_stretch: float = 1.6,
+    crop: bool = True,
+    scale: float = 2.0,
 ) -> Path:
-    """The paper's Figure 1: consecutive scans as range images, one row per labelling.
+    """The paper's Figure 1: consecutive scans as range images, one row per scan, one column per
+    labelling (ground truth, then each prediction).
 
     ``points``        per scan, (N, >=3) points in the sensor frame
     ``ground_truth``  per scan, (N,) labels (IGNORE where unscored) or None
-    ``predictions``   row title -> per scan (N,) labels, e.g. {"segmenter": [...], "fused (bayes)": [...]}
-    The ground-truth row is in class colours; a prediction row shows correct points in their
+    ``predictions``   column title -> per scan (N,) labels, e.g. {"segmenter": [...], "fused (bayes)": [...]}
+    The ground-truth column is in class colours; a prediction shows correct points in their
     class colour and wrong ones in red (against the ground truth), each panel titled with its
-    count of wrong points. ``row_stretch`` scales rows so that a degree looks the same both ways.
+    count of wrong points. ``crop`` cuts every panel to the window that holds the scored points
+    (``scored_window``: the camera's field of view on KITTI-style data); ``scale`` screen pixels
+    per range-image column (at 100 dpi), ``row_stretch`` times that per row, so that a degree
+    looks the same both ways.
     """
     from dtsbench.projection import get_view
 
@@ -136,21 +167,25 @@ def figure_strip(
     if len(ground_truth) != n or any(len(p) != n for p in predictions.values()):
         raise ValueError("every row needs one labelling per scan")
     palette = class_palette(classes)
-    rows = [("ground truth", None)] + list(predictions.items())
+    cols = [("ground truth", None)] + list(predictions.items())
     have_gt = any(g is not None for g in ground_truth)
     if not have_gt:
-        rows = rows[1:]
-    panel_w, panel_h = v.width / 100.0, v.height * row_stretch / 100.0
-    left, top, bottom = 1.5, 0.55 if title else 0.3, 0.45
-    fig_w = left + n * (panel_w + 0.08) + 0.1
-    fig_h = top + len(rows) * (panel_h + 0.28) + bottom
-    fig, axes = plt.subplots(len(rows), n, figsize=(fig_w, fig_h), squeeze=False)
-    fig.subplots_adjust(left=left / fig_w, right=1 - 0.1 / fig_w, top=1 - top / fig_h,
-                        bottom=bottom / fig_h, wspace=0.08 / panel_w, hspace=0.28 / panel_h)
-    for r, (name, labelling) in enumerate(rows):
-        for k in range(n):
-            ax = axes[r, k]
-            gt = ground_truth[k]
+        cols = cols[1:]
+    r0, r1, c0, c1 = scored_window(points, ground_truth, v) if crop else (0, v.height, 0, v.width)
+    panel_w = (c1 - c0) * scale / 100.0
+    panel_h = (r1 - r0) * row_stretch * scale / 100.0
+    left, right, gap_w, gap_h = 0.9, 0.1, 0.12, 0.3
+    head = 0.45 + (0.35 if title else 0.0)  # column titles (two lines), then the figure's title
+    bottom = 0.45
+    fig_w = left + len(cols) * (panel_w + gap_w) - gap_w + right
+    fig_h = head + n * (panel_h + gap_h) + bottom
+    fig, axes = plt.subplots(n, len(cols), figsize=(fig_w, fig_h), squeeze=False)
+    fig.subplots_adjust(left=left / fig_w, right=1 - right / fig_w, top=1 - (head + gap_h) / fig_h,
+                        bottom=bottom / fig_h, wspace=gap_w / panel_w, hspace=gap_h / panel_h)
+    for k in range(n):
+        gt = ground_truth[k]
+        for j, (name, labelling) in enumerate(cols):
+            ax = axes[k, j]
             if labelling is None:  # a scan without ground truth in a window with some: all "not scored"
                 shown = gt if gt is not None else np.full(len(points[k]), IGNORE, np.int64)
                 ci = point_color_index(shown, None, classes, errors=False)
@@ -159,18 +194,22 @@ def figure_strip(
                 pred = labelling[k]
                 ci = point_color_index(pred, gt, classes, errors=True)
                 note = _accuracy(pred, gt)
-            img = range_image_rgb(points[k], ci, palette, v)
+            img = range_image_rgb(points[k], ci, palette, v)[r0:r1, c0:c1]
             ax.imshow(img, interpolation="nearest", aspect=row_stretch)
             ax.set_xticks([])
             ax.set_yticks([])
-            for s in ax.spines.values():
-                s.set_linewidth(0.5)
-            head = f"frame {frames[k]}" if frames is not None and r == 0 else ""
-            ax.set_title("   ".join(t for t in (head, note) if t), fontsize=8, pad=2)
+            for sp in ax.spines.values():
+                sp.set_linewidth(0.5)
             if k == 0:
-                ax.set_ylabel(name, fontsize=9, rotation=0, ha="right", va="center", labelpad=6)
+                ax.annotate(name.replace("\n", " "), (0.5, 1.0), xycoords="axes fraction",
+                            xytext=(0, 0.3 * 72), textcoords="offset points", ha="center", va="bottom",
+                            fontsize=10, fontweight="bold")
+            ax.set_title(note, fontsize=9, pad=2)
+            if j == 0:
+                label = f"frame {frames[k]}" if frames is not None else f"scan {k + 1}"
+                ax.set_ylabel(label, fontsize=10, rotation=0, ha="right", va="center", labelpad=6)
     if title:
-        fig.suptitle(title, fontsize=10, y=1 - 0.12 / fig_h, va="top")
+        fig.suptitle(title, fontsize=11, y=1 - 0.1 / fig_h, va="top")
     _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
     return save_figure(fig, path)
 
@@ -217,11 +256,14 @@ def figure_bev(
     w_in = float(np.clip(w_in, 2.5, 6.0))
     fig, axes = plt.subplots(1, len(panels), figsize=(w_in * len(panels) + 0.4, 5.0), squeeze=False)
     c = len(classes)
+    palette = palette.copy()
+    palette[c + 1] = UNSCORED_BEV
     for ax, (name, ci) in zip(axes[0], panels):
         sel = inside
-        # background first, small; objects and errors on top, larger
+        # not scored first, then background, both large enough to see the street; objects and
+        # errors on top, larger
         is_obj = (ci >= 1) & (ci != c + 1) if name != "errors" else (ci == c)
-        for mask, size in ((sel & ~is_obj, 0.3), (sel & is_obj, 1.6)):
+        for mask, size in ((sel & (ci == c + 1), 1.2), (sel & ~is_obj & (ci != c + 1), 1.6), (sel & is_obj, 3.0)):
             # plot -y on the horizontal axis so the sensor's left is on the left, x forward up
             ax.scatter(-xy[mask, 1], xy[mask, 0], s=size, c=palette[ci[mask]], marker=".",
                        linewidths=0, rasterized=True)
@@ -237,7 +279,7 @@ def figure_bev(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.1, 1, 0.95 if title else 1))
-    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
+    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED_BEV)], y=0.0)
     return save_figure(fig, path, dpi=110)
 
 

@@ -143,10 +143,27 @@ def _miou_caption(records: list[dict[str, Any]]) -> str:
     return note
 
 
+TABLE_WIDTH = 100
+"""Columns the terminal tables are laid out for: a table never needs more than this for the
+paper's 4 classes with any number of fusers, nor for 19 classes with up to 5 fusers."""
+
+
+def _with_gain(v: float | None, base: float | None, show_gain: bool) -> str:
+    text = pct(v)
+    if show_gain and v is not None and base is not None:
+        text += f" ({100.0 * (v - base):+.1f})"
+    return text
+
+
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """The paper's Table IV: per sequence, class IoU of each fuser side by side, then the gain
-    of every other fuser over the first; the totals as the last row. With ``miou_official`` in
-    the records (semantic-kitti-19) an "official mIoU" column follows each fuser's mIoU."""
+    """The paper's Table IV, laid out to fit ``TABLE_WIDTH`` columns: per sequence, each fuser's
+    class IoU with its gain over the first fuser in brackets, the totals as the last section.
+
+    With few classes (the paper's objects) a row is one (sequence, fuser) and a column one class;
+    with many (semantic-kitti-19) a row is one (sequence, class) and a column one fuser, so that
+    the width does not grow with the number of classes. The best value of a row / sequence is
+    bold. With ``miou_official`` in the records (semantic-kitti-19) an "official mIoU" follows mIoU.
+    """
     from rich.table import Table
 
     if not records:
@@ -156,65 +173,108 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     scored = records[0]["scored_classes"]
     seqs = list(dict.fromkeys(r["sequence"] for r in records))
     by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
-    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}",
-                  caption=_miou_caption(records))
-    means = ["mIoU"] + (["official mIoU"] if official else [])
-    table.add_column("Seq.", justify="left")
-    for f in fusers:
-        for c in scored + means:
-            table.add_column(f"{f}\n{c}", justify="right")
     base = fusers[0]
-    for f in fusers[1:]:
-        for c in scored + means:
-            table.add_column(f"{f} - {base}\n{c}", justify="right", style="cyan")
+    means = ["mIoU"] + (["official mIoU"] if official else [])
+    gains = len(fusers) > 1
+    title = f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}"
+    caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
+    table = Table(title=title, caption=caption)
+
+    def value(s, f, c):
+        rec = by.get((s, f))
+        if rec is None:
+            return None
+        if c == "mIoU":
+            return rec["miou"]
+        if c == "official mIoU":
+            return rec.get("miou_official")
+        return rec["iou"].get(c)
+
+    def best_of(vals):
+        return max((v for v in vals if v is not None), default=None)
+
     rows = seqs + (["total"] if totals else [])
-    for s in rows:
-        cells = [s]
-        values = {f: [by[(s, f)]["iou"].get(c) for c in scored] + [by[(s, f)]["miou"]]
-                  + ([by[(s, f)].get("miou_official")] if official else []) for f in fusers if (s, f) in by}
-        width = len(scored) + len(means)
-        for f in fusers:
-            vals = values.get(f, [None] * width)
-            for j, v in enumerate(vals):
-                text = pct(v)
-                if len(fusers) > 1 and v is not None:
-                    best = max((values[g][j] for g in values if values[g][j] is not None), default=None)
-                    if best is not None and v == best:
+    columns = scored + means
+    by_fuser_rows = len(columns) <= 6  # few classes: one column per class; many: one per fuser
+    table.add_column("Seq.", justify="left")
+    if by_fuser_rows:
+        table.add_column("fuser", justify="left")
+        for c in columns:
+            table.add_column(c, justify="right")
+        for s in rows:
+            if s == "total" or s != rows[0]:
+                table.add_section()
+            for f in fusers:
+                if (s, f) not in by:
+                    continue
+                cells = [s if f == fusers[0] else "", f]
+                for c in columns:
+                    v = value(s, f, c)
+                    text = _with_gain(v, value(s, base, c), gains and f != base)
+                    if gains and v is not None and v == best_of(value(s, g, c) for g in fusers):
                         text = f"[bold]{text}[/bold]"
-                cells.append(text)
-        for f in fusers[1:]:
-            for j in range(width):
-                a = values.get(base, [None] * width)[j]
-                b = values.get(f, [None] * width)[j]
-                cells.append(gain(a, b))
-        if s == "total":
-            table.add_section()
-        table.add_row(*cells)
+                    cells.append(text)
+                table.add_row(*cells)
+    else:
+        table.add_column("class", justify="left")
+        for f in fusers:
+            table.add_column(f, justify="right")
+        for s in rows:
+            if s == "total" or s != rows[0]:
+                table.add_section()
+            for i, c in enumerate(columns):
+                vals = [value(s, f, c) for f in fusers]
+                top = best_of(vals)
+                cells = [s if i == 0 else "", c]
+                for f, v in zip(fusers, vals):
+                    text = _with_gain(v, vals[0], gains and f != base)
+                    if gains and v is not None and v == top:
+                        text = f"[bold]{text}[/bold]"
+                    cells.append(text)
+                table.add_row(*cells)
     return table
 
 
 def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
-    """Totals per fuser: every class (background included), mIoU over the scored classes, speed."""
+    """Totals per fuser: every class (background included), mIoU over the scored classes, speed.
+
+    One row per fuser, one column per class for a handful of classes; for more (semantic-kitti-19)
+    one row per class and one column per fuser, so that the table fits ``TABLE_WIDTH``."""
     from rich.table import Table
 
     official = bool(totals) and "miou_official" in totals[0]
-    table = Table(title="Totals (intersections and unions summed over all sequences)", caption=_miou_caption(totals))
-    table.add_column("segmenter")
-    table.add_column("fuser")
-    for n in class_names:
-        table.add_column(n, justify="right")
-    table.add_column("mIoU", justify="right")
+    seg = seg_title(totals) if totals else ""
+    table = Table(title=f"Totals (intersections and unions summed over all sequences): segmenter {seg}",
+                  caption=_miou_caption(totals))
+    means = [("mIoU", lambda r: pct(r["miou"]))]
     if official:
-        table.add_column("official mIoU", justify="right")
-    table.add_column("scans (scored)", justify="right")
-    table.add_column("ms/scan", justify="right")
-    for r in totals:
-        ms = (r.get("timings_ms") or {}).get("end_to_end")
-        table.add_row(
-            seg_title([r]), r["fuser"], *[pct(r["iou"].get(n)) for n in class_names], pct(r["miou"]),
-            *([pct(r.get("miou_official"))] if official else []),
-            f"{r['scans']} ({r['scored_scans']})", "-" if ms is None else f"{ms:.1f}",
-        )
+        means.append(("official mIoU", lambda r: pct(r.get("miou_official"))))
+
+    def ms(r):
+        v = (r.get("timings_ms") or {}).get("end_to_end")
+        return "-" if v is None else f"{v:.1f}"
+
+    tail = [("scans (scored)", lambda r: f"{r['scans']} ({r['scored_scans']})"), ("ms/scan", ms)]
+    if len(class_names) + len(means) <= 7:
+        table.title = "Totals (intersections and unions summed over all sequences)"
+        table.add_column("segmenter")
+        table.add_column("fuser")
+        for n in class_names:
+            table.add_column(n, justify="right")
+        for name, _ in means + tail:
+            table.add_column(name, justify="right")
+        for r in totals:
+            table.add_row(seg_title([r]), r["fuser"], *[pct(r["iou"].get(n)) for n in class_names],
+                          *[get(r) for _, get in means + tail])
+    else:
+        table.add_column("")
+        for r in totals:
+            table.add_column(r["fuser"], justify="right")
+        for n in class_names:
+            table.add_row(n, *[pct(r["iou"].get(n)) for r in totals])
+        table.add_section()
+        for name, get in means + tail:
+            table.add_row(name, *[get(r) for r in totals])
     return table
 
 
@@ -312,10 +372,10 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
     scored = records[0]["scored_classes"]
     by = {(r["sequence"], r["fuser"]): r for r in records}
     ncls = len(scored)
-    cols = min(ncls, 3)
-    rows = int(math.ceil(ncls / cols))
     panel_w = max(3.5, 0.22 * len(seqs) * len(fusers) + 1.5)
-    fig, axes = plt.subplots(rows, cols, figsize=(panel_w * cols, 3.0 * rows + 0.6), squeeze=False)
+    cols = min(ncls, 3) if panel_w <= 8.0 else 1  # many bars: one wide panel a row
+    rows = int(math.ceil(ncls / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(panel_w * cols, 3.0 * rows + 0.4), squeeze=False)
     width = 0.8 / max(len(fusers), 1)
     x = np.arange(len(seqs))
     hatches = ["", "//", "..", "xx", "\\\\", "oo"]
@@ -337,7 +397,8 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
         ax.set_xticks(x)
         ax.set_xticklabels(seqs, rotation=45 if len(seqs) > 6 else 0, fontsize=8)
         ax.set_ylim(0, 105)
-        ax.set_ylabel("IoU (%)")
+        ax.set_xlabel("sequence", fontsize=9)
+        ax.set_ylabel(f"{cls} IoU (%)", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     for k in range(ncls, rows * cols):
         axes[k // cols][k % cols].axis("off")
@@ -345,9 +406,18 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
 
     handles = [Patch(facecolor=(0.6, 0.6, 0.6), alpha=1.0 - 0.5 * j / max(len(fusers), 1),
                      hatch=hatches[j % len(hatches)], edgecolor="black", linewidth=0.4) for j in range(len(fusers))]
-    fig.legend(handles, fusers, loc="upper right", ncol=len(fusers), fontsize=8, title="fuser", title_fontsize=8)
-    fig.suptitle(f"IoU per sequence: {seg_title(records)} on {records[0]['classes']}", fontsize=10, x=0.02, ha="left")
-    fig.tight_layout(rect=(0, 0, 1, 0.84 if rows == 1 else 0.93))
+    # the title, then the legend (as many lines as it needs), right above the panels: no empty band
+    ncol = min(len(fusers), 6)
+    legend_lines = int(math.ceil(len(fusers) / ncol))
+    fig_w, fig_h = fig.get_size_inches()
+    head_in = 0.3 + 0.22 * legend_lines
+    fig.set_size_inches(fig_w, fig_h + head_in - 0.4)
+    fig_h = fig.get_size_inches()[1]
+    fig.tight_layout(rect=(0, 0, 1, 1 - head_in / fig_h))
+    fig.suptitle(f"IoU per sequence: {seg_title(records)} on {records[0]['classes']}", fontsize=10, x=0.01,
+                 y=1 - 0.05 / fig_h, ha="left", va="top")
+    fig.legend(handles, [f"fuser {f}" for f in fusers], loc="upper left", ncol=ncol, fontsize=8,
+               frameon=False, bbox_to_anchor=(0.0, 1 - 0.27 / fig_h), borderaxespad=0.2, columnspacing=1.2)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
@@ -357,7 +427,8 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
 # -- temporal consistency and streaming beside IoU (streaming engineer; the logic lives in
 # dtsbench.metrics.consistency / dtsbench.metrics.streaming, this only lays out their numbers) ----
 def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """Per sequence and fuser: mIoU beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
+    """Per sequence and fuser (one row each, so the width does not grow with the fusers): mIoU
+    beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
     from rich.table import Table
 
     rows_in = list(records) + list(totals or [])
@@ -379,15 +450,15 @@ def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] |
         title += ", streaming mIoU"
     table = Table(title=f"{title}: segmenter {seg_title(rows_in)}")
     table.add_column("Seq.")
-    for f in fusers:
-        for name, _ in cols:
-            table.add_column(f"{f}\n{name}", justify="right")
-    for s in seqs:
-        if s == "total":
+    table.add_column("fuser")
+    for name, _ in cols:
+        table.add_column(name, justify="right")
+    for i, s in enumerate(seqs):
+        if i:
             table.add_section()
-        cells = [s]
         for f in fusers:
-            r = by.get((s, f), {})
-            cells += [pct(get(r)) for _, get in cols]
-        table.add_row(*cells)
+            r = by.get((s, f))
+            if r is None:
+                continue
+            table.add_row(s if f == fusers[0] else "", f, *[pct(get(r)) for _, get in cols])
     return table

@@ -54,7 +54,14 @@ def test_strip_size_colours_and_errors(tmp_path):
                              frames=[5, 6, 7], title="strip")
     w, h = png_size(out)
     assert out.stat().st_size > 5_000
-    assert (w, h) == (round((1.5 + 3 * 3.32 + 0.1) * 100), round((0.55 + 3 * (0.64 * 1.6 + 0.28) + 0.45) * 100))
+    # one row per scan, one column per labelling, each panel cropped to the scored window
+    r0, r1, c0, c1 = plots.scored_window(pts, gts, "kitti-tracking")
+    assert 0 < r1 - r0 < 64 and 0 < c1 - c0 < 324  # the wall and the objects fill only part of the view
+    pw, ph = (c1 - c0) * 2.0 / 100, (r1 - r0) * 1.6 * 2.0 / 100
+    assert (w, h) == (round((0.9 + 3 * (pw + 0.12) - 0.12 + 0.1) * 100),
+                      round((0.45 + 0.35 + 3 * (ph + 0.3) + 0.45) * 100))
+    full = plots.figure_strip(pts, gts, {"segmenter": bad, "fused": good}, tmp_path / "full.png", crop=False)
+    assert png_size(full)[0] == round((0.9 + 3 * (3.24 * 2 + 0.12) - 0.12 + 0.1) * 100)
     img = pixels(out)
     assert count_colour(img, OBJECT_COLORS["car"]) > 500
     assert count_colour(img, OBJECT_COLORS["pedestrian"]) > 50
@@ -62,10 +69,24 @@ def test_strip_size_colours_and_errors(tmp_path):
     same = plots.figure_strip(pts, gts, {"segmenter": good, "fused": good}, tmp_path / "t.png")
     red_good = count_colour(pixels(same), plots.WRONG)
     assert red_bad > red_good + 300  # the missed car shows in red
-    # one more scan widens the strip by one panel
+    # one more scan adds a row of panels
     pts4, gts4 = scene(4)
-    wider = plots.figure_strip(pts4, gts4, {"fused": gts4}, tmp_path / "u.png")
-    assert png_size(wider)[0] == w + 332
+    three = plots.figure_strip(pts, gts, {"fused": gts}, tmp_path / "v.png")
+    taller = plots.figure_strip(pts4, gts4, {"fused": gts4}, tmp_path / "u.png")
+    r0, r1, _, _ = plots.scored_window(pts4, gts4, "kitti-tracking")
+    assert png_size(taller)[1] - png_size(three)[1] == pytest.approx((r1 - r0) * 1.6 * 2.0 + 30, abs=4)
+
+
+def test_strip_crops_to_the_scored_field_of_view(tmp_path):
+    """Points ignored by the ground truth (outside the camera image) are cut away: the panels
+    show the scored window, and nothing is cropped when nothing is scored."""
+    pts, gts = scene(1)
+    far_left = np.c_[np.full(500, 10.0), np.linspace(6, 9.5, 500), np.zeros(500), np.zeros(500)].astype(np.float32)
+    p = np.vstack([pts[0], far_left])
+    g = np.r_[gts[0], np.full(500, IGNORE)]
+    assert plots.scored_window([p], [g], "kitti-tracking") == plots.scored_window(pts, gts, "kitti-tracking")
+    assert plots.scored_window([p], [None], "kitti-tracking") == (0, 64, 0, 324)
+    assert plots.scored_window([p], [np.full(len(p), IGNORE)], "kitti-tracking") == (0, 64, 0, 324)
 
 
 def test_bev_and_its_extent(tmp_path):

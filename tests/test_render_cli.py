@@ -69,8 +69,11 @@ def test_render_writes_the_strip_and_the_bev(tiny, tmp_path):
                "--fuser", f"none,{plugin}:Constant", "--frames", "2:5", "--warmup", "2", "--out", str(out)])
     assert rc == 0
     strip, bev = out / "strip.png", out / "bev.png"
-    # 3 scans, rows ground truth / segmenter / fused Constant
-    assert png_size(strip) == (round((1.5 + 3 * 3.32 + 0.1) * 100), round((0.55 + 3 * (0.64 * 1.6 + 0.28) + 0.45) * 100))
+    # 3 scans as rows, columns ground truth / segmenter / fused Constant (plots.figure_strip's
+    # layout: 0.9 in of row labels, 0.12 in between panels, 0.8 in of titles, 0.45 in of legend)
+    w, h = png_size(strip)
+    panel_w, panel_h = (w / 100 - 0.9 - 0.1 - 2 * 0.12) / 3, (h / 100 - 0.8 - 0.45) / 3 - 0.3
+    assert panel_w > 1.0 and 0.2 < panel_h < panel_w
     assert strip.stat().st_size > 5_000 and bev.stat().st_size > 5_000
     w, h = png_size(bev)
     assert h == 550 and w > 800
