@@ -74,7 +74,7 @@ class Noisy:
 
 
 def _evaluate(tmp_path, classes):
-    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=2000, seed=5)
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=800, seed=5)
     plugin = tmp_path / "noisy.py"
     plugin.write_text(NOISY_FUSER)
     pred, out = tmp_path / "pred", tmp_path / "run"
@@ -86,6 +86,7 @@ def _evaluate(tmp_path, classes):
     return root, pred, results, p.stdout
 
 
+@pytest.mark.slow
 def test_objects_predictions_are_scored_by_the_api_with_the_shipped_config(tmp_path):
     root, pred, results, _ = _evaluate(tmp_path, "objects")
     cfg = shipped_config("semantic-kitti-objects-api")
@@ -117,6 +118,7 @@ def test_the_objects_api_config_agrees_with_dtsbench_label_maps():
     assert cfg["learning_map"][31] == cfg["learning_map"][32] == 4  # bicyclist and motorcyclist: cyclist
 
 
+@pytest.mark.slow
 def test_semantic_kitti_19_iou_and_official_miou_equal_the_apis(tmp_path):
     root, pred, results, stdout = _evaluate(tmp_path, "semantic-kitti-19")
     cfg = shipped_config("semantic-kitti")

@@ -352,6 +352,7 @@ def test_out_on_a_full_disk(tmp_path):
 
 
 # -- 10: one predicted label per point of the original file -------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("classes", ["objects", "semantic-kitti-19"])
 def test_predictions_have_one_label_per_original_point_nan_points_get_0(tmp_path, classes):
     data = semantic(tmp_path, n_seqs=1, n_frames=2, n_points=300)
@@ -411,6 +412,7 @@ class Const:
 '''
 
 
+@pytest.mark.slow
 def test_resume_refuses_an_edited_plugin_file(tmp_path):
     data = semantic(tmp_path, n_seqs=2, n_frames=2)
     plugin = tmp_path / "my_fuser.py"
@@ -427,6 +429,7 @@ def test_resume_refuses_an_edited_plugin_file(tmp_path):
     assert run(*args).returncode == 0
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_replaced_at_the_same_path(tmp_path):
     data = semantic(tmp_path, n_seqs=2, n_frames=2)
     seg = tmp_path / "seg.py"
@@ -592,6 +595,7 @@ def _shipped_checkpoint():
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spoil, says", [
     (lambda o: o["norm"].pop("mean"), "bad 'norm.mean' in the checkpoint"),
     (lambda o: o.__setitem__("classes", 5), "bad 'classes' in the checkpoint: expected a mapping"),
@@ -647,6 +651,7 @@ class Warns:
 '''
 
 
+@pytest.mark.slow
 def test_warnings_are_one_line_each(tmp_path):
     data = semantic(tmp_path, n_seqs=1, n_frames=2)
     plugin = tmp_path / "warns.py"
@@ -751,6 +756,7 @@ def test_write_results_syncs_both_files_and_replaces_the_json_last(tmp_path, mon
     assert json.loads((tmp_path / "results.json").read_text())["records"] == []
 
 
+@pytest.mark.slow
 def test_without_a_terminal_progress_is_plain_lines(tmp_path):
     data = semantic(tmp_path, n_seqs=2, n_frames=3)
     p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "run")  # stderr: a pipe
@@ -765,6 +771,7 @@ def test_without_a_terminal_progress_is_plain_lines(tmp_path):
 
 
 # -- small ones: one spelling for the same option across commands, the old ones as aliases -------------
+@pytest.mark.slow
 def test_inspect_evaluate_and_bench_spell_sequence_and_max_frames_alike(tmp_path):
     data = semantic(tmp_path, n_seqs=2, n_frames=3, n_points=100)
     a = _inspect_json(run("inspect", data, "--json", "--sequence", "01", "--max-frames", "2"))
