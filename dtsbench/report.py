@@ -256,15 +256,16 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
 
     tail = [("scans (scored)", lambda r: f"{r['scans']} ({r['scored_scans']})"), ("ms/scan", ms)]
     if len(class_names) + len(means) <= 7:
+        # the segmenter (one per run) leads the caption, not a column: the width goes to the classes
         table.title = "Totals (intersections and unions summed over all sequences)"
-        table.add_column("segmenter")
+        table.caption = f"Segmenter {seg}. " + table.caption
         table.add_column("fuser")
         for n in class_names:
             table.add_column(n, justify="right")
         for name, _ in means + tail:
             table.add_column(name, justify="right")
         for r in totals:
-            table.add_row(seg_title([r]), r["fuser"], *[pct(r["iou"].get(n)) for n in class_names],
+            table.add_row(r["fuser"], *[pct(r["iou"].get(n)) for n in class_names],
                           *[get(r) for _, get in means + tail])
     else:
         table.add_column("")
@@ -445,10 +446,10 @@ def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] |
     cols += [(k.upper().replace("VC", "VC_"), lambda r, k=k: (r.get("consistency") or {}).get(k)) for k in vc_keys]
     if stream:
         cols.append(("stream mIoU", lambda r: (r.get("streaming") or {}).get("stream_miou")))
-    title = "Temporal consistency (%): flip rate (lower is steadier), VC_n (higher is steadier)"
+    caption = "flip: flip rate (lower is steadier); VC_n: share of n-scan windows a label stays constant (higher is steadier)"
     if stream:
-        title += ", streaming mIoU"
-    table = Table(title=f"{title}: segmenter {seg_title(rows_in)}")
+        caption += "; stream mIoU: streaming mIoU"
+    table = Table(title=f"Temporal consistency (%): segmenter {seg_title(rows_in)}", caption=caption + ".")
     table.add_column("Seq.")
     table.add_column("fuser")
     for name, _ in cols:
