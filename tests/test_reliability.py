@@ -788,3 +788,33 @@ def test_inspect_evaluate_and_bench_spell_sequence_and_max_frames_alike(tmp_path
         p = run("bench", "--data", data, "--segmenter", "oracle", "--sequence", "01", flag, "1", "--json")
         assert p.returncode == 0, p.stderr
         assert json.loads(p.stdout)["scans"] == 1
+
+
+@pytest.mark.parametrize("made", [False, True], ids=["cache-unwritable", "benchmark-folder-unwritable"])
+def test_a_benchmark_cache_without_write_permission(tmp_path, made):
+    from dtsbench.sim.benchmark import DEFAULT_BENCHMARK
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    if made:
+        (cache / DEFAULT_BENCHMARK).mkdir()
+        (cache / DEFAULT_BENCHMARK).chmod(0o555)
+    else:
+        cache.chmod(0o555)
+    env = dict(os.environ, DTSBENCH_CACHE=str(cache))
+    try:
+        if os.geteuid() == 0:
+            if shutil.which("capsh") is None:
+                pytest.skip("running as root without capsh")
+            p = subprocess.run(["capsh", "--drop=cap_dac_override,cap_dac_read_search", "--", "-c",
+                                f"{DTSBENCH} inspect"], capture_output=True, text=True, env=env, timeout=120)
+        else:
+            p = run("inspect", env=env)
+    finally:
+        cache.chmod(0o755)
+        if made:
+            (cache / DEFAULT_BENCHMARK).chmod(0o755)
+    lines = [ln for ln in p.stderr.splitlines() if not ln.startswith("inspecting the embedded benchmark")]
+    p = subprocess.CompletedProcess(p.args, p.returncode, p.stdout, "\n".join(lines))
+    line = one_error_line(p)
+    assert str(cache / DEFAULT_BENCHMARK) in line and "Permission denied" in line
