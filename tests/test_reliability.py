@@ -818,3 +818,15 @@ def test_a_benchmark_cache_without_write_permission(tmp_path, made):
     p = subprocess.CompletedProcess(p.args, p.returncode, p.stdout, "\n".join(lines))
     line = one_error_line(p)
     assert str(cache / DEFAULT_BENCHMARK) in line and "Permission denied" in line
+
+
+@pytest.mark.slow
+def test_a_full_disk_while_generating_the_benchmark_leaves_no_partial_copy(tmp_path):
+    script = (f"DTSBENCH_CACHE=$MNT {DTSBENCH} inspect; echo rc=$? >&2; "
+              "ls -A $MNT/*/ | grep -c partial >&2 || true")
+    p = _in_a_tiny_filesystem(tmp_path, script, options="size=1m")
+    err = [ln for ln in p.stderr.splitlines() if not ln.startswith("inspecting the embedded benchmark")]
+    assert err[-2] == "rc=2", p.stderr
+    assert err[-1] == "0", p.stderr  # no .test.partial-PID left in the cache
+    errors = [ln for ln in err if ln.startswith("dtsbench: error: ")]
+    assert len(errors) == 1 and "No space left on device" in errors[0] and "Traceback" not in p.stderr

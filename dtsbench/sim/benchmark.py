@@ -163,11 +163,15 @@ def generate(spec: BenchmarkSpec, split: str, root: Path, progress: bool = True)
     show = bool(progress) and sys.stderr.isatty()
     if show:
         print(f"dtsbench: generating benchmark {spec.name} split {split} into {root} (once)", file=sys.stderr)
-    simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=show,
-             sim_version=spec.sim_version)
-    marker = {"name": spec.name, "split": split, "spec": asdict(sp), "sim_version": spec.sim_version}
-    (tmp / MARKER).write_text(json.dumps(marker, sort_keys=True) + "\n")
-    if root.exists():
-        shutil.rmtree(root)
-    os.replace(tmp, root)
+    try:
+        simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=show,
+                 sim_version=spec.sim_version)
+        marker = {"name": spec.name, "split": split, "spec": asdict(sp), "sim_version": spec.sim_version}
+        (tmp / MARKER).write_text(json.dumps(marker, sort_keys=True) + "\n")
+        if root.exists():
+            shutil.rmtree(root)
+        os.replace(tmp, root)
+    except BaseException:  # a full disk, an interrupt: leave no half-made copy behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return root
