@@ -14,6 +14,7 @@ Sources (all committed):
 
 - ``baselines/results/*/results.json``: what ``dtsbench evaluate --out DIR`` wrote;
 - ``docs/bench_rosbag.json``: ``python scripts/bench_rosbag.py``;
+- ``docs/data/first_run.json``: ``python scripts/bench_first_run.py`` (the main job on a fresh machine);
 - a ``dtsbench bench --json > FILE`` output, where a block names one.
 
 To point the headline table at new runs (new weights, more real data), edit ``HEADLINE`` below.
@@ -180,11 +181,30 @@ def block_main_job_cost_short() -> str:
     return (f"Later runs: the evaluation streams {scans} scans; per scan DBLiDARNet takes {none['segment']:.0f} ms "
             f"and the Bayes filter {bayes['fuse']:.0f} ms (medians), about {per_scan * scans / 1000:.0f} s for "
             f"the two fusers (a sum of medians; the recorded four-fuser run took {wall:.0f} s end to end). "
-            "The first run on a fresh machine also generates the simulated test split into the cache and "
-            "compiles the numba kernels, once each (no JSON records their time: measure it with "
-            "`time dtsbench inspect` on an empty `DTSBENCH_CACHE`). "
+            "A first run also generates the simulated test split into the cache and compiles the numba "
+            "kernels, once each. "
             f"From {stamp(folder, d)}. `dtsbench bench --json` times "
             "your machine.")
+
+
+FIRST_RUN = ROOT / "docs" / "data" / "first_run.json"
+
+
+def block_first_run() -> str:
+    """The main job on a fresh machine (scripts/bench_first_run.py -> docs/data/first_run.json)."""
+    if not FIRST_RUN.exists():
+        return ("First run on a fresh machine: not measured yet (`python scripts/bench_first_run.py` times the "
+                "generation of the test split, the first evaluation and a later one into `docs/data/first_run.json`).")
+    d = json.loads(FIRST_RUN.read_text())
+    m = d.get("machine") or {}
+    v = d.get("versions") or {}
+    total = d["generate_test_split_s"] + d["first_evaluate_s"]
+    return (f"On a fresh machine the first run takes **{total / 60:.1f} min**: {d['generate_test_split_s']:.0f} s "
+            f"to generate the simulated test split ({d['test_split_bytes'] / 1e6:.0f} MB, once) and "
+            f"{d['first_evaluate_s']:.0f} s to evaluate (compiling the numba kernels, once); later runs "
+            f"{d['later_evaluate_s']:.0f} s. Measured by `python scripts/bench_first_run.py` "
+            f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {m.get('cpu', '?')}, {m.get('cpus', '?')} CPUs, "
+            f"load {m.get('load_1min') or 0:.1f}; dtsbench {v.get('dtsbench', '?')}, torch {v.get('torch', '?')}.")
 
 
 def block_stage_times() -> str:
@@ -288,6 +308,7 @@ BLOCKS = {
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,
     "main_job_cost_short": block_main_job_cost_short,
+    "first_run": block_first_run,
     "stage_times": block_stage_times,
     "fusers_reference": block_fusers_reference,
     "bayes_sweep": block_bayes_sweep,

@@ -5,12 +5,15 @@
 #   bash scripts/make_docs.sh            # rewrite the numbers blocks, mkdocs build --strict
 #   FIGURES=1 bash scripts/make_docs.sh  # also remake docs/figures/*.png (scripts/make_figures.sh:
 #                                        # runs the agent on the embedded benchmark, minutes)
+#   FIRST_RUN=1 bash scripts/make_docs.sh  # also time the main job on empty caches
+#                                        # (scripts/bench_first_run.py -> docs/data/first_run.json, minutes)
 # The JSONs themselves are made by the commands named in each block's stamp (dtsbench evaluate
 # --out baselines/results/..., dtsbench bench --json, scripts/bench_rosbag.py); rerun those first
 # to measure again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ "${FIGURES:-0}" = 1 ]; then bash scripts/make_figures.sh; fi
+if [ "${FIRST_RUN:-0}" = 1 ]; then python3 scripts/bench_first_run.py; fi
 python3 scripts/docs_numbers.py
 mkdocs build --strict --quiet
 echo "make_docs: site/ built"

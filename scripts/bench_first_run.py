@@ -1,0 +1,102 @@
+"""What the README's main job costs on a fresh machine, first run and later runs -> a JSON file.
+
+    python scripts/bench_first_run.py [--out docs/data/first_run.json] [--fuser none,bayes]
+
+Runs, each in a fresh process and with an empty cache of its own (a temporary DTSBENCH_CACHE for
+the embedded benchmark, a temporary NUMBA_CACHE_DIR for the compiled kernels):
+
+1. ``dtsbench inspect``: generates the embedded benchmark's test split (what a first run does
+   before evaluating), with the bytes it wrote;
+2. ``dtsbench evaluate --segmenter dblidarnet --fuser none,bayes``: the first evaluation (numba
+   compiles its kernels);
+3. the same evaluation again into a new ``--out``: a later run.
+
+and writes the wall seconds of each with the date, machine, load averages (before and after)
+and versions. ``scripts/docs_numbers.py`` puts them in the README (block ``first_run``). It takes
+minutes and two busy cores: run it on a quiet machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> dict:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            model = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"host": platform.node(), "cpu": model, "cpus": os.cpu_count(),
+            "load_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
+
+
+def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("dtsbench", "torch", "numpy", "numba", "open3d-cpu"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def timed(cmd: list[str], env: dict) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def du(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "data" / "first_run.json")
+    ap.add_argument("--fuser", default="none,bayes")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="dtsbench-first-run-"))
+    try:
+        env = dict(os.environ, DTSBENCH_CACHE=str(tmp / "cache"), NUMBA_CACHE_DIR=str(tmp / "numba"))
+        dts = [sys.executable, "-m", "dtsbench.cli"]
+        before = machine()
+        started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        gen = timed(dts + ["inspect", "--no-progress"], env)
+        evaluate = dts + ["evaluate", "--segmenter", "dblidarnet", "--fuser", args.fuser, "--no-progress"]
+        first = timed(evaluate + ["--out", str(tmp / "run1")], env)
+        later = timed(evaluate + ["--out", str(tmp / "run2")], env)
+        res = json.loads((tmp / "run2" / "results.json").read_text())
+        record = {
+            "what": "wall seconds of the README's main job on a fresh machine (empty caches), each step a fresh process",
+            "date": started, "machine": before, "load_1min_after": machine()["load_1min"],
+            "versions": versions(),
+            "command": " ".join(["dtsbench", *evaluate[3:]]),
+            "generate_test_split_s": round(gen, 1), "test_split_bytes": du(tmp / "cache"),
+            "first_evaluate_s": round(first, 1), "later_evaluate_s": round(later, 1),
+            "scans": sum(r["scans"] for r in res["totals"] if r["fuser"] == res["totals"][0]["fuser"]),
+        }
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    print(json.dumps(record, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
