@@ -128,7 +128,8 @@ def block_headline() -> str:
             "|---|---|---|" + "---:|" * (len(scored or []) + 3))
     notes = "\n".join(f"- {s}" for s in stamps)
     return (f"{head}\n" + "\n".join(rows) + "\n\nPoint IoU % (intersections and unions summed over every scored "
-            "scan, in the camera's field of view), in brackets the change from no fusion; '-' = the class is in "
+            "scan: on the simulated KITTI-tracking data the points in the camera's field of view, on SemanticKITTI "
+            "every labelled point of the 360-degree scan), in brackets the change from no fusion; '-' = the class is in "
             "neither the ground truth nor the prediction. Flip rate: share of same-surface point pairs of "
             "consecutive scans whose label changes (lower is steadier). Written by `scripts/docs_numbers.py` from:\n\n"
             + notes)
