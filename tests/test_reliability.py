@@ -830,3 +830,19 @@ def test_a_full_disk_while_generating_the_benchmark_leaves_no_partial_copy(tmp_p
     assert err[-1] == "0", p.stderr  # no .test.partial-PID left in the cache
     errors = [ln for ln in err if ln.startswith("dtsbench: error: ")]
     assert len(errors) == 1 and "No space left on device" in errors[0] and "Traceback" not in p.stderr
+
+
+def test_generating_the_benchmark_without_a_terminal_prints_plain_lines(tmp_path, monkeypatch, capsys):
+    from dtsbench.sim import benchmark as bm
+
+    spec = bm.BenchmarkSpec(name="tiny", description="two scans",
+                            splits={"test": bm.SplitSpec(seed=1, sequences=1, frames=2)})
+    monkeypatch.setitem(bm.BENCHMARKS, "tiny", spec)
+    monkeypatch.setenv("DTSBENCH_CACHE", str(tmp_path))
+    bm.benchmark_path("tiny", "test", progress=True)
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert lines[0] == f"dtsbench: generating benchmark tiny split test into {tmp_path / 'tiny' / 'test'} (once)"
+    assert any(ln.startswith("dtsbench: simulating: 0/2 scans") for ln in lines)
+    assert any(ln.startswith("dtsbench: simulating: 2/2 scans") for ln in lines)
+    assert "\r" not in err

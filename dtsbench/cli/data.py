@@ -40,7 +40,7 @@ def _default_path() -> Path:
             f"the embedded benchmark is not available ({exc}); give a data set folder: dtsbench inspect PATH"
         ) from None
     typer.echo(f"inspecting the embedded benchmark {DEFAULT_BENCHMARK!r} (test split)", err=True)
-    return Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=sys.stderr.isatty()))
+    return Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=True))  # plain lines off a terminal
 
 
 def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, progress: bool = False) -> dict:

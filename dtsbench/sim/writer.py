@@ -169,7 +169,7 @@ def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100,
              progress: bool = False, first_index: int = 0, sim_version: int = 2) -> Path:
     """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
     tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
-    from tqdm import tqdm
+    from dtsbench.progress import progress_bar as tqdm  # a bar on a terminal, plain lines elsewhere
 
     out = Path(out)
     bar = tqdm(total=sequences * frames, desc="simulating", unit="scan", disable=not progress)
