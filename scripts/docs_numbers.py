@@ -14,6 +14,7 @@ Sources (all committed):
 
 - ``baselines/results/*/results.json``: what ``dtsbench evaluate --out DIR`` wrote;
 - ``docs/bench_rosbag.json``: ``python scripts/bench_rosbag.py``;
+- ``docs/data/consistency_results.json``: the run ``scripts/make_figures.sh`` drew consistency.png from;
 - ``docs/data/first_run.json``: ``python scripts/bench_first_run.py`` (the main job on a fresh machine);
 - a ``dtsbench bench --json > FILE`` output, where a block names one.
 
@@ -208,6 +209,26 @@ def block_first_run() -> str:
             f"load {m.get('load_1min') or 0:.1f}; dtsbench {v.get('dtsbench', '?')}, torch {v.get('torch', '?')}.")
 
 
+CONSISTENCY = ROOT / "docs" / "data" / "consistency_results.json"
+
+
+def block_figure_consistency() -> str:
+    """The caption of docs/figures/consistency.png: the run scripts/make_figures.sh drew it from."""
+    if not CONSISTENCY.exists():
+        return ("`consistency.png` was drawn before `scripts/make_figures.sh` kept the run behind it; "
+                "`bash scripts/make_figures.sh` redraws it and writes that run to `docs/data/consistency_results.json`.")
+    d = json.loads(CONSISTENCY.read_text())
+    ts = totals(d)
+    v = d.get("versions") or {}
+    parts = []
+    for t in ts:
+        s = (t.get("streaming") or {}).get("stream_miou")
+        parts.append(f"{t['fuser']} {pct(t['miou'])}" + ("" if s is None else f" / {pct(s)}"))
+    return (f"`consistency.png` is drawn from `docs/data/consistency_results.json`: `{d.get('command', '?')}`, "
+            f"{_date(d.get('started'))}; dtsbench {v.get('dtsbench', '?')}, torch {v.get('torch', '?')}. "
+            f"Totals, mIoU offline / streaming (%): " + ", ".join(parts) + ".")
+
+
 def block_stage_times() -> str:
     """Per-stage medians of both reference runs side by side (the Performance page)."""
     out = []
@@ -310,6 +331,7 @@ BLOCKS = {
     "main_job_cost": block_main_job_cost,
     "main_job_cost_short": block_main_job_cost_short,
     "first_run": block_first_run,
+    "figure_consistency": block_figure_consistency,
     "stage_times": block_stage_times,
     "fusers_reference": block_fusers_reference,
     "bayes_sweep": block_bayes_sweep,

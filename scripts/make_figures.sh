@@ -35,5 +35,10 @@ STAGE_MS=${STAGE_MS:-$DEFAULT_STAGE_MS}
 dtsbench evaluate --segmenter "$SEG" --fuser none,bayes,vote,ema --max-frames 40 \
   --clock stream --latency simulated ${STAGE_MS:+--stage-ms "$STAGE_MS"} --no-progress --figures --out "$TMP/eval"
 cp "$TMP/eval/consistency.png" "$OUT/consistency.png"
+# the run behind it (command, date, versions, every number drawn): docs/visualising.md's caption
+# is written from it by scripts/docs_numbers.py (block figure_consistency)
+mkdir -p docs/data
+cp "$TMP/eval/results.json" docs/data/consistency_results.json
+python3 scripts/docs_numbers.py
 
 ls -l "$OUT"/*.png
