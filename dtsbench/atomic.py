@@ -94,8 +94,11 @@ def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterat
     An exclusive ``flock`` on ``folder/.dtsbench.lock``, which holds the holder's pid for the
     message. The kernel drops the lock when its process ends, however it ends (kill -9 included),
     so a dead run never leaves the folder held; the file itself may stay. Reentrant: the CLI holds
-    the folder for its whole command and ``evaluate`` takes it again inside.
+    the folder for its whole command and ``evaluate`` takes it again inside. A folder made here
+    that holds nothing but the lock file when it is released (a run that failed before writing)
+    is removed again.
     """
+    created = not os.path.lexists(folder)
     folder = output_folder(folder)
     key = os.path.realpath(folder)
     if key in _held:
@@ -138,6 +141,12 @@ def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterat
         yield folder
     finally:
         del _held[key]
+        try:
+            if created and os.listdir(folder) == [LOCK_NAME]:
+                os.unlink(lock_path)  # while still held: no other run can be using it
+                os.rmdir(folder)
+        except OSError:
+            pass
         fh.close()  # releases the flock
 
 

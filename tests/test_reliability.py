@@ -846,3 +846,10 @@ def test_generating_the_benchmark_without_a_terminal_prints_plain_lines(tmp_path
     assert any(ln.startswith("dtsbench: simulating: 0/2 scans") for ln in lines)
     assert any(ln.startswith("dtsbench: simulating: 2/2 scans") for ln in lines)
     assert "\r" not in err
+
+
+def test_a_run_that_fails_before_writing_leaves_no_out_folder(tmp_path):
+    out = tmp_path / "runs" / "eval-1"
+    p = run("evaluate", "--data", tmp_path / "missing", "--segmenter", "oracle", "--out", out, "--no-progress")
+    assert p.returncode == 2
+    assert not out.exists()
