@@ -76,7 +76,10 @@ def output_folder(path: "str | os.PathLike[str]") -> Path:
         raise OutputError(path, "exists and is not a folder: give a folder for the outputs")
     try:
         path.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            raise OutputError(blocker, f"exists and is not a folder, so {path} cannot be made below it") from None
         raise OutputError(path, "a part of this path is a file, not a folder") from None
     except OSError as exc:
         raise OutputError(path, f"cannot create the output folder: {_reason(exc)}") from exc

@@ -853,3 +853,11 @@ def test_a_run_that_fails_before_writing_leaves_no_out_folder(tmp_path):
     p = run("evaluate", "--data", tmp_path / "missing", "--segmenter", "oracle", "--out", out, "--no-progress")
     assert p.returncode == 2
     assert not out.exists()
+
+
+def test_save_predictions_below_an_existing_file_names_the_file(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=1)
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--save-predictions", blocker)))
+    assert f"{blocker}: exists and is not a folder" in line
