@@ -861,3 +861,16 @@ def test_save_predictions_below_an_existing_file_names_the_file(tmp_path):
     blocker.write_text("x")
     line = one_error_line(run(*evaluate_args(data, tmp_path / "run", "--save-predictions", blocker)))
     assert f"{blocker}: exists and is not a folder" in line
+
+
+def test_an_unreadable_kitti_tracking_velodyne_folder_is_named(tmp_path):
+    from toydata_benchmark import write_kitti_tracking
+
+    data = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=2, n_points=50)
+    velo = data / "training" / "velodyne"
+    velo.chmod(0)
+    try:
+        line = one_error_line(run_without_root_override("inspect", data))
+    finally:
+        velo.chmod(0o755)
+    assert f"{velo}: cannot read the folder: Permission denied" in line

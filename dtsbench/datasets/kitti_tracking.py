@@ -51,7 +51,7 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
-from dtsbench.datasets.io import (LABEL_IGNORE_16, check_rigid, finite_points, frame_number, list_frames, read_bin,
+from dtsbench.datasets.io import (LABEL_IGNORE_16, cannot_read, check_rigid, finite_points, frame_number, list_frames, read_bin,
                                   read_label, read_text, warn_ignored)
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
@@ -241,6 +241,8 @@ def _is_split_folder(path: Path) -> bool:
     velo = path / "velodyne"
     try:
         return velo.is_dir() and any(p.is_dir() for p in velo.iterdir())
+    except PermissionError as exc:  # a velodyne/ that cannot be listed: say so, not "no known layout"
+        raise cannot_read(velo, exc, "folder") from None
     except OSError:
         return False
 
@@ -339,6 +341,7 @@ class KittiTrackingDataset(Dataset):
     """The KITTI tracking benchmark (and dtsbench's simulated benchmarks, which share its layout)."""
 
     format = "kitti_tracking"
+    scored_field = "camera"
     description = (
         "training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
         "oxts/SSSS.txt (KITTI tracking)"
@@ -358,7 +361,10 @@ class KittiTrackingDataset(Dataset):
             or (self.split_dir / "label_02").is_dir()
             or (self.split_dir / "point_labels").is_dir()
         )
-        self._ids = sorted(p.name for p in velo.iterdir() if p.is_dir())
+        try:
+            self._ids = sorted(p.name for p in velo.iterdir() if p.is_dir())
+        except OSError as exc:
+            raise cannot_read(velo, exc, "folder") from None
         if not self._ids:
             raise DataError(velo, "no sequence folders (velodyne/SSSS/)")
         for sid in self._ids:
