@@ -77,14 +77,20 @@ SLOW_FUSER = '''
 import os, time
 
 class Slow:
-    """Sleeps per scan after the first sequence (so that an interrupt lands mid-sequence)."""
+    """After the first sequence: marks DTSB_MARK, then waits per scan (so that an interrupt or a
+    second run lands mid-sequence): until the file DTSB_RELEASE exists where that is set, else 0.5 s."""
     def reset(self):
         pass
     def update(self, scan, probs):
         if scan.sequence != "00":
             with open(os.environ["DTSB_MARK"], "a") as fh:
                 fh.write("x")
-            time.sleep(0.5)
+            release = os.environ.get("DTSB_RELEASE")
+            deadline = time.time() + 120
+            while release and not os.path.exists(release) and time.time() < deadline:
+                time.sleep(0.05)
+            if not release:
+                time.sleep(0.5)
         return probs
 '''
 
@@ -118,7 +124,8 @@ def test_sigint_during_evaluate_exits_130_and_keeps_finished_sequences(tmp_path)
     out = tmp_path / "run"
     mark = tmp_path / "mark"
     proc = subprocess.Popen([DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", f"none,{plugin}:Slow"))],
-                            env=dict(os.environ, DTSB_MARK=str(mark)), stdout=subprocess.PIPE,
+                            env=dict(os.environ, DTSB_MARK=str(mark), DTSB_RELEASE=str(tmp_path / "never")),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         _wait_for(lambda: mark.exists() and (out / "results.json").exists(), proc)
@@ -234,15 +241,16 @@ def test_real_kitti_poses_and_calibrations_pass_the_rigidity_check():
 
 
 # -- 3: one run at a time in an --out folder ------------------------------------------------------
-def _start_slow_run(tmp_path, data, out, fusers="none,{plugin}:Slow"):
+def _start_slow_run(tmp_path, data, out, fusers="none,{plugin}:Slow", release=None):
+    """A run that is inside sequence 01 when this returns (and waits there until ``release`` exists)."""
     plugin = tmp_path / "slow.py"
     plugin.write_text(SLOW_FUSER)
     mark = tmp_path / "mark"
     if mark.exists():
         mark.unlink()
     args = [DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", fusers.format(plugin=plugin)))]
-    proc = subprocess.Popen(args, env=dict(os.environ, DTSB_MARK=str(mark)), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    env = dict(os.environ, DTSB_MARK=str(mark), **({"DTSB_RELEASE": str(release)} if release else {}))
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(lambda: mark.exists(), proc)  # it is inside sequence 01, holding --out
     return proc, args
 
@@ -251,9 +259,11 @@ def _start_slow_run(tmp_path, data, out, fusers="none,{plugin}:Slow"):
 def test_a_second_run_into_a_held_out_folder_is_refused(tmp_path):
     data = semantic(tmp_path)
     out = tmp_path / "run"
-    first, _ = _start_slow_run(tmp_path, data, out)
+    release = tmp_path / "release"
+    first, _ = _start_slow_run(tmp_path, data, out, release=release)
     try:
-        second = run(*evaluate_args(data, out, "--fuser", "none"))
+        second = run(*evaluate_args(data, out, "--fuser", "none"))  # while the first waits in 01
+        release.write_text("")
         stdout, stderr = first.communicate(timeout=120)
     finally:
         if first.poll() is None:
