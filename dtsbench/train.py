@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -409,8 +410,14 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         raise DtsbenchError("no training frames")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    # under torchrun: one of WORLD_SIZE processes (dtsbench.distributed); else a plain run
+    from dtsbench.distributed import DistContext
+
+    dist_ctx = DistContext.from_env(cfg.device)
+    if not dist_ctx.is_main:  # rank 0 logs and writes checkpoints
+        log, progress = (lambda _m: None), False
     view = get_view(cfg.view)
-    device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    device = dist_ctx.device(torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")))
     nc = classes.num_classes
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -435,6 +442,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     else:
         model = DBLiDARNet(5, nc, replace(PRESETS[cfg.preset], dropout=cfg.dropout))
     model = model.to(device).to(memory_format=torch.channels_last)
+    net = dist_ctx.wrap(model)  # model itself, or its DDP wrapper (global BatchNorm)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     step, epoch, best = 0, 0, -1.0
     history: list[dict] = []
@@ -487,6 +495,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 "steps_per_epoch": steps_per_epoch}
 
     def save_working():
+        if not dist_ctx.is_main:
+            return
         ckpt.save(out, model, classes=classes, view=view, norm=norm, meta=meta(),
                   optimizer=opt.state_dict(),
                   progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)})
@@ -540,7 +550,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}"
             + (f" pseudo-label agreement {rec['val_pseudo_iou']}" if "val_pseudo_iou" in rec else ""))
         save_working()
-        if rec.get("best") and best_out is not None:
+        if rec.get("best") and best_out is not None and dist_ctx.is_main:
             ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     stop_reason = "epochs done"
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
@@ -556,17 +566,17 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 if step >= limit_steps:
                     break
                 img, lab = batcher.batch(order[b:b + cfg.batch_size])
+                img, lab = dist_ctx.shard(img), dist_ctx.shard(lab)  # all of it in a plain run
                 x = torch.from_numpy(img).permute(0, 3, 1, 2).to(device).contiguous(
                     memory_format=torch.channels_last)
                 y = torch.from_numpy(lab.astype(np.int64)).to(device)
-                logits = model(x)
-                loss = weighted_loss(logits, y, w_t)
+                logits = net(x)
+                loss, lv = dist_ctx.weighted_loss(logits, y, w_t)  # lv: the global batch's loss
                 total = loss + cfg.l2 * conv_weight_l2(model)
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 opt.step()
                 step += 1
-                lv = float(loss.detach())
                 running = lv if running is None else 0.95 * running + 0.05 * lv
                 bar.update(1)
                 bar.set_postfix(loss=f"{running:.3f}", epoch=epoch)
@@ -599,8 +609,9 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     meta_base["stop_reason"] = stop_reason
     meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
     save_working()
-    if best_out is not None and not Path(best_out).exists():
+    if best_out is not None and not Path(best_out).exists() and dist_ctx.is_main:
         ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+    dist_ctx.close()
     return meta()
 
 
@@ -670,3 +681,9 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
     log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
         f"teacher {cfg.teacher}")
     return train_ex, val_ex, record
+
+
+if __name__ == "__main__":  # python -m dtsbench.train ARGS == dtsbench train ARGS (torchrun -m dtsbench.train)
+    from dtsbench.cli import main as _main
+
+    sys.exit(_main(["train", *sys.argv[1:]]))

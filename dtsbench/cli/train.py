@@ -118,5 +118,9 @@ def train(
                             log=lambda m: typer.echo(m, err=True), record=record,
                             unlabelled=list(unlabelled or []))
     last = meta["history"][-1] if meta["history"] else {}
+    import os
+
+    if os.environ.get("RANK", "0") != "0":  # under torchrun: rank 0 reports
+        return
     typer.echo(f"wrote {out} (step {meta['step']}, best validation mIoU {meta['best_val_miou']:.3f}; "
                f"last {last.get('val_iou')})")

@@ -1,0 +1,205 @@
+"""``dtsbench train`` under ``torchrun``: data-parallel training with torch.distributed (DDP).
+
+``torchrun --nproc_per_node N -m dtsbench.train ARGS`` (ARGS those of ``dtsbench train``) starts N
+processes; each finds RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR in its environment and
+``dtsbench.train.train`` then trains one model together with the others:
+
+- the backend is gloo on the CPU, nccl on CUDA (one GPU per process: ``cuda:LOCAL_RANK``);
+- every process draws the same global batch from the same seed (order, crops, augmentation)
+  and keeps its share, items ``rank::world`` (what ``DistributedSampler`` gives each rank); the
+  global batch is ``--batch-size``, as in a single process;
+- the loss of a process is its share of the global batch's weighted loss (numerator over the
+  GLOBAL weight sum, times world: DDP's gradient average is then the single-process gradient),
+  and BatchNorm normalises over the global batch (``GlobalBatchNorm2d``: sums all-reduced,
+  differentiably, on any backend; torch's SyncBatchNorm is CUDA-only), so N processes on a global
+  batch B compute the same loss and weights as one process on B, to float rounding (dropout
+  aside: its masks are drawn per process);
+- only rank 0 writes checkpoints and logs; every process validates (the same weights).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+
+def env_world_size() -> int:
+    try:
+        return int(os.environ.get("WORLD_SIZE", "1"))
+    except ValueError:
+        return 1
+
+
+@dataclass
+class DistContext:
+    """This process's place in a distributed run; world 1: a plain single-process run."""
+
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+    owns_group: bool = False
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @classmethod
+    def from_env(cls, device: str | None = None) -> "DistContext":
+        """Join the process group torchrun describes (env://), or a single-process context."""
+        import torch
+        import torch.distributed as dist
+
+        world = env_world_size()
+        if world <= 1:
+            return cls()
+        owns = False
+        if not dist.is_initialized():
+            cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
+            dist.init_process_group(backend="nccl" if cuda else "gloo", init_method="env://")
+            owns = True
+        return cls(rank=dist.get_rank(), world=dist.get_world_size(),
+                   local_rank=int(os.environ.get("LOCAL_RANK", "0")), owns_group=owns)
+
+    def device(self, device):
+        """cuda -> this process's GPU (cuda:LOCAL_RANK); anything else unchanged."""
+        import torch
+
+        if self.active and device.type == "cuda" and device.index is None:
+            torch.cuda.set_device(self.local_rank)
+            return torch.device("cuda", self.local_rank)
+        return device
+
+    def wrap(self, model):
+        """The module to run forward through: ``model`` itself, or its DDP wrapper with global
+        BatchNorm (parameters and buffers stay ``model``'s: checkpoints save ``model``)."""
+        if not self.active:
+            return model
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        global_batchnorm(model)
+        dev = next(model.parameters()).device
+        return DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    def shard(self, batch):
+        """This process's items of a global batch (rank::world)."""
+        return batch if not self.active else batch[self.rank::self.world]
+
+    def weighted_loss(self, logits, target, weights):
+        """(loss to back-propagate, the global batch's loss value as a float).
+
+        Single process: ``dtsbench.train.weighted_loss``. Distributed: this share's weighted
+        cross-entropy sum over the global weight sum, times world."""
+        import torch
+        import torch.distributed as dist
+        import torch.nn.functional as F
+
+        if not self.active:
+            from dtsbench.train import weighted_loss
+
+            loss = weighted_loss(logits, target, weights)
+            return loss, float(loss.detach())
+        valid = target >= 0
+        t = target.clamp_min(0)
+        ce = F.cross_entropy(logits, t, reduction="none")
+        w = weights[t] * valid
+        sums = torch.stack([(ce.detach() * w).sum(), w.sum()]).double()
+        dist.all_reduce(sums)
+        denom = float(sums[1])
+        if denom <= 0:
+            return logits.sum() * 0.0, 0.0
+        loss = (ce * w).sum() / denom * self.world
+        return loss, float(sums[0]) / denom
+
+    def close(self) -> None:
+        if self.owns_group:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+            self.owns_group = False
+
+
+def _global_bn_forward(self, x):
+    """BatchNorm2d over the items of every process (training); the module's own otherwise."""
+    import torch
+    import torch.distributed as dist
+
+    all_reduce = _AllReduce.apply
+    if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
+        return type(self).__mro__[1].forward(self, x)
+    c = x.shape[1]
+    xs = x.float()
+    # two passes, as torch's own kernel is exact enough: the global mean, then the global
+    # mean squared deviation from it; all_reduce is differentiable, so the gradient flows
+    # through every process's items
+    n_local = float(x.shape[0] * x.shape[2] * x.shape[3])
+    s1 = all_reduce(torch.cat([xs.sum((0, 2, 3)), torch.full((1,), n_local, device=x.device)]))
+    n = s1[-1].detach()
+    mean = s1[:c] / n
+    var = all_reduce(((xs - mean[None, :, None, None]) ** 2).sum((0, 2, 3))) / n
+    if self.track_running_stats:
+        with torch.no_grad():
+            self.num_batches_tracked += 1
+            m = self.momentum if self.momentum is not None else 1.0 / float(self.num_batches_tracked)
+            unbiased = var.detach() * (n / (n - 1).clamp_min(1))
+            self.running_mean.mul_(1 - m).add_(mean.detach().to(self.running_mean.dtype), alpha=m)
+            self.running_var.mul_(1 - m).add_(unbiased.to(self.running_var.dtype), alpha=m)
+    y = (xs - mean[None, :, None, None]) * torch.rsqrt(var + self.eps)[None, :, None, None]
+    if self.affine:
+        y = y * self.weight[None, :, None, None] + self.bias[None, :, None, None]
+    return y.to(x.dtype)
+
+
+def _all_reduce_function():
+    import torch
+    import torch.distributed as dist
+
+    class AllReduceSum(torch.autograd.Function):
+        """Sum over the processes; its gradient is the sum of every process's gradient."""
+
+        @staticmethod
+        def forward(ctx, t):
+            t = t.clone()
+            dist.all_reduce(t)
+            return t
+
+        @staticmethod
+        def backward(ctx, g):
+            g = g.clone()
+            dist.all_reduce(g)
+            return g
+
+    return AllReduceSum
+
+
+class _Lazy:
+    fn = None
+
+    @property
+    def apply(self):
+        if _Lazy.fn is None:
+            _Lazy.fn = _all_reduce_function()
+        return _Lazy.fn.apply
+
+
+_AllReduce = _Lazy()
+_GLOBAL_CLASSES: dict[type, type] = {}
+
+
+def global_batchnorm(model) -> Any:
+    """Make every BatchNorm2d of ``model`` normalise over the global batch (in place; same
+    parameters, buffers and state-dict keys)."""
+    from torch import nn
+
+    for mod in model.modules():
+        cls = type(mod)
+        if isinstance(mod, nn.BatchNorm2d) and not getattr(cls, "_dtsbench_global", False):
+            sub = _GLOBAL_CLASSES.get(cls)
+            if sub is None:
+                sub = _GLOBAL_CLASSES[cls] = type(f"Global{cls.__name__}", (cls,),
+                                                  {"forward": _global_bn_forward, "_dtsbench_global": True})
+            mod.__class__ = sub
+    return model
