@@ -54,7 +54,9 @@ class DBLiDARNetSegmenter:
 
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
-    backend      CPU only: "fast" (default), "fast-numba" or "plain", see ``BACKENDS``
+    backend      CPU only: "fast" (default), "fast-numba" or "plain", see ``BACKENDS``; or
+                 "auto": the fastest of them, timed once per machine and remembered
+                 (``dtsbench.segmenters.backend_choice``)
     fast         False: the plain module (``backend="plain"``), kept for older callers
     threads      torch CPU threads (default: torch's own choice)
     outside      "background" (default) or "uniform": probabilities of points outside the view
@@ -111,7 +113,11 @@ class DBLiDARNetSegmenter:
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.outside = outside
         self._runner = None
-        self.backend = self._pick_backend(backend, fast)
+        self.backend = self._pick_backend(None if backend == "auto" else backend, fast)
+        if backend == "auto" and self.device.type == "cpu":  # chosen by measurement, once per machine
+            from dtsbench.segmenters.backend_choice import choose
+
+            self.backend = choose(self.model, (self.view.height, self.view.width))
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
 

@@ -1,0 +1,86 @@
+"""``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine.
+
+On first use the segmenter times its CPU backends side by side (``plain``, ``fast`` and, with
+numba, ``fast-numba``; ``dblidarnet_speed.compare_backends``, batch 1 at the size it runs on,
+alternated calls, medians) and keeps the fastest; the winner is remembered in
+``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``; ``DTSBENCH_CACHE_DIR``
+overrides) under a key naming the machine (CPU model, usable cores), torch's version and thread
+count and the input size, so that later runs reuse it without timing again. Every backend gives
+the plain module's outputs to float32 rounding, so the choice changes speed, not results beyond
+rounding. The timing is announced in one line; it takes a few seconds.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+
+def cache_file() -> Path:
+    root = os.environ.get("DTSBENCH_CACHE_DIR")
+    if root:
+        return Path(root) / "backends.json"
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dtsbench" / "backends.json"
+
+
+def machine_key(size: tuple[int, int]) -> str:
+    import torch
+
+    from dtsbench.parallel import machine
+
+    m = machine()
+    return (f"{m['cpu']} | {m['usable_cores']} cores | torch {torch.__version__} | "
+            f"{torch.get_num_threads()} threads | {size[0]}x{size[1]}")
+
+
+def _load(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+        return data if isinstance(data, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def choose(model, size: tuple[int, int], *, repeats: int = 5,
+           log: Callable[[str], None] | None = None) -> str:
+    """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
+    from dtsbench.segmenters.dblidarnet_fast import numba_kernels
+    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+
+    say = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    path = cache_file()
+    key = machine_key(size)
+    known = _load(path).get(key)
+    if isinstance(known, dict) and known.get("backend") in ("plain", "fast", "fast-numba"):
+        return known["backend"]
+    from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+    runners = {"fast": FastDBLiDARNet(model)}
+    try:
+        numba_kernels()
+        runners["fast-numba"] = FastDBLiDARNet(model, kernels="numba")
+    except ImportError:
+        pass
+    say(f"dtsbench: backend=auto: timing DBLiDARNet's CPU backends ({', '.join(['plain', *runners])}) "
+        f"at {size[0]}x{size[1]} once on this machine")
+    rows = compare_backends(model, [size], repeats=repeats, runners=runners)
+    best = min(rows, key=lambda r: r["median_ms"])
+    say("dtsbench: backend=auto: " + ", ".join(f"{r['runner']} {r['median_ms']:.0f} ms" for r in rows)
+        + f": {best['runner']} (remembered in {path})")
+    data = _load(path)
+    from datetime import datetime, timezone
+
+    data[key] = {"backend": best["runner"], "median_ms": {r["runner"]: round(r["median_ms"], 2) for r in rows},
+                 "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                 "load_1_5_15": [round(x, 2) for x in os.getloadavg()]}
+    try:
+        from dtsbench.atomic import atomic_write_text
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(data, indent=1) + "\n")
+    except OSError as exc:  # a read-only home: choose again next time
+        say(f"dtsbench: warning: backend=auto: cannot remember the choice in {path}: {exc.strerror or exc}")
+    return best["runner"]

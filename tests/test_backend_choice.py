@@ -1,0 +1,43 @@
+"""``backend=auto``: DBLiDARNet's CPU backend timed once per machine, the fastest kept and
+remembered (dtsbench.segmenters.backend_choice); the same probabilities as the plain module."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dtsbench.segmenters import dblidarnet_speed
+from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+
+from test_dblidarnet_kernels import random_scan, tiny_checkpoint
+
+
+def test_auto_times_once_then_remembers(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DTSBENCH_CACHE_DIR", str(tmp_path / "cache"))
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    seg = DBLiDARNetSegmenter(weights=path, device="cpu", backend="auto")
+    assert seg.backend in ("plain", "fast", "fast-numba")
+    err = capsys.readouterr().err
+    assert "backend=auto: timing" in err and f": {seg.backend} (remembered in" in err
+    data = json.loads((tmp_path / "cache" / "backends.json").read_text())
+    (key, rec), = data.items()
+    assert rec["backend"] == seg.backend and set(rec["median_ms"]) >= {"plain", "fast"}
+    assert "cores" in key and "torch" in key and "load_1_5_15" in rec
+
+    def no_timing(*a, **k):
+        raise AssertionError("timed again")
+
+    monkeypatch.setattr(dblidarnet_speed, "compare_backends", no_timing)
+    again = DBLiDARNetSegmenter(weights=path, device="cpu", backend="auto")
+    assert again.backend == seg.backend and capsys.readouterr().err == ""
+    scan = random_scan()
+    plain = DBLiDARNetSegmenter(weights=path, device="cpu", backend="plain").predict(scan)
+    assert np.allclose(again.predict(scan), plain, atol=1e-5)
+
+
+def test_unknown_backend_still_refused(tmp_path):
+    from dtsbench.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="backend must be one of"):
+        DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"), device="cpu", backend="onnx")
