@@ -1,0 +1,257 @@
+"""``dtsbench sweep``: a fuser's options over a grid, every setting on the same segmenter outputs.
+
+    dtsbench sweep --fuser bayes --grid clamp=3,5,10 --grid gate=0.25,0.5 --out runs/sweep
+
+1. The segmenter runs once over the data (``evaluate`` with the fuser ``none`` and a scorer that
+   records every scan's probabilities to ``OUT/outputs/SEQ/FRAME.npy``); its records are the
+   ``none`` baseline.
+2. Every setting of the grid is one Ray Tune trial (in parallel, ``--workers`` at once): an
+   ``evaluate`` of the fuser with those options on the RECORDED outputs (``ReplaySegmenter``),
+   into ``OUT/trials/NAME``; a trial reports its total mIoU.
+3. ``OUT/sweep.csv``, ``OUT/sweep.md`` (one row per setting: mIoU, per-class IoU, gain over
+   ``none``) and ``OUT/sweep.png`` (mIoU per setting).
+
+Resumable: a rerun with the same ``--out`` keeps the recorded outputs and every finished trial
+(each trial's folder is an ordinary resumable evaluation) and runs only what is missing.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+
+
+def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
+    """``["clamp=3,5,10", "gate=0.25,0.5"]`` -> {"clamp": [3, 5, 10], "gate": [0.25, 0.5]}."""
+    from dtsbench.cli.options import parse_value
+
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        vals = [parse_value(v.strip()) for v in values.split(",") if v.strip()]
+        if not sep or not key.strip() or not vals:
+            raise DtsbenchError(f"--grid {item!r}: write it as option=value1,value2,...")
+        grid[key.strip()] = vals
+    if not grid:
+        raise DtsbenchError("--grid: give at least one option=value1,value2,...")
+    return grid
+
+
+def settings(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
+    keys = list(grid)
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+
+
+def setting_name(fuser: str, setting: Mapping[str, Any]) -> str:
+    return fuser + "".join(f" {k}={v}" for k, v in setting.items())
+
+
+def _folder(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "=.-_" else "_" for c in name)
+
+
+class RecordOutputs:
+    """A scorer that writes every scan's segmenter probabilities (float32) to ROOT/SEQ/FRAME.npy."""
+
+    name = "recorded_outputs"
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def reset(self, sequence, classes, fusers):
+        self.count = 0
+
+    def update(self, scan) -> None:
+        from dtsbench.atomic import atomic_write_bytes
+        import io
+
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(scan.step.probs, np.float32))
+        atomic_write_bytes(self.root / scan.scan.sequence / f"{scan.index:06d}.npy", buf.getvalue())
+        self.count += 1
+
+    def result(self):
+        return {}
+
+
+class ReplaySegmenter:
+    """The recorded outputs of a segmenter, scan by scan (``RecordOutputs``' files)."""
+
+    name = "replay"
+
+    def __init__(self, root: "str | os.PathLike[str]", label: str = "replay"):
+        self.root = Path(root)
+        self.classes = None  # follows the data's class set (chosen by the evaluation's ``classes``)
+        self.name = label
+        self._counts: dict[str, int] = {}
+
+    def reset(self) -> None:
+        self._seq = None
+        self._i = 0
+
+    def predict(self, scan) -> np.ndarray:
+        if scan.sequence != getattr(self, "_seq", None):
+            self._seq, self._i = scan.sequence, 0
+        path = self.root / scan.sequence / f"{self._i:06d}.npy"
+        self._i += 1
+        try:
+            probs = np.load(path)
+        except OSError:
+            raise DtsbenchError(f"{path}: no recorded segmenter output for this scan; delete the sweep's "
+                                "outputs folder to record them again") from None
+        if len(probs) != len(scan):
+            raise DtsbenchError(f"{path}: {len(probs)} recorded outputs for a scan of {len(scan)} points")
+        return probs
+
+
+def _trial(config: dict) -> None:
+    """One Ray Tune trial: the fuser with one setting on the recorded outputs."""
+    from ray import tune
+
+    from dtsbench.evaluate import evaluate
+
+    from dtsbench.parallel import single_thread
+
+    single_thread()
+    job = config["job"]
+    setting = config["setting"]
+    name = setting_name(job["fuser"], setting)
+    out = Path(job["out"]) / "trials" / _folder(name)
+    records = evaluate(job["data"], segmenter=ReplaySegmenter(job["outputs"], job["segmenter_label"]),
+                       fusers={name: _make_fuser(job["fuser"], {**job["fuser_opts"], **setting})},
+                       classes=job["classes"], out=out, max_frames=job["max_frames"], progress=False,
+                       figure=False, sequences=job["sequences"], command=f"dtsbench sweep: {name}")
+    total = [r for r in records if r["sequence"] == "total"][0]
+    tune.report({"miou": total["miou"] if total["miou"] is not None else float("nan")})
+
+
+def _make_fuser(spec: str, opts: Mapping[str, Any]):
+    from dtsbench.agent import _construct
+    from dtsbench import plugins
+
+    return _construct(plugins.load("fusers", spec), "fuser", spec, dict(opts))
+
+
+def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathLike[str]",
+          data: Any = None, benchmark: str | None = None, split: str = "test", segmenter: str = "dblidarnet",
+          segmenter_opts: Mapping[str, Any] | None = None, weights=None, fuser_opts: Mapping[str, Any] | None = None,
+          classes: str | None = None, format: str | None = None, sequences=None, max_frames: int | None = None,
+          workers: int | None = None, ray_address: str | None = None, progress: bool = False,
+          log=print) -> dict[str, Any]:
+    """Run every setting of ``grid`` for ``fuser`` on one recording of the segmenter's outputs."""
+    from dtsbench.evaluate import evaluate, resolve_data
+
+    out = Path(out)
+    combos = settings(grid)
+    _make_fuser(fuser, {**(fuser_opts or {}), **combos[0]})  # a bad option fails here, in one line
+    outputs = out / "outputs"
+    source = resolve_data(data, benchmark, split, progress=progress)
+    log(f"dtsbench sweep: the segmenter's outputs ({segmenter}) -> {outputs}")
+    base = evaluate(source, segmenter=segmenter, segmenter_opts=segmenter_opts, weights=weights, fusers="none",
+                    classes=classes, format=format, sequences=sequences, max_frames=max_frames,
+                    out=out / "baseline", progress=progress, figure=False, scorers=[RecordOutputs(outputs)],
+                    command="dtsbench sweep: baseline")
+    base_total = [r for r in base if r["sequence"] == "total"][0]
+    seg_label = base_total["segmenter"]
+    job = {"fuser": fuser, "fuser_opts": dict(fuser_opts or {}), "out": os.fspath(out.resolve()),
+           "outputs": os.fspath(outputs.resolve()), "data": os.fspath(Path(source).resolve()),
+           "classes": base_total["classes"], "max_frames": max_frames, "segmenter_label": seg_label,
+           "sequences": sorted({r["sequence"] for r in base if r["sequence"] != "total"}, key=str)}
+    todo = [s for s in combos if not _finished(out, fuser, s)]
+    log(f"dtsbench sweep: {len(combos)} settings of {fuser}, {len(combos) - len(todo)} finished before; "
+        f"running {len(todo)} as Ray Tune trials")
+    if todo:
+        _run_trials(job, todo, out, workers, ray_address)
+    rows = []
+    for s in combos:
+        res = json.loads((out / "trials" / _folder(setting_name(fuser, s)) / "results.json").read_text())
+        rows.append({"setting": s, "name": setting_name(fuser, s), "total": res["totals"][0]})
+    table = {"fuser": fuser, "grid": {k: list(v) for k, v in grid.items()}, "baseline": base_total, "rows": rows,
+             "segmenter": seg_label}
+    write_outputs(out, table)
+    return table
+
+
+def _finished(out: Path, fuser: str, s: Mapping[str, Any]) -> bool:
+    p = out / "trials" / _folder(setting_name(fuser, s)) / "results.json"
+    try:
+        return bool(json.loads(p.read_text()).get("complete"))
+    except (OSError, ValueError):
+        return False
+
+
+def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, address: str | None) -> None:
+    try:
+        from ray import tune
+    except ImportError:
+        raise DtsbenchError("dtsbench sweep runs its trials on Ray Tune: pip install 'dtsbench[tune]'") from None
+    from dtsbench.parallel import RaySession, cluster_cpus
+
+    with RaySession(num_cpus=workers, address=address) as ray:
+        limit = workers or cluster_cpus(ray)
+        tuner = tune.Tuner(
+            tune.with_resources(_trial, {"cpu": 1}),
+            param_space={"job": job, "setting": tune.grid_search(todo)},
+            tune_config=tune.TuneConfig(max_concurrent_trials=limit),
+            run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
+                                      verbose=0, failure_config=tune.FailureConfig(max_failures=1)),
+        )
+        results = tuner.fit()
+        errors = [r for r in results if r.error is not None]
+        if errors:
+            setting = errors[0].config.get("setting") if errors[0].config else None
+            msg = " ".join(str(errors[0].error).split())[-300:]
+            raise DtsbenchError(f"sweep setting {setting}: its trial failed: {msg}; finished settings are kept")
+
+
+def write_outputs(out: Path, table: dict) -> None:
+    """sweep.csv, sweep.md and sweep.png from the table."""
+    from dtsbench.atomic import atomic_write_text
+
+    base = table["baseline"]
+    names = [n for n in base["iou"]]
+    keys = list(table["grid"])
+
+    def pct(v):
+        return "" if v is None else f"{100 * v:.2f}"
+
+    lines = [",".join([*keys, "miou", "gain_vs_none", *names])]
+    md = [f"# dtsbench sweep: {table['fuser']} on {table['segmenter']}'s outputs", "",
+          "| " + " | ".join([*keys, "mIoU %", "gain vs none", *names]) + " |",
+          "|" + "---|" * (len(keys) + 2 + len(names))]
+    md.append("| " + " | ".join(["none"] + [""] * (len(keys) - 1) + [pct(base["miou"]), ""]
+                                + [pct(base["iou"][n]) for n in names]) + " |")
+    for r in table["rows"]:
+        t = r["total"]
+        gain = None if t["miou"] is None or base["miou"] is None else t["miou"] - base["miou"]
+        vals = [str(r["setting"][k]) for k in keys]
+        lines.append(",".join([*vals, pct(t["miou"]), pct(gain), *[pct(t["iou"][n]) for n in names]]))
+        md.append("| " + " | ".join([*vals, pct(t["miou"]), ("" if gain is None else f"{100 * gain:+.2f}"),
+                                     *[pct(t["iou"][n]) for n in names]]) + " |")
+    atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
+    atomic_write_text(out / "sweep.md", "\n".join(md) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = ["none"] + [" ".join(f"{k}={r['setting'][k]}" for k in keys) for r in table["rows"]]
+    vals = [base["miou"] or 0.0] + [(r["total"]["miou"] or 0.0) for r in table["rows"]]
+    fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(labels) + 2), 3.5))
+    ax.bar(range(len(vals)), [100 * v for v in vals], color=["0.6"] + ["C0"] * (len(vals) - 1))
+    ax.set_xticks(range(len(vals)), labels, rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("mIoU %")
+    ax.set_ylim(min(100 * v for v in vals) - 2, max(100 * v for v in vals) + 1)
+    ax.set_title(f"{table['fuser']} on {table['segmenter']}'s outputs", fontsize=9)
+    fig.tight_layout()
+    from dtsbench.atomic import atomic_path
+
+    with atomic_path(out / "sweep.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
