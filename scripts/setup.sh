@@ -14,6 +14,10 @@ PY=${PYTHON:-python3}
 if ! "$PY" -c "import torch" 2>/dev/null; then
   "$PY" -m pip install -q torch==2.13.0
 fi
-# ros, viewer and scale: the ROS bag reader, the Rerun recordings and Ray (evaluate --workers),
+# ros, viewer, scale and tune: the ROS bag reader, the Rerun recordings, Ray (evaluate --workers)
+# and Ray Tune (dtsbench sweep),
 # which the tests exercise; docs: mkdocs, Material and mkdocstrings (CI builds the site)
-"$PY" -m pip install -q -e ".[dev,ros,viewer,scale,docs]"
+"$PY" -m pip install -q -e ".[dev,ros,viewer,scale,tune,docs]"
+# numba's on-disk cache of dtsbench's compiled kernels, so that the first evaluation does not
+# pause to compile them (about a minute; a no-op when they are cached)
+"$PY" -m dtsbench.kernels

@@ -104,6 +104,9 @@ def evaluate(
     if rerun is not None and (n_workers != 1 or ray_address is not None):
         raise DtsbenchError("--rerun writes one recording in scan order: run it with --workers 1")
     bag_options(ctx, topic, fixed_frame)
+    from dtsbench.kernels import announce
+
+    announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
     from dtsbench.atomic import folder_lock
@@ -204,6 +207,9 @@ def bench(
 
     fusers = parse_fusers(fuser)
     bag_options(ctx, topic, fixed_frame)
+    from dtsbench.kernels import announce
+
+    announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if workers is not None:
         _bench_workers(workers, save, as_json, progress, data=data, benchmark=benchmark, split=split,
                        format=data_format, sequences=[sequence] if sequence else None, segmenter=segmenter,
