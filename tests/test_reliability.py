@@ -884,3 +884,16 @@ def test_an_unreadable_kitti_tracking_velodyne_folder_is_named(tmp_path):
     finally:
         velo.chmod(0o755)
     assert f"{velo}: cannot read the folder: Permission denied" in line
+
+
+@pytest.mark.parametrize("extra", [[], ["--json"]], ids=["tables", "json"])
+def test_a_closed_stdout_stops_quietly(tmp_path, extra):
+    """``dtsbench ... | head``: no error line blaming a SystemExit or a broken pipe, exit 1 (as click)."""
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    proc = subprocess.Popen([DTSBENCH, "inspect", str(data), *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # the reader is gone before anything is written
+    stderr = proc.stderr.read()
+    proc.wait(timeout=60)
+    assert proc.returncode == 1, stderr
+    assert "error" not in stderr and "Traceback" not in stderr and "Exception ignored" not in stderr

@@ -56,6 +56,19 @@ def one_line_warnings():
         yield
 
 
+def _broken_pipe() -> int:
+    """Exit status 1 after a closed stdout, with stdout pointed at /dev/null so that Python's
+    final flush does not complain."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+    return 1
+
+
 def _raised_in(exc: BaseException) -> str:
     """``file:line`` of the frame that raised ``exc`` (the last one of its traceback)."""
     tb = exc.__traceback__
@@ -93,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         typer.echo("dtsbench: aborted", err=True)
         return 1
+    except BrokenPipeError:  # stdout closed early (dtsbench ... | head): stop quietly, as click does
+        return _broken_pipe()
     except SystemExit as exc:
+        if isinstance(exc.__context__, BrokenPipeError):  # rich's own answer to a closed stdout
+            return _broken_pipe()
         # Only code dtsbench runs (a plugin, its import) raises SystemExit here: never a silent 0.
         typer.echo(f"dtsbench: error: {_raised_in(exc)}: raised SystemExit({exc.code!r}) during the run, "
                    "which stopped it (results of finished sequences are kept)", err=True)
