@@ -897,3 +897,27 @@ def test_a_closed_stdout_stops_quietly(tmp_path, extra):
     proc.wait(timeout=60)
     assert proc.returncode == 1, stderr
     assert "error" not in stderr and "Traceback" not in stderr and "Exception ignored" not in stderr
+
+
+TORCH_FUSER = '''
+import torch
+
+class Torchy:
+    """Reads the (read-only, shared) probabilities through torch: torch warns about that."""
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        return torch.from_numpy(probs).numpy().copy()
+'''
+
+
+@pytest.mark.slow
+def test_a_torch_warning_is_one_line_around_a_run(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    plugin = tmp_path / "torchy.py"
+    plugin.write_text(TORCH_FUSER)
+    p = run(*evaluate_args(data, tmp_path / "run", "--fuser", f"none,{plugin}:Torchy"))
+    assert p.returncode == 0, p.stderr
+    warned = [ln for ln in p.stderr.splitlines() if "not writable" in ln]
+    assert len(warned) == 1 and warned[0].startswith("dtsbench: warning: The given NumPy array is not writable")
+    assert p.stderr.strip().splitlines() == warned  # nothing else: no source line, no file:line prefix
