@@ -358,7 +358,6 @@ def test_out_on_a_full_disk(tmp_path):
                                         f"{DTSBENCH} {args}")
     line = one_error_line(p)
     assert "No space left on device" in line and str(tmp_path / "mnt") in line
-    listing = subprocess.run(["unshare", "-rm", "true"])  # noqa: F841  (the tmpfs is gone with its namespace)
 
 
 # -- 10: one predicted label per point of the original file -------------------------------------------
