@@ -321,7 +321,8 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     Every count runs ``evaluate(..., workers=n)`` on the same sequences (1: this process, no Ray;
     more: a local Ray instance started before the clock starts, its start-up reported apart);
     scans/s = scans of the run / its wall-clock seconds (worker start-up, model loading and
-    every fuser included). ``scaling`` is each count's scans/s over the first count's;
+    every fuser included; one untimed scan in this process first warms the data and the kernels'
+    cache). ``scaling`` is each count's scans/s over the first count's;
     ``identical`` tells whether every count gave the same records (timings aside).
     """
     from datetime import datetime, timezone
@@ -335,6 +336,10 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     rows, first, identical = [], None, True
     before = machine()
     import torch  # noqa: F401  (imported before the clock, as the workers have it)
+
+    # untimed: one scan in this process first, so that no count pays for the first read of the
+    # data, a generated benchmark or compiling kernels
+    evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
 
     for n in counts:
         start_s = None
