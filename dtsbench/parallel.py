@@ -187,8 +187,13 @@ def run_sequence_task(blob: bytes, seq_id: str, counter=None):
                 self.pending = 0
 
     bar = _Bar()
-    out = run_sequence(agent, dataset.sequence(seq_id), dataset.classes, max_frames=recipe["max_frames"],
-                       scorers=recipe["scorers"], writers=recipe["writers"], bar=bar)
+    try:
+        out = run_sequence(agent, dataset.sequence(seq_id), dataset.classes, max_frames=recipe["max_frames"],
+                           scorers=recipe["scorers"], writers=recipe["writers"], bar=bar)
+    except DtsbenchError as exc:
+        # DataError / OutputError take (path, message) and do not unpickle from their args:
+        # the driver gets the same one line as a plain DtsbenchError
+        raise DtsbenchError(str(exc)) from None
     bar.flush()
     return out
 

@@ -151,6 +151,20 @@ def test_a_worker_that_dies_is_retried_once_then_the_run_stops(tmp_path, local_r
 
 
 @pytest.mark.slow
+def test_bad_data_in_a_task_stops_the_run_with_its_one_line(tmp_path, local_ray):
+    """A reader's DataError inside a worker reaches the driver as the same one line (DataError
+    does not unpickle from its args: the task hands it over as a plain DtsbenchError)."""
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=2, n_points=100, seed=2)
+    label = root / "sequences" / "01" / "labels" / "000001.label"
+    label.write_bytes(label.read_bytes()[:-4])  # one label short
+    with pytest.raises(DtsbenchError) as serial:
+        evaluate(root, segmenter="oracle", fusers="none", progress=False)
+    with pytest.raises(DtsbenchError) as par:
+        evaluate(root, segmenter="oracle", fusers="none", progress=False, workers=2)
+    assert str(par.value) == str(serial.value) and "000001.label" in str(par.value)
+
+
+@pytest.mark.slow
 def test_cli_workers_2_same_tables_as_workers_1(tmp_path):
     """The CLI end to end on a fresh local Ray instance (with the consistency scorer every
     evaluate runs): the same results.json records as --workers 1, and one progress bar."""
