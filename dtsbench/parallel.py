@@ -120,7 +120,7 @@ class RaySession:
             else:
                 n = self.num_cpus or usable_cores()
                 print(f"dtsbench: starting a local Ray instance with {n} single-threaded workers", file=sys.stderr)
-                ray.init(num_cpus=n, **kwargs)
+                ray.init(address="local", num_cpus=n, **kwargs)  # never a `ray start` cluster found by chance
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
             raise DtsbenchError(f"cannot start or join {where}: {' '.join(str(exc).split())}") from None
