@@ -95,19 +95,22 @@ class Agent:
         return bool(getattr(self.segmenter, "needs_ground_truth", False))
 
     # -- guarded plugin calls -------------------------------------------------------------------
-    def _call(self, label: str, what: str, fn, *args):
+    def _call(self, label: str, what: str, fn, *args, where: str | None = None):
+        where = self._scan_where if where is None else where
         try:
             return fn(*args)
         except DtsbenchError as exc:
             if isinstance(exc, PluginError) and label in str(exc):
                 raise
-            raise PluginError(f"{label} failed in {what}{self._scan_where}: {_one_line(exc)}") from exc
+            raise PluginError(f"{label} failed in {what}{where}: {_one_line(exc)}") from exc
         except (Exception, SystemExit) as exc:  # SystemExit too: a plugin's sys.exit() is no success
-            raise PluginError(f"{label} raised in {what}{self._scan_where}: {_one_line(exc)}") from exc
+            raise PluginError(f"{label} raised in {what}{where}: {_one_line(exc)}") from exc
 
-    def _check(self, label: str, what: str, out: Any, n: int, c: int | None) -> np.ndarray:
+    def _check(self, label: str, what: str, out: Any, n: int, c: int | None, where: str | None = None) -> np.ndarray:
+        where = self._scan_where if where is None else where
+
         def fault(msg: str) -> PluginError:
-            return PluginError(f"{label} returned a bad result from {what}{self._scan_where}: {msg}")
+            return PluginError(f"{label} returned a bad result from {what}{where}: {msg}")
 
         if not isinstance(out, np.ndarray):
             raise fault(f"expected a numpy array, got {type(out).__name__}")
@@ -137,26 +140,37 @@ class Agent:
 
     def step(self, scan: Scan) -> AgentStep:
         """Segment once, fuse with every fuser, take each fuser's arg-max."""
-        self._scan_where = f" at scan {scan.sequence}/{scan.frame}" if scan.sequence else f" at frame {scan.frame}"
+        self._scan_where = _where(scan)
+        return self.fuse(scan, *self.segment(scan))
+
+    def segment(self, scan: Scan) -> tuple[np.ndarray, float]:
+        """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took
+        (``step``'s first half: a pipeline runs it on the next scan while ``fuse`` runs on this)."""
+        where = _where(scan)
         n = len(scan)
         classes = getattr(self.segmenter, "classes", None)
         c = None if classes is None else len(classes)
         seg_label = plugin_label(self.segmenter, "segmenter", self.seg_name)
         t0 = time.perf_counter()
-        probs = self._call(seg_label, "predict()", self.segmenter.predict, scan)
+        probs = self._call(seg_label, "predict()", self.segmenter.predict, scan, where=where)
         t1 = time.perf_counter()
-        probs = self._check(seg_label, "predict()", probs, n, c)
+        return self._check(seg_label, "predict()", probs, n, c, where=where), t1 - t0
+
+    def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
+        """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""
+        where = _where(scan)
+        n = len(scan)
         c = probs.shape[1]
         if len(self.fusers) > 1 and probs.flags.writeable:
             # Every fuser gets the same array: read-only, so that no fuser can change another's input.
             probs = probs.view()
             probs.flags.writeable = False
-        result = AgentStep(probs=probs, timings={"segment": t1 - t0})
+        result = AgentStep(probs=probs, timings={"segment": segment_s})
         for name, f in self.fusers.items():
             label = plugin_label(f, "fuser", name)
             t0 = time.perf_counter()
-            fused = self._call(label, "update()", f.update, scan, probs)
-            fused = self._check(label, "update()", fused, n, c)
+            fused = self._call(label, "update()", f.update, scan, probs, where=where)
+            fused = self._check(label, "update()", fused, n, c, where=where)
             labels = fused.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
             t1 = time.perf_counter()
             result.fused[name] = fused
@@ -167,6 +181,11 @@ class Agent:
     def act(self, scan: Scan) -> np.ndarray:
         """The first fuser's (N,) int64 labels for ``scan`` (the Gymnasium action)."""
         return self.step(scan).labels[next(iter(self.fusers))]
+
+
+def _where(scan: Scan) -> str:
+    """`` at scan SEQ/FRAME``: where a plugin's fault happened, for its one-line error."""
+    return f" at scan {scan.sequence}/{scan.frame}" if scan.sequence else f" at frame {scan.frame}"
 
 
 def build_agent(

@@ -354,10 +354,37 @@ def _progress_enabled(progress: bool | None) -> bool:
     return bool(progress)
 
 
+def _pipelined(agent: Agent, seq, n: int):
+    """(frame, read seconds, AgentStep) of scans 0..n-1, the segmenter running on scan t+1 in a
+    second thread while the fusers run on scan t (``run_sequence(pipeline=True)``)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from dtsbench.agent import _where
+
+    def read_and_segment(i: int):
+        t0 = time.perf_counter()
+        frame = seq.frame(i)
+        t_read = time.perf_counter() - t0
+        agent.observe_ground_truth(frame.labels)
+        return frame, t_read, agent.segment(frame.scan)
+
+    with ThreadPoolExecutor(1, thread_name_prefix="dtsbench-segment") as pool:
+        ahead = pool.submit(read_and_segment, 0) if n else None
+        for i in range(n):
+            frame, t_read, (probs, seg_s) = ahead.result()
+            if i + 1 < n:
+                ahead = pool.submit(read_and_segment, i + 1)
+            agent._scan_where = _where(frame.scan)  # for the scorers' and writers' messages
+            yield frame, t_read, agent.fuse(frame.scan, probs, seg_s)
+
+
 def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None = None,
                  scorers: Iterable[Any] = (), writers: Mapping[str, PredictionWriter] | None = None,
-                 bar=None) -> tuple[dict[str, ConfusionMatrix], int, int, dict[str, list[float]], dict]:
-    """Stream one sequence through the agent; return matrices, counts, per-scan ms and scorer results."""
+                 bar=None, pipeline: bool = False) -> tuple[dict[str, ConfusionMatrix], int, int, dict[str, list[float]], dict]:
+    """Stream one sequence through the agent; return matrices, counts, per-scan ms and scorer results.
+
+    ``pipeline``: read and segment scan t+1 in a second thread while the fusers, scorers and
+    writers run on scan t (the same results; the segmenter and the fusers each use one core)."""
     scorers = list(scorers)
     n = len(seq) if max_frames is None else min(len(seq), int(max_frames))
     c = classes.num_classes
@@ -367,12 +394,16 @@ def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None
     for s in scorers:
         s.reset(seq.id, classes, agent.fuser_names)
     scored_scans = 0
+    ahead = _pipelined(agent, seq, n) if pipeline else None
     for i in range(n):
-        t0 = time.perf_counter()
-        frame = seq.frame(i)
-        t_read = time.perf_counter() - t0
-        agent.observe_ground_truth(frame.labels)
-        step = agent.step(frame.scan)
+        if ahead is not None:
+            frame, t_read, step = next(ahead)
+        else:
+            t0 = time.perf_counter()
+            frame = seq.frame(i)
+            t_read = time.perf_counter() - t0
+            agent.observe_ground_truth(frame.labels)
+            step = agent.step(frame.scan)
         timings = {"read": t_read, **step.timings}
         if frame.labels is not None:
             if len(frame.labels) != len(frame.scan):
@@ -525,6 +556,7 @@ def evaluate(
     on_sequence: Any = None,
     workers: int | None = 1,
     ray_address: str | None = None,
+    pipeline: bool = False,
 ) -> list[dict[str, Any]]:
     """Evaluate a segmenter with one or more fusers; returns the records (see the module doc).
 
@@ -545,6 +577,8 @@ def evaluate(
                 process, no Ray; None: every usable core (or the cluster's CPUs). The records
                 are the same, in the same order, whatever the count (timings aside)
     ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
+    pipeline    in this process: segment scan t+1 in a second thread while the fusers run on
+                scan t (``run_sequence``); the same records
     """
     from dtsbench.report import write_results
 
@@ -637,7 +671,7 @@ def evaluate(
 
                 result = run_sequence(
                     agent, seqs[seq_id], cs, max_frames=max_frames, scorers=scorers,
-                    writers=writers, bar=_Both())
+                    writers=writers, bar=_Both(), pipeline=pipeline)
             yield seq_id, result
 
     finished = serial()

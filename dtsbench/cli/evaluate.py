@@ -86,6 +86,10 @@ def evaluate(
     rerun: Rerun = None,
     workers: Workers = "1",
     ray_address: RayAddress = None,
+    pipeline: bool = typer.Option(False, "--pipeline/--no-pipeline",
+                                  help="With --workers 1: segment scan t+1 in a second thread while the fusers run "
+                                       "on scan t (the same results); pair it with --segmenter-opt threads=1 and "
+                                       "NUMBA_NUM_THREADS=1 so that each stage has one core (docs/scaling.md)."),
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -138,6 +142,7 @@ def evaluate(
         fusers=fusers, fuser_opts=fuser_opts_parsed, classes=classes, out=out,
         save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
         format=data_format, scorers=scorers, workers=n_workers, ray_address=ray_address,
+        pipeline=pipeline,
     )
     results = load_results(out)
     if figures:
