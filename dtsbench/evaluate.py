@@ -143,6 +143,8 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
     dataset = open_for(source, getattr(seg, "classes", None), classes, format)
     if getattr(seg, "classes", None) is None:
         seg.classes = dataset.classes  # a segmenter that follows the data (the oracle)
+    if hasattr(seg, "scored_field"):
+        seg.scored_field = getattr(dataset, "scored_field", "full")   # DBLiDARNet's coverage="auto"
     return agent, dataset, source
 
 

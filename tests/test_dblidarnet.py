@@ -193,7 +193,7 @@ def test_registered_as_a_segmenter_plugin():
 
 def test_predict_probabilities_per_point(tmp_path):
     path = tiny_checkpoint(tmp_path / "m.pt")
-    seg = DBLiDARNetSegmenter(weights=path, device="cpu")
+    seg = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="view")
     assert seg.classes is OBJECTS and seg.view == TINY and seg.name == "dblidarnet"
     scan = random_scan()
     seg.reset()
@@ -211,10 +211,41 @@ def test_predict_probabilities_per_point(tmp_path):
     ref = ref.permute(1, 2, 0).numpy()
     inside = proj.in_view
     assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
-    plain = DBLiDARNetSegmenter(weights=path, device="cpu", fast=False).predict(scan)
+    plain = DBLiDARNetSegmenter(weights=path, device="cpu", fast=False, coverage="view").predict(scan)
     assert np.allclose(plain, p, atol=1e-5)
-    uni = DBLiDARNetSegmenter(weights=path, outside="uniform").predict(scan)
+    uni = DBLiDARNetSegmenter(weights=path, outside="uniform", coverage="view").predict(scan)
     assert np.allclose(uni[~inside], 0.25)
+
+
+def test_coverage_full_labels_the_whole_turn_and_auto_follows_the_scored_field(tmp_path):
+    """coverage="full" runs the network on the view widened to 360 degrees at the same angular
+    resolution: points behind the sensor get the network's output, and the front view's
+    columns are the same pixels as the checkpoint's own view; "auto" is "view" for data scored
+    in the camera's field of view only."""
+    from dtsbench.segmenters.dblidarnet import full_turn
+
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    scan = random_scan()
+    full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
+    fv = full_turn(TINY, multiple=8)
+    assert fv.full_turn and fv.height == TINY.height and fv.width % 8 == 0
+    assert fv.width * TINY.hfov_deg / 360 == pytest.approx(TINY.width, abs=8 * TINY.hfov_deg / 360)
+    p = full.predict(scan)
+    proj = project(scan.points, fv)
+    model = ckpt.build_model(ckpt.load(path))
+    x = (proj.image - np.asarray(NORM["mean"], np.float32)) / np.asarray(NORM["std"], np.float32)
+    with torch.no_grad():
+        ref = torch.softmax(model(torch.from_numpy(x.transpose(2, 0, 1).copy())[None]), 1)[0]
+    ref = ref.permute(1, 2, 0).numpy()
+    inside = proj.in_view
+    assert inside.sum() > project(scan.points, TINY).in_view.sum()   # behind the sensor too
+    assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
+    auto = DBLiDARNetSegmenter(weights=path, device="cpu")
+    assert auto.active_view() == fv
+    auto.scored_field = "camera"
+    assert auto.active_view() == TINY
+    with pytest.raises(CheckpointError, match="coverage"):
+        DBLiDARNetSegmenter(weights=path, coverage="half")
 
 
 def test_empty_scan(tmp_path):

@@ -63,6 +63,10 @@ class Dataset(ABC):
 
     format: ClassVar[str]          # entry-point name, e.g. "kitti_tracking"
     description: ClassVar[str]     # one line, shown when no layout matches
+    # Which points can carry ground truth: "full" (any point of the scan: SemanticKITTI, your
+    # own data) or "camera" (only those in the left camera's image: KITTI tracking, SqueezeSeg).
+    # A segmenter may use it to skip what is never scored (DBLiDARNet's coverage="auto").
+    scored_field: ClassVar[str] = "full"
 
     def __init__(self, root: str | os.PathLike[str], classes: str | None = None):
         self.root = Path(root)

@@ -94,6 +94,7 @@ class SqueezeSegDataset(Dataset):
     """The SqueezeSeg / DBLiDARNet front-view range images (car, pedestrian, cyclist)."""
 
     format = "squeezeseg"
+    scored_field = "camera"
     description = "*.npy range images 64x512x6 named <drive>_<frame>.npy, or in lidar_2d/ (SqueezeSeg)"
 
     def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None):

@@ -4,10 +4,17 @@ Scan -> range image in the checkpoint's view -> the checkpoint's input normalisa
 network -> softmax -> every point reads its pixel's probabilities (points sharing a pixel share
 its prediction).
 
-Points outside the view's field of view (behind the sensor for a front view, above / below the
-vertical field of view, or with no valid range) are not seen by the network; they get probability
-1 for class 0 (background). For KITTI-style scoring they are IGNORE anyway (outside the camera
-image). ``outside="uniform"`` gives them 1/C for every class instead.
+Coverage: the network is fully convolutional, so ``coverage="full"`` runs it on the whole turn
+(the checkpoint's view widened to 360 degrees at the same angular resolution, e.g. 64 x 1296 for
+the 64 x 324 KITTI-tracking view) and every point gets the network's label; ``coverage="view"``
+runs it on the checkpoint's own view only (4x less work for a 90-degree view). ``"auto"`` (the
+default) is "view" when the data set scores only the camera's field of view (KITTI tracking,
+SqueezeSeg: ``Dataset.scored_field``, set by the evaluation) and "full" otherwise (SemanticKITTI
+scores every point: a front view leaves 60 % of its cars unseen).
+
+Points the network does not see (outside the view, above / below the vertical field of view, or
+with no valid range) get probability 1 for class 0 (background); ``outside="uniform"`` gives
+them 1/C for every class instead.
 
 By default it loads the shipped weights ``baselines/weights/{DEFAULT_WEIGHTS}`` (trained on the
 embedded benchmark's train split; see the model card there); ``weights=PATH`` loads any other
@@ -42,6 +49,17 @@ def shipped_weights_path() -> Path:
     return Path(__file__).resolve().parents[2] / "baselines" / "weights" / DEFAULT_WEIGHTS
 
 
+def full_turn(view, multiple: int = 8):
+    """``view`` widened to 360 degrees at the same angular resolution (columns rounded up to a
+    multiple of ``multiple``, the network's down-sampling); the view itself if already a full turn."""
+    from dtsbench.projection import View
+
+    if view.full_turn:
+        return view
+    width = int(np.ceil(view.width * 360.0 / view.hfov_deg / multiple) * multiple)
+    return View(view.height, width, view.fov_up_deg, view.fov_down_deg, 360.0, f"{view.name}-360")
+
+
 def _class_set(names: list[str], name: str) -> ClassSet:
     if tuple(names) == OBJECTS.names:
         return OBJECTS
@@ -72,7 +90,7 @@ class DBLiDARNetSegmenter:
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
                  fast: bool = True, threads: int | None = None, outside: str = "background",
                  num_classes: int | None = None, view: str | None = None,
-                 precision: str = "float32", backend: str | None = None):
+                 precision: str = "float32", backend: str | None = None, coverage: str = "auto"):
         import torch
 
         from dtsbench.projection import get_view
@@ -86,6 +104,10 @@ class DBLiDARNetSegmenter:
             )
         if outside not in ("background", "uniform"):
             raise CheckpointError(f"outside must be 'background' or 'uniform', got {outside!r}")
+        if coverage not in ("auto", "full", "view"):
+            raise CheckpointError(f"coverage must be 'auto', 'full' or 'view', got {coverage!r}")
+        self.coverage = coverage
+        self.scored_field = "full"     # what the data scores; the evaluation sets it (see coverage)
         obj = ckpt.load(path)
         try:
             want_view = get_view(view) if view is not None else None
@@ -96,6 +118,7 @@ class DBLiDARNetSegmenter:
             torch.set_num_threads(int(threads))
         self.path = path
         self.view = ckpt.view_of(obj, path)
+        self.full_view = full_turn(self.view, multiple=8)
         self.classes = _class_set(list(obj["classes"]["names"]), obj["classes"].get("name", ""))
         self.meta = obj.get("meta", {})
         mean = np.asarray(obj["norm"]["mean"], np.float32)
@@ -164,11 +187,18 @@ class DBLiDARNetSegmenter:
             probs = torch.softmax(logits.float(), dim=1)[0].permute(1, 2, 0)
             return probs.cpu().numpy().astype(np.float32, copy=False)
 
+    def active_view(self):
+        """The view the network runs on for this data (see ``coverage``)."""
+        mode = self.coverage
+        if mode == "auto":
+            mode = "view" if self.scored_field == "camera" else "full"
+        return self.full_view if mode == "full" else self.view
+
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, C) float32 probabilities for the scan's points."""
         from dtsbench.projection import project
 
-        proj = project(scan.points, self.view)
+        proj = project(scan.points, self.active_view())
         probs = self.pixel_probabilities(proj.image)
         c = len(self.classes)
         out = proj.gather(probs, fill=0.0).astype(np.float32, copy=False)
