@@ -17,6 +17,9 @@ def test_auto_times_once_then_remembers(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("DTSBENCH_CACHE_DIR", str(tmp_path / "cache"))
     path = tiny_checkpoint(tmp_path / "m.pt")
     seg = DBLiDARNetSegmenter(weights=path, device="cpu", backend="auto")
+    assert capsys.readouterr().err == ""  # timed on the first scan, at the size it runs on
+    scan = random_scan()
+    first = seg.predict(scan)
     assert seg.backend in ("plain", "fast", "fast-numba")
     err = capsys.readouterr().err
     assert "backend=auto: timing" in err and f": {seg.backend} (remembered in" in err
@@ -30,10 +33,10 @@ def test_auto_times_once_then_remembers(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(dblidarnet_speed, "compare_backends", no_timing)
     again = DBLiDARNetSegmenter(weights=path, device="cpu", backend="auto")
+    probs = again.predict(scan)
     assert again.backend == seg.backend and capsys.readouterr().err == ""
-    scan = random_scan()
     plain = DBLiDARNetSegmenter(weights=path, device="cpu", backend="plain").predict(scan)
-    assert np.allclose(again.predict(scan), plain, atol=1e-5)
+    assert np.allclose(probs, plain, atol=1e-5) and np.allclose(first, plain, atol=1e-5)
 
 
 def test_unknown_backend_still_refused(tmp_path):

@@ -73,8 +73,8 @@ class DBLiDARNetSegmenter:
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
     backend      CPU only: "fast" (default), "fast-numba" or "plain", see ``BACKENDS``; or
-                 "auto": the fastest of them, timed once per machine and remembered
-                 (``dtsbench.segmenters.backend_choice``)
+                 "auto": the fastest of them at the size the network runs on, timed on the
+                 first scan once per machine and remembered (``dtsbench.segmenters.backend_choice``)
     fast         False: the plain module (``backend="plain"``), kept for older callers
     threads      torch CPU threads (default: torch's own choice)
     outside      "background" (default) or "uniform": probabilities of points outside the view
@@ -137,10 +137,9 @@ class DBLiDARNetSegmenter:
         self.outside = outside
         self._runner = None
         self.backend = self._pick_backend(None if backend == "auto" else backend, fast)
-        if backend == "auto" and self.device.type == "cpu":  # chosen by measurement, once per machine
-            from dtsbench.segmenters.backend_choice import choose
-
-            self.backend = choose(self.model, (self.view.height, self.view.width))
+        # backend=auto: chosen by measurement on the first scan (its size depends on the coverage)
+        self._auto_backend = backend == "auto" and self.device.type == "cpu"
+        self._precision = precision
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
 
@@ -173,9 +172,22 @@ class DBLiDARNetSegmenter:
     def reset(self) -> None:
         """No state between scans."""
 
+    def _choose_backend(self, size: tuple[int, int]) -> None:
+        """backend=auto: the fastest CPU backend at ``size`` on this machine (timed once, remembered)."""
+        from dtsbench.segmenters.backend_choice import choose
+        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+        self._auto_backend = False
+        self.backend = choose(self.model, size)
+        self._runner = None if self.backend == "plain" else FastDBLiDARNet(
+            self.model, precision=self._precision, kernels="numba" if self.backend == "fast-numba" else "torch")
+
     def pixel_probabilities(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 5) raw range image -> (H, W, C) float32 softmax probabilities."""
         import torch
+
+        if getattr(self, "_auto_backend", False):
+            self._choose_backend(tuple(np.shape(image)[:2]))
 
         x = (np.asarray(image, np.float32) - self._mean) / self._std
         t = torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
