@@ -51,7 +51,7 @@ Rerun = Annotated[Optional[Path], typer.Option(
 
 Workers = Annotated[str, typer.Option(
     "--workers", help="Sequences evaluated at once, each a Ray task on a single-threaded worker "
-                      "(optional group scale: pip install 'dtsbench[scale]'); auto: one per usable core. "
+                      "(Ray: the optional dependency group scale of dtsbench); auto: one per usable core. "
                       "1 (default): this process alone, no Ray. Results are the same whatever the count.")]
 RayAddress = Annotated[Optional[str], typer.Option(
     "--ray-address", help="Join this Ray cluster (auto, or HOST:PORT of its head) instead of starting a "

@@ -37,7 +37,7 @@ def sweep(
 ) -> None:
     """Run a fuser with every setting of a grid (as Ray Tune trials, in parallel, resumable) on the same segmenter outputs; write one table (sweep.csv, sweep.md) and one plot (sweep.png).
 
-    The segmenter runs once (its records are the `none` baseline) and its probabilities are recorded in OUT/outputs; every setting is then an evaluation of the fuser on those recorded outputs. Needs the optional group tune (pip install 'dtsbench[tune]').
+    The segmenter runs once (its records are the `none` baseline) and its probabilities are recorded in OUT/outputs; every setting is then an evaluation of the fuser on those recorded outputs. Needs Ray Tune: the optional dependency group tune of dtsbench.
     """
     import sys
 
