@@ -528,7 +528,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
 
     limit_steps = cfg.steps if cfg.steps is not None else cfg.epochs * steps_per_epoch
     dropped = [False]
-    if state is not None and cfg.lr_drop_at is not None:
+    if state is not None and cfg.lr_drop_at is not None and init_from is None:
+        # a resumed run keeps its drop; a fine-tuning run starts at the full learning rate
         dropped[0] = bool(state.get("meta", {}).get("lr_dropped", False))
         if dropped[0]:
             for g in opt.param_groups:

@@ -30,11 +30,20 @@ def main() -> None:
     ap.add_argument("--working", type=Path, default=None,
                     help="the run's working checkpoint, for the full history (default: <weights>.resume.pt)")
     ap.add_argument("--notes", type=Path, default=None)
+    ap.add_argument("--table", action="store_true",
+                    help="append the sim-to-real comparison table (scripts/weights_table.py)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
     from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import DEFAULT_WEIGHTS
     from dtsbench.segmenters.dblidarnet_net import count_parameters
+
+    def rel(p: Path) -> str:
+        try:
+            return str(p.resolve().relative_to(REPO))
+        except ValueError:
+            return str(p)
 
     obj = ckpt.load(args.weights)
     model = ckpt.build_model(obj, args.weights)
@@ -59,8 +68,11 @@ def main() -> None:
     best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None),
                key=lambda h: h["val_miou"], default=None)
     v = obj["view"]
+    unl = data.get("unlabelled") or {}
+    init = meta.get("init_from") or {}
     lines = [
-        "# DBLiDARNet, trained on the embedded benchmark (model card)",
+        ("# DBLiDARNet, trained on the embedded benchmark (model card)" if args.weights.name == DEFAULT_WEIGHTS
+         else f"# DBLiDARNet, `{args.weights.name}` (model card; a candidate, not the default)"),
         "",
         f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
         f"(float16 tensors), sha256 `{ckpt.sha256(args.weights)}`",
@@ -77,6 +89,15 @@ def main() -> None:
         f"training, {data.get('val_frames', '?')} held out for validation (the last "
         f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
         f"{cfg.get('max_val_frames', '?')}). The test split was never read.",
+        *([f"- Real scans, unlabelled: {', '.join(f'`{x}`' for x in unl.get('paths', []))}; the teacher "
+           f"`{unl.get('teacher')}` (training-free projection baseline + Bayes filter over time) labelled "
+           f"the {unl.get('scans')} scans without ground truth ({unl.get('held_out_scans')} more held out to "
+           f"validate agreement with it), each projected at {unl.get('yaw_views')} yaw angles "
+           f"({unl.get('images')} images), a share {cfg.get('real_share')} of every epoch; pseudo-label "
+           f"pixel shares {unl.get('pixel_share_by_class')}. Frames with ground truth were never fitted "
+           f"and never chose the checkpoint."] if unl else []),
+        *([f"- Fine-tuned from `{Path(init.get('path', '')).name}` (sha256 `{init.get('sha256')}`, its step "
+           f"{init.get('step')}), the earlier shipped weights."] if init else []),
         f"- Training: {wmeta.get('step', '?')} steps of batch {cfg.get('batch_size', '?')} "
         f"({wmeta.get('epoch', '?')} full epochs of {wmeta.get('steps_per_epoch', '?')} steps) in "
         f"about {total[-1] if total else '?'} min on the CPU (torch {meta.get('torch', '?')}, "
@@ -93,15 +114,24 @@ def main() -> None:
         "",
         "## Validation (pixel IoU %, intersections and unions summed over the held-out frames)",
         "",
-        "| step | epoch | minutes | train loss | background | car | pedestrian | cyclist | mIoU (1..3) |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| step | epoch | minutes | train loss | background | car | pedestrian | cyclist | mIoU (1..3) |"
+        + (" real agreement: car | cyclist |" if unl else ""),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if unl else ""),
     ]
     for h, tm in zip(history, total):
         iou = h.get("val_iou") or {}
         cells = [f"{100 * iou[n]:.1f}" if iou.get(n) is not None else "-" for n in obj["classes"]["names"]]
-        mark = " (shipped)" if best and h["step"] == best["step"] else ""
+        mark = " (this file)" if best and h["step"] == best["step"] else ""
+        extra = ""
+        if unl:
+            pa = h.get("val_pseudo_iou") or {}
+            extra = "".join(f" {'-' if pa.get(n) is None else f'{100 * pa[n]:.1f}'} |" for n in ("car", "cyclist"))
         lines.append(f"| {h['step']}{mark} | {h['epoch']} | {tm} | {h.get('train_loss', '')} | "
-                     + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |")
+                     + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |" + extra)
+    if unl:
+        lines += ["", "The best point is the best mean of the simulated validation mIoU and the "
+                  "agreement (mIoU over the classes present) with the teacher on the held-out "
+                  "unlabelled real scans."]
     dev = []
     if cfg.get("lr") != 1e-4:
         dev.append(f"Adam learning rate {cfg.get('lr'):g} (paper 1e-4): the CPU budget allows only "
@@ -118,17 +148,39 @@ def main() -> None:
     if cfg.get("class_weights") != "squeezeseg":
         dev.append(f"class weights {cfg.get('class_weights')} from this data's pixel frequencies "
                    "(the paper's [1, 4, 10, 20] were for the SqueezeSeg data)")
-    dev.append("trained on simulated scans only; never on real KITTI")
+    if cfg.get("augment"):
+        dev.append("sensor augmentation of every training image (ring and point drop-out, range noise, "
+                   "intensity gain / gamma / noise, height shift: dtsbench.train.augment)")
+    if unl:
+        dev.append("fine-tuned on unlabelled real KITTI scans with a teacher's pseudo-labels beside the "
+                   "simulated ground truth; never on real ground truth")
+    else:
+        dev.append("trained on simulated scans only; never on real KITTI")
     lines += ["", "## Deviations from the paper's recipe", ""] + [f"- {d}" for d in dev]
     lines += [
         "",
         "## Use",
         "",
-        "`dtsbench evaluate --segmenter dblidarnet` loads this file by default; "
-        "`--weights PATH` loads another checkpoint. Points outside the 90-degree front view get "
-        "probability 1 for background (the network does not see them; KITTI-style scoring "
-        "ignores them anyway: they are outside the camera image).",
+        (f"`dtsbench evaluate --segmenter dblidarnet` loads `{args.weights.name}` by default; "
+         "`--weights PATH` loads another checkpoint. " if args.weights.name == DEFAULT_WEIGHTS else
+         f"Not the default: `dtsbench evaluate --segmenter dblidarnet --weights {rel(args.weights)}`. ")
+        + "The network runs on its own front view where the "
+        "data scores only the camera's field of view (KITTI tracking, SqueezeSeg) and on the whole "
+        "turn at the same angular resolution elsewhere (SemanticKITTI, your own scans): "
+        "`--segmenter-opt coverage=view|full` forces one.",
     ]
+    if args.table:
+        import subprocess
+        import sys
+
+        table = subprocess.run([sys.executable, str(REPO / "scripts" / "weights_table.py")],
+                               capture_output=True, text=True, check=True).stdout
+        lines += ["", "## Simulated and real data: shipped weights, candidate, projection baseline",
+                  "", "Point IoU %, from the `results.json` files under `baselines/results/` "
+                  "(`bash scripts/sim_to_real_runs.sh` runs them; `scripts/weights_table.py` "
+                  "writes this table). Real: the 3 labelled SemanticKITTI 00 frames in "
+                  "`../shared/data`, scored over all points (the whole turn); no pedestrian is in "
+                  "them, so any pedestrian prediction is wrong.", "", table.rstrip()]
     if args.notes and args.notes.exists():
         lines += ["", args.notes.read_text().rstrip()]
     text = "\n".join(lines) + "\n"

@@ -101,6 +101,12 @@ def iou(conf: np.ndarray) -> list:
     return [None if u == 0 else round(float(100 * t / u), 1) for t, u in zip(tp, union)]
 
 
+def view_deg(rec: dict) -> str:
+    from dtsbench.projection import get_view
+
+    return f"{get_view(rec['view']).hfov_deg:g}"
+
+
 def write_page(rec: dict, out: Path) -> None:
     names = ["background", "car", "pedestrian", "cyclist"]
     m = rec["machine"]
@@ -119,6 +125,13 @@ def write_page(rec: dict, out: Path) -> None:
         "![row fill](figures/sim_to_real_rows.png)",
         "",
         f"Filled pixels: real {100 * rec['fill']['real']:.1f} %, simulated {100 * rec['fill']['sim']:.1f} %.",
+        "",
+        "SemanticKITTI scores every point of the turn; the share of each class's labelled points "
+        f"that a {view_deg(rec)}-degree front view sees: "
+        + ", ".join(f"{k} {'-' if v is None else f'{100 * v:.1f} %'}" for k, v in rec.get("in_front_view", {}).items())
+        + ". The network therefore runs on the whole turn there (`coverage=full`, the default for such data).",
+        "",
+        "Below, each checkpoint on the labelled real frames, run on the whole turn unless the row says otherwise.",
         "",
     ]
     for w in rec["weights"]:
@@ -170,8 +183,15 @@ def main(argv=None) -> int:
            "hist": {"real": real_hist, "sim": sim_hist},
            "row_fill": {"real": real_fill.tolist(), "sim": sim_fill.tolist()},
            "fill": {"real": float(real_fill.mean()), "sim": float(sim_fill.mean())}, "weights": []}
+    from dtsbench.projection import project
+
+    # SemanticKITTI scores every point: how much of each class a 90-degree front view sees
+    lab = np.concatenate([fr.labels for fr in labelled])
+    inv = np.concatenate([project(fr.scan.points, view).in_view for fr in labelled])
+    rec["in_front_view"] = {n: (None if not (lab == c).any() else round(float(inv[lab == c].mean()), 3))
+                            for c, n in enumerate(["background", "car", "pedestrian", "cyclist"])}
     for w in weights:
-        seg = DBLiDARNetSegmenter(weights=w, threads=1)
+        seg = DBLiDARNetSegmenter(weights=w, threads=1, coverage="full")
         mean = seg._mean
         entry = {"name": w.name, "path": str(w), "ablation": {}}
         for name, fn in ABLATIONS.items():
@@ -180,6 +200,8 @@ def main(argv=None) -> int:
                 entry["confusion"] = conf.tolist()
             entry["ablation"][name] = iou(conf)
             print(f"{w.name}: {name}: IoU {entry['ablation'][name]}", file=sys.stderr)
+        seg.coverage = "view"
+        entry["ablation"]["front view only (coverage=view)"] = iou(confusion(seg, labelled, ABLATIONS["as is"], mean))
         rec["weights"].append(entry)
 
     args.json.parent.mkdir(parents=True, exist_ok=True)

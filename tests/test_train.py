@@ -147,6 +147,27 @@ def test_short_training_run_learns_and_checkpoint_loads_and_resumes(tmp_path: Pa
         assert model(torch.zeros(1, 5, 16, 64)).shape == (1, 4, 16, 64)
 
 
+def test_fine_tuning_a_finished_checkpoint_is_a_new_run_at_the_full_learning_rate(tmp_path: Path):
+    """A checkpoint whose run ended after its learning-rate drop, fine-tuned (cfg.teacher set,
+    no optimiser state): step 0, no inherited history, and the learning rate starts undropped
+    (it once inherited the drop and trained at a tenth of the rate it was given)."""
+    torch.manual_seed(0)
+    frames = _frames(7)
+    tr, va = project_frames(frames[:6], TINY), project_frames(frames[6:], TINY)
+    cfg = TrainConfig(view=TINY, epochs=1, lr=1e-3, crop_width=32, seed=1, dropout=0.0, lr_drop_at=0.5)
+    first, best = tmp_path / "w.pt", tmp_path / "best.pt"
+    logs: list[str] = []
+    train(tr, va, OBJECTS, cfg, first, best_out=best, log=logs.append)
+    assert ckpt.load(first)["meta"]["lr_dropped"] is True
+    logs.clear()
+    ft = TrainConfig(view=TINY, epochs=1, lr=1e-3, crop_width=32, seed=2, dropout=0.0, lr_drop_at=0.5,
+                     teacher="projection+bayes")
+    meta = train(tr, va, OBJECTS, ft, tmp_path / "ft.pt", resume=best, log=logs.append)
+    assert meta["step"] == 3 and meta["init_from"]["path"] == str(best)
+    assert [h["step"] for h in meta["history"]] == [3]
+    assert sum("learning rate dropped" in m for m in logs) == 1    # dropped in this run, once
+
+
 def test_cli_needs_exactly_one_data_source(capsys):
     from dtsbench.cli import main
 

@@ -1,0 +1,86 @@
+"""The sim-to-real comparison table of the model card, from evaluate's results.json files.
+
+    python scripts/weights_table.py            # print the markdown table
+    python scripts/weights_table.py --json docs/data/weights_table.json
+
+Rows: (data, segmenter) pairs; columns: per fuser car / pedestrian / cyclist / background IoU and
+the mean over the classes present. Every number is read from a ``results.json`` that
+``dtsbench evaluate`` wrote under ``baselines/results/`` (the runs are listed in ``RUNS``, with
+the command that makes each: ``scripts/sim_to_real_runs.sh`` runs them all).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RES = REPO / "baselines" / "results"
+RUNS = [
+    # (data label, segmenter label, results folder)
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "dblidarnet"),
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v2_dblidarnet-v4real"),
+    ("sim-v2 test (4 x 100)", "projection baseline", "fusers_projection"),
+    ("sim-v4 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "sim-v4_dblidarnet-v2"),
+    ("sim-v4 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v4_dblidarnet-v4real"),
+    ("sim-v4 test (4 x 100)", "projection baseline", "sim-v4_projection"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2)", "real-sk_dblidarnet-v2"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
+]
+FUSERS = ("none", "bayes")
+CLASSES = ("car", "pedestrian", "cyclist", "background")
+
+
+def pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def rows() -> list[dict]:
+    out = []
+    for data, seg, folder in RUNS:
+        path = RES / folder / "results.json"
+        if not path.exists():
+            out.append({"data": data, "segmenter": seg, "results": str(path.relative_to(REPO)), "missing": True})
+            continue
+        rec = json.loads(path.read_text())
+        totals = {t["fuser"]: t for t in rec["totals"]}
+        entry = {"data": data, "segmenter": seg, "results": str(path.relative_to(REPO)),
+                 "command": rec.get("command"), "finished": rec.get("finished"), "fusers": {}}
+        for f in FUSERS:
+            t = totals.get(f)
+            if t is not None:
+                entry["fusers"][f] = {"iou": t["iou"], "miou": t["miou"], "scored_scans": t["scored_scans"]}
+        out.append(entry)
+    return out
+
+
+def markdown(table: list[dict]) -> str:
+    head = "| data | segmenter | fuser | car | pedestrian | cyclist | background | mIoU |"
+    lines = [head, "|---|---|---|---:|---:|---:|---:|---:|"]
+    for e in table:
+        if e.get("missing"):
+            lines.append(f"| {e['data']} | {e['segmenter']} | (not run: {e['results']}) | | | | | |")
+            continue
+        for f, v in e["fusers"].items():
+            iou = v["iou"]
+            lines.append(f"| {e['data']} | {e['segmenter']} | {f} | " + " | ".join(pct(iou.get(c)) for c in CLASSES)
+                         + f" | {pct(v['miou'])} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    table = rows()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(table, indent=1))
+    print(markdown(table))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
