@@ -36,8 +36,10 @@ RESULTS = ROOT / "baselines" / "results"
 HEADLINE = [
     ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
     ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real_semantickitti_dblidarnet"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real_semantickitti_projection"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v4real",
+     "DBLiDARNet (candidate: sim-v4 + real pseudo-labels, not the default)"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_projection"),
 ]
 SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",
                    "oracle": "oracle (diagnostic)"}
@@ -104,14 +106,14 @@ def block_headline() -> str:
     """Segmenter x fuser totals on simulated and real data, with the gain over no fusion."""
     rows, stamps = [], []
     scored = None
-    for label, folder in HEADLINE:
+    for label, folder, *name in HEADLINE:
         if not (RESULTS / folder / "results.json").exists():
             continue
         d = load(RESULTS / folder)
         ts = totals(d)
         scored = scored or ts[0]["scored_classes"]
         base = next((t for t in ts if t["fuser"] == "none"), ts[0])
-        seg = SEGMENTER_NAMES.get(ts[0]["segmenter"], ts[0]["segmenter"])
+        seg = name[0] if name else SEGMENTER_NAMES.get(ts[0]["segmenter"], ts[0]["segmenter"])
         for t in ts:
             cells = []
             for c in scored + ["mIoU"]:
@@ -300,7 +302,7 @@ def block_projection_baseline() -> str:
     lines = ["| data | car | pedestrian | cyclist | mIoU | scored scans |", "|---|---:|---:|---:|---:|---:|"]
     srcs = []
     for label, folder in (("SemanticKITTI 00 (real, its defaults were tuned on these frames)",
-                           "real_semantickitti_projection"),
+                           "real-sk_projection"),
                           ("sim-v2 test split (simulated)", "fusers_projection")):
         if not (RESULTS / folder / "results.json").exists():
             continue

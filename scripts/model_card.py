@@ -65,8 +65,11 @@ def main() -> None:
     runs = wmeta.get("runs", [])
     cfg = meta.get("train_config", {})
     data = meta.get("data", {})
-    best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None),
-               key=lambda h: h["val_miou"], default=None)
+    def score(h):   # the rule train() chose by: the mean of the validations it ran
+        vals = [h[k] for k in ("val_miou", "val_pseudo_miou") if h.get(k) is not None]
+        return sum(vals) / len(vals)
+
+    best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None), key=score, default=None)
     v = obj["view"]
     unl = data.get("unlabelled") or {}
     init = meta.get("init_from") or {}
@@ -97,7 +100,7 @@ def main() -> None:
            f"pixel shares {unl.get('pixel_share_by_class')}. Frames with ground truth were never fitted "
            f"and never chose the checkpoint."] if unl else []),
         *([f"- Fine-tuned from `{Path(init.get('path', '')).name}` (sha256 `{init.get('sha256')}`, its step "
-           f"{init.get('step')}), the earlier shipped weights."] if init else []),
+           f"{init.get('step')}); the lineage is in the notes below."] if init else []),
         f"- Training: {wmeta.get('step', '?')} steps of batch {cfg.get('batch_size', '?')} "
         f"({wmeta.get('epoch', '?')} full epochs of {wmeta.get('steps_per_epoch', '?')} steps) in "
         f"about {total[-1] if total else '?'} min on the CPU (torch {meta.get('torch', '?')}, "
