@@ -147,14 +147,20 @@ def _stage_rows(d: dict) -> tuple[list[str], dict]:
     return rows, first
 
 
-def block_main_job_cost() -> str:
-    """What `evaluate --segmenter dblidarnet --fuser none,bayes` costs, from the reference run."""
-    folder = "dblidarnet"
+def _main_job(folder: str):
+    """The reference run's totals by fuser, the none / bayes stage medians, the scan count and
+    the main job's (none + bayes) sum of per-scan medians."""
     d = load(RESULTS / folder)
     ts = {t["fuser"]: t for t in totals(d)}
     none, bayes = ts["none"]["timings_ms"], ts["bayes"]["timings_ms"]
-    scans = ts["none"]["scans"]
     per_scan = none["read"] + none["segment"] + none["fuse"] + none["score"] + bayes["fuse"] + bayes["score"]
+    return d, ts, none, bayes, ts["none"]["scans"], per_scan
+
+
+def block_main_job_cost() -> str:
+    """What `evaluate --segmenter dblidarnet --fuser none,bayes` costs, from the reference run."""
+    folder = "dblidarnet"
+    d, ts, none, bayes, scans, per_scan = _main_job(folder)
     wall = wall_s(d)
     rows, _ = _stage_rows(d)
     lines = [
@@ -176,11 +182,7 @@ def block_main_job_cost() -> str:
 def block_main_job_cost_short() -> str:
     """The README's one paragraph on what the main job costs (from the same reference run)."""
     folder = "dblidarnet"
-    d = load(RESULTS / folder)
-    ts = {t["fuser"]: t for t in totals(d)}
-    none, bayes = ts["none"]["timings_ms"], ts["bayes"]["timings_ms"]
-    scans = ts["none"]["scans"]
-    per_scan = none["read"] + none["segment"] + none["fuse"] + none["score"] + bayes["fuse"] + bayes["score"]
+    d, ts, none, bayes, scans, per_scan = _main_job(folder)
     wall = wall_s(d)
     return (f"Later runs: the evaluation streams {scans} scans; per scan DBLiDARNet takes {none['segment']:.0f} ms "
             f"and the Bayes filter {bayes['fuse']:.0f} ms (medians), about {per_scan * scans / 1000:.0f} s for "
