@@ -1,7 +1,9 @@
 """Figures (PNG, headless): the range-image strip of the paper's Figure 1, a bird's-eye view, and per-sequence bars.
 
 Every function takes plain arrays or records (not a CLI object), writes one PNG atomically and
-returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them.
+returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them:
+``draw_window`` draws a ``Window`` (what the agent did on a few consecutive scans, filled by
+``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and ``bev.png``.
 Class colours come from the class set (for the paper's OBJECTS: ``dtsbench.labels.OBJECT_COLORS``,
 car green, pedestrian orange, cyclist blue, background grey) and are the same in every figure;
 wrong points are red, points the ground truth does not score pale (range images) or sand-coloured (bird's-eye view).
@@ -9,8 +11,9 @@ wrong points are red, points the ground truth does not score pale (range images)
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -378,9 +381,51 @@ def bar_records(records: Sequence[Mapping]) -> list[dict]:
     return rows
 
 
+# -- a window of scans: strip.png and bev.png -------------------------------------------------
+@dataclass
+class Window:
+    """What the agent did on frames A..B-1 of one sequence."""
+
+    sequence: str
+    frames: list[int] = field(default_factory=list)
+    points: list = field(default_factory=list)        # (N, 4) per scan
+    ground_truth: list = field(default_factory=list)  # (N,) or None per scan
+    segmenter: list = field(default_factory=list)     # (N,) arg-max of the segmenter per scan
+    fused: dict = field(default_factory=dict)         # fuser -> [(N,) per scan]
+    segmenter_name: str = ""
+    diagnostic: bool = False
+    classes: Any = None
+    view: Any = "kitti-tracking"
+
+
+def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> list[Path]:
+    """Write ``<prefix>strip.png`` and ``<prefix>bev.png`` for a rendered window into ``out``."""
+    out = Path(out)
+    seg = w.segmenter_name + (" (diagnostic)" if w.diagnostic else "")
+    rows = {f"segmenter\n{seg}": w.segmenter}
+    fusers = [f for f in w.fused if f != "none"]
+    for f in fusers:
+        rows[f"fused\n{f}"] = w.fused[f]
+    span = f"{w.frames[0]}-{w.frames[-1]}" if len(w.frames) > 1 else f"{w.frames[0]}"
+    title = (f"sequence {w.sequence}, frames {span}: {seg}"
+             + (f" + {', '.join(fusers)}" if fusers else "") + " (red = wrong)")
+    strip = figure_strip(w.points, w.ground_truth, rows, out / f"{prefix}strip.png",
+                         classes=w.classes, view=w.view, frames=w.frames, title=title)
+    last = len(w.frames) - 1
+    name = fusers[0] if fusers else None
+    pred = w.fused[name][last] if name else w.segmenter[last]
+    bev = figure_bev(w.points[last], w.ground_truth[last], pred, out / f"{prefix}bev.png",
+                     classes=w.classes,
+                     title=f"sequence {w.sequence}, frame {w.frames[last]}: "
+                           f"{seg}" + (f" + {name}" if name else ""))
+    return [strip, bev]
+
+
 __all__ = [
+    "Window",
     "bar_records",
     "class_palette",
+    "draw_window",
     "figure_bars",
     "figure_bev",
     "figure_strip",

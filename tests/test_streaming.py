@@ -8,17 +8,16 @@ from hypothesis import strategies as st
 
 from dtsbench.datasets.base import Frame
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.confusion import ConfusionMatrix
-from dtsbench.metrics.streaming import (
-    MISSING,
+from dtsbench.evaluation.streaming_clock import (
     MeasuredLatency,
     SimulatedLatency,
     StreamingScorer,
-    carry_labels,
     parse_stage_ms,
     schedule,
     stream,
 )
+from dtsbench.metrics.confusion import ConfusionMatrix
+from dtsbench.metrics.streaming import MISSING, carry_labels
 from dtsbench.scan import Scan
 
 C = 4
@@ -294,7 +293,7 @@ def test_evaluate_scorers_merge_sequences_into_totals():
     import json
 
     from dtsbench.metrics.consistency import ConsistencyScorer
-    from dtsbench.metrics.streaming import StreamingIoUScorer
+    from dtsbench.evaluation.scorers import StreamingIoUScorer
 
     fa = moving_frames(10, seed=1)
     fb = [Frame(Scan(f.scan.points, timestamp=f.scan.timestamp, sequence="t", frame=f.scan.frame), f.labels)
@@ -327,7 +326,7 @@ def test_evaluate_scorers_merge_sequences_into_totals():
 
 
 def test_measured_latency_scorer_and_speed():
-    from dtsbench.metrics.streaming import StreamingIoUScorer
+    from dtsbench.evaluation.scorers import StreamingIoUScorer
 
     frames = moving_frames(10, seed=3)
     offline = offline_iou(frames, Oracle(frames))

@@ -119,8 +119,8 @@ def evaluate(
     ctx.with_resource(folder_lock(out))
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
         else " ".join(sys.argv)
-    # Temporal consistency (always) and streaming IoU (--clock stream): dtsbench.metrics scorers.
-    from dtsbench.metrics.streaming import evaluation_scorers
+    # Temporal consistency (always) and streaming IoU (--clock stream, the fusers replayed on the clock).
+    from dtsbench.evaluation.scorers import evaluation_scorers
 
     seg_opts_parsed = parse_opts(segmenter_opt, "--segmenter-opt")
     fuser_opts_parsed = parse_fuser_opts(fuser_opt, fusers)
@@ -146,7 +146,7 @@ def evaluate(
     )
     results = load_results(out)
     if figures:
-        from dtsbench.cli.render import evaluation_figures
+        from dtsbench.evaluation.figures import evaluation_figures
 
         evaluation_figures(out, results, data=data, benchmark=benchmark, split=split, format=data_format,
                            classes=classes, segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,

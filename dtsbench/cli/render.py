@@ -1,17 +1,13 @@
 """``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view).
 
-The same functions make the figures of ``dtsbench evaluate --figures``: ``render_window`` runs a
-segmenter and its fusers over frames A:B of one sequence (after a few warm-up scans, so that the
-fusers have a history), ``draw_window`` writes ``strip.png`` (the paper's Figure 1: ground truth,
-segmenter, fused, as range images, wrong points red) and ``bev.png`` (the window's last scan from
-above, ground truth beside the fused prediction).
+The command only parses its options: ``dtsbench.evaluation.figures.render_window`` runs the
+agent over frames A:B of one sequence and ``dtsbench.plots.draw_window`` writes ``strip.png``
+and ``bev.png`` (the same functions make the figures of ``dtsbench evaluate --figures``).
 """
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Optional
 
 import typer
 
@@ -35,117 +31,6 @@ def parse_frames(text: str) -> tuple[int, int]:
     if start < 0 or stop <= start:
         raise DtsbenchError(f"--frames {text!r}: need 0 <= A < B")
     return start, stop
-
-
-@dataclass
-class Window:
-    """What the agent did on frames A..B-1 of one sequence."""
-
-    sequence: str
-    frames: list[int] = field(default_factory=list)
-    points: list = field(default_factory=list)        # (N, 4) per scan
-    ground_truth: list = field(default_factory=list)  # (N,) or None per scan
-    segmenter: list = field(default_factory=list)     # (N,) arg-max of the segmenter per scan
-    fused: dict = field(default_factory=dict)         # fuser -> [(N,) per scan]
-    segmenter_name: str = ""
-    diagnostic: bool = False
-    classes: Any = None
-    view: Any = "kitti-tracking"
-
-
-def render_window(agent, dataset, sequence: str, start: int, stop: int, *, warmup: int = 10,
-                  view: Any = None, on_step: Any = None) -> Window:
-    """Run ``agent`` from frame max(0, start - warmup) to stop - 1; keep frames start..stop-1.
-
-    ``on_step(frame, step, kept)``, when given, sees every scan run (kept: whether it is drawn).
-    """
-    import numpy as np
-
-    from dtsbench.errors import DataError
-
-    if sequence not in dataset.sequences:
-        raise DataError(getattr(dataset, "root", None),
-                        f"no sequence {sequence!r}; it holds {', '.join(dataset.sequences) or 'none'}")
-    seq = dataset.sequence(sequence)
-    if start >= len(seq):
-        raise DataError(getattr(dataset, "root", None),
-                        f"sequence {sequence} has {len(seq)} scans; --frames starts at {start}")
-    stop = min(stop, len(seq))
-    seg = agent.segmenter
-    w = Window(sequence, segmenter_name=agent.seg_name, classes=dataset.classes,
-               diagnostic=bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False)),
-               fused={f: [] for f in agent.fuser_names},
-               view=view or "kitti-tracking")
-    agent.reset()
-    for i in range(max(0, start - int(warmup)), stop):
-        frame = seq.frame(i)
-        agent.observe_ground_truth(frame.labels)
-        step = agent.step(frame.scan)
-        if on_step is not None:
-            on_step(frame, step, i >= start)
-        if i < start:
-            continue
-        w.frames.append(int(frame.scan.frame))
-        w.points.append(frame.scan.points)
-        w.ground_truth.append(frame.labels)
-        w.segmenter.append(np.argmax(step.probs, axis=1) if len(frame.scan) else np.zeros(0, np.int64))
-        for f in agent.fuser_names:
-            w.fused[f].append(step.labels[f])
-    return w
-
-
-def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> list[Path]:
-    """Write ``<prefix>strip.png`` and ``<prefix>bev.png`` for a rendered window into ``out``."""
-    from dtsbench import plots
-
-    out = Path(out)
-    seg = w.segmenter_name + (" (diagnostic)" if w.diagnostic else "")
-    rows = {f"segmenter\n{seg}": w.segmenter}
-    fusers = [f for f in w.fused if f != "none"]
-    for f in fusers:
-        rows[f"fused\n{f}"] = w.fused[f]
-    span = f"{w.frames[0]}-{w.frames[-1]}" if len(w.frames) > 1 else f"{w.frames[0]}"
-    title = (f"sequence {w.sequence}, frames {span}: {seg}"
-             + (f" + {', '.join(fusers)}" if fusers else "") + " (red = wrong)")
-    strip = plots.figure_strip(w.points, w.ground_truth, rows, out / f"{prefix}strip.png",
-                               classes=w.classes, view=w.view, frames=w.frames, title=title)
-    last = len(w.frames) - 1
-    name = fusers[0] if fusers else None
-    pred = w.fused[name][last] if name else w.segmenter[last]
-    bev = plots.figure_bev(w.points[last], w.ground_truth[last], pred, out / f"{prefix}bev.png",
-                           classes=w.classes,
-                           title=f"sequence {w.sequence}, frame {w.frames[last]}: "
-                                 f"{seg}" + (f" + {name}" if name else ""))
-    return [strip, bev]
-
-
-def default_window(length: int, size: int = 6, warm: int = 10) -> tuple[int, int]:
-    """The frames ``evaluate --figures`` draws: ``size`` scans after ``warm`` scans of history."""
-    start = max(0, min(warm, length - size))
-    return start, min(length, start + size)
-
-
-def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], *, data=None,
-                       benchmark=None, split: str = "test", format=None, classes=None,
-                       segmenter="dblidarnet", segmenter_opts=None, weights=None,
-                       fusers: Sequence[str] = ("none",), fuser_opts=None,
-                       sequence: str | None = None, frames: tuple[int, int] | None = None) -> list[Path]:
-    """The three figures of ``dtsbench evaluate --figures``: strip.png, bev.png, consistency.png."""
-    from dtsbench import plots
-    from dtsbench.evaluate import open_agent
-
-    out = Path(out)
-    records = list(results["records"]) + list(results.get("totals", []))
-    paths = [plots.figure_bars(plots.bar_records(records), out / "consistency.png",
-                               stream_key="stream_miou",
-                               title=f"mIoU and flip rate per sequence: {records[0]['segmenter']}"
-                                     + (" (diagnostic)" if records[0].get("diagnostic") else ""))]
-    agent, dataset, _ = open_agent(segmenter, list(fusers), segmenter_opts, fuser_opts, weights=weights,
-                                   data=data, benchmark=benchmark, split=split, classes=classes, format=format)
-    seq_id = sequence or str(records[0]["sequence"])
-    start, stop = frames or default_window(len(dataset.sequence(seq_id)))
-    window = render_window(agent, dataset, seq_id, start, stop)
-    return paths + draw_window(window, out)
 
 
 @app.command()
@@ -187,7 +72,9 @@ def render(
     are drawn only when the window fits a strip), see dtsbench.recording.
     """
     from dtsbench.cli.options import parse_fuser_opts, parse_fusers, parse_opts
-    from dtsbench.evaluate import open_agent
+    from dtsbench.evaluation.figures import render_window
+    from dtsbench.evaluation.resolve import open_agent
+    from dtsbench.plots import draw_window
 
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:

@@ -1,0 +1,118 @@
+"""Resuming an evaluation: what must be unchanged to continue a results.json, and the lock on its folder.
+
+A rerun into the same ``out`` continues only when its settings equal the stored ones and the
+content hashes of the plugins' source files, checkpoints and option files (``fingerprints``)
+are unchanged; ``_holding_out`` keeps a second run out of a folder while one writes there.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from dtsbench.agent import Agent
+from dtsbench.errors import DataError, DtsbenchError
+from dtsbench.evaluation.records import versions
+
+
+def file_hash(path: "str | os.PathLike[str]") -> str:
+    """sha256 of a file's content (hex), read in 1 MiB blocks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
+    """What a resume must find unchanged besides the settings: {what: content hash}.
+
+    The dtsbench version; the source file of every plugin class (the segmenter and each fuser,
+    a ``file.py:Class`` plugin's file included); the checkpoint the segmenter loaded (its
+    ``path`` attribute) and every option value that names an existing file (``--weights``, a
+    fuser's file option). The settings hold only paths, so without these an edited
+    ``my_fuser.py`` or a checkpoint replaced at the same path would mix old and new sequences.
+    """
+    import inspect
+
+    out = {"dtsbench version": versions().get("dtsbench", "?")}
+    plugins = [("segmenter", agent.segmenter)] + [(f"fuser {n}", f) for n, f in agent.fusers.items()]
+    for what, obj in plugins:
+        try:
+            src = inspect.getsourcefile(type(obj))
+        except TypeError:  # a class defined in C or in no file
+            src = None
+        if src and os.path.isfile(src):
+            out[f"{what} source {os.path.abspath(src)}"] = file_hash(src)
+
+    def walk(value: Any) -> Iterable[str]:
+        if isinstance(value, Mapping):
+            for v in value.values():
+                yield from walk(v)
+        elif isinstance(value, (list, tuple)):
+            for v in value:
+                yield from walk(v)
+        elif isinstance(value, (str, os.PathLike)) and str(value) and os.path.isfile(value):
+            yield os.path.abspath(value)
+
+    files = list(walk([getattr(agent.segmenter, "path", None), *options]))
+    for f in dict.fromkeys(files):
+        out[f"file {f}"] = file_hash(f)
+    return out
+
+
+def _load_previous(out: Path, config: dict) -> dict | None:
+    path = out / "results.json"
+    if not path.exists():
+        return None
+    try:
+        prev = json.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise DataError(path, "cannot resume from it: not a text file") from None
+    except (OSError, ValueError) as exc:
+        raise DataError(path, f"cannot resume from it: {exc}") from exc
+    if not isinstance(prev, dict) or not isinstance(prev.get("config"), dict) \
+            or not isinstance(prev.get("records", []), list):
+        raise DataError(path, "cannot resume from it: not a dtsbench results file (expected a JSON object with "
+                              "config and records); give a new --out or delete it")
+    old = prev["config"]
+    if old != config:
+        diff = sorted(k for k in set(config) | set(old) if config.get(k) != old.get(k))
+        if diff == ["fingerprints"]:
+            was, now = old.get("fingerprints") or {}, config["fingerprints"]
+            changed = [k for k in now if k in was and was[k] != now[k]]
+            if changed:
+                raise DtsbenchError(
+                    f"{path}: {changed[0]} changed since these results were computed (content hash or version "
+                    "differs): resuming would mix results of the old and the new; give a new --out or delete it")
+        raise DtsbenchError(
+            f"{path}: holds an evaluation with other settings ({', '.join(diff)} differ); "
+            "give a new --out or delete it"
+        )
+    return prev
+
+
+def _holding_out(fn):
+    """Run ``fn`` holding its ``out`` folder (``dtsbench.atomic.folder_lock``): a second run into
+    the same folder is refused in one line while this one writes there, instead of both writing
+    and one printing the other's results."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        out = sig.bind(*args, **kwargs).arguments.get("out")
+        if out is None:
+            return fn(*args, **kwargs)
+        from dtsbench.atomic import folder_lock
+
+        with folder_lock(out):
+            return fn(*args, **kwargs)
+
+    return wrapper
+

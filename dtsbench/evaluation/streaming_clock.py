@@ -1,0 +1,337 @@
+"""The streaming clock: which scans a single worker takes, and which output each scan is scored with.
+
+After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR:
+
+* **The clock.** Scan j arrives at its timestamp a_j; the sensor period is T (0.1 s at 10 Hz).
+  The agent is one worker: when it is free it takes the *latest* scan that has arrived (scans
+  that arrived while it was busy and were overtaken are skipped, never queued), and its output
+  for scan k is ready at finish_k = start_k + latency_k.
+* **The deadline.** Scan j is scored at its deadline d_j = a_j + T, the moment the next scan
+  arrives: against the latest output ready by then (finish_k <= d_j, k <= j). An agent faster
+  than the sensor (latency < T) therefore always has the scan's own output in time and scores
+  exactly its offline IoU; a slower one is scored on stale outputs. (Li et al. score a frame at
+  its own arrival, which puts every agent with non-zero latency one frame behind; ``grace``
+  sets the deadline to a_j + grace instead, ``grace=0`` being their strict rule.)
+* **Carrying.** A stale output of scan k < j is brought into scan j by the fusers' data
+  association (``associate(scan_k, scan_j)``: ego-motion compensated nearest neighbour within
+  a gate); a point of scan j with no match gets no label (``dtsbench.metrics.streaming``
+  scores it as wrong).
+* **Latency.** Measured (the wall-clock time the agent took on the scan), or simulated from
+  fixed per-stage times (e.g. the medians ``dtsbench bench`` measured) divided by a speed
+  factor, so that a result does not depend on how loaded the machine was and reruns exactly.
+
+``schedule`` is the clock as a pure function of arrival times and latencies; ``StreamingScorer``
+runs the same clock online, scan by scan, so an evaluation loop can feed a stateful agent only
+the scans it would really have processed (``wants`` -> ``submit`` -> ``score``), and hands what
+was ready in time to the counts of ``dtsbench.metrics.streaming``. ``stream`` replays one
+sequence through a function on the clock; ``dtsbench.evaluation.scorers`` replays the fusers
+of an evaluation on it.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from dtsbench.metrics.consistency import Associate, default_associate
+from dtsbench.metrics.streaming import MISSING, StreamingCounts, StreamingResult, carry_labels
+from dtsbench.scan import Scan
+
+SENSOR_PERIOD = 0.1
+"""Seconds between scans of the 10 Hz sensors of KITTI."""
+
+
+# -- latency ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimulatedLatency:
+    """A deterministic latency: the sum of fixed per-stage times, divided by ``speed``.
+
+    ``stage_ms`` e.g. ``{"segment": 630.0, "fuse": 6.0}`` (milliseconds per scan);
+    ``speed`` 10 asks what a 10x faster machine would get.
+    """
+
+    stage_ms: Mapping[str, float]
+    speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.speed > 0:
+            raise ValueError(f"speed must be > 0, got {self.speed}")
+        for k, v in self.stage_ms.items():
+            if not (math.isfinite(float(v)) and float(v) >= 0):
+                raise ValueError(f"stage time {k}={v} ms must be a finite number >= 0")
+
+    @property
+    def seconds(self) -> float:
+        return sum(float(v) for v in self.stage_ms.values()) / 1000.0 / self.speed
+
+    def __call__(self, measured_s: float | None = None) -> float:
+        return self.seconds
+
+    def describe(self) -> dict:
+        return {"mode": "simulated", "stage_ms": dict(self.stage_ms), "speed": self.speed,
+                "latency_ms": round(self.seconds * 1000.0, 6)}
+
+
+@dataclass(frozen=True)
+class MeasuredLatency:
+    """The agent's measured wall-clock time on each scan, divided by ``speed``."""
+
+    speed: float = 1.0
+
+    def __call__(self, measured_s: float | None = None) -> float:
+        if measured_s is None:
+            raise ValueError("measured latency needs the measured time of the scan")
+        return float(measured_s) / self.speed
+
+    def describe(self) -> dict:
+        return {"mode": "measured", "speed": self.speed}
+
+
+def parse_stage_ms(text: str) -> dict[str, float]:
+    """``"segment=630,fuse=6"`` -> {"segment": 630.0, "fuse": 6.0} (milliseconds)."""
+    out: dict[str, float] = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, sep, val = part.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[key.strip()] = float(val)
+        except ValueError:
+            raise ValueError(f"stage time {part!r} is not STAGE=MILLISECONDS") from None
+    if not out:
+        raise ValueError("no stage times given (expected e.g. segment=630,fuse=6)")
+    return out
+
+
+# -- the clock as a pure function ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Schedule:
+    """What the single worker did with each of M scans.
+
+    processed (M,) bool   the worker ran the agent on this scan
+    start, finish (M,)    when it started and when its output was ready (NaN if skipped)
+    deadline (M,)         when the scan is scored
+    source (M,) int64     the scan whose output is scored on this scan (-1: none ready yet)
+    """
+
+    arrivals: np.ndarray
+    processed: np.ndarray
+    start: np.ndarray
+    finish: np.ndarray
+    deadline: np.ndarray
+    source: np.ndarray
+
+    @property
+    def staleness(self) -> np.ndarray:
+        """(M,) scans between each scan and the output it is scored with (-1 where none)."""
+        idx = np.arange(len(self.source))
+        return np.where(self.source >= 0, idx - self.source, -1)
+
+
+def _deadlines(arrivals: np.ndarray, period: float, grace: float | None) -> np.ndarray:
+    return arrivals + (period if grace is None else float(grace))
+
+
+def schedule(
+    arrivals: Sequence[float] | np.ndarray,
+    latencies: Sequence[float] | np.ndarray | float,
+    *,
+    period: float = SENSOR_PERIOD,
+    grace: float | None = None,
+) -> Schedule:
+    """The streaming clock for scans arriving at ``arrivals`` (s), each taking ``latencies`` (s).
+
+    ``latencies[k]`` is what processing scan k would take (only the processed ones are read).
+    The worker takes scan j when it becomes free before the next scan arrives (free < a_j + T);
+    scans are scored at a_j + T, or a_j + ``grace`` when given.
+    """
+    a = np.asarray(arrivals, dtype=np.float64).reshape(-1)
+    m = a.size
+    lat = np.broadcast_to(np.asarray(latencies, dtype=np.float64), (m,))
+    if np.any(np.diff(a) <= 0):
+        raise ValueError("scan arrival times must increase strictly")
+    if np.any(~np.isfinite(lat)) or np.any(lat < 0):
+        raise ValueError("latencies must be finite and >= 0")
+    processed = np.zeros(m, dtype=bool)
+    start = np.full(m, np.nan)
+    finish = np.full(m, np.nan)
+    # The worker's choices depend on its own previous finish time: a recurrence over scans
+    # (not over points), so a loop over the M scans is the natural form.
+    free = -math.inf
+    for j in range(m):
+        if free < a[j] + period:
+            processed[j] = True
+            start[j] = max(free, a[j])
+            finish[j] = start[j] + lat[j]
+            free = finish[j]
+    deadline = _deadlines(a, period, grace)
+    done = np.flatnonzero(processed)
+    fin = finish[done]  # increasing: one worker, in order
+    # Latest processed k <= j with finish_k <= d_j.
+    pos = np.searchsorted(fin, deadline, side="right") - 1
+    pos = np.minimum(pos, np.cumsum(processed) - 1)  # only outputs of scans k <= j
+    src = np.where(pos >= 0, done[np.maximum(pos, 0)], -1)
+    return Schedule(a, processed, start, finish, deadline, src.astype(np.int64))
+
+
+# -- the clock online, feeding the streaming counts ---------------------------------------------
+@dataclass
+class _Output:
+    index: int
+    scan: Scan
+    labels: np.ndarray
+    finish: float
+
+
+class StreamingScorer(StreamingCounts):
+    """The streaming clock run online over one sequence, with its confusion counts.
+
+    Per scan, in order::
+
+        if scorer.wants(scan):                 # is the worker free before the next scan?
+            labels = agent.act(scan)           # only the scans it would really process
+            scorer.submit(scan, labels, latency_s)
+        scorer.score(frame)                    # against the latest output ready in time
+
+    ``reset_sequence()`` (or a new sequence id) restarts the clock; counts accumulate and
+    ``merge`` across sequences (``dtsbench.metrics.streaming.StreamingCounts``). Options:
+    ``period`` (s, 0.1 = 10 Hz), ``grace`` (deadline a_j + grace instead of a_j + period),
+    ``associate`` / ``gate`` for carrying outputs.
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        *,
+        period: float = SENSOR_PERIOD,
+        grace: float | None = None,
+        associate: Associate | None = None,
+        gate: float | None = None,
+        latency: dict | None = None,
+    ) -> None:
+        if not period > 0:
+            raise ValueError(f"the sensor period must be > 0 s, got {period}")
+        self.period = float(period)
+        self.grace = grace
+        self._associate = associate
+        self._gate = gate
+        super().__init__(num_classes, latency=latency)
+
+    def reset(self) -> None:
+        super().reset()
+        self.reset_sequence()
+
+    def reset_sequence(self) -> None:
+        self._sequence: str | None = None
+        self._free = -math.inf
+        self._index = 0  # position of the next scan in the sequence
+        self._outputs: deque[_Output] = deque()
+        self._last_source = -1
+
+    def associator(self) -> Associate:
+        if self._associate is None:
+            self._associate = default_associate(self._gate)
+        return self._associate
+
+    def _arrive(self, scan: Scan) -> None:
+        if self._sequence is not None and scan.sequence != self._sequence:
+            self.reset_sequence()
+        if self._sequence is None:
+            self._sequence = scan.sequence
+
+    def wants(self, scan: Scan) -> bool:
+        """Whether the worker takes this scan (call once per scan, before ``score``)."""
+        self._arrive(scan)
+        return self._free < float(scan.timestamp) + self.period
+
+    def submit(self, scan: Scan, labels: np.ndarray, latency_s: float) -> float:
+        """Record the agent's output for a scan it took; returns when that output is ready."""
+        self._arrive(scan)
+        labels = np.asarray(labels, dtype=np.int64)
+        if labels.shape != (len(scan),):
+            raise ValueError(f"labels must be ({len(scan)},), got {labels.shape}")
+        latency_s = float(latency_s)
+        if not (math.isfinite(latency_s) and latency_s >= 0):
+            raise ValueError(f"latency must be finite and >= 0 s, got {latency_s}")
+        start = max(self._free, float(scan.timestamp))
+        finish = start + latency_s
+        self._free = finish
+        self._outputs.append(_Output(self._index, scan, labels, finish))
+        self.add_output(latency_s)
+        return finish
+
+    def deadline(self, scan: Scan) -> float:
+        return float(scan.timestamp) + (self.period if self.grace is None else float(self.grace))
+
+    def current(self, scan: Scan) -> np.ndarray:
+        """The labels the agent had for this scan by its deadline (``MISSING`` where none)."""
+        d = self.deadline(scan)
+        ready = [o for o in self._outputs if o.finish <= d and o.index <= self._index]
+        # Outputs older than the latest ready one can never be scored again: drop them.
+        while ready and self._outputs[0] is not ready[-1]:
+            self._outputs.popleft()
+        if not ready:
+            self._last_source = -1
+            return np.full(len(scan), MISSING, dtype=np.int64)
+        out = ready[-1]
+        self._last_source = out.index
+        if out.index == self._index:
+            return out.labels
+        match = np.asarray(self.associator()(out.scan, scan), dtype=np.int64)
+        if match.shape != (len(scan),):
+            raise ValueError(f"associate returned {match.shape}, expected ({len(scan)},)")
+        return carry_labels(out.labels, match)
+
+    def score(self, frame) -> np.ndarray:
+        """Score one scan (a ``Frame``) against what was ready in time; returns those labels."""
+        scan = frame.scan
+        self._arrive(scan)
+        labels = self.current(scan)
+        if frame.labels is not None:
+            self.add_scan(frame.labels, labels,
+                          self._index - self._last_source if self._last_source >= 0 else None)
+        self._index += 1
+        return labels
+
+
+def stream(
+    frames: Iterable,
+    act: Callable[[Scan], np.ndarray],
+    latency: Callable[[float | None], float] | float,
+    num_classes: int,
+    **options,
+) -> StreamingResult:
+    """Replay one sequence through ``act`` on the streaming clock and score it.
+
+    ``act(scan) -> (N,) labels`` is called only on the scans the worker takes (a stateful
+    agent sees exactly those, in order). ``latency`` is seconds, or a model called with the
+    measured seconds of that call (``SimulatedLatency``, ``MeasuredLatency``).
+    """
+    import time
+
+    model = latency if callable(latency) else SimulatedLatency({"agent": float(latency) * 1000.0})
+    describe = getattr(model, "describe", None)
+    scorer = StreamingScorer(num_classes, latency=describe() if describe else None, **options)
+    for frame in frames:
+        if scorer.wants(frame.scan):
+            t0 = time.perf_counter()
+            labels = act(frame.scan)
+            took = time.perf_counter() - t0
+            scorer.submit(frame.scan, labels, model(took))
+        scorer.score(frame)
+    return scorer.compute()
+
+
+__all__ = [
+    "SENSOR_PERIOD",
+    "MeasuredLatency",
+    "Schedule",
+    "SimulatedLatency",
+    "StreamingScorer",
+    "parse_stage_ms",
+    "schedule",
+    "stream",
+]
