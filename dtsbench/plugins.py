@@ -60,3 +60,13 @@ def load(kind: str, name: str) -> type:
         raise PluginError(
             f"{kind[:-1]} {name!r} ({eps[name].value}) failed to load: {type(exc).__name__}: {exc}"
         ) from exc
+
+
+def parse_value(text: str) -> Any:
+    """An option value as a YAML scalar: 0.3 -> float, 3 -> int, true -> bool, null -> None."""
+    import yaml
+
+    try:
+        return yaml.safe_load(text) if text != "" else ""
+    except yaml.YAMLError:
+        return text

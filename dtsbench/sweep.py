@@ -29,7 +29,7 @@ from dtsbench.errors import DtsbenchError
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     """``["clamp=3,5,10", "gate=0.25,0.5"]`` -> {"clamp": [3, 5, 10], "gate": [0.25, 0.5]}."""
-    from dtsbench.cli.options import parse_value
+    from dtsbench.plugins import parse_value
 
     grid: dict[str, list[Any]] = {}
     for item in items:

@@ -12,6 +12,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from dtsbench.errors import DtsbenchError
+from dtsbench.plugins import parse_value  # noqa: F401  (the parsers below use it; it lives beside the plugins it feeds)
 
 Data = Annotated[Optional[Path], typer.Option(
     "--data", help="Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of "
@@ -65,16 +66,6 @@ def bag_options(ctx: typer.Context, topic: str | None, fixed_frame: str | None) 
     cm = reader_options(topic=topic, fixed_frame=fixed_frame)
     cm.__enter__()
     ctx.call_on_close(lambda: cm.__exit__(None, None, None))
-
-
-def parse_value(text: str) -> Any:
-    """An option value as a YAML scalar: 0.3 -> float, 3 -> int, true -> bool, null -> None."""
-    import yaml
-
-    try:
-        return yaml.safe_load(text) if text != "" else ""
-    except yaml.YAMLError:
-        return text
 
 
 def parse_opts(items: list[str] | None, what: str) -> dict[str, Any]:
