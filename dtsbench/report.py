@@ -1,8 +1,9 @@
-"""Reports of an evaluation: atomic results.json / results.csv, the Table-IV-shaped tables, the IoU figure.
+"""Reports of an evaluation: atomic results.json / results.csv and the IoU figure.
 
 IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's
 ground truth and predictions shows "-" (``null`` in JSON, an empty cell in CSV). The diagnostic
-oracle is always named "oracle (diagnostic)".
+oracle is always named "oracle (diagnostic)". The terminal tables are in ``dtsbench.tables``
+(re-exported here).
 """
 from __future__ import annotations
 
@@ -15,6 +16,20 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from dtsbench.atomic import atomic_write_bytes, atomic_write_text  # noqa: F401
+from dtsbench.tables import (  # noqa: F401  (re-exported: the tables read what this module writes)
+    MIOU_NOTE,
+    OFFICIAL_NOTE,
+    TABLE_WIDTH,
+    backends_table,
+    bench_table,
+    extra_tables,
+    gain,
+    iou_table,
+    pct,
+    seg_title,
+    temporal_table,
+    totals_table,
+)
 
 
 # Atomic writes live in dtsbench.atomic (re-exported here for the report writers).
@@ -113,249 +128,6 @@ def load_results(out: str | os.PathLike[str]) -> dict[str, Any]:
     return json.loads((Path(out) / "results.json").read_text())
 
 
-# -- tables -------------------------------------------------------------------------------------
-def pct(v: float | None) -> str:
-    return "-" if v is None else f"{100.0 * v:.1f}"
-
-
-def gain(a: float | None, b: float | None) -> str:
-    if a is None or b is None:
-        return "-"
-    return f"{100.0 * (b - a):+.1f}"
-
-
-def seg_title(records: list[dict[str, Any]]) -> str:
-    r = records[0]
-    return r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else "")
-
-
-MIOU_NOTE = ("mIoU: mean IoU over the scored classes present in a sequence's ground truth or predictions "
-             "(a class absent from both is left out, shown '-').")
-OFFICIAL_NOTE = ("official mIoU: the SemanticKITTI API's mean (evaluate_semantics.py) over all {n} classes, "
-                 "an absent class counting 0.")
-
-
-def _miou_caption(records: list[dict[str, Any]]) -> str:
-    first = records[0] if records else {}
-    note = MIOU_NOTE
-    if "miou_official" in first:
-        note += " " + OFFICIAL_NOTE.format(n=len(first.get("scored_classes", [])))
-    return note
-
-
-TABLE_WIDTH = 100
-"""Columns the terminal tables are laid out for: a table never needs more than this for the
-paper's 4 classes with any number of fusers, nor for 19 classes with up to 5 fusers."""
-
-
-def _with_gain(v: float | None, base: float | None, show_gain: bool) -> str:
-    text = pct(v)
-    if show_gain and v is not None and base is not None:
-        text += f" ({100.0 * (v - base):+.1f})"
-    return text
-
-
-def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """The paper's Table IV, laid out to fit ``TABLE_WIDTH`` columns: per sequence, each fuser's
-    class IoU with its gain over the first fuser in brackets, the totals as the last section.
-
-    With few classes (the paper's objects) a row is one (sequence, fuser) and a column one class;
-    with many (semantic-kitti-19) a row is one (sequence, class) and a column one fuser, so that
-    the width does not grow with the number of classes. The best value of a row / sequence is
-    bold. With ``miou_official`` in the records (semantic-kitti-19) an "official mIoU" follows mIoU.
-    """
-    from rich.table import Table
-
-    if not records:
-        return Table(title="no records")
-    fusers = list(dict.fromkeys(r["fuser"] for r in records))
-    official = "miou_official" in records[0]
-    scored = records[0]["scored_classes"]
-    seqs = list(dict.fromkeys(r["sequence"] for r in records))
-    by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
-    base = fusers[0]
-    means = ["mIoU"] + (["official mIoU"] if official else [])
-    gains = len(fusers) > 1
-    title = f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}"
-    caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
-    table = Table(title=title, caption=caption)
-
-    def value(s, f, c):
-        rec = by.get((s, f))
-        if rec is None:
-            return None
-        if c == "mIoU":
-            return rec["miou"]
-        if c == "official mIoU":
-            return rec.get("miou_official")
-        return rec["iou"].get(c)
-
-    def best_of(vals):
-        return max((v for v in vals if v is not None), default=None)
-
-    rows = seqs + (["total"] if totals else [])
-    columns = scored + means
-    by_fuser_rows = len(columns) <= 6  # few classes: one column per class; many: one per fuser
-    table.add_column("Seq.", justify="left")
-    if by_fuser_rows:
-        table.add_column("fuser", justify="left")
-        for c in columns:
-            table.add_column(c, justify="right")
-        for s in rows:
-            if s == "total" or s != rows[0]:
-                table.add_section()
-            for f in fusers:
-                if (s, f) not in by:
-                    continue
-                cells = [s if f == fusers[0] else "", f]
-                for c in columns:
-                    v = value(s, f, c)
-                    text = _with_gain(v, value(s, base, c), gains and f != base)
-                    if gains and v is not None and v == best_of(value(s, g, c) for g in fusers):
-                        text = f"[bold]{text}[/bold]"
-                    cells.append(text)
-                table.add_row(*cells)
-    else:
-        table.add_column("class", justify="left")
-        for f in fusers:
-            table.add_column(f, justify="right")
-        for s in rows:
-            if s == "total" or s != rows[0]:
-                table.add_section()
-            for i, c in enumerate(columns):
-                vals = [value(s, f, c) for f in fusers]
-                top = best_of(vals)
-                cells = [s if i == 0 else "", c]
-                for f, v in zip(fusers, vals):
-                    text = _with_gain(v, vals[0], gains and f != base)
-                    if gains and v is not None and v == top:
-                        text = f"[bold]{text}[/bold]"
-                    cells.append(text)
-                table.add_row(*cells)
-    return table
-
-
-def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
-    """Totals per fuser: every class (background included), mIoU over the scored classes, speed.
-
-    One row per fuser, one column per class for a handful of classes; for more (semantic-kitti-19)
-    one row per class and one column per fuser, so that the table fits ``TABLE_WIDTH``."""
-    from rich.table import Table
-
-    official = bool(totals) and "miou_official" in totals[0]
-    seg = seg_title(totals) if totals else ""
-    table = Table(title=f"Totals (intersections and unions summed over all sequences): segmenter {seg}",
-                  caption=_miou_caption(totals))
-    means = [("mIoU", lambda r: pct(r["miou"]))]
-    if official:
-        means.append(("official mIoU", lambda r: pct(r.get("miou_official"))))
-
-    def ms(r):
-        v = (r.get("timings_ms") or {}).get("end_to_end")
-        return "-" if v is None else f"{v:.1f}"
-
-    tail = [("scans (scored)", lambda r: f"{r['scans']} ({r['scored_scans']})"), ("ms/scan", ms)]
-    if len(class_names) + len(means) <= 7:
-        # the segmenter (one per run) leads the caption, not a column: the width goes to the classes
-        table.title = "Totals (intersections and unions summed over all sequences)"
-        table.caption = f"Segmenter {seg}. " + table.caption
-        table.add_column("fuser")
-        for n in class_names:
-            table.add_column(n, justify="right")
-        for name, _ in means + tail:
-            table.add_column(name, justify="right")
-        for r in totals:
-            table.add_row(r["fuser"], *[pct(r["iou"].get(n)) for n in class_names],
-                          *[get(r) for _, get in means + tail])
-    else:
-        table.add_column("")
-        for r in totals:
-            table.add_column(r["fuser"], justify="right")
-        for n in class_names:
-            table.add_row(n, *[pct(r["iou"].get(n)) for r in totals])
-        table.add_section()
-        for name, get in means + tail:
-            table.add_row(name, *[get(r) for r in totals])
-    return table
-
-
-def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
-    """One table per extra scorer: the top-level scalar values of its total per fuser
-    (nested per-class values and raw counts stay in results.json / results.csv)."""
-    from rich.table import Table
-
-    known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "miou_official", "scans",
-             "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
-             "confusion", "sequences", "scored_classes"}
-    tables = []
-    known |= set(exclude)
-    names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
-    for name in names:
-        keys: list[str] = []
-        flat_rows = []
-        for r in totals:
-            flat = {k: v for k, v in (r.get(name) or {}).items()
-                    if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None}
-            flat_rows.append((r["fuser"], flat))
-            keys += [k for k in flat if k not in keys]
-        if not keys:
-            continue
-        t = Table(title=f"{name} (totals)")
-        t.add_column("fuser")
-        for k in keys:
-            t.add_column(k, justify="right")
-        for f, flat in flat_rows:
-            t.add_row(f, *[("-" if flat.get(k) is None else f"{flat[k]:.4g}") for k in keys])
-        tables.append(t)
-    return tables
-
-
-def bench_table(result: dict[str, Any]):
-    from rich.table import Table
-
-    seg = result["segmenter"] + (" (diagnostic)" if result.get("diagnostic") else "")
-    t = Table(title=(f"dtsbench bench: {seg} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
-                     f"{result['scans']} scans of ~{result['points_median']} points"))
-    t.add_column("stage")
-    t.add_column("median ms", justify="right")
-    t.add_column("scans/s", justify="right")
-    order = ["read", "project", "segment"] + [k for k in result["stages"] if k.startswith("fuse:")] + \
-        [k for k in result["stages"] if k.startswith("score:")] + ["end_to_end"]
-    for k in order:
-        if k not in result["stages"]:
-            continue
-        st = result["stages"][k]
-        label = k if k != "project" else f"project ({result.get('view')}; inside segment)"
-        if k == "end_to_end":
-            t.add_section()
-            label = "end to end"
-        sps = st["scans_per_s"]
-        t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
-    rtf = result.get("real_time_factor")
-    t.caption = (f"real-time factor vs a {result['sensor_hz']:g} Hz sensor: "
-                 + ("-" if rtf is None else f"{rtf:.2f}x") + " (above 1: faster than the sensor)")
-    return t
-
-
-def backends_table(rows: list[dict[str, Any]]):
-    """DBLiDARNet's inference backends side by side (``dblidarnet_speed.compare_backends`` rows)."""
-    import torch
-    from rich.table import Table
-
-    t = Table(title=f"DBLiDARNet CPU inference, batch 1, float32, {torch.get_num_threads()} torch thread(s), "
-                    "runners alternated in one run")
-    for name, justify in (("size", "left"), ("backend", "left"), ("median ms", "right"),
-                          ("vs plain", "right"), ("max |logit diff|", "right"), ("arg-max agree", "right"),
-                          ("page faults a call", "right")):
-        t.add_column(name, justify=justify)
-    for r in rows:
-        t.add_row(r["size"], r["runner"], f"{r['median_ms']:.0f}", f"{r['ratio_vs_plain']:.2f}x",
-                  f"{r['max_abs_diff']:.1e}", f"{100 * r['argmax_agreement']:.2f} %", str(r["page_faults"]))
-    n = rows[0].get("repeats", "?") if rows else 0  # compare_backends gives every row the same count
-    t.caption = f"{n} repeat(s); each repeat runs every backend once; vs plain: median of the per-repeat ratios"
-    return t
-
-
 # -- figure -------------------------------------------------------------------------------------
 def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> Path:
     """Per-sequence IoU bars per fuser, one panel per scored class (PNG, Agg backend)."""
@@ -423,43 +195,3 @@ def write_iou_figure(path: str | os.PathLike[str], results: dict[str, Any]) -> P
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
-
-
-# -- temporal consistency and streaming beside IoU (streaming engineer; the logic lives in
-# dtsbench.metrics.consistency / dtsbench.metrics.streaming, this only lays out their numbers) ----
-def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """Per sequence and fuser (one row each, so the width does not grow with the fusers): mIoU
-    beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
-    from rich.table import Table
-
-    rows_in = list(records) + list(totals or [])
-    if not any("consistency" in r or "streaming" in r for r in rows_in):
-        return None
-    fusers = list(dict.fromkeys(r["fuser"] for r in rows_in))
-    seqs = list(dict.fromkeys(r["sequence"] for r in rows_in))
-    by = {(r["sequence"], r["fuser"]): r for r in rows_in}
-    vc_keys = list(dict.fromkeys(k for r in rows_in for k in (r.get("consistency") or {})
-                                 if k.startswith("vc") and not k.endswith("_per_class")))
-    stream = any("streaming" in r for r in rows_in)
-    cols = [("mIoU", lambda r: r.get("miou")),
-            ("flip", lambda r: (r.get("consistency") or {}).get("flip_rate"))]
-    cols += [(k.upper().replace("VC", "VC_"), lambda r, k=k: (r.get("consistency") or {}).get(k)) for k in vc_keys]
-    if stream:
-        cols.append(("stream mIoU", lambda r: (r.get("streaming") or {}).get("stream_miou")))
-    caption = "flip: flip rate (lower is steadier); VC_n: share of n-scan windows a label stays constant (higher is steadier)"
-    if stream:
-        caption += "; stream mIoU: streaming mIoU"
-    table = Table(title=f"Temporal consistency (%): segmenter {seg_title(rows_in)}", caption=caption + ".")
-    table.add_column("Seq.")
-    table.add_column("fuser")
-    for name, _ in cols:
-        table.add_column(name, justify="right")
-    for i, s in enumerate(seqs):
-        if i:
-            table.add_section()
-        for f in fusers:
-            r = by.get((s, f))
-            if r is None:
-                continue
-            table.add_row(s if f == fusers[0] else "", f, *[pct(get(r)) for _, get in cols])
-    return table

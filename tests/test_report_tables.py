@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from dtsbench.report import TABLE_WIDTH, iou_table, temporal_table, totals_table
+from dtsbench.tables import TABLE_WIDTH, iou_table, temporal_table, totals_table
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -84,7 +84,7 @@ def evaluate(
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
     rerun: Rerun = None,
-    workers: Workers = "1",
+    workers: Workers = "auto",
     ray_address: RayAddress = None,
     pipeline: bool = typer.Option(False, "--pipeline/--no-pipeline",
                                   help="With --workers 1: segment scan t+1 in a second thread while the fusers run "
@@ -98,14 +98,17 @@ def evaluate(
     Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the default embedded benchmark's test split (generated into the cache on first use).
     """
     from dtsbench.evaluate import evaluate as run_evaluate
-    from dtsbench.report import extra_tables, iou_table, load_results, totals_table
+    from dtsbench.report import load_results
+    from dtsbench.tables import extra_tables, iou_table, totals_table
 
     fusers = parse_fusers(fuser)
     from dtsbench.errors import DtsbenchError
     from dtsbench.parallel import parse_workers
 
     n_workers = parse_workers(workers)
-    if rerun is not None and (n_workers != 1 or ray_address is not None):
+    if rerun is not None and n_workers is None and ray_address is None:
+        n_workers = 0   # one recording in scan order: this process (on the free cores), no Ray
+    if rerun is not None and (n_workers not in (0, 1) or ray_address is not None):
         raise DtsbenchError("--rerun writes one recording in scan order: run it with --workers 1")
     bag_options(ctx, topic, fixed_frame)
     from dtsbench.kernels import announce
@@ -159,7 +162,7 @@ def evaluate(
     console = _console(max(_table_width(t) for t in tables))
     for t in tables:
         console.print(t)
-    from dtsbench.report import temporal_table
+    from dtsbench.tables import temporal_table
 
     temporal = temporal_table(results["records"], results["totals"])
     if temporal is not None:
@@ -208,7 +211,7 @@ def bench(
     Prints the median ms and scans/s of every stage and the real-time factor against the sensor (10 Hz: a factor of 1 keeps up exactly). The projection is timed apart, for the segmenter's own view (else the full 360-degree view); a segmenter projects inside its predict, so it is not added to the end-to-end time.
     """
     from dtsbench.evaluate import bench as run_bench
-    from dtsbench.report import bench_table
+    from dtsbench.tables import bench_table
 
     fusers = parse_fusers(fuser)
     bag_options(ctx, topic, fixed_frame)
@@ -232,7 +235,7 @@ def bench(
     else:
         _console(100).print(bench_table(result))
         if "backends" in result:
-            from dtsbench.report import backends_table
+            from dtsbench.tables import backends_table
 
             _console(100).print(backends_table(result["backends"]))
 
