@@ -1,5 +1,9 @@
 """Exact nearest neighbour within a gate between two LiDAR clouds in O(N): a spherical grid, in numba.
 
+Long because: one search whose numba kernels inline into one another and are cached
+(``cache=True``), and numba's cache does not see a change to a kernel defined in another file,
+so split across modules an edited kernel would leave its callers' stale compiled code behind.
+
 ``nearest_within(prev, cur, gate)`` finds, for every ``cur`` point, the nearest ``prev`` point
 (Euclidean, 3D) at distance <= ``gate``, or -1. Both clouds are in one frame, the sensor at the
 origin. The search:
