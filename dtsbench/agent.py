@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from dtsbench import threads
 from dtsbench.errors import DtsbenchError, PluginError
 from dtsbench.scan import Scan
 
@@ -151,6 +152,7 @@ class Agent:
         classes = getattr(self.segmenter, "classes", None)
         c = None if classes is None else len(classes)
         seg_label = plugin_label(self.segmenter, "segmenter", self.seg_name)
+        threads.adapt()  # the free cores now (dtsbench.threads)
         t0 = time.perf_counter()
         probs = self._call(seg_label, "predict()", self.segmenter.predict, scan, where=where)
         t1 = time.perf_counter()

@@ -30,6 +30,7 @@ import time
 from typing import Any, Iterable, Iterator, Mapping
 
 from dtsbench.errors import DtsbenchError
+from dtsbench.threads import usable_cores  # noqa: F401  (re-exported)
 
 THREAD_ENV = {
     "OMP_NUM_THREADS": "1",
@@ -38,14 +39,6 @@ THREAD_ENV = {
     "NUMBA_NUM_THREADS": "1",
 }
 """The environment of every worker: one thread for OpenMP (torch), MKL/OpenBLAS and numba."""
-
-
-def usable_cores() -> int:
-    """Cores this process may run on (its affinity mask), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 def parse_workers(value: "str | int | None") -> int | None:
@@ -67,6 +60,26 @@ def parse_workers(value: "str | int | None") -> int | None:
     return n
 
 
+AUTO_MIN_SCANS = 100
+"""``--workers auto`` starts Ray only for at least this many scans: a local Ray instance takes
+about 6 s to start on the 2-core machine, the time of 20-30 scans."""
+
+
+def plan_workers(workers: int | None, address: str | None, lengths: Mapping[str, int]) -> int | None:
+    """The worker count to run: ``workers`` as asked, or for ``None`` (auto) one per usable core
+    (at most one per sequence), where there are two sequences or more, at least
+    ``AUTO_MIN_SCANS`` scans and Ray is installed; else 1 (this process). With ``address`` (a
+    cluster to join) the count is what was asked (None: the cluster's CPUs)."""
+    if workers is not None or address is not None:
+        return workers
+    n = min(usable_cores(), len(lengths))
+    if n < 2 or sum(lengths.values()) < AUTO_MIN_SCANS:
+        return 1
+    from importlib.util import find_spec
+
+    return n if find_spec("ray") is not None else 1
+
+
 def _import_ray():
     try:
         import ray
@@ -80,6 +93,9 @@ def single_thread() -> None:
     """This process runs torch, numba and BLAS on one thread (a worker's share: one core)."""
     for k, v in THREAD_ENV.items():
         os.environ.setdefault(k, v)
+    from dtsbench import threads
+
+    threads.set_cap(1, fixed=True)
     try:
         import torch
 

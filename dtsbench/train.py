@@ -616,29 +616,67 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     return meta()
 
 
-def train_on_dataset(data: "str | os.PathLike[str]", cfg: TrainConfig, out: Path, *,
-                     format: str | None = None, classes: str | None = None,
+def concat_examples(parts: Sequence[Examples]) -> Examples:
+    """Several Examples (same view) as one, in order."""
+    parts = [e for e in parts if len(e)]
+    if not parts:
+        raise DtsbenchError("no frames")
+    if len(parts) == 1:
+        return parts[0]
+    return Examples(np.concatenate([e.images for e in parts]), np.concatenate([e.labels for e in parts]),
+                    [o for e in parts for o in e.origin])
+
+
+def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[str]]", cfg: TrainConfig,
+                     out: Path, *, format: str | None = None, classes: str | None = None,
                      best_out: Path | None = None, resume: Path | None = None,
                      progress: bool = False, log: Callable[[str], None] = print,
-                     record: dict | None = None, unlabelled: Sequence = ()) -> dict:
-    """Open a data set with ``dtsbench.open_dataset``, project its frames, and train."""
+                     record: "dict | Sequence[dict] | None" = None, unlabelled: Sequence = ()) -> dict:
+    """Open one or several data sets with ``dtsbench.open_dataset``, project their frames, and train.
+
+    Several data sets (e.g. two simulated benchmarks' train splits) are mixed: their training and
+    validation frames are pooled; they must share a class set. ``record`` is one dict per data set.
+    """
     from dtsbench import open_dataset
     from dtsbench.projection import get_view
 
-    ds = open_dataset(data, format=format, classes=classes)
+    datas = [data] if isinstance(data, (str, os.PathLike)) else list(data)
+    records = ([record or {}] if record is None or isinstance(record, dict) else list(record))
+    records += [{}] * (len(datas) - len(records))
     view = get_view(cfg.view)
-    train_ex, val_ex, rec = load_dataset_examples(ds, view, cfg, progress=progress)
-    rec = {"path": str(data), "format": getattr(ds, "format", None), **(record or {}), **rec}
-    log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
-        f"from {len(rec['sequences'])} sequences of {data}")
+    trains, vals, recs, class_set = [], [], [], None
+    for path, extra in zip(datas, records):
+        ds = open_dataset(path, format=format, classes=classes)
+        if class_set is not None and ds.classes.names != class_set.names:
+            raise DtsbenchError(f"{path}: class set {ds.classes.name!r} differs from "
+                                f"{class_set.name!r} of {datas[0]}; mixed data sets need one class set")
+        class_set = ds.classes
+        tr, va, rec = load_dataset_examples(ds, view, cfg, progress=progress)
+        tag = extra.get("benchmark") if len(datas) > 1 else None
+        if tag:  # keep the origins of pooled data sets apart
+            tr.origin = [(f"{tag}/{s}", i) for s, i in tr.origin]
+            va.origin = [(f"{tag}/{s}", i) for s, i in va.origin]
+        rec = {"path": str(path), "format": getattr(ds, "format", None), **extra, **rec}
+        log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
+            f"from {len(rec['sequences'])} sequences of {path}")
+        trains.append(tr)
+        vals.append(va)
+        recs.append(rec)
+    rec = recs[0] if len(recs) == 1 else {
+        "datasets": recs, "train_frames": sum(r["train_frames"] for r in recs),
+        "val_frames": sum(r["val_frames"] for r in recs),
+        "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs),
+        "split": recs[0].get("split")}
+    train_ex = concat_examples(trains)
+    val_ex = concat_examples(vals) if any(len(v) for v in vals) else vals[0]
     pseudo_ex = pseudo_val = None
     if unlabelled:
         pseudo_ex, pseudo_val, rec["unlabelled"] = load_pseudo_examples(
             unlabelled, view, cfg, progress=progress, log=log)
-        if ds.classes.names != OBJECTS.names:
-            raise DtsbenchError(f"{data}: pseudo-labels are in the objects class set, the training data "
-                                f"is in {ds.classes.name!r}")
-    return train(train_ex, val_ex, ds.classes, cfg, out, best_out=best_out, resume=resume,
+        if class_set.names != OBJECTS.names:
+            raise DtsbenchError(f"{datas[0]}: pseudo-labels are in the objects class set, the training data "
+                                f"is in {class_set.name!r}")
+    return train(train_ex, val_ex, class_set, cfg, out, best_out=best_out, resume=resume,
                  data_record=rec, progress=progress, log=log, pseudo_ex=pseudo_ex, pseudo_val=pseudo_val)
 
 

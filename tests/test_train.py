@@ -199,3 +199,46 @@ def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_pat
     frame = open_dataset(root).sequence("0000").frame(2)
     p = seg.predict(frame.scan)
     assert p.shape == (len(frame.scan), 4) and np.allclose(p.sum(1), 1, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path, capsys, monkeypatch):
+    """--data twice: both data sets' frames train one model (their records kept apart); a data set
+    in another class set is refused in one line naming it."""
+    from dtsbench.cli import main
+    from dtsbench.sim.writer import simulate
+
+    a = simulate(tmp_path / "a", sequences=1, frames=3, seed=7)
+    b = simulate(tmp_path / "b", sequences=1, frames=4, seed=8)
+    out = tmp_path / "w.pt"
+    rc = main(["train", "--data", str(a), "--data", str(b), "--steps", "1", "--crop-width", "32",
+               "--max-val-frames", "1", "--out", str(out), "--seed", "3", "--no-progress"])
+    assert rc == 0
+    data = ckpt.load(out)["meta"]["data"]
+    assert [d["path"] for d in data["datasets"]] == [str(a), str(b)]
+    assert data["train_frames"] == 2 + 3 and data["val_frames"] == 2
+    # a data set in another class set is refused in one line naming it
+    import dtsbench
+    from dtsbench.labels import ClassSet
+
+    real_open = dtsbench.open_dataset
+
+    class OtherClasses:  # the data set b, read as if it were labelled in another class set
+        classes = ClassSet(name="other", names=("background", "thing"), colors=((0, 0, 0), (1, 1, 1)))
+
+        def __init__(self, ds):
+            self._ds = ds
+
+        def __getattr__(self, name):
+            return getattr(self._ds, name)
+
+    def open_other(path, **kw):
+        ds = real_open(path, **kw)
+        return OtherClasses(ds) if Path(path) == b else ds
+
+    monkeypatch.setattr(dtsbench, "open_dataset", open_other)
+    capsys.readouterr()
+    rc = main(["train", "--data", str(a), "--data", str(b), "--steps", "1",
+               "--out", str(tmp_path / "x.pt"), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 2 and err.startswith("dtsbench: error:") and str(b) in err and "class set" in err and "\n" not in err

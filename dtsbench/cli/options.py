@@ -52,8 +52,10 @@ Rerun = Annotated[Optional[Path], typer.Option(
 
 Workers = Annotated[str, typer.Option(
     "--workers", help="Sequences evaluated at once, each a Ray task on a single-threaded worker "
-                      "(Ray: the optional dependency group scale of dtsbench); auto: one per usable core. "
-                      "1 (default): this process alone, no Ray. Results are the same whatever the count.")]
+                      "(Ray: the optional dependency group scale of dtsbench). N: N workers, N cores (1: this "
+                      "process on one thread, no Ray). auto (default): one per usable core when there are "
+                      "several sequences and at least 100 scans, else this process on the free cores. "
+                      "Results are the same whatever the count.")]
 RayAddress = Annotated[Optional[str], typer.Option(
     "--ray-address", help="Join this Ray cluster (auto, or HOST:PORT of its head) instead of starting a "
                           "local one; the data and --out must be on a file system every node sees.")]

@@ -13,12 +13,13 @@ from dtsbench.cli.options import Format, Progress
 
 @app.command()
 def train(
-    data: Optional[Path] = typer.Option(
+    data: Optional[list[Path]] = typer.Option(
         None, "--data", help="Data set root in any format the readers read (KITTI tracking, "
-        "SemanticKITTI, SqueezeSeg .npy, a folder of scans)."),
-    benchmark: Optional[str] = typer.Option(
-        None, "--benchmark", help="Train on an embedded benchmark's TRAIN split (e.g. sim-v1); "
-        "generated into the cache on first use. Never its test split."),
+        "SemanticKITTI, SqueezeSeg .npy, a folder of scans). Repeatable: the frames are pooled."),
+    benchmark: Optional[list[str]] = typer.Option(
+        None, "--benchmark", help="Train on an embedded benchmark's TRAIN split (e.g. sim-v2); "
+        "generated into the cache on first use. Never its test split. Repeatable (e.g. "
+        "--benchmark sim-v2 --benchmark sim-v4): the splits are mixed."),
     fmt: Format = None,
     classes: Optional[str] = typer.Option(None, "--classes", help="Class set, where a format offers several."),
     out: Path = typer.Option(Path("dblidarnet.pt"), "--out", help="Working checkpoint (float32 + "
@@ -88,14 +89,14 @@ def train(
     from dtsbench.errors import DtsbenchError
     from dtsbench.train import TrainConfig, train_on_dataset
 
-    if (data is None) == (benchmark is None):
-        raise DtsbenchError("give exactly one of --data PATH or --benchmark NAME")
-    record = {}
-    if benchmark is not None:
+    if bool(data) == bool(benchmark):
+        raise DtsbenchError("give --data PATH or --benchmark NAME (either repeatable), not both")
+    records: list[dict] = [{} for _ in data or []]
+    if benchmark:
         from dtsbench.sim.benchmark import benchmark_path
 
-        data = benchmark_path(benchmark, split="train")
-        record = {"benchmark": benchmark, "split": "train"}
+        data = [benchmark_path(b, split="train") for b in benchmark]
+        records = [{"benchmark": b, "split": "train"} for b in benchmark]
     cfg = TrainConfig(
         view=view, preset=preset, epochs=epochs, steps=steps, max_minutes=max_minutes,
         batch_size=batch_size, lr=lr, l2=l2, class_weights=class_weights, crop_width=crop_width,
@@ -115,7 +116,7 @@ def train(
     show = sys.stderr.isatty() if progress is None else progress
     meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out,
                             resume=resume, progress=show,
-                            log=lambda m: typer.echo(m, err=True), record=record,
+                            log=lambda m: typer.echo(m, err=True), record=records,
                             unlabelled=list(unlabelled or []))
     last = meta["history"][-1] if meta["history"] else {}
     import os

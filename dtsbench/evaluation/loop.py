@@ -205,9 +205,13 @@ def evaluate(
     max_frames  at most this many scans per sequence
     scorers     extra per-fuser scorers (see the module doc)
     on_sequence called with (sequence id, its records) after each finished sequence
-    workers     sequences run at once as Ray tasks (``dtsbench.parallel``); 1 (default): this
-                process, no Ray; None: every usable core (or the cluster's CPUs). The records
-                are the same, in the same order, whatever the count (timings aside)
+    workers     sequences run at once as Ray tasks on single-threaded workers
+                (``dtsbench.parallel``); 1 (default): this process alone, on one thread, no
+                Ray; None ("auto"): one worker per usable core where there are several sequences
+                and enough scans to pay for Ray's start (``parallel.plan_workers``), else this
+                process on the free cores (``dtsbench.threads``); 0: this process on the free
+                cores, never Ray. The records are the same, in
+                the same order, whatever the count (timings aside)
     ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
     pipeline    in this process: segment scan t+1 in a second thread while the fusers run on
                 scan t (``run_sequence``); the same records
@@ -306,7 +310,13 @@ def evaluate(
                     writers=writers, bar=_Both(), pipeline=pipeline)
             yield seq_id, result
 
+    from dtsbench.parallel import plan_workers
+
+    one_thread = workers == 1   # asked for one worker: this process on one core's share
+    workers = 1 if workers == 0 else plan_workers(workers, ray_address, lengths)
     finished = serial()
+    if one_thread:
+        finished = _one_thread(finished)
     if (workers != 1 or ray_address is not None) and todo:  # Ray tasks, one per sequence
         from dtsbench.parallel import recipe_for, run_sequences
 
@@ -351,3 +361,16 @@ def evaluate(
             write_iou_figure(out_dir / "iou.png", results)
     return results["records"] + results["totals"]
 
+
+def _one_thread(items):
+    """Iterate ``items`` with torch and numba on one thread (``--workers 1``), restored after."""
+    from dtsbench import threads
+
+    before = (threads._cap, threads._fixed)
+    threads.set_cap(1, fixed=True)
+    try:
+        yield from items
+    finally:
+        threads.set_cap(before[0], fixed=before[1])
+        if before[0] is None:
+            threads.adapt()

@@ -76,7 +76,8 @@ class DBLiDARNetSegmenter:
                  "auto": the fastest of them at the size the network runs on, timed on the
                  first scan once per machine and remembered (``dtsbench.segmenters.backend_choice``)
     fast         False: the plain module (``backend="plain"``), kept for older callers
-    threads      torch CPU threads (default: torch's own choice)
+    threads      a fixed thread count for torch and numba (default: the free cores, re-read
+                 before every scan; see ``dtsbench.threads``)
     outside      "background" (default) or "uniform": probabilities of points outside the view
     num_classes  refuse a checkpoint with another class count
     view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
@@ -114,8 +115,10 @@ class DBLiDARNetSegmenter:
         except ValueError as exc:
             raise CheckpointError(f"{path}: {exc}") from None
         ckpt.check_compatible(obj, path, view=want_view, num_classes=num_classes)
-        if threads:
-            torch.set_num_threads(int(threads))
+        if threads:  # a fixed count: no adaptation to the load (dtsbench.threads)
+            from dtsbench import threads as thread_share
+
+            thread_share.set_cap(int(threads), fixed=True)
         self.path = path
         self.view = ckpt.view_of(obj, path)
         self.full_view = full_turn(self.view, multiple=8)
