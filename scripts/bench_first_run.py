@@ -5,14 +5,15 @@
 Runs, each in a fresh process and with an empty cache of its own (a temporary DTSBENCH_CACHE for
 the embedded benchmark, a temporary NUMBA_CACHE_DIR for the compiled kernels):
 
-1. ``dtsbench inspect``: generates the embedded benchmark's test split (what a first run does
-   before evaluating), with the bytes it wrote;
-2. ``dtsbench evaluate --segmenter dblidarnet --fuser none,bayes``: the first evaluation (numba
-   compiles its kernels);
-3. the same evaluation again into a new ``--out``: a later run.
+1. ``dtsbench evaluate --segmenter dblidarnet --fuser none,bayes``: the first evaluation, as a
+   new user runs it (it generates the embedded benchmark's test split and numba compiles its
+   kernels);
+2. the same evaluation again into a new ``--out``: a later run.
 
-and writes the wall seconds of each with the date, machine, load averages (before and after)
-and versions. ``scripts/docs_numbers.py`` puts them in the README (block ``first_run``). It takes
+and writes the wall seconds of each, the bytes of the generated split, and the longest silence
+of each run (the longest time between two lines it printed, from its start to its exit; issue 15:
+no silent pause over 10 s), with the date, machine, load averages (before and after) and
+versions. Progress goes to a pipe here, so the runs print dtsbench's plain progress lines. ``scripts/docs_numbers.py`` puts them in the README (block ``first_run``). It takes
 minutes and two busy cores: run it on a quiet machine.
 """
 from __future__ import annotations
@@ -55,10 +56,24 @@ def versions() -> dict:
     return out
 
 
-def timed(cmd: list[str], env: dict) -> float:
+def timed(cmd: list[str], env: dict) -> tuple[float, float, list[str]]:
+    """(wall seconds, longest silence in seconds, the lines around that silence) of ``cmd``."""
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            bufsize=1)
+    last, gap, around, prev = t0, 0.0, [], "(start)"
+    for line in proc.stdout:
+        now = time.perf_counter()
+        if now - last > gap:
+            gap, around = now - last, [prev, line.strip()[:160]]
+        last, prev = now, line.strip()[:160]
+    rc = proc.wait()
+    end = time.perf_counter()
+    if end - last > gap:
+        gap, around = end - last, [prev, "(exit)"]
+    if rc != 0:
+        raise SystemExit(f"{' '.join(cmd)} exited {rc}")
+    return end - t0, gap, around
 
 
 def du(path: Path) -> int:
@@ -76,18 +91,20 @@ def main(argv=None) -> int:
         dts = [sys.executable, "-m", "dtsbench.cli"]
         before = machine()
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-        gen = timed(dts + ["inspect", "--no-progress"], env)
-        evaluate = dts + ["evaluate", "--segmenter", "dblidarnet", "--fuser", args.fuser, "--no-progress"]
-        first = timed(evaluate + ["--out", str(tmp / "run1")], env)
-        later = timed(evaluate + ["--out", str(tmp / "run2")], env)
+        evaluate = dts + ["evaluate", "--segmenter", "dblidarnet", "--fuser", args.fuser]
+        first, first_gap, first_around = timed(evaluate + ["--out", str(tmp / "run1")], env)
+        later, later_gap, later_around = timed(evaluate + ["--out", str(tmp / "run2")], env)
         res = json.loads((tmp / "run2" / "results.json").read_text())
         record = {
-            "what": "wall seconds of the README's main job on a fresh machine (empty caches), each step a fresh process",
+            "what": "wall seconds of the README's main job on a fresh machine (empty caches), each run a fresh "
+                    "process; the longest silence = the longest time between two printed lines",
             "date": started, "machine": before, "load_1min_after": machine()["load_1min"],
             "versions": versions(),
             "command": " ".join(["dtsbench", *evaluate[3:]]),
-            "generate_test_split_s": round(gen, 1), "test_split_bytes": du(tmp / "cache"),
+            "test_split_bytes": du(tmp / "cache"),
             "first_evaluate_s": round(first, 1), "later_evaluate_s": round(later, 1),
+            "first_longest_silence_s": round(first_gap, 1), "first_longest_silence_between": first_around,
+            "later_longest_silence_s": round(later_gap, 1), "later_longest_silence_between": later_around,
             "scans": sum(r["scans"] for r in res["totals"] if r["fuser"] == res["totals"][0]["fuser"]),
         }
     finally:

@@ -204,13 +204,13 @@ def block_first_run() -> str:
     d = json.loads(FIRST_RUN.read_text())
     m = d.get("machine") or {}
     v = d.get("versions") or {}
-    total = d["generate_test_split_s"] + d["first_evaluate_s"]
-    return (f"On a fresh machine the first run takes **{total / 60:.1f} min**: {d['generate_test_split_s']:.0f} s "
-            f"to generate the simulated test split ({d['test_split_bytes'] / 1e6:.0f} MB, once) and "
-            f"{d['first_evaluate_s']:.0f} s to evaluate (compiling the numba kernels, once); later runs "
-            f"{d['later_evaluate_s']:.0f} s. Measured by `python scripts/bench_first_run.py` "
+    return (f"On a fresh machine the first run takes **{d['first_evaluate_s'] / 60:.1f} min** (it generates "
+            f"the simulated test split, {d['test_split_bytes'] / 1e6:.0f} MB, and compiles the numba kernels, once "
+            f"each; its longest silence between two printed lines: {d['first_longest_silence_s']:.0f} s); later "
+            f"runs {d['later_evaluate_s']:.0f} s. Measured by `python scripts/bench_first_run.py` "
             f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {m.get('cpu', '?')}, {m.get('cpus', '?')} CPUs, "
-            f"load {m.get('load_1min') or 0:.1f}; dtsbench {v.get('dtsbench', '?')}, torch {v.get('torch', '?')}.")
+            f"load {m.get('load_1min') or 0:.1f} before; dtsbench {v.get('dtsbench', '?')}, "
+            f"torch {v.get('torch', '?')}.")
 
 
 CONSISTENCY = ROOT / "docs" / "data" / "consistency_results.json"

@@ -74,8 +74,8 @@ def test_first_run_block_reads_its_json(numbers, tmp_path, monkeypatch):
     assert "not measured yet" in numbers.block_first_run() or "first run takes" in numbers.block_first_run()
     f = tmp_path / "first_run.json"
     f.write_text('{"date": "2026-12-17T03:00:00+00:00", "machine": {"cpu": "Test CPU", "cpus": 2, "load_1min": 0.5},'
-                 ' "versions": {"dtsbench": "0.1.0", "torch": "2.13.0+cpu"}, "generate_test_split_s": 80.0,'
-                 ' "test_split_bytes": 875000000, "first_evaluate_s": 130.0, "later_evaluate_s": 100.0}')
+                 ' "versions": {"dtsbench": "0.1.0", "torch": "2.13.0+cpu"}, "first_longest_silence_s": 7.0,'
+                 ' "test_split_bytes": 875000000, "first_evaluate_s": 210.0, "later_evaluate_s": 100.0}')
     monkeypatch.setattr(numbers, "FIRST_RUN", f)
     text = numbers.block_first_run()
-    assert "3.5 min" in text and "80 s" in text and "875 MB" in text and "100 s" in text and "Test CPU" in text
+    assert "3.5 min" in text and "7 s" in text and "875 MB" in text and "100 s" in text and "Test CPU" in text
