@@ -29,8 +29,6 @@ METRICS_MAY_IMPORT = ("dtsbench.labels", "dtsbench.scan", "dtsbench.errors", "dt
 """What ``dtsbench/metrics/`` may import of dtsbench (itself included); numpy and the standard library besides."""
 
 LONG_ELSEWHERE = {
-    "dtsbench/train.py": "being reworked in another item of the same issue (its owner states the reason or splits it)",
-    "dtsbench/segmenters/dblidarnet_fast.py": "segmenters/ is another engineer's at present",
 }
 """Modules over the limit that this layout does not yet hold to, each with why; the test fails once
 one of them no longer needs the exception, so that the list only ever shrinks."""

@@ -28,6 +28,9 @@ This runner, built once from a module's weights:
 
 Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
 check the largest absolute difference). A runner is not thread-safe (it reuses its buffers).
+
+Long because: the runner's layers, blocks and buffer plan are one data structure built from one
+module's weights; split across files, each piece would need the others' buffer layout.
 """
 from __future__ import annotations
 

@@ -1,0 +1,274 @@
+"""The frames a training run learns from, as range-image examples (used by ``dtsbench.train``).
+
+- ``Examples``: projected frames (images, per-pixel labels, where each came from);
+- a data set's labelled frames, split into training frames and a held-out tail per sequence
+  (``load_dataset_examples``), several data sets pooled (``concat_examples``);
+- unlabelled real scans labelled by a teacher, at several yaw angles (``load_pseudo_examples``);
+- the input normalisation and class frequencies computed from the training frames;
+- batches of random crops, mirrored and sensor-randomised (``augment``, ``Batcher``), with a
+  share of pseudo-labelled real images.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.labels import IGNORE
+
+if TYPE_CHECKING:
+    from dtsbench.train import TrainConfig
+
+
+@dataclass
+class Examples:
+    """Projected frames: images (M, H, W, 5) float32, labels (M, H, W) int8 (IGNORE where unscored
+    or empty), with where each came from."""
+
+    images: np.ndarray
+    labels: np.ndarray
+    origin: list[tuple[str, int]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.images.shape[0])
+
+
+def pixel_labels(proj, labels: np.ndarray) -> np.ndarray:
+    """(H, W) int8: the label of each pixel's owning point, IGNORE where empty."""
+    out = np.full(proj.owner.shape, IGNORE, dtype=np.int8)
+    filled = proj.owner >= 0
+    out[filled] = np.asarray(labels)[proj.owner[filled]]
+    return out
+
+
+def project_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, tuple[str, int]]], view) -> Examples:
+    """(points, labels, origin) triples -> Examples in ``view``."""
+    from dtsbench.projection import project
+
+    images, labels, origin = [], [], []
+    for points, lab, org in frames:
+        proj = project(points, view)
+        images.append(proj.image.astype(np.float32))
+        labels.append(pixel_labels(proj, lab))
+        origin.append(org)
+    if not images:
+        h, w = view.height, view.width
+        return Examples(np.zeros((0, h, w, 5), np.float32), np.zeros((0, h, w), np.int8), [])
+    return Examples(np.stack(images), np.stack(labels), origin)
+
+
+def split_frames(lengths: dict[str, int], val_fraction: float, max_frames: int | None,
+                 max_val_frames: int | None) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+    """Train / validation frame lists: validation = the tail of each sequence.
+
+    ``max_frames`` keeps that many training frames, evenly spaced over all of them.
+    """
+    train, val = [], []
+    for seq, n in lengths.items():
+        n_val = int(round(n * val_fraction)) if val_fraction > 0 else 0
+        if val_fraction > 0 and n >= 2:
+            n_val = max(1, n_val)
+        n_val = min(n_val, n - 1) if n > 1 else 0
+        train += [(seq, i) for i in range(n - n_val)]
+        val += [(seq, i) for i in range(n - n_val, n)]
+
+    def thin(items, k):
+        if k is None or len(items) <= k:
+            return items
+        idx = np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))
+        return [items[i] for i in idx]
+
+    return thin(train, max_frames), thin(val, max_val_frames)
+
+
+def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = False):
+    """Project a Dataset's frames: (train Examples, val Examples, frame-count record)."""
+    from tqdm import tqdm
+
+    seqs = {s: dataset.sequence(s) for s in dataset.sequences}
+    lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
+    if not lengths:
+        raise DtsbenchError(f"{dataset.root}: no labelled frames to train on")
+    train_ids, val_ids = split_frames(lengths, cfg.val_fraction, cfg.max_frames, cfg.max_val_frames)
+
+    def read(ids, what):
+        for seq, i in tqdm(ids, desc=f"projecting {what} frames", disable=not progress,
+                           leave=False):
+            fr = seqs[seq].frame(i)
+            if fr.labels is None:
+                continue
+            yield fr.scan.points, fr.labels, (seq, i)
+
+    train = project_frames(read(train_ids, "training"), view)
+    val = project_frames(read(val_ids, "validation"), view)
+    record = {"sequences": sorted(lengths), "frames_available": int(sum(lengths.values())),
+              "train_frames": len(train), "val_frames": len(val)}
+    return train, val, record
+
+
+def normalisation(images: np.ndarray) -> dict:
+    """Per-channel mean / std over the filled pixels (range > 0) of (M, H, W, 5) images."""
+    filled = images[..., 4] > 0
+    vals = images[filled].astype(np.float64)
+    if vals.shape[0] < 2:
+        return {"mean": [0.0] * images.shape[-1], "std": [1.0] * images.shape[-1]}
+    mean = vals.mean(axis=0)
+    std = vals.std(axis=0)
+    std = np.where(std > 1e-6, std, 1.0)
+    return {"mean": mean.tolist(), "std": std.tolist()}
+
+
+def class_frequencies(labels: np.ndarray, num_classes: int) -> np.ndarray:
+    lab = labels[labels >= 0].astype(np.int64)
+    counts = np.bincount(lab, minlength=num_classes)[:num_classes].astype(np.float64)
+    return counts / max(counts.sum(), 1.0)
+
+
+def concat_examples(parts: Sequence[Examples]) -> Examples:
+    """Several Examples (same view) as one, in order."""
+    parts = [e for e in parts if len(e)]
+    if not parts:
+        raise DtsbenchError("no frames")
+    if len(parts) == 1:
+        return parts[0]
+    return Examples(np.concatenate([e.images for e in parts]), np.concatenate([e.labels for e in parts]),
+                    [o for e in parts for o in e.origin])
+
+
+def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress: bool = False,
+                         log: Callable[[str], None] = print):
+    """Teacher-labelled Examples of the unlabelled data sets: (train, held-out, record).
+
+    The teacher is ``cfg.teacher`` ("segmenter+fuser"). The last pseudo-labelled scan of each
+    sequence is held out (in its unrotated front view) to validate agreement with the teacher;
+    the others are projected at ``cfg.yaw_views`` yaw angles.
+    """
+    from dtsbench.pseudo_labels import teacher_frames, yaw_views
+
+    seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
+    frames = []
+    for data in unlabelled:
+        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress))
+        if not got:
+            raise DtsbenchError(f"{data}: no unlabelled scans to pseudo-label (frames with ground "
+                                f"truth are never fitted)")
+        frames.append(got)
+    train_fr, val_fr = [], []
+    for got in frames:
+        by_seq: dict[str, list] = {}
+        for fr in got:
+            by_seq.setdefault(fr.origin[0], []).append(fr)
+        for seq in by_seq.values():
+            if len(seq) > 1:
+                val_fr.append(seq[-1])
+                seq = seq[:-1]
+            train_fr += seq
+    yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
+    train_ex = project_frames(yaw_views(train_fr, yaws), view)
+    val_ex = project_frames(yaw_views(val_fr, [0.0]), view)
+    labelled = train_ex.labels[train_ex.labels >= 0]
+    record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
+              "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
+              "images": len(train_ex),
+              "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
+                                       / max(labelled.size, 1)).round(4).tolist()}
+    log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
+        f"teacher {cfg.teacher}")
+    return train_ex, val_ex, record
+
+
+def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Sensor randomisation of one raw (H, W, 5) image and its labels (copies; vectorised).
+
+    What differs between the simulator and a real HDL-64E, drawn afresh for every image:
+    - ring drop-out: each row empty with probability 0.04, and a random 0-20 % of the returns
+      dropped (the real range image is 72-78 % filled where the simulated one is 85 %+);
+    - range noise: each return moved along its ray by N(0, sigma), sigma in [0, 3] cm;
+    - intensity: a gain in [0.5, 1.5], a gamma in [0.6, 1.6] and N(0, 0.03) noise, clipped to
+      [0, 1] (KITTI's reflectance is calibrated per laser, the simulator's is a shading model);
+      with probability 0.2 the intensity is replaced by its mean over the image;
+    - height: z shifted by U(-0.1, 0.1) m (sensor mounting).
+    Dropped pixels become empty (all channels 0) and unscored (IGNORE).
+    """
+    img = img.astype(np.float32, copy=True)
+    lab = lab.copy()
+    h, w = lab.shape
+    filled = img[..., 4] > 0
+    drop = rng.random(h) < 0.04
+    keep = ~drop[:, None] & (rng.random((h, w)) >= rng.uniform(0.0, 0.2))
+    gone = filled & ~keep
+    img[gone] = 0.0
+    lab[gone] = IGNORE
+    filled &= keep
+    r = img[..., 4]
+    sigma = rng.uniform(0.0, 0.03)
+    if sigma > 0 and filled.any():
+        rn = np.where(filled, r + rng.normal(0.0, sigma, r.shape).astype(np.float32), r)
+        rn = np.where(filled, np.maximum(rn, 0.05), 0.0)
+        scale = np.divide(rn, r, out=np.ones_like(r), where=filled)
+        img[..., :3] *= scale[..., None]
+        img[..., 4] = rn
+    it = img[..., 3]
+    if rng.random() < 0.2 and filled.any():
+        it_new = np.where(filled, it[filled].mean(), 0.0)
+    else:
+        gain, gamma = rng.uniform(0.5, 1.5), rng.uniform(0.6, 1.6)
+        it_new = gain * np.power(np.clip(it, 0.0, 1.0), gamma) + rng.normal(0.0, 0.03, it.shape)
+        it_new = np.where(filled, np.clip(it_new, 0.0, 1.0), 0.0)
+    img[..., 3] = it_new
+    img[..., 2] = np.where(filled, img[..., 2] + np.float32(rng.uniform(-0.1, 0.1)), 0.0)
+    return img, lab
+
+
+class Batcher:
+    """Random batches of (normalised image, labels), with crops and mirroring, from one seed."""
+
+    def __init__(self, ex: Examples, norm: dict, cfg: TrainConfig, rng: np.random.Generator,
+                 pseudo: "Examples | None" = None):
+        self.cfg, self.rng = cfg, rng
+        self.n_true = len(ex)
+        if pseudo is not None and len(pseudo):
+            ex = Examples(np.concatenate([ex.images, pseudo.images]),
+                          np.concatenate([ex.labels, pseudo.labels]), ex.origin + pseudo.origin)
+        self.ex = ex
+        self.mean = np.asarray(norm["mean"], np.float32)
+        self.std = np.asarray(norm["std"], np.float32)
+        self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
+
+    def epoch_order(self) -> np.ndarray:
+        """One epoch's example order: a permutation of the labelled examples, where pseudo-labelled
+        ones are present with a share ``real_share`` of the items drawn among them (with repeats)."""
+        n_true, n_all = self.n_true, len(self.ex)
+        if n_all == n_true:
+            return self.rng.permutation(n_true)
+        share = float(np.clip(self.cfg.real_share, 0.0, 0.95))
+        n_pseudo = int(round(n_true * share / (1.0 - share)))
+        extra = self.rng.integers(n_true, n_all, size=n_pseudo)
+        return self.rng.permutation(np.concatenate([np.arange(n_true), extra]))
+
+    def item(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        img, lab = self.ex.images[i], self.ex.labels[i]
+        w = img.shape[1]
+        cw = self.cfg.crop_width
+        if cw is not None and cw < w:
+            cols = self.object_pixels[i]
+            if len(cols) and self.rng.random() < self.cfg.object_crop_prob:
+                centre = int(self.rng.choice(cols)) + int(self.rng.integers(-cw // 4, cw // 4 + 1))
+                start = int(np.clip(centre - cw // 2, 0, w - cw))
+            else:
+                start = int(self.rng.integers(0, w - cw + 1))
+            img, lab = img[:, start:start + cw], lab[:, start:start + cw]
+        if self.cfg.augment:
+            img, lab = augment(img, lab, self.rng)
+        img = (img - self.mean) / self.std
+        if self.cfg.flip and self.rng.random() < 0.5:
+            img = img[:, ::-1].copy()
+            img[..., 1] = -img[..., 1] - 2 * self.mean[1] / self.std[1]  # y -> -y before normalising
+            lab = lab[:, ::-1]
+        return np.ascontiguousarray(img), np.ascontiguousarray(lab)
+
+    def batch(self, idx: Sequence[int]):
+        items = [self.item(int(i)) for i in idx]
+        return np.stack([a for a, _ in items]), np.stack([b for _, b in items])
