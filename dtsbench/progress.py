@@ -2,14 +2,17 @@
 
 ``progress_bar(**tqdm_options)`` takes tqdm's options. Where stderr is not a terminal it returns a
 ``PlainLines`` bar instead: one line ``dtsbench: <desc>: <n>/<total> <unit>s (<elapsed>)`` when it
-starts, then at most one every ``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 30) while it
-advances, and one when it completes; no carriage returns, no cursor movement, so a log shows the
-run is alive without filling up.
+starts, then one every ``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 9), whether or not it
+advanced (a first scan that waits for compiled kernels or for Ray's workers still shows the run is
+alive: no silence over 10 s), and one when it completes; no carriage returns, no cursor movement.
+On a terminal the tqdm bar is redrawn every second by the same heartbeat, so its clock ticks
+while a step takes long.
 """
 from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 
 from tqdm import tqdm
@@ -17,9 +20,9 @@ from tqdm import tqdm
 
 def _interval() -> float:
     try:
-        return max(0.0, float(os.environ.get("DTSBENCH_PROGRESS_INTERVAL", "30")))
+        return max(0.0, float(os.environ.get("DTSBENCH_PROGRESS_INTERVAL", "9")))
     except ValueError:
-        return 30.0
+        return 9.0
 
 
 def _clock(seconds: float) -> str:
@@ -27,7 +30,41 @@ def _clock(seconds: float) -> str:
     return f"{seconds // 60}:{seconds % 60:02d}" if seconds >= 60 else f"{seconds} s"
 
 
-class PlainLines(tqdm):
+class Heartbeat:
+    """Calls ``bar.refresh()`` every ``every`` seconds from a daemon thread until ``stop()``."""
+
+    def __init__(self, bar, every: float = 1.0):
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(bar, every), daemon=True,
+                                        name="dtsbench-progress")
+        self._thread.start()
+
+    def _run(self, bar, every: float) -> None:
+        while not self._stop.wait(every):
+            try:
+                bar.refresh()
+            except Exception:  # a bar closed under us: nothing more to draw
+                return
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+class Bar(tqdm):
+    """tqdm with a heartbeat: redrawn every second while open (its clock ticks)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        every = min(1.0, max(getattr(self, "_interval", 1.0), 0.05))
+        self._heartbeat = None if self.disable else Heartbeat(self, every)
+
+    def close(self):
+        if getattr(self, "_heartbeat", None) is not None:
+            self._heartbeat.stop()
+        super().close()
+
+
+class PlainLines(Bar):
     """A tqdm bar that prints plain, complete lines (see the module doc)."""
 
     def __init__(self, *args, **kwargs):
@@ -50,7 +87,10 @@ class PlainLines(tqdm):
     def _print_line(self) -> None:
         done = self.total is not None and self.n >= self.total
         now = time.monotonic()
-        if self.n == self._printed_n or (not done and self.n and now - self._printed_at < self._interval):
+        due = now - self._printed_at >= self._interval   # also a heartbeat when nothing advanced
+        if self.n == self._printed_n and not due:
+            return
+        if not done and self._printed_n >= 0 and not due:
             return
         self._printed_at, self._printed_n = now, self.n
         total = "?" if self.total is None else f"{self.total:g}"
@@ -74,4 +114,4 @@ def progress_bar(*args, **kwargs) -> tqdm:
         terminal = stream.isatty()
     except (AttributeError, ValueError):
         terminal = False
-    return tqdm(*args, **kwargs) if terminal else PlainLines(*args, **kwargs)
+    return Bar(*args, **kwargs) if terminal else PlainLines(*args, **kwargs)

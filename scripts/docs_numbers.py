@@ -16,6 +16,7 @@ Sources (all committed):
 - ``docs/bench_rosbag.json``: ``python scripts/bench_rosbag.py``;
 - ``docs/data/consistency_results.json``: the run ``scripts/make_figures.sh`` drew consistency.png from;
 - ``docs/data/first_run.json``: ``python scripts/bench_first_run.py`` (the main job on a fresh machine);
+- ``docs/data/scaling.json``, ``docs/data/contention.json``: ``bash scripts/measure_scaling.sh``;
 - a ``dtsbench bench --json > FILE`` output, where a block names one.
 
 To point the headline table at new runs (new weights, more real data), edit ``HEADLINE`` below.
@@ -330,7 +331,39 @@ def block_rosbag_memory() -> str:
     return "\n".join(lines)
 
 
+SCALING = ROOT / "docs" / "data" / "scaling.json"
+CONTENTION = ROOT / "docs" / "data" / "contention.json"
+
+
+def block_scaling() -> str:
+    """Workers side by side and per-scan times with a competing job (scripts/measure_scaling.sh)."""
+    if not SCALING.exists() or not CONTENTION.exists():
+        return "Not measured yet: `bash scripts/measure_scaling.sh` writes `docs/data/scaling.json` and `contention.json`."
+    d, c = json.loads(SCALING.read_text()), json.loads(CONTENTION.read_text())
+    m = d.get("machine_before") or {}
+    lines = ["| `--workers` | scans | wall s | scans/s | scaling |", "|---:|---:|---:|---:|---:|"]
+    for r in d["workers"]:
+        lines.append(f"| {r['workers']} | {r['scans']} | {r['wall_s']:.1f} | {r['scans_per_s']:.2f} | "
+                     f"{r['scaling']:.2f}x |")
+    lines += ["", f"Records identical for every count: {'yes' if d.get('identical') else 'NO'}. "
+              f"`dtsbench bench --workers 1,2 --frames 100 --fuser none,bayes` (`docs/data/scaling.json`), "
+              f"{_date(d.get('date'))}, {m.get('cpu', '?')}, {m.get('usable_cores', '?')} cores, "
+              f"load {(m.get('load_1_5_15') or ['?'])[0]} before.", "",
+              f"| stage | quiet ms (before / after) | with a {c.get('competitor_threads', '?')}-thread CPU-bound job, ms | ratio |",
+              "|---|---:|---:|---:|"]
+    for name, st in c["stages"].items():
+        q = st["quiet_ms"]
+        lines.append(f"| {name} | {q[0]:.1f} / {q[1]:.1f} | {st['loaded_ms']:.1f} | {st['ratio']:.2f}x |")
+    mc = c.get("machine_before") or {}
+    lines += ["", f"Medians of `dtsbench bench --frames {c.get('frames', '?')} {' '.join(c.get('bench_options', []))}` "
+              f"quiet, loaded, quiet again (`python scripts/bench_contention.py`, `docs/data/contention.json`), "
+              f"{_date(c.get('date'))}, load {(mc.get('load_1_5_15') or ['?'])[0]} before; "
+              f"end to end {c['end_to_end_ratio']:.2f}x (limit {c.get('limit', '?')}x)."]
+    return "\n".join(lines)
+
+
 BLOCKS = {
+    "scaling": block_scaling,
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,
     "main_job_cost_short": block_main_job_cost_short,
