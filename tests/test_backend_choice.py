@@ -44,3 +44,37 @@ def test_unknown_backend_still_refused(tmp_path):
 
     with pytest.raises(CheckpointError, match="backend must be one of"):
         DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"), device="cpu", backend="onnx")
+
+
+def test_auto_is_the_default_and_chooses_again_for_another_thread_count(tmp_path, monkeypatch):
+    """The free cores change with the load (dtsbench.threads): the backend is chosen for the
+    thread count each scan runs with, once per count (the fastest at 1 thread may not be the
+    fastest at 2)."""
+    import torch
+
+    from dtsbench.segmenters import backend_choice
+
+    monkeypatch.setenv("DTSBENCH_CACHE_DIR", str(tmp_path / "cache"))
+    asked = []
+
+    def fake_choose(model, size, **kw):
+        asked.append((tuple(size), torch.get_num_threads()))
+        return "fast-numba" if torch.get_num_threads() == 1 else "fast"
+
+    monkeypatch.setattr(backend_choice, "choose", fake_choose)
+    seg = DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"), device="cpu")
+    scan = random_scan()
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = seg.predict(scan)
+        assert seg.backend == "fast-numba" and seg._runner.kernels == "numba"
+        torch.set_num_threads(2)
+        two = seg.predict(scan)
+        assert seg.backend == "fast" and seg._runner.kernels == "torch"
+        torch.set_num_threads(1)
+        seg.predict(scan)
+    finally:
+        torch.set_num_threads(before)
+    assert len(asked) == 2 and {t for _, t in asked} == {1, 2}      # each count chosen once
+    np.testing.assert_allclose(one, two, atol=1e-5)

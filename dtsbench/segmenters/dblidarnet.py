@@ -72,9 +72,11 @@ class DBLiDARNetSegmenter:
 
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
-    backend      CPU only: "fast" (default), "fast-numba" or "plain", see ``BACKENDS``; or
-                 "auto": the fastest of them at the size the network runs on, timed on the
-                 first scan once per machine and remembered (``dtsbench.segmenters.backend_choice``)
+    backend      CPU only: "auto" (default): the fastest backend at the size the network runs on
+                 and the thread count it has for the scan (the free cores, ``dtsbench.threads``),
+                 timed once per machine, size and count and remembered
+                 (``dtsbench.segmenters.backend_choice``); or "fast", "fast-numba" or "plain",
+                 see ``BACKENDS``
     fast         False: the plain module (``backend="plain"``), kept for older callers
     threads      a fixed thread count for torch and numba (default: the free cores, re-read
                  before every scan; see ``dtsbench.threads``)
@@ -139,9 +141,13 @@ class DBLiDARNetSegmenter:
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.outside = outside
         self._runner = None
+        if backend is None and fast:
+            backend = "auto"   # the default: chosen by measurement (see ``backend``)
         self.backend = self._pick_backend(None if backend == "auto" else backend, fast)
-        # backend=auto: chosen by measurement on the first scan (its size depends on the coverage)
+        # backend=auto: chosen by measurement at the size and thread count of each scan (the size
+        # depends on the coverage, the threads on the load: dtsbench.threads)
         self._auto_backend = backend == "auto" and self.device.type == "cpu"
+        self._auto_choice: dict[tuple, tuple[str, object]] = {}
         self._precision = precision
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
@@ -176,14 +182,22 @@ class DBLiDARNetSegmenter:
         """No state between scans."""
 
     def _choose_backend(self, size: tuple[int, int]) -> None:
-        """backend=auto: the fastest CPU backend at ``size`` on this machine (timed once, remembered)."""
+        """backend=auto: the fastest CPU backend at ``size`` with torch's present thread count on
+        this machine (timed once per size and count, remembered; one runner per backend kept)."""
+        import torch
+
         from dtsbench.segmenters.backend_choice import choose
         from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
 
-        self._auto_backend = False
-        self.backend = choose(self.model, size)
-        self._runner = None if self.backend == "plain" else FastDBLiDARNet(
-            self.model, precision=self._precision, kernels="numba" if self.backend == "fast-numba" else "torch")
+        key = (tuple(size), torch.get_num_threads())
+        if key not in self._auto_choice:
+            name = choose(self.model, key[0])
+            runner = next((r for b, r in self._auto_choice.values() if b == name), None)
+            if runner is None and name != "plain":
+                runner = FastDBLiDARNet(self.model, precision=self._precision,
+                                        kernels="numba" if name == "fast-numba" else "torch")
+            self._auto_choice[key] = (name, runner)
+        self.backend, self._runner = self._auto_choice[key]
 
     def pixel_probabilities(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 5) raw range image -> (H, W, C) float32 softmax probabilities."""
