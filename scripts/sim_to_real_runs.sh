@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The evaluations behind the model card's sim-to-real table (scripts/weights_table.py reads them):
-# the shipped DBLiDARNet weights, the sim-v4 + real pseudo-label candidate and the projection baseline, with and without the Bayes
+# the DBLiDARNet weights (sim-v2 only; sim-v4 + real pseudo-labels; sim-v2 + sim-v4 + real pseudo-labels) and the projection baseline, with and without the Bayes
 # filter, on sim-v2 test, sim-v4 test and the real SemanticKITTI frames in ../shared/data.
 # Each run is an ordinary, resumable `dtsbench evaluate` into baselines/results/<name>/.
 set -euo pipefail
@@ -8,6 +8,7 @@ cd "$(dirname "$0")/.."
 R=baselines/results
 OLD=baselines/weights/dblidarnet-sim-v2-kitti-tracking.pt
 NEW=baselines/weights/candidates/dblidarnet-sim-v4-real-pseudo.pt
+MIX=${MIX:-baselines/weights/candidates/dblidarnet-sim-v2v4-real-pseudo.pt}
 SK=../shared/data/semantickitti
 run() { local out=$1; shift; dtsbench evaluate "$@" --fuser none,bayes --out "$R/$out" --no-progress; }
 run real-sk_dblidarnet-v2     --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt threads=1
@@ -17,6 +18,9 @@ run sim-v2_dblidarnet-v4real  --benchmark sim-v2 --segmenter dblidarnet --weight
 run sim-v4_dblidarnet-v4real  --benchmark sim-v4 --segmenter dblidarnet --weights "$NEW" --segmenter-opt threads=1
 run sim-v4_dblidarnet-v2      --benchmark sim-v4 --segmenter dblidarnet --weights "$OLD" --segmenter-opt threads=1
 run sim-v4_projection         --benchmark sim-v4 --segmenter projection
+run real-sk_dblidarnet-mix    --data "$SK" --segmenter dblidarnet --weights "$MIX"
+run sim-v2_dblidarnet-mix     --benchmark sim-v2 --segmenter dblidarnet --weights "$MIX"
+run sim-v4_dblidarnet-mix     --benchmark sim-v4 --segmenter dblidarnet --weights "$MIX"
 # sim-v2 with the earlier weights and the projection baseline: baselines/results/dblidarnet and
 # baselines/results/fusers_projection (scripts/make_figures.sh, results_page.py)
 python3 scripts/weights_table.py --json docs/data/weights_table.json

@@ -21,12 +21,15 @@ RUNS = [
     # (data label, segmenter label, results folder)
     ("sim-v2 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "dblidarnet"),
     ("sim-v2 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v2_dblidarnet-v4real"),
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "sim-v2_dblidarnet-mix"),
     ("sim-v2 test (4 x 100)", "projection baseline", "fusers_projection"),
     ("sim-v4 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "sim-v4_dblidarnet-v2"),
     ("sim-v4 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v4_dblidarnet-v4real"),
+    ("sim-v4 test (4 x 100)", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "sim-v4_dblidarnet-mix"),
     ("sim-v4 test (4 x 100)", "projection baseline", "sim-v4_projection"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2)", "real-sk_dblidarnet-v2"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
 ]
 FUSERS = ("none", "bayes")
