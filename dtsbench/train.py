@@ -472,6 +472,9 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
     rec = recs[0] if len(recs) == 1 else {
         "datasets": recs, "train_frames": sum(r["train_frames"] for r in recs),
         "val_frames": sum(r["val_frames"] for r in recs),
+        "frames_available": sum(r["frames_available"] for r in recs),
+        "sequences": [f"{r.get('benchmark', i)}/{q}" for i, r in enumerate(recs) for q in r["sequences"]],
+        "path": ", ".join(r["path"] for r in recs),
         "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs),
         "split": recs[0].get("split")}
     train_ex = concat_examples(trains)

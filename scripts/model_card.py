@@ -72,6 +72,12 @@ def main() -> None:
     best = max((h for h in meta.get("history", []) if h.get("val_miou") is not None), key=score, default=None)
     v = obj["view"]
     unl = data.get("unlabelled") or {}
+    if data.get("datasets"):  # several data sets pooled (--benchmark A --benchmark B)
+        parts = data["datasets"]
+        data = {**data, "frames_available": data.get("frames_available")
+                or sum(d.get("frames_available", 0) for d in parts),
+                "sequences": data.get("sequences") or [q for d in parts for q in d.get("sequences", [])],
+                "path": data.get("path") or ", ".join(d.get("path", "") for d in parts)}
     init = meta.get("init_from") or {}
     lines = [
         ("# DBLiDARNet, trained on the embedded benchmark (model card)" if args.weights.name == DEFAULT_WEIGHTS

@@ -216,7 +216,8 @@ def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path
     assert rc == 0
     data = ckpt.load(out)["meta"]["data"]
     assert [d["path"] for d in data["datasets"]] == [str(a), str(b)]
-    assert data["train_frames"] == 2 + 3 and data["val_frames"] == 2
+    assert data["train_frames"] == 2 + 3 and data["val_frames"] == 2 and data["frames_available"] == 3 + 4
+    assert len(data["sequences"]) == 2
     # a data set in another class set is refused in one line naming it
     import dtsbench
     from dtsbench.labels import ClassSet
