@@ -20,12 +20,12 @@ def test_auto_times_once_then_remembers(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err == ""  # timed on the first scan, at the size it runs on
     scan = random_scan()
     first = seg.predict(scan)
-    assert seg.backend in ("plain", "fast", "fast-numba")
+    assert seg.backend in ("fast", "fast-numba")
     err = capsys.readouterr().err
     assert "backend=auto: timing" in err and f": {seg.backend} (remembered in" in err
     data = json.loads((tmp_path / "cache" / "backends.json").read_text())
     (key, rec), = data.items()
-    assert rec["backend"] == seg.backend and set(rec["median_ms"]) >= {"plain", "fast"}
+    assert rec["backend"] == seg.backend and set(rec["median_ms"]) >= {"fast"} and "plain" not in rec["median_ms"]
     assert "cores" in key and "torch" in key and "load_1_5_15" in rec
 
     def no_timing(*a, **k):

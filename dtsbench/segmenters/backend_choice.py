@@ -1,11 +1,11 @@
 """``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine.
 
-On first use the segmenter times its CPU backends side by side (``plain``, ``fast`` and, with
-numba, ``fast-numba``; ``dblidarnet_speed.compare_backends``, batch 1 at the size it runs on,
+On first use the segmenter times its CPU backends side by side (``fast`` and, with numba,
+``fast-numba``; the plain module, never the fastest, is not timed; ``dblidarnet_speed.compare_backends``, batch 1 at the size it runs on,
 alternated calls, medians) and keeps the fastest; the winner is remembered in
 ``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``; ``DTSBENCH_CACHE_DIR``
 overrides) under a key naming the machine (CPU model, usable cores), torch's version and thread
-count and the input size, so that later runs reuse it without timing again. Every backend gives
+count (the free cores of the moment, ``dtsbench.threads``: chosen again for another count) and the input size, so that later runs reuse it without timing again. Every backend gives
 the plain module's outputs to float32 rounding, so the choice changes speed, not results beyond
 rounding. The timing is announced in one line; it takes a few seconds.
 """
@@ -64,9 +64,11 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
         runners["fast-numba"] = FastDBLiDARNet(model, kernels="numba")
     except ImportError:
         pass
-    say(f"dtsbench: backend=auto: timing DBLiDARNet's CPU backends ({', '.join(['plain', *runners])}) "
+    say(f"dtsbench: backend=auto: timing DBLiDARNet's CPU backends ({', '.join(runners)}) "
         f"at {size[0]}x{size[1]} once on this machine")
-    rows = compare_backends(model, [size], repeats=repeats, runners=runners)
+    # the plain module is never the fastest (2.5-5x slower than both runners here, at every size
+    # and thread count): not timed, so that a first use at 64x2048 waits seconds, not a minute
+    rows = compare_backends(model, [size], repeats=repeats, runners=runners, time_plain=False)
     best = min(rows, key=lambda r: r["median_ms"])
     say("dtsbench: backend=auto: " + ", ".join(f"{r['runner']} {r['median_ms']:.0f} ms" for r in rows)
         + f": {best['runner']} (remembered in {path})")
