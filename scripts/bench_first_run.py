@@ -45,14 +45,16 @@ def machine() -> dict:
 
 
 def versions() -> dict:
+    """The evaluation records' versions (dtsbench.evaluate.versions), numba besides."""
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {"python": platform.python_version()}
-    for name in ("dtsbench", "torch", "numpy", "numba", "open3d-cpu"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            pass
+    from dtsbench.evaluate import versions as record_versions
+
+    out = record_versions()
+    try:
+        out["numba"] = version("numba")
+    except PackageNotFoundError:
+        pass
     return out
 
 

@@ -17,14 +17,10 @@ from dtsbench.evaluation.records import versions
 
 
 def file_hash(path: "str | os.PathLike[str]") -> str:
-    """sha256 of a file's content (hex), read in 1 MiB blocks."""
-    import hashlib
+    """sha256 of a file's content (hex): the checkpoints' own hash (``checkpoint.sha256``)."""
+    from dtsbench.segmenters.checkpoint import sha256
 
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return sha256(path)
 
 
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
