@@ -144,17 +144,20 @@ class Agent:
         self._scan_where = _where(scan)
         return self.fuse(scan, *self.segment(scan))
 
-    def segment(self, scan: Scan) -> tuple[np.ndarray, float]:
+    def segment(self, scan: Scan, segmenter: Any = None) -> tuple[np.ndarray, float]:
         """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took
-        (``step``'s first half: a pipeline runs it on the next scan while ``fuse`` runs on this)."""
+        (``step``'s first half: a pipeline runs it on the next scan while ``fuse`` runs on this).
+        ``segmenter``: a copy of the agent's to run instead (one per thread of a scan-parallel
+        pipeline, ``dtsbench.evaluation.loop``)."""
+        seg = self.segmenter if segmenter is None else segmenter
         where = _where(scan)
         n = len(scan)
-        classes = getattr(self.segmenter, "classes", None)
+        classes = getattr(seg, "classes", None)
         c = None if classes is None else len(classes)
-        seg_label = plugin_label(self.segmenter, "segmenter", self.seg_name)
+        seg_label = plugin_label(seg, "segmenter", self.seg_name)
         threads.adapt()  # the free cores now (dtsbench.threads)
         t0 = time.perf_counter()
-        probs = self._call(seg_label, "predict()", self.segmenter.predict, scan, where=where)
+        probs = self._call(seg_label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
         return self._check(seg_label, "predict()", probs, n, c, where=where), t1 - t0
 

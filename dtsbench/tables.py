@@ -227,9 +227,16 @@ def bench_table(result: dict[str, Any]):
             label = "end to end"
         sps = st["scans_per_s"]
         t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
+    wall = result.get("wall_per_scan_ms")
+    if wall is not None:
+        k = result.get("segment_workers") or 0
+        how = "one stage after another" if not k else f"segmenting ahead in {k} thread(s)"
+        t.add_row(f"wall clock per scan ({how}; mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")
     rtf = result.get("real_time_factor")
     t.caption = (f"real-time factor vs a {result['sensor_hz']:g} Hz sensor: "
-                 + ("-" if rtf is None else f"{rtf:.2f}x") + " (above 1: faster than the sensor)")
+                 + ("-" if rtf is None else f"{rtf:.2f}x") + " of latency (end to end)"
+                 + ("" if wall is None else f", {1000.0 / wall / result['sensor_hz']:.2f}x of throughput (wall clock)")
+                 + " (above 1: faster than the sensor)")
     return t
 
 

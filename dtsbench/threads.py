@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import sys
+from contextlib import contextmanager
 
 _cap: int | None = None
 _fixed = os.environ.get("DTSBENCH_THREADS", "").strip().lower() == "fixed"
@@ -47,6 +48,19 @@ def set_cap(n: int | None, fixed: bool = False) -> None:
     _fixed = bool(fixed)
     if n is not None:
         _apply(_cap)
+
+
+@contextmanager
+def pinned(n: int):
+    """Exactly ``n`` threads inside the ``with`` block (no adaptation), the previous cap after."""
+    before = (_cap, _fixed)
+    set_cap(n, fixed=True)
+    try:
+        yield
+    finally:
+        set_cap(before[0], fixed=before[1])
+        if before[0] is None:
+            adapt()
 
 
 def cap() -> int:

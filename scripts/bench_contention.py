@@ -1,15 +1,18 @@
 """Per-scan times with and without a competing CPU-bound process, measured side by side.
 
-    python3 scripts/bench_contention.py [--frames 30] [--threads 2] [--out docs/data/contention.json]
+    python3 scripts/bench_contention.py [--frames 30] [--threads 2] [--modes 0,2]
+        [--out docs/data/contention.json]
         [-- extra dtsbench bench options, e.g. --fuser none,bayes --segmenter-opt backend=fast]
 
-Runs ``dtsbench bench --json`` three times in one go: quiet, with a competing process of
-``--threads`` busy threads (pure-Python spin loops in separate processes, one per thread, as a
-CPU-bound job from someone else), and quiet again (a check that the machine stayed comparable).
-Prints and writes the median ms of every stage per run and the loaded / quiet ratio of each
-(issue 15: end to end may grow by at most 2.5x with a 2-thread competitor on 2 cores). Writes the
-date, the machine and its load averages. Run it on an otherwise quiet machine: the "quiet" runs
-are only quiet if nothing else runs.
+Runs ``dtsbench bench --json`` for every ``--segment-workers`` value of ``--modes`` (0: the stages
+one after another on the free cores; 2: two scans segmented at once, one thread each), each three
+times in one go and interleaved: quiet, with a competing process of ``--threads`` busy threads
+(pure-Python spin loops in separate processes, one per thread, as a CPU-bound job from someone
+else), and quiet again (a check that the machine stayed comparable). Prints and writes the
+median ms of every stage, the wall clock per scan, and the loaded / quiet ratio of each (issue
+15: per-scan times may grow by at most 2.5x with a 2-thread competitor on 2 cores). The top-level
+``stages`` are the first mode's. Writes the date, the machine and its load averages. Run it on
+an otherwise quiet machine: the "quiet" runs are only quiet if nothing else runs.
 """
 from __future__ import annotations
 
@@ -38,42 +41,64 @@ def bench(frames: int, extra: list[str]) -> dict:
     return json.loads(p.stdout)
 
 
+def _rows(quiet: dict, loaded: dict, quiet2: dict) -> dict:
+    """Stage -> quiet ms (before, after), loaded ms, ratio; plus the wall clock per scan."""
+    def stages(r):
+        out = {k: v["median_ms"] for k, v in r["stages"].items()}
+        if r.get("wall_per_scan_ms") is not None:
+            out["wall_per_scan"] = r["wall_per_scan_ms"]
+        return out
+
+    a, ld, b = stages(quiet), stages(loaded), stages(quiet2)
+    rows = {}
+    for k in a:
+        q = [a[k], b[k]]
+        rows[k] = {"quiet_ms": q, "loaded_ms": ld[k], "ratio": ld[k] / min(q) if min(q) > 0 else None}
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2, help="busy threads of the competing job")
+    ap.add_argument("--modes", default="0,2", help="--segment-workers values to compare (comma list)")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("extra", nargs="*", help="options passed to dtsbench bench (after --)")
     args = ap.parse_args()
     from dtsbench.parallel import machine
 
+    modes = [int(m) for m in args.modes.split(",") if m.strip()]
+    opts = {m: [*args.extra, "--segment-workers", str(m)] for m in modes}
     before = machine()
-    bench(2, args.extra)  # warm: caches, the embedded benchmark, numba kernels
-    quiet = bench(args.frames, args.extra)
+    bench(2, opts[modes[0]])  # warm: caches, the embedded benchmark, numba kernels
+    quiet = {m: bench(args.frames, opts[m]) for m in modes}
     procs = [mp.Process(target=_spin, args=(time.time() + 3600,), daemon=True) for _ in range(args.threads)]
     for p in procs:
         p.start()
     try:
         time.sleep(1.0)
-        loaded = bench(args.frames, args.extra)
+        loaded = {m: bench(args.frames, opts[m]) for m in modes}
     finally:
         for p in procs:
             p.terminate()
         for p in procs:
             p.join()
-    quiet2 = bench(args.frames, args.extra)
-    rows = {}
-    for k in quiet["stages"]:
-        q = [quiet["stages"][k]["median_ms"], quiet2["stages"][k]["median_ms"]]
-        ld = loaded["stages"][k]["median_ms"]
-        rows[k] = {"quiet_ms": q, "loaded_ms": ld, "ratio": ld / min(q) if min(q) > 0 else None}
+    quiet2 = {m: bench(args.frames, opts[m]) for m in modes}
+    per_mode = {str(m): _rows(quiet[m], loaded[m], quiet2[m]) for m in modes}
+    first = per_mode[str(modes[0])]
     result = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine_before": before,
               "machine_after": machine(), "competitor_threads": args.threads, "frames": args.frames,
-              "bench_options": args.extra, "stages": rows, "limit": 2.5,
-              "end_to_end_ratio": rows["end_to_end"]["ratio"]}
-    for k, r in rows.items():
-        print(f"{k:16s} quiet {r['quiet_ms'][0]:9.2f} / {r['quiet_ms'][1]:9.2f} ms   loaded {r['loaded_ms']:9.2f} ms"
-              f"   x{r['ratio']:.2f}" if r["ratio"] else f"{k:16s} -")
+              "bench_options": args.extra, "stages": first, "limit": 2.5,
+              "end_to_end_ratio": first["end_to_end"]["ratio"],
+              "modes": {m: {"segment_workers": int(m), "stages": rows,
+                            "end_to_end_ratio": rows["end_to_end"]["ratio"],
+                            "wall_ratio": rows.get("wall_per_scan", {}).get("ratio")}
+                        for m, rows in per_mode.items()}}
+    for m, rows in per_mode.items():
+        print(f"--segment-workers {m}")
+        for k, r in rows.items():
+            print(f"  {k:16s} quiet {r['quiet_ms'][0]:9.2f} / {r['quiet_ms'][1]:9.2f} ms   loaded {r['loaded_ms']:9.2f} ms"
+                  f"   x{r['ratio']:.2f}" if r["ratio"] else f"  {k:16s} -")
     print(f"load before {before['load_1_5_15']}, after {result['machine_after']['load_1_5_15']}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

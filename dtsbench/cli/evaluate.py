@@ -90,6 +90,13 @@ def evaluate(
                                   help="With --workers 1: segment scan t+1 in a second thread while the fusers run "
                                        "on scan t (the same results); pair it with --segmenter-opt threads=1 and "
                                        "NUMBA_NUM_THREADS=1 so that each stage has one core (docs/scaling.md)."),
+    segment_workers: int = typer.Option(0, "--segment-workers", min=0,
+                                        help="In this process: segment the next N scans at once, each on one "
+                                             "thread with its own copy of the segmenter, while the fusers run on "
+                                             "this scan (scan-parallel; the same results). 0 (default): in "
+                                             "this process that is chosen anyway where it helps (--workers auto, "
+                                             "a scan per core for DBLiDARNet and the projection baseline; "
+                                             "docs/scaling.md)."),
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -145,7 +152,7 @@ def evaluate(
         fusers=fusers, fuser_opts=fuser_opts_parsed, classes=classes, out=out,
         save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
         format=data_format, scorers=scorers, workers=n_workers, ray_address=ray_address,
-        pipeline=pipeline,
+        pipeline=segment_workers if segment_workers else pipeline,
     )
     results = load_results(out)
     if figures:
@@ -205,6 +212,13 @@ def bench(
     save: Optional[Path] = typer.Option(None, "--save", help="With --workers: also write the result (date, machine, "
                                                              "load, scans/s, scaling) to this JSON file."),
     progress: Progress = None,
+    segment_workers: Optional[int] = typer.Option(None, "--segment-workers", min=0,
+                                        help="Segment the next N scans ahead, each on one thread with its own copy "
+                                             "of the segmenter, while the fusers run on this scan; the stage times "
+                                             "are then each thread's latency and the wall clock per scan the "
+                                             "throughput. 0: one stage after another. Default: what evaluate does "
+                                             "in one process (a scan per core for DBLiDARNet and the projection "
+                                             "baseline, else 0)."),
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
@@ -228,7 +242,7 @@ def bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
         fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format, backends=backends, backend_repeats=repeats,
+        format=data_format, backends=backends, backend_repeats=repeats, segment_workers=segment_workers,
     )
     if as_json:
         typer.echo(json.dumps(result, indent=1))

@@ -31,6 +31,7 @@ def bench(
     backends: bool = False,
     backend_sizes: Sequence[tuple[int, int]] = ((64, 512),),
     backend_repeats: int = 7,
+    segment_workers: int | None = None,
 ) -> dict[str, Any]:
     """Median ms and scans/s of each stage on one sequence, end to end, and the real-time factor.
 
@@ -44,6 +45,16 @@ def bench(
     fuser's ``update`` + arg-max), score (the confusion-matrix update). End to end = read +
     segment + fuse + score of the first fuser. Real-time factor = sensor period / end to end
     (above 1: faster than the sensor). The first ``warmup`` scans are run but not counted.
+    ``wall_per_scan_ms``: the wall-clock time from one scan's end (every fuser fused and
+    scored) to the next one's, the mean over the counted scans: what keeps up with the sensor.
+
+    ``segment_workers``: None (default): what ``dtsbench evaluate`` does in one process
+    (``loop.auto_segment_workers``: a scan per core for a scan-parallel segmenter, else 0);
+    0 runs the stages one after the other in this thread; N >= 1
+    reads and segments the next scans ahead in N threads while the fusers run on this one
+    (``dtsbench.evaluation.loop._pipelined``; with N >= 2 each thread runs its own copy of a
+    scan-parallel segmenter, single-threaded). The stage times are then each thread's own
+    latencies and ``wall_per_scan_ms`` the throughput; the projection is not timed apart.
     """
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
                                    benchmark=benchmark, split=split, classes=classes, format=format)
@@ -64,17 +75,35 @@ def bench(
     times: dict[str, list[float]] = {}
     points = []
     agent.reset()
-    for i in range(n_total):
-        t0 = time.perf_counter()
-        frame = seq.frame(i)
-        t_read = time.perf_counter() - t0
-        t_proj = None
-        if project is not None:
+    if segment_workers is None:
+        from dtsbench.evaluation.loop import auto_segment_workers
+
+        segment_workers = auto_segment_workers(seg)
+    workers = int(segment_workers)
+
+    def steps():
+        """(frame, read s, project s or None, AgentStep) of every scan, in order."""
+        if workers >= 1:
+            from dtsbench.evaluation.loop import _one_thread, _pipelined
+
+            run = _pipelined(agent, seq, n_total, workers)
+            for frame, t_read, step in (_one_thread(run) if workers > 1 else run):
+                yield frame, t_read, None, step
+            return
+        for i in range(n_total):
             t0 = time.perf_counter()
-            project(frame.scan.points, view)
-            t_proj = time.perf_counter() - t0
-        agent.observe_ground_truth(frame.labels)
-        step = agent.step(frame.scan)
+            frame = seq.frame(i)
+            t_read = time.perf_counter() - t0
+            t_proj = None
+            if project is not None:
+                t0 = time.perf_counter()
+                project(frame.scan.points, view)
+                t_proj = time.perf_counter() - t0
+            agent.observe_ground_truth(frame.labels)
+            yield frame, t_read, t_proj, agent.step(frame.scan)
+
+    ends = [time.perf_counter()]   # when each scan was done (ends[0]: the start)
+    for i, (frame, t_read, t_proj, step) in enumerate(steps()):
         row = {"read": t_read, "segment": step.timings["segment"]}
         if t_proj is not None:
             row["project"] = t_proj
@@ -90,6 +119,9 @@ def bench(
             points.append(len(frame.scan))
             for k, v in row.items():
                 times.setdefault(k, []).append(v)
+        ends.append(time.perf_counter())
+    counted = len(ends) - 1 - warm
+    wall = (ends[-1] - ends[warm]) / counted if counted > 0 else None
     stages = {}
     for k, v in times.items():
         med = float(np.median(v))
@@ -110,6 +142,9 @@ def bench(
         "stages": stages,
         "sensor_hz": sensor_hz,
         "real_time_factor": (1.0 / sensor_hz) / e2e if e2e > 0 else None,
+        "segment_workers": workers,
+        "wall_per_scan_ms": None if wall is None else wall * 1000.0,
+        "wall_scans_per_s": (1.0 / wall) if wall else None,
         **({"backends": backend_rows} if backend_rows is not None else {}),
         "versions": versions(),
     }

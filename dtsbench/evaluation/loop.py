@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Protocol
 
 from dtsbench.agent import Agent, AgentStep
 from dtsbench.datasets.base import Dataset, Frame
-from dtsbench.errors import DataError
+from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.predictions import PredictionWriter, prediction_writer
 from dtsbench.evaluation.records import RESULTS_VERSION, _jsonable, make_record, total_records, versions
 from dtsbench.evaluation.resolve import open_agent, with_weights
@@ -86,37 +86,85 @@ def _progress_enabled(progress: bool | None) -> bool:
     return bool(progress)
 
 
-def _pipelined(agent: Agent, seq, n: int):
-    """(frame, read seconds, AgentStep) of scans 0..n-1, the segmenter running on scan t+1 in a
-    second thread while the fusers run on scan t (``run_sequence(pipeline=True)``)."""
+def scan_parallel(segmenter: Any) -> bool:
+    """Whether copies of ``segmenter`` may run on different scans at once: it says so with a true
+    ``stateless`` attribute (its output for a scan depends on that scan alone; a ``clone()``
+    method, if it has one, makes a copy that is safe in another thread). Others run in order on
+    one thread."""
+    return bool(getattr(segmenter, "stateless", False)) and not getattr(segmenter, "needs_ground_truth", False)
+
+
+def auto_segment_workers(segmenter: Any, scorers: Iterable[Any] = ()) -> int:
+    """Scans to segment at once by default in this process: one per usable core for a
+    ``scan_parallel`` segmenter on 2 cores or more, else 0 (the stages in turn on the free
+    cores). 0 too when a scorer uses the measured latency (``needs_latency``): a scan-parallel
+    thread's latency is not the one-worker latency the streaming clock models.
+
+    Why: on 2 cores, 2 single-threaded scans at once beat 1 scan on 2 threads quiet *and* with a
+    competing job (no barriers between threads; docs/scaling.md, docs/data/contention.json)."""
+    from dtsbench.threads import usable_cores
+
+    cores = usable_cores()
+    if cores < 2 or not scan_parallel(segmenter) or any(getattr(s, "needs_latency", False) for s in scorers):
+        return 0
+    return cores
+
+
+def _pipelined(agent: Agent, seq, n: int, workers: int = 1):
+    """(frame, read seconds, AgentStep) of scans 0..n-1 in order, read and segmented ahead in
+    ``workers`` threads while the fusers run on scan t in this one (``run_sequence(pipeline=)``).
+
+    With several workers each thread has its own copy of the segmenter (its ``clone()``, else
+    ``copy.deepcopy``) and
+    scans t+1..t+workers are segmented at once, each on one thread: no barriers between threads,
+    so a busy machine slows each worker by its share only. A segmenter that is not
+    ``scan_parallel`` gets one worker."""
+    import copy
+    import threading
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
     from dtsbench.agent import _where
 
+    workers = max(1, int(workers)) if scan_parallel(agent.segmenter) else 1
+    local = threading.local()
+    seg = agent.segmenter
+    twin = getattr(seg, "clone", None) or (lambda: copy.deepcopy(seg))
+    copies = [seg] + [twin() for _ in range(workers - 1)]
+    lock = threading.Lock()
+
     def read_and_segment(i: int):
+        seg = getattr(local, "seg", None)
+        if seg is None:
+            with lock:
+                seg = local.seg = copies.pop()
         t0 = time.perf_counter()
         frame = seq.frame(i)
         t_read = time.perf_counter() - t0
         agent.observe_ground_truth(frame.labels)
-        return frame, t_read, agent.segment(frame.scan)
+        return frame, t_read, agent.segment(frame.scan, seg)
 
-    with ThreadPoolExecutor(1, thread_name_prefix="dtsbench-segment") as pool:
-        ahead = pool.submit(read_and_segment, 0) if n else None
-        for i in range(n):
-            frame, t_read, (probs, seg_s) = ahead.result()
-            if i + 1 < n:
-                ahead = pool.submit(read_and_segment, i + 1)
-            agent._scan_where = _where(frame.scan)  # for the scorers' and writers' messages
-            yield frame, t_read, agent.fuse(frame.scan, probs, seg_s)
+    with ThreadPoolExecutor(workers, thread_name_prefix="dtsbench-segment") as pool:
+        ahead = deque(pool.submit(read_and_segment, i) for i in range(min(n, workers)))
+        try:
+            for i in range(n):
+                frame, t_read, (probs, seg_s) = ahead.popleft().result()
+                if i + workers < n:
+                    ahead.append(pool.submit(read_and_segment, i + workers))
+                agent._scan_where = _where(frame.scan)  # for the scorers' and writers' messages
+                yield frame, t_read, agent.fuse(frame.scan, probs, seg_s)
+        finally:
+            for f in ahead:
+                f.cancel()
 
 
 def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None = None,
                  scorers: Iterable[Any] = (), writers: Mapping[str, PredictionWriter] | None = None,
-                 bar=None, pipeline: bool = False) -> tuple[dict[str, ConfusionMatrix], int, int, dict[str, list[float]], dict]:
+                 bar=None, pipeline: "bool | int" = False) -> tuple[dict[str, ConfusionMatrix], int, int, dict[str, list[float]], dict]:
     """Stream one sequence through the agent; return matrices, counts, per-scan ms and scorer results.
 
-    ``pipeline``: read and segment scan t+1 in a second thread while the fusers, scorers and
-    writers run on scan t (the same results; the segmenter and the fusers each use one core)."""
+    ``pipeline``: read and segment scans ahead in ``int(pipeline)`` threads (True: one, scan
+    t+1) while the fusers, scorers and writers run on scan t (``_pipelined``; the same results)."""
     scorers = list(scorers)
     n = len(seq) if max_frames is None else min(len(seq), int(max_frames))
     c = classes.num_classes
@@ -126,7 +174,7 @@ def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None
     for s in scorers:
         s.reset(seq.id, classes, agent.fuser_names)
     scored_scans = 0
-    ahead = _pipelined(agent, seq, n) if pipeline else None
+    ahead = _pipelined(agent, seq, n, int(pipeline)) if pipeline else None
     for i in range(n):
         if ahead is not None:
             frame, t_read, step = next(ahead)
@@ -188,7 +236,7 @@ def evaluate(
     on_sequence: Any = None,
     workers: int | None = 1,
     ray_address: str | None = None,
-    pipeline: bool = False,
+    pipeline: "bool | int" = False,
 ) -> list[dict[str, Any]]:
     """Evaluate a segmenter with one or more fusers; returns the records (see the module doc).
 
@@ -209,12 +257,15 @@ def evaluate(
                 (``dtsbench.parallel``); 1 (default): this process alone, on one thread, no
                 Ray; None ("auto"): one worker per usable core where there are several sequences
                 and enough scans to pay for Ray's start (``parallel.plan_workers``), else this
-                process on the free cores (``dtsbench.threads``); 0: this process on the free
-                cores, never Ray. The records are the same, in
+                process: a scan per core at once for a scan-parallel segmenter
+                (``auto_segment_workers``), else the free cores (``dtsbench.threads``); 0: this
+                process on the free cores, never Ray. The records are the same, in
                 the same order, whatever the count (timings aside)
     ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
-    pipeline    in this process: segment scan t+1 in a second thread while the fusers run on
-                scan t (``run_sequence``); the same records
+    pipeline    in this process: segment the next scans in ``int(pipeline)`` threads while the
+                fusers run on scan t (``run_sequence``; True: one thread, scan t+1); with 2 or
+                more, each thread runs its own copy of a ``scan_parallel`` segmenter on one core
+                (torch and numba single-threaded). The same records
     """
     from dtsbench.report import write_results
 
@@ -312,8 +363,18 @@ def evaluate(
 
     from dtsbench.parallel import plan_workers
 
-    one_thread = workers == 1   # asked for one worker: this process on one core's share
-    workers = 1 if workers == 0 else plan_workers(workers, ray_address, lengths)
+    ahead = int(pipeline)
+    if ahead > 1 and (workers not in (None, 0, 1) or ray_address is not None):
+        raise DtsbenchError(f"pipeline={ahead} runs in this process; it does not combine with "
+                            f"workers={workers} or a Ray address (choose one)")
+    auto = workers is None
+    asked = workers
+    workers = 1 if workers == 0 or ahead > 1 else plan_workers(workers, ray_address, lengths)
+    if auto and workers == 1 and ray_address is None and not pipeline:
+        # auto in this process: a scan-parallel segmenter runs on every core, a scan per thread
+        pipeline = ahead = auto_segment_workers(seg, scorers)
+    # one worker, or scan-parallel threads: torch and numba on one thread each
+    one_thread = asked == 1 or ahead > 1
     finished = serial()
     if one_thread:
         finished = _one_thread(finished)
@@ -366,11 +427,5 @@ def _one_thread(items):
     """Iterate ``items`` with torch and numba on one thread (``--workers 1``), restored after."""
     from dtsbench import threads
 
-    before = (threads._cap, threads._fixed)
-    threads.set_cap(1, fixed=True)
-    try:
+    with threads.pinned(1):
         yield from items
-    finally:
-        threads.set_cap(before[0], fixed=before[1])
-        if before[0] is None:
-            threads.adapt()

@@ -104,6 +104,7 @@ class StreamingIoUScorer:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.make_fusers = make_fusers
         self.mode = latency
+        self.needs_latency = latency == "measured"   # measured latencies: no scan-parallel run
         self.speed = float(speed)
         self.stage_ms = {k: float(v) for k, v in (stage_ms or {}).items()}
         self.period = float(period)

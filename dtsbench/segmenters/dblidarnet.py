@@ -86,6 +86,12 @@ class DBLiDARNetSegmenter:
     precision    CPU fast runner only: "float32" (default; the module's outputs to float
                  rounding) or "bfloat16" (opt-in: bfloat16 convolutions, faster on CPUs with
                  AMX / AVX512-BF16, probabilities within about 1e-2 of float32)
+    adapt        "none" (default) or "bn": test-time adaptation of the BatchNorm statistics
+                 over the stream, scan by scan, from each sequence's start
+                 (``dtsbench.segmenters.bn_adapt``; one extra forward pass per scan)
+    adapt_prior  adapt=bn: weight of the checkpoint's statistics, in scans (default 0: the
+                 first scan's statistics replace them)
+    adapt_momentum  adapt=bn: the smallest weight of a new scan's statistics (default 0.1)
     """
 
     name = "dblidarnet"
@@ -93,7 +99,8 @@ class DBLiDARNetSegmenter:
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
                  fast: bool = True, threads: int | None = None, outside: str = "background",
                  num_classes: int | None = None, view: str | None = None,
-                 precision: str = "float32", backend: str | None = None, coverage: str = "auto"):
+                 precision: str = "float32", backend: str | None = None, coverage: str = "auto",
+                 adapt: str = "none", adapt_prior: float = 0.0, adapt_momentum: float = 0.1):
         import torch
 
         from dtsbench.projection import get_view
@@ -140,6 +147,16 @@ class DBLiDARNetSegmenter:
                                   f"{len(self.classes)} classes")
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.outside = outside
+        if adapt not in ("none", "bn"):
+            raise CheckpointError(f"adapt must be 'none' or 'bn', got {adapt!r}")
+        self._adapter = None
+        if adapt == "bn":
+            from dtsbench.segmenters.bn_adapt import BNAdapter
+
+            try:
+                self._adapter = BNAdapter(self.model, prior=adapt_prior, momentum=adapt_momentum)
+            except ValueError as exc:
+                raise CheckpointError(f"{path}: {exc}") from None
         self._runner = None
         if backend is None and fast:
             backend = "auto"   # the default: chosen by measurement (see ``backend``)
@@ -178,8 +195,47 @@ class DBLiDARNetSegmenter:
                 raise CheckpointError(f"backend 'fast-numba': {exc}") from None
         return backend
 
+    @property
+    def stateless(self) -> bool:
+        """Each scan's output depends on that scan alone (not with adapt=bn): copies may run on
+        different scans at once (``dtsbench.evaluation.loop.scan_parallel``)."""
+        return self._adapter is None
+
+    def clone(self) -> "DBLiDARNetSegmenter":
+        """A copy for another thread: the same network (read only), its own fast runners (they
+        keep scratch buffers)."""
+        import copy
+
+        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+        twin = copy.copy(self)
+        twin._auto_choice = {}
+        if self._runner is not None:
+            twin._runner = FastDBLiDARNet(self.model, precision=self._precision, kernels=self._runner.kernels)
+        return twin
+
     def reset(self) -> None:
-        """No state between scans."""
+        """A new sequence: with adapt=bn, back to the checkpoint's BatchNorm statistics; else no
+        state between scans."""
+        if self._adapter is not None and self._adapter.steps:
+            self._adapter.reset()
+            self._refold()
+
+    def _refold(self) -> None:
+        """Rebuild the fast runners from the module (after its BatchNorm statistics changed)."""
+        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+        def rebuilt(runner):
+            return None if runner is None else FastDBLiDARNet(
+                self.model, precision=self._precision, kernels=runner.kernels)
+
+        fresh: dict[int, object] = {}
+        for key, (name, runner) in self._auto_choice.items():
+            if runner is not None and id(runner) not in fresh:
+                fresh[id(runner)] = rebuilt(runner)
+            self._auto_choice[key] = (name, None if runner is None else fresh[id(runner)])
+        if self._runner is not None:
+            self._runner = fresh.get(id(self._runner)) or rebuilt(self._runner)
 
     def _choose_backend(self, size: tuple[int, int]) -> None:
         """backend=auto: the fastest CPU backend at ``size`` with torch's present thread count on
@@ -208,6 +264,10 @@ class DBLiDARNetSegmenter:
 
         x = (np.asarray(image, np.float32) - self._mean) / self._std
         t = torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
+        if self._adapter is not None:
+            self._adapter.update(t.to(self.device))
+            if self._runner is not None:
+                self._refold()
         with torch.inference_mode():
             if self._runner is not None:
                 logits = self._runner(t)

@@ -262,6 +262,9 @@ class ProjectionSegmenter:
             raise _invalid("priors", sorted(given), f"lacks {', '.join(missing)}")
         self.priors = {name: _as_prior(name, val) for name, val in given.items()}
 
+    stateless = True
+    """Each scan's output depends on that scan alone (``dtsbench.evaluation.loop.scan_parallel``)."""
+
     def reset(self) -> None:
         """No state is kept between scans."""
 
