@@ -88,6 +88,7 @@ class TrainConfig:
     augment: bool = False               # sensor augmentation of every training image (``augment``)
     real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
     yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
+    real_masks: float = 0.0             # chance a simulated image takes a real scan's empty pixels
     teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
 
 

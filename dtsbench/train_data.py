@@ -222,6 +222,29 @@ def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple
     return img, lab
 
 
+def real_mask(img: np.ndarray, lab: np.ndarray, masks: np.ndarray,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A simulated (H, w, 5) image with the empty pixels of a random real projection (copies).
+
+    ``masks`` (N, H, W) bool: where N real range images (the unlabelled scans at their yaw
+    views) have no return. A random one, at a random column offset of the same width as the
+    image, empties those pixels of the simulated image (all channels 0; labels IGNORE): the
+    simulator's image gets the real sensor's pattern of missing returns, which it lacks (the
+    ego vehicle's shadow on the lowest rings, runs of dropped returns along a ring; measured on
+    the 15 real scans in ../shared/data, 12-42 % of the pixels of the lower 24 rows are empty,
+    2-9 % in sim-v4; docs/sim-to-real.md). Pixels the simulator left empty stay empty.
+    """
+    h, w = lab.shape
+    m = masks[int(rng.integers(len(masks)))]
+    if m.shape[0] != h or m.shape[1] < w:
+        raise ValueError(f"real masks of {m.shape} do not fit images of {(h, w)}")
+    start = int(rng.integers(0, m.shape[1] - w + 1))
+    m = m[:, start:start + w]
+    img = np.where(m[..., None], np.float32(0.0), img).astype(np.float32, copy=False)
+    lab = np.where(m, np.int8(IGNORE), lab).astype(lab.dtype, copy=False)
+    return img, lab
+
+
 class Batcher:
     """Random batches of (normalised image, labels), with crops and mirroring, from one seed."""
 
@@ -236,6 +259,11 @@ class Batcher:
         self.mean = np.asarray(norm["mean"], np.float32)
         self.std = np.asarray(norm["std"], np.float32)
         self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
+        # the real sensor's pattern of missing returns (``real_mask``): the empty pixels of the
+        # pseudo-labelled real projections (never of the held-out scans)
+        self.masks = None
+        if getattr(cfg, "real_masks", 0.0) > 0 and pseudo is not None and len(pseudo):
+            self.masks = pseudo.images[..., 4] <= 0
 
     def epoch_order(self) -> np.ndarray:
         """One epoch's example order: a permutation of the labelled examples, where pseudo-labelled
@@ -260,6 +288,8 @@ class Batcher:
             else:
                 start = int(self.rng.integers(0, w - cw + 1))
             img, lab = img[:, start:start + cw], lab[:, start:start + cw]
+        if self.masks is not None and i < self.n_true and self.rng.random() < self.cfg.real_masks:
+            img, lab = real_mask(img, lab, self.masks, self.rng)
         if self.cfg.augment:
             img, lab = augment(img, lab, self.rng)
         img = (img - self.mean) / self.std

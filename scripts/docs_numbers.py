@@ -353,14 +353,25 @@ def block_scaling() -> str:
               f"load {(m.get('load_1_5_15') or ['?'])[0]} before.", "",
               f"| stage | quiet ms (before / after) | with a {c.get('competitor_threads', '?')}-thread CPU-bound job, ms | ratio |",
               "|---|---:|---:|---:|"]
-    for name, st in c["stages"].items():
-        q = st["quiet_ms"]
-        lines.append(f"| {name} | {q[0]:.1f} / {q[1]:.1f} | {st['loaded_ms']:.1f} | {st['ratio']:.2f}x |")
+    modes = c.get("modes") or {"0": {"segment_workers": 0, "stages": c["stages"]}}
+    if len(modes) > 1 or "modes" in c:
+        lines[-2] = ("| `--segment-workers` | stage | quiet ms (before / after) | "
+                     f"with a {c.get('competitor_threads', '?')}-thread CPU-bound job, ms | ratio |")
+        lines[-1] = "|---:|---|---:|---:|---:|"
+    for m, mode in modes.items():
+        for name, st in mode["stages"].items():
+            q = st["quiet_ms"]
+            cells = f"| {name} | {q[0]:.1f} / {q[1]:.1f} | {st['loaded_ms']:.1f} | {st['ratio']:.2f}x |"
+            lines.append(cells if "modes" not in c else f"| {m} {cells}")
     mc = c.get("machine_before") or {}
+    said = [f"end to end {c['end_to_end_ratio']:.2f}x"]
+    if "modes" in c:
+        said = [f"`--segment-workers {m}`: latency end to end {mode['end_to_end_ratio']:.2f}x, wall clock "
+                f"per scan {mode['wall_ratio']:.2f}x" for m, mode in modes.items() if mode.get("wall_ratio")]
     lines += ["", f"Medians of `dtsbench bench --frames {c.get('frames', '?')} {' '.join(c.get('bench_options', []))}` "
               f"quiet, loaded, quiet again (`python scripts/bench_contention.py`, `docs/data/contention.json`), "
               f"{_date(c.get('date'))}, load {(mc.get('load_1_5_15') or ['?'])[0]} before; "
-              f"end to end {c['end_to_end_ratio']:.2f}x (limit {c.get('limit', '?')}x)."]
+              f"{'; '.join(said)} (limit {c.get('limit', '?')}x)."]
     return "\n".join(lines)
 
 

@@ -165,6 +165,10 @@ def main() -> None:
                    "simulated ground truth; never on real ground truth")
     else:
         dev.append("trained on simulated scans only; never on real KITTI")
+    if cfg.get("real_masks"):
+        dev.append(f"a share {cfg.get('real_masks')} of the simulated training images took the empty pixels of a "
+                   "random unlabelled real projection (the real sensor's pattern of missing returns: "
+                   "dtsbench.train_data.real_mask)")
     lines += ["", "## Deviations from the paper's recipe", ""] + [f"- {d}" for d in dev]
     lines += [
         "",

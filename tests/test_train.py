@@ -116,6 +116,42 @@ def test_crops_and_flips_keep_image_and_labels_aligned():
         assert np.allclose(img[..., 4][lab == 1], 5.0, atol=0.05)
 
 
+def test_real_masks_empty_the_simulated_pixels_where_a_real_scan_has_no_return():
+    from dtsbench.train_data import Examples, real_mask
+
+    ex = project_frames(_frames(2), TINY)
+    rng = np.random.default_rng(1)
+    masks = rng.random((3, 16, TINY.width)) < 0.3
+    masks[0, -4:] = True                      # an ego-vehicle shadow on the lowest rings
+    img, lab = ex.images[0], ex.labels[0]
+    out, olab = real_mask(img, lab, masks[:1], np.random.default_rng(0))
+    m = masks[0]
+    assert (out[m] == 0).all() and (olab[m] == IGNORE).all()
+    assert np.array_equal(out[~m], img[~m]) and np.array_equal(olab[~m], lab[~m])
+    # in the Batcher: only simulated items, with the chance asked; pseudo-labelled ones untouched
+    cfg = TrainConfig(view=TINY, real_masks=1.0, augment=False, flip=False)
+    pseudo = Examples(np.where(masks[..., None], 0.0, 1.0).astype(np.float32) * ex.images[:1],
+                      np.zeros((3, 16, TINY.width), np.int8), [("real", i) for i in range(3)])
+    b = Batcher(ex, {"mean": [0.0] * 5, "std": [1.0] * 5}, cfg, np.random.default_rng(2), pseudo=pseudo)
+    for _ in range(8):
+        got, glab = b.item(0)
+        empty = got[..., 4] == 0
+        assert any(np.array_equal(empty, (img[..., 4] <= 0) | mk) for mk in masks)
+    real_img, _ = b.item(len(ex))              # a pseudo-labelled item: as it was
+    assert np.array_equal(real_img, pseudo.images[0])
+    off = Batcher(ex, {"mean": [0.0] * 5, "std": [1.0] * 5}, TrainConfig(view=TINY, flip=False),
+                  np.random.default_rng(2), pseudo=pseudo)
+    assert np.array_equal(off.item(0)[0], img)
+
+
+def test_cli_refuses_real_masks_without_real_scans(capsys):
+    from dtsbench.cli import main
+
+    assert main(["train", "--benchmark", "sim-v2", "--real-masks", "0.5", "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--real-masks" in err and "--unlabelled" in err and "\n" not in err
+
+
 @pytest.mark.slow
 def test_short_training_run_learns_and_checkpoint_loads_and_resumes(tmp_path: Path):
     torch.manual_seed(0)

@@ -78,6 +78,11 @@ def train(
     yaw_views: int = typer.Option(8, "--yaw-views", min=1, help="Projections of each pseudo-labelled scan, "
                                   "turned 360/N degrees apart (the front view of a turned scan is another "
                                   "real view)."),
+    real_masks: float = typer.Option(0.0, "--real-masks", min=0.0, max=1.0,
+                                     help="Chance that a simulated training image takes the empty pixels of a "
+                                          "random --unlabelled real projection (the real sensor's pattern of "
+                                          "missing returns, which the simulator lacks; dtsbench.train_data."
+                                          "real_mask). 0: off."),
     progress: Progress = None,
 ) -> None:
     """Train DBLiDARNet with the paper's recipe (weighted softmax CE, L2 5e-4, Adam 1e-4, batch 2).
@@ -89,6 +94,8 @@ def train(
     from dtsbench.errors import DtsbenchError
     from dtsbench.train import TrainConfig, train_on_dataset
 
+    if real_masks > 0 and not unlabelled:
+        raise DtsbenchError("--real-masks takes the empty pixels of real scans: give them with --unlabelled")
     if bool(data) == bool(benchmark):
         raise DtsbenchError("give --data PATH or --benchmark NAME (either repeatable), not both")
     records: list[dict] = [{} for _ in data or []]
@@ -105,6 +112,7 @@ def train(
         checkpoint_every=checkpoint_every, val_every=val_every, lr_drop_at=lr_drop_at,
         lr_drop_factor=lr_drop_factor, threads=threads, device=device, augment=augment,
         real_share=real_share, yaw_views=yaw_views, teacher=teacher if unlabelled else None,
+        real_masks=real_masks,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS
