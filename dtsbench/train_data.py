@@ -230,9 +230,8 @@ def real_mask(img: np.ndarray, lab: np.ndarray, masks: np.ndarray,
     views) have no return. A random one, at a random column offset of the same width as the
     image, empties those pixels of the simulated image (all channels 0; labels IGNORE): the
     simulator's image gets the real sensor's pattern of missing returns, which it lacks (the
-    ego vehicle's shadow on the lowest rings, runs of dropped returns along a ring; measured on
-    the 15 real scans in ../shared/data, 12-42 % of the pixels of the lower 24 rows are empty,
-    2-9 % in sim-v4; docs/sim-to-real.md). Pixels the simulator left empty stay empty.
+    ego vehicle's shadow on the lowest rings, runs of dropped returns along a ring: the per-row
+    fill figure of docs/sim-to-real.md). Pixels the simulator left empty stay empty.
     """
     h, w = lab.shape
     m = masks[int(rng.integers(len(masks)))]
