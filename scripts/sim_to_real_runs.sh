@@ -21,6 +21,11 @@ run sim-v4_projection         --benchmark sim-v4 --segmenter projection
 run real-sk_dblidarnet-mix    --data "$SK" --segmenter dblidarnet --weights "$MIX"
 run sim-v2_dblidarnet-mix     --benchmark sim-v2 --segmenter dblidarnet --weights "$MIX"
 run sim-v4_dblidarnet-mix     --benchmark sim-v4 --segmenter dblidarnet --weights "$MIX"
+# test-time adaptation of the BatchNorm statistics over the stream (adapt=bn), no fuser
+none() { local out=$1; shift; dtsbench evaluate "$@" --fuser none --workers 1 --out "$R/$out" --no-progress; }
+none real-sk_dblidarnet-v2-adaptbn-p4  --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=4
+none real-sk_dblidarnet-mix-adaptbn-p0 --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=0
+none real-sk_dblidarnet-mix-adaptbn-p4 --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=4
 # sim-v2 with the earlier weights and the projection baseline: baselines/results/dblidarnet and
 # baselines/results/fusers_projection (scripts/make_figures.sh, results_page.py)
 python3 scripts/weights_table.py --json docs/data/weights_table.json

@@ -31,6 +31,9 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights, adapt=bn (prior 4)", "real-sk_dblidarnet-v2-adaptbn-p4"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 0)", "real-sk_dblidarnet-mix-adaptbn-p0"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 4)", "real-sk_dblidarnet-mix-adaptbn-p4"),
 ]
 FUSERS = ("none", "bayes")
 CLASSES = ("car", "pedestrian", "cyclist", "background")
