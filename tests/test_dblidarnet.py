@@ -290,3 +290,24 @@ def test_banded_depth_separable_layers_match_plain_for_any_band_height(monkeypat
     monkeypatch.setattr(fast, "BAND_ROWS", rows)
     model, x, ref = _slim(5, (2, 5, 21, 40))
     assert _close(FastDBLiDARNet(model, fold_depthwise="banded")(x), ref)
+
+
+def test_shipped_weights_are_found_in_a_checkout_or_where_a_wheel_puts_them(tmp_path, monkeypatch):
+    import sys
+    import tomllib
+
+    from dtsbench.segmenters import dblidarnet
+
+    repo = Path(__file__).resolve().parents[1]
+    assert dblidarnet.shipped_weights_path() == repo / "baselines" / "weights" / dblidarnet.DEFAULT_WEIGHTS
+    # a wheel installs the file as a data file: pyproject must name the shipped one
+    spec = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]["data-files"]
+    assert f"baselines/weights/{dblidarnet.DEFAULT_WEIGHTS}" in spec["share/dtsbench/weights"]
+    # not a checkout (the name is not under baselines/): found under <prefix>/share/dtsbench/weights
+    monkeypatch.setattr(dblidarnet, "DEFAULT_WEIGHTS", "from-a-wheel.pt")
+    assert not dblidarnet.shipped_weights_path().exists()
+    share = tmp_path / "share" / "dtsbench" / "weights"
+    share.mkdir(parents=True)
+    (share / "from-a-wheel.pt").write_bytes(b"x")
+    monkeypatch.setattr(sys, "prefix", str(tmp_path))
+    assert dblidarnet.shipped_weights_path() == share / "from-a-wheel.pt"

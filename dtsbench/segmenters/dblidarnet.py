@@ -45,8 +45,19 @@ by side are in the README ("CPU speed", from ``scripts/bench_dblidarnet.py``).""
 
 
 def shipped_weights_path() -> Path:
-    """Where the shipped checkpoint lives in a source checkout (repo/baselines/weights/)."""
-    return Path(__file__).resolve().parents[2] / "baselines" / "weights" / DEFAULT_WEIGHTS
+    """Where the shipped checkpoint lives: in a source checkout (or an editable install)
+    repo/baselines/weights/, else where a wheel installs it (``<prefix>/share/dtsbench/weights/``,
+    pyproject's data-files). The checkout's path when neither exists (the error names it)."""
+    import sys
+
+    checkout = Path(__file__).resolve().parents[2] / "baselines" / "weights" / DEFAULT_WEIGHTS
+    if checkout.exists():
+        return checkout
+    for prefix in dict.fromkeys([sys.prefix, sys.base_prefix]):
+        installed = Path(prefix) / "share" / "dtsbench" / "weights" / DEFAULT_WEIGHTS
+        if installed.exists():
+            return installed
+    return checkout
 
 
 def full_turn(view, multiple: int = 8):
