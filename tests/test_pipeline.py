@@ -183,3 +183,29 @@ def test_bench_reports_the_wall_clock_per_scan_for_both_designs():
     assert serial["wall_per_scan_ms"] >= 40 and serial["scans"] == par["scans"] == 6
     # two 40 ms scans at once: clearly under the serial wall clock
     assert par["wall_per_scan_ms"] < 0.8 * serial["wall_per_scan_ms"]
+
+
+class OneReaderSequence:
+    """Wraps a sequence: fails unless its frames are read on one thread, in order (a ROS bag)."""
+
+    def __init__(self, seq):
+        self.inner, self.next, self.thread = seq, 0, None
+        self.id = seq.id
+
+    def __len__(self):
+        return len(self.inner)
+
+    def frame(self, i):
+        me = threading.get_ident()
+        assert self.thread in (None, me), "frames read on two threads"
+        assert i == self.next, f"frame {i} read out of order (expected {self.next})"
+        self.thread, self.next = me, i + 1
+        return self.inner.frame(i)
+
+
+def test_scan_parallel_reads_the_scans_on_one_thread_in_order():
+    ds = ToyDataset(n_seqs=1, n_frames=9, n_points=40)
+    inner = ds.sequence
+    ds.sequence = lambda s: OneReaderSequence(inner(s))
+    for ahead in (1, 3):
+        evaluate(ds, segmenter=SlowStateless(), fusers="none", progress=False, pipeline=ahead)

@@ -111,8 +111,9 @@ def auto_segment_workers(segmenter: Any, scorers: Iterable[Any] = ()) -> int:
 
 
 def _pipelined(agent: Agent, seq, n: int, workers: int = 1):
-    """(frame, read seconds, AgentStep) of scans 0..n-1 in order, read and segmented ahead in
-    ``workers`` threads while the fusers run on scan t in this one (``run_sequence(pipeline=)``).
+    """(frame, read seconds, AgentStep) of scans 0..n-1 in order, segmented ahead in ``workers``
+    threads while the fusers run on scan t in this one (``run_sequence(pipeline=)``). The scans
+    are read here, in order (a reader need not be thread-safe or allow random access).
 
     With several workers each thread has its own copy of the segmenter (its ``clone()``, else
     ``copy.deepcopy``) and
@@ -133,29 +134,35 @@ def _pipelined(agent: Agent, seq, n: int, workers: int = 1):
     copies = [seg] + [twin() for _ in range(workers - 1)]
     lock = threading.Lock()
 
-    def read_and_segment(i: int):
+    def segment(frame):
         seg = getattr(local, "seg", None)
         if seg is None:
             with lock:
                 seg = local.seg = copies.pop()
+        return agent.segment(frame.scan, seg)
+
+    def submit(pool, i: int):
+        # read in order on this thread (a reader may be a sequential stream, a ROS bag), then
+        # hand the scan over: only the segmenting runs ahead
         t0 = time.perf_counter()
         frame = seq.frame(i)
         t_read = time.perf_counter() - t0
         agent.observe_ground_truth(frame.labels)
-        return frame, t_read, agent.segment(frame.scan, seg)
+        return frame, t_read, pool.submit(segment, frame)
 
     with ThreadPoolExecutor(workers, thread_name_prefix="dtsbench-segment") as pool:
-        ahead = deque(pool.submit(read_and_segment, i) for i in range(min(n, workers)))
+        ahead = deque(submit(pool, i) for i in range(min(n, workers)))
         try:
             for i in range(n):
-                frame, t_read, (probs, seg_s) = ahead.popleft().result()
+                frame, t_read, job = ahead.popleft()
+                probs, seg_s = job.result()
                 if i + workers < n:
-                    ahead.append(pool.submit(read_and_segment, i + workers))
+                    ahead.append(submit(pool, i + workers))
                 agent._scan_where = _where(frame.scan)  # for the scorers' and writers' messages
                 yield frame, t_read, agent.fuse(frame.scan, probs, seg_s)
         finally:
-            for f in ahead:
-                f.cancel()
+            for _, _, job in ahead:
+                job.cancel()
 
 
 def run_sequence(agent: Agent, seq, classes: ClassSet, *, max_frames: int | None = None,
