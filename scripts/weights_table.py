@@ -31,6 +31,13 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
+    # two fine-tunings of the sim-v2 + sim-v4 + pseudo-label candidate, 2,400 more steps each (lr
+    # 5e-5, real share 0.3, seed 17), the same but for --real-masks 0.7; their weights were not
+    # kept (sha256 1babf39a... and ca12a4a0...; /work/runs/mix2 and mix3 of 2026-12-17)
+    ("sim-v2 test (4 x 100)", "experiment: candidate + 2,400 steps", "sim-v2_dblidarnet-mix2"),
+    ("sim-v2 test (4 x 100)", "experiment: candidate + 2,400 steps with --real-masks 0.7", "sim-v2_dblidarnet-mix3"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 2,400 steps", "real-sk_dblidarnet-mix2"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 2,400 steps with --real-masks 0.7", "real-sk_dblidarnet-mix3"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights, adapt=bn (prior 4)", "real-sk_dblidarnet-v2-adaptbn-p4"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 0)", "real-sk_dblidarnet-mix-adaptbn-p0"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 4)", "real-sk_dblidarnet-mix-adaptbn-p4"),
