@@ -209,8 +209,9 @@ class DBLiDARNetSegmenter:
     @property
     def stateless(self) -> bool:
         """Each scan's output depends on that scan alone (not with adapt=bn): copies may run on
-        different scans at once (``dtsbench.evaluation.loop.scan_parallel``)."""
-        return self._adapter is None
+        different scans at once (``dtsbench.evaluation.loop.scan_parallel``). On the CPU only: a
+        GPU runs one scan at a time anyway."""
+        return self._adapter is None and self.device.type == "cpu"
 
     def clone(self) -> "DBLiDARNetSegmenter":
         """A copy for another thread: the same network (read only), its own fast runners (they
