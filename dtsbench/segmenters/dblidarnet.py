@@ -218,13 +218,17 @@ class DBLiDARNetSegmenter:
         keep scratch buffers)."""
         import copy
 
-        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
-
         twin = copy.copy(self)
         twin._auto_choice = {}
         if self._runner is not None:
-            twin._runner = FastDBLiDARNet(self.model, precision=self._precision, kernels=self._runner.kernels)
+            twin._runner = self._new_runner(self._runner.kernels)
         return twin
+
+    def _new_runner(self, kernels: str):
+        """A fast CPU runner ("torch" or "numba" kernels) built from the module as it is now."""
+        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+
+        return FastDBLiDARNet(self.model, precision=self._precision, kernels=kernels)
 
     def reset(self) -> None:
         """A new sequence: with adapt=bn, back to the checkpoint's BatchNorm statistics; else no
@@ -235,11 +239,8 @@ class DBLiDARNetSegmenter:
 
     def _refold(self) -> None:
         """Rebuild the fast runners from the module (after its BatchNorm statistics changed)."""
-        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
-
         def rebuilt(runner):
-            return None if runner is None else FastDBLiDARNet(
-                self.model, precision=self._precision, kernels=runner.kernels)
+            return None if runner is None else self._new_runner(runner.kernels)
 
         fresh: dict[int, object] = {}
         for key, (name, runner) in self._auto_choice.items():
@@ -255,15 +256,13 @@ class DBLiDARNetSegmenter:
         import torch
 
         from dtsbench.segmenters.backend_choice import choose
-        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
 
         key = (tuple(size), torch.get_num_threads())
         if key not in self._auto_choice:
             name = choose(self.model, key[0])
             runner = next((r for b, r in self._auto_choice.values() if b == name), None)
             if runner is None and name != "plain":
-                runner = FastDBLiDARNet(self.model, precision=self._precision,
-                                        kernels="numba" if name == "fast-numba" else "torch")
+                runner = self._new_runner("numba" if name == "fast-numba" else "torch")
             self._auto_choice[key] = (name, runner)
         self.backend, self._runner = self._auto_choice[key]
 
