@@ -217,33 +217,99 @@ def test_predict_probabilities_per_point(tmp_path):
     assert np.allclose(uni[~inside], 0.25)
 
 
-def test_coverage_full_labels_the_whole_turn_and_auto_follows_the_scored_field(tmp_path):
-    """coverage="full" runs the network on the view widened to 360 degrees at the same angular
-    resolution: points behind the sensor get the network's output, and the front view's
-    columns are the same pixels as the checkpoint's own view; "auto" is "view" for data scored
-    in the camera's field of view only."""
+def _softmax_of(path, image):
+    """The checkpoint's softmax on one raw (H, W, 5) range image, (H, W, C): the reference."""
+    model = ckpt.build_model(ckpt.load(path))
+    x = (image - np.asarray(NORM["mean"], np.float32)) / np.asarray(NORM["std"], np.float32)
+    with torch.no_grad():
+        ref = torch.softmax(model(torch.from_numpy(x.transpose(2, 0, 1).copy())[None]), 1)[0]
+    return ref.permute(1, 2, 0).numpy()
+
+
+def _turned(points, deg):
+    """The points turned by -deg about z (direction deg faces +x), float64 then float32."""
+    a = np.radians(deg)
+    out = np.array(points, np.float64, copy=True)
+    out[:, 0] = np.cos(a) * points[:, 0] + np.sin(a) * points[:, 1]
+    out[:, 1] = np.cos(a) * points[:, 1] - np.sin(a) * points[:, 0]
+    return out.astype(np.float32)
+
+
+def test_coverage_full_runs_the_own_view_on_the_scan_turned_to_each_sector(tmp_path):
+    """coverage="full" with a front-view checkpoint: the scan is turned so that each of 8
+    directions 45 degrees apart faces forward, the network runs on its own view of each, and a
+    point's probabilities are the mean over the views that saw it (computed here by hand). Every
+    point within the vertical field of view gets the network's output, behind the sensor too."""
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    scan = random_scan()
+    full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
+    assert full.sectors == 8 and full.active_view() == TINY
+    assert np.allclose(full.sector_angles(), np.arange(8) * 45.0)
+    p = full.predict(scan)
+    total = np.zeros((len(scan), 4))
+    seen = np.zeros(len(scan))
+    for deg in np.arange(8) * 45.0:
+        proj = project(_turned(scan.points, deg), TINY)
+        ref = _softmax_of(path, proj.image)
+        inside = proj.in_view
+        total[inside] += ref[proj.rows[inside], proj.cols[inside]]
+        seen += inside
+    hit = seen > 0
+    assert (seen[hit] == 2).mean() > 0.95            # 90-degree views, 45 degrees apart
+    assert hit[5:10].all()                           # behind the sensor
+    assert np.allclose(p[hit], total[hit] / seen[hit, None], atol=1e-4)
+    assert np.array_equal(p[~hit], np.tile([1, 0, 0, 0], ((~hit).sum(), 1)))
+    four = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full", sectors=4).predict(scan)
+    assert np.allclose(four.sum(1), 1, atol=1e-5) and not np.allclose(four, p, atol=1e-3)
+    with pytest.raises(CheckpointError, match="sectors=3: 4 views"):
+        DBLiDARNetSegmenter(weights=path, coverage="full", sectors=3)
+
+
+def test_coverage_full_turns_with_the_scan(tmp_path):
+    """Turning the scan by a multiple of the sector step about z only relabels the sectors, so
+    every point keeps its probabilities (to float rounding): the network sees each part of the
+    turn in the coordinates it was trained on, wherever it lies. The panorama (one pass over the
+    widened view, the earlier mode) does not have this property: behind the sensor it feeds the
+    network x < 0, which a front-view checkpoint never saw."""
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    scan = random_scan(seed=3)
+    full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
+    pano = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="panorama")
+    turned = Scan(np.concatenate([_turned(scan.points, 90.0)[:, :3], scan.points[:, 3:]], 1))
+    a, b = full.predict(scan), full.predict(turned)
+    close = np.isclose(a, b, atol=1e-4).all(1)
+    assert close.mean() > 0.99                       # pixel floors may differ at rounding edges
+    pa, pb = pano.predict(scan), pano.predict(turned)
+    assert np.isclose(pa, pb, atol=1e-4).all(1).mean() < 0.9
+
+
+def test_coverage_panorama_and_auto(tmp_path):
+    """coverage="panorama" runs the network once on the view widened to 360 degrees at the same
+    angular resolution (the front view's columns are the same pixels as the checkpoint's own
+    view); "auto" is "view" for data scored in the camera's field of view only, else "full"."""
     from dtsbench.segmenters.dblidarnet import full_turn
 
     path = tiny_checkpoint(tmp_path / "m.pt")
     scan = random_scan()
-    full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
+    pano = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="panorama")
     fv = full_turn(TINY, multiple=8)
     assert fv.full_turn and fv.height == TINY.height and fv.width % 8 == 0
     assert fv.width * TINY.hfov_deg / 360 == pytest.approx(TINY.width, abs=8 * TINY.hfov_deg / 360)
-    p = full.predict(scan)
+    assert pano.active_view() == fv
+    p = pano.predict(scan)
     proj = project(scan.points, fv)
-    model = ckpt.build_model(ckpt.load(path))
-    x = (proj.image - np.asarray(NORM["mean"], np.float32)) / np.asarray(NORM["std"], np.float32)
-    with torch.no_grad():
-        ref = torch.softmax(model(torch.from_numpy(x.transpose(2, 0, 1).copy())[None]), 1)[0]
-    ref = ref.permute(1, 2, 0).numpy()
+    ref = _softmax_of(path, proj.image)
     inside = proj.in_view
     assert inside.sum() > project(scan.points, TINY).in_view.sum()   # behind the sensor too
     assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
     auto = DBLiDARNetSegmenter(weights=path, device="cpu")
-    assert auto.active_view() == fv
+    assert auto.active_mode() == "full"
     auto.scored_field = "camera"
-    assert auto.active_view() == TINY
+    assert auto.active_mode() == "view" and auto.active_view() == TINY
+    ring = tiny_checkpoint(tmp_path / "ring.pt", view=fv)        # trained on the whole turn
+    for mode in ("full", "panorama"):
+        whole = DBLiDARNetSegmenter(weights=ring, device="cpu", coverage=mode)
+        assert whole.active_mode() == "view" and whole.active_view() == fv
     with pytest.raises(CheckpointError, match="coverage"):
         DBLiDARNetSegmenter(weights=path, coverage="half")
 

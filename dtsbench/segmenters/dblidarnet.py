@@ -4,13 +4,20 @@ Scan -> range image in the checkpoint's view -> the checkpoint's input normalisa
 network -> softmax -> every point reads its pixel's probabilities (points sharing a pixel share
 its prediction).
 
-Coverage: the network is fully convolutional, so ``coverage="full"`` runs it on the whole turn
-(the checkpoint's view widened to 360 degrees at the same angular resolution, e.g. 64 x 1296 for
-the 64 x 324 KITTI-tracking view) and every point gets the network's label; ``coverage="view"``
-runs it on the checkpoint's own view only (4x less work for a 90-degree view). ``"auto"`` (the
-default) is "view" when the data set scores only the camera's field of view (KITTI tracking,
-SqueezeSeg: ``Dataset.scored_field``, set by the evaluation) and "full" otherwise (SemanticKITTI
-scores every point: a front view leaves 60 % of its cars unseen).
+Coverage: a checkpoint trained on a front view (the 90-degree KITTI-tracking or SqueezeSeg view)
+has only seen points ahead of the sensor: its x input is positive and |y| < x. ``coverage="full"``
+(the default for data that scores the whole turn, such as SemanticKITTI) labels the whole turn the
+way the network was trained: the scan is turned about z so that each of ``sectors`` directions
+(default 8, 45 degrees apart) faces forward, the network runs on the checkpoint's own view of each
+turned scan, and each point's probabilities are the mean over the views that saw it (two each
+for 8 sectors of a 90-degree view). ``coverage="panorama"`` is the earlier full-turn mode: one pass
+over the view widened to 360 degrees at the same angular resolution (e.g. 64 x 1296), where the
+network sees coordinates behind and beside the sensor that it never saw in training; on the
+labelled real SemanticKITTI frames that cost 18 points of car IoU (docs/sim-to-real.md).
+``coverage="view"`` runs on the checkpoint's own view only. ``"auto"`` (the default) is "view"
+when the data set scores only the camera's field of view (KITTI tracking, SqueezeSeg:
+``Dataset.scored_field``, set by the evaluation) and "full" otherwise. A checkpoint trained on
+the full turn (the 64 x 2048 view) runs on it in one pass for "full" and "panorama" alike.
 
 Points the network does not see (outside the view, above / below the vertical field of view, or
 with no valid range) get probability 1 for class 0 (background); ``outside="uniform"`` gives
@@ -33,6 +40,9 @@ from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.scan import Scan
 
 DEFAULT_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
+
+COVERAGES = ("auto", "full", "panorama", "view")
+"""What the network runs on (the module's docstring, "Coverage")."""
 
 BACKENDS = {
     "fast": "the fast runner with torch ops only (dblidarnet_fast, kernels='torch'); the default",
@@ -103,6 +113,9 @@ class DBLiDARNetSegmenter:
     adapt_prior  adapt=bn: weight of the checkpoint's statistics, in scans (default 0: the
                  first scan's statistics replace them)
     adapt_momentum  adapt=bn: the smallest weight of a new scan's statistics (default 0.1)
+    coverage     "auto" (default), "full", "panorama" or "view": see the module's docstring
+    sectors      coverage="full" with a checkpoint of a partial view: directions the scan is turned
+                 to (default: twice the number of views that tile the turn, 8 for 90 degrees)
     """
 
     name = "dblidarnet"
@@ -111,7 +124,8 @@ class DBLiDARNetSegmenter:
                  fast: bool = True, threads: int | None = None, outside: str = "background",
                  num_classes: int | None = None, view: str | None = None,
                  precision: str = "float32", backend: str | None = None, coverage: str = "auto",
-                 adapt: str = "none", adapt_prior: float = 0.0, adapt_momentum: float = 0.1):
+                 adapt: str = "none", adapt_prior: float = 0.0, adapt_momentum: float = 0.1,
+                 sectors: int | None = None):
         import torch
 
         from dtsbench.projection import get_view
@@ -125,8 +139,9 @@ class DBLiDARNetSegmenter:
             )
         if outside not in ("background", "uniform"):
             raise CheckpointError(f"outside must be 'background' or 'uniform', got {outside!r}")
-        if coverage not in ("auto", "full", "view"):
-            raise CheckpointError(f"coverage must be 'auto', 'full' or 'view', got {coverage!r}")
+        if coverage not in COVERAGES:
+            raise CheckpointError(f"coverage must be one of {', '.join(map(repr, COVERAGES))}, "
+                                  f"got {coverage!r}")
         self.coverage = coverage
         self.scored_field = "full"     # what the data scores; the evaluation sets it (see coverage)
         obj = ckpt.load(path)
@@ -142,6 +157,11 @@ class DBLiDARNetSegmenter:
         self.path = path
         self.view = ckpt.view_of(obj, path)
         self.full_view = full_turn(self.view, multiple=8)
+        tiles = int(np.ceil(360.0 / self.view.hfov_deg - 1e-9))
+        self.sectors = 2 * tiles if sectors is None else int(sectors)
+        if not self.view.full_turn and self.sectors < tiles:
+            raise CheckpointError(f"sectors={self.sectors}: {tiles} views of {self.view.hfov_deg:g} "
+                                  f"degrees are needed to cover the turn")
         self.classes = _class_set(list(obj["classes"]["names"]), obj["classes"].get("name", ""))
         self.meta = obj.get("meta", {})
         mean = np.asarray(obj["norm"]["mean"], np.float32)
@@ -287,23 +307,54 @@ class DBLiDARNetSegmenter:
             probs = torch.softmax(logits.float(), dim=1)[0].permute(1, 2, 0)
             return probs.cpu().numpy().astype(np.float32, copy=False)
 
-    def active_view(self):
-        """The view the network runs on for this data (see ``coverage``)."""
+    def active_mode(self) -> str:
+        """What the network runs on for this data: "view", "full" or "panorama" (``coverage``)."""
         mode = self.coverage
         if mode == "auto":
             mode = "view" if self.scored_field == "camera" else "full"
-        return self.full_view if mode == "full" else self.view
+        if mode != "view" and self.view.full_turn:
+            return "view"          # a full-turn checkpoint: its own view is the turn
+        return mode
+
+    def active_view(self):
+        """The view each pass of the network runs on (the checkpoint's own, or the panorama)."""
+        return self.full_view if self.active_mode() == "panorama" else self.view
+
+    def sector_angles(self) -> np.ndarray:
+        """coverage="full": the directions (degrees, anticlockwise from +x) turned to face forward."""
+        return np.arange(self.sectors) * (360.0 / self.sectors)
+
+    def _probabilities(self, points: np.ndarray, view) -> tuple[np.ndarray, np.ndarray]:
+        """(N, C) probabilities of the points in one pass over ``view``, and which points it saw."""
+        from dtsbench.projection import project
+
+        proj = project(points, view)
+        probs = self.pixel_probabilities(proj.image)
+        return proj.gather(probs, fill=0.0).astype(np.float32, copy=False), proj.in_view
 
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, C) float32 probabilities for the scan's points."""
-        from dtsbench.projection import project
-
-        proj = project(scan.points, self.active_view())
-        probs = self.pixel_probabilities(proj.image)
-        c = len(self.classes)
-        out = proj.gather(probs, fill=0.0).astype(np.float32, copy=False)
-        outside = ~proj.in_view
+        points = scan.points
+        if self.active_mode() == "full":
+            out = np.zeros((len(points), len(self.classes)), np.float32)
+            seen = np.zeros(len(points), np.int32)
+            turned = np.array(points, np.float32, copy=True)
+            for deg in self.sector_angles():
+                # the scan turned by -deg about z: direction `deg` now faces +x
+                c, s = np.float32(np.cos(np.radians(deg))), np.float32(np.sin(np.radians(deg)))
+                turned[:, 0] = c * points[:, 0] + s * points[:, 1]
+                turned[:, 1] = c * points[:, 1] - s * points[:, 0]
+                probs, inside = self._probabilities(turned, self.view)
+                out[inside] += probs[inside]
+                seen += inside
+            hit = seen > 0
+            out[hit] /= seen[hit, None]
+            inside = hit
+        else:
+            out, inside = self._probabilities(points, self.active_view())
+        outside = ~inside
         if outside.any():
+            c = len(self.classes)
             out[outside] = 1.0 / c if self.outside == "uniform" else 0.0
             if self.outside == "background":
                 out[outside, 0] = 1.0
