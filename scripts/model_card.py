@@ -178,9 +178,13 @@ def main() -> None:
          "`--weights PATH` loads another checkpoint. " if args.weights.name == DEFAULT_WEIGHTS else
          f"Not the default: `dtsbench evaluate --segmenter dblidarnet --weights {rel(args.weights)}`. ")
         + "The network runs on its own front view where the "
-        "data scores only the camera's field of view (KITTI tracking, SqueezeSeg) and on the whole "
-        "turn at the same angular resolution elsewhere (SemanticKITTI, your own scans): "
-        "`--segmenter-opt coverage=view|full` forces one.",
+        "data scores only the camera's field of view (KITTI tracking, SqueezeSeg). Elsewhere "
+        "(SemanticKITTI, your own scans) it labels the whole turn on its own front view of the "
+        "scan turned to 8 directions 45 degrees apart, averaging the two views that see each "
+        "point, so that it only ever sees coordinates like those it was trained on "
+        "(`coverage=full`; `--segmenter-opt sectors=4` halves the work). "
+        "`--segmenter-opt coverage=view|full|panorama` forces one; `panorama` is the earlier "
+        "single pass over the view widened to 360 degrees.",
     ]
     if args.table:
         import subprocess

@@ -129,7 +129,11 @@ def write_page(rec: dict, out: Path) -> None:
         "SemanticKITTI scores every point of the turn; the share of each class's labelled points "
         f"that a {view_deg(rec)}-degree front view sees: "
         + ", ".join(f"{k} {'-' if v is None else f'{100 * v:.1f} %'}" for k, v in rec.get("in_front_view", {}).items())
-        + ". The network therefore runs on the whole turn there (`coverage=full`, the default for such data).",
+        + ". The network therefore labels the whole turn there (`coverage=full`, the default for such "
+        "data): it runs on its own front view of the scan turned to 8 directions 45 degrees apart, "
+        "so that every part of the turn reaches it in the coordinates of a front view, the only ones "
+        "it was trained on. The panorama row of each ablation shows what one pass over the view "
+        "widened to 360 degrees costs: behind and beside the sensor that feeds it x < 0 and |y| > x.",
         "",
         "Below, each checkpoint on the labelled real frames, run on the whole turn unless the row says otherwise.",
         "",
@@ -200,6 +204,9 @@ def main(argv=None) -> int:
                 entry["confusion"] = conf.tolist()
             entry["ablation"][name] = iou(conf)
             print(f"{w.name}: {name}: IoU {entry['ablation'][name]}", file=sys.stderr)
+        seg.coverage = "panorama"
+        entry["ablation"]["whole turn as one 360-degree panorama (coverage=panorama, the earlier mode)"] = iou(
+            confusion(seg, labelled, ABLATIONS["as is"], mean))
         seg.coverage = "view"
         entry["ablation"]["front view only (coverage=view)"] = iou(confusion(seg, labelled, ABLATIONS["as is"], mean))
         rec["weights"].append(entry)

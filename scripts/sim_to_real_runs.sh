@@ -26,6 +26,10 @@ none() { local out=$1; shift; dtsbench evaluate "$@" --fuser none --workers 1 --
 none real-sk_dblidarnet-v2-adaptbn-p4  --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=4
 none real-sk_dblidarnet-mix-adaptbn-p0 --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=0
 none real-sk_dblidarnet-mix-adaptbn-p4 --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=4
+# the earlier full-turn mode (one pass over a 360-degree panorama, coverage=panorama) on the real
+# frames, for comparison with the default (the checkpoint's own view of 8 turned copies of the scan)
+run real-sk_dblidarnet-v2-panorama  --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt coverage=panorama
+run real-sk_dblidarnet-mix-panorama --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt coverage=panorama
 # sim-v2 with the earlier weights and the projection baseline: baselines/results/dblidarnet and
 # baselines/results/fusers_projection (scripts/make_figures.sh, results_page.py)
 python3 scripts/weights_table.py --json docs/data/weights_table.json

@@ -31,6 +31,10 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
+    # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
+    # panorama, where a front-view network sees coordinates it never saw in training
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, coverage=panorama", "real-sk_dblidarnet-mix-panorama"),
     # two fine-tunings of the sim-v2 + sim-v4 + pseudo-label candidate, 2,400 more steps each (lr
     # 5e-5, real share 0.3, seed 17), the same but for --real-masks 0.7; their weights were not
     # kept (sha256 1babf39a... and ca12a4a0...; /work/runs/mix2 and mix3 of 2026-12-17)
