@@ -137,13 +137,23 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
                     [o for e in parts for o in e.origin])
 
 
+def held_out_yaws(view) -> list[float]:
+    """Yaw angles (degrees) at which a held-out real scan is validated: the directions DBLiDARNet's
+    ``coverage="full"`` turns a scan to (twice the views that tile the turn), [0] for a full view."""
+    if view.full_turn:
+        return [0.0]
+    n = 2 * int(np.ceil(360.0 / view.hfov_deg - 1e-9))
+    return [i * 360.0 / n for i in range(n)]
+
+
 def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress: bool = False,
                          log: Callable[[str], None] = print):
     """Teacher-labelled Examples of the unlabelled data sets: (train, held-out, record).
 
     The teacher is ``cfg.teacher`` ("segmenter+fuser"). The last pseudo-labelled scan of each
-    sequence is held out (in its unrotated front view) to validate agreement with the teacher;
-    the others are projected at ``cfg.yaw_views`` yaw angles.
+    sequence is held out to validate agreement with the teacher over its whole turn, in the views
+    ``coverage="full"`` runs the network on (the scan turned to 8 directions 45 degrees apart for
+    a 90-degree view; ``held_out_yaws``); the others are projected at ``cfg.yaw_views`` yaw angles.
     """
     from dtsbench.pseudo_labels import teacher_frames, yaw_views
 
@@ -167,10 +177,11 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
             train_fr += seq
     yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
     train_ex = project_frames(yaw_views(train_fr, yaws), view)
-    val_ex = project_frames(yaw_views(val_fr, [0.0]), view)
+    val_ex = project_frames(yaw_views(val_fr, held_out_yaws(view)), view)
     labelled = train_ex.labels[train_ex.labels >= 0]
     record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
               "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
+              "held_out_yaw_views": len(held_out_yaws(view)),
               "images": len(train_ex),
               "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
                                        / max(labelled.size, 1)).round(4).tolist()}

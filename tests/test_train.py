@@ -279,3 +279,19 @@ def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path
                "--out", str(tmp_path / "x.pt"), "--no-progress"])
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc == 2 and err.startswith("dtsbench: error:") and str(b) in err and "class set" in err and "\n" not in err
+
+
+def test_held_out_real_scans_are_validated_in_the_views_inference_runs(tmp_path):
+    """A held-out pseudo-labelled scan is scored over its whole turn, at the directions DBLiDARNet's
+    coverage="full" turns a scan to (its front view alone says little of the rear and the sides,
+    where a front-view network sees most of a real turn)."""
+    from test_dblidarnet import TINY, tiny_checkpoint
+
+    from dtsbench.projection import get_view
+    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.train_data import held_out_yaws
+
+    assert held_out_yaws(get_view("kitti-tracking")) == [i * 45.0 for i in range(8)]
+    assert held_out_yaws(get_view("full")) == [0.0]
+    seg = DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"), device="cpu")
+    assert list(seg.sector_angles()) == held_out_yaws(TINY)

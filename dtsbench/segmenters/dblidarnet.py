@@ -110,8 +110,9 @@ class DBLiDARNetSegmenter:
     adapt        "none" (default) or "bn": test-time adaptation of the BatchNorm statistics
                  over the stream, scan by scan, from each sequence's start
                  (``dtsbench.segmenters.bn_adapt``; one extra forward pass per scan)
-    adapt_prior  adapt=bn: weight of the checkpoint's statistics, in scans (default 0: the
-                 first scan's statistics replace them)
+    adapt_prior  adapt=bn: weight of the checkpoint's statistics, in network passes (one per
+                 scan; one per sector with coverage="full") (default 0: the first pass's
+                 statistics replace them)
     adapt_momentum  adapt=bn: the smallest weight of a new scan's statistics (default 0.1)
     coverage     "auto" (default), "full", "panorama" or "view": see the module's docstring
     sectors      coverage="full" with a checkpoint of a partial view: directions the scan is turned
