@@ -21,6 +21,11 @@ run sim-v4_projection         --benchmark sim-v4 --segmenter projection
 run real-sk_dblidarnet-mix    --data "$SK" --segmenter dblidarnet --weights "$MIX"
 run sim-v2_dblidarnet-mix     --benchmark sim-v2 --segmenter dblidarnet --weights "$MIX"
 run sim-v4_dblidarnet-mix     --benchmark sim-v4 --segmenter dblidarnet --weights "$MIX"
+# the newest candidate (sim-v2 + real pseudo-labels + real masks, fine-tuned from the -v2v4-real-masks file)
+V2R=baselines/weights/candidates/dblidarnet-sim-v2-real-masks.pt
+run real-sk_dblidarnet-v2real --data "$SK" --segmenter dblidarnet --weights "$V2R"
+run sim-v2_dblidarnet-v2real  --benchmark sim-v2 --segmenter dblidarnet --weights "$V2R"
+run sim-v4_dblidarnet-v2real  --benchmark sim-v4 --segmenter dblidarnet --weights "$V2R"
 # test-time adaptation of the BatchNorm statistics over the stream (adapt=bn), no fuser
 none() { local out=$1; shift; dtsbench evaluate "$@" --fuser none --workers 1 --out "$R/$out" --no-progress; }
 none real-sk_dblidarnet-v2-adaptbn-p4  --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt adapt=bn --segmenter-opt adapt_prior=4

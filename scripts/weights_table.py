@@ -31,13 +31,21 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
+    # the newest candidate: mix3 below fine-tuned 1,800 more steps on sim-v2 + real pseudo-labels
+    # (share 0.2) with --real-masks 0.7, chosen by sim-v2 validation + held-out real agreement;
+    # evaluated as /work/runs/p1/final-best.pt, byte-identical to
+    # baselines/weights/candidates/dblidarnet-sim-v2-real-masks.pt (sha256 627f68ca...)
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "sim-v2_dblidarnet-v2real"),
+    ("sim-v4 test (4 x 100)", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "sim-v4_dblidarnet-v2real"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "real-sk_dblidarnet-v2real"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, coverage=panorama", "real-sk_dblidarnet-mix-panorama"),
     # two fine-tunings of the sim-v2 + sim-v4 + pseudo-label candidate, 2,400 more steps each (lr
     # 5e-5, real share 0.3, seed 17), the same but for --real-masks 0.7; their weights were not
-    # kept (sha256 1babf39a... and ca12a4a0...; /work/runs/mix2 and mix3 of 2026-12-17)
+    # kept (sha256 1babf39a... and ca12a4a0...; /work/runs/mix2 and mix3 of 2026-12-17); mix3 is now
+    # kept as baselines/weights/candidates/dblidarnet-sim-v2v4-real-masks.pt, the new candidate's parent
     ("sim-v2 test (4 x 100)", "experiment: candidate + 2,400 steps", "sim-v2_dblidarnet-mix2"),
     ("sim-v2 test (4 x 100)", "experiment: candidate + 2,400 steps with --real-masks 0.7", "sim-v2_dblidarnet-mix3"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 2,400 steps", "real-sk_dblidarnet-mix2"),
