@@ -124,13 +124,21 @@ def test_sigint_during_evaluate_exits_130_and_keeps_finished_sequences(tmp_path)
     out = tmp_path / "run"
     mark = tmp_path / "mark"
     proc = subprocess.Popen([DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", f"none,{plugin}:Slow"))],
-                            env=dict(os.environ, DTSB_MARK=str(mark), DTSB_RELEASE=str(tmp_path / "never")),
+                            env=dict(os.environ, DTSB_MARK=str(mark), DTSB_RELEASE=str(tmp_path / "never"),
+                                     PYTHONFAULTHANDLER="1"),
                             stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         _wait_for(lambda: mark.exists() and (out / "results.json").exists(), proc)
         proc.send_signal(signal.SIGINT)  # a real Ctrl-C
-        stdout, stderr = proc.communicate(timeout=60)
+        try:
+            stdout, stderr = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            # still running a minute after Ctrl-C: abort it so that faulthandler prints where
+            # every thread stands, and fail with that (once seen in CI under load, 2026-12-17)
+            proc.send_signal(signal.SIGABRT)
+            _, stderr = proc.communicate(timeout=30)
+            pytest.fail(f"no exit 60 s after SIGINT; its threads:\n{stderr[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
