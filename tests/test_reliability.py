@@ -126,6 +126,9 @@ def test_sigint_during_evaluate_exits_130_and_keeps_finished_sequences(tmp_path)
     proc = subprocess.Popen([DTSBENCH, *map(str, evaluate_args(data, out, "--fuser", f"none,{plugin}:Slow"))],
                             env=dict(os.environ, DTSB_MARK=str(mark), DTSB_RELEASE=str(tmp_path / "never"),
                                      PYTHONFAULTHANDLER="1"),
+                            # a test runner started in the background inherits SIGINT ignored, and
+                            # so would the child: give it the default disposition, as a terminal does
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                             stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
