@@ -9,7 +9,9 @@ finished sequence as in a serial run and the final records are in the serial ord
 - Local by default: ``ray.init(num_cpus=N)`` with N single-threaded workers (torch, numba and
   BLAS one thread each: N workers on N cores do not fight over them); ``ray_address`` ("auto" or
   "HOST:PORT") joins a running cluster instead, the data path and ``--out`` then being on a file
-  system every node sees. ``--workers 1`` never gets here: no Ray process at all.
+  system every node sees. ``--workers 1`` never gets here: no Ray process at all. The local
+  instance's workers run at the caller's priority (Ray's default nices them by 15, which starves
+  them beside any busy process), so ``nice dtsbench evaluate`` is what lowers them.
 - One progress bar over every scan of every worker (a small counter actor the tasks add to).
 - A task whose worker dies is retried once by Ray (``max_retries=1``); a second death stops the
   run with one line naming the sequence; an error inside a task (bad data, a faulty plugin) stops
@@ -136,7 +138,10 @@ class RaySession:
             else:
                 n = self.num_cpus or usable_cores()
                 print(f"dtsbench: starting a local Ray instance with {n} single-threaded workers", file=sys.stderr)
-                ray.init(address="local", num_cpus=n, **kwargs)  # never a `ray start` cluster found by chance
+                # never a `ray start` cluster found by chance; workers at this process's priority:
+                # Ray nices its workers by 15 by default, and beside any CPU-bound process at the
+                # normal priority they then get a few per cent of a core (measured: 3-4 %)
+                ray.init(address="local", num_cpus=n, _system_config={"worker_niceness": 0}, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
             raise DtsbenchError(f"cannot start or join {where}: {' '.join(str(exc).split())}") from None

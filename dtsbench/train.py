@@ -137,10 +137,10 @@ def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:
 
 
 def iou_from_confusion(conf: np.ndarray) -> np.ndarray:
-    tp = np.diag(conf).astype(np.float64)
-    union = conf.sum(0) + conf.sum(1) - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(union > 0, tp / union, np.nan)
+    """Per-class IoU of a (C, C) count matrix (the scorer's ``ConfusionMatrix.compute``)."""
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
+    return ConfusionMatrix(len(conf), conf).compute()
 
 
 def conv_weight_l2(model) -> "torch.Tensor":
@@ -168,26 +168,33 @@ def weighted_loss(logits, target, weights):
     return (ce * w).sum() / w.sum().clamp_min(1e-12)
 
 
-def evaluate_examples(model, ex: Examples, norm: dict, num_classes: int, device, batch: int = 2):
-    """Pixel confusion matrix (C, C), rows = truth, over a set of examples at full width."""
+def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
+    """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
+    full width, the model in eval mode (restored afterwards)."""
     import torch
 
-    conf = np.zeros((num_classes, num_classes), np.int64)
     mean = torch.tensor(norm["mean"], dtype=torch.float32)
     std = torch.tensor(norm["std"], dtype=torch.float32)
     was_training = model.training
     model.eval()
-    with torch.inference_mode():
-        for s in range(0, len(ex), batch):
-            img = (torch.from_numpy(ex.images[s:s + batch]) - mean) / std
-            x = img.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last).to(device)
-            pred = model(x).argmax(1).cpu().numpy()
-            lab = ex.labels[s:s + batch].astype(np.int64)
-            ok = lab >= 0
-            conf += np.bincount(lab[ok] * num_classes + pred[ok],
-                                minlength=num_classes ** 2).reshape(num_classes, num_classes)
-    model.train(was_training)
-    return conf
+    try:
+        with torch.inference_mode():
+            for s in range(0, len(ex), batch):
+                img = (torch.from_numpy(ex.images[s:s + batch]) - mean) / std
+                x = img.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last).to(device)
+                yield model(x).float().cpu().numpy(), ex.labels[s:s + batch].astype(np.int64)
+    finally:
+        model.train(was_training)
+
+
+def evaluate_examples(model, ex: Examples, norm: dict, num_classes: int, device, batch: int = 2):
+    """Pixel confusion matrix (C, C), rows = truth, over a set of examples at full width."""
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
+    cm = ConfusionMatrix(num_classes)
+    for logits, lab in example_logits(model, ex, norm, device, batch):
+        cm.update(lab, logits.argmax(1))
+    return cm.matrix
 
 
 def _rng_state(rng: np.random.Generator) -> dict:

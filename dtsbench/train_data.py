@@ -108,6 +108,27 @@ def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = Fals
     return train, val, record
 
 
+def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = None,
+                           val_fraction: float = 0.1) -> Examples:
+    """The validation tail of an embedded benchmark's TRAIN split (the frames ``dtsbench train
+    --benchmark`` validates on, never its test split), projected to ``view``; all of it by
+    default (``dtsbench train`` keeps at most ``--max-val-frames``, 64 unless told)."""
+    from dtsbench import open_dataset
+    from dtsbench.sim.benchmark import benchmark_path
+
+    ds = open_dataset(benchmark_path(benchmark, split="train"))
+    seqs = {s: ds.sequence(s) for s in ds.sequences}
+    lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
+    _, val_ids = split_frames(lengths, val_fraction, None, max_val_frames)
+
+    def frames():
+        for s, i in val_ids:
+            fr = seqs[s].frame(i)
+            yield fr.scan.points, fr.labels, (s, i)
+
+    return project_frames(frames(), view)
+
+
 def normalisation(images: np.ndarray) -> dict:
     """Per-channel mean / std over the filled pixels (range > 0) of (M, H, W, 5) images."""
     filled = images[..., 4] > 0

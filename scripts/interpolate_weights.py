@@ -67,31 +67,19 @@ def choose_alpha(score: Callable[[float], float], budget: float, step: float = 0
     return 0.0, trials
 
 
-def sim_validation_miou(obj: dict, benchmark: str = "sim-v2") -> float:
-    """Validation mIoU (%) over the object classes on the benchmark's train-split tail."""
+def sim_validation_miou(obj: dict, benchmark: str = "sim-v2", max_val_frames: int | None = 64) -> float:
+    """Validation mIoU (%) over the object classes on the benchmark's train-split tail (the 64
+    frames ``dtsbench train`` validates on by default)."""
     import torch
 
-    from dtsbench import open_dataset
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.sim.benchmark import benchmark_path
-    from dtsbench.train import TrainConfig, evaluate_examples, iou_from_confusion
-    from dtsbench.train_data import project_frames, split_frames
+    from dtsbench.train import evaluate_examples, iou_from_confusion
+    from dtsbench.train_data import benchmark_val_examples
 
-    key = (benchmark, obj["view"]["name"])
+    key = (benchmark, obj["view"]["name"], max_val_frames)
     if key not in _VAL:
-        ds = open_dataset(benchmark_path(benchmark, split="train"))
-        seqs = {s: ds.sequence(s) for s in ds.sequences}
-        lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
-        cfg = TrainConfig()
-        _, val_ids = split_frames(lengths, cfg.val_fraction, cfg.max_frames, cfg.max_val_frames)
-
-        def frames():
-            for s, i in val_ids:
-                fr = seqs[s].frame(i)
-                yield fr.scan.points, fr.labels, (s, i)
-
-        _VAL[key] = project_frames(frames(), get_view(obj["view"]["name"]))
+        _VAL[key] = benchmark_val_examples(benchmark, get_view(obj["view"]["name"]), max_val_frames)
     model = ckpt.build_model(obj).float().eval()
     conf = evaluate_examples(model, _VAL[key], obj["norm"], len(obj["classes"]["names"]), torch.device("cpu"))
     return float(100 * np.mean(iou_from_confusion(conf)[1:]))
@@ -146,14 +134,9 @@ def main(argv=None) -> int:
                             "alpha": alpha, "rule": None if trials is None else
                             {"budget_points": args.budget, "benchmark": args.benchmark,
                              "split": "train (validation tail)", "trials": trials}}
-    model = ckpt.build_model(obj)
-    half = all(v.dtype == torch.float16 for v in ob["state_dict"].values() if v.is_floating_point())
-    from dtsbench.labels import OBJECTS, ClassSet
-    from dtsbench.projection import View
-
-    names = tuple(obj["classes"]["names"])
-    classes = OBJECTS if names == OBJECTS.names else ClassSet(obj["classes"]["name"], names, tuple((0.5,) * 3 for _ in names))
-    ckpt.save(args.out, model, classes=classes, view=View(**obj["view"]), norm=obj["norm"], meta=meta, half=half)
+    # a new model: B's optimiser state and progress would resume the wrong weights
+    ckpt.save_obj(args.out, {**{k: v for k, v in obj.items() if k not in ("optimizer", "progress")},
+                             "meta": meta})
     print(f"wrote {args.out} (alpha {alpha:.2f})")
     if args.json is not None and trials is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

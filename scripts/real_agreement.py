@@ -39,16 +39,14 @@ def agreement(weights: Path, frames) -> dict:
     from dtsbench.scan import Scan
     from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
 
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
     seg = DBLiDARNetSegmenter(weights=weights, threads=1, coverage="full")
-    acc = np.zeros((len(NAMES), 3), np.int64)
+    cm = ConfusionMatrix(len(NAMES))
     for f in frames:
-        pred = seg.predict(Scan(f.points)).argmax(1)
-        g = f.labels.astype(np.int64)
-        for c in range(len(NAMES)):
-            acc[c] += [((pred == c) & (g == c)).sum(), ((pred == c) & (g != c) & (g >= 0)).sum(),
-                       ((pred != c) & (g == c)).sum()]
-    return {n: (None if tp + fp + fn == 0 else round(float(tp / (tp + fp + fn)), 4))
-            for n, (tp, fp, fn) in zip(NAMES, acc)}
+        cm.update(f.labels, seg.predict(Scan(f.points)).argmax(1))
+    iou = cm.compute()
+    return {n: (None if np.isnan(v) else round(float(v), 4)) for n, v in zip(NAMES, iou)}
 
 
 def main(argv=None) -> int:

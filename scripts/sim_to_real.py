@@ -83,22 +83,22 @@ def image_stats(frames_, view) -> tuple[dict, np.ndarray, int]:
 
 def confusion(seg, labelled, transform, mean) -> np.ndarray:
     from dtsbench.scan import Scan
+    from dtsbench.metrics.confusion import ConfusionMatrix
 
-    conf = np.zeros((4, 4), np.int64)
+    cm = ConfusionMatrix(4)
     for fr in labelled:
         sc = fr.scan
         pts = transform(sc.points, mean).astype(np.float32)
         probs = seg.predict(Scan(points=pts, pose=sc.pose, sequence=sc.sequence, frame=sc.frame))
         pred = probs.argmax(1)
-        ok = fr.labels >= 0
-        conf += np.bincount(fr.labels[ok] * 4 + pred[ok], minlength=16).reshape(4, 4)
-    return conf
+        cm.update(fr.labels, pred)
+    return cm.matrix
 
 
 def iou(conf: np.ndarray) -> list:
-    tp = np.diag(conf).astype(float)
-    union = conf.sum(0) + conf.sum(1) - tp
-    return [None if u == 0 else round(float(100 * t / u), 1) for t, u in zip(tp, union)]
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
+    return [None if np.isnan(v) else round(float(100 * v), 1) for v in ConfusionMatrix(4, conf).compute()]
 
 
 def view_deg(rec: dict) -> str:

@@ -2,24 +2,19 @@
 the committed JSON files: a stale number (a JSON rerun, a block edited by hand) fails here."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+from scripts_loader import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")
 def numbers():
-    return _script("docs_numbers")
+    return load_script("docs_numbers")
 
 
 def test_committed_blocks_equal_what_the_script_writes(numbers):
@@ -62,7 +57,7 @@ def test_cli_reference_covers_every_command():
 
     from dtsbench.cli import app
 
-    text = _script("cli_reference").render()
+    text = load_script("cli_reference").render()
     for name, cmd in typer.main.get_command(app).commands.items():
         assert f"## dtsbench {name}" in text
         for p in cmd.params:

@@ -1,10 +1,10 @@
 """scripts/interpolate_weights.py: weight-space interpolation of two checkpoints and its alpha rule."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+from scripts_loader import load_script
 import torch
 
 from dtsbench.segmenters import checkpoint as ckpt
@@ -15,10 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def mod():
-    spec = importlib.util.spec_from_file_location("interpolate_weights", ROOT / "scripts" / "interpolate_weights.py")
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return load_script("interpolate_weights")
 
 
 def test_end_points_and_middle(mod, tmp_path):

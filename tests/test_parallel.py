@@ -4,6 +4,7 @@ naming the sequence with the finished ones kept; ``--workers 1`` starts no Ray a
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -203,3 +204,19 @@ def test_bench_workers_cli_one_run_side_by_side(tmp_path):
     assert all(w["scans"] == 6 and w["scans_per_s"] > 0 for w in r["workers"])
     assert r["workers"][0]["scaling"] == 1.0 and r["workers"][1]["ray_start_s"] > 0
     assert r["date"] and r["machine_before"]["usable_cores"] >= 1 and len(r["machine_before"]["load_1_5_15"]) == 3
+
+
+@pytest.mark.slow
+def test_local_workers_run_at_the_callers_priority():
+    """Ray nices its workers by 15 unless told: beside a busy process at the normal priority they
+    got 3-4 % of a core each (an evaluate beside two training runs, 2026-12-18). The local
+    instance's workers must have the niceness of the process that started them (here 3)."""
+    code = ("import os\n"
+            "from dtsbench.parallel import RaySession\n"
+            "with RaySession(num_cpus=1) as ray:\n"
+            "    f = ray.remote(lambda: os.nice(0))\n"
+            "    print('worker', ray.get(f.remote()), 'driver', os.nice(0))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       preexec_fn=lambda: os.nice(3))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[-4:] == ["worker", "3", "driver", "3"], p.stdout

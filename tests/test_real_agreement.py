@@ -2,12 +2,12 @@
 unseen real scans): IoU per class over the whole turn, ignored pixels left out."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scripts_loader import load_script
 from test_dblidarnet import random_scan, tiny_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,10 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def mod():
-    spec = importlib.util.spec_from_file_location("real_agreement", ROOT / "scripts" / "real_agreement.py")
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return load_script("real_agreement")
 
 
 def test_agreement_is_one_with_itself_and_ignores_unlabelled_points(mod, tmp_path):

@@ -62,6 +62,15 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
         obj["optimizer"] = optimizer
     if progress is not None:
         obj["progress"] = progress
+    return save_obj(path, obj)
+
+
+def save_obj(path: "str | os.PathLike[str]", obj: dict) -> Path:
+    """Write a checkpoint dict as it is (e.g. one ``load`` read and a tool changed), atomically."""
+    path = Path(path)
+    missing = [k for k in ("format", "version", *_REQUIRED) if k not in obj]
+    if missing:
+        raise CheckpointError(f"{path}: refusing to write a checkpoint without {', '.join(missing)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)

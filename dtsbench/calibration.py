@@ -1,0 +1,124 @@
+"""Per-class logit offsets for a trained DBLiDARNet, fitted on validation frames (class-prior calibration).
+
+A network trained with class-weighted cross-entropy predicts rare classes more often than they
+occur: the weights shift every pixel's decision boundary by ``log(w_c)`` in favour of class ``c``.
+Fine-tuning on another mix of data (pseudo-labelled real scans, ``dtsbench train --unlabelled``)
+shifts it again. The remedy is a constant offset per class added to the logits, ``argmax(z + b)``,
+which is what the softmax's bias term already is: the offsets are added to the bias of the last
+1x1 convolution (``conv_2``), so a calibrated checkpoint is an ordinary checkpoint, its
+probabilities (and the Bayes filter over them) change consistently, and nothing at inference
+knows about it.
+
+``fit_offsets`` chooses the offsets by coordinate ascent on a grid, maximising the mean IoU over
+the object classes (background's offset stays 0: only differences matter) of the pixels of
+validation frames, never test frames. The mean IoU it returns never falls below the start's:
+a step is taken only when it raises the score.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtsbench.errors import DtsbenchError
+
+BIAS_KEY = "conv_2.bias"
+"""The state-dict entry of the classifier's bias (DBLiDARNet's last 1x1 convolution)."""
+
+
+@dataclass
+class Fit:
+    """What ``fit_offsets`` found: the offsets, the mean IoU before and after, the per-class IoU."""
+
+    offsets: np.ndarray
+    miou_before: float
+    miou_after: float
+    iou_before: np.ndarray
+    iou_after: np.ndarray
+    rounds: int
+
+
+def scored_pixels(model, ex, norm: dict, device, batch: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(logits (P, C) float32, labels (P,) int64) of every scored pixel of the examples."""
+    from dtsbench.train import example_logits
+
+    zs, ys = [], []
+    for logits, lab in example_logits(model, ex, norm, device, batch):
+        ok = lab >= 0
+        zs.append(np.moveaxis(logits, 1, -1)[ok])
+        ys.append(lab[ok])
+    if not zs or sum(len(y) for y in ys) == 0:
+        raise DtsbenchError("no scored pixels in the validation frames")
+    return np.concatenate(zs).astype(np.float32), np.concatenate(ys)
+
+
+def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Per-class IoU (NaN where a class is neither true nor predicted) of argmax(logits + offsets)."""
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
+    pred = (logits + np.asarray(offsets, np.float32)).argmax(1)
+    return ConfusionMatrix(logits.shape[1]).update(labels, pred).compute()
+
+
+def _score(iou: np.ndarray) -> float:
+    scored = iou[1:] if len(iou) > 1 else iou
+    return float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0
+
+
+def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None = None,
+                rounds: int = 4) -> Fit:
+    """Offsets b (b[0] = 0) maximising the mean IoU over classes 1.. of argmax(logits + b).
+
+    Coordinate ascent: each round tries, for every object class in turn, every value of ``grid``
+    (default -3 ... 3 in steps of 0.1, in logits) with the other offsets held, and keeps the best
+    if it beats the current score (ties keep the current value, so zero offsets stay zero when
+    nothing helps). Stops after ``rounds`` rounds or a round without a change.
+    """
+    logits = np.asarray(logits, np.float32)
+    labels = np.asarray(labels, np.int64)
+    if logits.ndim != 2 or labels.shape != (logits.shape[0],):
+        raise ValueError(f"logits {logits.shape} and labels {labels.shape} do not match")
+    if grid is None:
+        grid = np.round(np.arange(-30, 31) * 0.1, 6)
+    c = logits.shape[1]
+    b = np.zeros(c)
+    iou0 = iou_at(logits, labels, b)
+    best = _score(iou0)
+    start = best
+    done = 0
+    for done in range(1, rounds + 1):
+        changed = False
+        for k in range(1, c):
+            keep = b[k]
+            for g in grid:
+                if g == keep:
+                    continue
+                trial = b.copy()
+                trial[k] = g
+                s = _score(iou_at(logits, labels, trial))
+                if s > best + 1e-12:
+                    best, b[k], changed = s, g, True
+        if not changed:
+            break
+    return Fit(b, start, best, iou0, iou_at(logits, labels, b), done)
+
+
+def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> dict:
+    """A copy of a checkpoint dict whose classifier bias has ``offsets`` added (in its dtype),
+    with the calibration recorded in ``meta["calibrations"]`` (earlier ones kept, in order)."""
+    import torch
+
+    sd = dict(obj["state_dict"])
+    if BIAS_KEY not in sd:
+        raise DtsbenchError(f"checkpoint has no {BIAS_KEY}: not a DBLiDARNet classifier")
+    bias = sd[BIAS_KEY]
+    off = torch.as_tensor(np.asarray(offsets, np.float64))
+    if off.shape != bias.shape:
+        raise DtsbenchError(f"{len(off)} offsets for a classifier of {bias.shape[0]} classes")
+    sd[BIAS_KEY] = (bias.double() + off).to(bias.dtype)
+    meta = dict(obj.get("meta", {}))
+    prior = list(meta.get("calibrations", []))
+    entry = {"offsets": [float(x) for x in offsets], **(record or {})}
+    meta["calibrations"] = prior + [entry]
+    out = {k: v for k, v in obj.items() if k not in ("optimizer", "progress")}
+    return {**out, "state_dict": sd, "meta": meta}

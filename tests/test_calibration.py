@@ -1,0 +1,124 @@
+"""dtsbench.calibration: per-class logit offsets, fitted on validation pixels, folded into the bias."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scripts_loader import load_script
+
+from dtsbench.calibration import BIAS_KEY, fit_offsets, iou_at, scored_pixels, with_offsets
+from dtsbench.errors import DtsbenchError
+from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.train_data import Examples
+from test_dblidarnet import NORM, TINY, tiny_checkpoint
+
+
+def _score(iou):
+    return float(np.nanmean(iou[1:]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(20, 400), c=st.integers(2, 5))
+def test_fit_never_lowers_the_score_and_keeps_background_at_zero(seed, n, c):
+    rng = np.random.default_rng(seed)
+    logits = rng.normal(0, 1.5, (n, c)).astype(np.float32)
+    labels = rng.integers(0, c, n)
+    labels[rng.random(n) < 0.1] = -1                      # IGNORE pixels are not scored
+    fit = fit_offsets(logits, labels, rounds=2)
+    assert fit.offsets[0] == 0.0
+    assert fit.miou_after >= fit.miou_before
+    assert fit.miou_after == pytest.approx(_score(iou_at(logits, labels, fit.offsets)))
+    assert fit.miou_before == pytest.approx(_score(iou_at(logits, labels, np.zeros(c))))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), shift=st.lists(st.integers(-20, 20), min_size=3, max_size=3))
+def test_a_constant_shift_of_the_logits_is_undone(seed, shift):
+    """Logits whose arg-max is the truth, then shifted per class by a constant on the grid: the fit
+    restores a perfect score (the offsets need not be -shift exactly: any that separate do)."""
+    rng = np.random.default_rng(seed)
+    n = 600
+    labels = rng.integers(0, 4, n)
+    clean = rng.normal(0, 0.3, (n, 4)).astype(np.float32)
+    clean[np.arange(n), labels] += 4.0                     # margin 4 over every other class
+    s = np.array([0.0, *shift]) * 0.1
+    fit = fit_offsets(clean + s.astype(np.float32), labels)
+    assert fit.miou_after == pytest.approx(1.0)
+
+
+def test_zero_offsets_when_nothing_helps():
+    labels = np.array([0, 1, 2, 3] * 10)
+    logits = np.eye(4, dtype=np.float32)[labels] * 5
+    fit = fit_offsets(logits, labels)
+    assert np.all(fit.offsets == 0) and fit.miou_after == 1.0 and fit.rounds == 1
+
+
+def test_shapes_are_checked():
+    with pytest.raises(ValueError, match="do not match"):
+        fit_offsets(np.zeros((5, 4)), np.zeros(4, int))
+
+
+def _examples(n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    h, w = TINY.height, TINY.width
+    img = np.zeros((n, h, w, 5), np.float32)
+    img[..., 0] = rng.uniform(2, 30, (n, h, w))
+    img[..., 1] = rng.uniform(-10, 10, (n, h, w))
+    img[..., 2] = rng.uniform(-2, 1, (n, h, w))
+    img[..., 3] = rng.uniform(0, 1, (n, h, w))
+    img[..., 4] = np.linalg.norm(img[..., :3], axis=-1)
+    lab = rng.integers(0, 4, (n, h, w)).astype(np.int8)
+    lab[:, :2] = -1
+    return Examples(img, lab, [("s", i) for i in range(n)])
+
+
+def test_offsets_in_the_bias_shift_every_logit_by_exactly_them(tmp_path):
+    obj = ckpt.load(tiny_checkpoint(tmp_path / "a.pt"))
+    ex = _examples()
+    off = np.array([0.0, -1.5, 0.7, 2.0])
+    z0, y0 = scored_pixels(ckpt.build_model(obj), ex, NORM, torch.device("cpu"))
+    cal = with_offsets(obj, off, {"why": "test"})
+    z1, y1 = scored_pixels(ckpt.build_model(cal), ex, NORM, torch.device("cpu"))
+    assert np.array_equal(y0, y1) and len(y0) == int((ex.labels >= 0).sum())
+    np.testing.assert_allclose(z1 - z0, np.broadcast_to(off, z0.shape), atol=1e-4)
+    assert cal["meta"]["calibrations"] == [{"offsets": off.tolist(), "why": "test"}]
+    assert torch.equal(obj["state_dict"][BIAS_KEY], ckpt.load(tmp_path / "a.pt")["state_dict"][BIAS_KEY])
+    again = with_offsets(cal, -off)                         # a second calibration is appended
+    assert len(again["meta"]["calibrations"]) == 2
+    torch.testing.assert_close(again["state_dict"][BIAS_KEY], obj["state_dict"][BIAS_KEY])
+
+
+def test_a_half_precision_checkpoint_stays_half(tmp_path):
+    obj = ckpt.load(tiny_checkpoint(tmp_path / "h.pt", half=True))
+    cal = with_offsets(obj, np.array([0.0, 0.5, -0.5, 1.0]))
+    assert cal["state_dict"][BIAS_KEY].dtype == torch.float16
+    with pytest.raises(DtsbenchError, match="3 offsets for a classifier of 4"):
+        with_offsets(obj, np.zeros(3))
+
+
+def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, capsys):
+    import dtsbench.train_data as td
+
+    src = tiny_checkpoint(tmp_path / "in.pt")
+    seen = {}
+
+    def fake_val(benchmark, view, max_val_frames=None):   # the benchmark's train-split tail
+        seen.update(benchmark=benchmark, view=view.name, max=max_val_frames)
+        return _examples(4, seed=1)
+
+    monkeypatch.setattr(td, "benchmark_val_examples", fake_val)
+    monkeypatch.setattr("dtsbench.projection.get_view", lambda name: TINY)
+    out, js = tmp_path / "out.pt", tmp_path / "fit.json"
+    mod = load_script("calibrate_offsets")
+    assert mod.main([str(src), "--out", str(out), "--json", str(js)]) == 0
+    assert seen == {"benchmark": "sim-v2", "view": "tiny", "max": None}
+    got = ckpt.load(out)
+    rec = json.loads(js.read_text())
+    assert got["meta"]["calibrations"][-1]["offsets"] == rec["offsets"]
+    assert rec["val_miou_after"] >= rec["val_miou_before"] and rec["frames"] == 4
+    assert rec["input"]["sha256"] == ckpt.sha256(src)
+    assert "optimizer" not in got and "wrote" in capsys.readouterr().out
