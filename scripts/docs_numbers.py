@@ -375,7 +375,42 @@ def block_scaling() -> str:
     return "\n".join(lines)
 
 
+# (checkpoint label, the fit's JSON from scripts/calibrate_offsets.py --json,
+#  [(data label, results folder before, results folder after)])
+CALIBRATIONS = [
+    ("sim-v2 + real pseudo-labels + real masks candidate", "docs/data/calibration_v2real.json",
+     [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-v2real", "sim-v2_dblidarnet-v2real-cal"),
+      ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-v2real", "real-sk_dblidarnet-v2real-cal")]),
+]
+
+
+def block_calibration() -> str:
+    """Per-class logit offsets (scripts/calibrate_offsets.py): the fit, and the test data before / after."""
+    lines = ["| checkpoint | data | logit offsets | car | pedestrian | cyclist | background | mIoU |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    srcs = []
+    for label, fit_json, runs in CALIBRATIONS:
+        if not (ROOT / fit_json).exists():
+            continue
+        fit = json.loads((ROOT / fit_json).read_text())
+        off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
+        for data, before, after in runs:
+            for folder, what in ((before, "none"), (after, off)):
+                if not (RESULTS / folder / "results.json").exists():
+                    continue
+                d = load(RESULTS / folder)
+                t = next(t for t in totals(d) if t["fuser"] == "none")
+                cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
+                lines.append(f"| {label} | {data} | {what} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
+                srcs.append(f"- {stamp(folder, d)}")
+        srcs.insert(0, f"- `{fit_json}` (`python scripts/calibrate_offsets.py {fit['input']['path']} ...`): offsets "
+                       f"car / pedestrian / cyclist {off} fitted on {fit['frames']} {fit['benchmark']} validation "
+                       f"frames ({fit['split']}), their mIoU {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f}")
+    return "\n".join(lines + ["", "Sources (no fuser):", ""] + srcs)
+
+
 BLOCKS = {
+    "calibration": block_calibration,
     "scaling": block_scaling,
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,
