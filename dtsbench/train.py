@@ -89,6 +89,8 @@ class TrainConfig:
     real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
     yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
     real_masks: float = 0.0             # chance a simulated image takes a real scan's empty pixels
+    weight_ema: float = 0.0             # decay of an exponential moving average of the weights
+                                        # (validated and kept as the best model); 0: off
     teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
 
 
@@ -292,6 +294,20 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             init_from = {"path": str(resume), "sha256": ckpt.sha256(resume),
                          "best_val_miou": state.get("meta", {}).get("best_val_miou"),
                          "step": state.get("meta", {}).get("step")}
+    # Polyak averaging: with batch 2 the weights after any one step are noisy; their moving
+    # average (BatchNorm statistics included) is what is validated and kept as the best model
+    ema = None
+    if cfg.weight_ema > 0:
+        if not 0.0 < cfg.weight_ema < 1.0:
+            raise DtsbenchError(f"--weight-ema must be a decay in (0, 1), got {cfg.weight_ema}")
+        import copy
+
+        ema = copy.deepcopy(model).eval()
+        for p in ema.parameters():
+            p.requires_grad_(False)
+        if state is not None and "ema_state_dict" in state and init_from is None:
+            ema.load_state_dict(state["ema_state_dict"])
+    scored_model = ema if ema is not None else model
     w_t = torch.tensor(weights, dtype=torch.float32, device=device)
     batcher = Batcher(train_ex, norm, cfg, rng, pseudo=pseudo_ex)
     n_items = len(train_ex)
@@ -325,10 +341,12 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             return
         ckpt.save(out, model, classes=classes, view=view, norm=norm, meta=meta(),
                   optimizer=opt.state_dict(),
-                  progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)})
+                  progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)},
+                  extra=None if ema is None else {"ema_state_dict": {
+                      k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
 
     def score(ex: Examples) -> tuple[dict, float]:
-        iou = iou_from_confusion(evaluate_examples(model, ex, norm, nc, device))
+        iou = iou_from_confusion(evaluate_examples(scored_model, ex, norm, nc, device))
         per = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4)) for c in range(nc)}
         scored = iou[1:] if nc > 1 else iou
         return per, (float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0)
@@ -378,7 +396,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             + (f" pseudo-label agreement {rec['val_pseudo_iou']}" if "val_pseudo_iou" in rec else ""))
         save_working()
         if rec.get("best") and best_out is not None and dist_ctx.is_main:
-            ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+            ckpt.save(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     stop_reason = "epochs done"
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
                disable=not progress, dynamic_ncols=True)
@@ -403,6 +421,13 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 opt.step()
+                if ema is not None:
+                    with torch.no_grad():
+                        for e, v in zip(ema.state_dict().values(), model.state_dict().values()):
+                            if e.is_floating_point():
+                                e.mul_(cfg.weight_ema).add_(v, alpha=1.0 - cfg.weight_ema)
+                            else:
+                                e.copy_(v)
                 step += 1
                 running = lv if running is None else 0.95 * running + 0.05 * lv
                 bar.update(1)
@@ -437,7 +462,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
     save_working()
     if best_out is not None and not Path(best_out).exists() and dist_ctx.is_main:
-        ckpt.save(best_out, model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+        ckpt.save(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     dist_ctx.close()
     return meta()
 

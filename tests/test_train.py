@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE, OBJECTS
 from dtsbench.projection import View, project
 from dtsbench.segmenters import checkpoint as ckpt
@@ -295,3 +296,38 @@ def test_held_out_real_scans_are_validated_in_the_views_inference_runs(tmp_path)
     assert held_out_yaws(get_view("full")) == [0.0]
     seg = DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"), device="cpu")
     assert list(seg.sector_angles()) == held_out_yaws(TINY)
+
+
+def test_weight_ema_is_the_moving_average_of_the_weights_and_survives_resume(tmp_path: Path):
+    """--weight-ema d: after each step E <- d E + (1 - d) W (BatchNorm statistics too), started
+    from the weights fine-tuned; the working checkpoint keeps E, a resume continues it, and the
+    best model written is E, not W."""
+    torch.manual_seed(0)
+    frames = _frames(7)
+    tr, va = project_frames(frames[:6], TINY), project_frames(frames[6:], TINY)
+    w0 = tmp_path / "w0.pt"
+    train(tr, va, OBJECTS, TrainConfig(view=TINY, steps=1, crop_width=32, seed=1), tmp_path / "init.pt",
+          best_out=w0, log=lambda m: None)
+    d = 0.75
+    cfg = TrainConfig(view=TINY, steps=1, lr=1e-2, crop_width=32, seed=2, dropout=0.0, weight_ema=d,
+                      teacher="projection+bayes")
+    out, best = tmp_path / "w.pt", tmp_path / "best.pt"
+    train(tr, va, OBJECTS, cfg, out, best_out=best, resume=w0, log=lambda m: None)
+    a, first = ckpt.load(w0)["state_dict"], ckpt.load(out)
+    e1, w1 = first["ema_state_dict"], first["state_dict"]
+    moved = [k for k, v in w1.items() if v.is_floating_point() and not torch.allclose(v, a[k].float())]
+    assert moved
+    for k in moved:
+        torch.testing.assert_close(e1[k], d * a[k].float() + (1 - d) * w1[k], atol=2e-3, rtol=1e-3)
+    kept = ckpt.load(best)["state_dict"]
+    k = moved[0]
+    torch.testing.assert_close(kept[k].float(), e1[k], atol=2e-3, rtol=1e-2)   # best = E (half)
+    cfg.steps = 2
+    train(tr, va, OBJECTS, cfg, out, best_out=best, resume=out, log=lambda m: None)
+    second = ckpt.load(out)
+    e2, w2 = second["ema_state_dict"], second["state_dict"]
+    for k in moved:
+        torch.testing.assert_close(e2[k], d * e1[k] + (1 - d) * w2[k], atol=1e-5, rtol=1e-5)
+    with pytest.raises(DtsbenchError, match="weight-ema"):
+        train(tr, va, OBJECTS, TrainConfig(view=TINY, steps=1, weight_ema=1.5), tmp_path / "x.pt",
+              log=lambda m: None)

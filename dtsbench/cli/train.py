@@ -83,6 +83,11 @@ def train(
                                           "random --unlabelled real projection (the real sensor's pattern of "
                                           "missing returns, which the simulator lacks; dtsbench.train_data."
                                           "real_mask). 0: off."),
+    weight_ema: float = typer.Option(0.0, "--weight-ema", min=0.0, max=0.9999,
+                                     help="Decay of an exponential moving average of the weights "
+                                          "(e.g. 0.998: the last ~500 steps), BatchNorm statistics "
+                                          "included: it is validated and kept by --best-out instead of "
+                                          "the noisy weights of one step. 0: off."),
     progress: Progress = None,
 ) -> None:
     """Train DBLiDARNet with the paper's recipe (weighted softmax CE, L2 5e-4, Adam 1e-4, batch 2).
@@ -112,7 +117,7 @@ def train(
         checkpoint_every=checkpoint_every, val_every=val_every, lr_drop_at=lr_drop_at,
         lr_drop_factor=lr_drop_factor, threads=threads, device=device, augment=augment,
         real_share=real_share, yaw_views=yaw_views, teacher=teacher if unlabelled else None,
-        real_masks=real_masks,
+        real_masks=real_masks, weight_ema=weight_ema,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS

@@ -12,6 +12,7 @@ A checkpoint is a ``torch.save``d dict::
     meta        free-form training record (data, frames, steps, recipe, validation IoU ...)
     optimizer   (optional) the optimiser state, for ``dtsbench train --resume``
     progress    (optional) {"step", "epoch", "rng"}: where training stopped
+    ema_state_dict  (optional) a training run's exponential moving average of the weights
 
 Files are written atomically (temp file in the same folder, then ``os.replace``). Loading never
 unpickles arbitrary objects (``weights_only=True``), and every fault is a one-line
@@ -39,8 +40,9 @@ _REQUIRED = ("config", "classes", "view", "norm", "state_dict")
 
 def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, view, norm: dict,
          meta: dict | None = None, optimizer: dict | None = None, progress: dict | None = None,
-         half: bool = False) -> Path:
-    """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16."""
+         half: bool = False, extra: dict | None = None) -> Path:
+    """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16;
+    ``extra`` adds entries (e.g. a training run's averaged weights, ``ema_state_dict``)."""
     path = Path(path)
     state = {}
     for k, v in model.state_dict().items():
@@ -62,6 +64,7 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
         obj["optimizer"] = optimizer
     if progress is not None:
         obj["progress"] = progress
+    obj.update(extra or {})
     return save_obj(path, obj)
 
 
