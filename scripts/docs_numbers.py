@@ -36,12 +36,12 @@ RESULTS = ROOT / "baselines" / "results"
 # (data label, results folder under baselines/results): the README's headline table, in order.
 HEADLINE = [
     ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
-    ("sim-v2 test, 4 x 100 scans (simulated)", "sim-v2_dblidarnet-v2real",
-     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, not the default)"),
+    ("sim-v2 test, 4 x 100 scans (simulated)", "sim-v2_dblidarnet-v2real-cal",
+     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, calibrated; not the default)"),
     ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
     ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2real",
-     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, not the default)"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2real-cal",
+     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, calibrated; not the default)"),
     ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_projection"),
 ]
 SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",

@@ -113,6 +113,12 @@ def main() -> None:
         f"{cfg.get('threads', '?')} thread(s), {len(runs) or 1} resumed run(s) recorded); this "
         f"file is the best validation point, step {best['step'] if best else '?'} "
         f"(validation mean IoU over car / pedestrian / cyclist).",
+        *([f"- Calibrated after training: per-class logit offsets "
+           f"{' / '.join(f'{n} {b:+.1f}' for n, b in zip(obj['classes']['names'][1:], c['offsets'][1:]))} "
+           f"added to the classifier's bias, fitted on {c.get('frames', '?')} {c.get('benchmark', '?')} "
+           f"validation frames ({c.get('split', '?')}; mIoU {c.get('val_miou_before', '?')} -> "
+           f"{c.get('val_miou_after', '?')}; `scripts/calibrate_offsets.py`, `dtsbench.calibration`)."
+           for c in meta.get("calibrations", [])]),
         f"- Recipe: {meta.get('recipe', '')}; class weights "
         f"{[round(w, 2) for w in meta.get('class_weights', [])]} ({cfg.get('class_weights')}) from "
         f"training-pixel frequencies {[round(f, 4) for f in meta.get('class_frequencies', [])]}; "
@@ -165,6 +171,12 @@ def main() -> None:
                    "simulated ground truth; never on real ground truth")
     else:
         dev.append("trained on simulated scans only; never on real KITTI")
+    if cfg.get("weight_ema"):
+        dev.append(f"the weights validated and kept are an exponential moving average (decay "
+                   f"{cfg.get('weight_ema')}) of the trained ones, BatchNorm statistics included")
+    if meta.get("calibrations"):
+        dev.append("per-class logit offsets fitted on simulated validation frames after training "
+                   "(the paper's network uses the trained bias as it is)")
     if cfg.get("real_masks"):
         dev.append(f"a share {cfg.get('real_masks')} of the simulated training images took the empty pixels of a "
                    "random unlabelled real projection (the real sensor's pattern of missing returns: "

@@ -38,6 +38,24 @@ RUNS = [
     ("sim-v2 test (4 x 100)", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "sim-v2_dblidarnet-v2real"),
     ("sim-v4 test (4 x 100)", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "sim-v4_dblidarnet-v2real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, new candidate (sim-v2 + real pseudo-labels + real masks)", "real-sk_dblidarnet-v2real"),
+    # the new candidate with per-class logit offsets fitted on the 120 sim-v2 validation frames
+    # (scripts/calibrate_offsets.py, docs/data/calibration_v2real.json); evaluated as
+    # /work/runs/cal/v2real-cal.pt, byte-identical to
+    # baselines/weights/candidates/dblidarnet-sim-v2-real-masks-cal.pt (sha256 1a7ba23c...); no fuser only
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, new candidate, calibrated offsets", "sim-v2_dblidarnet-v2real-cal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, new candidate, calibrated offsets", "real-sk_dblidarnet-v2real-cal"),
+    # experiments of 2026-12-18, none kept in the repo (each is rebuilt from committed files in
+    # minutes, except the fine-tuning): the shipped weights and the new candidate blended in
+    # weight space (scripts/interpolate_weights.py --alpha 0.8 / 0.9, alpha = the candidate's
+    # share), then calibrated like it; and the new candidate fine-tuned 1,400 more steps (seed 41,
+    # real share 0.2, lr 3e-5, --weight-ema 0.996 from step 600; best point step 1000), calibrated.
+    # Evaluated as /work/runs/{w8,w9,a}/cal.pt; sha256 in the closing note of 2026-12-18.
+    ("sim-v2 test (4 x 100)", "experiment: shipped + candidate at alpha 0.8, calibrated", "sim-v2_dblidarnet-wise08-cal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: shipped + candidate at alpha 0.8, calibrated", "real-sk_dblidarnet-wise08-cal"),
+    ("sim-v2 test (4 x 100)", "experiment: shipped + candidate at alpha 0.9, calibrated", "sim-v2_dblidarnet-wise09-cal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: shipped + candidate at alpha 0.9, calibrated", "real-sk_dblidarnet-wise09-cal"),
+    ("sim-v2 test (4 x 100)", "experiment: candidate + 1,400 steps with weight EMA, calibrated", "sim-v2_dblidarnet-ft1400-cal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 1,400 steps with weight EMA, calibrated", "real-sk_dblidarnet-ft1400-cal"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
