@@ -120,5 +120,6 @@ def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> 
     prior = list(meta.get("calibrations", []))
     entry = {"offsets": [float(x) for x in offsets], **(record or {})}
     meta["calibrations"] = prior + [entry]
-    out = {k: v for k, v in obj.items() if k not in ("optimizer", "progress")}
-    return {**out, "state_dict": sd, "meta": meta}
+    from dtsbench.segmenters.checkpoint import weights_only
+
+    return {**weights_only(obj), "state_dict": sd, "meta": meta}

@@ -134,9 +134,8 @@ def main(argv=None) -> int:
                             "alpha": alpha, "rule": None if trials is None else
                             {"budget_points": args.budget, "benchmark": args.benchmark,
                              "split": "train (validation tail)", "trials": trials}}
-    # a new model: B's optimiser state and progress would resume the wrong weights
-    ckpt.save_obj(args.out, {**{k: v for k, v in obj.items() if k not in ("optimizer", "progress")},
-                             "meta": meta})
+    # a new model: B's training state would resume the wrong weights
+    ckpt.save_obj(args.out, {**ckpt.weights_only(obj), "meta": meta})
     print(f"wrote {args.out} (alpha {alpha:.2f})")
     if args.json is not None and trials is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -68,6 +68,15 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
     return save_obj(path, obj)
 
 
+TRAINING_STATE = ("optimizer", "progress", "ema_state_dict")
+"""The entries only ``dtsbench train --resume`` reads: wrong for weights a tool has changed."""
+
+
+def weights_only(obj: dict) -> dict:
+    """A shallow copy of a checkpoint dict without its training state (``TRAINING_STATE``)."""
+    return {k: v for k, v in obj.items() if k not in TRAINING_STATE}
+
+
 def save_obj(path: "str | os.PathLike[str]", obj: dict) -> Path:
     """Write a checkpoint dict as it is (e.g. one ``load`` read and a tool changed), atomically."""
     path = Path(path)
