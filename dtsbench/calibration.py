@@ -60,9 +60,24 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray) -> np.nd
     return ConfusionMatrix(logits.shape[1]).update(labels, pred).compute()
 
 
-def _score(iou: np.ndarray) -> float:
-    scored = iou[1:] if len(iou) > 1 else iou
-    return float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0
+def _rival(logits: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each pixel, the best other class than ``k`` under offsets ``b`` and its score: what
+    class ``k`` must beat, fixed while only ``b[k]`` is tried."""
+    z = logits + b.astype(np.float32)
+    z[:, k] = -np.inf
+    other = z.argmax(1)
+    return other, z[np.arange(len(z)), other]
+
+
+def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.ndarray) -> np.ndarray:
+    """``iou_at`` with class ``k``'s offset at ``g`` and the others' as in ``_rival``: the same
+    arg-max (ties go to the lower class id, as ``argmax`` does) without recomputing it."""
+    from dtsbench.metrics.confusion import ConfusionMatrix
+
+    zk = logits[:, k] + np.float32(g)
+    wins = (zk > top) | ((zk == top) & (k < other))
+    pred = np.where(wins, k, other)
+    return ConfusionMatrix(logits.shape[1]).update(labels, pred).compute()
 
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None = None,
@@ -72,8 +87,12 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
     Coordinate ascent: each round tries, for every object class in turn, every value of ``grid``
     (default -3 ... 3 in steps of 0.1, in logits) with the other offsets held, and keeps the best
     if it beats the current score (ties keep the current value, so zero offsets stay zero when
-    nothing helps). Stops after ``rounds`` rounds or a round without a change.
+    nothing helps). Stops after ``rounds`` rounds or a round without a change. While one class's
+    offset is tried, every pixel's best rival class is fixed (``_rival``), so a trial is one
+    comparison per pixel rather than an arg-max over all classes.
     """
+    from dtsbench.train import object_miou as _score
+
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
@@ -90,12 +109,11 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
         changed = False
         for k in range(1, c):
             keep = b[k]
+            other, top = _rival(logits, b, k)
             for g in grid:
                 if g == keep:
                     continue
-                trial = b.copy()
-                trial[k] = g
-                s = _score(iou_at(logits, labels, trial))
+                s = _score(_iou_trying(logits, labels, k, g, other, top))
                 if s > best + 1e-12:
                     best, b[k], changed = s, g, True
         if not changed:

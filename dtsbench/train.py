@@ -13,8 +13,9 @@ raw 0 stays recognisable: e.g. range (0 - mean) / std, far below any real return
 
 Validation: the last ``val_fraction`` of each sequence's frames (a contiguous tail, so its frames
 are not near-copies of training frames) is held out; pixel IoU per class over the held-out frames,
-summing intersections and unions over all of them before dividing, after every epoch. Never give
-this a test split.
+summing intersections and unions over all of them before dividing, after every epoch. An embedded
+benchmark with a ``val`` split of its own (sim-v2) validates on that split instead and trains on
+all of its train split (its record says ``"validation": "val"``). Never give this a test split.
 
 Options for a CPU budget: ``crop_width`` trains on random horizontal crops (the network is fully
 convolutional; a crop is centred on a random object pixel with probability ``object_crop_prob``,
@@ -43,6 +44,7 @@ from dtsbench.train_data import (  # noqa: F401  (re-exported: the examples a ru
     Batcher,
     Examples,
     augment,
+    benchmark_val_examples,
     class_frequencies,
     concat_examples,
     load_dataset_examples,
@@ -143,6 +145,13 @@ def iou_from_confusion(conf: np.ndarray) -> np.ndarray:
     from dtsbench.metrics.confusion import ConfusionMatrix
 
     return ConfusionMatrix(len(conf), conf).compute()
+
+
+def object_miou(iou: np.ndarray) -> float:
+    """What validation maximises: the mean IoU over the object classes (1..; all classes if there
+    is only one) that are present, 0 when none is."""
+    scored = np.asarray(iou)[1:] if len(iou) > 1 else np.asarray(iou)
+    return float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0
 
 
 def conv_weight_l2(model) -> "torch.Tensor":
@@ -348,8 +357,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     def score(ex: Examples) -> tuple[dict, float]:
         iou = iou_from_confusion(evaluate_examples(scored_model, ex, norm, nc, device))
         per = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4)) for c in range(nc)}
-        scored = iou[1:] if nc > 1 else iou
-        return per, (float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0)
+        return per, object_miou(iou)
 
     def validate() -> dict:
         nonlocal best
@@ -491,7 +499,14 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
             raise DtsbenchError(f"{path}: class set {ds.classes.name!r} differs from "
                                 f"{class_set.name!r} of {datas[0]}; mixed data sets need one class set")
         class_set = ds.classes
-        tr, va, rec = load_dataset_examples(ds, view, cfg, progress=progress)
+        if extra.get("validation") == "val":   # the benchmark's own val split, not a tail
+            from dataclasses import replace
+
+            tr, _, rec = load_dataset_examples(ds, view, replace(cfg, val_fraction=0.0), progress=progress)
+            va = benchmark_val_examples(extra["benchmark"], view, cfg.max_val_frames, split="val")
+            rec["val_frames"] = len(va)
+        else:
+            tr, va, rec = load_dataset_examples(ds, view, cfg, progress=progress)
         tag = extra.get("benchmark") if len(datas) > 1 else None
         if tag:  # keep the origins of pooled data sets apart
             tr.origin = [(f"{tag}/{s}", i) for s, i in tr.origin]

@@ -74,13 +74,15 @@ def split_frames(lengths: dict[str, int], val_fraction: float, max_frames: int |
         train += [(seq, i) for i in range(n - n_val)]
         val += [(seq, i) for i in range(n - n_val, n)]
 
-    def thin(items, k):
-        if k is None or len(items) <= k:
-            return items
-        idx = np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))
-        return [items[i] for i in idx]
+    return thin_evenly(train, max_frames), thin_evenly(val, max_val_frames)
 
-    return thin(train, max_frames), thin(val, max_val_frames)
+
+def thin_evenly(items: list, k: int | None) -> list:
+    """At most ``k`` of ``items``, evenly spaced (all of them when ``k`` is None)."""
+    if k is None or len(items) <= k:
+        return items
+    idx = np.unique(np.linspace(0, len(items) - 1, k).round().astype(int))
+    return [items[i] for i in idx]
 
 
 def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = False):
@@ -108,18 +110,35 @@ def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = Fals
     return train, val, record
 
 
+def validation_split(benchmark: str) -> str:
+    """Where an embedded benchmark's validation frames come from: ``"val"`` where it has such a
+    split (streets of their own seed), else ``"train (validation tail)"``. Never its test split."""
+    from dtsbench.sim.benchmark import get_benchmark
+
+    return "val" if "val" in get_benchmark(benchmark).splits else "train (validation tail)"
+
+
 def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = None,
-                           val_fraction: float = 0.1) -> Examples:
-    """The validation tail of an embedded benchmark's TRAIN split (the frames ``dtsbench train
-    --benchmark`` validates on, never its test split), projected to ``view``; all of it by
-    default (``dtsbench train`` keeps at most ``--max-val-frames``, 64 unless told)."""
+                           val_fraction: float = 0.1, split: str | None = None) -> Examples:
+    """An embedded benchmark's validation frames, projected to ``view``: its ``val`` split where it
+    has one, else the validation tail of its TRAIN split (the frames ``dtsbench train --benchmark``
+    validates on); never its test split. ``split="train"`` asks for the tail even where a val
+    split exists (how the earlier calibrations were fitted). All frames by default, else at most
+    ``max_val_frames``, evenly spaced."""
     from dtsbench import open_dataset
     from dtsbench.sim.benchmark import benchmark_path
 
-    ds = open_dataset(benchmark_path(benchmark, split="train"))
+    split = split or ("val" if validation_split(benchmark) == "val" else "train")
+    if split not in ("val", "train"):
+        raise DtsbenchError(f"validation frames come from a val or train split, not {split!r}")
+    ds = open_dataset(benchmark_path(benchmark, split=split))
     seqs = {s: ds.sequence(s) for s in ds.sequences}
     lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
-    _, val_ids = split_frames(lengths, val_fraction, None, max_val_frames)
+    if split == "val":   # the whole split is validation
+        val_ids = [(s, i) for s in sorted(lengths) for i in range(lengths[s])]
+        val_ids = thin_evenly(val_ids, max_val_frames)
+    else:
+        _, val_ids = split_frames(lengths, val_fraction, None, max_val_frames)
 
     def frames():
         for s, i in val_ids:

@@ -1,10 +1,12 @@
 """Fit per-class logit offsets of a DBLiDARNet checkpoint on a benchmark's validation frames.
 
-    python scripts/calibrate_offsets.py IN.pt --out OUT.pt [--benchmark sim-v2] [--json fit.json]
+    python scripts/calibrate_offsets.py IN.pt --out OUT.pt [--benchmark sim-v2] [--split val|train] [--json fit.json]
 
-The offsets (``dtsbench.calibration``) are chosen on the validation tail of the embedded
-benchmark's TRAIN split, all of it by default (120 frames of sim-v2; never the test split, never
-labelled real frames) and added to the classifier's bias, so OUT is an ordinary checkpoint.
+The offsets (``dtsbench.calibration``) are chosen on the embedded benchmark's validation frames,
+all of them by default: its ``val`` split where it has one (sim-v2: 400 frames on 8 streets of
+their own), else, or with ``--split train``, the validation tail of its TRAIN split (120 frames of
+sim-v2); never the test split, never labelled real frames. They are added to the classifier's
+bias, so OUT is an ordinary checkpoint.
 The fit (offsets, per-class IoU before and after) is recorded in OUT's ``meta["calibrations"]``
 and, with ``--json``, written there too.
 """
@@ -26,12 +28,14 @@ def main(argv=None) -> int:
     from dtsbench.errors import DtsbenchError
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.train_data import benchmark_val_examples
+    from dtsbench.train_data import benchmark_val_examples, validation_split
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("weights", type=Path, help="checkpoint to calibrate")
     ap.add_argument("--out", type=Path, required=True, help="calibrated checkpoint to write")
-    ap.add_argument("--benchmark", default="sim-v2", help="embedded benchmark whose train-split tail is fitted")
+    ap.add_argument("--benchmark", default="sim-v2", help="embedded benchmark whose validation frames are fitted")
+    ap.add_argument("--split", choices=("val", "train"), default=None,
+                    help="val: the benchmark's val split (the default where it has one); train: its train split's tail")
     ap.add_argument("--max-val-frames", type=int, default=None, help="at most this many validation frames (default: all)")
     ap.add_argument("--json", type=Path, default=None, help="also write the fit here")
     args = ap.parse_args(argv)
@@ -39,7 +43,8 @@ def main(argv=None) -> int:
     try:
         obj = ckpt.load(args.weights)
         view = get_view(obj["view"]["name"])
-        ex = benchmark_val_examples(args.benchmark, view, args.max_val_frames)
+        split = args.split or ("val" if validation_split(args.benchmark) == "val" else "train")
+        ex = benchmark_val_examples(args.benchmark, view, args.max_val_frames, split=split)
         model = ckpt.build_model(obj, args.weights).float()
         logits, labels = scored_pixels(model, ex, obj["norm"], torch.device("cpu"))
     except DtsbenchError as exc:
@@ -52,7 +57,7 @@ def main(argv=None) -> int:
         return {n: (None if np.isnan(v) else round(100 * float(v), 2)) for n, v in zip(names, iou)}
 
     record = {"input": {"path": str(args.weights), "sha256": ckpt.sha256(args.weights)},
-              "benchmark": args.benchmark, "split": "train (validation tail)",
+              "benchmark": args.benchmark, "split": "val" if split == "val" else "train (validation tail)",
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,
               "val_miou_before": round(100 * fit.miou_before, 2),
               "val_miou_after": round(100 * fit.miou_after, 2),

@@ -385,28 +385,31 @@ CALIBRATIONS = [
 
 
 def block_calibration() -> str:
-    """Per-class logit offsets (scripts/calibrate_offsets.py): the fit, and the test data before / after."""
-    lines = ["| checkpoint | data | logit offsets | car | pedestrian | cyclist | background | mIoU |",
+    """Per-class logit offsets (scripts/calibrate_offsets.py): the fits, and the test data before / after
+    (a checkpoint's uncalibrated row once, however many fits of it are listed)."""
+    lines = ["| checkpoint | data | logit offsets car / pedestrian / cyclist (fitted on) | car | pedestrian | cyclist | background | mIoU |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
-    srcs = []
+    fits, srcs, shown = [], [], set()
     for label, fit_json, runs in CALIBRATIONS:
         if not (ROOT / fit_json).exists():
             continue
         fit = json.loads((ROOT / fit_json).read_text())
         off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
+        where = "val split" if fit["split"] == "val" else "train tail"
         for data, before, after in runs:
-            for folder, what in ((before, "none"), (after, off)):
-                if not (RESULTS / folder / "results.json").exists():
+            for folder, what in ((before, "none"), (after, f"{off} ({where})")):
+                if (folder, what) in shown or not (RESULTS / folder / "results.json").exists():
                     continue
+                shown.add((folder, what))
                 d = load(RESULTS / folder)
                 t = next(t for t in totals(d) if t["fuser"] == "none")
                 cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
                 lines.append(f"| {label} | {data} | {what} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
                 srcs.append(f"- {stamp(folder, d)}")
-        srcs.insert(0, f"- `{fit_json}` (`python scripts/calibrate_offsets.py {fit['input']['path']} ...`): offsets "
-                       f"car / pedestrian / cyclist {off} fitted on {fit['frames']} {fit['benchmark']} validation "
-                       f"frames ({fit['split']}), their mIoU {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f}")
-    return "\n".join(lines + ["", "Sources (no fuser):", ""] + srcs)
+        fits.append(f"- `{fit_json}` (`python scripts/calibrate_offsets.py {fit['input']['path']} ...`): offsets "
+                    f"car / pedestrian / cyclist {off} fitted on {fit['frames']} {fit['benchmark']} validation "
+                    f"frames ({fit['split']}), their mIoU {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f}")
+    return "\n".join(lines + ["", "Sources (no fuser):", ""] + fits + srcs)
 
 
 BLOCKS = {

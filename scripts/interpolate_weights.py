@@ -9,9 +9,9 @@ statistics included (Wortsman et al., "Robust fine-tuning of zero-shot models", 
 interpolation keeps much of A on A's domain and of B on B's).
 
 With ``--budget P`` alpha is chosen by a rule that never looks at labelled real data: the largest
-alpha on the grid 1.00, 0.95, ... whose validation mIoU on the embedded benchmark's TRAIN split
-(its held-out tail, the frames ``dtsbench train`` validates on; never the test split) is at most P
-points below A's. The trials are written to ``--json``.
+alpha on the grid 1.00, 0.95, ... whose validation mIoU on the embedded benchmark's validation
+frames (its val split where it has one, else its TRAIN split's held-out tail; never the test
+split) is at most P points below A's. The trials are written to ``--json``.
 """
 from __future__ import annotations
 
@@ -68,13 +68,13 @@ def choose_alpha(score: Callable[[float], float], budget: float, step: float = 0
 
 
 def sim_validation_miou(obj: dict, benchmark: str = "sim-v2", max_val_frames: int | None = 64) -> float:
-    """Validation mIoU (%) over the object classes on the benchmark's train-split tail (the 64
-    frames ``dtsbench train`` validates on by default)."""
+    """Validation mIoU (%) over the object classes on the benchmark's validation frames (its val
+    split where it has one, else its train split's tail; at most 64, evenly spaced)."""
     import torch
 
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.train import evaluate_examples, iou_from_confusion
+    from dtsbench.train import evaluate_examples, iou_from_confusion, object_miou
     from dtsbench.train_data import benchmark_val_examples
 
     key = (benchmark, obj["view"]["name"], max_val_frames)
@@ -82,7 +82,7 @@ def sim_validation_miou(obj: dict, benchmark: str = "sim-v2", max_val_frames: in
         _VAL[key] = benchmark_val_examples(benchmark, get_view(obj["view"]["name"]), max_val_frames)
     model = ckpt.build_model(obj).float().eval()
     conf = evaluate_examples(model, _VAL[key], obj["norm"], len(obj["classes"]["names"]), torch.device("cpu"))
-    return float(100 * np.mean(iou_from_confusion(conf)[1:]))
+    return float(100 * object_miou(iou_from_confusion(conf)))
 
 
 _VAL: dict = {}
@@ -92,6 +92,7 @@ def main(argv=None) -> int:
     import torch
 
     from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.train_data import validation_split
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("a", type=Path, help="source-domain checkpoint (alpha 0)")
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
                             "b": {"path": str(args.b), "sha256": ckpt.sha256(args.b)},
                             "alpha": alpha, "rule": None if trials is None else
                             {"budget_points": args.budget, "benchmark": args.benchmark,
-                             "split": "train (validation tail)", "trials": trials}}
+                             "split": validation_split(args.benchmark), "trials": trials}}
     # a new model: B's training state would resume the wrong weights
     ckpt.save_obj(args.out, {**ckpt.weights_only(obj), "meta": meta})
     print(f"wrote {args.out} (alpha {alpha:.2f})")

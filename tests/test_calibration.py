@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scripts_loader import load_script
 
-from dtsbench.calibration import BIAS_KEY, fit_offsets, iou_at, scored_pixels, with_offsets
+from dtsbench.calibration import BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, scored_pixels, with_offsets
 from dtsbench.errors import DtsbenchError
 from dtsbench.segmenters import checkpoint as ckpt
 from dtsbench.train_data import Examples
@@ -33,6 +33,25 @@ def test_fit_never_lowers_the_score_and_keeps_background_at_zero(seed, n, c):
     assert fit.miou_after >= fit.miou_before
     assert fit.miou_after == pytest.approx(_score(iou_at(logits, labels, fit.offsets)))
     assert fit.miou_before == pytest.approx(_score(iou_at(logits, labels, np.zeros(c))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 200), c=st.integers(2, 5), k=st.integers(1, 4),
+       g=st.integers(-10, 10), coarse=st.booleans())
+def test_a_trial_against_the_fixed_rival_is_the_full_arg_max(seed, n, c, k, g, coarse):
+    """Trying one class's offset against each pixel's best rival gives the IoU of the arg-max over
+    all classes, ties included (coarse integer logits make them common: the lower id wins)."""
+    k = min(k, c - 1)
+    rng = np.random.default_rng(seed)
+    logits = (rng.integers(-2, 3, (n, c)) if coarse else rng.normal(0, 1.5, (n, c))).astype(np.float32)
+    labels = rng.integers(0, c, n)
+    b = np.round(rng.integers(-5, 6, c) * 0.5, 6)
+    b[0] = 0.0
+    other, top = _rival(logits, b, k)
+    trial = b.copy()
+    trial[k] = g * 0.5
+    np.testing.assert_array_equal(_iou_trying(logits, labels, k, g * 0.5, other, top),
+                                  iou_at(logits, labels, trial))
 
 
 @settings(max_examples=25, deadline=None)
@@ -106,8 +125,8 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     src = tiny_checkpoint(tmp_path / "in.pt")
     seen = {}
 
-    def fake_val(benchmark, view, max_val_frames=None):   # the benchmark's train-split tail
-        seen.update(benchmark=benchmark, view=view.name, max=max_val_frames)
+    def fake_val(benchmark, view, max_val_frames=None, split=None):   # the benchmark's validation frames
+        seen.update(benchmark=benchmark, view=view.name, max=max_val_frames, split=split)
         return _examples(4, seed=1)
 
     monkeypatch.setattr(td, "benchmark_val_examples", fake_val)
@@ -115,10 +134,10 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     out, js = tmp_path / "out.pt", tmp_path / "fit.json"
     mod = load_script("calibrate_offsets")
     assert mod.main([str(src), "--out", str(out), "--json", str(js)]) == 0
-    assert seen == {"benchmark": "sim-v2", "view": "tiny", "max": None}
+    assert seen == {"benchmark": "sim-v2", "view": "tiny", "max": None, "split": "val"}   # sim-v2 has one
     got = ckpt.load(out)
     rec = json.loads(js.read_text())
     assert got["meta"]["calibrations"][-1]["offsets"] == rec["offsets"]
     assert rec["val_miou_after"] >= rec["val_miou_before"] and rec["frames"] == 4
-    assert rec["input"]["sha256"] == ckpt.sha256(src)
+    assert rec["input"]["sha256"] == ckpt.sha256(src) and rec["split"] == "val"
     assert "optimizer" not in got and "wrote" in capsys.readouterr().out

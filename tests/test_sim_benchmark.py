@@ -26,6 +26,36 @@ def test_registry_has_the_default():
     assert spec.splits["train"].seed != spec.splits["test"].seed
 
 
+def test_sim_v2_keeps_its_published_splits_and_has_a_val_split_of_its_own():
+    """A split added later never changes the published ones' bytes (fixed by their seeds), and
+    the val split's streets are its own."""
+    sp = B.BENCHMARKS["sim-v2"].splits
+    assert sp["train"] == B.SplitSpec(seed=20240101, sequences=12, frames=100)
+    assert sp["test"] == B.SplitSpec(seed=20240202, sequences=4, frames=100)
+    assert sp["val"].seed not in (sp["train"].seed, sp["test"].seed)
+
+
+def test_validation_frames_come_from_the_val_split_where_there_is_one(tiny, monkeypatch):
+    from dtsbench.projection import get_view
+    from dtsbench.train_data import benchmark_val_examples, validation_split
+
+    view = get_view("kitti-tracking")
+    assert validation_split("tiny-test") == "train (validation tail)"
+    tail = benchmark_val_examples("tiny-test", view)
+    assert len(tail) == 1                                   # the last of the 2 train frames
+    monkeypatch.setitem(B.BENCHMARKS, "tiny-test", B.BenchmarkSpec(
+        "tiny-test", "a test benchmark", {**tiny.splits, "val": B.SplitSpec(seed=3, sequences=1, frames=3)},
+        sim_version=tiny.sim_version))
+    assert validation_split("tiny-test") == "val"
+    val = benchmark_val_examples("tiny-test", view)
+    assert len(val) == 3                                    # the whole val split
+    assert len(benchmark_val_examples("tiny-test", view, max_val_frames=2)) == 2
+    assert len(benchmark_val_examples("tiny-test", view, split="train")) == 1
+    assert not (val.images[0] == tail.images[0]).all()
+    with pytest.raises(DtsbenchError, match="not 'test'"):
+        benchmark_val_examples("tiny-test", view, split="test")
+
+
 def test_unknown_names_list_the_known_ones(tiny):
     with pytest.raises(DtsbenchError, match="known: .*" + B.DEFAULT_BENCHMARK):
         B.benchmark_path("nope")

@@ -238,6 +238,27 @@ def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_pat
     assert p.shape == (len(frame.scan), 4) and np.allclose(p.sum(1), 1, atol=1e-5)
 
 
+def test_a_benchmark_with_a_val_split_validates_on_it_and_trains_on_all_of_train(tmp_path, monkeypatch):
+    """--benchmark NAME where NAME has a val split: every train-split frame trains, the val split's
+    frames (streets of their own) validate; without one, the train split's tail validates."""
+    from dtsbench.cli import main
+    from dtsbench.sim import benchmark as B
+
+    monkeypatch.setenv("DTSBENCH_CACHE", str(tmp_path / "cache"))
+    sim = B.BENCHMARKS[B.DEFAULT_BENCHMARK].sim_version
+    splits = {"train": B.SplitSpec(seed=1, sequences=1, frames=3), "test": B.SplitSpec(seed=2, sequences=1, frames=2)}
+    monkeypatch.setitem(B.BENCHMARKS, "tiny-tail", B.BenchmarkSpec("tiny-tail", "", splits, sim_version=sim))
+    monkeypatch.setitem(B.BENCHMARKS, "tiny-val", B.BenchmarkSpec(
+        "tiny-val", "", {**splits, "val": B.SplitSpec(seed=3, sequences=1, frames=2)}, sim_version=sim))
+    args = ["--steps", "1", "--crop-width", "32", "--seed", "3", "--no-progress"]
+    assert main(["train", "--benchmark", "tiny-val", "--out", str(tmp_path / "v.pt"), *args]) == 0
+    data = ckpt.load(tmp_path / "v.pt")["meta"]["data"]
+    assert data["validation"] == "val" and data["train_frames"] == 3 and data["val_frames"] == 2
+    assert main(["train", "--benchmark", "tiny-tail", "--out", str(tmp_path / "t.pt"), *args]) == 0
+    data = ckpt.load(tmp_path / "t.pt")["meta"]["data"]
+    assert data["validation"] == "train (validation tail)" and data["train_frames"] == 2 and data["val_frames"] == 1
+
+
 @pytest.mark.slow
 def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path, capsys, monkeypatch):
     """--data twice: both data sets' frames train one model (their records kept apart); a data set

@@ -94,7 +94,8 @@ def train(
 
     Frames are projected to the view; each pixel takes its nearest point's label; empty and
     ignored pixels are not scored. The last --val-fraction of every sequence is held out and its
-    pixel IoU per class reported after each epoch.
+    pixel IoU per class reported after each epoch; an embedded benchmark with a val split of its
+    own (sim-v2) validates on that split instead, on streets training never sees.
     """
     from dtsbench.errors import DtsbenchError
     from dtsbench.train import TrainConfig, train_on_dataset
@@ -107,8 +108,10 @@ def train(
     if benchmark:
         from dtsbench.sim.benchmark import benchmark_path
 
+        from dtsbench.train_data import validation_split
+
         data = [benchmark_path(b, split="train") for b in benchmark]
-        records = [{"benchmark": b, "split": "train"} for b in benchmark]
+        records = [{"benchmark": b, "split": "train", "validation": validation_split(b)} for b in benchmark]
     cfg = TrainConfig(
         view=view, preset=preset, epochs=epochs, steps=steps, max_minutes=max_minutes,
         batch_size=batch_size, lr=lr, l2=l2, class_weights=class_weights, crop_width=crop_width,

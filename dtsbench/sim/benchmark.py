@@ -46,11 +46,19 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
         description=(
             "Simulated HDL-64E drives through procedural streets with side streets (cars, "
             "pedestrians, cyclists), KITTI tracking layout with exact point labels; "
-            "train 12 x 100 scans, test 4 x 100 scans."
+            "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own)."
         ),
         splits={
             "train": SplitSpec(seed=20240101, sequences=12, frames=100),
             "test": SplitSpec(seed=20240202, sequences=4, frames=100),
+            # Added 2026-12-18 (issue 16): a validation split on streets of its own seed, for
+            # choosing and calibrating checkpoints; the tail of the train split shares the
+            # training streets and overstated test mIoU by 5-7 points for real-adapted weights.
+            # train and test are unchanged (their seeds fix their bytes). Eight short sequences,
+            # not two long ones: how often each class occurs varies from street to street (two
+            # streets had 1.8 times the train split's share of pedestrian points), and the
+            # IoU-optimal decision thresholds follow it.
+            "val": SplitSpec(seed=20240303, sequences=8, frames=50),
         },
         sim_version=2,
     ),
