@@ -412,8 +412,76 @@ def block_calibration() -> str:
     return "\n".join(lines + ["", "Sources (no fuser):", ""] + fits + srcs)
 
 
+VALSPLIT = "docs/data/valsplit"
+VALSPLIT_RULE = [
+    # (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of scripts/real_agreement.py,
+    #  the calibrated weights as the agreement run named them)
+    ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json", "/work/runs/cal2/cand-valcal.pt"),
+    ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json", "/work/runs/blend/w0.8-valcal.pt"),
+    ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json", "/work/runs/blend/w0.9-valcal.pt"),
+    ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json", "/work/runs/c/best-valcal.pt"),
+]
+VALSPLIT_GATE_CAR = 0.70
+VALSPLIT_PICK = [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
+                 ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-wise09-valcal")]
+
+
+def block_valsplit_rule() -> str:
+    """The rule declared before scoring: gate on held-out teacher agreement (car), then the highest
+    calibrated sim-v2 val-split mIoU; the pick's test and real-frame results below."""
+    rows = []
+    for label, fit_json, agree_json, weights in VALSPLIT_RULE:
+        fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
+        agree = json.loads((ROOT / VALSPLIT / agree_json).read_text())
+        row = next(r for r in agree["rows"] if r["weights"] == weights)
+        rows.append((label, fit, row["agreement_iou"], agree))
+    passed = [r for r in rows if r[2]["car"] >= VALSPLIT_GATE_CAR]
+    pick = max(passed, key=lambda r: r[1]["val_miou_after"])[0] if passed else None
+    lines = ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
+             f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
+    for label, fit, ag, _ in rows:
+        off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
+        lines.append(f"| {label} | {off} | {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f} | "
+                     f"{pct(ag['car'])} / {pct(ag['cyclist'])} | {'pass' if ag['car'] >= VALSPLIT_GATE_CAR else 'fail'} | "
+                     f"{'**yes**' if label == pick else ''} |")
+    lines += ["", f"The pick ({pick}), the only one scored on a test split or the labelled frames:", "",
+              "| data | fuser | car | pedestrian | cyclist | background | mIoU |", "|---|---|---:|---:|---:|---:|---:|"]
+    srcs = []
+    for data, folder in VALSPLIT_PICK:
+        if not (RESULTS / folder / "results.json").exists():
+            continue
+        d = load(RESULTS / folder)
+        for t in totals(d):
+            cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
+            lines.append(f"| {data} | {t['fuser']} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
+        srcs.append(f"- {stamp(folder, d)}")
+    picked = next(r for r in rows if r[0] == pick) if pick else None
+    test = VALSPLIT_PICK[0][1]
+    if picked and (RESULTS / test / "results.json").exists():
+        t = next(t for t in totals(load(RESULTS / test)) if t["fuser"] == "none")
+        val = picked[1]["val_miou_after"]
+        lines += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
+                  f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
+    shares = []
+    for split in ("train", "val", "test"):
+        f = ROOT / VALSPLIT / f"inspect_{split}.json"
+        if f.exists():
+            lab = json.loads(f.read_text())["labels"]
+            scored = sum(v for k, v in lab.items() if k != "ignore")
+            shares.append(f"{split} {100 * lab['pedestrian'] / scored:.2f} %")
+    if shares:
+        lines += ["", "Pedestrian points, share of the labelled points of each sim-v2 split "
+                  "(`dtsbench inspect --json`, in the same folder): " + ", ".join(shares) + "."]
+    agrees = sorted({r[3]["date"][:16].replace("T", " ") + f" UTC, {r[3]['cores']} cores, load {r[3]['load_1min']:.1f}"
+                     for r in rows})
+    return "\n".join(lines + ["", f"Sources: the fits and agreements in `{VALSPLIT}/` "
+                              f"(`scripts/calibrate_offsets.py --json`, `scripts/real_agreement.py --json`; "
+                              f"agreement runs {'; '.join(agrees)});", ""] + srcs)
+
+
 BLOCKS = {
     "calibration": block_calibration,
+    "valsplit_rule": block_valsplit_rule,
     "scaling": block_scaling,
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,

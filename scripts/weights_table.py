@@ -56,6 +56,13 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: shipped + candidate at alpha 0.9, calibrated", "real-sk_dblidarnet-wise09-cal"),
     ("sim-v2 test (4 x 100)", "experiment: candidate + 1,400 steps with weight EMA, calibrated", "sim-v2_dblidarnet-ft1400-cal"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 1,400 steps with weight EMA, calibrated", "real-sk_dblidarnet-ft1400-cal"),
+    # 2026-12-18, second session: the rule declared before scoring (docs/training.md, "A
+    # validation split of its own") picked this blend, alpha 0.9, calibrated on the sim-v2 val
+    # split; evaluated as baselines/weights/candidates/dblidarnet-sim-v2-real-blend09-valcal.pt
+    # (sha256 98aab21b...), not kept in the repo (rebuilt with scripts/interpolate_weights.py
+    # --alpha 0.9 and scripts/calibrate_offsets.py)
+    ("sim-v2 test (4 x 100)", "experiment: shipped + candidate at alpha 0.9, calibrated on the sim-v2 val split", "sim-v2_dblidarnet-wise09-valcal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: shipped + candidate at alpha 0.9, calibrated on the sim-v2 val split", "real-sk_dblidarnet-wise09-valcal"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
