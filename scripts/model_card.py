@@ -95,9 +95,12 @@ def main() -> None:
         f"- Data: benchmark `{data.get('benchmark', '?')}` split `{data.get('split', '?')}` "
         f"({data.get('path', '')}); {data.get('frames_available', '?')} labelled frames in "
         f"{len(data.get('sequences', []))} sequences; {data.get('train_frames', '?')} used for "
-        f"training, {data.get('val_frames', '?')} held out for validation (the last "
-        f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
-        f"{cfg.get('max_val_frames', '?')}). The test split was never read.",
+        f"training, " + (f"{data.get('val_frames', '?')} frames of the benchmark's val split for validation "
+                         f"(streets of their own, thinned to at most {cfg.get('max_val_frames', '?')})"
+                         if data.get("validation") == "val" else
+                         f"{data.get('val_frames', '?')} held out for validation (the last "
+                         f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
+                         f"{cfg.get('max_val_frames', '?')})") + ". The test split was never read.",
         *([f"- Real scans, unlabelled: {', '.join(f'`{x}`' for x in unl.get('paths', []))}; the teacher "
            f"`{unl.get('teacher')}` (training-free projection baseline + Bayes filter over time) labelled "
            f"the {unl.get('scans')} scans without ground truth ({unl.get('held_out_scans')} more held out to "

@@ -238,7 +238,7 @@ def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_pat
     assert p.shape == (len(frame.scan), 4) and np.allclose(p.sum(1), 1, atol=1e-5)
 
 
-def test_a_benchmark_with_a_val_split_validates_on_it_and_trains_on_all_of_train(tmp_path, monkeypatch):
+def test_a_benchmark_with_a_val_split_validates_on_it_and_trains_on_all_of_train(tmp_path, monkeypatch, capsys):
     """--benchmark NAME where NAME has a val split: every train-split frame trains, the val split's
     frames (streets of their own) validate; without one, the train split's tail validates."""
     from dtsbench.cli import main
@@ -254,6 +254,12 @@ def test_a_benchmark_with_a_val_split_validates_on_it_and_trains_on_all_of_train
     assert main(["train", "--benchmark", "tiny-val", "--out", str(tmp_path / "v.pt"), *args]) == 0
     data = ckpt.load(tmp_path / "v.pt")["meta"]["data"]
     assert data["validation"] == "val" and data["train_frames"] == 3 and data["val_frames"] == 2
+    # the model card says where validation came from
+    from scripts_loader import load_script
+
+    monkeypatch.setattr("sys.argv", ["model_card.py", "--weights", str(tmp_path / "v.pt")])
+    load_script("model_card").main()
+    assert "2 frames of the benchmark's val split for validation" in capsys.readouterr().out
     assert main(["train", "--benchmark", "tiny-tail", "--out", str(tmp_path / "t.pt"), *args]) == 0
     data = ckpt.load(tmp_path / "t.pt")["meta"]["data"]
     assert data["validation"] == "train (validation tail)" and data["train_frames"] == 2 and data["val_frames"] == 1

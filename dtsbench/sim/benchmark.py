@@ -54,10 +54,10 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
             # Added 2026-12-18 (issue 16): a validation split on streets of its own seed, for
             # choosing and calibrating checkpoints; the tail of the train split shares the
             # training streets and overstated test mIoU by 5-7 points for real-adapted weights.
-            # train and test are unchanged (their seeds fix their bytes). Eight short sequences,
-            # not two long ones: how often each class occurs varies from street to street (two
-            # streets had 1.8 times the train split's share of pedestrian points), and the
-            # IoU-optimal decision thresholds follow it.
+            # train and test are unchanged (their seeds fix their bytes). Eight short sequences
+            # rather than two long ones, for more streets: how often each class occurs varies from
+            # street to street, and the IoU-optimal decision thresholds follow it (its class mix
+            # still differs from train's: docs/training.md, "A validation split of its own").
             "val": SplitSpec(seed=20240303, sequences=8, frames=50),
         },
         sim_version=2,
