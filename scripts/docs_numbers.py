@@ -479,8 +479,21 @@ def block_valsplit_rule() -> str:
                               f"agreement runs {'; '.join(agrees)});", ""] + srcs)
 
 
+def block_bench_calibration() -> str:
+    """The calibration fit's sweep, full arg-max per trial against the fixed rival (scripts/bench_calibration.py)."""
+    d = json.loads((ROOT / "docs/data/bench_calibration.json").read_text())
+    q, l = d["quiet"], d["loaded"]
+    return (f"One class's sweep of {d['trials']} trial offsets over {d['pixels']:,} pixels takes "
+            f"{q['rival_s']:.1f} s against each pixel's fixed best rival, {q['argmax_s']:.1f} s with a full arg-max "
+            f"per trial ({q['ratio']:.2f}x); beside a competitor of {d['competitor']}, {l['rival_s']:.1f} s against "
+            f"{l['argmax_s']:.1f} s ({l['ratio']:.2f}x). Medians of {d['repeat']} interleaved runs, "
+            f"`python scripts/bench_calibration.py` (`docs/data/bench_calibration.json`), "
+            f"{_date(d['date'])}, {d['cores']} CPUs, load {d['load_before'][0]:.1f} before.")
+
+
 BLOCKS = {
     "calibration": block_calibration,
+    "bench_calibration": block_bench_calibration,
     "valsplit_rule": block_valsplit_rule,
     "scaling": block_scaling,
     "headline": block_headline,
