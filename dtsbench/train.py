@@ -33,7 +33,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -241,7 +241,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
     from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
-    from dataclasses import replace
 
     if len(train_ex) == 0:
         raise DtsbenchError("no training frames")
@@ -500,8 +499,6 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
                                 f"{class_set.name!r} of {datas[0]}; mixed data sets need one class set")
         class_set = ds.classes
         if extra.get("validation") == "val":   # the benchmark's own val split, not a tail
-            from dataclasses import replace
-
             tr, _, rec = load_dataset_examples(ds, view, replace(cfg, val_fraction=0.0), progress=progress)
             va = benchmark_val_examples(extra["benchmark"], view, cfg.max_val_frames, split="val")
             rec["val_frames"] = len(va)

@@ -26,12 +26,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _spin(stop_at: float) -> None:
-    x = 0
-    while time.time() < stop_at:
-        x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_contention import _spin  # noqa: E402  (the same competitor as the other speed figures)
 
 
 def sweeps(logits, labels, k: int, grid):
@@ -98,8 +94,6 @@ def main(argv=None) -> int:
                      "ratio": round(float(np.median(ta) / np.median(tr)), 2)}
         print(f"{mode}: full arg-max {res[mode]['argmax_s']:.2f} s, fixed rival {res[mode]['rival_s']:.2f} s "
               f"per sweep of {len(grid)} trials over {args.pixels:,} pixels: {res[mode]['ratio']:.2f}x")
-    import torch  # noqa: F401  (the versions recorded are those the project runs with)
-
     record = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "host": platform.node(),
               "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
               "load_before": [round(x, 2) for x in load_before], "pixels": args.pixels,
