@@ -509,8 +509,12 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
             tr.origin = [(f"{tag}/{s}", i) for s, i in tr.origin]
             va.origin = [(f"{tag}/{s}", i) for s, i in va.origin]
         rec = {"path": str(path), "format": getattr(ds, "format", None), **extra, **rec}
-        log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
-            f"from {len(rec['sequences'])} sequences of {path}")
+        if extra.get("validation") == "val":
+            log(f"{rec['train_frames']} training frames from {len(rec['sequences'])} sequences of {path}, "
+                f"{rec['val_frames']} validation frames from the {extra['benchmark']} val split")
+        else:
+            log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
+                f"from {len(rec['sequences'])} sequences of {path}")
         trains.append(tr)
         vals.append(va)
         recs.append(rec)

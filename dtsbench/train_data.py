@@ -110,12 +110,22 @@ def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = Fals
     return train, val, record
 
 
-def validation_split(benchmark: str) -> str:
-    """Where an embedded benchmark's validation frames come from: ``"val"`` where it has such a
-    split (streets of their own seed), else ``"train (validation tail)"``. Never its test split."""
+VALIDATION_LABELS = {"val": "val", "train": "train (validation tail)"}
+"""What a data record calls each kind of validation frames, by split name."""
+
+
+def validation_split_name(benchmark: str) -> str:
+    """The split an embedded benchmark's validation frames come from: ``"val"`` where it has such
+    a split (streets of their own seed), else ``"train"`` (its validation tail). Never its test split."""
     from dtsbench.sim.benchmark import get_benchmark
 
-    return "val" if "val" in get_benchmark(benchmark).splits else "train (validation tail)"
+    return "val" if "val" in get_benchmark(benchmark).splits else "train"
+
+
+def validation_split(benchmark: str) -> str:
+    """Where an embedded benchmark's validation frames come from, as data records say it:
+    ``"val"`` or ``"train (validation tail)"`` (``VALIDATION_LABELS``)."""
+    return VALIDATION_LABELS[validation_split_name(benchmark)]
 
 
 def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = None,
@@ -128,8 +138,8 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
     from dtsbench import open_dataset
     from dtsbench.sim.benchmark import benchmark_path
 
-    split = split or ("val" if validation_split(benchmark) == "val" else "train")
-    if split not in ("val", "train"):
+    split = split or validation_split_name(benchmark)
+    if split not in VALIDATION_LABELS:
         raise DtsbenchError(f"validation frames come from a val or train split, not {split!r}")
     ds = open_dataset(benchmark_path(benchmark, split=split))
     seqs = {s: ds.sequence(s) for s in ds.sequences}

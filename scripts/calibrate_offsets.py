@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     from dtsbench.errors import DtsbenchError
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.train_data import benchmark_val_examples, validation_split
+    from dtsbench.train_data import VALIDATION_LABELS, benchmark_val_examples, validation_split_name
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("weights", type=Path, help="checkpoint to calibrate")
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     try:
         obj = ckpt.load(args.weights)
         view = get_view(obj["view"]["name"])
-        split = args.split or ("val" if validation_split(args.benchmark) == "val" else "train")
+        split = args.split or validation_split_name(args.benchmark)
         ex = benchmark_val_examples(args.benchmark, view, args.max_val_frames, split=split)
         model = ckpt.build_model(obj, args.weights).float()
         logits, labels = scored_pixels(model, ex, obj["norm"], torch.device("cpu"))
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
         return {n: (None if np.isnan(v) else round(100 * float(v), 2)) for n, v in zip(names, iou)}
 
     record = {"input": {"path": str(args.weights), "sha256": ckpt.sha256(args.weights)},
-              "benchmark": args.benchmark, "split": "val" if split == "val" else "train (validation tail)",
+              "benchmark": args.benchmark, "split": VALIDATION_LABELS[split],
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,
               "val_miou_before": round(100 * fit.miou_before, 2),
               "val_miou_after": round(100 * fit.miou_after, 2),
@@ -69,7 +69,8 @@ def main(argv=None) -> int:
           f"{record['val_miou_before']:.2f} -> {record['val_miou_after']:.2f} ({len(ex)} frames)")
     if args.json is not None:
         atomic_write_text(args.json, json.dumps({**record, "offsets": out["meta"]["calibrations"][-1]["offsets"],
-                                                 "output": str(args.out)}, indent=1) + "\n")
+                                                 "output": str(args.out),
+                                                 "output_sha256": ckpt.sha256(args.out)}, indent=1) + "\n")
     return 0
 
 

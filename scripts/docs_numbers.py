@@ -414,12 +414,12 @@ def block_calibration() -> str:
 
 VALSPLIT = "docs/data/valsplit"
 VALSPLIT_RULE = [
-    # (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of scripts/real_agreement.py,
-    #  the calibrated weights as the agreement run named them)
-    ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json", "/work/runs/cal2/cand-valcal.pt"),
-    ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json", "/work/runs/blend/w0.8-valcal.pt"),
-    ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json", "/work/runs/blend/w0.9-valcal.pt"),
-    ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json", "/work/runs/c/best-valcal.pt"),
+    # (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of scripts/real_agreement.py);
+    # a fit's agreement row is the one whose weights' sha256 is the fit's output_sha256
+    ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json"),
+    ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json"),
+    ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json"),
+    ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json"),
 ]
 VALSPLIT_GATE_CAR = 0.70
 VALSPLIT_PICK = [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
@@ -430,10 +430,13 @@ def block_valsplit_rule() -> str:
     """The rule declared before scoring: gate on held-out teacher agreement (car), then the highest
     calibrated sim-v2 val-split mIoU; the pick's test and real-frame results below."""
     rows = []
-    for label, fit_json, agree_json, weights in VALSPLIT_RULE:
+    for label, fit_json, agree_json in VALSPLIT_RULE:
         fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
         agree = json.loads((ROOT / VALSPLIT / agree_json).read_text())
-        row = next(r for r in agree["rows"] if r["weights"] == weights)
+        row = next((r for r in agree["rows"] if r["sha256"] == fit["output_sha256"]), None)
+        if row is None:
+            raise SystemExit(f"{agree_json}: no agreement row for the weights {fit_json} wrote "
+                             f"(sha256 {fit['output_sha256'][:12]})")
         rows.append((label, fit, row["agreement_iou"], agree))
     passed = [r for r in rows if r[2]["car"] >= VALSPLIT_GATE_CAR]
     pick = max(passed, key=lambda r: r[1]["val_miou_after"])[0] if passed else None

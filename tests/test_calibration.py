@@ -140,4 +140,5 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     assert got["meta"]["calibrations"][-1]["offsets"] == rec["offsets"]
     assert rec["val_miou_after"] >= rec["val_miou_before"] and rec["frames"] == 4
     assert rec["input"]["sha256"] == ckpt.sha256(src) and rec["split"] == "val"
+    assert rec["output_sha256"] == ckpt.sha256(out)   # how the docs match a fit to its agreement run
     assert "optimizer" not in got and "wrote" in capsys.readouterr().out

@@ -254,6 +254,8 @@ def test_a_benchmark_with_a_val_split_validates_on_it_and_trains_on_all_of_train
     assert main(["train", "--benchmark", "tiny-val", "--out", str(tmp_path / "v.pt"), *args]) == 0
     data = ckpt.load(tmp_path / "v.pt")["meta"]["data"]
     assert data["validation"] == "val" and data["train_frames"] == 3 and data["val_frames"] == 2
+    said = capsys.readouterr()
+    assert "2 validation frames from the tiny-val val split" in said.out + said.err
     # the model card says where validation came from
     from scripts_loader import load_script
 
