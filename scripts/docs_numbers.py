@@ -91,9 +91,13 @@ def stamp(folder: str, d: dict) -> str:
     machine = d.get("machine")
     where = ""
     if isinstance(machine, dict):
-        where = ", " + ", ".join(str(machine[k]) for k in ("node", "host", "cpus", "cores") if k in machine)
-        if "load_1min" in machine:
-            where += f", load {machine['load_1min']:.1f}"
+        where = ", " + ", ".join(str(machine[k]) for k in ("node", "host", "cpu") if machine.get(k))
+        cores = machine.get("cpus", machine.get("cores"))
+        if cores:
+            where += f", {cores} CPUs"
+        load = machine.get("load_1min", (machine.get("load_1_5_15") or [None])[0])
+        if load is not None:
+            where += f", load {load:.1f} before"
     else:
         where = " (machine and load not recorded)"
     return (f"`{rel(RESULTS / folder)}/results.json`: `{d.get('command', '?')}`, "

@@ -74,3 +74,11 @@ def test_first_run_block_reads_its_json(numbers, tmp_path, monkeypatch):
     monkeypatch.setattr(numbers, "FIRST_RUN", f)
     text = numbers.block_first_run()
     assert "3.5 min" in text and "7 s" in text and "875 MB" in text and "100 s" in text and "Test CPU" in text
+
+
+def test_a_results_stamp_names_the_machine_and_its_load(numbers):
+    d = {"command": "dtsbench evaluate", "started": "2026-12-18T16:00:00+00:00", "versions": {"dtsbench": "0.1.0"},
+         "machine": {"host": "vm", "cpu": "Test CPU", "cpus": 2, "load_1_5_15": [1.25, 1.0, 0.5]}}
+    line = numbers.stamp("x", d)
+    assert "vm, Test CPU, 2 CPUs, load 1.2 before" in line and "not recorded" not in line
+    assert "(machine and load not recorded)" in numbers.stamp("x", {"command": "c"})

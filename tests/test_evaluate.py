@@ -331,6 +331,8 @@ def test_cli_oracle_on_real_semantic_kitti(tmp_path):
     present = [n for n, v in rec["iou"].items() if v is not None]
     assert "car" in present and all(rec["iou"][n] == 1.0 for n in present)
     assert res["command"].startswith("dtsbench evaluate") and "numpy" in res["versions"]
+    m = res["machine"]   # what its timings are true on
+    assert m["cpus"] >= 1 and len(m["load_1_5_15"]) == 3 and m["cpu"]
     assert (out / "iou.png").stat().st_size > 1000
     assert (out / "results.csv").read_text().splitlines()[1].startswith("00,oracle (diagnostic),none,objects,1")
 

@@ -85,6 +85,8 @@ def test_kill_and_resume(tmp_path):
     resumed = json.loads((out / "results.json").read_text())
     ref = json.loads((ref_out / "results.json").read_text())
     assert resumed["complete"] is True
+    assert resumed["machine_resumed_from"] == killed["machine"]   # where sequence 00 was timed
+    assert "machine_resumed_from" not in ref
     assert _strip(resumed["records"]) == _strip(ref["records"])
     assert _strip(resumed["totals"]) == _strip(ref["totals"])
     assert (out / "results.csv").read_text().count("\n") == 1 + 2 * 3 + 2

@@ -56,6 +56,9 @@ def bench(
     scan-parallel segmenter, single-threaded). The stage times are then each thread's own
     latencies and ``wall_per_scan_ms`` the throughput; the projection is not timed apart.
     """
+    from dtsbench.parallel import machine
+
+    before = machine()   # the load the timings were taken under
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
                                    benchmark=benchmark, split=split, classes=classes, format=format)
     seg = agent.segmenter
@@ -147,6 +150,7 @@ def bench(
         "wall_scans_per_s": (1.0 / wall) if wall else None,
         **({"backends": backend_rows} if backend_rows is not None else {}),
         "versions": versions(),
+        "machine": before,
     }
 
 

@@ -47,6 +47,7 @@ from dtsbench.evaluation.resolve import open_agent, with_weights
 from dtsbench.evaluation.resume import _holding_out, _load_previous, fingerprints
 from dtsbench.labels import ClassSet
 from dtsbench.metrics.confusion import ConfusionMatrix
+from dtsbench.parallel import machine
 
 
 @dataclass
@@ -318,6 +319,7 @@ def evaluate(
         "version": RESULTS_VERSION,
         "command": command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
         "versions": versions(),
+        "machine": machine(),   # CPU, cores and load when this run started: timings are true only there
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "finished": None,
         "complete": False,
@@ -329,6 +331,8 @@ def evaluate(
     done: set[str] = set()
     if prev is not None:
         results["started"] = prev.get("started", results["started"])
+        if prev.get("machine") is not None:   # the finished sequences' timings were taken there
+            results["machine_resumed_from"] = prev["machine"]
         for r in prev.get("records", []):
             if r["sequence"] != "total" and r["sequence"] in chosen:
                 results["records"].append(r)
