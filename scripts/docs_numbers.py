@@ -417,73 +417,84 @@ def block_calibration() -> str:
 
 
 VALSPLIT = "docs/data/valsplit"
-VALSPLIT_RULE = [
-    # (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of scripts/real_agreement.py);
-    # a fit's agreement row is the one whose weights' sha256 is the fit's output_sha256
-    ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json"),
-    ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json"),
-    ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json"),
-    ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json"),
+VALSPLIT_ROUNDS = [
+    # one per declaration of the rule: (when declared, its new candidates, the pick's scored results).
+    # A candidate is (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of
+    # scripts/real_agreement.py); its agreement row is the one whose weights' sha256 is the fit's
+    # output_sha256. Each round picks among its own and every earlier round's candidates.
+    ("2026-12-18 13:36 UTC", [
+        ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json"),
+        ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json"),
+        ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json"),
+        ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json"),
+    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
+        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-wise09-valcal")]),
 ]
 VALSPLIT_GATE_CAR = 0.70
-VALSPLIT_PICK = [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
-                 ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-wise09-valcal")]
+
+
+def _valsplit_row(label: str, fit_json: str, agree_json: str) -> tuple:
+    fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
+    agree = json.loads((ROOT / VALSPLIT / agree_json).read_text())
+    row = next((r for r in agree["rows"] if r["sha256"] == fit["output_sha256"]), None)
+    if row is None:
+        raise SystemExit(f"{agree_json}: no agreement row for the weights {fit_json} wrote "
+                         f"(sha256 {fit['output_sha256'][:12]})")
+    return label, fit, row["agreement_iou"], agree
 
 
 def block_valsplit_rule() -> str:
     """The rule declared before scoring: gate on held-out teacher agreement (car), then the highest
-    calibrated sim-v2 val-split mIoU; the pick's test and real-frame results below."""
-    rows = []
-    for label, fit_json, agree_json in VALSPLIT_RULE:
-        fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
-        agree = json.loads((ROOT / VALSPLIT / agree_json).read_text())
-        row = next((r for r in agree["rows"] if r["sha256"] == fit["output_sha256"]), None)
-        if row is None:
-            raise SystemExit(f"{agree_json}: no agreement row for the weights {fit_json} wrote "
-                             f"(sha256 {fit['output_sha256'][:12]})")
-        rows.append((label, fit, row["agreement_iou"], agree))
-    passed = [r for r in rows if r[2]["car"] >= VALSPLIT_GATE_CAR]
-    pick = max(passed, key=lambda r: r[1]["val_miou_after"])[0] if passed else None
-    lines = ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
-             f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
-    for label, fit, ag, _ in rows:
-        off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
-        lines.append(f"| {label} | {off} | {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f} | "
-                     f"{pct(ag['car'])} / {pct(ag['cyclist'])} | {'pass' if ag['car'] >= VALSPLIT_GATE_CAR else 'fail'} | "
-                     f"{'**yes**' if label == pick else ''} |")
-    lines += ["", f"The pick ({pick}), the only one scored on a test split or the labelled frames:", "",
-              "| data | fuser | car | pedestrian | cyclist | background | mIoU |", "|---|---|---:|---:|---:|---:|---:|"]
-    srcs = []
-    for data, folder in VALSPLIT_PICK:
-        if not (RESULTS / folder / "results.json").exists():
-            continue
-        d = load(RESULTS / folder)
-        for t in totals(d):
-            cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
-            lines.append(f"| {data} | {t['fuser']} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
-        srcs.append(f"- {stamp(folder, d)}")
-    picked = next(r for r in rows if r[0] == pick) if pick else None
-    test = VALSPLIT_PICK[0][1]
-    if picked and (RESULTS / test / "results.json").exists():
-        t = next(t for t in totals(load(RESULTS / test)) if t["fuser"] == "none")
-        val = picked[1]["val_miou_after"]
-        lines += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
-                  f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
+    calibrated sim-v2 val-split mIoU; each round's pick and its test and real-frame results."""
+    rows, out, agrees = [], [], set()
+    for r, (declared, cands, scored) in enumerate(VALSPLIT_ROUNDS, 1):
+        new = [_valsplit_row(*c) for c in cands]
+        rows += new
+        passed = [x for x in rows if x[2]["car"] >= VALSPLIT_GATE_CAR]
+        pick = max(passed, key=lambda x: x[1]["val_miou_after"]) if passed else None
+        if len(VALSPLIT_ROUNDS) > 1:
+            out += [f"Round {r}, declared {declared}" + (", adding:" if r > 1 else ":"), ""]
+        out += ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
+                f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
+        for label, fit, ag, _ in (rows if r == 1 else new):
+            off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
+            out.append(f"| {label} | {off} | {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f} | "
+                       f"{pct(ag['car'])} / {pct(ag['cyclist'])} | {'pass' if ag['car'] >= VALSPLIT_GATE_CAR else 'fail'} | "
+                       f"{'**yes**' if pick and label == pick[0] else ''} |")
+        if pick and r > 1 and pick[0] not in {x[0] for x in new}:
+            out += ["", f"The pick stays {pick[0]}."]
+        out += ["", f"The pick ({pick[0] if pick else 'none'}), scored on a test split and the labelled frames:", "",
+                "| data | fuser | car | pedestrian | cyclist | background | mIoU |", "|---|---|---:|---:|---:|---:|---:|"]
+        srcs = []
+        for data, folder in scored:
+            if not (RESULTS / folder / "results.json").exists():
+                continue
+            d = load(RESULTS / folder)
+            for t in totals(d):
+                cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
+                out.append(f"| {data} | {t['fuser']} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
+            srcs.append(f"- {stamp(folder, d)}")
+        test = scored[0][1]
+        if pick and (RESULTS / test / "results.json").exists():
+            t = next(t for t in totals(load(RESULTS / test)) if t["fuser"] == "none")
+            val = pick[1]["val_miou_after"]
+            out += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
+                    f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
+        out += ["", "Sources:", ""] + srcs + [""]
+        agrees |= {x[3]["date"][:16].replace("T", " ") + f" UTC, {x[3]['cores']} cores, load {x[3]['load_1min']:.1f}"
+                   for x in new}
     shares = []
     for split in ("train", "val", "test"):
         f = ROOT / VALSPLIT / f"inspect_{split}.json"
         if f.exists():
             lab = json.loads(f.read_text())["labels"]
-            scored = sum(v for k, v in lab.items() if k != "ignore")
-            shares.append(f"{split} {100 * lab['pedestrian'] / scored:.2f} %")
+            scored_px = sum(v for k, v in lab.items() if k != "ignore")
+            shares.append(f"{split} {100 * lab['pedestrian'] / scored_px:.2f} %")
     if shares:
-        lines += ["", "Pedestrian points, share of the labelled points of each sim-v2 split "
-                  "(`dtsbench inspect --json`, in the same folder): " + ", ".join(shares) + "."]
-    agrees = sorted({r[3]["date"][:16].replace("T", " ") + f" UTC, {r[3]['cores']} cores, load {r[3]['load_1min']:.1f}"
-                     for r in rows})
-    return "\n".join(lines + ["", f"Sources: the fits and agreements in `{VALSPLIT}/` "
-                              f"(`scripts/calibrate_offsets.py --json`, `scripts/real_agreement.py --json`; "
-                              f"agreement runs {'; '.join(agrees)});", ""] + srcs)
+        out += ["Pedestrian points, share of the labelled points of each sim-v2 split "
+                "(`dtsbench inspect --json`, in the same folder): " + ", ".join(shares) + ".", ""]
+    return "\n".join(out + [f"The fits and agreements are in `{VALSPLIT}/` (`scripts/calibrate_offsets.py --json`, "
+                             f"`scripts/real_agreement.py --json`; agreement runs {'; '.join(sorted(agrees))})."])
 
 
 def block_bench_calibration() -> str:
