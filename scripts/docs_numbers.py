@@ -429,6 +429,13 @@ VALSPLIT_ROUNDS = [
         ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json"),
     ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
         ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-wise09-valcal")]),
+    ("2026-12-18 16:10 UTC", [
+        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.3, weight EMA (best: step 600)",
+         "cal_ft08_share03.json", "agreement_c.json"),
+        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.5, weight EMA (best: step 450)",
+         "cal_ft08_share05.json", "agreement_c.json"),
+    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-ft08-valcal"),
+        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-ft08-valcal")]),
 ]
 VALSPLIT_GATE_CAR = 0.70
 
