@@ -316,20 +316,26 @@ def machine() -> dict[str, Any]:
     import platform
 
     model = platform.processor() or platform.machine()
+    flags: set[str] = set()
     try:
         with open("/proc/cpuinfo") as fh:
-            for line in fh:
+            for line in fh:   # the first core's lines: its model name comes before its flags
                 if line.startswith("model name"):
                     model = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
                     break
     except OSError:
         pass
+    # the widest x86 vector unit: oneDNN picks DBLiDARNet's convolution kernels by it, so machines
+    # with the same core count can time it several-fold apart; a timing says which it had
+    vector = next((f for f in ("amx_tile", "avx512f", "avx2", "avx") if f in flags), None)
     try:
         load = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         load = None
-    return {"host": platform.node(), "cpu": model, "cpus": os.cpu_count(), "usable_cores": usable_cores(),
-            "load_1_5_15": load}
+    return {"host": platform.node(), "cpu": model, "vector": vector, "cpus": os.cpu_count(),
+            "usable_cores": usable_cores(), "load_1_5_15": load}
 
 
 def _warm_worker(hold_s: float) -> int:

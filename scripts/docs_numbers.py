@@ -92,6 +92,8 @@ def stamp(folder: str, d: dict) -> str:
     where = ""
     if isinstance(machine, dict):
         where = ", " + ", ".join(str(machine[k]) for k in ("node", "host", "cpu") if machine.get(k))
+        if machine.get("vector"):
+            where += f" ({machine['vector'].upper()})"
         cores = machine.get("cpus", machine.get("cores"))
         if cores:
             where += f", {cores} CPUs"

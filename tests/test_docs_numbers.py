@@ -78,7 +78,8 @@ def test_first_run_block_reads_its_json(numbers, tmp_path, monkeypatch):
 
 def test_a_results_stamp_names_the_machine_and_its_load(numbers):
     d = {"command": "dtsbench evaluate", "started": "2026-12-18T16:00:00+00:00", "versions": {"dtsbench": "0.1.0"},
-         "machine": {"host": "vm", "cpu": "Test CPU", "cpus": 2, "load_1_5_15": [1.25, 1.0, 0.5]}}
+         "machine": {"host": "vm", "cpu": "Test CPU", "vector": "avx2", "cpus": 2,
+                     "load_1_5_15": [1.25, 1.0, 0.5]}}
     line = numbers.stamp("x", d)
-    assert "vm, Test CPU, 2 CPUs, load 1.2 before" in line and "not recorded" not in line
+    assert "vm, Test CPU (AVX2), 2 CPUs, load 1.2 before" in line and "not recorded" not in line
     assert "(machine and load not recorded)" in numbers.stamp("x", {"command": "c"})
