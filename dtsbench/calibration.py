@@ -52,12 +52,44 @@ def scored_pixels(model, ex, norm: dict, device, batch: int = 2) -> tuple[np.nda
     return np.concatenate(zs).astype(np.float32), np.concatenate(ys)
 
 
-def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Per-class IoU (NaN where a class is neither true nor predicted) of argmax(logits + offsets)."""
+def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
+           weights: np.ndarray | None = None) -> np.ndarray:
+    """Per-class IoU (NaN where a class is neither true nor predicted) of argmax(logits + offsets);
+    with ``weights``, each pixel counts its weight (``mix_weights``)."""
+    pred = (logits + np.asarray(offsets, np.float32)).argmax(1)
+    return _iou(labels, pred, logits.shape[1], weights)
+
+
+def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
     from dtsbench.metrics.confusion import ConfusionMatrix
 
-    pred = (logits + np.asarray(offsets, np.float32)).argmax(1)
-    return ConfusionMatrix(logits.shape[1]).update(labels, pred).compute()
+    if weights is None:
+        return ConfusionMatrix(c).update(labels, pred).compute()
+    ok = labels >= 0
+    m = np.bincount(labels[ok] * c + pred[ok], weights=weights[ok], minlength=c * c)[: c * c].reshape(c, c)
+    tp = np.diag(m)
+    union = m.sum(0) + m.sum(1) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, tp / np.where(union > 0, union, 1), np.nan)
+
+
+def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Per-pixel weights that give the scored pixels the class mix ``target`` (shares per class):
+    a pixel of class c weighs target[c] / observed[c] (a label-shift correction). The validation
+    frames' own mix is chance (which streets, which pedestrians), and the offsets that maximise IoU
+    follow the mix: fitted under the mix the network was trained for, they do not chase the
+    validation streets'. Ignored pixels (label < 0) weigh 0."""
+    labels = np.asarray(labels, np.int64)
+    target = np.asarray(target, np.float64)
+    ok = labels >= 0
+    if not ok.any():
+        raise DtsbenchError("no scored pixels to reweight")
+    if labels.max() >= len(target):
+        raise DtsbenchError(f"a class mix of {len(target)} classes for labels up to {labels.max()}")
+    observed = np.bincount(labels[ok], minlength=len(target)).astype(np.float64)
+    observed /= observed.sum()
+    per_class = np.divide(target / target.sum(), observed, out=np.zeros_like(target), where=observed > 0)
+    return np.where(ok, per_class[np.clip(labels, 0, None)], 0.0)
 
 
 def _rival(logits: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -69,19 +101,18 @@ def _rival(logits: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.nd
     return other, z[np.arange(len(z)), other]
 
 
-def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.ndarray) -> np.ndarray:
+def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.ndarray,
+                weights: np.ndarray | None = None) -> np.ndarray:
     """``iou_at`` with class ``k``'s offset at ``g`` and the others' as in ``_rival``: the same
     arg-max (ties go to the lower class id, as ``argmax`` does) without recomputing it."""
-    from dtsbench.metrics.confusion import ConfusionMatrix
-
     zk = logits[:, k] + np.float32(g)
     wins = (zk > top) | ((zk == top) & (k < other))
     pred = np.where(wins, k, other)
-    return ConfusionMatrix(logits.shape[1]).update(labels, pred).compute()
+    return _iou(labels, pred, logits.shape[1], weights)
 
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None = None,
-                rounds: int = 4) -> Fit:
+                rounds: int = 4, weights: np.ndarray | None = None) -> Fit:
     """Offsets b (b[0] = 0) maximising the mean IoU over classes 1.. of argmax(logits + b).
 
     Coordinate ascent: each round tries, for every object class in turn, every value of ``grid``
@@ -89,7 +120,8 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
     if it beats the current score (ties keep the current value, so zero offsets stay zero when
     nothing helps). Stops after ``rounds`` rounds or a round without a change. While one class's
     offset is tried, every pixel's best rival class is fixed (``_rival``), so a trial is one
-    comparison per pixel rather than an arg-max over all classes.
+    comparison per pixel rather than an arg-max over all classes. ``weights`` (per pixel, e.g.
+    ``mix_weights``) makes every IoU, the start's and the result's included, a weighted one.
     """
     from dtsbench.train import object_miou as _score
 
@@ -97,11 +129,15 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
     labels = np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
         raise ValueError(f"logits {logits.shape} and labels {labels.shape} do not match")
+    if weights is not None:
+        weights = np.asarray(weights, np.float64)
+        if weights.shape != labels.shape:
+            raise ValueError(f"weights {weights.shape} and labels {labels.shape} do not match")
     if grid is None:
         grid = np.round(np.arange(-30, 31) * 0.1, 6)
     c = logits.shape[1]
     b = np.zeros(c)
-    iou0 = iou_at(logits, labels, b)
+    iou0 = iou_at(logits, labels, b, weights)
     best = _score(iou0)
     start = best
     done = 0
@@ -113,12 +149,12 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
             for g in grid:
                 if g == keep:
                     continue
-                s = _score(_iou_trying(logits, labels, k, g, other, top))
+                s = _score(_iou_trying(logits, labels, k, g, other, top, weights))
                 if s > best + 1e-12:
                     best, b[k], changed = s, g, True
         if not changed:
             break
-    return Fit(b, start, best, iou0, iou_at(logits, labels, b), done)
+    return Fit(b, start, best, iou0, iou_at(logits, labels, b, weights), done)
 
 
 def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> dict:

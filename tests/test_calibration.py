@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scripts_loader import load_script
 
-from dtsbench.calibration import BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, scored_pixels, with_offsets
+from dtsbench.calibration import (BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, mix_weights, scored_pixels,
+                                  with_offsets)
 from dtsbench.errors import DtsbenchError
 from dtsbench.segmenters import checkpoint as ckpt
 from dtsbench.train_data import Examples
@@ -52,6 +53,60 @@ def test_a_trial_against_the_fixed_rival_is_the_full_arg_max(seed, n, c, k, g, c
     trial[k] = g * 0.5
     np.testing.assert_array_equal(_iou_trying(logits, labels, k, g * 0.5, other, top),
                                   iou_at(logits, labels, trial))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 200), c=st.integers(2, 5),
+       reps=st.lists(st.integers(0, 4), min_size=5, max_size=5))
+def test_a_class_weighted_iou_is_the_iou_of_the_pixels_repeated(seed, n, c, reps):
+    """Weighting class j's pixels by an integer m counts them as m copies: the weighted IoU (and so
+    a trial against the fixed rival, which shares it) equals the plain IoU of the repeated pixels."""
+    rng = np.random.default_rng(seed)
+    logits = rng.normal(0, 1.5, (n, c)).astype(np.float32)
+    labels = rng.integers(-1, c, n)
+    m = np.asarray(reps[:c], np.float64)
+    w = np.where(labels >= 0, m[np.clip(labels, 0, None)], 0.0)
+    b = np.round(rng.integers(-4, 5, c) * 0.5, 6)
+    rep = np.repeat(np.arange(n), w.astype(np.int64))
+    np.testing.assert_allclose(iou_at(logits, labels, b, w), iou_at(logits[rep], labels[rep], b), rtol=1e-12)
+    k = 1
+    other, top = _rival(logits, b, k)
+    np.testing.assert_allclose(_iou_trying(logits, labels, k, 0.5, other, top, w),
+                               iou_at(logits, labels, np.r_[b[:k], 0.5, b[k + 1:]], w), rtol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 300), c=st.integers(2, 5))
+def test_mix_weights_give_the_target_mix(seed, n, c):
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(-1, c, n)
+    target = rng.random(c) + 0.01
+    w = mix_weights(labels, target) if (labels >= 0).any() else None
+    if w is None:
+        with pytest.raises(DtsbenchError):
+            mix_weights(labels, target)
+        return
+    assert np.all(w[labels < 0] == 0)
+    got = np.bincount(labels[labels >= 0], weights=w[labels >= 0], minlength=c)
+    present = np.bincount(labels[labels >= 0], minlength=c) > 0
+    want = np.where(present, target / target.sum(), 0.0)   # an absent class cannot be given weight
+    np.testing.assert_allclose(got / len(labels[labels >= 0]), want, rtol=1e-9, atol=1e-12)
+
+
+def test_reweighting_to_fewer_pedestrians_calls_fewer_pixels_pedestrian():
+    """Ambiguous pixels (pedestrian and background equally likely in the logits): where pedestrians
+    are common the IoU-best offset keeps calling them pedestrian; reweighted to a mix with few
+    pedestrians, the fit moves the offset down (each false pedestrian costs more)."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    labels = rng.choice([0, 1], n, p=[0.5, 0.5])
+    logits = np.zeros((n, 2), np.float32)
+    logits[:, 1] = np.where(labels == 1, 1.0, -1.0) + rng.normal(0, 1.5, n).astype(np.float32)
+    plain = fit_offsets(logits, labels)
+    rare = fit_offsets(logits, labels, weights=mix_weights(labels, np.array([0.95, 0.05])))
+    assert rare.offsets[1] < plain.offsets[1]
+    with pytest.raises(DtsbenchError, match="class mix of 2 classes"):
+        mix_weights(np.array([0, 2]), np.array([0.5, 0.5]))
 
 
 @settings(max_examples=25, deadline=None)
@@ -142,3 +197,28 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     assert rec["input"]["sha256"] == ckpt.sha256(src) and rec["split"] == "val"
     assert rec["output_sha256"] == ckpt.sha256(out)   # how the docs match a fit to its agreement run
     assert "optimizer" not in got and "wrote" in capsys.readouterr().out
+
+
+def test_script_reweights_to_the_trained_class_mix_or_says_why_it_cannot(tmp_path, monkeypatch, capsys):
+    import dtsbench.train_data as td
+
+    monkeypatch.setattr(td, "benchmark_val_examples", lambda *a, **k: _examples(4, seed=1))
+    monkeypatch.setattr("dtsbench.projection.get_view", lambda name: TINY)
+    mod = load_script("calibrate_offsets")
+    bare = tiny_checkpoint(tmp_path / "bare.pt")   # its meta records no training class mix
+    assert mod.main([str(bare), "--out", str(tmp_path / "x.pt"), "--class-mix", "trained"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bare.pt" in err and "class_frequencies" in err
+    assert not (tmp_path / "x.pt").exists()
+    obj = ckpt.load(bare)
+    obj["meta"] = {**obj["meta"], "class_frequencies": [0.9, 0.07, 0.02, 0.01]}
+    src = tmp_path / "mixed.pt"
+    ckpt.save_obj(src, obj)
+    js_o, js_t = tmp_path / "o.json", tmp_path / "t.json"
+    assert mod.main([str(src), "--out", str(tmp_path / "o.pt"), "--json", str(js_o)]) == 0
+    assert mod.main([str(src), "--out", str(tmp_path / "t.pt"), "--json", str(js_t), "--class-mix", "trained"]) == 0
+    o, t = json.loads(js_o.read_text()), json.loads(js_t.read_text())
+    assert o["class_mix"] == "observed" and t["class_mix"] == {"trained": [0.9, 0.07, 0.02, 0.01]}
+    # the labels are uniform over 4 classes, so reweighting to 90 % background changes the IoUs fitted
+    assert t["val_iou_before"] != o["val_iou_before"]
+    assert ckpt.load(tmp_path / "t.pt")["meta"]["calibrations"][-1]["class_mix"] == t["class_mix"]
