@@ -438,18 +438,36 @@ VALSPLIT_ROUNDS = [
          "cal_ft08_share05.json", "agreement_c.json"),
     ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-ft08-valcal"),
         ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-ft08-valcal")]),
+    ("2026-12-18 17:41 UTC, the six candidates again, calibrated with `--class-mix trained` (val-split pixels "
+     "reweighted to the training class mix; their mIoUs are weighted ones, so this round picks among its own)", [
+        ("candidate (sim-v2 + real pseudo-labels + real masks)", "mix_candidate.json", "agreement_mix.json"),
+        ("shipped + candidate, alpha 0.8", "mix_blend08.json", "agreement_mix.json"),
+        ("shipped + candidate, alpha 0.9", "mix_blend09.json", "agreement_mix.json"),
+        ("candidate + 1,200 steps, weight EMA (best: step 300)", "mix_finetune.json", "agreement_mix.json"),
+        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.3, weight EMA (best: step 600)",
+         "mix_ft08_share03.json", "agreement_mix.json"),
+        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.5, weight EMA (best: step 450)",
+         "mix_ft08_share05.json", "agreement_mix.json"),
+    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-mixcal"),
+        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-mixcal")]),
 ]
+VALSPLIT_OWN_POOL = {3}
+"""Rounds that pick among their own candidates only (another calibration objective)."""
 VALSPLIT_GATE_CAR = 0.70
 
 
 def _valsplit_row(label: str, fit_json: str, agree_json: str) -> tuple:
+    """(label, fit, agreement IoU or None, agreement record or None). Agreement may be left unmeasured
+    for a candidate ranked below one that passed the gate: the pick cannot depend on it."""
     fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
-    agree = json.loads((ROOT / VALSPLIT / agree_json).read_text())
+    path = ROOT / VALSPLIT / agree_json
+    agree = json.loads(path.read_text()) if path.exists() else {"rows": []}
     row = next((r for r in agree["rows"] if r["sha256"] == fit["output_sha256"]), None)
-    if row is None:
-        raise SystemExit(f"{agree_json}: no agreement row for the weights {fit_json} wrote "
-                         f"(sha256 {fit['output_sha256'][:12]})")
-    return label, fit, row["agreement_iou"], agree
+    return label, fit, (row["agreement_iou"] if row else None), (agree if row else None)
+
+
+def _passes(x: tuple) -> bool:
+    return x[2] is not None and x[2]["car"] >= VALSPLIT_GATE_CAR
 
 
 def block_valsplit_rule() -> str:
@@ -457,19 +475,25 @@ def block_valsplit_rule() -> str:
     calibrated sim-v2 val-split mIoU; each round's pick and its test and real-frame results."""
     rows, out, agrees = [], [], set()
     for r, (declared, cands, scored) in enumerate(VALSPLIT_ROUNDS, 1):
+        if not all((ROOT / VALSPLIT / c[1]).exists() for c in cands):
+            continue   # a round whose fits are not all in yet
         new = [_valsplit_row(*c) for c in cands]
-        rows += new
-        passed = [x for x in rows if x[2]["car"] >= VALSPLIT_GATE_CAR]
+        rows = new if r in VALSPLIT_OWN_POOL else rows + new
+        passed = [x for x in rows if _passes(x)]
         pick = max(passed, key=lambda x: x[1]["val_miou_after"]) if passed else None
+        unmeasured = [x for x in rows if x[2] is None]
+        if any(pick is None or x[1]["val_miou_after"] > pick[1]["val_miou_after"] for x in unmeasured):
+            raise SystemExit(f"round {r}: a candidate ranked above the pick has no agreement run")
         if len(VALSPLIT_ROUNDS) > 1:
-            out += [f"Round {r}, declared {declared}" + (", adding:" if r > 1 else ":"), ""]
+            out += [f"Round {r}, declared {declared}" + (", adding:" if r > 1 and r not in VALSPLIT_OWN_POOL else ":"), ""]
         out += ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
                 f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
         for label, fit, ag, _ in (rows if r == 1 else new):
             off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
+            agreed = ("not run (ranked below the pick)" if ag is None else f"{pct(ag['car'])} / {pct(ag['cyclist'])}")
+            gate = "-" if ag is None else ("pass" if ag["car"] >= VALSPLIT_GATE_CAR else "fail")
             out.append(f"| {label} | {off} | {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f} | "
-                       f"{pct(ag['car'])} / {pct(ag['cyclist'])} | {'pass' if ag['car'] >= VALSPLIT_GATE_CAR else 'fail'} | "
-                       f"{'**yes**' if pick and label == pick[0] else ''} |")
+                       f"{agreed} | {gate} | {'**yes**' if pick and label == pick[0] else ''} |")
         if pick and r > 1 and pick[0] not in {x[0] for x in new}:
             out += ["", f"The pick stays {pick[0]}."]
         out += ["", f"The pick ({pick[0] if pick else 'none'}), scored on a test split and the labelled frames:", "",
@@ -491,7 +515,7 @@ def block_valsplit_rule() -> str:
                     f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
         out += ["", "Sources:", ""] + srcs + [""]
         agrees |= {x[3]["date"][:16].replace("T", " ") + f" UTC, {x[3]['cores']} cores, load {x[3]['load_1min']:.1f}"
-                   for x in new}
+                   for x in new if x[3] is not None}
     shares = []
     for split in ("train", "val", "test"):
         f = ROOT / VALSPLIT / f"inspect_{split}.json"

@@ -65,6 +65,8 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: shipped + candidate at alpha 0.9, calibrated on the sim-v2 val split", "real-sk_dblidarnet-wise09-valcal"),
     ("sim-v2 test (4 x 100)", "experiment: alpha-0.8 blend + 900 steps (real share 0.3, EMA), calibrated on the sim-v2 val split", "sim-v2_dblidarnet-ft08-valcal"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: alpha-0.8 blend + 900 steps (real share 0.3, EMA), calibrated on the sim-v2 val split", "real-sk_dblidarnet-ft08-valcal"),
+    ("sim-v2 test (4 x 100)", "experiment: the same, calibrated on the val split reweighted to the training class mix", "sim-v2_dblidarnet-mixcal"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: the same, calibrated on the val split reweighted to the training class mix", "real-sk_dblidarnet-mixcal"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
