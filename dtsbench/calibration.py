@@ -61,16 +61,12 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
-    from dtsbench.metrics.confusion import ConfusionMatrix
+    from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
 
     if weights is None:
         return ConfusionMatrix(c).update(labels, pred).compute()
     ok = labels >= 0
-    m = np.bincount(labels[ok] * c + pred[ok], weights=weights[ok], minlength=c * c)[: c * c].reshape(c, c)
-    tp = np.diag(m)
-    union = m.sum(0) + m.sum(1) - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(union > 0, tp / np.where(union > 0, union, 1), np.nan)
+    return iou_of(np.bincount(labels[ok] * c + pred[ok], weights=weights[ok], minlength=c * c)[: c * c].reshape(c, c))
 
 
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:

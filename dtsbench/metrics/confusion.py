@@ -16,6 +16,16 @@ import numpy as np
 from dtsbench.labels import IGNORE, ClassSet
 
 
+def iou_of(matrix: np.ndarray) -> np.ndarray:
+    """(C,) float64 IoU per class of a (C, C) matrix (rows truth, columns prediction) of counts or
+    weights; NaN where a class is absent from both."""
+    m = np.asarray(matrix, np.float64)
+    tp = np.diag(m)
+    union = m.sum(axis=0) + m.sum(axis=1) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, tp / np.where(union > 0, union, 1.0), np.nan)
+
+
 def scored_classes(classes: ClassSet) -> tuple[int, ...]:
     """The class ids that enter the mean IoU of a class set.
 
@@ -117,11 +127,7 @@ class ConfusionMatrix:
 
     def compute(self) -> np.ndarray:
         """(C,) float64 IoU per class; NaN where a class is absent from gt and predictions."""
-        tp = np.diag(self.matrix).astype(np.float64)
-        union = self.matrix.sum(axis=0) + self.matrix.sum(axis=1) - np.diag(self.matrix)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
-        return iou
+        return iou_of(self.matrix)
 
     iou = compute
 
