@@ -338,6 +338,28 @@ def machine() -> dict[str, Any]:
             "usable_cores": usable_cores(), "load_1_5_15": load}
 
 
+def describe_machine(m: dict[str, Any] | None, load: float | None = None, when: str = "before") -> str:
+    """One line for a machine record: ``"vm, AMD EPYC (AVX2), 2 CPUs, load 0.7 before"``.
+
+    Reads ``machine()``'s keys and those of the records written before it was shared (``cores``,
+    ``load_1min``); ``load`` overrides the record's one-minute load (a load taken earlier), and
+    ``when`` says when the load was taken."""
+    if not isinstance(m, dict) or not m:
+        return "machine and load not recorded"
+    parts = [str(m[k]) for k in ("node", "host", "cpu") if m.get(k)]
+    out = ", ".join(parts)
+    if m.get("vector"):
+        out += f" ({m['vector'].upper()})"
+    cores = m.get("cpus", m.get("cores"))
+    if cores:
+        out += f", {cores} CPUs"
+    if load is None:
+        load = m.get("load_1min", (m.get("load_1_5_15") or [None])[0])
+    if load is not None:
+        out += f", load {load:.1f} {when}"
+    return out.lstrip(", ")
+
+
 def _warm_worker(hold_s: float) -> int:
     single_thread()
     import dtsbench.evaluate  # noqa: F401  (and torch, numpy, the plugins' registry)

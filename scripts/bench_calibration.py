@@ -17,13 +17,14 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+
+from dtsbench.parallel import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -94,8 +95,7 @@ def main(argv=None) -> int:
                      "ratio": round(float(np.median(ta) / np.median(tr)), 2)}
         print(f"{mode}: full arg-max {res[mode]['argmax_s']:.2f} s, fixed rival {res[mode]['rival_s']:.2f} s "
               f"per sweep of {len(grid)} trials over {args.pixels:,} pixels: {res[mode]['ratio']:.2f}x")
-    record = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "host": platform.node(),
-              "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+    record = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine": machine(),
               "load_before": [round(x, 2) for x in load_before], "pixels": args.pixels,
               "trials": len(grid), "repeat": args.repeat, "competitor": "2 busy processes", **res}
     if args.out is not None:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -30,18 +29,9 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from dtsbench.parallel import machine
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def machine() -> dict:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            model = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), model)
-    except OSError:
-        pass
-    return {"host": platform.node(), "cpu": model, "cpus": os.cpu_count(),
-            "load_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
 
 
 def versions() -> dict:
@@ -100,7 +90,7 @@ def main(argv=None) -> int:
         record = {
             "what": "wall seconds of the README's main job on a fresh machine (empty caches), each run a fresh "
                     "process; the longest silence = the longest time between two printed lines",
-            "date": started, "machine": before, "load_1min_after": machine()["load_1min"],
+            "date": started, "machine": before, "load_1min_after": (machine()["load_1_5_15"] or [None])[0],
             "versions": versions(),
             "command": " ".join(["dtsbench", *evaluate[3:]]),
             "test_split_bytes": du(tmp / "cache"),

@@ -30,6 +30,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from dtsbench.parallel import describe_machine
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "baselines" / "results"
 
@@ -89,19 +91,7 @@ def stamp(folder: str, d: dict) -> str:
     v = d.get("versions") or {}
     vers = ", ".join(f"{k} {v[k]}" for k in ("dtsbench", "torch", "numpy", "python") if k in v)
     machine = d.get("machine")
-    where = ""
-    if isinstance(machine, dict):
-        where = ", " + ", ".join(str(machine[k]) for k in ("node", "host", "cpu") if machine.get(k))
-        if machine.get("vector"):
-            where += f" ({machine['vector'].upper()})"
-        cores = machine.get("cpus", machine.get("cores"))
-        if cores:
-            where += f", {cores} CPUs"
-        load = machine.get("load_1min", (machine.get("load_1_5_15") or [None])[0])
-        if load is not None:
-            where += f", load {load:.1f} before"
-    else:
-        where = " (machine and load not recorded)"
+    where = (", " + describe_machine(machine)) if isinstance(machine, dict) else f" ({describe_machine(None)})"
     return (f"`{rel(RESULTS / folder)}/results.json`: `{d.get('command', '?')}`, "
             f"{_date(d.get('started'))}{where}; {vers}")
 
@@ -217,8 +207,7 @@ def block_first_run() -> str:
             f"the simulated test split, {d['test_split_bytes'] / 1e6:.0f} MB, and compiles the numba kernels, once "
             f"each; its longest silence between two printed lines: {d['first_longest_silence_s']:.0f} s); later "
             f"runs {d['later_evaluate_s']:.0f} s. Measured by `python scripts/bench_first_run.py` "
-            f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {m.get('cpu', '?')}, {m.get('cpus', '?')} CPUs, "
-            f"load {m.get('load_1min') or 0:.1f} before; dtsbench {v.get('dtsbench', '?')}, "
+            f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {describe_machine(m)}; dtsbench {v.get('dtsbench', '?')}, "
             f"torch {v.get('torch', '?')}.")
 
 
@@ -334,8 +323,8 @@ def block_rosbag_memory() -> str:
         lines.append(f"| {r['storage']} | {r['mode']} | {r['bag_mib']:.0f} | {r['scans']} | "
                      f"{r['reading_adds_mib']:.1f} | {r['read_mib_per_s']:.0f} |")
     lines += ["", f"Source: `docs/bench_rosbag.json` (`python scripts/bench_rosbag.py`), {_date(d.get('date'))}, "
-              f"{m.get('node', '?')}, {m.get('cpus', '?')} CPUs, python {m.get('python', '?')}"
-              " (load not recorded). Mode control holds the bag's bytes in memory first."]
+              f"{describe_machine(m)}, python {m.get('python', '?')}"
+              f"{'' if 'load' in describe_machine(m) else ' (load not recorded)'}. Mode control holds the bag's bytes in memory first."]
     return "\n".join(lines)
 
 
@@ -514,8 +503,10 @@ def block_valsplit_rule() -> str:
             out += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
                     f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
         out += ["", "Sources:", ""] + srcs + [""]
-        agrees |= {x[3]["date"][:16].replace("T", " ") + f" UTC, {x[3]['cores']} cores, load {x[3]['load_1min']:.1f}"
-                   for x in new if x[3] is not None}
+        # the earlier agreement records took their load when the run ended, machine() before it starts
+        agrees |= {x[3]["date"][:16].replace("T", " ") + " UTC, " + (
+            describe_machine(x[3]["machine"]) if "machine" in x[3] else describe_machine(x[3], when="at the end"))
+            for x in new if x[3] is not None}
     shares = []
     for split in ("train", "val", "test"):
         f = ROOT / VALSPLIT / f"inspect_{split}.json"
@@ -539,7 +530,7 @@ def block_bench_calibration() -> str:
             f"per trial ({q['ratio']:.2f}x); beside a competitor of {d['competitor']}, {l['rival_s']:.1f} s against "
             f"{l['argmax_s']:.1f} s ({l['ratio']:.2f}x). Medians of {d['repeat']} interleaved runs, "
             f"`python scripts/bench_calibration.py` (`docs/data/bench_calibration.json`), "
-            f"{_date(d['date'])}, {d['cores']} CPUs, load {d['load_before'][0]:.1f} before.")
+            f"{_date(d['date'])}, {describe_machine(d.get('machine') or d, load=d['load_before'][0])}.")
 
 
 BLOCKS = {

@@ -14,11 +14,12 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from dtsbench.parallel import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -57,14 +58,14 @@ def main(argv=None) -> int:
     frames = held_out_teacher_frames()
     from dtsbench.segmenters import checkpoint as ckpt
 
+    before = machine()
     rows = []
     for w in args.weights:
         iou = agreement(w, frames)
         rows.append({"weights": str(w), "sha256": ckpt.sha256(w), "agreement_iou": iou})
         print(f"{w}: " + ", ".join(f"{k} {'-' if v is None else f'{100 * v:.1f}'}" for k, v in iou.items()))
     rec = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-           "host": platform.node(), "cores": os.cpu_count(),
-           "load_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+           "machine": before,
            "held_out": [list(f.origin) for f in frames], "teacher": "projection+bayes",
            "coverage": "full", "rows": rows}
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -44,13 +44,13 @@ def _with(points: np.ndarray, col: int, values: np.ndarray) -> np.ndarray:
 
 
 def machine() -> dict:
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    """dtsbench.parallel.machine(), with the date and the versions that made the figures."""
     import torch
 
-    return {"date": datetime.datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
-            "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "load_1min": load, "python": platform.python_version(), "numpy": np.__version__,
-            "torch": torch.__version__}
+    from dtsbench.parallel import machine as this_machine
+
+    return {"date": datetime.datetime.now().isoformat(timespec="seconds"), **this_machine(),
+            "python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__}
 
 
 def frames(path: Path, limit_per_seq: int | None = None):
@@ -108,13 +108,15 @@ def view_deg(rec: dict) -> str:
 
 
 def write_page(rec: dict, out: Path) -> None:
+    from dtsbench.parallel import describe_machine
+
     names = ["background", "car", "pedestrian", "cyclist"]
     m = rec["machine"]
     lines = [
         "# The sim-to-real gap",
         "",
         f"*Written by `python scripts/sim_to_real.py` from `docs/data/sim_to_real.json` "
-        f"({m['date']}, {m['host']}, {m['cores']} cores, load {m['load_1min']:.2f}).*",
+        f"({m['date']}, {describe_machine(m)}).*",
         "",
         f"Real: {rec['real_frames']} scans from `../shared/data` (SemanticKITTI 00 and KITTI raw); "
         f"simulated: {rec['sim_frames']} scans of `{rec['sim']}`. Range images in the "
@@ -164,7 +166,13 @@ def main(argv=None) -> int:
                     "(default: the embedded benchmark's train split)")
     ap.add_argument("--sim-frames", type=int, default=10, help="scans per simulated sequence")
     ap.add_argument("--json", type=Path, default=ROOT / "docs" / "data" / "sim_to_real.json")
+    ap.add_argument("--page-only", action="store_true",
+                    help="rewrite docs/sim-to-real.md from --json without measuring anything")
     args = ap.parse_args(argv)
+    if args.page_only:
+        write_page(json.loads(args.json.read_text()), ROOT / "docs" / "sim-to-real.md")
+        print("wrote docs/sim-to-real.md")
+        return 0
 
     import matplotlib
     matplotlib.use("Agg")

@@ -83,3 +83,23 @@ def test_a_results_stamp_names_the_machine_and_its_load(numbers):
     line = numbers.stamp("x", d)
     assert "vm, Test CPU (AVX2), 2 CPUs, load 1.2 before" in line and "not recorded" not in line
     assert "(machine and load not recorded)" in numbers.stamp("x", {"command": "c"})
+
+
+def test_the_sim_to_real_page_is_what_its_json_writes(tmp_path):
+    import json
+
+    s2r = load_script("sim_to_real")
+    s2r.write_page(json.loads((ROOT / "docs/data/sim_to_real.json").read_text()), tmp_path / "page.md")
+    assert (tmp_path / "page.md").read_text() == (ROOT / "docs/sim-to-real.md").read_text()
+
+
+def test_describe_machine_reads_both_record_shapes():
+    from dtsbench.parallel import describe_machine, machine
+
+    now = describe_machine(machine())
+    assert "CPUs" in now and "load" in now
+    old = {"host": "vm", "cores": 2, "load_1min": 2.08}       # records written before machine() was shared
+    assert describe_machine(old) == "vm, 2 CPUs, load 2.1 before"
+    assert describe_machine({"cpu": "C", "vector": "avx2", "cpus": 4, "load_1_5_15": [0.5, 1, 1]},
+                            load=3.0) == "C (AVX2), 4 CPUs, load 3.0 before"
+    assert describe_machine(None) == "machine and load not recorded"

@@ -33,6 +33,8 @@ def test_sim_v2_keeps_its_published_splits_and_has_a_val_split_of_its_own():
     assert sp["train"] == B.SplitSpec(seed=20240101, sequences=12, frames=100)
     assert sp["test"] == B.SplitSpec(seed=20240202, sequences=4, frames=100)
     assert sp["val"].seed not in (sp["train"].seed, sp["test"].seed)
+    assert sp["test2"].seed not in (sp["train"].seed, sp["test"].seed, sp["val"].seed)
+    assert (sp["test2"].sequences, sp["test2"].frames) == (sp["test"].sequences, sp["test"].frames)
 
 
 def test_validation_frames_come_from_the_val_split_where_there_is_one(tiny, monkeypatch):

@@ -20,7 +20,7 @@ Data = Annotated[Optional[Path], typer.Option(
 Benchmark = Annotated[Optional[str], typer.Option(
     "--benchmark", help="An embedded simulated benchmark by name, instead of a data folder (with neither: "
                         "the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK).")]
-Split = Annotated[str, typer.Option("--split", help="Split of the embedded benchmark: test, train, or val (sim-v2 has one: streets for choosing checkpoints).")]
+Split = Annotated[str, typer.Option("--split", help="Split of the embedded benchmark: test, train, val (sim-v2: streets for choosing checkpoints) or test2 (sim-v2: a second test set on new streets).")]
 Format = Annotated[Optional[str], typer.Option(
     "--format", help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder, rosbag) instead of "
                      "detecting the layout.")]

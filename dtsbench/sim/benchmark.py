@@ -46,7 +46,8 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
         description=(
             "Simulated HDL-64E drives through procedural streets with side streets (cars, "
             "pedestrians, cyclists), KITTI tracking layout with exact point labels; "
-            "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own)."
+            "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own), "
+            "test2 4 x 100 scans (a second test set on new streets)."
         ),
         splits={
             "train": SplitSpec(seed=20240101, sequences=12, frames=100),
@@ -59,6 +60,10 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
             # street to street, and the IoU-optimal decision thresholds follow it (its class mix
             # still differs from train's: docs/training.md, "A validation split of its own").
             "val": SplitSpec(seed=20240303, sequences=8, frames=50),
+            # Added 2026-12-18 (issue 16): a second test set, laid out like test, on streets of a
+            # new seed. The test split has been scored for a dozen real-adapted checkpoints, so a
+            # small difference there is no longer a clean estimate; test2 judges a pick afresh.
+            "test2": SplitSpec(seed=20240404, sequences=4, frames=100),
         },
         sim_version=2,
     ),
