@@ -20,6 +20,21 @@ def gain(a: float | None, b: float | None) -> str:
     return f"{100.0 * (b - a):+.1f}"
 
 
+def change_by_sequence(records: list[dict[str, Any]], scored: list[str], base: str, other: str) -> list[str]:
+    """A markdown table: per sequence, each scored class's IoU % under fuser ``base`` -> ``other``
+    and the change in points; sequences missing either fuser are left out."""
+    by = {(r["sequence"], r["fuser"]): r for r in records}
+    lines = ["| sequence | " + " | ".join(scored) + " |", "|---" * (len(scored) + 1) + "|"]
+    for s in sorted({r["sequence"] for r in records}):
+        a, b = by.get((s, base)), by.get((s, other))
+        if a is None or b is None:
+            continue
+        cells = [f"{pct(a['iou'].get(c))} -> {pct(b['iou'].get(c))} ({gain(a['iou'].get(c), b['iou'].get(c))})"
+                 if a["iou"].get(c) is not None and b["iou"].get(c) is not None else "-" for c in scored]
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def seg_title(records: list[dict[str, Any]]) -> str:
     r = records[0]
     return r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else "")

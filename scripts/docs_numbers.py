@@ -31,6 +31,7 @@ from datetime import datetime
 from pathlib import Path
 
 from dtsbench.parallel import describe_machine
+from dtsbench.tables import change_by_sequence, pct
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "baselines" / "results"
@@ -60,10 +61,6 @@ def load(rel: str | Path) -> dict:
 
 def rel(path: Path) -> str:
     return str(path.relative_to(ROOT)) if path.is_absolute() else str(path)
-
-
-def pct(v) -> str:
-    return "-" if v is None else f"{100 * v:.1f}"
 
 
 def totals(d: dict) -> list[dict]:
@@ -261,19 +258,8 @@ def block_fusers_reference() -> str:
         c = t.get("consistency") or {}
         lines.append(f"| {t['fuser']} | " + " | ".join(_cells(t, scored)) + f" | {pct(t['iou'].get('background'))} | "
                      f"{pct(c.get('flip_rate'))} | {pct(c.get('vc5'))} | {t['timings_ms']['fuse']:.1f} |")
-    by = {(r["sequence"], r["fuser"]): r for r in d["records"]}
-    seqs = sorted({r["sequence"] for r in d["records"]})
     lines += ["", "Per sequence, none -> bayes (IoU %, change):", "",
-              "| sequence | " + " | ".join(scored) + " |", "|---|" + "---|" * len(scored)]
-    for s in seqs:
-        a, b = by.get((s, "none")), by.get((s, "bayes"))
-        if a is None or b is None:
-            continue
-        cells = []
-        for c in scored:
-            x, y = a["iou"].get(c), b["iou"].get(c)
-            cells.append("-" if x is None or y is None else f"{pct(x)} -> {pct(y)} ({100 * (y - x):+.1f})")
-        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+              *change_by_sequence(d["records"], scored, "none", "bayes")]
     lines += ["", f"Source: {stamp(folder, d)}."]
     return "\n".join(lines)
 

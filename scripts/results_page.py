@@ -14,9 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-
-def pct(v) -> str:
-    return "-" if v is None else f"{100 * v:.1f}"
+from dtsbench.tables import change_by_sequence, pct
 
 
 def main(argv=None) -> int:
@@ -41,23 +39,11 @@ def main(argv=None) -> int:
         print(f"| {t['fuser']} | " + " | ".join(pct(t["iou"].get(c)) for c in scored)
               + f" | {pct(t['miou'])} | {pct(t['iou'].get('background'))} | "
               f"{100 * (t['miou'] - base['miou']):+.1f} | {t['timings_ms']['fuse']:.1f} |")
-    by = {(r["sequence"], r["fuser"]): r for r in records}
-    seqs = sorted({r["sequence"] for r in records})
     for t in totals:
         if t["fuser"] == base["fuser"]:
             continue
         print(f"\n{base['fuser']} -> {t['fuser']} per sequence (IoU %, change):\n")
-        print("| sequence | " + " | ".join(scored) + " |")
-        print("|---" * (len(scored) + 1) + "|")
-        for s in seqs:
-            a, b = by.get((s, base["fuser"])), by.get((s, t["fuser"]))
-            if a is None or b is None:
-                continue
-            cells = []
-            for c in scored:
-                x, y = a["iou"].get(c), b["iou"].get(c)
-                cells.append("-" if x is None or y is None else f"{pct(x)} -> {pct(y)} ({100 * (y - x):+.1f})")
-            print(f"| {s} | " + " | ".join(cells) + " |")
+        print("\n".join(change_by_sequence(records, scored, base["fuser"], t["fuser"])))
     if all("consistency" in t for t in totals):
         print("\nTemporal consistency (totals, %):\n")
         print("| fuser | flip rate (lower is steadier) | VC_5 (higher is steadier) |")

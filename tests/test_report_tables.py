@@ -66,3 +66,17 @@ def test_many_fusers_on_the_paper_classes_stay_narrow():
     recs, totals = _records(["car", "pedestrian", "cyclist"], [f"fuser{k}" for k in range(8)])
     assert _width(iou_table(recs, totals)) <= TABLE_WIDTH
     assert _width(temporal_table(recs, totals)) <= TABLE_WIDTH
+
+
+def test_change_by_sequence_pairs_each_sequence_and_skips_the_unpaired():
+    from dtsbench.tables import change_by_sequence
+
+    recs = [{"sequence": "0001", "fuser": "none", "iou": {"car": 0.5, "cyclist": None}},
+            {"sequence": "0001", "fuser": "bayes", "iou": {"car": 0.625, "cyclist": 0.2}},
+            {"sequence": "0000", "fuser": "none", "iou": {"car": 0.9, "cyclist": 0.1}},
+            {"sequence": "0002", "fuser": "none", "iou": {"car": 0.9, "cyclist": 0.1}}]   # no bayes row
+    recs.append({"sequence": "0000", "fuser": "bayes", "iou": {"car": 0.8, "cyclist": 0.1}})
+    lines = change_by_sequence(recs, ["car", "cyclist"], "none", "bayes")
+    assert lines == ["| sequence | car | cyclist |", "|---|---|---|",
+                     "| 0000 | 90.0 -> 80.0 (-10.0) | 10.0 -> 10.0 (+0.0) |",
+                     "| 0001 | 50.0 -> 62.5 (+12.5) | - |"]
