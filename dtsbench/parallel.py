@@ -112,6 +112,14 @@ def single_thread() -> None:
             pass
 
 
+class RayStartError(DtsbenchError):
+    """Ray did not start (``local``: a local instance this process tried to start) or could not be joined."""
+
+    def __init__(self, message: str, local: bool):
+        super().__init__(message)
+        self.local = local
+
+
 class RaySession:
     """A Ray instance for one run: joins ``address`` ("auto", "HOST:PORT"), uses the one this
     process already has, else starts a local one with ``num_cpus`` single-threaded workers and
@@ -142,9 +150,10 @@ class RaySession:
                 # Ray nices its workers by 15 by default, and beside any CPU-bound process at the
                 # normal priority they then get a few per cent of a core (measured: 3-4 %)
                 ray.init(address="local", num_cpus=n, _system_config={"worker_niceness": 0}, **kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
+        except Exception as exc:   # Ray's start-up timeout on a busy machine is a bare Exception
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
-            raise DtsbenchError(f"cannot start or join {where}: {' '.join(str(exc).split())}") from None
+            raise RayStartError(f"cannot start or join {where}: {_first_line(exc)}",
+                                local=not self.address) from None
         self.started = True
         return ray
 

@@ -220,3 +220,31 @@ def test_local_workers_run_at_the_callers_priority():
                        preexec_fn=lambda: os.nice(3))
     assert p.returncode == 0, p.stderr
     assert p.stdout.split()[-4:] == ["worker", "3", "driver", "3"], p.stdout
+
+
+def test_auto_workers_run_here_when_a_local_ray_does_not_start(tmp_path, monkeypatch, capsys):
+    """--workers auto on a busy machine: Ray's start-up timed out (a bare Exception from ray.init,
+    seen 2026-12-18 under load 5 on 2 cores) and the run ended in a traceback. Now the sequences
+    run in this process, said in one line, with the records of --workers 1."""
+    from dtsbench import parallel
+
+    root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=4)
+    want = evaluate(str(root), segmenter="oracle", fusers="none,bayes", progress=False, workers=1)
+
+    def timed_out(*a, **k):
+        raise Exception("The current node timed out during startup.")
+
+    monkeypatch.setattr(parallel, "plan_workers", lambda workers, address, lengths: 2)
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", timed_out)
+    got = evaluate(str(root), segmenter="oracle", fusers="none,bayes", progress=False, workers=None,
+                   out=tmp_path / "out")
+    assert _strip(got) == _strip(want)
+    err = capsys.readouterr().err
+    assert "cannot start or join a local Ray instance: The current node timed out during startup." in err
+    assert "running the sequences in this process instead" in err
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["complete"] is True
+    # a cluster the user named is not replaced by this process: one line, no fallback
+    with pytest.raises(DtsbenchError, match="cannot start or join the Ray cluster at 1.2.3.4:6379"):
+        evaluate(str(root), segmenter="oracle", fusers="none", progress=False, workers=None,
+                 ray_address="1.2.3.4:6379")
