@@ -39,12 +39,12 @@ RESULTS = ROOT / "baselines" / "results"
 # (data label, results folder under baselines/results): the README's headline table, in order.
 HEADLINE = [
     ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
-    ("sim-v2 test, 4 x 100 scans (simulated)", "sim-v2_dblidarnet-v2real-cal",
-     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, calibrated; not the default)"),
+    ("sim-v2 test, 4 x 100 scans (simulated)", "sim-v2_dblidarnet-r4",
+     "DBLiDARNet (candidate: real-adapted, the val-split rule's latest pick; not the default)"),
     ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
     ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2real-cal",
-     "DBLiDARNet (candidate: sim-v2 + real pseudo-labels + real masks, calibrated; not the default)"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-r4",
+     "DBLiDARNet (candidate: real-adapted, the val-split rule's latest pick; not the default)"),
     ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_projection"),
 ]
 SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",
@@ -425,6 +425,17 @@ VALSPLIT_ROUNDS = [
          "mix_ft08_share05.json", "agreement_mix.json"),
     ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-mixcal"),
         ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-mixcal")]),
+    ("2026-12-18 19:15 UTC, calibrated as round 3 and pooled with its six", [
+        ("round 3's pick before calibration + 600 steps, lr 1e-5, real share 0.3, weight EMA (best: step 150)",
+         "r4_ft_share03.json", "agreement_r4b.json"),
+        ("round 3's pick before calibration + 600 steps, lr 1e-5, real share 0.15, weight EMA (best: step 150)",
+         "r4_ft_share015.json", "agreement_r4b.json"),
+        ("uniform weight average of the two 900-step runs (real share 0.3 and 0.5)", "r4_soup_de.json",
+         "agreement_r4a.json"),
+        ("0.1 x shipped + 0.9 x the 900-step run with real share 0.3", "r4_soup_d09.json", "agreement_r4a.json"),
+    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-r4"),
+        ("sim-v2 test2 (4 x 100, new streets)", "sim-v2-test2_dblidarnet-r4"),
+        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-r4")]),
 ]
 VALSPLIT_OWN_POOL = {3}
 """Rounds that pick among their own candidates only (another calibration objective)."""
@@ -467,7 +478,7 @@ def block_valsplit_rule() -> str:
             off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
             agreed = ("not run (ranked below the pick)" if ag is None else f"{pct(ag['car'])} / {pct(ag['cyclist'])}")
             gate = "-" if ag is None else ("pass" if ag["car"] >= VALSPLIT_GATE_CAR else "fail")
-            out.append(f"| {label} | {off} | {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f} | "
+            out.append(f"| {label} | {off} | {fit['val_miou_before']:.2f} -> {fit['val_miou_after']:.2f} | "
                        f"{agreed} | {gate} | {'**yes**' if pick and label == pick[0] else ''} |")
         if pick and r > 1 and pick[0] not in {x[0] for x in new}:
             out += ["", f"The pick stays {pick[0]}."]
@@ -494,7 +505,7 @@ def block_valsplit_rule() -> str:
             describe_machine(x[3]["machine"]) if "machine" in x[3] else describe_machine(x[3], when="at the end"))
             for x in new if x[3] is not None}
     shares = []
-    for split in ("train", "val", "test"):
+    for split in ("train", "val", "test", "test2"):
         f = ROOT / VALSPLIT / f"inspect_{split}.json"
         if f.exists():
             lab = json.loads(f.read_text())["labels"]
@@ -505,6 +516,35 @@ def block_valsplit_rule() -> str:
                 "(`dtsbench inspect --json`, in the same folder): " + ", ".join(shares) + ".", ""]
     return "\n".join(out + [f"The fits and agreements are in `{VALSPLIT}/` (`scripts/calibrate_offsets.py --json`, "
                              f"`scripts/real_agreement.py --json`; agreement runs {'; '.join(sorted(agrees))})."])
+
+
+TEST2 = [  # (weights, test results folder, test2 results folder)
+    ("shipped weights (sim-v2 only)", "dblidarnet", "sim-v2-test2_dblidarnet"),
+    ("round 3's pick", "sim-v2_dblidarnet-mixcal", "sim-v2-test2_dblidarnet-mixcal"),
+    ("round 4's pick", "sim-v2_dblidarnet-r4", "sim-v2-test2_dblidarnet-r4"),
+]
+
+
+def block_test2() -> str:
+    """sim-v2's test and test2 splits side by side: mIoU per fuser and the gap to the shipped weights."""
+    def miou(folder: str) -> dict:
+        return {t["fuser"]: t["miou"] for t in totals(load(RESULTS / folder))}
+
+    base = {split: miou(folder) for split, folder in (("test", TEST2[0][1]), ("test2", TEST2[0][2]))}
+    out = ["| weights | test, no fuser | test2, no fuser | test, bayes | test2, bayes |", "|---|---:|---:|---:|---:|"]
+    srcs = []
+    for label, test, test2 in TEST2:
+        got = {"test": miou(test), "test2": miou(test2)}
+        cells = []
+        for fuser in ("none", "bayes"):
+            for split in ("test", "test2"):
+                v, b = got[split][fuser], base[split][fuser]
+                cells.append(pct(v) + ("" if label == TEST2[0][0] else f" ({100 * (v - b):+.1f})"))
+        out.append(f"| {label} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} |")
+        srcs.append(f"- {stamp(test2, load(RESULTS / test2))}")
+    return "\n".join(out + ["", "mIoU % over car, pedestrian and cyclist; in brackets the change from the shipped "
+                             "weights on the same split. test from the sources of the tables above; test2 from:", ""]
+                     + srcs)
 
 
 def block_bench_calibration() -> str:
@@ -523,6 +563,7 @@ BLOCKS = {
     "calibration": block_calibration,
     "bench_calibration": block_bench_calibration,
     "valsplit_rule": block_valsplit_rule,
+    "test2": block_test2,
     "scaling": block_scaling,
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,

@@ -67,6 +67,15 @@ RUNS = [
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: alpha-0.8 blend + 900 steps (real share 0.3, EMA), calibrated on the sim-v2 val split", "real-sk_dblidarnet-ft08-valcal"),
     ("sim-v2 test (4 x 100)", "experiment: the same, calibrated on the val split reweighted to the training class mix", "sim-v2_dblidarnet-mixcal"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: the same, calibrated on the val split reweighted to the training class mix", "real-sk_dblidarnet-mixcal"),
+    # round 4 of the rule (declared 2026-12-18 19:15 UTC): run d's network fine-tuned 600 more steps
+    # (lr 1e-5, real share 0.15, EMA; step 150), calibrated as round 3; kept as
+    # baselines/weights/candidates/dblidarnet-sim-v2-real-ft08-r4.pt. test2: sim-v2's second test set
+    # (new streets, added 2026-12-18), scored for the shipped weights and rounds 3 and 4's picks only
+    ("sim-v2 test (4 x 100)", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "sim-v2_dblidarnet-r4"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "real-sk_dblidarnet-r4"),
+    ("sim-v2 test2 (4 x 100, new streets)", "DBLiDARNet, shipped weights (sim-v2)", "sim-v2-test2_dblidarnet"),
+    ("sim-v2 test2 (4 x 100, new streets)", "experiment: round 3's pick (the 900-step run, calibrated on the reweighted val split)", "sim-v2-test2_dblidarnet-mixcal"),
+    ("sim-v2 test2 (4 x 100, new streets)", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "sim-v2-test2_dblidarnet-r4"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
