@@ -152,6 +152,10 @@ class RaySession:
                 ray.init(address="local", num_cpus=n, _system_config={"worker_niceness": 0}, **kwargs)
         except Exception as exc:   # Ray's start-up timeout on a busy machine is a bare Exception
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
+            try:   # what a half-started instance left behind
+                ray.shutdown()
+            except Exception:
+                pass
             raise RayStartError(f"cannot start or join {where}: {_first_line(exc)}",
                                 local=not self.address) from None
         self.started = True
