@@ -310,6 +310,29 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
                     pass
 
 
+def ray_else(on_ray: Iterator, here: Iterator) -> Iterator:
+    """``on_ray``'s items (``run_sequences``); if the local Ray instance it starts fails to start,
+    ``here``'s instead (the same sequences in this process), said in one line: for
+    ``--workers auto``, which asked for no Ray in particular. A named cluster's error stands."""
+    try:
+        first = next(on_ray)
+    except StopIteration:
+        here.close()
+        return
+    except RayStartError as exc:
+        if not exc.local:
+            raise
+        print(f"dtsbench: {exc}; running the sequences in this process instead", file=sys.stderr)
+        yield from here
+        return
+    here.close()
+    try:
+        yield first
+        yield from on_ray
+    finally:
+        on_ray.close()
+
+
 def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source, classes, format,
                max_frames, scorers, writers) -> dict[str, Any]:
     """What a worker needs to run a sequence exactly as the driver's serial loop would."""
@@ -321,157 +344,3 @@ def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source
         "scorers": list(scorers),
         "writers": writers,
     }
-
-
-# -- dtsbench bench --workers -------------------------------------------------------------------
-def machine() -> dict[str, Any]:
-    """The machine a timing was taken on: CPU model, cores, load averages now."""
-    import platform
-
-    model = platform.processor() or platform.machine()
-    flags: set[str] = set()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:   # the first core's lines: its model name comes before its flags
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                elif line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    break
-    except OSError:
-        pass
-    # the widest x86 vector unit: oneDNN picks DBLiDARNet's convolution kernels by it, so machines
-    # with the same core count can time it several-fold apart; a timing says which it had
-    vector = next((f for f in ("amx_tile", "avx512f", "avx2", "avx") if f in flags), None)
-    try:
-        load = [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        load = None
-    return {"host": platform.node(), "cpu": model, "vector": vector, "cpus": os.cpu_count(),
-            "usable_cores": usable_cores(), "load_1_5_15": load}
-
-
-def describe_machine(m: dict[str, Any] | None, load: float | None = None, when: str = "before") -> str:
-    """One line for a machine record: ``"vm, AMD EPYC (AVX2), 2 CPUs, load 0.7 before"``.
-
-    Reads ``machine()``'s keys and those of the records written before it was shared (``cores``,
-    ``load_1min``); ``load`` overrides the record's one-minute load (a load taken earlier), and
-    ``when`` says when the load was taken."""
-    if not isinstance(m, dict) or not m:
-        return "machine and load not recorded"
-    parts = [str(m[k]) for k in ("node", "host", "cpu") if m.get(k)]
-    out = ", ".join(parts)
-    if m.get("vector"):
-        out += f" ({m['vector'].upper()})"
-    cores = m.get("cpus", m.get("cores"))
-    if cores:
-        out += f", {cores} CPUs"
-    if load is None:
-        load = m.get("load_1min", (m.get("load_1_5_15") or [None])[0])
-    if load is not None:
-        out += f", load {load:.1f} {when}"
-    return out.lstrip(", ")
-
-
-def _warm_worker(hold_s: float) -> int:
-    single_thread()
-    import dtsbench.evaluate  # noqa: F401  (and torch, numpy, the plugins' registry)
-    import torch  # noqa: F401
-
-    time.sleep(hold_s)  # held a while, so that each warm-up task lands on a worker of its own
-    return os.getpid()
-
-
-def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_kwargs) -> dict[str, Any]:
-    """Scans/s of the same evaluation with each worker count, side by side in one run.
-
-    Every count runs ``evaluate(..., workers=n)`` on the same sequences (1: this process, no Ray;
-    more: a local Ray instance started before the clock starts, its start-up reported apart);
-    scans/s = scans of the run / its wall-clock seconds (worker start-up, model loading and
-    every fuser included; one untimed scan in this process first warms the data and the kernels'
-    cache). ``scaling`` is each count's scans/s over the first count's;
-    ``identical`` tells whether every count gave the same records (timings aside).
-    """
-    from datetime import datetime, timezone
-
-    from dtsbench.evaluate import evaluate
-
-    counts = [int(c) for c in counts]
-    if not counts or min(counts) < 1:
-        raise DtsbenchError("--workers: give worker counts >= 1, e.g. 1,2")
-    drop = {"timings_ms", "timings_mean_ms", "scans_per_s"}
-    rows, first, identical = [], None, True
-    before = machine()
-    import torch  # noqa: F401  (imported before the clock, as the workers have it)
-
-    # untimed: one scan in this process first, so that no count pays for the first read of the
-    # data, a generated benchmark or compiling kernels
-    evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
-
-    for n in counts:
-        start_s = None
-        session = None
-        if n > 1:
-            t0 = time.perf_counter()
-            session = RaySession(num_cpus=n)
-            ray = session.__enter__()
-            # every worker process started and has imported torch and dtsbench, as this one has
-            warm = ray.remote(num_cpus=1)(_warm_worker)
-            ray.get([warm.remote(0.5) for _ in range(n)])
-            start_s = time.perf_counter() - t0
-        try:
-            t0 = time.perf_counter()
-            records = evaluate(workers=n, progress=progress, figure=False, **evaluate_kwargs)
-            wall = time.perf_counter() - t0
-        finally:
-            if session is not None:
-                session.__exit__(None, None, None)
-        totals = [r for r in records if r["sequence"] == "total"]
-        scans = int(totals[0]["scans"]) if totals else 0
-        stripped = [{k: v for k, v in r.items() if k not in drop} for r in records]
-        if first is None:
-            first = stripped
-        elif stripped != first:
-            identical = False
-        rows.append({"workers": n, "scans": scans, "wall_s": round(wall, 3),
-                     "scans_per_s": scans / wall if wall > 0 else None,
-                     "ray_start_s": None if start_s is None else round(start_s, 3),
-                     "miou": {r["fuser"]: r["miou"] for r in totals}})
-    base = rows[0]["scans_per_s"]
-    for r in rows:
-        r["scaling"] = (r["scans_per_s"] / base) if base and r["scans_per_s"] else None
-    return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "machine_before": before, "machine_after": machine(), "workers": rows,
-            "identical": identical, "versions": _versions()}
-
-
-def _versions() -> dict[str, str]:
-    from dtsbench.evaluate import versions
-
-    out = versions()
-    try:
-        from importlib.metadata import version
-
-        out["ray"] = version("ray")
-    except Exception:
-        pass
-    return out
-
-
-def workers_table(result: dict[str, Any]):
-    """``bench_workers``' rows as a rich table: scans/s per worker count and the scaling factor."""
-    from rich.table import Table
-
-    t = Table(title="dtsbench bench --workers: the same evaluation with each worker count")
-    for col in ("workers", "scans", "wall s", "scans/s", "scaling", "Ray start s"):
-        t.add_column(col, justify="right")
-    for r in result["workers"]:
-        t.add_row(str(r["workers"]), str(r["scans"]), f"{r['wall_s']:.1f}",
-                  "-" if r["scans_per_s"] is None else f"{r['scans_per_s']:.2f}",
-                  "-" if r["scaling"] is None else f"{r['scaling']:.2f}x",
-                  "-" if r["ray_start_s"] is None else f"{r['ray_start_s']:.1f}")
-    load = (result.get("machine_before") or {}).get("load_1_5_15")
-    t.caption = (("identical records (IoUs) for every count" if result["identical"]
-                  else "RECORDS DIFFER between worker counts")
-                 + f"; load before {load}; {result['date']}")
-    return t

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dtsbench.parallel import machine
+from dtsbench.machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))

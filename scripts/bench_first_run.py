@@ -29,7 +29,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from dtsbench.parallel import machine
+from dtsbench.machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -30,7 +30,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from dtsbench.parallel import describe_machine
+from dtsbench.machine import describe_machine
 from dtsbench.tables import change_by_sequence, pct
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -257,7 +257,8 @@ def bench(
 def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: Optional[bool], **kwargs) -> None:
     """``dtsbench bench --workers 1,2``: the evaluation once per worker count, side by side."""
     from dtsbench.errors import DtsbenchError
-    from dtsbench.parallel import bench_workers, parse_workers, usable_cores, workers_table
+    from dtsbench.evaluation.bench_workers import bench_workers, workers_table
+    from dtsbench.parallel import parse_workers, usable_cores
 
     counts = []
     for item in split_list([workers]) or []:

@@ -56,7 +56,7 @@ def bench(
     scan-parallel segmenter, single-threaded). The stage times are then each thread's own
     latencies and ``wall_per_scan_ms`` the throughput; the projection is not timed apart.
     """
-    from dtsbench.parallel import machine
+    from dtsbench.machine import machine
 
     before = machine()   # the load the timings were taken under
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,

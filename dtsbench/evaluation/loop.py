@@ -47,7 +47,7 @@ from dtsbench.evaluation.resolve import open_agent, with_weights
 from dtsbench.evaluation.resume import _holding_out, _load_previous, fingerprints
 from dtsbench.labels import ClassSet
 from dtsbench.metrics.confusion import ConfusionMatrix
-from dtsbench.parallel import machine
+from dtsbench.machine import machine
 
 
 @dataclass
@@ -390,14 +390,14 @@ def evaluate(
     if one_thread:
         finished = _one_thread(finished)
     if (workers != 1 or ray_address is not None) and todo:  # Ray tasks, one per sequence
-        from dtsbench.parallel import recipe_for, run_sequences
+        from dtsbench.parallel import ray_else, recipe_for, run_sequences
 
         on_ray = run_sequences(recipe_for(
             segmenter=segmenter, fusers=fusers, segmenter_opts=segmenter_opts, fuser_opts=fuser_opts,
             weights=weights, source=source, classes=classes, format=format, max_frames=max_frames,
             scorers=scorers, writers=writers), todo, workers=workers, address=ray_address, bar=overall)
         # --workers auto chose Ray; where a local instance does not start, this process runs them
-        finished = _ray_else(on_ray, finished) if auto and ray_address is None else on_ray
+        finished = ray_else(on_ray, finished) if auto and ray_address is None else on_ray
     try:
         for seq_id, (cms, n, n_scored, times_ms, extra) in finished:
             new = []
@@ -434,30 +434,6 @@ def evaluate(
 
             write_iou_figure(out_dir / "iou.png", results)
     return results["records"] + results["totals"]
-
-
-def _ray_else(on_ray, serial):
-    """``on_ray``'s items; if the local Ray instance it starts fails to start, ``serial``'s instead,
-    said in one line (``--workers auto`` asked for no Ray in particular)."""
-    from dtsbench.parallel import RayStartError
-
-    try:
-        first = next(on_ray)
-    except StopIteration:
-        serial.close()
-        return
-    except RayStartError as exc:
-        if not exc.local:
-            raise
-        print(f"dtsbench: {exc}; running the sequences in this process instead", file=sys.stderr)
-        yield from serial
-        return
-    serial.close()
-    try:
-        yield first
-        yield from on_ray
-    finally:
-        on_ray.close()
 
 
 def _one_thread(items):

@@ -29,7 +29,7 @@ def cache_file() -> Path:
 def machine_key(size: tuple[int, int]) -> str:
     import torch
 
-    from dtsbench.parallel import machine
+    from dtsbench.machine import machine
 
     m = machine()
     return (f"{m['cpu']} | {m['usable_cores']} cores | torch {torch.__version__} | "
