@@ -61,12 +61,17 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
+    """Per-class IoU of ``pred``, each pixel counting its weight where ``weights`` are given;
+    ignored pixels (label < 0) count nothing. ``fit_offsets`` drops them once, before its trials,
+    so that no trial copies the arrays."""
     from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
 
     if weights is None:
         return ConfusionMatrix(c).update(labels, pred).compute()
-    ok = labels >= 0
-    return iou_of(np.bincount(labels[ok] * c + pred[ok], weights=weights[ok], minlength=c * c)[: c * c].reshape(c, c))
+    if labels.min() < 0:
+        ok = labels >= 0
+        labels, pred, weights = labels[ok], pred[ok], weights[ok]
+    return iou_of(np.bincount(labels * c + pred, weights=weights, minlength=c * c)[: c * c].reshape(c, c))
 
 
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -129,6 +134,9 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
         weights = np.asarray(weights, np.float64)
         if weights.shape != labels.shape:
             raise ValueError(f"weights {weights.shape} and labels {labels.shape} do not match")
+        ok = labels >= 0
+        if not ok.all():   # ignored pixels count nothing; drop them once for every trial
+            logits, labels, weights = logits[ok], labels[ok], weights[ok]
     if grid is None:
         grid = np.round(np.arange(-30, 31) * 0.1, 6)
     c = logits.shape[1]
