@@ -308,9 +308,10 @@ def block_rosbag_memory() -> str:
     for r in d["rows"]:
         lines.append(f"| {r['storage']} | {r['mode']} | {r['bag_mib']:.0f} | {r['scans']} | "
                      f"{r['reading_adds_mib']:.1f} | {r['read_mib_per_s']:.0f} |")
+    where = describe_machine(m)
     lines += ["", f"Source: `docs/bench_rosbag.json` (`python scripts/bench_rosbag.py`), {_date(d.get('date'))}, "
-              f"{describe_machine(m)}, python {m.get('python', '?')}"
-              f"{'' if 'load' in describe_machine(m) else ' (load not recorded)'}. Mode control holds the bag's bytes in memory first."]
+              f"{where}, python {m.get('python', '?')}{'' if 'load' in where else ' (load not recorded)'}. "
+              "Mode control holds the bag's bytes in memory first."]
     return "\n".join(lines)
 
 
@@ -474,10 +475,11 @@ def block_valsplit_rule() -> str:
             out += [f"Round {r}, declared {declared}" + (", adding:" if r > 1 and r not in VALSPLIT_OWN_POOL else ":"), ""]
         out += ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
                 f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
-        for label, fit, ag, _ in (rows if r == 1 else new):
+        for x in (rows if r == 1 else new):
+            label, fit, ag, _ = x
             off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
             agreed = ("not run (ranked below the pick)" if ag is None else f"{pct(ag['car'])} / {pct(ag['cyclist'])}")
-            gate = "-" if ag is None else ("pass" if ag["car"] >= VALSPLIT_GATE_CAR else "fail")
+            gate = "-" if ag is None else ("pass" if _passes(x) else "fail")
             out.append(f"| {label} | {off} | {fit['val_miou_before']:.2f} -> {fit['val_miou_after']:.2f} | "
                        f"{agreed} | {gate} | {'**yes**' if pick and label == pick[0] else ''} |")
         if pick and r > 1 and pick[0] not in {x[0] for x in new}:
