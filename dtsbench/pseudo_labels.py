@@ -9,6 +9,13 @@ scans **without** ground truth only: frames that have labels are a user's checki
 never fitted. A point whose fused probability of its arg-max class is below ``min_confidence``
 gets IGNORE (no loss).
 
+With ``agree`` (a DBLiDARNet checkpoint, ``dtsbench train --teacher-agree WEIGHTS``) a second
+labeller runs beside the teacher: that network with the same fuser, over the whole turn. Its
+labels are kept with each frame, and ``agreed`` sets IGNORE wherever the two differ, so training
+fits only the points both call the same class. Where the teacher says background and the network
+says pedestrian, nothing is taught either way: the teacher, which labels 0.2 % of real points
+pedestrian, no longer teaches "no pedestrian" wherever it is unsure.
+
 Each pseudo-labelled scan is projected at several yaw angles (``yaw_views``): the front view of a
 rotated scan is a real view of another part of the same street, so 12 real scans give about a
 hundred distinct real range images.
@@ -33,15 +40,28 @@ class PseudoFrame:
     labels: np.ndarray
     origin: tuple[str, int]
     confidence: np.ndarray = field(repr=False, default=None)
+    second: np.ndarray | None = field(repr=False, default=None)   # the agreeing network's labels
+
+
+def agreed(fr: PseudoFrame) -> PseudoFrame:
+    """The frame with IGNORE wherever the agreeing network's labels differ from the teacher's."""
+    if fr.second is None:
+        return fr
+    lab = fr.labels.copy()
+    lab[fr.second != fr.labels] = IGNORE
+    return PseudoFrame(fr.points, lab, fr.origin, fr.confidence, fr.second)
 
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
                    min_confidence: float = 0.6, format: str | None = None,
-                   progress: bool = False) -> Iterator[PseudoFrame]:
+                   progress: bool = False, agree: "str | os.PathLike[str] | None" = None,
+                   threads: int | None = None) -> Iterator[PseudoFrame]:
     """Stream a data set through the teacher agent; yield the frames without ground truth, labelled.
 
     Class set: the teacher's (the paper's objects set for the projection baseline). The data set's
     own labels, where present, are never read into the result: those frames are skipped.
+    ``agree``: a DBLiDARNet checkpoint whose labels (with the same fuser, ``coverage="full"``,
+    ``threads`` torch threads) are kept as each frame's ``second`` (see ``agreed``).
     """
     from tqdm import tqdm
 
@@ -49,6 +69,14 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     from dtsbench.agent import build_agent
 
     agent = build_agent(teacher, [fuser])
+    second = None
+    if agree is not None:
+        opts = {"weights": os.fspath(agree), "coverage": "full", **({"threads": threads} if threads else {})}
+        second = build_agent("dblidarnet", [fuser], segmenter_opts=opts)
+        names = tuple(getattr(second.segmenter.classes, "names", second.segmenter.classes))
+        if names != OBJECTS.names:
+            raise DtsbenchError(f"--teacher-agree {agree}: the network predicts {names}; "
+                                f"pseudo-labels need the objects set")
     classes = getattr(agent.segmenter, "classes", OBJECTS)
     if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
         raise DtsbenchError(f"teacher {teacher!r} predicts {classes}; pseudo-labels need the objects set")
@@ -57,17 +85,21 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     for seq_id in ds.sequences:
         seq = ds.sequence(seq_id)
         agent.reset()
+        if second is not None:
+            second.reset()
         for i in tqdm(range(len(seq)), desc=f"teacher on {name}/{seq_id}", disable=not progress,
                       leave=False):
             fr = seq.frame(i)
             step = agent.step(fr.scan)
+            other = second.step(fr.scan) if second is not None else None   # every scan: fusers need them
             if fr.labels is not None:
                 continue                  # a labelled frame: for checking, never for fitting
             fused = step.fused[fuser]
             lab = fused.argmax(axis=1).astype(np.int8)
             conf = fused.max(axis=1)
             lab[conf < min_confidence] = IGNORE
-            yield PseudoFrame(fr.scan.points, lab, (f"{name}/{seq_id}", int(fr.scan.frame)), conf)
+            sec = other.fused[fuser].argmax(axis=1).astype(np.int8) if other is not None else None
+            yield PseudoFrame(fr.scan.points, lab, (f"{name}/{seq_id}", int(fr.scan.frame)), conf, sec)
 
 
 def rotate_yaw(points: np.ndarray, yaw_deg: float) -> np.ndarray:

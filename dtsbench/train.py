@@ -94,6 +94,7 @@ class TrainConfig:
     weight_ema: float = 0.0             # decay of an exponential moving average of the weights
                                         # (validated and kept as the best model); 0: off
     teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
+    teacher_agree: str | None = None    # DBLiDARNet checkpoint: fit pseudo-labels only where it agrees
 
 
 def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:

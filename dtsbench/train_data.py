@@ -205,38 +205,46 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
     ``coverage="full"`` runs the network on (the scan turned to 8 directions 45 degrees apart for
     a 90-degree view; ``held_out_yaws``); the others are projected at ``cfg.yaw_views`` yaw angles.
     """
-    from dtsbench.pseudo_labels import teacher_frames, yaw_views
+    from dtsbench.pseudo_labels import agreed, teacher_frames, yaw_views
 
     seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
     frames = []
     for data in unlabelled:
-        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress))
+        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress,
+                                  agree=cfg.teacher_agree, threads=cfg.threads))
         if not got:
             raise DtsbenchError(f"{data}: no unlabelled scans to pseudo-label (frames with ground "
                                 f"truth are never fitted)")
         frames.append(got)
-    train_fr, val_fr = [], []
+    train_fr, val_fr, labelled_before = [], [], 0
     for got in frames:
         by_seq: dict[str, list] = {}
         for fr in got:
             by_seq.setdefault(fr.origin[0], []).append(fr)
         for seq in by_seq.values():
             if len(seq) > 1:
-                val_fr.append(seq[-1])
+                val_fr.append(seq[-1])    # held out with the teacher's own labels
                 seq = seq[:-1]
-            train_fr += seq
+            labelled_before += sum(int((fr.labels >= 0).sum()) for fr in seq)
+            train_fr += [agreed(fr) for fr in seq]
     yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
     train_ex = project_frames(yaw_views(train_fr, yaws), view)
     val_ex = project_frames(yaw_views(val_fr, held_out_yaws(view)), view)
     labelled = train_ex.labels[train_ex.labels >= 0]
     record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
+              **({"teacher_agree": str(cfg.teacher_agree)} if cfg.teacher_agree else {}),
               "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
               "held_out_yaw_views": len(held_out_yaws(view)),
               "images": len(train_ex),
               "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
                                        / max(labelled.size, 1)).round(4).tolist()}
+    if cfg.teacher_agree:
+        kept = sum(int((f.labels >= 0).sum()) for f in train_fr)
+        record["agreed_point_share"] = round(kept / max(labelled_before, 1), 4)  # of the teacher's labels
     log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
-        f"teacher {cfg.teacher}")
+        f"teacher {cfg.teacher}" + (f", kept where {cfg.teacher_agree} agrees "
+                                    f"({record['agreed_point_share']:.1%} of the points)"
+                                    if cfg.teacher_agree else ""))
     return train_ex, val_ex, record
 
 

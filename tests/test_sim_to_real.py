@@ -159,6 +159,43 @@ def test_teacher_labels_only_the_unlabelled_real_scans():
         assert (f.labels == 1).sum() > 1000          # a street full of parked cars
 
 
+def test_agreed_ignores_exactly_the_points_where_the_two_labellers_differ():
+    from dtsbench.pseudo_labels import PseudoFrame, agreed
+
+    rng = np.random.default_rng(0)
+    lab = rng.integers(-1, 4, 500).astype(np.int8)
+    sec = np.where(rng.random(500) < 0.3, rng.integers(0, 4, 500), lab).astype(np.int8)
+    fr = PseudoFrame(np.zeros((500, 4), np.float32), lab, ("s", 0), np.ones(500), sec)
+    out = agreed(fr).labels
+    assert np.array_equal(out[sec == lab], lab[sec == lab])
+    assert (out[sec != lab] == IGNORE).all()
+    assert np.array_equal(fr.labels, lab)                      # the frame itself is unchanged
+    alone = PseudoFrame(fr.points, lab, ("s", 0), np.ones(500))
+    assert agreed(alone) is alone                              # no second labeller: as it was
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SK.exists(), reason="needs ../shared/data")
+def test_teacher_agree_filters_the_training_scans_and_not_the_held_out_one():
+    from dtsbench.projection import get_view
+    from dtsbench.train import TrainConfig
+    from dtsbench.train_data import load_pseudo_examples
+
+    weights = Path(__file__).resolve().parents[1] / "baselines" / "weights" / "dblidarnet-sim-v2-kitti-tracking.pt"
+    view = get_view("kitti-tracking")
+    cfg = TrainConfig(teacher="projection+bayes", yaw_views=1, threads=1)
+    tr0, va0, rec0 = load_pseudo_examples([SK], view, cfg, log=lambda m: None)
+    tr1, va1, rec1 = load_pseudo_examples([SK], view, TrainConfig(**{**cfg.__dict__, "teacher_agree": str(weights)}),
+                                          log=lambda m: None)
+    assert np.array_equal(va0.labels, va1.labels)              # held out: the teacher's labels
+    assert np.array_equal(tr0.images, tr1.images)
+    changed = tr0.labels != tr1.labels
+    assert changed.any() and (tr1.labels[changed] == IGNORE).all()   # only ever IGNORE added
+    # the sim-only weights disagree with the teacher on real scans: a visible share is dropped
+    assert 0.5 < rec1["agreed_point_share"] < 0.995 and rec1["teacher_agree"] == str(weights)
+    assert "agreed_point_share" not in rec0
+
+
 def test_rotate_yaw_turns_about_z():
     from dtsbench.pseudo_labels import rotate_yaw
 

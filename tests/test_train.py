@@ -153,6 +153,18 @@ def test_cli_refuses_real_masks_without_real_scans(capsys):
     assert "--real-masks" in err and "--unlabelled" in err and "\n" not in err
 
 
+def test_cli_refuses_teacher_agree_without_real_scans_or_file(capsys, tmp_path):
+    from dtsbench.cli import main
+
+    assert main(["train", "--benchmark", "sim-v2", "--teacher-agree", str(tmp_path / "x.pt"), "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--teacher-agree" in err and "--unlabelled" in err and "\n" not in err
+    assert main(["train", "--benchmark", "sim-v2", "--unlabelled", str(tmp_path), "--teacher-agree",
+                 str(tmp_path / "missing.pt"), "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "missing.pt" in err and "no such checkpoint" in err and "\n" not in err
+
+
 @pytest.mark.slow
 def test_short_training_run_learns_and_checkpoint_loads_and_resumes(tmp_path: Path):
     torch.manual_seed(0)

@@ -73,6 +73,10 @@ def train(
                                                     "teacher labels them and they are mixed into training."),
     teacher: str = typer.Option("projection+bayes", "--teacher", help="SEGMENTER+FUSER that pseudo-labels "
                                 "--unlabelled scans (training-free projection baseline, Bayes filter over time)."),
+    teacher_agree: Optional[Path] = typer.Option(
+        None, "--teacher-agree", help="A DBLiDARNet checkpoint that labels the --unlabelled scans beside the "
+        "teacher (same fuser, whole turn): pseudo-labels are fitted only where the two agree, IGNORE "
+        "elsewhere (the held-out scans keep the teacher's labels). Off by default."),
     real_share: float = typer.Option(0.3, "--real-share", help="Share of training items drawn from the "
                                      "pseudo-labelled scans."),
     yaw_views: int = typer.Option(8, "--yaw-views", min=1, help="Projections of each pseudo-labelled scan, "
@@ -100,6 +104,10 @@ def train(
     from dtsbench.errors import DtsbenchError
     from dtsbench.train import TrainConfig, train_on_dataset
 
+    if teacher_agree is not None and not unlabelled:
+        raise DtsbenchError("--teacher-agree checks the teacher's labels of --unlabelled scans: give them")
+    if teacher_agree is not None and not teacher_agree.is_file():
+        raise DtsbenchError(f"--teacher-agree {teacher_agree}: no such checkpoint file")
     if real_masks > 0 and not unlabelled:
         raise DtsbenchError("--real-masks takes the empty pixels of real scans: give them with --unlabelled")
     if bool(data) == bool(benchmark):
@@ -121,6 +129,7 @@ def train(
         lr_drop_factor=lr_drop_factor, threads=threads, device=device, augment=augment,
         real_share=real_share, yaw_views=yaw_views, teacher=teacher if unlabelled else None,
         real_masks=real_masks, weight_ema=weight_ema,
+        teacher_agree=str(teacher_agree) if teacher_agree else None,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS
