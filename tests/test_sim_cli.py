@@ -52,32 +52,51 @@ def test_simulate_errors_are_one_line(tmp_path):
 
 # sha256 of ``simulate(d, sequences=1, frames=2, seed=2024, sim_version=v)`` (every file's path
 # and bytes): a published simulator version must not change what it writes. Float results may
-# differ on other numpy / open3d builds and on CPUs where Embree takes another vector code path,
-# so the check runs only where it was recorded (numpy, open3d, machine, AVX-512).
-FROZEN_ON = ("2.4.6", "0.20.0", "x86_64", True)
-FROZEN = {
-    2: "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f",
-    3: "69e882c0c0f27267bbec1fe1e3c5c6b5182bcdba4db5b8b8fe4f4c20c03b0f29",
+# differ on other numpy / open3d builds and on CPUs where Embree or numpy take another vector code
+# path, so the check runs only on the kinds of CPU where it was recorded. The first record was made
+# on an AVX-512 machine whose AVX-512 extensions were not written down; a second AVX-512 kind
+# (AMD EPYC with AVX-512 VBMI2 / BF16 and the rest below) writes other bytes, and at the commit
+# that made the first record too (991dceb, run again there on 2026-12-21): the code did not change
+# them, the CPU does. A CPU is known by its AVX-512 flags; AVX2 machines skip.
+FROZEN_ON = ("2.4.6", "0.20.0", "x86_64")
+ZEN4_AVX512 = ("avx512_bf16", "avx512_bitalg", "avx512_vbmi2", "avx512_vnni", "avx512_vpopcntdq",
+               "avx512bw", "avx512cd", "avx512dq", "avx512f", "avx512ifma", "avx512vbmi", "avx512vl")
+FROZEN_BY_CPU = {
+    None: {  # the first record: any other AVX-512 CPU
+        2: "a9e499eea013128843004be7b862c0bf549325da019f2b9d7012f0637aec3f5f",
+        3: "69e882c0c0f27267bbec1fe1e3c5c6b5182bcdba4db5b8b8fe4f4c20c03b0f29",
+    },
+    ZEN4_AVX512: {  # recorded 2026-12-21
+        2: "3d1940cd6f96fbd7a421c1c9abb9c4ba5e6ff682312fce367e42658c64ff6827",
+        3: "178cccb0c97eee901daea853cd864694fc023bdf53e5c5c7e577481a8b1e3c31",
+    },
 }
 
 
-@pytest.mark.parametrize("version", sorted(FROZEN))
+def _avx512_flags() -> tuple[str, ...]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ()
+    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+    return tuple(sorted(f for f in line.split() if f.startswith("avx512")))
+
+
+@pytest.mark.parametrize("version", sorted(FROZEN_BY_CPU[None]))
 def test_published_version_writes_the_same_bytes(tmp_path, version):
     import platform
 
     import open3d
 
-    try:
-        avx512 = " avx512f" in Path("/proc/cpuinfo").read_text()
-    except OSError:
-        avx512 = False
-    key = (np.__version__, open3d.__version__, platform.machine(), avx512)
-    if key != FROZEN_ON:
-        pytest.skip(f"bytes recorded on numpy, open3d, machine, AVX-512 = {FROZEN_ON}, not {key}")
+    key = (np.__version__, open3d.__version__, platform.machine())
+    flags = _avx512_flags()
+    if key != FROZEN_ON or not flags:
+        pytest.skip(f"bytes recorded on numpy, open3d, machine = {FROZEN_ON} with AVX-512, not {key}, "
+                    f"AVX-512 flags {flags or 'none'}")
     from dtsbench.sim.writer import simulate
 
     simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)
-    assert _digest(tmp_path) == FROZEN[version]
+    assert _digest(tmp_path) == FROZEN_BY_CPU.get(flags, FROZEN_BY_CPU[None])[version]
 
 
 # sim-v4 (simulator version 4) recomputes every hit in float64 and writes points on a 0.1 mm grid
