@@ -95,6 +95,8 @@ class TrainConfig:
                                         # (validated and kept as the best model); 0: off
     teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
     teacher_agree: str | None = None    # DBLiDARNet checkpoint: fit pseudo-labels only where it agrees
+    distill: str | None = None          # DBLiDARNet checkpoint whose outputs on simulated items anchor
+    distill_weight: float = 1.0         # the student (KL term of that weight; Learning without Forgetting)
 
 
 def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:
@@ -178,6 +180,36 @@ def weighted_loss(logits, target, weights):
     ce = F.cross_entropy(logits, t, reduction="none")
     w = weights[t] * valid
     return (ce * w).sum() / w.sum().clamp_min(1e-12)
+
+
+def distill_loss(logits, anchor_logits, mask):
+    """Mean over the ``mask``ed pixels of KL(softmax(anchor) || softmax(student)) (0 if none)."""
+    import torch.nn.functional as F
+
+    if not bool(mask.any()):
+        return logits.sum() * 0.0
+    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none",
+                  log_target=True).sum(1)
+    return (kl * mask).sum() / mask.sum()
+
+
+def load_anchor(path, view, nc: int, norm: dict, device):
+    """The frozen network of ``--distill`` and the per-channel map from the student's normalised
+    input to its own: (model, scale, shift), input_anchor = input * scale + shift."""
+    import torch
+
+    from dtsbench.segmenters import checkpoint as ckpt
+
+    state = ckpt.load(path)
+    ckpt.check_compatible(state, path, view=view, num_classes=nc)
+    model = ckpt.build_model(state, path).float().eval().to(device)
+    for p in model.parameters():
+        p.requires_grad_(False)
+    ms, ss = np.asarray(norm["mean"], np.float64), np.asarray(norm["std"], np.float64)
+    ma, sa = np.asarray(state["norm"]["mean"], np.float64), np.asarray(state["norm"]["std"], np.float64)
+    scale = torch.tensor(ss / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
+    shift = torch.tensor((ms - ma) / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
+    return model, scale, shift
 
 
 def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
@@ -318,6 +350,11 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             ema.load_state_dict(state["ema_state_dict"])
     scored_model = ema if ema is not None else model
     w_t = torch.tensor(weights, dtype=torch.float32, device=device)
+    anchor = None
+    if cfg.distill:
+        if cfg.distill_weight <= 0:
+            raise DtsbenchError(f"--distill-weight must be > 0, got {cfg.distill_weight}")
+        anchor = load_anchor(Path(cfg.distill), view, nc, norm, device)
     batcher = Batcher(train_ex, norm, cfg, rng, pseudo=pseudo_ex)
     n_items = len(train_ex)
     if pseudo_ex is not None and len(pseudo_ex):
@@ -418,13 +455,19 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             for b in range(start, len(order), cfg.batch_size):
                 if step >= limit_steps:
                     break
-                img, lab = batcher.batch(order[b:b + cfg.batch_size])
+                idx = order[b:b + cfg.batch_size]
+                img, lab = batcher.batch(idx)
                 img, lab = dist_ctx.shard(img), dist_ctx.shard(lab)  # all of it in a plain run
                 x = torch.from_numpy(img).permute(0, 3, 1, 2).to(device).contiguous(
                     memory_format=torch.channels_last)
                 y = torch.from_numpy(lab.astype(np.int64)).to(device)
                 logits = net(x)
                 loss, lv = dist_ctx.weighted_loss(logits, y, w_t)  # lv: the global batch's loss
+                if anchor is not None:   # simulated items only: the anchor never saw real scans
+                    sim = torch.from_numpy(dist_ctx.shard(idx) < len(train_ex)).to(device)
+                    with torch.no_grad():
+                        a_logits = anchor[0](x * anchor[1] + anchor[2])
+                    loss = loss + cfg.distill_weight * distill_loss(logits, a_logits, (y >= 0) & sim.view(-1, 1, 1))
                 total = loss + cfg.l2 * conv_weight_l2(model)
                 opt.zero_grad(set_to_none=True)
                 total.backward()

@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE, OBJECTS
@@ -372,3 +374,73 @@ def test_weight_ema_is_the_moving_average_of_the_weights_and_survives_resume(tmp
     with pytest.raises(DtsbenchError, match="weight-ema"):
         train(tr, va, OBJECTS, TrainConfig(view=TINY, steps=1, weight_ema=1.5), tmp_path / "x.pt",
               log=lambda m: None)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_distill_loss_is_a_kl_over_the_masked_pixels_only(seed):
+    from dtsbench.train import distill_loss
+
+    g = torch.Generator().manual_seed(seed)
+    s, a = torch.randn(2, 4, 3, 5, generator=g), torch.randn(2, 4, 3, 5, generator=g)
+    mask = torch.rand(2, 3, 5, generator=g) < 0.5
+    mask[0, 0, 0] = True
+    loss = distill_loss(s, a, mask)
+    assert float(loss) >= 0.0 and float(distill_loss(a, a, mask)) == pytest.approx(0.0, abs=1e-6)
+    moved = s.clone()
+    moved[:, :, ~mask[0]] += 5.0 * torch.randn(4, int((~mask[0]).sum()), generator=g).unsqueeze(0)
+    moved[1] = s[1]
+    # pixels outside the mask do not count (sample 0's unmasked pixels moved; sample 1 as it was)
+    keep = mask.clone()
+    keep[1] = False
+    assert float(distill_loss(moved, a, keep)) == pytest.approx(float(distill_loss(s, a, keep)), rel=1e-5)
+    p, q = torch.softmax(a, 1), torch.log_softmax(s, 1)
+    kl = (p * (torch.log(p) - q)).sum(1)
+    assert float(loss) == pytest.approx(float(kl[mask].mean()), rel=1e-4)
+    assert float(distill_loss(s, a, torch.zeros_like(mask))) == 0.0
+
+
+def test_anchor_reads_the_student_input_in_its_own_normalisation(tmp_path: Path):
+    from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
+    from dtsbench.train import load_anchor
+
+    anchor_norm = {"mean": [1.0, -2.0, 0.5, 0.3, 8.0], "std": [2.0, 3.0, 0.5, 0.1, 4.0]}
+    student_norm = {"mean": [0.0, 1.0, -1.0, 0.2, 10.0], "std": [5.0, 1.0, 2.0, 0.2, 6.0]}
+    net = DBLiDARNet(5, 4, PRESETS["dblidarnet"])
+    ckpt.save(tmp_path / "a.pt", net, classes=OBJECTS, view=TINY, norm=anchor_norm, meta={})
+    model, scale, shift = load_anchor(tmp_path / "a.pt", TINY, 4, student_norm, torch.device("cpu"))
+    assert not any(p.requires_grad for p in model.parameters())
+    raw = torch.randn(2, 5, 4, 6) * 5
+    def norm(x, n):
+        return (x - torch.tensor(n["mean"]).view(1, -1, 1, 1)) / torch.tensor(n["std"]).view(1, -1, 1, 1)
+    assert torch.allclose(norm(raw, student_norm) * scale + shift, norm(raw, anchor_norm), atol=1e-5)
+    with pytest.raises(Exception):
+        load_anchor(tmp_path / "a.pt", TINY, 3, student_norm, torch.device("cpu"))   # other classes
+
+
+@pytest.mark.slow
+def test_distillation_pulls_the_student_towards_the_anchor(tmp_path: Path):
+    """Trained from the same start on the same frames, the run with --distill ends nearer the
+    anchor's outputs (mean KL on held-out frames) than the run without."""
+    from dtsbench.train import distill_loss, load_anchor
+
+    frames = _frames(10)
+    tr, va = project_frames(frames[:8], TINY), project_frames(frames[8:], TINY)
+    torch.manual_seed(0)
+    base = TrainConfig(view=TINY, epochs=2, lr=3e-3, crop_width=32, seed=1, dropout=0.0)
+    train(tr, va, OBJECTS, base, tmp_path / "a.pt", best_out=tmp_path / "anchor.pt", log=lambda m: None)
+    kls = {}
+    for name, cfg in (("plain", TrainConfig(view=TINY, epochs=3, lr=3e-3, crop_width=32, seed=5, dropout=0.0)),
+                      ("distill", TrainConfig(view=TINY, epochs=3, lr=3e-3, crop_width=32, seed=5, dropout=0.0,
+                                              distill=str(tmp_path / "anchor.pt"), distill_weight=20.0))):
+        torch.manual_seed(7)
+        train(tr, va, OBJECTS, cfg, tmp_path / f"{name}.pt", log=lambda m: None)
+        obj = ckpt.load(tmp_path / f"{name}.pt")
+        student = ckpt.build_model(obj, tmp_path / f"{name}.pt").eval()
+        anchor, scale, shift = load_anchor(tmp_path / "anchor.pt", TINY, 4, obj["norm"], torch.device("cpu"))
+        mean, std = (torch.tensor(obj["norm"][k], dtype=torch.float32).view(1, -1, 1, 1) for k in ("mean", "std"))
+        x = (torch.from_numpy(va.images).permute(0, 3, 1, 2) - mean) / std
+        with torch.no_grad():
+            kls[name] = float(distill_loss(student(x), anchor(x * scale + shift),
+                                           torch.from_numpy(va.labels >= 0)))
+    assert kls["distill"] < 0.7 * kls["plain"], kls

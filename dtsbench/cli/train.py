@@ -77,6 +77,13 @@ def train(
         None, "--teacher-agree", help="A DBLiDARNet checkpoint that labels the --unlabelled scans beside the "
         "teacher (same fuser, whole turn): pseudo-labels are fitted only where the two agree, IGNORE "
         "elsewhere (the held-out scans keep the teacher's labels). Off by default."),
+    distill: Optional[Path] = typer.Option(
+        None, "--distill", help="A DBLiDARNet checkpoint (e.g. the sim-only weights) whose outputs on the "
+        "simulated training items the student is also fitted to (KL term, --distill-weight): what it "
+        "learnt on the simulator is not forgotten while real scans pull the network (Learning without "
+        "Forgetting). Off by default."),
+    distill_weight: float = typer.Option(1.0, "--distill-weight", help="Weight of the --distill term beside "
+                                         "the cross-entropy."),
     real_share: float = typer.Option(0.3, "--real-share", help="Share of training items drawn from the "
                                      "pseudo-labelled scans."),
     yaw_views: int = typer.Option(8, "--yaw-views", min=1, help="Projections of each pseudo-labelled scan, "
@@ -108,6 +115,8 @@ def train(
         raise DtsbenchError("--teacher-agree checks the teacher's labels of --unlabelled scans: give them")
     if teacher_agree is not None and not teacher_agree.is_file():
         raise DtsbenchError(f"--teacher-agree {teacher_agree}: no such checkpoint file")
+    if distill is not None and not distill.is_file():
+        raise DtsbenchError(f"--distill {distill}: no such checkpoint file")
     if real_masks > 0 and not unlabelled:
         raise DtsbenchError("--real-masks takes the empty pixels of real scans: give them with --unlabelled")
     if bool(data) == bool(benchmark):
@@ -130,6 +139,7 @@ def train(
         real_share=real_share, yaw_views=yaw_views, teacher=teacher if unlabelled else None,
         real_masks=real_masks, weight_ema=weight_ema,
         teacher_agree=str(teacher_agree) if teacher_agree else None,
+        distill=str(distill) if distill else None, distill_weight=distill_weight,
     )
     from dtsbench.projection import VIEWS
     from dtsbench.segmenters.dblidarnet_net import PRESETS
