@@ -437,8 +437,17 @@ VALSPLIT_ROUNDS = [
     ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-r4"),
         ("sim-v2 test2 (4 x 100, new streets)", "sim-v2-test2_dblidarnet-r4"),
         ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-r4")]),
+    ("2026-12-21 16:33 UTC, on a machine of another CPU kind (AMD EPYC, AVX-512), whose sim-v2 val bytes "
+     "differ: round 4's pick fitted again there and two fine-tunings with agreement-filtered pseudo-labels "
+     "(`--teacher-agree`: fitted only where the init network agrees with the teacher); these three only", [
+        ("round 4's pick, calibrated again on this machine's val split", "r5_r4pick.json", "agreement_r5.json"),
+        ("round 4's pick + 450 steps, lr 1e-5, real share 0.15, --teacher-agree itself (best: step 150)",
+         "r5_h.json", "agreement_r5.json"),
+        ("round 3's pick + 450 steps, lr 1e-5, real share 0.3, --teacher-agree itself (best: step 150)",
+         "r5_i.json", "agreement_r5.json"),
+    ], []),
 ]
-VALSPLIT_OWN_POOL = {3}
+VALSPLIT_OWN_POOL = {3, 5}
 """Rounds that pick among their own candidates only (another calibration objective)."""
 VALSPLIT_GATE_CAR = 0.70
 
@@ -484,6 +493,12 @@ def block_valsplit_rule() -> str:
                        f"{agreed} | {gate} | {'**yes**' if pick and label == pick[0] else ''} |")
         if pick and r > 1 and pick[0] not in {x[0] for x in new}:
             out += ["", f"The pick stays {pick[0]}."]
+        agrees |= {x[3]["date"][:16].replace("T", " ") + " UTC, " + (
+            describe_machine(x[3]["machine"]) if "machine" in x[3] else describe_machine(x[3], when="at the end"))
+            for x in new if x[3] is not None}
+        if not scored:   # the pick is a network an earlier round picked and scored
+            out += ["", "No new network was picked, so nothing was scored in this round.", ""]
+            continue
         out += ["", f"The pick ({pick[0] if pick else 'none'}), scored on a test split and the labelled frames:", "",
                 "| data | fuser | car | pedestrian | cyclist | background | mIoU |", "|---|---|---:|---:|---:|---:|---:|"]
         srcs = []
@@ -502,10 +517,6 @@ def block_valsplit_rule() -> str:
             out += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
                     f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
         out += ["", "Sources:", ""] + srcs + [""]
-        # the earlier agreement records took their load when the run ended, machine() before it starts
-        agrees |= {x[3]["date"][:16].replace("T", " ") + " UTC, " + (
-            describe_machine(x[3]["machine"]) if "machine" in x[3] else describe_machine(x[3], when="at the end"))
-            for x in new if x[3] is not None}
     shares = []
     for split in ("train", "val", "test", "test2"):
         f = ROOT / VALSPLIT / f"inspect_{split}.json"

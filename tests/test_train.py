@@ -165,6 +165,9 @@ def test_cli_refuses_teacher_agree_without_real_scans_or_file(capsys, tmp_path):
                  str(tmp_path / "missing.pt"), "--steps", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "missing.pt" in err and "no such checkpoint" in err and "\n" not in err
+    assert main(["train", "--benchmark", "sim-v2", "--distill", str(tmp_path / "gone.pt"), "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--distill" in err and "gone.pt" in err and "\n" not in err
 
 
 @pytest.mark.slow
