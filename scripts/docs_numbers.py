@@ -37,14 +37,13 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "baselines" / "results"
 
 # (data label, results folder under baselines/results): the README's headline table, in order.
+EARLIER = "DBLiDARNet (earlier shipped weights, until 2026-12-21: sim-v2 only)"
 HEADLINE = [
     ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
-    ("sim-v2 test, 4 x 100 scans (simulated)", "sim-v2_dblidarnet-r4",
-     "DBLiDARNet (candidate: real-adapted, the val-split rule's latest pick; not the default)"),
+    ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet-sim-v2-only", EARLIER),
     ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-r4",
-     "DBLiDARNet (candidate: real-adapted, the val-split rule's latest pick; not the default)"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-default"),
+    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2", EARLIER),
     ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_projection"),
 ]
 SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",
@@ -446,6 +445,15 @@ VALSPLIT_ROUNDS = [
         ("round 3's pick + 450 steps, lr 1e-5, real share 0.3, --teacher-agree itself (best: step 150)",
          "r5_i.json", "agreement_r5.json"),
     ], []),
+    ("2026-12-21 17:07 UTC, pooled with round 5's three: two fine-tunings anchored to the sim-only weights "
+     "(`--distill`: a KL term to their softmax on the simulated items, weight 1; no agreement filter)", [
+        ("round 4's pick + 600 steps, lr 1e-5, real share 0.15, --distill the shipped weights (best: step 150)",
+         "r6_j.json", "agreement_r6.json"),
+        ("round 3's pick + 600 steps, lr 1e-5, real share 0.3, --distill the shipped weights (best: step 150)",
+         "r6_k.json", "agreement_r6.json"),
+    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-r6"),
+        ("sim-v2 test2 (4 x 100, new streets)", "sim-v2-test2_dblidarnet-r6"),
+        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-r6")]),
 ]
 VALSPLIT_OWN_POOL = {3, 5}
 """Rounds that pick among their own candidates only (another calibration objective)."""
@@ -532,9 +540,10 @@ def block_valsplit_rule() -> str:
 
 
 TEST2 = [  # (weights, test results folder, test2 results folder)
-    ("shipped weights (sim-v2 only)", "dblidarnet", "sim-v2-test2_dblidarnet"),
+    ("earlier shipped weights (sim-v2 only)", "dblidarnet-sim-v2-only", "sim-v2-test2_dblidarnet"),
     ("round 3's pick", "sim-v2_dblidarnet-mixcal", "sim-v2-test2_dblidarnet-mixcal"),
     ("round 4's pick", "sim-v2_dblidarnet-r4", "sim-v2-test2_dblidarnet-r4"),
+    ("round 6's pick (the shipped weights since 2026-12-21)", "sim-v2_dblidarnet-r6", "sim-v2-test2_dblidarnet-r6"),
 ]
 
 
@@ -555,8 +564,8 @@ def block_test2() -> str:
                 cells.append(pct(v) + ("" if label == TEST2[0][0] else f" ({100 * (v - b):+.1f})"))
         out.append(f"| {label} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} |")
         srcs.append(f"- {stamp(test2, load(RESULTS / test2))}")
-    return "\n".join(out + ["", "mIoU % over car, pedestrian and cyclist; in brackets the change from the shipped "
-                             "weights on the same split. test from the sources of the tables above; test2 from:", ""]
+    return "\n".join(out + ["", "mIoU % over car, pedestrian and cyclist; in brackets the change from the earlier "
+                             "shipped weights on the same split. test from the sources of the tables above; test2 from:", ""]
                      + srcs)
 
 

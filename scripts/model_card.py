@@ -36,7 +36,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.segmenters.dblidarnet import DEFAULT_WEIGHTS
+    from dtsbench.segmenters.dblidarnet import DEFAULT_WEIGHTS, EARLIER_WEIGHTS
     from dtsbench.segmenters.dblidarnet_net import count_parameters
 
     def rel(p: Path) -> str:
@@ -80,7 +80,9 @@ def main() -> None:
                 "path": data.get("path") or ", ".join(d.get("path", "") for d in parts)}
     init = meta.get("init_from") or {}
     lines = [
-        ("# DBLiDARNet, trained on the embedded benchmark (model card)" if args.weights.name == DEFAULT_WEIGHTS
+        ("# DBLiDARNet, the shipped weights (model card)" if args.weights.name == DEFAULT_WEIGHTS
+         else f"# DBLiDARNet, `{args.weights.name}` (model card; the earlier shipped weights, not the default "
+              "since 2026-12-21)" if args.weights.name == EARLIER_WEIGHTS
          else f"# DBLiDARNet, `{args.weights.name}` (model card; a candidate, not the default)"),
         "",
         f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
@@ -184,6 +186,12 @@ def main() -> None:
         dev.append(f"a share {cfg.get('real_masks')} of the simulated training images took the empty pixels of a "
                    "random unlabelled real projection (the real sensor's pattern of missing returns: "
                    "dtsbench.train_data.real_mask)")
+    if cfg.get("teacher_agree"):
+        dev.append(f"pseudo-labels fitted only where `{Path(cfg['teacher_agree']).name}` agreed with the teacher "
+                   "(`--teacher-agree`)")
+    if cfg.get("distill"):
+        dev.append(f"also fitted to the softmax of `{Path(cfg['distill']).name}` on the simulated items (KL term, "
+                   f"weight {cfg.get('distill_weight')}; `--distill`, Learning without Forgetting)")
     lines += ["", "## Deviations from the paper's recipe", ""] + [f"- {d}" for d in dev]
     lines += [
         "",
@@ -205,9 +213,9 @@ def main() -> None:
         import subprocess
         import sys
 
-        table = subprocess.run([sys.executable, str(REPO / "scripts" / "weights_table.py")],
+        table = subprocess.run([sys.executable, str(REPO / "scripts" / "weights_table.py"), "--core"],
                                capture_output=True, text=True, check=True).stdout
-        lines += ["", "## Simulated and real data: shipped weights, candidate, projection baseline",
+        lines += ["", "## Simulated and real data: shipped weights, earlier weights, projection baseline",
                   "", "Point IoU %, from the `results.json` files under `baselines/results/` "
                   "(`bash scripts/sim_to_real_runs.sh` runs them; `scripts/weights_table.py` "
                   "writes this table). Real: the 3 labelled SemanticKITTI 00 frames in "

@@ -17,17 +17,27 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RES = REPO / "baselines" / "results"
+SHIPPED = "DBLiDARNet, shipped weights (sim-v2 + real pseudo-labels, since 2026-12-21)"
+CORE = (SHIPPED, "DBLiDARNet, earlier shipped weights (sim-v2 only)", "projection baseline")
+"""The rows of ``--core``: the model card's side-by-side table."""
 RUNS = [
     # (data label, segmenter label, results folder)
-    ("sim-v2 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "dblidarnet"),
+    # the shipped weights since 2026-12-21: round 6's pick of the val-split rule (issue 16)
+    ("sim-v2 test (4 x 100)", SHIPPED, "dblidarnet"),
+    ("sim-v2 test2 (4 x 100, new streets)", SHIPPED, "sim-v2-test2_dblidarnet-r6"),
+    ("sim-v4 test (4 x 100)", SHIPPED, "sim-v4_dblidarnet-default"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", SHIPPED, "real-sk_dblidarnet-default"),
+    # until 2026-12-21 the shipped weights were these (sim-v2 only); its main-job results moved
+    # to dblidarnet-sim-v2-only
+    ("sim-v2 test (4 x 100)", "DBLiDARNet, earlier shipped weights (sim-v2 only)", "dblidarnet-sim-v2-only"),
     ("sim-v2 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v2_dblidarnet-v4real"),
     ("sim-v2 test (4 x 100)", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "sim-v2_dblidarnet-mix"),
     ("sim-v2 test (4 x 100)", "projection baseline", "fusers_projection"),
-    ("sim-v4 test (4 x 100)", "DBLiDARNet, shipped weights (sim-v2)", "sim-v4_dblidarnet-v2"),
+    ("sim-v4 test (4 x 100)", "DBLiDARNet, earlier shipped weights (sim-v2 only)", "sim-v4_dblidarnet-v2"),
     ("sim-v4 test (4 x 100)", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "sim-v4_dblidarnet-v4real"),
     ("sim-v4 test (4 x 100)", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "sim-v4_dblidarnet-mix"),
     ("sim-v4 test (4 x 100)", "projection baseline", "sim-v4_projection"),
-    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2)", "real-sk_dblidarnet-v2"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, earlier shipped weights (sim-v2 only)", "real-sk_dblidarnet-v2"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, candidate (sim-v4 + real pseudo-labels)", "real-sk_dblidarnet-v4real"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels", "real-sk_dblidarnet-mix"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "projection baseline", "real-sk_projection"),
@@ -73,12 +83,12 @@ RUNS = [
     # (new streets, added 2026-12-18), scored for the shipped weights and rounds 3 and 4's picks only
     ("sim-v2 test (4 x 100)", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "sim-v2_dblidarnet-r4"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "real-sk_dblidarnet-r4"),
-    ("sim-v2 test2 (4 x 100, new streets)", "DBLiDARNet, shipped weights (sim-v2)", "sim-v2-test2_dblidarnet"),
+    ("sim-v2 test2 (4 x 100, new streets)", "DBLiDARNet, earlier shipped weights (sim-v2 only)", "sim-v2-test2_dblidarnet"),
     ("sim-v2 test2 (4 x 100, new streets)", "experiment: round 3's pick (the 900-step run, calibrated on the reweighted val split)", "sim-v2-test2_dblidarnet-mixcal"),
     ("sim-v2 test2 (4 x 100, new streets)", "experiment: round 4's pick (the same network + 600 steps, real share 0.15), calibrated as round 3", "sim-v2-test2_dblidarnet-r4"),
     # the same weights on the real frames in the earlier full-turn mode: one pass over a 360-degree
     # panorama, where a front-view network sees coordinates it never saw in training
-    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights (sim-v2), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, earlier shipped weights (sim-v2 only), coverage=panorama", "real-sk_dblidarnet-v2-panorama"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, coverage=panorama", "real-sk_dblidarnet-mix-panorama"),
     # two fine-tunings of the sim-v2 + sim-v4 + pseudo-label candidate, 2,400 more steps each (lr
     # 5e-5, real share 0.3, seed 17), the same but for --real-masks 0.7; their weights were not
@@ -88,7 +98,7 @@ RUNS = [
     ("sim-v2 test (4 x 100)", "experiment: candidate + 2,400 steps with --real-masks 0.7", "sim-v2_dblidarnet-mix3"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 2,400 steps", "real-sk_dblidarnet-mix2"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "experiment: candidate + 2,400 steps with --real-masks 0.7", "real-sk_dblidarnet-mix3"),
-    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, shipped weights, adapt=bn (prior 4)", "real-sk_dblidarnet-v2-adaptbn-p4"),
+    ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, earlier shipped weights, adapt=bn (prior 4)", "real-sk_dblidarnet-v2-adaptbn-p4"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 0)", "real-sk_dblidarnet-mix-adaptbn-p0"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", "DBLiDARNet, sim-v2 + sim-v4 + real pseudo-labels, adapt=bn (prior 4)", "real-sk_dblidarnet-mix-adaptbn-p4"),
 ]
@@ -100,9 +110,11 @@ def pct(v) -> str:
     return "-" if v is None else f"{100 * v:.1f}"
 
 
-def rows() -> list[dict]:
+def rows(core: bool = False) -> list[dict]:
     out = []
-    for data, seg, folder in RUNS:
+    order = {d: i for i, d in enumerate(dict.fromkeys(d for d, _, _ in RUNS))}
+    runs = sorted((r for r in RUNS if r[1] in CORE), key=lambda r: (order[r[0]], CORE.index(r[1]))) if core else RUNS
+    for data, seg, folder in runs:
         path = RES / folder / "results.json"
         if not path.exists():
             out.append({"data": data, "segmenter": seg, "results": str(path.relative_to(REPO)), "missing": True})
@@ -136,8 +148,10 @@ def markdown(table: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--core", action="store_true", help="only the shipped weights, the earlier ones and the "
+                    "projection baseline, grouped by data")
     args = ap.parse_args(argv)
-    table = rows()
+    table = rows(core=args.core)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(table, indent=1))

@@ -369,6 +369,8 @@ def test_shipped_weights_are_found_in_a_checkout_or_where_a_wheel_puts_them(tmp_
     # a wheel installs the file as a data file: pyproject must name the shipped one
     spec = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]["data-files"]
     assert f"baselines/weights/{dblidarnet.DEFAULT_WEIGHTS}" in spec["share/dtsbench/weights"]
+    assert f"baselines/weights/{dblidarnet.EARLIER_WEIGHTS}" in spec["share/dtsbench/weights"]   # still loadable
+    assert (repo / "baselines" / "weights" / dblidarnet.EARLIER_WEIGHTS).is_file()
     # not a checkout (the name is not under baselines/): found under <prefix>/share/dtsbench/weights
     monkeypatch.setattr(dblidarnet, "DEFAULT_WEIGHTS", "from-a-wheel.pt")
     assert not dblidarnet.shipped_weights_path().exists()

@@ -203,3 +203,23 @@ def test_rotate_yaw_turns_about_z():
     q = rotate_yaw(p, 90.0)
     assert np.allclose(q[:, 0], -p[:, 1], atol=1e-6) and np.allclose(q[:, 1], p[:, 0], atol=1e-6)
     assert np.array_equal(q[:, 2:], p[:, 2:])
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SK.exists(), reason="needs ../shared/data")
+def test_shipped_weights_beat_the_training_free_baseline_on_the_labelled_real_frames(tmp_path):
+    """Issue 16's check, as a user runs it: `dtsbench evaluate --data SK --segmenter dblidarnet
+    --fuser none` (the shipped weights) against the projection baseline on the 3 labelled frames."""
+    import json
+
+    from dtsbench.cli import main
+
+    got = {}
+    for seg in ("dblidarnet", "projection"):
+        out = tmp_path / seg
+        assert main(["evaluate", "--data", str(SK), "--segmenter", seg, "--fuser", "none", "--workers", "1",
+                     "--out", str(out), "--no-progress"]) == 0
+        got[seg] = json.loads((out / "results.json").read_text())["totals"][0]["iou"]
+    dbl, proj = got["dblidarnet"], got["projection"]
+    assert dbl["car"] >= 0.70 and dbl["car"] >= proj["car"], got
+    assert dbl["cyclist"] > 0 and dbl["background"] >= 0.97, got

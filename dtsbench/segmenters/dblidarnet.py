@@ -24,8 +24,9 @@ with no valid range) get probability 1 for class 0 (background); ``outside="unif
 them 1/C for every class instead.
 
 By default it loads the shipped weights ``baselines/weights/{DEFAULT_WEIGHTS}`` (trained on the
-embedded benchmark's train split; see the model card there); ``weights=PATH`` loads any other
-DBLiDARNet checkpoint. Runs on CUDA when present, else on the CPU with the fastest exact
+embedded benchmark's train split and fine-tuned on unlabelled real KITTI scans with a teacher's
+pseudo-labels; see the model card there); ``weights=PATH`` loads any other DBLiDARNet checkpoint,
+e.g. the earlier shipped weights ``{EARLIER_WEIGHTS}`` (the simulator only). Runs on CUDA when present, else on the CPU with the fastest exact
 backend (``BACKENDS``; ``backend=`` picks one, ``fast=False`` is ``backend="plain"``).
 """
 from __future__ import annotations
@@ -39,7 +40,10 @@ from dtsbench.errors import CheckpointError
 from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.scan import Scan
 
-DEFAULT_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
+DEFAULT_WEIGHTS = "dblidarnet-sim-v2-real-kitti-tracking.pt"
+"""The shipped weights since 2026-12-21 (issue 16): sim-v2 and unlabelled real scans."""
+EARLIER_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
+"""The shipped weights until 2026-12-21: sim-v2 only; still shipped, loadable with ``weights=``."""
 
 COVERAGES = ("auto", "full", "panorama", "view")
 """What the network runs on (the module's docstring, "Coverage")."""
