@@ -35,6 +35,10 @@ none real-sk_dblidarnet-mix-adaptbn-p4 --data "$SK" --segmenter dblidarnet --wei
 # frames, for comparison with the default (the checkpoint's own view of 8 turned copies of the scan)
 run real-sk_dblidarnet-v2-panorama  --data "$SK" --segmenter dblidarnet --weights "$OLD" --segmenter-opt coverage=panorama
 run real-sk_dblidarnet-mix-panorama --data "$SK" --segmenter dblidarnet --weights "$MIX" --segmenter-opt coverage=panorama
-# sim-v2 with the earlier weights and the projection baseline: baselines/results/dblidarnet and
-# baselines/results/fusers_projection (scripts/make_figures.sh, results_page.py)
+# the shipped weights since 2026-12-21 (round 6's pick of the val-split rule, docs/training.md):
+# sim-v2 test is the main job's run, baselines/results/dblidarnet; sim-v2 with the earlier weights is
+# baselines/results/dblidarnet-sim-v2-only (the main job's run while they were the default), the
+# projection baseline baselines/results/fusers_projection (scripts/make_figures.sh, results_page.py)
+run real-sk_dblidarnet-default --data "$SK" --segmenter dblidarnet --segmenter-opt threads=1 --workers 1
+run sim-v4_dblidarnet-default  --benchmark sim-v4 --segmenter dblidarnet --segmenter-opt threads=1 --workers 1
 python3 scripts/weights_table.py --json docs/data/weights_table.json

@@ -41,12 +41,12 @@ def _records(classes, fusers, seqs=("00", "01")):
 
 
 def test_reference_run_tables_fit_100_columns():
-    d = json.loads((ROOT / "baselines" / "results" / "dblidarnet" / "results.json").read_text())
+    d = json.loads((ROOT / "baselines" / "results" / "dblidarnet-sim-v2-only" / "results.json").read_text())
     for t in (iou_table(d["records"], d["totals"]), totals_table(d["totals"], d["class_names"]),
               temporal_table(d["records"], d["totals"])):
         assert _width(t) <= TABLE_WIDTH
     text = _text(iou_table(d["records"], d["totals"]))
-    assert "57.3 (+6.2)" in text  # bayes's total pedestrian IoU and its gain over none
+    assert "57.3 (+6.2)" in text  # bayes's total pedestrian IoU and its gain over none (the earlier weights' run)
 
 
 @pytest.mark.parametrize("n_fusers", [1, 3, 5])
