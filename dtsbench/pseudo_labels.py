@@ -12,9 +12,9 @@ gets IGNORE (no loss).
 With ``agree`` (a DBLiDARNet checkpoint, ``dtsbench train --teacher-agree WEIGHTS``) a second
 labeller runs beside the teacher: that network with the same fuser, over the whole turn. Its
 labels are kept with each frame, and ``agreed`` sets IGNORE wherever the two differ, so training
-fits only the points both call the same class. Where the teacher says background and the network
-says pedestrian, nothing is taught either way: the teacher, which labels 0.2 % of real points
-pedestrian, no longer teaches "no pedestrian" wherever it is unsure.
+fits only the points both call the same class; where they differ nothing is taught either way.
+On the unlabelled SemanticKITTI scans it mostly drops the teacher's pedestrian labels on real
+clutter, which the real-adapted network calls background (docs/training.md).
 
 Each pseudo-labelled scan is projected at several yaw angles (``yaw_views``): the front view of a
 rotated scan is a real view of another part of the same street, so 12 real scans give about a
