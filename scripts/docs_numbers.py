@@ -544,6 +544,7 @@ TEST2 = [  # (weights, test results folder, test2 results folder)
     ("round 3's pick", "sim-v2_dblidarnet-mixcal", "sim-v2-test2_dblidarnet-mixcal"),
     ("round 4's pick", "sim-v2_dblidarnet-r4", "sim-v2-test2_dblidarnet-r4"),
     ("round 6's pick (the shipped weights since 2026-12-21)", "sim-v2_dblidarnet-r6", "sim-v2-test2_dblidarnet-r6"),
+    ("projection baseline (no training)", "fusers_projection", "sim-v2-test2_projection"),
 ]
 
 

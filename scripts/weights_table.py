@@ -25,6 +25,7 @@ RUNS = [
     # the shipped weights since 2026-12-21: round 6's pick of the val-split rule (issue 16)
     ("sim-v2 test (4 x 100)", SHIPPED, "dblidarnet"),
     ("sim-v2 test2 (4 x 100, new streets)", SHIPPED, "sim-v2-test2_dblidarnet-r6"),
+    ("sim-v2 test2 (4 x 100, new streets)", "projection baseline", "sim-v2-test2_projection"),
     ("sim-v4 test (4 x 100)", SHIPPED, "sim-v4_dblidarnet-default"),
     ("real SemanticKITTI 00, 3 labelled of 10 scans", SHIPPED, "real-sk_dblidarnet-default"),
     # until 2026-12-21 the shipped weights were these (sim-v2 only); its main-job results moved
