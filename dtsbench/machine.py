@@ -7,8 +7,9 @@ from typing import Any
 from dtsbench.threads import usable_cores
 
 
-def machine() -> dict[str, Any]:
-    """The machine a timing was taken on: CPU model, cores, load averages now."""
+def cpu_model_and_flags() -> tuple[str, set[str]]:
+    """The first core's model name and CPU flags from /proc/cpuinfo (``platform``'s name and no
+    flags where there is none)."""
     import platform
 
     model = platform.processor() or platform.machine()
@@ -23,6 +24,14 @@ def machine() -> dict[str, Any]:
                     break
     except OSError:
         pass
+    return model, flags
+
+
+def machine() -> dict[str, Any]:
+    """The machine a timing was taken on: CPU model, cores, load averages now."""
+    import platform
+
+    model, flags = cpu_model_and_flags()
     # the widest x86 vector unit: oneDNN picks DBLiDARNet's convolution kernels by it, so machines
     # with the same core count can time it several-fold apart; a timing says which it had
     vector = next((f for f in ("amx_tile", "avx512f", "avx2", "avx") if f in flags), None)

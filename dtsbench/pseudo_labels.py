@@ -68,18 +68,17 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     from dtsbench import open_dataset
     from dtsbench.agent import build_agent
 
-    agent = build_agent(teacher, [fuser])
-    second = None
-    if agree is not None:
-        opts = {"weights": os.fspath(agree), "coverage": "full", **({"threads": threads} if threads else {})}
-        second = build_agent("dblidarnet", [fuser], segmenter_opts=opts)
-        names = tuple(getattr(second.segmenter.classes, "names", second.segmenter.classes))
-        if names != OBJECTS.names:
-            raise DtsbenchError(f"--teacher-agree {agree}: the network predicts {names}; "
-                                f"pseudo-labels need the objects set")
-    classes = getattr(agent.segmenter, "classes", OBJECTS)
-    if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
-        raise DtsbenchError(f"teacher {teacher!r} predicts {classes}; pseudo-labels need the objects set")
+    def objects_agent(name: str, what: str, **opts):
+        agent = build_agent(name, [fuser], segmenter_opts=opts or None)
+        classes = getattr(agent.segmenter, "classes", OBJECTS)
+        if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
+            raise DtsbenchError(f"{what} predicts {classes}; pseudo-labels need the objects set")
+        return agent
+
+    agent = objects_agent(teacher, f"teacher {teacher!r}")
+    second = None if agree is None else objects_agent(
+        "dblidarnet", f"--teacher-agree {agree}", weights=os.fspath(agree), coverage="full",
+        **({"threads": threads} if threads else {}))
     ds = open_dataset(data, format=format, classes="objects" if format != "folder" else None)
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:

@@ -74,12 +74,9 @@ FROZEN_BY_CPU = {
 
 
 def _avx512_flags() -> tuple[str, ...]:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ()
-    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
-    return tuple(sorted(f for f in line.split() if f.startswith("avx512")))
+    from dtsbench.machine import cpu_model_and_flags
+
+    return tuple(sorted(f for f in cpu_model_and_flags()[1] if f.startswith("avx512")))
 
 
 @pytest.mark.parametrize("version", sorted(FROZEN_BY_CPU[None]))
