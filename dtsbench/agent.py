@@ -16,7 +16,6 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from dtsbench import threads
 from dtsbench.errors import DtsbenchError, PluginError
 from dtsbench.scan import Scan
 
@@ -63,7 +62,8 @@ class Agent:
     """A segmenter and its fusers, driven scan by scan.
 
     ``fusers``: a mapping name -> fuser, or a list of fusers (named by their ``name`` attribute,
-    else their class name). The first fuser's labels are ``act``'s answer.
+    else their class name). The first fuser's labels are ``act``'s answer. ``segmenter`` None:
+    fusers only, fed probabilities computed elsewhere through ``fuse`` (a replay).
     """
 
     def __init__(self, segmenter: Any, fusers: Mapping[str, Any] | list[Any] | Any):
@@ -83,7 +83,8 @@ class Agent:
         self.fusers: dict[str, Any] = dict(items)
         self.seg_name = str(getattr(segmenter, "name", type(segmenter).__name__))
         self._scan_where = ""
-        _check_methods(segmenter, "segmenter", self.seg_name, ("reset()", "predict(scan)"))
+        if segmenter is not None:
+            _check_methods(segmenter, "segmenter", self.seg_name, ("reset()", "predict(scan)"))
         for name, f in self.fusers.items():
             _check_methods(f, "fuser", name, ("reset()", "update(scan, probs)"))
 
@@ -129,7 +130,8 @@ class Agent:
     def reset(self) -> None:
         """A new sequence starts: reset the segmenter and every fuser."""
         self._scan_where = ""
-        self._call(plugin_label(self.segmenter, "segmenter", self.seg_name), "reset()", self.segmenter.reset)
+        if self.segmenter is not None:
+            self._call(plugin_label(self.segmenter, "segmenter", self.seg_name), "reset()", self.segmenter.reset)
         for name, f in self.fusers.items():
             self._call(plugin_label(f, "fuser", name), "reset()", f.reset)
 
@@ -148,14 +150,13 @@ class Agent:
         """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took
         (``step``'s first half: a pipeline runs it on the next scan while ``fuse`` runs on this).
         ``segmenter``: a copy of the agent's to run instead (one per thread of a scan-parallel
-        pipeline, ``dtsbench.evaluation.loop``)."""
+        plan, ``dtsbench.evaluation.loop``)."""
         seg = self.segmenter if segmenter is None else segmenter
         where = _where(scan)
         n = len(scan)
         classes = getattr(seg, "classes", None)
         c = None if classes is None else len(classes)
         seg_label = plugin_label(seg, "segmenter", self.seg_name)
-        threads.adapt()  # the free cores now (dtsbench.threads)
         t0 = time.perf_counter()
         probs = self._call(seg_label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
@@ -163,7 +164,7 @@ class Agent:
 
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""
-        where = _where(scan)
+        where = self._scan_where = _where(scan)
         n = len(scan)
         c = probs.shape[1]
         if len(self.fusers) > 1 and probs.flags.writeable:

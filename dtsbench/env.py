@@ -1,13 +1,17 @@
 """The stream: a Gymnasium environment that hands an agent one LiDAR scan per step.
 
-``StreamEnv`` plays one sequence of a data set, scan by scan. Importing this module registers
-one id per reader (``gymnasium.make("dtsbench/SemanticKitti-v0", path=..., sequence="00")``;
+``StreamEnv`` plays one sequence of a data set, scan by scan, reading it through the scan
+loop's stream (``dtsbench.evaluation.loop.stream``: the frames in order, checked). Importing this
+module registers one id per installed reader, named after its class (``KittiTrackingDataset`` ->
+``dtsbench/KittiTracking-v0``), and one for the embedded benchmark
+(``gymnasium.make("dtsbench/SemanticKitti-v0", path=..., sequence="00")``;
 ``gymnasium.make("dtsbench.env:dtsbench/KittiTracking-v0", ...)`` imports it for you):
 
     dtsbench/KittiTracking-v0   KITTI tracking layout         (kwargs: path, sequence, ...)
     dtsbench/SemanticKitti-v0   SemanticKITTI layout           (classes="objects" | "semantic-kitti-19")
     dtsbench/SqueezeSeg-v0      the SqueezeSeg .npy range-image set
     dtsbench/Folder-v0          a plain folder of scans, no ground truth (reward 0, info["has_labels"] False)
+    dtsbench/Rosbag-v0          a ROS 1 / ROS 2 bag (no ground truth)
     dtsbench/Synthetic-v0       the embedded simulated benchmark (kwargs: benchmark, split, sequence)
 
 Spaces (fixed-size, because Gymnasium spaces are; the variable length is explicit):
@@ -29,9 +33,11 @@ action       MultiDiscrete([C] * max_points): one class id per point of the curr
              entries from num_points on are ignored. A (num_points,) array is accepted too.
 reward       that scan's mean IoU over the classes present in it (in its ground truth or in the
              action), all classes of the class set counted, background included; 0.0 for a scan
-             without ground truth (info["has_labels"] False). The benchmark's own scores (IoU
-             summed over the sequence, mean over car / pedestrian / cyclist) are in
-             ``dtsbench.evaluate``; ``env.confusion`` accumulates the sequence's matrix.
+             without ground truth (info["has_labels"] False). This is a per-step signal, not the
+             benchmark's score: the benchmark sums intersections and unions over the whole
+             sequence and averages the scored classes only (car, pedestrian, cyclist; not
+             background), ``dtsbench.evaluate``; ``env.confusion`` accumulates the sequence's
+             matrix, and ``env.confusion.miou(scored)`` is that score.
 info         frame (index in the sequence), sequence, num_points, has_labels, and confusion: the
              scan's (C, C) int64 matrix (rows ground truth, columns action; ignored points dropped).
 terminated   True on the step that scores the sequence's last scan. truncated: never.
@@ -49,6 +55,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dtsbench.errors import DataError, DtsbenchError
+from dtsbench.evaluation.loop import stream
 from dtsbench.metrics.confusion import ConfusionMatrix
 from dtsbench.scan import Scan
 
@@ -111,6 +118,7 @@ class StreamEnv(gym.Env):
         self.action_space = spaces.MultiDiscrete(np.full(self.max_points, c, dtype=np.int64))
         self.confusion = ConfusionMatrix(c)
         self._index = 0
+        self._frames = iter(())
         self._frame = None
         self._done = True
         self._last_pose = np.eye(4)
@@ -144,7 +152,7 @@ class StreamEnv(gym.Env):
         return self._index
 
     def _load(self, index: int) -> None:
-        frame = self.sequence.frame(index)
+        _, frame, _ = next(self._frames)
         n = len(frame.scan)
         if n > self.max_points:
             raise DataError(
@@ -183,6 +191,7 @@ class StreamEnv(gym.Env):
             raise DtsbenchError(f"reset start={start} outside 0..{self.num_frames - 1}")
         self._index = start
         self.confusion.reset()
+        self._frames = stream(self.sequence, start, self.num_frames)
         self._load(start)
         self._done = False
         return self._obs(), self._info()
@@ -261,28 +270,28 @@ def _synthetic_env(
     return StreamEnv(path, sequence, **kwargs)
 
 
-ENV_IDS = {
-    "dtsbench/KittiTracking-v0": "kitti_tracking",
-    "dtsbench/SemanticKitti-v0": "semantic_kitti",
-    "dtsbench/SqueezeSeg-v0": "squeezeseg",
-    "dtsbench/Folder-v0": "folder",
-    "dtsbench/Synthetic-v0": None,
-}
+def env_ids() -> dict[str, str | None]:
+    """Gymnasium id -> reader (entry-point name) for every installed reader, and the embedded
+    benchmark's id (reader None): the id names the reader's class without ``Dataset``."""
+    from dtsbench import plugins
+
+    ids: dict[str, str | None] = {}
+    for name, ep in sorted(plugins.available("datasets").items()):
+        cls_name = ep.value.rpartition(":")[2].rpartition(".")[2]
+        ids[f"dtsbench/{cls_name.removesuffix('Dataset') or name}-v0"] = name
+    ids["dtsbench/Synthetic-v0"] = None
+    return ids
 
 
 def register_envs() -> None:
     """Register every id (idempotent; runs on ``import dtsbench.env``)."""
-    for env_id, fmt in ENV_IDS.items():
+    for env_id, fmt in env_ids().items():
         if env_id in gym.registry:
             continue
         if fmt is None:
             gym.register(id=env_id, entry_point="dtsbench.env:_synthetic_env")
         else:
-            gym.register(
-                id=env_id,
-                entry_point="dtsbench.env:StreamEnv",
-                kwargs={"format": fmt},
-            )
+            gym.register(id=env_id, entry_point="dtsbench.env:StreamEnv", kwargs={"format": fmt})
 
 
 register_envs()

@@ -64,7 +64,21 @@ def load_yaml(name: str) -> dict:
     return yaml.safe_load(text)
 
 
-_REGISTRY: dict[str, ClassSet] = {"objects": OBJECTS}
+def _semantic_kitti_19() -> ClassSet:
+    """The official 19-class task of SemanticKITTI, numbered 0..18 (its learning id - 1), with
+    the names and colours of its label map (``dtsbench/data/semantic-kitti.yaml``)."""
+    cfg = load_yaml("semantic-kitti")
+    inv = cfg["learning_map_inv"]
+    ids = sorted(k for k in inv if k != 0)
+    names = tuple(cfg["labels"][inv[k]] for k in ids)
+    colors = tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids)  # BGR -> RGB
+    return ClassSet(name="semantic-kitti-19", names=names, colors=colors)
+
+
+SEMANTIC_KITTI_19 = _semantic_kitti_19()
+"""SemanticKITTI's 19 classes (car, bicycle, ..., traffic-sign), as its benchmark scores them."""
+
+_REGISTRY: dict[str, ClassSet] = {"objects": OBJECTS, SEMANTIC_KITTI_19.name: SEMANTIC_KITTI_19}
 
 
 def register_class_set(cs: ClassSet) -> ClassSet:
@@ -74,9 +88,6 @@ def register_class_set(cs: ClassSet) -> ClassSet:
 
 def get_class_set(name: str) -> ClassSet:
     """A class set by name ("objects", "semantic-kitti-19", ...)."""
-    if name not in _REGISTRY and name == "semantic-kitti-19":
-        # Registered lazily from the shipped SemanticKITTI YAML.
-        from dtsbench.datasets import semantic_kitti  # noqa: F401  (registers on import)
     try:
         return _REGISTRY[name]
     except KeyError:
@@ -85,3 +96,14 @@ def get_class_set(name: str) -> ClassSet:
         raise DtsbenchError(
             f"unknown class set {name!r}; known: {', '.join(sorted(_REGISTRY))}"
         ) from None
+
+
+def class_set_of(names: tuple[str, ...], name: str = "custom") -> ClassSet:
+    """The registered class set with these class names in this order, else a new one called
+    ``name`` (grey, but background's colour where it has one)."""
+    names = tuple(str(n) for n in names)
+    for cs in _REGISTRY.values():
+        if cs.names == names:
+            return cs
+    grey = (0.5, 0.5, 0.5)
+    return ClassSet(name=name, names=names, colors=tuple(OBJECT_COLORS.get(n, grey) for n in names))

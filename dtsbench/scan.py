@@ -1,6 +1,7 @@
 """The Scan record: one LiDAR sweep, the one type every stage of the pipeline shares."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,3 +50,14 @@ class Scan:
     @property
     def intensity(self) -> np.ndarray:
         return self.points[:, 3]
+
+    @property
+    def stem(self) -> str:
+        """The name of this scan's files of per-scan outputs (predictions, probabilities): its
+        source file's name when that is a number (``000042`` of ``000042.bin``), else its frame
+        number in six digits."""
+        if self.source:
+            name = os.path.splitext(os.path.basename(self.source))[0]
+            if name.isdigit():
+                return name
+        return f"{int(self.frame):06d}"

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dtsbench.machine import machine
+from dtsbench.runtime.machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -58,7 +58,7 @@ def timed(fn) -> float:
 
 
 def main(argv=None) -> int:
-    from dtsbench.atomic import atomic_write_text
+    from dtsbench.runtime.atomic import atomic_write_text
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pixels", type=int, default=2_500_000)

@@ -65,7 +65,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("extra", nargs="*", help="options passed to dtsbench bench (after --)")
     args = ap.parse_args()
-    from dtsbench.machine import machine
+    from dtsbench.runtime.machine import machine
 
     modes = [int(m) for m in args.modes.split(",") if m.strip()]
     opts = {m: [*args.extra, "--segment-workers", str(m)] for m in modes}

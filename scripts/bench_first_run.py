@@ -29,7 +29,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from dtsbench.machine import machine
+from dtsbench.runtime.machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +38,7 @@ def versions() -> dict:
     """The evaluation records' versions (dtsbench.evaluate.versions), numba besides."""
     from importlib.metadata import PackageNotFoundError, version
 
-    from dtsbench.evaluate import versions as record_versions
+    from dtsbench.evaluation.records import versions as record_versions
 
     out = record_versions()
     try:

@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from dtsbench.atomic import atomic_write_text
+    from dtsbench.runtime.atomic import atomic_write_text
     from dtsbench.calibration import fit_offsets, mix_weights, scored_pixels, with_offsets
     from dtsbench.errors import DtsbenchError
     from dtsbench.projection import get_view

@@ -30,8 +30,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from dtsbench.machine import describe_machine
-from dtsbench.tables import change_by_sequence, pct
+from dtsbench.runtime.machine import describe_machine
+from dtsbench.outputs.tables import change_by_sequence, pct
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "baselines" / "results"

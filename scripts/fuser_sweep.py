@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", default="bayes clamp=3 eps=0.05 object",
                     help="the configuration whose per-sequence gains over none the markdown lists")
     args = ap.parse_args(argv)
-    from dtsbench.evaluate import evaluate
+    from dtsbench.evaluation.evaluate import evaluate
 
     names = list(CONFIGS) if not args.configs else [c.strip() for c in args.configs.split(",")]
     fusers = {n: CONFIGS[n]() for n in names}

@@ -14,6 +14,6 @@ if [ "${FORCE:-0}" != 1 ] && python3 -c "import sys; sys.exit(0 if $load > $max 
   echo "measure_scaling: load $load > $max on $cores cores: not measuring (FORCE=1 to measure anyway)" >&2
   exit 3
 fi
-python3 -m dtsbench.kernels
+python3 -m dtsbench.runtime.kernels
 dtsbench bench --workers 1,2 --frames 100 --fuser none,bayes --no-progress --save docs/data/scaling.json
 python3 scripts/bench_contention.py --frames 30 --threads 2 --out docs/data/contention.json -- --fuser none,bayes

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dtsbench.machine import machine
+from dtsbench.runtime.machine import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

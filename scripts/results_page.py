@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from dtsbench.tables import change_by_sequence, pct
+from dtsbench.outputs.tables import change_by_sequence, pct
 
 
 def main(argv=None) -> int:

@@ -20,4 +20,4 @@ fi
 "$PY" -m pip install -q -e ".[dev,ros,viewer,scale,tune,docs]"
 # numba's on-disk cache of dtsbench's compiled kernels, so that the first evaluation does not
 # pause to compile them (about a minute; a no-op when they are cached)
-"$PY" -m dtsbench.kernels
+"$PY" -m dtsbench.cli kernels

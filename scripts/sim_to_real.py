@@ -44,10 +44,10 @@ def _with(points: np.ndarray, col: int, values: np.ndarray) -> np.ndarray:
 
 
 def machine() -> dict:
-    """dtsbench.machine.machine(), with the date and the versions that made the figures."""
+    """dtsbench.runtime.machine.machine(), with the date and the versions that made the figures."""
     import torch
 
-    from dtsbench.machine import machine as this_machine
+    from dtsbench.runtime.machine import machine as this_machine
 
     return {"date": datetime.datetime.now().isoformat(timespec="seconds"), **this_machine(),
             "python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__}
@@ -108,7 +108,7 @@ def view_deg(rec: dict) -> str:
 
 
 def write_page(rec: dict, out: Path) -> None:
-    from dtsbench.machine import describe_machine
+    from dtsbench.runtime.machine import describe_machine
 
     names = ["background", "car", "pedestrian", "cyclist"]
     m = rec["machine"]

@@ -47,7 +47,7 @@ def test_unknown_backend_still_refused(tmp_path):
 
 
 def test_auto_is_the_default_and_chooses_again_for_another_thread_count(tmp_path, monkeypatch):
-    """The free cores change with the load (dtsbench.threads): the backend is chosen for the
+    """The free cores change with the load (dtsbench.runtime.threads): the backend is chosen for the
     thread count each scan runs with, once per count (the fastest at 1 thread may not be the
     fastest at 2)."""
     import torch

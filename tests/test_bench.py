@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from dtsbench.evaluate import bench
+from dtsbench.evaluation.bench import bench
 
 from toydata_benchmark import SHARED_DATA, ConstantFuser, ToyDataset, write_semantic_kitti
 
@@ -33,7 +33,7 @@ def test_bench_api_stages_and_real_time_factor():
 
 @pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
 def test_bench_cli_json_real_scans():
-    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "oracle", "--fuser", "none", "--frames", "3", "--json")
+    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "oracle", "--fuser", "none", "--max-frames", "3", "--json")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     assert r["scans"] == 3 and r["points_median"] > 100_000
@@ -42,7 +42,7 @@ def test_bench_cli_json_real_scans():
 
 def test_bench_cli_table(tmp_path):
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=1, n_frames=4, n_points=500)
-    p = _bench_cli(root, "--segmenter", "oracle", "--fuser", "none", "--frames", "2")
+    p = _bench_cli(root, "--segmenter", "oracle", "--fuser", "none", "--max-frames", "2")
     assert p.returncode == 0, p.stderr
     for word in ("read", "segment", "fuse:none", "score:none", "end to end", "real-time factor", "diagnostic"):
         assert word in p.stdout
@@ -80,7 +80,7 @@ def test_bench_backends_need_a_dblidarnet_network():
 @pytest.mark.slow
 @pytest.mark.skipif(not (SHARED_DATA / "semantickitti").is_dir(), reason="shared SemanticKITTI sample absent")
 def test_bench_cli_backends_table_with_the_shipped_network():
-    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "dblidarnet", "--fuser", "none", "--frames", "1",
+    p = _bench_cli(SHARED_DATA / "semantickitti", "--segmenter", "dblidarnet", "--fuser", "none", "--max-frames", "1",
                    "--backends", "--repeats", "1", timeout=600)
     assert p.returncode == 0, p.stderr
     for word in ("DBLiDARNet CPU inference", "plain", "fast-numba", "64x324", "64x512", "vs plain", "1 repeat(s)"):

@@ -8,10 +8,18 @@ from hypothesis import strategies as st
 
 from dtsbench.datasets.base import Frame
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.consistency import TemporalConsistency, consistency_of, flip_counts
+from dtsbench.metrics.consistency import TemporalConsistency, flip_counts
 from dtsbench.scan import Scan
 
 C = 4
+
+
+def consistency_of(frames, preds, num_classes, **options):
+    """One sequence's frames and the labels of each -> its ConsistencyResult."""
+    tc = TemporalConsistency(num_classes, **options)
+    for frame, pred in zip(frames, preds):
+        tc.update(frame, pred)
+    return tc.compute()
 
 
 def identity(prev: Scan, cur: Scan) -> np.ndarray:

@@ -94,7 +94,7 @@ def test_the_sim_to_real_page_is_what_its_json_writes(tmp_path):
 
 
 def test_describe_machine_reads_both_record_shapes():
-    from dtsbench.machine import describe_machine, machine
+    from dtsbench.runtime.machine import describe_machine, machine
 
     now = describe_machine(machine())
     assert "CPUs" in now and "load" in now

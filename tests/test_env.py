@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import dtsbench.env  # noqa: F401  (registers the ids)
 from dtsbench.agent import Agent
-from dtsbench.env import ENV_IDS, StreamEnv
+from dtsbench.env import StreamEnv, env_ids
 from dtsbench.errors import DataError, DtsbenchError, PluginError
 from dtsbench.fusers.none import NoFuser
 from dtsbench.metrics import ConfusionMatrix
@@ -52,12 +52,16 @@ def run_oracle(env: StreamEnv) -> tuple[list[float], ConfusionMatrix]:
     return rewards, env.confusion
 
 
-def test_every_id_registered():
-    assert set(ENV_IDS) == {
+def test_every_reader_of_the_registry_has_an_id():
+    from dtsbench import plugins
+
+    ids = env_ids()
+    assert set(ids) == {
         "dtsbench/KittiTracking-v0", "dtsbench/SemanticKitti-v0", "dtsbench/SqueezeSeg-v0",
-        "dtsbench/Folder-v0", "dtsbench/Synthetic-v0",
+        "dtsbench/Folder-v0", "dtsbench/Rosbag-v0", "dtsbench/Synthetic-v0",
     }
-    for env_id in ENV_IDS:
+    assert {fmt for fmt in ids.values() if fmt} == set(plugins.available("datasets"))
+    for env_id in ids:
         assert env_id in gym.registry
 
 

@@ -12,7 +12,7 @@ import pytest
 
 import dtsbench
 from dtsbench.errors import DtsbenchError, PluginError
-from dtsbench.evaluate import evaluate
+from dtsbench.evaluation.evaluate import evaluate
 from dtsbench.labels import IGNORE
 from dtsbench.metrics import ConfusionMatrix
 
@@ -208,35 +208,41 @@ def test_resume_skips_finished_sequences_and_gives_the_same_results(tmp_path):
         evaluate(ds, segmenter="oracle", fusers=["none"], out=out, progress=False)
 
 
+class Counts:
+    """A scorer's result: scans and car points, summed across sequences with ``+``."""
+
+    def __init__(self, scans=0, car=0):
+        self.scans, self.car = scans, car
+
+    def __add__(self, other):
+        return Counts(self.scans + other.scans, self.car + other.car)
+
+
 class CountScorer:
-    """An extra per-fuser scorer: counts scans and the share of points labelled car."""
+    """An extra per-fuser scorer: counts scans and the points labelled car."""
 
     name = "toy_score"
 
     def reset(self, sequence, classes, fusers):
-        self.fusers = fusers
-        self.n = {f: 0 for f in fusers}
-        self.car = {f: 0 for f in fusers}
+        self.counts = {f: Counts() for f in fusers}
         self.lat = []
 
-    def update(self, scan):
-        assert scan.frame.labels is not None  # scorers see the ground truth
-        for f in self.fusers:
-            self.n[f] += 1
-            self.car[f] += int((scan.step.labels[f] == 1).sum())
-        self.lat.append(scan.latency(self.fusers[0]))
+    def update(self, out):
+        assert out.frame.labels is not None  # scorers see the ground truth
+        for f, c in self.counts.items():
+            self.counts[f] = c + Counts(1, int((out.step.labels[f] == 1).sum()))
+        self.lat.append(out.latency(next(iter(self.counts))))
 
-    def result(self):
-        return {f: {"scans": self.n[f], "car_points": self.car[f]} for f in self.fusers}
+    def state(self):
+        return dict(self.counts)
 
-    def total(self, per_sequence):
-        out = {}
-        for seq in per_sequence:
-            for f, r in seq.items():
-                o = out.setdefault(f, {"scans": 0, "car_points": 0})
-                o["scans"] += r["scans"]
-                o["car_points"] += r["car_points"]
-        return out
+    @staticmethod
+    def fields(c, classes):
+        return {"toy_score": {"scans": c.scans, "car_points": c.car}}
+
+    @staticmethod
+    def restore(record):
+        return Counts(record["toy_score"]["scans"], record["toy_score"]["car_points"])
 
 
 def test_scorer_hook_results_land_in_records_and_totals(tmp_path):
@@ -304,7 +310,7 @@ def test_save_predictions_kitti_tracking_layout(tmp_path):
 
 def test_api_forwarder_and_max_frames():
     ds = ToyDataset(n_seqs=2, n_frames=5, n_points=50)
-    import dtsbench.evaluate  # noqa: F401  (the submodule import must not break dtsbench.evaluate(...))
+    import dtsbench.evaluation.evaluate  # noqa: F401  (the submodule import must not break dtsbench.evaluate(...))
 
     records = dtsbench.evaluate(ds, sequences=["0001"], segmenter="oracle", fusers="none", max_frames=2, progress=False)
     assert [r["sequence"] for r in records] == ["0001", "total"] and records[0]["scans"] == 2

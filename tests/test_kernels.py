@@ -1,5 +1,5 @@
 """Compiled kernels: a run that must compile says so in one line (terminal or not), and
-``python -m dtsbench.kernels`` builds numba's cache so that it need not."""
+``dtsbench kernels`` builds numba's cache so that it need not."""
 from __future__ import annotations
 
 import os
@@ -16,7 +16,7 @@ def _run(args, env, timeout=600):
 
 
 def test_cached_kernels_are_listed_and_inline_helpers_are_not():
-    from dtsbench.kernels import dispatchers
+    from dtsbench.runtime.kernels import dispatchers
 
     names = [n for n, _ in dispatchers()]
     assert "dtsbench.fusers.bayes._odds_step" in names
@@ -26,7 +26,7 @@ def test_cached_kernels_are_listed_and_inline_helpers_are_not():
 @pytest.mark.slow
 def test_empty_cache_is_announced_then_built(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
-    code = "from dtsbench.kernels import uncached; print(len(uncached()))"
+    code = "from dtsbench.runtime.kernels import uncached; print(len(uncached()))"
     p = _run(["-c", code], env)
     assert p.returncode == 0 and int(p.stdout) > 0, p.stderr
 
@@ -38,7 +38,7 @@ def test_empty_cache_is_announced_then_built(tmp_path):
     notices = [line for line in p.stderr.splitlines() if "numba kernels are not cached yet" in line]
     assert len(notices) == 1 and notices[0].startswith("dtsbench: ")
 
-    p = _run(["-m", "dtsbench.kernels"], env)
+    p = _run(["-m", "dtsbench.cli", "kernels"], env)
     assert p.returncode == 0, p.stderr
     assert "kernels cached" in p.stderr and "still uncached" not in p.stderr
     p = _run(["-c", code], env)

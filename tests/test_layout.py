@@ -1,15 +1,17 @@
 """The layout of the package: one direction of flow, and modules a reader can take in.
 
-The pipeline is reader (``datasets/``) -> stream (``scan``, ``env``) -> segmenter
-(``segmenters/``) -> fuser (``fusers/``) -> scorer (``metrics/``) -> report (``report``,
-``tables``, ``plots``), driven by the evaluation loop (``evaluation/``) and the command
+The pipeline is reader (``datasets/``, ``sim/``) -> Scan -> segmenter (``segmenters/``) -> fuser
+(``fusers/``) -> scorer (``metrics/``) -> outputs (``outputs/``), driven by the scan loop and
+the execution plan (``evaluation/``), training on top (``training/``), the command last
 (``cli/``). These tests read every module's import statements (``ast``, at any depth: a
-function-level import counts as much as a module-level one) and fail when:
+function-level import counts as much as a module-level one), draw the import graph, and fail when:
 
-* a module of ``dtsbench/metrics/`` imports anything above the scores (the agent, the
-  evaluation, the CLI): metrics take labels, ground truth and a schedule;
-* a module outside ``dtsbench/cli/`` imports the CLI (an ``if __name__ == "__main__":`` block,
-  the ``python -m`` entry point of a module, is the one place that may);
+* the graph has a cycle (two modules that import each other, directly or around a circle);
+* a module imports a higher layer of ``LAYERS`` than its own (an ``if __name__ == "__main__":``
+  block, the ``python -m`` entry point of a module, is the one place that may; at most
+  ``MAX_MAIN_BLOCKS`` of them);
+* a module of ``dtsbench/metrics/`` imports more than labels, ground truth and a schedule need;
+* more than ``MAX_TOP_MODULES`` modules sit at the package top;
 * a module is over ``MAX_LINES`` lines without a line starting ``Long because:`` in its module
   docstring that says why.
 """
@@ -23,6 +25,24 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "dtsbench"
 MAX_LINES = 450
 REASON = "Long because:"
+MAX_TOP_MODULES = 12
+MAX_MAIN_BLOCKS = 1
+
+LAYERS = (
+    ("dtsbench.errors",),
+    ("dtsbench.runtime", "dtsbench.data"),
+    ("dtsbench.labels", "dtsbench.scan", "dtsbench.projection", "dtsbench.plugins"),
+    ("dtsbench.datasets", "dtsbench.sim"),
+    ("dtsbench.segmenters", "dtsbench.fusers"),
+    ("dtsbench.metrics",),
+    ("dtsbench.agent",),
+    ("dtsbench.outputs",),
+    ("dtsbench.evaluation", "dtsbench.env"),
+    ("dtsbench.training",),
+    ("dtsbench",),
+    ("dtsbench.cli",),
+)
+"""The layers of the package from the bottom up: a module may import its own layer and those below."""
 
 METRICS_MAY_IMPORT = ("dtsbench.labels", "dtsbench.scan", "dtsbench.errors", "dtsbench.fusers.association",
                       "dtsbench.metrics")
@@ -142,3 +162,105 @@ def test_no_long_module_without_a_stated_reason():
 def test_the_exceptions_are_still_needed(path):
     assert path in _long_without_reason(), (
         f"{path} is no longer over {MAX_LINES} lines without a reason: remove it from LONG_ELSEWHERE")
+
+
+def _layer(name: str) -> int:
+    best, level = -1, None
+    for i, layer in enumerate(LAYERS):
+        for prefix in layer:
+            if _within(name, prefix) and len(prefix) > best:
+                best, level = len(prefix), i
+    if level is None:
+        raise AssertionError(f"{name} is in no layer of LAYERS: add its package there")
+    return level
+
+
+def _graph(skip_main: bool) -> dict[str, set[str]]:
+    """module -> the dtsbench modules it imports (a name imported from a module counts as the module)."""
+    names = {_name(p): p for p in _modules()}
+    out: dict[str, set[str]] = {}
+    for name, path in names.items():
+        deps = set()
+        for imported, _ in imports(path, skip_main=skip_main):
+            target = imported
+            while target and target not in names:
+                target = target.rpartition(".")[0]
+            if target and target != name:
+                deps.add(target)
+        out[name] = deps
+    return out
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_cycles_are_found():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycle():
+    cycles = _cycles(_graph(skip_main=False))
+    assert not cycles, "import cycles (break each by moving what both need below them):\n" + "\n".join(
+        " <-> ".join(c) for c in cycles)
+
+
+def test_nothing_imports_a_higher_layer():
+    bad = []
+    for path in _modules():
+        name = _name(path)
+        for imported, line in imports(path, skip_main=True):
+            if _within(imported, "dtsbench") and _layer(imported) > _layer(name):
+                bad.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {name} (layer {_layer(name)}) imports "
+                           f"{imported} (layer {_layer(imported)})")
+    assert not bad, "imports that climb (LAYERS, from the bottom up):\n" + "\n".join(bad)
+
+
+def test_at_most_one_main_block_climbs():
+    blocks = []
+    for path in _modules():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        if any(_is_main_block(node) for node in ast.walk(tree)):
+            climbs = [n for n, _ in imports(path) if _within(n, "dtsbench") and _layer(n) > _layer(_name(path))]
+            if climbs:
+                blocks.append(_name(path))
+    assert len(blocks) <= MAX_MAIN_BLOCKS, f"main blocks that import a higher layer: {blocks}"
+
+
+def test_the_package_top_is_small():
+    top = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert len(top) <= MAX_TOP_MODULES, f"{len(top)} modules at the package top (at most {MAX_TOP_MODULES}): {top}"

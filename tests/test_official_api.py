@@ -132,7 +132,7 @@ def test_semantic_kitti_19_iou_and_official_miou_equal_the_apis(tmp_path):
 
 
 def test_only_semantic_kitti_19_records_carry_an_official_miou(tmp_path):
-    from dtsbench.evaluate import evaluate
+    from dtsbench.evaluation.evaluate import evaluate
 
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=1, n_frames=2, n_points=300)
     recs = evaluate(root, segmenter="oracle", fusers="none", classes="objects", progress=False)

@@ -11,8 +11,9 @@ import sys
 import pytest
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.evaluate import evaluate
-from dtsbench.parallel import parse_workers, usable_cores
+from dtsbench.evaluation.evaluate import evaluate
+from dtsbench.evaluation.plan import parse_workers
+from dtsbench.runtime.threads import usable_cores
 
 from toydata_benchmark import write_semantic_kitti
 
@@ -63,7 +64,7 @@ def test_parse_workers():
 
 def test_one_worker_starts_no_ray(tmp_path):
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=2, n_points=100, seed=1)
-    code = ("import sys; from dtsbench.evaluate import evaluate; "
+    code = ("import sys; from dtsbench.evaluation.evaluate import evaluate; "
             f"evaluate({str(root)!r}, segmenter='oracle', fusers='none,bayes', progress=False, workers=1); "
             "print('ray' in sys.modules)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -195,7 +196,7 @@ def test_bench_workers_cli_one_run_side_by_side(tmp_path):
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=9)
     save = tmp_path / "scaling.json"
     p = subprocess.run([sys.executable, "-m", "dtsbench.cli", "bench", "--data", str(root), "--segmenter", "oracle",
-                        "--fuser", "none,bayes", "--workers", "1,2", "--frames", "3", "--save", str(save)],
+                        "--fuser", "none,bayes", "--workers", "1,2", "--max-frames", "3", "--save", str(save)],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "scaling" in p.stdout and "identical records" in p.stdout
@@ -212,7 +213,7 @@ def test_local_workers_run_at_the_callers_priority():
     got 3-4 % of a core each (an evaluate beside two training runs, 2026-12-18). The local
     instance's workers must have the niceness of the process that started them (here 3)."""
     code = ("import os\n"
-            "from dtsbench.parallel import RaySession\n"
+            "from dtsbench.evaluation.cluster import RaySession\n"
             "with RaySession(num_cpus=1) as ray:\n"
             "    f = ray.remote(lambda: os.nice(0))\n"
             "    print('worker', ray.get(f.remote()), 'driver', os.nice(0))\n")
@@ -226,7 +227,7 @@ def test_auto_workers_run_here_when_a_local_ray_does_not_start(tmp_path, monkeyp
     """--workers auto on a busy machine: Ray's start-up timed out (a bare Exception from ray.init,
     seen 2026-12-18 under load 5 on 2 cores) and the run ended in a traceback. Now the sequences
     run in this process, said in one line, with the records of --workers 1."""
-    from dtsbench import parallel
+    from dtsbench.evaluation.plan import Plan
 
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=2, n_frames=3, n_points=200, seed=4)
     want = evaluate(str(root), segmenter="oracle", fusers="none,bayes", progress=False, workers=1)
@@ -234,7 +235,7 @@ def test_auto_workers_run_here_when_a_local_ray_does_not_start(tmp_path, monkeyp
     def timed_out(*a, **k):
         raise Exception("The current node timed out during startup.")
 
-    monkeypatch.setattr(parallel, "plan_workers", lambda workers, address, lengths: 2)
+    monkeypatch.setattr("dtsbench.evaluation.evaluate.make_plan", lambda *a, **k: Plan("ray", 2, 1))
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", timed_out)
     got = evaluate(str(root), segmenter="oracle", fusers="none,bayes", progress=False, workers=None,

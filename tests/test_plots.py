@@ -6,7 +6,7 @@ import struct
 import numpy as np
 import pytest
 
-from dtsbench import plots
+from dtsbench.outputs import charts, plots
 from dtsbench.labels import IGNORE, OBJECT_COLORS, OBJECTS
 
 
@@ -108,13 +108,13 @@ def test_bars_with_gain_and_streaming(tmp_path):
     for s, (a, b) in {"0000": (0.5, 0.6), "0001": (0.4, 0.38), "all": (0.45, 0.5)}.items():
         recs.append(dict(sequence=s, fuser="none", miou=a, flip_rate=0.04, stream_miou=a - 0.1))
         recs.append(dict(sequence=s, fuser="bayes", miou=b, flip_rate=0.01, stream_miou=None))
-    out = plots.figure_bars(recs, tmp_path / "bars.png", stream_key="stream_miou")
+    out = charts.figure_bars(recs, tmp_path / "bars.png", stream_key="stream_miou")
     w, h = png_size(out)
     assert h == 640 and w >= 600 and out.stat().st_size > 5_000
     img = pixels(out)
     assert count_colour(img, (0x6a / 255, 0x3d / 255, 0x9a / 255)) > 100  # the bayes bars
     with pytest.raises(ValueError):
-        plots.figure_bars([], tmp_path / "x.png")
+        charts.figure_bars([], tmp_path / "x.png")
 
 
 def test_colour_index_rules():

@@ -1,11 +1,11 @@
-"""Plain progress lines (dtsbench.progress): a heartbeat line while nothing advances, so a run that
+"""Plain progress lines (dtsbench.runtime.progress): a heartbeat line while nothing advances, so a run that
 waits (compiling kernels, starting Ray workers) never falls silent for longer than the interval."""
 from __future__ import annotations
 
 import io
 import time
 
-from dtsbench.progress import Bar, PlainLines, progress_bar
+from dtsbench.runtime.progress import Bar, PlainLines, progress_bar
 
 
 def test_plain_lines_beat_while_a_step_takes_long(monkeypatch):

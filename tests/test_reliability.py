@@ -304,13 +304,13 @@ def test_a_killed_run_does_not_leave_the_out_folder_held(tmp_path):
 def test_the_api_holds_out_too(tmp_path):
     """evaluate() refuses a folder another process holds (the CLI and the API share the lock)."""
     from dtsbench.errors import DtsbenchError
-    from dtsbench.evaluate import evaluate
+    from dtsbench.evaluation.evaluate import evaluate
 
     data = semantic(tmp_path, n_seqs=1, n_frames=2)
     out = tmp_path / "run"
     out.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from dtsbench.atomic import folder_lock\n"
+        "import sys, time; from dtsbench.runtime.atomic import folder_lock\n"
         f"with folder_lock({str(out)!r}):\n    print('held', flush=True); time.sleep(60)")],
         stdout=subprocess.PIPE, text=True)
     try:
@@ -468,7 +468,7 @@ def test_resume_refuses_a_checkpoint_replaced_at_the_same_path(tmp_path):
 
 def test_fingerprints_cover_the_loaded_checkpoint_and_the_dtsbench_version(tmp_path):
     from dtsbench.agent import build_agent
-    from dtsbench.evaluate import fingerprints
+    from dtsbench.evaluation.resume import fingerprints
 
     seg = tmp_path / "seg.py"
     seg.write_text(WEIGHTED_SEGMENTER)
@@ -754,7 +754,7 @@ def test_iou_png_is_written_after_every_sequence(tmp_path):
 
 
 def test_write_results_syncs_both_files_and_replaces_the_json_last(tmp_path, monkeypatch):
-    from dtsbench.report import write_results
+    from dtsbench.outputs.results import write_results
 
     synced, replaced = [], []
     real_fsync, real_replace = os.fsync, os.replace
@@ -796,19 +796,16 @@ def test_without_a_terminal_progress_is_plain_lines(tmp_path):
 def test_inspect_evaluate_and_bench_spell_sequence_and_max_frames_alike(tmp_path):
     data = semantic(tmp_path, n_seqs=2, n_frames=3, n_points=100)
     a = _inspect_json(run("inspect", data, "--json", "--sequence", "01", "--max-frames", "2"))
-    b = _inspect_json(run("inspect", data, "--json", "--sequences", "01", "--limit", "2"))
-    assert a == b and [s["id"] for s in a["sequences"]] == ["01"] and a["sequences"][0]["scans_read"] == 2
+    assert [s["id"] for s in a["sequences"]] == ["01"] and a["sequences"][0]["scans_read"] == 2
     assert [s["id"] for s in _inspect_json(run("inspect", data, "--json", "-s", "00,01"))["sequences"]] == ["00", "01"]
-    for flag in ("--sequence", "--sequences"):
-        out = tmp_path / flag.strip("-")
-        p = run(*evaluate_args(data, out, flag, "01", "--max-frames", "2"))
-        assert p.returncode == 0, p.stderr
-        recs = json.loads((out / "results.json").read_text())["records"]
-        assert [(r["sequence"], r["scans"]) for r in recs] == [("01", 2)]
-    for flag in ("--max-frames", "--frames"):
-        p = run("bench", "--data", data, "--segmenter", "oracle", "--sequence", "01", flag, "1", "--json")
-        assert p.returncode == 0, p.stderr
-        assert json.loads(p.stdout)["scans"] == 1
+    out = tmp_path / "sequence"
+    p = run(*evaluate_args(data, out, "--sequence", "01", "--max-frames", "2"))
+    assert p.returncode == 0, p.stderr
+    recs = json.loads((out / "results.json").read_text())["records"]
+    assert [(r["sequence"], r["scans"]) for r in recs] == [("01", 2)]
+    p = run("bench", "--data", data, "--segmenter", "oracle", "--sequence", "01", "--max-frames", "1", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["scans"] == 1
 
 
 @pytest.mark.parametrize("made", [False, True], ids=["cache-unwritable", "benchmark-folder-unwritable"])

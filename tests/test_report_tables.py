@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from dtsbench.tables import TABLE_WIDTH, iou_table, temporal_table, totals_table
+from dtsbench.outputs.tables import TABLE_WIDTH, iou_table, temporal_table, totals_table
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,7 +69,7 @@ def test_many_fusers_on_the_paper_classes_stay_narrow():
 
 
 def test_change_by_sequence_pairs_each_sequence_and_skips_the_unpaired():
-    from dtsbench.tables import change_by_sequence
+    from dtsbench.outputs.tables import change_by_sequence
 
     recs = [{"sequence": "0001", "fuser": "none", "iou": {"car": 0.5, "cyclist": None}},
             {"sequence": "0001", "fuser": "bayes", "iou": {"car": 0.625, "cyclist": 0.2}},

@@ -1,4 +1,4 @@
-"""Rerun recordings of a run (dtsbench.recording; evaluate / render --rerun), read back with Rerun's own API."""
+"""Rerun recordings of a run (dtsbench.outputs.recording; evaluate / render --rerun), read back with Rerun's own API."""
 from __future__ import annotations
 
 import sys
@@ -12,7 +12,7 @@ import dtsbench  # noqa: E402
 from dtsbench.cli import main  # noqa: E402
 from dtsbench.fusers.association import associate  # noqa: E402
 from dtsbench.labels import IGNORE, OBJECTS  # noqa: E402
-from dtsbench.recording import RerunRecorder, read_recording  # noqa: E402
+from dtsbench.outputs.recording import RerunRecorder, read_recording  # noqa: E402
 from dtsbench.scan import Scan  # noqa: E402
 from readers_fixtures import SEMKITTI  # noqa: E402
 

@@ -483,7 +483,7 @@ def test_evaluate_semantic_kitti_bag_gives_the_folders_labels(semkitti_bags, tmp
                  "--save-predictions", str(tmp_path / "pb"), "--topic", "/points", "--fixed-frame", "map",
                  *common]) == 0
     capsys.readouterr()
-    from dtsbench.evaluate import PredictionWriter
+    from dtsbench.outputs.predictions import PredictionWriter
 
     to_semantic_kitti = PredictionWriter(dtsbench.open_dataset(SEMKITTI), tmp_path).inverse  # the folder's ids
     for fuser in ("none", "bayes"):

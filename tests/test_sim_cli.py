@@ -74,7 +74,7 @@ FROZEN_BY_CPU = {
 
 
 def _avx512_flags() -> tuple[str, ...]:
-    from dtsbench.machine import cpu_model_and_flags
+    from dtsbench.runtime.machine import cpu_model_and_flags
 
     return tuple(sorted(f for f in cpu_model_and_flags()[1] if f.startswith("avx512")))
 

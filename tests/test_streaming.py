@@ -277,6 +277,7 @@ class _Copy:
 
 
 def _drive(scorer, sequences):
+    """Each sequence through the scorer; per sequence {fuser: the record fields of its result}."""
     from dtsbench.labels import OBJECTS
 
     results = []
@@ -285,8 +286,18 @@ def _drive(scorer, sequences):
         for f in frames:
             probs = np.eye(C, dtype=np.float32)[np.where(f.labels < 0, 0, f.labels)]
             scorer.update(_Scored(f, _Step(probs, {"copy": probs.argmax(1)}, 0.001)))
-        results.append(scorer.result())
+        results.append({fuser: scorer.fields(r, OBJECTS) for fuser, r in scorer.state().items()})
     return results
+
+
+def _total(scorer, per_seq, fuser):
+    """The fields of the sum of the results restored from each sequence's record (as the totals)."""
+    import functools
+    import operator
+
+    from dtsbench.labels import OBJECTS
+
+    return scorer.fields(functools.reduce(operator.add, [scorer.restore(s[fuser]) for s in per_seq]), OBJECTS)
 
 
 def test_evaluate_scorers_merge_sequences_into_totals():
@@ -307,7 +318,7 @@ def test_evaluate_scorers_merge_sequences_into_totals():
     stream = StreamingIoUScorer(make, stage_ms={"segment": 230.0}, associate=identity)
     per_seq = json.loads(json.dumps(_drive(stream, [fa, fb])))  # as read back from results.json
     assert [m.updates for m in made] == [5, 5]  # the replayed fuser saw only the scans taken
-    total = stream.total(per_seq)["copy"]
+    total = _total(stream, per_seq, "copy")["streaming"]
     whole = StreamingScorer(C, associate=identity)
     for frames in (fa, fb):
         for f in frames:
@@ -319,9 +330,9 @@ def test_evaluate_scorers_merge_sequences_into_totals():
 
     cons = ConsistencyScorer(n=3, associate=identity)
     per_seq = json.loads(json.dumps(_drive(cons, [fa, fb])))
-    tot = cons.total(per_seq)["copy"]
+    tot = _total(cons, per_seq, "copy")["consistency"]
     assert tot["flip_rate"] == 0.0 and tot["vc3"] == 1.0  # the oracle's labels never flip
-    pairs = sum(np.asarray(s["copy"]["counts"]["windows"])[0].sum() for s in per_seq)
+    pairs = sum(np.asarray(s["copy"]["consistency"]["counts"]["windows"])[0].sum() for s in per_seq)
     assert np.asarray(tot["counts"]["windows"])[0].sum() == pairs > 0
 
 
@@ -332,13 +343,13 @@ def test_measured_latency_scorer_and_speed():
     offline = offline_iou(frames, Oracle(frames))
     # measured: 10 ms segment (from the evaluation's timings) + the replayed fuser's own time
     fast = StreamingIoUScorer(lambda: {"copy": _Copy()}, latency="measured", associate=identity)
-    rec = _drive(fast, [frames])[0]["copy"]
+    rec = _drive(fast, [frames])[0]["copy"]["streaming"]
     assert rec["stream_scans_processed"] == 10
     np.testing.assert_array_equal(_iou_of(rec), offline)
     # simulated 400 ms at speed 8 is 50 ms: in time for every scan
     quick = StreamingIoUScorer(lambda: {"copy": _Copy()}, stage_ms={"segment": 400.0}, speed=8,
                                associate=identity)
-    rec = _drive(quick, [frames])[0]["copy"]
+    rec = _drive(quick, [frames])[0]["copy"]["streaming"]
     assert rec["stream_latency_ms"] == 50.0 and rec["stream_missing_fraction"] == 0.0
     with pytest.raises(ValueError, match="segment"):
         StreamingIoUScorer(lambda: {}, stage_ms={"fuse": 3.0})

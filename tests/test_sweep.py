@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.sweep import parse_grid, settings, setting_name
+from dtsbench.evaluation.sweep import parse_grid, settings, setting_name
 
 from toydata_benchmark import write_semantic_kitti
 
@@ -44,7 +44,7 @@ def test_sweep_equals_live_fusers_and_resumes(tmp_path):
         assert (out / f).stat().st_size > 0
     assert (out / "sweep.csv").read_text().splitlines()[0].startswith("clamp,gate,miou,gain_vs_none")
 
-    from dtsbench.evaluate import evaluate
+    from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.fusers.bayes import BayesFuser
 
     for clamp in (3, 10):

@@ -155,13 +155,10 @@ def inspect(
     ),
     format: Format = None,
     sequence: Optional[list[str]] = typer.Option(
-        None, "--sequence", "--sequences", "-s",
-        help="Only this sequence (repeat or comma-separate for several). Default: all. --sequences: the same."
+        None, "--sequence", "-s", help="Only this sequence (repeat or comma-separate for several). Default: all."
     ),
     limit: Optional[int] = typer.Option(
-        None, "--max-frames", "--limit", min=1,
-        help="Read at most this many scans per sequence (for a quick look at a big set). --limit: the same "
-             "(old spelling)."
+        None, "--max-frames", min=1, help="Read at most this many scans per sequence (for a quick look at a big set)."
     ),
     progress: Progress = None,
 ) -> None:

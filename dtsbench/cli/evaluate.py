@@ -42,9 +42,8 @@ def evaluate(
     benchmark: Benchmark = None,
     split: Split = "test",
     data_format: Format = None,
-    sequences: Optional[list[str]] = typer.Option(None, "--sequence", "--sequences", "-s",
-                                                  help="Sequence ids to run (repeat or comma-separate; default all). "
-                                                       "--sequences: the same (old spelling)."),
+    sequences: Optional[list[str]] = typer.Option(None, "--sequence", "-s",
+                                                  help="Sequence ids to run (repeat or comma-separate; default all)."),
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
@@ -56,6 +55,10 @@ def evaluate(
                                             "Rerun with the same folder to resume."),
     save_predictions: Optional[Path] = typer.Option(None, "--save-predictions",
                                                     help="Write each scan's labels as .label files in the data's own format here."),
+    save_probabilities: Optional[Path] = typer.Option(
+        None, "--save-probabilities", help="Write each scan's segmenter probabilities here (float16 .npz, one file a "
+                                           "scan, sequences/SEQ/probabilities/FRAME.npz): --segmenter predictions "
+                                           "--segmenter-opt path=DIR replays them through any fuser."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="At most N scans per sequence."),
     progress: Progress = None,
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON instead of tables."),
@@ -86,17 +89,6 @@ def evaluate(
     rerun: Rerun = None,
     workers: Workers = "auto",
     ray_address: RayAddress = None,
-    pipeline: bool = typer.Option(False, "--pipeline/--no-pipeline",
-                                  help="With --workers 1: segment scan t+1 in a second thread while the fusers run "
-                                       "on scan t (the same results); pair it with --segmenter-opt threads=1 and "
-                                       "NUMBA_NUM_THREADS=1 so that each stage has one core (docs/scaling.md)."),
-    segment_workers: int = typer.Option(0, "--segment-workers", min=0,
-                                        help="In this process: segment the next N scans at once, each on one "
-                                             "thread with its own copy of the segmenter, while the fusers run on "
-                                             "this scan (scan-parallel; the same results). 0 (default): in "
-                                             "this process that is chosen anyway where it helps (--workers auto, "
-                                             "a scan per core for DBLiDARNet and the projection baseline; "
-                                             "docs/scaling.md)."),
 ) -> None:
     """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
 
@@ -104,78 +96,52 @@ def evaluate(
 
     Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the default embedded benchmark's test split (generated into the cache on first use).
     """
-    from dtsbench.evaluate import evaluate as run_evaluate
-    from dtsbench.report import load_results
-    from dtsbench.tables import extra_tables, iou_table, totals_table
+    from dtsbench.evaluation.evaluate import evaluate as run_evaluate
+    from dtsbench.evaluation.plan import parse_workers
+    from dtsbench.evaluation.scorers import evaluation_scorers
+    from dtsbench.outputs.tables import extra_tables, iou_table, temporal_table, totals_table
+    from dtsbench.runtime.atomic import folder_lock
+    from dtsbench.runtime.kernels import announce
 
     fusers = parse_fusers(fuser)
-    from dtsbench.errors import DtsbenchError
-    from dtsbench.parallel import parse_workers
-
-    n_workers = parse_workers(workers)
-    if rerun is not None and n_workers is None and ray_address is None:
-        n_workers = 0   # one recording in scan order: this process (on the free cores), no Ray
-    if rerun is not None and (n_workers not in (0, 1) or ray_address is not None):
-        raise DtsbenchError("--rerun writes one recording in scan order: run it with --workers 1")
     bag_options(ctx, topic, fixed_frame)
-    from dtsbench.kernels import announce
-
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
-    from dtsbench.atomic import folder_lock
-
     # --out is held from its first read (stage times to resume) to the tables printed from it
     ctx.with_resource(folder_lock(out))
     command = " ".join(["dtsbench", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("dtsbench", "__main__.py") \
         else " ".join(sys.argv)
-    # Temporal consistency (always) and streaming IoU (--clock stream, the fusers replayed on the clock).
-    from dtsbench.evaluation.scorers import evaluation_scorers
-
-    seg_opts_parsed = parse_opts(segmenter_opt, "--segmenter-opt")
-    fuser_opts_parsed = parse_fuser_opts(fuser_opt, fusers)
-    scorers = evaluation_scorers(
-        fusers, fuser_opts_parsed, clock=clock, latency=latency, speed=speed, stage_ms=stage_ms, vc_n=vc_n,
-        out=out, log=lambda m: typer.echo(m, err=True),
-        bench_options=dict(data=data, benchmark=benchmark, split=split, format=data_format, classes=classes,
-                           segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
-                           sequence=(split_list(sequences) or [None])[0]))
-    if rerun is not None:  # the recording is fed like a scorer (dtsbench.recording)
-        from dtsbench.recording import RerunRecorder
+    seg_opts = parse_opts(segmenter_opt, "--segmenter-opt")
+    fuser_opts = parse_fuser_opts(fuser_opt, fusers)
+    # temporal consistency always; streaming IoU with --clock stream (the fusers replayed on the clock)
+    scorers = evaluation_scorers(fusers, fuser_opts, clock=clock, latency=latency, speed=speed, stage_ms=stage_ms,
+                                 vc_n=vc_n)
+    if rerun is not None:  # the recording follows the scans like a scorer (dtsbench.outputs.recording)
+        from dtsbench.outputs.recording import RerunRecorder
 
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.close)
         scorers = [*scorers, recorder]
-    run_evaluate(
+    results = run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
-        segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
-        fusers=fusers, fuser_opts=fuser_opts_parsed, classes=classes, out=out,
-        save_predictions=save_predictions, max_frames=max_frames, progress=progress, command=command,
-        format=data_format, scorers=scorers, workers=n_workers, ray_address=ray_address,
-        pipeline=segment_workers if segment_workers else pipeline,
-    )
-    results = load_results(out)
-    if figures:
-        from dtsbench.evaluation.figures import evaluation_figures
-
-        evaluation_figures(out, results, data=data, benchmark=benchmark, split=split, format=data_format,
-                           classes=classes, segmenter=segmenter, segmenter_opts=seg_opts_parsed, weights=weights,
-                           fusers=fusers, fuser_opts=fuser_opts_parsed)
+        segmenter=segmenter, segmenter_opts=seg_opts, weights=weights, fusers=fusers, fuser_opts=fuser_opts,
+        classes=classes, out=out, save_predictions=save_predictions, save_probabilities=save_probabilities,
+        max_frames=max_frames, progress=progress, command=command, format=data_format, scorers=scorers,
+        workers=parse_workers(workers), ray_address=ray_address, figures=figures,
+        log=lambda m: typer.echo(m, err=True))
     if as_json:
-        typer.echo(json.dumps(results["records"] + results["totals"], indent=1))
+        typer.echo(json.dumps(results, indent=1))
         return
-    tables = [iou_table(results["records"], results["totals"]),
-              totals_table(results["totals"], results["class_names"])]
+    tables = [iou_table(results.records, results.totals), totals_table(results.totals, results.class_names)]
     console = _console(max(_table_width(t) for t in tables))
     for t in tables:
         console.print(t)
-    from dtsbench.tables import temporal_table
-
-    temporal = temporal_table(results["records"], results["totals"])
+    temporal = temporal_table(results.records, results.totals)
     if temporal is not None:
         console.print(temporal)
     shown = ("consistency", "streaming") if temporal is not None else ()
-    for t in extra_tables(results["totals"], exclude=shown):
+    for t in extra_tables(results.totals, exclude=shown):
         console.print(t)
     console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
                   + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else "")
@@ -196,8 +162,7 @@ def bench(
     fuser: Fusers = "none",
     fuser_opt: FuserOpts = None,
     classes: Classes = None,
-    frames: int = typer.Option(50, "--max-frames", "--frames", "-n", min=1,
-                               help="Scans to time (after 2 warm-up scans). --frames: the same (old spelling)."),
+    frames: int = typer.Option(50, "--max-frames", "-n", min=1, help="Scans to time (after 2 warm-up scans)."),
     sensor_hz: float = typer.Option(10.0, "--sensor-hz", help="Sensor rate for the real-time factor."),
     as_json: bool = typer.Option(False, "--json", help="Print the timings as JSON."),
     backends: bool = typer.Option(False, "--backends", help="Also time DBLiDARNet's CPU inference backends (plain module, fast, fast-numba) side by side on its view's size and 64x512, batch 1, float32: median ms, ratio to plain, largest logit difference."),
@@ -212,24 +177,17 @@ def bench(
     save: Optional[Path] = typer.Option(None, "--save", help="With --workers: also write the result (date, machine, "
                                                              "load, scans/s, scaling) to this JSON file."),
     progress: Progress = None,
-    segment_workers: Optional[int] = typer.Option(None, "--segment-workers", min=0,
-                                        help="Segment the next N scans ahead, each on one thread with its own copy "
-                                             "of the segmenter, while the fusers run on this scan; the stage times "
-                                             "are then each thread's latency and the wall clock per scan the "
-                                             "throughput. 0: one stage after another. Default: what evaluate does "
-                                             "in one process (a scan per core for DBLiDARNet and the projection "
-                                             "baseline, else 0)."),
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.
 
     Prints the median ms and scans/s of every stage and the real-time factor against the sensor (10 Hz: a factor of 1 keeps up exactly). The projection is timed apart, for the segmenter's own view (else the full 360-degree view); a segmenter projects inside its predict, so it is not added to the end-to-end time.
     """
-    from dtsbench.evaluate import bench as run_bench
-    from dtsbench.tables import bench_table
+    from dtsbench.evaluation.bench import bench as run_bench
+    from dtsbench.outputs.tables import bench_table
+    from dtsbench.runtime.kernels import announce
 
     fusers = parse_fusers(fuser)
     bag_options(ctx, topic, fixed_frame)
-    from dtsbench.kernels import announce
 
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if workers is not None:
@@ -242,14 +200,14 @@ def bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
         fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format, backends=backends, backend_repeats=repeats, segment_workers=segment_workers,
+        format=data_format, backends=backends, backend_repeats=repeats,
     )
     if as_json:
         typer.echo(json.dumps(result, indent=1))
     else:
         _console(100).print(bench_table(result))
         if "backends" in result:
-            from dtsbench.tables import backends_table
+            from dtsbench.outputs.tables import backends_table
 
             _console(100).print(backends_table(result["backends"]))
 
@@ -258,7 +216,8 @@ def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: 
     """``dtsbench bench --workers 1,2``: the evaluation once per worker count, side by side."""
     from dtsbench.errors import DtsbenchError
     from dtsbench.evaluation.bench_workers import bench_workers, workers_table
-    from dtsbench.parallel import parse_workers, usable_cores
+    from dtsbench.evaluation.plan import parse_workers
+    from dtsbench.runtime.threads import usable_cores
 
     counts = []
     for item in split_list([workers]) or []:
@@ -269,7 +228,7 @@ def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: 
     show = sys.stderr.isatty() if progress is None else progress
     result = bench_workers(counts, progress=show, command="dtsbench bench --workers", **kwargs)
     if save is not None:
-        from dtsbench.atomic import atomic_write_text
+        from dtsbench.runtime.atomic import atomic_write_text
 
         atomic_write_text(save, json.dumps(result, indent=1) + "\n")
     if as_json:

@@ -1,7 +1,7 @@
 """``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view).
 
 The command only parses its options: ``dtsbench.evaluation.figures.render_window`` runs the
-agent over frames A:B of one sequence and ``dtsbench.plots.draw_window`` writes ``strip.png``
+agent over frames A:B of one sequence and ``dtsbench.outputs.plots.draw_window`` writes ``strip.png``
 and ``bev.png`` (the same functions make the figures of ``dtsbench evaluate --figures``).
 """
 from __future__ import annotations
@@ -69,24 +69,24 @@ def render(
     the first fuser's labels and its errors.
 
     With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number of them; the PNGs
-    are drawn only when the window fits a strip), see dtsbench.recording.
+    are drawn only when the window fits a strip), see dtsbench.outputs.recording.
     """
     from dtsbench.cli.options import parse_fuser_opts, parse_fusers, parse_opts
     from dtsbench.evaluation.figures import render_window
     from dtsbench.evaluation.resolve import open_agent
-    from dtsbench.plots import draw_window
+    from dtsbench.outputs.plots import draw_window
 
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:
         raise DtsbenchError(f"--frames {frames}: at most {MAX_STRIP} scans fit a strip")
     bag_options(ctx, topic, fixed_frame)
-    recorder = on_step = None
+    recorder = on_scan = None
     if rerun is not None:
-        from dtsbench.recording import RerunRecorder
+        from dtsbench.outputs.recording import RerunRecorder
 
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.close)
-        on_step = recorder.window_step
+        on_scan = recorder.window_scan
     if view is not None:
         from dtsbench.projection import VIEWS
 
@@ -99,7 +99,7 @@ def render(
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
-    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view, on_step=on_step)
+    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view, on_scan=on_scan)
     if recorder is not None:
         recorder.close()
         typer.echo(str(rerun))

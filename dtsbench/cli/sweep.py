@@ -17,7 +17,7 @@ def sweep(
     benchmark: Benchmark = None,
     split: Split = "test",
     data_format: Format = None,
-    sequences: Optional[list[str]] = typer.Option(None, "--sequences", "-s", help="Sequence ids (default all)."),
+    sequences: Optional[list[str]] = typer.Option(None, "--sequence", "-s", help="Sequence ids (repeat or comma-separate; default all)."),
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
@@ -43,8 +43,8 @@ def sweep(
 
     from dtsbench.cli.evaluate import _console
     from dtsbench.errors import DtsbenchError
-    from dtsbench.parallel import parse_workers
-    from dtsbench.sweep import parse_grid, sweep as run_sweep
+    from dtsbench.evaluation.plan import parse_workers
+    from dtsbench.evaluation.sweep import parse_grid, sweep as run_sweep
 
     if "," in fuser:
         raise DtsbenchError("--fuser: sweep one fuser at a time")

@@ -27,7 +27,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from dtsbench.atomic import atomic_write_with
+from dtsbench.runtime.atomic import atomic_write_with
 from dtsbench.errors import DataError
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")

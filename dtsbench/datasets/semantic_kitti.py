@@ -42,22 +42,12 @@ from dtsbench.datasets.calib import read_odometry_calib
 from dtsbench.datasets.io import cannot_read, check_rigid, finite_points, warn_ignored, frame_number, list_frames, read_bin, read_label, read_matrix_lines
 from dtsbench.datasets.oxts import relative_to_first
 from dtsbench.errors import DataError
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet, get_class_set, load_yaml, register_class_set
+from dtsbench.labels import IGNORE, OBJECTS, SEMANTIC_KITTI_19, ClassSet, get_class_set, load_yaml
 from dtsbench.scan import Scan
 
 CLASS_SETS = ("objects", "semantic-kitti-19")
 
 
-def _semantic_kitti_19() -> ClassSet:
-    cfg = load_yaml("semantic-kitti")
-    inv = cfg["learning_map_inv"]
-    ids = sorted(k for k in inv if k != 0)
-    names = tuple(cfg["labels"][inv[k]] for k in ids)
-    colors = tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids)  # BGR -> RGB
-    return ClassSet(name="semantic-kitti-19", names=names, colors=colors)
-
-
-SEMANTIC_KITTI_19 = register_class_set(_semantic_kitti_19())
 """The official 19-class SemanticKITTI task, ids 0..18 (car, bicycle, ..., traffic-sign)."""
 
 

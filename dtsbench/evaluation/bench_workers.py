@@ -7,14 +7,16 @@ import time
 from typing import Any, Iterable
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.machine import machine
-from dtsbench.parallel import RaySession, single_thread
+from dtsbench.evaluation.cluster import RaySession
+from dtsbench.evaluation.evaluate import evaluate
+from dtsbench.evaluation.records import versions
+from dtsbench.runtime.machine import machine
+from dtsbench.runtime.threads import one_thread_process
 
 
 def _warm_worker(hold_s: float) -> int:
-    single_thread()
-    import dtsbench.evaluate  # noqa: F401  (and torch, numpy, the plugins' registry)
-    import torch  # noqa: F401
+    one_thread_process()
+    import dtsbench.evaluation.evaluate  # noqa: F401  (and torch, numpy, the plugins' registry)
 
     time.sleep(hold_s)  # held a while, so that each warm-up task lands on a worker of its own
     return os.getpid()
@@ -31,8 +33,6 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     ``identical`` tells whether every count gave the same records (timings aside).
     """
     from datetime import datetime, timezone
-
-    from dtsbench.evaluate import evaluate
 
     counts = [int(c) for c in counts]
     if not counts or min(counts) < 1:
@@ -84,8 +84,6 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
 
 
 def _versions() -> dict[str, str]:
-    from dtsbench.evaluate import versions
-
     out = versions()
     try:
         from importlib.metadata import version

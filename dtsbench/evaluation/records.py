@@ -1,22 +1,31 @@
-"""The records of an evaluation: one per (sequence, segmenter, fuser) and the ``"total"`` ones.
+"""The records of an evaluation: one per (sequence, segmenter, fuser), and the ``"total"`` ones.
 
-A record holds the class IoU and mIoU from the sequence's confusion matrix, the scan counts,
-the median and mean per-stage times and the matrix itself (``make_record``); a total sums the
-matrices of its fuser over the sequences before dividing (``total_records``), and takes each
-extra scorer's ``total`` of its per-sequence results.
+A record holds what the scorers made of that fuser on that sequence (``IoUScorer``: class IoU,
+mIoU, the confusion matrix; consistency; streaming), the scan counts and the median and mean
+per-stage times. A total holds the fields of the scorers' results summed over the sequences
+(each restored from its record: intersections and unions are summed before dividing) and the
+times of all their scans.
 """
 from __future__ import annotations
 
+import functools
+import operator
 import os
 import sys
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from dtsbench.evaluation.scorers import IoUScorer, is_sink
 from dtsbench.labels import ClassSet
-from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
+from dtsbench.metrics.confusion import scored_classes
 
 RESULTS_VERSION = 1
+
+ORDER = ("sequence", "segmenter", "fuser", "diagnostic", "classes", "scored_classes", "iou", "miou",
+         "miou_official", "scans", "scored_scans", "scored_points", "timings_ms", "timings_mean_ms",
+         "scans_per_s", "confusion")
+"""The keys of a record in the order results.json has them (the scorers' other fields follow)."""
 
 
 def versions() -> dict[str, str]:
@@ -31,12 +40,12 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     """Options as JSON (paths and numpy scalars as plain values)."""
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, (np.generic,)):
         return value.item()
     if isinstance(value, os.PathLike):
@@ -46,23 +55,7 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
-# -- records ------------------------------------------------------------------------------------
-def _iou_dict(cm: ConfusionMatrix, classes: ClassSet) -> dict[str, float | None]:
-    iou = cm.compute()
-    return {n: (None if np.isnan(v) else float(v)) for n, v in zip(classes.names, iou)}
-
-
-def _miou(cm: ConfusionMatrix, scored: tuple[int, ...]) -> float | None:
-    m = cm.miou(scored)
-    return None if np.isnan(m) else m
-
-
-OFFICIAL_MIOU_CLASS_SETS = ("semantic-kitti-19",)
-"""Class sets whose records also carry ``miou_official``: the benchmark's own mean over all its
-classes, an absent class counting 0 (dtsbench's ``miou`` averages the classes present)."""
-
-
-def _stage_stats(times_ms: dict[str, list[float]], fuser: str) -> tuple[dict, dict]:
+def _stage_stats(times_ms: Mapping[str, list[float]], fuser: str) -> tuple[dict, dict]:
     stages = {
         "read": times_ms.get("read", []),
         "segment": times_ms.get("segment", []),
@@ -71,69 +64,51 @@ def _stage_stats(times_ms: dict[str, list[float]], fuser: str) -> tuple[dict, di
     }
     n = min((len(v) for v in stages.values()), default=0)
     if n:
-        e2e = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values())
-        stages["end_to_end"] = e2e.tolist()
+        stages["end_to_end"] = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values()).tolist()
     med = {k: (float(np.median(v)) if len(v) else None) for k, v in stages.items()}
     mean = {k: (float(np.mean(v)) if len(v) else None) for k, v in stages.items()}
     return med, mean
 
 
-def make_record(
-    sequence: str, seg_name: str, fuser: str, diagnostic: bool, classes: ClassSet,
-    cm: ConfusionMatrix, scans: int, scored_scans: int, times_ms: dict[str, list[float]],
-) -> dict[str, Any]:
-    scored = scored_classes(classes)
+def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, classes: ClassSet,
+                scans: int, scored_scans: int, times_ms: Mapping[str, list[float]],
+                fields: Mapping[str, Any]) -> dict[str, Any]:
+    """One record: the scorers' ``fields`` of one fuser beside the counts and stage times."""
     med, mean = _stage_stats(times_ms, fuser)
     e2e = mean.get("end_to_end")
-    return {
-        "sequence": sequence,
-        "segmenter": seg_name,
-        "fuser": fuser,
-        "diagnostic": bool(diagnostic),
-        "classes": classes.name,
-        "scored_classes": [classes.names[i] for i in scored],
-        "iou": _iou_dict(cm, classes),
-        "miou": _miou(cm, scored),
-        **({"miou_official": cm.miou_absent_zero(scored)} if classes.name in OFFICIAL_MIOU_CLASS_SETS else {}),
-        "scans": int(scans),
-        "scored_scans": int(scored_scans),
-        "scored_points": cm.total,
-        "timings_ms": med,
-        "timings_mean_ms": mean,
-        "scans_per_s": (1000.0 / e2e) if e2e else None,
-        "confusion": cm.tolist(),
+    rec = {
+        "sequence": sequence, "segmenter": segmenter, "fuser": fuser, "diagnostic": bool(diagnostic),
+        "classes": classes.name, "scored_classes": [classes.names[i] for i in scored_classes(classes)],
+        "scans": int(scans), "scored_scans": int(scored_scans),
+        "timings_ms": med, "timings_mean_ms": mean, "scans_per_s": (1000.0 / e2e) if e2e else None,
+        **jsonable(dict(fields)),
     }
+    first = [k for k in ORDER if k in rec]
+    return {k: rec[k] for k in [*first, *(k for k in rec if k not in ORDER)]}
 
 
-def total_records(records: list[dict], scan_timings: dict[str, dict], classes: ClassSet,
+def total_records(records: list[dict], scan_timings: Mapping[str, Mapping], classes: ClassSet,
                   scorers: Iterable[Any] = ()) -> list[dict]:
-    """One ``sequence: "total"`` record per fuser: matrices summed over sequences, then divided."""
+    """One ``sequence: "total"`` record per fuser: each scorer's results restored from the
+    fuser's per-sequence records and summed, the scan counts summed, the stage times pooled."""
     per = [r for r in records if r["sequence"] != "total"]
-    fusers = list(dict.fromkeys(r["fuser"] for r in per))
+    scoring = [IoUScorer(), *(s for s in scorers if not is_sink(s))]
     out = []
-    for f in fusers:
+    for f in dict.fromkeys(r["fuser"] for r in per):
         rs = [r for r in per if r["fuser"] == f]
-        cm = ConfusionMatrix(classes.num_classes)
-        for r in rs:
-            cm.merge(ConfusionMatrix.fromlist(r["confusion"]))
+        fields: dict[str, Any] = {}
+        for s in scoring:
+            parts = [p for p in (s.restore(r) for r in rs) if p is not None]
+            if parts:
+                fields.update(s.fields(functools.reduce(operator.add, parts), classes))
         times: dict[str, list[float]] = {}
         for r in rs:
             for k, v in scan_timings.get(r["sequence"], {}).items():
                 times.setdefault(k, []).extend(v)
-        rec = make_record("total", rs[0]["segmenter"], f, rs[0]["diagnostic"], classes, cm,
-                          sum(r["scans"] for r in rs), sum(r["scored_scans"] for r in rs), times)
+        rec = make_record("total", rs[0]["segmenter"], f, rs[0]["diagnostic"], classes,
+                          sum(r["scans"] for r in rs), sum(r["scored_scans"] for r in rs), times, fields)
         rec["sequences"] = [r["sequence"] for r in rs]
-        out.append(rec)
-    for s in scorers:
-        total = getattr(s, "total", None)
-        if total is None:
-            continue
-        per_seq: list[dict] = []
-        for seq in dict.fromkeys(r["sequence"] for r in per):
-            per_seq.append({r["fuser"]: r.get(s.name, {}) for r in per if r["sequence"] == seq})
-        res = total(per_seq)
-        for rec in out:
-            if rec["fuser"] in res:
-                rec[s.name] = _jsonable(res[rec["fuser"]])
+        tail = [k for k in rec if k not in ORDER and k != "sequences"]
+        out.append({**{k: v for k, v in rec.items() if k in ORDER or k == "sequences"},
+                    **{k: rec[k] for k in tail}})
     return out
-

@@ -2,7 +2,7 @@
 
 A rerun into the same ``out`` continues only when its settings equal the stored ones and the
 content hashes of the plugins' source files, checkpoints and option files (``fingerprints``)
-are unchanged; ``_holding_out`` keeps a second run out of a folder while one writes there.
+are unchanged; ``holding_out`` keeps a second run out of a folder while one writes there.
 """
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
     return out
 
 
-def _load_previous(out: Path, config: dict) -> dict | None:
+def load_previous(out: Path, config: dict) -> dict | None:
     path = out / "results.json"
     if not path.exists():
         return None
@@ -91,8 +91,8 @@ def _load_previous(out: Path, config: dict) -> dict | None:
     return prev
 
 
-def _holding_out(fn):
-    """Run ``fn`` holding its ``out`` folder (``dtsbench.atomic.folder_lock``): a second run into
+def holding_out(fn):
+    """Run ``fn`` holding its ``out`` folder (``dtsbench.runtime.atomic.folder_lock``): a second run into
     the same folder is refused in one line while this one writes there, instead of both writing
     and one printing the other's results."""
     import functools
@@ -105,10 +105,22 @@ def _holding_out(fn):
         out = sig.bind(*args, **kwargs).arguments.get("out")
         if out is None:
             return fn(*args, **kwargs)
-        from dtsbench.atomic import folder_lock
+        from dtsbench.runtime.atomic import folder_lock
 
         with folder_lock(out):
             return fn(*args, **kwargs)
 
     return wrapper
 
+
+
+def previous_stage_ms(out: Path) -> dict[str, float] | None:
+    """The stage times a streaming evaluation in ``out`` (its results.json) ran with, if any."""
+    try:
+        scorers = json.loads((Path(out) / "results.json").read_text()).get("config", {}).get("scorers", [])
+    except (OSError, ValueError, AttributeError):  # AttributeError: not a JSON object (the resume says so)
+        return None
+    for entry in scorers:
+        if isinstance(entry, dict) and isinstance(entry.get("streaming"), dict):
+            return entry["streaming"].get("stage_ms")
+    return None

@@ -1,21 +1,33 @@
-"""The extra per-fuser scorers of ``dtsbench evaluate``: temporal consistency and streaming IoU.
+"""The scorers of an evaluation, and one sequence scored: the scan loop's outputs into them.
 
-``evaluation_scorers`` builds them from the command's options. Temporal consistency
-(``dtsbench.metrics.consistency.ConsistencyScorer``) scores the labels the loop hands it.
-Streaming IoU (``StreamingIoUScorer``) replays the fusers on the streaming clock
-(``dtsbench.evaluation.streaming_clock``): for each fuser a second, fresh instance is fed only
-the scans the clock lets the worker take, with the segmenter probabilities the loop already
-computed for them, and ``dtsbench.metrics.streaming`` scores what was ready in time. Both
-follow the loop's ``Scorer`` protocol (``dtsbench.evaluation.loop``).
+A scorer follows the scan loop (``dtsbench.evaluation.loop``) through one sequence and holds, per
+fuser, a result that adds up (``+``) across sequences, the torchmetrics way:
+
+    name: str                                   what it scores
+    reset(sequence, classes, fusers) -> None    a sequence starts
+    update(out: ScanOutput) -> None             once per scan, in order, labelled or not
+    state() -> {fuser: result}                  at the sequence's end; results add with ``+``
+    fields(result, classes) -> {key: JSON}      what a record holds of a result
+    restore(record) -> result                   the result back from a record's fields
+    config -> JSON value                        optional: settings that make a rerun comparable
+
+The records of a sequence are its results' fields; a total is the fields of the sum of the
+restored results of its sequences, so a resumed run's totals come out as an uninterrupted one's.
+Three scorers ship: ``IoUScorer`` (the confusion matrix: class IoU and mIoU), temporal
+consistency (``dtsbench.metrics.consistency.ConsistencyScorer``) and streaming IoU
+(``StreamingIoUScorer``: the fusers replayed on the streaming clock). An object with only
+``reset`` and ``update`` is a sink: it sees every scan and adds nothing to the records (a
+prediction writer, a Rerun recording).
 """
 from __future__ import annotations
 
-import functools
-import operator
-from typing import Mapping, Sequence
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from dtsbench.errors import DtsbenchError
 from dtsbench.evaluation.streaming_clock import (
     SENSOR_PERIOD,
     MeasuredLatency,
@@ -23,27 +35,61 @@ from dtsbench.evaluation.streaming_clock import (
     StreamingScorer,
     parse_stage_ms,
 )
-from dtsbench.metrics.consistency import Associate, counts_by_fuser, default_associate
+from dtsbench.labels import ClassSet
+from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
+from dtsbench.metrics.consistency import Associate, ConsistencyScorer, default_associate
 from dtsbench.metrics.streaming import StreamingResult
 from dtsbench.scan import Scan
 
-
-class _Replay:
-    """A segmenter that hands on the probabilities the evaluation already computed for a scan."""
-
-    name = "replay"
-
-    def __init__(self, classes) -> None:
-        self.classes = classes
-        self.probs: np.ndarray | None = None
-
-    def reset(self) -> None:
-        self.probs = None
-
-    def predict(self, scan: Scan) -> np.ndarray:
-        return self.probs
+OFFICIAL_MIOU_CLASS_SETS = ("semantic-kitti-19",)
+"""Class sets whose records also carry ``miou_official``: the benchmark's own mean over all its
+classes, an absent class counting 0 (dtsbench's ``miou`` averages the classes present)."""
 
 
+def _nan_none(v: float) -> float | None:
+    return None if np.isnan(v) else float(v)
+
+
+class IoUScorer:
+    """Class IoU per fuser: each fuser's confusion matrix over the labelled scans of a sequence.
+
+    It also times itself: ``out.timings["score:<fuser>"]`` is the seconds its update took."""
+
+    name = "iou"
+
+    def reset(self, sequence: str, classes: ClassSet, fusers: Sequence[str]) -> None:
+        self._cms = {f: ConfusionMatrix(classes.num_classes) for f in fusers}
+
+    def update(self, out) -> None:
+        labels = out.frame.labels
+        for f, cm in self._cms.items():
+            t0 = time.perf_counter()
+            if labels is not None:
+                cm.update(labels, out.step.labels[f])
+            out.timings[f"score:{f}"] = time.perf_counter() - t0
+
+    def state(self) -> dict[str, ConfusionMatrix]:
+        return dict(self._cms)
+
+    @staticmethod
+    def fields(cm: ConfusionMatrix, classes: ClassSet) -> dict[str, Any]:
+        scored = scored_classes(classes)
+        out: dict[str, Any] = {
+            "iou": {n: _nan_none(v) for n, v in zip(classes.names, cm.compute())},
+            "miou": _nan_none(cm.miou(scored)),
+        }
+        if classes.name in OFFICIAL_MIOU_CLASS_SETS:
+            out["miou_official"] = cm.miou_absent_zero(scored)
+        out["scored_points"] = cm.total
+        out["confusion"] = cm.tolist()
+        return out
+
+    @staticmethod
+    def restore(record: Mapping[str, Any]) -> ConfusionMatrix:
+        return ConfusionMatrix.fromlist(record["confusion"])
+
+
+# -- streaming IoU: the fusers replayed on the streaming clock ----------------------------------
 class _SharedAssociation:
     """``associate`` with a cache per current scan: fusers carrying from the same scan share it."""
 
@@ -62,31 +108,32 @@ class _SharedAssociation:
 
 
 def fuser_factory(specs: Sequence[str], fuser_opts: Mapping[str, Mapping] | None = None):
-    """``() -> {name: fresh fuser}`` for fuser plugin specs, named as ``dtsbench.evaluate`` names them."""
+    """``() -> {name: fresh fuser}`` for fuser plugin specs, named as the evaluation names them."""
     from dtsbench.agent import build_agent
 
     def make() -> dict:
-        return dict(build_agent(_Replay(None), list(specs), None, fuser_opts).fusers)
+        return dict(build_agent(None, list(specs), None, fuser_opts).fusers)
 
     return make
 
 
 class StreamingIoUScorer:
-    """Streaming IoU of every fuser, as an extra scorer of ``dtsbench.evaluate``.
+    """Streaming IoU of every fuser.
 
-    For each fuser a second, fresh instance of it is fed only the scans the streaming clock
-    lets the worker take, with the segmenter probabilities the evaluation computed for them
-    (the network still runs once per scan). Latency of fuser f on a scan:
+    For each fuser a second, fresh instance is fed only the scans the streaming clock lets a
+    single worker take, with the probabilities the segmenter already computed for them (the
+    network runs once per scan). Latency of fuser f on a scan:
 
     * ``latency="simulated"``: (stage_ms["segment"] + stage_ms["fuse:<f>"] (or "fuse")) / speed,
-      the same on every scan, so the result reruns exactly;
+      the same on every scan, so the result reruns exactly; ``stage_ms`` None: the evaluation
+      measures them on its own agent before it starts (``needs_stage_ms``);
     * ``latency="measured"``: (this scan's measured segment time + the replayed fuser's measured
       update time) / speed.
 
     ``make_fusers() -> {name: fuser}`` builds the fresh fusers (see ``fuser_factory``).
     Each record gets ``record["streaming"]``: ``stream_miou``, per-class ``stream_iou``, how many
     scans the worker took, the missing fraction, the mean staleness and the latency, and the
-    raw ``counts`` the totals are summed from.
+    raw ``counts``.
     """
 
     name = "streaming"
@@ -97,23 +144,26 @@ class StreamingIoUScorer:
                  associate: Associate | None = None) -> None:
         if latency not in ("simulated", "measured"):
             raise ValueError(f"latency must be 'simulated' or 'measured', got {latency!r}")
-        if latency == "simulated":
-            if not stage_ms or "segment" not in stage_ms:
-                raise ValueError("a simulated latency needs the per-stage times, at least segment=MS")
+        if latency == "simulated" and stage_ms is not None and "segment" not in stage_ms:
+            raise ValueError("a simulated latency needs the per-stage times, at least segment=MS")
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.make_fusers = make_fusers
         self.mode = latency
         self.needs_latency = latency == "measured"   # measured latencies: no scan-parallel run
         self.speed = float(speed)
-        self.stage_ms = {k: float(v) for k, v in (stage_ms or {}).items()}
+        self.stage_ms = None if stage_ms is None else {k: float(v) for k, v in stage_ms.items()}
         self.period = float(period)
         self.grace = grace
         self.gate = gate
         self._associate = associate
         self._agents: dict = {}
-        self._scorers: dict[str, StreamingScorer] = {}
+        self._clocks: dict[str, StreamingScorer] = {}
         self._models: dict = {}
+
+    @property
+    def needs_stage_ms(self) -> bool:
+        return self.mode == "simulated" and self.stage_ms is None
 
     @property
     def config(self) -> dict:
@@ -124,70 +174,53 @@ class StreamingIoUScorer:
     def latency_model(self, fuser: str):
         if self.mode == "measured":
             return MeasuredLatency(self.speed)
+        if self.stage_ms is None:
+            raise ValueError("streaming: the stage times are not known yet")
         fuse = self.stage_ms.get(f"fuse:{fuser}", self.stage_ms.get("fuse", 0.0))
         return SimulatedLatency({"segment": self.stage_ms["segment"], "fuse": fuse}, self.speed)
 
     def reset(self, sequence, classes, fusers) -> None:
         from dtsbench.agent import Agent
-        from dtsbench.metrics.confusion import scored_classes
 
         if self._associate is None:
             self._associate = default_associate(self.gate)
         shared = _SharedAssociation(self._associate)
-        self._names = tuple(classes.names)
-        self._scored = scored_classes(classes)
         built = self.make_fusers()
         missing = [f for f in fusers if f not in built]
         if missing:
             raise ValueError(f"streaming: no fresh instance of fuser(s) {', '.join(missing)}")
-        self._agents, self._scorers, self._models = {}, {}, {}
+        self._agents, self._clocks, self._models = {}, {}, {}
         for f in fusers:
-            agent = Agent(_Replay(classes), {f: built[f]})
+            agent = Agent(None, {f: built[f]})
             agent.reset()
             self._agents[f] = agent
-            model = self.latency_model(f)
-            self._models[f] = model
-            self._scorers[f] = StreamingScorer(len(classes), period=self.period, grace=self.grace,
-                                               associate=shared, latency=model.describe())
+            self._models[f] = self.latency_model(f)
+            self._clocks[f] = StreamingScorer(len(classes), period=self.period, grace=self.grace,
+                                              associate=shared, latency=self._models[f].describe())
 
-    def update(self, scored) -> None:
-        scan = scored.scan
-        for f, sc in self._scorers.items():
-            if sc.wants(scan):
-                agent = self._agents[f]
-                agent.segmenter.probs = scored.step.probs
-                step = agent.step(scan)
-                measured = scored.timings.get("segment", 0.0) + step.timings[f"fuse:{f}"]
-                sc.submit(scan, step.labels[f], self._models[f](measured))
-            sc.score(scored.frame)
+    def update(self, out) -> None:
+        scan = out.scan
+        for f, clock in self._clocks.items():
+            if clock.wants(scan):
+                step = self._agents[f].fuse(scan, out.step.probs)
+                measured = out.timings.get("segment", 0.0) + step.timings[f"fuse:{f}"]
+                clock.submit(scan, step.labels[f], self._models[f](measured))
+            clock.score(out.frame)
 
-    def _record(self, r: StreamingResult, names=None, scored=None) -> dict:
-        names = self._names if names is None else tuple(names)
-        scored = self._scored if scored is None else tuple(scored)
+    def state(self) -> dict[str, StreamingResult]:
+        return {f: clock.compute() for f, clock in self._clocks.items()}
+
+    @staticmethod
+    def fields(r: StreamingResult, classes: ClassSet) -> dict:
+        names, scored = tuple(classes.names), scored_classes(classes)
         rec = r.as_record(names, scored)
         rec["counts"] = {**r.counts(), "classes": list(names), "scored": list(scored)}
-        return rec
+        return {"streaming": rec}
 
-    def result(self) -> dict[str, dict]:
-        return {f: self._record(sc.compute()) for f, sc in self._scorers.items()}
-
-    def total(self, per_sequence: list[dict]) -> dict[str, dict]:
-        out = {}
-        for f, cs in counts_by_fuser(per_sequence).items():
-            r = functools.reduce(operator.add, (StreamingResult.from_counts(c) for c in cs))
-            out[f] = self._record(r, cs[0]["classes"], cs[0]["scored"])
-        return out
-
-
-# -- the stage times of a simulated latency -----------------------------------------------------
-def measure_stage_ms(**bench_options) -> dict[str, float]:
-    """Median ms per stage ("segment", "fuse:<name>") measured by ``dtsbench.evaluate.bench``."""
-    from dtsbench.evaluation.bench import bench
-
-    result = bench(**bench_options)
-    stages = result["stages"]
-    return {k: round(float(v["median_ms"]), 3) for k, v in stages.items()
-            if k == "segment" or k.startswith("fuse:")}
+    @staticmethod
+    def restore(record: Mapping[str, Any]) -> StreamingResult | None:
+        counts = (record.get("streaming") or {}).get("counts")
+        return None if not counts else StreamingResult.from_counts(counts)
 
 
 def load_stage_ms(text: str) -> dict[str, float]:
@@ -195,7 +228,7 @@ def load_stage_ms(text: str) -> dict[str, float]:
     import json
     from pathlib import Path
 
-    from dtsbench.errors import DataError, DtsbenchError
+    from dtsbench.errors import DataError
 
     path = Path(text)
     if "=" not in text and (path.suffix == ".json" or path.exists()):
@@ -209,39 +242,19 @@ def load_stage_ms(text: str) -> dict[str, float]:
             raise DataError(path, "has no 'segment' stage time")
         return out
     try:
-        return parse_stage_ms(text)
+        out = parse_stage_ms(text)
     except ValueError as exc:
         raise DtsbenchError(f"--stage-ms {text!r}: {exc}") from None
-
-
-def previous_stage_ms(out) -> dict[str, float] | None:
-    """The stage times a streaming evaluation in ``out`` (its results.json) ran with, if any."""
-    import json
-    from pathlib import Path
-
-    path = Path(out) / "results.json"
-    try:
-        scorers = json.loads(path.read_text()).get("config", {}).get("scorers", [])
-    except (OSError, ValueError, AttributeError):  # AttributeError: not a JSON object (the resume says so)
-        return None
-    for entry in scorers:
-        if isinstance(entry, dict) and isinstance(entry.get("streaming"), dict):
-            return entry["streaming"].get("stage_ms")
-    return None
+    if "segment" not in out:
+        raise DtsbenchError("--stage-ms: give at least segment=MS")
+    return out
 
 
 def evaluation_scorers(fusers: Sequence[str], fuser_opts: Mapping | None = None, *, clock: str = "offline",
                        latency: str = "simulated", speed: float = 1.0, stage_ms: str | Mapping | None = None,
-                       vc_n: int = 5, gate: float | None = None, out=None,
-                       bench_options: Mapping | None = None, log=None) -> list:
-    """The extra scorers of ``dtsbench evaluate``: temporal consistency always, streaming IoU with ``clock="stream"``.
-
-    Simulated latencies without ``stage_ms`` come from the results being resumed in ``out``, else
-    from a short ``dtsbench bench`` run (``bench_options``), reported through ``log``.
-    """
-    from dtsbench.errors import DtsbenchError
-    from dtsbench.metrics.consistency import ConsistencyScorer
-
+                       vc_n: int = 5, gate: float | None = None) -> list:
+    """The scorers of ``dtsbench evaluate`` beside IoU: temporal consistency always, streaming IoU
+    with ``clock="stream"`` (its stage times, when not given, are measured by the evaluation)."""
     if clock not in ("offline", "stream"):
         raise DtsbenchError(f"--clock {clock!r}: choose offline or stream")
     if latency not in ("simulated", "measured"):
@@ -252,24 +265,9 @@ def evaluation_scorers(fusers: Sequence[str], fuser_opts: Mapping | None = None,
     if clock == "offline":
         return scorers
     stages = None
-    if latency == "simulated":
-        if isinstance(stage_ms, Mapping):
-            stages = {k: float(v) for k, v in stage_ms.items()}
-        elif stage_ms is not None:
-            stages = load_stage_ms(str(stage_ms))
-        elif out is not None and previous_stage_ms(out):
-            stages = previous_stage_ms(out)
-            if log:
-                log(f"streaming: stage times from {out}/results.json: {_fmt_stages(stages)}")
-        else:
-            opts = dict(bench_options or {})
-            opts.setdefault("frames", 10)
-            stages = measure_stage_ms(fusers=list(fusers), fuser_opts=fuser_opts, **opts)
-            if log:
-                log(f"streaming: measured stage times (median ms, dtsbench bench, {opts['frames']} scans): "
-                    f"{_fmt_stages(stages)}; rerun with --stage-ms {_fmt_stages(stages)} to reproduce exactly")
-        if "segment" not in stages:
-            raise DtsbenchError("--stage-ms: give at least segment=MS")
+    if latency == "simulated" and stage_ms is not None:
+        stages = ({k: float(v) for k, v in stage_ms.items()} if isinstance(stage_ms, Mapping)
+                  else load_stage_ms(str(stage_ms)))
     try:
         scorers.append(StreamingIoUScorer(fuser_factory(fusers, fuser_opts), latency=latency, speed=speed,
                                           stage_ms=stages, gate=gate))
@@ -278,15 +276,63 @@ def evaluation_scorers(fusers: Sequence[str], fuser_opts: Mapping | None = None,
     return scorers
 
 
-def _fmt_stages(stages: Mapping[str, float]) -> str:
+def format_stage_ms(stages: Mapping[str, float]) -> str:
     return ",".join(f"{k}={v:g}" for k, v in stages.items())
 
 
+# -- one sequence scored ------------------------------------------------------------------------
+@dataclass
+class SequenceResult:
+    """What one sequence gave: its scans, its per-scan stage times (ms) and, per fuser, the
+    fields of every scorer's result (``fields[fuser]``)."""
+
+    sequence: str
+    scans: int
+    scored_scans: int
+    times_ms: dict[str, list[float]]
+    fields: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def is_sink(s: Any) -> bool:
+    return not callable(getattr(s, "state", None))
+
+
+def score_sequence(agent, sequence, classes: ClassSet, scorers: Iterable[Any] = (), *,
+                   max_frames: int | None = None, plan=None, bar=None) -> SequenceResult:
+    """The scan loop over ``sequence`` into IoU, ``scorers`` (and sinks); its ``SequenceResult``."""
+    from dtsbench.evaluation.loop import run
+    from dtsbench.evaluation.plan import SERIAL
+
+    all_scorers = [IoUScorer(), *scorers]
+    fusers = agent.fuser_names
+    for s in all_scorers:
+        s.reset(sequence.id, classes, fusers)
+    times: dict[str, list[float]] = {}
+    scans = scored = 0
+    for out in run(agent, sequence, stop=max_frames, plan=plan or SERIAL):
+        for s in all_scorers:
+            s.update(out)
+        scans += 1
+        scored += out.frame.labels is not None
+        for k, v in out.timings.items():
+            times.setdefault(k, []).append(round(v * 1000.0, 4))
+        if bar is not None:
+            bar.update(1)
+    fields: dict[str, dict[str, Any]] = {f: {} for f in fusers}
+    for s in all_scorers:
+        if is_sink(s):
+            continue
+        for f, result in s.state().items():
+            fields[f].update(s.fields(result, classes))
+    return SequenceResult(sequence.id, scans, scored, times, fields)
+
+
 __all__ = [
+    "IoUScorer",
+    "SequenceResult",
     "StreamingIoUScorer",
     "evaluation_scorers",
     "fuser_factory",
     "load_stage_ms",
-    "measure_stage_ms",
-    "previous_stage_ms",
+    "score_sequence",
 ]

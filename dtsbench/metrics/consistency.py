@@ -117,6 +117,25 @@ class ConsistencyResult:
     def num_classes(self) -> int:
         return int(self.pairs.shape[0])
 
+    def __add__(self, other: "ConsistencyResult") -> "ConsistencyResult":
+        """The counts of both (e.g. two sequences) as one result."""
+        if other.ns != self.ns or other.num_classes != self.num_classes:
+            raise ValueError("cannot add consistency counts of different classes or windows")
+        return ConsistencyResult(self.pairs + other.pairs, self.flips + other.flips, self.ns,
+                                 self.windows + other.windows, self.steady + other.steady)
+
+    def counts(self) -> dict:
+        """The raw counts as JSON (what ``from_counts`` reads back)."""
+        return {"ns": list(self.ns), "windows": self.windows.tolist(), "steady": self.steady.tolist()}
+
+    @classmethod
+    def from_counts(cls, counts: dict) -> "ConsistencyResult":
+        ns = tuple(int(v) for v in counts["ns"])
+        windows = np.asarray(counts["windows"], dtype=np.int64)
+        steady = np.asarray(counts["steady"], dtype=np.int64)
+        k2 = ns.index(2)
+        return cls(windows[k2].copy(), windows[k2] - steady[k2], ns, windows, steady)
+
     @property
     def flip_rate_per_class(self) -> np.ndarray:
         return _ratio(self.flips, self.pairs)
@@ -278,55 +297,25 @@ class TemporalConsistency:
         )
 
 
-def consistency_of(
-    frames: Iterable, preds: Iterable[np.ndarray], num_classes: int, **options
-) -> ConsistencyResult:
-    """Convenience: one sequence's frames and the agent's labels for each -> its result."""
-    tc = TemporalConsistency(num_classes, **options)
-    for frame, pred in zip(frames, preds):
-        tc.update(frame, pred)
-    return tc.compute()
-
-
-def merged(parts: Iterable[TemporalConsistency]) -> TemporalConsistency | None:
-    """The sum of several accumulators (e.g. one per sequence), or None for none."""
-    out = None
-    for p in parts:
-        if out is None:
-            out = TemporalConsistency(p.num_classes, p.ns, associate=p._associate)
-        out.merge(p)
-    return out
-
-
 __all__ = [
     "Associate",
     "ConsistencyResult",
     "TemporalConsistency",
-    "consistency_of",
     "default_associate",
     "flip_counts",
-    "merged",
     "same_surface",
 ]
 
 
 
-# -- the per-fuser scorer of ``dtsbench.evaluate`` ------------------------------------------------
-def _result_from_counts(counts: dict) -> ConsistencyResult:
-    ns = tuple(int(v) for v in counts["ns"])
-    windows = np.asarray(counts["windows"], dtype=np.int64)
-    steady = np.asarray(counts["steady"], dtype=np.int64)
-    k2 = ns.index(2)
-    return ConsistencyResult(windows[k2].copy(), windows[k2] - steady[k2], ns, windows, steady)
-
 
 class ConsistencyScorer:
-    """Flip rate and VC_n of every fuser, as an extra scorer of ``dtsbench.evaluate``.
+    """Flip rate and VC_n of every fuser, a scorer of the evaluation (``dtsbench.evaluation.scorers``).
 
     The association between consecutive scans is computed once per scan and shared by all
     fusers. Each record gets ``record["consistency"]``: ``flip_rate`` (pooled over the scored
     classes), ``flip_rate_all`` (all classes, background included), ``vc<n>``, per-class values
-    and the raw ``counts`` that the totals are summed from.
+    and the raw ``counts`` that totals are merged from.
     """
 
     name = "consistency"
@@ -337,8 +326,6 @@ class ConsistencyScorer:
         self.gate = gate
         self.use_instances = use_instances
         self._associate = associate
-        self._names: tuple[str, ...] = ()
-        self._scored: tuple[int, ...] | None = None
         self._tc: dict[str, TemporalConsistency] = {}
         self._prev: Scan | None = None
 
@@ -349,59 +336,38 @@ class ConsistencyScorer:
                                 "use_instances": self.use_instances}}
 
     def reset(self, sequence, classes, fusers) -> None:
-        from dtsbench.metrics.confusion import scored_classes
-
         if self._associate is None:
             self._associate = default_associate(self.gate)
-        self._names = tuple(classes.names)
-        self._scored = scored_classes(classes)
         self._tc = {f: TemporalConsistency(len(classes), self.n, associate=self._associate,
                                            use_instances=self.use_instances) for f in fusers}
         self._prev = None
 
-    def update(self, scored) -> None:
-        scan = scored.scan
+    def update(self, out) -> None:
+        scan = out.scan
         match = None
         if self._prev is not None and len(scan) and self._prev.sequence == scan.sequence:
             match = self._associate(self._prev, scan)
         for f, tc in self._tc.items():
-            tc.update(scored.frame, scored.step.labels[f], match=match)
+            tc.update(out.frame, out.step.labels[f], match=match)
         self._prev = scan
 
-    def _record(self, r: ConsistencyResult, names=None, scored=None) -> dict:
-        names = self._names if names is None else tuple(names)
-        scored = self._scored if scored is None else tuple(scored)
+    def state(self) -> dict[str, ConsistencyResult]:
+        return {f: tc.compute() for f, tc in self._tc.items()}
+
+    @staticmethod
+    def fields(r: ConsistencyResult, classes) -> dict:
+        from dtsbench.metrics.confusion import scored_classes
+
+        names, scored = tuple(classes.names), scored_classes(classes)
         rec = r.as_record(names, scored)
         rec.pop("flip_pairs", None)
-        rec["counts"] = {"ns": list(r.ns), "windows": r.windows.tolist(), "steady": r.steady.tolist(),
-                         "classes": list(names), "scored": list(scored)}
-        return rec
+        rec["counts"] = {**r.counts(), "classes": list(names), "scored": list(scored)}
+        return {"consistency": rec}
 
-    def result(self) -> dict[str, dict]:
-        return {f: self._record(tc.compute()) for f, tc in self._tc.items()}
-
-    def total(self, per_sequence: list[dict]) -> dict[str, dict]:
-        out = {}
-        for f, cs in counts_by_fuser(per_sequence).items():
-            c = {"ns": cs[0]["ns"], "windows": sum(np.asarray(x["windows"], np.int64) for x in cs),
-                 "steady": sum(np.asarray(x["steady"], np.int64) for x in cs)}
-            out[f] = self._record(_result_from_counts(c), cs[0]["classes"], cs[0]["scored"])
-        return out
-
-
-def counts_by_fuser(per_sequence: list[dict]) -> dict[str, list[dict]]:
-    """A scorer's per-sequence records ({fuser: record}) -> {fuser: the "counts" of each sequence}.
-
-    A scorer's ``total`` sums these raw counts over the sequences and computes its scores once
-    from the sums (never an average of per-sequence scores). Sequences without counts are skipped.
-    """
-    out: dict[str, list[dict]] = {}
-    for seq in per_sequence:
-        for f, rec in seq.items():
-            counts = (rec or {}).get("counts")
-            if counts:
-                out.setdefault(f, []).append(counts)
-    return out
+    @staticmethod
+    def restore(record: dict) -> ConsistencyResult | None:
+        counts = (record.get("consistency") or {}).get("counts")
+        return None if not counts else ConsistencyResult.from_counts(counts)
 
 
 __all__ += ["ConsistencyScorer"]

@@ -5,7 +5,7 @@ On first use the segmenter times its CPU backends side by side (``fast`` and, wi
 alternated calls, medians) and keeps the fastest; the winner is remembered in
 ``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``; ``DTSBENCH_CACHE_DIR``
 overrides) under a key naming the machine (CPU model, usable cores), torch's version and thread
-count (the free cores of the moment, ``dtsbench.threads``: chosen again for another count) and the input size, so that later runs reuse it without timing again. Every backend gives
+count (the free cores of the moment, ``dtsbench.runtime.threads``: chosen again for another count) and the input size, so that later runs reuse it without timing again. Every backend gives
 the plain module's outputs to float32 rounding, so the choice changes speed, not results beyond
 rounding. The timing is announced in one line; it takes a few seconds.
 """
@@ -29,7 +29,7 @@ def cache_file() -> Path:
 def machine_key(size: tuple[int, int]) -> str:
     import torch
 
-    from dtsbench.machine import machine
+    from dtsbench.runtime.machine import machine
 
     m = machine()
     return (f"{m['cpu']} | {m['usable_cores']} cores | torch {torch.__version__} | "
@@ -79,7 +79,7 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
                  "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "load_1_5_15": [round(x, 2) for x in os.getloadavg()]}
     try:
-        from dtsbench.atomic import atomic_write_text
+        from dtsbench.runtime.atomic import atomic_write_text
 
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json.dumps(data, indent=1) + "\n")

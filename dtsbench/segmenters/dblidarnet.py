@@ -98,13 +98,11 @@ class DBLiDARNetSegmenter:
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
     backend      CPU only: "auto" (default): the fastest backend at the size the network runs on
-                 and the thread count it has for the scan (the free cores, ``dtsbench.threads``),
+                 and the thread count it has for the scan (the free cores, ``dtsbench.runtime.threads``),
                  timed once per machine, size and count and remembered
                  (``dtsbench.segmenters.backend_choice``); or "fast", "fast-numba" or "plain",
                  see ``BACKENDS``
     fast         False: the plain module (``backend="plain"``), kept for older callers
-    threads      a fixed thread count for torch and numba (default: the free cores, re-read
-                 before every scan; see ``dtsbench.threads``)
     outside      "background" (default) or "uniform": probabilities of points outside the view
     num_classes  refuse a checkpoint with another class count
     view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
@@ -126,7 +124,7 @@ class DBLiDARNetSegmenter:
     name = "dblidarnet"
 
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
-                 fast: bool = True, threads: int | None = None, outside: str = "background",
+                 fast: bool = True, outside: str = "background",
                  num_classes: int | None = None, view: str | None = None,
                  precision: str = "float32", backend: str | None = None, coverage: str = "auto",
                  adapt: str = "none", adapt_prior: float = 0.0, adapt_momentum: float = 0.1,
@@ -155,10 +153,6 @@ class DBLiDARNetSegmenter:
         except ValueError as exc:
             raise CheckpointError(f"{path}: {exc}") from None
         ckpt.check_compatible(obj, path, view=want_view, num_classes=num_classes)
-        if threads:  # a fixed count: no adaptation to the load (dtsbench.threads)
-            from dtsbench import threads as thread_share
-
-            thread_share.set_cap(int(threads), fixed=True)
         self.path = path
         self.view = ckpt.view_of(obj, path)
         self.full_view = full_turn(self.view, multiple=8)
@@ -198,7 +192,7 @@ class DBLiDARNetSegmenter:
             backend = "auto"   # the default: chosen by measurement (see ``backend``)
         self.backend = self._pick_backend(None if backend == "auto" else backend, fast)
         # backend=auto: chosen by measurement at the size and thread count of each scan (the size
-        # depends on the coverage, the threads on the load: dtsbench.threads)
+        # depends on the coverage, the threads on the load: dtsbench.runtime.threads)
         self._auto_backend = backend == "auto" and self.device.type == "cpu"
         self._auto_choice: dict[tuple, tuple[str, object]] = {}
         self._precision = precision

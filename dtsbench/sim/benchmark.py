@@ -173,7 +173,7 @@ def generate(spec: BenchmarkSpec, split: str, root: Path, progress: bool = True)
     for stale in root.parent.glob(f".{root.name}.partial-*"):   # left by interrupted runs
         shutil.rmtree(stale, ignore_errors=True)
     tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
-    show = bool(progress)  # a bar on a terminal, plain lines elsewhere (dtsbench.progress): a log shows it is alive
+    show = bool(progress)  # a bar on a terminal, plain lines elsewhere (dtsbench.runtime.progress): a log shows it is alive
     if show:
         print(f"dtsbench: generating benchmark {spec.name} split {split} into {root} (once)", file=sys.stderr)
     try:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dtsbench.atomic import atomic_write_bytes
+from dtsbench.runtime.atomic import atomic_write_bytes
 from dtsbench.errors import DtsbenchError
 from dtsbench.sim import kitti_format as K
 from dtsbench.sim.scene import KITTI_TYPES, Scene
@@ -169,7 +169,7 @@ def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100,
              progress: bool = False, first_index: int = 0, sim_version: int = 2) -> Path:
     """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
     tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
-    from dtsbench.progress import progress_bar as tqdm  # a bar on a terminal, plain lines elsewhere
+    from dtsbench.runtime.progress import progress_bar as tqdm  # a bar on a terminal, plain lines elsewhere
 
     out = Path(out)
     bar = tqdm(total=sequences * frames, desc="simulating", unit="scan", disable=not progress)

@@ -1,4 +1,4 @@
-"""Figures (PNG, headless): the range-image strip of the paper's Figure 1, a bird's-eye view, and per-sequence bars.
+"""Pictures of scans (PNG, headless): the range-image strip of the paper's Figure 1 and a bird's-eye view.
 
 Every function takes plain arrays or records (not a CLI object), writes one PNG atomically and
 returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them:
@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from dtsbench.atomic import atomic_path
+from dtsbench.runtime.atomic import atomic_path
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 
 WRONG = (0.86, 0.0, 0.0)
@@ -30,11 +30,9 @@ EMPTY = (1.0, 1.0, 1.0)
 """Colour of a range-image pixel with no return."""
 MISSED = (0.0, 0.0, 0.0)
 """Colour of a point that had no label in time (streaming) or a class id outside the set."""
-FUSER_COLORS = ("#8c8c8c", "#6a3d9a", "#b15928", "#e7298a", "#66a61e", "#1f78b4", "#a6761d")
-"""Bars of fusers (kept apart from the class colours)."""
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -49,7 +47,7 @@ def save_figure(fig, path: str | os.PathLike[str], dpi: int = 100) -> Path:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format="png", dpi=dpi)
     finally:
-        _pyplot().close(fig)
+        pyplot().close(fig)
     return Path(path)
 
 
@@ -162,7 +160,7 @@ def figure_strip(
     """
     from dtsbench.projection import get_view
 
-    plt = _pyplot()
+    plt = pyplot()
     v = get_view(view)
     n = len(points)
     if n == 0:
@@ -234,7 +232,7 @@ def figure_bev(
     default: the scored points' bounding box with a margin (all points when nothing is scored),
     within 60 m. With ``show_errors`` a third panel shows the wrong points in red.
     """
-    plt = _pyplot()
+    plt = pyplot()
     pts = np.asarray(points)
     xy = pts[:, :2]
     pred = np.asarray(prediction, dtype=np.int64)
@@ -286,101 +284,6 @@ def figure_bev(
     return save_figure(fig, path, dpi=110)
 
 
-def _num(x) -> float:
-    return float("nan") if x is None else float(x)
-
-
-def figure_bars(
-    records: Sequence[Mapping],
-    path: str | os.PathLike[str],
-    *,
-    iou_key: str = "miou",
-    flip_key: str = "flip_rate",
-    stream_key: str | None = None,
-    title: str | None = None,
-    baseline: str | None = None,
-) -> Path:
-    """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the baseline annotated.
-
-    ``records``: one mapping per (sequence, fuser) with ``sequence``, ``fuser``, ``iou_key``
-    (a fraction in [0, 1]) and ``flip_key`` (fraction); missing or None values leave a gap.
-    ``baseline``: the fuser gains are measured against (default: the first fuser seen).
-    ``stream_key``: also draw streaming mIoU as a hatched bar beside each fuser's offline one.
-    """
-    plt = _pyplot()
-    if not records:
-        raise ValueError("figure_bars needs at least one record")
-    seqs = list(dict.fromkeys(str(r["sequence"]) for r in records))
-    fusers = list(dict.fromkeys(str(r["fuser"]) for r in records))
-    base = baseline if baseline in fusers else fusers[0]
-    table = {(str(r["sequence"]), str(r["fuser"])): r for r in records}
-
-    def value(s, f, key):
-        rec = table.get((s, f))
-        return float("nan") if rec is None or key is None else _num(rec.get(key))
-
-    has_stream = stream_key is not None and any(
-        not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
-    fig_w = max(6.0, 1.2 + len(seqs) * (0.32 * len(fusers) * (2 if has_stream else 1) + 0.4))
-    fig, (ax_iou, ax_flip) = plt.subplots(2, 1, figsize=(min(fig_w, 24.0), 6.4), sharex=True)
-    x = np.arange(len(seqs), dtype=np.float64)
-    per = len(fusers) * (2 if has_stream else 1)
-    width = 0.8 / per
-    for i, f in enumerate(fusers):
-        colour = FUSER_COLORS[i % len(FUSER_COLORS)]
-        slot = i * (2 if has_stream else 1)
-        off = (slot - (per - 1) / 2) * width
-        iou = np.array([value(s, f, iou_key) for s in seqs]) * 100
-        ax_iou.bar(x + off, iou, width, color=colour, label=f"{f}")
-        if has_stream:
-            siou = np.array([value(s, f, stream_key) for s in seqs]) * 100
-            ax_iou.bar(x + off + width, siou, width, color=colour, alpha=0.45, hatch="///",
-                       edgecolor="white", label=f"{f} (streaming)")
-        flips = np.array([value(s, f, flip_key) for s in seqs]) * 100
-        foff = off + (width / 2 if has_stream else 0.0)  # centred under the fuser's pair
-        ax_flip.bar(x + foff, flips, width, color=colour)
-        if f != base:
-            gain = iou - np.array([value(s, base, iou_key) for s in seqs]) * 100
-            for xi, yi, g in zip(x + off, iou, gain):
-                if not np.isnan(g):
-                    ax_iou.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
-                                    ha="center", va="bottom", fontsize=7,
-                                    color="#006d2c" if g >= 0 else WRONG)
-            fbase = np.array([value(s, base, flip_key) for s in seqs]) * 100
-            for xi, yi, g in zip(x + foff, flips, flips - fbase):
-                if not np.isnan(g):
-                    ax_flip.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
-                                     ha="center", va="bottom", fontsize=7,
-                                     color="#006d2c" if g <= 0 else WRONG)
-    ax_iou.set_ylabel("mIoU (%)")
-    top = np.nanmax([value(s, f, k) for s in seqs for f in fusers for k in (iou_key, stream_key) if k] + [0.01])
-    ax_iou.set_ylim(0, min(100.0, top * 100 * 1.12 + 2))
-    ax_iou.grid(axis="y", alpha=0.3)
-    ax_iou.legend(fontsize=8, ncol=min(per, 8), loc="lower left", bbox_to_anchor=(0.0, 1.0),
-                  frameon=False, borderaxespad=0.2)
-    fig.suptitle((title or "mIoU and flip rate per sequence") + f" (gains vs {base})", fontsize=10)
-    ax_flip.set_ylabel("flip rate (%)\nlower is steadier")
-    ftop = np.nanmax([value(s, f, flip_key) for s in seqs for f in fusers] + [0.001])
-    ax_flip.set_ylim(0, ftop * 100 * 1.25 + 0.1)
-    ax_flip.grid(axis="y", alpha=0.3)
-    ax_flip.set_xticks(x)
-    ax_flip.set_xticklabels(seqs, fontsize=8)
-    ax_flip.set_xlabel("sequence")
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def bar_records(records: Sequence[Mapping]) -> list[dict]:
-    """Evaluation records -> the plain rows ``figure_bars`` draws (mIoU, flip rate, streaming mIoU)."""
-    rows = []
-    for r in records:
-        cons = r.get("consistency") or {}
-        stream = r.get("streaming") or {}
-        rows.append({"sequence": r["sequence"], "fuser": r["fuser"], "miou": r.get("miou"),
-                     "flip_rate": cons.get("flip_rate"), "stream_miou": stream.get("stream_miou")})
-    return rows
-
-
 # -- a window of scans: strip.png and bev.png -------------------------------------------------
 @dataclass
 class Window:
@@ -423,10 +326,8 @@ def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> 
 
 __all__ = [
     "Window",
-    "bar_records",
     "class_palette",
     "draw_window",
-    "figure_bars",
     "figure_bev",
     "figure_strip",
     "point_color_index",

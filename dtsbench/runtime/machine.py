@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from dtsbench.threads import usable_cores
+from dtsbench.runtime.threads import usable_cores
 
 
 def cpu_model_and_flags() -> tuple[str, set[str]]:

@@ -2,12 +2,12 @@
 
     dtsbench sweep --fuser bayes --grid clamp=3,5,10 --grid gate=0.25,0.5 --out runs/sweep
 
-1. The segmenter runs once over the data (``evaluate`` with the fuser ``none`` and a scorer that
-   records every scan's probabilities to ``OUT/outputs/SEQ/FRAME.npy``); its records are the
+1. The segmenter runs once over the data (``evaluate`` with the fuser ``none``, saving every
+   scan's probabilities to ``OUT/outputs``, ``--save-probabilities``); its records are the
    ``none`` baseline.
 2. Every setting of the grid is one Ray Tune trial (in parallel, ``--workers`` at once): an
-   ``evaluate`` of the fuser with those options on the RECORDED outputs (``ReplaySegmenter``),
-   into ``OUT/trials/NAME``; a trial reports its total mIoU.
+   ``evaluate`` of the fuser with those options on the recorded outputs (the ``predictions``
+   segmenter), into ``OUT/trials/NAME``; a trial reports its total mIoU.
 3. ``OUT/sweep.csv``, ``OUT/sweep.md`` (one row per setting: mIoU, per-class IoU, gain over
    ``none``) and ``OUT/sweep.png`` (mIoU per setting).
 
@@ -22,7 +22,6 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 
 from dtsbench.errors import DtsbenchError
 
@@ -56,78 +55,23 @@ def _folder(name: str) -> str:
     return "".join(c if c.isalnum() or c in "=.-_" else "_" for c in name)
 
 
-class RecordOutputs:
-    """A scorer that writes every scan's segmenter probabilities (float32) to ROOT/SEQ/FRAME.npy."""
-
-    name = "recorded_outputs"
-
-    def __init__(self, root: Path):
-        self.root = Path(root)
-
-    def reset(self, sequence, classes, fusers):
-        self.count = 0
-
-    def update(self, scan) -> None:
-        from dtsbench.atomic import atomic_write_bytes
-        import io
-
-        buf = io.BytesIO()
-        np.save(buf, np.asarray(scan.step.probs, np.float32))
-        atomic_write_bytes(self.root / scan.scan.sequence / f"{scan.index:06d}.npy", buf.getvalue())
-        self.count += 1
-
-    def result(self):
-        return {}
-
-
-class ReplaySegmenter:
-    """The recorded outputs of a segmenter, scan by scan (``RecordOutputs``' files)."""
-
-    name = "replay"
-
-    def __init__(self, root: "str | os.PathLike[str]", label: str = "replay"):
-        self.root = Path(root)
-        self.classes = None  # follows the data's class set (chosen by the evaluation's ``classes``)
-        self.name = label
-        self._counts: dict[str, int] = {}
-
-    def reset(self) -> None:
-        self._seq = None
-        self._i = 0
-
-    def predict(self, scan) -> np.ndarray:
-        if scan.sequence != getattr(self, "_seq", None):
-            self._seq, self._i = scan.sequence, 0
-        path = self.root / scan.sequence / f"{self._i:06d}.npy"
-        self._i += 1
-        try:
-            probs = np.load(path)
-        except OSError:
-            raise DtsbenchError(f"{path}: no recorded segmenter output for this scan; delete the sweep's "
-                                "outputs folder to record them again") from None
-        if len(probs) != len(scan):
-            raise DtsbenchError(f"{path}: {len(probs)} recorded outputs for a scan of {len(scan)} points")
-        return probs
-
-
 def _trial(config: dict) -> None:
     """One Ray Tune trial: the fuser with one setting on the recorded outputs."""
     from ray import tune
 
-    from dtsbench.evaluate import evaluate
+    from dtsbench.evaluation.evaluate import evaluate
+    from dtsbench.runtime.threads import one_thread_process
 
-    from dtsbench.parallel import single_thread
-
-    single_thread()
+    one_thread_process()
     job = config["job"]
     setting = config["setting"]
     name = setting_name(job["fuser"], setting)
     out = Path(job["out"]) / "trials" / _folder(name)
-    records = evaluate(job["data"], segmenter=ReplaySegmenter(job["outputs"], job["segmenter_label"]),
+    results = evaluate(job["data"], segmenter="predictions", segmenter_opts={"path": job["outputs"]},
                        fusers={name: _make_fuser(job["fuser"], {**job["fuser_opts"], **setting})},
                        classes=job["classes"], out=out, max_frames=job["max_frames"], progress=False,
                        figure=False, sequences=job["sequences"], command=f"dtsbench sweep: {name}")
-    total = [r for r in records if r["sequence"] == "total"][0]
+    total = results.totals[0]
     tune.report({"miou": total["miou"] if total["miou"] is not None else float("nan")})
 
 
@@ -145,7 +89,8 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
           workers: int | None = None, ray_address: str | None = None, progress: bool = False,
           log=print) -> dict[str, Any]:
     """Run every setting of ``grid`` for ``fuser`` on one recording of the segmenter's outputs."""
-    from dtsbench.evaluate import evaluate, resolve_data
+    from dtsbench.evaluation.evaluate import evaluate
+    from dtsbench.evaluation.resolve import resolve_data
 
     out = Path(out)
     combos = settings(grid)
@@ -155,14 +100,14 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
     log(f"dtsbench sweep: the segmenter's outputs ({segmenter}) -> {outputs}")
     base = evaluate(source, segmenter=segmenter, segmenter_opts=segmenter_opts, weights=weights, fusers="none",
                     classes=classes, format=format, sequences=sequences, max_frames=max_frames,
-                    out=out / "baseline", progress=progress, figure=False, scorers=[RecordOutputs(outputs)],
+                    out=out / "baseline", progress=progress, figure=False, save_probabilities=outputs,
                     command="dtsbench sweep: baseline")
-    base_total = [r for r in base if r["sequence"] == "total"][0]
+    base_total = base.totals[0]
     seg_label = base_total["segmenter"]
     job = {"fuser": fuser, "fuser_opts": dict(fuser_opts or {}), "out": os.fspath(out.resolve()),
            "outputs": os.fspath(outputs.resolve()), "data": os.fspath(Path(source).resolve()),
-           "classes": base_total["classes"], "max_frames": max_frames, "segmenter_label": seg_label,
-           "sequences": sorted({r["sequence"] for r in base if r["sequence"] != "total"}, key=str)}
+           "classes": base_total["classes"], "max_frames": max_frames,
+           "sequences": [r["sequence"] for r in base.records]}
     todo = [s for s in combos if not _finished(out, fuser, s)]
     log(f"dtsbench sweep: {len(combos)} settings of {fuser}, {len(combos) - len(todo)} finished before; "
         f"running {len(todo)} as Ray Tune trials")
@@ -191,7 +136,7 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
         from ray import tune
     except ImportError:
         raise DtsbenchError("dtsbench sweep runs its trials on Ray Tune: pip install 'dtsbench[tune]'") from None
-    from dtsbench.parallel import RaySession, cluster_cpus
+    from dtsbench.evaluation.cluster import RaySession, cluster_cpus
 
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
@@ -211,8 +156,8 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
 
 
 def write_outputs(out: Path, table: dict) -> None:
-    """sweep.csv, sweep.md and sweep.png from the table."""
-    from dtsbench.atomic import atomic_write_text
+    """sweep.csv, sweep.md and sweep.png (``dtsbench.outputs.plots.figure_sweep``) from the table."""
+    from dtsbench.runtime.atomic import atomic_write_text
 
     base = table["baseline"]
     names = [n for n in base["iou"]]
@@ -236,22 +181,6 @@ def write_outputs(out: Path, table: dict) -> None:
                                      *[pct(t["iou"][n]) for n in names]]) + " |")
     atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     atomic_write_text(out / "sweep.md", "\n".join(md) + "\n")
-    import matplotlib
+    from dtsbench.outputs.charts import figure_sweep
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = ["none"] + [" ".join(f"{k}={r['setting'][k]}" for k in keys) for r in table["rows"]]
-    vals = [base["miou"] or 0.0] + [(r["total"]["miou"] or 0.0) for r in table["rows"]]
-    fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(labels) + 2), 3.5))
-    ax.bar(range(len(vals)), [100 * v for v in vals], color=["0.6"] + ["C0"] * (len(vals) - 1))
-    ax.set_xticks(range(len(vals)), labels, rotation=45, ha="right", fontsize=8)
-    ax.set_ylabel("mIoU %")
-    ax.set_ylim(min(100 * v for v in vals) - 2, max(100 * v for v in vals) + 1)
-    ax.set_title(f"{table['fuser']} on {table['segmenter']}'s outputs", fontsize=9)
-    fig.tight_layout()
-    from dtsbench.atomic import atomic_path
-
-    with atomic_path(out / "sweep.png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
+    figure_sweep(table, out / "sweep.png")

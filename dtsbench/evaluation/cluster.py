@@ -1,10 +1,10 @@
-"""``dtsbench evaluate --workers N``: the sequences of an evaluation as Ray tasks.
+"""The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each (data set, sequence) is one Ray task that runs ``dtsbench.evaluate.run_sequence`` -- the
-segmenter and every fuser, exactly as the serial loop does -- and returns the sequence's
-matrices, counts, per-scan times and scorer results; ``dtsbench.evaluate.evaluate`` turns them
-into records and writes ``results.json`` after each, whichever worker ran it, so resume works per
-finished sequence as in a serial run and the final records are in the serial order.
+Each (data set, sequence) is one Ray task that scores the sequence exactly as this process
+would (``dtsbench.evaluation.scorers.score_sequence``: the scan loop into the scorers) and
+returns its ``SequenceResult``; ``dtsbench.evaluation.evaluate`` turns it into records and writes
+``results.json`` after each, whichever worker ran it, so resume works per finished sequence as
+in a serial run and the final records are in the serial order.
 
 - Local by default: ``ray.init(num_cpus=N)`` with N single-threaded workers (torch, numba and
   BLAS one thread each: N workers on N cores do not fight over them); ``ray_address`` ("auto" or
@@ -26,61 +26,15 @@ Optional dependency: ``pip install 'dtsbench[scale]'`` (ray).
 from __future__ import annotations
 
 import hashlib
-import os
 import sys
 import time
 from typing import Any, Iterable, Iterator, Mapping
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.threads import usable_cores  # noqa: F401  (re-exported)
-
-THREAD_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "NUMBA_NUM_THREADS": "1",
-}
-"""The environment of every worker: one thread for OpenMP (torch), MKL/OpenBLAS and numba."""
-
-
-def parse_workers(value: "str | int | None") -> int | None:
-    """``--workers``: a positive count, or ``auto`` (None: every usable core, or the cluster's CPUs)."""
-    if value is None:
-        return 1
-    if isinstance(value, int):
-        n = value
-    else:
-        text = str(value).strip().lower()
-        if text in ("auto", "0"):
-            return None
-        try:
-            n = int(text)
-        except ValueError:
-            raise DtsbenchError(f"--workers {value!r}: give a number of workers or 'auto'") from None
-    if n < 1:
-        raise DtsbenchError(f"--workers {value!r}: give a number of workers >= 1, or 'auto'")
-    return n
-
-
-AUTO_MIN_SCANS = 100
-"""``--workers auto`` starts Ray only for at least this many scans: a local Ray instance takes
-about 6 s to start on the 2-core machine, the time of 20-30 scans."""
-
-
-def plan_workers(workers: int | None, address: str | None, lengths: Mapping[str, int]) -> int | None:
-    """The worker count to run: ``workers`` as asked, or for ``None`` (auto) one per usable core
-    (at most one per sequence), where there are two sequences or more, at least
-    ``AUTO_MIN_SCANS`` scans and Ray is installed; else 1 (this process). With ``address`` (a
-    cluster to join) the count is what was asked (None: the cluster's CPUs)."""
-    if workers is not None or address is not None:
-        return workers
-    n = min(usable_cores(), len(lengths))
-    if n < 2 or sum(lengths.values()) < AUTO_MIN_SCANS:
-        return 1
-    from importlib.util import find_spec
-
-    return n if find_spec("ray") is not None else 1
-
+from dtsbench.evaluation.plan import SERIAL
+from dtsbench.evaluation.resolve import open_agent
+from dtsbench.evaluation.scorers import score_sequence
+from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
 
 def _import_ray():
     try:
@@ -89,27 +43,6 @@ def _import_ray():
         raise DtsbenchError("--workers > 1 and --ray-address run on Ray, which is not installed: "
                             "pip install 'dtsbench[scale]' (or pip install ray)") from None
     return ray
-
-
-def single_thread() -> None:
-    """This process runs torch, numba and BLAS on one thread (a worker's share: one core)."""
-    for k, v in THREAD_ENV.items():
-        os.environ.setdefault(k, v)
-    from dtsbench import threads
-
-    threads.set_cap(1, fixed=True)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except (ImportError, RuntimeError):
-        pass
-    numba = sys.modules.get("numba")
-    if numba is not None:
-        try:
-            numba.set_num_threads(1)
-        except (ValueError, RuntimeError):
-            pass
 
 
 class RayStartError(DtsbenchError):
@@ -138,7 +71,7 @@ class RaySession:
 
         kwargs: dict[str, Any] = dict(
             include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
-            configure_logging=True, runtime_env={"env_vars": dict(THREAD_ENV)},
+            configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
         )
         try:
             if self.address:
@@ -184,8 +117,6 @@ def _recipe_state(blob: bytes):
     if hit is None:
         from ray import cloudpickle
 
-        from dtsbench.evaluate import open_agent
-
         recipe = cloudpickle.loads(blob)
         a = recipe["agent"]
         agent, dataset, _ = open_agent(a["segmenter"], a["fusers"], a["segmenter_opts"], a["fuser_opts"],
@@ -197,10 +128,8 @@ def _recipe_state(blob: bytes):
 
 
 def run_sequence_task(blob: bytes, seq_id: str, counter=None):
-    """One sequence in a worker: ``run_sequence`` on the recipe's agent; returns its results."""
-    single_thread()
-    from dtsbench.evaluate import run_sequence
-
+    """One sequence in a worker: ``score_sequence`` on the recipe's agent; its SequenceResult."""
+    one_thread_process()
     recipe, agent, dataset = _recipe_state(blob)
 
     class _Bar:  # scans done -> the driver's progress bar, at most ~5 messages a second
@@ -222,8 +151,8 @@ def run_sequence_task(blob: bytes, seq_id: str, counter=None):
 
     bar = _Bar()
     try:
-        out = run_sequence(agent, dataset.sequence(seq_id), dataset.classes, max_frames=recipe["max_frames"],
-                           scorers=recipe["scorers"], writers=recipe["writers"], bar=bar)
+        out = score_sequence(agent, dataset.sequence(seq_id), dataset.classes, recipe["scorers"],
+                             max_frames=recipe["max_frames"], plan=SERIAL, bar=bar)
     except DtsbenchError as exc:
         # DataError / OutputError take (path, message) and do not unpickle from their args:
         # the driver gets the same one line as a plain DtsbenchError
@@ -253,8 +182,8 @@ def _first_line(exc: BaseException) -> str:
 
 
 def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: int | None,
-                  address: str | None = None, bar=None) -> Iterator[tuple[str, tuple]]:
-    """Yield ``(sequence id, run_sequence's result)`` for every sequence of ``todo`` as its task
+                  address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
+    """Yield ``(sequence id, its SequenceResult)`` for every sequence of ``todo`` as its task
     finishes, at most ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts the
     scans of all workers. Raises DtsbenchError naming the sequence whose worker died twice, or the
     task's own DtsbenchError; the other tasks are cancelled."""
@@ -310,10 +239,10 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
                     pass
 
 
-def ray_else(on_ray: Iterator, here: Iterator) -> Iterator:
+def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
     """``on_ray``'s items (``run_sequences``); if the local Ray instance it starts fails to start,
-    ``here``'s instead (the same sequences in this process), said in one line: for
-    ``--workers auto``, which asked for no Ray in particular. A named cluster's error stands."""
+    ``here``'s instead (the same sequences in this process), said in one line through ``log``:
+    for ``--workers auto``, which asked for no Ray in particular. A named cluster's error stands."""
     try:
         first = next(on_ray)
     except StopIteration:
@@ -322,7 +251,7 @@ def ray_else(on_ray: Iterator, here: Iterator) -> Iterator:
     except RayStartError as exc:
         if not exc.local:
             raise
-        print(f"dtsbench: {exc}; running the sequences in this process instead", file=sys.stderr)
+        log(f"dtsbench: {exc}; running the sequences in this process instead")
         yield from here
         return
     here.close()
@@ -334,13 +263,13 @@ def ray_else(on_ray: Iterator, here: Iterator) -> Iterator:
 
 
 def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source, classes, format,
-               max_frames, scorers, writers) -> dict[str, Any]:
-    """What a worker needs to run a sequence exactly as the driver's serial loop would."""
+               max_frames, scorers) -> dict[str, Any]:
+    """What a worker needs to score a sequence exactly as this process would: the agent's
+    recipe, the data, the scorers and sinks (each task gets fresh copies)."""
     return {
         "agent": dict(segmenter=segmenter, fusers=fusers, segmenter_opts=dict(segmenter_opts or {}),
                       fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
                       format=format),
         "max_frames": max_frames,
         "scorers": list(scorers),
-        "writers": writers,
     }

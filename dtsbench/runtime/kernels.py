@@ -5,9 +5,9 @@ DBLiDARNet's ``fast-numba`` kernels are ``numba.njit(cache=True)``: the first us
 environment compiles them (about a minute on 2 quiet cores, several on a busy machine); later
 runs load them from the cache (``__pycache__`` next to the source, or ``NUMBA_CACHE_DIR``).
 
-- ``python -m dtsbench.kernels`` (``scripts/setup.sh`` runs it) compiles every kernel by running
-  the real code paths on a tiny simulated sequence, so that a fresh install's first evaluation
-  does not pause;
+- ``dtsbench kernels`` (``scripts/setup.sh`` runs it) compiles every kernel by running the real
+  code paths on a tiny simulated sequence, so that a fresh install's first evaluation does not
+  pause;
 - ``announce(log)`` tells in one line, before a run starts, that kernels are not cached yet and
   will compile now (``dtsbench evaluate`` and ``bench`` call it), terminal or not.
 """
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import importlib
 import sys
-import time
 from typing import Callable, Iterator
 
 KERNEL_MODULES = (
@@ -62,54 +61,13 @@ def uncached() -> list[str]:
 
 
 def announce(log: Callable[[str], None] | None = None) -> bool:
-    """One line before a run when kernels will compile (``python -m dtsbench.kernels`` builds
-    the cache beforehand); returns whether it said so."""
+    """One line before a run when kernels will compile (``dtsbench kernels`` builds the cache
+    beforehand); returns whether it said so."""
     missing = uncached()
     if not missing:
         return False
     msg = (f"dtsbench: {len(missing)} numba kernels are not cached yet: each compiles on its first use in this "
            "run (about a minute in all, longer on a busy machine; cached afterwards; "
-           "`python -m dtsbench.kernels` builds the cache ahead)")
+           "`dtsbench kernels` builds the cache ahead)")
     (log or (lambda m: print(m, file=sys.stderr, flush=True)))(msg)
     return True
-
-
-def build(log: Callable[[str], None] = lambda m: print(m, file=sys.stderr, flush=True)) -> dict:
-    """Compile every kernel through the code that uses it: an evaluation of two simulated scans
-    with every built-in fuser, and DBLiDARNet's fast-numba runner. Returns seconds per part."""
-    import tempfile
-
-    from dtsbench.evaluate import evaluate
-    from dtsbench.sim.writer import simulate
-
-    before = uncached()
-    log(f"dtsbench: building the numba kernels' cache ({len(before)} not cached yet)")
-    times = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        root = simulate(f"{tmp}/sim", sequences=1, frames=2, seed=0)
-        times["simulate"] = time.perf_counter() - t0
-        for seg, opts in (("dblidarnet", {"backend": "fast-numba"}), ("oracle", {})):
-            t0 = time.perf_counter()
-            try:
-                evaluate(root, segmenter=seg, segmenter_opts=opts, fusers="none,bayes,vote,ema",
-                         max_frames=2, progress=False, figure=False, command="dtsbench.kernels")
-            except Exception as exc:  # e.g. no shipped weights: the fusers' kernels still compile
-                log(f"dtsbench: warning: kernels through {seg}: {' '.join(str(exc).split())}")
-            times[seg] = time.perf_counter() - t0
-        # the association's exact search of the points next to the sensor (rare in real scans)
-        import numpy as np
-
-        from dtsbench.fusers.nn_search import nearest_within
-
-        pts = ((np.random.default_rng(0).random((64, 3)) - 0.5) * 0.5).astype(np.float32)
-        for parallel in (False, True):
-            nearest_within(pts, pts + np.float32(0.01), 0.5, parallel=parallel)
-    left = uncached()
-    log(f"dtsbench: kernels cached ({len(before) - len(left)} compiled in {sum(times.values()):.0f} s"
-        + (f"; still uncached: {', '.join(left)}" if left else "") + ")")
-    return {"seconds": times, "uncached_before": before, "uncached_after": left}
-
-
-if __name__ == "__main__":
-    build()

@@ -3,7 +3,7 @@
 IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's
 ground truth and predictions shows "-". The diagnostic oracle is always named "oracle
 (diagnostic)". Every table is laid out to fit ``TABLE_WIDTH`` columns. The results files they
-are read from are written by ``dtsbench.report``.
+are read from are written by ``dtsbench.outputs.results``.
 """
 from __future__ import annotations
 

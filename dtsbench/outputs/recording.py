@@ -22,7 +22,7 @@ Timelines: ``scan`` (the scan's frame number) and ``time`` (its timestamp, secon
 
 So a recording of n scans holds n ``Points3D`` rows on each point-cloud entity (one entity per
 agent row: ground truth, segmenter, each fuser, and the flips of each). ``RerunRecorder`` is also
-an evaluation scorer (``dtsbench.evaluate``'s protocol), which is how ``evaluate --rerun`` feeds it.
+a sink of the scan loop (``dtsbench.evaluation.scorers``), which is how ``evaluate --rerun`` feeds it.
 """
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ class RerunRecorder:
     """Logs each scan of a run (points by row, flips, pose, per-scan IoU and flip rate) to an .rrd file."""
 
     name = "rerun"
-    config = "rerun"  # the file is no setting of the evaluation: a resumed run may write elsewhere
+    in_process = True   # one recording, in scan order: the run stays in this process
 
     def __init__(self, path: "str | os.PathLike[str]", *, application_id: str = "dtsbench",
                  radius: float = 0.03):
@@ -77,29 +77,24 @@ class RerunRecorder:
         self._prev = None  # (scan, {row: labels})
         self.scans = 0
 
-    # -- the scorer protocol ----------------------------------------------------------------
+    # -- a sink of the scan loop --------------------------------------------------------------
     def reset(self, sequence: str, classes: ClassSet, fusers) -> None:
         self.sequence = str(sequence)
         self.classes = classes
         self._prev = None
         self._annotation(classes)
 
-    def update(self, scored) -> None:
-        step = scored.step
-        seg = np.argmax(step.probs, axis=1) if len(scored.scan) else np.zeros(0, np.int64)
-        self.log_scan(scored.frame.scan, scored.frame.labels, seg, step.labels)
+    def update(self, out) -> None:
+        self.window_scan(out, True)
 
-    def result(self) -> dict[str, dict]:
-        return {}
-
-    def window_step(self, frame, step, kept: bool) -> None:
-        """``render_window``'s hook: log a drawn scan, remember a warm-up one as the previous scan."""
-        seg = np.argmax(step.probs, axis=1) if len(frame.scan) else np.zeros(0, np.int64)
-        if kept:
-            self.log_scan(frame.scan, frame.labels, seg, step.labels)
+    def window_scan(self, out, drawn: bool) -> None:
+        """Log a scan (``drawn``), or remember it as the previous scan only (a warm-up scan)."""
+        step = out.step
+        seg = np.argmax(step.probs, axis=1) if len(out.scan) else np.zeros(0, np.int64)
+        if drawn:
+            self.log_scan(out.scan, out.frame.labels, seg, step.labels)
         else:
-            rows = {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}}
-            self.observe(frame.scan, rows)
+            self.observe(out.scan, {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}})
 
     # -- logging ----------------------------------------------------------------------------
     def _annotation(self, classes: ClassSet) -> None:

@@ -1,4 +1,9 @@
-"""Predictions on disk: each scan's labels as a ``.label`` file in the data's own ids (``--save-predictions``)."""
+"""Predictions on disk: each scan's labels as ``.label`` files in the data's own ids
+(``--save-predictions``) and its segmenter probabilities as ``.npz`` files (``--save-probabilities``).
+
+Both are sinks of the scan loop (``dtsbench.evaluation.scorers``): they see every scan's output
+and write one file a scan, atomically, as the scan is done.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,18 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from dtsbench.datasets.base import Dataset
-
-
-def _frame_stem(scan, index: int) -> str:
-    if scan.source:
-        stem = Path(scan.source).stem
-        if stem.isdigit():
-            return stem
-    return f"{index:06d}"
-
-
-def prediction_writer(dataset: Dataset, root: Path, fuser: str | None) -> "PredictionWriter":
-    return PredictionWriter(dataset, root if fuser is None else root / fuser)
 
 
 class PredictionWriter:
@@ -57,8 +50,8 @@ class PredictionWriter:
         offset = 1 if len(inv_map) == cs.num_classes + 1 else 0
         return np.asarray([inv_map[i + offset] for i in range(cs.num_classes)], dtype=np.uint32)
 
-    def path(self, scan, index: int) -> Path:
-        stem = _frame_stem(scan, index)
+    def path(self, scan) -> Path:
+        stem = scan.stem
         if self.semantic_kitti:
             return self.root / "sequences" / scan.sequence / "predictions" / f"{stem}.label"
         return self.root / scan.sequence / f"{stem}.label"
@@ -69,11 +62,11 @@ class PredictionWriter:
         0 (unlabeled); 0xFFFF (the ignore id of dtsbench's .label files) in the other formats."""
         return 0 if self.semantic_kitti else 0xFFFF
 
-    def write(self, scan, index: int, labels: np.ndarray, kept: np.ndarray | None = None) -> Path:
+    def write(self, scan, labels: np.ndarray, kept: np.ndarray | None = None) -> Path:
         """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
         points) spreads them back over every point of the file, a dropped point getting
         ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
-        from dtsbench.atomic import atomic_write_bytes
+        from dtsbench.runtime.atomic import atomic_write_bytes
 
         ids = labels.astype(np.uint32)
         if self.inverse is not None:
@@ -82,7 +75,56 @@ class PredictionWriter:
             full = np.full(len(kept), self.dropped_id, dtype=np.uint32)
             full[kept] = ids
             ids = full
-        p = self.path(scan, index)
+        p = self.path(scan)
         atomic_write_bytes(p, ids.astype("<u4").tobytes())
         return p
 
+
+
+class LabelFiles:
+    """Each fuser's labels of every scan as ``.label`` files under ``root`` (one sub-folder per
+    fuser when there are several), through ``PredictionWriter``."""
+
+    def __init__(self, dataset: Dataset, root: Path, fusers: list[str]):
+        root = Path(root)
+        several = len(fusers) > 1
+        self.writers = {f: PredictionWriter(dataset, root / f if several else root) for f in fusers}
+
+    def reset(self, sequence, classes, fusers) -> None:
+        pass
+
+    def update(self, out) -> None:
+        for f, w in self.writers.items():
+            w.write(out.scan, out.step.labels[f], kept=out.frame.kept)
+
+
+PROBABILITY_DTYPE = np.float16
+"""What ``--save-probabilities`` stores: half precision (a quarter of float64's bytes) is ample
+for a probability, and compressed."""
+
+
+def probability_path(root: Path, sequence: str, stem: str) -> Path:
+    """``ROOT/sequences/SEQ/probabilities/STEM.npz``: one file a scan."""
+    return Path(root) / "sequences" / sequence / "probabilities" / f"{stem}.npz"
+
+
+class ProbabilityFiles:
+    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``: arrays
+    ``probs`` (float16) and ``classes`` (the class names), written atomically
+    (``probability_path``; the predictions segmenter reads them back)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def reset(self, sequence, classes, fusers) -> None:
+        self._names = np.asarray(list(classes.names))
+
+    def update(self, out) -> None:
+        import io
+
+        from dtsbench.runtime.atomic import atomic_write_bytes
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, probs=np.asarray(out.step.probs).astype(PROBABILITY_DTYPE), classes=self._names)
+        atomic_write_bytes(probability_path(self.root, out.scan.sequence, out.scan.stem),
+                           buf.getvalue())

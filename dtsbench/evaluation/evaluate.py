@@ -1,0 +1,279 @@
+"""``evaluate``: a segmenter and its fusers over a data set's sequences, scored, resumable.
+
+The agent is built once; every chosen sequence goes through the scan loop into the scorers
+(``dtsbench.evaluation.scorers.score_sequence``), in this process or as Ray tasks as the
+execution plan says (``dtsbench.evaluation.plan``). One record per (sequence, segmenter, fuser)
+and one ``"sequence": "total"`` record per fuser (the scorers' results summed over the
+sequences, ``dtsbench.evaluation.records``) come back in a ``Results``. With ``out`` it writes
+``results.json`` and ``results.csv`` there atomically after EACH finished sequence; a rerun with
+the same ``out`` and the same settings skips the finished sequences (``dtsbench.evaluation.resume``),
+so a crash or an interrupt loses nothing that had finished.
+
+Scans without ground truth still go through the agent (a fuser needs every scan) but are not
+scored. The diagnostic oracle (``needs_ground_truth``) is the only component handed ground truth.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping
+
+from dtsbench.datasets.base import Dataset
+from dtsbench.errors import DataError, DtsbenchError
+from dtsbench.evaluation.loop import scan_parallel
+from dtsbench.evaluation.plan import Plan, plan as make_plan
+from dtsbench.evaluation.records import RESULTS_VERSION, jsonable, make_record, total_records, versions
+from dtsbench.evaluation.resolve import open_agent, with_weights
+from dtsbench.evaluation.resume import fingerprints, holding_out, load_previous
+from dtsbench.evaluation.scorers import SequenceResult, format_stage_ms, score_sequence
+from dtsbench.runtime.machine import machine
+
+
+class Results(list):
+    """What an evaluation gave: the records (one per sequence and fuser) followed by the totals
+    (one per fuser), as a list; ``records``, ``totals``, ``class_names`` apart, and the whole
+    results.json content as ``data``."""
+
+    def __init__(self, data: dict[str, Any]):
+        super().__init__([*data["records"], *data.get("totals", [])])
+        self.data = data
+
+    @property
+    def records(self) -> list[dict[str, Any]]:
+        return self.data["records"]
+
+    @property
+    def totals(self) -> list[dict[str, Any]]:
+        return self.data.get("totals", [])
+
+    @property
+    def class_names(self) -> list[str]:
+        return self.data["class_names"]
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+@holding_out
+def evaluate(
+    data: Any = None,
+    benchmark: str | None = None,
+    sequences: Iterable[str] | None = None,
+    segmenter: Any = "dblidarnet",
+    fusers: Any = ("none",),
+    segmenter_opts: Mapping[str, Any] | None = None,
+    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
+    classes: str | None = None,
+    out: str | os.PathLike[str] | None = None,
+    save_predictions: str | os.PathLike[str] | None = None,
+    progress: bool | None = None,
+    *,
+    weights: str | os.PathLike[str] | None = None,
+    max_frames: int | None = None,
+    split: str = "test",
+    format: str | None = None,
+    scorers: Iterable[Any] = (),
+    figure: bool = True,
+    figures: bool = False,
+    save_probabilities: str | os.PathLike[str] | None = None,
+    command: str | None = None,
+    workers: int | None = 1,
+    ray_address: str | None = None,
+    log=_log,
+) -> Results:
+    """Evaluate a segmenter with one or more fusers; returns the ``Results`` (see the module doc).
+
+    data        a data set folder (or a Dataset object); None: the embedded benchmark
+                ``benchmark`` (default ``DEFAULT_BENCHMARK``), split ``split``
+    sequences   ids to run (default all)
+    segmenter   plugin name or object; ``segmenter_opts`` its keyword options, ``weights`` its
+                checkpoint (passed as the ``weights`` option)
+    fusers      "a,b", a list of names/objects or a mapping name -> object;
+                ``fuser_opts`` = {fuser name: {option: value}}
+    classes     the class set to score on (default: the segmenter's)
+    out         folder for results.json / results.csv / iou.png (None: write nothing)
+    save_predictions    folder for per-scan .label files (one sub-folder per fuser when several)
+    save_probabilities  folder for per-scan segmenter probabilities (.npz, float16), which
+                ``--segmenter predictions --segmenter-opt path=FOLDER`` reads back
+    max_frames  at most this many scans per sequence
+    scorers     scorers beside IoU, and sinks (``dtsbench.evaluation.scorers``)
+    figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png and
+                consistency.png (``dtsbench.evaluation.figures``)
+    workers     1 (default): this process, one scan at a time on one thread; N > 1: N Ray
+                workers; None: auto (``dtsbench.evaluation.plan``). The records are the same,
+                in the same order, whatever the plan (timings aside)
+    ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
+    log         where one-line notes go (stage times measured, a plan's fallback)
+    """
+    from dtsbench.outputs.charts import figure_iou
+    from dtsbench.outputs.predictions import LabelFiles, ProbabilityFiles
+    from dtsbench.outputs.results import write_results
+    from dtsbench.runtime.progress import progress_bar
+
+    show = progress is not False
+    sequences = None if sequences is None else [str(s) for s in sequences]
+    scorers = list(scorers)
+    agent, dataset, source = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights,
+                                        data=data, benchmark=benchmark, split=split, classes=classes,
+                                        format=format, progress=show)
+    seg = agent.segmenter
+    diagnostic = bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False))
+    cs = dataset.classes
+    available = list(dataset.sequences)
+    missing = [s for s in (sequences or []) if s not in available]
+    if missing:
+        raise DataError(getattr(dataset, "root", None),
+                        f"no sequence {', '.join(missing)}; it holds {', '.join(available) or 'none'}")
+    chosen = available if sequences is None else sequences
+
+    out_dir = None if out is None else Path(out)
+    _fill_stage_ms(scorers, agent, dataset, chosen, out_dir, log)
+    config = json.loads(json.dumps({
+        "data": os.fspath(getattr(dataset, "root", "")) if isinstance(source, Dataset) else os.path.abspath(source),
+        "format": getattr(dataset, "format", None),
+        "benchmark": None if data is not None else (benchmark or "default") + f":{split}",
+        "classes": cs.name,
+        "segmenter": segmenter if isinstance(segmenter, str) else agent.seg_name,
+        "segmenter_opts": jsonable(with_weights(segmenter_opts, weights)),
+        "fusers": agent.fuser_names,
+        "fuser_opts": jsonable(dict(fuser_opts or {})),
+        "sequences": chosen,
+        "max_frames": max_frames,
+        "scorers": [jsonable(getattr(s, "config", s.name)) for s in scorers if hasattr(s, "state")],
+        "fingerprints": fingerprints(agent, [with_weights(segmenter_opts, weights), fuser_opts]),
+    }))  # as a results.json read back has it
+    results: dict[str, Any] = {
+        "version": RESULTS_VERSION,
+        "command": command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "versions": versions(),
+        "machine": machine(),   # CPU, cores and load when this run started: timings are true only there
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "finished": None,
+        "complete": False,
+        "config": config,
+        "class_names": list(cs.names),
+        "records": [],
+        "scan_timings_ms": {},
+    }
+    done = _resume(results, None if out_dir is None else load_previous(out_dir, config), chosen, agent.fuser_names)
+
+    sinks = []
+    if save_predictions is not None:
+        sinks.append(LabelFiles(dataset, Path(save_predictions), agent.fuser_names))
+    if save_probabilities is not None:
+        sinks.append(ProbabilityFiles(Path(save_probabilities)))
+    todo = [s for s in chosen if s not in done]
+    seqs = {s: dataset.sequence(s) for s in todo}
+    lengths = {s: (len(q) if max_frames is None else min(len(q), int(max_frames))) for s, q in seqs.items()}
+    the_plan = make_plan(workers, ray_address, scans=lengths, stateless=scan_parallel(seg),
+                         needs_latency=any(getattr(s, "needs_latency", False) for s in scorers),
+                         in_process=any(getattr(s, "in_process", False) for s in scorers))
+    overall = progress_bar(total=sum(lengths.values()), desc="all sequences", unit="scan", disable=not show,
+                           position=0, file=sys.stderr, dynamic_ncols=True)
+    here = _here(agent, seqs, lengths, cs, [*scorers, *sinks], max_frames, the_plan, overall, show)
+    finished: Iterator = here
+    if the_plan.mode == "ray" and todo:
+        finished = _on_ray(the_plan, here, todo, overall, log, recipe=dict(
+            segmenter=segmenter, fusers=fusers, segmenter_opts=segmenter_opts, fuser_opts=fuser_opts,
+            weights=weights, source=source, classes=classes, format=format, max_frames=max_frames,
+            scorers=[*scorers, *sinks]), fallback=workers is None and ray_address is None)
+    try:
+        for res in finished:
+            for f in agent.fuser_names:
+                results["records"].append(make_record(res.sequence, agent.seg_name, f, diagnostic, cs, res.scans,
+                                                      res.scored_scans, res.times_ms, res.fields[f]))
+            results["scan_timings_ms"][res.sequence] = res.times_ms
+            results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
+            if out_dir is not None:
+                write_results(out_dir, results)
+                if figure:
+                    figure_iou(results, out_dir / "iou.png")
+    finally:
+        finished.close()  # a stopped run: the Ray tasks still running are cancelled
+        overall.close()
+    order = {s: i for i, s in enumerate(chosen)}
+    results["records"].sort(key=lambda r: (order[r["sequence"]], agent.fuser_names.index(r["fuser"])))
+    results["scan_timings_ms"] = {s: results["scan_timings_ms"][s] for s in chosen if s in results["scan_timings_ms"]}
+    results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
+    results["complete"] = True
+    results["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    if out_dir is not None:
+        write_results(out_dir, results)
+        if figure and results["records"]:
+            figure_iou(results, out_dir / "iou.png")
+        if figures and results["records"]:
+            from dtsbench.evaluation.figures import evaluation_figures
+
+            evaluation_figures(out_dir, results, agent, dataset)
+    return Results(results)
+
+
+def _resume(results: dict, prev: dict | None, chosen: list[str], fusers: list[str]) -> set[str]:
+    """Take the finished sequences of a previous run into ``results``; returns their ids."""
+    if prev is None:
+        return set()
+    results["started"] = prev.get("started", results["started"])
+    if prev.get("machine") is not None:   # the finished sequences' timings were taken there
+        results["machine_resumed_from"] = prev["machine"]
+    kept = [r for r in prev.get("records", []) if r["sequence"] != "total" and r["sequence"] in chosen]
+    done = {s for s in chosen if {r["fuser"] for r in kept if r["sequence"] == s} >= set(fusers)}
+    results["records"] = [r for r in kept if r["sequence"] in done]
+    results["scan_timings_ms"] = {k: v for k, v in prev.get("scan_timings_ms", {}).items() if k in done}
+    return done
+
+
+def _here(agent, seqs: dict, lengths: dict, classes, scorers: list, max_frames, plan: Plan, overall,
+          show: bool) -> Iterator[SequenceResult]:
+    """The sequences scored in this process, one after another."""
+    from dtsbench.runtime.progress import progress_bar
+
+    for seq_id, seq in seqs.items():
+        with progress_bar(total=lengths[seq_id], desc=f"sequence {seq_id}", unit="scan", disable=not show,
+                          position=1, leave=False, file=sys.stderr, dynamic_ncols=True) as bar:
+
+            class _Both:
+                def update(self, k):
+                    bar.update(k)
+                    overall.update(k)
+
+            yield score_sequence(agent, seq, classes, scorers, max_frames=max_frames, plan=plan, bar=_Both())
+
+
+def _on_ray(plan: Plan, here: Iterator, todo: list[str], overall, log, *, recipe: dict,
+            fallback: bool) -> Iterator[SequenceResult]:
+    """The sequences as Ray tasks; with ``fallback`` (an auto plan) in this process where a local
+    Ray instance does not start."""
+    from dtsbench.evaluation.cluster import ray_else, recipe_for, run_sequences
+
+    on_ray = (res for _, res in run_sequences(recipe_for(**recipe), todo, workers=plan.workers,
+                                              address=plan.address, bar=overall))
+    return ray_else(on_ray, here, log) if fallback else on_ray
+
+
+def _fill_stage_ms(scorers: list, agent, dataset, chosen: list[str], out: Path | None, log) -> None:
+    """Stage times for streaming scorers that were given none: those of the run being resumed in
+    ``out``, else the medians of a short run of this agent over the first sequence (reported)."""
+    wanting = [s for s in scorers if getattr(s, "needs_stage_ms", False)]
+    if not wanting:
+        return
+    from dtsbench.evaluation.resume import previous_stage_ms
+
+    stages = previous_stage_ms(out) if out is not None else None
+    if stages:
+        log(f"streaming: stage times from {out}/results.json: {format_stage_ms(stages)}")
+    else:
+        from dtsbench.evaluation.bench import stage_medians
+
+        frames = 10
+        medians = stage_medians(agent, dataset.sequence(chosen[0]), frames=frames)
+        stages = {k: round(v, 3) for k, v in medians.items() if k == "segment" or k.startswith("fuse:")}
+        log(f"streaming: measured stage times (median ms of {frames} scans): {format_stage_ms(stages)}; "
+            f"rerun with --stage-ms {format_stage_ms(stages)} to reproduce exactly")
+    if "segment" not in stages:
+        raise DtsbenchError("--stage-ms: give at least segment=MS")
+    for s in wanting:
+        s.stage_ms = dict(stages)

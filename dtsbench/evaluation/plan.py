@@ -1,0 +1,120 @@
+"""The execution plan: how an evaluation runs on this machine, from ``--workers`` and ``--ray-address``.
+
+One function, ``plan``, turns what the user asked for, the machine (its usable cores, whether Ray
+is installed) and the run (its sequences and scans, whether the segmenter is ``stateless``) into
+a ``Plan``, a plain value the tests check and the loop obeys:
+
+``serial``   this process, the scans in order on this thread;
+``threads``  this process, the next scans segmented at once in threads (one copy of a stateless
+             segmenter per thread, one core each) while this thread fuses and scores them in order;
+``ray``      each sequence a Ray task on a single-threaded worker (a local instance, or the cluster
+             at ``address``).
+
+Thread counts follow the plan, never a knob of their own: every process of a ``threads`` or
+``ray`` plan, and ``--workers 1``, runs torch, numba and BLAS on one thread (parallelism comes from
+more workers, not from more threads per worker); an ``auto`` plan that stays serial (a stateful
+segmenter, one core) gives each scan the cores nobody else is running on
+(``dtsbench.runtime.threads.adapt``). The results are the same whatever the plan (timings aside).
+
+Why these choices: on 2 cores two single-threaded scans at once beat one scan on two threads,
+quiet and beside a competing job (docs/scaling.md); a local Ray instance takes about 6 s to
+start, the time of 20-30 scans, so ``auto`` starts one only for ``AUTO_MIN_SCANS`` scans or more
+over two sequences or more.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+from dtsbench.errors import DtsbenchError
+from dtsbench.runtime.threads import usable_cores
+
+AUTO_MIN_SCANS = 100
+"""``--workers auto`` starts Ray only for at least this many scans (and two sequences or more)."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How a run executes (see the module docstring).
+
+    mode     "serial", "threads" or "ray"
+    workers  scans segmented at once ("threads"), tasks at once ("ray"; None: the cluster's
+             CPUs), 1 for "serial"
+    threads  torch / numba threads of each process: 1, or None for the free cores re-read
+             before every scan
+    address  the Ray cluster to join (None: a local instance)
+    """
+
+    mode: str = "serial"
+    workers: int | None = 1
+    threads: int | None = 1
+    address: str | None = None
+
+    @property
+    def in_process(self) -> bool:
+        return self.mode != "ray"
+
+    def describe(self) -> str:
+        if self.mode == "serial":
+            return "this process, one scan at a time" + (", one thread" if self.threads == 1 else ", the free cores")
+        if self.mode == "threads":
+            return f"this process, {self.workers} scans segmented at once, one thread each"
+        where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
+        return f"{self.workers or 'all'} single-threaded workers of {where}"
+
+
+SERIAL = Plan()
+"""One scan at a time on this thread, torch on one thread: ``--workers 1``."""
+
+
+def parse_workers(value: "str | int | None") -> int | None:
+    """``--workers``: a count >= 1 (None: 1), or ``auto`` (also spelt 0) -> None."""
+    if value is None:
+        return 1
+    text = str(value).strip().lower()
+    if text in ("auto", "0"):
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise DtsbenchError(f"--workers {value!r}: give a number of workers or 'auto'") from None
+    if n < 1:
+        raise DtsbenchError(f"--workers {value!r}: give a number of workers >= 1, or 'auto'")
+    return n
+
+
+def ray_installed() -> bool:
+    from importlib.util import find_spec
+
+    return find_spec("ray") is not None
+
+
+def plan(workers: int | None, address: str | None = None, *, scans: Mapping[str, int],
+         stateless: bool, needs_latency: bool = False, in_process: bool = False,
+         cores: int | None = None, have_ray: bool | None = None) -> Plan:
+    """The plan for a run (see the module docstring).
+
+    workers        the count asked for (None: auto)
+    address        a Ray cluster to join
+    scans          scans to run per sequence
+    stateless      the segmenter may run on several scans at once (its ``stateless`` flag and no
+                   ground truth handed to it)
+    needs_latency  a scorer reads each scan's measured latency (``--latency measured``): a
+                   threaded scan's latency is not a single worker's, so no ``threads`` plan
+    in_process     the run must stay in this process and in scan order (a Rerun recording)
+    """
+    cores = usable_cores() if cores is None else int(cores)
+    if address is not None or (workers is not None and workers > 1):
+        if in_process:
+            raise DtsbenchError("--rerun writes one recording in scan order in this process: "
+                                "run it with --workers 1 or auto, without --ray-address")
+        return Plan("ray", workers, 1, address)
+    if workers == 1:
+        return SERIAL
+    ray = ray_installed() if have_ray is None else have_ray
+    if (not in_process and ray and cores >= 2 and len(scans) >= 2
+            and sum(scans.values()) >= AUTO_MIN_SCANS):
+        return Plan("ray", min(cores, len(scans)), 1)
+    if stateless and not needs_latency and cores >= 2:
+        return Plan("threads", cores, 1)
+    return Plan("serial", 1, None)

@@ -1,0 +1,118 @@
+"""How many threads torch and numba use: one, or the cores free at this moment.
+
+The execution plan (``dtsbench.evaluation.plan``) decides; this module carries it out.
+
+- **Pinned** (``pinned(n)``, ``one_thread_process()``): exactly n threads. Every worker of a
+  parallel plan runs on one thread: parallelism comes from more workers, not from more threads
+  per worker, so a busy machine slows each worker by its share only.
+- **Adapted** (``adapt()``, called by the scan loop before each scan of a serial plan):
+  ``threads = usable cores - other runnable tasks``, at least 1. The other runnable tasks come
+  from the kernel's count of runnable threads in ``/proc/loadavg`` (minus the reader itself),
+  re-read every scan, so a run takes both cores while the machine is quiet and drops to one
+  thread while another job computes: two threads that wait on each other at every operation
+  collapse when a core is taken by someone else.
+- **No spinning at barriers.** ``OMP_WAIT_POLICY=PASSIVE`` (set by ``import dtsbench`` unless the
+  environment already says otherwise, before torch is imported where dtsbench is imported
+  first, as the CLI does): an idle OpenMP thread sleeps instead of burning the core its partner
+  needs.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from contextlib import contextmanager
+
+ONE_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+}
+"""The environment of a single-threaded worker process: OpenMP (torch), MKL / OpenBLAS, numba."""
+
+
+def passive_wait() -> None:
+    """Idle OpenMP threads sleep instead of spinning (only where the environment does not choose)."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its affinity mask), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def current() -> int:
+    """torch's thread count now (the usable cores where torch is not imported)."""
+    torch = sys.modules.get("torch")
+    return torch.get_num_threads() if torch is not None else usable_cores()
+
+
+@contextmanager
+def pinned(n: int):
+    """Exactly ``n`` threads inside the ``with`` block, the previous count after."""
+    before = current()
+    apply(n)
+    try:
+        yield
+    finally:
+        apply(before)
+
+
+def one_thread_process() -> None:
+    """This process (a worker) runs torch, numba and BLAS on one thread from now on."""
+    for k, v in ONE_THREAD_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        import torch  # noqa: F401  (so that apply() reaches it)
+    except ImportError:
+        pass
+    apply(1)
+
+
+def other_runnable(loadavg: str | None = None) -> int:
+    """Runnable threads on the machine other than the caller, from ``/proc/loadavg`` (0 where the
+    file is missing or unreadable: then nothing is known to compete)."""
+    if loadavg is None:
+        try:
+            with open("/proc/loadavg") as f:
+                loadavg = f.read()
+        except OSError:
+            return 0
+    try:
+        running = int(loadavg.split()[3].split("/")[0])
+    except (IndexError, ValueError):
+        return 0
+    return max(0, running - 1)
+
+
+def fair_threads(cores: int, others: int) -> int:
+    """Threads to run: the cores nobody else is running on, at least 1."""
+    return max(1, int(cores) - int(others))
+
+
+def adapt() -> int:
+    """Set torch's and numba's thread counts to the cores free now; returns the count."""
+    n = usable_cores()
+    if n > 1:
+        n = fair_threads(n, other_runnable())
+    apply(n)
+    return n
+
+
+def apply(n: int) -> None:
+    """torch's and numba's thread counts to ``n`` (numba's at most its pool's size)."""
+    n = max(1, int(n))
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    numba = sys.modules.get("numba")
+    if numba is not None:
+        try:
+            k = min(n, numba.config.NUMBA_NUM_THREADS)
+            if numba.get_num_threads() != k:
+                numba.set_num_threads(k)
+        except (ValueError, RuntimeError, AttributeError):
+            pass
