@@ -235,7 +235,8 @@ def test_auto_workers_run_here_when_a_local_ray_does_not_start(tmp_path, monkeyp
     def timed_out(*a, **k):
         raise Exception("The current node timed out during startup.")
 
-    monkeypatch.setattr("dtsbench.evaluation.evaluate.make_plan", lambda *a, **k: Plan("ray", 2, 1))
+    monkeypatch.setattr("dtsbench.evaluation.evaluate.make_plan",
+                        lambda workers, address=None, **k: Plan("ray", 2, 1, address))
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", timed_out)
     got = evaluate(str(root), segmenter="oracle", fusers="none,bayes", progress=False, workers=None,

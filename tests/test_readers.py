@@ -373,7 +373,7 @@ def test_inspect_json_on_real_semantic_kitti(capsys):
 def test_inspect_tables(capsys):
     from dtsbench.cli import main
 
-    assert main(["inspect", str(RAW), "--limit", "2"]) == 0
+    assert main(["inspect", str(RAW), "--max-frames", "2"]) == 0
     out = capsys.readouterr().out
     assert "folder" in out and "5 (2 read)" in out and "no labelled scans" in out
 
