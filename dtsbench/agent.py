@@ -2,9 +2,9 @@
 
 ``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities
 to every fuser, so several fusers are compared on identical network outputs. Every call into a
-plugin is guarded: an exception, or an output of the wrong shape, a non-float dtype or a
-non-finite value, becomes a one-line ``PluginError`` that names the plugin, the scan and the
-fault. Each stage is timed with ``time.perf_counter``; ``AgentStep.timings`` holds seconds per
+plugin is guarded: an exception, or an output of the wrong shape, a non-float dtype, a
+non-finite value (or, from the segmenter, rows that are not probabilities), becomes a one-line
+``PluginError`` that names the plugin, the scan and the fault. Each stage is timed with ``time.perf_counter``; ``AgentStep.timings`` holds seconds per
 stage for that scan ("segment", and "fuse:<name>" for each fuser).
 """
 from __future__ import annotations
@@ -28,6 +28,11 @@ class AgentStep:
     fused: dict[str, np.ndarray] = field(default_factory=dict)   # fuser -> (N, C) scores
     labels: dict[str, np.ndarray] = field(default_factory=dict)  # fuser -> (N,) int64 arg-max
     timings: dict[str, float] = field(default_factory=dict)      # stage -> seconds
+
+
+PROB_TOLERANCE = 1e-2
+"""How far a segmenter's probability may stray below 0 or above 1, and a row's sum from 1 (float16
+outputs round each entry to about 1e-3)."""
 
 
 def plugin_label(obj: Any, kind: str, name: str | None = None) -> str:
@@ -126,6 +131,17 @@ class Agent:
             raise fault(f"{bad} of {n} points have NaN or infinite scores")
         return out
 
+    def _check_probabilities(self, label: str, out: np.ndarray, where: str) -> np.ndarray:
+        """A segmenter's output is probabilities: in [0, 1], each row summing to 1."""
+        if out.size:
+            lo, hi = float(out.min()), float(out.max())
+            off = float(np.abs(out.sum(axis=1, dtype=np.float64) - 1.0).max())
+            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
+                raise PluginError(f"{label} returned a bad result from predict(){where}: not probabilities "
+                                  f"(values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away from 1); "
+                                  "return each point's class probabilities, rows summing to 1")
+        return out
+
     # -- the per-sequence protocol --------------------------------------------------------------
     def reset(self) -> None:
         """A new sequence starts: reset the segmenter and every fuser."""
@@ -160,7 +176,8 @@ class Agent:
         t0 = time.perf_counter()
         probs = self._call(seg_label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
-        return self._check(seg_label, "predict()", probs, n, c, where=where), t1 - t0
+        probs = self._check(seg_label, "predict()", probs, n, c, where=where)
+        return self._check_probabilities(seg_label, probs, where), t1 - t0
 
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""

@@ -18,6 +18,9 @@ class Scan:
     sequence  sequence id (a string such as "0004" or "00")
     frame     frame index within the sequence
     source    the file the points came from (for error messages), or None
+
+    ``points`` and ``pose`` are read-only views: every stage sees the same scan, and a segmenter
+    or fuser that edits it in place fails in one line instead of changing what the others score.
     """
 
     points: np.ndarray
@@ -36,8 +39,8 @@ class Scan:
         pose = np.asarray(self.pose, dtype=np.float64)
         if pose.shape != (4, 4):
             raise ValueError(f"Scan.pose must be 4x4, got {pose.shape}")
-        object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "pose", pose)
+        object.__setattr__(self, "points", _read_only(pts))
+        object.__setattr__(self, "pose", _read_only(pose))
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -61,3 +64,10 @@ class Scan:
             if name.isdigit():
                 return name
         return f"{int(self.frame):06d}"
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (the caller's own array stays writable)."""
+    v = a.view()
+    v.flags.writeable = False
+    return v

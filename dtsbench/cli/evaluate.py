@@ -121,7 +121,7 @@ def evaluate(
         from dtsbench.outputs.recording import RerunRecorder
 
         recorder = RerunRecorder(rerun)
-        ctx.call_on_close(recorder.close)
+        ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
         scorers = [*scorers, recorder]
     results = run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
@@ -130,6 +130,10 @@ def evaluate(
         max_frames=max_frames, progress=progress, command=command, format=data_format, scorers=scorers,
         workers=parse_workers(workers), ray_address=ray_address, figures=figures,
         log=lambda m: typer.echo(m, err=True))
+    if rerun is not None:
+        recorder.close()
+        if recorder.keep_old:
+            typer.echo(f"dtsbench: {rerun}: kept as it was (every sequence had finished before)", err=True)
     if as_json:
         typer.echo(json.dumps(results, indent=1))
         return

@@ -85,7 +85,7 @@ def render(
         from dtsbench.outputs.recording import RerunRecorder
 
         recorder = RerunRecorder(rerun)
-        ctx.call_on_close(recorder.close)
+        ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
         on_scan = recorder.window_scan
     if view is not None:
         from dtsbench.projection import VIEWS

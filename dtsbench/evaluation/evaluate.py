@@ -167,6 +167,10 @@ def evaluate(
     if save_probabilities is not None:
         sinks.append(ProbabilityFiles(Path(save_probabilities)))
     todo = [s for s in chosen if s not in done]
+    if done:   # sinks that cannot write what finished before say so (or keep what is there)
+        for s in [*scorers, *sinks]:
+            if callable(getattr(s, "resume", None)):
+                s.resume([q for q in chosen if q in done], todo)
     seqs = {s: dataset.sequence(s) for s in todo}
     lengths = {s: (len(q) if max_frames is None else min(len(q), int(max_frames))) for s, q in seqs.items()}
     the_plan = make_plan(workers, ray_address, scans=lengths, stateless=scan_parallel(seg),

@@ -62,8 +62,10 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
 
 def load_previous(out: Path, config: dict) -> dict | None:
     path = out / "results.json"
-    if not path.exists():
+    if not os.path.lexists(path):
         return None
+    if not path.is_file():
+        raise DataError(path, "cannot resume from it: not a regular file; give a new --out")
     try:
         prev = json.loads(path.read_text())
     except UnicodeDecodeError:

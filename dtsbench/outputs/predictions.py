@@ -50,11 +50,13 @@ class PredictionWriter:
         offset = 1 if len(inv_map) == cs.num_classes + 1 else 0
         return np.asarray([inv_map[i + offset] for i in range(cs.num_classes)], dtype=np.uint32)
 
-    def path(self, scan) -> Path:
-        stem = scan.stem
+    def folder(self, sequence: str) -> Path:
         if self.semantic_kitti:
-            return self.root / "sequences" / scan.sequence / "predictions" / f"{stem}.label"
-        return self.root / scan.sequence / f"{stem}.label"
+            return self.root / "sequences" / sequence / "predictions"
+        return self.root / sequence
+
+    def path(self, scan) -> Path:
+        return self.folder(scan.sequence) / f"{scan.stem}.label"
 
     @property
     def dropped_id(self) -> int:
@@ -90,6 +92,12 @@ class LabelFiles:
         several = len(fusers) > 1
         self.writers = {f: PredictionWriter(dataset, root / f if several else root) for f in fusers}
 
+    def resume(self, done: list[str], todo: list[str]) -> None:
+        """Refuse a resumed run whose finished sequences have no predictions here: they would
+        never be written."""
+        for w in self.writers.values():
+            _refuse_missing(w.root, [s for s in done if not any(w.folder(s).glob("*.label"))], "--save-predictions")
+
     def reset(self, sequence, classes, fusers) -> None:
         pass
 
@@ -116,6 +124,11 @@ class ProbabilityFiles:
     def __init__(self, root: Path):
         self.root = Path(root)
 
+    def resume(self, done: list[str], todo: list[str]) -> None:
+        """As ``LabelFiles.resume``: the finished sequences' files must be here already."""
+        _refuse_missing(self.root, [s for s in done if not any(probability_path(self.root, s, "x").parent.glob("*.npz"))],
+                        "--save-probabilities")
+
     def reset(self, sequence, classes, fusers) -> None:
         self._names = np.asarray(list(classes.names))
 
@@ -128,3 +141,12 @@ class ProbabilityFiles:
         np.savez_compressed(buf, probs=np.asarray(out.step.probs).astype(PROBABILITY_DTYPE), classes=self._names)
         atomic_write_bytes(probability_path(self.root, out.scan.sequence, out.scan.stem),
                            buf.getvalue())
+
+
+def _refuse_missing(root: Path, missing: list[str], flag: str) -> None:
+    if missing:
+        from dtsbench.errors import OutputError
+
+        raise OutputError(root, f"has no files of sequence(s) {', '.join(missing)}, which finished in an earlier "
+                                f"run into this --out (without {flag} there): they would never be written; give "
+                                "a new --out to compute them again")

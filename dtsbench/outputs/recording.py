@@ -63,13 +63,27 @@ class RerunRecorder:
 
     def __init__(self, path: "str | os.PathLike[str]", *, application_id: str = "dtsbench",
                  radius: float = 0.03):
+        import tempfile
+
+        from dtsbench.errors import OutputError
+        from dtsbench.runtime.atomic import output_folder, replaceable
+
         rr = require_rerun()
         self.rr = rr
         self.path = Path(path)
-        if self.path.parent and not self.path.parent.exists():
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+        replaceable(self.path)
+        output_folder(self.path.parent)
+        # written beside the target and moved over it by close(): an older recording survives a
+        # run that fails, and a reader never sees half a file
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp.rrd", dir=self.path.parent)
+            os.close(fd)
+        except OSError as exc:
+            raise OutputError(self.path, f"cannot be written: {exc.strerror or exc}") from None
+        self._tmp = Path(tmp)
+        self.keep_old = False
         self.rec = rr.RecordingStream(application_id)
-        self.rec.save(os.fspath(self.path))
+        self.rec.save(os.fspath(self._tmp))
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the sensor frame: x ahead, z up
         self.radius = float(radius)
         self.sequence = ""
@@ -78,6 +92,20 @@ class RerunRecorder:
         self.scans = 0
 
     # -- a sink of the scan loop --------------------------------------------------------------
+    def resume(self, done: list[str], todo: list[str]) -> None:
+        """A run into an ``--out`` whose sequences ``done`` finished before: with nothing left to
+        compute the existing recording is kept as it is; otherwise it is refused, since the new one
+        would hold only ``todo``."""
+        from dtsbench.errors import OutputError
+
+        if not todo and self.path.is_file():
+            self.keep_old = True
+            return
+        if done:
+            raise OutputError(self.path, f"a resumed run records only the sequences it computes: "
+                                         f"{', '.join(done)} finished before and would be missing; give a new "
+                                         "--out to record every sequence")
+
     def reset(self, sequence: str, classes: ClassSet, fusers) -> None:
         self.sequence = str(sequence)
         self.classes = classes
@@ -162,7 +190,32 @@ class RerunRecorder:
         self.scans += 1
 
     def close(self) -> None:
-        """Flush everything to the file (the recording is complete on return)."""
+        """Flush everything and move the recording over the target (complete on return)."""
+        from dtsbench.errors import OutputError
+        from dtsbench.runtime.atomic import replaceable
+
+        if self.rec is None:
+            return
+        self._stop()
+        if self.keep_old:
+            self.discard()
+            return
+        replaceable(self.path)
+        try:
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self.discard()
+            raise OutputError(self.path, f"cannot be written: {exc.strerror or exc}") from None
+
+    def discard(self) -> None:
+        """Stop recording and drop what was recorded (a failed run): the target is left as it was."""
+        self._stop()
+        try:
+            self._tmp.unlink()
+        except OSError:
+            pass
+
+    def _stop(self) -> None:
         if self.rec is None:
             return
         try:
@@ -178,8 +231,8 @@ class RerunRecorder:
     def __enter__(self) -> "RerunRecorder":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, *exc) -> None:
+        self.discard() if kind is not None else self.close()
 
 
 def read_recording(path: "str | os.PathLike[str]") -> dict[str, Any]:

@@ -3,7 +3,9 @@
 A reader never sees a half-written file and an interrupted run leaves the previous version (or
 nothing) behind. Every writer of results, figures, checkpoints and generated data uses this.
 A write the system refuses (read-only file system, full disk, no permission) raises
-``OutputError`` naming the target, and leaves no temporary file behind.
+``OutputError`` naming the target, and leaves no temporary file behind. Only a regular file is
+ever replaced: a target that is a device, a pipe, a socket, a folder or a symbolic link is
+refused in one line (as root, ``--out /dev/null`` would otherwise replace the device node).
 
 ``output_folder`` makes an output folder (refusing a path that cannot be one) and ``folder_lock``
 holds it for one process at a time (``flock``: the kernel releases it when the holder dies).
@@ -11,6 +13,7 @@ holds it for one process at a time (``flock``: the kernel releases it when the h
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -33,6 +36,7 @@ def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
     """
     path = Path(path)
     output_folder(path.parent)
+    replaceable(path)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
         os.close(fd)
@@ -41,12 +45,29 @@ def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
+        replaceable(path)
         os.replace(tmp, path)
     except OSError as exc:
         raise OutputError(path, f"cannot be written: {_reason(exc)}") from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def replaceable(path: "str | os.PathLike[str]") -> None:
+    """Refuse (``OutputError``) a ``path`` that exists and is not a regular file."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise OutputError(path, f"cannot be written: {_reason(exc)}") from exc
+    if stat.S_ISREG(mode):
+        return
+    kind = ("a folder" if stat.S_ISDIR(mode) else "a symbolic link" if stat.S_ISLNK(mode)
+            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a named pipe" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a file")
+    raise OutputError(path, f"exists and is {kind}, not a regular file: refusing to replace it; give another path")
 
 
 def fsync_folder(path: "str | os.PathLike[str]") -> None:

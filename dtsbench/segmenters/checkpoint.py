@@ -24,7 +24,6 @@ import hashlib
 import os
 import pickle
 import zipfile
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -83,19 +82,9 @@ def save_obj(path: "str | os.PathLike[str]", obj: dict) -> Path:
     missing = [k for k in ("format", "version", *_REQUIRED) if k not in obj]
     if missing:
         raise CheckpointError(f"{path}: refusing to write a checkpoint without {', '.join(missing)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a checkpoint is a normal file
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    from dtsbench.runtime.atomic import atomic_write_with
+
+    return atomic_write_with(path, lambda tmp: torch.save(obj, tmp))
 
 
 def load(path: "str | os.PathLike[str]") -> dict:

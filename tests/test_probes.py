@@ -1,0 +1,182 @@
+"""Reliability, third round (issue 30): what probing the ROS, Rerun, Ray, sweep and training paths
+found, each case through the installed ``dtsbench`` command: one line and exit 2 (or a clean
+exit 0), never a signal, a traceback or a silently wrong or lost result."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toydata_benchmark import SHARED_DATA, write_semantic_kitti
+
+DTSBENCH = shutil.which("dtsbench") or "dtsbench"
+REAL = SHARED_DATA / "semantickitti"
+
+
+def run(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def one_error_line(p: subprocess.CompletedProcess) -> str:
+    """The single ``dtsbench: error:`` line of a failed run (exit 2, no traceback)."""
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("dtsbench: warning: ")]
+    assert len(lines) == 1 and lines[0].startswith("dtsbench: error: "), p.stderr
+    return lines[0]
+
+
+def semantic(tmp_path, **kw) -> Path:
+    kw = {"n_seqs": 2, "n_frames": 3, "n_points": 200, "seed": 0, **kw}
+    return write_semantic_kitti(tmp_path / "sk", **kw)
+
+
+# -- 1: an output path never replaces what is not a regular file --------------------------------
+def test_an_output_that_is_a_pipe_or_a_folder_is_refused_not_replaced(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    p = run("bench", "--data", data, "--segmenter", "oracle", "--workers", "1", "--max-frames", "1",
+            "--save", fifo, timeout=600)
+    assert "is a named pipe, not a regular file" in one_error_line(p) and str(fifo) in p.stderr
+    assert Path(fifo).is_fifo()
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / "results.csv")
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress")
+    assert "results.csv: exists and is a named pipe" in one_error_line(p)
+    assert (out / "results.csv").is_fifo() and not (out / "results.json").exists()
+    (tmp_path / "iou").mkdir()
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "iou2", "--no-progress",
+            "--rerun", tmp_path / "iou")
+    assert "is a folder" in one_error_line(p)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a device node needs root")
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared SemanticKITTI sample absent")
+def test_training_into_a_device_node_leaves_the_device(tmp_path):
+    dev = tmp_path / "fakenull"
+    os.mknod(dev, 0o666 | 0o020000, os.makedev(1, 3))
+    p = run("train", "--data", REAL, "--steps", "1", "--batch-size", "1", "--crop-width", "64", "--out", dev,
+            timeout=600)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("dtsbench: error: ")]
+    assert len(errors) == 1 and "is a device, not a regular file" in errors[0]
+    assert dev.is_char_device()
+
+
+# -- 3: a Rerun recording is written whole, and never lost to a rerun or a failed run ----------
+def test_rerun_recordings_survive_reruns_and_failures(tmp_path):
+    pytest.importorskip("rerun")
+    data = semantic(tmp_path, n_seqs=2, n_frames=3)
+    rrd, out = tmp_path / "run.rrd", tmp_path / "out"
+    args = ["evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", out,
+            "--no-progress", "--rerun", rrd]
+    p = run(*args)
+    assert p.returncode == 0, p.stderr
+    size = rrd.stat().st_size
+    assert size > 10_000 and not list(tmp_path.glob(".run.rrd.*"))
+    # the same command again: every sequence is finished, the recording stays as it was
+    p = run(*args)
+    assert p.returncode == 0, p.stderr
+    assert "kept as it was" in p.stderr and rrd.stat().st_size == size
+    # a run that fails (bad input) leaves the old recording
+    bad = tmp_path / "bad"
+    shutil.copytree(data, bad)
+    (bad / "sequences" / "00" / "velodyne" / "000001.bin").write_bytes(b"\0" * 7)
+    p = run("evaluate", "--data", bad, "--segmenter", "oracle", "--out", tmp_path / "out2", "--no-progress",
+            "--rerun", rrd)
+    assert "000001.bin" in one_error_line(p)
+    assert rrd.stat().st_size == size and not list(tmp_path.glob(".run.rrd.*"))
+    # a resumed run would record only the remaining sequences: refused, the file kept
+    partial = tmp_path / "partial"
+    assert run("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
+               "--no-progress", "--sequence", "00").returncode == 0
+    cfg = json.loads((partial / "results.json").read_text())
+    cfg["config"]["sequences"] = ["00", "01"]   # as if the run had stopped after its first sequence
+    cfg["complete"] = False
+    (partial / "results.json").write_text(json.dumps(cfg))
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
+            "--no-progress", "--rerun", rrd)
+    assert "a resumed run records only the sequences it computes: 00 finished before" in one_error_line(p)
+    assert rrd.stat().st_size == size
+    # places where no file can be made: one line each
+    for where in ("/proc/x/run.rrd", "/proc/run.rrd"):
+        line = one_error_line(run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "o3",
+                                  "--rerun", where))
+        assert line.startswith("dtsbench: error: /proc/"), line
+
+
+# -- 6: a plugin cannot change the scan the others see -----------------------------------------
+EDITS = '''
+import numpy as np
+
+class EditPoints:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        scan.points[:, 2] += 5.0
+        return probs
+
+class EditPose:
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        scan.pose[0, 3] = 100.0
+        return probs
+
+class Loud:
+    name = "loud"
+    classes = None
+    def __init__(self, scale=10.0, shift=0.0):
+        self.scale, self.shift = float(scale), float(shift)
+    def reset(self):
+        pass
+    def predict(self, scan):
+        p = np.full((len(scan), 4), 0.25, np.float32)
+        return p * self.scale + self.shift
+'''
+
+
+@pytest.mark.parametrize("cls", ["EditPoints", "EditPose"])
+def test_a_fuser_that_edits_the_scan_fails_in_one_line(tmp_path, cls):
+    plugin = tmp_path / "edits.py"
+    plugin.write_text(EDITS)
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", f"bayes,{plugin}:{cls}",
+            "--out", tmp_path / "out", "--no-progress", "--workers", "1")
+    line = one_error_line(p)
+    assert f"fuser '{cls}'" in line and "read-only" in line
+
+
+# -- 7: a segmenter's output must be probabilities ---------------------------------------------
+@pytest.mark.parametrize("opts", [["scale=10"], ["scale=-1"], ["scale=0"]], ids=["x10", "negative", "zero-rows"])
+def test_a_segmenter_that_returns_no_probabilities_fails_in_one_line(tmp_path, opts):
+    plugin = tmp_path / "edits.py"
+    plugin.write_text(EDITS)
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    p = run("evaluate", "--data", data, "--segmenter", f"{plugin}:Loud", *[f"--segmenter-opt={o}" for o in opts],
+            "--fuser", "bayes", "--out", tmp_path / "out", "--no-progress", "--workers", "1")
+    assert "not probabilities" in one_error_line(p)
+
+
+# -- 11: --save-predictions on a resumed run ---------------------------------------------------
+def test_save_predictions_on_a_resumed_run_is_refused_or_complete(tmp_path):
+    data = semantic(tmp_path, n_seqs=2, n_frames=2)
+    out = tmp_path / "out"
+    assert run("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress").returncode == 0
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress",
+            "--save-predictions", tmp_path / "pred")
+    assert "has no files of sequence(s) 00, 01" in one_error_line(p)
+    out2, pred = tmp_path / "out2", tmp_path / "pred2"
+    args = ["evaluate", "--data", data, "--segmenter", "oracle", "--out", out2, "--no-progress", "--save-predictions", pred]
+    assert run(*args).returncode == 0
+    p = run(*args)   # the same run again: its predictions are all there
+    assert p.returncode == 0, p.stderr
+    assert len(list(pred.rglob("*.label"))) == 4
