@@ -23,11 +23,14 @@ def run(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
 
 
+NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance")
+
+
 def one_error_line(p: subprocess.CompletedProcess) -> str:
     """The single ``dtsbench: error:`` line of a failed run (exit 2, no traceback)."""
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     assert "Traceback" not in p.stderr, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("dtsbench: warning: ")]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith(NOTES)]
     assert len(lines) == 1 and lines[0].startswith("dtsbench: error: "), p.stderr
     return lines[0]
 
@@ -180,3 +183,53 @@ def test_save_predictions_on_a_resumed_run_is_refused_or_complete(tmp_path):
     p = run(*args)   # the same run again: its predictions are all there
     assert p.returncode == 0, p.stderr
     assert len(list(pred.rglob("*.label"))) == 4
+
+
+# -- 12: a Ray address where nothing answers ----------------------------------------------------
+def test_a_ray_address_where_nothing_answers_is_one_line_in_seconds(tmp_path):
+    pytest.importorskip("ray")
+    import time
+
+    data = semantic(tmp_path, n_seqs=2, n_frames=2)
+    t0 = time.monotonic()
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "out", "--no-progress",
+            "--ray-address", "127.0.0.1:1", timeout=120)
+    assert "cannot join the Ray cluster at 127.0.0.1:1: nothing answers there" in one_error_line(p)
+    assert time.monotonic() - t0 < 60
+
+
+# -- 4: every option that changes what is read is a setting of the run, in every worker ---------
+def _two_topic_bag(tmp_path) -> Path:
+    pytest.importorskip("rosbags")
+    from test_rosbag import PC2, PTS, TF, cloud, tf_msg, write_messages
+
+    msgs = []
+    for k in range(3):
+        stamp = (k + 1) * 10**8
+        msgs += [("/front", PC2, stamp, cloud(PTS + k, stamp=stamp)), ("/rear", PC2, stamp, cloud(PTS[:1] - k, stamp=stamp)),
+                 ("/tf", TF, stamp, tf_msg("odom", "velodyne", [k, 0, 0], [0, 0, 0, 1], stamp=stamp))]
+    return write_messages(tmp_path / "two", msgs)
+
+
+def test_the_topic_is_a_setting_a_resume_must_find_unchanged(tmp_path):
+    bag = _two_topic_bag(tmp_path)
+    out = tmp_path / "out"
+    base = ["evaluate", "--data", bag, "--segmenter", "projection", "--out", out, "--no-progress", "--workers", "1"]
+    p = run(*base, "--topic", "/front")
+    assert p.returncode == 0, p.stderr
+    assert "data_opts" in one_error_line(run(*base, "--topic", "/rear"))
+    assert "--topic: not an option of the semantic_kitti reader" in one_error_line(
+        run("evaluate", "--data", semantic(tmp_path), "--segmenter", "oracle", "--topic", "/x", "--out", tmp_path / "o"))
+
+
+@pytest.mark.slow
+def test_ray_workers_read_the_topic_and_the_fixed_frame_asked_for(tmp_path):
+    pytest.importorskip("ray")
+    bag = _two_topic_bag(tmp_path)
+    base = ["evaluate", "--data", bag, "--segmenter", "projection", "--no-progress", "--workers", "2"]
+    p = run(*base, "--topic", "/rear", "--out", tmp_path / "ray", timeout=600)
+    assert p.returncode == 0, p.stderr
+    rec = json.loads((tmp_path / "ray" / "results.json").read_text())["records"][0]
+    assert rec["scans"] == 3
+    assert "--fixed-frame 'nowhere' is not in /tf" in one_error_line(
+        run(*base, "--topic", "/rear", "--fixed-frame", "nowhere", "--out", tmp_path / "ray2", timeout=600))

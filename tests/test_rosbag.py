@@ -364,10 +364,8 @@ def test_topic_of_another_type_and_topic_choice(tmp_path, capsys):
     one_line_error(capsys, evaluate_args(bag, tmp_path / "o3", "--topic", "/nope"), "no topic '/nope'", "/front, /rear")
     one_line_error(capsys, evaluate_args(bag, tmp_path / "o4", "--topic", "/rear", "--fixed-frame", "world"),
                    "--fixed-frame 'world' is not in /tf")
-    with rosbag.reader_options(topic="/rear"):
-        f = dtsbench.open_dataset(bag).sequence("two").frame(0)
+    f = dtsbench.open_dataset(bag, options={"topic": "/rear"}).sequence("two").frame(0)
     assert same_bits(f.scan.points, PTS[:1])
-    assert rosbag._OPTIONS.get() == {}  # the options end with their block
 
 
 def test_cloud_without_z_is_one_line(tmp_path, capsys):

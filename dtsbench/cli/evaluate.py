@@ -13,7 +13,7 @@ from dtsbench.cli import app
 from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, Fusers, Progress, Segmenter,
                                   SegmenterOpts, Split, Weights, parse_fuser_opts, parse_fusers, parse_opts,
                                   split_list)
-from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_options
+from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_opts
 from dtsbench.cli.options import RayAddress, Workers
 
 def _table_width(table) -> int:
@@ -104,7 +104,6 @@ def evaluate(
     from dtsbench.runtime.kernels import announce
 
     fusers = parse_fusers(fuser)
-    bag_options(ctx, topic, fixed_frame)
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
@@ -127,7 +126,8 @@ def evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
         segmenter=segmenter, segmenter_opts=seg_opts, weights=weights, fusers=fusers, fuser_opts=fuser_opts,
         classes=classes, out=out, save_predictions=save_predictions, save_probabilities=save_probabilities,
-        max_frames=max_frames, progress=progress, command=command, format=data_format, scorers=scorers,
+        max_frames=max_frames, progress=progress, command=command, format=data_format,
+        data_opts=bag_opts(topic, fixed_frame), scorers=scorers,
         workers=parse_workers(workers), ray_address=ray_address, figures=figures,
         log=lambda m: typer.echo(m, err=True))
     if rerun is not None:
@@ -191,20 +191,20 @@ def bench(
     from dtsbench.runtime.kernels import announce
 
     fusers = parse_fusers(fuser)
-    bag_options(ctx, topic, fixed_frame)
 
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     if workers is not None:
         _bench_workers(workers, save, as_json, progress, data=data, benchmark=benchmark, split=split,
                        format=data_format, sequences=[sequence] if sequence else None, segmenter=segmenter,
                        segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
-                       fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, max_frames=frames)
+                       fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, max_frames=frames,
+                       data_opts=bag_opts(topic, fixed_frame))
         return
     result = run_bench(
         data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
         segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
         fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format, backends=backends, backend_repeats=repeats,
+        format=data_format, data_opts=bag_opts(topic, fixed_frame), backends=backends, backend_repeats=repeats,
     )
     if as_json:
         typer.echo(json.dumps(result, indent=1))

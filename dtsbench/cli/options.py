@@ -61,13 +61,9 @@ RayAddress = Annotated[Optional[str], typer.Option(
                           "local one; the data and --out must be on a file system every node sees.")]
 
 
-def bag_options(ctx: typer.Context, topic: str | None, fixed_frame: str | None) -> None:
-    """ROS bags opened by this command use ``topic`` / ``fixed_frame``; undone when the command ends."""
-    from dtsbench.datasets.rosbag import reader_options
-
-    cm = reader_options(topic=topic, fixed_frame=fixed_frame)
-    cm.__enter__()
-    ctx.call_on_close(lambda: cm.__exit__(None, None, None))
+def bag_opts(topic: str | None, fixed_frame: str | None) -> dict[str, Any]:
+    """``--topic`` / ``--fixed-frame`` as the reader options of ``open_dataset`` (those given)."""
+    return {k: v for k, v in (("topic", topic), ("fixed_frame", fixed_frame)) if v is not None}
 
 
 def parse_opts(items: list[str] | None, what: str) -> dict[str, Any]:

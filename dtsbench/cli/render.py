@@ -13,7 +13,7 @@ import typer
 
 from dtsbench.cli import app
 from dtsbench.cli.options import Benchmark, Classes, Format, FuserOpts, Fusers, Segmenter, SegmenterOpts, Split, Weights
-from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_options
+from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_opts
 from dtsbench.errors import DtsbenchError
 
 MAX_STRIP = 12
@@ -79,7 +79,6 @@ def render(
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:
         raise DtsbenchError(f"--frames {frames}: at most {MAX_STRIP} scans fit a strip")
-    bag_options(ctx, topic, fixed_frame)
     recorder = on_scan = None
     if rerun is not None:
         from dtsbench.outputs.recording import RerunRecorder
@@ -95,7 +94,8 @@ def render(
     fusers = parse_fusers(fuser)
     agent, dataset, _ = open_agent(segmenter, fusers, parse_opts(segmenter_opt, "--segmenter-opt"),
                                    parse_fuser_opts(fuser_opt, fusers), weights=weights, data=path,
-                                   benchmark=benchmark, split=split, classes=classes, format=data_format)
+                                   benchmark=benchmark, split=split, classes=classes, format=data_format,
+                                   data_opts=bag_opts(topic, fixed_frame))
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)

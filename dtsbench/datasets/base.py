@@ -5,7 +5,7 @@ import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Iterator
+from typing import Any, ClassVar, Iterator, Mapping
 
 import numpy as np
 
@@ -93,16 +93,34 @@ class Dataset(ABC):
 
 
 def open_dataset(
-    path: str | os.PathLike[str], format: str | None = None, classes: str | None = None
+    path: str | os.PathLike[str], format: str | None = None, classes: str | None = None,
+    options: Mapping[str, Any] | None = None,
 ) -> Dataset:
     """Open a data set folder, choosing the reader from its layout (or ``format`` by name).
 
     ``classes`` picks the class set where a format offers several (SemanticKITTI: "objects" —
-    the car / pedestrian / cyclist reduction — or "semantic-kitti-19").
+    the car / pedestrian / cyclist reduction — or "semantic-kitti-19"). ``options``: the reader's
+    own keyword options (a ROS bag's ``topic`` and ``fixed_frame``); None values are left out, and
+    a reader that takes none of them refuses them in one line.
     """
     from dtsbench import plugins
 
+    opts = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(path)
+    cls = _reader(root, format, plugins)
+    if opts:
+        import inspect
+
+        params = inspect.signature(cls).parameters
+        unknown = [k for k in opts if k not in params]
+        if unknown:
+            flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
+            raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
+    return cls(root, classes=classes, **opts)
+
+
+def _reader(root: Path, format: str | None, plugins) -> type:
+    """The reader class for ``root``: ``format``'s, else the first whose layout matches."""
     if not root.exists():
         raise DataError(root, "no such file or folder")
     readers = plugins.available("datasets")
@@ -111,11 +129,10 @@ def open_dataset(
         for name in ([format] if format is not None else sorted(readers)):
             cls = plugins.load("datasets", name)
             if getattr(cls, "accepts_files", False) and (format is not None or cls.detect(root)):
-                return cls(root, classes=classes)
+                return cls
         raise DataError(root, "not a folder: give the data set's root folder")
     if format is not None:
-        cls = plugins.load("datasets", format)
-        return cls(root, classes=classes)
+        return plugins.load("datasets", format)
     looked = []
     # Most specific layouts first; the plain folder of scans is the fallback.
     order = sorted(readers, key=lambda n: (n == "folder", n))
@@ -123,7 +140,7 @@ def open_dataset(
         cls = plugins.load("datasets", name)
         looked.append(f"{name} ({cls.description})")
         if cls.detect(root):
-            return cls(root, classes=classes)
+            return cls
     if not any(root.iterdir()):
         raise DataError(root, "the folder is empty")
     raise DataError(root, "no known data set layout; looked for: " + "; ".join(looked))

@@ -31,19 +31,18 @@ Bad input is one ``DataError`` line: a truncated or unreadable bag, a topic that
 PointCloud2, a cloud without x / y / z or whose data is shorter than its header says, a
 non-finite transform.
 
-The reader's options also come from ``reader_options(topic=..., fixed_frame=...)`` (a context
-manager the CLI wraps a command in), so that ``open_dataset`` picks them up. ``write_bag`` is the
+The reader's options (``topic``, ``fixed_frame``) reach it as ``open_dataset``'s ``options``, which
+an evaluation records with its settings and hands to every worker. ``write_bag`` is the
 inverse (scans -> a bag with PointCloud2 + tf), used by the tests and ``scripts/bench_rosbag.py``.
 The PointCloud2 decoder and the tf tree are in ``dtsbench.datasets.rosbag_messages``.
 """
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -68,19 +67,6 @@ BAG_SUFFIXES = (".mcap", ".db3", ".bag")
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
 TF_TOPICS = ("/tf", "/tf_static")
-
-_OPTIONS: contextvars.ContextVar[dict] = contextvars.ContextVar("dtsbench_rosbag_options", default={})
-
-
-@contextlib.contextmanager
-def reader_options(topic: str | None = None, fixed_frame: str | None = None) -> Iterator[None]:
-    """Within the block, bags open with this ``topic`` and ``fixed_frame`` (None: the defaults)."""
-    token = _OPTIONS.set({"topic": topic, "fixed_frame": fixed_frame})
-    try:
-        yield
-    finally:
-        _OPTIONS.reset(token)
-
 
 def _rosbags():
     try:
@@ -311,9 +297,8 @@ class RosbagDataset(Dataset):
     def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, *,
                  topic: str | None = None, fixed_frame: str | None = None):
         super().__init__(root, classes)
-        opts = _OPTIONS.get()
-        self.topic = topic if topic is not None else opts.get("topic")
-        self.fixed_frame = fixed_frame if fixed_frame is not None else opts.get("fixed_frame")
+        self.topic = topic
+        self.fixed_frame = fixed_frame
         self._classes = get_class_set(classes) if classes else OBJECTS
         _rosbags()
         if not self.root.exists():

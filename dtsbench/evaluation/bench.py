@@ -46,6 +46,7 @@ def bench(
     split: str = "test",
     sensor_hz: float = 10.0,
     format: str | None = None,
+    data_opts: Mapping[str, Any] | None = None,
     backends: bool = False,
     backend_sizes: Sequence[tuple[int, int]] = ((64, 512),),
     backend_repeats: int = 7,
@@ -75,7 +76,8 @@ def bench(
 
     before = machine()   # the load the timings were taken under
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
-                                   benchmark=benchmark, split=split, classes=classes, format=format)
+                                   benchmark=benchmark, split=split, classes=classes, format=format,
+                                   data_opts=data_opts)
     seg = agent.segmenter
     seq_id = str(sequence) if sequence is not None else dataset.sequences[0]
     if seq_id not in dataset.sequences:

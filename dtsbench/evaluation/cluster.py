@@ -73,6 +73,8 @@ class RaySession:
             include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
             configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
         )
+        if self.address:
+            reach(self.address)
         try:
             if self.address:
                 ray.init(address=self.address, **kwargs)
@@ -102,6 +104,27 @@ class RaySession:
         return False
 
 
+CONNECT_TIMEOUT_S = 10.0
+"""How long ``--ray-address HOST:PORT`` may take to answer a TCP connection before the run gives up
+(Ray itself retries an unreachable head for minutes)."""
+
+
+def reach(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) that does not accept a connection in
+    ``timeout`` seconds; "auto" and other forms are left to Ray."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise RayStartError(f"cannot join the Ray cluster at {address}: nothing answers there "
+                            f"({exc.strerror or type(exc).__name__}, {timeout:g} s); start it with "
+                            "`ray start --head` or check the address", local=False) from None
+
+
 def cluster_cpus(ray) -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
@@ -121,7 +144,7 @@ def _recipe_state(blob: bytes):
         a = recipe["agent"]
         agent, dataset, _ = open_agent(a["segmenter"], a["fusers"], a["segmenter_opts"], a["fuser_opts"],
                                        weights=a["weights"], data=a["data"], classes=a["classes"],
-                                       format=a["format"])
+                                       format=a["format"], data_opts=a["data_opts"])
         _CACHE.clear()  # one run at a time per worker
         hit = _CACHE[key] = (recipe, agent, dataset)
     return hit
@@ -263,13 +286,13 @@ def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
 
 
 def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source, classes, format,
-               max_frames, scorers) -> dict[str, Any]:
+               data_opts, max_frames, scorers) -> dict[str, Any]:
     """What a worker needs to score a sequence exactly as this process would: the agent's
     recipe, the data, the scorers and sinks (each task gets fresh copies)."""
     return {
         "agent": dict(segmenter=segmenter, fusers=fusers, segmenter_opts=dict(segmenter_opts or {}),
                       fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
-                      format=format),
+                      format=format, data_opts=dict(data_opts or {})),
         "max_frames": max_frames,
         "scorers": list(scorers),
     }

@@ -76,6 +76,7 @@ def evaluate(
     max_frames: int | None = None,
     split: str = "test",
     format: str | None = None,
+    data_opts: Mapping[str, Any] | None = None,
     scorers: Iterable[Any] = (),
     figure: bool = True,
     figures: bool = False,
@@ -95,6 +96,8 @@ def evaluate(
     fusers      "a,b", a list of names/objects or a mapping name -> object;
                 ``fuser_opts`` = {fuser name: {option: value}}
     classes     the class set to score on (default: the segmenter's)
+    data_opts   the reader's own options (a ROS bag's ``topic``, ``fixed_frame``): part of the
+                settings a resume must find unchanged, and handed to every worker
     out         folder for results.json / results.csv / iou.png (None: write nothing)
     save_predictions    folder for per-scan .label files (one sub-folder per fuser when several)
     save_probabilities  folder for per-scan segmenter probabilities (.npz, float16), which
@@ -119,7 +122,7 @@ def evaluate(
     scorers = list(scorers)
     agent, dataset, source = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights,
                                         data=data, benchmark=benchmark, split=split, classes=classes,
-                                        format=format, progress=show)
+                                        format=format, data_opts=data_opts, progress=show)
     seg = agent.segmenter
     diagnostic = bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False))
     cs = dataset.classes
@@ -145,6 +148,7 @@ def evaluate(
         "max_frames": max_frames,
         "scorers": [jsonable(getattr(s, "config", s.name)) for s in scorers if hasattr(s, "state")],
         "fingerprints": fingerprints(agent, [with_weights(segmenter_opts, weights), fuser_opts]),
+        **({"data_opts": opts} if (opts := {k: v for k, v in (data_opts or {}).items() if v is not None}) else {}),
     }))  # as a results.json read back has it
     results: dict[str, Any] = {
         "version": RESULTS_VERSION,
@@ -183,8 +187,8 @@ def evaluate(
     if the_plan.mode == "ray" and todo:
         finished = _on_ray(the_plan, here, todo, overall, log, recipe=dict(
             segmenter=segmenter, fusers=fusers, segmenter_opts=segmenter_opts, fuser_opts=fuser_opts,
-            weights=weights, source=source, classes=classes, format=format, max_frames=max_frames,
-            scorers=[*scorers, *sinks]), fallback=workers is None and ray_address is None)
+            weights=weights, source=source, classes=classes, format=format, data_opts=data_opts,
+            max_frames=max_frames, scorers=[*scorers, *sinks]), fallback=workers is None and ray_address is None)
     try:
         for res in finished:
             for f in agent.fuser_names:

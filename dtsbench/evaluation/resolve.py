@@ -27,8 +27,10 @@ def resolve_data(data: Any = None, benchmark: str | None = None, split: str = "t
     return benchmark_path(benchmark or DEFAULT_BENCHMARK, split, progress=progress)
 
 
-def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, format: str | None = None) -> Dataset:
-    """Open ``data`` on the class set the segmenter predicts (or ``classes``), or refuse clearly."""
+def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, format: str | None = None,
+             data_opts: Mapping[str, Any] | None = None) -> Dataset:
+    """Open ``data`` on the class set the segmenter predicts (or ``classes``), or refuse clearly;
+    ``data_opts``: the reader's own options (``open_dataset``'s ``options``)."""
     if isinstance(data, Dataset):
         ds = data
     else:
@@ -36,13 +38,13 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
 
         want = classes or (seg_classes.name if seg_classes is not None else None)
         try:
-            ds = open_dataset(data, format=format, classes=want)
+            ds = open_dataset(data, format=format, classes=want, options=data_opts)
         except DataError:
             if want is None:
                 raise
             # A reader with one class set may refuse any ``classes`` argument: open it plainly
             # and check below that its class set is the one asked for.
-            ds = open_dataset(data, format=format)
+            ds = open_dataset(data, format=format, options=data_opts)
     want = classes or (seg_classes.name if seg_classes is not None else None)
     where = getattr(ds, "root", data)
     if want is not None and ds.classes.name != want:
@@ -71,7 +73,8 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
                fuser_opts: Mapping[str, Mapping[str, Any]] | None = None, *,
                weights: str | os.PathLike[str] | None = None, data: Any = None,
                benchmark: str | None = None, split: str = "test", classes: str | None = None,
-               format: str | None = None, progress: bool = False) -> tuple[Agent, Dataset, Any]:
+               format: str | None = None, data_opts: Mapping[str, Any] | None = None,
+               progress: bool = False) -> tuple[Agent, Dataset, Any]:
     """The agent and the data set it runs on, as (agent, dataset, source path or Dataset).
 
     ``weights`` goes to the segmenter as its ``weights`` option; a segmenter without a class set
@@ -80,7 +83,7 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
     agent = build_agent(segmenter, fusers, with_weights(segmenter_opts, weights), fuser_opts)
     seg = agent.segmenter
     source = resolve_data(data, benchmark, split, progress=progress)
-    dataset = open_for(source, getattr(seg, "classes", None), classes, format)
+    dataset = open_for(source, getattr(seg, "classes", None), classes, format, data_opts)
     if getattr(seg, "classes", None) is None:
         seg.classes = dataset.classes  # a segmenter that follows the data (the oracle)
     if hasattr(seg, "scored_field"):
