@@ -233,3 +233,53 @@ def test_ray_workers_read_the_topic_and_the_fixed_frame_asked_for(tmp_path):
     assert rec["scans"] == 3
     assert "--fixed-frame 'nowhere' is not in /tf" in one_error_line(
         run(*base, "--topic", "/rear", "--fixed-frame", "nowhere", "--out", tmp_path / "ray2", timeout=600))
+
+
+# -- 8: time runs forward ----------------------------------------------------------------------
+def test_times_that_do_not_increase_are_refused_naming_the_line(tmp_path):
+    data = semantic(tmp_path, n_seqs=1, n_frames=4)
+    (data / "sequences" / "00" / "times.txt").write_text("0.0\n0.1\n0.05\n0.3\n")
+    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "out", "--no-progress",
+            "--clock", "stream", "--stage-ms", "segment=10")
+    line = one_error_line(p)
+    assert "times.txt: line 3: time 0.05 s is not after line 2's 0.1 s" in line
+
+
+def test_scans_out_of_time_order_are_refused_by_the_stream():
+    from dtsbench.datasets.base import Frame
+    from dtsbench.errors import DataError
+    from dtsbench.evaluation.loop import stream
+    from dtsbench.scan import Scan
+
+    class Seq:
+        id = "s"
+
+        def __len__(self):
+            return 3
+
+        def frame(self, i):
+            return Frame(Scan(np.zeros((1, 4), np.float32), timestamp=[0.0, 0.2, 0.2][i], source=f"f{i}.bin"))
+
+    with pytest.raises(DataError, match="f2.bin: timestamp 0.2 s is not after the previous scan's 0.2 s"):
+        list(stream(Seq()))
+
+
+# -- 2: no input crashes the process; impossible coordinates are dropped, naming the file ------
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared SemanticKITTI sample absent")
+@pytest.mark.parametrize("kind", ["bag-endian", "bag-extreme", "pcd-extreme", "pcd-garbage"])
+def test_wrong_byte_order_and_extreme_coordinates_do_not_crash(tmp_path, kind):
+    from scripts_loader import load_script
+
+    fuzz = load_script("fuzz_inputs")
+    if kind.startswith("bag"):
+        pytest.importorskip("rosbags")
+    data = fuzz.make_case(kind, tmp_path, np.random.default_rng(3))
+    p = run("evaluate", "--data", data, "--segmenter", "projection", "--fuser", "bayes,vote,ema", "--max-frames", "2",
+            "--workers", "1", "--out", tmp_path / "out", "--no-progress")
+    assert p.returncode in (0, 2), (p.returncode, p.stderr[-3000:])   # never a signal (-11: a segfault)
+    assert "Traceback" not in p.stderr
+    if p.returncode == 2:
+        line = one_error_line(p)
+        assert str(tmp_path) in line and "fuser" not in line   # the file is named, not a fuser blamed
+    elif kind != "pcd-garbage":
+        assert "dropped" in p.stderr and str(tmp_path) in p.stderr   # the warning names the file

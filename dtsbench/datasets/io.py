@@ -10,10 +10,12 @@ Formats:
 - ``.pcd`` / ``.ply``: through open3d's tensor I/O, positions plus an ``intensity`` attribute when
   the file has one (0 otherwise).
 
-Non-finite coordinates (NaN or +-inf) are *dropped with a warning* naming the file
-(``warnings.warn``, category ``NonFiniteWarning``): ``finite_points`` returns the points kept and the
-boolean mask of kept points, and readers apply the same mask to the labels so the two stay aligned.
-A point with a non-finite intensity only is kept, with intensity 0.
+Non-finite coordinates (NaN or +-inf) and coordinates beyond ``MAX_COORD`` (1 km from the sensor:
+no LiDAR returns from there; a wrong byte order or a garbage file gives such values) are *dropped
+with a warning* naming the file (``warnings.warn``, category ``NonFiniteWarning``):
+``finite_points`` returns the points kept and the boolean mask of kept points, and readers apply
+the same mask to the labels so the two stay aligned. A point with a non-finite intensity only is
+kept, with intensity 0.
 
 Writes are atomic: a temporary file in the target folder, then ``os.replace``.
 """
@@ -34,8 +36,13 @@ SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
 LABEL_IGNORE_16 = 0xFFFF
 
 
+MAX_COORD = 1000.0
+"""Metres: a coordinate beyond this from the sensor is no return of any LiDAR (an HDL-64E reaches
+about 120 m); such points are dropped, as non-finite ones are."""
+
+
 class NonFiniteWarning(UserWarning):
-    """A scan held NaN or infinite coordinates; those points were dropped."""
+    """A scan held NaN, infinite or physically impossible coordinates; those points were dropped."""
 
 
 class IgnoredInputWarning(UserWarning):
@@ -123,28 +130,44 @@ def split_label(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> tuple[np.ndarray, np.ndarray | None]:
-    """Drop points with non-finite coordinates (warning naming ``path``).
+    """Drop points with non-finite coordinates or beyond ``MAX_COORD`` (warning naming ``path``).
 
     Returns (points, keep) where ``keep`` is the boolean mask of kept points, or None when every
-    point was kept (the common case costs one pass and no copy).
+    point was kept (the common case costs two passes and no copy).
     """
-    if np.isfinite(points).all():  # the common case: one contiguous pass, no copy
+    if not len(points):
         return points, None
-    xyz_ok = np.isfinite(points[:, 0]) & np.isfinite(points[:, 1]) & np.isfinite(points[:, 2])
+    # the common case: every coordinate finite and near (NaN fails the comparison), intensity finite
+    if float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all():
+        return points, None
+    xyz_ok = (np.abs(points[:, :3]) <= MAX_COORD).all(axis=1)
     bad_intensity = ~np.isfinite(points[:, 3])
     if bad_intensity.any():
         points = points.copy()
         points[bad_intensity, 3] = 0.0
     if xyz_ok.all():
         return points, None
+    far = int((np.isfinite(points[:, :3]).all(axis=1) & ~xyz_ok).sum())
     dropped = int((~xyz_ok).sum())
+    why = ("NaN or infinite coordinates" if not far else f"coordinates beyond {MAX_COORD:g} m" if far == dropped
+           else f"NaN, infinite or beyond-{MAX_COORD:g}-m coordinates")
     warnings.warn(
-        f"{os.fspath(path) if path is not None else '<points>'}: dropped {dropped} of {len(points)} "
-        "points with NaN or infinite coordinates",
+        f"{os.fspath(path) if path is not None else '<points>'}: dropped {dropped} of {len(points)} points with {why}",
         NonFiniteWarning,
         stacklevel=3,
     )
     return points[xyz_ok], xyz_ok
+
+
+def within(kept: np.ndarray | None, keep: np.ndarray | None) -> np.ndarray | None:
+    """The mask over a file's points of a second selection ``keep`` made among those ``kept``."""
+    if keep is None:
+        return kept
+    if kept is None:
+        return keep
+    out = np.zeros(len(kept), bool)
+    out[np.flatnonzero(kept)[keep]] = True
+    return out
 
 
 def read_points(path: "str | os.PathLike[str]") -> np.ndarray:

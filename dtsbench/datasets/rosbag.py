@@ -47,6 +47,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
+from dtsbench.datasets.io import finite_points, within
 from dtsbench.datasets.rosbag_messages import (  # noqa: F401  (the decoders are importable from here too)
     INTENSITY_FIELDS,
     POINTFIELD_TYPES,
@@ -279,6 +280,8 @@ class RosbagSequence(Sequence):
                                               is_bigendian=bool(msg.is_bigendian), return_kept=True)
         except ValueError as exc:
             raise DataError(self.path, f"topic {self.topic} message {index}: {exc}") from None
+        points, near = finite_points(points, f"{self.path}: topic {self.topic} message {index}")
+        kept = within(kept, near)
         pose = self.pose(msg.header.frame_id, stamp)
         if index == self.count - 1:
             self.close()

@@ -150,6 +150,11 @@ class SemanticKittiSequence(Sequence):
             t = read_matrix_lines(times_path)
             if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
                 raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
+            back = np.flatnonzero(np.diff(t[:, 0]) <= 0)
+            if back.size:
+                k = int(back[0]) + 1   # 0-based line of the first time that does not increase
+                raise DataError(times_path, f"line {k + 1}: time {t[k, 0]:g} s is not after line {k}'s "
+                                            f"{t[k - 1, 0]:g} s; the times of a sequence must increase")
             t = t[self.numbers, 0]
             return t - t[0]
         return numbers * 0.1

@@ -22,8 +22,11 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterator
 
+import numpy as np
+
 from dtsbench.agent import Agent, AgentStep
 from dtsbench.datasets.base import Frame
+from dtsbench.datasets.io import MAX_COORD
 from dtsbench.errors import DataError
 from dtsbench.evaluation.plan import SERIAL, Plan
 from dtsbench.runtime import threads
@@ -50,14 +53,25 @@ class ScanOutput:
 def stream(sequence, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, Frame, float]]:
     """(index, frame, read seconds) of frames ``start..stop-1`` of ``sequence``, read in order.
 
-    A frame whose ground truth does not have one label per point is refused, naming its file."""
+    A frame whose ground truth does not have one label per point, whose coordinates are not finite
+    or lie beyond ``MAX_COORD`` (the built-in readers drop such points with a warning; this catches
+    a reader that does not), or whose timestamp is not after the previous scan's (the streaming
+    clock goes by time) is refused, naming its file."""
     stop = len(sequence) if stop is None else min(len(sequence), int(stop))
+    last = None
     for i in range(max(0, int(start)), stop):
         t0 = time.perf_counter()
         frame = sequence.frame(i)
         read_s = time.perf_counter() - t0
         if frame.labels is not None and len(frame.labels) != len(frame.scan):
             raise DataError(frame.scan.source, f"{len(frame.labels)} labels for {len(frame.scan)} points")
+        if len(frame.scan) and not float(np.abs(frame.scan.xyz).max()) <= MAX_COORD:
+            raise DataError(frame.scan.source, f"holds coordinates that are not finite or beyond {MAX_COORD:g} m: "
+                                               "no LiDAR return comes from there (a wrong byte order?)")
+        if last is not None and not frame.scan.timestamp > last:
+            raise DataError(frame.scan.source, f"timestamp {frame.scan.timestamp:g} s is not after the previous "
+                                               f"scan's {last:g} s; the scans of a sequence must come in time order")
+        last = frame.scan.timestamp
         yield i, frame, read_s
 
 

@@ -47,6 +47,10 @@ class ObjectMotion:
         return int(sum(len(i) for i, _ in self.moved))
 
 
+MAX_HEIGHT = 50.0
+"""Metres: a cluster whose points span more height than this is no moving object (and its
+per-cluster grid would not fit in memory)."""
+
 GRID_CELL = 0.3
 """Metres: cell size of the per-cluster grids that the ICP's nearest-neighbour searches use."""
 
@@ -372,6 +376,14 @@ def compensate_objects(
                       for s in slices])
     ok = np.zeros(n_comp + 1, dtype=bool)
     ok[1:] = (cnt_prev[1:] >= min_points) & (cnt_cur[1:] >= min_points) & (sizes.max(1) <= max_extent)
+    if ok.any():   # nothing that moves is taller than MAX_HEIGHT (and a taller grid would not fit memory)
+        z = both[:, 2]
+        sel = np.flatnonzero(ok[label])
+        zlo = np.full(n_comp + 1, np.inf)
+        zhi = np.full(n_comp + 1, -np.inf)
+        np.minimum.at(zlo, label[sel], z[sel])
+        np.maximum.at(zhi, label[sel], z[sel])
+        ok &= (zhi - zlo) <= MAX_HEIGHT
     candidates = np.flatnonzero(ok)
     if candidates.size == 0:
         return out, info
