@@ -23,7 +23,7 @@ def run(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance")
+NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance", "dtsbench sweep: ")
 
 
 def one_error_line(p: subprocess.CompletedProcess) -> str:
@@ -283,3 +283,44 @@ def test_wrong_byte_order_and_extreme_coordinates_do_not_crash(tmp_path, kind):
         assert str(tmp_path) in line and "fuser" not in line   # the file is named, not a fuser blamed
     elif kind != "pcd-garbage":
         assert "dropped" in p.stderr and str(tmp_path) in p.stderr   # the warning names the file
+
+
+# -- 5: dtsbench sweep: a failed trial is one line, an edited plugin is no resume, no duplicates -
+SWEEP_FUSER = '''
+class Picky:
+    def __init__(self, level=1):
+        if level == 5:
+            raise ValueError("level 5 is refused on purpose")
+        self.level = level
+    def reset(self):
+        pass
+    def update(self, scan, probs):
+        return probs
+'''
+
+
+def test_a_grid_with_a_value_twice_is_refused():
+    p = run("sweep", "--fuser", "bayes", "--grid", "clamp=5,5", "--out", "/tmp/never-made-sweep")
+    assert "5 given twice" in one_error_line(p)
+    assert not Path("/tmp/never-made-sweep").exists()
+
+
+@pytest.mark.slow
+def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_path):
+    pytest.importorskip("ray.tune")
+    data = semantic(tmp_path, n_seqs=1, n_frames=2)
+    plugin = tmp_path / "picky.py"
+    plugin.write_text(SWEEP_FUSER)
+    out = tmp_path / "sweep"
+    args = ["sweep", "--data", data, "--segmenter", "oracle", "--fuser", f"{plugin}:Picky", "--out", out,
+            "--workers", "2", "--grid", "level=1,2,5,6"]
+    p = run(*args, timeout=900)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-3000:]
+    failed = [ln for ln in p.stderr.splitlines() if "failed:" in ln]
+    assert len(failed) == 1 and "{'level': 5}" in failed[0] and "level 5 is refused on purpose" in failed[0]
+    assert p.stderr.strip().splitlines()[-1].startswith("dtsbench: error: 1 of 4 sweep settings failed")
+    assert len(p.stderr.strip().splitlines()) < 12, p.stderr
+    # the plugin changes: the finished trials are not kept beside new ones
+    plugin.write_text(SWEEP_FUSER + "\n# edited\n")
+    p = run(*args[:-1], "level=1,2", timeout=900)
+    assert "changed since this trial ran" in one_error_line(p)

@@ -16,6 +16,7 @@ Resumable: a rerun with the same ``--out`` keeps the recorded outputs and every 
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -36,6 +37,11 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
         vals = [parse_value(v.strip()) for v in values.split(",") if v.strip()]
         if not sep or not key.strip() or not vals:
             raise DtsbenchError(f"--grid {item!r}: write it as option=value1,value2,...")
+        twice = sorted({str(v) for v in vals if [repr(x) for x in vals].count(repr(v)) > 1})
+        if twice:
+            raise DtsbenchError(f"--grid {item!r}: {', '.join(twice)} given twice; give each value once")
+        if key.strip() in grid:
+            raise DtsbenchError(f"--grid: {key.strip()!r} given twice; give all its values in one --grid")
         grid[key.strip()] = vals
     if not grid:
         raise DtsbenchError("--grid: give at least one option=value1,value2,...")
@@ -108,11 +114,11 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
            "outputs": os.fspath(outputs.resolve()), "data": os.fspath(Path(source).resolve()),
            "classes": base_total["classes"], "max_frames": max_frames,
            "sequences": [r["sequence"] for r in base.records]}
-    todo = [s for s in combos if not _finished(out, fuser, s)]
+    todo = [s for s in combos if not _finished(out, fuser, s, job)]
     log(f"dtsbench sweep: {len(combos)} settings of {fuser}, {len(combos) - len(todo)} finished before; "
         f"running {len(todo)} as Ray Tune trials")
     if todo:
-        _run_trials(job, todo, out, workers, ray_address)
+        _run_trials(job, todo, out, workers, ray_address, log)
     rows = []
     for s in combos:
         res = json.loads((out / "trials" / _folder(setting_name(fuser, s)) / "results.json").read_text())
@@ -123,15 +129,60 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
     return table
 
 
-def _finished(out: Path, fuser: str, s: Mapping[str, Any]) -> bool:
+def _finished(out: Path, fuser: str, s: Mapping[str, Any], job: dict) -> bool:
+    """Whether the trial of setting ``s`` finished before, with the plugin sources and files it
+    would have now (a finished trial of an edited fuser is refused, not mixed with new ones)."""
+    from dtsbench.agent import Agent
+    from dtsbench.evaluation.resume import fingerprints
+    from dtsbench.segmenters.predictions import PredictionsSegmenter
+
     p = out / "trials" / _folder(setting_name(fuser, s)) / "results.json"
     try:
-        return bool(json.loads(p.read_text()).get("complete"))
+        old = json.loads(p.read_text())
     except (OSError, ValueError):
         return False
+    if not old.get("complete"):
+        return False
+    opts = {**job["fuser_opts"], **s}
+    agent = Agent(PredictionsSegmenter(job["outputs"]), {setting_name(fuser, s): _make_fuser(fuser, opts)})
+    now = fingerprints(agent, [{"path": job["outputs"]}, {setting_name(fuser, s): opts}])
+    was = (old.get("config") or {}).get("fingerprints") or {}
+    changed = [k for k in now if k in was and was[k] != now[k]] + [k for k in now if k not in was]
+    if changed:
+        raise DtsbenchError(f"{p}: {changed[0]} changed since this trial ran: its rows would stand beside rows "
+                            "of the changed code; give a new --out or delete the sweep folder")
+    return True
 
 
-def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, address: str | None) -> None:
+def _last_line(error: BaseException) -> str:
+    """What a failed trial's error says, in one line: its cause's message, else the last line of
+    its (remote) traceback."""
+    cause = getattr(error, "cause", None) or getattr(getattr(error, "__cause__", None), "cause", None)
+    if isinstance(cause, BaseException) and str(cause):
+        return " ".join(str(cause).split())
+    lines = [ln.strip() for ln in str(error).splitlines() if ln.strip()]
+    return lines[-1][:300] if lines else type(error).__name__
+
+
+@contextlib.contextmanager
+def _quiet_tune():
+    """Ray Tune's own logging down to critical messages while the trials run: a failed trial is
+    reported by the sweep in one line, not as Tune's tracebacks."""
+    import logging
+
+    loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
+def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, address: str | None,
+                log=print) -> None:
     try:
         from ray import tune
     except ImportError:
@@ -147,12 +198,15 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
             run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
                                       verbose=0, failure_config=tune.FailureConfig(max_failures=1)),
         )
-        results = tuner.fit()
+        with _quiet_tune():
+            results = tuner.fit()
         errors = [r for r in results if r.error is not None]
+        for r in errors:
+            setting = (r.config or {}).get("setting")
+            log(f"dtsbench: sweep: the trial of {setting} failed: {_last_line(r.error)}")
         if errors:
-            setting = errors[0].config.get("setting") if errors[0].config else None
-            msg = " ".join(str(errors[0].error).split())[-300:]
-            raise DtsbenchError(f"sweep setting {setting}: its trial failed: {msg}; finished settings are kept")
+            raise DtsbenchError(f"{len(errors)} of {len(todo)} sweep settings failed (each named above); "
+                                "finished settings are kept")
 
 
 def write_outputs(out: Path, table: dict) -> None:
