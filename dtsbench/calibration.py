@@ -178,6 +178,6 @@ def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> 
     prior = list(meta.get("calibrations", []))
     entry = {"offsets": [float(x) for x in offsets], **(record or {})}
     meta["calibrations"] = prior + [entry]
-    from dtsbench.segmenters.checkpoint import weights_only
+    from dtsbench.segmenters.dblidarnet.checkpoint import weights_only
 
     return {**weights_only(obj), "state_dict": sd, "meta": meta}

@@ -22,7 +22,7 @@ KERNEL_MODULES = (
     "dtsbench.fusers.bayes",
     "dtsbench.fusers.nn_search",
     "dtsbench.fusers.objects",
-    "dtsbench.segmenters.dblidarnet_kernels",
+    "dtsbench.segmenters.dblidarnet.kernels",
 )
 
 

@@ -77,8 +77,7 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
 
     agent = objects_agent(teacher, f"teacher {teacher!r}")
     second = None if agree is None else objects_agent(
-        "dblidarnet", f"--teacher-agree {agree}", weights=os.fspath(agree), coverage="full",
-        **({"threads": threads} if threads else {}))
+        "dblidarnet", f"--teacher-agree {agree}", weights=os.fspath(agree), coverage="full")
     ds = open_dataset(data, format=format, classes="objects" if format != "folder" else None)
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:

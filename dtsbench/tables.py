@@ -256,7 +256,7 @@ def bench_table(result: dict[str, Any]):
 
 
 def backends_table(rows: list[dict[str, Any]]):
-    """DBLiDARNet's inference backends side by side (``dblidarnet_speed.compare_backends`` rows)."""
+    """DBLiDARNet's inference backends side by side (``dtsbench.segmenters.dblidarnet.speed.compare_backends`` rows)."""
     import torch
     from rich.table import Table
 

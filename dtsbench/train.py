@@ -198,7 +198,7 @@ def load_anchor(path, view, nc: int, norm: dict, device):
     input to its own: (model, scale, shift), input_anchor = input * scale + shift."""
     import torch
 
-    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 
     state = ckpt.load(path)
     ckpt.check_compatible(state, path, view=view, num_classes=nc)
@@ -272,8 +272,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     from tqdm import tqdm
 
     from dtsbench.projection import get_view
-    from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet
 
     if len(train_ex) == 0:
         raise DtsbenchError("no training frames")

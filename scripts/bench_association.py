@@ -8,7 +8,6 @@ it times, in one run and interleaved, on the same moved previous scan:
               default), on all numba threads and on one;
   fast        ``associate(..., method="fast")``: the same search without the proofs, on all
               threads and on one;
-  window      ``associate(..., method="window")``: the earlier approximate numpy window search;
   bayes update  a full ``BayesFuser.update`` (association + filter update + scores), with
               ego-motion only and with per-object motion compensation (the fusers' default);
 and reports how each method's matches compare with the exact nearest neighbour within the gate:
@@ -107,9 +106,9 @@ def main(argv=None) -> int:
         (ref, refd), ts = _time(lambda: kdtree_query(prev, cur, args.gate), args.repeat)
         times["kdtree"] += ts
         threads = numba.get_num_threads()
-        for method in ("projection", "fast", "window"):
-            for nt in ((threads, 1) if method != "window" else (threads,)):
-                key = method if nt == threads or method == "window" else f"{method}, 1 thread"
+        for method in ("projection", "fast"):
+            for nt in (threads, 1):
+                key = method if nt == threads else f"{method}, 1 thread"
                 numba.set_num_threads(nt)
                 (m, d2), ts = _time(lambda: associate(prev, cur, gate=args.gate, method=method,
                                                       return_distance=True), args.repeat)

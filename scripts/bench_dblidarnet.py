@@ -24,9 +24,9 @@ import argparse
 
 import torch
 
-from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
-from dtsbench.segmenters.dblidarnet_net import build
-from dtsbench.segmenters.dblidarnet_speed import compare_backends, default_runners
+from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
+from dtsbench.segmenters.dblidarnet.net import build
+from dtsbench.segmenters.dblidarnet.speed import compare_backends, default_runners
 
 
 def randomise_bn(model: torch.nn.Module, seed: int = 0) -> None:
@@ -80,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.weights:
-        from dtsbench.segmenters import checkpoint
+        from dtsbench.segmenters.dblidarnet import checkpoint
 
         model = checkpoint.build_model(checkpoint.load(args.weights), args.weights)
     else:

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     from dtsbench.calibration import fit_offsets, mix_weights, scored_pixels, with_offsets
     from dtsbench.errors import DtsbenchError
     from dtsbench.projection import get_view
-    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.train_data import VALIDATION_LABELS, benchmark_val_examples, validation_split_name
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -25,7 +25,7 @@ import numpy as np
 from dtsbench import open_dataset
 from dtsbench.errors import DtsbenchError
 from dtsbench.labels import OBJECTS
-from dtsbench.segmenters.projection_baseline import ProjectionSegmenter
+from dtsbench.segmenters.projection.baseline import ProjectionSegmenter
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti"
 

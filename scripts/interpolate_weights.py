@@ -73,7 +73,7 @@ def sim_validation_miou(obj: dict, benchmark: str = "sim-v2", max_val_frames: in
     import torch
 
     from dtsbench.projection import get_view
-    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.train import evaluate_examples, iou_from_confusion, object_miou
     from dtsbench.train_data import benchmark_val_examples
 
@@ -91,7 +91,7 @@ _VAL: dict = {}
 def main(argv=None) -> int:
     import torch
 
-    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.train_data import validation_split
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -35,9 +35,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
-    from dtsbench.segmenters import checkpoint as ckpt
-    from dtsbench.segmenters.dblidarnet import DEFAULT_WEIGHTS, EARLIER_WEIGHTS
-    from dtsbench.segmenters.dblidarnet_net import count_parameters
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet.segmenter import DEFAULT_WEIGHTS, SIM_ONLY_WEIGHTS
+    from dtsbench.segmenters.dblidarnet.net import count_parameters
 
     def rel(p: Path) -> str:
         try:
@@ -82,7 +82,7 @@ def main() -> None:
     lines = [
         ("# DBLiDARNet, the shipped weights (model card)" if args.weights.name == DEFAULT_WEIGHTS
          else f"# DBLiDARNet, `{args.weights.name}` (model card; the earlier shipped weights, not the default "
-              "since 2026-12-21)" if args.weights.name == EARLIER_WEIGHTS
+              "since 2026-12-21)" if args.weights.name == SIM_ONLY_WEIGHTS
          else f"# DBLiDARNet, `{args.weights.name}` (model card; a candidate, not the default)"),
         "",
         f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
@@ -206,8 +206,7 @@ def main() -> None:
         "scan turned to 8 directions 45 degrees apart, averaging the two views that see each "
         "point, so that it only ever sees coordinates like those it was trained on "
         "(`coverage=full`; `--segmenter-opt sectors=4` halves the work). "
-        "`--segmenter-opt coverage=view|full|panorama` forces one; `panorama` is the earlier "
-        "single pass over the view widened to 360 degrees.",
+        "`--segmenter-opt coverage=view|full` forces one.",
     ]
     if args.table:
         import subprocess

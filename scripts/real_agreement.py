@@ -38,11 +38,11 @@ def held_out_teacher_frames():
 
 def agreement(weights: Path, frames) -> dict:
     from dtsbench.scan import Scan
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
 
     from dtsbench.metrics.confusion import ConfusionMatrix
 
-    seg = DBLiDARNetSegmenter(weights=weights, threads=1, coverage="full")
+    seg = DBLiDARNetSegmenter(weights=weights, coverage="full")
     cm = ConfusionMatrix(len(NAMES))
     for f in frames:
         cm.update(f.labels, seg.predict(Scan(f.points)).argmax(1))
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=ROOT / "docs" / "data" / "real_agreement.json")
     args = ap.parse_args(argv)
     frames = held_out_teacher_frames()
-    from dtsbench.segmenters import checkpoint as ckpt
+    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 
     before = machine()
     rows = []

@@ -134,8 +134,7 @@ def write_page(rec: dict, out: Path) -> None:
         + ". The network therefore labels the whole turn there (`coverage=full`, the default for such "
         "data): it runs on its own front view of the scan turned to 8 directions 45 degrees apart, "
         "so that every part of the turn reaches it in the coordinates of a front view, the only ones "
-        "it was trained on. The panorama row of each ablation shows what one pass over the view "
-        "widened to 360 degrees costs: behind and beside the sensor that feeds it x < 0 and |y| > x.",
+        "it was trained on.",
         "",
         "Below, each checkpoint on the labelled real frames, run on the whole turn unless the row says otherwise.",
         "",
@@ -158,7 +157,7 @@ def write_page(rec: dict, out: Path) -> None:
 
 def main(argv=None) -> int:
     from dtsbench.projection import get_view
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter, shipped_weights_path
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter, shipped_weights_path
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", action="append", type=Path, help="checkpoints to compare (default: shipped)")
@@ -203,7 +202,7 @@ def main(argv=None) -> int:
     rec["in_front_view"] = {n: (None if not (lab == c).any() else round(float(inv[lab == c].mean()), 3))
                             for c, n in enumerate(["background", "car", "pedestrian", "cyclist"])}
     for w in weights:
-        seg = DBLiDARNetSegmenter(weights=w, threads=1, coverage="full")
+        seg = DBLiDARNetSegmenter(weights=w, coverage="full")
         mean = seg._mean
         entry = {"name": w.name, "path": str(w), "ablation": {}}
         for name, fn in ABLATIONS.items():
@@ -212,9 +211,6 @@ def main(argv=None) -> int:
                 entry["confusion"] = conf.tolist()
             entry["ablation"][name] = iou(conf)
             print(f"{w.name}: {name}: IoU {entry['ablation'][name]}", file=sys.stderr)
-        seg.coverage = "panorama"
-        entry["ablation"]["whole turn as one 360-degree panorama (coverage=panorama, the earlier mode)"] = iou(
-            confusion(seg, labelled, ABLATIONS["as is"], mean))
         seg.coverage = "view"
         entry["ablation"]["front view only (coverage=view)"] = iou(confusion(seg, labelled, ABLATIONS["as is"], mean))
         rec["weights"].append(entry)

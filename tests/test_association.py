@@ -190,8 +190,11 @@ def test_empty_scans_and_bad_arguments():
     for method in A.METHODS:
         assert associate(empty, some, method=method).tolist() == [-1, -1, -1]
         assert associate(some, empty, method=method).shape == (0,)
-    with pytest.raises(ValueError, match="method"):
-        associate(some, some, method="magic")
+    for gone in ("magic", "window"):
+        with pytest.raises(ValueError, match="method"):
+            associate(some, some, method=gone)
+        with pytest.raises(ValueError, match="method"):
+            Associator(method=gone)
     with pytest.raises(ValueError, match="gate"):
         associate(some, some, gate=0)
     with pytest.raises(ValueError, match="pose"):
@@ -268,11 +271,6 @@ def test_real_kitti_scans_exact_search_equals_kdtree_and_default_agrees_on_99_pe
     # the label it carries over is the exact match's label nearly always
     both = exact >= 0
     assert np.mean(labels[fast[both]] == labels[exact[both]]) > 0.995
-    # the earlier window search: approximate, but the label it carries over is nearly always right
-    win = associate(*scans, method="window")
-    both = (exact >= 0) & (win >= 0)
-    assert np.mean(labels[win[both]] == labels[exact[both]]) > 0.98
-    assert np.mean(win >= 0) > 0.9 * np.mean(exact >= 0)
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")

@@ -1,5 +1,5 @@
 """``backend=auto``: DBLiDARNet's CPU backend timed once per machine, the fastest kept and
-remembered (dtsbench.segmenters.backend_choice); the same probabilities as the plain module."""
+remembered (dtsbench.segmenters.dblidarnet.backend); the same probabilities as the plain module."""
 from __future__ import annotations
 
 import json
@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from dtsbench.segmenters import dblidarnet_speed
-from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+from dtsbench.segmenters.dblidarnet import speed as dblidarnet_speed
+from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
 
 from test_dblidarnet_kernels import random_scan, tiny_checkpoint
 
@@ -52,7 +52,7 @@ def test_auto_is_the_default_and_chooses_again_for_another_thread_count(tmp_path
     fastest at 2)."""
     import torch
 
-    from dtsbench.segmenters import backend_choice
+    from dtsbench.segmenters.dblidarnet import backend as backend_choice
 
     monkeypatch.setenv("DTSBENCH_CACHE_DIR", str(tmp_path / "cache"))
     asked = []

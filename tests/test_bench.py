@@ -51,8 +51,8 @@ def test_bench_cli_table(tmp_path):
 def test_backends_are_timed_side_by_side_and_equal_the_plain_module():
     import torch
 
-    from dtsbench.segmenters.dblidarnet_net import build
-    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+    from dtsbench.segmenters.dblidarnet.net import build
+    from dtsbench.segmenters.dblidarnet.speed import compare_backends
 
     torch.manual_seed(0)
     model = build().eval()

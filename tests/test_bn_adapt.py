@@ -1,4 +1,4 @@
-"""``adapt=bn``: online BatchNorm statistics over the stream (``dtsbench.segmenters.bn_adapt``)
+"""``adapt=bn``: online BatchNorm statistics over the stream (``dtsbench.segmenters.dblidarnet.bn_adapt``)
 and the DBLiDARNet segmenter's copies for scan-parallel runs (``clone``)."""
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dtsbench.errors import CheckpointError
-from dtsbench.segmenters.bn_adapt import BNAdapter
-from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+from dtsbench.segmenters.dblidarnet.bn_adapt import BNAdapter
+from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
 
 from test_dblidarnet import random_scan, tiny_checkpoint
 

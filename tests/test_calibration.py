@@ -13,7 +13,7 @@ from scripts_loader import load_script
 from dtsbench.calibration import (BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, mix_weights, scored_pixels,
                                   with_offsets)
 from dtsbench.errors import DtsbenchError
-from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 from dtsbench.train_data import Examples
 from test_dblidarnet import NORM, TINY, tiny_checkpoint
 

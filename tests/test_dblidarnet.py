@@ -14,10 +14,10 @@ from dtsbench.errors import CheckpointError
 from dtsbench.labels import OBJECTS
 from dtsbench.projection import View, project
 from dtsbench.scan import Scan
-from dtsbench.segmenters import checkpoint as ckpt
-from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
-from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
-from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet, build
+from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
+from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
+from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet, build
 
 TINY = View(16, 64, 3.0, -25.0, 90.0, "tiny")
 # A slimmed network (2 dense layers a block) with the full structure, to keep tests quick.
@@ -65,8 +65,7 @@ def _close(out: torch.Tensor, ref: torch.Tensor) -> bool:
 
 
 RUNNERS = [dict(kernels="numba"), dict(kernels="torch", fold_depthwise=True),
-           dict(kernels="torch", fold_depthwise=False), dict(kernels="torch", fold_depthwise="banded"),
-           dict(kernels="torch", fold_depthwise="auto")]
+           dict(kernels="torch", fold_depthwise=False), dict(kernels="torch")]
 
 
 @pytest.mark.slow
@@ -211,7 +210,7 @@ def test_predict_probabilities_per_point(tmp_path):
     ref = ref.permute(1, 2, 0).numpy()
     inside = proj.in_view
     assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
-    plain = DBLiDARNetSegmenter(weights=path, device="cpu", fast=False, coverage="view").predict(scan)
+    plain = DBLiDARNetSegmenter(weights=path, device="cpu", backend="plain", coverage="view").predict(scan)
     assert np.allclose(plain, p, atol=1e-5)
     uni = DBLiDARNetSegmenter(weights=path, outside="uniform", coverage="view").predict(scan)
     assert np.allclose(uni[~inside], 0.25)
@@ -243,7 +242,7 @@ def test_coverage_full_runs_the_own_view_on_the_scan_turned_to_each_sector(tmp_p
     path = tiny_checkpoint(tmp_path / "m.pt")
     scan = random_scan()
     full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
-    assert full.sectors == 8 and full.active_view() == TINY
+    assert full.sectors == 8 and full.active_mode() == "full"
     assert np.allclose(full.sector_angles(), np.arange(8) * 45.0)
     p = full.predict(scan)
     total = np.zeros((len(scan), 4))
@@ -268,50 +267,42 @@ def test_coverage_full_runs_the_own_view_on_the_scan_turned_to_each_sector(tmp_p
 def test_coverage_full_turns_with_the_scan(tmp_path):
     """Turning the scan by a multiple of the sector step about z only relabels the sectors, so
     every point keeps its probabilities (to float rounding): the network sees each part of the
-    turn in the coordinates it was trained on, wherever it lies. The panorama (one pass over the
-    widened view, the earlier mode) does not have this property: behind the sensor it feeds the
-    network x < 0, which a front-view checkpoint never saw."""
+    turn in the coordinates it was trained on, wherever it lies."""
     path = tiny_checkpoint(tmp_path / "m.pt")
     scan = random_scan(seed=3)
     full = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="full")
-    pano = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="panorama")
     turned = Scan(np.concatenate([_turned(scan.points, 90.0)[:, :3], scan.points[:, 3:]], 1))
     a, b = full.predict(scan), full.predict(turned)
     close = np.isclose(a, b, atol=1e-4).all(1)
     assert close.mean() > 0.99                       # pixel floors may differ at rounding edges
-    pa, pb = pano.predict(scan), pano.predict(turned)
-    assert np.isclose(pa, pb, atol=1e-4).all(1).mean() < 0.9
 
 
-def test_coverage_panorama_and_auto(tmp_path):
-    """coverage="panorama" runs the network once on the view widened to 360 degrees at the same
-    angular resolution (the front view's columns are the same pixels as the checkpoint's own
-    view); "auto" is "view" for data scored in the camera's field of view only, else "full"."""
-    from dtsbench.segmenters.dblidarnet import full_turn
-
+def test_coverage_auto_and_full_turn_checkpoints(tmp_path):
+    """"auto" is "view" for data scored in the camera's field of view only, else "full"; a
+    checkpoint trained on the whole turn runs on its own view in one pass whatever the coverage."""
     path = tiny_checkpoint(tmp_path / "m.pt")
     scan = random_scan()
-    pano = DBLiDARNetSegmenter(weights=path, device="cpu", coverage="panorama")
-    fv = full_turn(TINY, multiple=8)
-    assert fv.full_turn and fv.height == TINY.height and fv.width % 8 == 0
-    assert fv.width * TINY.hfov_deg / 360 == pytest.approx(TINY.width, abs=8 * TINY.hfov_deg / 360)
-    assert pano.active_view() == fv
-    p = pano.predict(scan)
-    proj = project(scan.points, fv)
-    ref = _softmax_of(path, proj.image)
-    inside = proj.in_view
-    assert inside.sum() > project(scan.points, TINY).in_view.sum()   # behind the sensor too
-    assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
     auto = DBLiDARNetSegmenter(weights=path, device="cpu")
     assert auto.active_mode() == "full"
     auto.scored_field = "camera"
-    assert auto.active_mode() == "view" and auto.active_view() == TINY
-    ring = tiny_checkpoint(tmp_path / "ring.pt", view=fv)        # trained on the whole turn
-    for mode in ("full", "panorama"):
-        whole = DBLiDARNetSegmenter(weights=ring, device="cpu", coverage=mode)
-        assert whole.active_mode() == "view" and whole.active_view() == fv
-    with pytest.raises(CheckpointError, match="coverage"):
-        DBLiDARNetSegmenter(weights=path, coverage="half")
+    assert auto.active_mode() == "view"
+    assert np.array_equal(auto.predict(scan),
+                          DBLiDARNetSegmenter(weights=path, device="cpu", coverage="view").predict(scan))
+    ring = View(16, 128, 3.0, -25.0, 360.0, "tiny-360")
+    assert ring.full_turn
+    ring_path = tiny_checkpoint(tmp_path / "ring.pt", view=ring)        # trained on the whole turn
+    for mode in ("full", "view"):
+        whole = DBLiDARNetSegmenter(weights=ring_path, device="cpu", coverage=mode)
+        assert whole.active_mode() == "view" and whole.view == ring
+        p = whole.predict(scan)
+        proj = project(scan.points, ring)
+        ref = _softmax_of(ring_path, proj.image)
+        inside = proj.in_view
+        assert inside.sum() > project(scan.points, TINY).in_view.sum()   # behind the sensor too
+        assert np.allclose(p[inside], ref[proj.rows[inside], proj.cols[inside]], atol=1e-5)
+    for gone in ("half", "panorama"):
+        with pytest.raises(CheckpointError, match="coverage"):
+            DBLiDARNetSegmenter(weights=path, coverage=gone)
 
 
 def test_empty_scan(tmp_path):
@@ -320,7 +311,7 @@ def test_empty_scan(tmp_path):
 
 
 def test_shipped_weights_load_when_present():
-    from dtsbench.segmenters.dblidarnet import shipped_weights_path
+    from dtsbench.segmenters.dblidarnet.segmenter import shipped_weights_path
 
     if not shipped_weights_path().exists():
         with pytest.raises(CheckpointError):
@@ -351,26 +342,26 @@ def test_cli_refuses_a_bad_weights_file_in_one_line(tmp_path, capsys):
 def test_banded_depth_separable_layers_match_plain_for_any_band_height(monkeypatch, rows):
     """The banded depth-separable layers (the default) give the module's outputs whatever the
     band height: one-row bands, bands that do not divide the image, one band for all."""
-    import dtsbench.segmenters.dblidarnet_fast as fast
+    import dtsbench.segmenters.dblidarnet.fast as fast
 
     monkeypatch.setattr(fast, "BAND_ROWS", rows)
     model, x, ref = _slim(5, (2, 5, 21, 40))
-    assert _close(FastDBLiDARNet(model, fold_depthwise="banded")(x), ref)
+    assert _close(FastDBLiDARNet(model)(x), ref)
 
 
 def test_shipped_weights_are_found_in_a_checkout_or_where_a_wheel_puts_them(tmp_path, monkeypatch):
     import sys
     import tomllib
 
-    from dtsbench.segmenters import dblidarnet
+    from dtsbench.segmenters.dblidarnet import segmenter as dblidarnet
 
     repo = Path(__file__).resolve().parents[1]
     assert dblidarnet.shipped_weights_path() == repo / "baselines" / "weights" / dblidarnet.DEFAULT_WEIGHTS
     # a wheel installs the file as a data file: pyproject must name the shipped one
     spec = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]["data-files"]
     assert f"baselines/weights/{dblidarnet.DEFAULT_WEIGHTS}" in spec["share/dtsbench/weights"]
-    assert f"baselines/weights/{dblidarnet.EARLIER_WEIGHTS}" in spec["share/dtsbench/weights"]   # still loadable
-    assert (repo / "baselines" / "weights" / dblidarnet.EARLIER_WEIGHTS).is_file()
+    assert f"baselines/weights/{dblidarnet.SIM_ONLY_WEIGHTS}" in spec["share/dtsbench/weights"]
+    assert (repo / "baselines" / "weights" / dblidarnet.SIM_ONLY_WEIGHTS).is_file()
     # not a checkout (the name is not under baselines/): found under <prefix>/share/dtsbench/weights
     monkeypatch.setattr(dblidarnet, "DEFAULT_WEIGHTS", "from-a-wheel.pt")
     assert not dblidarnet.shipped_weights_path().exists()

@@ -9,11 +9,11 @@ import torch
 import torch.nn.functional as F
 
 from dtsbench.errors import CheckpointError
-from dtsbench.segmenters import dblidarnet_fast
-from dtsbench.segmenters import dblidarnet_kernels as K
-from dtsbench.segmenters.dblidarnet import BACKENDS, DBLiDARNetSegmenter
-from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
-from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet, build
+from dtsbench.segmenters.dblidarnet import fast as dblidarnet_fast
+from dtsbench.segmenters.dblidarnet import kernels as K
+from dtsbench.segmenters.dblidarnet.segmenter import BACKENDS, DBLiDARNetSegmenter
+from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
+from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet, build
 
 from test_dblidarnet import _close, random_scan, randomise, tiny_checkpoint
 
@@ -126,14 +126,13 @@ def test_segmenter_backends_agree(tmp_path):
         assert seg.backend == backend
         probs[backend] = seg.predict(scan)
     assert DBLiDARNetSegmenter(weights=path, device="cpu").backend == "fast"
-    assert DBLiDARNetSegmenter(weights=path, device="cpu", fast=False).backend == "plain"
     for backend in BACKENDS:
         assert np.allclose(probs[backend], probs["plain"], atol=1e-5), backend
 
 
 def test_segmenter_backend_errors_and_fallback(tmp_path, monkeypatch):
     path = tiny_checkpoint(tmp_path / "m.pt")
-    with pytest.raises(CheckpointError, match="backend must be one of fast, fast-numba, plain"):
+    with pytest.raises(CheckpointError, match="backend must be one of auto, fast, fast-numba, plain"):
         DBLiDARNetSegmenter(weights=path, device="cpu", backend="onnx")
 
     def missing():

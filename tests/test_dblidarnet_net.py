@@ -6,7 +6,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from dtsbench.segmenters.dblidarnet_net import (
+from dtsbench.segmenters.dblidarnet.net import (
     PRESETS,
     DBLiDARNet,
     DBLiDARNetConfig,

@@ -7,7 +7,7 @@ import pytest
 from scripts_loader import load_script
 import torch
 
-from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 from test_dblidarnet import NORM, TINY, tiny_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +37,7 @@ def test_refuses_what_cannot_be_mixed(mod, tmp_path):
     import dataclasses
 
     from dtsbench.labels import OBJECTS
-    from dtsbench.segmenters.dblidarnet_net import DBLiDARNet
+    from dtsbench.segmenters.dblidarnet.net import DBLiDARNet
     from test_dblidarnet import SLIM
 
     pb = ckpt.save(tmp_path / "b.pt", DBLiDARNet(config=SLIM), classes=OBJECTS, view=TINY, norm=other)
@@ -67,7 +67,7 @@ def test_alpha_rule_takes_the_largest_alpha_within_the_budget(mod):
 
 
 def test_cli_writes_a_loadable_checkpoint_with_its_parents(mod, tmp_path):
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
 
     pa = tiny_checkpoint(tmp_path / "a.pt", seed=0, half=True)
     pb = tiny_checkpoint(tmp_path / "b.pt", seed=1, half=True)

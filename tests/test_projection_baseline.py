@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from dtsbench.errors import PluginError
 from dtsbench.labels import OBJECTS
 from dtsbench.scan import Scan
-from dtsbench.segmenters.projection_baseline import ProjectionSegmenter, soft_box
+from dtsbench.segmenters.projection.baseline import ProjectionSegmenter, soft_box
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SEMANTICKITTI = DATA / "semantickitti"
@@ -230,7 +230,7 @@ def test_real_semantickitti_car_iou(segmenter):
 
 
 def test_beta_criterion_cuts_at_depth_jumps():
-    from dtsbench.segmenters.range_segments import segment_range_image
+    from dtsbench.segmenters.projection.range_segments import segment_range_image
 
     # A 16 x 64 patch of rays; a wall at 10 m, and 3 m in front of it a block of columns 20..39.
     h, w = 16, 64

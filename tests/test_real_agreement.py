@@ -19,11 +19,11 @@ def mod():
 
 
 def test_agreement_is_one_with_itself_and_ignores_unlabelled_points(mod, tmp_path):
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
 
     w = tiny_checkpoint(tmp_path / "m.pt")
     scan = random_scan(seed=5)
-    own = DBLiDARNetSegmenter(weights=w, threads=1, coverage="full").predict(scan).argmax(1).astype(np.int8)
+    own = DBLiDARNetSegmenter(weights=w, coverage="full").predict(scan).argmax(1).astype(np.int8)
     frame = SimpleNamespace(points=scan.points, labels=own.copy())
     got = mod.agreement(w, [frame])
     present = set(own.tolist())

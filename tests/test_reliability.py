@@ -606,7 +606,7 @@ def test_fuser_without_update(tmp_path):
 
 # -- 6: error lines keep the file and the cause; nothing printed around them ---------------------------
 def _shipped_checkpoint():
-    from dtsbench.segmenters.dblidarnet import shipped_weights_path
+    from dtsbench.segmenters.dblidarnet.segmenter import shipped_weights_path
 
     path = shipped_weights_path()
     if not path.exists():

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE, OBJECTS
 from dtsbench.projection import View, project
-from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 from dtsbench.train import (
     Batcher,
     TrainConfig,
@@ -98,7 +98,7 @@ def test_loss_ignores_unscored_pixels_and_l2_is_conv_weights_only():
     expect = torch.nn.functional.cross_entropy(logits[:, :, 0, 0], target[:, 0, 0])
     assert torch.isclose(weighted_loss(logits, target, w), expect)
     assert weighted_loss(logits, torch.full((1, 2, 2), IGNORE), w) == 0
-    from dtsbench.segmenters.dblidarnet_net import DBLiDARNet
+    from dtsbench.segmenters.dblidarnet.net import DBLiDARNet
 
     m = DBLiDARNet()
     expect = sum((mod.weight ** 2).sum() / 2 for mod in m.modules()
@@ -236,7 +236,7 @@ def test_cli_needs_exactly_one_data_source(capsys):
 def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_path: Path):
     from dtsbench import open_dataset
     from dtsbench.cli import main
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
     from dtsbench.sim.writer import simulate
 
     root = simulate(tmp_path / "sim", sequences=1, frames=3, seed=7)
@@ -335,7 +335,7 @@ def test_held_out_real_scans_are_validated_in_the_views_inference_runs(tmp_path)
     from test_dblidarnet import TINY, tiny_checkpoint
 
     from dtsbench.projection import get_view
-    from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
+    from dtsbench.segmenters.dblidarnet.segmenter import DBLiDARNetSegmenter
     from dtsbench.train_data import held_out_yaws
 
     assert held_out_yaws(get_view("kitti-tracking")) == [i * 45.0 for i in range(8)]
@@ -404,7 +404,7 @@ def test_distill_loss_is_a_kl_over_the_masked_pixels_only(seed):
 
 
 def test_anchor_reads_the_student_input_in_its_own_normalisation(tmp_path: Path):
-    from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
+    from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet
     from dtsbench.train import load_anchor
 
     anchor_norm = {"mean": [1.0, -2.0, 0.5, 0.3, 8.0], "std": [2.0, 3.0, 0.5, 0.1, 4.0]}

@@ -16,7 +16,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from dtsbench.labels import OBJECTS
-from dtsbench.segmenters import checkpoint as ckpt
+from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 from dtsbench.train import TrainConfig, project_frames, train
 
 from test_train import TINY, _frames
@@ -47,7 +47,7 @@ def _one_step_grads(ctx) -> dict:
     (a DistContext) exactly as train() runs it: the gradients, after DDP's average."""
     import numpy as np
 
-    from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
+    from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet
     from dtsbench.train import Batcher, class_frequencies, class_weights, conv_weight_l2, normalisation
     from dataclasses import replace
 

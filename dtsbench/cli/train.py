@@ -142,7 +142,7 @@ def train(
         distill=str(distill) if distill else None, distill_weight=distill_weight,
     )
     from dtsbench.projection import VIEWS
-    from dtsbench.segmenters.dblidarnet_net import PRESETS
+    from dtsbench.segmenters.dblidarnet.net import PRESETS
 
     if view not in VIEWS:
         raise DtsbenchError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")

@@ -37,7 +37,7 @@ def bench(
 
     ``backends``: for a segmenter with a DBLiDARNet ``model`` (CPU), also time its inference
     backends side by side on random inputs of its own view's size and ``backend_sizes``
-    (``dtsbench.segmenters.dblidarnet_speed.compare_backends``), as ``result["backends"]``.
+    (``dtsbench.segmenters.dblidarnet.speed.compare_backends``), as ``result["backends"]``.
 
     Stages per scan: read (the reader's frame(i): points, pose, labels), project (the range
     projection for the segmenter's ``view`` if it has one, else the full 360-degree view;
@@ -159,7 +159,7 @@ def _time_backends(seg: Any, view: Any, sizes: Sequence[tuple[int, int]], repeat
     device = getattr(getattr(seg, "device", None), "type", "cpu")
     if model is None or not hasattr(model, "conv_0") or device != "cpu":
         raise DtsbenchError("--backends: the segmenter has no DBLiDARNet network on the CPU to time")
-    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+    from dtsbench.segmenters.dblidarnet.speed import compare_backends
 
     own = (view.height, view.width) if view is not None else None
     todo = list(dict.fromkeys([*([own] if own else []), *[tuple(map(int, s)) for s in sizes]]))

@@ -18,7 +18,7 @@ from dtsbench.evaluation.records import versions
 
 def file_hash(path: "str | os.PathLike[str]") -> str:
     """sha256 of a file's content (hex): the checkpoints' own hash (``checkpoint.sha256``)."""
-    from dtsbench.segmenters.checkpoint import sha256
+    from dtsbench.segmenters.dblidarnet.checkpoint import sha256
 
     return sha256(path)
 

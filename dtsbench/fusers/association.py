@@ -4,7 +4,7 @@
 the relative pose ``inv(cur.pose) @ prev.pose`` and matches every current point to its nearest
 previous point (Euclidean, 3D) within ``gate`` metres; -1 where none is that close.
 
-Four methods:
+Three methods:
 
 ``"projection"`` (default, O(N), exact)
     The transformed previous scan is binned into a grid over directions seen from the current
@@ -22,12 +22,6 @@ Four methods:
     rectangle searches on); the match is the exact nearest neighbour for 99.7 % of the points
     of real KITTI scan pairs, for the others a previous point a little farther away. 10-25 %
     faster on one thread, about the same on this 2-core machine's two.
-``"window"``
-    The earlier, approximate numpy search: the previous scan written into a 64 x 2048 spherical
-    grid (``layers`` points per cell) and each current point compared with a fixed ``window``
-    (rows x columns, default 3 x 5) of cells around its own. It misses a nearest neighbour
-    outside the window (13% of points on real KITTI scans at the 0.5 m gate, where near the
-    sensor the gate spans dozens of columns); kept for comparison.
 ``"kdtree"``
     scipy's ``cKDTree`` on the previous scan, queried with the gate: the exact reference.
 
@@ -49,18 +43,11 @@ DEFAULT_GATE = 0.5
 10 m/s moves between 10 Hz scans, so an uncompensated moving object is not matched to where it
 was (see README "Bayes filter defaults")."""
 
-GRID_ROWS = 64
-GRID_COLS = 2048
-DEFAULT_WINDOW = (3, 5)
-DEFAULT_LAYERS = 2
-METHODS = ("projection", "fast", "window", "kdtree")
+METHODS = ("projection", "fast", "kdtree")
 
 PARALLEL = True
 """Run the compiled grid search on all numba threads (``numba.set_num_threads`` or the
 environment variable NUMBA_NUM_THREADS choose how many)."""
-
-_FAR = np.float32(1e6)  # coordinates of an empty cell: never within any gate
-_CHUNK = 16384  # current points per pass of the window search
 
 
 def relative_pose(prev: Scan, cur: Scan) -> np.ndarray:
@@ -77,173 +64,16 @@ def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return out[0], out[1], out[2]
 
 
-def _cells(x, y, z, rows: int, cols: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column of each point in the spherical grid: columns by azimuth over 360 degrees,
-    rows by the tangent of the elevation z / hypot(x, y) over lo..hi (near-uniform in elevation
-    over a LiDAR's field of view, and cheaper than an arctan)."""
-    yaw = np.arctan2(y, x)
-    c = ((np.float32(np.pi) - yaw) * np.float32(cols / (2 * np.pi))).astype(np.int64)
-    c %= cols
-    rho = x * x
-    rho += y * y
-    np.sqrt(rho, out=rho)
-    np.maximum(rho, np.float32(1e-6), out=rho)
-    tan = z / rho
-    r = ((np.float32(hi) - tan) * np.float32(rows / max(hi - lo, 1e-6))).astype(np.int64)
-    np.clip(r, 0, rows - 1, out=r)
-    return r, c
-
-
-def _tan_range(x, y, z) -> tuple[float, float]:
-    tan = z / np.maximum(np.sqrt(x * x + y * y), np.float32(1e-6))
-    return float(tan.min()) - 1e-3, float(tan.max()) + 1e-3
-
-
-def _match_projection(
-    px, py, pz, cx, cy, cz, gate: float, window=DEFAULT_WINDOW, layers: int = DEFAULT_LAYERS,
-    rows: int = GRID_ROWS, cols: int = GRID_COLS, return_distance: bool = True,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(match index or -1, squared distance or None) for each current point; see the module
-    docstring."""
-    n_cur = cx.shape[0]
-    if px.shape[0] == 0 or n_cur == 0:
-        return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
-    wr, wc = int(window[0]), int(window[1])
-    hr, hc = wr // 2, wc // 2
-    # Elevation range from the current scan (any sensor), slightly padded.
-    lo, hi = _tan_range(cx, cy, cz)
-    rp, cp = _cells(px, py, pz, rows, cols, lo, hi)
-    rc, cc = _cells(cx, cy, cz, rows, cols, lo, hi)
-    Wp = cols + 2 * max(hc, 2)  # padding >= 2: a displaced point (below) stays in its row
-    pad = (Wp - cols) // 2
-    Hp = rows + 2 * hr
-    size = Hp * Wp
-    flat_p = rp
-    flat_p += hr
-    flat_p *= Wp
-    flat_p += cp
-    flat_p += pad
-    # Layered cells: layer k holds one of the points that no earlier layer kept; a point that
-    # finds its cell taken first tries a free cell beside it in the same row (the window search
-    # still sees it there), so few points need the next layer.
-    owners = []
-    remaining = None
-    for _ in range(max(1, int(layers))):
-        own = np.full(size, -1, np.int64)
-        if remaining is None:
-            idx, f = np.arange(px.shape[0]), flat_p
-        else:
-            idx, f = remaining, flat_p[remaining]
-        own[f] = idx
-        lost = own[f] != idx
-        remaining = idx[lost]
-        for shift in (1, -1, 2, -2):
-            if remaining.size == 0:
-                break
-            f = flat_p[remaining] + shift
-            free = own[f] < 0
-            own[f[free]] = remaining[free]
-            lost = np.ones(remaining.size, bool)
-            lost[free] = own[f[free]] != remaining[free]
-            remaining = remaining[lost]
-        own2 = own.reshape(Hp, Wp)
-        # the columns wrap around 360 degrees: fill the padding from the other side (a point
-        # displaced into the padding moves to its wrapped place first)
-        spill_r = own2[:, cols + pad :]
-        spill_l = own2[:, :pad]
-        for src, dst in ((spill_r, own2[:, pad : 2 * pad]), (spill_l, own2[:, cols : cols + pad])):
-            move = (src >= 0) & (dst < 0)
-            dst[move] = src[move]
-        own2[:, :pad] = own2[:, cols : cols + pad]
-        own2[:, cols + pad :] = own2[:, pad : 2 * pad]
-        owners.append(own)
-        if remaining.size == 0:
-            break
-    base = rc
-    base += hr
-    base *= Wp
-    base += cc
-    base += pad
-    offsets = [dr * Wp + dc for dr in range(-hr, hr + 1) for dc in range(-hc, hc + 1)]
-    n_cand = len(offsets) * len(owners)
-    # Running minimum over candidates with the candidate's number packed into the low mantissa
-    # bits of the (non-negative) float32 squared distance: an int32 minimum then yields both the
-    # distance and which candidate gave it. The start value is the gate with those bits cleared,
-    # so a winner is strictly inside the gate (it drops matches within a relative 2**-17 of it).
-    bits = max(1, int(np.ceil(np.log2(n_cand + 1))))
-    low = np.int32((1 << bits) - 1)
-    mask = np.int32(~low)
-    gate2 = np.float32(gate) ** 2
-    start = np.array(gate2, np.float32).view(np.int32) & mask
-    best = np.full(n_cur, start, np.int32)
-    images = []
-    for own in owners:
-        valid = own >= 0
-        idx = np.where(valid, own, 0)
-        images.append(tuple(np.where(valid, a[idx], _FAR) for a in (px, py, pz)))
-    # Chunks of current points small enough that every temporary stays in cache (about 1.5x
-    # faster than whole-scan arrays), with preallocated buffers.
-    chunk = min(_CHUNK, n_cur)
-    q_buf = np.empty(chunk, np.int64)
-    t_buf = np.empty(chunk, np.float32)
-    d_buf = np.empty(chunk, np.float32)
-    for lo_i in range(0, n_cur, chunk):
-        hi_i = min(n_cur, lo_i + chunk)
-        n = hi_i - lo_i
-        b, x, y, z = base[lo_i:hi_i], cx[lo_i:hi_i], cy[lo_i:hi_i], cz[lo_i:hi_i]
-        q, t, d2 = q_buf[:n], t_buf[:n], d_buf[:n]
-        d2i = d2.view(np.int32)
-        bst = best[lo_i:hi_i]
-        k = 0
-        for X, Y, Z in images:
-            for off in offsets:
-                np.add(b, off, out=q)
-                X.take(q, out=t)
-                t -= x
-                np.multiply(t, t, out=d2)
-                Y.take(q, out=t)
-                t -= y
-                t *= t
-                d2 += t
-                Z.take(q, out=t)
-                t -= z
-                t *= t
-                d2 += t
-                d2i &= mask
-                d2i |= np.int32(k)
-                np.minimum(bst, d2i, out=bst)
-                k += 1
-    # winner k -> (layer, offset) -> cell of the stacked owner images; a point without a winner
-    # reads the sentinel -1 at the end
-    own_all = np.concatenate(owners + [np.full(1, -1, np.int64)])
-    cand_cell = np.array([li * size + off for li in range(len(owners)) for off in offsets], np.int64)
-    found = best != start
-    cand = np.where(found, best & low, 0)
-    cell = base + cand_cell[cand]
-    cell[~found] = own_all.size - 1
-    match = own_all[cell]
-    if not return_distance:
-        return match, None
-    sel = np.flatnonzero(match >= 0)
-    m = match[sel]
-    dist2 = np.full(n_cur, np.inf, np.float32)
-    dist2[sel] = (px[m] - cx[sel]) ** 2 + (py[m] - cy[sel]) ** 2 + (pz[m] - cz[sel]) ** 2
-    return match, dist2
-
-
-def _match(px, py, pz, cur_points, gate, method, window, layers, return_distance):
-    """(match, squared distance or None) of the current points against the moved previous
-    columns px, py, pz with ``method``."""
+def _match(px, py, pz, cur_points, gate, method):
+    """(match, squared distance) of the current points against the moved previous columns
+    px, py, pz with ``method``."""
     if method == "kdtree":
         return _match_kdtree(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
-    cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
-    if method in ("projection", "fast"):
-        from dtsbench.fusers.nn_search import nearest_within
+    from dtsbench.fusers.nn_search import nearest_within
 
-        return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection",
-                              parallel=PARALLEL)
-    return _match_projection(px, py, pz, cx, cy, cz, gate=gate, window=window, layers=layers,
-                             return_distance=return_distance)
+    cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
+    return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection",
+                          parallel=PARALLEL)
 
 
 def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
@@ -260,40 +90,35 @@ def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
     return match, np.where(ok, d * d, np.inf).astype(np.float32)
 
 
-def match_points(
-    prev_xyz: np.ndarray, cur_xyz: np.ndarray, *, gate: float = DEFAULT_GATE,
-    method: str = "projection", window=DEFAULT_WINDOW, layers: int = DEFAULT_LAYERS,
-    return_distance: bool = False,
-):
+def _check(gate: float, method: str) -> None:
+    if method not in METHODS:
+        raise ValueError(f"unknown association method {method!r}; choose from {', '.join(METHODS)}")
+    if not gate > 0:
+        raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
+
+
+def match_points(prev_xyz: np.ndarray, cur_xyz: np.ndarray, *, gate: float = DEFAULT_GATE,
+                 method: str = "projection", return_distance: bool = False):
     """Nearest ``prev_xyz`` point (both (N, 3), already in one frame) of each ``cur_xyz`` point
     within ``gate``: (N_cur,) int64 indices, -1 where none; with ``return_distance`` also the
     squared distances (inf where unmatched)."""
-    if method not in METHODS:
-        raise ValueError(f"unknown association method {method!r}; choose from {', '.join(METHODS)}")
-    if not gate > 0:
-        raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
+    _check(gate, method)
     prev_xyz = np.asarray(prev_xyz, np.float32)
     cur_xyz = np.asarray(cur_xyz, np.float32)
     px, py, pz = (np.ascontiguousarray(prev_xyz[:, k]) for k in range(3))
-    match, d2 = _match(px, py, pz, cur_xyz, gate, method, window, layers, return_distance)
+    match, d2 = _match(px, py, pz, cur_xyz, gate, method)
     return (match, d2) if return_distance else match
 
 
-def associate(
-    prev: Scan, cur: Scan, *, gate: float = DEFAULT_GATE, method: str = "projection",
-    T: np.ndarray | None = None, window=DEFAULT_WINDOW, layers: int = DEFAULT_LAYERS,
-    return_distance: bool = False,
-):
+def associate(prev: Scan, cur: Scan, *, gate: float = DEFAULT_GATE, method: str = "projection",
+              T: np.ndarray | None = None, return_distance: bool = False):
     """(N_cur,) int64 index into ``prev``'s points of each current point's nearest previous point
     within ``gate`` metres (-1 where none), after moving ``prev`` into ``cur``'s frame with
     ``T`` (default: the relative pose ``inv(cur.pose) @ prev.pose``)."""
-    if method not in METHODS:
-        raise ValueError(f"unknown association method {method!r}; choose from {', '.join(METHODS)}")
-    if not gate > 0:
-        raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
+    _check(gate, method)
     T = relative_pose(prev, cur) if T is None else np.asarray(T, np.float64)
     px, py, pz = transform(prev.points, T)
-    match, d2 = _match(px, py, pz, cur.points, gate, method, window, layers, return_distance)
+    match, d2 = _match(px, py, pz, cur.points, gate, method)
     return (match, d2) if return_distance else match
 
 
@@ -312,24 +137,19 @@ class Associator:
             folder), then ICP — started from the previous estimate (constant velocity).
     motion  "ego" (default): the relative pose only; "object": also move each moving object of
             the previous scan by its own fitted rigid motion (``dtsbench.fusers.objects``).
-    gate, method, window, layers: as for ``associate`` (window and layers: method "window" only).
+    gate, method: as for ``associate``.
     After each step, ``last_T`` is the relative pose used and ``last_objects`` what was moved.
     """
 
     def __init__(self, *, gate: float = DEFAULT_GATE, method: str = "projection",
-                 pose: str = "auto", motion: str = "ego", window=DEFAULT_WINDOW,
-                 layers: int = DEFAULT_LAYERS):
+                 pose: str = "auto", motion: str = "ego"):
         gate = float(gate)
-        if not gate > 0:
-            raise ValueError(f"gate must be a positive distance in metres, got {gate!r}")
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        _check(gate, method)
         if pose not in POSE_MODES:
             raise ValueError(f"pose must be one of {', '.join(POSE_MODES)}, got {pose!r}")
         if motion not in MOTION_MODES:
             raise ValueError(f"motion must be one of {', '.join(MOTION_MODES)}, got {motion!r}")
         self.gate, self.method, self.pose, self.motion = gate, method, pose, motion
-        self.window, self.layers = tuple(int(w) for w in window), int(layers)
         self.reset()
 
     def reset(self) -> None:
@@ -364,6 +184,5 @@ class Associator:
 
             moved, self.last_objects = compensate_objects(np.stack([px, py, pz], 1), scan.xyz)
             px, py, pz = (np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
-        match, _ = _match(px, py, pz, scan.points, self.gate, self.method, self.window,
-                          self.layers, False)
+        match, _ = _match(px, py, pz, scan.points, self.gate, self.method)
         return match

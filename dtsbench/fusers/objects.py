@@ -22,8 +22,8 @@ Vectorised over points and clusters: one ICP for all clusters at once (``fit_clu
 its nearest neighbours searched exactly within each cluster in per-cluster dense grids
 (``_ClusterGrid``, numba) and its Kabsch steps in closed form; the ground pass, the point moves
 and the per-cluster sums are compiled loops (numba caches them on disk). On the real KITTI pairs
-of ``../shared/data`` this gives the same moved points as the earlier cKDTree / SVD version to
-3e-14 m in about half the time (``scripts/bench_association.py``, row motion=object).
+of ``../shared/data`` this gives the same moved points as a cKDTree / SVD implementation to
+3e-14 m in about half its time (``scripts/bench_association.py``, row motion=object).
 """
 from __future__ import annotations
 
@@ -41,10 +41,6 @@ class ObjectMotion:
 
     moved: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     clusters: int = 0
-
-    @property
-    def moved_points(self) -> int:
-        return int(sum(len(i) for i, _ in self.moved))
 
 
 GRID_CELL = 0.3

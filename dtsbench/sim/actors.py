@@ -24,7 +24,6 @@ from dtsbench.sim.mesh import (
 TYRE = Material(0.05, 0.25)
 GLASS = Material(0.07, 0.45)
 SKIN = Material(0.45)
-METAL = Material(0.5, 0.2)
 
 # Diffuse near-infrared return of car paints (black ... white): low, as KITTI's car points are
 # (mean reflectance about 0.15), since glossy paint reflects mostly specularly.
@@ -86,13 +85,6 @@ def car_parts(h: float, w: float, l: float, paint: float, style: float) -> list[
     return parts
 
 
-def pedestrian_parts(h: float, w: float, l: float, phase: float, stride: float,
-                     cloth_top: float, cloth_legs: float) -> list[Part]:
-    """A walking person; ``phase`` is the gait phase (radians), ``stride`` the swing amplitude
-    (0 standing ... 1 brisk walk)."""
-    return pedestrian_body(h, w, l, cloth_top) + pedestrian_limbs(h, w, l, phase, stride, cloth_top, cloth_legs)
-
-
 def pedestrian_body(h: float, w: float, l: float, cloth_top: float) -> list[Part]:
     """The parts of a person that do not move with the gait: torso and head."""
     top = Material(cloth_top)
@@ -138,11 +130,6 @@ def _cyclist_frame(h: float, w: float, l: float):
     pts["hip"] = pts["seat"] + np.array([-0.02, 0.0, 0.06 * s])
     pts["shoulder"] = np.array([0.12 * b, 0.0, 1.42 * s])
     return s, b, rw, pts
-
-
-def cyclist_parts(h: float, w: float, l: float, phase: float, cloth: float, frame_albedo: float) -> list[Part]:
-    """A rider on a bicycle inside the box l x w x h; ``phase`` is the crank angle."""
-    return cyclist_rigid(h, w, l, cloth, frame_albedo) + cyclist_legs(h, w, l, phase, cloth)
 
 
 def cyclist_rigid(h: float, w: float, l: float, cloth: float, frame_albedo: float) -> list[Part]:

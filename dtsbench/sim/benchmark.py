@@ -38,70 +38,55 @@ class BenchmarkSpec:
     sim_version: int = 2
 
 
-BENCHMARKS: dict[str, BenchmarkSpec] = {
-    # sim-v1 (the first commit) was withdrawn before anything depended on its bytes: its cache
-    # folders were written while the simulator was still changing.
-    "sim-v2": BenchmarkSpec(
-        name="sim-v2",
-        description=(
-            "Simulated HDL-64E drives through procedural streets with side streets (cars, "
-            "pedestrians, cyclists), KITTI tracking layout with exact point labels; "
-            "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own), "
-            "test2 4 x 100 scans (a second test set on new streets)."
-        ),
-        splits={
-            "train": SplitSpec(seed=20240101, sequences=12, frames=100),
-            "test": SplitSpec(seed=20240202, sequences=4, frames=100),
-            # Added 2026-12-18 (issue 16): a validation split on streets of its own seed, for
-            # choosing and calibrating checkpoints; the tail of the train split shares the
-            # training streets and overstated test mIoU by 5-7 points for real-adapted weights.
-            # train and test are unchanged (their seeds fix their bytes). Eight short sequences
-            # rather than two long ones, for more streets: how often each class occurs varies from
-            # street to street, and the IoU-optimal decision thresholds follow it (its class mix
-            # still differs from train's: docs/training.md, "A validation split of its own").
-            "val": SplitSpec(seed=20240303, sequences=8, frames=50),
-            # Added 2026-12-18 (issue 16): a second test set, laid out like test, on streets of a
-            # new seed. The test split has been scored for a dozen real-adapted checkpoints, so a
-            # small difference there is no longer a clean estimate; test2 judges a pick afresh.
-            "test2": SplitSpec(seed=20240404, sequences=4, frames=100),
-        },
-        sim_version=2,
+def _benchmark(name: str, sim_version: int, description: str, **splits: tuple[int, int, int]) -> BenchmarkSpec:
+    """A BenchmarkSpec from ``split=(seed, sequences, frames)`` keywords."""
+    return BenchmarkSpec(name, description, {k: SplitSpec(*v) for k, v in splits.items()}, sim_version)
+
+
+TRAIN_TEST_V2 = {"train": (20240101, 12, 100), "test": (20240202, 4, 100)}
+"""sim-v2's train and test splits: seed, sequences, frames (sim-v3 reuses them)."""
+
+BENCHMARKS: dict[str, BenchmarkSpec] = {spec.name: spec for spec in (
+    _benchmark(
+        "sim-v2", 2,
+        "Simulated HDL-64E drives through procedural streets with side streets (cars, "
+        "pedestrians, cyclists), KITTI tracking layout with exact point labels; "
+        "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own), "
+        "test2 4 x 100 scans (a second test set on new streets).",
+        **TRAIN_TEST_V2,
+        # val: streets of its own seed, for choosing and calibrating checkpoints (the tail of
+        # the train split shares the training streets). Eight short sequences rather than two
+        # long ones, for more streets: how often each class occurs varies from street to street,
+        # and the IoU-optimal decision thresholds follow it (docs/training.md, "A validation
+        # split of its own").
+        val=(20240303, 8, 50),
+        # test2: laid out like test, on streets of another seed: a second, unused estimate for
+        # judging a checkpoint picked with the help of test.
+        test2=(20240404, 4, 100),
     ),
     # Not the default: the same streets, traffic and seeds as sim-v2, seen by a sensor with a
     # rolling shutter (the scan skewed by the ego's motion, moving objects seen when the beam
     # passes them) and per-laser range offsets and intensity gains; for robustness checks of
     # what was trained on sim-v2.
-    "sim-v3": BenchmarkSpec(
-        name="sim-v3",
-        description=(
-            "sim-v2's streets and seeds with a rolling-shutter sensor and per-laser range offsets "
-            "and intensity gains; train 12 x 100 scans, test 4 x 100 scans."
-        ),
-        splits={
-            "train": SplitSpec(seed=20240101, sequences=12, frames=100),
-            "test": SplitSpec(seed=20240202, sequences=4, frames=100),
-        },
-        sim_version=3,
+    _benchmark(
+        "sim-v3", 3,
+        "sim-v2's streets and seeds with a rolling-shutter sensor and per-laser range offsets "
+        "and intensity gains; train 12 x 100 scans, test 4 x 100 scans.",
+        **TRAIN_TEST_V2,
     ),
-    # Made to look like KITTI's real scans (issue 16): KITTI's own HDL-64E as measured from its
-    # scans (per-laser elevations and origin heights, reflectance distribution), the rolling
-    # shutter and laser constants of sim-v3, and background clutter of car and person size
-    # (vans, trucks, trailers, utility boxes, hydrants, posts, shrubs, low walls); new seeds.
+    # Made to look like KITTI's real scans: KITTI's own HDL-64E as measured from its scans
+    # (per-laser elevations and origin heights, reflectance distribution), the rolling shutter
+    # and laser constants of sim-v3, and background clutter of car and person size (vans,
+    # trucks, trailers, utility boxes, hydrants, posts, shrubs, low walls); seeds of its own.
     # Hits are recomputed in float64 and points put on a 0.1 mm grid, so that the bytes do not
     # depend on the CPU's vector code path.
-    "sim-v4": BenchmarkSpec(
-        name="sim-v4",
-        description=(
-            "KITTI's measured HDL-64E (laser elevations and heights, reflectance), rolling shutter, "
-            "streets with van / truck / street-furniture clutter; train 12 x 100, test 4 x 100 scans."
-        ),
-        splits={
-            "train": SplitSpec(seed=20261217, sequences=12, frames=100),
-            "test": SplitSpec(seed=20261218, sequences=4, frames=100),
-        },
-        sim_version=4,
+    _benchmark(
+        "sim-v4", 4,
+        "KITTI's measured HDL-64E (laser elevations and heights, reflectance), rolling shutter, "
+        "streets with van / truck / street-furniture clutter; train 12 x 100, test 4 x 100 scans.",
+        train=(20261217, 12, 100), test=(20261218, 4, 100),
     ),
-}
+)}
 DEFAULT_BENCHMARK = "sim-v2"
 
 

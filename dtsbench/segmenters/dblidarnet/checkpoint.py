@@ -161,7 +161,7 @@ def _check_fields(obj: dict, path: Path) -> None:
 
 def build_model(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>") -> torch.nn.Module:
     """The DBLiDARNet a loaded checkpoint describes, with its weights (float32, eval mode)."""
-    from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DBLiDARNetConfig
+    from dtsbench.segmenters.dblidarnet.net import DBLiDARNet, DBLiDARNetConfig
 
     try:
         cfg = DBLiDARNetConfig.from_dict(dict(obj["config"]))

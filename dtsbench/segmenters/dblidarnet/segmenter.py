@@ -6,28 +6,27 @@ its prediction).
 
 Coverage: a checkpoint trained on a front view (the 90-degree KITTI-tracking or SqueezeSeg view)
 has only seen points ahead of the sensor: its x input is positive and |y| < x. ``coverage="full"``
-(the default for data that scores the whole turn, such as SemanticKITTI) labels the whole turn the
-way the network was trained: the scan is turned about z so that each of ``sectors`` directions
-(default 8, 45 degrees apart) faces forward, the network runs on the checkpoint's own view of each
-turned scan, and each point's probabilities are the mean over the views that saw it (two each
-for 8 sectors of a 90-degree view). ``coverage="panorama"`` is the earlier full-turn mode: one pass
-over the view widened to 360 degrees at the same angular resolution (e.g. 64 x 1296), where the
-network sees coordinates behind and beside the sensor that it never saw in training; on the
-labelled real SemanticKITTI frames that cost 18 points of car IoU (docs/sim-to-real.md).
-``coverage="view"`` runs on the checkpoint's own view only. ``"auto"`` (the default) is "view"
-when the data set scores only the camera's field of view (KITTI tracking, SqueezeSeg:
-``Dataset.scored_field``, set by the evaluation) and "full" otherwise. A checkpoint trained on
-the full turn (the 64 x 2048 view) runs on it in one pass for "full" and "panorama" alike.
+labels the whole turn the way the network was trained: the scan is turned about z so that each
+of ``sectors`` directions (default 8, 45 degrees apart) faces forward, the network runs on the
+checkpoint's own view of each turned scan, and each point's probabilities are the mean over the
+views that saw it (two each for 8 sectors of a 90-degree view). ``coverage="view"`` runs on the
+checkpoint's own view only. ``"auto"`` (the default) is "view" when the data set scores only the
+camera's field of view (KITTI tracking, SqueezeSeg: ``Dataset.scored_field``, set by the
+evaluation) and "full" otherwise. A checkpoint trained on the full turn (the 64 x 2048 view)
+runs on it in one pass.
 
 Points the network does not see (outside the view, above / below the vertical field of view, or
 with no valid range) get probability 1 for class 0 (background); ``outside="uniform"`` gives
 them 1/C for every class instead.
 
-By default it loads the shipped weights ``baselines/weights/{DEFAULT_WEIGHTS}`` (trained on the
-embedded benchmark's train split and fine-tuned on unlabelled real KITTI scans with a teacher's
-pseudo-labels; see the model card there); ``weights=PATH`` loads any other DBLiDARNet checkpoint,
-e.g. the earlier shipped weights ``{EARLIER_WEIGHTS}`` (the simulator only). Runs on CUDA when present, else on the CPU with the fastest exact
-backend (``BACKENDS``; ``backend=`` picks one, ``fast=False`` is ``backend="plain"``).
+By default it loads the shipped weights ``baselines/weights/dblidarnet-sim-v2-real-kitti-tracking.pt``
+(trained on the embedded benchmark's train split and fine-tuned on unlabelled real KITTI scans
+with a teacher's pseudo-labels; see the model card there); ``weights=PATH`` loads any other
+DBLiDARNet checkpoint, e.g. the shipped simulator-only weights
+``baselines/weights/dblidarnet-sim-v2-kitti-tracking.pt``. Runs on CUDA when present, else on
+the CPU with the fastest exact backend (``BACKENDS``; ``backend=`` picks one).
+
+The segmenter sets no thread counts: it runs with torch's and numba's as the evaluation set them.
 """
 from __future__ import annotations
 
@@ -41,15 +40,15 @@ from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.scan import Scan
 
 DEFAULT_WEIGHTS = "dblidarnet-sim-v2-real-kitti-tracking.pt"
-"""The shipped weights since 2026-12-21 (issue 16): sim-v2 and unlabelled real scans."""
-EARLIER_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
-"""The shipped weights until 2026-12-21: sim-v2 only; still shipped, loadable with ``weights=``."""
+"""The shipped weights, loaded by default: sim-v2's train split, then unlabelled real KITTI scans."""
+SIM_ONLY_WEIGHTS = "dblidarnet-sim-v2-kitti-tracking.pt"
+"""Shipped weights trained on sim-v2's train split alone; loaded with ``weights=``."""
 
-COVERAGES = ("auto", "full", "panorama", "view")
+COVERAGES = ("auto", "full", "view")
 """What the network runs on (the module's docstring, "Coverage")."""
 
 BACKENDS = {
-    "fast": "the fast runner with torch ops only (dblidarnet_fast, kernels='torch'); the default",
+    "fast": "the fast runner with torch ops only (fast.py, kernels='torch'); the default",
     "fast-numba": "the fast runner with its numba kernels (kernels='numba'); faster than 'fast' "
                   "only on a loaded machine, slower on a quiet one (README, CPU speed)",
     "plain": "the plain PyTorch module",
@@ -64,7 +63,7 @@ def shipped_weights_path() -> Path:
     pyproject's data-files). The checkout's path when neither exists (the error names it)."""
     import sys
 
-    checkout = Path(__file__).resolve().parents[2] / "baselines" / "weights" / DEFAULT_WEIGHTS
+    checkout = Path(__file__).resolve().parents[3] / "baselines" / "weights" / DEFAULT_WEIGHTS
     if checkout.exists():
         return checkout
     for prefix in dict.fromkeys([sys.prefix, sys.base_prefix]):
@@ -72,17 +71,6 @@ def shipped_weights_path() -> Path:
         if installed.exists():
             return installed
     return checkout
-
-
-def full_turn(view, multiple: int = 8):
-    """``view`` widened to 360 degrees at the same angular resolution (columns rounded up to a
-    multiple of ``multiple``, the network's down-sampling); the view itself if already a full turn."""
-    from dtsbench.projection import View
-
-    if view.full_turn:
-        return view
-    width = int(np.ceil(view.width * 360.0 / view.hfov_deg / multiple) * multiple)
-    return View(view.height, width, view.fov_up_deg, view.fov_down_deg, 360.0, f"{view.name}-360")
 
 
 def _class_set(names: list[str], name: str) -> ClassSet:
@@ -98,13 +86,9 @@ class DBLiDARNetSegmenter:
     weights      checkpoint path (default: the shipped weights)
     device       "cpu", "cuda", ... (default: cuda if available, else cpu)
     backend      CPU only: "auto" (default): the fastest backend at the size the network runs on
-                 and the thread count it has for the scan (the free cores, ``dtsbench.threads``),
-                 timed once per machine, size and count and remembered
-                 (``dtsbench.segmenters.backend_choice``); or "fast", "fast-numba" or "plain",
-                 see ``BACKENDS``
-    fast         False: the plain module (``backend="plain"``), kept for older callers
-    threads      a fixed thread count for torch and numba (default: the free cores, re-read
-                 before every scan; see ``dtsbench.threads``)
+                 and torch's thread count for the scan, timed once per machine, size and count
+                 and remembered (``dtsbench.segmenters.dblidarnet.backend``); or "fast",
+                 "fast-numba" or "plain", see ``BACKENDS``
     outside      "background" (default) or "uniform": probabilities of points outside the view
     num_classes  refuse a checkpoint with another class count
     view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
@@ -113,12 +97,12 @@ class DBLiDARNetSegmenter:
                  AMX / AVX512-BF16, probabilities within about 1e-2 of float32)
     adapt        "none" (default) or "bn": test-time adaptation of the BatchNorm statistics
                  over the stream, scan by scan, from each sequence's start
-                 (``dtsbench.segmenters.bn_adapt``; one extra forward pass per scan)
+                 (``dtsbench.segmenters.dblidarnet.bn_adapt``; one extra forward pass per scan)
     adapt_prior  adapt=bn: weight of the checkpoint's statistics, in network passes (one per
                  scan; one per sector with coverage="full") (default 0: the first pass's
                  statistics replace them)
     adapt_momentum  adapt=bn: the smallest weight of a new scan's statistics (default 0.1)
-    coverage     "auto" (default), "full", "panorama" or "view": see the module's docstring
+    coverage     "auto" (default), "full" or "view": see the module's docstring
     sectors      coverage="full" with a checkpoint of a partial view: directions the scan is turned
                  to (default: twice the number of views that tile the turn, 8 for 90 degrees)
     """
@@ -126,15 +110,14 @@ class DBLiDARNetSegmenter:
     name = "dblidarnet"
 
     def __init__(self, weights: "str | os.PathLike[str] | None" = None, device: str | None = None,
-                 fast: bool = True, threads: int | None = None, outside: str = "background",
-                 num_classes: int | None = None, view: str | None = None,
-                 precision: str = "float32", backend: str | None = None, coverage: str = "auto",
-                 adapt: str = "none", adapt_prior: float = 0.0, adapt_momentum: float = 0.1,
-                 sectors: int | None = None):
+                 outside: str = "background", num_classes: int | None = None,
+                 view: str | None = None, precision: str = "float32", backend: str = "auto",
+                 coverage: str = "auto", adapt: str = "none", adapt_prior: float = 0.0,
+                 adapt_momentum: float = 0.1, sectors: int | None = None):
         import torch
 
         from dtsbench.projection import get_view
-        from dtsbench.segmenters import checkpoint as ckpt
+        from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 
         path = Path(weights) if weights is not None else shipped_weights_path()
         if weights is None and not path.exists():
@@ -155,13 +138,8 @@ class DBLiDARNetSegmenter:
         except ValueError as exc:
             raise CheckpointError(f"{path}: {exc}") from None
         ckpt.check_compatible(obj, path, view=want_view, num_classes=num_classes)
-        if threads:  # a fixed count: no adaptation to the load (dtsbench.threads)
-            from dtsbench import threads as thread_share
-
-            thread_share.set_cap(int(threads), fixed=True)
         self.path = path
         self.view = ckpt.view_of(obj, path)
-        self.full_view = full_turn(self.view, multiple=8)
         tiles = int(np.ceil(360.0 / self.view.hfov_deg - 1e-9))
         self.sectors = 2 * tiles if sectors is None else int(sectors)
         if not self.view.full_turn and self.sectors < tiles:
@@ -187,43 +165,37 @@ class DBLiDARNetSegmenter:
             raise CheckpointError(f"adapt must be 'none' or 'bn', got {adapt!r}")
         self._adapter = None
         if adapt == "bn":
-            from dtsbench.segmenters.bn_adapt import BNAdapter
+            from dtsbench.segmenters.dblidarnet.bn_adapt import BNAdapter
 
             try:
                 self._adapter = BNAdapter(self.model, prior=adapt_prior, momentum=adapt_momentum)
             except ValueError as exc:
                 raise CheckpointError(f"{path}: {exc}") from None
-        self._runner = None
-        if backend is None and fast:
-            backend = "auto"   # the default: chosen by measurement (see ``backend``)
-        self.backend = self._pick_backend(None if backend == "auto" else backend, fast)
         # backend=auto: chosen by measurement at the size and thread count of each scan (the size
-        # depends on the coverage, the threads on the load: dtsbench.threads)
+        # depends on the coverage, the thread count on the evaluation); "fast" until then
         self._auto_backend = backend == "auto" and self.device.type == "cpu"
         self._auto_choice: dict[tuple, tuple[str, object]] = {}
+        self.backend = "fast" if backend == "auto" else self._check_backend(backend)
         self._precision = precision
+        self._runner = None
         if self.device.type == "cpu" and self.backend != "plain":
-            from dtsbench.segmenters.dblidarnet_fast import PRECISIONS, FastDBLiDARNet
+            from dtsbench.segmenters.dblidarnet.fast import PRECISIONS
 
             if precision not in PRECISIONS:
                 raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-            kernels = "numba" if self.backend == "fast-numba" else "torch"
-            self._runner = FastDBLiDARNet(self.model, precision=precision, kernels=kernels)
+            self._runner = self._new_runner("numba" if self.backend == "fast-numba" else "torch")
         else:
             if self.device.type != "cpu":
                 self.backend = "plain"
             self.model = self.model.to(self.device)
 
     @staticmethod
-    def _pick_backend(backend: str | None, fast: bool) -> str:
-        """The backend to use: the requested one (refused in one line if unknown or not
-        installed), else "fast" ("plain" for ``fast=False``)."""
-        from dtsbench.segmenters.dblidarnet_fast import numba_kernels
+    def _check_backend(backend: str) -> str:
+        """``backend`` itself, refused in one line if unknown or not installed."""
+        from dtsbench.segmenters.dblidarnet.fast import numba_kernels
 
-        if backend is None:
-            return "fast" if fast else "plain"
         if backend not in BACKENDS:
-            raise CheckpointError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+            raise CheckpointError(f"backend must be one of auto, {', '.join(BACKENDS)}, got {backend!r}")
         if backend == "fast-numba":
             try:
                 numba_kernels()
@@ -233,9 +205,9 @@ class DBLiDARNetSegmenter:
 
     @property
     def stateless(self) -> bool:
-        """Each scan's output depends on that scan alone (not with adapt=bn): copies may run on
-        different scans at once (``dtsbench.evaluation.loop.scan_parallel``). On the CPU only: a
-        GPU runs one scan at a time anyway."""
+        """Each scan's output depends on that scan alone (not with adapt=bn): copies (``clone``) may
+        run on different scans at once in the evaluation's threads. On the CPU only: a GPU runs
+        one scan at a time anyway."""
         return self._adapter is None and self.device.type == "cpu"
 
     def clone(self) -> "DBLiDARNetSegmenter":
@@ -251,7 +223,7 @@ class DBLiDARNetSegmenter:
 
     def _new_runner(self, kernels: str):
         """A fast CPU runner ("torch" or "numba" kernels) built from the module as it is now."""
-        from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+        from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
 
         return FastDBLiDARNet(self.model, precision=self._precision, kernels=kernels)
 
@@ -280,7 +252,7 @@ class DBLiDARNetSegmenter:
         this machine (timed once per size and count, remembered; one runner per backend kept)."""
         import torch
 
-        from dtsbench.segmenters.backend_choice import choose
+        from dtsbench.segmenters.dblidarnet.backend import choose
 
         key = (tuple(size), torch.get_num_threads())
         if key not in self._auto_choice:
@@ -295,7 +267,7 @@ class DBLiDARNetSegmenter:
         """(H, W, 5) raw range image -> (H, W, C) float32 softmax probabilities."""
         import torch
 
-        if getattr(self, "_auto_backend", False):
+        if self._auto_backend:
             self._choose_backend(tuple(np.shape(image)[:2]))
 
         x = (np.asarray(image, np.float32) - self._mean) / self._std
@@ -313,27 +285,23 @@ class DBLiDARNetSegmenter:
             return probs.cpu().numpy().astype(np.float32, copy=False)
 
     def active_mode(self) -> str:
-        """What the network runs on for this data: "view", "full" or "panorama" (``coverage``)."""
+        """What the network runs on for this data: "view" or "full" (``coverage``)."""
         mode = self.coverage
         if mode == "auto":
             mode = "view" if self.scored_field == "camera" else "full"
-        if mode != "view" and self.view.full_turn:
+        if self.view.full_turn:
             return "view"          # a full-turn checkpoint: its own view is the turn
         return mode
-
-    def active_view(self):
-        """The view each pass of the network runs on (the checkpoint's own, or the panorama)."""
-        return self.full_view if self.active_mode() == "panorama" else self.view
 
     def sector_angles(self) -> np.ndarray:
         """coverage="full": the directions (degrees, anticlockwise from +x) turned to face forward."""
         return np.arange(self.sectors) * (360.0 / self.sectors)
 
-    def _probabilities(self, points: np.ndarray, view) -> tuple[np.ndarray, np.ndarray]:
-        """(N, C) probabilities of the points in one pass over ``view``, and which points it saw."""
+    def _probabilities(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, C) probabilities of the points in one pass over the view, and which points it saw."""
         from dtsbench.projection import project
 
-        proj = project(points, view)
+        proj = project(points, self.view)
         probs = self.pixel_probabilities(proj.image)
         return proj.gather(probs, fill=0.0).astype(np.float32, copy=False), proj.in_view
 
@@ -349,14 +317,14 @@ class DBLiDARNetSegmenter:
                 c, s = np.float32(np.cos(np.radians(deg))), np.float32(np.sin(np.radians(deg)))
                 turned[:, 0] = c * points[:, 0] + s * points[:, 1]
                 turned[:, 1] = c * points[:, 1] - s * points[:, 0]
-                probs, inside = self._probabilities(turned, self.view)
+                probs, inside = self._probabilities(turned)
                 out[inside] += probs[inside]
                 seen += inside
             hit = seen > 0
             out[hit] /= seen[hit, None]
             inside = hit
         else:
-            out, inside = self._probabilities(points, self.active_view())
+            out, inside = self._probabilities(points)
         outside = ~inside
         if outside.any():
             c = len(self.classes)

@@ -1,13 +1,14 @@
 """``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine.
 
 On first use the segmenter times its CPU backends side by side (``fast`` and, with numba,
-``fast-numba``; the plain module, never the fastest, is not timed; ``dblidarnet_speed.compare_backends``, batch 1 at the size it runs on,
-alternated calls, medians) and keeps the fastest; the winner is remembered in
-``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``; ``DTSBENCH_CACHE_DIR``
-overrides) under a key naming the machine (CPU model, usable cores), torch's version and thread
-count (the free cores of the moment, ``dtsbench.threads``: chosen again for another count) and the input size, so that later runs reuse it without timing again. Every backend gives
-the plain module's outputs to float32 rounding, so the choice changes speed, not results beyond
-rounding. The timing is announced in one line; it takes a few seconds.
+``fast-numba``; the plain module, never the fastest, is not timed; ``speed.compare_backends``,
+batch 1 at the size it runs on, alternated calls, medians) and keeps the fastest; the winner is
+remembered in ``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``;
+``DTSBENCH_CACHE_DIR`` overrides) under a key naming the machine (CPU model, usable cores),
+torch's version and thread count (chosen again for another count) and the input size, so that
+later runs reuse it without timing again. Every backend gives the plain module's outputs to
+float32 rounding, so the choice changes speed, not results beyond rounding. The timing is
+announced in one line; it takes a few seconds.
 """
 from __future__ import annotations
 
@@ -47,8 +48,8 @@ def _load(path: Path) -> dict:
 def choose(model, size: tuple[int, int], *, repeats: int = 3,
            log: Callable[[str], None] | None = None) -> str:
     """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
-    from dtsbench.segmenters.dblidarnet_fast import numba_kernels
-    from dtsbench.segmenters.dblidarnet_speed import compare_backends
+    from dtsbench.segmenters.dblidarnet.fast import numba_kernels
+    from dtsbench.segmenters.dblidarnet.speed import compare_backends
 
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
     path = cache_file()
@@ -56,7 +57,7 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
     known = _load(path).get(key)
     if isinstance(known, dict) and known.get("backend") in ("plain", "fast", "fast-numba"):
         return known["backend"]
-    from dtsbench.segmenters.dblidarnet_fast import FastDBLiDARNet
+    from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
 
     runners = {"fast": FastDBLiDARNet(model)}
     try:

@@ -12,18 +12,18 @@ This runner, built once from a module's weights:
   writes its 16 new maps into the next slice, so nothing is concatenated; a decoder block's
   buffer takes the up-convolution output, then the skip stack, whose encoder block works inside
   it, so skips are never copied;
-- with ``kernels="numba"`` (``dblidarnet_kernels``; the segmenter's ``backend="fast-numba"``): a standard dense layer is one
-  fused BN + ReLU pass into a scratch buffer, the oneDNN 3x3 convolution with the layer's own
+- with ``kernels="numba"`` (``kernels.py``; the segmenter's ``backend="fast-numba"``): a standard
+  dense layer is one fused BN + ReLU pass into a scratch buffer, the oneDNN 3x3 convolution with the layer's own
   weights, and a store of the new maps; a depth-separable layer (db_4, db_5) is one fused
   BN + ReLU + 3x3 depthwise pass over row bands that stay in cache, each band multiplied by the
   pointwise weights (``torch.addmm``) while hot; max-pools write straight into the next block's
   buffer and the final 1x1 conv is one product on the stack's channels;
-- with ``kernels="torch"`` (the default, torch ops only; faster on a quiet machine): each layer's BatchNorm and ReLU become one
-  per-channel clamp with the BN scale folded into the conv weights (see ``_Layer``); a
-  depth-separable layer (db_4, db_5) runs a band of ``BAND_ROWS`` rows at a time (BN + ReLU of
-  the band, its depthwise convolution and the pointwise product while it is in cache:
-  ``fold_depthwise="banded"``, the default), or folded into one 3x3 convolution (``True``), or
-  as whole-image depthwise and pointwise passes (``False``);
+- with ``kernels="torch"`` (the default, torch ops only; faster on a quiet machine): each layer's
+  BatchNorm and ReLU become one per-channel clamp with the BN scale folded into the conv weights
+  (see ``_Layer``); a depth-separable layer (db_4, db_5) runs a band of ``BAND_ROWS`` rows at a
+  time (BN + ReLU of the band, its depthwise convolution and the pointwise product while it is
+  in cache; the float32 default), or folded into one 3x3 convolution (``fold_depthwise=True``;
+  what bfloat16 runs, whose depthwise convolutions are slow);
 - runs under ``torch.inference_mode``; dropout is the identity in eval mode and is skipped.
 
 Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dtsbench.segmenters.dblidarnet_net import DBLiDARNet, DenseBlock
+from dtsbench.segmenters.dblidarnet.net import DBLiDARNet, DenseBlock
 
 _CL = torch.channels_last
 
@@ -72,11 +72,11 @@ class _Layer:
     (the clamp) instead of an affine pass and a ReLU pass.
     """
 
-    def __init__(self, layer, fold_depthwise, dtype: torch.dtype = torch.float32):
+    def __init__(self, layer, banded: bool, dtype: torch.dtype = torch.float32):
         self.dtype = dtype
         scale, shift = _bn_affine(layer.norm)
         self.banded = None
-        if layer.depth_separable and fold_depthwise == "banded":
+        if layer.depth_separable and banded:
             # BN + ReLU, depthwise and pointwise as the module has them, run band by band
             self.c = scale.numel()
             self.banded = (scale, shift,
@@ -91,16 +91,11 @@ class _Layer:
         self.lo = torch.where(s > 0, thr, torch.where(s < 0, -inf, torch.zeros_like(s))).to(dtype)
         self.hi = torch.where(s < 0, thr, torch.where(s > 0, inf, torch.zeros_like(s))).to(dtype)
         self.d = torch.where(s != 0, b, b.clamp_min(0.0))
-        self.separable = None
         if layer.depth_separable:
             dw = layer.depthwise.weight.detach().double()          # (c, 1, 3, 3)
             pw = layer.pointwise.weight.detach().double()           # (g, c, 1, 1)
             self.bias64 = layer.pointwise.bias.detach().double()
             self.w64 = pw[:, :, 0, 0, None, None] * dw[:, 0][None]  # the same map as one 3x3 conv
-            if not fold_depthwise:
-                # the 1x1 pointwise conv runs as a matrix product on the NHWC pixels
-                self.separable = ((dw * s[:, None, None, None]).float().contiguous(memory_format=_CL),
-                                  pw[:, :, 0, 0].t().float().contiguous())
         else:
             self.w64 = layer.conv.weight.detach().double()
             self.bias64 = layer.conv.bias.detach().double()
@@ -136,15 +131,8 @@ class _Layer:
             out = F.conv2d(y, self.weight, None, padding=1).float()
             if bias is not None:
                 out += bias[:, None, None]
-        elif self.separable is None:
-            out = F.conv2d(y, self.weight, bias, padding=1)
         else:
-            dw, pw_t = self.separable
-            d = F.conv2d(y, dw, None, padding=1, groups=self.c)      # (B, c, H, W) channels-last
-            b_, _, hh, ww = d.shape
-            flat = d.permute(0, 2, 3, 1).reshape(-1, self.c)
-            out = (torch.addmm(bias, flat, pw_t) if bias is not None else flat @ pw_t)
-            out = out.view(b_, hh, ww, -1).permute(0, 3, 1, 2)
+            out = F.conv2d(y, self.weight, bias, padding=1)
         if full is not None:
             out += full
         else:
@@ -157,12 +145,11 @@ class _Layer:
 
 
 BAND_ROWS = 8
-"""Output rows a band of the banded depth-separable layers (``fold_depthwise="banded"``, what
-"auto" picks in float32). Measured on the 2-core development machine, shipped weights, 64x512:
-the banded layers made the whole runner 5-10 % faster than folding db_5 into 3x3 convolutions
-and running db_4 as whole-image depthwise + pointwise passes (one thread 416 vs 446 ms, two
-threads 240 vs 257 ms, in one interleaved run). On one db_5 layer, 4 rows a band were faster
-on one thread and slower on two, 2 and 16 rows slower on both."""
+"""Output rows a band of the banded depth-separable layers (the float32 default). On the 2-core
+development machine (shipped weights, 64x512, one interleaved run) the banded layers make the
+whole runner 5-10 % faster than folded 3x3 convolutions and whole-image depthwise + pointwise
+passes (one thread 416 vs 446 ms, two threads 240 vs 257 ms); on one db_5 layer 4 rows a band
+were faster on one thread and slower on two, 2 and 16 rows slower on both."""
 
 
 class _FusedLayer:
@@ -190,7 +177,7 @@ class _FusedLayer:
 
 
 class _Block:
-    def __init__(self, block: DenseBlock, fold_depthwise, dtype: torch.dtype = torch.float32,
+    def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32,
                  kernels: str = "torch"):
         self.cin = block.in_channels
         self.g = block.growth
@@ -201,11 +188,7 @@ class _Block:
             self.ctot = self.cin + len(self.layers) * self.g
             self._passes: dict = {}
             return
-        if fold_depthwise == "auto":  # (reduced precision arrives here as True)
-            fold_depthwise = "banded"
-        if fold_depthwise != "banded":
-            fold_depthwise = bool(fold_depthwise)
-        self.layers = [_Layer(l, fold_depthwise, dtype) for l in block.layers]
+        self.layers = [_Layer(l, banded, dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
     def run(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> torch.Tensor:
@@ -259,7 +242,7 @@ class _Block:
             buf[:, r0:r1, :, c:c + self.g].copy_(out.view(b, n, w, self.g))
 
     def _run_fused(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> None:
-        """``run`` with the numba kernels (``dblidarnet_kernels``), image by image."""
+        """``run`` with the numba kernels (``kernels.py``), image by image."""
         b, h, w, _ = parent.shape
         _kern = numba_kernels()
         n = _kern.threads()
@@ -300,29 +283,32 @@ class _Block:
 
 
 def numba_kernels():
-    """The ``dblidarnet_kernels`` module, or ImportError with one line saying why (no numba)."""
+    """The numba kernels (``kernels.py``), or ImportError with one line saying why (no numba)."""
     try:
-        from dtsbench.segmenters import dblidarnet_kernels
+        from dtsbench.segmenters.dblidarnet import kernels
     except ImportError as exc:
         raise ImportError(f"the numba kernels need numba ({exc}); pip install numba, "
                           "or use kernels='torch'") from None
-    return dblidarnet_kernels
+    return kernels
 
 
 KERNELS = ("numba", "torch")
 """Dense-layer kernels of ``FastDBLiDARNet``: "torch" (the default: torch ops only, a per-channel
 clamp with BN folded into the weights, see ``_Layer``) or "numba" (fused BN + ReLU passes and a
-fused depth-separable pass, ``dblidarnet_kernels``)."""
+fused depth-separable pass, ``kernels.py``)."""
 
 
 class FastDBLiDARNet:
     """Eval-mode CPU runner of a DBLiDARNet's weights: ``runner(x) -> logits`` like ``model(x)``.
 
-    The runner copies the weights when built; rebuild it after changing the module.
+    ``fold_depthwise`` (torch kernels): True runs each depth-separable layer as one 3x3
+    convolution, False band by band (``BAND_ROWS``); None (the default) is False in float32 and
+    True in bfloat16. The runner copies the weights when built; rebuild it after changing the
+    module.
     """
 
-    def __init__(self, model: DBLiDARNet, fold_depthwise="auto", precision: str = "float32",
-                 kernels: str = "torch"):
+    def __init__(self, model: DBLiDARNet, fold_depthwise: bool | None = None,
+                 precision: str = "float32", kernels: str = "torch"):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         if kernels not in KERNELS:
@@ -332,6 +318,7 @@ class FastDBLiDARNet:
         if dt != torch.float32:
             fold_depthwise = True  # reduced-precision depthwise convs are slower than the folded ones
             kernels = "torch"      # the numba kernels are float32
+        banded = not fold_depthwise
         if kernels == "numba":
             numba_kernels()        # fail here, in one line, rather than on the first call
         self.kernels = kernels
@@ -341,7 +328,7 @@ class FastDBLiDARNet:
         self.conv_1 = (model.conv_1.weight.detach().to(dt).contiguous(memory_format=_CL),
                        model.conv_1.bias.detach().float())
         n_enc = len(cfg.encoder_layers)
-        self.blocks = [_Block(getattr(model, f"db_{i}"), fold_depthwise, dt, kernels)
+        self.blocks = [_Block(getattr(model, f"db_{i}"), banded, dt, kernels)
                        for i in range(n_enc + len(cfg.decoder_layers))]
         self.td = []
         for i in range(cfg.num_pools):

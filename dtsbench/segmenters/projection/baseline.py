@@ -51,9 +51,9 @@ import numpy as np
 from dtsbench.errors import PluginError
 from dtsbench.labels import OBJECTS
 from dtsbench.scan import Scan
-from dtsbench.segmenters.ground import GroundMap, label_ground
-from dtsbench.segmenters.range_segments import absorb_fragments, segment_range_image
-from dtsbench.segmenters.segment_features import SegmentFeatures, segment_features, surface_roughness
+from dtsbench.segmenters.projection.ground import GroundMap, label_ground
+from dtsbench.segmenters.projection.range_segments import absorb_fragments, segment_range_image
+from dtsbench.segmenters.projection.segment_features import SegmentFeatures, segment_features, surface_roughness
 
 
 @dataclass(frozen=True)
@@ -166,6 +166,14 @@ def _as_prior(name: str, val: object) -> SizePrior:
     raise _invalid(f"priors[{name!r}]", val, f"must map {', '.join(fields)} to [low, high] intervals")
 
 
+_COUNTS = ("max_skip", "fragment_points", "fragment_window")
+"""The options that are whole numbers (of pixels or points); every other number is a float."""
+
+_SCORING = ("softness", "size_softness", "rough_softness", "min_points", "background_weight",
+            "class_weights")
+"""The options ``classify_segments`` takes (step 5)."""
+
+
 class ProjectionSegmenter:
     """Ground removal + range-image segmentation + size classification; no weights, no state.
 
@@ -230,28 +238,13 @@ class ProjectionSegmenter:
         for key, val in non_negative.items():
             if not (_is_number(val) and val >= 0):
                 raise _invalid(key, val, "must be a number >= 0")
-        for key, val in {"ground_slope_deg": ground_slope_deg, "min_beta_deg": min_beta_deg}.items():
+        angles = {"ground_slope_deg": ground_slope_deg, "min_beta_deg": min_beta_deg}
+        for key, val in angles.items():
             if not (_is_number(val) and 0 < val < 90):
                 raise _invalid(key, val, "must be an angle in (0, 90) degrees")
         self.view = VIEWS[view]
-        self.ground_slope_deg = float(ground_slope_deg)
-        self.ground_step_tol = float(ground_step_tol)
-        self.ground_height_tol = float(ground_height_tol)
-        self.ground_steep_tol = float(ground_steep_tol)
-        self.ground_cell = float(ground_cell)
-        self.min_beta_deg = float(min_beta_deg)
-        self.max_gap = float(max_gap)
-        self.max_skip = int(max_skip)
-        self.fragment_points = int(fragment_points)
-        self.fragment_radius = float(fragment_radius)
-        self.fragment_window = int(fragment_window)
-        self.occlusion_tol = float(occlusion_tol)
-        self.rough_tol = float(rough_tol)
-        self.softness = float(softness)
-        self.size_softness = float(size_softness)
-        self.rough_softness = float(rough_softness)
-        self.min_points = float(min_points)
-        self.background_weight = float(background_weight)
+        for key, val in {**positive, **non_negative, **angles}.items():
+            setattr(self, key, int(val) if key in _COUNTS else float(val))
         weights = list(class_weights) if isinstance(class_weights, (list, tuple)) else []
         if len(weights) != 3 or not all(_is_number(w) and w >= 0 for w in weights):
             raise _invalid("class_weights", class_weights, "must be three numbers >= 0 (car, ped., cyclist)")
@@ -263,7 +256,7 @@ class ProjectionSegmenter:
         self.priors = {name: _as_prior(name, val) for name, val in given.items()}
 
     stateless = True
-    """Each scan's output depends on that scan alone (``dtsbench.evaluation.loop.scan_parallel``)."""
+    """Each scan's output depends on that scan alone: the evaluation may run scans at once."""
 
     def reset(self) -> None:
         """No state is kept between scans."""
@@ -332,16 +325,7 @@ class ProjectionSegmenter:
 
     def classify(self, feats: SegmentFeatures) -> np.ndarray:
         """(S, 4) probabilities of segments with features ``feats`` (step 5)."""
-        return classify_segments(
-            feats,
-            self.priors,
-            softness=self.softness,
-            size_softness=self.size_softness,
-            rough_softness=self.rough_softness,
-            min_points=self.min_points,
-            background_weight=self.background_weight,
-            class_weights=self.class_weights,
-        )
+        return classify_segments(feats, self.priors, **{key: getattr(self, key) for key in _SCORING})
 
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, 4) float32 probabilities over background, car, pedestrian, cyclist."""
