@@ -305,6 +305,27 @@ def test_coverage_auto_and_full_turn_checkpoints(tmp_path):
             DBLiDARNetSegmenter(weights=path, coverage=gone)
 
 
+def test_sets_no_thread_counts_and_refuses_removed_options_in_one_line(tmp_path):
+    """Building and running the segmenter leaves torch's thread count as the caller set it; the
+    options it no longer has (threads, fast) are refused by the agent in one line."""
+    from dtsbench.agent import build_agent
+    from dtsbench.errors import PluginError
+
+    path = tiny_checkpoint(tmp_path / "m.pt")
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        for backend in ("fast", "fast-numba"):
+            DBLiDARNetSegmenter(weights=path, device="cpu", backend=backend).predict(random_scan())
+            assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    for opts in ({"threads": 1}, {"fast": False}):
+        with pytest.raises(PluginError) as err:
+            build_agent("dblidarnet", ["none"], segmenter_opts={"weights": str(path), **opts})
+        assert "\n" not in str(err.value) and next(iter(opts)) in str(err.value)
+
+
 def test_empty_scan(tmp_path):
     seg = DBLiDARNetSegmenter(weights=tiny_checkpoint(tmp_path / "m.pt"))
     assert seg.predict(Scan(np.zeros((0, 4), np.float32))).shape == (0, 4)

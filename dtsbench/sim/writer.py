@@ -34,17 +34,12 @@ SENSORS = {
 }
 SIM_VERSIONS = tuple(SENSORS)
 """Versions of the generated data; a benchmark names one, and a version's bytes never change
-once published (a later change to the simulator goes behind a new version). Version 1 was the
-first commit's, withdrawn before it was used. Version 3 adds the rolling shutter (each column
+once published (a change to the simulator goes behind a new version). Version 2 is the base
+sensor; version 3 adds the rolling shutter (each column
 at its own time: the ego's motion skews the scan, moving objects are seen when the beam passes
 them) and per-laser range offsets and intensity gains. Version 4 adds KITTI's own HDL-64E as
 measured from its scans (per-laser elevations and origin heights, reflectance distribution;
 ``dtsbench.sim.hdl64e``) and hits recomputed exactly, for the same bytes on every CPU."""
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    atomic_write_bytes(path, data)
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,18 +140,18 @@ def write_sequence(root: str | os.PathLike[str], seq_id: str, seed, frames: int,
     """Simulate ``frames`` frames from ``seed`` and write sequence ``seq_id`` under root/training."""
     train = Path(root) / "training"
     sim = SequenceSimulator(seed, frames, sensor, sim_version=sim_version)
-    atomic_write(train / "calib" / f"{seq_id}.txt", K.calib_text().encode())
+    atomic_write_bytes(train / "calib" / f"{seq_id}.txt", K.calib_text().encode())
     poses, label_lines = [], []
     for i in range(sim.frames):
         fr = sim.frame(i)
-        atomic_write(train / "velodyne" / seq_id / f"{i:06d}.bin", fr.points.astype("<f4").tobytes())
-        atomic_write(train / "point_labels" / seq_id / f"{i:06d}.label", fr.label_words().tobytes())
+        atomic_write_bytes(train / "velodyne" / seq_id / f"{i:06d}.bin", fr.points.astype("<f4").tobytes())
+        atomic_write_bytes(train / "point_labels" / seq_id / f"{i:06d}.label", fr.label_words().tobytes())
         poses.append(fr.pose)
         label_lines.extend(fr.label_lines)
         if progress is not None:
             progress(1)
-    atomic_write(train / "label_02" / f"{seq_id}.txt", ("\n".join(label_lines) + ("\n" if label_lines else "")).encode())
-    atomic_write(train / "oxts" / f"{seq_id}.txt", K.oxts_text(K.oxts_records(np.asarray(poses))).encode())
+    atomic_write_bytes(train / "label_02" / f"{seq_id}.txt", ("\n".join(label_lines) + ("\n" if label_lines else "")).encode())
+    atomic_write_bytes(train / "oxts" / f"{seq_id}.txt", K.oxts_text(K.oxts_records(np.asarray(poses))).encode())
     return train
 
 
