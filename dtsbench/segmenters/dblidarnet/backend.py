@@ -48,8 +48,8 @@ def _load(path: Path) -> dict:
 def choose(model, size: tuple[int, int], *, repeats: int = 3,
            log: Callable[[str], None] | None = None) -> str:
     """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
-    from dtsbench.segmenters.dblidarnet.fast import numba_kernels
-    from dtsbench.segmenters.dblidarnet.speed import compare_backends
+    from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
+    from dtsbench.segmenters.dblidarnet.speed import compare_backends, default_runners
 
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
     path = cache_file()
@@ -57,14 +57,10 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
     known = _load(path).get(key)
     if isinstance(known, dict) and known.get("backend") in ("plain", "fast", "fast-numba"):
         return known["backend"]
-    from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
-
-    runners = {"fast": FastDBLiDARNet(model)}
     try:
-        numba_kernels()
-        runners["fast-numba"] = FastDBLiDARNet(model, kernels="numba")
-    except ImportError:
-        pass
+        runners = default_runners(model)
+    except ImportError:        # no numba: the torch kernels only
+        runners = {"fast": FastDBLiDARNet(model)}
     say(f"dtsbench: backend=auto: timing DBLiDARNet's CPU backends ({', '.join(runners)}) "
         f"at {size[0]}x{size[1]} once on this machine")
     # the plain module is never the fastest (2.5-5x slower than both runners here, at every size

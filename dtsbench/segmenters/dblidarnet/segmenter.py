@@ -48,13 +48,14 @@ COVERAGES = ("auto", "full", "view")
 """What the network runs on (the module's docstring, "Coverage")."""
 
 BACKENDS = {
-    "fast": "the fast runner with torch ops only (fast.py, kernels='torch'); the default",
+    "fast": "the fast runner with torch ops only (fast.py, kernels='torch')",
     "fast-numba": "the fast runner with its numba kernels (kernels='numba'); faster than 'fast' "
-                  "only on a loaded machine, slower on a quiet one (README, CPU speed)",
+                  "only on a loaded machine, slower on a quiet one",
     "plain": "the plain PyTorch module",
 }
-"""CPU inference backends, all equal to the plain module to float32 rounding; their speeds side
-by side are in the README ("CPU speed", from ``scripts/bench_dblidarnet.py``)."""
+"""CPU inference backends, all equal to the plain module to float32 rounding (``backend="auto"``,
+the default, times "fast" and "fast-numba" and keeps the faster); ``dtsbench bench --backends``
+times them side by side on this machine (docs/segmenters.md, "CPU backends")."""
 
 
 def shipped_weights_path() -> Path:
