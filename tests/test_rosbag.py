@@ -21,7 +21,6 @@ pytest.importorskip("rosbags")
 
 import dtsbench  # noqa: E402
 from dtsbench.cli import main  # noqa: E402
-from dtsbench.datasets import rosbag  # noqa: E402
 from dtsbench.datasets.rosbag import (POINTFIELD_TYPES, Field, TfBuffer, decode_pointcloud2,  # noqa: E402
                                       matrix_to_quat, quat_to_matrix, write_bag)
 from readers_fixtures import RAW, SEMKITTI  # noqa: E402
