@@ -48,7 +48,7 @@ def test_corrupt_pcd(tmp_path, capsys):
     bad = tmp_path / "000000.pcd"
     bad.write_text("this is not a point cloud\n")
     line = run_inspect(capsys, tmp_path)
-    assert str(bad) in line and "open3d read no points" in line
+    assert str(bad) in line and "not a .pcd file" in line
 
 
 def test_label_count_differs_from_scan(tmp_path, capsys):

@@ -22,14 +22,16 @@ def run(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance", "dtsbench sweep: ")
+NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance", "dtsbench sweep: ",
+         "dtsbench: backend=auto")
+KERNELS_NOTE = "numba kernels are not cached yet"
 
 
 def one_error_line(p: subprocess.CompletedProcess) -> str:
     """The single ``dtsbench: error:`` line of a failed run (exit 2, no traceback)."""
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     assert "Traceback" not in p.stderr, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith(NOTES)]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith(NOTES) and KERNELS_NOTE not in ln]
     assert len(lines) == 1 and lines[0].startswith("dtsbench: error: "), p.stderr
     return lines[0]
 
@@ -323,3 +325,29 @@ def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_
     plugin.write_text(SWEEP_FUSER + "\n# edited\n")
     p = run(*args[:-1], "level=1,2", timeout=900)
     assert "changed since this trial ran" in one_error_line(p)
+
+
+# -- 13: the smaller ones ----------------------------------------------------------------------
+def test_a_broken_tf_message_is_counted_on_its_own_topic(tmp_path):
+    pytest.importorskip("rosbags")
+    from test_rosbag import PC2, PTS, TF, cloud, tf_msg, write_messages
+
+    good = tf_msg("odom", "velodyne", [0, 0, 0], [0, 0, 0, 1])
+    bad = tf_msg("odom", "velodyne", [float("nan"), 0, 0], [0, 0, 0, 1], stamp=2 * 10**9)
+    msgs = [("/tf_static", TF, 10**9, tf_msg("map", "odom", [0, 0, 0], [0, 0, 0, 1])),
+            ("/tf_static", TF, 10**9, tf_msg("map", "base", [0, 0, 0], [0, 0, 0, 1])),
+            ("/tf", TF, 10**9, good), ("/tf", TF, 2 * 10**9, bad), ("/points", PC2, 10**9, cloud(PTS))]
+    bag = write_messages(tmp_path / "tf", msgs)
+    line = one_error_line(run("evaluate", "--data", bag, "--segmenter", "projection", "--out", tmp_path / "o",
+                              "--no-progress"))
+    assert "/tf message 1: the transform odom -> velodyne is not finite" in line
+
+
+def test_an_error_is_one_line_with_no_blank_line_after_it(tmp_path):
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    (folder / "000000.pcd").write_bytes(b"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\n\x00\xff garbage\n")
+    p = run("evaluate", "--data", folder, "--segmenter", "projection", "--out", tmp_path / "o", "--no-progress")
+    assert p.returncode == 2 and "000000.pcd" in one_error_line(p)
+    said = [ln for ln in p.stderr.split("\n") if KERNELS_NOTE not in ln]
+    assert said[-1] == "" and all(said[:-1]) and p.stdout == ""   # no blank line, nothing else

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         with one_line_warnings():
             rv = app(args=argv, standalone_mode=False)
     except DtsbenchError as exc:
-        typer.echo(f"dtsbench: error: {exc}", err=True)
+        typer.echo(f"dtsbench: error: {' '.join(str(exc).split())}", err=True)   # one line, whatever it holds
         return 2
     except KeyboardInterrupt:  # outside typer's own handling (e.g. while it parses)
         rv = 130

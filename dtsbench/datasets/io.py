@@ -216,10 +216,72 @@ def _native_output_captured() -> Iterator[list[str]]:
             said.append(tmp.read().decode("utf-8", errors="replace"))
 
 
+MAX_POINTS = 10_000_000
+"""More points than this in one scan file is refused before it is read (an HDL-64E sweep has about
+120,000; a header that lies about its size would otherwise make open3d allocate gigabytes)."""
+
+
+def _header_lines(path: Path, end: tuple[str, ...], limit: int = 64) -> list[str]:
+    """The ASCII header lines of a point-cloud file up to and including the one starting with ``end``."""
+    lines = []
+    with open(path, "rb") as fh:
+        for _ in range(limit):
+            raw = fh.readline(4096)
+            if not raw:
+                break
+            try:
+                line = raw.decode("ascii").strip()
+            except UnicodeDecodeError:
+                raise DataError(path, f"header line {len(lines) + 1} is not text: not a {path.suffix} file") from None
+            lines.append(line)
+            if line.split(" ", 1)[0].lower() in end:
+                return lines
+    raise DataError(path, f"no {end[0].upper()} line in the first {limit} header lines: not a {path.suffix} file")
+
+
+def check_point_cloud_header(path: Path) -> None:
+    """Refuse, in one line, a ``.pcd`` / ``.ply`` whose header is incomplete, inconsistent, or
+    promises more points than ``MAX_POINTS`` or than the file holds (binary data)."""
+    size = path.stat().st_size
+    if path.suffix.lower() == ".pcd":
+        head = {ln.split(" ", 1)[0].upper(): ln.split()[1:] for ln in _header_lines(path, ("data",))
+                if ln and not ln.startswith("#")}
+        missing = [k for k in ("FIELDS", "SIZE", "TYPE", "WIDTH", "HEIGHT", "POINTS", "DATA") if k not in head]
+        if missing:
+            raise DataError(path, f"its header has no {', '.join(missing)} line: not a complete .pcd file")
+        try:
+            width, height, points = (int(head[k][0]) for k in ("WIDTH", "HEIGHT", "POINTS"))
+            step = sum(int(a) * int(b) for a, b in zip(head["SIZE"], head.get("COUNT", ["1"] * len(head["SIZE"]))))
+        except (ValueError, IndexError):
+            raise DataError(path, "its header's WIDTH, HEIGHT, POINTS, SIZE or COUNT is not a number") from None
+        if points != width * height or not 0 <= points <= MAX_POINTS or len(head["SIZE"]) != len(head["FIELDS"]):
+            raise DataError(path, f"its header is inconsistent (WIDTH {width} x HEIGHT {height}, POINTS {points}, "
+                                  f"{len(head['FIELDS'])} fields): not a valid .pcd file")
+        if head["DATA"][:1] == ["binary"] and points * step > size:
+            raise DataError(path, f"its header promises {points} points of {step} bytes, the file has {size} bytes "
+                                  "(cut short?)")
+        return
+    head = _header_lines(path, ("end_header",))
+    if not head or head[0] != "ply":
+        raise DataError(path, "does not start with 'ply': not a .ply file")
+    for line in head:
+        parts = line.split()
+        if parts[:2] == ["element", "vertex"]:
+            if len(parts) < 3 or not parts[2].isdigit() or int(parts[2]) > MAX_POINTS:
+                raise DataError(path, f"its header's vertex count {' '.join(parts[2:]) or '(none)'} is not a "
+                                      f"number of points up to {MAX_POINTS:,}")
+            if not head[1].startswith("format ascii") and int(parts[2]) * 12 > size:
+                raise DataError(path, f"its header promises {parts[2]} vertices, more than its {size} bytes hold "
+                                      "(cut short?)")
+
+
 def read_open3d(path: Path) -> np.ndarray:
-    """A ``.pcd`` / ``.ply`` point cloud through open3d: (N, 4) float32 with intensity (or 0)."""
+    """A ``.pcd`` / ``.ply`` point cloud through open3d: (N, 4) float32 with intensity (or 0).
+
+    The header is checked first (``check_point_cloud_header``): open3d trusts it."""
     if not path.is_file():
         raise DataError(path, "scan file not found")
+    check_point_cloud_header(path)
     import open3d as o3d
 
     # open3d (and its RPly) print their complaints from C++ straight to the process's stdout and
@@ -228,11 +290,11 @@ def read_open3d(path: Path) -> np.ndarray:
         try:
             with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
                 pcd = o3d.t.io.read_point_cloud(str(path))
-        except Exception as exc:  # open3d raises RuntimeError on a corrupt file
+        except (Exception, MemoryError) as exc:  # open3d raises RuntimeError on a corrupt file
             pcd, error = None, exc
     cause = " ".join(said[0].split())[:160] if said and said[0].strip() else ""
     if pcd is None:
-        raise DataError(path, f"open3d cannot read it: {error}" + (f" ({cause})" if cause else ""))
+        raise DataError(path, f"open3d cannot read it: {' '.join(str(error).split())}" + (f" ({cause})" if cause else ""))
     attrs = pcd.point
     if "positions" not in attrs:
         raise DataError(path, f"open3d read no points from it (not a valid {path.suffix} file, or an empty one"

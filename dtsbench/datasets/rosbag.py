@@ -152,10 +152,14 @@ class RosbagSequence(Sequence):
         buf = TfBuffer()
         if self._tf_topics:
             reader = self._open_reader()  # stays open for the clouds
-            k = -1
+            seen = {t: 0 for t in self._tf_topics}   # messages of each topic so far
+            topic = self._tf_topics[0]
             try:
                 conns = [c for c in reader.connections if c.topic in self._tf_topics]
-                for k, (conn, logtime, raw) in enumerate(reader.messages(connections=conns)):
+                for conn, logtime, raw in reader.messages(connections=conns):
+                    topic = conn.topic
+                    k = seen[topic]
+                    seen[topic] = k + 1
                     msg = reader.deserialize(raw, conn.msgtype)
                     static = conn.topic == "/tf_static"
                     for ts in msg.transforms:
@@ -172,7 +176,7 @@ class RosbagSequence(Sequence):
                 raise
             except Exception as exc:
                 self.close()
-                raise _read_error(self.path, exc, f"cannot read {'/'.join(self._tf_topics)} message {k + 1}") from None
+                raise _read_error(self.path, exc, f"cannot read {topic} message {seen[topic]}") from None
         self._tf = buf.finish()
         return self._tf
 
