@@ -1,6 +1,10 @@
 """The streaming clock and streaming IoU, with hand-checked schedules and known answers."""
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,16 +13,115 @@ from hypothesis import strategies as st
 from dtsbench.datasets.base import Frame
 from dtsbench.labels import IGNORE
 from dtsbench.evaluation.streaming_clock import (
+    SENSOR_PERIOD,
     MeasuredLatency,
     SimulatedLatency,
     StreamingScorer,
     parse_stage_ms,
-    schedule,
-    stream,
 )
 from dtsbench.metrics.confusion import ConfusionMatrix
-from dtsbench.metrics.streaming import MISSING, carry_labels
+from dtsbench.metrics.streaming import MISSING, StreamingResult, carry_labels
 from dtsbench.scan import Scan
+
+
+# -- reference models: the clock as a pure function, and one sequence replayed through it --------
+@dataclass(frozen=True)
+class Schedule:
+    """What the single worker did with each of M scans.
+
+    processed (M,) bool   the worker ran the agent on this scan
+    start, finish (M,)    when it started and when its output was ready (NaN if skipped)
+    deadline (M,)         when the scan is scored
+    source (M,) int64     the scan whose output is scored on this scan (-1: none ready yet)
+    """
+
+    arrivals: np.ndarray
+    processed: np.ndarray
+    start: np.ndarray
+    finish: np.ndarray
+    deadline: np.ndarray
+    source: np.ndarray
+
+    @property
+    def staleness(self) -> np.ndarray:
+        """(M,) scans between each scan and the output it is scored with (-1 where none)."""
+        idx = np.arange(len(self.source))
+        return np.where(self.source >= 0, idx - self.source, -1)
+
+
+def _deadlines(arrivals: np.ndarray, period: float, grace: float | None) -> np.ndarray:
+    return arrivals + (period if grace is None else float(grace))
+
+
+def schedule(
+    arrivals: Sequence[float] | np.ndarray,
+    latencies: Sequence[float] | np.ndarray | float,
+    *,
+    period: float = SENSOR_PERIOD,
+    grace: float | None = None,
+) -> Schedule:
+    """The streaming clock for scans arriving at ``arrivals`` (s), each taking ``latencies`` (s).
+
+    ``latencies[k]`` is what processing scan k would take (only the processed ones are read).
+    The worker takes scan j when it becomes free before the next scan arrives (free < a_j + T);
+    scans are scored at a_j + T, or a_j + ``grace`` when given.
+    """
+    a = np.asarray(arrivals, dtype=np.float64).reshape(-1)
+    m = a.size
+    lat = np.broadcast_to(np.asarray(latencies, dtype=np.float64), (m,))
+    if np.any(np.diff(a) <= 0):
+        raise ValueError("scan arrival times must increase strictly")
+    if np.any(~np.isfinite(lat)) or np.any(lat < 0):
+        raise ValueError("latencies must be finite and >= 0")
+    processed = np.zeros(m, dtype=bool)
+    start = np.full(m, np.nan)
+    finish = np.full(m, np.nan)
+    # The worker's choices depend on its own previous finish time: a recurrence over scans
+    # (not over points), so a loop over the M scans is the natural form.
+    free = -math.inf
+    for j in range(m):
+        if free < a[j] + period:
+            processed[j] = True
+            start[j] = max(free, a[j])
+            finish[j] = start[j] + lat[j]
+            free = finish[j]
+    deadline = _deadlines(a, period, grace)
+    done = np.flatnonzero(processed)
+    fin = finish[done]  # increasing: one worker, in order
+    # Latest processed k <= j with finish_k <= d_j.
+    pos = np.searchsorted(fin, deadline, side="right") - 1
+    pos = np.minimum(pos, np.cumsum(processed) - 1)  # only outputs of scans k <= j
+    src = np.where(pos >= 0, done[np.maximum(pos, 0)], -1)
+    return Schedule(a, processed, start, finish, deadline, src.astype(np.int64))
+
+
+def stream(
+    frames: Iterable,
+    act: Callable[[Scan], np.ndarray],
+    latency: Callable[[float | None], float] | float,
+    num_classes: int,
+    **options,
+) -> StreamingResult:
+    """Replay one sequence through ``act`` on the streaming clock and score it.
+
+    ``act(scan) -> (N,) labels`` is called only on the scans the worker takes (a stateful
+    agent sees exactly those, in order). ``latency`` is seconds, or a model called with the
+    measured seconds of that call (``SimulatedLatency``, ``MeasuredLatency``).
+    """
+    import time
+
+    model = latency if callable(latency) else SimulatedLatency({"agent": float(latency) * 1000.0})
+    describe = getattr(model, "describe", None)
+    scorer = StreamingScorer(num_classes, latency=describe() if describe else None, **options)
+    for frame in frames:
+        if scorer.wants(frame.scan):
+            t0 = time.perf_counter()
+            labels = act(frame.scan)
+            took = time.perf_counter() - t0
+            scorer.submit(frame.scan, labels, model(took))
+        scorer.score(frame)
+    return scorer.compute()
+
 
 C = 4
 

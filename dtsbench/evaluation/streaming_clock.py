@@ -20,24 +20,22 @@ After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10
   fixed per-stage times (e.g. the medians ``dtsbench bench`` measured) divided by a speed
   factor, so that a result does not depend on how loaded the machine was and reruns exactly.
 
-``schedule`` is the clock as a pure function of arrival times and latencies; ``StreamingScorer``
-runs the same clock online, scan by scan, so an evaluation loop can feed a stateful agent only
-the scans it would really have processed (``wants`` -> ``submit`` -> ``score``), and hands what
-was ready in time to the counts of ``dtsbench.metrics.streaming``. ``stream`` replays one
-sequence through a function on the clock; ``dtsbench.evaluation.scorers`` replays the fusers
-of an evaluation on it.
+``StreamingScorer`` runs the clock online, scan by scan, so that the evaluation can feed a
+stateful agent only the scans it would really have processed (``wants`` -> ``submit`` ->
+``score``), and hands what was ready in time to the counts of ``dtsbench.metrics.streaming``;
+``dtsbench.evaluation.scorers.StreamingIoUScorer`` replays the fusers of an evaluation on it.
 """
 from __future__ import annotations
 
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
 from dtsbench.metrics.consistency import Associate, default_associate
-from dtsbench.metrics.streaming import MISSING, StreamingCounts, StreamingResult, carry_labels
+from dtsbench.metrics.streaming import MISSING, StreamingCounts, carry_labels
 from dtsbench.scan import Scan
 
 SENSOR_PERIOD = 0.1
@@ -104,77 +102,6 @@ def parse_stage_ms(text: str) -> dict[str, float]:
     if not out:
         raise ValueError("no stage times given (expected e.g. segment=630,fuse=6)")
     return out
-
-
-# -- the clock as a pure function ---------------------------------------------------------------
-@dataclass(frozen=True)
-class Schedule:
-    """What the single worker did with each of M scans.
-
-    processed (M,) bool   the worker ran the agent on this scan
-    start, finish (M,)    when it started and when its output was ready (NaN if skipped)
-    deadline (M,)         when the scan is scored
-    source (M,) int64     the scan whose output is scored on this scan (-1: none ready yet)
-    """
-
-    arrivals: np.ndarray
-    processed: np.ndarray
-    start: np.ndarray
-    finish: np.ndarray
-    deadline: np.ndarray
-    source: np.ndarray
-
-    @property
-    def staleness(self) -> np.ndarray:
-        """(M,) scans between each scan and the output it is scored with (-1 where none)."""
-        idx = np.arange(len(self.source))
-        return np.where(self.source >= 0, idx - self.source, -1)
-
-
-def _deadlines(arrivals: np.ndarray, period: float, grace: float | None) -> np.ndarray:
-    return arrivals + (period if grace is None else float(grace))
-
-
-def schedule(
-    arrivals: Sequence[float] | np.ndarray,
-    latencies: Sequence[float] | np.ndarray | float,
-    *,
-    period: float = SENSOR_PERIOD,
-    grace: float | None = None,
-) -> Schedule:
-    """The streaming clock for scans arriving at ``arrivals`` (s), each taking ``latencies`` (s).
-
-    ``latencies[k]`` is what processing scan k would take (only the processed ones are read).
-    The worker takes scan j when it becomes free before the next scan arrives (free < a_j + T);
-    scans are scored at a_j + T, or a_j + ``grace`` when given.
-    """
-    a = np.asarray(arrivals, dtype=np.float64).reshape(-1)
-    m = a.size
-    lat = np.broadcast_to(np.asarray(latencies, dtype=np.float64), (m,))
-    if np.any(np.diff(a) <= 0):
-        raise ValueError("scan arrival times must increase strictly")
-    if np.any(~np.isfinite(lat)) or np.any(lat < 0):
-        raise ValueError("latencies must be finite and >= 0")
-    processed = np.zeros(m, dtype=bool)
-    start = np.full(m, np.nan)
-    finish = np.full(m, np.nan)
-    # The worker's choices depend on its own previous finish time: a recurrence over scans
-    # (not over points), so a loop over the M scans is the natural form.
-    free = -math.inf
-    for j in range(m):
-        if free < a[j] + period:
-            processed[j] = True
-            start[j] = max(free, a[j])
-            finish[j] = start[j] + lat[j]
-            free = finish[j]
-    deadline = _deadlines(a, period, grace)
-    done = np.flatnonzero(processed)
-    fin = finish[done]  # increasing: one worker, in order
-    # Latest processed k <= j with finish_k <= d_j.
-    pos = np.searchsorted(fin, deadline, side="right") - 1
-    pos = np.minimum(pos, np.cumsum(processed) - 1)  # only outputs of scans k <= j
-    src = np.where(pos >= 0, done[np.maximum(pos, 0)], -1)
-    return Schedule(a, processed, start, finish, deadline, src.astype(np.int64))
 
 
 # -- the clock online, feeding the streaming counts ---------------------------------------------
@@ -297,41 +224,10 @@ class StreamingScorer(StreamingCounts):
         return labels
 
 
-def stream(
-    frames: Iterable,
-    act: Callable[[Scan], np.ndarray],
-    latency: Callable[[float | None], float] | float,
-    num_classes: int,
-    **options,
-) -> StreamingResult:
-    """Replay one sequence through ``act`` on the streaming clock and score it.
-
-    ``act(scan) -> (N,) labels`` is called only on the scans the worker takes (a stateful
-    agent sees exactly those, in order). ``latency`` is seconds, or a model called with the
-    measured seconds of that call (``SimulatedLatency``, ``MeasuredLatency``).
-    """
-    import time
-
-    model = latency if callable(latency) else SimulatedLatency({"agent": float(latency) * 1000.0})
-    describe = getattr(model, "describe", None)
-    scorer = StreamingScorer(num_classes, latency=describe() if describe else None, **options)
-    for frame in frames:
-        if scorer.wants(frame.scan):
-            t0 = time.perf_counter()
-            labels = act(frame.scan)
-            took = time.perf_counter() - t0
-            scorer.submit(frame.scan, labels, model(took))
-        scorer.score(frame)
-    return scorer.compute()
-
-
 __all__ = [
     "SENSOR_PERIOD",
     "MeasuredLatency",
-    "Schedule",
     "SimulatedLatency",
     "StreamingScorer",
     "parse_stage_ms",
-    "schedule",
-    "stream",
 ]
