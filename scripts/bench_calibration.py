@@ -32,7 +32,7 @@ from bench_contention import _spin  # noqa: E402  (the same competitor as the ot
 
 
 def sweeps(logits, labels, k: int, grid):
-    from dtsbench.calibration import _iou_trying, _rival, iou_at
+    from dtsbench.training.calibration import _iou_trying, _rival, iou_at
 
     b = np.zeros(logits.shape[1])
 

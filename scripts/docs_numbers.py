@@ -359,7 +359,7 @@ def block_scaling() -> str:
     return "\n".join(lines)
 
 
-# (checkpoint label, the fit's JSON from scripts/calibrate_offsets.py --json,
+# (checkpoint label, the fit's JSON from dtsbench calibrate --json,
 #  [(data label, results folder before, results folder after)])
 CALIBRATIONS = [
     ("sim-v2 + real pseudo-labels + real masks candidate", "docs/data/calibration_v2real.json",
@@ -369,7 +369,7 @@ CALIBRATIONS = [
 
 
 def block_calibration() -> str:
-    """Per-class logit offsets (scripts/calibrate_offsets.py): the fits, and the test data before / after
+    """Per-class logit offsets (dtsbench calibrate): the fits, and the test data before / after
     (a checkpoint's uncalibrated row once, however many fits of it are listed)."""
     lines = ["| checkpoint | data | logit offsets car / pedestrian / cyclist (fitted on) | car | pedestrian | cyclist | background | mIoU |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
@@ -390,187 +390,10 @@ def block_calibration() -> str:
                 cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
                 lines.append(f"| {label} | {data} | {what} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
                 srcs.append(f"- {stamp(folder, d)}")
-        fits.append(f"- `{fit_json}` (`python scripts/calibrate_offsets.py {fit['input']['path']} ...`): offsets "
+        fits.append(f"- `{fit_json}` (`dtsbench calibrate {fit['input']['path']} ...`): offsets "
                     f"car / pedestrian / cyclist {off} fitted on {fit['frames']} {fit['benchmark']} validation "
                     f"frames ({fit['split']}), their mIoU {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f}")
     return "\n".join(lines + ["", "Sources (no fuser):", ""] + fits + srcs)
-
-
-VALSPLIT = "docs/data/valsplit"
-VALSPLIT_ROUNDS = [
-    # one per declaration of the rule: (when declared, its new candidates, the pick's scored results).
-    # A candidate is (label, fit JSON of scripts/calibrate_offsets.py, agreement JSON of
-    # scripts/real_agreement.py); its agreement row is the one whose weights' sha256 is the fit's
-    # output_sha256. Each round picks among its own and every earlier round's candidates.
-    ("2026-12-18 13:36 UTC", [
-        ("candidate (sim-v2 + real pseudo-labels + real masks)", "cal_candidate.json", "agreement_a.json"),
-        ("shipped + candidate, alpha 0.8", "cal_blend08.json", "agreement_a.json"),
-        ("shipped + candidate, alpha 0.9", "cal_blend09.json", "agreement_a.json"),
-        ("candidate + 1,200 steps, weight EMA (best: step 300)", "cal_finetune.json", "agreement_b.json"),
-    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-wise09-valcal"),
-        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-wise09-valcal")]),
-    ("2026-12-18 16:10 UTC", [
-        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.3, weight EMA (best: step 600)",
-         "cal_ft08_share03.json", "agreement_c.json"),
-        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.5, weight EMA (best: step 450)",
-         "cal_ft08_share05.json", "agreement_c.json"),
-    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-ft08-valcal"),
-        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-ft08-valcal")]),
-    ("2026-12-18 17:41 UTC, the six candidates again, calibrated with `--class-mix trained` (val-split pixels "
-     "reweighted to the training class mix; their mIoUs are weighted ones, so this round picks among its own)", [
-        ("candidate (sim-v2 + real pseudo-labels + real masks)", "mix_candidate.json", "agreement_mix.json"),
-        ("shipped + candidate, alpha 0.8", "mix_blend08.json", "agreement_mix.json"),
-        ("shipped + candidate, alpha 0.9", "mix_blend09.json", "agreement_mix.json"),
-        ("candidate + 1,200 steps, weight EMA (best: step 300)", "mix_finetune.json", "agreement_mix.json"),
-        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.3, weight EMA (best: step 600)",
-         "mix_ft08_share03.json", "agreement_mix.json"),
-        ("shipped + candidate at alpha 0.8, + 900 steps, real share 0.5, weight EMA (best: step 450)",
-         "mix_ft08_share05.json", "agreement_mix.json"),
-    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-mixcal"),
-        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-mixcal")]),
-    ("2026-12-18 19:15 UTC, calibrated as round 3 and pooled with its six", [
-        ("round 3's pick before calibration + 600 steps, lr 1e-5, real share 0.3, weight EMA (best: step 150)",
-         "r4_ft_share03.json", "agreement_r4b.json"),
-        ("round 3's pick before calibration + 600 steps, lr 1e-5, real share 0.15, weight EMA (best: step 150)",
-         "r4_ft_share015.json", "agreement_r4b.json"),
-        ("uniform weight average of the two 900-step runs (real share 0.3 and 0.5)", "r4_soup_de.json",
-         "agreement_r4a.json"),
-        ("0.1 x shipped + 0.9 x the 900-step run with real share 0.3", "r4_soup_d09.json", "agreement_r4a.json"),
-    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-r4"),
-        ("sim-v2 test2 (4 x 100, new streets)", "sim-v2-test2_dblidarnet-r4"),
-        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-r4")]),
-    ("2026-12-21 16:33 UTC, on a machine of another CPU kind (AMD EPYC, AVX-512), whose sim-v2 val bytes "
-     "differ: round 4's pick fitted again there and two fine-tunings with agreement-filtered pseudo-labels "
-     "(`--teacher-agree`: fitted only where the init network agrees with the teacher); these three only", [
-        ("round 4's pick, calibrated again on this machine's val split", "r5_r4pick.json", "agreement_r5.json"),
-        ("round 4's pick + 450 steps, lr 1e-5, real share 0.15, --teacher-agree itself (best: step 150)",
-         "r5_h.json", "agreement_r5.json"),
-        ("round 3's pick + 450 steps, lr 1e-5, real share 0.3, --teacher-agree itself (best: step 150)",
-         "r5_i.json", "agreement_r5.json"),
-    ], []),
-    ("2026-12-21 17:07 UTC, pooled with round 5's three: two fine-tunings anchored to the sim-only weights "
-     "(`--distill`: a KL term to their softmax on the simulated items, weight 1; no agreement filter)", [
-        ("round 4's pick + 600 steps, lr 1e-5, real share 0.15, --distill the shipped weights (best: step 150)",
-         "r6_j.json", "agreement_r6.json"),
-        ("round 3's pick + 600 steps, lr 1e-5, real share 0.3, --distill the shipped weights (best: step 150)",
-         "r6_k.json", "agreement_r6.json"),
-    ], [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-r6"),
-        ("sim-v2 test2 (4 x 100, new streets)", "sim-v2-test2_dblidarnet-r6"),
-        ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-r6")]),
-]
-VALSPLIT_OWN_POOL = {3, 5}
-"""Rounds that pick among their own candidates only (another calibration objective)."""
-VALSPLIT_GATE_CAR = 0.70
-
-
-def _valsplit_row(label: str, fit_json: str, agree_json: str) -> tuple:
-    """(label, fit, agreement IoU or None, agreement record or None). Agreement may be left unmeasured
-    for a candidate ranked below one that passed the gate: the pick cannot depend on it."""
-    fit = json.loads((ROOT / VALSPLIT / fit_json).read_text())
-    path = ROOT / VALSPLIT / agree_json
-    agree = json.loads(path.read_text()) if path.exists() else {"rows": []}
-    row = next((r for r in agree["rows"] if r["sha256"] == fit["output_sha256"]), None)
-    return label, fit, (row["agreement_iou"] if row else None), (agree if row else None)
-
-
-def _passes(x: tuple) -> bool:
-    return x[2] is not None and x[2]["car"] >= VALSPLIT_GATE_CAR
-
-
-def block_valsplit_rule() -> str:
-    """The rule declared before scoring: gate on held-out teacher agreement (car), then the highest
-    calibrated sim-v2 val-split mIoU; each round's pick and its test and real-frame results."""
-    rows, out, agrees = [], [], set()
-    for r, (declared, cands, scored) in enumerate(VALSPLIT_ROUNDS, 1):
-        if not all((ROOT / VALSPLIT / c[1]).exists() for c in cands):
-            continue   # a round whose fits are not all in yet
-        new = [_valsplit_row(*c) for c in cands]
-        rows = new if r in VALSPLIT_OWN_POOL else rows + new
-        passed = [x for x in rows if _passes(x)]
-        pick = max(passed, key=lambda x: x[1]["val_miou_after"]) if passed else None
-        unmeasured = [x for x in rows if x[2] is None]
-        if any(pick is None or x[1]["val_miou_after"] > pick[1]["val_miou_after"] for x in unmeasured):
-            raise SystemExit(f"round {r}: a candidate ranked above the pick has no agreement run")
-        if len(VALSPLIT_ROUNDS) > 1:
-            out += [f"Round {r}, declared {declared}" + (", adding:" if r > 1 and r not in VALSPLIT_OWN_POOL else ":"), ""]
-        out += ["| candidate, calibrated on the sim-v2 val split | offsets car / pedestrian / cyclist | val-split mIoU before -> after | teacher agreement car / cyclist | gate (car >= "
-                f"{100 * VALSPLIT_GATE_CAR:.0f}) | picked |", "|---|---|---:|---:|---|---|"]
-        for x in (rows if r == 1 else new):
-            label, fit, ag, _ = x
-            off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
-            agreed = ("not run (ranked below the pick)" if ag is None else f"{pct(ag['car'])} / {pct(ag['cyclist'])}")
-            gate = "-" if ag is None else ("pass" if _passes(x) else "fail")
-            out.append(f"| {label} | {off} | {fit['val_miou_before']:.2f} -> {fit['val_miou_after']:.2f} | "
-                       f"{agreed} | {gate} | {'**yes**' if pick and label == pick[0] else ''} |")
-        if pick and r > 1 and pick[0] not in {x[0] for x in new}:
-            out += ["", f"The pick stays {pick[0]}."]
-        agrees |= {x[3]["date"][:16].replace("T", " ") + " UTC, " + (
-            describe_machine(x[3]["machine"]) if "machine" in x[3] else describe_machine(x[3], when="at the end"))
-            for x in new if x[3] is not None}
-        if not scored:   # the pick is a network an earlier round picked and scored
-            out += ["", "No new network was picked, so nothing was scored in this round.", ""]
-            continue
-        out += ["", f"The pick ({pick[0] if pick else 'none'}), scored on a test split and the labelled frames:", "",
-                "| data | fuser | car | pedestrian | cyclist | background | mIoU |", "|---|---|---:|---:|---:|---:|---:|"]
-        srcs = []
-        for data, folder in scored:
-            if not (RESULTS / folder / "results.json").exists():
-                continue
-            d = load(RESULTS / folder)
-            for t in totals(d):
-                cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
-                out.append(f"| {data} | {t['fuser']} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
-            srcs.append(f"- {stamp(folder, d)}")
-        test = scored[0][1]
-        if pick and (RESULTS / test / "results.json").exists():
-            t = next(t for t in totals(load(RESULTS / test)) if t["fuser"] == "none")
-            val = pick[1]["val_miou_after"]
-            out += ["", f"The pick's calibrated val-split mIoU ({val:.1f}) overstated its test mIoU with no fuser "
-                    f"({100 * t['miou']:.1f}) by {val - 100 * t['miou']:.1f} points."]
-        out += ["", "Sources:", ""] + srcs + [""]
-    shares = []
-    for split in ("train", "val", "test", "test2"):
-        f = ROOT / VALSPLIT / f"inspect_{split}.json"
-        if f.exists():
-            lab = json.loads(f.read_text())["labels"]
-            scored_px = sum(v for k, v in lab.items() if k != "ignore")
-            shares.append(f"{split} {100 * lab['pedestrian'] / scored_px:.2f} %")
-    if shares:
-        out += ["Pedestrian points, share of the labelled points of each sim-v2 split "
-                "(`dtsbench inspect --json`, in the same folder): " + ", ".join(shares) + ".", ""]
-    return "\n".join(out + [f"The fits and agreements are in `{VALSPLIT}/` (`scripts/calibrate_offsets.py --json`, "
-                             f"`scripts/real_agreement.py --json`; agreement runs {'; '.join(sorted(agrees))})."])
-
-
-TEST2 = [  # (weights, test results folder, test2 results folder)
-    ("earlier shipped weights (sim-v2 only)", "dblidarnet-sim-v2-only", "sim-v2-test2_dblidarnet"),
-    ("round 3's pick", "sim-v2_dblidarnet-mixcal", "sim-v2-test2_dblidarnet-mixcal"),
-    ("round 4's pick", "sim-v2_dblidarnet-r4", "sim-v2-test2_dblidarnet-r4"),
-    ("round 6's pick (the shipped weights since 2026-12-21)", "sim-v2_dblidarnet-r6", "sim-v2-test2_dblidarnet-r6"),
-    ("projection baseline (no training)", "fusers_projection", "sim-v2-test2_projection"),
-]
-
-
-def block_test2() -> str:
-    """sim-v2's test and test2 splits side by side: mIoU per fuser and the gap to the shipped weights."""
-    def miou(folder: str) -> dict:
-        return {t["fuser"]: t["miou"] for t in totals(load(RESULTS / folder))}
-
-    base = {split: miou(folder) for split, folder in (("test", TEST2[0][1]), ("test2", TEST2[0][2]))}
-    out = ["| weights | test, no fuser | test2, no fuser | test, bayes | test2, bayes |", "|---|---:|---:|---:|---:|"]
-    srcs = []
-    for label, test, test2 in TEST2:
-        got = {"test": miou(test), "test2": miou(test2)}
-        cells = []
-        for fuser in ("none", "bayes"):
-            for split in ("test", "test2"):
-                v, b = got[split][fuser], base[split][fuser]
-                cells.append(pct(v) + ("" if label == TEST2[0][0] else f" ({100 * (v - b):+.1f})"))
-        out.append(f"| {label} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} |")
-        srcs.append(f"- {stamp(test2, load(RESULTS / test2))}")
-    return "\n".join(out + ["", "mIoU % over car, pedestrian and cyclist; in brackets the change from the earlier "
-                             "shipped weights on the same split. test from the sources of the tables above; test2 from:", ""]
-                     + srcs)
 
 
 def block_bench_calibration() -> str:
@@ -588,8 +411,6 @@ def block_bench_calibration() -> str:
 BLOCKS = {
     "calibration": block_calibration,
     "bench_calibration": block_bench_calibration,
-    "valsplit_rule": block_valsplit_rule,
-    "test2": block_test2,
     "scaling": block_scaling,
     "headline": block_headline,
     "main_job_cost": block_main_job_cost,

@@ -122,7 +122,7 @@ def main() -> None:
            f"{' / '.join(f'{n} {b:+.1f}' for n, b in zip(obj['classes']['names'][1:], c['offsets'][1:]))} "
            f"added to the classifier's bias, fitted on {c.get('frames', '?')} {c.get('benchmark', '?')} "
            f"validation frames ({c.get('split', '?')}; mIoU {c.get('val_miou_before', '?')} -> "
-           f"{c.get('val_miou_after', '?')}; `scripts/calibrate_offsets.py`, `dtsbench.calibration`)."
+           f"{c.get('val_miou_after', '?')}; `dtsbench calibrate`, `dtsbench.training.calibration`)."
            for c in meta.get("calibrations", [])]),
         f"- Recipe: {meta.get('recipe', '')}; class weights "
         f"{[round(w, 2) for w in meta.get('class_weights', [])]} ({cfg.get('class_weights')}) from "
@@ -146,8 +146,9 @@ def main() -> None:
         if unl:
             pa = h.get("val_pseudo_iou") or {}
             extra = "".join(f" {'-' if pa.get(n) is None else f'{100 * pa[n]:.1f}'} |" for n in ("car", "cyclist"))
+        miou = "-" if h.get("val_miou") is None else f"{100 * h['val_miou']:.1f}"
         lines.append(f"| {h['step']}{mark} | {h['epoch']} | {tm} | {h.get('train_loss', '')} | "
-                     + " | ".join(cells) + f" | {100 * h.get('val_miou', 0):.1f} |" + extra)
+                     + " | ".join(cells) + f" | {miou} |" + extra)
     if unl:
         lines += ["", "The best point is the best mean of the simulated validation mIoU and the "
                   "agreement (mIoU over the classes present) with the teacher on the held-out "
@@ -170,7 +171,7 @@ def main() -> None:
                    "(the paper's [1, 4, 10, 20] were for the SqueezeSeg data)")
     if cfg.get("augment"):
         dev.append("sensor augmentation of every training image (ring and point drop-out, range noise, "
-                   "intensity gain / gamma / noise, height shift: dtsbench.train.augment)")
+                   "intensity gain / gamma / noise, height shift: dtsbench.training.data.augment)")
     if unl:
         dev.append("fine-tuned on unlabelled real KITTI scans with a teacher's pseudo-labels beside the "
                    "simulated ground truth; never on real ground truth")
@@ -185,13 +186,10 @@ def main() -> None:
     if cfg.get("real_masks"):
         dev.append(f"a share {cfg.get('real_masks')} of the simulated training images took the empty pixels of a "
                    "random unlabelled real projection (the real sensor's pattern of missing returns: "
-                   "dtsbench.train_data.real_mask)")
-    if cfg.get("teacher_agree"):
-        dev.append(f"pseudo-labels fitted only where `{Path(cfg['teacher_agree']).name}` agreed with the teacher "
-                   "(`--teacher-agree`)")
+                   "dtsbench.training.data.real_mask)")
     if cfg.get("distill"):
         dev.append(f"also fitted to the softmax of `{Path(cfg['distill']).name}` on the simulated items (KL term, "
-                   f"weight {cfg.get('distill_weight')}; `--distill`, Learning without Forgetting)")
+                   f"weight {cfg.get('distill_weight')}; `distill`, Learning without Forgetting)")
     lines += ["", "## Deviations from the paper's recipe", ""] + [f"- {d}" for d in dev]
     lines += [
         "",

@@ -1,4 +1,5 @@
-"""dtsbench.calibration: per-class logit offsets, fitted on validation pixels, folded into the bias."""
+"""dtsbench.training.calibration and ``dtsbench calibrate``: per-class logit offsets, fitted on
+validation pixels, folded into the bias."""
 from __future__ import annotations
 
 import json
@@ -8,13 +9,13 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scripts_loader import load_script
 
-from dtsbench.calibration import (BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, mix_weights, scored_pixels,
-                                  with_offsets)
+from dtsbench.cli import main
 from dtsbench.errors import DtsbenchError
 from dtsbench.segmenters import checkpoint as ckpt
-from dtsbench.train_data import Examples
+from dtsbench.training.calibration import (BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, mix_weights,
+                                           scored_pixels, with_offsets)
+from dtsbench.training.data import Examples
 from test_dblidarnet import NORM, TINY, tiny_checkpoint
 
 
@@ -174,8 +175,18 @@ def test_a_half_precision_checkpoint_stays_half(tmp_path):
         with_offsets(obj, np.zeros(3))
 
 
-def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, capsys):
-    import dtsbench.train_data as td
+def test_fit_scores_the_classes_asked_for():
+    """``scored``: the mean is over those class ids only (the checkpoint's scored_classes)."""
+    rng = np.random.default_rng(3)
+    logits = rng.normal(0, 1.5, (300, 4)).astype(np.float32)
+    labels = rng.integers(0, 4, 300)
+    fit = fit_offsets(logits, labels, scored=(1, 2))
+    assert fit.miou_before == pytest.approx(float(np.nanmean(iou_at(logits, labels, np.zeros(4))[[1, 2]])))
+    assert fit.miou_after == pytest.approx(float(np.nanmean(iou_at(logits, labels, fit.offsets)[[1, 2]])))
+
+
+def test_command_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, capsys):
+    import dtsbench.training.data as td
 
     src = tiny_checkpoint(tmp_path / "in.pt")
     seen = {}
@@ -187,8 +198,7 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     monkeypatch.setattr(td, "benchmark_val_examples", fake_val)
     monkeypatch.setattr("dtsbench.projection.get_view", lambda name: TINY)
     out, js = tmp_path / "out.pt", tmp_path / "fit.json"
-    mod = load_script("calibrate_offsets")
-    assert mod.main([str(src), "--out", str(out), "--json", str(js)]) == 0
+    assert main(["calibrate", str(src), "--out", str(out), "--json", str(js)]) == 0
     assert seen == {"benchmark": "sim-v2", "view": "tiny", "max": None, "split": "val"}   # sim-v2 has one
     got = ckpt.load(out)
     rec = json.loads(js.read_text())
@@ -199,24 +209,25 @@ def test_script_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, c
     assert "optimizer" not in got and "wrote" in capsys.readouterr().out
 
 
-def test_script_reweights_to_the_trained_class_mix_or_says_why_it_cannot(tmp_path, monkeypatch, capsys):
-    import dtsbench.train_data as td
+def test_command_reweights_to_the_trained_class_mix_or_says_why_it_cannot(tmp_path, monkeypatch, capsys):
+    import dtsbench.training.data as td
 
     monkeypatch.setattr(td, "benchmark_val_examples", lambda *a, **k: _examples(4, seed=1))
     monkeypatch.setattr("dtsbench.projection.get_view", lambda name: TINY)
-    mod = load_script("calibrate_offsets")
     bare = tiny_checkpoint(tmp_path / "bare.pt")   # its meta records no training class mix
-    assert mod.main([str(bare), "--out", str(tmp_path / "x.pt"), "--class-mix", "trained"]) == 2
+    assert main(["calibrate", str(bare), "--out", str(tmp_path / "x.pt"), "--class-mix", "trained"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "bare.pt" in err and "class_frequencies" in err
+    assert err.count("\n") == 1 and err.startswith("dtsbench: error:") and "bare.pt" in err
+    assert "class_frequencies" in err
     assert not (tmp_path / "x.pt").exists()
     obj = ckpt.load(bare)
     obj["meta"] = {**obj["meta"], "class_frequencies": [0.9, 0.07, 0.02, 0.01]}
     src = tmp_path / "mixed.pt"
     ckpt.save_obj(src, obj)
     js_o, js_t = tmp_path / "o.json", tmp_path / "t.json"
-    assert mod.main([str(src), "--out", str(tmp_path / "o.pt"), "--json", str(js_o)]) == 0
-    assert mod.main([str(src), "--out", str(tmp_path / "t.pt"), "--json", str(js_t), "--class-mix", "trained"]) == 0
+    assert main(["calibrate", str(src), "--out", str(tmp_path / "o.pt"), "--json", str(js_o)]) == 0
+    assert main(["calibrate", str(src), "--out", str(tmp_path / "t.pt"), "--json", str(js_t),
+                 "--class-mix", "trained"]) == 0
     o, t = json.loads(js_o.read_text()), json.loads(js_t.read_text())
     assert o["class_mix"] == "observed" and t["class_mix"] == {"trained": [0.9, 0.07, 0.02, 0.01]}
     # the labels are uniform over 4 classes, so reweighting to 90 % background changes the IoUs fitted

@@ -39,7 +39,7 @@ def test_sim_v2_keeps_its_published_splits_and_has_a_val_split_of_its_own():
 
 def test_validation_frames_come_from_the_val_split_where_there_is_one(tiny, monkeypatch):
     from dtsbench.projection import get_view
-    from dtsbench.train_data import benchmark_val_examples, validation_split
+    from dtsbench.training.data import benchmark_val_examples, validation_split
 
     view = get_view("kitti-tracking")
     assert validation_split("tiny-test") == "train (validation tail)"

@@ -105,7 +105,7 @@ def test_exact_hits_agree_with_embree():
 
 
 def test_augment_drops_pixels_to_empty_and_unscored_and_keeps_the_rest_aligned():
-    from dtsbench.train import augment
+    from dtsbench.training.data import augment
 
     rng = np.random.default_rng(1)
     h, w = 32, 64
@@ -130,7 +130,8 @@ def test_augment_drops_pixels_to_empty_and_unscored_and_keeps_the_rest_aligned()
 
 
 def test_pseudo_labelled_items_take_their_share_of_an_epoch():
-    from dtsbench.train import Batcher, Examples, TrainConfig
+    from dtsbench.training.config import TrainConfig
+    from dtsbench.training.data import Batcher, Examples
 
     def ex(n, tag):
         return Examples(np.zeros((n, 4, 8, 5), np.float32), np.zeros((n, 4, 8), np.int8), [(tag, i) for i in range(n)])
@@ -147,7 +148,7 @@ def test_pseudo_labelled_items_take_their_share_of_an_epoch():
 @pytest.mark.slow
 @pytest.mark.skipif(not SK.exists(), reason="needs ../shared/data")
 def test_teacher_labels_only_the_unlabelled_real_scans():
-    from dtsbench.pseudo_labels import teacher_frames
+    from dtsbench.training.pseudo_labels import teacher_frames
 
     got = list(teacher_frames(SK, teacher="projection", fuser="bayes"))
     # SemanticKITTI 00 in ../shared/data: frames 0-2 have ground truth, 3-9 do not
@@ -159,45 +160,8 @@ def test_teacher_labels_only_the_unlabelled_real_scans():
         assert (f.labels == 1).sum() > 1000          # a street full of parked cars
 
 
-def test_agreed_ignores_exactly_the_points_where_the_two_labellers_differ():
-    from dtsbench.pseudo_labels import PseudoFrame, agreed
-
-    rng = np.random.default_rng(0)
-    lab = rng.integers(-1, 4, 500).astype(np.int8)
-    sec = np.where(rng.random(500) < 0.3, rng.integers(0, 4, 500), lab).astype(np.int8)
-    fr = PseudoFrame(np.zeros((500, 4), np.float32), lab, ("s", 0), np.ones(500), sec)
-    out = agreed(fr).labels
-    assert np.array_equal(out[sec == lab], lab[sec == lab])
-    assert (out[sec != lab] == IGNORE).all()
-    assert np.array_equal(fr.labels, lab)                      # the frame itself is unchanged
-    alone = PseudoFrame(fr.points, lab, ("s", 0), np.ones(500))
-    assert agreed(alone) is alone                              # no second labeller: as it was
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(not SK.exists(), reason="needs ../shared/data")
-def test_teacher_agree_filters_the_training_scans_and_not_the_held_out_one():
-    from dtsbench.projection import get_view
-    from dtsbench.train import TrainConfig
-    from dtsbench.train_data import load_pseudo_examples
-
-    weights = Path(__file__).resolve().parents[1] / "baselines" / "weights" / "dblidarnet-sim-v2-kitti-tracking.pt"
-    view = get_view("kitti-tracking")
-    cfg = TrainConfig(teacher="projection+bayes", yaw_views=1, threads=1)
-    tr0, va0, rec0 = load_pseudo_examples([SK], view, cfg, log=lambda m: None)
-    tr1, va1, rec1 = load_pseudo_examples([SK], view, TrainConfig(**{**cfg.__dict__, "teacher_agree": str(weights)}),
-                                          log=lambda m: None)
-    assert np.array_equal(va0.labels, va1.labels)              # held out: the teacher's labels
-    assert np.array_equal(tr0.images, tr1.images)
-    changed = tr0.labels != tr1.labels
-    assert changed.any() and (tr1.labels[changed] == IGNORE).all()   # only ever IGNORE added
-    # the sim-only weights disagree with the teacher on real scans: a visible share is dropped
-    assert 0.5 < rec1["agreed_point_share"] < 0.995 and rec1["teacher_agree"] == str(weights)
-    assert "agreed_point_share" not in rec0
-
-
 def test_rotate_yaw_turns_about_z():
-    from dtsbench.pseudo_labels import rotate_yaw
+    from dtsbench.training.pseudo_labels import rotate_yaw
 
     p = np.random.default_rng(0).normal(size=(100, 4)).astype(np.float32)
     q = rotate_yaw(p, 90.0)

@@ -1,6 +1,7 @@
 """Training DBLiDARNet: the recipe's pieces, and a seconds-long run that learns and checkpoints."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,17 +14,10 @@ from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE, OBJECTS
 from dtsbench.projection import View, project
 from dtsbench.segmenters import checkpoint as ckpt
-from dtsbench.train import (
-    Batcher,
-    TrainConfig,
-    class_weights,
-    conv_weight_l2,
-    pixel_labels,
-    project_frames,
-    split_frames,
-    train,
-    weighted_loss,
-)
+from dtsbench.training.config import TrainConfig
+from dtsbench.training.data import Batcher, pixel_labels, project_frames, split_frames
+from dtsbench.training.losses import class_weights, conv_weight_l2, weighted_loss
+from dtsbench.training.trainer import train
 
 TINY = View(16, 64, 3.0, -25.0, 90.0, "tiny")
 
@@ -108,7 +102,7 @@ def test_loss_ignores_unscored_pixels_and_l2_is_conv_weights_only():
 
 def test_crops_and_flips_keep_image_and_labels_aligned():
     ex = project_frames(_frames(2), TINY)
-    cfg = TrainConfig(view=TINY, crop_width=32, object_crop_prob=1.0, flip=True)
+    cfg = TrainConfig(view=TINY, crop_width=32, object_crop_prob=1.0, flip=True, augment=False)
     norm = {"mean": [0.0] * 5, "std": [1.0] * 5}
     b = Batcher(ex, norm, cfg, np.random.default_rng(0))
     for _ in range(10):
@@ -120,7 +114,7 @@ def test_crops_and_flips_keep_image_and_labels_aligned():
 
 
 def test_real_masks_empty_the_simulated_pixels_where_a_real_scan_has_no_return():
-    from dtsbench.train_data import Examples, real_mask
+    from dtsbench.training.data import Examples, real_mask
 
     ex = project_frames(_frames(2), TINY)
     rng = np.random.default_rng(1)
@@ -142,32 +136,20 @@ def test_real_masks_empty_the_simulated_pixels_where_a_real_scan_has_no_return()
         assert any(np.array_equal(empty, (img[..., 4] <= 0) | mk) for mk in masks)
     real_img, _ = b.item(len(ex))              # a pseudo-labelled item: as it was
     assert np.array_equal(real_img, pseudo.images[0])
-    off = Batcher(ex, {"mean": [0.0] * 5, "std": [1.0] * 5}, TrainConfig(view=TINY, flip=False),
+    off = Batcher(ex, {"mean": [0.0] * 5, "std": [1.0] * 5}, TrainConfig(view=TINY, flip=False, augment=False),
                   np.random.default_rng(2), pseudo=pseudo)
     assert np.array_equal(off.item(0)[0], img)
 
 
-def test_cli_refuses_real_masks_without_real_scans(capsys):
+def test_cli_refuses_real_masks_without_real_scans_and_a_missing_anchor(capsys, tmp_path):
     from dtsbench.cli import main
 
-    assert main(["train", "--benchmark", "sim-v2", "--real-masks", "0.5", "--steps", "1"]) == 2
+    assert main(["train", "--benchmark", "sim-v2", "--set", "real_masks=0.5", "--steps", "1"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "--real-masks" in err and "--unlabelled" in err and "\n" not in err
-
-
-def test_cli_refuses_teacher_agree_without_real_scans_or_file(capsys, tmp_path):
-    from dtsbench.cli import main
-
-    assert main(["train", "--benchmark", "sim-v2", "--teacher-agree", str(tmp_path / "x.pt"), "--steps", "1"]) == 2
+    assert "real_masks" in err and "--unlabelled" in err and "\n" not in err
+    assert main(["train", "--benchmark", "sim-v2", "--set", f"distill={tmp_path / 'gone.pt'}", "--steps", "1"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "--teacher-agree" in err and "--unlabelled" in err and "\n" not in err
-    assert main(["train", "--benchmark", "sim-v2", "--unlabelled", str(tmp_path), "--teacher-agree",
-                 str(tmp_path / "missing.pt"), "--steps", "1"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "missing.pt" in err and "no such checkpoint" in err and "\n" not in err
-    assert main(["train", "--benchmark", "sim-v2", "--distill", str(tmp_path / "gone.pt"), "--steps", "1"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "--distill" in err and "gone.pt" in err and "\n" not in err
+    assert "--set distill=" in err and "gone.pt" in err and "no such checkpoint" in err and "\n" not in err
 
 
 @pytest.mark.slow
@@ -242,7 +224,7 @@ def test_cli_trains_on_simulated_kitti_scans_and_the_checkpoint_predicts(tmp_pat
     root = simulate(tmp_path / "sim", sequences=1, frames=3, seed=7)
     out, best = tmp_path / "w.pt", tmp_path / "best.pt"
     rc = main(["train", "--data", str(root), "--steps", "2", "--crop-width", "32",
-               "--max-val-frames", "1", "--out", str(out), "--best-out", str(best),
+               "--set", "max_val_frames=1", "--out", str(out), "--best-out", str(best),
                "--lr", "1e-3", "--seed", "3", "--no-progress"])
     assert rc == 0 and out.exists() and best.exists()
     meta = ckpt.load(out)["meta"]
@@ -295,17 +277,17 @@ def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path
     b = simulate(tmp_path / "b", sequences=1, frames=4, seed=8)
     out = tmp_path / "w.pt"
     rc = main(["train", "--data", str(a), "--data", str(b), "--steps", "1", "--crop-width", "32",
-               "--max-val-frames", "1", "--out", str(out), "--seed", "3", "--no-progress"])
+               "--set", "max_val_frames=1", "--out", str(out), "--seed", "3", "--no-progress"])
     assert rc == 0
     data = ckpt.load(out)["meta"]["data"]
     assert [d["path"] for d in data["datasets"]] == [str(a), str(b)]
     assert data["train_frames"] == 2 + 3 and data["val_frames"] == 2 and data["frames_available"] == 3 + 4
     assert len(data["sequences"]) == 2
     # a data set in another class set is refused in one line naming it
-    import dtsbench
+    import dtsbench.datasets.base as base
     from dtsbench.labels import ClassSet
 
-    real_open = dtsbench.open_dataset
+    real_open = base.open_dataset
 
     class OtherClasses:  # the data set b, read as if it were labelled in another class set
         classes = ClassSet(name="other", names=("background", "thing"), colors=((0, 0, 0), (1, 1, 1)))
@@ -320,7 +302,7 @@ def test_cli_pools_several_data_sets_and_refuses_mixed_class_sets(tmp_path: Path
         ds = real_open(path, **kw)
         return OtherClasses(ds) if Path(path) == b else ds
 
-    monkeypatch.setattr(dtsbench, "open_dataset", open_other)
+    monkeypatch.setattr(base, "open_dataset", open_other)
     capsys.readouterr()
     rc = main(["train", "--data", str(a), "--data", str(b), "--steps", "1",
                "--out", str(tmp_path / "x.pt"), "--no-progress"])
@@ -336,7 +318,7 @@ def test_held_out_real_scans_are_validated_in_the_views_inference_runs(tmp_path)
 
     from dtsbench.projection import get_view
     from dtsbench.segmenters.dblidarnet import DBLiDARNetSegmenter
-    from dtsbench.train_data import held_out_yaws
+    from dtsbench.training.data import held_out_yaws
 
     assert held_out_yaws(get_view("kitti-tracking")) == [i * 45.0 for i in range(8)]
     assert held_out_yaws(get_view("full")) == [0.0]
@@ -374,7 +356,7 @@ def test_weight_ema_is_the_moving_average_of_the_weights_and_survives_resume(tmp
     e2, w2 = second["ema_state_dict"], second["state_dict"]
     for k in moved:
         torch.testing.assert_close(e2[k], d * e1[k] + (1 - d) * w2[k], atol=1e-5, rtol=1e-5)
-    with pytest.raises(DtsbenchError, match="weight-ema"):
+    with pytest.raises(DtsbenchError, match="weight_ema"):
         train(tr, va, OBJECTS, TrainConfig(view=TINY, steps=1, weight_ema=1.5), tmp_path / "x.pt",
               log=lambda m: None)
 
@@ -382,7 +364,7 @@ def test_weight_ema_is_the_moving_average_of_the_weights_and_survives_resume(tmp
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_distill_loss_is_a_kl_over_the_masked_pixels_only(seed):
-    from dtsbench.train import distill_loss
+    from dtsbench.training.losses import distill_loss
 
     g = torch.Generator().manual_seed(seed)
     s, a = torch.randn(2, 4, 3, 5, generator=g), torch.randn(2, 4, 3, 5, generator=g)
@@ -405,7 +387,7 @@ def test_distill_loss_is_a_kl_over_the_masked_pixels_only(seed):
 
 def test_anchor_reads_the_student_input_in_its_own_normalisation(tmp_path: Path):
     from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
-    from dtsbench.train import load_anchor
+    from dtsbench.training.trainer import load_anchor
 
     anchor_norm = {"mean": [1.0, -2.0, 0.5, 0.3, 8.0], "std": [2.0, 3.0, 0.5, 0.1, 4.0]}
     student_norm = {"mean": [0.0, 1.0, -1.0, 0.2, 10.0], "std": [5.0, 1.0, 2.0, 0.2, 6.0]}
@@ -425,17 +407,18 @@ def test_anchor_reads_the_student_input_in_its_own_normalisation(tmp_path: Path)
 def test_distillation_pulls_the_student_towards_the_anchor(tmp_path: Path):
     """Trained from the same start on the same frames, the run with --distill ends nearer the
     anchor's outputs (mean KL on held-out frames) than the run without."""
-    from dtsbench.train import distill_loss, load_anchor
+    from dtsbench.training.losses import distill_loss
+    from dtsbench.training.trainer import load_anchor
 
     frames = _frames(10)
     tr, va = project_frames(frames[:8], TINY), project_frames(frames[8:], TINY)
     torch.manual_seed(0)
-    base = TrainConfig(view=TINY, epochs=2, lr=3e-3, crop_width=32, seed=1, dropout=0.0)
+    base = TrainConfig(view=TINY, epochs=2, lr=3e-3, crop_width=32, seed=1, dropout=0.0, augment=False)
     train(tr, va, OBJECTS, base, tmp_path / "a.pt", best_out=tmp_path / "anchor.pt", log=lambda m: None)
     kls = {}
-    for name, cfg in (("plain", TrainConfig(view=TINY, epochs=3, lr=3e-3, crop_width=32, seed=5, dropout=0.0)),
-                      ("distill", TrainConfig(view=TINY, epochs=3, lr=3e-3, crop_width=32, seed=5, dropout=0.0,
-                                              distill=str(tmp_path / "anchor.pt"), distill_weight=20.0))):
+    plain = TrainConfig(view=TINY, epochs=3, lr=3e-3, crop_width=32, seed=5, dropout=0.0, augment=False)
+    for name, cfg in (("plain", plain),
+                      ("distill", replace(plain, distill=str(tmp_path / "anchor.pt"), distill_weight=20.0))):
         torch.manual_seed(7)
         train(tr, va, OBJECTS, cfg, tmp_path / f"{name}.pt", log=lambda m: None)
         obj = ckpt.load(tmp_path / f"{name}.pt")
@@ -447,3 +430,27 @@ def test_distillation_pulls_the_student_towards_the_anchor(tmp_path: Path):
             kls[name] = float(distill_loss(student(x), anchor(x * scale + shift),
                                            torch.from_numpy(va.labels >= 0)))
     assert kls["distill"] < 0.7 * kls["plain"], kls
+
+
+@pytest.mark.parametrize("name", ["dblidarnet-sim-v2-real-kitti-tracking.pt", "dblidarnet-sim-v2-kitti-tracking.pt"])
+def test_the_shipped_weights_recorded_validation_is_the_mean_over_the_scored_classes(name):
+    """Every validation record of the shipped checkpoints is the mean of its per-class IoUs over
+    ``scored_classes`` (by name: car, pedestrian, cyclist), what validation computes today."""
+    from dtsbench.labels import get_class_set
+    from dtsbench.metrics.confusion import scored_classes
+
+    obj = ckpt.load(Path(__file__).resolve().parents[1] / "baselines" / "weights" / name)
+    names = obj["classes"]["names"]
+    scored = [names[i] for i in scored_classes(get_class_set(obj["classes"]["name"]))]
+    assert scored == ["car", "pedestrian", "cyclist"]
+    history = obj["meta"]["history"]
+    assert history
+    for h in history:
+        for key in ("val", "val_pseudo"):
+            if f"{key}_iou" not in h:
+                continue
+            present = [h[f"{key}_iou"][n] for n in scored if h[f"{key}_iou"][n] is not None]
+            assert h[f"{key}_miou"] == pytest.approx(float(np.mean(present)), abs=1e-4), (h["step"], key)
+    best = [h for h in history if h.get("best")][-1]
+    parts = [best[k] for k in ("val_miou", "val_pseudo_miou") if k in best]
+    assert obj["meta"]["best_val_miou"] == pytest.approx(float(np.mean(parts)), abs=1e-4)

@@ -1,5 +1,5 @@
 """``dtsbench train`` under torch.distributed: 2 CPU processes (gloo) on a global batch of 4
-compute the same losses and weights as one process on the same batch of 4 (dtsbench.distributed:
+compute the same losses and weights as one process on the same batch of 4 (dtsbench.training.distributed:
 the batch sharded rank::world, the loss over the global weight sum, BatchNorm over the global
 batch), to float rounding; only rank 0 writes the checkpoint."""
 from __future__ import annotations
@@ -17,7 +17,9 @@ import torch.multiprocessing as mp
 
 from dtsbench.labels import OBJECTS
 from dtsbench.segmenters import checkpoint as ckpt
-from dtsbench.train import TrainConfig, project_frames, train
+from dtsbench.training.config import TrainConfig
+from dtsbench.training.data import project_frames
+from dtsbench.training.trainer import train
 
 from test_train import TINY, _frames
 
@@ -28,7 +30,7 @@ pytestmark = pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_avai
 def _cfg() -> TrainConfig:
     # dropout 0: its masks are drawn per process; val_every 1: a loss record after every step
     return TrainConfig(view=TINY, epochs=1, steps=3, lr=3e-3, batch_size=4, crop_width=32,
-                       seed=1, dropout=0.0, val_every=1, threads=1)
+                       seed=1, dropout=0.0, val_every=1, threads=1, augment=False)
 
 
 def _data():
@@ -48,7 +50,8 @@ def _one_step_grads(ctx) -> dict:
     import numpy as np
 
     from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
-    from dtsbench.train import Batcher, class_frequencies, class_weights, conv_weight_l2, normalisation
+    from dtsbench.training.data import Batcher, class_frequencies, normalisation
+    from dtsbench.training.losses import class_weights, conv_weight_l2
     from dataclasses import replace
 
     cfg = _cfg()
@@ -69,7 +72,7 @@ def _one_step_grads(ctx) -> dict:
 
 
 def _rank_main(rank: int, world: int, port: int, out: str) -> None:
-    from dtsbench.distributed import DistContext
+    from dtsbench.training.distributed import DistContext
 
     os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world),
                       MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
@@ -102,7 +105,7 @@ def test_two_processes_match_one_process_on_the_same_global_batch(tmp_path):
     mp.spawn(_rank_main, args=(2, _free_port(), str(two)), nprocs=2, join=True)
     assert (two / "w.pt").exists() and not (two / "w-rank1.pt").exists()  # rank 0 writes alone
     # one step's gradients: the same to float rounding
-    from dtsbench.distributed import DistContext
+    from dtsbench.training.distributed import DistContext
 
     g1, g2 = _one_step_grads(DistContext()), torch.load(two / "grads.pt")
     assert g2["loss"] == pytest.approx(g1["loss"], rel=1e-5)
@@ -140,16 +143,16 @@ def test_two_processes_match_one_process_on_the_same_global_batch(tmp_path):
 
 @pytest.mark.slow
 def test_torchrun_two_processes_train_from_the_command_line(tmp_path):
-    """``torchrun --nproc_per_node 2 -m dtsbench.train ...`` (torch.distributed.run is torchrun):
+    """``torchrun --nproc-per-node 2 -m dtsbench.cli train ...`` (torch.distributed.run is torchrun):
     the documented command trains, and rank 0 alone writes the checkpoint."""
     from dtsbench.sim.writer import simulate
 
     root = simulate(tmp_path / "sim", sequences=1, frames=3, seed=7)
     out = tmp_path / "w.pt"
-    p = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                        "--master_port", str(_free_port()), "-m", "dtsbench.train", "--data", str(root),
+    p = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+                        "--master-port", str(_free_port()), "-m", "dtsbench.cli", "train", "--data", str(root),
                         "--steps", "2", "--batch-size", "2", "--threads", "1", "--crop-width", "32",
-                        "--max-val-frames", "1", "--out", str(out), "--seed", "3", "--no-progress"],
+                        "--set", "max_val_frames=1", "--out", str(out), "--seed", "3", "--no-progress"],
                        capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, p.stderr[-3000:]
     meta = ckpt.load(out)["meta"]

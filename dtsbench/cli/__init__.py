@@ -29,7 +29,7 @@ app = typer.Typer(
 )
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
-_COMMAND_MODULES = ("data", "sim", "evaluate", "train", "render", "sweep")
+_COMMAND_MODULES = ("data", "sim", "evaluate", "train", "calibrate", "render", "sweep")
 for _name in _COMMAND_MODULES:
     importlib.import_module(f"dtsbench.cli.{_name}")
 

@@ -1,10 +1,10 @@
 """Training DBLiDARNet on range images of any data set the readers read (the paper's recipe).
 
-The recipe (paper, section "Training", and the authors' release; see FACTS.md):
-weighted softmax cross-entropy, L2 regularisation ``5e-4 * sum(w^2) / 2`` over the convolution
-weights only (not biases, not BatchNorm), Adam with learning rate 1e-4, batch size 2.
+The recipe (paper, section "Training", and the authors' release; see FACTS.md): weighted softmax
+cross-entropy, L2 regularisation ``5e-4 * sum(w^2) / 2`` over the convolution weights only (not
+biases, not BatchNorm), Adam with learning rate 1e-4, batch size 2 (``losses``).
 
-How a frame becomes a training example: the scan is projected to the view
+How a frame becomes a training example (``data``): the scan is projected to the view
 (``dtsbench.projection.project``); a pixel's label is the label of the point that owns it (the
 nearest); empty pixels and pixels whose owner is IGNORE get weight 0 in the loss. The input is
 normalised per channel with the mean / std of the filled pixels of the training frames, computed
@@ -13,16 +13,17 @@ raw 0 stays recognisable: e.g. range (0 - mean) / std, far below any real return
 
 Validation: the last ``val_fraction`` of each sequence's frames (a contiguous tail, so its frames
 are not near-copies of training frames) is held out; pixel IoU per class over the held-out frames,
-summing intersections and unions over all of them before dividing, after every epoch. An embedded
-benchmark with a ``val`` split of its own (sim-v2) validates on that split instead and trains on
-all of its train split (its record says ``"validation": "val"``). Never give this a test split.
+summing intersections and unions over all of them before dividing
+(``dtsbench.metrics.confusion.ConfusionMatrix``), after every epoch; the score is its mean over
+the class set's ``scored_classes``. An embedded benchmark with a ``val`` split of its own (sim-v2)
+validates on that split instead and trains on all of its train split (its record says
+``"validation": "val"``). Never give this a test split.
 
 Options for a CPU budget: ``crop_width`` trains on random horizontal crops (the network is fully
 convolutional; a crop is centred on a random object pixel with probability ``object_crop_prob``,
 so that small classes are seen often), ``max_frames`` subsamples the training frames evenly,
 ``steps`` / ``max_minutes`` stop early; random left-right mirroring (column flip, y negated) is on
-by default. Everything used is recorded in the checkpoint's ``meta``. The examples and batches
-come from ``dtsbench.train_data``.
+by default. Everything used is recorded in the checkpoint's ``meta``.
 
 Long because: ``train`` is one loop whose checkpointing, validation, resume, learning-rate drop
 and distributed branches share its state; split, they would pass a dozen variables around.
@@ -31,171 +32,33 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.train_data import (  # noqa: F401  (re-exported: the examples a run trains on)
+from dtsbench.labels import OBJECTS, ClassSet
+from dtsbench.training.config import TrainConfig, check
+from dtsbench.training.data import (
     Batcher,
     Examples,
-    augment,
     benchmark_val_examples,
     class_frequencies,
     concat_examples,
+    example_logits,
     load_dataset_examples,
     load_pseudo_examples,
     normalisation,
-    pixel_labels,
-    project_frames,
-    split_frames,
 )
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet
-
-SQUEEZESEG_WEIGHTS = (1.0, 4.0, 10.0, 20.0)
-"""The authors' class weights on the SqueezeSeg data (background, car, pedestrian, cyclist)."""
-
-
-@dataclass
-class TrainConfig:
-    """Everything a training run uses; stored in the checkpoint's meta."""
-
-    view: str = "kitti-tracking"
-    preset: str = "dblidarnet"
-    epochs: int = 10
-    steps: int | None = None            # stop after this many optimiser steps in total
-    max_minutes: float | None = None    # stop (after a checkpoint) after this much wall time
-    batch_size: int = 2
-    lr: float = 1e-4
-    l2: float = 5e-4
-    class_weights: str = "inverse-sqrt"  # inverse-sqrt | median-freq | squeezeseg | none | "1,4,10,20"
-    crop_width: int | None = None
-    object_crop_prob: float = 0.5
-    flip: bool = True
-    dropout: float = 0.2
-    max_frames: int | None = None
-    val_fraction: float = 0.1
-    max_val_frames: int | None = 64
-    seed: int = 0
-    checkpoint_every: int = 200         # steps
-    val_every: int | None = None        # steps between extra validations (besides each epoch end)
-    lr_drop_at: float | None = None     # fraction of the run (steps, or max_minutes) after which
-    lr_drop_factor: float = 0.1         # the learning rate is multiplied by lr_drop_factor
-    threads: int | None = None
-    device: str | None = None
-    augment: bool = False               # sensor augmentation of every training image (``augment``)
-    real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
-    yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
-    real_masks: float = 0.0             # chance a simulated image takes a real scan's empty pixels
-    weight_ema: float = 0.0             # decay of an exponential moving average of the weights
-                                        # (validated and kept as the best model); 0: off
-    teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (record only)
-    teacher_agree: str | None = None    # DBLiDARNet checkpoint: fit pseudo-labels only where it agrees
-    distill: str | None = None          # DBLiDARNet checkpoint whose outputs on simulated items anchor
-    distill_weight: float = 1.0         # the student (KL term of that weight; Learning without Forgetting)
-
-
-def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:
-    """Per-class loss weights from a spec and the training pixels' class frequencies.
-
-    inverse-sqrt  sqrt(f_0 / f_c) (background 1; rarer classes heavier)
-    median-freq   median(f) / f_c (Eigen & Fergus), normalised so background is 1
-    squeezeseg    the authors' [1, 4, 10, 20] (4 classes only)
-    none          all 1
-    "a,b,c,d"     explicit weights
-    A class absent from the training frames gets the largest weight of the others.
-    """
-    c = len(freq)
-    spec = spec.strip().lower()
-    if spec == "none":
-        return np.ones(c)
-    if spec == "squeezeseg":
-        if c != 4:
-            raise DtsbenchError(f"class weights 'squeezeseg' are for 4 classes, the data has {c}")
-        return np.asarray(SQUEEZESEG_WEIGHTS)
-    if "," in spec or spec.replace(".", "", 1).isdigit():
-        try:
-            w = np.asarray([float(x) for x in spec.split(",")])
-        except ValueError:
-            raise DtsbenchError(f"bad class weights {spec!r}: give numbers separated by commas") from None
-        if len(w) != c:
-            raise DtsbenchError(f"class weights {spec!r} give {len(w)} values, the data has {c} classes")
-        return w
-    present = freq > 0
-    if not present.any():
-        return np.ones(c)
-    w = np.zeros(c)
-    if spec == "inverse-sqrt":
-        ref = freq[0] if freq[0] > 0 else freq[present].max()
-        w[present] = np.sqrt(ref / freq[present])
-    elif spec == "median-freq":
-        w[present] = np.median(freq[present]) / freq[present]
-        w /= w[0] if w[0] > 0 else 1.0
-    else:
-        raise DtsbenchError(
-            f"unknown class weights {spec!r}; use inverse-sqrt, median-freq, squeezeseg, none or a,b,c,d"
-        )
-    w[~present] = w[present].max()
-    return w
-
-
-def iou_from_confusion(conf: np.ndarray) -> np.ndarray:
-    """Per-class IoU of a (C, C) count matrix (the scorer's ``ConfusionMatrix.compute``)."""
-    from dtsbench.metrics.confusion import ConfusionMatrix
-
-    return ConfusionMatrix(len(conf), conf).compute()
-
-
-def object_miou(iou: np.ndarray) -> float:
-    """What validation maximises: the mean IoU over the object classes (1..; all classes if there
-    is only one) that are present, 0 when none is."""
-    scored = np.asarray(iou)[1:] if len(iou) > 1 else np.asarray(iou)
-    return float(np.nanmean(scored)) if np.isfinite(scored).any() else 0.0
-
-
-def conv_weight_l2(model) -> "torch.Tensor":
-    """sum(w^2) / 2 over the convolution weights (not biases, not BatchNorm)."""
-    import torch
-    from torch import nn
-
-    total = torch.zeros((), device=next(model.parameters()).device)
-    for mod in model.modules():
-        if isinstance(mod, (nn.Conv2d, nn.ConvTranspose2d)):
-            total = total + mod.weight.pow(2).sum() / 2
-    return total
-
-
-def weighted_loss(logits, target, weights):
-    """Weighted softmax cross-entropy, mean over the weight of the scored pixels (0 if none)."""
-    import torch.nn.functional as F
-
-    valid = target >= 0
-    if not bool(valid.any()):
-        return logits.sum() * 0.0
-    t = target.clamp_min(0)
-    ce = F.cross_entropy(logits, t, reduction="none")
-    w = weights[t] * valid
-    return (ce * w).sum() / w.sum().clamp_min(1e-12)
-
-
-def distill_loss(logits, anchor_logits, mask):
-    """Mean over the ``mask``ed pixels of KL(softmax(anchor) || softmax(student)) (0 if none)."""
-    import torch.nn.functional as F
-
-    if not bool(mask.any()):
-        return logits.sum() * 0.0
-    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none",
-                  log_target=True).sum(1)
-    return (kl * mask).sum() / mask.sum()
+from dtsbench.training.losses import class_weights, conv_weight_l2, distill_loss
 
 
 def load_anchor(path, view, nc: int, norm: dict, device):
-    """The frozen network of ``--distill`` and the per-channel map from the student's normalised
-    input to its own: (model, scale, shift), input_anchor = input * scale + shift."""
+    """The frozen network of ``TrainConfig.distill`` and the per-channel map from the student's
+    normalised input to its own: (model, scale, shift), input_anchor = input * scale + shift."""
     import torch
 
     from dtsbench.segmenters import checkpoint as ckpt
@@ -210,35 +73,6 @@ def load_anchor(path, view, nc: int, norm: dict, device):
     scale = torch.tensor(ss / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
     shift = torch.tensor((ms - ma) / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
     return model, scale, shift
-
-
-def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
-    """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
-    full width, the model in eval mode (restored afterwards)."""
-    import torch
-
-    mean = torch.tensor(norm["mean"], dtype=torch.float32)
-    std = torch.tensor(norm["std"], dtype=torch.float32)
-    was_training = model.training
-    model.eval()
-    try:
-        with torch.inference_mode():
-            for s in range(0, len(ex), batch):
-                img = (torch.from_numpy(ex.images[s:s + batch]) - mean) / std
-                x = img.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last).to(device)
-                yield model(x).float().cpu().numpy(), ex.labels[s:s + batch].astype(np.int64)
-    finally:
-        model.train(was_training)
-
-
-def evaluate_examples(model, ex: Examples, norm: dict, num_classes: int, device, batch: int = 2):
-    """Pixel confusion matrix (C, C), rows = truth, over a set of examples at full width."""
-    from dtsbench.metrics.confusion import ConfusionMatrix
-
-    cm = ConfusionMatrix(num_classes)
-    for logits, lab in example_logits(model, ex, norm, device, batch):
-        cm.update(lab, logits.argmax(1))
-    return cm.matrix
 
 
 def _rng_state(rng: np.random.Generator) -> dict:
@@ -262,8 +96,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     ``out``       the working checkpoint (float32 + optimiser state), written every
                   ``checkpoint_every`` steps and at every epoch end; ``--resume`` reads it.
     ``best_out``  a half-precision, optimiser-free copy of the best-validating model (by mean
-                  IoU over the classes other than 0), rewritten whenever validation improves.
-    ``pseudo_ex`` teacher-labelled examples of unlabelled scans (``dtsbench.pseudo_labels``),
+                  IoU over the scored classes), rewritten whenever validation improves.
+    ``pseudo_ex`` teacher-labelled examples of unlabelled scans (``pseudo_labels``),
                   mixed into every epoch with a share ``cfg.real_share`` of the items;
                   ``pseudo_val`` held-out ones: their agreement with the teacher is validated
                   beside ``val_ex``, and the best model is the best mean of the two mIoUs.
@@ -271,17 +105,18 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     import torch
     from tqdm import tqdm
 
+    from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
     from dtsbench.projection import get_view
     from dtsbench.segmenters import checkpoint as ckpt
     from dtsbench.segmenters.dblidarnet_net import PRESETS, DBLiDARNet
+    from dtsbench.training.distributed import DistContext
 
+    check(cfg)
     if len(train_ex) == 0:
         raise DtsbenchError("no training frames")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    # under torchrun: one of WORLD_SIZE processes (dtsbench.distributed); else a plain run
-    from dtsbench.distributed import DistContext
-
+    # under torchrun: one of WORLD_SIZE processes (distributed.py); else a plain run
     dist_ctx = DistContext.from_env(cfg.device)
     if not dist_ctx.is_main:  # rank 0 logs and writes checkpoints
         log, progress = (lambda _m: None), False
@@ -339,8 +174,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     # average (BatchNorm statistics included) is what is validated and kept as the best model
     ema = None
     if cfg.weight_ema > 0:
-        if not 0.0 < cfg.weight_ema < 1.0:
-            raise DtsbenchError(f"--weight-ema must be a decay in (0, 1), got {cfg.weight_ema}")
         import copy
 
         ema = copy.deepcopy(model).eval()
@@ -352,8 +185,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     w_t = torch.tensor(weights, dtype=torch.float32, device=device)
     anchor = None
     if cfg.distill:
-        if cfg.distill_weight <= 0:
-            raise DtsbenchError(f"--distill-weight must be > 0, got {cfg.distill_weight}")
         anchor = load_anchor(Path(cfg.distill), view, nc, norm, device)
     batcher = Batcher(train_ex, norm, cfg, rng, pseudo=pseudo_ex)
     n_items = len(train_ex)
@@ -391,23 +222,28 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                   extra=None if ema is None else {"ema_state_dict": {
                       k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
 
+    scored = scored_classes(classes)
+
     def score(ex: Examples) -> tuple[dict, float]:
-        iou = iou_from_confusion(evaluate_examples(scored_model, ex, norm, nc, device))
+        """Per-class IoU and the mean over the scored classes present (NaN: none is)."""
+        cm = ConfusionMatrix(nc)
+        for logits, lab in example_logits(scored_model, ex, norm, device):
+            cm.update(lab, logits.argmax(1))
+        iou = cm.compute()
         per = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4)) for c in range(nc)}
-        return per, object_miou(iou)
+        return per, cm.miou(scored)
 
     def validate() -> dict:
         nonlocal best
         rec: dict = {"epoch": epoch, "step": step, "minutes": round((time.monotonic() - t0) / 60, 2)}
         scores = []
-        if len(val_ex):
-            rec["val_iou"], miou = score(val_ex)
-            rec["val_miou"] = round(miou, 4)
-            scores.append(miou)
-        if pseudo_val is not None and len(pseudo_val):
-            rec["val_pseudo_iou"], pmiou = score(pseudo_val)
-            rec["val_pseudo_miou"] = round(pmiou, 4)
-            scores.append(pmiou)
+        for key, ex in (("val", val_ex), ("val_pseudo", pseudo_val)):
+            if ex is None or not len(ex):
+                continue
+            rec[f"{key}_iou"], miou = score(ex)
+            rec[f"{key}_miou"] = None if math.isnan(miou) else round(miou, 4)
+            if not math.isnan(miou):
+                scores.append(miou)
         if scores:
             miou = float(np.mean(scores))
             if miou > best:
@@ -523,12 +359,12 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
                      best_out: Path | None = None, resume: Path | None = None,
                      progress: bool = False, log: Callable[[str], None] = print,
                      record: "dict | Sequence[dict] | None" = None, unlabelled: Sequence = ()) -> dict:
-    """Open one or several data sets with ``dtsbench.open_dataset``, project their frames, and train.
+    """Open one or several data sets (``dtsbench.datasets.base.open_dataset``), project their frames, and train.
 
     Several data sets (e.g. two simulated benchmarks' train splits) are mixed: their training and
     validation frames are pooled; they must share a class set. ``record`` is one dict per data set.
     """
-    from dtsbench import open_dataset
+    from dtsbench.datasets.base import open_dataset
     from dtsbench.projection import get_view
 
     datas = [data] if isinstance(data, (str, os.PathLike)) else list(data)
@@ -581,9 +417,3 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
                                 f"is in {class_set.name!r}")
     return train(train_ex, val_ex, class_set, cfg, out, best_out=best_out, resume=resume,
                  data_record=rec, progress=progress, log=log, pseudo_ex=pseudo_ex, pseudo_val=pseudo_val)
-
-
-if __name__ == "__main__":  # python -m dtsbench.train ARGS == dtsbench train ARGS (torchrun -m dtsbench.train)
-    from dtsbench.cli import main as _main
-
-    sys.exit(_main(["train", *sys.argv[1:]]))

@@ -10,8 +10,9 @@ probabilities (and the Bayes filter over them) change consistently, and nothing 
 knows about it.
 
 ``fit_offsets`` chooses the offsets by coordinate ascent on a grid, maximising the mean IoU over
-the object classes (background's offset stays 0: only differences matter) of the pixels of
-validation frames, never test frames. The mean IoU it returns never falls below the start's:
+the scored classes (``dtsbench.metrics.confusion.scored_classes``: all but background, whose
+offset stays 0: only differences matter) of the pixels of validation frames, never test frames.
+``dtsbench calibrate`` runs it on an embedded benchmark's validation frames. The mean IoU it returns never falls below the start's:
 a step is taken only when it raises the score.
 """
 from __future__ import annotations
@@ -40,7 +41,7 @@ class Fit:
 
 def scored_pixels(model, ex, norm: dict, device, batch: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """(logits (P, C) float32, labels (P,) int64) of every scored pixel of the examples."""
-    from dtsbench.train import example_logits
+    from dtsbench.training.data import example_logits
 
     zs, ys = [], []
     for logits, lab in example_logits(model, ex, norm, device, batch):
@@ -72,6 +73,14 @@ def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | Non
         ok = labels >= 0
         labels, pred, weights = labels[ok], pred[ok], weights[ok]
     return iou_of(np.bincount(labels * c + pred, weights=weights, minlength=c * c)[: c * c].reshape(c, c))
+
+
+def _mean_iou(iou: np.ndarray, scored: "tuple[int, ...]") -> float:
+    """The mean of the ``scored`` classes' IoUs that are present (not NaN), as
+    ``ConfusionMatrix.miou`` takes it (here of weighted counts too); NaN when none is."""
+    v = np.asarray(iou, np.float64)[list(scored)]
+    v = v[~np.isnan(v)]
+    return float(v.mean()) if v.size else float("nan")
 
 
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -113,10 +122,12 @@ def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.nda
 
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None = None,
-                rounds: int = 4, weights: np.ndarray | None = None) -> Fit:
-    """Offsets b (b[0] = 0) maximising the mean IoU over classes 1.. of argmax(logits + b).
+                rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:
+    """Offsets b (b[0] = 0) maximising the mean IoU over the ``scored`` classes of argmax(logits + b).
 
-    Coordinate ascent: each round tries, for every object class in turn, every value of ``grid``
+    ``scored``: the class ids of the mean (``scored_classes`` of the checkpoint's class set;
+    default 1.., every class but background at 0). Coordinate ascent: each round tries, for every
+    class but 0 in turn, every value of ``grid``
     (default -3 ... 3 in steps of 0.1, in logits) with the other offsets held, and keeps the best
     if it beats the current score (ties keep the current value, so zero offsets stay zero when
     nothing helps). Stops after ``rounds`` rounds or a round without a change. While one class's
@@ -124,8 +135,6 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
     comparison per pixel rather than an arg-max over all classes. ``weights`` (per pixel, e.g.
     ``mix_weights``) makes every IoU, the start's and the result's included, a weighted one.
     """
-    from dtsbench.train import object_miou as _score
-
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
@@ -140,9 +149,10 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
     if grid is None:
         grid = np.round(np.arange(-30, 31) * 0.1, 6)
     c = logits.shape[1]
+    scored = tuple(range(1, c)) if scored is None else tuple(scored)
     b = np.zeros(c)
     iou0 = iou_at(logits, labels, b, weights)
-    best = _score(iou0)
+    best = _mean_iou(iou0, scored)
     start = best
     done = 0
     for done in range(1, rounds + 1):
@@ -153,7 +163,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
             for g in grid:
                 if g == keep:
                     continue
-                s = _score(_iou_trying(logits, labels, k, g, other, top, weights))
+                s = _mean_iou(_iou_trying(logits, labels, k, g, other, top, weights), scored)
                 if s > best + 1e-12:
                     best, b[k], changed = s, g, True
         if not changed:

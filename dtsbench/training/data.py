@@ -1,4 +1,4 @@
-"""The frames a training run learns from, as range-image examples (used by ``dtsbench.train``).
+"""The frames a training run learns from, as range-image examples, and how a model reads them.
 
 - ``Examples``: projected frames (images, per-pixel labels, where each came from);
 - a data set's labelled frames, split into training frames and a held-out tail per sequence
@@ -6,7 +6,9 @@
 - unlabelled real scans labelled by a teacher, at several yaw angles (``load_pseudo_examples``);
 - the input normalisation and class frequencies computed from the training frames;
 - batches of random crops, mirrored and sensor-randomised (``augment``, ``Batcher``), with a
-  share of pseudo-labelled real images.
+  share of pseudo-labelled real images;
+- a model's logits over a set of examples at full width (``example_logits``: validation and
+  calibration read them).
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from dtsbench.errors import DtsbenchError
 from dtsbench.labels import IGNORE
 
 if TYPE_CHECKING:
-    from dtsbench.train import TrainConfig
+    from dtsbench.training.config import TrainConfig
 
 
 @dataclass
@@ -133,9 +135,9 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
     """An embedded benchmark's validation frames, projected to ``view``: its ``val`` split where it
     has one, else the validation tail of its TRAIN split (the frames ``dtsbench train --benchmark``
     validates on); never its test split. ``split="train"`` asks for the tail even where a val
-    split exists (how the earlier calibrations were fitted). All frames by default, else at most
+    split exists. All frames by default, else at most
     ``max_val_frames``, evenly spaced."""
-    from dtsbench import open_dataset
+    from dtsbench.datasets.base import open_dataset
     from dtsbench.sim.benchmark import benchmark_path
 
     split = split or validation_split_name(benchmark)
@@ -205,18 +207,17 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
     ``coverage="full"`` runs the network on (the scan turned to 8 directions 45 degrees apart for
     a 90-degree view; ``held_out_yaws``); the others are projected at ``cfg.yaw_views`` yaw angles.
     """
-    from dtsbench.pseudo_labels import agreed, teacher_frames, yaw_views
+    from dtsbench.training.pseudo_labels import teacher_frames, yaw_views
 
     seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
     frames = []
     for data in unlabelled:
-        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress,
-                                  agree=cfg.teacher_agree, threads=cfg.threads))
+        got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress))
         if not got:
             raise DtsbenchError(f"{data}: no unlabelled scans to pseudo-label (frames with ground "
                                 f"truth are never fitted)")
         frames.append(got)
-    train_fr, val_fr, labelled_before = [], [], 0
+    train_fr, val_fr = [], []
     for got in frames:
         by_seq: dict[str, list] = {}
         for fr in got:
@@ -225,26 +226,19 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
             if len(seq) > 1:
                 val_fr.append(seq[-1])    # held out with the teacher's own labels
                 seq = seq[:-1]
-            labelled_before += sum(int((fr.labels >= 0).sum()) for fr in seq)
-            train_fr += [agreed(fr) for fr in seq]
+            train_fr += seq
     yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
     train_ex = project_frames(yaw_views(train_fr, yaws), view)
     val_ex = project_frames(yaw_views(val_fr, held_out_yaws(view)), view)
     labelled = train_ex.labels[train_ex.labels >= 0]
     record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
-              **({"teacher_agree": str(cfg.teacher_agree)} if cfg.teacher_agree else {}),
               "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
               "held_out_yaw_views": len(held_out_yaws(view)),
               "images": len(train_ex),
               "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
                                        / max(labelled.size, 1)).round(4).tolist()}
-    if cfg.teacher_agree:
-        kept = sum(int((f.labels >= 0).sum()) for f in train_fr)
-        record["agreed_point_share"] = round(kept / max(labelled_before, 1), 4)  # of the teacher's labels
     log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
-        f"teacher {cfg.teacher}" + (f", kept where {cfg.teacher_agree} agrees "
-                                    f"({record['agreed_point_share']:.1%} of the points)"
-                                    if cfg.teacher_agree else ""))
+        f"teacher {cfg.teacher}")
     return train_ex, val_ex, record
 
 
@@ -330,7 +324,7 @@ class Batcher:
         # the real sensor's pattern of missing returns (``real_mask``): the empty pixels of the
         # pseudo-labelled real projections (never of the held-out scans)
         self.masks = None
-        if getattr(cfg, "real_masks", 0.0) > 0 and pseudo is not None and len(pseudo):
+        if cfg.real_masks > 0 and pseudo is not None and len(pseudo):
             self.masks = pseudo.images[..., 4] <= 0
 
     def epoch_order(self) -> np.ndarray:
@@ -370,3 +364,22 @@ class Batcher:
     def batch(self, idx: Sequence[int]):
         items = [self.item(int(i)) for i in idx]
         return np.stack([a for a, _ in items]), np.stack([b for _, b in items])
+
+
+def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
+    """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
+    full width, the model in eval mode (restored afterwards)."""
+    import torch
+
+    mean = torch.tensor(norm["mean"], dtype=torch.float32)
+    std = torch.tensor(norm["std"], dtype=torch.float32)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            for s in range(0, len(ex), batch):
+                img = (torch.from_numpy(ex.images[s:s + batch]) - mean) / std
+                x = img.permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last).to(device)
+                yield model(x).float().cpu().numpy(), ex.labels[s:s + batch].astype(np.int64)
+    finally:
+        model.train(was_training)

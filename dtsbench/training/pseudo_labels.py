@@ -1,20 +1,13 @@
 """Pseudo-labels for unlabelled scans: a teacher agent (segmenter + temporal fuser) labels them.
 
 Every user has unlabelled scans of their own sensor; a training-free teacher (by default the
-projection baseline with the Bayes filter over time, ``--teacher projection --teacher-fuser
-bayes``) labels them, and DBLiDARNet is fine-tuned on those labels beside the simulator's exact
-ones (``dtsbench train --unlabelled DATA``). The teacher streams through every scan of a
+projection baseline with the Bayes filter over time: ``TrainConfig.teacher`` "projection+bayes")
+labels them, and DBLiDARNet is fine-tuned on those labels beside the simulator's exact ones
+(``dtsbench train --unlabelled DATA``). The teacher streams through every scan of a
 sequence in order (a fuser needs all of them), and its fused labels become the targets of the
 scans **without** ground truth only: frames that have labels are a user's checking frames and are
 never fitted. A point whose fused probability of its arg-max class is below ``min_confidence``
 gets IGNORE (no loss).
-
-With ``agree`` (a DBLiDARNet checkpoint, ``dtsbench train --teacher-agree WEIGHTS``) a second
-labeller runs beside the teacher: that network with the same fuser, over the whole turn. Its
-labels are kept with each frame, and ``agreed`` sets IGNORE wherever the two differ, so training
-fits only the points both call the same class; where they differ nothing is taught either way.
-On the unlabelled SemanticKITTI scans it mostly drops the teacher's pedestrian labels on real
-clutter, which the real-adapted network calls background (docs/training.md).
 
 Each pseudo-labelled scan is projected at several yaw angles (``yaw_views``): the front view of a
 rotated scan is a real view of another part of the same street, so 12 real scans give about a
@@ -40,65 +33,41 @@ class PseudoFrame:
     labels: np.ndarray
     origin: tuple[str, int]
     confidence: np.ndarray = field(repr=False, default=None)
-    second: np.ndarray | None = field(repr=False, default=None)   # the agreeing network's labels
-
-
-def agreed(fr: PseudoFrame) -> PseudoFrame:
-    """The frame with IGNORE wherever the agreeing network's labels differ from the teacher's."""
-    if fr.second is None:
-        return fr
-    lab = fr.labels.copy()
-    lab[fr.second != fr.labels] = IGNORE
-    return PseudoFrame(fr.points, lab, fr.origin, fr.confidence, fr.second)
 
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
                    min_confidence: float = 0.6, format: str | None = None,
-                   progress: bool = False, agree: "str | os.PathLike[str] | None" = None,
-                   threads: int | None = None) -> Iterator[PseudoFrame]:
+                   progress: bool = False) -> Iterator[PseudoFrame]:
     """Stream a data set through the teacher agent; yield the frames without ground truth, labelled.
 
     Class set: the teacher's (the paper's objects set for the projection baseline). The data set's
     own labels, where present, are never read into the result: those frames are skipped.
-    ``agree``: a DBLiDARNet checkpoint whose labels (with the same fuser, ``coverage="full"``,
-    ``threads`` torch threads) are kept as each frame's ``second`` (see ``agreed``).
     """
     from tqdm import tqdm
 
-    from dtsbench import open_dataset
     from dtsbench.agent import build_agent
+    from dtsbench.datasets.base import open_dataset
 
-    def objects_agent(name: str, what: str, **opts):
-        agent = build_agent(name, [fuser], segmenter_opts=opts or None)
-        classes = getattr(agent.segmenter, "classes", OBJECTS)
-        if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
-            raise DtsbenchError(f"{what} predicts {classes}; pseudo-labels need the objects set")
-        return agent
-
-    agent = objects_agent(teacher, f"teacher {teacher!r}")
-    second = None if agree is None else objects_agent(
-        "dblidarnet", f"--teacher-agree {agree}", weights=os.fspath(agree), coverage="full",
-        **({"threads": threads} if threads else {}))
+    agent = build_agent(teacher, [fuser])
+    classes = getattr(agent.segmenter, "classes", OBJECTS)
+    if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
+        raise DtsbenchError(f"teacher {teacher!r} predicts {classes}; pseudo-labels need the objects set")
     ds = open_dataset(data, format=format, classes="objects" if format != "folder" else None)
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:
         seq = ds.sequence(seq_id)
         agent.reset()
-        if second is not None:
-            second.reset()
         for i in tqdm(range(len(seq)), desc=f"teacher on {name}/{seq_id}", disable=not progress,
                       leave=False):
             fr = seq.frame(i)
-            step = agent.step(fr.scan)
-            other = second.step(fr.scan) if second is not None else None   # every scan: fusers need them
+            step = agent.step(fr.scan)    # every scan: the fuser needs all of them
             if fr.labels is not None:
                 continue                  # a labelled frame: for checking, never for fitting
             fused = step.fused[fuser]
             lab = fused.argmax(axis=1).astype(np.int8)
             conf = fused.max(axis=1)
             lab[conf < min_confidence] = IGNORE
-            sec = other.fused[fuser].argmax(axis=1).astype(np.int8) if other is not None else None
-            yield PseudoFrame(fr.scan.points, lab, (f"{name}/{seq_id}", int(fr.scan.frame)), conf, sec)
+            yield PseudoFrame(fr.scan.points, lab, (f"{name}/{seq_id}", int(fr.scan.frame)), conf)
 
 
 def rotate_yaw(points: np.ndarray, yaw_deg: float) -> np.ndarray:
@@ -112,7 +81,7 @@ def rotate_yaw(points: np.ndarray, yaw_deg: float) -> np.ndarray:
 
 
 def yaw_views(frames, yaws_deg) -> Iterator[tuple[np.ndarray, np.ndarray, tuple[str, int]]]:
-    """(points, labels, origin) triples for ``train.project_frames``: every frame at every yaw."""
+    """(points, labels, origin) triples for ``data.project_frames``: every frame at every yaw."""
     for fr in frames:
         for yaw in yaws_deg:
             pts = fr.points if yaw == 0 else rotate_yaw(fr.points, float(yaw))

@@ -1,8 +1,8 @@
 """``dtsbench train`` under ``torchrun``: data-parallel training with torch.distributed (DDP).
 
-``torchrun --nproc_per_node N -m dtsbench.train ARGS`` (ARGS those of ``dtsbench train``) starts N
-processes; each finds RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR in its environment and
-``dtsbench.train.train`` then trains one model together with the others:
+``torchrun --nproc-per-node N -m dtsbench.cli train ARGS`` (ARGS those of ``dtsbench train``)
+starts N processes; each finds RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR in its environment
+and ``dtsbench.training.trainer.train`` then trains one model together with the others:
 
 - the backend is gloo on the CPU, nccl on CUDA (one GPU per process: ``cuda:LOCAL_RANK``);
 - every process draws the same global batch from the same seed (order, crops, augmentation)
@@ -91,14 +91,14 @@ class DistContext:
     def weighted_loss(self, logits, target, weights):
         """(loss to back-propagate, the global batch's loss value as a float).
 
-        Single process: ``dtsbench.train.weighted_loss``. Distributed: this share's weighted
+        Single process: ``losses.weighted_loss``. Distributed: this share's weighted
         cross-entropy sum over the global weight sum, times world."""
         import torch
         import torch.distributed as dist
         import torch.nn.functional as F
 
         if not self.active:
-            from dtsbench.train import weighted_loss
+            from dtsbench.training.losses import weighted_loss
 
             loss = weighted_loss(logits, target, weights)
             return loss, float(loss.detach())

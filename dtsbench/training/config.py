@@ -1,0 +1,203 @@
+"""What a training run uses (``TrainConfig``), read from YAML data and ``KEY=VALUE`` settings, and checked.
+
+``TrainConfig`` holds every choice of a run; the checkpoint's meta stores it. ``dtsbench train``
+builds one from these defaults, a ``--config FILE.yaml`` (a mapping of field names to values),
+``--set KEY=VALUE`` items (each value a YAML scalar, ``dtsbench.plugins.parse_value``) and its own
+options, each overriding the ones before (``from_values``). ``check`` refuses a value outside its
+range in one line that names the field as the user gave it, before any data is read.
+"""
+from __future__ import annotations
+
+import os
+import typing
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from dtsbench.errors import DtsbenchError
+
+NAMED_CLASS_WEIGHTS = ("inverse-sqrt", "median-freq", "squeezeseg", "none")
+PATH_FIELDS = ("distill",)
+"""Fields that name a file: in a config file, relative to the file's folder."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run uses; stored in the checkpoint's meta."""
+
+    view: str = "kitti-tracking"        # squeezeseg (64x512), kitti-tracking (64x324), full (64x2048)
+    preset: str = "dblidarnet"          # architecture, or a Table III ablation (segmenters.dblidarnet_net.PRESETS)
+    epochs: int = 10
+    steps: int | None = None            # stop after this many optimiser steps in total
+    max_minutes: float | None = None    # stop (after a checkpoint) after this much wall time
+    batch_size: int = 2
+    lr: float = 1e-4                    # Adam
+    l2: float = 5e-4                    # factor of sum(w^2)/2 over the convolution weights
+    class_weights: str = "inverse-sqrt"  # inverse-sqrt | median-freq | squeezeseg | none | "1,4,10,20"
+    crop_width: int | None = None       # random horizontal crops this wide (None: whole images)
+    object_crop_prob: float = 0.5       # chance a crop is centred on an object pixel
+    flip: bool = True                   # random left-right mirroring
+    dropout: float = 0.2                # after each dense layer
+    max_frames: int | None = None       # at most this many training frames, evenly spaced
+    val_fraction: float = 0.1           # tail of each sequence held out for validation
+    max_val_frames: int | None = 64
+    seed: int = 0
+    checkpoint_every: int = 200         # steps
+    val_every: int | None = None        # steps between extra validations (besides each epoch end)
+    lr_drop_at: float | None = None     # fraction of the run (steps, or max_minutes) after which
+    lr_drop_factor: float = 0.1         # the learning rate is multiplied by lr_drop_factor
+    threads: int | None = None          # torch CPU threads
+    device: str | None = None           # cpu, cuda, cuda:N (None: cuda if present)
+    augment: bool = True                # sensor augmentation of every training image (data.augment)
+    real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
+    yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
+    real_masks: float = 0.0             # chance a simulated image takes a real scan's empty pixels
+    weight_ema: float = 0.0             # decay of an exponential moving average of the weights
+                                        # (validated and kept as the best model); 0: off
+    teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (projection+bayes
+                                        # when unlabelled scans are given)
+    distill: str | None = None          # DBLiDARNet checkpoint whose outputs on simulated items anchor
+    distill_weight: float = 1.0         # the student (KL term of that weight; Learning without Forgetting)
+
+
+FIELDS = tuple(f.name for f in fields(TrainConfig))
+_HINTS = typing.get_type_hints(TrainConfig)
+
+
+def _kind(name: str) -> tuple[type, bool]:
+    """(base type, whether None is allowed) of a field."""
+    hint = _HINTS[name]
+    args = typing.get_args(hint)
+    if type(None) in args:
+        return next(a for a in args if a is not type(None)), True
+    return hint, False
+
+
+_KIND_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
+def coerce(name: str, value: Any, where: str) -> Any:
+    """``value`` as field ``name`` holds it, or a one-line DtsbenchError naming ``where``."""
+    if name not in FIELDS:
+        raise DtsbenchError(f"{where}: unknown key {name!r}; known: {', '.join(FIELDS)}")
+    base, optional = _kind(name)
+    if value is None:
+        if optional:
+            return None
+    elif base is bool and isinstance(value, bool):
+        return value
+    elif base is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    elif base is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    elif base is float and isinstance(value, str):
+        try:
+            return float(value)   # YAML reads 1e-5 (no dot) as a string
+        except ValueError:
+            pass
+    elif base is str and isinstance(value, str):
+        return value
+    elif name == "class_weights" and isinstance(value, list) and value and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return ",".join(repr(float(v)) for v in value)
+    want = _KIND_WORDS[base] + (" or null" if optional else "")
+    raise DtsbenchError(f"{where}: {name} must be {want}, got {value!r}")
+
+
+def read_config_file(path: "str | os.PathLike[str]") -> dict[str, Any]:
+    """The mapping of a ``--config`` YAML file (field name -> value), unchecked but for the
+    relative paths of ``PATH_FIELDS``, which are made relative to the file's folder."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DtsbenchError(f"{path}: no such config file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DtsbenchError(f"{path}: cannot read the config file ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" (line {mark.line + 1})" if mark is not None else ""
+        raise DtsbenchError(f"{path}: not a YAML file{at}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):
+        raise DtsbenchError(f"{path}: a config file is a mapping of TrainConfig fields to values "
+                            f"(known: {', '.join(FIELDS)})")
+    for key in PATH_FIELDS:
+        value = data.get(key)
+        if isinstance(value, str) and value and not os.path.isabs(value):
+            data[key] = os.path.normpath(os.path.join(path.parent, value))
+    return data
+
+
+def parse_settings(items: "list[str] | None") -> list[tuple[str, Any, str]]:
+    """``["lr=1e-5", "flip=false"]`` -> (key, value, how it was given) triples."""
+    from dtsbench.plugins import parse_value
+
+    out = []
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise DtsbenchError(f"--set {item!r}: write it as KEY=VALUE (KEY one of {', '.join(FIELDS)})")
+        out.append((key.strip(), parse_value(value.strip()), f"--set {item}"))
+    return out
+
+
+def from_values(values: "list[tuple[str, Any, str]]") -> tuple[TrainConfig, dict[str, str]]:
+    """A TrainConfig from (key, value, where) triples in order (a later one overrides an earlier
+    one of the same key), and where each field given was given (for ``check``'s messages)."""
+    kw: dict[str, Any] = {}
+    where: dict[str, str] = {}
+    for key, value, src in values:
+        kw[key] = coerce(key, value, src)
+        where[key] = src
+    return TrainConfig(**kw), where
+
+
+def _at_least(lo: int):
+    return (lambda v: v >= lo), f"must be at least {lo}"
+
+
+RULES = {
+    **{name: _at_least(1) for name in ("epochs", "steps", "batch_size", "max_frames", "max_val_frames",
+                                       "checkpoint_every", "val_every", "threads", "yaw_views")},
+    "crop_width": _at_least(8),
+    "real_masks": (lambda v: 0.0 <= v <= 1.0, "must be a chance in [0, 1]"),
+    "weight_ema": (lambda v: 0.0 <= v < 1.0, "must be 0 (off) or a decay in (0, 1)"),
+    "distill_weight": (lambda v: v > 0, "must be > 0"),
+}
+"""field -> (whether a value other than None is acceptable, what is asked of it)."""
+
+
+def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConfig:
+    """``cfg`` if every value is in range, else a one-line DtsbenchError naming the first bad one,
+    after where it was given (``where``: an option, a ``--set`` item, a config file)."""
+    where = where or {}
+
+    def fail(name: str, rule: str):
+        given = f"{where[name]}: " if name in where else ""
+        raise DtsbenchError(f"{given}{name} = {getattr(cfg, name)!r} {rule}")
+
+    for name, (ok, rule) in RULES.items():
+        if getattr(cfg, name) is not None and not ok(getattr(cfg, name)):
+            fail(name, rule)
+    if isinstance(cfg.view, str):
+        from dtsbench.projection import VIEWS
+
+        if cfg.view not in VIEWS:
+            fail("view", f"is not a view; known: {', '.join(VIEWS)}")
+    from dtsbench.segmenters.dblidarnet_net import PRESETS
+
+    if cfg.preset not in PRESETS:
+        fail("preset", f"is not a preset; known: {', '.join(PRESETS)}")
+    spec = cfg.class_weights.strip().lower()
+    if spec not in NAMED_CLASS_WEIGHTS:
+        try:
+            [float(x) for x in spec.split(",")]
+        except ValueError:
+            fail("class_weights", f"is not one of {', '.join(NAMED_CLASS_WEIGHTS)} or numbers a,b,c,d")
+    return cfg
