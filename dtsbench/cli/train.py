@@ -123,5 +123,6 @@ def train(
 
     if os.environ.get("RANK", "0") != "0":  # under torchrun: rank 0 reports
         return
-    typer.echo(f"wrote {out} (step {meta['step']}, best validation mIoU {meta['best_val_miou']:.3f}; "
-               f"last {last.get('val_iou')})")
+    best = meta["best_val_miou"]
+    said = "no validation" if best is None else (f"best validation mIoU {best:.3f}; last {last.get('val_iou')}")
+    typer.echo(f"wrote {out} (step {meta['step']}, {said})")

@@ -8,6 +8,7 @@ range in one line that names the field as the user gave it, before any data is r
 """
 from __future__ import annotations
 
+import math
 import os
 import typing
 from dataclasses import dataclass, fields
@@ -162,13 +163,27 @@ def _at_least(lo: int):
     return (lambda v: v >= lo), f"must be at least {lo}"
 
 
+def _positive():
+    return (lambda v: math.isfinite(v) and v > 0), "must be a finite number > 0"
+
+
+def _share(hi: float = 1.0, open_end: bool = False):
+    return ((lambda v: 0.0 <= v < hi) if open_end else (lambda v: 0.0 <= v <= hi),
+            f"must be in [0, {hi:g}{')' if open_end else ']'}")
+
+
 RULES = {
     **{name: _at_least(1) for name in ("epochs", "steps", "batch_size", "max_frames", "max_val_frames",
                                        "checkpoint_every", "val_every", "threads", "yaw_views")},
     "crop_width": _at_least(8),
-    "real_masks": (lambda v: 0.0 <= v <= 1.0, "must be a chance in [0, 1]"),
-    "weight_ema": (lambda v: 0.0 <= v < 1.0, "must be 0 (off) or a decay in (0, 1)"),
-    "distill_weight": (lambda v: v > 0, "must be > 0"),
+    "seed": _at_least(0),
+    **{name: _positive() for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
+    # l2 and class weights of NaN or inf are caught by the first non-finite loss
+    "l2": ((lambda v: not v < 0), "must not be negative"),
+    **{name: _share() for name in ("object_crop_prob", "lr_drop_at", "real_masks")},
+    **{name: _share(open_end=True) for name in ("dropout", "val_fraction")},
+    "real_share": _share(0.95),
+    "weight_ema": ((lambda v: 0.0 <= v < 1.0), "must be 0 (off) or a decay in (0, 1)"),
 }
 """field -> (whether a value other than None is acceptable, what is asked of it)."""
 
@@ -197,7 +212,9 @@ def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConf
     spec = cfg.class_weights.strip().lower()
     if spec not in NAMED_CLASS_WEIGHTS:
         try:
-            [float(x) for x in spec.split(",")]
+            numbers = [float(x) for x in spec.split(",")]
         except ValueError:
             fail("class_weights", f"is not one of {', '.join(NAMED_CLASS_WEIGHTS)} or numbers a,b,c,d")
+        if any(x < 0 for x in numbers):
+            fail("class_weights", "must not be negative")
     return cfg

@@ -114,6 +114,24 @@ class DistContext:
         loss = (ce * w).sum() / denom * self.world
         return loss, float(sums[0]) / denom
 
+    def all_ranks(self, flag: bool) -> bool:
+        """Whether ``flag`` holds in every process (itself in a plain run)."""
+        if not self.active:
+            return flag
+        import torch
+        import torch.distributed as dist
+
+        t = torch.tensor([0.0 if flag else 1.0], device=self._collective_device())
+        dist.all_reduce(t)
+        return float(t) == 0.0
+
+    def _collective_device(self):
+        """Where a collective's tensor lives: this process's GPU under nccl, else the CPU."""
+        import torch
+        import torch.distributed as dist
+
+        return torch.device("cuda", self.local_rank) if dist.get_backend() == "nccl" else torch.device("cpu")
+
     def close(self) -> None:
         if self.owns_group:
             import torch.distributed as dist

@@ -39,7 +39,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dtsbench.errors import DtsbenchError
+from dtsbench.errors import DtsbenchError, OutputError
 from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.training.config import TrainConfig, check
 from dtsbench.training.data import (
@@ -73,6 +73,28 @@ def load_anchor(path, view, nc: int, norm: dict, device):
     scale = torch.tensor(ss / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
     shift = torch.tensor((ms - ma) / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
     return model, scale, shift
+
+
+def write_checkpoint(path: Path, model, **kw) -> None:
+    """``checkpoint.save``, atomically; a write the system refuses (a full disk, no permission)
+    is one OutputError line, and the file that was at ``path`` stays as it was."""
+    import shutil
+
+    from dtsbench.segmenters import checkpoint as ckpt
+
+    try:
+        ckpt.save(path, model, **kw)
+        return
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+    except RuntimeError as exc:   # torch's own file writer reports a failed write so
+        try:
+            free = f", {shutil.disk_usage(Path(path).parent).free / 1e6:.0f} MB free there"
+        except OSError:
+            free = ""
+        reason = f"torch's writer failed ({(str(exc).strip().splitlines() or ['?'])[0][:80]}){free}"
+    kept = "the checkpoint that was there is kept" if Path(path).is_file() else "nothing was written"
+    raise OutputError(path, f"cannot be written: {reason}; {kept}")
 
 
 def _rng_state(rng: np.random.Generator) -> dict:
@@ -148,7 +170,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     model = model.to(device).to(memory_format=torch.channels_last)
     net = dist_ctx.wrap(model)  # model itself, or its DDP wrapper (global BatchNorm)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    step, epoch, best = 0, 0, -1.0
+    step, epoch = 0, 0
+    best: float | None = None    # the best validation score so far; None: no validation yet
     history: list[dict] = []
     if state is not None:
         if "optimizer" in state:
@@ -159,7 +182,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         if "optimizer" in state or cfg.teacher is None:
             step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
             history = list(state.get("meta", {}).get("history", []))
-            best = float(state.get("meta", {}).get("best_val_miou", -1.0))
+            recorded = state.get("meta", {}).get("best_val_miou")
+            best = None if recorded is None or recorded < 0 else float(recorded)
             if "rng" in prog:
                 _set_rng_state(rng, prog["rng"])
             log(f"resumed from {resume} at step {step}, epoch {epoch}"
@@ -213,14 +237,27 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         return {**meta_base, "history": history, "best_val_miou": best, "step": step, "epoch": epoch,
                 "steps_per_epoch": steps_per_epoch}
 
+    saved_at = [None]   # the step of this run's last working checkpoint
+
     def save_working():
         if not dist_ctx.is_main:
             return
-        ckpt.save(out, model, classes=classes, view=view, norm=norm, meta=meta(),
+        write_checkpoint(out, model, classes=classes, view=view, norm=norm, meta=meta(),
                   optimizer=opt.state_dict(),
                   progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)},
                   extra=None if ema is None else {"ema_state_dict": {
                       k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
+        saved_at[0] = step
+
+    def not_finite(value: float) -> DtsbenchError:
+        if saved_at[0] is not None:
+            kept = f"{out} keeps step {saved_at[0]}"
+        else:
+            kept = f"{out} is as it was" if Path(out).is_file() else f"nothing was written to {out}"
+        return DtsbenchError(
+            f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
+            f"that update; {kept} (causes: a learning rate too high for the data, NaN or inf weights "
+            "in the resumed checkpoint, l2 or class weights that are NaN or inf)")
 
     scored = scored_classes(classes)
 
@@ -246,7 +283,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 scores.append(miou)
         if scores:
             miou = float(np.mean(scores))
-            if miou > best:
+            if best is None or miou > best:
                 best = miou
                 rec["best"] = True
         return rec
@@ -277,7 +314,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             + (f" pseudo-label agreement {rec['val_pseudo_iou']}" if "val_pseudo_iou" in rec else ""))
         save_working()
         if rec.get("best") and best_out is not None and dist_ctx.is_main:
-            ckpt.save(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+            write_checkpoint(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(),
+                             half=True)
     stop_reason = "epochs done"
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
                disable=not progress, dynamic_ncols=True)
@@ -305,6 +343,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                         a_logits = anchor[0](x * anchor[1] + anchor[2])
                     loss = loss + cfg.distill_weight * distill_loss(logits, a_logits, (y >= 0) & sim.view(-1, 1, 1))
                 total = loss + cfg.l2 * conv_weight_l2(model)
+                if not dist_ctx.all_ranks(bool(torch.isfinite(total.detach()))):
+                    raise not_finite(float(total.detach()))
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 opt.step()
@@ -349,7 +389,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
     save_working()
     if best_out is not None and not Path(best_out).exists() and dist_ctx.is_main:
-        ckpt.save(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+        write_checkpoint(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     dist_ctx.close()
     return meta()
 
