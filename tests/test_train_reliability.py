@@ -127,3 +127,34 @@ def test_a_run_without_validation_says_so(data, tmp_path):
     p = train("--data", data, "--steps", "1", "--set", "val_fraction=0", "--out", tmp_path / "w.pt")
     assert p.returncode == 0, p.stderr[-2000:]
     assert "no validation" in p.stdout and "-1.000" not in p.stdout + p.stderr, p.stdout
+
+
+@pytest.mark.slow
+def test_a_resumed_run_is_the_uninterrupted_one_bit_for_bit(tmp_path_factory):
+    """--seed 3 --steps 8 in one go, against --steps 5 (and --steps 3) then --resume to 8: the same
+    loss at every step and the same weights, exactly. Dropout, crops, mirroring, sensor
+    augmentation, the epoch order and weight EMA all draw or keep state; with 4 steps an epoch,
+    step 3 and step 5 are stops in mid-epoch. (No lr_drop_at: it is a fraction of each run's
+    own --steps.)"""
+    from dtsbench.sim.writer import simulate
+
+    tmp = tmp_path_factory.mktemp("resume")
+    data = simulate(tmp / "data", sequences=1, frames=8, seed=7)
+    common = ("--data", data, "--seed", "3", "--set", "weight_ema=0.9")
+    whole = tmp / "whole.pt"
+    p = train(*common, "--steps", "8", "--out", whole)
+    assert p.returncode == 0, p.stderr[-2000:]
+    a = ckpt.load(whole)
+    assert a["progress"]["step"] == 8 and a["meta"]["steps_per_epoch"] == 4
+    for k in (3, 5):
+        part = tmp / f"part{k}.pt"
+        p = train(*common, "--steps", k, "--out", part)
+        assert p.returncode == 0, p.stderr[-2000:]
+        p = train(*common, "--steps", "8", "--resume", part, "--out", part)
+        assert p.returncode == 0, p.stderr[-2000:]
+        b = ckpt.load(part)
+        for entry in ("state_dict", "ema_state_dict"):
+            diff = [n for n, v in a[entry].items() if not torch.equal(v, b[entry][n])]
+            assert not diff, (k, entry, diff[:5])
+        assert b["progress"]["losses"] == a["progress"]["losses"], k
+        assert len(a["progress"]["losses"]) == 8

@@ -109,6 +109,34 @@ def _set_rng_state(rng: np.random.Generator, d: dict) -> None:
                                "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
 
 
+def random_states(cuda: bool) -> dict:
+    """Every random stream a step draws from besides the data's numpy Generator: torch's CPU
+    generator (dropout), each CUDA device's where the run is on CUDA, Python's ``random``."""
+    import random
+
+    import torch
+
+    out = {"torch_rng": torch.get_rng_state(), "python_rng": random.getstate()}
+    if cuda:
+        out["cuda_rng"] = torch.cuda.get_rng_state_all()
+    return out
+
+
+def set_random_states(prog: dict) -> None:
+    """Restore what ``random_states`` saved (the entries present)."""
+    import random
+
+    import torch
+
+    if "torch_rng" in prog:
+        torch.set_rng_state(prog["torch_rng"])
+    if "python_rng" in prog:
+        v, internal, gauss = prog["python_rng"]
+        random.setstate((v, tuple(internal), gauss))
+    if "cuda_rng" in prog and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(prog["cuda_rng"])
+
+
 def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainConfig, out: Path, *,
           best_out: Path | None = None, resume: Path | None = None, data_record: dict | None = None,
           progress: bool = False, log: Callable[[str], None] = print,
@@ -173,6 +201,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     step, epoch = 0, 0
     best: float | None = None    # the best validation score so far; None: no validation yet
     history: list[dict] = []
+    losses: list[float] = []     # every step's loss (the global batch's), kept in the working checkpoint
+    prog: dict = {}              # the resumed run's progress record
     if state is not None:
         if "optimizer" in state:
             opt.load_state_dict(state["optimizer"])
@@ -184,12 +214,14 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             history = list(state.get("meta", {}).get("history", []))
             recorded = state.get("meta", {}).get("best_val_miou")
             best = None if recorded is None or recorded < 0 else float(recorded)
+            losses = [float(x) for x in prog.get("losses", [])]
             if "rng" in prog:
                 _set_rng_state(rng, prog["rng"])
             log(f"resumed from {resume} at step {step}, epoch {epoch}"
                 + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
         else:
             # fine-tuning finished weights on new data: a new run, scored afresh from step 0
+            prog = {}
             log(f"fine-tuning {resume} (a new run; the checkpoint is recorded as 'init_from')")
             init_from = {"path": str(resume), "sha256": ckpt.sha256(resume),
                          "best_val_miou": state.get("meta", {}).get("best_val_miou"),
@@ -238,13 +270,20 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 "steps_per_epoch": steps_per_epoch}
 
     saved_at = [None]   # the step of this run's last working checkpoint
+    order: np.ndarray | None = None   # this epoch's order of items
 
     def save_working():
+        """The working checkpoint, with everything a resume needs to continue this run bit for
+        bit: the optimiser, every random stream, this epoch's order, the running loss."""
         if not dist_ctx.is_main:
             return
         write_checkpoint(out, model, classes=classes, view=view, norm=norm, meta=meta(),
                   optimizer=opt.state_dict(),
-                  progress={"step": step, "epoch": epoch, "rng": _rng_state(rng)},
+                  progress={"step": step, "epoch": epoch, "rng": _rng_state(rng),
+                            **random_states(device.type == "cuda"),
+                            **({} if order is None else {"order": torch.from_numpy(order.astype(np.int64)),
+                                                         "order_epoch": epoch}),
+                            "running": running, "lr_dropped": dropped[0], "losses": list(losses)},
                   extra=None if ema is None else {"ema_state_dict": {
                       k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
         saved_at[0] = step
@@ -292,7 +331,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     dropped = [False]
     if state is not None and cfg.lr_drop_at is not None and init_from is None:
         # a resumed run keeps its drop; a fine-tuning run starts at the full learning rate
-        dropped[0] = bool(state.get("meta", {}).get("lr_dropped", False))
+        dropped[0] = bool(prog.get("lr_dropped", state.get("meta", {}).get("lr_dropped", False)))
         if dropped[0]:
             for g in opt.param_groups:
                 g["lr"] = cfg.lr * cfg.lr_drop_factor
@@ -320,10 +359,15 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
                disable=not progress, dynamic_ncols=True)
     model.train()
-    running = None
+    running = prog.get("running")
+    # a run resumed mid-epoch goes on with that epoch's order; every stream continues where it was
+    resumed_order = None
+    if prog.get("order_epoch") == epoch and step > epoch * steps_per_epoch and "order" in prog:
+        resumed_order = prog["order"].numpy()
+    set_random_states(prog)
     try:
         while epoch < cfg.epochs and step < limit_steps:
-            order = batcher.epoch_order()
+            order, resumed_order = (batcher.epoch_order() if resumed_order is None else resumed_order), None
             # on resume mid-epoch, skip the batches this epoch already did
             start = (step - epoch * steps_per_epoch) * cfg.batch_size if step > epoch * steps_per_epoch else 0
             for b in range(start, len(order), cfg.batch_size):
@@ -356,6 +400,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                             else:
                                 e.copy_(v)
                 step += 1
+                losses.append(lv)
                 running = lv if running is None else 0.95 * running + 0.05 * lv
                 bar.update(1)
                 bar.set_postfix(loss=f"{running:.3f}", epoch=epoch)
