@@ -158,3 +158,13 @@ def test_a_resumed_run_is_the_uninterrupted_one_bit_for_bit(tmp_path_factory):
             assert not diff, (k, entry, diff[:5])
         assert b["progress"]["losses"] == a["progress"]["losses"], k
         assert len(a["progress"]["losses"]) == 8
+
+
+def test_the_help_says_how_to_train_on_several_gpus():
+    import os
+
+    p = subprocess.run([DTSBENCH, "train", "--help"], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "COLUMNS": "100"})
+    assert p.returncode == 0
+    text = " ".join(p.stdout.split())
+    assert "torchrun --nproc-per-node N -m dtsbench.cli train ARGS" in text, p.stdout

@@ -83,6 +83,9 @@ def train(
     ignored pixels are not scored. The last val_fraction of every sequence is held out and its
     pixel IoU per class reported after each epoch; an embedded benchmark with a val split of its
     own (sim-v2) validates on that split instead, on streets training never sees.
+
+    Several GPUs or processes: torchrun --nproc-per-node N -m dtsbench.cli train ARGS
+    (the same ARGS; --batch-size is the global batch; rank 0 writes the checkpoints).
     """
     from dtsbench.errors import DtsbenchError
     from dtsbench.training.config import check, from_values, parse_settings, read_config_file
