@@ -270,7 +270,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 "steps_per_epoch": steps_per_epoch}
 
     saved_at = [None]   # the step of this run's last working checkpoint
-    order: np.ndarray | None = None   # this epoch's order of items
+    order: np.ndarray | None = None   # the order of items of the epoch ``order_of``
+    order_of = epoch
 
     def save_working():
         """The working checkpoint, with everything a resume needs to continue this run bit for
@@ -282,7 +283,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                   progress={"step": step, "epoch": epoch, "rng": _rng_state(rng),
                             **random_states(device.type == "cuda"),
                             **({} if order is None else {"order": torch.from_numpy(order.astype(np.int64)),
-                                                         "order_epoch": epoch}),
+                                                         "order_epoch": order_of}),
                             "running": running, "lr_dropped": dropped[0], "losses": list(losses)},
                   extra=None if ema is None else {"ema_state_dict": {
                       k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
@@ -368,6 +369,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     try:
         while epoch < cfg.epochs and step < limit_steps:
             order, resumed_order = (batcher.epoch_order() if resumed_order is None else resumed_order), None
+            order_of = epoch
             # on resume mid-epoch, skip the batches this epoch already did
             start = (step - epoch * steps_per_epoch) * cfg.batch_size if step > epoch * steps_per_epoch else 0
             for b in range(start, len(order), cfg.batch_size):
@@ -452,6 +454,7 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
     from dtsbench.datasets.base import open_dataset
     from dtsbench.projection import get_view
 
+    check(cfg)
     datas = [data] if isinstance(data, (str, os.PathLike)) else list(data)
     records = ([record or {}] if record is None or isinstance(record, dict) else list(record))
     records += [{}] * (len(datas) - len(records))
