@@ -131,7 +131,7 @@ def make_case(kind: str, where: Path, rng: np.random.Generator) -> Path:
             junk = rng.choice(list("0123456789 .-e+naninf\nxyz"), int(rng.integers(10, 5000)))
             (folder / f"{k:06d}.pcd").write_text(
                 "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-                f"WIDTH 100\nHEIGHT 1\nPOINTS 100\nDATA ascii\n" + "".join(junk))
+                "WIDTH 100\nHEIGHT 1\nPOINTS 100\nDATA ascii\n" + "".join(junk))
         return folder
     folder = write_pcds(where / "case", scans, ascii=bool(rng.random() < 0.3))
     if kind == "pcd-bits":

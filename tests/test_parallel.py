@@ -1,4 +1,4 @@
-"""``evaluate --workers N`` on Ray (dtsbench.parallel): the records equal a serial run's, in the
+"""``evaluate --workers N`` on Ray (dtsbench.evaluation.cluster): the records equal a serial run's, in the
 same order; resume per finished sequence; a worker that dies is retried once, then the run stops
 naming the sequence with the finished ones kept; ``--workers 1`` starts no Ray at all."""
 from __future__ import annotations

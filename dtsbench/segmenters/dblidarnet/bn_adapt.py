@@ -14,7 +14,7 @@ does not depend on which sequences ran before it or on which worker ran it.
 
 Cost: one extra forward pass of the plain module per scan (the statistics pass) and a refold of
 the fast runners' weights. The statistics are those of the whole range image, empty pixels
-included, as in training (``dtsbench.train_data`` normalises every pixel the same way).
+included, as in training (``dtsbench.training.data`` normalises every pixel the same way).
 """
 from __future__ import annotations
 
