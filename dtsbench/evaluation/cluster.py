@@ -1,27 +1,12 @@
 """The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each (data set, sequence) is one Ray task that scores the sequence exactly as this process
-would (``dtsbench.evaluation.scorers.score_sequence``: the scan loop into the scorers) and
-returns its ``SequenceResult``; ``dtsbench.evaluation.evaluate`` turns it into records and writes
-``results.json`` after each, whichever worker ran it, so resume works per finished sequence as
-in a serial run and the final records are in the serial order.
-
-- Local by default: ``ray.init(num_cpus=N)`` with N single-threaded workers (torch, numba and
-  BLAS one thread each: N workers on N cores do not fight over them); ``ray_address`` ("auto" or
-  "HOST:PORT") joins a running cluster instead, the data path and ``--out`` then being on a file
-  system every node sees. ``--workers 1`` never gets here: no Ray process at all. The local
-  instance's workers run at the caller's priority (Ray's default nices them by 15, which starves
-  them beside any busy process), so ``nice dtsbench evaluate`` is what lowers them.
-- One progress bar over every scan of every worker (a small counter actor the tasks add to).
-- A task whose worker dies is retried once by Ray (``max_retries=1``); a second death stops the
-  run with one line naming the sequence; an error inside a task (bad data, a faulty plugin) stops
-  it at once with that error's own message, as in a serial run. Finished sequences stay written.
-
-Every task builds the agent from the same recipe the driver used (segmenter and fuser specs and
-options, the resolved data path); a worker keeps the agent it built for the next sequence of the
-same run (``agent.reset()`` between sequences, as the serial loop does).
-
-Optional dependency: ``pip install 'dtsbench[scale]'`` (ray).
+Each sequence is one task that scores it as this process would (``scorers.score_sequence``) and
+returns its ``SequenceResult``; the driver writes ``results.json`` after each, so resume works per
+finished sequence. A local instance has N single-threaded workers at the caller's priority (Ray
+nices them by 15 by default, which starves them beside a busy process); ``ray_address`` joins a
+cluster, whose nodes must see the data and ``--out``. A worker builds the agent once per run; a
+task whose worker dies is retried once, then the run stops naming the sequence; an error inside
+a task stops it with that error's own line. Needs ``pip install 'dtsbench[scale]'``.
 """
 from __future__ import annotations
 
@@ -158,29 +143,20 @@ def run_sequence_task(blob: bytes, seq_id: str, counter=None):
     class _Bar:  # scans done -> the driver's progress bar, at most ~5 messages a second
         pending, last = 0, 0.0
 
-        def update(self, k):
-            if counter is None:
-                return
+        def update(self, k, flush=False):
             self.pending += k
-            now = time.monotonic()
-            if now - self.last > 0.2:
+            if counter is not None and self.pending and (flush or time.monotonic() - self.last > 0.2):
                 counter.add.remote(self.pending)
-                self.pending, self.last = 0, now
-
-        def flush(self):
-            if counter is not None and self.pending:
-                counter.add.remote(self.pending)
-                self.pending = 0
+                self.pending, self.last = 0, time.monotonic()
 
     bar = _Bar()
     try:
         out = score_sequence(agent, dataset.sequence(seq_id), dataset.classes, recipe["scorers"],
                              max_frames=recipe["max_frames"], plan=SERIAL, bar=bar)
     except DtsbenchError as exc:
-        # DataError / OutputError take (path, message) and do not unpickle from their args:
-        # the driver gets the same one line as a plain DtsbenchError
+        # DataError / OutputError do not unpickle from their args: the same one line, plainly
         raise DtsbenchError(str(exc)) from None
-    bar.flush()
+    bar.update(0, flush=True)
     return out
 
 

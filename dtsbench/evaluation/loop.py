@@ -1,20 +1,13 @@
 """The scan loop: one sequence, scan by scan, through the agent; every consumer iterates it.
 
-``stream(sequence)`` is the reader side: the sequence's frames in order, each with the seconds
-its read took (the Gymnasium env steps through it too). ``run(agent, sequence)`` drives an agent
-over that stream and yields one ``ScanOutput`` per scan: the frame (scan and ground truth), the
-agent's step (the segmenter's probabilities, every fuser's scores and labels) and the stage
-times. The evaluation and its Ray tasks, ``dtsbench bench``, the figures, the streaming clock's
-stage times and the pseudo-labels all iterate ``run``; what happens to an output is theirs (the
-scorers of ``dtsbench.evaluation.scorers``, a file writer, a Rerun recording, ...).
-
-How the loop uses the machine is the plan's (``dtsbench.evaluation.plan``): in order on this
-thread (torch on one thread, or on the cores free at each scan), or with the next scans
-segmented ahead in threads, each with its own copy of a stateless segmenter, while this thread
-fuses in order. The outputs are the same either way.
-
-Ground truth reaches only a segmenter that asks for it (the diagnostic oracle,
-``needs_ground_truth``), just before it predicts that scan.
+``stream(sequence)`` reads the frames in order, each with its read time, checked (the Gymnasium
+env steps through it too); ``run(agent, sequence)`` drives an agent over it and yields one
+``ScanOutput`` per scan: the frame, the agent's step (probabilities, every fuser's scores and
+labels) and the stage times. The evaluation and its Ray tasks, ``dtsbench bench``, the figures,
+the streaming stage times and the pseudo-labels iterate ``run``. How it uses the machine is the
+plan's (``dtsbench.evaluation.plan``): in order here, or the next scans segmented ahead in
+threads while this thread fuses in order; the outputs are the same. Ground truth reaches only a
+segmenter that asks for it (the diagnostic oracle), just before it predicts that scan.
 """
 from __future__ import annotations
 

@@ -1,25 +1,15 @@
 """The execution plan: how an evaluation runs on this machine, from ``--workers`` and ``--ray-address``.
 
-One function, ``plan``, turns what the user asked for, the machine (its usable cores, whether Ray
-is installed) and the run (its sequences and scans, whether the segmenter is ``stateless``) into
-a ``Plan``, a plain value the tests check and the loop obeys:
-
-``serial``   this process, the scans in order on this thread;
-``threads``  this process, the next scans segmented at once in threads (one copy of a stateless
-             segmenter per thread, one core each) while this thread fuses and scores them in order;
-``ray``      each sequence a Ray task on a single-threaded worker (a local instance, or the cluster
-             at ``address``).
-
-Thread counts follow the plan, never a knob of their own: every process of a ``threads`` or
-``ray`` plan, and ``--workers 1``, runs torch, numba and BLAS on one thread (parallelism comes from
-more workers, not from more threads per worker); an ``auto`` plan that stays serial (a stateful
-segmenter, one core) gives each scan the cores nobody else is running on
-(``dtsbench.runtime.threads.adapt``). The results are the same whatever the plan (timings aside).
-
-Why these choices: on 2 cores two single-threaded scans at once beat one scan on two threads,
-quiet and beside a competing job (docs/scaling.md); a local Ray instance takes about 6 s to
-start, the time of 20-30 scans, so ``auto`` starts one only for ``AUTO_MIN_SCANS`` scans or more
-over two sequences or more.
+``plan`` turns the request, the machine (usable cores, whether Ray is installed) and the run (its
+scans per sequence, a ``stateless`` segmenter) into a ``Plan`` the scan loop obeys: ``serial``
+(this process, scans in order), ``threads`` (this process, the next scans segmented at once in
+threads, one copy of a stateless segmenter each, fused here in order) or ``ray`` (a sequence per
+single-threaded Ray worker). Parallel plans and ``--workers 1`` run torch and numba on one thread
+a process; an ``auto`` plan that stays serial gives each scan the cores free at that moment
+(``dtsbench.runtime.threads.adapt``). Every plan gives the same records. On 2 cores two
+single-threaded scans at once beat one scan on two threads, quiet and beside a busy process
+(docs/scaling.md); a local Ray instance costs about 6 s to start, so ``auto`` uses Ray only for
+``AUTO_MIN_SCANS`` scans or more over two sequences or more.
 """
 from __future__ import annotations
 

@@ -1,23 +1,14 @@
 """The scorers of an evaluation, and one sequence scored: the scan loop's outputs into them.
 
-A scorer follows the scan loop (``dtsbench.evaluation.loop``) through one sequence and holds, per
-fuser, a result that adds up (``+``) across sequences, the torchmetrics way:
-
-    name: str                                   what it scores
-    reset(sequence, classes, fusers) -> None    a sequence starts
-    update(out: ScanOutput) -> None             once per scan, in order, labelled or not
-    state() -> {fuser: result}                  at the sequence's end; results add with ``+``
-    fields(result, classes) -> {key: JSON}      what a record holds of a result
-    restore(record) -> result                   the result back from a record's fields
-    config -> JSON value                        optional: settings that make a rerun comparable
-
-The records of a sequence are its results' fields; a total is the fields of the sum of the
-restored results of its sequences, so a resumed run's totals come out as an uninterrupted one's.
-Three scorers ship: ``IoUScorer`` (the confusion matrix: class IoU and mIoU), temporal
-consistency (``dtsbench.metrics.consistency.ConsistencyScorer``) and streaming IoU
-(``StreamingIoUScorer``: the fusers replayed on the streaming clock). An object with only
-``reset`` and ``update`` is a sink: it sees every scan and adds nothing to the records (a
-prediction writer, a Rerun recording).
+A scorer follows the loop through a sequence and holds, per fuser, a result that adds up with
+``+`` across sequences: ``reset(sequence, classes, fusers)``, ``update(out)`` (every scan, in
+order), ``state() -> {fuser: result}``, ``fields(result, classes) -> {key: JSON}`` (what a record
+holds), ``restore(record) -> result`` and optionally ``config``. A total is the fields of the sum
+of the results restored from its sequences' records, so a resumed run totals as an uninterrupted
+one. ``IoUScorer`` (the confusion matrix), temporal consistency
+(``dtsbench.metrics.consistency.ConsistencyScorer``) and ``StreamingIoUScorer`` ship. An object
+with only ``reset`` and ``update`` is a sink: it sees every scan and adds no fields (a file writer,
+a Rerun recording).
 """
 from __future__ import annotations
 

@@ -1,29 +1,15 @@
 """The streaming clock: which scans a single worker takes, and which output each scan is scored with.
 
-After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR:
-
-* **The clock.** Scan j arrives at its timestamp a_j; the sensor period is T (0.1 s at 10 Hz).
-  The agent is one worker: when it is free it takes the *latest* scan that has arrived (scans
-  that arrived while it was busy and were overtaken are skipped, never queued), and its output
-  for scan k is ready at finish_k = start_k + latency_k.
-* **The deadline.** Scan j is scored at its deadline d_j = a_j + T, the moment the next scan
-  arrives: against the latest output ready by then (finish_k <= d_j, k <= j). An agent faster
-  than the sensor (latency < T) therefore always has the scan's own output in time and scores
-  exactly its offline IoU; a slower one is scored on stale outputs. (Li et al. score a frame at
-  its own arrival, which puts every agent with non-zero latency one frame behind; ``grace``
-  sets the deadline to a_j + grace instead, ``grace=0`` being their strict rule.)
-* **Carrying.** A stale output of scan k < j is brought into scan j by the fusers' data
-  association (``associate(scan_k, scan_j)``: ego-motion compensated nearest neighbour within
-  a gate); a point of scan j with no match gets no label (``dtsbench.metrics.streaming``
-  scores it as wrong).
-* **Latency.** Measured (the wall-clock time the agent took on the scan), or simulated from
-  fixed per-stage times (e.g. the medians ``dtsbench bench`` measured) divided by a speed
-  factor, so that a result does not depend on how loaded the machine was and reruns exactly.
-
-``StreamingScorer`` runs the clock online, scan by scan, so that the evaluation can feed a
-stateful agent only the scans it would really have processed (``wants`` -> ``submit`` ->
-``score``), and hands what was ready in time to the counts of ``dtsbench.metrics.streaming``;
-``dtsbench.evaluation.scorers.StreamingIoUScorer`` replays the fusers of an evaluation on it.
+After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR: scan j
+arrives at its timestamp a_j; the agent is one worker that, when free, takes the latest scan that
+has arrived (overtaken scans are skipped, never queued); its output for scan k is ready at
+finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (the next scan's
+arrival; ``grace`` sets a_j + grace, 0 being Li et al.'s strict rule) against the latest output
+ready by then, carried into it by the fusers' data association (a point with no match counts as
+wrong). So an agent faster than the sensor scores its offline IoU, a slower one stale outputs.
+Latency is measured, or simulated from fixed per-stage times over a speed factor (reproducible on
+a loaded machine). ``StreamingScorer`` runs the clock online (``wants`` -> ``submit`` -> ``score``)
+into the counts of ``dtsbench.metrics.streaming``.
 """
 from __future__ import annotations
 

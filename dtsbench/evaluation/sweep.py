@@ -1,18 +1,10 @@
 """``dtsbench sweep``: a fuser's options over a grid, every setting on the same segmenter outputs.
 
-    dtsbench sweep --fuser bayes --grid clamp=3,5,10 --grid gate=0.25,0.5 --out runs/sweep
-
-1. The segmenter runs once over the data (``evaluate`` with the fuser ``none``, saving every
-   scan's probabilities to ``OUT/outputs``, ``--save-probabilities``); its records are the
-   ``none`` baseline.
-2. Every setting of the grid is one Ray Tune trial (in parallel, ``--workers`` at once): an
-   ``evaluate`` of the fuser with those options on the recorded outputs (the ``predictions``
-   segmenter), into ``OUT/trials/NAME``; a trial reports its total mIoU.
-3. ``OUT/sweep.csv``, ``OUT/sweep.md`` (one row per setting: mIoU, per-class IoU, gain over
-   ``none``) and ``OUT/sweep.png`` (mIoU per setting).
-
-Resumable: a rerun with the same ``--out`` keeps the recorded outputs and every finished trial
-(each trial's folder is an ordinary resumable evaluation) and runs only what is missing.
+The segmenter runs once (``evaluate`` with the fuser ``none``, saving its probabilities to
+``OUT/outputs``: its records are the ``none`` baseline); every setting is one Ray Tune trial, an
+``evaluate`` of the fuser on those outputs (the ``predictions`` segmenter) into
+``OUT/trials/NAME``; ``OUT/sweep.csv``, ``sweep.md`` and ``sweep.png`` compare them. A rerun
+resumes: the recording and the finished trials are kept (a trial whose fuser changed is refused).
 """
 from __future__ import annotations
 
