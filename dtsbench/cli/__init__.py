@@ -11,9 +11,7 @@ import sys
 import warnings
 
 import typer
-# typer >= 0.29 parses with its own copy of click: its usage errors are these classes, not
-# ``click``'s (pyproject pins typer to the versions that ship ``typer._click``).
-from typer import _click
+from typer import _click   # typer's own copy of click (pinned in pyproject): its usage errors
 
 app = typer.Typer(
     name="dtsbench",
@@ -29,26 +27,22 @@ app = typer.Typer(
 )
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
-_COMMAND_MODULES = ("data", "sim", "evaluate", "train", "calibrate", "render", "sweep", "kernels")
-for _name in _COMMAND_MODULES:
+for _name in ("data", "sim", "evaluate", "train", "calibrate", "render", "sweep", "kernels"):
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 
 @contextlib.contextmanager
-def one_line_warnings():
-    """Every Python warning of a command (dropped NaN points, torch, a plugin's) as ONE line
-    ``dtsbench: warning: ...`` on stderr, written around any progress bar (tqdm.write), instead
-    of Python's two-line ``file:line: Category: message`` + source. numba's notice that its TBB
-    threading layer is too old is dropped: numba falls back to another layer, nothing is wrong."""
+def one_line_warnings(ignored: "dict[str, int] | None" = None):
+    """Every Python warning as ONE line ``dtsbench: warning: ...`` on stderr, written around any
+    progress bar; numba's notice that its TBB layer is too old is dropped (it falls back). With
+    ``ignored``, add the points and files of every IgnoredInputWarning to it ("points", "files")."""
 
     def show(message, category, filename, lineno, file=None, line=None):
-        text = " ".join(str(message).split())
-        try:
-            from tqdm import tqdm
+        from tqdm import tqdm
 
-            tqdm.write(f"dtsbench: warning: {text}", file=sys.stderr)
-        except ImportError:
-            print(f"dtsbench: warning: {text}", file=sys.stderr)
+        for key in ("points", "files") if ignored is not None else ():
+            ignored[key] = ignored.get(key, 0) + int(getattr(message, key, 0))
+        tqdm.write(f"dtsbench: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
     with warnings.catch_warnings():
         warnings.showwarning = show
@@ -57,8 +51,7 @@ def one_line_warnings():
 
 
 def _broken_pipe() -> int:
-    """Exit status 1 after a closed stdout, with stdout pointed at /dev/null so that Python's
-    final flush does not complain."""
+    """Exit status 1 after a closed stdout, pointed at /dev/null so that the final flush is quiet."""
     import os
 
     try:
@@ -81,16 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status.
 
     0 success; 2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be
-    written, or a usage error (click's usage message; bare ``dtsbench`` shows the help); 130 an
-    interrupt (Ctrl-C, or a KeyboardInterrupt from a plugin: "dtsbench: interrupted"). Finished
-    sequences are on disk already (results are written after each), so an interrupt keeps them.
+    written, or a usage error; 130 an interrupt ("dtsbench: interrupted").
     """
     from dtsbench.errors import DtsbenchError
 
     try:
-        # Non-standalone, typer returns the status of an ``Exit`` instead of calling sys.exit, and
-        # it turns a KeyboardInterrupt inside a command into ``Exit(130)``: no command of dtsbench
-        # exits with 130 itself, so 130 is an interrupt.
+        # typer returns an ``Exit``'s status and turns a KeyboardInterrupt into ``Exit(130)``
         with one_line_warnings():
             rv = app(args=argv, standalone_mode=False)
     except DtsbenchError as exc:

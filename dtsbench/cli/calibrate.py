@@ -12,14 +12,8 @@ import typer
 from dtsbench.cli import app
 
 
-class Split(str, Enum):
-    val = "val"
-    train = "train"
-
-
-class ClassMix(str, Enum):
-    observed = "observed"
-    trained = "trained"
+Split = Enum("Split", {"val": "val", "train": "train"}, type=str)
+ClassMix = Enum("ClassMix", {"observed": "observed", "trained": "trained"}, type=str)
 
 
 @app.command()
@@ -51,8 +45,8 @@ def calibrate(
     import numpy as np
     import torch
 
-    from dtsbench.runtime.atomic import atomic_write_text
     from dtsbench.errors import DtsbenchError
+    from dtsbench.runtime.atomic import atomic_write_text
     from dtsbench.labels import ClassSet
     from dtsbench.metrics.confusion import scored_classes
     from dtsbench.projection import get_view
@@ -63,20 +57,17 @@ def calibrate(
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     obj = ckpt.load(weights)
     names = list(obj["classes"]["names"])
-    mix = "observed"
-    if class_mix is ClassMix.trained:
-        mix = obj.get("meta", {}).get("class_frequencies")
-        if mix is None or len(mix) != len(names):
-            raise DtsbenchError(f"{weights}: no class_frequencies of its training pixels in its "
-                                "meta, so --class-mix trained has no mix to reweight to")
+    trained = class_mix is ClassMix.trained
+    mix = obj.get("meta", {}).get("class_frequencies") if trained else "observed"
+    if trained and (mix is None or len(mix) != len(names)):
+        raise DtsbenchError(f"{weights}: no class_frequencies of its training pixels in its "
+                            "meta, so --class-mix trained has no mix to reweight to")
     view = get_view(obj["view"]["name"])
     where = split.value if split is not None else validation_split_name(benchmark)
     ex = benchmark_val_examples(benchmark, view, max_val_frames, split=where)
-    model = ckpt.build_model(obj, weights).float()
-    logits, labels = scored_pixels(model, ex, obj["norm"], torch.device("cpu"))
-    pixel_weights = mix_weights(labels, np.asarray(mix)) if class_mix is ClassMix.trained else None
+    logits, labels = scored_pixels(ckpt.build_model(obj, weights).float(), ex, obj["norm"], torch.device("cpu"))
     scored = scored_classes(ClassSet(obj["classes"].get("name", "checkpoint"), tuple(names), ()))
-    fit = fit_offsets(logits, labels, weights=pixel_weights, scored=scored)
+    fit = fit_offsets(logits, labels, weights=mix_weights(labels, np.asarray(mix)) if trained else None, scored=scored)
 
     def per_class(iou):
         return {n: (None if np.isnan(v) else round(100 * float(v), 2)) for n, v in zip(names, iou)}
@@ -84,7 +75,7 @@ def calibrate(
     record = {"input": {"path": str(weights), "sha256": ckpt.sha256(weights)},
               "benchmark": benchmark, "split": VALIDATION_LABELS[where],
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,
-              "class_mix": mix if class_mix is ClassMix.observed else {"trained": [round(float(x), 6) for x in mix]},
+              "class_mix": {"trained": [round(float(x), 6) for x in mix]} if trained else mix,
               "val_miou_before": round(100 * fit.miou_before, 2),
               "val_miou_after": round(100 * fit.miou_after, 2),
               "val_iou_before": per_class(fit.iou_before), "val_iou_after": per_class(fit.iou_after)}
@@ -95,5 +86,4 @@ def calibrate(
                f"{record['val_miou_before']:.2f} -> {record['val_miou_after']:.2f} ({len(ex)} frames)")
     if json_out is not None:
         atomic_write_text(json_out, json.dumps({**record, "offsets": calibrated["meta"]["calibrations"][-1]["offsets"],
-                                                "output": str(out), "output_sha256": ckpt.sha256(out)},
-                                               indent=1) + "\n")
+                                                "output": str(out), "output_sha256": ckpt.sha256(out)}, indent=1) + "\n")

@@ -1,10 +1,8 @@
 """``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram)."""
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
-import warnings
 from pathlib import Path
 from typing import Optional
 
@@ -12,22 +10,6 @@ import typer
 
 from dtsbench.cli import app
 from dtsbench.cli.options import Format, Progress, split_list
-
-
-@contextlib.contextmanager
-def one_line_warnings(ignored: "dict[str, int] | None" = None):
-    """Show Python warnings (dropped NaN points, missing poses) as ``dtsbench: warning: ...`` lines;
-    add the points and files of every IgnoredInputWarning to ``ignored`` ("points", "files")."""
-
-    def show(message, category, filename, lineno, file=None, line=None):
-        if ignored is not None:
-            for key in ("points", "files"):
-                ignored[key] = ignored.get(key, 0) + int(getattr(message, key, 0))
-        print(f"dtsbench: warning: {message}", file=sys.stderr)
-
-    with warnings.catch_warnings():
-        warnings.showwarning = show
-        yield
 
 
 def _default_path() -> Path:
@@ -51,6 +33,9 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     from dtsbench.errors import DataError
 
     names = list(ds.classes.names)
+
+    def by_class(hist):
+        return {**{n: int(h) for n, h in zip(names, hist)}, "ignore": int(hist[-1])}
     seq_ids = ds.sequences
     if sequences:
         unknown = [s for s in sequences if s not in seq_ids]
@@ -64,38 +49,21 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
         n = len(seq) if limit is None else min(limit, len(seq))
         counts, labelled = [], 0
         hist = np.zeros(len(names) + 1, dtype=np.int64)
-        frames = tqdm(range(n), desc=f"sequence {sid}", unit="scan", disable=not progress, file=sys.stderr, leave=False)
-        for i in frames:
+        for i in tqdm(range(n), desc=f"sequence {sid}", unit="scan", disable=not progress, file=sys.stderr,
+                      leave=False):
             fr = seq.frame(i)
             counts.append(len(fr.scan))
             if fr.labels is not None:
                 labelled += 1
-                lab = fr.labels
-                hist += np.bincount(np.where(lab < 0, len(names), lab), minlength=len(names) + 1)
+                hist += np.bincount(np.where(fr.labels < 0, len(names), fr.labels), minlength=len(names) + 1)
         total_hist += hist
-        c = np.asarray(counts) if counts else np.zeros(0, dtype=np.int64)
-        out_seqs.append({
-            "id": sid,
-            "scans": len(seq),
-            "scans_read": n,
-            "labelled_scans": labelled,
-            "points": {
-                "min": int(c.min()) if c.size else 0,
-                "median": float(np.median(c)) if c.size else 0.0,
-                "max": int(c.max()) if c.size else 0,
-                "total": int(c.sum()),
-            },
-            "labels": {**{names[k]: int(hist[k]) for k in range(len(names))}, "ignore": int(hist[-1])},
-        })
-    return {
-        "path": str(ds.root),
-        "format": ds.format,
-        "split": getattr(ds, "split", None),
-        "class_set": ds.classes.name,
-        "classes": names,
-        "sequences": out_seqs,
-        "labels": {**{names[k]: int(total_hist[k]) for k in range(len(names))}, "ignore": int(total_hist[-1])},
-    }
+        c = np.asarray(counts, dtype=np.int64)
+        points = ({"min": int(c.min()), "median": float(np.median(c)), "max": int(c.max()), "total": int(c.sum())}
+                  if c.size else {"min": 0, "median": 0.0, "max": 0, "total": 0})
+        out_seqs.append({"id": sid, "scans": len(seq), "scans_read": n, "labelled_scans": labelled,
+                         "points": points, "labels": by_class(hist)})
+    return {"path": str(ds.root), "format": ds.format, "split": getattr(ds, "split", None),
+            "class_set": ds.classes.name, "classes": names, "sequences": out_seqs, "labels": by_class(total_hist)}
 
 
 def _print_tables(summary: dict) -> None:
@@ -103,12 +71,9 @@ def _print_tables(summary: dict) -> None:
     from rich.table import Table
 
     console = Console()
-    console.print(
-        f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
-        + (f" ({summary['split']} split)" if summary.get("split") else "")
-        + ", "
-        + f"class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)"
-    )
+    console.print(f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
+                  + (f" ({summary['split']} split)" if summary.get("split") else "")
+                  + f", class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)")
     seqs = Table(title="Sequences", show_lines=False)
     for col in ("sequence", "scans", "labelled", "points min", "points median", "points max"):
         seqs.add_column(col, justify="right" if col != "sequence" else "left")
@@ -128,42 +93,34 @@ def _print_tables(summary: dict) -> None:
         console.print("no labelled scans: nothing to histogram")
         return
     hist = Table(title="Labelled points per class")
-    hist.add_column("class")
-    hist.add_column("points", justify="right")
-    hist.add_column("share", justify="right")
+    for col in ("class", "points", "share"):
+        hist.add_column(col, justify="left" if col == "class" else "right")
     for name, count in labels.items():
         hist.add_row(name, f"{count:,}", f"{100.0 * count / total:.2f} %")
     console.print(hist)
     if summary["format"] == "kitti_tracking" and labels.get("ignore"):
-        console.print(
-            "ignore: points outside the left camera's image (KITTI labels nothing there), and points "
-            "in boxes of unscored types (Van, Truck, Tram, Misc, ...) or DontCare regions"
-        )
+        console.print("ignore: points outside the left camera's image (KITTI labels nothing there), and points "
+                      "in boxes of unscored types (Van, Truck, Tram, Misc, ...) or DontCare regions")
 
 
 @app.command()
 def inspect(
-    path: Optional[Path] = typer.Argument(
-        None,
-        help="Data set root folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy, or a folder of "
-        ".bin/.pcd/.ply scans). Default: the embedded simulated benchmark (generated on first use).",
-        show_default=False,
-    ),
+    path: Optional[Path] = typer.Argument(None, show_default=False, help=(
+        "Data set root folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy, or a folder of "
+        ".bin/.pcd/.ply scans). Default: the embedded simulated benchmark (generated on first use).")),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout instead of tables."),
-    classes: Optional[str] = typer.Option(
-        None, "--classes", help="Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'."
-    ),
+    classes: Optional[str] = typer.Option(None, "--classes", help=(
+        "Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'.")),
     format: Format = None,
-    sequence: Optional[list[str]] = typer.Option(
-        None, "--sequence", "-s", help="Only this sequence (repeat or comma-separate for several). Default: all."
-    ),
-    limit: Optional[int] = typer.Option(
-        None, "--max-frames", min=1, help="Read at most this many scans per sequence (for a quick look at a big set)."
-    ),
+    sequence: Optional[list[str]] = typer.Option(None, "--sequence", "-s", help=(
+        "Only this sequence (repeat or comma-separate for several). Default: all.")),
+    limit: Optional[int] = typer.Option(None, "--max-frames", min=1, help=(
+        "Read at most this many scans per sequence (for a quick look at a big set).")),
     progress: Progress = None,
 ) -> None:
     """Show what a data set holds: the format detected, its sequences, scans per sequence, points
     per scan (min / median / max) and the labelled points per class. Scans are read one at a time."""
+    from dtsbench.cli import one_line_warnings
     from dtsbench.datasets.base import open_dataset
 
     root = path if path is not None else _default_path()
@@ -172,9 +129,7 @@ def inspect(
     with one_line_warnings(ignored):
         ds = open_dataset(root, format=format, classes=classes)
         summary = summarise(ds, limit=limit, sequences=split_list(sequence), progress=show)
-    # what the readers left out, each named in a warning above: points with raw ids not in the
-    # label map (scored as ignored), files skipped (folders or broken links named like scans)
-    summary["left_out"] = ignored
+    summary["left_out"] = ignored   # what the readers left out, each named in a warning above
     if json_out:
         typer.echo(json.dumps(summary, indent=2))
     else:

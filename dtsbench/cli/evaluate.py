@@ -10,19 +10,17 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, Fusers, Progress, Segmenter,
-                                  SegmenterOpts, Split, Weights, parse_fuser_opts, parse_fusers, parse_opts,
-                                  split_list)
-from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_opts
-from dtsbench.cli.options import RayAddress, Workers
+from dtsbench.cli.options import (Benchmark, Classes, Data, FixedFrame, Format, FuserOpts, Fusers, Progress, RayAddress,
+                                  Rerun, Segmenter, SegmenterOpts, Split, Topic, Weights, Workers, bag_opts,
+                                  parse_fuser_opts, parse_fusers, parse_opts, split_list)
+
 
 def _table_width(table) -> int:
     """Characters a rich table needs so that no header or cell is cut."""
     width = 1
     for col in table.columns:
-        cells = [str(col.header)] + [str(c) for c in col._cells]
-        longest = max(len(line) for text in cells for line in (text.replace("[bold]", "").replace("[/bold]", "").split("\n") or [""]))
-        width += max(longest, 3) + 3
+        lines = [ln for c in [col.header, *col._cells] for ln in str(c).replace("[bold]", "").replace("[/bold]", "").split("\n")]
+        width += max(max(map(len, lines)), 3) + 3
     return width
 
 
@@ -139,13 +137,9 @@ def evaluate(
         return
     tables = [iou_table(results.records, results.totals), totals_table(results.totals, results.class_names)]
     console = _console(max(_table_width(t) for t in tables))
-    for t in tables:
-        console.print(t)
     temporal = temporal_table(results.records, results.totals)
-    if temporal is not None:
-        console.print(temporal)
-    shown = ("consistency", "streaming") if temporal is not None else ()
-    for t in extra_tables(results.totals, exclude=shown):
+    tables += [] if temporal is None else [temporal]   # which has the consistency and streaming totals
+    for t in [*tables, *extra_tables(results.totals, exclude=() if temporal is None else ("consistency", "streaming"))]:
         console.print(t)
     console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
                   + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else "")
@@ -154,7 +148,6 @@ def evaluate(
 
 @app.command()
 def bench(
-    ctx: typer.Context,
     data: Data = None,
     benchmark: Benchmark = None,
     split: Split = "test",
@@ -191,21 +184,15 @@ def bench(
     from dtsbench.runtime.kernels import announce
 
     fusers = parse_fusers(fuser)
-
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
+    common = dict(data=data, benchmark=benchmark, split=split, format=data_format, segmenter=segmenter,
+                  segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
+                  fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, data_opts=bag_opts(topic, fixed_frame))
     if workers is not None:
-        _bench_workers(workers, save, as_json, progress, data=data, benchmark=benchmark, split=split,
-                       format=data_format, sequences=[sequence] if sequence else None, segmenter=segmenter,
-                       segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
-                       fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, max_frames=frames,
-                       data_opts=bag_opts(topic, fixed_frame))
-        return
-    result = run_bench(
-        data=data, benchmark=benchmark, split=split, sequence=sequence, segmenter=segmenter,
-        segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights, fusers=fusers,
-        fuser_opts=parse_fuser_opts(fuser_opt, fusers), classes=classes, frames=frames, sensor_hz=sensor_hz,
-        format=data_format, data_opts=bag_opts(topic, fixed_frame), backends=backends, backend_repeats=repeats,
-    )
+        return _bench_workers(workers, save, as_json, progress, sequences=[sequence] if sequence else None,
+                              max_frames=frames, **common)
+    result = run_bench(sequence=sequence, frames=frames, sensor_hz=sensor_hz, backends=backends,
+                       backend_repeats=repeats, **common)
     if as_json:
         typer.echo(json.dumps(result, indent=1))
     else:
@@ -223,14 +210,11 @@ def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: 
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.runtime.threads import usable_cores
 
-    counts = []
-    for item in split_list([workers]) or []:
-        n = parse_workers(item)
-        counts.append(usable_cores() if n is None else n)
+    counts = [usable_cores() if (n := parse_workers(item)) is None else n for item in split_list([workers]) or []]
     if not counts:
         raise DtsbenchError("--workers: give worker counts, e.g. 1,2")
-    show = sys.stderr.isatty() if progress is None else progress
-    result = bench_workers(counts, progress=show, command="dtsbench bench --workers", **kwargs)
+    result = bench_workers(counts, progress=sys.stderr.isatty() if progress is None else progress,
+                           command="dtsbench bench --workers", **kwargs)
     if save is not None:
         from dtsbench.runtime.atomic import atomic_write_text
 

@@ -8,9 +8,9 @@ import typer
 from dtsbench.cli import app
 
 
-def build(log) -> dict:
+def build(log) -> None:
     """Compile every kernel through the code that uses it: an evaluation of two simulated scans
-    with every built-in fuser, and DBLiDARNet's fast-numba runner. Returns seconds per part."""
+    with every built-in fuser, and DBLiDARNet's fast-numba runner."""
     import tempfile
 
     import numpy as np
@@ -42,7 +42,6 @@ def build(log) -> dict:
     left = uncached()
     log(f"dtsbench: kernels cached ({len(before) - len(left)} compiled in {sum(times.values()):.0f} s"
         + (f"; still uncached: {', '.join(left)}" if left else "") + ")")
-    return {"seconds": times, "uncached_before": before, "uncached_after": left}
 
 
 @app.command()

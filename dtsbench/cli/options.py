@@ -1,8 +1,4 @@
-"""The command-line options several commands share (typer ``Annotated`` aliases) and their parsers.
-
-A command declares e.g. ``weights: Weights = None``; the flag and its help live here once, so that
-``evaluate``, ``bench``, ``render``, ``train`` and ``inspect`` spell them the same way.
-"""
+"""The command-line options several commands share (typer ``Annotated`` aliases: ``weights: Weights = None``) and their parsers."""
 from __future__ import annotations
 
 import inspect
@@ -12,7 +8,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from dtsbench.errors import DtsbenchError
-from dtsbench.plugins import parse_value  # noqa: F401  (the parsers below use it; it lives beside the plugins it feeds)
+from dtsbench.plugins import parse_value
 
 Data = Annotated[Optional[Path], typer.Option(
     "--data", help="Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of "
@@ -121,6 +117,4 @@ def parse_fuser_opts(items: list[str] | None, fusers: list[str]) -> dict[str, di
 
 def split_list(values: list[str] | None) -> list[str] | None:
     """Repeated and comma-separated values as one list (None when none were given)."""
-    if not values:
-        return None
-    return [v.strip() for item in values for v in item.split(",") if v.strip()]
+    return [v.strip() for item in values for v in item.split(",") if v.strip()] if values else None

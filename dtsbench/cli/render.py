@@ -1,8 +1,6 @@
 """``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view).
 
-The command only parses its options: ``dtsbench.evaluation.figures.render_window`` runs the
-agent over frames A:B of one sequence and ``dtsbench.outputs.plots.draw_window`` writes ``strip.png``
-and ``bev.png`` (the same functions make the figures of ``dtsbench evaluate --figures``).
+``dtsbench.evaluation.figures.render_window`` runs the agent, ``dtsbench.outputs.plots.draw_window`` draws.
 """
 from __future__ import annotations
 
@@ -12,8 +10,9 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import Benchmark, Classes, Format, FuserOpts, Fusers, Segmenter, SegmenterOpts, Split, Weights
-from dtsbench.cli.options import FixedFrame, Rerun, Topic, bag_opts
+from dtsbench.cli.options import (Benchmark, Classes, FixedFrame, Format, FuserOpts, Fusers, Rerun, Segmenter,
+                                  SegmenterOpts, Split, Topic, Weights, bag_opts, parse_fuser_opts, parse_fusers,
+                                  parse_opts)
 from dtsbench.errors import DtsbenchError
 
 MAX_STRIP = 12
@@ -71,7 +70,6 @@ def render(
     With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number of them; the PNGs
     are drawn only when the window fits a strip), see dtsbench.outputs.recording.
     """
-    from dtsbench.cli.options import parse_fuser_opts, parse_fusers, parse_opts
     from dtsbench.evaluation.figures import render_window
     from dtsbench.evaluation.resolve import open_agent
     from dtsbench.outputs.plots import draw_window
@@ -79,13 +77,12 @@ def render(
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:
         raise DtsbenchError(f"--frames {frames}: at most {MAX_STRIP} scans fit a strip")
-    recorder = on_scan = None
+    recorder = None
     if rerun is not None:
         from dtsbench.outputs.recording import RerunRecorder
 
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
-        on_scan = recorder.window_scan
     if view is not None:
         from dtsbench.projection import VIEWS
 
@@ -99,7 +96,8 @@ def render(
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
-    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view, on_scan=on_scan)
+    window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view,
+                           on_scan=None if recorder is None else recorder.window_scan)
     if recorder is not None:
         recorder.close()
         typer.echo(str(rerun))

@@ -1,12 +1,11 @@
 """``dtsbench train``: train DBLiDARNet on a data set folder or an embedded benchmark's train split.
 
-The options are the ones a run is usually changed by; every field of
-``dtsbench.training.config.TrainConfig`` is also reachable through ``--config FILE.yaml`` and
-``--set KEY=VALUE``. Precedence, lowest first: the TrainConfig defaults, the config file, the
-``--set`` items, the options.
+The options are the ones a run is usually changed by; every ``TrainConfig`` field is reachable through
+``--config FILE.yaml`` and ``--set KEY=VALUE``. Precedence, lowest first: the defaults, the file, ``--set``, the options.
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -88,12 +87,11 @@ def train(
     (the same ARGS; --batch-size is the global batch; rank 0 writes the checkpoints).
     """
     from dtsbench.errors import DtsbenchError
+    from dtsbench.runtime.atomic import replaceable
     from dtsbench.training.config import check, from_values, parse_settings, read_config_file
     from dtsbench.training.trainer import train_on_dataset
 
-    values = []
-    if config is not None:
-        values += [(k, v, str(config)) for k, v in read_config_file(config).items()]
+    values = [(k, v, str(config)) for k, v in read_config_file(config).items()] if config is not None else []
     values += parse_settings(settings)
     flags = {"view": view, "preset": preset, "epochs": epochs, "steps": steps, "max_minutes": max_minutes,
              "batch_size": batch_size, "lr": lr, "class_weights": class_weights, "crop_width": crop_width,
@@ -109,6 +107,9 @@ def train(
                             "give them with --unlabelled")
     if bool(data) == bool(benchmark):
         raise DtsbenchError("give --data PATH or --benchmark NAME (either repeatable), not both")
+    for path in (out, best_out):   # a folder, a link, a device: refused before any work, not after it
+        if path is not None:
+            replaceable(path)
     records: list[dict] = [{} for _ in data or []]
     if benchmark:
         from dtsbench.sim.benchmark import benchmark_path
@@ -116,16 +117,11 @@ def train(
 
         data = [benchmark_path(b, split="train") for b in benchmark]
         records = [{"benchmark": b, "split": "train", "validation": validation_split(b)} for b in benchmark]
-    show = sys.stderr.isatty() if progress is None else progress
-    meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out,
-                            resume=resume, progress=show,
-                            log=lambda m: typer.echo(m, err=True), record=records,
-                            unlabelled=list(unlabelled or []))
-    last = meta["history"][-1] if meta["history"] else {}
-    import os
-
+    meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out, resume=resume,
+                            progress=sys.stderr.isatty() if progress is None else progress,
+                            log=lambda m: typer.echo(m, err=True), record=records, unlabelled=list(unlabelled or []))
     if os.environ.get("RANK", "0") != "0":  # under torchrun: rank 0 reports
         return
-    best = meta["best_val_miou"]
-    said = "no validation" if best is None else (f"best validation mIoU {best:.3f}; last {last.get('val_iou')}")
+    best, last = meta["best_val_miou"], meta["history"][-1] if meta["history"] else {}
+    said = "no validation" if best is None else f"best validation mIoU {best:.3f}; last {last.get('val_iou')}"
     typer.echo(f"wrote {out} (step {meta['step']}, {said})")

@@ -1,19 +1,9 @@
 """Per-class logit offsets for a trained DBLiDARNet, fitted on validation frames (class-prior calibration).
 
-A network trained with class-weighted cross-entropy predicts rare classes more often than they
-occur: the weights shift every pixel's decision boundary by ``log(w_c)`` in favour of class ``c``.
-Fine-tuning on another mix of data (pseudo-labelled real scans, ``dtsbench train --unlabelled``)
-shifts it again. The remedy is a constant offset per class added to the logits, ``argmax(z + b)``,
-which is what the softmax's bias term already is: the offsets are added to the bias of the last
-1x1 convolution (``conv_2``), so a calibrated checkpoint is an ordinary checkpoint, its
-probabilities (and the Bayes filter over them) change consistently, and nothing at inference
-knows about it.
-
-``fit_offsets`` chooses the offsets by coordinate ascent on a grid, maximising the mean IoU over
-the scored classes (``dtsbench.metrics.confusion.scored_classes``: all but background, whose
-offset stays 0: only differences matter) of the pixels of validation frames, never test frames.
-``dtsbench calibrate`` runs it on an embedded benchmark's validation frames. The mean IoU it returns never falls below the start's:
-a step is taken only when it raises the score.
+Class-weighted cross-entropy shifts every decision boundary by ``log(w_c)`` towards class ``c``;
+a constant offset per class, ``argmax(z + b)``, moves it back. ``fit_offsets`` chooses the offsets
+by coordinate ascent (background's stays 0: only differences matter); ``with_offsets`` adds them
+to the bias of the last 1x1 convolution, so a calibrated checkpoint is an ordinary one.
 """
 from __future__ import annotations
 
@@ -25,6 +15,8 @@ from dtsbench.errors import DtsbenchError
 
 BIAS_KEY = "conv_2.bias"
 """The state-dict entry of the classifier's bias (DBLiDARNet's last 1x1 convolution)."""
+GRID = np.round(np.arange(-30, 31) * 0.1, 6)
+"""The offsets ``fit_offsets`` tries for each class (in logits)."""
 
 
 @dataclass
@@ -39,12 +31,12 @@ class Fit:
     rounds: int
 
 
-def scored_pixels(model, ex, norm: dict, device, batch: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def scored_pixels(model, ex, norm: dict, device) -> tuple[np.ndarray, np.ndarray]:
     """(logits (P, C) float32, labels (P,) int64) of every scored pixel of the examples."""
     from dtsbench.training.data import example_logits
 
     zs, ys = [], []
-    for logits, lab in example_logits(model, ex, norm, device, batch):
+    for logits, lab in example_logits(model, ex, norm, device):
         ok = lab >= 0
         zs.append(np.moveaxis(logits, 1, -1)[ok])
         ys.append(lab[ok])
@@ -63,8 +55,7 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
     """Per-class IoU of ``pred``, each pixel counting its weight where ``weights`` are given;
-    ignored pixels (label < 0) count nothing. ``fit_offsets`` drops them once, before its trials,
-    so that no trial copies the arrays."""
+    ignored pixels (label < 0) count nothing."""
     from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
 
     if weights is None:
@@ -76,8 +67,7 @@ def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | Non
 
 
 def _mean_iou(iou: np.ndarray, scored: "tuple[int, ...]") -> float:
-    """The mean of the ``scored`` classes' IoUs that are present (not NaN), as
-    ``ConfusionMatrix.miou`` takes it (here of weighted counts too); NaN when none is."""
+    """The mean of the ``scored`` classes' IoUs that are present (``ConfusionMatrix.miou``'s rule)."""
     v = np.asarray(iou, np.float64)[list(scored)]
     v = v[~np.isnan(v)]
     return float(v.mean()) if v.size else float("nan")
@@ -85,10 +75,8 @@ def _mean_iou(iou: np.ndarray, scored: "tuple[int, ...]") -> float:
 
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Per-pixel weights that give the scored pixels the class mix ``target`` (shares per class):
-    a pixel of class c weighs target[c] / observed[c] (a label-shift correction). The validation
-    frames' own mix is chance (which streets, which pedestrians), and the offsets that maximise IoU
-    follow the mix: fitted under the mix the network was trained for, they do not chase the
-    validation streets'. Ignored pixels (label < 0) weigh 0."""
+    a pixel of class c weighs target[c] / observed[c] (a label-shift correction); ignored pixels
+    (label < 0) weigh 0."""
     labels = np.asarray(labels, np.int64)
     target = np.asarray(target, np.float64)
     ok = labels >= 0
@@ -121,19 +109,16 @@ def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.nda
     return _iou(labels, pred, logits.shape[1], weights)
 
 
-def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None = None,
-                rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:
-    """Offsets b (b[0] = 0) maximising the mean IoU over the ``scored`` classes of argmax(logits + b).
+def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:
+    """Offsets b (b[0] = 0) maximising the mean IoU over the ``scored`` classes (default all but 0)
+    of argmax(logits + b); the result's mean IoU is never below the start's.
 
-    ``scored``: the class ids of the mean (``scored_classes`` of the checkpoint's class set;
-    default 1.., every class but background at 0). Coordinate ascent: each round tries, for every
-    class but 0 in turn, every value of ``grid``
-    (default -3 ... 3 in steps of 0.1, in logits) with the other offsets held, and keeps the best
-    if it beats the current score (ties keep the current value, so zero offsets stay zero when
-    nothing helps). Stops after ``rounds`` rounds or a round without a change. While one class's
-    offset is tried, every pixel's best rival class is fixed (``_rival``), so a trial is one
-    comparison per pixel rather than an arg-max over all classes. ``weights`` (per pixel, e.g.
-    ``mix_weights``) makes every IoU, the start's and the result's included, a weighted one.
+    Coordinate ascent: each round tries, for every class but 0 in turn, every value of ``GRID``
+    (-3 ... 3 in steps of 0.1) with the other offsets held, and keeps the best if it beats
+    the current score (ties keep the current value). Stops after ``rounds`` rounds or a round
+    without a change. While one class's offset is tried, every pixel's best rival is fixed
+    (``_rival``): a trial is one comparison per pixel. ``weights`` (per pixel, e.g.
+    ``mix_weights``) makes every IoU a weighted one.
     """
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
@@ -146,21 +131,18 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, grid: np.ndarray | None 
         ok = labels >= 0
         if not ok.all():   # ignored pixels count nothing; drop them once for every trial
             logits, labels, weights = logits[ok], labels[ok], weights[ok]
-    if grid is None:
-        grid = np.round(np.arange(-30, 31) * 0.1, 6)
     c = logits.shape[1]
     scored = tuple(range(1, c)) if scored is None else tuple(scored)
     b = np.zeros(c)
     iou0 = iou_at(logits, labels, b, weights)
-    best = _mean_iou(iou0, scored)
-    start = best
+    start = best = _mean_iou(iou0, scored)
     done = 0
     for done in range(1, rounds + 1):
         changed = False
         for k in range(1, c):
             keep = b[k]
             other, top = _rival(logits, b, k)
-            for g in grid:
+            for g in GRID:
                 if g == keep:
                     continue
                 s = _mean_iou(_iou_trying(logits, labels, k, g, other, top, weights), scored)
@@ -185,9 +167,7 @@ def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> 
         raise DtsbenchError(f"{len(off)} offsets for a classifier of {bias.shape[0]} classes")
     sd[BIAS_KEY] = (bias.double() + off).to(bias.dtype)
     meta = dict(obj.get("meta", {}))
-    prior = list(meta.get("calibrations", []))
-    entry = {"offsets": [float(x) for x in offsets], **(record or {})}
-    meta["calibrations"] = prior + [entry]
+    meta["calibrations"] = [*meta.get("calibrations", []), {"offsets": [float(x) for x in offsets], **(record or {})}]
     from dtsbench.segmenters.dblidarnet.checkpoint import weights_only
 
     return {**weights_only(obj), "state_dict": sd, "meta": meta}

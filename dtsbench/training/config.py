@@ -1,10 +1,8 @@
 """What a training run uses (``TrainConfig``), read from YAML data and ``KEY=VALUE`` settings, and checked.
 
-``TrainConfig`` holds every choice of a run; the checkpoint's meta stores it. ``dtsbench train``
-builds one from these defaults, a ``--config FILE.yaml`` (a mapping of field names to values),
-``--set KEY=VALUE`` items (each value a YAML scalar, ``dtsbench.plugins.parse_value``) and its own
-options, each overriding the ones before (``from_values``). ``check`` refuses a value outside its
-range in one line that names the field as the user gave it, before any data is read.
+``dtsbench train`` builds one from the defaults, a ``--config FILE.yaml``, ``--set KEY=VALUE`` items
+and its own options, each overriding the ones before (``from_values``). ``check`` refuses a value
+out of range in one line naming the field as the user gave it, before any data is read.
 """
 from __future__ import annotations
 
@@ -27,7 +25,7 @@ class TrainConfig:
     """Everything a training run uses; stored in the checkpoint's meta."""
 
     view: str = "kitti-tracking"        # squeezeseg (64x512), kitti-tracking (64x324), full (64x2048)
-    preset: str = "dblidarnet"          # architecture, or a Table III ablation (segmenters.dblidarnet_net.PRESETS)
+    preset: str = "dblidarnet"          # architecture, or a Table III ablation (dblidarnet.net.PRESETS)
     epochs: int = 10
     steps: int | None = None            # stop after this many optimiser steps in total
     max_minutes: float | None = None    # stop (after a checkpoint) after this much wall time
@@ -53,10 +51,8 @@ class TrainConfig:
     real_share: float = 0.3             # share of batch items drawn from pseudo-labelled scans
     yaw_views: int = 8                  # projections per pseudo-labelled scan, 360/yaw_views apart
     real_masks: float = 0.0             # chance a simulated image takes a real scan's empty pixels
-    weight_ema: float = 0.0             # decay of an exponential moving average of the weights
-                                        # (validated and kept as the best model); 0: off
-    teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (projection+bayes
-                                        # when unlabelled scans are given)
+    weight_ema: float = 0.0             # decay of a moving average of the weights, validated and kept; 0: off
+    teacher: str | None = None          # pseudo-label teacher "segmenter+fuser" (projection+bayes by default)
     distill: str | None = None          # DBLiDARNet checkpoint whose outputs on simulated items anchor
     distill_weight: float = 1.0         # the student (KL term of that weight; Learning without Forgetting)
 
@@ -65,13 +61,8 @@ FIELDS = tuple(f.name for f in fields(TrainConfig))
 _HINTS = typing.get_type_hints(TrainConfig)
 
 
-def _kind(name: str) -> tuple[type, bool]:
-    """(base type, whether None is allowed) of a field."""
-    hint = _HINTS[name]
-    args = typing.get_args(hint)
-    if type(None) in args:
-        return next(a for a in args if a is not type(None)), True
-    return hint, False
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 _KIND_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
@@ -81,25 +72,22 @@ def coerce(name: str, value: Any, where: str) -> Any:
     """``value`` as field ``name`` holds it, or a one-line DtsbenchError naming ``where``."""
     if name not in FIELDS:
         raise DtsbenchError(f"{where}: unknown key {name!r}; known: {', '.join(FIELDS)}")
-    base, optional = _kind(name)
-    if value is None:
-        if optional:
-            return None
-    elif base is bool and isinstance(value, bool):
+    args = typing.get_args(_HINTS[name])   # (base, NoneType) where None is allowed
+    optional = type(None) in args
+    base = next(a for a in args if a is not type(None)) if optional else _HINTS[name]
+    if value is None and optional:
+        return None
+    if (base is bool and isinstance(value, bool) or base is str and isinstance(value, str)
+            or base is int and _number(value) and isinstance(value, int)):
         return value
-    elif base is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    elif base is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+    if base is float and _number(value):
         return float(value)
-    elif base is float and isinstance(value, str):
+    if base is float and isinstance(value, str):
         try:
             return float(value)   # YAML reads 1e-5 (no dot) as a string
         except ValueError:
             pass
-    elif base is str and isinstance(value, str):
-        return value
-    elif name == "class_weights" and isinstance(value, list) and value and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if name == "class_weights" and isinstance(value, list) and value and all(map(_number, value)):
         return ",".join(repr(float(v)) for v in value)
     want = _KIND_WORDS[base] + (" or null" if optional else "")
     raise DtsbenchError(f"{where}: {name} must be {want}, got {value!r}")
@@ -151,12 +139,8 @@ def parse_settings(items: "list[str] | None") -> list[tuple[str, Any, str]]:
 def from_values(values: "list[tuple[str, Any, str]]") -> tuple[TrainConfig, dict[str, str]]:
     """A TrainConfig from (key, value, where) triples in order (a later one overrides an earlier
     one of the same key), and where each field given was given (for ``check``'s messages)."""
-    kw: dict[str, Any] = {}
-    where: dict[str, str] = {}
-    for key, value, src in values:
-        kw[key] = coerce(key, value, src)
-        where[key] = src
-    return TrainConfig(**kw), where
+    kw = {key: coerce(key, value, src) for key, value, src in values}
+    return TrainConfig(**kw), {key: src for key, _, src in values}
 
 
 def _at_least(lo: int):
@@ -178,8 +162,7 @@ RULES = {
     "crop_width": _at_least(8),
     "seed": _at_least(0),
     **{name: _positive() for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
-    # l2 and class weights of NaN or inf are caught by the first non-finite loss
-    "l2": ((lambda v: not v < 0), "must not be negative"),
+    "l2": ((lambda v: math.isfinite(v) and v >= 0), "must be a finite number >= 0"),
     **{name: _share() for name in ("object_crop_prob", "lr_drop_at", "real_masks")},
     **{name: _share(open_end=True) for name in ("dropout", "val_fraction")},
     "real_share": _share(0.95),
@@ -215,6 +198,6 @@ def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConf
             numbers = [float(x) for x in spec.split(",")]
         except ValueError:
             fail("class_weights", f"is not one of {', '.join(NAMED_CLASS_WEIGHTS)} or numbers a,b,c,d")
-        if any(x < 0 for x in numbers):
-            fail("class_weights", "must not be negative")
+        if not all(math.isfinite(x) and x >= 0 for x in numbers):
+            fail("class_weights", "must be finite numbers >= 0")
     return cfg

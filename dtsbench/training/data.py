@@ -1,17 +1,13 @@
-"""The frames a training run learns from, as range-image examples, and how a model reads them.
+"""The frames a training run learns from, as range-image examples (``Examples``), and how a model reads them.
 
-- ``Examples``: projected frames (images, per-pixel labels, where each came from);
-- a data set's labelled frames, split into training frames and a held-out tail per sequence
-  (``load_dataset_examples``), several data sets pooled (``concat_examples``);
-- unlabelled real scans labelled by a teacher, at several yaw angles (``load_pseudo_examples``);
-- the input normalisation and class frequencies computed from the training frames;
-- batches of random crops, mirrored and sensor-randomised (``augment``, ``Batcher``), with a
-  share of pseudo-labelled real images;
-- a model's logits over a set of examples at full width (``example_logits``: validation and
-  calibration read them).
+A pixel's label is that of the point that owns it; empty pixels and pixels whose owner is IGNORE
+are not scored. Validation frames are a contiguous tail of each sequence (not near-copies of
+training frames), or an embedded benchmark's own val split. ``Batcher`` draws the batches (crops,
+mirroring, sensor augmentation, real masks, a share of pseudo-labelled real images).
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
@@ -63,19 +59,13 @@ def project_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, tuple[str, int
 
 def split_frames(lengths: dict[str, int], val_fraction: float, max_frames: int | None,
                  max_val_frames: int | None) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
-    """Train / validation frame lists: validation = the tail of each sequence.
-
-    ``max_frames`` keeps that many training frames, evenly spaced over all of them.
-    """
+    """Train / validation frame lists: validation = the tail of each sequence (at least one frame
+    of a sequence of two or more, never all), each list thinned evenly to its maximum."""
     train, val = [], []
     for seq, n in lengths.items():
-        n_val = int(round(n * val_fraction)) if val_fraction > 0 else 0
-        if val_fraction > 0 and n >= 2:
-            n_val = max(1, n_val)
-        n_val = min(n_val, n - 1) if n > 1 else 0
+        n_val = 0 if n < 2 or val_fraction <= 0 else min(max(1, round(n * val_fraction)), n - 1)
         train += [(seq, i) for i in range(n - n_val)]
         val += [(seq, i) for i in range(n - n_val, n)]
-
     return thin_evenly(train, max_frames), thin_evenly(val, max_val_frames)
 
 
@@ -87,29 +77,31 @@ def thin_evenly(items: list, k: int | None) -> list:
     return [items[i] for i in idx]
 
 
+def _labelled(dataset) -> tuple[dict, dict[str, int]]:
+    """(sequence id -> Sequence, id -> length of the labelled non-empty ones)."""
+    seqs = {s: dataset.sequence(s) for s in dataset.sequences}
+    return seqs, {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
+
+
 def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = False):
     """Project a Dataset's frames: (train Examples, val Examples, frame-count record)."""
     from tqdm import tqdm
 
-    seqs = {s: dataset.sequence(s) for s in dataset.sequences}
-    lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
+    seqs, lengths = _labelled(dataset)
     if not lengths:
         raise DtsbenchError(f"{dataset.root}: no labelled frames to train on")
     train_ids, val_ids = split_frames(lengths, cfg.val_fraction, cfg.max_frames, cfg.max_val_frames)
 
     def read(ids, what):
-        for seq, i in tqdm(ids, desc=f"projecting {what} frames", disable=not progress,
-                           leave=False):
+        for seq, i in tqdm(ids, desc=f"projecting {what} frames", disable=not progress, leave=False):
             fr = seqs[seq].frame(i)
             if fr.labels is None:
                 continue
             yield fr.scan.points, fr.labels, (seq, i)
 
-    train = project_frames(read(train_ids, "training"), view)
-    val = project_frames(read(val_ids, "validation"), view)
-    record = {"sequences": sorted(lengths), "frames_available": int(sum(lengths.values())),
-              "train_frames": len(train), "val_frames": len(val)}
-    return train, val, record
+    train, val = project_frames(read(train_ids, "training"), view), project_frames(read(val_ids, "validation"), view)
+    return train, val, {"sequences": sorted(lengths), "frames_available": int(sum(lengths.values())),
+                        "train_frames": len(train), "val_frames": len(val)}
 
 
 VALIDATION_LABELS = {"val": "val", "train": "train (validation tail)"}
@@ -117,40 +109,34 @@ VALIDATION_LABELS = {"val": "val", "train": "train (validation tail)"}
 
 
 def validation_split_name(benchmark: str) -> str:
-    """The split an embedded benchmark's validation frames come from: ``"val"`` where it has such
-    a split (streets of their own seed), else ``"train"`` (its validation tail). Never its test split."""
+    """``"val"`` where an embedded benchmark has a val split, else ``"train"`` (its validation tail)."""
     from dtsbench.sim.benchmark import get_benchmark
 
     return "val" if "val" in get_benchmark(benchmark).splits else "train"
 
 
 def validation_split(benchmark: str) -> str:
-    """Where an embedded benchmark's validation frames come from, as data records say it:
-    ``"val"`` or ``"train (validation tail)"`` (``VALIDATION_LABELS``)."""
+    """Where a benchmark's validation frames come from, as data records say it (``VALIDATION_LABELS``)."""
     return VALIDATION_LABELS[validation_split_name(benchmark)]
 
 
 def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = None,
-                           val_fraction: float = 0.1, split: str | None = None) -> Examples:
-    """An embedded benchmark's validation frames, projected to ``view``: its ``val`` split where it
-    has one, else the validation tail of its TRAIN split (the frames ``dtsbench train --benchmark``
-    validates on); never its test split. ``split="train"`` asks for the tail even where a val
-    split exists. All frames by default, else at most
-    ``max_val_frames``, evenly spaced."""
+                           split: str | None = None) -> Examples:
+    """An embedded benchmark's validation frames in ``view`` (at most ``max_val_frames``, evenly
+    spaced): its whole ``split`` "val" (the default where it has one), or with "train" the
+    validation tail of its train split (the frames ``dtsbench train --benchmark`` validates on).
+    Never its test split."""
     from dtsbench.datasets.base import open_dataset
     from dtsbench.sim.benchmark import benchmark_path
 
     split = split or validation_split_name(benchmark)
     if split not in VALIDATION_LABELS:
         raise DtsbenchError(f"validation frames come from a val or train split, not {split!r}")
-    ds = open_dataset(benchmark_path(benchmark, split=split))
-    seqs = {s: ds.sequence(s) for s in ds.sequences}
-    lengths = {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
+    seqs, lengths = _labelled(open_dataset(benchmark_path(benchmark, split=split)))
     if split == "val":   # the whole split is validation
-        val_ids = [(s, i) for s in sorted(lengths) for i in range(lengths[s])]
-        val_ids = thin_evenly(val_ids, max_val_frames)
+        val_ids = thin_evenly([(s, i) for s in sorted(lengths) for i in range(lengths[s])], max_val_frames)
     else:
-        _, val_ids = split_frames(lengths, val_fraction, None, max_val_frames)
+        _, val_ids = split_frames(lengths, 0.1, None, max_val_frames)
 
     def frames():
         for s, i in val_ids:
@@ -173,6 +159,7 @@ def normalisation(images: np.ndarray) -> dict:
 
 
 def class_frequencies(labels: np.ndarray, num_classes: int) -> np.ndarray:
+    """Each class's share of the scored pixels."""
     lab = labels[labels >= 0].astype(np.int64)
     counts = np.bincount(lab, minlength=num_classes)[:num_classes].astype(np.float64)
     return counts / max(counts.sum(), 1.0)
@@ -190,8 +177,7 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
 
 
 def held_out_yaws(view) -> list[float]:
-    """Yaw angles (degrees) at which a held-out real scan is validated: the directions DBLiDARNet's
-    ``coverage="full"`` turns a scan to (twice the views that tile the turn), [0] for a full view."""
+    """Yaws (degrees) of a held-out real scan: where DBLiDARNet's ``coverage="full"`` turns a scan to."""
     if view.full_turn:
         return [0.0]
     n = 2 * int(np.ceil(360.0 / view.hfov_deg - 1e-9))
@@ -200,41 +186,28 @@ def held_out_yaws(view) -> list[float]:
 
 def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress: bool = False,
                          log: Callable[[str], None] = print):
-    """Teacher-labelled Examples of the unlabelled data sets: (train, held-out, record).
-
-    The teacher is ``cfg.teacher`` ("segmenter+fuser"). The last pseudo-labelled scan of each
-    sequence is held out to validate agreement with the teacher over its whole turn, in the views
-    ``coverage="full"`` runs the network on (the scan turned to 8 directions 45 degrees apart for
-    a 90-degree view; ``held_out_yaws``); the others are projected at ``cfg.yaw_views`` yaw angles.
-    """
+    """Teacher-labelled (``cfg.teacher``) Examples of the unlabelled data sets: (train, held-out, record).
+    The last scan of each sequence is held out, at ``held_out_yaws``; the others at ``cfg.yaw_views`` yaws."""
     from dtsbench.training.pseudo_labels import teacher_frames, yaw_views
 
     seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
-    frames = []
+    train_fr, val_fr = [], []
     for data in unlabelled:
         got = list(teacher_frames(data, teacher=seg, fuser=fuser or "none", progress=progress))
         if not got:
             raise DtsbenchError(f"{data}: no unlabelled scans to pseudo-label (frames with ground "
                                 f"truth are never fitted)")
-        frames.append(got)
-    train_fr, val_fr = [], []
-    for got in frames:
-        by_seq: dict[str, list] = {}
-        for fr in got:
-            by_seq.setdefault(fr.origin[0], []).append(fr)
-        for seq in by_seq.values():
-            if len(seq) > 1:
-                val_fr.append(seq[-1])    # held out with the teacher's own labels
-                seq = seq[:-1]
-            train_fr += seq
+        for _, seq in itertools.groupby(got, key=lambda fr: fr.origin[0]):   # one sequence after the other
+            seq = list(seq)
+            train_fr += seq[:-1] if len(seq) > 1 else seq
+            val_fr += seq[-1:] if len(seq) > 1 else []   # held out with the teacher's own labels
     yaws = [i * 360.0 / max(cfg.yaw_views, 1) for i in range(max(cfg.yaw_views, 1))]
     train_ex = project_frames(yaw_views(train_fr, yaws), view)
     val_ex = project_frames(yaw_views(val_fr, held_out_yaws(view)), view)
     labelled = train_ex.labels[train_ex.labels >= 0]
     record = {"paths": [str(u) for u in unlabelled], "teacher": cfg.teacher,
               "scans": len(train_fr), "held_out_scans": len(val_fr), "yaw_views": len(yaws),
-              "held_out_yaw_views": len(held_out_yaws(view)),
-              "images": len(train_ex),
+              "held_out_yaw_views": len(held_out_yaws(view)), "images": len(train_ex),
               "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
                                        / max(labelled.size, 1)).round(4).tolist()}
     log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
@@ -243,18 +216,11 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
 
 
 def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Sensor randomisation of one raw (H, W, 5) image and its labels (copies; vectorised).
-
-    What differs between the simulator and a real HDL-64E, drawn afresh for every image:
-    - ring drop-out: each row empty with probability 0.04, and a random 0-20 % of the returns
-      dropped (the real range image is 72-78 % filled where the simulated one is 85 %+);
-    - range noise: each return moved along its ray by N(0, sigma), sigma in [0, 3] cm;
-    - intensity: a gain in [0.5, 1.5], a gamma in [0.6, 1.6] and N(0, 0.03) noise, clipped to
-      [0, 1] (KITTI's reflectance is calibrated per laser, the simulator's is a shading model);
-      with probability 0.2 the intensity is replaced by its mean over the image;
-    - height: z shifted by U(-0.1, 0.1) m (sensor mounting).
-    Dropped pixels become empty (all channels 0) and unscored (IGNORE).
-    """
+    """Sensor randomisation of one raw (H, W, 5) image and its labels (copies), drawn afresh per image:
+    each row empty with probability 0.04 and a random 0-20 % of the returns dropped (empty, IGNORE);
+    range noise N(0, sigma), sigma in [0, 3] cm, along each ray; intensity gain [0.5, 1.5], gamma
+    [0.6, 1.6] and N(0, 0.03) noise, clipped to [0, 1], or (probability 0.2) its mean over the
+    image; z shifted by U(-0.1, 0.1) m."""
     img = img.astype(np.float32, copy=True)
     lab = lab.copy()
     h, w = lab.shape
@@ -289,12 +255,10 @@ def real_mask(img: np.ndarray, lab: np.ndarray, masks: np.ndarray,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A simulated (H, w, 5) image with the empty pixels of a random real projection (copies).
 
-    ``masks`` (N, H, W) bool: where N real range images (the unlabelled scans at their yaw
-    views) have no return. A random one, at a random column offset of the same width as the
-    image, empties those pixels of the simulated image (all channels 0; labels IGNORE): the
-    simulator's image gets the real sensor's pattern of missing returns, which it lacks (the
-    ego vehicle's shadow on the lowest rings, runs of dropped returns along a ring: the per-row
-    fill figure of docs/sim-to-real.md). Pixels the simulator left empty stay empty.
+    ``masks`` (N, H, W) bool: where N real range images have no return. A random one, at a random
+    column offset, empties those pixels of the image (all channels 0; labels IGNORE), which gets
+    the real sensor's pattern of missing returns (the ego vehicle's shadow, runs of dropped
+    returns along a ring). Pixels the simulator left empty stay empty.
     """
     h, w = lab.shape
     m = masks[int(rng.integers(len(masks)))]
@@ -312,20 +276,19 @@ class Batcher:
 
     def __init__(self, ex: Examples, norm: dict, cfg: TrainConfig, rng: np.random.Generator,
                  pseudo: "Examples | None" = None):
-        self.cfg, self.rng = cfg, rng
-        self.n_true = len(ex)
+        self.cfg, self.rng, self.n_true = cfg, rng, len(ex)
+        self.masks = None   # ``real_mask``'s: the empty pixels of the pseudo-labelled real projections
+        self.n_pseudo = 0   # pseudo-labelled items an epoch draws
         if pseudo is not None and len(pseudo):
-            ex = Examples(np.concatenate([ex.images, pseudo.images]),
-                          np.concatenate([ex.labels, pseudo.labels]), ex.origin + pseudo.origin)
+            share = float(np.clip(cfg.real_share, 0.0, 0.95))
+            self.n_pseudo = int(round(len(ex) * share / (1.0 - share)))
+            ex = concat_examples([ex, pseudo])
+            if cfg.real_masks > 0:
+                self.masks = pseudo.images[..., 4] <= 0
         self.ex = ex
         self.mean = np.asarray(norm["mean"], np.float32)
         self.std = np.asarray(norm["std"], np.float32)
         self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
-        # the real sensor's pattern of missing returns (``real_mask``): the empty pixels of the
-        # pseudo-labelled real projections (never of the held-out scans)
-        self.masks = None
-        if cfg.real_masks > 0 and pseudo is not None and len(pseudo):
-            self.masks = pseudo.images[..., 4] <= 0
 
     def epoch_order(self) -> np.ndarray:
         """One epoch's example order: a permutation of the labelled examples, where pseudo-labelled
@@ -333,9 +296,7 @@ class Batcher:
         n_true, n_all = self.n_true, len(self.ex)
         if n_all == n_true:
             return self.rng.permutation(n_true)
-        share = float(np.clip(self.cfg.real_share, 0.0, 0.95))
-        n_pseudo = int(round(n_true * share / (1.0 - share)))
-        extra = self.rng.integers(n_true, n_all, size=n_pseudo)
+        extra = self.rng.integers(n_true, n_all, size=self.n_pseudo)
         return self.rng.permutation(np.concatenate([np.arange(n_true), extra]))
 
     def item(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -362,8 +323,8 @@ class Batcher:
         return np.ascontiguousarray(img), np.ascontiguousarray(lab)
 
     def batch(self, idx: Sequence[int]):
-        items = [self.item(int(i)) for i in idx]
-        return np.stack([a for a, _ in items]), np.stack([b for _, b in items])
+        images, labels = zip(*(self.item(int(i)) for i in idx))
+        return np.stack(images), np.stack(labels)
 
 
 def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):

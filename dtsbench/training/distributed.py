@@ -1,33 +1,18 @@
 """``dtsbench train`` under ``torchrun``: data-parallel training with torch.distributed (DDP).
 
-``torchrun --nproc-per-node N -m dtsbench.cli train ARGS`` (ARGS those of ``dtsbench train``)
-starts N processes; each finds RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR in its environment
-and ``dtsbench.training.trainer.train`` then trains one model together with the others:
-
-- the backend is gloo on the CPU, nccl on CUDA (one GPU per process: ``cuda:LOCAL_RANK``);
-- every process draws the same global batch from the same seed (order, crops, augmentation)
-  and keeps its share, items ``rank::world`` (what ``DistributedSampler`` gives each rank); the
-  global batch is ``--batch-size``, as in a single process;
-- the loss of a process is its share of the global batch's weighted loss (numerator over the
-  GLOBAL weight sum, times world: DDP's gradient average is then the single-process gradient),
-  and BatchNorm normalises over the global batch (``GlobalBatchNorm2d``: sums all-reduced,
-  differentiably, on any backend; torch's SyncBatchNorm is CUDA-only), so N processes on a global
-  batch B compute the same loss and weights as one process on B, to float rounding (dropout
-  aside: its masks are drawn per process);
-- only rank 0 writes checkpoints and logs; every process validates (the same weights).
+Each process (RANK / WORLD_SIZE / LOCAL_RANK from torchrun's environment; gloo on the CPU, nccl
+on CUDA with ``cuda:LOCAL_RANK``) draws the same global batch from the same seed and keeps items
+``rank::world``. Its loss is its share's weighted loss over the GLOBAL weight sum, times world
+(DDP's gradient average is then the single-process gradient), and BatchNorm normalises over the
+global batch (``global_batchnorm``; torch's SyncBatchNorm is CUDA-only), so N processes compute
+what one process does on the same batch, to float rounding. Only rank 0 writes and logs.
 """
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from typing import Any
-
-
-def env_world_size() -> int:
-    try:
-        return int(os.environ.get("WORLD_SIZE", "1"))
-    except ValueError:
-        return 1
 
 
 @dataclass
@@ -53,8 +38,10 @@ class DistContext:
         import torch
         import torch.distributed as dist
 
-        world = env_world_size()
-        if world <= 1:
+        try:
+            if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+                return cls()
+        except ValueError:
             return cls()
         owns = False
         if not dist.is_initialized():
@@ -121,16 +108,11 @@ class DistContext:
         import torch
         import torch.distributed as dist
 
-        t = torch.tensor([0.0 if flag else 1.0], device=self._collective_device())
+        # a collective's tensor lives on this process's GPU under nccl, else on the CPU
+        t = torch.tensor([0.0 if flag else 1.0],
+                         device=torch.device("cuda", self.local_rank) if dist.get_backend() == "nccl" else "cpu")
         dist.all_reduce(t)
         return float(t) == 0.0
-
-    def _collective_device(self):
-        """Where a collective's tensor lives: this process's GPU under nccl, else the CPU."""
-        import torch
-        import torch.distributed as dist
-
-        return torch.device("cuda", self.local_rank) if dist.get_backend() == "nccl" else torch.device("cpu")
 
     def close(self) -> None:
         if self.owns_group:
@@ -145,7 +127,7 @@ def _global_bn_forward(self, x):
     import torch
     import torch.distributed as dist
 
-    all_reduce = _AllReduce.apply
+    all_reduce = _all_reduce_sum().apply
     if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
         return type(self).__mro__[1].forward(self, x)
     c = x.shape[1]
@@ -171,7 +153,8 @@ def _global_bn_forward(self, x):
     return y.to(x.dtype)
 
 
-def _all_reduce_function():
+@functools.cache
+def _all_reduce_sum():
     import torch
     import torch.distributed as dist
 
@@ -184,27 +167,14 @@ def _all_reduce_function():
             dist.all_reduce(t)
             return t
 
-        @staticmethod
-        def backward(ctx, g):
-            g = g.clone()
-            dist.all_reduce(g)
-            return g
+        backward = forward
 
     return AllReduceSum
 
 
-class _Lazy:
-    fn = None
-
-    @property
-    def apply(self):
-        if _Lazy.fn is None:
-            _Lazy.fn = _all_reduce_function()
-        return _Lazy.fn.apply
-
-
-_AllReduce = _Lazy()
-_GLOBAL_CLASSES: dict[type, type] = {}
+@functools.cache
+def _global_class(cls: type) -> type:
+    return type(f"Global{cls.__name__}", (cls,), {"forward": _global_bn_forward, "_dtsbench_global": True})
 
 
 def global_batchnorm(model) -> Any:
@@ -213,11 +183,6 @@ def global_batchnorm(model) -> Any:
     from torch import nn
 
     for mod in model.modules():
-        cls = type(mod)
-        if isinstance(mod, nn.BatchNorm2d) and not getattr(cls, "_dtsbench_global", False):
-            sub = _GLOBAL_CLASSES.get(cls)
-            if sub is None:
-                sub = _GLOBAL_CLASSES[cls] = type(f"Global{cls.__name__}", (cls,),
-                                                  {"forward": _global_bn_forward, "_dtsbench_global": True})
-            mod.__class__ = sub
+        if isinstance(mod, nn.BatchNorm2d) and not getattr(type(mod), "_dtsbench_global", False):
+            mod.__class__ = _global_class(type(mod))
     return model

@@ -1,9 +1,7 @@
 """The terms of the training loss: weighted cross-entropy, distillation, L2 on the convolutions, class weights.
 
-The paper's recipe (section "Training", and the authors' release; see FACTS.md): weighted softmax
-cross-entropy plus ``l2 * sum(w^2) / 2`` over the convolution weights only (not biases, not
-BatchNorm). ``distill_loss`` is the optional term that keeps a student near a frozen network's
-outputs (``TrainConfig.distill``).
+The paper's recipe (see FACTS.md): weighted softmax cross-entropy plus ``l2 * sum(w^2) / 2`` over
+the convolution weights only; ``distill_loss`` keeps a student near a frozen network (``TrainConfig.distill``).
 """
 from __future__ import annotations
 

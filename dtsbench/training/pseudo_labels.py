@@ -1,17 +1,10 @@
-"""Pseudo-labels for unlabelled scans: a teacher agent (segmenter + temporal fuser) labels them.
+"""Pseudo-labels for unlabelled scans (``dtsbench train --unlabelled``): a teacher agent labels them.
 
-Every user has unlabelled scans of their own sensor; a training-free teacher (by default the
-projection baseline with the Bayes filter over time: ``TrainConfig.teacher`` "projection+bayes")
-labels them, and DBLiDARNet is fine-tuned on those labels beside the simulator's exact ones
-(``dtsbench train --unlabelled DATA``). The teacher streams through every scan of a
-sequence in order (a fuser needs all of them), and its fused labels become the targets of the
-scans **without** ground truth only: frames that have labels are a user's checking frames and are
-never fitted. A point whose fused probability of its arg-max class is below ``min_confidence``
-gets IGNORE (no loss).
-
-Each pseudo-labelled scan is projected at several yaw angles (``yaw_views``): the front view of a
-rotated scan is a real view of another part of the same street, so 12 real scans give about a
-hundred distinct real range images.
+The teacher (segmenter + temporal fuser, ``TrainConfig.teacher``) streams through every scan of a
+sequence in order (the scan loop, ``dtsbench.evaluation.loop.run``); its fused labels become the
+targets of the scans **without** ground truth only (labelled frames are for checking, never
+fitted). A point whose fused probability of its arg-max class is below ``min_confidence`` gets
+IGNORE. Each scan is also projected turned about z (``yaw_views``): another real view of its street.
 """
 from __future__ import annotations
 
@@ -36,12 +29,10 @@ class PseudoFrame:
 
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
-                   min_confidence: float = 0.6, format: str | None = None,
-                   progress: bool = False) -> Iterator[PseudoFrame]:
+                   min_confidence: float = 0.6, progress: bool = False) -> Iterator[PseudoFrame]:
     """Stream a data set through the teacher agent; yield the frames without ground truth, labelled.
 
-    Class set: the teacher's (the paper's objects set for the projection baseline). The data set's
-    own labels, where present, are never read into the result: those frames are skipped.
+    The teacher must predict the objects class set.
     """
     from dtsbench.agent import build_agent
     from dtsbench.datasets.base import open_dataset
@@ -53,13 +44,12 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     classes = getattr(agent.segmenter, "classes", OBJECTS)
     if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
         raise DtsbenchError(f"teacher {teacher!r} predicts {classes}; pseudo-labels need the objects set")
-    ds = open_dataset(data, format=format, classes="objects" if format != "folder" else None)
+    ds = open_dataset(data, classes="objects")
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:
         seq = ds.sequence(seq_id)
         with progress_bar(total=len(seq), desc=f"teacher on {name}/{seq_id}", disable=not progress,
                           leave=False) as bar:
-            # every scan, in order (the fuser needs all of them), on the cores free at each scan
             for out in run(agent, seq, plan=Plan("serial", 1, None)):
                 bar.update(1)
                 if out.frame.labels is not None:

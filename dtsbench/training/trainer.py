@@ -1,32 +1,10 @@
-"""Training DBLiDARNet on range images of any data set the readers read (the paper's recipe).
+"""The training loop (``train``) and a data set opened, projected and trained on (``train_on_dataset``).
 
-The recipe (paper, section "Training", and the authors' release; see FACTS.md): weighted softmax
-cross-entropy, L2 regularisation ``5e-4 * sum(w^2) / 2`` over the convolution weights only (not
-biases, not BatchNorm), Adam with learning rate 1e-4, batch size 2 (``losses``).
-
-How a frame becomes a training example (``data``): the scan is projected to the view
-(``dtsbench.projection.project``); a pixel's label is the label of the point that owns it (the
-nearest); empty pixels and pixels whose owner is IGNORE get weight 0 in the loss. The input is
-normalised per channel with the mean / std of the filled pixels of the training frames, computed
-once and stored in the checkpoint with the view (empty pixels are normalised like the rest, so a
-raw 0 stays recognisable: e.g. range (0 - mean) / std, far below any real return).
-
-Validation: the last ``val_fraction`` of each sequence's frames (a contiguous tail, so its frames
-are not near-copies of training frames) is held out; pixel IoU per class over the held-out frames,
-summing intersections and unions over all of them before dividing
-(``dtsbench.metrics.confusion.ConfusionMatrix``), after every epoch; the score is its mean over
-the class set's ``scored_classes``. An embedded benchmark with a ``val`` split of its own (sim-v2)
-validates on that split instead and trains on all of its train split (its record says
-``"validation": "val"``). Never give this a test split.
-
-Options for a CPU budget: ``crop_width`` trains on random horizontal crops (the network is fully
-convolutional; a crop is centred on a random object pixel with probability ``object_crop_prob``,
-so that small classes are seen often), ``max_frames`` subsamples the training frames evenly,
-``steps`` / ``max_minutes`` stop early; random left-right mirroring (column flip, y negated) is on
-by default. Everything used is recorded in the checkpoint's ``meta``.
-
-Long because: ``train`` is one loop whose checkpointing, validation, resume, learning-rate drop
-and distributed branches share its state; split, they would pass a dozen variables around.
+The recipe is the paper's (``losses``); how a frame becomes an example is ``data``. Validation is
+pixel IoU over the held-out frames (intersections and unions summed over all of them), after every
+epoch; the score is its mean over the class set's ``scored_classes``. The working checkpoint holds
+everything a resume needs to continue bit for bit (optimiser, every random stream, the epoch's
+order, every step's loss); everything a run used is recorded in its ``meta``.
 """
 from __future__ import annotations
 
@@ -42,17 +20,8 @@ import numpy as np
 from dtsbench.errors import DtsbenchError, OutputError
 from dtsbench.labels import OBJECTS, ClassSet
 from dtsbench.training.config import TrainConfig, check
-from dtsbench.training.data import (
-    Batcher,
-    Examples,
-    benchmark_val_examples,
-    class_frequencies,
-    concat_examples,
-    example_logits,
-    load_dataset_examples,
-    load_pseudo_examples,
-    normalisation,
-)
+from dtsbench.training.data import (Batcher, Examples, benchmark_val_examples, class_frequencies, concat_examples,
+                                    example_logits, load_dataset_examples, load_pseudo_examples, normalisation)
 from dtsbench.training.losses import class_weights, conv_weight_l2, distill_loss
 
 
@@ -65,9 +34,7 @@ def load_anchor(path, view, nc: int, norm: dict, device):
 
     state = ckpt.load(path)
     ckpt.check_compatible(state, path, view=view, num_classes=nc)
-    model = ckpt.build_model(state, path).float().eval().to(device)
-    for p in model.parameters():
-        p.requires_grad_(False)
+    model = ckpt.build_model(state, path).float().eval().to(device).requires_grad_(False)
     ms, ss = np.asarray(norm["mean"], np.float64), np.asarray(norm["std"], np.float64)
     ma, sa = np.asarray(state["norm"]["mean"], np.float64), np.asarray(state["norm"]["std"], np.float64)
     scale = torch.tensor(ss / sa, dtype=torch.float32, device=device).view(1, -1, 1, 1)
@@ -97,37 +64,33 @@ def write_checkpoint(path: Path, model, **kw) -> None:
     raise OutputError(path, f"cannot be written: {reason}; {kept}")
 
 
-def _rng_state(rng: np.random.Generator) -> dict:
-    st = rng.bit_generator.state
-    return {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
-            "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])}
-
-
-def _set_rng_state(rng: np.random.Generator, d: dict) -> None:
-    rng.bit_generator.state = {"bit_generator": d["bit_generator"],
-                               "state": {k: int(v) for k, v in d["state"].items()},
-                               "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
-
-
-def random_states(cuda: bool) -> dict:
-    """Every random stream a step draws from besides the data's numpy Generator: torch's CPU
-    generator (dropout), each CUDA device's where the run is on CUDA, Python's ``random``."""
+def random_states(rng: np.random.Generator, cuda: bool) -> dict:
+    """Every random stream a step draws from: the data's numpy Generator, torch's CPU generator
+    (dropout), each CUDA device's where the run is on CUDA, Python's ``random``."""
     import random
 
     import torch
 
-    out = {"torch_rng": torch.get_rng_state(), "python_rng": random.getstate()}
+    st = rng.bit_generator.state
+    out = {"rng": {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
+                   "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])},
+           "torch_rng": torch.get_rng_state(), "python_rng": random.getstate()}
     if cuda:
         out["cuda_rng"] = torch.cuda.get_rng_state_all()
     return out
 
 
-def set_random_states(prog: dict) -> None:
+def set_random_states(rng: np.random.Generator, prog: dict) -> None:
     """Restore what ``random_states`` saved (the entries present)."""
     import random
 
     import torch
 
+    if "rng" in prog:
+        d = prog["rng"]
+        rng.bit_generator.state = {"bit_generator": d["bit_generator"],
+                                   "state": {k: int(v) for k, v in d["state"].items()},
+                                   "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
     if "torch_rng" in prog:
         torch.set_rng_state(prog["torch_rng"])
     if "python_rng" in prog:
@@ -144,13 +107,15 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     """Train a DBLiDARNet; returns the final meta record.
 
     ``out``       the working checkpoint (float32 + optimiser state), written every
-                  ``checkpoint_every`` steps and at every epoch end; ``--resume`` reads it.
+                  ``checkpoint_every`` steps and at every validation; ``resume`` reads it. Given
+                  finished weights (no optimiser state) and a ``cfg.teacher``, ``resume`` starts
+                  a new fine-tuning run from them (recorded as ``init_from``).
     ``best_out``  a half-precision, optimiser-free copy of the best-validating model (by mean
                   IoU over the scored classes), rewritten whenever validation improves.
-    ``pseudo_ex`` teacher-labelled examples of unlabelled scans (``pseudo_labels``),
-                  mixed into every epoch with a share ``cfg.real_share`` of the items;
-                  ``pseudo_val`` held-out ones: their agreement with the teacher is validated
-                  beside ``val_ex``, and the best model is the best mean of the two mIoUs.
+    ``pseudo_ex`` teacher-labelled examples of unlabelled scans, a share ``cfg.real_share`` of
+                  every epoch's items; ``pseudo_val`` held-out ones, validated beside ``val_ex``
+                  (the best model is the best mean of the two mIoUs).
+    A non-finite loss stops the run before that update (one DtsbenchError line).
     """
     import torch
     from tqdm import tqdm
@@ -166,8 +131,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         raise DtsbenchError("no training frames")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    # under torchrun: one of WORLD_SIZE processes (distributed.py); else a plain run
-    dist_ctx = DistContext.from_env(cfg.device)
+    dist_ctx = DistContext.from_env(cfg.device)   # under torchrun: one of WORLD_SIZE processes
     if not dist_ctx.is_main:  # rank 0 logs and writes checkpoints
         log, progress = (lambda _m: None), False
     view = get_view(cfg.view)
@@ -176,25 +140,16 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
 
-    state = None
-    init_from: dict | None = None
-    if resume is not None:
-        state = ckpt.load(resume)
-        ckpt.check_compatible(state, resume, view=view, num_classes=nc)
-    if state is not None and "norm" in state:
-        norm = state["norm"]
-    else:
-        norm = normalisation(train_ex.images)
-    freq = class_frequencies(train_ex.labels, nc)
-    if state is not None and "class_weights" in state.get("meta", {}):
-        weights = np.asarray(state["meta"]["class_weights"], np.float64)
-    else:
-        weights = class_weights(cfg.class_weights, freq)
-
+    state = ckpt.load(resume) if resume is not None else None
     if state is not None:
-        model = ckpt.build_model(state, resume).train()
-    else:
-        model = DBLiDARNet(5, nc, replace(PRESETS[cfg.preset], dropout=cfg.dropout))
+        ckpt.check_compatible(state, resume, view=view, num_classes=nc)
+    old = state.get("meta", {}) if state is not None else {}
+    norm = state["norm"] if state is not None and "norm" in state else normalisation(train_ex.images)
+    freq = class_frequencies(train_ex.labels, nc)
+    weights = (np.asarray(old["class_weights"], np.float64) if "class_weights" in old
+               else class_weights(cfg.class_weights, freq))
+    model = (ckpt.build_model(state, resume).train() if state is not None
+             else DBLiDARNet(5, nc, replace(PRESETS[cfg.preset], dropout=cfg.dropout)))
     model = model.to(device).to(memory_format=torch.channels_last)
     net = dist_ctx.wrap(model)  # model itself, or its DDP wrapper (global BatchNorm)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -203,175 +158,142 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     history: list[dict] = []
     losses: list[float] = []     # every step's loss (the global batch's), kept in the working checkpoint
     prog: dict = {}              # the resumed run's progress record
-    if state is not None:
+    init_from: dict | None = None
+    if state is not None and ("optimizer" in state or cfg.teacher is None):
         if "optimizer" in state:
             opt.load_state_dict(state["optimizer"])
             for g in opt.param_groups:
                 g["lr"] = cfg.lr
         prog = state.get("progress", {})
-        if "optimizer" in state or cfg.teacher is None:
-            step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
-            history = list(state.get("meta", {}).get("history", []))
-            recorded = state.get("meta", {}).get("best_val_miou")
-            best = None if recorded is None or recorded < 0 else float(recorded)
-            losses = [float(x) for x in prog.get("losses", [])]
-            if "rng" in prog:
-                _set_rng_state(rng, prog["rng"])
-            log(f"resumed from {resume} at step {step}, epoch {epoch}"
-                + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
-        else:
-            # fine-tuning finished weights on new data: a new run, scored afresh from step 0
-            prog = {}
-            log(f"fine-tuning {resume} (a new run; the checkpoint is recorded as 'init_from')")
-            init_from = {"path": str(resume), "sha256": ckpt.sha256(resume),
-                         "best_val_miou": state.get("meta", {}).get("best_val_miou"),
-                         "step": state.get("meta", {}).get("step")}
-    # Polyak averaging: with batch 2 the weights after any one step are noisy; their moving
-    # average (BatchNorm statistics included) is what is validated and kept as the best model
+        step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
+        history = list(old.get("history", []))
+        best = None if old.get("best_val_miou") is None or old["best_val_miou"] < 0 else float(old["best_val_miou"])
+        losses = [float(x) for x in prog.get("losses", [])]
+        log(f"resumed from {resume} at step {step}, epoch {epoch}"
+            + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
+    elif state is not None:   # fine-tuning finished weights on new data: a new run from step 0
+        log(f"fine-tuning {resume} (a new run; the checkpoint is recorded as 'init_from')")
+        init_from = {"path": str(resume), "sha256": ckpt.sha256(resume), "best_val_miou": old.get("best_val_miou"),
+                     "step": old.get("step")}
+    # Polyak averaging: the moving average of the weights (BatchNorm statistics included) is
+    # what is validated and kept as the best model
     ema = None
     if cfg.weight_ema > 0:
         import copy
 
-        ema = copy.deepcopy(model).eval()
-        for p in ema.parameters():
-            p.requires_grad_(False)
+        ema = copy.deepcopy(model).eval().requires_grad_(False)
         if state is not None and "ema_state_dict" in state and init_from is None:
             ema.load_state_dict(state["ema_state_dict"])
     scored_model = ema if ema is not None else model
     w_t = torch.tensor(weights, dtype=torch.float32, device=device)
-    anchor = None
-    if cfg.distill:
-        anchor = load_anchor(Path(cfg.distill), view, nc, norm, device)
+    anchor = load_anchor(Path(cfg.distill), view, nc, norm, device) if cfg.distill else None
     batcher = Batcher(train_ex, norm, cfg, rng, pseudo=pseudo_ex)
-    n_items = len(train_ex)
-    if pseudo_ex is not None and len(pseudo_ex):
-        share = float(np.clip(cfg.real_share, 0.0, 0.95))
-        n_items += int(round(len(train_ex) * share / (1.0 - share)))
-    steps_per_epoch = math.ceil(n_items / cfg.batch_size)
+    steps_per_epoch = math.ceil((len(train_ex) + batcher.n_pseudo) / cfg.batch_size)
     t0 = time.monotonic()
     # every call of train() on this checkpoint (a resumed run may change the budget options)
-    runs = list(state.get("meta", {}).get("runs", [])) if state is not None else []
-    runs.append({"start_step": step, "train_config": asdict(cfg)})
-    meta_base = {
-        **({"init_from": init_from} if init_from else {}),
-        "runs": runs,
-        "train_config": asdict(cfg),
-        "data": data_record or {},
-        "class_names": list(classes.names),
-        "class_frequencies": freq.tolist(),
-        "class_weights": [float(x) for x in weights],
-        "recipe": "weighted softmax CE; L2 %.1e*sum(w^2)/2 over conv weights; Adam lr %.1e; batch %d"
-                  % (cfg.l2, cfg.lr, cfg.batch_size),
-        "torch": str(torch.__version__),
-    }
+    runs = [*old.get("runs", []), {"start_step": step, "train_config": asdict(cfg)}]
+    meta_base = {**({"init_from": init_from} if init_from else {}), "runs": runs, "train_config": asdict(cfg),
+                 "data": data_record or {}, "class_names": list(classes.names), "class_frequencies": freq.tolist(),
+                 "class_weights": [float(x) for x in weights],
+                 "recipe": "weighted softmax CE; L2 %.1e*sum(w^2)/2 over conv weights; Adam lr %.1e; batch %d"
+                           % (cfg.l2, cfg.lr, cfg.batch_size),
+                 "torch": str(torch.__version__)}
 
     def meta() -> dict:
         return {**meta_base, "history": history, "best_val_miou": best, "step": step, "epoch": epoch,
                 "steps_per_epoch": steps_per_epoch}
 
-    saved_at = [None]   # the step of this run's last working checkpoint
+    saved_at = None   # the step of this run's last working checkpoint
     order: np.ndarray | None = None   # the order of items of the epoch ``order_of``
     order_of = epoch
 
     def save_working():
-        """The working checkpoint, with everything a resume needs to continue this run bit for
-        bit: the optimiser, every random stream, this epoch's order, the running loss."""
+        nonlocal saved_at
         if not dist_ctx.is_main:
             return
         write_checkpoint(out, model, classes=classes, view=view, norm=norm, meta=meta(),
-                  optimizer=opt.state_dict(),
-                  progress={"step": step, "epoch": epoch, "rng": _rng_state(rng),
-                            **random_states(device.type == "cuda"),
-                            **({} if order is None else {"order": torch.from_numpy(order.astype(np.int64)),
-                                                         "order_epoch": order_of}),
-                            "running": running, "lr_dropped": dropped[0], "losses": list(losses)},
-                  extra=None if ema is None else {"ema_state_dict": {
-                      k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
-        saved_at[0] = step
+                         optimizer=opt.state_dict(),
+                         progress={"step": step, "epoch": epoch, **random_states(rng, device.type == "cuda"),
+                                   **({} if order is None else {"order": torch.from_numpy(order.astype(np.int64)),
+                                                                "order_epoch": order_of}),
+                                   "running": running, "lr_dropped": dropped, "losses": list(losses)},
+                         extra=None if ema is None else {"ema_state_dict": {
+                             k: v.detach().cpu().clone() for k, v in ema.state_dict().items()}})
+        saved_at = step
 
     def not_finite(value: float) -> DtsbenchError:
-        if saved_at[0] is not None:
-            kept = f"{out} keeps step {saved_at[0]}"
-        else:
-            kept = f"{out} is as it was" if Path(out).is_file() else f"nothing was written to {out}"
+        kept = (f"{out} keeps step {saved_at}" if saved_at is not None
+                else f"{out} is as it was" if Path(out).is_file() else f"nothing was written to {out}")
         return DtsbenchError(
             f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
             f"that update; {kept} (causes: a learning rate too high for the data, NaN or inf weights "
-            "in the resumed checkpoint, l2 or class weights that are NaN or inf)")
+            "in the resumed checkpoint)")
 
     scored = scored_classes(classes)
 
-    def score(ex: Examples) -> tuple[dict, float]:
-        """Per-class IoU and the mean over the scored classes present (NaN: none is)."""
-        cm = ConfusionMatrix(nc)
-        for logits, lab in example_logits(scored_model, ex, norm, device):
-            cm.update(lab, logits.argmax(1))
-        iou = cm.compute()
-        per = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4)) for c in range(nc)}
-        return per, cm.miou(scored)
-
     def validate() -> dict:
+        """The validation record; per-class IoU and the mean over the scored classes present."""
         nonlocal best
         rec: dict = {"epoch": epoch, "step": step, "minutes": round((time.monotonic() - t0) / 60, 2)}
         scores = []
         for key, ex in (("val", val_ex), ("val_pseudo", pseudo_val)):
             if ex is None or not len(ex):
                 continue
-            rec[f"{key}_iou"], miou = score(ex)
+            cm = ConfusionMatrix(nc)
+            for logits, lab in example_logits(scored_model, ex, norm, device):
+                cm.update(lab, logits.argmax(1))
+            iou, miou = cm.compute(), cm.miou(scored)
+            rec[f"{key}_iou"] = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4))
+                                 for c in range(nc)}
             rec[f"{key}_miou"] = None if math.isnan(miou) else round(miou, 4)
             if not math.isnan(miou):
                 scores.append(miou)
-        if scores:
-            miou = float(np.mean(scores))
-            if best is None or miou > best:
-                best = miou
-                rec["best"] = True
+        if scores and (best is None or float(np.mean(scores)) > best):
+            best = float(np.mean(scores))
+            rec["best"] = True
         return rec
 
+    def drop_lr() -> None:
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * cfg.lr_drop_factor
+
     limit_steps = cfg.steps if cfg.steps is not None else cfg.epochs * steps_per_epoch
-    dropped = [False]
+    dropped = False
     if state is not None and cfg.lr_drop_at is not None and init_from is None:
         # a resumed run keeps its drop; a fine-tuning run starts at the full learning rate
-        dropped[0] = bool(prog.get("lr_dropped", state.get("meta", {}).get("lr_dropped", False)))
-        if dropped[0]:
-            for g in opt.param_groups:
-                g["lr"] = cfg.lr * cfg.lr_drop_factor
-
-    def progress_fraction() -> float:
-        f = step / max(limit_steps, 1)
-        if cfg.max_minutes:
-            f = max(f, (time.monotonic() - t0) / 60 / cfg.max_minutes)
-        return f
+        dropped = bool(prog.get("lr_dropped", old.get("lr_dropped", False)))
+        if dropped:
+            drop_lr()
 
     def checkpoint_and_validate(partial: bool) -> None:
-        rec = validate()
-        rec["train_loss"] = None if running is None else round(running, 4)
-        if partial:
-            rec["partial_epoch"] = True
+        rec = {**validate(), "train_loss": None if running is None else round(running, 4),
+               **({"partial_epoch": True} if partial else {})}
         history.append(rec)
-        meta_base["lr_dropped"] = dropped[0]
+        meta_base["lr_dropped"] = dropped
         log(f"epoch {epoch} step {step}: loss {rec['train_loss']} val IoU {rec.get('val_iou')}"
             + (f" pseudo-label agreement {rec['val_pseudo_iou']}" if "val_pseudo_iou" in rec else ""))
         save_working()
-        if rec.get("best") and best_out is not None and dist_ctx.is_main:
-            write_checkpoint(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(),
-                             half=True)
+        if rec.get("best"):
+            save_best()
+
+    def save_best() -> None:
+        if best_out is not None and dist_ctx.is_main:
+            write_checkpoint(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
     stop_reason = "epochs done"
     bar = tqdm(total=limit_steps, initial=min(step, limit_steps), desc="training", unit="step",
                disable=not progress, dynamic_ncols=True)
     model.train()
     running = prog.get("running")
     # a run resumed mid-epoch goes on with that epoch's order; every stream continues where it was
-    resumed_order = None
-    if prog.get("order_epoch") == epoch and step > epoch * steps_per_epoch and "order" in prog:
-        resumed_order = prog["order"].numpy()
-    set_random_states(prog)
+    mid_epoch = prog.get("order_epoch") == epoch and step > epoch * steps_per_epoch and "order" in prog
+    resumed_order = prog["order"].numpy() if mid_epoch else None
+    set_random_states(rng, prog)
     try:
         while epoch < cfg.epochs and step < limit_steps:
             order, resumed_order = (batcher.epoch_order() if resumed_order is None else resumed_order), None
             order_of = epoch
             # on resume mid-epoch, skip the batches this epoch already did
-            start = (step - epoch * steps_per_epoch) * cfg.batch_size if step > epoch * steps_per_epoch else 0
+            start = max(step - epoch * steps_per_epoch, 0) * cfg.batch_size
             for b in range(start, len(order), cfg.batch_size):
                 if step >= limit_steps:
                     break
@@ -406,10 +328,11 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 running = lv if running is None else 0.95 * running + 0.05 * lv
                 bar.update(1)
                 bar.set_postfix(loss=f"{running:.3f}", epoch=epoch)
-                if cfg.lr_drop_at is not None and not dropped[0] and progress_fraction() >= cfg.lr_drop_at:
-                    for g in opt.param_groups:
-                        g["lr"] = cfg.lr * cfg.lr_drop_factor
-                    dropped[0] = True
+                minutes = (time.monotonic() - t0) / 60
+                fraction = max(step / max(limit_steps, 1), minutes / cfg.max_minutes if cfg.max_minutes else 0.0)
+                if cfg.lr_drop_at is not None and not dropped and fraction >= cfg.lr_drop_at:
+                    drop_lr()
+                    dropped = True
                     log(f"step {step}: learning rate dropped to {cfg.lr * cfg.lr_drop_factor:g}")
                 if cfg.val_every and step % cfg.val_every == 0 and step % steps_per_epoch != 0:
                     checkpoint_and_validate(partial=True)
@@ -422,8 +345,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 epoch += 1
                 checkpoint_and_validate(partial=False)
                 continue
-            if stop_reason == "time limit":
-                break
+            break   # the step or the time limit
         if step >= limit_steps and stop_reason != "time limit":
             stop_reason = "step limit" if cfg.steps is not None else "epochs done"
     finally:
@@ -435,8 +357,8 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     meta_base["stop_reason"] = stop_reason
     meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
     save_working()
-    if best_out is not None and not Path(best_out).exists() and dist_ctx.is_main:
-        write_checkpoint(best_out, scored_model, classes=classes, view=view, norm=norm, meta=meta(), half=True)
+    if best_out is not None and not Path(best_out).exists():
+        save_best()
     dist_ctx.close()
     return meta()
 
@@ -449,14 +371,15 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
     """Open one or several data sets (``dtsbench.datasets.base.open_dataset``), project their frames, and train.
 
     Several data sets (e.g. two simulated benchmarks' train splits) are mixed: their training and
-    validation frames are pooled; they must share a class set. ``record`` is one dict per data set.
+    validation frames are pooled; they must share a class set. ``record`` is one dict per data set
+    (``"validation": "val"``: validate on that benchmark's own val split instead of a tail).
     """
     from dtsbench.datasets.base import open_dataset
     from dtsbench.projection import get_view
 
     check(cfg)
     datas = [data] if isinstance(data, (str, os.PathLike)) else list(data)
-    records = ([record or {}] if record is None or isinstance(record, dict) else list(record))
+    records = [record or {}] if record is None or isinstance(record, dict) else list(record)
     records += [{}] * (len(datas) - len(records))
     view = get_view(cfg.view)
     trains, vals, recs, class_set = [], [], [], None
@@ -466,23 +389,21 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
             raise DtsbenchError(f"{path}: class set {ds.classes.name!r} differs from "
                                 f"{class_set.name!r} of {datas[0]}; mixed data sets need one class set")
         class_set = ds.classes
-        if extra.get("validation") == "val":   # the benchmark's own val split, not a tail
-            tr, _, rec = load_dataset_examples(ds, view, replace(cfg, val_fraction=0.0), progress=progress)
+        own_val = extra.get("validation") == "val"
+        tr, va, rec = load_dataset_examples(ds, view, replace(cfg, val_fraction=0.0) if own_val else cfg,
+                                            progress=progress)
+        if own_val:
             va = benchmark_val_examples(extra["benchmark"], view, cfg.max_val_frames, split="val")
             rec["val_frames"] = len(va)
-        else:
-            tr, va, rec = load_dataset_examples(ds, view, cfg, progress=progress)
         tag = extra.get("benchmark") if len(datas) > 1 else None
         if tag:  # keep the origins of pooled data sets apart
             tr.origin = [(f"{tag}/{s}", i) for s, i in tr.origin]
             va.origin = [(f"{tag}/{s}", i) for s, i in va.origin]
         rec = {"path": str(path), "format": getattr(ds, "format", None), **extra, **rec}
-        if extra.get("validation") == "val":
-            log(f"{rec['train_frames']} training frames from {len(rec['sequences'])} sequences of {path}, "
-                f"{rec['val_frames']} validation frames from the {extra['benchmark']} val split")
-        else:
-            log(f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
-                f"from {len(rec['sequences'])} sequences of {path}")
+        log(f"{rec['train_frames']} training frames from {len(rec['sequences'])} sequences of {path}, "
+            f"{rec['val_frames']} validation frames from the {extra['benchmark']} val split" if own_val else
+            f"{rec['train_frames']} training and {rec['val_frames']} validation frames "
+            f"from {len(rec['sequences'])} sequences of {path}")
         trains.append(tr)
         vals.append(va)
         recs.append(rec)
@@ -494,8 +415,7 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
         "path": ", ".join(r["path"] for r in recs),
         "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs),
         "split": recs[0].get("split")}
-    train_ex = concat_examples(trains)
-    val_ex = concat_examples(vals) if any(len(v) for v in vals) else vals[0]
+    train_ex, val_ex = concat_examples(trains), concat_examples(vals) if any(len(v) for v in vals) else vals[0]
     pseudo_ex = pseudo_val = None
     if unlabelled:
         pseudo_ex, pseudo_val, rec["unlabelled"] = load_pseudo_examples(
@@ -503,5 +423,5 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
         if class_set.names != OBJECTS.names:
             raise DtsbenchError(f"{datas[0]}: pseudo-labels are in the objects class set, the training data "
                                 f"is in {class_set.name!r}")
-    return train(train_ex, val_ex, class_set, cfg, out, best_out=best_out, resume=resume,
-                 data_record=rec, progress=progress, log=log, pseudo_ex=pseudo_ex, pseudo_val=pseudo_val)
+    return train(train_ex, val_ex, class_set, cfg, out, best_out=best_out, resume=resume, data_record=rec,
+                 progress=progress, log=log, pseudo_ex=pseudo_ex, pseudo_val=pseudo_val)
