@@ -8,10 +8,18 @@ from hypothesis import strategies as st
 
 from dtsbench.datasets.base import Frame
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.consistency import TemporalConsistency, flip_counts
+from dtsbench.metrics.consistency import TemporalConsistency, same_surface
 from dtsbench.scan import Scan
 
 C = 4
+
+
+def flip_counts(match, gt_prev, pred_prev, gt_cur, pred_cur, num_classes):
+    """Reference model: per ground-truth class, (pairs, flips) between two scans."""
+    pair = same_surface(match, gt_prev, gt_cur)
+    flipped = pair & (pred_prev[np.where(pair, match, 0)] != pred_cur)
+    return (np.bincount(gt_cur[pair], minlength=num_classes)[:num_classes],
+            np.bincount(gt_cur[flipped], minlength=num_classes)[:num_classes])
 
 
 def consistency_of(frames, preds, num_classes, **options):

@@ -31,7 +31,9 @@ def test_hand_computed_example():
     assert math.isnan(iou[4])
     assert cm.miou([1, 2, 3, 4]) == pytest.approx((2 / 3 + 0 + 1) / 3)  # the absent class is left out
     assert cm.total == 6
-    assert list(cm.tp) == [1, 2, 0, 1, 0] and list(cm.fp) == [1, 1, 0, 0, 0] and list(cm.fn) == [1, 0, 1, 0, 0]
+    tp = np.diag(cm.matrix)
+    assert list(tp) == [1, 2, 0, 1, 0] and list(cm.matrix.sum(0) - tp) == [1, 1, 0, 0, 0]
+    assert list(cm.matrix.sum(1) - tp) == [1, 0, 1, 0, 0]
 
 
 def test_sums_before_dividing_not_mean_of_scans():
@@ -92,7 +94,7 @@ def test_merge_of_parts_equals_whole(c, n, cuts, seed):
     for p in parts:
         merged.merge(p)
     assert merged == whole
-    assert ConfusionMatrix.sum(parts, c) == whole
+    assert sum(parts, ConfusionMatrix(c)) == whole
     np.testing.assert_array_equal(np.isnan(merged.compute()), np.isnan(whole.compute()))
     assert whole.total == int((gt != IGNORE).sum())
 

@@ -9,7 +9,7 @@ ground truth and the predictions has no IoU: NaN here, "-" in tables, ``null`` i
 """
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -42,16 +42,15 @@ class ConfusionMatrix:
     def __init__(self, num_classes: int, matrix: np.ndarray | None = None):
         if int(num_classes) < 1:
             raise ValueError(f"num_classes must be at least 1, got {num_classes}")
-        self.num_classes = int(num_classes)
+        self.num_classes = c = int(num_classes)
         if matrix is None:
-            self.matrix = np.zeros((self.num_classes, self.num_classes), dtype=np.int64)
+            self.matrix = np.zeros((c, c), dtype=np.int64)
         else:
             m = np.asarray(matrix, dtype=np.int64)
-            if m.shape != (self.num_classes, self.num_classes):
-                raise ValueError(f"matrix must be {self.num_classes}x{self.num_classes}, got {m.shape}")
+            if m.shape != (c, c):
+                raise ValueError(f"matrix must be {c}x{c}, got {m.shape}")
             self.matrix = m.copy()
 
-    # -- accumulation ---------------------------------------------------------------------------
     def update(self, gt: np.ndarray, pred: np.ndarray) -> "ConfusionMatrix":
         """Count one scan: ``gt`` and ``pred`` are (N,) class ids; gt == IGNORE is dropped."""
         self.matrix += self.counts(gt, pred)
@@ -93,29 +92,6 @@ class ConfusionMatrix:
     def reset(self) -> None:
         self.matrix[:] = 0
 
-    def copy(self) -> "ConfusionMatrix":
-        return ConfusionMatrix(self.num_classes, self.matrix)
-
-    @classmethod
-    def sum(cls, matrices: Iterable["ConfusionMatrix"], num_classes: int) -> "ConfusionMatrix":
-        total = cls(num_classes)
-        for m in matrices:
-            total.merge(m)
-        return total
-
-    # -- reading --------------------------------------------------------------------------------
-    @property
-    def tp(self) -> np.ndarray:
-        return np.diag(self.matrix).copy()
-
-    @property
-    def fp(self) -> np.ndarray:
-        return self.matrix.sum(axis=0) - np.diag(self.matrix)
-
-    @property
-    def fn(self) -> np.ndarray:
-        return self.matrix.sum(axis=1) - np.diag(self.matrix)
-
     @property
     def total(self) -> int:
         """Number of scored points counted."""
@@ -129,8 +105,6 @@ class ConfusionMatrix:
         """(C,) float64 IoU per class; NaN where a class is absent from gt and predictions."""
         return iou_of(self.matrix)
 
-    iou = compute
-
     def miou(self, classes: Sequence[int] | None = None) -> float:
         """Mean IoU over ``classes`` (default all) that are present; NaN if none is."""
         iou = self.compute()
@@ -141,14 +115,12 @@ class ConfusionMatrix:
 
     def miou_absent_zero(self, classes: Sequence[int] | None = None) -> float:
         """Mean IoU over ``classes`` (default all), a class absent from ground truth and
-        predictions counting 0: the SemanticKITTI API's mean (``evaluate_semantics.py``: IoU =
-        tp / (tp + fp + fn + 1e-15) over every included class)."""
+        predictions counting 0: the SemanticKITTI API's mean (``evaluate_semantics.py``)."""
         iou = np.nan_to_num(self.compute(), nan=0.0)
         if classes is not None:
             iou = iou[list(classes)]
         return float(iou.mean()) if iou.size else float("nan")
 
-    # -- serialisation --------------------------------------------------------------------------
     def tolist(self) -> list[list[int]]:
         return self.matrix.tolist()
 

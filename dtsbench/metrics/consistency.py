@@ -1,21 +1,17 @@
 """Temporal consistency: how often a point's predicted label flips between scans while its ground truth does not.
 
-Two consecutive scans are linked point to point by the same data association the fusers use
-(``dtsbench.fusers.association.associate``: each current point's nearest previous point within
-a gate, after ego-motion compensation). A linked pair counts when the ground truth says it is
+Two consecutive scans are linked point to point by the fusers' data association
+(``dtsbench.fusers.association.associate``). A linked pair counts when the ground truth says it is
 the same surface: the same class in both scans (not IGNORE) and, where the data has instance
 ids, the same instance. Over those pairs:
 
-* **flip rate** = the fraction whose *predicted* label differs between the two scans, per
-  ground-truth class and pooled over any set of classes (0 is perfectly steady);
-* **VC_n** (after the video-segmentation measure of Liu et al., 2020) = over windows of n
-  consecutive scans along which a point's chain of links stays unbroken and its ground truth
-  constant, the share whose prediction also stays constant over all n scans (1 is perfectly
-  steady). VC_2 = 1 - flip rate.
+* **flip rate** = the fraction whose *predicted* label differs between the two scans (0 is steady);
+* **VC_n** (after Liu et al., 2020) = over windows of n consecutive scans along which a point's
+  chain of links stays unbroken and its ground truth constant, the share whose prediction also
+  stays constant (1 is steady). VC_2 = 1 - flip rate.
 
-``TemporalConsistency`` holds the counts like the confusion matrix holds its matrix:
-``update`` scan by scan over a sequence, ``compute``, ``merge`` the parts of several sequences
-(or workers), ``reset``. The chain state (the previous scan) is per sequence and never merged.
+``TemporalConsistency`` holds the counts (``update`` scan by scan, ``compute``, ``merge``,
+``reset``); the chain state (the previous scan) is per sequence and never merged.
 """
 from __future__ import annotations
 
@@ -25,6 +21,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from dtsbench.labels import IGNORE
+from dtsbench.metrics.confusion import scored_classes
 from dtsbench.scan import Scan
 
 Associate = Callable[[Scan, Scan], np.ndarray]
@@ -50,11 +47,8 @@ def same_surface(
     inst_prev: np.ndarray | None = None,
     inst_cur: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N_cur,) bool: the current point is linked to a previous one that the ground truth calls the same surface.
-
-    Linked (``match >= 0``), the same class in both ground truths, that class not IGNORE, and
-    — when both scans carry instance ids — the same instance.
-    """
+    """(N_cur,) bool: linked (``match >= 0``) to a previous point of the same ground-truth class
+    (not IGNORE) and, when both scans carry instance ids, the same instance."""
     ok = match >= 0
     src = np.where(ok, match, 0)
     if len(gt_prev) == 0:
@@ -64,25 +58,6 @@ def same_surface(
     if inst_prev is not None and inst_cur is not None:
         ok &= inst_prev[src] == inst_cur
     return ok
-
-
-def flip_counts(
-    match: np.ndarray,
-    gt_prev: np.ndarray,
-    pred_prev: np.ndarray,
-    gt_cur: np.ndarray,
-    pred_cur: np.ndarray,
-    num_classes: int,
-    inst_prev: np.ndarray | None = None,
-    inst_cur: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per ground-truth class: (pairs, flips) between two scans. Both (num_classes,) int64."""
-    pair = same_surface(match, gt_prev, gt_cur, inst_prev, inst_cur)
-    src = np.where(pair, match, 0)
-    flipped = pair & (pred_prev[src] != pred_cur)
-    pairs = np.bincount(gt_cur[pair], minlength=num_classes)[:num_classes]
-    flips = np.bincount(gt_cur[flipped], minlength=num_classes)[:num_classes]
-    return pairs.astype(np.int64), flips.astype(np.int64)
 
 
 def _pooled(num: np.ndarray, den: np.ndarray, classes: Iterable[int] | None) -> float:
@@ -97,32 +72,43 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return out
 
 
+def _clean(x: float) -> float | None:
+    return None if np.isnan(x) else round(float(x), 6)
+
+
 @dataclass(frozen=True)
 class ConsistencyResult:
     """Counts and rates; NaN where a class had no pairs (absent, not perfect).
 
-    pairs, flips   (C,) linked same-surface pairs of consecutive scans, and how many flipped
-    ns             the window lengths n of VC_n
+    ns             the window lengths n of VC_n (2 among them)
     windows        (len(ns), C) n-scan windows with a constant ground truth, by class
     steady         (len(ns), C) of those, windows whose prediction stayed constant too
+    pairs, flips   (C,) linked same-surface pairs of consecutive scans (the 2-scan windows), and
+                   how many flipped
     """
 
-    pairs: np.ndarray
-    flips: np.ndarray
     ns: tuple[int, ...]
     windows: np.ndarray
     steady: np.ndarray
 
     @property
+    def pairs(self) -> np.ndarray:
+        return self.windows[self.ns.index(2)].copy()
+
+    @property
+    def flips(self) -> np.ndarray:
+        k2 = self.ns.index(2)
+        return self.windows[k2] - self.steady[k2]
+
+    @property
     def num_classes(self) -> int:
-        return int(self.pairs.shape[0])
+        return int(self.windows.shape[1])
 
     def __add__(self, other: "ConsistencyResult") -> "ConsistencyResult":
         """The counts of both (e.g. two sequences) as one result."""
         if other.ns != self.ns or other.num_classes != self.num_classes:
             raise ValueError("cannot add consistency counts of different classes or windows")
-        return ConsistencyResult(self.pairs + other.pairs, self.flips + other.flips, self.ns,
-                                 self.windows + other.windows, self.steady + other.steady)
+        return ConsistencyResult(self.ns, self.windows + other.windows, self.steady + other.steady)
 
     def counts(self) -> dict:
         """The raw counts as JSON (what ``from_counts`` reads back)."""
@@ -130,11 +116,8 @@ class ConsistencyResult:
 
     @classmethod
     def from_counts(cls, counts: dict) -> "ConsistencyResult":
-        ns = tuple(int(v) for v in counts["ns"])
-        windows = np.asarray(counts["windows"], dtype=np.int64)
-        steady = np.asarray(counts["steady"], dtype=np.int64)
-        k2 = ns.index(2)
-        return cls(windows[k2].copy(), windows[k2] - steady[k2], ns, windows, steady)
+        return cls(tuple(int(v) for v in counts["ns"]), np.asarray(counts["windows"], dtype=np.int64),
+                   np.asarray(counts["steady"], dtype=np.int64))
 
     @property
     def flip_rate_per_class(self) -> np.ndarray:
@@ -144,39 +127,25 @@ class ConsistencyResult:
         """Flips / pairs pooled over ``classes`` (default all); NaN when there were no pairs."""
         return _pooled(self.flips, self.pairs, classes)
 
-    def vc_per_class(self, n: int) -> np.ndarray:
-        k = self.ns.index(int(n))
-        return _ratio(self.steady[k], self.windows[k])
-
     def vc(self, n: int, classes: Iterable[int] | None = None) -> float:
         """VC_n pooled over ``classes`` (default all); NaN when no window qualified."""
         k = self.ns.index(int(n))
         return _pooled(self.steady[k], self.windows[k], classes)
 
-    def as_record(
-        self, names: Sequence[str], scored: Iterable[int] | None = None
-    ) -> dict:
+    def as_record(self, names: Sequence[str], scored: Iterable[int] | None = None) -> dict:
         """JSON-ready numbers: pooled over the scored classes, over all classes, and per class."""
         scored = None if scored is None else list(scored)
-
-        def clean(x: float) -> float | None:
-            return None if np.isnan(x) else round(float(x), 6)
-
         rec: dict = {
-            "flip_rate": clean(self.flip_rate(scored)),
-            "flip_rate_all": clean(self.flip_rate()),
-            "flip_rate_per_class": {
-                n: clean(v) for n, v in zip(names, self.flip_rate_per_class)
-            },
+            "flip_rate": _clean(self.flip_rate(scored)),
+            "flip_rate_all": _clean(self.flip_rate()),
+            "flip_rate_per_class": {n: _clean(v) for n, v in zip(names, self.flip_rate_per_class)},
             "flip_pairs": {n: int(v) for n, v in zip(names, self.pairs)},
         }
-        for n in self.ns:
-            if n == 2:
-                continue
-            rec[f"vc{n}"] = clean(self.vc(n, scored))
-            rec[f"vc{n}_per_class"] = {
-                name: clean(v) for name, v in zip(names, self.vc_per_class(n))
-            }
+        for k, n in enumerate(self.ns):
+            if n != 2:
+                rec[f"vc{n}"] = _clean(self.vc(n, scored))
+                rec[f"vc{n}_per_class"] = {
+                    name: _clean(v) for name, v in zip(names, _ratio(self.steady[k], self.windows[k]))}
         return rec
 
 
@@ -185,9 +154,8 @@ class TemporalConsistency:
 
     ``update(frame, pred)`` with a ``dtsbench.datasets.base.Frame`` (its scan, ground-truth
     labels and, if present, instances) and the agent's (N,) labels for that scan, in order.
-    A new sequence id starts a new chain by itself; ``end_sequence()`` does so explicitly.
-    Frames without ground truth keep the chain of predictions going but count nothing and
-    break the ground-truth chain.
+    A new sequence id starts a new chain. Frames without ground truth keep the chain of
+    predictions going but count nothing and break the ground-truth chain.
 
     ``n``         window length(s) of VC_n (each >= 2); VC_2 is 1 - flip rate and always kept
     ``associate`` ``(prev, cur) -> (N_cur,) indices``; default the fusers' ``associate``
@@ -214,16 +182,11 @@ class TemporalConsistency:
         self.use_instances = use_instances
         self.reset()
 
-    # -- state ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget all counts and the chain."""
         c, k = self.num_classes, len(self.ns)
         self.windows = np.zeros((k, c), dtype=np.int64)
         self.steady = np.zeros((k, c), dtype=np.int64)
-        self.end_sequence()
-
-    def end_sequence(self) -> None:
-        """Break the chain: the next update starts a new sequence (counts are kept)."""
         self._prev: tuple | None = None
 
     def merge(self, other: "TemporalConsistency") -> "TemporalConsistency":
@@ -234,12 +197,6 @@ class TemporalConsistency:
         self.steady += other.steady
         return self
 
-    def associator(self) -> Associate:
-        if self._associate is None:
-            self._associate = default_associate(self._gate)
-        return self._associate
-
-    # -- accumulation --------------------------------------------------------------------
     def update(self, frame, pred: np.ndarray, match: np.ndarray | None = None) -> None:
         """Count one scan; ``match`` = a precomputed association with the previous scan."""
         scan: Scan = frame.scan
@@ -263,7 +220,9 @@ class TemporalConsistency:
         if prev is not None and n_pts:
             p_scan, p_gt, p_inst, p_pred, p_gt_run, p_pred_run = prev
             if match is None:
-                match = self.associator()(p_scan, scan)
+                if self._associate is None:
+                    self._associate = default_associate(self._gate)
+                match = self._associate(p_scan, scan)
             match = np.asarray(match, dtype=np.int64)
             if match.shape != (n_pts,):
                 raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
@@ -280,33 +239,11 @@ class TemporalConsistency:
             for k, win in enumerate(self.ns):
                 in_window = gt_run >= win
                 self.windows[k] += np.bincount(cls[in_window], minlength=self.num_classes)
-                self.steady[k] += np.bincount(
-                    cls[in_window & (pred_run >= win)], minlength=self.num_classes
-                )
+                self.steady[k] += np.bincount(cls[in_window & (pred_run >= win)], minlength=self.num_classes)
         self._prev = (scan, gt, inst, pred, gt_run, pred_run)
 
     def compute(self) -> ConsistencyResult:
-        k2 = self.ns.index(2)
-        pairs = self.windows[k2].copy()
-        return ConsistencyResult(
-            pairs=pairs,
-            flips=pairs - self.steady[k2],
-            ns=self.ns,
-            windows=self.windows.copy(),
-            steady=self.steady.copy(),
-        )
-
-
-__all__ = [
-    "Associate",
-    "ConsistencyResult",
-    "TemporalConsistency",
-    "default_associate",
-    "flip_counts",
-    "same_surface",
-]
-
-
+        return ConsistencyResult(self.ns, self.windows.copy(), self.steady.copy())
 
 
 class ConsistencyScorer:
@@ -356,8 +293,6 @@ class ConsistencyScorer:
 
     @staticmethod
     def fields(r: ConsistencyResult, classes) -> dict:
-        from dtsbench.metrics.confusion import scored_classes
-
         names, scored = tuple(classes.names), scored_classes(classes)
         rec = r.as_record(names, scored)
         rec.pop("flip_pairs", None)
@@ -370,4 +305,5 @@ class ConsistencyScorer:
         return None if not counts else ConsistencyResult.from_counts(counts)
 
 
-__all__ += ["ConsistencyScorer"]
+__all__ = ["Associate", "ConsistencyResult", "ConsistencyScorer", "TemporalConsistency", "default_associate",
+           "same_surface"]

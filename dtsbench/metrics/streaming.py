@@ -1,20 +1,12 @@
 """Streaming IoU: the score of every scan against the output the agent had ready by its deadline.
 
-After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR. Which
-output that is -- which scans the single worker takes, when each output is ready, the deadline
-of each scan -- is the streaming clock, part of the evaluation loop
-(``dtsbench.evaluation.streaming_clock``). This module only scores what the clock hands it:
-
-* per scored scan, the labels that were ready in time: the scan's own output, or the output of
-  an earlier scan k carried onto it by the fusers' data association (``carry_labels``), and how
-  many scans old that output was (its staleness);
-* a point that no output covered in time is labelled ``MISSING`` and counts as wrong: a false
-  negative of its true class and a false positive of no class (the extra last column of the
-  (C, C+1) confusion counts). Before the first output is ready every scan is all missed.
-
-``StreamingCounts`` accumulates these counts scan by scan and merges them across sequences;
-``StreamingResult`` is their frozen form (streaming IoU per class, mIoU, missing fraction, mean
-staleness, mean latency) and the record that lands in ``results.json``.
+After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR. The
+streaming clock (``dtsbench.evaluation.streaming_clock``) decides which output that is; this
+module only scores what it hands over: per scored scan, the labels ready in time (its own
+output, or an earlier scan's carried onto it by the fusers' association: ``carry_labels``) and
+how many scans old they were. A point no output covered in time is ``MISSING`` and counts as
+wrong: a false negative of its true class, in the extra last column of the (C, C+1) counts.
+``StreamingCounts`` accumulates and merges the counts; ``StreamingResult`` is their frozen form.
 """
 from __future__ import annotations
 
@@ -24,7 +16,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.confusion import ConfusionMatrix
+from dtsbench.metrics.confusion import iou_of
 
 MISSING = -2
 """The label of a point that no output covered in time: matches no class (never IGNORE)."""
@@ -90,7 +82,8 @@ class StreamingResult:
 
     @property
     def iou(self) -> np.ndarray:
-        return ConfusionMatrix(self.num_classes + 1, self._square()).compute()[: self.num_classes]
+        c = self.num_classes  # a (C+1, C+1) matrix whose "missing" row is empty
+        return iou_of(np.vstack([self.confusion, np.zeros((1, c + 1), np.int64)]))[:c]
 
     def miou(self, classes: Iterable[int] | None = None) -> float:
         iou = self.iou if classes is None else self.iou[list(classes)]
@@ -100,12 +93,6 @@ class StreamingResult:
     @property
     def staleness(self) -> float | None:
         return self.staleness_sum / self.staleness_count if self.staleness_count else None
-
-    def _square(self) -> np.ndarray:
-        c = self.num_classes
-        sq = np.zeros((c + 1, c + 1), dtype=np.int64)
-        sq[:c, :] = self.confusion
-        return sq
 
     def as_record(self, names: Sequence[str], scored: Iterable[int] | None = None) -> dict:
         def clean(x: float) -> float | None:
@@ -179,22 +166,8 @@ class StreamingCounts:
         return self
 
     def compute(self) -> StreamingResult:
-        return StreamingResult(
-            confusion=self.confusion.copy(),
-            scans=self.scans,
-            processed=self.processed,
-            missing=self.missing,
-            points=self.points,
-            staleness_sum=self.staleness_sum,
-            staleness_count=self.staleness_count,
-            latency=dict(self.latency),
-            latency_sum=self.latency_sum,
-        )
+        return StreamingResult(confusion=self.confusion.copy(), latency=dict(self.latency),
+                               **{k: getattr(self, k) for k in StreamingResult.COUNTS})
 
 
-__all__ = [
-    "MISSING",
-    "StreamingCounts",
-    "StreamingResult",
-    "carry_labels",
-]
+__all__ = ["MISSING", "StreamingCounts", "StreamingResult", "carry_labels"]
