@@ -1,21 +1,17 @@
 """Atomic file writes: a temporary file in the same folder, then ``os.replace`` over the target.
 
-A reader never sees a half-written file and an interrupted run leaves the previous version (or
-nothing) behind. Every writer of results, figures, checkpoints and generated data uses this.
-A write the system refuses (read-only file system, full disk, no permission) raises
-``OutputError`` naming the target, and leaves no temporary file behind. Only a regular file is
-ever replaced: a target that is a device, a pipe, a socket, a folder or a symbolic link is
-refused in one line (as root, ``--out /dev/null`` would otherwise replace the device node).
-
-``output_folder`` makes an output folder (refusing a path that cannot be one) and ``folder_lock``
-holds it for one process at a time (``flock``: the kernel releases it when the holder dies).
+A reader never sees a half-written file; an interrupted run leaves the previous version (or
+nothing). A write the system refuses raises ``OutputError`` naming the target and leaves no
+temporary file. Only a regular file is ever replaced: a device, pipe, socket, folder or symbolic
+link is refused in one line (as root, ``--out /dev/null`` would replace the device node).
+``output_folder`` makes an output folder; ``folder_lock`` holds it for one process at a time.
 """
 from __future__ import annotations
 
 import os
 import stat
 import tempfile
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -72,16 +68,12 @@ def replaceable(path: "str | os.PathLike[str]") -> None:
 
 def fsync_folder(path: "str | os.PathLike[str]") -> None:
     """fsync a folder, so that the renames into it survive a crash (a no-op where unsupported)."""
-    try:
+    with suppress(OSError):
         fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _reason(exc: OSError) -> str:
@@ -115,12 +107,10 @@ _held: dict[str, list] = {}  # real path -> [open lock file, depth]: the lock is
 def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterator[Path]:
     """Hold the output folder ``folder`` (made if need be) for this process, or refuse in one line.
 
-    An exclusive ``flock`` on ``folder/.dtsbench.lock``, which holds the holder's pid for the
-    message. The kernel drops the lock when its process ends, however it ends (kill -9 included),
-    so a dead run never leaves the folder held; the file itself may stay. Reentrant: the CLI holds
-    the folder for its whole command and ``evaluate`` takes it again inside. A folder made here
-    that holds nothing but the lock file when it is released (a run that failed before writing)
-    is removed again.
+    An exclusive ``flock`` on ``folder/.dtsbench.lock`` (holding the holder's pid for the message),
+    which the kernel drops when the process ends however it ends. Reentrant (the CLI holds the
+    folder and ``evaluate`` takes it again inside). A folder made here that holds only the lock
+    file when released (a run that failed before writing) is removed again.
     """
     created = not os.path.lexists(folder)
     folder = output_folder(folder)

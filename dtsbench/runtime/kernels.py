@@ -1,15 +1,9 @@
-"""dtsbench's compiled (numba) kernels: whether their on-disk cache is built, and building it.
+"""dtsbench's compiled (numba) kernels: whether their on-disk cache is built.
 
-The Bayes update, the data association's grid search, the object fusers' cluster sums and
+The Bayes update, the association's grid search, the object fusers' cluster sums and
 DBLiDARNet's ``fast-numba`` kernels are ``numba.njit(cache=True)``: the first use in a fresh
-environment compiles them (about a minute on 2 quiet cores, several on a busy machine); later
-runs load them from the cache (``__pycache__`` next to the source, or ``NUMBA_CACHE_DIR``).
-
-- ``dtsbench kernels`` (``scripts/setup.sh`` runs it) compiles every kernel by running the real
-  code paths on a tiny simulated sequence, so that a fresh install's first evaluation does not
-  pause;
-- ``announce(log)`` tells in one line, before a run starts, that kernels are not cached yet and
-  will compile now (``dtsbench evaluate`` and ``bench`` call it), terminal or not.
+environment compiles them (about a minute); ``dtsbench kernels`` builds the cache ahead and
+``announce`` says in one line, before a run, that they will compile now.
 """
 from __future__ import annotations
 

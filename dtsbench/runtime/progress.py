@@ -1,12 +1,10 @@
 """Progress on stderr: a tqdm bar on a terminal, plain lines elsewhere (a CI log, a pipe).
 
-``progress_bar(**tqdm_options)`` takes tqdm's options. Where stderr is not a terminal it returns a
-``PlainLines`` bar instead: one line ``dtsbench: <desc>: <n>/<total> <unit>s (<elapsed>)`` when it
-starts, then one every ``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 9), whether or not it
-advanced (a first scan that waits for compiled kernels or for Ray's workers still shows the run is
-alive: no silence over 10 s), and one when it completes; no carriage returns, no cursor movement.
-On a terminal the tqdm bar is redrawn every second by the same heartbeat, so its clock ticks
-while a step takes long.
+``progress_bar(**tqdm_options)``: where stderr is not a terminal, a ``PlainLines`` bar prints
+``dtsbench: <desc>: <n>/<total> <unit>s (<elapsed>)`` when it starts, every
+``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 9) whether or not it advanced (a run waiting for
+kernels or Ray's workers never falls silent), and when it completes; no carriage returns, no
+cursor movement. On a terminal the tqdm bar is redrawn every second, so its clock ticks.
 """
 from __future__ import annotations
 
@@ -30,37 +28,26 @@ def _clock(seconds: float) -> str:
     return f"{seconds // 60}:{seconds % 60:02d}" if seconds >= 60 else f"{seconds} s"
 
 
-class Heartbeat:
-    """Calls ``bar.refresh()`` every ``every`` seconds from a daemon thread until ``stop()``."""
+class Bar(tqdm):
+    """tqdm with a heartbeat: a daemon thread redraws it every second while open (its clock ticks)."""
 
-    def __init__(self, bar, every: float = 1.0):
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(bar, every), daemon=True,
-                                        name="dtsbench-progress")
-        self._thread.start()
+    def __init__(self, *args, **kwargs):
+        self._heartbeat = threading.Event()  # set: stop beating
+        super().__init__(*args, **kwargs)
+        if not self.disable:
+            every = min(1.0, max(getattr(self, "_interval", 1.0), 0.05))
+            threading.Thread(target=self._beat, args=(every,), daemon=True, name="dtsbench-progress").start()
 
-    def _run(self, bar, every: float) -> None:
-        while not self._stop.wait(every):
+    def _beat(self, every: float) -> None:
+        while not self._heartbeat.wait(every):
             try:
-                bar.refresh()
+                self.refresh()
             except Exception:  # a bar closed under us: nothing more to draw
                 return
 
-    def stop(self) -> None:
-        self._stop.set()
-
-
-class Bar(tqdm):
-    """tqdm with a heartbeat: redrawn every second while open (its clock ticks)."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        every = min(1.0, max(getattr(self, "_interval", 1.0), 0.05))
-        self._heartbeat = None if self.disable else Heartbeat(self, every)
-
     def close(self):
-        if getattr(self, "_heartbeat", None) is not None:
-            self._heartbeat.stop()
+        if hasattr(self, "_heartbeat"):
+            self._heartbeat.set()
         super().close()
 
 
@@ -74,29 +61,22 @@ class PlainLines(Bar):
         kwargs["file"] = kwargs.get("file") or sys.stderr
         kwargs["dynamic_ncols"] = False
         kwargs["mininterval"] = min(self._interval, 1.0)  # tqdm asks display() this often at most
-        # closing: tqdm then calls display(msg="") to clear the bar (printed here as the last
-        # line when it is new) and writes "\r" only if display returns True; it would write "\n"
-        # after a bar it leaves: none is left
+        # on close tqdm calls display(msg="") (the last line, printed when new) and writes "\r"
+        # only if it returns True; with leave it would also write "\n"
         kwargs["leave"] = False
         super().__init__(*args, **kwargs)
 
     def display(self, msg=None, pos=None):
-        self._print_line()
-        return msg != ""
-
-    def _print_line(self) -> None:
-        done = self.total is not None and self.n >= self.total
         now = time.monotonic()
         due = now - self._printed_at >= self._interval   # also a heartbeat when nothing advanced
-        if self.n == self._printed_n and not due:
-            return
-        if not done and self._printed_n >= 0 and not due:
-            return
-        self._printed_at, self._printed_n = now, self.n
-        total = "?" if self.total is None else f"{self.total:g}"
-        elapsed = self.format_dict.get("elapsed", 0.0) or 0.0
-        self.fp.write(f"dtsbench: {self.desc}: {self.n:g}/{total} {self.unit}s ({_clock(elapsed)})\n")
-        self.fp.flush()
+        done = self.total is not None and self.n >= self.total
+        if due or (self.n != self._printed_n and (done or self._printed_n < 0)):
+            self._printed_at, self._printed_n = now, self.n
+            total = "?" if self.total is None else f"{self.total:g}"
+            elapsed = self.format_dict.get("elapsed", 0.0) or 0.0
+            self.fp.write(f"dtsbench: {self.desc}: {self.n:g}/{total} {self.unit}s ({_clock(elapsed)})\n")
+            self.fp.flush()
+        return msg != ""
 
     def clear(self, nolock=False):  # nothing to erase: every line stays
         pass

@@ -1,20 +1,11 @@
 """How many threads torch and numba use: one, or the cores free at this moment.
 
-The execution plan (``dtsbench.evaluation.plan``) decides; this module carries it out.
-
-- **Pinned** (``pinned(n)``, ``one_thread_process()``): exactly n threads. Every worker of a
-  parallel plan runs on one thread: parallelism comes from more workers, not from more threads
-  per worker, so a busy machine slows each worker by its share only.
-- **Adapted** (``adapt()``, called by the scan loop before each scan of a serial plan):
-  ``threads = usable cores - other runnable tasks``, at least 1. The other runnable tasks come
-  from the kernel's count of runnable threads in ``/proc/loadavg`` (minus the reader itself),
-  re-read every scan, so a run takes both cores while the machine is quiet and drops to one
-  thread while another job computes: two threads that wait on each other at every operation
-  collapse when a core is taken by someone else.
-- **No spinning at barriers.** ``OMP_WAIT_POLICY=PASSIVE`` (set by ``import dtsbench`` unless the
-  environment already says otherwise, before torch is imported where dtsbench is imported
-  first, as the CLI does): an idle OpenMP thread sleeps instead of burning the core its partner
-  needs.
+The execution plan (``dtsbench.evaluation.plan``) decides; this module carries it out. Every
+worker of a parallel plan is pinned to one thread (``pinned``, ``one_thread_process``):
+parallelism comes from more workers. A serial plan ``adapt``s before each scan: usable cores
+minus the other runnable threads of ``/proc/loadavg``, at least 1, since two threads that wait
+on each other at every operation collapse when someone else takes a core. ``passive_wait``
+(run by ``import dtsbench``) sets ``OMP_WAIT_POLICY=PASSIVE``: idle OpenMP threads sleep.
 """
 from __future__ import annotations
 
@@ -22,12 +13,7 @@ import os
 import sys
 from contextlib import contextmanager
 
-ONE_THREAD_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "NUMBA_NUM_THREADS": "1",
-}
+ONE_THREAD_ENV = {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
 """The environment of a single-threaded worker process: OpenMP (torch), MKL / OpenBLAS, numba."""
 
 
