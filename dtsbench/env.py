@@ -1,49 +1,26 @@
 """The stream: a Gymnasium environment that hands an agent one LiDAR scan per step.
 
-``StreamEnv`` plays one sequence of a data set, scan by scan, reading it through the scan
-loop's stream (``dtsbench.evaluation.loop.stream``: the frames in order, checked). Importing this
-module registers one id per installed reader, named after its class (``KittiTrackingDataset`` ->
-``dtsbench/KittiTracking-v0``), and one for the embedded benchmark
-(``gymnasium.make("dtsbench/SemanticKitti-v0", path=..., sequence="00")``;
-``gymnasium.make("dtsbench.env:dtsbench/KittiTracking-v0", ...)`` imports it for you):
+``StreamEnv`` plays one sequence of a data set through the scan loop's stream
+(``dtsbench.evaluation.loop.stream``). Importing this module registers one id per installed
+reader, named after its class (``KittiTrackingDataset`` -> ``dtsbench/KittiTracking-v0``), and
+``dtsbench/Synthetic-v0`` for the embedded benchmark; ``docs/gymnasium.md`` lists them.
 
-    dtsbench/KittiTracking-v0   KITTI tracking layout         (kwargs: path, sequence, ...)
-    dtsbench/SemanticKitti-v0   SemanticKITTI layout           (classes="objects" | "semantic-kitti-19")
-    dtsbench/SqueezeSeg-v0      the SqueezeSeg .npy range-image set
-    dtsbench/Folder-v0          a plain folder of scans, no ground truth (reward 0, info["has_labels"] False)
-    dtsbench/Rosbag-v0          a ROS 1 / ROS 2 bag (no ground truth)
-    dtsbench/Synthetic-v0       the embedded simulated benchmark (kwargs: benchmark, split, sequence)
+Spaces are fixed-size, as Gymnasium's are, with finite bounds so that they can be sampled
+(``gymnasium.spaces.Sequence`` would check points one by one in Python, and a sampled
+variable-length action could not match the scan, so ``check_env`` could not pass):
 
-Spaces (fixed-size, because Gymnasium spaces are; the variable length is explicit):
+observation  Dict(points (max_points, 4) float32 x y z intensity, zero-padded from num_points on;
+             num_points; pose (4, 4) sensor-to-world; timestamp (1,) seconds). Never ground truth;
+             ``scan_from_obs`` gives the Scan back. A scan of more than max_points points is
+             refused (DataError), never truncated. After the last scan: num_points 0.
+action       MultiDiscrete([C] * max_points), one class id per point (a (num_points,) array too).
+reward       the scan's mean IoU over the classes present in its ground truth or the action,
+             background included; 0.0 without ground truth. The benchmark's score is
+             ``env.confusion.miou(scored)`` over the sequence.
+info         frame, sequence, num_points, has_labels; after a step also confusion, the scan's
+             (C, C) int64 matrix. terminated: on the sequence's last scan; truncated: never.
 
-observation  Dict(points: Box(-1e6, 1e6, (max_points, 4), float32)  x y z intensity; rows
-                          from num_points on are zero padding;
-                  num_points: Discrete(max_points + 1)  how many rows are real;
-                  pose: Box(-1e9, 1e9, (4, 4), float64)  sensor-to-world;
-                  timestamp: Box(0, 1e9, (1,), float64)  seconds)
-             (Finite bounds so that the spaces can be sampled; a scan outside them is refused.
-             gymnasium.spaces.Sequence would carry the length itself, but its ``contains`` checks
-             points one by one in Python, and a sampled variable-length action could not match
-             the scan's point count, so check_env could not pass on it.)
-             The observation never holds ground truth. ``StreamEnv.scan_from_obs(obs)`` turns it
-             back into a ``Scan`` of exactly num_points points. A scan with more than max_points
-             points is refused (DataError naming the file), never truncated: raise max_points.
-             After the last scan the observation is empty (num_points 0).
-action       MultiDiscrete([C] * max_points): one class id per point of the current scan;
-             entries from num_points on are ignored. A (num_points,) array is accepted too.
-reward       that scan's mean IoU over the classes present in it (in its ground truth or in the
-             action), all classes of the class set counted, background included; 0.0 for a scan
-             without ground truth (info["has_labels"] False). This is a per-step signal, not the
-             benchmark's score: the benchmark sums intersections and unions over the whole
-             sequence and averages the scored classes only (car, pedestrian, cyclist; not
-             background), ``dtsbench.evaluate``; ``env.confusion`` accumulates the sequence's
-             matrix, and ``env.confusion.miou(scored)`` is that score.
-info         frame (index in the sequence), sequence, num_points, has_labels, and confusion: the
-             scan's (C, C) int64 matrix (rows ground truth, columns action; ignored points dropped).
-terminated   True on the step that scores the sequence's last scan. truncated: never.
-
-Ground truth is reachable only through ``env.unwrapped.ground_truth`` (the current scan's labels),
-which the evaluation loop hands to the diagnostic oracle alone.
+Ground truth is reachable only as ``env.unwrapped.ground_truth``, for the diagnostic oracle.
 """
 from __future__ import annotations
 
@@ -119,12 +96,10 @@ class StreamEnv(gym.Env):
         self.confusion = ConfusionMatrix(c)
         self._index = 0
         self._frames = iter(())
-        self._frame = None
-        self._done = True
+        self._frame = None  # None: no sequence in progress (before reset, after the last scan)
         self._last_pose = np.eye(4)
         self._last_ts = 0.0
 
-    # -- helpers --------------------------------------------------------------------------------
     @staticmethod
     def scan_from_obs(obs: dict[str, Any], sequence: str = "", frame: int = 0) -> Scan:
         """The Scan an observation stands for (the padding cut off)."""
@@ -138,20 +113,11 @@ class StreamEnv(gym.Env):
         )
 
     @property
-    def current_scan(self) -> Scan | None:
-        """The scan the next action must label (None after the sequence's end)."""
-        return None if self._frame is None else self._frame.scan
-
-    @property
     def ground_truth(self) -> np.ndarray | None:
         """The current scan's labels: for the diagnostic oracle only, never part of an observation."""
         return None if self._frame is None else self._frame.labels
 
-    @property
-    def frame_index(self) -> int:
-        return self._index
-
-    def _load(self, index: int) -> None:
+    def _load(self) -> None:
         _, frame, _ = next(self._frames)
         n = len(frame.scan)
         if n > self.max_points:
@@ -166,23 +132,23 @@ class StreamEnv(gym.Env):
 
     def _obs(self) -> dict[str, Any]:
         points = np.zeros((self.max_points, 4), dtype=np.float32)
-        if self._frame is None:
-            pose, ts, n = self._last_pose.copy(), self._last_ts, 0
-        else:
+        n = 0
+        if self._frame is not None:
             scan = self._frame.scan
             n = len(scan)
             points[:n] = scan.points
-            pose = scan.pose.copy()
-            ts = float(scan.timestamp)
-            self._last_pose, self._last_ts = pose, ts
+            self._last_pose, self._last_ts = scan.pose.copy(), float(scan.timestamp)
         return {
             "points": points,
             "num_points": n,
-            "pose": pose,
-            "timestamp": np.array([max(ts, 0.0)], dtype=np.float64),
+            "pose": self._last_pose.copy(),
+            "timestamp": np.array([max(self._last_ts, 0.0)], dtype=np.float64),
         }
 
-    # -- Gymnasium API --------------------------------------------------------------------------
+    def _info(self, frame, **extra: Any) -> dict[str, Any]:
+        return {"frame": self._index, "sequence": self.sequence_id, "num_points": len(frame.scan),
+                "has_labels": frame.labels is not None, **extra}
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start the sequence again at its first scan (``options={"start": k}`` starts at k)."""
         super().reset(seed=seed)
@@ -192,26 +158,13 @@ class StreamEnv(gym.Env):
         self._index = start
         self.confusion.reset()
         self._frames = stream(self.sequence, start, self.num_frames)
-        self._load(start)
-        self._done = False
-        return self._obs(), self._info()
-
-    def _info(self, confusion: np.ndarray | None = None) -> dict[str, Any]:
-        f = self._frame
-        info: dict[str, Any] = {
-            "frame": self._index,
-            "sequence": self.sequence_id,
-            "num_points": 0 if f is None else len(f.scan),
-            "has_labels": f is not None and f.labels is not None,
-        }
-        if confusion is not None:
-            info["confusion"] = confusion
-        return info
+        self._load()
+        return self._obs(), self._info(self._frame)
 
     def step(self, action: Any):
-        if self._done:
-            raise DtsbenchError("the sequence has ended: call reset() before step()")
         frame = self._frame
+        if frame is None:
+            raise DtsbenchError("the sequence has ended: call reset() before step()")
         n = len(frame.scan)
         act = np.asarray(action)
         if act.ndim != 1 or act.shape[0] not in (n, self.max_points):
@@ -222,37 +175,24 @@ class StreamEnv(gym.Env):
         c = self.classes.num_classes
         if n and (labels.min() < 0 or labels.max() >= c):
             raise DtsbenchError(f"action ids must be in 0..{c - 1}")
-        has_labels = frame.labels is not None
-        if has_labels:
+        reward = 0.0
+        cm = np.zeros((c, c), dtype=np.int64)
+        if frame.labels is not None:
             cm = self.confusion.counts(frame.labels, labels)
             self.confusion.matrix += cm
-            scan_cm = ConfusionMatrix(c, cm)
-            iou = scan_cm.compute()
+            iou = ConfusionMatrix(c, cm).compute()
             present = ~np.isnan(iou)
             reward = float(iou[present].mean()) if present.any() else 0.0
-        else:
-            cm = np.zeros((c, c), dtype=np.int64)
-            reward = 0.0
-        scored_index = self._index
+        info = self._info(frame, confusion=cm)
         self._index += 1
         terminated = self._index >= self.num_frames
         if terminated:
             self._frame = None
-            self._done = True
         else:
-            self._load(self._index)
-        obs = self._obs()
-        info = {
-            "frame": scored_index,
-            "sequence": self.sequence_id,
-            "num_points": n,
-            "has_labels": has_labels,
-            "confusion": cm,
-        }
-        return obs, reward, terminated, False, info
+            self._load()
+        return self._obs(), reward, terminated, False, info
 
 
-# -- registration -------------------------------------------------------------------------------
 def _synthetic_env(
     sequence: str | None = None,
     *,
@@ -286,12 +226,9 @@ def env_ids() -> dict[str, str | None]:
 def register_envs() -> None:
     """Register every id (idempotent; runs on ``import dtsbench.env``)."""
     for env_id, fmt in env_ids().items():
-        if env_id in gym.registry:
-            continue
-        if fmt is None:
-            gym.register(id=env_id, entry_point="dtsbench.env:_synthetic_env")
-        else:
-            gym.register(id=env_id, entry_point="dtsbench.env:StreamEnv", kwargs={"format": fmt})
+        if env_id not in gym.registry:
+            entry = "dtsbench.env:_synthetic_env" if fmt is None else "dtsbench.env:StreamEnv"
+            gym.register(id=env_id, entry_point=entry, kwargs=None if fmt is None else {"format": fmt})
 
 
 register_envs()
