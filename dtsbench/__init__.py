@@ -11,26 +11,20 @@ from dtsbench.runtime.threads import passive_wait as _passive_wait
 __version__ = "0.1.0"
 __all__ = ["Scan", "open_dataset", "IGNORE", "OBJECTS", "__version__", "evaluate"]
 
-# Idle OpenMP threads sleep instead of spinning (effective when dtsbench is imported before torch,
-# as the CLI does): see dtsbench.runtime.threads.
-_passive_wait()
+_passive_wait()  # idle OpenMP threads sleep (effective when dtsbench is imported before torch)
 
 
 def __getattr__(name: str):
     if name == "evaluate":
-        from dtsbench.evaluation.evaluate import evaluate
-
-        return evaluate
-    if name == "open_dataset":
-        from dtsbench.datasets.base import open_dataset
-
-        return open_dataset
-    if name == "Scan":
-        from dtsbench.scan import Scan
-
-        return Scan
-    if name in ("IGNORE", "OBJECTS"):
+        from dtsbench.evaluation.evaluate import evaluate as value
+    elif name == "open_dataset":
+        from dtsbench.datasets.base import open_dataset as value
+    elif name == "Scan":
+        from dtsbench.scan import Scan as value
+    elif name in ("IGNORE", "OBJECTS"):
         from dtsbench import labels
 
-        return getattr(labels, name)
-    raise AttributeError(f"module 'dtsbench' has no attribute {name!r}")
+        value = getattr(labels, name)
+    else:
+        raise AttributeError(f"module 'dtsbench' has no attribute {name!r}")
+    return value

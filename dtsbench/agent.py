@@ -1,14 +1,16 @@
 """The agent: one segmenter feeding one or more fusers, checked and timed at every scan.
 
 ``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities
-to every fuser, so several fusers are compared on identical network outputs. Every call into a
-plugin is guarded: an exception, or an output of the wrong shape, a non-float dtype, a
-non-finite value (or, from the segmenter, rows that are not probabilities), becomes a one-line
-``PluginError`` that names the plugin, the scan and the fault. Each stage is timed with ``time.perf_counter``; ``AgentStep.timings`` holds seconds per
-stage for that scan ("segment", and "fuse:<name>" for each fuser).
+to every fuser, so fusers are compared on identical network outputs. Every call into a plugin is
+guarded: an exception, or an output of the wrong shape, a non-float dtype, a non-finite value
+(or, from the segmenter, rows that are not probabilities), becomes a one-line ``PluginError``
+naming the plugin, the scan and the fault. ``AgentStep.timings`` holds the seconds of each stage
+("segment", and "fuse:<name>" for each fuser).
 """
 from __future__ import annotations
 
+import inspect
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -16,6 +18,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from dtsbench import plugins
 from dtsbench.errors import DtsbenchError, PluginError
 from dtsbench.scan import Scan
 
@@ -101,7 +104,6 @@ class Agent:
     def needs_ground_truth(self) -> bool:
         return bool(getattr(self.segmenter, "needs_ground_truth", False))
 
-    # -- guarded plugin calls -------------------------------------------------------------------
     def _call(self, label: str, what: str, fn, *args, where: str | None = None):
         where = self._scan_where if where is None else where
         try:
@@ -113,9 +115,8 @@ class Agent:
         except (Exception, SystemExit) as exc:  # SystemExit too: a plugin's sys.exit() is no success
             raise PluginError(f"{label} raised in {what}{where}: {_one_line(exc)}") from exc
 
-    def _check(self, label: str, what: str, out: Any, n: int, c: int | None, where: str | None = None) -> np.ndarray:
-        where = self._scan_where if where is None else where
-
+    @staticmethod
+    def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str) -> np.ndarray:
         def fault(msg: str) -> PluginError:
             return PluginError(f"{label} returned a bad result from {what}{where}: {msg}")
 
@@ -131,18 +132,6 @@ class Agent:
             raise fault(f"{bad} of {n} points have NaN or infinite scores")
         return out
 
-    def _check_probabilities(self, label: str, out: np.ndarray, where: str) -> np.ndarray:
-        """A segmenter's output is probabilities: in [0, 1], each row summing to 1."""
-        if out.size:
-            lo, hi = float(out.min()), float(out.max())
-            off = float(np.abs(out.sum(axis=1, dtype=np.float64) - 1.0).max())
-            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
-                raise PluginError(f"{label} returned a bad result from predict(){where}: not probabilities "
-                                  f"(values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away from 1); "
-                                  "return each point's class probabilities, rows summing to 1")
-        return out
-
-    # -- the per-sequence protocol --------------------------------------------------------------
     def reset(self) -> None:
         """A new sequence starts: reset the segmenter and every fuser."""
         self._scan_where = ""
@@ -159,25 +148,28 @@ class Agent:
 
     def step(self, scan: Scan) -> AgentStep:
         """Segment once, fuse with every fuser, take each fuser's arg-max."""
-        self._scan_where = _where(scan)
         return self.fuse(scan, *self.segment(scan))
 
     def segment(self, scan: Scan, segmenter: Any = None) -> tuple[np.ndarray, float]:
         """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took
-        (``step``'s first half: a pipeline runs it on the next scan while ``fuse`` runs on this).
-        ``segmenter``: a copy of the agent's to run instead (one per thread of a scan-parallel
-        plan, ``dtsbench.evaluation.loop``)."""
+        (``step``'s first half). ``segmenter``: a copy of the agent's to run instead (one per
+        thread of a scan-parallel plan, ``dtsbench.evaluation.loop``)."""
         seg = self.segmenter if segmenter is None else segmenter
         where = _where(scan)
-        n = len(scan)
         classes = getattr(seg, "classes", None)
-        c = None if classes is None else len(classes)
-        seg_label = plugin_label(seg, "segmenter", self.seg_name)
+        label = plugin_label(seg, "segmenter", self.seg_name)
         t0 = time.perf_counter()
-        probs = self._call(seg_label, "predict()", seg.predict, scan, where=where)
+        probs = self._call(label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
-        probs = self._check(seg_label, "predict()", probs, n, c, where=where)
-        return self._check_probabilities(seg_label, probs, where), t1 - t0
+        probs = self._check(label, "predict()", probs, len(scan), None if classes is None else len(classes), where)
+        if probs.size:  # probabilities: in [0, 1], each row summing to 1
+            lo, hi = float(probs.min()), float(probs.max())
+            off = float(np.abs(probs.sum(axis=1, dtype=np.float64) - 1.0).max())
+            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
+                raise PluginError(f"{label} returned a bad result from predict(){where}: not probabilities "
+                                  f"(values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away from 1); "
+                                  "return each point's class probabilities, rows summing to 1")
+        return probs, t1 - t0
 
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""
@@ -193,7 +185,7 @@ class Agent:
             label = plugin_label(f, "fuser", name)
             t0 = time.perf_counter()
             fused = self._call(label, "update()", f.update, scan, probs, where=where)
-            fused = self._check(label, "update()", fused, n, c, where=where)
+            fused = self._check(label, "update()", fused, n, c, where)
             labels = fused.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
             t1 = time.perf_counter()
             result.fused[name] = fused
@@ -222,8 +214,6 @@ def build_agent(
     ``fusers`` may be "a,b", a list of names / objects, or a mapping name -> object;
     ``fuser_opts`` maps a fuser name to its keyword options.
     """
-    from dtsbench import plugins
-
     seg = segmenter
     if isinstance(segmenter, str):
         cls = plugins.load("segmenters", segmenter)
@@ -261,9 +251,6 @@ def _short_name(spec: str) -> str:
 
 
 def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
-    import inspect
-    import os
-
     try:
         inspect.signature(cls).bind(**opts)
     except TypeError as exc:  # options the class does not take (or lacks a required one)

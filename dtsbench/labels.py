@@ -14,6 +14,8 @@ from importlib import resources
 import numpy as np
 import yaml
 
+from dtsbench.errors import DtsbenchError
+
 IGNORE = -1
 """The one ignore id of every class set: ground truth with this id is not scored."""
 
@@ -81,21 +83,11 @@ SEMANTIC_KITTI_19 = _semantic_kitti_19()
 _REGISTRY: dict[str, ClassSet] = {"objects": OBJECTS, SEMANTIC_KITTI_19.name: SEMANTIC_KITTI_19}
 
 
-def register_class_set(cs: ClassSet) -> ClassSet:
-    _REGISTRY[cs.name] = cs
-    return cs
-
-
 def get_class_set(name: str) -> ClassSet:
     """A class set by name ("objects", "semantic-kitti-19", ...)."""
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        from dtsbench.errors import DtsbenchError
-
-        raise DtsbenchError(
-            f"unknown class set {name!r}; known: {', '.join(sorted(_REGISTRY))}"
-        ) from None
+    if name not in _REGISTRY:
+        raise DtsbenchError(f"unknown class set {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
 
 
 def class_set_of(names: tuple[str, ...], name: str = "custom") -> ClassSet:

@@ -1,25 +1,17 @@
 """Points <-> range image: spherical projection with each point's pixel kept for the way back.
 
-A ``View`` is an image size and a field of view. Rows come from the pitch, columns from the yaw
-(the RangeNet++ convention)::
+A ``View`` is an image size and a field of view; rows come from the pitch, columns from the yaw
+(the RangeNet++ convention), floored::
 
-    yaw   = atan2(y, x)                   pitch = asin(z / r),  r = |xyz|
-    col   = (0.5 - yaw / hfov) * W        row   = (fov_up - pitch) / (fov_up - fov_down) * H
+    col = (0.5 - atan2(y, x) / hfov) * W       row = (fov_up - asin(z / r)) / (fov_up - fov_down) * H
 
-so column 0 is the left edge of the view (yaw = +hfov/2, the sensor's left) and row 0 its top
-(pitch = fov_up). The full view (hfov 360 deg) wraps: yaw = +-180 deg is column 0.
-Pixel indices are the floors of these values. A point is *in view* when its range is > 0 and
-finite and both values fall inside the image; points outside the vertical or horizontal field of
-view (behind the sensor for a front view) are reported with ``in_view`` False and row/col -1, never
-clamped onto the border.
-
-The nearest point owns a pixel (the smallest range; between equal ranges the lowest point index),
-chosen without a Python loop and without relying on the order of repeated-index writes. The image
-channels are x, y, z, intensity, range of the owning point, 0 where the pixel is empty (stored
-channel-first, so ``image.transpose(2, 0, 1)`` is a contiguous (5, H, W) array); ``mask``
-marks the filled pixels. ``gather`` takes any per-pixel array back to the points (each point reads
-its own pixel, whether it owns it or not); ``scatter`` writes per-point values into the image
-through the owners.
+Column 0 is the view's left edge, row 0 its top; the full view (hfov 360 deg) wraps. A point is
+in view when its range is finite and > 0 and both values fall inside the image; a point outside
+(behind the sensor for a front view) gets ``in_view`` False and row/col -1, never clamped. The
+nearest point owns a pixel (equal ranges: the lowest index), chosen without a Python loop. The
+image channels are x, y, z, intensity and range of the owner (0 where empty; stored
+channel-first). ``gather`` reads per-pixel values back to every point (its own pixel, owner or
+not); ``scatter`` writes per-point values into the image through the owners.
 """
 from __future__ import annotations
 
@@ -108,10 +100,7 @@ class Projection:
         return int(self.rows.shape[0])
 
     def gather(self, per_pixel: np.ndarray, fill=0) -> np.ndarray:
-        """Per-pixel values (H, W, ...) -> per-point values (N, ...): each point reads its pixel.
-
-        Points outside the view get ``fill``.
-        """
+        """Per-pixel values (H, W, ...) -> per-point values (N, ...); ``fill`` outside the view."""
         per_pixel = np.asarray(per_pixel)
         if per_pixel.shape[:2] != self.mask.shape:
             raise ValueError(
@@ -124,10 +113,7 @@ class Projection:
         return out
 
     def scatter(self, per_point: np.ndarray, fill=0) -> np.ndarray:
-        """Per-point values (N, ...) -> per-pixel values (H, W, ...) of each pixel's owner.
-
-        Empty pixels get ``fill``. Used to build label images for training.
-        """
+        """Per-point values (N, ...) -> per-pixel values (H, W, ...) of the owners; ``fill`` where empty."""
         per_point = np.asarray(per_point)
         if per_point.shape[0] != self.num_points:
             raise ValueError(f"scatter: expected {self.num_points} values, got {per_point.shape[0]}")
