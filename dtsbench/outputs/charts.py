@@ -3,20 +3,19 @@ sequence (consistency.png), a sweep's settings (sweep.png). Each takes records, 
 atomically and returns its path; the class colours are those of ``dtsbench.outputs.plots``."""
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from dtsbench.labels import OBJECT_COLORS
 from dtsbench.outputs.plots import WRONG, pyplot, save_figure
+from dtsbench.outputs.tables import seg_title
 
 FUSER_COLORS = ("#8c8c8c", "#6a3d9a", "#b15928", "#e7298a", "#66a61e", "#1f78b4", "#a6761d")
 """Bars of fusers (kept apart from the class colours)."""
-
-
-def _num(x) -> float:
-    return float("nan") if x is None else float(x)
 
 
 def figure_bars(
@@ -27,13 +26,11 @@ def figure_bars(
     flip_key: str = "flip_rate",
     stream_key: str | None = None,
     title: str | None = None,
-    baseline: str | None = None,
 ) -> Path:
-    """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the baseline annotated.
+    """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the first fuser annotated.
 
     ``records``: one mapping per (sequence, fuser) with ``sequence``, ``fuser``, ``iou_key``
     (a fraction in [0, 1]) and ``flip_key`` (fraction); missing or None values leave a gap.
-    ``baseline``: the fuser gains are measured against (default: the first fuser seen).
     ``stream_key``: also draw streaming mIoU as a hatched bar beside each fuser's offline one.
     """
     plt = pyplot()
@@ -41,12 +38,12 @@ def figure_bars(
         raise ValueError("figure_bars needs at least one record")
     seqs = list(dict.fromkeys(str(r["sequence"]) for r in records))
     fusers = list(dict.fromkeys(str(r["fuser"]) for r in records))
-    base = baseline if baseline in fusers else fusers[0]
+    base = fusers[0]
     table = {(str(r["sequence"]), str(r["fuser"])): r for r in records}
 
     def value(s, f, key):
-        rec = table.get((s, f))
-        return float("nan") if rec is None or key is None else _num(rec.get(key))
+        v = None if key is None else table.get((s, f), {}).get(key)
+        return float("nan") if v is None else float(v)
 
     has_stream = stream_key is not None and any(
         not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
@@ -101,27 +98,16 @@ def figure_bars(
 
 def bar_records(records: Sequence[Mapping]) -> list[dict]:
     """Evaluation records -> the plain rows ``figure_bars`` draws (mIoU, flip rate, streaming mIoU)."""
-    rows = []
-    for r in records:
-        cons = r.get("consistency") or {}
-        stream = r.get("streaming") or {}
-        rows.append({"sequence": r["sequence"], "fuser": r["fuser"], "miou": r.get("miou"),
-                     "flip_rate": cons.get("flip_rate"), "stream_miou": stream.get("stream_miou")})
-    return rows
+    return [{"sequence": r["sequence"], "fuser": r["fuser"], "miou": r.get("miou"),
+             "flip_rate": (r.get("consistency") or {}).get("flip_rate"),
+             "stream_miou": (r.get("streaming") or {}).get("stream_miou")} for r in records]
 
 
-# -- the IoU bars of a results file (iou.png) -------------------------------------------------------------------------------------
 def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
     """Per-sequence IoU bars per fuser, one panel per scored class (iou.png of a results file)."""
-    import io
-    import math
-
-    from dtsbench.labels import OBJECT_COLORS
-    from dtsbench.outputs.tables import seg_title
-    from dtsbench.runtime.atomic import atomic_write_bytes
+    from matplotlib.patches import Patch
 
     plt = pyplot()
-
     records = results["records"] + results.get("totals", [])
     fusers = list(dict.fromkeys(r["fuser"] for r in records))
     seqs = list(dict.fromkeys(r["sequence"] for r in records))
@@ -158,8 +144,6 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
         ax.grid(axis="y", alpha=0.3)
     for k in range(ncls, rows * cols):
         axes[k // cols][k % cols].axis("off")
-    from matplotlib.patches import Patch
-
     handles = [Patch(facecolor=(0.6, 0.6, 0.6), alpha=1.0 - 0.5 * j / max(len(fusers), 1),
                      hatch=hatches[j % len(hatches)], edgecolor="black", linewidth=0.4) for j in range(len(fusers))]
     # the title, then the legend (as many lines as it needs), right above the panels: no empty band
@@ -174,10 +158,7 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
                  y=1 - 0.05 / fig_h, ha="left", va="top")
     fig.legend(handles, [f"fuser {f}" for f in fusers], loc="upper left", ncol=ncol, fontsize=8,
                frameon=False, bbox_to_anchor=(0.0, 1 - 0.27 / fig_h), borderaxespad=0.2, columnspacing=1.2)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure(fig, path, dpi=110)
 
 
 def figure_sweep(table: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:

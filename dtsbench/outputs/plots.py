@@ -1,12 +1,10 @@
 """Pictures of scans (PNG, headless): the range-image strip of the paper's Figure 1 and a bird's-eye view.
 
-Every function takes plain arrays or records (not a CLI object), writes one PNG atomically and
-returns its path, so ``dtsbench evaluate --figures`` and ``dtsbench render`` share them:
-``draw_window`` draws a ``Window`` (what the agent did on a few consecutive scans, filled by
-``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and ``bev.png``.
-Class colours come from the class set (for the paper's OBJECTS: ``dtsbench.labels.OBJECT_COLORS``,
-car green, pedestrian orange, cyclist blue, background grey) and are the same in every figure;
-wrong points are red, points the ground truth does not score pale (range images) or sand-coloured (bird's-eye view).
+Every function takes plain arrays or records, writes one PNG atomically and returns its path, so
+``dtsbench evaluate --figures`` and ``dtsbench render`` share them: ``draw_window`` draws a
+``Window`` (filled by ``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and
+``bev.png``. Class colours come from the class set and are the same in every figure; wrong
+points are red, points the ground truth does not score pale (range images) or sand (from above).
 """
 from __future__ import annotations
 
@@ -19,6 +17,7 @@ import numpy as np
 
 from dtsbench.runtime.atomic import atomic_path
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet
+from dtsbench.projection import get_view, project
 
 WRONG = (0.86, 0.0, 0.0)
 """Colour of a wrongly labelled point."""
@@ -72,19 +71,16 @@ def point_color_index(
         if errors:
             idx = np.where(labels != gt, c, idx)
         idx = np.where(gt == IGNORE, c + 1, idx)
-    elif labels is not None:
+    else:
         idx = np.where(labels == IGNORE, c + 1, idx)
     return idx
 
 
 def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.ndarray, view) -> np.ndarray:
     """(H, W, 3) image: each pixel in the colour of the point that owns it (nearest), EMPTY where none."""
-    from dtsbench.projection import project
-
     proj = project(np.asarray(points), view)
     idx = proj.scatter(np.asarray(color_index, dtype=np.int64), fill=-1)
-    rgb = np.empty(idx.shape + (3,), dtype=np.float64)
-    rgb[:] = EMPTY
+    rgb = np.full(idx.shape + (3,), EMPTY, dtype=np.float64)
     rgb[idx >= 0] = palette[idx[idx >= 0]]
     return rgb
 
@@ -113,8 +109,6 @@ def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarra
     """(row0, row1, col0, col1): the range-image window that holds every scored point of the scans
     (ground truth not IGNORE), ``margin`` pixels wider, within the view; the whole view when
     nothing is scored. A strip cropped to it shows what the scores are about, not the pale rest."""
-    from dtsbench.projection import get_view, project
-
     v = get_view(view)
     r0, r1, c0, c1 = v.height, 0, v.width, 0
     for pts, gt in zip(points, ground_truth):
@@ -158,8 +152,6 @@ def figure_strip(
     per range-image column (at 100 dpi), ``row_stretch`` times that per row, so that a degree
     looks the same both ways.
     """
-    from dtsbench.projection import get_view
-
     plt = pyplot()
     v = get_view(view)
     n = len(points)
@@ -257,7 +249,6 @@ def figure_bev(
     w_in = float(np.clip(w_in, 2.5, 6.0))
     fig, axes = plt.subplots(1, len(panels), figsize=(w_in * len(panels) + 0.4, 5.0), squeeze=False)
     c = len(classes)
-    palette = palette.copy()
     palette[c + 1] = UNSCORED_BEV
     for ax, (name, ci) in zip(axes[0], panels):
         sel = inside
@@ -284,7 +275,6 @@ def figure_bev(
     return save_figure(fig, path, dpi=110)
 
 
-# -- a window of scans: strip.png and bev.png -------------------------------------------------
 @dataclass
 class Window:
     """What the agent did on frames A..B-1 of one sequence."""
@@ -324,13 +314,5 @@ def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> 
     return [strip, bev]
 
 
-__all__ = [
-    "Window",
-    "class_palette",
-    "draw_window",
-    "figure_bev",
-    "figure_strip",
-    "point_color_index",
-    "range_image_rgb",
-    "save_figure",
-]
+__all__ = ["Window", "class_palette", "draw_window", "figure_bev", "figure_strip", "point_color_index",
+           "range_image_rgb", "save_figure"]

@@ -1,54 +1,35 @@
 """Predictions on disk: each scan's labels as ``.label`` files in the data's own ids
 (``--save-predictions``) and its segmenter probabilities as ``.npz`` files (``--save-probabilities``).
 
-Both are sinks of the scan loop (``dtsbench.evaluation.scorers``): they see every scan's output
-and write one file a scan, atomically, as the scan is done.
+Both are sinks of the scan loop (``dtsbench.evaluation.scorers``): one file a scan, written
+atomically as the scan is done. The layouts are in ``docs/getting-started.md``.
 """
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
 from dtsbench.datasets.base import Dataset
+from dtsbench.errors import OutputError
+from dtsbench.labels import load_yaml
+from dtsbench.runtime.atomic import atomic_write_bytes
 
 
 class PredictionWriter:
     """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids.
 
-    SemanticKITTI: ``sequences/NN/predictions/FFFFFF.label`` with the original SemanticKITTI ids
-    (the layout its benchmark accepts): the 19-class task through the label map's inverse
-    (``semantic-kitti.yaml``); the objects reduction through the inverse of the shipped API
-    config ``dtsbench/data/semantic-kitti-objects-api.yaml``: background 40, car 10, pedestrian 30
-    (person), cyclist 31 (bicyclist), which ``evaluate_semantics.py --datacfg`` that file scores.
-    Every other format (KITTI tracking, the simulator, SqueezeSeg, folders):
-    ``SSSS/FFFFFF.label`` in the class set's ids (the simulator's exact-label format, no instance).
+    SemanticKITTI: ``sequences/NN/predictions/FFFFFF.label`` in the original SemanticKITTI ids:
+    the 19 classes through the label map's inverse, the objects through the inverse of the API
+    config ``semantic-kitti-objects-api.yaml`` (background 40, car 10, pedestrian 30, cyclist 31).
+    Every other format: ``SSSS/FFFFFF.label`` in the class set's ids.
     """
 
     def __init__(self, dataset: Dataset, root: Path):
         self.root = Path(root)
         self.semantic_kitti = getattr(dataset, "format", "") == "semantic_kitti"
-        self.inverse = None
-        if self.semantic_kitti:
-            self.inverse = self._inverse_map(dataset)
-
-    @classmethod
-    def _inverse_map(cls, dataset: Dataset) -> np.ndarray:
-        cs = dataset.classes
-        inv = getattr(dataset, "inverse_label_map", None)
-        if inv is not None:
-            return np.asarray(inv() if callable(inv) else inv, dtype=np.uint32)
-        from dtsbench.labels import load_yaml
-
-        if tuple(cs.names) == ("background", "car", "pedestrian", "cyclist"):
-            # the API config's learning ids are the OBJECTS ids + 1 (0 is its unlabeled)
-            api = {int(k): int(v) for k, v in load_yaml("semantic-kitti-objects-api")["learning_map_inv"].items()}
-            return np.asarray([api[i + 1] for i in range(cs.num_classes)], dtype=np.uint32)
-        cfg = load_yaml("semantic-kitti")
-        inv_map = {int(k): int(v) for k, v in cfg["learning_map_inv"].items()}
-        # learning_map_inv numbers the 19 classes 1..19 (0 is unlabeled); ours are 0..18.
-        offset = 1 if len(inv_map) == cs.num_classes + 1 else 0
-        return np.asarray([inv_map[i + offset] for i in range(cs.num_classes)], dtype=np.uint32)
+        self.inverse = _inverse_map(dataset) if self.semantic_kitti else None
 
     def folder(self, sequence: str) -> Path:
         if self.semantic_kitti:
@@ -68,8 +49,6 @@ class PredictionWriter:
         """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
         points) spreads them back over every point of the file, a dropped point getting
         ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
-        from dtsbench.runtime.atomic import atomic_write_bytes
-
         ids = labels.astype(np.uint32)
         if self.inverse is not None:
             ids = self.inverse[labels]
@@ -81,6 +60,21 @@ class PredictionWriter:
         atomic_write_bytes(p, ids.astype("<u4").tobytes())
         return p
 
+
+def _inverse_map(dataset: Dataset) -> np.ndarray:
+    """Class id -> SemanticKITTI id of a SemanticKITTI data set's class set."""
+    cs = dataset.classes
+    inv = getattr(dataset, "inverse_label_map", None)
+    if inv is not None:
+        return np.asarray(inv() if callable(inv) else inv, dtype=np.uint32)
+    if tuple(cs.names) == ("background", "car", "pedestrian", "cyclist"):
+        # the API config's learning ids are the OBJECTS ids + 1 (0 is its unlabeled)
+        api = {int(k): int(v) for k, v in load_yaml("semantic-kitti-objects-api")["learning_map_inv"].items()}
+        return np.asarray([api[i + 1] for i in range(cs.num_classes)], dtype=np.uint32)
+    inv_map = {int(k): int(v) for k, v in load_yaml("semantic-kitti")["learning_map_inv"].items()}
+    # learning_map_inv numbers the 19 classes 1..19 (0 is unlabeled); ours are 0..18.
+    offset = 1 if len(inv_map) == cs.num_classes + 1 else 0
+    return np.asarray([inv_map[i + offset] for i in range(cs.num_classes)], dtype=np.uint32)
 
 
 class LabelFiles:
@@ -107,8 +101,7 @@ class LabelFiles:
 
 
 PROBABILITY_DTYPE = np.float16
-"""What ``--save-probabilities`` stores: half precision (a quarter of float64's bytes) is ample
-for a probability, and compressed."""
+"""What ``--save-probabilities`` stores: half precision is ample for a probability."""
 
 
 def probability_path(root: Path, sequence: str, stem: str) -> Path:
@@ -117,9 +110,9 @@ def probability_path(root: Path, sequence: str, stem: str) -> Path:
 
 
 class ProbabilityFiles:
-    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``: arrays
-    ``probs`` (float16) and ``classes`` (the class names), written atomically
-    (``probability_path``; the predictions segmenter reads them back)."""
+    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``
+    (``probability_path``): arrays ``probs`` (float16, compressed) and ``classes`` (the class
+    names); the predictions segmenter reads them back."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
@@ -133,20 +126,13 @@ class ProbabilityFiles:
         self._names = np.asarray(list(classes.names))
 
     def update(self, out) -> None:
-        import io
-
-        from dtsbench.runtime.atomic import atomic_write_bytes
-
         buf = io.BytesIO()
         np.savez_compressed(buf, probs=np.asarray(out.step.probs).astype(PROBABILITY_DTYPE), classes=self._names)
-        atomic_write_bytes(probability_path(self.root, out.scan.sequence, out.scan.stem),
-                           buf.getvalue())
+        atomic_write_bytes(probability_path(self.root, out.scan.sequence, out.scan.stem), buf.getvalue())
 
 
 def _refuse_missing(root: Path, missing: list[str], flag: str) -> None:
     if missing:
-        from dtsbench.errors import OutputError
-
         raise OutputError(root, f"has no files of sequence(s) {', '.join(missing)}, which finished in an earlier "
                                 f"run into this --out (without {flag} there): they would never be written; give "
                                 "a new --out to compute them again")

@@ -1,41 +1,29 @@
 """A run as a Rerun recording (``evaluate --rerun`` / ``render --rerun``): watch the labels over time in 3-D.
 
-Written headless to an ``.rrd`` file (no viewer starts; ``rerun run.rrd`` opens it). Needs the
-optional dependency group ``viewer`` (``pip install 'dtsbench[viewer]'``: ``rerun-sdk``).
-
-Timelines: ``scan`` (the scan's frame number) and ``time`` (its timestamp, seconds). Per sequence
-``S`` and scan:
-
-- ``world``: ``ViewCoordinates.RIGHT_HAND_Z_UP`` (static); ``world/S/ego``: the scan's pose (sensor -> world) as a ``Transform3D``, so the recording
-  drives with the car; every point cloud below it is in the sensor frame;
-- ``world/S/ego/ground_truth`` (labelled scans only), ``world/S/ego/segmenter`` and
-  ``world/S/ego/fused/<fuser>``: the scan's points as ``Points3D`` with class ids, coloured by
-  the class set's ``AnnotationContext`` (logged once, static; not-scored ground truth is the
-  extra id C, "unscored");
-- ``world/S/ego/flips/<row>`` (row = segmenter or a fuser): the points whose label differs from
-  that of their associated point in the previous scan (the fusers' data association:
-  ``dtsbench.fusers.association.associate``, nearest previous point within the gate after ego
-  motion), in red; empty on a sequence's first scan;
-- ``metrics/S/iou/<row>``: the scan's mIoU over the scored classes present (labelled scans only);
-  ``metrics/S/flip_rate/<row>``: flips / associated points of the scan (no ground truth needed:
-  unlike the consistency score it counts every associated point).
-
-So a recording of n scans holds n ``Points3D`` rows on each point-cloud entity (one entity per
-agent row: ground truth, segmenter, each fuser, and the flips of each). ``RerunRecorder`` is also
-a sink of the scan loop (``dtsbench.evaluation.scorers``), which is how ``evaluate --rerun`` feeds it.
+Written headless to an ``.rrd`` file (``rerun run.rrd`` opens it); needs the optional group
+``viewer`` (``rerun-sdk``). Timelines ``scan`` (frame number) and ``time`` (seconds); per sequence
+the pose, the points of ground truth, segmenter and each fuser by class, the flips against the
+previous scan (the fusers' association) and per-scan mIoU and flip rate: the entities are listed
+in ``docs/robots.md``. ``RerunRecorder`` is a sink of the scan loop (``dtsbench.evaluation.scorers``).
 """
 from __future__ import annotations
 
 import os
+import tempfile
+from contextlib import suppress
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from dtsbench.errors import DtsbenchError
+from dtsbench.errors import DtsbenchError, OutputError
+from dtsbench.fusers.association import associate
 from dtsbench.labels import IGNORE, ClassSet
+from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
+from dtsbench.runtime.atomic import output_folder, replaceable
 
 FLIP_COLOR = (220, 0, 0)
+RADIUS = 0.03
 UNSCORED_COLOR = (200, 200, 190)
 
 
@@ -61,13 +49,7 @@ class RerunRecorder:
     name = "rerun"
     in_process = True   # one recording, in scan order: the run stays in this process
 
-    def __init__(self, path: "str | os.PathLike[str]", *, application_id: str = "dtsbench",
-                 radius: float = 0.03):
-        import tempfile
-
-        from dtsbench.errors import OutputError
-        from dtsbench.runtime.atomic import output_folder, replaceable
-
+    def __init__(self, path: "str | os.PathLike[str]"):
         rr = require_rerun()
         self.rr = rr
         self.path = Path(path)
@@ -82,22 +64,17 @@ class RerunRecorder:
             raise OutputError(self.path, f"cannot be written: {exc.strerror or exc}") from None
         self._tmp = Path(tmp)
         self.keep_old = False
-        self.rec = rr.RecordingStream(application_id)
+        self.rec = rr.RecordingStream("dtsbench")
         self.rec.save(os.fspath(self._tmp))
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the sensor frame: x ahead, z up
-        self.radius = float(radius)
         self.sequence = ""
         self.classes: ClassSet | None = None
         self._prev = None  # (scan, {row: labels})
-        self.scans = 0
 
-    # -- a sink of the scan loop --------------------------------------------------------------
     def resume(self, done: list[str], todo: list[str]) -> None:
         """A run into an ``--out`` whose sequences ``done`` finished before: with nothing left to
         compute the existing recording is kept as it is; otherwise it is refused, since the new one
         would hold only ``todo``."""
-        from dtsbench.errors import OutputError
-
         if not todo and self.path.is_file():
             self.keep_old = True
             return
@@ -110,7 +87,11 @@ class RerunRecorder:
         self.sequence = str(sequence)
         self.classes = classes
         self._prev = None
-        self._annotation(classes)
+        rr = self.rr
+        infos = [rr.AnnotationInfo(id=i, label=n, color=tuple(int(round(255 * c)) for c in col))
+                 for i, (n, col) in enumerate(zip(classes.names, classes.color_array()))]
+        infos.append(rr.AnnotationInfo(id=len(classes.names), label="unscored", color=UNSCORED_COLOR))
+        self.rec.log(f"world/{_entity(self.sequence)}", rr.AnnotationContext(infos), static=True)
 
     def update(self, out) -> None:
         self.window_scan(out, True)
@@ -122,24 +103,13 @@ class RerunRecorder:
         if drawn:
             self.log_scan(out.scan, out.frame.labels, seg, step.labels)
         else:
-            self.observe(out.scan, {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}})
-
-    # -- logging ----------------------------------------------------------------------------
-    def _annotation(self, classes: ClassSet) -> None:
-        rr = self.rr
-        infos = [rr.AnnotationInfo(id=i, label=n, color=tuple(int(round(255 * c)) for c in col))
-                 for i, (n, col) in enumerate(zip(classes.names, classes.color_array()))]
-        infos.append(rr.AnnotationInfo(id=len(classes.names), label="unscored", color=UNSCORED_COLOR))
-        self.rec.log(f"world/{_entity(self.sequence)}", rr.AnnotationContext(infos), static=True)
+            rows = {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}}
+            self._prev = (out.scan, {k: np.asarray(v) for k, v in rows.items()})
 
     def _ids(self, labels: np.ndarray) -> np.ndarray:
         c = len(self.classes.names)
         lab = np.asarray(labels, np.int64)
         return np.where((lab == IGNORE) | (lab < 0) | (lab >= c), c, lab).astype(np.uint16)
-
-    def observe(self, scan, rows: Mapping[str, np.ndarray]) -> None:
-        """Remember a scan (and its rows' labels) as the previous one without logging it (warm-up)."""
-        self._prev = (scan, {k: np.asarray(v) for k, v in rows.items()})
 
     def log_scan(self, scan, ground_truth: np.ndarray | None, segmenter: np.ndarray,
                  fused: Mapping[str, np.ndarray]) -> None:
@@ -155,18 +125,14 @@ class RerunRecorder:
         self.rec.log(ego, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
         xyz = np.ascontiguousarray(scan.points[:, :3], dtype=np.float32)
         if ground_truth is not None:
-            self.rec.log(f"{ego}/ground_truth", rr.Points3D(xyz, class_ids=self._ids(ground_truth), radii=self.radius))
+            self.rec.log(f"{ego}/ground_truth", rr.Points3D(xyz, class_ids=self._ids(ground_truth), radii=RADIUS))
         rows = {"segmenter": np.asarray(segmenter)}
         rows.update({f"fused/{_entity(f)}": np.asarray(v) for f, v in fused.items()})
         for row, labels in rows.items():
-            self.rec.log(f"{ego}/{row}", rr.Points3D(xyz, class_ids=self._ids(labels), radii=self.radius))
+            self.rec.log(f"{ego}/{row}", rr.Points3D(xyz, class_ids=self._ids(labels), radii=RADIUS))
         match = None
         if self._prev is not None and len(scan) and len(self._prev[0]):
-            from dtsbench.fusers.association import associate
-
             match = associate(self._prev[0], scan)
-        from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
-
         scored = scored_classes(self.classes)
         for row, labels in rows.items():
             name = row.rsplit("/", 1)[-1]
@@ -178,7 +144,7 @@ class RerunRecorder:
                 linked = int(ok.sum())
                 flipped[ok] = prev_labels[match[ok]] != labels[ok]
             self.rec.log(f"{ego}/flips/{_entity(name)}", rr.Points3D(xyz[flipped], colors=FLIP_COLOR,
-                                                                       radii=2 * self.radius))
+                                                                       radii=2 * RADIUS))
             if linked:
                 self.rec.log(f"metrics/{seq}/flip_rate/{_entity(name)}", rr.Scalars(float(flipped.sum()) / linked))
             if ground_truth is not None and len(scan):
@@ -187,13 +153,9 @@ class RerunRecorder:
                 if np.isfinite(m):
                     self.rec.log(f"metrics/{seq}/iou/{_entity(name)}", rr.Scalars(float(m)))
         self._prev = (scan, rows)
-        self.scans += 1
 
     def close(self) -> None:
         """Flush everything and move the recording over the target (complete on return)."""
-        from dtsbench.errors import OutputError
-        from dtsbench.runtime.atomic import replaceable
-
         if self.rec is None:
             return
         self._stop()
@@ -210,10 +172,8 @@ class RerunRecorder:
     def discard(self) -> None:
         """Stop recording and drop what was recorded (a failed run): the target is left as it was."""
         self._stop()
-        try:
+        with suppress(OSError):
             self._tmp.unlink()
-        except OSError:
-            pass
 
     def _stop(self) -> None:
         if self.rec is None:

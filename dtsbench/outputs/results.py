@@ -14,6 +14,8 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
+from dtsbench.runtime.atomic import atomic_path, fsync_folder
+
 
 def _clean(value: Any) -> Any:
     """NaN / inf as null so the JSON is strict."""
@@ -73,17 +75,11 @@ def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
     replaced and the JSON (what a resume reads) last, and the folder is fsynced: a crash leaves
     the old pair, or a new CSV beside the old JSON for the moment between the two renames.
     """
-    from dtsbench.runtime.atomic import atomic_path, fsync_folder
-
     out = Path(out)
     json_text = json.dumps(_clean(results), indent=1, allow_nan=False) + "\n"
     records = list(results.get("records", [])) + list(results.get("totals", []))
     rows = csv_rows(records, results.get("class_names", []))
-    fields: list[str] = []
-    for row in rows:
-        for k in row:
-            if k not in fields:
-                fields.append(k)
+    fields = list(dict.fromkeys(k for row in rows for k in row))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
@@ -102,7 +98,3 @@ def _write_synced(path: Path, text: str) -> None:
         fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
-
-
-def load_results(out: str | os.PathLike[str]) -> dict[str, Any]:
-    return json.loads((Path(out) / "results.json").read_text())

@@ -55,8 +55,7 @@ def _miou_caption(records: list[dict[str, Any]]) -> str:
 
 
 TABLE_WIDTH = 100
-"""Columns the terminal tables are laid out for: a table never needs more than this for the
-paper's 4 classes with any number of fusers, nor for 19 classes with up to 5 fusers."""
+"""Columns every table fits: the paper's 4 classes with any number of fusers, 19 with up to 5."""
 
 
 def _with_gain(v: float | None, base: float | None, show_gain: bool) -> str:
@@ -67,13 +66,11 @@ def _with_gain(v: float | None, base: float | None, show_gain: bool) -> str:
 
 
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """The paper's Table IV, laid out to fit ``TABLE_WIDTH`` columns: per sequence, each fuser's
-    class IoU with its gain over the first fuser in brackets, the totals as the last section.
-
-    With few classes (the paper's objects) a row is one (sequence, fuser) and a column one class;
-    with many (semantic-kitti-19) a row is one (sequence, class) and a column one fuser, so that
-    the width does not grow with the number of classes. The best value of a row / sequence is
-    bold. With ``miou_official`` in the records (semantic-kitti-19) an "official mIoU" follows mIoU.
+    """The paper's Table IV: per sequence, each fuser's class IoU with its gain over the first
+    fuser in brackets (the best bold), the totals as the last section. With few classes a row is
+    one (sequence, fuser) and a column one class; with many (semantic-kitti-19) a row is one
+    (sequence, class) and a column one fuser, so that the width does not grow with the classes.
+    With ``miou_official`` in the records an "official mIoU" follows mIoU.
     """
     from rich.table import Table
 
@@ -224,8 +221,7 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
 def bench_table(result: dict[str, Any]):
     from rich.table import Table
 
-    seg = result["segmenter"] + (" (diagnostic)" if result.get("diagnostic") else "")
-    t = Table(title=(f"dtsbench bench: {seg} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
+    t = Table(title=(f"dtsbench bench: {seg_title([result])} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
                      f"{result['scans']} scans of ~{result['points_median']} points"))
     t.add_column("stage")
     t.add_column("median ms", justify="right")
@@ -274,8 +270,6 @@ def backends_table(rows: list[dict[str, Any]]):
     return t
 
 
-# -- temporal consistency and streaming beside IoU (the logic lives in dtsbench.metrics.consistency /
-# dtsbench.metrics.streaming, this only lays out their numbers) -------------------------------------
 def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
     """Per sequence and fuser (one row each, so the width does not grow with the fusers): mIoU
     beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
