@@ -54,7 +54,6 @@ nav:
   - Figures: visualising.md
   - Simulator: simulator.md
   - Training: training.md
-  - The sim-to-real gap: sim-to-real.md
   - Scaling out: scaling.md
   - Performance: performance.md
   - Reference:

@@ -10,14 +10,16 @@ that wrote it, its date and the versions the file records (machine and load too 
 has them). To change a number, rerun the command named in the stamp, then this script
 (``bash scripts/make_docs.sh`` does both for the docs).
 
+Pages: README.md, docs/**/*.md and the model cards baselines/weights/MODEL_CARD*.md.
+
 Sources (all committed):
 
 - ``baselines/results/*/results.json``: what ``dtsbench evaluate --out DIR`` wrote;
-- ``docs/bench_rosbag.json``: ``python scripts/bench_rosbag.py``;
 - ``docs/data/consistency_results.json``: the run ``scripts/make_figures.sh`` drew consistency.png from;
 - ``docs/data/first_run.json``: ``python scripts/bench_first_run.py`` (the main job on a fresh machine);
 - ``docs/data/scaling.json``, ``docs/data/contention.json``: ``bash scripts/measure_scaling.sh``;
-- a ``dtsbench bench --json > FILE`` output, where a block names one.
+- ``docs/bench_rosbag.json`` and ``docs/data/sim_to_real.json``: studies whose scripts were removed
+  after them (``git show 7c770ea:scripts/NAME.py`` has each); their blocks say so.
 
 To point the headline table at new runs (new weights, more real data), edit ``HEADLINE`` below.
 """
@@ -36,19 +38,43 @@ from dtsbench.outputs.tables import change_by_sequence, pct
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "baselines" / "results"
 
-# (data label, results folder under baselines/results): the README's headline table, in order.
-EARLIER = "DBLiDARNet (earlier shipped weights, until 2026-12-21: sim-v2 only)"
+# (data label, results folder under baselines/results[, segmenter label]): the README's headline
+# table (the shipped weights and the projection baseline), in order.
+SIM_V2 = "sim-v2 test, 4 x 100 scans (simulated)"
+SIM_V2_TEST2 = "sim-v2 test2, 4 x 100 scans (simulated, new streets)"
+SIM_V4 = "sim-v4 test, 4 x 100 scans (simulated, KITTI's measured sensor, street clutter)"
+REAL = "SemanticKITTI 00, 10 scans, 3 labelled (real)"
 HEADLINE = [
-    ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet"),
-    ("sim-v2 test, 4 x 100 scans (simulated)", "dblidarnet-sim-v2-only", EARLIER),
-    ("sim-v2 test, 4 x 100 scans (simulated)", "fusers_projection"),
-    ("sim-v4 test, 4 x 100 scans (simulated, KITTI's measured sensor, street clutter)", "sim-v4_dblidarnet-default"),
-    ("sim-v4 test, 4 x 100 scans (simulated, KITTI's measured sensor, street clutter)", "sim-v4_dblidarnet-v2", EARLIER),
-    ("sim-v4 test, 4 x 100 scans (simulated, KITTI's measured sensor, street clutter)", "sim-v4_projection"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-default"),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_dblidarnet-v2", EARLIER),
-    ("SemanticKITTI 00, 10 scans, 3 labelled (real)", "real-sk_projection"),
+    (SIM_V2, "dblidarnet"),
+    (SIM_V2, "fusers_projection"),
+    (SIM_V4, "sim-v4_dblidarnet-default"),
+    (SIM_V4, "sim-v4_projection"),
+    (REAL, "real-sk_dblidarnet-default"),
+    (REAL, "real-sk_projection"),
 ]
+# The simulator-only weights on the same data (their model card, MODEL_CARD-sim-v2-only.md).
+SIM_ONLY = "DBLiDARNet (simulator-only weights)"
+EARLIER = [
+    (SIM_V2, "dblidarnet-sim-v2-only", SIM_ONLY),
+    (SIM_V2_TEST2, "sim-v2-test2_dblidarnet", SIM_ONLY),
+    (SIM_V4, "sim-v4_dblidarnet-v2", SIM_ONLY),
+    (REAL, "real-sk_dblidarnet-v2", SIM_ONLY),
+]
+# The shipped weights' model card: shipped, simulator-only and baseline side by side on every data set.
+SHIPPED = "DBLiDARNet (shipped weights)"
+WEIGHTS_TABLE = [
+    (SIM_V2, "dblidarnet", SHIPPED), (SIM_V2, "dblidarnet-sim-v2-only", SIM_ONLY), (SIM_V2, "fusers_projection"),
+    (SIM_V2_TEST2, "sim-v2-test2_dblidarnet-r6", SHIPPED), (SIM_V2_TEST2, "sim-v2-test2_dblidarnet", SIM_ONLY),
+    (SIM_V2_TEST2, "sim-v2-test2_projection"),
+    (SIM_V4, "sim-v4_dblidarnet-default", SHIPPED), (SIM_V4, "sim-v4_dblidarnet-v2", SIM_ONLY),
+    (SIM_V4, "sim-v4_projection"),
+    (REAL, "real-sk_dblidarnet-default", SHIPPED), (REAL, "real-sk_dblidarnet-v2", SIM_ONLY),
+    (REAL, "real-sk_projection"),
+]
+# sha256 of the files under baselines/weights/: a run's label is checked against the checkpoint
+# its results.json fingerprinted (a run may have loaded a copy under another name).
+WEIGHTS = {SHIPPED: "a4abef8fc658fd680b596ee511daff56aebdf9df570ee7028fefcf5604f70f65",
+           SIM_ONLY: "4f24dedf295f8fd9b5f9921d6f5f540d255cfadfad6a0e643f0599e37144857d"}
 SEGMENTER_NAMES = {"dblidarnet": "DBLiDARNet (shipped weights)", "projection": "projection baseline",
                    "oracle": "oracle (diagnostic)"}
 
@@ -91,27 +117,62 @@ def stamp(folder: str, d: dict) -> str:
     vers = ", ".join(f"{k} {v[k]}" for k in ("dtsbench", "torch", "numpy", "python") if k in v)
     machine = d.get("machine")
     where = (", " + describe_machine(machine)) if isinstance(machine, dict) else f" ({describe_machine(None)})"
-    return (f"`{rel(RESULTS / folder)}/results.json`: `{d.get('command', '?')}`, "
-            f"{_date(d.get('started'))}{where}; {vers}")
+    # a run written into a temporary folder and copied here: its folder here, not that machine's path
+    command, moved = re.subn(r"--out /\S+", f"--out {rel(RESULTS / folder)}", str(d.get("command", "?")))
+    notes = [" (run into a temporary folder, copied here)"] if moved else []
+    if "threads=1" in command:
+        notes.append(" (`threads=1` is no option now: `--workers 1` runs one scan at a time on one thread)")
+    return f"`{rel(RESULTS / folder)}/results.json`: `{command}`{''.join(notes)}, {_date(d.get('started'))}{where}; {vers}"
 
 
 def _cells(t: dict, scored: list[str]) -> list[str]:
     return [pct(t["iou"].get(c)) for c in scored] + [pct(t["miou"])]
 
 
-# -- blocks -------------------------------------------------------------------------------------
-def block_headline() -> str:
-    """Segmenter x fuser totals on simulated and real data, with the gain over no fusion."""
-    rows, stamps = [], []
+def checkpoint_sha(d: dict) -> str | None:
+    """The sha256 of the checkpoint a run loaded (its settings' fingerprint of a .pt file)."""
+    fp = (d.get("config") or {}).get("fingerprints") or {}
+    return next((v for k, v in fp.items() if k.endswith(".pt")), None)
+
+
+def segmenter_label(folder: str, d: dict, given: str | None = None) -> str:
+    """The row's segmenter: ``given``, or the plugin's name; a label of one of the shipped files
+    must be the checkpoint the run fingerprinted (KeyError otherwise)."""
+    seg = totals(d)[0]["segmenter"]
+    label = given or SEGMENTER_NAMES.get(seg, seg)
+    if label in WEIGHTS and checkpoint_sha(d) != WEIGHTS[label]:
+        raise KeyError(f"{folder}: labelled {label!r}, but the run loaded sha256 {checkpoint_sha(d)}")
+    return label
+
+
+CANDIDATES = ("A `baselines/weights/candidates/` path in a command held a candidate of the shipped weights' "
+              "selection (the candidates are in the git history; a row labelled with a shipped file's name ran a "
+              "copy of that file: the run's settings record the checkpoint's sha256).")
+
+
+def _notes(stamps: list[str], ds: list[dict]) -> str:
+    old = any("candidates/" in str(d.get("command")) for d in ds)
+    return "\n".join(f"- {s}" for s in stamps) + (f"\n\n{CANDIDATES}" if old else "")
+
+
+def _load_rows(rows) -> list[tuple[str, str, str, dict]]:
+    """(data label, folder, segmenter label, results) of each row whose results.json exists."""
+    out = []
+    for label, folder, *name in rows:
+        if (RESULTS / folder / "results.json").exists():
+            d = load(RESULTS / folder)
+            out.append((label, folder, segmenter_label(folder, d, name[0] if name else None), d))
+    return out
+
+
+def fuser_table(rows) -> str:
+    """Segmenter x fuser totals per data set, with the change from no fusion and the flip rate."""
+    lines, stamps, ds = [], [], []
     scored = None
-    for label, folder, *name in HEADLINE:
-        if not (RESULTS / folder / "results.json").exists():
-            continue
-        d = load(RESULTS / folder)
+    for label, folder, seg, d in _load_rows(rows):
         ts = totals(d)
         scored = scored or ts[0]["scored_classes"]
         base = next((t for t in ts if t["fuser"] == "none"), ts[0])
-        seg = name[0] if name else SEGMENTER_NAMES.get(ts[0]["segmenter"], ts[0]["segmenter"])
         for t in ts:
             cells = []
             for c in scored + ["mIoU"]:
@@ -122,18 +183,116 @@ def block_headline() -> str:
                     text += f" ({100 * (b - a):+.1f})"
                 cells.append(text)
             flip = (t.get("consistency") or {}).get("flip_rate")
-            rows.append(f"| {label} | {seg} | {t['fuser']} | " + " | ".join(cells)
-                        + f" | {'-' if flip is None else f'{100 * flip:.2f}'} | {t['scored_scans']} |")
+            lines.append(f"| {label} | {seg} | {t['fuser']} | " + " | ".join(cells)
+                         + f" | {'-' if flip is None else f'{100 * flip:.2f}'} | {t['scored_scans']} |")
         stamps.append(stamp(folder, d))
+        ds.append(d)
     head = ("| data | segmenter | fuser | " + " | ".join(scored or []) + " | mIoU | flip rate % | scored scans |\n"
             "|---|---|---|" + "---:|" * (len(scored or []) + 3))
-    notes = "\n".join(f"- {s}" for s in stamps)
-    return (f"{head}\n" + "\n".join(rows) + "\n\nPoint IoU % (intersections and unions summed over every scored "
+    return (f"{head}\n" + "\n".join(lines) + "\n\nPoint IoU % (intersections and unions summed over every scored "
             "scan: on the simulated KITTI-tracking data the points in the camera's field of view, on SemanticKITTI "
             "every labelled point of the 360-degree scan), in brackets the change from no fusion; '-' = the class is in "
             "neither the ground truth nor the prediction. Flip rate: share of same-surface point pairs of "
             "consecutive scans whose label changes (lower is steadier). Written by `scripts/docs_numbers.py` from:\n\n"
-            + notes)
+            + _notes(stamps, ds))
+
+
+# -- blocks -------------------------------------------------------------------------------------
+def block_headline() -> str:
+    """The shipped weights and the projection baseline on simulated and real data (the README)."""
+    return fuser_table(HEADLINE)
+
+
+def block_earlier_weights() -> str:
+    """The simulator-only weights on the same data (their model card)."""
+    return fuser_table(EARLIER)
+
+
+def block_weights_table() -> str:
+    """Shipped weights, simulator-only weights and the projection baseline on every data set,
+    without fusion and with the Bayes filter (the shipped weights' model card)."""
+    lines = ["| data | segmenter | fuser | car | pedestrian | cyclist | background | mIoU |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    stamps, ds = [], []
+    for label, folder, seg, d in _load_rows(WEIGHTS_TABLE):
+        for t in totals(d):
+            if t["fuser"] in ("none", "bayes"):
+                cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
+                lines.append(f"| {label} | {seg} | {t['fuser']} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
+        stamps.append(stamp(folder, d))
+        ds.append(d)
+    return "\n".join(lines) + "\n\nPoint IoU %. Written by `scripts/docs_numbers.py` from:\n\n" + _notes(stamps, ds)
+
+
+ADAPTED = "a real-adapted candidate (sim-v2 + sim-v4 + real pseudo-labels)"
+# The labelled real frames with DBLiDARNet's options varied (data label, folder, checkpoint label).
+REAL_OPTIONS = [
+    (REAL, "real-sk_dblidarnet-v2", SIM_ONLY), (REAL, "real-sk_dblidarnet-v2-panorama", SIM_ONLY),
+    (REAL, "real-sk_dblidarnet-v2-adaptbn-p4", SIM_ONLY),
+    (REAL, "real-sk_dblidarnet-mix", ADAPTED), (REAL, "real-sk_dblidarnet-mix-panorama", ADAPTED),
+    (REAL, "real-sk_dblidarnet-mix-adaptbn-p0", ADAPTED), (REAL, "real-sk_dblidarnet-mix-adaptbn-p4", ADAPTED),
+]
+
+
+def block_real_frames_options() -> str:
+    """DBLiDARNet's coverage and test-time adaptation on the labelled real frames, no fusion."""
+    lines = ["| checkpoint | options | car | pedestrian | cyclist | background | mIoU |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    stamps, ds = [], []
+    for label, folder, seg, d in _load_rows(REAL_OPTIONS):
+        opts = {k: v for k, v in d["config"]["segmenter_opts"].items() if k not in ("weights", "threads")}
+        t = next(t for t in totals(d) if t["fuser"] == "none")
+        cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
+        what = " ".join(f"`{k}={v}`" for k, v in opts.items()) or "`coverage=full` (the default)"
+        lines.append(f"| {seg} | {what} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
+        stamps.append(stamp(folder, d))
+        ds.append(d)
+    return ("\n".join(lines) + "\n\nPoint IoU % on the 3 labelled SemanticKITTI 00 frames (every point of the "
+            "turn). `coverage=panorama` was one pass of the network over a 360-degree image (removed). "
+            "Written by `scripts/docs_numbers.py` from:\n\n"
+            + _notes(stamps, ds))
+
+
+def block_real_confusion() -> str:
+    """Point confusion on the labelled real frames: shipped weights, simulator-only weights, baseline."""
+    names = ["background", "car", "pedestrian", "cyclist"]
+    out, stamps, ds = [], [], []
+    for label, folder, seg, d in _load_rows([r for r in WEIGHTS_TABLE if r[0] == REAL]):
+        rec = [r for r in d["records"] if r["fuser"] == "none"]
+        conf = [[sum(r["confusion"][i][j] for r in rec) for j in range(4)] for i in range(4)]
+        out += [f"**{seg}**, no fusion:", "", "| truth \\ predicted | " + " | ".join(names) + " |",
+                "|---|" + "---:|" * 4]
+        out += [f"| {n} | " + " | ".join(f"{v:,}" for v in row) + " |" for n, row in zip(names, conf)]
+        out.append("")
+        stamps.append(stamp(folder, d))
+        ds.append(d)
+    return ("\n".join(out) + "\nPoints of the 3 labelled SemanticKITTI 00 frames; rows: ground truth, columns: "
+            "prediction. Written by `scripts/docs_numbers.py` from:\n\n" + _notes(stamps, ds))
+
+
+SIM_TO_REAL = ROOT / "docs" / "data" / "sim_to_real.json"
+
+
+def block_sim_to_real() -> str:
+    """What differs between simulated and real range images, and what each difference costs the
+    simulator-only weights (docs/data/sim_to_real.json)."""
+    d = json.loads(SIM_TO_REAL.read_text())
+    m = d.get("machine") or {}
+    w = next(e for e in d["weights"] if e["name"] == "dblidarnet-sim-v2-kitti-tracking.pt")
+    seen = ", ".join(f"{k} {'-' if v is None else f'{100 * v:.1f} %'}" for k, v in d["in_front_view"].items())
+    lines = [f"Filled pixels of the `{d['view']}` range image: real {100 * d['fill']['real']:.1f} %, simulated "
+             f"{100 * d['fill']['sim']:.1f} % ({d['real_frames']} real scans of `../shared/data`, {d['sim_frames']} "
+             f"of the sim-v2 train split). Share of each class's labelled SemanticKITTI points that a 90-degree "
+             f"front view sees: {seen}.", "",
+             "The simulator-only weights on the labelled real frames with one input changed "
+             "(point IoU %, the whole turn):", "",
+             "| input | background | car | pedestrian | cyclist |", "|---|---:|---:|---:|---:|"]
+    for name, iou in w["ablation"].items():
+        lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in iou) + " |")
+    lines += ["", f"Measured by `scripts/sim_to_real.py` (removed after the study; "
+              f"`git show 7c770ea:scripts/sim_to_real.py`) into `docs/data/sim_to_real.json`, "
+              f"{_date(m.get('date'))}, {describe_machine(m)}."]
+    return "\n".join(lines)
 
 
 def _stage_rows(d: dict) -> tuple[list[str], dict]:
@@ -282,7 +441,9 @@ def _sweep(folder: str) -> list[str]:
 
 def block_bayes_sweep() -> str:
     """The study behind the Bayes filter's defaults (projection baseline, 4 x 50 scans)."""
-    return "\n".join(_sweep("fusers_projection_sweep") + [""] + _sweep("fusers_projection_clamp"))
+    return "\n".join(_sweep("fusers_projection_sweep") + [""] + _sweep("fusers_projection_clamp") + [
+        "", "`fuser_sweep.py` was `scripts/fuser_sweep.py`, removed after the study (`git show "
+        "7c770ea:scripts/fuser_sweep.py`); `dtsbench sweep` runs such a grid now."])
 
 
 def block_projection_baseline() -> str:
@@ -302,7 +463,7 @@ def block_projection_baseline() -> str:
 
 
 def block_rosbag_memory() -> str:
-    """Memory of reading ROS bags (docs/bench_rosbag.json, scripts/bench_rosbag.py)."""
+    """Memory of reading ROS bags (docs/bench_rosbag.json)."""
     path = ROOT / "docs" / "bench_rosbag.json"
     d = json.loads(path.read_text())
     m = d.get("machine") or {}
@@ -311,7 +472,8 @@ def block_rosbag_memory() -> str:
         lines.append(f"| {r['storage']} | {r['mode']} | {r['bag_mib']:.0f} | {r['scans']} | "
                      f"{r['reading_adds_mib']:.1f} | {r['read_mib_per_s']:.0f} |")
     where = describe_machine(m)
-    lines += ["", f"Source: `docs/bench_rosbag.json` (`python scripts/bench_rosbag.py`), {_date(d.get('date'))}, "
+    lines += ["", f"Source: `docs/bench_rosbag.json`, measured by `scripts/bench_rosbag.py` (removed after the "
+              f"study; `git show 7c770ea:scripts/bench_rosbag.py`), {_date(d.get('date'))}, "
               f"{where}, python {m.get('python', '?')}{'' if 'load' in where else ' (load not recorded)'}. "
               "Mode control holds the bag's bytes in memory first."]
     return "\n".join(lines)
@@ -332,87 +494,45 @@ def block_scaling() -> str:
         lines.append(f"| {r['workers']} | {r['scans']} | {r['wall_s']:.1f} | {r['scans_per_s']:.2f} | "
                      f"{r['scaling']:.2f}x |")
     lines += ["", f"Records identical for every count: {'yes' if d.get('identical') else 'NO'}. "
-              f"`dtsbench bench --workers 1,2 --frames 100 --fuser none,bayes` (`docs/data/scaling.json`), "
+              f"`dtsbench bench --workers 1,2 --max-frames 100 --fuser none,bayes` (`docs/data/scaling.json`), "
               f"{_date(d.get('date'))}, {m.get('cpu', '?')}, {m.get('usable_cores', '?')} cores, "
               f"load {(m.get('load_1_5_15') or ['?'])[0]} before.", "",
-              f"| stage | quiet ms (before / after) | with a {c.get('competitor_threads', '?')}-thread CPU-bound job, ms | ratio |",
-              "|---|---:|---:|---:|"]
-    modes = c.get("modes") or {"0": {"segment_workers": 0, "stages": c["stages"]}}
-    if len(modes) > 1 or "modes" in c:
-        lines[-2] = ("| `--segment-workers` | stage | quiet ms (before / after) | "
-                     f"with a {c.get('competitor_threads', '?')}-thread CPU-bound job, ms | ratio |")
-        lines[-1] = "|---:|---|---:|---:|---:|"
-    for m, mode in modes.items():
-        for name, st in mode["stages"].items():
+              f"| plan | stage | quiet ms (before / after) | with a {c.get('competitor_threads', '?')}-thread "
+              "CPU-bound job, ms | ratio |", "|---|---|---:|---:|---:|"]
+    plans = c.get("plans")
+    recorded = plans is None   # written before the plan replaced --segment-workers
+    if recorded:
+        plans = {RECORDED_MODES[k]: v for k, v in c["modes"].items() if k in RECORDED_MODES}
+    for name, p in plans.items():
+        for stage, st in p["stages"].items():
             q = st["quiet_ms"]
-            cells = f"| {name} | {q[0]:.1f} / {q[1]:.1f} | {st['loaded_ms']:.1f} | {st['ratio']:.2f}x |"
-            lines.append(cells if "modes" not in c else f"| {m} {cells}")
+            lines.append(f"| {PLAN_LABELS[name]} | {stage} | {q[0]:.1f} / {q[1]:.1f} | {st['loaded_ms']:.1f} | "
+                         f"{st['ratio']:.2f}x |")
     mc = c.get("machine_before") or {}
-    said = [f"end to end {c['end_to_end_ratio']:.2f}x"]
-    if "modes" in c:
-        said = [f"`--segment-workers {m}`: latency end to end {mode['end_to_end_ratio']:.2f}x, wall clock "
-                f"per scan {mode['wall_ratio']:.2f}x" for m, mode in modes.items() if mode.get("wall_ratio")]
-    lines += ["", f"Medians of `dtsbench bench --frames {c.get('frames', '?')} {' '.join(c.get('bench_options', []))}` "
-              f"quiet, loaded, quiet again (`python scripts/bench_contention.py`, `docs/data/contention.json`), "
+    said = [f"{PLAN_LABELS[name]}: latency end to end {p['end_to_end_ratio']:.2f}x, wall clock per scan "
+            f"{p['wall_ratio']:.2f}x" for name, p in plans.items() if p.get("wall_ratio")]
+    opts = " ".join(c.get("bench_options", []))
+    lines += ["", f"Medians of {c.get('frames', '?')} scans of `dtsbench bench{' ' + opts if opts else ''}` with each "
+              f"plan, quiet, loaded, quiet again (`python scripts/bench_contention.py`, `docs/data/contention.json`), "
               f"{_date(c.get('date'))}, load {(mc.get('load_1_5_15') or ['?'])[0]} before; "
-              f"{'; '.join(said)} (limit {c.get('limit', '?')}x)."]
+              f"{'; '.join(said)} (limit {c.get('limit', '?')}x)."
+              + (" Recorded with `--segment-workers 0` and `2`, the serial plan on the free cores and the threads "
+                 "plan of today (`git show 7c770ea:scripts/bench_contention.py`); its third mode, a two-stage "
+                 "pipeline, is gone." if recorded else "")]
     return "\n".join(lines)
 
 
-# (checkpoint label, the fit's JSON from dtsbench calibrate --json,
-#  [(data label, results folder before, results folder after)])
-CALIBRATIONS = [
-    ("sim-v2 + real pseudo-labels + real masks candidate", "docs/data/calibration_v2real.json",
-     [("sim-v2 test (4 x 100)", "sim-v2_dblidarnet-v2real", "sim-v2_dblidarnet-v2real-cal"),
-      ("real SemanticKITTI 00, 3 labelled", "real-sk_dblidarnet-v2real", "real-sk_dblidarnet-v2real-cal")]),
-]
-
-
-def block_calibration() -> str:
-    """Per-class logit offsets (dtsbench calibrate): the fits, and the test data before / after
-    (a checkpoint's uncalibrated row once, however many fits of it are listed)."""
-    lines = ["| checkpoint | data | logit offsets car / pedestrian / cyclist (fitted on) | car | pedestrian | cyclist | background | mIoU |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]
-    fits, srcs, shown = [], [], set()
-    for label, fit_json, runs in CALIBRATIONS:
-        if not (ROOT / fit_json).exists():
-            continue
-        fit = json.loads((ROOT / fit_json).read_text())
-        off = " / ".join(f"{b:+.1f}" for b in fit["offsets"][1:])
-        where = "val split" if fit["split"] == "val" else "train tail"
-        for data, before, after in runs:
-            for folder, what in ((before, "none"), (after, f"{off} ({where})")):
-                if (folder, what) in shown or not (RESULTS / folder / "results.json").exists():
-                    continue
-                shown.add((folder, what))
-                d = load(RESULTS / folder)
-                t = next(t for t in totals(d) if t["fuser"] == "none")
-                cells = [pct(t["iou"].get(c)) for c in ("car", "pedestrian", "cyclist", "background")]
-                lines.append(f"| {label} | {data} | {what} | " + " | ".join(cells) + f" | {pct(t['miou'])} |")
-                srcs.append(f"- {stamp(folder, d)}")
-        fits.append(f"- `{fit_json}` (`dtsbench calibrate {fit['input']['path']} ...`): offsets "
-                    f"car / pedestrian / cyclist {off} fitted on {fit['frames']} {fit['benchmark']} validation "
-                    f"frames ({fit['split']}), their mIoU {fit['val_miou_before']:.1f} -> {fit['val_miou_after']:.1f}")
-    return "\n".join(lines + ["", "Sources (no fuser):", ""] + fits + srcs)
-
-
-def block_bench_calibration() -> str:
-    """The calibration fit's sweep, full arg-max per trial against the fixed rival (scripts/bench_calibration.py)."""
-    d = json.loads((ROOT / "docs/data/bench_calibration.json").read_text())
-    q, l = d["quiet"], d["loaded"]
-    return (f"One class's sweep of {d['trials']} trial offsets over {d['pixels']:,} pixels takes "
-            f"{q['rival_s']:.1f} s against each pixel's fixed best rival, {q['argmax_s']:.1f} s with a full arg-max "
-            f"per trial ({q['ratio']:.2f}x); beside a competitor of {d['competitor']}, {l['rival_s']:.1f} s against "
-            f"{l['argmax_s']:.1f} s ({l['ratio']:.2f}x). Medians of {d['repeat']} interleaved runs, "
-            f"`python scripts/bench_calibration.py` (`docs/data/bench_calibration.json`), "
-            f"{_date(d['date'])}, {describe_machine(d.get('machine') or d, load=d['load_before'][0])}.")
+# contention.json's plans, as scripts/bench_contention.py names them
+PLAN_LABELS = {"serial": "serial, one thread", "free": "serial, free cores", "threads": "threads"}
+# a contention.json recorded with --segment-workers: mode -> plan (mode 1, the pipeline, is gone)
+RECORDED_MODES = {"0": "free", "2": "threads"}
 
 
 BLOCKS = {
-    "calibration": block_calibration,
-    "bench_calibration": block_bench_calibration,
     "scaling": block_scaling,
     "headline": block_headline,
+    "earlier_weights": block_earlier_weights,
+    "weights_table": block_weights_table,
     "main_job_cost": block_main_job_cost,
     "main_job_cost_short": block_main_job_cost_short,
     "first_run": block_first_run,
@@ -421,6 +541,9 @@ BLOCKS = {
     "fusers_reference": block_fusers_reference,
     "bayes_sweep": block_bayes_sweep,
     "projection_baseline": block_projection_baseline,
+    "real_frames_options": block_real_frames_options,
+    "real_confusion": block_real_confusion,
+    "sim_to_real": block_sim_to_real,
     "rosbag_memory": block_rosbag_memory,
 }
 
@@ -428,7 +551,8 @@ _BLOCK = re.compile(r"(<!-- numbers:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /n
 
 
 def pages() -> list[Path]:
-    return [ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
+    return ([ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
+            + sorted((ROOT / "baselines" / "weights").glob("MODEL_CARD*.md")))
 
 
 def render(text: str, where: str = "") -> str:

@@ -1,11 +1,14 @@
-"""Write baselines/weights/MODEL_CARD.md from the shipped checkpoint's own record.
+"""Write a model card (baselines/weights/MODEL_CARD.md) from a checkpoint's own record.
 
-    python scripts/model_card.py [--weights baselines/weights/dblidarnet-sim-v2-kitti-tracking.pt]
-                                 [--results baselines/results/dblidarnet-sim-v2-test.json]
+    python scripts/model_card.py [--weights baselines/weights/dblidarnet-sim-v2-real-kitti-tracking.pt]
+                                 [--working RUN.resume.pt] [--table] [--notes FILE] [--out FILE]
 
 Everything in the card is read from the checkpoint (its meta: data, frames, recipe, validation
-history) or measured from the file (sha256, size, parameter count); ``--notes FILE`` appends
-hand-written notes (deviations, caveats). Written atomically.
+history) or measured from the file (sha256, size, parameter count); ``--table`` adds the table of
+the shipped weights, the simulator-only weights and the projection baseline on every data set
+(the ``weights_table`` numbers block, written by ``scripts/docs_numbers.py`` from
+``baselines/results/``); ``--notes FILE`` appends hand-written notes (lineage, caveats). Paths
+are shown relative to the repository (or its folder), never as this machine's. Written atomically.
 """
 from __future__ import annotations
 
@@ -15,7 +18,19 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT = REPO / "baselines" / "weights" / "dblidarnet-sim-v2-kitti-tracking.pt"
+DEFAULT = REPO / "baselines" / "weights" / "dblidarnet-sim-v2-real-kitti-tracking.pt"
+
+
+def shown(path: str) -> str:
+    """``path`` as the card prints it: relative to the repository or the folder that holds it
+    (``../shared/data/...``), else its name."""
+    p = Path(path)
+    for base, prefix in ((REPO, ""), (REPO.parent, "../")):
+        try:
+            return prefix + str(p.resolve().relative_to(base.resolve()))
+        except ValueError:
+            pass
+    return p.name
 
 
 def fmt_iou(d: dict | None) -> str:
@@ -31,7 +46,7 @@ def main() -> None:
                     help="the run's working checkpoint, for the full history (default: <weights>.resume.pt)")
     ap.add_argument("--notes", type=Path, default=None)
     ap.add_argument("--table", action="store_true",
-                    help="append the sim-to-real comparison table (scripts/weights_table.py)")
+                    help="append the table of the weights and the baseline on every data set (scripts/docs_numbers.py)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
@@ -77,13 +92,13 @@ def main() -> None:
         data = {**data, "frames_available": data.get("frames_available")
                 or sum(d.get("frames_available", 0) for d in parts),
                 "sequences": data.get("sequences") or [q for d in parts for q in d.get("sequences", [])],
-                "path": data.get("path") or ", ".join(d.get("path", "") for d in parts)}
+                "path": data.get("path") or ", ".join(shown(d["path"]) for d in parts if d.get("path"))}
     init = meta.get("init_from") or {}
     lines = [
         ("# DBLiDARNet, the shipped weights (model card)" if args.weights.name == DEFAULT_WEIGHTS
-         else f"# DBLiDARNet, `{args.weights.name}` (model card; the earlier shipped weights, not the default "
-              "since 2026-12-21)" if args.weights.name == SIM_ONLY_WEIGHTS
-         else f"# DBLiDARNet, `{args.weights.name}` (model card; a candidate, not the default)"),
+         else f"# DBLiDARNet, `{args.weights.name}` (model card; the simulator-only weights, not the default)"
+         if args.weights.name == SIM_ONLY_WEIGHTS
+         else f"# DBLiDARNet, `{args.weights.name}` (model card; not the default)"),
         "",
         f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
         f"(float16 tensors), sha256 `{ckpt.sha256(args.weights)}`",
@@ -94,8 +109,8 @@ def main() -> None:
         f"{v['fov_down_deg']} deg, horizontal {v['hfov_deg']} deg centred on +x",
         f"- Input normalisation (per channel, over filled pixels of the training frames): "
         f"mean {[round(x, 3) for x in obj['norm']['mean']]}, std {[round(x, 3) for x in obj['norm']['std']]}",
-        f"- Data: benchmark `{data.get('benchmark', '?')}` split `{data.get('split', '?')}` "
-        f"({data.get('path', '')}); {data.get('frames_available', '?')} labelled frames in "
+        f"- Data: " + (f"benchmark `{data['benchmark']}` split `{data.get('split', '?')}`" if data.get("benchmark")
+                       else f"`{shown(data.get('path', '?'))}`") + f"; {data.get('frames_available', '?')} labelled frames in "
         f"{len(data.get('sequences', []))} sequences; {data.get('train_frames', '?')} used for "
         f"training, " + (f"{data.get('val_frames', '?')} frames of the benchmark's val split for validation "
                          f"(streets of their own, thinned to at most {cfg.get('max_val_frames', '?')})"
@@ -103,7 +118,7 @@ def main() -> None:
                          f"{data.get('val_frames', '?')} held out for validation (the last "
                          f"{cfg.get('val_fraction', '?')} of each sequence, thinned to at most "
                          f"{cfg.get('max_val_frames', '?')})") + ". The test split was never read.",
-        *([f"- Real scans, unlabelled: {', '.join(f'`{x}`' for x in unl.get('paths', []))}; the teacher "
+        *([f"- Real scans, unlabelled: {', '.join(f'`{shown(x)}`' for x in unl.get('paths', []))}; the teacher "
            f"`{unl.get('teacher')}` (training-free projection baseline + Bayes filter over time) labelled "
            f"the {unl.get('scans')} scans without ground truth ({unl.get('held_out_scans')} more held out to "
            f"validate agreement with it), each projected at {unl.get('yaw_views')} yaw angles "
@@ -207,17 +222,16 @@ def main() -> None:
         "`--segmenter-opt coverage=view|full` forces one.",
     ]
     if args.table:
-        import subprocess
-        import sys
+        import importlib.util
 
-        table = subprocess.run([sys.executable, str(REPO / "scripts" / "weights_table.py"), "--core"],
-                               capture_output=True, text=True, check=True).stdout
-        lines += ["", "## Simulated and real data: shipped weights, earlier weights, projection baseline",
-                  "", "Point IoU %, from the `results.json` files under `baselines/results/` "
-                  "(`bash scripts/sim_to_real_runs.sh` runs them; `scripts/weights_table.py` "
-                  "writes this table). Real: the 3 labelled SemanticKITTI 00 frames in "
-                  "`../shared/data`, scored over all points (the whole turn); no pedestrian is in "
-                  "them, so any pedestrian prediction is wrong.", "", table.rstrip()]
+        spec = importlib.util.spec_from_file_location("docs_numbers", REPO / "scripts" / "docs_numbers.py")
+        numbers = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(numbers)
+        lines += ["", "## Simulated and real data: shipped weights, simulator-only weights, projection baseline",
+                  "", "From the `results.json` files under `baselines/results/` (each a `dtsbench evaluate` run). "
+                  "Real: the 3 labelled SemanticKITTI 00 frames in `../shared/data`, scored over all points (the "
+                  "whole turn); no pedestrian is in them, so any pedestrian prediction is wrong.", "",
+                  numbers.render("<!-- numbers:weights_table -->\n<!-- /numbers:weights_table -->").rstrip()]
     if args.notes and args.notes.exists():
         lines += ["", args.notes.read_text().rstrip()]
     text = "\n".join(lines) + "\n"

@@ -85,14 +85,6 @@ def test_a_results_stamp_names_the_machine_and_its_load(numbers):
     assert "(machine and load not recorded)" in numbers.stamp("x", {"command": "c"})
 
 
-def test_the_sim_to_real_page_is_what_its_json_writes(tmp_path):
-    import json
-
-    s2r = load_script("sim_to_real")
-    s2r.write_page(json.loads((ROOT / "docs/data/sim_to_real.json").read_text()), tmp_path / "page.md")
-    assert (tmp_path / "page.md").read_text() == (ROOT / "docs/sim-to-real.md").read_text()
-
-
 def test_describe_machine_reads_both_record_shapes():
     from dtsbench.runtime.machine import describe_machine, machine
 
