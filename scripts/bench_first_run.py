@@ -11,10 +11,11 @@ the embedded benchmark, a temporary NUMBA_CACHE_DIR for the compiled kernels):
 2. the same evaluation again into a new ``--out``: a later run.
 
 and writes the wall seconds of each, the bytes of the generated split, and the longest silence
-of each run (the longest time between two lines it printed, from its start to its exit; issue 15:
-no silent pause over 10 s), with the date, machine, load averages (before and after) and
-versions. Progress goes to a pipe here, so the runs print dtsbench's plain progress lines. ``scripts/docs_numbers.py`` puts them in the README (block ``first_run``). It takes
-minutes and two busy cores: run it on a quiet machine.
+of each run (the longest time between two lines it printed, from its start to its exit: a
+user should never wait more than 10 s in silence), with the date, machine, load averages (before
+and after) and versions. Progress goes to a pipe here, so the runs print dtsbench's plain
+progress lines. ``scripts/docs_numbers.py`` puts them in the README (block ``first_run``). It
+takes minutes and two busy cores: run it on a quiet machine.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def versions() -> dict:
-    """The evaluation records' versions (dtsbench.evaluate.versions), numba besides."""
+    """The evaluation records' versions (``dtsbench.evaluation.records.versions``), numba besides."""
     from importlib.metadata import PackageNotFoundError, version
 
     from dtsbench.evaluation.records import versions as record_versions

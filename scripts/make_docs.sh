@@ -8,8 +8,8 @@
 #   FIRST_RUN=1 bash scripts/make_docs.sh  # also time the main job on empty caches
 #                                        # (scripts/bench_first_run.py -> docs/data/first_run.json, minutes)
 # The JSONs themselves are made by the commands named in each block's stamp (dtsbench evaluate
-# --out baselines/results/..., dtsbench bench --json, scripts/bench_rosbag.py); rerun those first
-# to measure again.
+# --out baselines/results/..., scripts/measure_scaling.sh, scripts/bench_first_run.py); rerun
+# those first to measure again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ "${FIGURES:-0}" = 1 ]; then bash scripts/make_figures.sh; fi

@@ -21,11 +21,9 @@ cp "$TMP/render/bev.png" "$OUT/bev.png"
 
 # consistency.png: per sequence, mIoU (offline, and streaming) and flip rate of every fuser,
 # with the gain over no fusion. The streaming clock is simulated from per-stage median times,
-# pinned here so that the figure reruns exactly; STAGE_MS= overrides them (e.g. with a bench --json
-# file). They are the medians that the recorded runs measured on the 2-core development machine
-# with nothing else running: `dtsbench evaluate --segmenter dblidarnet --segmenter-opt threads=1`
-# for baselines/results/dblidarnet, `dtsbench evaluate --segmenter projection` for
-# baselines/results/fusers_projection (every fuser with its own association and object motion).
+# pinned here so that the figure reruns exactly (medians measured on the 2-core development
+# machine, one scan at a time, nothing else running); STAGE_MS= overrides them (e.g. with a
+# `dtsbench bench --json` file).
 case "$SEG" in
   projection) DEFAULT_STAGE_MS=segment=36.3,fuse:none=1.4,fuse:bayes=50.9,fuse:vote=61.7,fuse:ema=54.2 ;;
   dblidarnet) DEFAULT_STAGE_MS=segment=178.4,fuse:none=1.4,fuse:bayes=48.3,fuse:vote=56.6,fuse:ema=50.5 ;;
