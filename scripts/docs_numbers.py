@@ -119,10 +119,17 @@ def stamp(folder: str, d: dict) -> str:
     where = (", " + describe_machine(machine)) if isinstance(machine, dict) else f" ({describe_machine(None)})"
     # a run written into a temporary folder and copied here: its folder here, not that machine's path
     command, moved = re.subn(r"--out /\S+", f"--out {rel(RESULTS / folder)}", str(d.get("command", "?")))
-    notes = [" (run into a temporary folder, copied here)"] if moved else []
-    if "threads=1" in command:
-        notes.append(" (`threads=1` is no option now: `--workers 1` runs one scan at a time on one thread)")
-    return f"`{rel(RESULTS / folder)}/results.json`: `{command}`{''.join(notes)}, {_date(d.get('started'))}{where}; {vers}"
+    copied = " (run into a temporary folder, copied here)" if moved else ""
+    return f"`{rel(RESULTS / folder)}/results.json`: `{command}`{copied}, {_date(d.get('started'))}{where}; {vers}"
+
+
+THREADS = ("`--segmenter-opt threads=1` in a recorded command is `--workers 1` today (one scan at a time on "
+           "one thread).")
+
+
+def source(folder: str, d: dict) -> str:
+    """``Source: <stamp>.``, and what a recorded option is called today."""
+    return f"Source: {stamp(folder, d)}." + (f" {THREADS}" if "threads=1" in str(d.get("command")) else "")
 
 
 def _cells(t: dict, scored: list[str]) -> list[str]:
@@ -151,8 +158,10 @@ CANDIDATES = ("A `baselines/weights/candidates/` path in a command held a candid
 
 
 def _notes(stamps: list[str], ds: list[dict]) -> str:
-    old = any("candidates/" in str(d.get("command")) for d in ds)
-    return "\n".join(f"- {s}" for s in stamps) + (f"\n\n{CANDIDATES}" if old else "")
+    """The stamps as a list, and what a recorded command's options and paths are today."""
+    said = [note for note, key in ((THREADS, "threads=1"), (CANDIDATES, "candidates/"))
+            if any(key in str(d.get("command")) for d in ds)]
+    return "\n".join(f"- {s}" for s in stamps) + "".join(f"\n\n{n}" for n in said)
 
 
 def _load_rows(rows) -> list[tuple[str, str, str, dict]]:
@@ -330,7 +339,7 @@ def block_main_job_cost() -> str:
         f"{per_scan:.0f} ms a scan, about **{per_scan * scans / 1000:.0f} s** for the {scans} scans "
         "(a sum of medians, not a measured run).",
         "",
-        f"Source: {stamp(folder, d)}. Time it on your machine with `dtsbench bench --json` (per stage) "
+        f"{source(folder, d)} Time it on your machine with `dtsbench bench --json` (per stage) "
         "or `time dtsbench evaluate ...` (the whole job).",
     ]
     return "\n".join(lines)
@@ -346,8 +355,8 @@ def block_main_job_cost_short() -> str:
             f"the two fusers (a sum of medians; the recorded four-fuser run took {wall:.0f} s end to end). "
             "A first run also generates the simulated test split into the cache and compiles the numba "
             "kernels, once each. "
-            f"From {stamp(folder, d)}. `dtsbench bench --json` times "
-            "your machine.")
+            f"From {stamp(folder, d)}. `dtsbench bench --json` times your machine."
+            + (f" {THREADS}" if "threads=1" in str(d.get("command")) else ""))
 
 
 FIRST_RUN = ROOT / "docs" / "data" / "first_run.json"
@@ -403,7 +412,7 @@ def block_stage_times() -> str:
                 f"({ts[0]['scans']} scans; end to end with no fusion {first['end_to_end']:.1f} ms, "
                 f"{1000 / first['end_to_end']:.1f} scans/s)", "",
                 "| stage | median ms per scan |", "|---|---:|", *rows, "",
-                f"Source: {stamp(folder, d)}.", ""]
+                source(folder, d), ""]
     return "\n".join(out).rstrip()
 
 
@@ -421,7 +430,7 @@ def block_fusers_reference() -> str:
                      f"{pct(c.get('flip_rate'))} | {pct(c.get('vc5'))} | {t['timings_ms']['fuse']:.1f} |")
     lines += ["", "Per sequence, none -> bayes (IoU %, change):", "",
               *change_by_sequence(d["records"], scored, "none", "bayes")]
-    lines += ["", f"Source: {stamp(folder, d)}."]
+    lines += ["", source(folder, d)]
     return "\n".join(lines)
 
 
@@ -435,7 +444,7 @@ def _sweep(folder: str) -> list[str]:
     for t in ts:
         lines.append(f"| {t['fuser']} | " + " | ".join(_cells(t, scored))
                      + f" | {100 * (t['miou'] - base['miou']):+.1f} | {t['timings_ms']['fuse']:.1f} |")
-    lines += ["", f"Source: {stamp(folder, d)}."]
+    lines += ["", source(folder, d)]
     return lines
 
 
@@ -449,7 +458,7 @@ def block_bayes_sweep() -> str:
 def block_projection_baseline() -> str:
     """The projection baseline without fusion on real and simulated data."""
     lines = ["| data | car | pedestrian | cyclist | mIoU | scored scans |", "|---|---:|---:|---:|---:|---:|"]
-    srcs = []
+    srcs, ds = [], []
     for label, folder in (("SemanticKITTI 00 (real, its defaults were tuned on these frames)",
                            "real-sk_projection"),
                           ("sim-v2 test split (simulated)", "fusers_projection")):
@@ -458,8 +467,9 @@ def block_projection_baseline() -> str:
         d = load(RESULTS / folder)
         t = next(t for t in totals(d) if t["fuser"] == "none")
         lines.append(f"| {label} | " + " | ".join(_cells(t, t["scored_classes"])) + f" | {t['scored_scans']} |")
-        srcs.append(f"- {stamp(folder, d)}")
-    return "\n".join(lines + ["", "Sources:", ""] + srcs)
+        srcs.append(stamp(folder, d))
+        ds.append(d)
+    return "\n".join(lines + ["", "Sources:", "", _notes(srcs, ds)])
 
 
 def block_rosbag_memory() -> str:
