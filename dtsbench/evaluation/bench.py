@@ -31,49 +31,24 @@ def stage_medians(agent, sequence, *, frames: int = 10, warmup: int = 2, plan: P
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
-def bench(
-    data: Any = None,
-    benchmark: str | None = None,
-    sequence: str | None = None,
-    segmenter: Any = "dblidarnet",
-    fusers: Any = ("none",),
-    segmenter_opts: Mapping[str, Any] | None = None,
-    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
-    classes: str | None = None,
-    frames: int = 50,
-    warmup: int = 2,
-    weights: str | os.PathLike[str] | None = None,
-    split: str = "test",
-    sensor_hz: float = 10.0,
-    format: str | None = None,
-    data_opts: Mapping[str, Any] | None = None,
-    backends: bool = False,
-    backend_sizes: Sequence[tuple[int, int]] = ((64, 512),),
-    backend_repeats: int = 7,
-    plan: Plan | None = None,
-) -> dict[str, Any]:
+def bench(data: Any = None, benchmark: str | None = None, sequence: str | None = None, segmenter: Any = "dblidarnet",
+          fusers: Any = ("none",), segmenter_opts: Mapping[str, Any] | None = None,
+          fuser_opts: Mapping[str, Mapping[str, Any]] | None = None, classes: str | None = None, frames: int = 50,
+          warmup: int = 2, weights: str | os.PathLike[str] | None = None, split: str = "test",
+          sensor_hz: float = 10.0, format: str | None = None, data_opts: Mapping[str, Any] | None = None,
+          backends: bool = False, backend_sizes: Sequence[tuple[int, int]] = ((64, 512),), backend_repeats: int = 7,
+          plan: Plan | None = None) -> dict[str, Any]:
     """Median ms and scans/s of each stage on one sequence, end to end, and the real-time factor.
 
-    Stages per scan: read (the reader's frame: points, pose, labels), project (the range
-    projection for the segmenter's ``view`` if it has one, else the full 360-degree view; a
-    segmenter projects inside its predict, so this is timed apart, after the scan's own stages,
-    and only when the scans run one at a time), segment (``predict``), fuse (each fuser's
-    ``update`` + arg-max), score (the confusion-matrix update). End to end = read + segment +
-    fuse + score of the first fuser. Real-time factor = sensor period / end to end (above 1:
-    faster than the sensor). The first ``warmup`` scans are run but not counted.
-    ``wall_per_scan_ms``: the wall-clock time from one scan's end (every fuser fused and scored)
-    to the next one's, the mean over the counted scans: what keeps up with the sensor.
-
-    ``plan``: how the scans run (default what ``dtsbench evaluate`` does in one process); with
-    scans segmented in threads the stage times are each thread's latencies and
-    ``wall_per_scan_ms`` the throughput.
-
-    ``backends``: for a segmenter with a DBLiDARNet ``model`` (CPU), also time its inference
-    backends side by side on random inputs of its own view's size and ``backend_sizes``
-    (``dtsbench.segmenters.dblidarnet.speed.compare_backends``), as ``result["backends"]``.
+    Stages per scan: read, project (the segmenter's ``view``, else the full view; timed apart, in a
+    serial plan only), segment, fuse:<f> (``update`` + arg-max), score:<f>. End to end = read +
+    segment + fuse + score of the first fuser; real-time factor = sensor period / end to end. The
+    first ``warmup`` scans run uncounted; ``wall_per_scan_ms`` is the mean wall time from one scan's
+    end to the next's. ``plan``: default what ``dtsbench evaluate`` does in one process (threaded
+    scans: stage times are latencies, the wall time the throughput). ``backends``: also time a CPU
+    DBLiDARNet's inference backends at its view's size and ``backend_sizes`` (``result["backends"]``).
     """
     from dtsbench.runtime.machine import machine
-
     before = machine()   # the load the timings were taken under
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
                                    benchmark=benchmark, split=split, classes=classes, format=format,
@@ -91,9 +66,8 @@ def bench(
         plan = make_plan(None, scans={seq_id: n_total}, stateless=scan_parallel(seg))
     view, view_name = _bench_view(seg)
     project = None
-    if view is not None and plan.mode == "serial":
+    if plan.mode == "serial":
         from dtsbench.projection import project
-
     iou = IoUScorer()   # times itself: score:<fuser>
     iou.reset(seq_id, dataset.classes, agent.fuser_names)
     times: dict[str, list[float]] = {}
@@ -115,31 +89,19 @@ def bench(
                 times.setdefault(k, []).append(v)
     counted = len(ends) - 1 - warm
     wall = (ends[-1] - ends[warm]) / counted if counted > 0 else None
-    stages = {}
-    for k, v in times.items():
-        med = float(np.median(v))
-        stages[k] = {"median_ms": med * 1000.0, "scans_per_s": (1.0 / med) if med > 0 else None}
-    e2e = float(np.median(times["end_to_end"]))
+    meds = {k: float(np.median(v)) for k, v in times.items()}
+    stages = {k: {"median_ms": m * 1000.0, "scans_per_s": (1.0 / m) if m > 0 else None} for k, m in meds.items()}
+    e2e = meds["end_to_end"]
     backend_rows = _time_backends(seg, view, backend_sizes, backend_repeats) if backends else None
-    return {
-        "data": os.fspath(getattr(dataset, "root", "")),
-        "sequence": seq_id,
-        "segmenter": agent.seg_name,
-        "diagnostic": bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False)),
-        "fusers": agent.fuser_names,
-        "view": view_name,
-        "scans": len(points),
-        "points_median": int(np.median(points)) if points else 0,
-        "stages": stages,
-        "sensor_hz": sensor_hz,
-        "real_time_factor": (1.0 / sensor_hz) / e2e if e2e > 0 else None,
-        "plan": plan.describe(),
-        "wall_per_scan_ms": None if wall is None else wall * 1000.0,
-        "wall_scans_per_s": (1.0 / wall) if wall else None,
-        **({"backends": backend_rows} if backend_rows is not None else {}),
-        "versions": versions(),
-        "machine": before,
-    }
+    return {"data": os.fspath(getattr(dataset, "root", "")), "sequence": seq_id, "segmenter": agent.seg_name,
+            "diagnostic": bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False)),
+            "fusers": agent.fuser_names, "view": view_name, "scans": len(points),
+            "points_median": int(np.median(points)) if points else 0, "stages": stages, "sensor_hz": sensor_hz,
+            "real_time_factor": (1.0 / sensor_hz) / e2e if e2e > 0 else None, "plan": plan.describe(),
+            "wall_per_scan_ms": None if wall is None else wall * 1000.0,
+            "wall_scans_per_s": (1.0 / wall) if wall else None,
+            **({"backends": backend_rows} if backend_rows is not None else {}),
+            "versions": versions(), "machine": before}
 
 
 def _time_backends(seg: Any, view: Any, sizes: Sequence[tuple[int, int]], repeats: int) -> list[dict]:
@@ -148,16 +110,13 @@ def _time_backends(seg: Any, view: Any, sizes: Sequence[tuple[int, int]], repeat
     if model is None or not hasattr(model, "conv_0") or device != "cpu":
         raise DtsbenchError("--backends: the segmenter has no DBLiDARNet network on the CPU to time")
     from dtsbench.segmenters.dblidarnet.speed import compare_backends
-
-    own = (view.height, view.width) if view is not None else None
-    todo = list(dict.fromkeys([*([own] if own else []), *[tuple(map(int, s)) for s in sizes]]))
+    todo = list(dict.fromkeys([(view.height, view.width), *[tuple(map(int, s)) for s in sizes]]))
     return compare_backends(model, todo, repeats=repeats)
 
 
 def _bench_view(seg: Any):
     """The segmenter's projection view (a View, or a name in projection.VIEWS), else "full"."""
     from dtsbench import projection
-
     view = getattr(seg, "view", None)
     if isinstance(view, str) and view in projection.VIEWS:
         return projection.VIEWS[view], view

@@ -2,6 +2,7 @@
 run (scans/s, scaling, Ray's start-up apart, whether the records agree)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from typing import Any, Iterable
@@ -17,7 +18,6 @@ from dtsbench.runtime.threads import one_thread_process
 def _warm_worker(hold_s: float) -> int:
     one_thread_process()
     import dtsbench.evaluation.evaluate  # noqa: F401  (and torch, numpy, the plugins' registry)
-
     time.sleep(hold_s)  # held a while, so that each warm-up task lands on a worker of its own
     return os.getpid()
 
@@ -33,7 +33,6 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     ``identical`` tells whether every count gave the same records (timings aside).
     """
     from datetime import datetime, timezone
-
     counts = [int(c) for c in counts]
     if not counts or min(counts) < 1:
         raise DtsbenchError("--workers: give worker counts >= 1, e.g. 1,2")
@@ -47,30 +46,19 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
 
     for n in counts:
-        start_s = None
-        session = None
-        if n > 1:
-            t0 = time.perf_counter()
-            session = RaySession(num_cpus=n)
-            ray = session.__enter__()
-            # every worker process started and has imported torch and dtsbench, as this one has
-            warm = ray.remote(num_cpus=1)(_warm_worker)
-            ray.get([warm.remote(0.5) for _ in range(n)])
-            start_s = time.perf_counter() - t0
-        try:
+        t0 = time.perf_counter()
+        with RaySession(num_cpus=n) if n > 1 else contextlib.nullcontext() as ray:
+            if n > 1:   # every worker process started and has imported torch and dtsbench, as this one has
+                ray.get([ray.remote(num_cpus=1)(_warm_worker).remote(0.5) for _ in range(n)])
+            start_s = time.perf_counter() - t0 if n > 1 else None
             t0 = time.perf_counter()
             records = evaluate(workers=n, progress=progress, figure=False, **evaluate_kwargs)
             wall = time.perf_counter() - t0
-        finally:
-            if session is not None:
-                session.__exit__(None, None, None)
         totals = [r for r in records if r["sequence"] == "total"]
         scans = int(totals[0]["scans"]) if totals else 0
         stripped = [{k: v for k, v in r.items() if k not in drop} for r in records]
-        if first is None:
-            first = stripped
-        elif stripped != first:
-            identical = False
+        first = stripped if first is None else first
+        identical = identical and stripped == first
         rows.append({"workers": n, "scans": scans, "wall_s": round(wall, 3),
                      "scans_per_s": scans / wall if wall > 0 else None,
                      "ray_start_s": None if start_s is None else round(start_s, 3),
@@ -84,20 +72,17 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
 
 
 def _versions() -> dict[str, str]:
-    out = versions()
-    try:
-        from importlib.metadata import version
+    from importlib.metadata import version
 
+    out = versions()
+    with contextlib.suppress(Exception):
         out["ray"] = version("ray")
-    except Exception:
-        pass
     return out
 
 
 def workers_table(result: dict[str, Any]):
     """``bench_workers``' rows as a rich table: scans/s per worker count and the scaling factor."""
     from rich.table import Table
-
     t = Table(title="dtsbench bench --workers: the same evaluation with each worker count")
     for col in ("workers", "scans", "wall s", "scans/s", "scaling", "Ray start s"):
         t.add_column(col, justify="right")

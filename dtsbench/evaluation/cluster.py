@@ -1,15 +1,14 @@
 """The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each sequence is one task that scores it as this process would (``scorers.score_sequence``) and
-returns its ``SequenceResult``; the driver writes ``results.json`` after each, so resume works per
-finished sequence. A local instance has N single-threaded workers at the caller's priority (Ray
-nices them by 15 by default, which starves them beside a busy process); ``ray_address`` joins a
-cluster, whose nodes must see the data and ``--out``. A worker builds the agent once per run; a
-task whose worker dies is retried once, then the run stops naming the sequence; an error inside
-a task stops it with that error's own line. Needs ``pip install 'dtsbench[scale]'``.
+Each sequence is one task scored as this process would (``scorers.score_sequence``); the driver
+writes ``results.json`` after each, so resume works per finished sequence. A local instance has N
+single-threaded workers at the caller's priority (Ray's default nice 15 starves them beside a busy
+process); ``ray_address`` joins a cluster whose nodes see the data and ``--out``. A worker builds
+the agent once per run; a task whose worker dies is retried once. Needs ``dtsbench[scale]``.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import sys
 import time
@@ -20,6 +19,7 @@ from dtsbench.evaluation.plan import SERIAL
 from dtsbench.evaluation.resolve import open_agent
 from dtsbench.evaluation.scorers import score_sequence
 from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
+
 
 def _import_ray():
     try:
@@ -53,11 +53,8 @@ class RaySession:
         if ray.is_initialized():
             return ray
         import logging
-
-        kwargs: dict[str, Any] = dict(
-            include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
-            configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
-        )
+        kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
+                                      configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)})
         if self.address:
             reach(self.address)
         try:
@@ -66,16 +63,12 @@ class RaySession:
             else:
                 n = self.num_cpus or usable_cores()
                 print(f"dtsbench: starting a local Ray instance with {n} single-threaded workers", file=sys.stderr)
-                # never a `ray start` cluster found by chance; workers at this process's priority:
-                # Ray nices its workers by 15 by default, and beside any CPU-bound process at the
-                # normal priority they then get a few per cent of a core (measured: 3-4 %)
+                # never a `ray start` cluster found by chance; workers at this process's priority
                 ray.init(address="local", num_cpus=n, _system_config={"worker_niceness": 0}, **kwargs)
         except Exception as exc:   # Ray's start-up timeout on a busy machine is a bare Exception
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
-            try:   # what a half-started instance left behind
+            with contextlib.suppress(Exception):   # what a half-started instance left behind
                 ray.shutdown()
-            except Exception:
-                pass
             raise RayStartError(f"cannot start or join {where}: {_first_line(exc)}",
                                 local=not self.address) from None
         self.started = True
@@ -84,7 +77,6 @@ class RaySession:
     def __exit__(self, *exc):
         if self.started:
             import ray
-
             ray.shutdown()
         return False
 
@@ -98,7 +90,6 @@ def reach(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) that does not accept a connection in
     ``timeout`` seconds; "auto" and other forms are left to Ray."""
     import socket
-
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not port.isdigit() or not host:
         return
@@ -124,12 +115,8 @@ def _recipe_state(blob: bytes):
     hit = _CACHE.get(key)
     if hit is None:
         from ray import cloudpickle
-
         recipe = cloudpickle.loads(blob)
-        a = recipe["agent"]
-        agent, dataset, _ = open_agent(a["segmenter"], a["fusers"], a["segmenter_opts"], a["fuser_opts"],
-                                       weights=a["weights"], data=a["data"], classes=a["classes"],
-                                       format=a["format"], data_opts=a["data_opts"])
+        agent, dataset, _ = open_agent(**recipe["agent"])
         _CACHE.clear()  # one run at a time per worker
         hit = _CACHE[key] = (recipe, agent, dataset)
     return hit
@@ -232,10 +219,8 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
             tick()
         finally:
             for ref in running:
-                try:
+                with contextlib.suppress(Exception):  # already finished or gone
                     ray.cancel(ref, force=True)
-                except Exception:  # already finished or gone
-                    pass
 
 
 def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
@@ -260,15 +245,3 @@ def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
     finally:
         on_ray.close()
 
-
-def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source, classes, format,
-               data_opts, max_frames, scorers) -> dict[str, Any]:
-    """What a worker needs to score a sequence exactly as this process would: the agent's
-    recipe, the data, the scorers and sinks (each task gets fresh copies)."""
-    return {
-        "agent": dict(segmenter=segmenter, fusers=fusers, segmenter_opts=dict(segmenter_opts or {}),
-                      fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
-                      format=format, data_opts=dict(data_opts or {})),
-        "max_frames": max_frames,
-        "scorers": list(scorers),
-    }

@@ -1,16 +1,11 @@
 """``evaluate``: a segmenter and its fusers over a data set's sequences, scored, resumable.
 
-The agent is built once; every chosen sequence goes through the scan loop into the scorers
-(``dtsbench.evaluation.scorers.score_sequence``), in this process or as Ray tasks as the
-execution plan says (``dtsbench.evaluation.plan``). One record per (sequence, segmenter, fuser)
-and one ``"sequence": "total"`` record per fuser (the scorers' results summed over the
-sequences, ``dtsbench.evaluation.records``) come back in a ``Results``. With ``out`` it writes
-``results.json`` and ``results.csv`` there atomically after EACH finished sequence; a rerun with
-the same ``out`` and the same settings skips the finished sequences (``dtsbench.evaluation.resume``),
-so a crash or an interrupt loses nothing that had finished.
-
-Scans without ground truth still go through the agent (a fuser needs every scan) but are not
-scored. The diagnostic oracle (``needs_ground_truth``) is the only component handed ground truth.
+Every chosen sequence goes through the scan loop into the scorers (``scorers.score_sequence``),
+here or as Ray tasks as the plan says; the ``Results`` hold one record per (sequence, fuser) and
+one ``"sequence": "total"`` record per fuser (``records``). With ``out``, ``results.json`` and
+``results.csv`` are written atomically after EACH finished sequence, and a rerun with the same
+settings skips those (``resume``). Scans without ground truth go through the agent unscored; only
+the diagnostic oracle (``needs_ground_truth``) is handed ground truth.
 """
 from __future__ import annotations
 
@@ -59,42 +54,22 @@ def _log(message: str) -> None:
 
 
 @holding_out
-def evaluate(
-    data: Any = None,
-    benchmark: str | None = None,
-    sequences: Iterable[str] | None = None,
-    segmenter: Any = "dblidarnet",
-    fusers: Any = ("none",),
-    segmenter_opts: Mapping[str, Any] | None = None,
-    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
-    classes: str | None = None,
-    out: str | os.PathLike[str] | None = None,
-    save_predictions: str | os.PathLike[str] | None = None,
-    progress: bool | None = None,
-    *,
-    weights: str | os.PathLike[str] | None = None,
-    max_frames: int | None = None,
-    split: str = "test",
-    format: str | None = None,
-    data_opts: Mapping[str, Any] | None = None,
-    scorers: Iterable[Any] = (),
-    figure: bool = True,
-    figures: bool = False,
-    save_probabilities: str | os.PathLike[str] | None = None,
-    command: str | None = None,
-    workers: int | None = 1,
-    ray_address: str | None = None,
-    log=_log,
-) -> Results:
+def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable[str] | None = None,
+             segmenter: Any = "dblidarnet", fusers: Any = ("none",), segmenter_opts: Mapping[str, Any] | None = None,
+             fuser_opts: Mapping[str, Mapping[str, Any]] | None = None, classes: str | None = None,
+             out: str | os.PathLike[str] | None = None, save_predictions: str | os.PathLike[str] | None = None,
+             progress: bool | None = None, *, weights: str | os.PathLike[str] | None = None,
+             max_frames: int | None = None, split: str = "test", format: str | None = None,
+             data_opts: Mapping[str, Any] | None = None, scorers: Iterable[Any] = (), figure: bool = True,
+             figures: bool = False, save_probabilities: str | os.PathLike[str] | None = None,
+             command: str | None = None, workers: int | None = 1, ray_address: str | None = None, log=_log) -> Results:
     """Evaluate a segmenter with one or more fusers; returns the ``Results`` (see the module doc).
 
-    data        a data set folder (or a Dataset object); None: the embedded benchmark
-                ``benchmark`` (default ``DEFAULT_BENCHMARK``), split ``split``
-    sequences   ids to run (default all)
-    segmenter   plugin name or object; ``segmenter_opts`` its keyword options, ``weights`` its
-                checkpoint (passed as the ``weights`` option)
-    fusers      "a,b", a list of names/objects or a mapping name -> object;
-                ``fuser_opts`` = {fuser name: {option: value}}
+    data        a data set folder or a Dataset; None: the embedded ``benchmark`` (default
+                ``DEFAULT_BENCHMARK``), split ``split``; ``sequences``: ids to run (default all)
+    segmenter   plugin name or object; ``segmenter_opts`` its options, ``weights`` its checkpoint
+                (passed as the ``weights`` option)
+    fusers      "a,b", a list of names/objects or {name: object}; ``fuser_opts`` {fuser: {option: value}}
     classes     the class set to score on (default: the segmenter's)
     data_opts   the reader's own options (a ROS bag's ``topic``, ``fixed_frame``): part of the
                 settings a resume must find unchanged, and handed to every worker
@@ -104,11 +79,10 @@ def evaluate(
                 ``--segmenter predictions --segmenter-opt path=FOLDER`` reads back
     max_frames  at most this many scans per sequence
     scorers     scorers beside IoU, and sinks (``dtsbench.evaluation.scorers``)
-    figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png and
-                consistency.png (``dtsbench.evaluation.figures``)
+    figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png, consistency.png
     workers     1 (default): this process, one scan at a time on one thread; N > 1: N Ray
-                workers; None: auto (``dtsbench.evaluation.plan``). The records are the same,
-                in the same order, whatever the plan (timings aside)
+                workers; None: auto (``plan``). The records are the same, in the same order,
+                whatever the plan (timings aside)
     ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
     log         where one-line notes go (stage times measured, a plan's fallback)
     """
@@ -116,7 +90,6 @@ def evaluate(
     from dtsbench.outputs.predictions import LabelFiles, ProbabilityFiles
     from dtsbench.outputs.results import write_results
     from dtsbench.runtime.progress import progress_bar
-
     show = progress is not False
     sequences = None if sequences is None else [str(s) for s in sequences]
     scorers = list(scorers)
@@ -153,16 +126,9 @@ def evaluate(
     results: dict[str, Any] = {
         "version": RESULTS_VERSION,
         "command": command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "versions": versions(),
-        "machine": machine(),   # CPU, cores and load when this run started: timings are true only there
-        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "finished": None,
-        "complete": False,
-        "config": config,
-        "class_names": list(cs.names),
-        "records": [],
-        "scan_timings_ms": {},
-    }
+        "versions": versions(), "machine": machine(),   # CPU, cores and load when this run started
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "finished": None, "complete": False,
+        "config": config, "class_names": list(cs.names), "records": [], "scan_timings_ms": {}}
     done = _resume(results, None if out_dir is None else load_previous(out_dir, config), chosen, agent.fuser_names)
 
     sinks = []
@@ -185,10 +151,11 @@ def evaluate(
     here = _here(agent, seqs, lengths, cs, [*scorers, *sinks], max_frames, the_plan, overall, show)
     finished: Iterator = here
     if the_plan.mode == "ray" and todo:
-        finished = _on_ray(the_plan, here, todo, overall, log, recipe=dict(
-            segmenter=segmenter, fusers=fusers, segmenter_opts=segmenter_opts, fuser_opts=fuser_opts,
-            weights=weights, source=source, classes=classes, format=format, data_opts=data_opts,
-            max_frames=max_frames, scorers=[*scorers, *sinks]), fallback=workers is None and ray_address is None)
+        recipe = {"agent": dict(segmenter=segmenter, fusers=fusers, segmenter_opts=dict(segmenter_opts or {}),
+                                fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
+                                format=format, data_opts=dict(data_opts or {})),
+                  "max_frames": max_frames, "scorers": [*scorers, *sinks]}   # each task gets fresh copies
+        finished = _on_ray(the_plan, here, todo, overall, log, recipe, fallback=workers is None and ray_address is None)
     try:
         for res in finished:
             for f in agent.fuser_names:
@@ -215,7 +182,6 @@ def evaluate(
             figure_iou(results, out_dir / "iou.png")
         if figures and results["records"]:
             from dtsbench.evaluation.figures import evaluation_figures
-
             evaluation_figures(out_dir, results, agent, dataset)
     return Results(results)
 
@@ -237,28 +203,22 @@ def _resume(results: dict, prev: dict | None, chosen: list[str], fusers: list[st
 def _here(agent, seqs: dict, lengths: dict, classes, scorers: list, max_frames, plan: Plan, overall,
           show: bool) -> Iterator[SequenceResult]:
     """The sequences scored in this process, one after another."""
-    from dtsbench.runtime.progress import progress_bar
+    from types import SimpleNamespace
 
+    from dtsbench.runtime.progress import progress_bar
     for seq_id, seq in seqs.items():
         with progress_bar(total=lengths[seq_id], desc=f"sequence {seq_id}", unit="scan", disable=not show,
                           position=1, leave=False, file=sys.stderr, dynamic_ncols=True) as bar:
-
-            class _Both:
-                def update(self, k):
-                    bar.update(k)
-                    overall.update(k)
-
-            yield score_sequence(agent, seq, classes, scorers, max_frames=max_frames, plan=plan, bar=_Both())
+            both = SimpleNamespace(update=lambda k, bar=bar: (bar.update(k), overall.update(k)))
+            yield score_sequence(agent, seq, classes, scorers, max_frames=max_frames, plan=plan, bar=both)
 
 
-def _on_ray(plan: Plan, here: Iterator, todo: list[str], overall, log, *, recipe: dict,
+def _on_ray(plan: Plan, here: Iterator, todo: list[str], overall, log, recipe: dict, *,
             fallback: bool) -> Iterator[SequenceResult]:
-    """The sequences as Ray tasks; with ``fallback`` (an auto plan) in this process where a local
-    Ray instance does not start."""
-    from dtsbench.evaluation.cluster import ray_else, recipe_for, run_sequences
-
-    on_ray = (res for _, res in run_sequences(recipe_for(**recipe), todo, workers=plan.workers,
-                                              address=plan.address, bar=overall))
+    """The sequences as Ray tasks (``recipe``: what a worker needs to score one as this process
+    would); with ``fallback`` (an auto plan) in this process where a local Ray instance does not start."""
+    from dtsbench.evaluation.cluster import ray_else, run_sequences
+    on_ray = (res for _, res in run_sequences(recipe, todo, workers=plan.workers, address=plan.address, bar=overall))
     return ray_else(on_ray, here, log) if fallback else on_ray
 
 
@@ -269,13 +229,11 @@ def _fill_stage_ms(scorers: list, agent, dataset, chosen: list[str], out: Path |
     if not wanting:
         return
     from dtsbench.evaluation.resume import previous_stage_ms
-
     stages = previous_stage_ms(out) if out is not None else None
     if stages:
         log(f"streaming: stage times from {out}/results.json: {format_stage_ms(stages)}")
     else:
         from dtsbench.evaluation.bench import stage_medians
-
         frames = 10
         medians = stage_medians(agent, dataset.sequence(chosen[0]), frames=frames)
         stages = {k: round(v, 3) for k, v in medians.items() if k == "segment" or k.startswith("fuse:")}

@@ -1,11 +1,8 @@
 """The figures of ``dtsbench evaluate --figures`` and ``dtsbench render``: a window of scans through the agent, drawn.
 
-``render_window`` runs the scan loop over frames A:B of one sequence (after a few warm-up scans,
-so that the fusers have a history) into a ``dtsbench.outputs.plots.Window``;
-``dtsbench.outputs.plots.draw_window`` writes ``strip.png`` (the paper's Figure 1: ground truth,
-segmenter, fused, as range images, wrong points red) and ``bev.png`` (the window's last scan
-from above, ground truth beside the fused prediction). ``evaluation_figures`` makes the three
-figures of ``evaluate --figures`` with the evaluation's own agent.
+``render_window`` runs the scan loop over frames A:B of a sequence (after warm-up scans that give
+the fusers a history) into a ``dtsbench.outputs.plots.Window``, which ``plots.draw_window`` draws
+(strip.png, bev.png); ``evaluation_figures`` adds consistency.png for ``evaluate --figures``.
 """
 from __future__ import annotations
 
@@ -51,17 +48,10 @@ def render_window(agent, dataset, sequence: str, start: int, stop: int, *, warmu
     return w
 
 
-def default_window(length: int, size: int = 6, warm: int = 10) -> tuple[int, int]:
-    """The frames ``evaluate --figures`` draws: ``size`` scans after ``warm`` scans of history."""
-    start = max(0, min(warm, length - size))
-    return start, min(length, start + size)
-
-
 def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], agent, dataset) -> list[Path]:
-    """strip.png, bev.png (a window of the first sequence through ``agent``) and consistency.png
+    """strip.png, bev.png (6 scans of the first sequence through ``agent``) and consistency.png
     (mIoU and flip rate per sequence, from ``results``) into ``out``."""
     from dtsbench.outputs import charts, plots
-
     out = Path(out)
     records = list(results["records"]) + list(results.get("totals", []))
     paths = [charts.figure_bars(charts.bar_records(records), out / "consistency.png",
@@ -69,5 +59,6 @@ def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], 
                                title=f"mIoU and flip rate per sequence: {records[0]['segmenter']}"
                                      + (" (diagnostic)" if records[0].get("diagnostic") else ""))]
     seq_id = str(records[0]["sequence"])
-    start, stop = default_window(len(dataset.sequence(seq_id)))
-    return paths + plots.draw_window(render_window(agent, dataset, seq_id, start, stop), out)
+    n = len(dataset.sequence(seq_id))
+    start = max(0, min(10, n - 6))   # 6 scans after 10 of history
+    return paths + plots.draw_window(render_window(agent, dataset, seq_id, start, min(n, start + 6)), out)

@@ -1,13 +1,9 @@
 """The scan loop: one sequence, scan by scan, through the agent; every consumer iterates it.
 
-``stream(sequence)`` reads the frames in order, each with its read time, checked (the Gymnasium
-env steps through it too); ``run(agent, sequence)`` drives an agent over it and yields one
-``ScanOutput`` per scan: the frame, the agent's step (probabilities, every fuser's scores and
-labels) and the stage times. The evaluation and its Ray tasks, ``dtsbench bench``, the figures,
-the streaming stage times and the pseudo-labels iterate ``run``. How it uses the machine is the
-plan's (``dtsbench.evaluation.plan``): in order here, or the next scans segmented ahead in
-threads while this thread fuses in order; the outputs are the same. Ground truth reaches only a
-segmenter that asks for it (the diagnostic oracle), just before it predicts that scan.
+``stream(sequence)`` reads the frames in order, checked, with their read times; ``run(agent,
+sequence)`` yields one ``ScanOutput`` per scan (the frame, the agent's step, the stage times), in
+order here or with the next scans segmented ahead in threads as the plan says (the outputs are the
+same). Ground truth reaches only a segmenter that asks for it, just before it predicts that scan.
 """
 from __future__ import annotations
 
@@ -111,7 +107,6 @@ def _ahead(agent: Agent, frames, workers: int) -> Iterator[ScanOutput]:
     import threading
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
-
     seg = agent.segmenter
     twin = getattr(seg, "clone", None) or (lambda: copy.deepcopy(seg))
     copies = [seg] + [twin() for _ in range(workers - 1)]

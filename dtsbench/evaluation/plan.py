@@ -1,15 +1,13 @@
 """The execution plan: how an evaluation runs on this machine, from ``--workers`` and ``--ray-address``.
 
 ``plan`` turns the request, the machine (usable cores, whether Ray is installed) and the run (its
-scans per sequence, a ``stateless`` segmenter) into a ``Plan`` the scan loop obeys: ``serial``
-(this process, scans in order), ``threads`` (this process, the next scans segmented at once in
-threads, one copy of a stateless segmenter each, fused here in order) or ``ray`` (a sequence per
-single-threaded Ray worker). Parallel plans and ``--workers 1`` run torch and numba on one thread
-a process; an ``auto`` plan that stays serial gives each scan the cores free at that moment
-(``dtsbench.runtime.threads.adapt``). Every plan gives the same records. On 2 cores two
-single-threaded scans at once beat one scan on two threads, quiet and beside a busy process
-(docs/scaling.md); a local Ray instance costs about 6 s to start, so ``auto`` uses Ray only for
-``AUTO_MIN_SCANS`` scans or more over two sequences or more.
+scans per sequence, a ``stateless`` segmenter) into a ``Plan``: ``serial`` (this process, scans in
+order), ``threads`` (the next scans segmented at once in threads, one copy of a stateless segmenter
+each, fused here in order) or ``ray`` (a sequence per single-threaded Ray worker). Parallel plans
+and ``--workers 1`` run torch and numba on one thread a process; an ``auto`` plan that stays serial
+gives each scan the free cores. Every plan gives the same records. A local Ray instance takes
+seconds to start, so ``auto`` uses Ray only for ``AUTO_MIN_SCANS`` scans over two sequences or more
+(docs/scaling.md).
 """
 from __future__ import annotations
 
@@ -75,24 +73,17 @@ def parse_workers(value: "str | int | None") -> int | None:
 
 def ray_installed() -> bool:
     from importlib.util import find_spec
-
     return find_spec("ray") is not None
 
 
 def plan(workers: int | None, address: str | None = None, *, scans: Mapping[str, int],
          stateless: bool, needs_latency: bool = False, in_process: bool = False,
          cores: int | None = None, have_ray: bool | None = None) -> Plan:
-    """The plan for a run (see the module docstring).
-
-    workers        the count asked for (None: auto)
-    address        a Ray cluster to join
-    scans          scans to run per sequence
-    stateless      the segmenter may run on several scans at once (its ``stateless`` flag and no
-                   ground truth handed to it)
-    needs_latency  a scorer reads each scan's measured latency (``--latency measured``): a
-                   threaded scan's latency is not a single worker's, so no ``threads`` plan
-    in_process     the run must stay in this process and in scan order (a Rerun recording)
-    """
+    """The plan for a run (see the module docstring): ``workers`` the count asked for (None:
+    auto), ``address`` a Ray cluster to join, ``scans`` per sequence, ``stateless`` (the segmenter
+    may run on several scans at once), ``needs_latency`` (a scorer reads each scan's measured
+    latency, which a threaded scan's is not: no ``threads`` plan), ``in_process`` (the run must
+    stay in this process and in scan order: a Rerun recording)."""
     cores = usable_cores() if cores is None else int(cores)
     if address is not None or (workers is not None and workers > 1):
         if in_process:

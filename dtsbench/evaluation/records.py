@@ -1,10 +1,8 @@
 """The records of an evaluation: one per (sequence, segmenter, fuser), and the ``"total"`` ones.
 
-A record holds what the scorers made of that fuser on that sequence (``IoUScorer``: class IoU,
-mIoU, the confusion matrix; consistency; streaming), the scan counts and the median and mean
-per-stage times. A total holds the fields of the scorers' results summed over the sequences
-(each restored from its record: intersections and unions are summed before dividing) and the
-times of all their scans.
+A record holds the scorers' fields for that fuser on that sequence, the scan counts and the median
+and mean per-stage times; a total, the fields of the scorers' results summed over the sequences
+(each restored from its record: intersections and unions summed before dividing) and all their times.
 """
 from __future__ import annotations
 

@@ -31,12 +31,11 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
              data_opts: Mapping[str, Any] | None = None) -> Dataset:
     """Open ``data`` on the class set the segmenter predicts (or ``classes``), or refuse clearly;
     ``data_opts``: the reader's own options (``open_dataset``'s ``options``)."""
+    want = classes or (seg_classes.name if seg_classes is not None else None)
     if isinstance(data, Dataset):
         ds = data
     else:
         from dtsbench.datasets.base import open_dataset
-
-        want = classes or (seg_classes.name if seg_classes is not None else None)
         try:
             ds = open_dataset(data, format=format, classes=want, options=data_opts)
         except DataError:
@@ -45,7 +44,6 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
             # A reader with one class set may refuse any ``classes`` argument: open it plainly
             # and check below that its class set is the one asked for.
             ds = open_dataset(data, format=format, options=data_opts)
-    want = classes or (seg_classes.name if seg_classes is not None else None)
     where = getattr(ds, "root", data)
     if want is not None and ds.classes.name != want:
         raise DtsbenchError(
@@ -89,4 +87,3 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
     if hasattr(seg, "scored_field"):
         seg.scored_field = getattr(dataset, "scored_field", "full")   # DBLiDARNet's coverage="auto"
     return agent, dataset, source
-

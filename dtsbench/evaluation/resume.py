@@ -16,13 +16,6 @@ from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.records import versions
 
 
-def file_hash(path: "str | os.PathLike[str]") -> str:
-    """sha256 of a file's content (hex): the checkpoints' own hash (``checkpoint.sha256``)."""
-    from dtsbench.segmenters.dblidarnet.checkpoint import sha256
-
-    return sha256(path)
-
-
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
     """What a resume must find unchanged besides the settings: {what: content hash}.
 
@@ -34,6 +27,7 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
     """
     import inspect
 
+    from dtsbench.segmenters.dblidarnet.checkpoint import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}
     plugins = [("segmenter", agent.segmenter)] + [(f"fuser {n}", f) for n, f in agent.fusers.items()]
     for what, obj in plugins:
@@ -42,13 +36,12 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
         except TypeError:  # a class defined in C or in no file
             src = None
         if src and os.path.isfile(src):
-            out[f"{what} source {os.path.abspath(src)}"] = file_hash(src)
+            out[f"{what} source {os.path.abspath(src)}"] = sha256(src)
 
     def walk(value: Any) -> Iterable[str]:
         if isinstance(value, Mapping):
-            for v in value.values():
-                yield from walk(v)
-        elif isinstance(value, (list, tuple)):
+            value = list(value.values())
+        if isinstance(value, (list, tuple)):
             for v in value:
                 yield from walk(v)
         elif isinstance(value, (str, os.PathLike)) and str(value) and os.path.isfile(value):
@@ -56,7 +49,7 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
 
     files = list(walk([getattr(agent.segmenter, "path", None), *options]))
     for f in dict.fromkeys(files):
-        out[f"file {f}"] = file_hash(f)
+        out[f"file {f}"] = sha256(f)
     return out
 
 
@@ -99,7 +92,6 @@ def holding_out(fn):
     and one printing the other's results."""
     import functools
     import inspect
-
     sig = inspect.signature(fn)
 
     @functools.wraps(fn)
@@ -108,12 +100,10 @@ def holding_out(fn):
         if out is None:
             return fn(*args, **kwargs)
         from dtsbench.runtime.atomic import folder_lock
-
         with folder_lock(out):
             return fn(*args, **kwargs)
 
     return wrapper
-
 
 
 def previous_stage_ms(out: Path) -> dict[str, float] | None:

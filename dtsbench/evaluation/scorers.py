@@ -1,24 +1,23 @@
 """The scorers of an evaluation, and one sequence scored: the scan loop's outputs into them.
 
-A scorer follows the loop through a sequence and holds, per fuser, a result that adds up with
-``+`` across sequences: ``reset(sequence, classes, fusers)``, ``update(out)`` (every scan, in
-order), ``state() -> {fuser: result}``, ``fields(result, classes) -> {key: JSON}`` (what a record
-holds), ``restore(record) -> result`` and optionally ``config``. A total is the fields of the sum
-of the results restored from its sequences' records, so a resumed run totals as an uninterrupted
-one. ``IoUScorer`` (the confusion matrix), temporal consistency
-(``dtsbench.metrics.consistency.ConsistencyScorer``) and ``StreamingIoUScorer`` ship. An object
-with only ``reset`` and ``update`` is a sink: it sees every scan and adds no fields (a file writer,
-a Rerun recording).
+A scorer holds, per fuser, a result that adds up with ``+`` across sequences: ``reset(sequence,
+classes, fusers)``, ``update(out)`` (every scan, in order), ``state() -> {fuser: result}``,
+``fields(result, classes) -> {key: JSON}`` (what a record holds), ``restore(record) -> result``
+and optionally ``config``. A total is the fields of the sum of the results restored from its
+records, so a resumed run totals as an uninterrupted one. An object with only ``reset`` and
+``update`` is a sink: it sees every scan and adds no fields (a file writer, a Rerun recording).
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from dtsbench.errors import DtsbenchError
+from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.streaming_clock import (
     SENSOR_PERIOD,
     MeasuredLatency,
@@ -109,22 +108,13 @@ def fuser_factory(specs: Sequence[str], fuser_opts: Mapping[str, Mapping] | None
 
 
 class StreamingIoUScorer:
-    """Streaming IoU of every fuser.
-
-    For each fuser a second, fresh instance is fed only the scans the streaming clock lets a
-    single worker take, with the probabilities the segmenter already computed for them (the
-    network runs once per scan). Latency of fuser f on a scan:
-
-    * ``latency="simulated"``: (stage_ms["segment"] + stage_ms["fuse:<f>"] (or "fuse")) / speed,
-      the same on every scan, so the result reruns exactly; ``stage_ms`` None: the evaluation
-      measures them on its own agent before it starts (``needs_stage_ms``);
-    * ``latency="measured"``: (this scan's measured segment time + the replayed fuser's measured
-      update time) / speed.
-
-    ``make_fusers() -> {name: fuser}`` builds the fresh fusers (see ``fuser_factory``).
-    Each record gets ``record["streaming"]``: ``stream_miou``, per-class ``stream_iou``, how many
-    scans the worker took, the missing fraction, the mean staleness and the latency, and the
-    raw ``counts``.
+    """Streaming IoU of every fuser: a second, fresh instance of each (``make_fusers() -> {name:
+    fuser}``, see ``fuser_factory``) is fed only the scans the streaming clock lets a single worker
+    take, with the probabilities the segmenter already computed. Latency of fuser f on a scan:
+    ``latency="simulated"``: (stage_ms["segment"] + stage_ms["fuse:<f>"] (or "fuse")) / speed, the
+    same on every scan (``stage_ms`` None: measured by the evaluation first, ``needs_stage_ms``);
+    ``latency="measured"``: (this scan's segment time + the replayed fuser's update time) / speed.
+    Each record gets ``record["streaming"]`` (``StreamingResult.as_record`` and the raw ``counts``).
     """
 
     name = "streaming"
@@ -172,7 +162,6 @@ class StreamingIoUScorer:
 
     def reset(self, sequence, classes, fusers) -> None:
         from dtsbench.agent import Agent
-
         if self._associate is None:
             self._associate = default_associate(self.gate)
         shared = _SharedAssociation(self._associate)
@@ -216,11 +205,6 @@ class StreamingIoUScorer:
 
 def load_stage_ms(text: str) -> dict[str, float]:
     """Per-stage ms from ``STAGE=MS,...`` or from a file ``dtsbench bench --json`` wrote."""
-    import json
-    from pathlib import Path
-
-    from dtsbench.errors import DataError
-
     path = Path(text)
     if "=" not in text and (path.suffix == ".json" or path.exists()):
         try:
@@ -293,7 +277,6 @@ def score_sequence(agent, sequence, classes: ClassSet, scorers: Iterable[Any] = 
     """The scan loop over ``sequence`` into IoU, ``scorers`` (and sinks); its ``SequenceResult``."""
     from dtsbench.evaluation.loop import run
     from dtsbench.evaluation.plan import SERIAL
-
     all_scorers = [IoUScorer(), *scorers]
     fusers = agent.fuser_names
     for s in all_scorers:
@@ -318,12 +301,5 @@ def score_sequence(agent, sequence, classes: ClassSet, scorers: Iterable[Any] = 
     return SequenceResult(sequence.id, scans, scored, times, fields)
 
 
-__all__ = [
-    "IoUScorer",
-    "SequenceResult",
-    "StreamingIoUScorer",
-    "evaluation_scorers",
-    "fuser_factory",
-    "load_stage_ms",
-    "score_sequence",
-]
+__all__ = ["IoUScorer", "SequenceResult", "StreamingIoUScorer", "evaluation_scorers", "fuser_factory",
+           "load_stage_ms", "score_sequence"]

@@ -3,13 +3,10 @@
 After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR: scan j
 arrives at its timestamp a_j; the agent is one worker that, when free, takes the latest scan that
 has arrived (overtaken scans are skipped, never queued); its output for scan k is ready at
-finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (the next scan's
-arrival; ``grace`` sets a_j + grace, 0 being Li et al.'s strict rule) against the latest output
-ready by then, carried into it by the fusers' data association (a point with no match counts as
-wrong). So an agent faster than the sensor scores its offline IoU, a slower one stale outputs.
-Latency is measured, or simulated from fixed per-stage times over a speed factor (reproducible on
-a loaded machine). ``StreamingScorer`` runs the clock online (``wants`` -> ``submit`` -> ``score``)
-into the counts of ``dtsbench.metrics.streaming``.
+finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (``grace``: a_j + grace,
+0 being Li et al.'s strict rule) against the latest output ready by then, carried into it by the
+fusers' data association (a point with no match counts as wrong). Latency is measured, or
+simulated from fixed per-stage times over a speed factor (reproducible on a loaded machine).
 """
 from __future__ import annotations
 
@@ -102,29 +99,15 @@ class _Output:
 class StreamingScorer(StreamingCounts):
     """The streaming clock run online over one sequence, with its confusion counts.
 
-    Per scan, in order::
-
-        if scorer.wants(scan):                 # is the worker free before the next scan?
-            labels = agent.act(scan)           # only the scans it would really process
-            scorer.submit(scan, labels, latency_s)
-        scorer.score(frame)                    # against the latest output ready in time
-
-    ``reset_sequence()`` (or a new sequence id) restarts the clock; counts accumulate and
-    ``merge`` across sequences (``dtsbench.metrics.streaming.StreamingCounts``). Options:
-    ``period`` (s, 0.1 = 10 Hz), ``grace`` (deadline a_j + grace instead of a_j + period),
-    ``associate`` / ``gate`` for carrying outputs.
+    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)`` (only the scans the
+    worker would take), then ``score(frame)`` against the latest output ready in time. A new
+    sequence id (or ``reset_sequence()``) restarts the clock; counts accumulate and ``merge``
+    across sequences. ``period`` (s), ``grace`` (deadline a_j + grace instead of a_j + period),
+    ``associate`` / ``gate`` carry an output to later scans.
     """
 
-    def __init__(
-        self,
-        num_classes: int,
-        *,
-        period: float = SENSOR_PERIOD,
-        grace: float | None = None,
-        associate: Associate | None = None,
-        gate: float | None = None,
-        latency: dict | None = None,
-    ) -> None:
+    def __init__(self, num_classes: int, *, period: float = SENSOR_PERIOD, grace: float | None = None,
+                 associate: Associate | None = None, gate: float | None = None, latency: dict | None = None) -> None:
         if not period > 0:
             raise ValueError(f"the sensor period must be > 0 s, got {period}")
         self.period = float(period)
@@ -210,10 +193,4 @@ class StreamingScorer(StreamingCounts):
         return labels
 
 
-__all__ = [
-    "SENSOR_PERIOD",
-    "MeasuredLatency",
-    "SimulatedLatency",
-    "StreamingScorer",
-    "parse_stage_ms",
-]
+__all__ = ["SENSOR_PERIOD", "MeasuredLatency", "SimulatedLatency", "StreamingScorer", "parse_stage_ms"]

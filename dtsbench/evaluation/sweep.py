@@ -15,14 +15,12 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-
 from dtsbench.errors import DtsbenchError
 
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     """``["clamp=3,5,10", "gate=0.25,0.5"]`` -> {"clamp": [3, 5, 10], "gate": [0.25, 0.5]}."""
     from dtsbench.plugins import parse_value
-
     grid: dict[str, list[Any]] = {}
     for item in items:
         key, sep, values = item.partition("=")
@@ -59,24 +57,21 @@ def _trial(config: dict) -> None:
 
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.runtime.threads import one_thread_process
-
     one_thread_process()
-    job = config["job"]
-    setting = config["setting"]
+    job, setting = config["job"], config["setting"]
     name = setting_name(job["fuser"], setting)
     out = Path(job["out"]) / "trials" / _folder(name)
     results = evaluate(job["data"], segmenter="predictions", segmenter_opts={"path": job["outputs"]},
                        fusers={name: _make_fuser(job["fuser"], {**job["fuser_opts"], **setting})},
                        classes=job["classes"], out=out, max_frames=job["max_frames"], progress=False,
                        figure=False, sequences=job["sequences"], command=f"dtsbench sweep: {name}")
-    total = results.totals[0]
-    tune.report({"miou": total["miou"] if total["miou"] is not None else float("nan")})
+    miou = results.totals[0]["miou"]
+    tune.report({"miou": miou if miou is not None else float("nan")})
 
 
 def _make_fuser(spec: str, opts: Mapping[str, Any]):
-    from dtsbench.agent import _construct
     from dtsbench import plugins
-
+    from dtsbench.agent import _construct
     return _construct(plugins.load("fusers", spec), "fuser", spec, dict(opts))
 
 
@@ -89,7 +84,6 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
     """Run every setting of ``grid`` for ``fuser`` on one recording of the segmenter's outputs."""
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.evaluation.resolve import resolve_data
-
     out = Path(out)
     combos = settings(grid)
     _make_fuser(fuser, {**(fuser_opts or {}), **combos[0]})  # a bad option fails here, in one line
@@ -101,7 +95,6 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
                     out=out / "baseline", progress=progress, figure=False, save_probabilities=outputs,
                     command="dtsbench sweep: baseline")
     base_total = base.totals[0]
-    seg_label = base_total["segmenter"]
     job = {"fuser": fuser, "fuser_opts": dict(fuser_opts or {}), "out": os.fspath(out.resolve()),
            "outputs": os.fspath(outputs.resolve()), "data": os.fspath(Path(source).resolve()),
            "classes": base_total["classes"], "max_frames": max_frames,
@@ -111,12 +104,10 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
         f"running {len(todo)} as Ray Tune trials")
     if todo:
         _run_trials(job, todo, out, workers, ray_address, log)
-    rows = []
-    for s in combos:
-        res = json.loads((out / "trials" / _folder(setting_name(fuser, s)) / "results.json").read_text())
-        rows.append({"setting": s, "name": setting_name(fuser, s), "total": res["totals"][0]})
+    rows = [{"setting": s, "name": setting_name(fuser, s), "total": json.loads(
+        (out / "trials" / _folder(setting_name(fuser, s)) / "results.json").read_text())["totals"][0]} for s in combos]
     table = {"fuser": fuser, "grid": {k: list(v) for k, v in grid.items()}, "baseline": base_total, "rows": rows,
-             "segmenter": seg_label}
+             "segmenter": base_total["segmenter"]}
     write_outputs(out, table)
     return table
 
@@ -127,8 +118,8 @@ def _finished(out: Path, fuser: str, s: Mapping[str, Any], job: dict) -> bool:
     from dtsbench.agent import Agent
     from dtsbench.evaluation.resume import fingerprints
     from dtsbench.segmenters.predictions import PredictionsSegmenter
-
-    p = out / "trials" / _folder(setting_name(fuser, s)) / "results.json"
+    name = setting_name(fuser, s)
+    p = out / "trials" / _folder(name) / "results.json"
     try:
         old = json.loads(p.read_text())
     except (OSError, ValueError):
@@ -136,8 +127,8 @@ def _finished(out: Path, fuser: str, s: Mapping[str, Any], job: dict) -> bool:
     if not old.get("complete"):
         return False
     opts = {**job["fuser_opts"], **s}
-    agent = Agent(PredictionsSegmenter(job["outputs"]), {setting_name(fuser, s): _make_fuser(fuser, opts)})
-    now = fingerprints(agent, [{"path": job["outputs"]}, {setting_name(fuser, s): opts}])
+    agent = Agent(PredictionsSegmenter(job["outputs"]), {name: _make_fuser(fuser, opts)})
+    now = fingerprints(agent, [{"path": job["outputs"]}, {name: opts}])
     was = (old.get("config") or {}).get("fingerprints") or {}
     changed = [k for k in now if k in was and was[k] != now[k]] + [k for k in now if k not in was]
     if changed:
@@ -161,7 +152,6 @@ def _quiet_tune():
     """Ray Tune's own logging down to critical messages while the trials run: a failed trial is
     reported by the sweep in one line, not as Tune's tracebacks."""
     import logging
-
     loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
@@ -180,7 +170,6 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
     except ImportError:
         raise DtsbenchError("dtsbench sweep runs its trials on Ray Tune: pip install 'dtsbench[tune]'") from None
     from dtsbench.evaluation.cluster import RaySession, cluster_cpus
-
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
         tuner = tune.Tuner(
@@ -204,10 +193,8 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
 def write_outputs(out: Path, table: dict) -> None:
     """sweep.csv, sweep.md and sweep.png (``dtsbench.outputs.plots.figure_sweep``) from the table."""
     from dtsbench.runtime.atomic import atomic_write_text
-
-    base = table["baseline"]
-    names = [n for n in base["iou"]]
-    keys = list(table["grid"])
+    base, keys = table["baseline"], list(table["grid"])
+    names = list(base["iou"])
 
     def pct(v):
         return "" if v is None else f"{100 * v:.2f}"
@@ -228,5 +215,4 @@ def write_outputs(out: Path, table: dict) -> None:
     atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     atomic_write_text(out / "sweep.md", "\n".join(md) + "\n")
     from dtsbench.outputs.charts import figure_sweep
-
     figure_sweep(table, out / "sweep.png")
