@@ -25,13 +25,9 @@ def _warm_worker(hold_s: float) -> int:
 def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_kwargs) -> dict[str, Any]:
     """Scans/s of the same evaluation with each worker count, side by side in one run.
 
-    Every count runs ``evaluate(..., workers=n)`` on the same sequences (1: this process, no Ray;
-    more: a local Ray instance started before the clock starts, its start-up reported apart);
-    scans/s = scans of the run / its wall-clock seconds (worker start-up, model loading and
-    every fuser included; one untimed scan in this process first warms the data and the kernels'
-    cache). ``scaling`` is each count's scans/s over the first count's;
-    ``identical`` tells whether every count gave the same records (timings aside).
-    """
+    Every count runs ``evaluate(..., workers=n)`` (1: this process; more: a local Ray instance whose
+    start-up is reported apart); scans/s = scans / wall seconds, after one untimed warm-up scan here.
+    ``scaling``: scans/s over the first count's; ``identical``: the same records (timings aside)."""
     from datetime import datetime, timezone
     counts = [int(c) for c in counts]
     if not counts or min(counts) < 1:
@@ -40,6 +36,10 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     rows, first, identical = [], None, True
     before = machine()
     import torch  # noqa: F401  (imported before the clock, as the workers have it)
+    from importlib.metadata import version
+    ray_version = {}
+    with contextlib.suppress(Exception):
+        ray_version["ray"] = version("ray")
 
     # untimed: one scan in this process first, so that no count pays for the first read of the
     # data, a generated benchmark or compiling kernels
@@ -68,16 +68,7 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
         r["scaling"] = (r["scans_per_s"] / base) if base and r["scans_per_s"] else None
     return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "machine_before": before, "machine_after": machine(), "workers": rows,
-            "identical": identical, "versions": _versions()}
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import version
-
-    out = versions()
-    with contextlib.suppress(Exception):
-        out["ray"] = version("ray")
-    return out
+            "identical": identical, "versions": {**versions(), **ray_version}}
 
 
 def workers_table(result: dict[str, Any]):

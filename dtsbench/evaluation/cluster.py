@@ -21,15 +21,6 @@ from dtsbench.evaluation.scorers import score_sequence
 from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
 
 
-def _import_ray():
-    try:
-        import ray
-    except ImportError:
-        raise DtsbenchError("--workers > 1 and --ray-address run on Ray, which is not installed: "
-                            "pip install 'dtsbench[scale]' (or pip install ray)") from None
-    return ray
-
-
 class RayStartError(DtsbenchError):
     """Ray did not start (``local``: a local instance this process tried to start) or could not be joined."""
 
@@ -39,9 +30,8 @@ class RayStartError(DtsbenchError):
 
 
 class RaySession:
-    """A Ray instance for one run: joins ``address`` ("auto", "HOST:PORT"), uses the one this
-    process already has, else starts a local one with ``num_cpus`` single-threaded workers and
-    stops it at the end."""
+    """A Ray instance for one run: joins ``address`` ("auto", "HOST:PORT"), uses this process's, else
+    starts a local one with ``num_cpus`` single-threaded workers and stops it at the end."""
 
     def __init__(self, num_cpus: int | None = None, address: str | None = None):
         self.num_cpus = num_cpus
@@ -49,7 +39,11 @@ class RaySession:
         self.started = False
 
     def __enter__(self):
-        ray = _import_ray()
+        try:
+            import ray
+        except ImportError:
+            raise DtsbenchError("--workers > 1 and --ray-address run on Ray, which is not installed: "
+                                "pip install 'dtsbench[scale]' (or pip install ray)") from None
         if ray.is_initialized():
             return ray
         import logging
@@ -82,8 +76,7 @@ class RaySession:
 
 
 CONNECT_TIMEOUT_S = 10.0
-"""How long ``--ray-address HOST:PORT`` may take to answer a TCP connection before the run gives up
-(Ray itself retries an unreachable head for minutes)."""
+"""Seconds ``--ray-address HOST:PORT`` has to answer a TCP connection (Ray retries for minutes)."""
 
 
 def reach(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
@@ -169,10 +162,9 @@ def _first_line(exc: BaseException) -> str:
 
 def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: int | None,
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
-    """Yield ``(sequence id, its SequenceResult)`` for every sequence of ``todo`` as its task
-    finishes, at most ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts the
-    scans of all workers. Raises DtsbenchError naming the sequence whose worker died twice, or the
-    task's own DtsbenchError; the other tasks are cancelled."""
+    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most
+    ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts all workers' scans. A
+    worker that died twice or a task's DtsbenchError stops the run; the other tasks are cancelled."""
     todo = list(todo)
     if not todo:
         return
@@ -224,9 +216,8 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
 
 
 def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
-    """``on_ray``'s items (``run_sequences``); if the local Ray instance it starts fails to start,
-    ``here``'s instead (the same sequences in this process), said in one line through ``log``:
-    for ``--workers auto``, which asked for no Ray in particular. A named cluster's error stands."""
+    """``on_ray``'s items, or ``here``'s (said through ``log``) where the local Ray instance it starts
+    fails to start (``--workers auto``); a named cluster's error stands."""
     try:
         first = next(on_ray)
     except StopIteration:

@@ -111,14 +111,10 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
     config = json.loads(json.dumps({
         "data": os.fspath(getattr(dataset, "root", "")) if isinstance(source, Dataset) else os.path.abspath(source),
         "format": getattr(dataset, "format", None),
-        "benchmark": None if data is not None else (benchmark or "default") + f":{split}",
-        "classes": cs.name,
+        "benchmark": None if data is not None else (benchmark or "default") + f":{split}", "classes": cs.name,
         "segmenter": segmenter if isinstance(segmenter, str) else agent.seg_name,
-        "segmenter_opts": jsonable(with_weights(segmenter_opts, weights)),
-        "fusers": agent.fuser_names,
-        "fuser_opts": jsonable(dict(fuser_opts or {})),
-        "sequences": chosen,
-        "max_frames": max_frames,
+        "segmenter_opts": jsonable(with_weights(segmenter_opts, weights)), "fusers": agent.fuser_names,
+        "fuser_opts": jsonable(dict(fuser_opts or {})), "sequences": chosen, "max_frames": max_frames,
         "scorers": [jsonable(getattr(s, "config", s.name)) for s in scorers if hasattr(s, "state")],
         "fingerprints": fingerprints(agent, [with_weights(segmenter_opts, weights), fuser_opts]),
         **({"data_opts": opts} if (opts := {k: v for k, v in (data_opts or {}).items() if v is not None}) else {}),
@@ -174,8 +170,7 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
     results["records"].sort(key=lambda r: (order[r["sequence"]], agent.fuser_names.index(r["fuser"])))
     results["scan_timings_ms"] = {s: results["scan_timings_ms"][s] for s in chosen if s in results["scan_timings_ms"]}
     results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
-    results["complete"] = True
-    results["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    results.update(complete=True, finished=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     if out_dir is not None:
         write_results(out_dir, results)
         if figure and results["records"]:

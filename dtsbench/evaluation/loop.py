@@ -42,10 +42,8 @@ class ScanOutput:
 def stream(sequence, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, Frame, float]]:
     """(index, frame, read seconds) of frames ``start..stop-1`` of ``sequence``, read in order.
 
-    A frame whose ground truth does not have one label per point, whose coordinates are not finite
-    or lie beyond ``MAX_COORD`` (the built-in readers drop such points with a warning; this catches
-    a reader that does not), or whose timestamp is not after the previous scan's (the streaming
-    clock goes by time) is refused, naming its file."""
+    A frame whose labels are not one per point, whose coordinates are not finite or beyond
+    ``MAX_COORD``, or whose timestamp is not after the previous scan's is refused, naming its file."""
     stop = len(sequence) if stop is None else min(len(sequence), int(stop))
     last = None
     for i in range(max(0, int(start)), stop):
@@ -65,20 +63,15 @@ def stream(sequence, start: int = 0, stop: int | None = None) -> Iterator[tuple[
 
 
 def scan_parallel(segmenter: Any) -> bool:
-    """Whether copies of ``segmenter`` may run on different scans at once: it says so with a
-    true ``stateless`` attribute (its output for a scan depends on that scan alone; a
-    ``clone()`` method, if it has one, makes a copy safe in another thread) and takes no
-    ground truth."""
+    """Whether copies of ``segmenter`` may run on different scans at once: a true ``stateless``
+    attribute (a ``clone()`` method, if any, makes a thread's copy) and no ground truth taken."""
     return bool(getattr(segmenter, "stateless", False)) and not getattr(segmenter, "needs_ground_truth", False)
 
 
 def run(agent: Agent, sequence, *, start: int = 0, stop: int | None = None,
         plan: Plan = SERIAL) -> Iterator[ScanOutput]:
-    """The agent over frames ``start..stop-1`` of ``sequence``, from a reset, as the plan says.
-
-    ``plan.threads`` 1 pins torch and numba to one thread while the loop runs (restored when it
-    ends); None gives each scan the cores free at that moment. A ``threads`` plan of a
-    stateless segmenter segments ``plan.workers`` scans at once."""
+    """The agent over frames ``start..stop-1`` of ``sequence``, from a reset, as the plan says
+    (``plan.threads`` 1: torch and numba pinned to one thread while it runs; None: the free cores)."""
     agent.reset()
     frames = stream(sequence, start, stop)
     ahead = plan.mode == "threads" and (plan.workers or 1) > 1 and scan_parallel(agent.segmenter)
@@ -99,10 +92,8 @@ def _in_order(agent: Agent, frames, adapt: bool) -> Iterator[ScanOutput]:
 
 
 def _ahead(agent: Agent, frames, workers: int) -> Iterator[ScanOutput]:
-    """The outputs in order, the next ``workers`` scans segmented at once in threads, each
-    thread with its own copy of the segmenter (its ``clone()``, else ``copy.deepcopy``), while
-    the fusers run here. The scans are read here, in order (a reader need not be thread-safe or
-    allow random access): only the segmenting runs ahead."""
+    """The outputs in order, the next ``workers`` scans segmented at once in threads (a copy of the
+    segmenter each: its ``clone()``, else a deepcopy) while the fusers run here; reads stay in order."""
     import copy
     import threading
     from collections import deque

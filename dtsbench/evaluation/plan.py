@@ -23,24 +23,15 @@ AUTO_MIN_SCANS = 100
 
 @dataclass(frozen=True)
 class Plan:
-    """How a run executes (see the module docstring).
-
-    mode     "serial", "threads" or "ray"
-    workers  scans segmented at once ("threads"), tasks at once ("ray"; None: the cluster's
-             CPUs), 1 for "serial"
-    threads  torch / numba threads of each process: 1, or None for the free cores re-read
-             before every scan
-    address  the Ray cluster to join (None: a local instance)
-    """
+    """How a run executes (see the module docstring): ``mode`` "serial", "threads" or "ray";
+    ``workers`` scans segmented at once ("threads"), tasks at once ("ray"; None: the cluster's CPUs),
+    1 for "serial"; ``threads`` torch / numba threads a process (1, or None: the free cores re-read
+    before every scan); ``address`` the Ray cluster to join (None: a local instance)."""
 
     mode: str = "serial"
     workers: int | None = 1
     threads: int | None = 1
     address: str | None = None
-
-    @property
-    def in_process(self) -> bool:
-        return self.mode != "ray"
 
     def describe(self) -> str:
         if self.mode == "serial":

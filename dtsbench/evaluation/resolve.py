@@ -73,11 +73,8 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
                benchmark: str | None = None, split: str = "test", classes: str | None = None,
                format: str | None = None, data_opts: Mapping[str, Any] | None = None,
                progress: bool = False) -> tuple[Agent, Dataset, Any]:
-    """The agent and the data set it runs on, as (agent, dataset, source path or Dataset).
-
-    ``weights`` goes to the segmenter as its ``weights`` option; a segmenter without a class set
-    of its own (the oracle) takes the data's.
-    """
+    """(agent, dataset, source path or Dataset); ``weights`` goes to the segmenter as its
+    ``weights`` option; a segmenter without a class set of its own (the oracle) takes the data's."""
     agent = build_agent(segmenter, fusers, with_weights(segmenter_opts, weights), fuser_opts)
     seg = agent.segmenter
     source = resolve_data(data, benchmark, split, progress=progress)

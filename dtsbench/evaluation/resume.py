@@ -17,14 +17,9 @@ from dtsbench.evaluation.records import versions
 
 
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
-    """What a resume must find unchanged besides the settings: {what: content hash}.
-
-    The dtsbench version; the source file of every plugin class (the segmenter and each fuser,
-    a ``file.py:Class`` plugin's file included); the checkpoint the segmenter loaded (its
-    ``path`` attribute) and every option value that names an existing file (``--weights``, a
-    fuser's file option). The settings hold only paths, so without these an edited
-    ``my_fuser.py`` or a checkpoint replaced at the same path would mix old and new sequences.
-    """
+    """What a resume must find unchanged besides the settings (which hold only paths): {what: content
+    hash} of the dtsbench version, every plugin class's source file (the segmenter's, each fuser's),
+    the segmenter's checkpoint (its ``path``) and every option value that names an existing file."""
     import inspect
 
     from dtsbench.segmenters.dblidarnet.checkpoint import sha256
@@ -87,9 +82,8 @@ def load_previous(out: Path, config: dict) -> dict | None:
 
 
 def holding_out(fn):
-    """Run ``fn`` holding its ``out`` folder (``dtsbench.runtime.atomic.folder_lock``): a second run into
-    the same folder is refused in one line while this one writes there, instead of both writing
-    and one printing the other's results."""
+    """Run ``fn`` holding its ``out`` folder (``dtsbench.runtime.atomic.folder_lock``): a second run
+    into the same folder is refused in one line while this one writes there."""
     import functools
     import inspect
     sig = inspect.signature(fn)

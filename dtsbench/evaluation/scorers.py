@@ -80,21 +80,17 @@ class IoUScorer:
 
 
 # -- streaming IoU: the fusers replayed on the streaming clock ----------------------------------
-class _SharedAssociation:
+def _shared(associate: Associate) -> Associate:
     """``associate`` with a cache per current scan: fusers carrying from the same scan share it."""
+    memo: dict[str, Any] = {"cur": None, "cache": {}}
 
-    def __init__(self, associate: Associate) -> None:
-        self._associate = associate
-        self._cur: Scan | None = None
-        self._cache: dict[int, np.ndarray] = {}
-
-    def __call__(self, prev: Scan, cur: Scan) -> np.ndarray:
-        if cur is not self._cur:
-            self._cur, self._cache = cur, {}
-        key = id(prev)
-        if key not in self._cache:
-            self._cache[key] = self._associate(prev, cur)
-        return self._cache[key]
+    def call(prev: Scan, cur: Scan) -> np.ndarray:
+        if cur is not memo["cur"]:
+            memo["cur"], memo["cache"] = cur, {}
+        if id(prev) not in memo["cache"]:
+            memo["cache"][id(prev)] = associate(prev, cur)
+        return memo["cache"][id(prev)]
+    return call
 
 
 def fuser_factory(specs: Sequence[str], fuser_opts: Mapping[str, Mapping] | None = None):
@@ -164,7 +160,7 @@ class StreamingIoUScorer:
         from dtsbench.agent import Agent
         if self._associate is None:
             self._associate = default_associate(self.gate)
-        shared = _SharedAssociation(self._associate)
+        shared = _shared(self._associate)
         built = self.make_fusers()
         missing = [f for f in fusers if f not in built]
         if missing:

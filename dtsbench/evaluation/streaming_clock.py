@@ -28,11 +28,8 @@ SENSOR_PERIOD = 0.1
 # -- latency ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SimulatedLatency:
-    """A deterministic latency: the sum of fixed per-stage times, divided by ``speed``.
-
-    ``stage_ms`` e.g. ``{"segment": 630.0, "fuse": 6.0}`` (milliseconds per scan);
-    ``speed`` 10 asks what a 10x faster machine would get.
-    """
+    """A deterministic latency: the sum of fixed per-stage times ``stage_ms`` (e.g. ``{"segment":
+    630.0, "fuse": 6.0}``, ms per scan) over ``speed`` (10: what a 10x faster machine would get)."""
 
     stage_ms: Mapping[str, float]
     speed: float = 1.0
@@ -127,11 +124,6 @@ class StreamingScorer(StreamingCounts):
         self._outputs: deque[_Output] = deque()
         self._last_source = -1
 
-    def associator(self) -> Associate:
-        if self._associate is None:
-            self._associate = default_associate(self._gate)
-        return self._associate
-
     def _arrive(self, scan: Scan) -> None:
         if self._sequence is not None and scan.sequence != self._sequence:
             self.reset_sequence()
@@ -159,12 +151,9 @@ class StreamingScorer(StreamingCounts):
         self.add_output(latency_s)
         return finish
 
-    def deadline(self, scan: Scan) -> float:
-        return float(scan.timestamp) + (self.period if self.grace is None else float(self.grace))
-
     def current(self, scan: Scan) -> np.ndarray:
         """The labels the agent had for this scan by its deadline (``MISSING`` where none)."""
-        d = self.deadline(scan)
+        d = float(scan.timestamp) + (self.period if self.grace is None else float(self.grace))
         ready = [o for o in self._outputs if o.finish <= d and o.index <= self._index]
         # Outputs older than the latest ready one can never be scored again: drop them.
         while ready and self._outputs[0] is not ready[-1]:
@@ -176,7 +165,9 @@ class StreamingScorer(StreamingCounts):
         self._last_source = out.index
         if out.index == self._index:
             return out.labels
-        match = np.asarray(self.associator()(out.scan, scan), dtype=np.int64)
+        if self._associate is None:
+            self._associate = default_associate(self._gate)
+        match = np.asarray(self._associate(out.scan, scan), dtype=np.int64)
         if match.shape != (len(scan),):
             raise ValueError(f"associate returned {match.shape}, expected ({len(scan)},)")
         return carry_labels(out.labels, match)

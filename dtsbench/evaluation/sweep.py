@@ -8,7 +8,6 @@ resumes: the recording and the finished trials are kept (a trial whose fuser cha
 """
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import os
@@ -147,28 +146,14 @@ def _last_line(error: BaseException) -> str:
     return lines[-1][:300] if lines else type(error).__name__
 
 
-@contextlib.contextmanager
-def _quiet_tune():
-    """Ray Tune's own logging down to critical messages while the trials run: a failed trial is
-    reported by the sweep in one line, not as Tune's tracebacks."""
-    import logging
-    loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.CRITICAL)
-    try:
-        yield
-    finally:
-        for lg, lv in zip(loggers, levels):
-            lg.setLevel(lv)
-
-
 def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, address: str | None,
                 log=print) -> None:
     try:
         from ray import tune
     except ImportError:
         raise DtsbenchError("dtsbench sweep runs its trials on Ray Tune: pip install 'dtsbench[tune]'") from None
+    import logging
+
     from dtsbench.evaluation.cluster import RaySession, cluster_cpus
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
@@ -179,8 +164,16 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
             run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
                                       verbose=0, failure_config=tune.FailureConfig(max_failures=1)),
         )
-        with _quiet_tune():
+        # Tune's own logging down to critical while the trials run: a failed trial is one line of ours
+        loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
+        levels = [lg.level for lg in loggers]
+        for lg in loggers:
+            lg.setLevel(logging.CRITICAL)
+        try:
             results = tuner.fit()
+        finally:
+            for lg, lv in zip(loggers, levels):
+                lg.setLevel(lv)
         errors = [r for r in results if r.error is not None]
         for r in errors:
             setting = (r.config or {}).get("setting")

@@ -1,9 +1,8 @@
 """Per-class logit offsets for a trained DBLiDARNet, fitted on validation frames (class-prior calibration).
 
-Class-weighted cross-entropy shifts every decision boundary by ``log(w_c)`` towards class ``c``;
-a constant offset per class, ``argmax(z + b)``, moves it back. ``fit_offsets`` chooses the offsets
-by coordinate ascent (background's stays 0: only differences matter); ``with_offsets`` adds them
-to the bias of the last 1x1 convolution, so a calibrated checkpoint is an ordinary one.
+``fit_offsets`` chooses offsets ``b`` (background's 0) maximising the mean IoU of ``argmax(z + b)``
+by coordinate ascent; ``with_offsets`` adds them to the bias of the last 1x1 convolution, so a
+calibrated checkpoint is an ordinary one (docs/training.md).
 """
 from __future__ import annotations
 
@@ -34,7 +33,6 @@ class Fit:
 def scored_pixels(model, ex, norm: dict, device) -> tuple[np.ndarray, np.ndarray]:
     """(logits (P, C) float32, labels (P,) int64) of every scored pixel of the examples."""
     from dtsbench.training.data import example_logits
-
     zs, ys = [], []
     for logits, lab in example_logits(model, ex, norm, device):
         ok = lab >= 0
@@ -57,7 +55,6 @@ def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | Non
     """Per-class IoU of ``pred``, each pixel counting its weight where ``weights`` are given;
     ignored pixels (label < 0) count nothing."""
     from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
-
     if weights is None:
         return ConfusionMatrix(c).update(labels, pred).compute()
     if labels.min() < 0:
@@ -111,14 +108,10 @@ def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.nda
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:
     """Offsets b (b[0] = 0) maximising the mean IoU over the ``scored`` classes (default all but 0)
-    of argmax(logits + b); the result's mean IoU is never below the start's.
-
-    Coordinate ascent: each round tries, for every class but 0 in turn, every value of ``GRID``
-    (-3 ... 3 in steps of 0.1) with the other offsets held, and keeps the best if it beats
-    the current score (ties keep the current value). Stops after ``rounds`` rounds or a round
-    without a change. While one class's offset is tried, every pixel's best rival is fixed
-    (``_rival``): a trial is one comparison per pixel. ``weights`` (per pixel, e.g.
-    ``mix_weights``) makes every IoU a weighted one.
+    of argmax(logits + b); the result's mean IoU is never below the start's. Each round tries, for
+    every class but 0 in turn, every value of ``GRID`` with the others held (each pixel's best rival
+    fixed, ``_rival``), keeping a strictly better one; stops after ``rounds`` rounds or a round
+    without a change. ``weights`` (per pixel, e.g. ``mix_weights``) makes every IoU a weighted one.
     """
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
@@ -157,7 +150,6 @@ def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> 
     """A copy of a checkpoint dict whose classifier bias has ``offsets`` added (in its dtype),
     with the calibration recorded in ``meta["calibrations"]`` (earlier ones kept, in order)."""
     import torch
-
     sd = dict(obj["state_dict"])
     if BIAS_KEY not in sd:
         raise DtsbenchError(f"checkpoint has no {BIAS_KEY}: not a DBLiDARNet classifier")
@@ -169,5 +161,4 @@ def with_offsets(obj: dict, offsets: np.ndarray, record: dict | None = None) -> 
     meta = dict(obj.get("meta", {}))
     meta["calibrations"] = [*meta.get("calibrations", []), {"offsets": [float(x) for x in offsets], **(record or {})}]
     from dtsbench.segmenters.dblidarnet.checkpoint import weights_only
-
     return {**weights_only(obj), "state_dict": sd, "meta": meta}

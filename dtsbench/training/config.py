@@ -1,8 +1,7 @@
 """What a training run uses (``TrainConfig``), read from YAML data and ``KEY=VALUE`` settings, and checked.
 
-``dtsbench train`` builds one from the defaults, a ``--config FILE.yaml``, ``--set KEY=VALUE`` items
-and its own options, each overriding the ones before (``from_values``). ``check`` refuses a value
-out of range in one line naming the field as the user gave it, before any data is read.
+``from_values`` applies defaults, ``--config FILE.yaml``, ``--set KEY=VALUE`` and options in that order;
+``check`` refuses a value out of range in one line naming the field as the user gave it.
 """
 from __future__ import annotations
 
@@ -97,7 +96,6 @@ def read_config_file(path: "str | os.PathLike[str]") -> dict[str, Any]:
     """The mapping of a ``--config`` YAML file (field name -> value), unchecked but for the
     relative paths of ``PATH_FIELDS``, which are made relative to the file's folder."""
     import yaml
-
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -126,7 +124,6 @@ def read_config_file(path: "str | os.PathLike[str]") -> dict[str, Any]:
 def parse_settings(items: "list[str] | None") -> list[tuple[str, Any, str]]:
     """``["lr=1e-5", "flip=false"]`` -> (key, value, how it was given) triples."""
     from dtsbench.plugins import parse_value
-
     out = []
     for item in items or []:
         key, sep, value = item.partition("=")
@@ -147,10 +144,6 @@ def _at_least(lo: int):
     return (lambda v: v >= lo), f"must be at least {lo}"
 
 
-def _positive():
-    return (lambda v: math.isfinite(v) and v > 0), "must be a finite number > 0"
-
-
 def _share(hi: float = 1.0, open_end: bool = False):
     return ((lambda v: 0.0 <= v < hi) if open_end else (lambda v: 0.0 <= v <= hi),
             f"must be in [0, {hi:g}{')' if open_end else ']'}")
@@ -161,7 +154,8 @@ RULES = {
                                        "checkpoint_every", "val_every", "threads", "yaw_views")},
     "crop_width": _at_least(8),
     "seed": _at_least(0),
-    **{name: _positive() for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
+    **{name: ((lambda v: math.isfinite(v) and v > 0), "must be a finite number > 0")
+       for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
     "l2": ((lambda v: math.isfinite(v) and v >= 0), "must be a finite number >= 0"),
     **{name: _share() for name in ("object_crop_prob", "lr_drop_at", "real_masks")},
     **{name: _share(open_end=True) for name in ("dropout", "val_fraction")},
@@ -185,11 +179,9 @@ def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConf
             fail(name, rule)
     if isinstance(cfg.view, str):
         from dtsbench.projection import VIEWS
-
         if cfg.view not in VIEWS:
             fail("view", f"is not a view; known: {', '.join(VIEWS)}")
     from dtsbench.segmenters.dblidarnet.net import PRESETS
-
     if cfg.preset not in PRESETS:
         fail("preset", f"is not a preset; known: {', '.join(PRESETS)}")
     spec = cfg.class_weights.strip().lower()

@@ -1,9 +1,7 @@
 """The frames a training run learns from, as range-image examples (``Examples``), and how a model reads them.
 
-A pixel's label is that of the point that owns it; empty pixels and pixels whose owner is IGNORE
-are not scored. Validation frames are a contiguous tail of each sequence (not near-copies of
-training frames), or an embedded benchmark's own val split. ``Batcher`` draws the batches (crops,
-mirroring, sensor augmentation, real masks, a share of pseudo-labelled real images).
+A pixel's label is its owning point's; empty pixels and IGNORE owners are not scored. Validation
+frames are a contiguous tail of each sequence, or an embedded benchmark's own val split.
 """
 from __future__ import annotations
 
@@ -44,7 +42,6 @@ def pixel_labels(proj, labels: np.ndarray) -> np.ndarray:
 def project_frames(frames: Iterable[tuple[np.ndarray, np.ndarray, tuple[str, int]]], view) -> Examples:
     """(points, labels, origin) triples -> Examples in ``view``."""
     from dtsbench.projection import project
-
     images, labels, origin = [], [], []
     for points, lab, org in frames:
         proj = project(points, view)
@@ -83,23 +80,23 @@ def _labelled(dataset) -> tuple[dict, dict[str, int]]:
     return seqs, {s: len(q) for s, q in seqs.items() if q.has_labels and len(q) > 0}
 
 
+def _read(seqs: dict, ids, desc: str | None = None, progress: bool = False):
+    """(points, labels, origin) of the frames ``ids`` of ``seqs`` that have labels."""
+    from tqdm import tqdm
+    for seq, i in tqdm(ids, desc=desc, disable=not progress, leave=False):
+        fr = seqs[seq].frame(i)
+        if fr.labels is not None:
+            yield fr.scan.points, fr.labels, (seq, i)
+
+
 def load_dataset_examples(dataset, view, cfg: TrainConfig, progress: bool = False):
     """Project a Dataset's frames: (train Examples, val Examples, frame-count record)."""
-    from tqdm import tqdm
-
     seqs, lengths = _labelled(dataset)
     if not lengths:
         raise DtsbenchError(f"{dataset.root}: no labelled frames to train on")
     train_ids, val_ids = split_frames(lengths, cfg.val_fraction, cfg.max_frames, cfg.max_val_frames)
-
-    def read(ids, what):
-        for seq, i in tqdm(ids, desc=f"projecting {what} frames", disable=not progress, leave=False):
-            fr = seqs[seq].frame(i)
-            if fr.labels is None:
-                continue
-            yield fr.scan.points, fr.labels, (seq, i)
-
-    train, val = project_frames(read(train_ids, "training"), view), project_frames(read(val_ids, "validation"), view)
+    train, val = (project_frames(_read(seqs, ids, f"projecting {what} frames", progress), view)
+                  for ids, what in ((train_ids, "training"), (val_ids, "validation")))
     return train, val, {"sequences": sorted(lengths), "frames_available": int(sum(lengths.values())),
                         "train_frames": len(train), "val_frames": len(val)}
 
@@ -111,7 +108,6 @@ VALIDATION_LABELS = {"val": "val", "train": "train (validation tail)"}
 def validation_split_name(benchmark: str) -> str:
     """``"val"`` where an embedded benchmark has a val split, else ``"train"`` (its validation tail)."""
     from dtsbench.sim.benchmark import get_benchmark
-
     return "val" if "val" in get_benchmark(benchmark).splits else "train"
 
 
@@ -128,7 +124,6 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
     Never its test split."""
     from dtsbench.datasets.base import open_dataset
     from dtsbench.sim.benchmark import benchmark_path
-
     split = split or validation_split_name(benchmark)
     if split not in VALIDATION_LABELS:
         raise DtsbenchError(f"validation frames come from a val or train split, not {split!r}")
@@ -137,13 +132,7 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
         val_ids = thin_evenly([(s, i) for s in sorted(lengths) for i in range(lengths[s])], max_val_frames)
     else:
         _, val_ids = split_frames(lengths, 0.1, None, max_val_frames)
-
-    def frames():
-        for s, i in val_ids:
-            fr = seqs[s].frame(i)
-            yield fr.scan.points, fr.labels, (s, i)
-
-    return project_frames(frames(), view)
+    return project_frames(_read(seqs, val_ids), view)
 
 
 def normalisation(images: np.ndarray) -> dict:
@@ -152,10 +141,8 @@ def normalisation(images: np.ndarray) -> dict:
     vals = images[filled].astype(np.float64)
     if vals.shape[0] < 2:
         return {"mean": [0.0] * images.shape[-1], "std": [1.0] * images.shape[-1]}
-    mean = vals.mean(axis=0)
-    std = vals.std(axis=0)
-    std = np.where(std > 1e-6, std, 1.0)
-    return {"mean": mean.tolist(), "std": std.tolist()}
+    mean, std = vals.mean(axis=0), vals.std(axis=0)
+    return {"mean": mean.tolist(), "std": np.where(std > 1e-6, std, 1.0).tolist()}
 
 
 def class_frequencies(labels: np.ndarray, num_classes: int) -> np.ndarray:
@@ -189,7 +176,6 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
     """Teacher-labelled (``cfg.teacher``) Examples of the unlabelled data sets: (train, held-out, record).
     The last scan of each sequence is held out, at ``held_out_yaws``; the others at ``cfg.yaw_views`` yaws."""
     from dtsbench.training.pseudo_labels import teacher_frames, yaw_views
-
     seg, _, fuser = (cfg.teacher or "projection+bayes").partition("+")
     train_fr, val_fr = [], []
     for data in unlabelled:
@@ -253,13 +239,9 @@ def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple
 
 def real_mask(img: np.ndarray, lab: np.ndarray, masks: np.ndarray,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A simulated (H, w, 5) image with the empty pixels of a random real projection (copies).
-
-    ``masks`` (N, H, W) bool: where N real range images have no return. A random one, at a random
-    column offset, empties those pixels of the image (all channels 0; labels IGNORE), which gets
-    the real sensor's pattern of missing returns (the ego vehicle's shadow, runs of dropped
-    returns along a ring). Pixels the simulator left empty stay empty.
-    """
+    """A simulated (H, w, 5) image with the empty pixels of a random real projection (copies):
+    ``masks`` (N, H, W) bool, where N real range images have no return; a random one, at a random
+    column offset, empties those pixels (all channels 0, labels IGNORE)."""
     h, w = lab.shape
     m = masks[int(rng.integers(len(masks)))]
     if m.shape[0] != h or m.shape[1] < w:
@@ -331,7 +313,6 @@ def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
     """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
     full width, the model in eval mode (restored afterwards)."""
     import torch
-
     mean = torch.tensor(norm["mean"], dtype=torch.float32)
     std = torch.tensor(norm["std"], dtype=torch.float32)
     was_training = model.training

@@ -1,11 +1,8 @@
 """``dtsbench train`` under ``torchrun``: data-parallel training with torch.distributed (DDP).
 
-Each process (RANK / WORLD_SIZE / LOCAL_RANK from torchrun's environment; gloo on the CPU, nccl
-on CUDA with ``cuda:LOCAL_RANK``) draws the same global batch from the same seed and keeps items
-``rank::world``. Its loss is its share's weighted loss over the GLOBAL weight sum, times world
-(DDP's gradient average is then the single-process gradient), and BatchNorm normalises over the
-global batch (``global_batchnorm``; torch's SyncBatchNorm is CUDA-only), so N processes compute
-what one process does on the same batch, to float rounding. Only rank 0 writes and logs.
+Every process draws the same global batch from the same seed and keeps items ``rank::world``; the
+loss is normalised by the global weight sum and BatchNorm by the global batch (``global_batchnorm``;
+SyncBatchNorm is CUDA-only), so N processes compute what one does, to float rounding (docs/scaling.md).
 """
 from __future__ import annotations
 
@@ -37,7 +34,6 @@ class DistContext:
         """Join the process group torchrun describes (env://), or a single-process context."""
         import torch
         import torch.distributed as dist
-
         try:
             if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
                 return cls()
@@ -54,7 +50,6 @@ class DistContext:
     def device(self, device):
         """cuda -> this process's GPU (cuda:LOCAL_RANK); anything else unchanged."""
         import torch
-
         if self.active and device.type == "cuda" and device.index is None:
             torch.cuda.set_device(self.local_rank)
             return torch.device("cuda", self.local_rank)
@@ -66,7 +61,6 @@ class DistContext:
         if not self.active:
             return model
         from torch.nn.parallel import DistributedDataParallel as DDP
-
         global_batchnorm(model)
         dev = next(model.parameters()).device
         return DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None)
@@ -76,17 +70,13 @@ class DistContext:
         return batch if not self.active else batch[self.rank::self.world]
 
     def weighted_loss(self, logits, target, weights):
-        """(loss to back-propagate, the global batch's loss value as a float).
-
-        Single process: ``losses.weighted_loss``. Distributed: this share's weighted
-        cross-entropy sum over the global weight sum, times world."""
+        """(loss to back-propagate, the global batch's loss as a float): ``losses.weighted_loss``, or
+        distributed, this share's weighted cross-entropy sum over the global weight sum, times world."""
         import torch
         import torch.distributed as dist
         import torch.nn.functional as F
-
         if not self.active:
             from dtsbench.training.losses import weighted_loss
-
             loss = weighted_loss(logits, target, weights)
             return loss, float(loss.detach())
         valid = target >= 0
@@ -117,7 +107,6 @@ class DistContext:
     def close(self) -> None:
         if self.owns_group:
             import torch.distributed as dist
-
             dist.destroy_process_group()
             self.owns_group = False
 
@@ -126,15 +115,12 @@ def _global_bn_forward(self, x):
     """BatchNorm2d over the items of every process (training); the module's own otherwise."""
     import torch
     import torch.distributed as dist
-
     all_reduce = _all_reduce_sum().apply
     if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
         return type(self).__mro__[1].forward(self, x)
     c = x.shape[1]
     xs = x.float()
-    # two passes, as torch's own kernel is exact enough: the global mean, then the global
-    # mean squared deviation from it; all_reduce is differentiable, so the gradient flows
-    # through every process's items
+    # two passes (the global mean, then the mean squared deviation); all_reduce is differentiable
     n_local = float(x.shape[0] * x.shape[2] * x.shape[3])
     s1 = all_reduce(torch.cat([xs.sum((0, 2, 3)), torch.full((1,), n_local, device=x.device)]))
     n = s1[-1].detach()
@@ -181,7 +167,6 @@ def global_batchnorm(model) -> Any:
     """Make every BatchNorm2d of ``model`` normalise over the global batch (in place; same
     parameters, buffers and state-dict keys)."""
     from torch import nn
-
     for mod in model.modules():
         if isinstance(mod, nn.BatchNorm2d) and not getattr(type(mod), "_dtsbench_global", False):
             mod.__class__ = _global_class(type(mod))

@@ -1,7 +1,6 @@
 """The terms of the training loss: weighted cross-entropy, distillation, L2 on the convolutions, class weights.
 
-The paper's recipe (see FACTS.md): weighted softmax cross-entropy plus ``l2 * sum(w^2) / 2`` over
-the convolution weights only; ``distill_loss`` keeps a student near a frozen network (``TrainConfig.distill``).
+The paper's recipe: weighted softmax cross-entropy plus ``l2 * sum(w^2) / 2`` over the convolution weights only.
 """
 from __future__ import annotations
 
@@ -59,7 +58,6 @@ def conv_weight_l2(model) -> "torch.Tensor":
     """sum(w^2) / 2 over the convolution weights (not biases, not BatchNorm)."""
     import torch
     from torch import nn
-
     total = torch.zeros((), device=next(model.parameters()).device)
     for mod in model.modules():
         if isinstance(mod, (nn.Conv2d, nn.ConvTranspose2d)):
@@ -70,7 +68,6 @@ def conv_weight_l2(model) -> "torch.Tensor":
 def weighted_loss(logits, target, weights):
     """Weighted softmax cross-entropy, mean over the weight of the scored pixels (0 if none)."""
     import torch.nn.functional as F
-
     valid = target >= 0
     if not bool(valid.any()):
         return logits.sum() * 0.0
@@ -83,7 +80,6 @@ def weighted_loss(logits, target, weights):
 def distill_loss(logits, anchor_logits, mask):
     """Mean over the ``mask``ed pixels of KL(softmax(anchor) || softmax(student)) (0 if none)."""
     import torch.nn.functional as F
-
     if not bool(mask.any()):
         return logits.sum() * 0.0
     kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none",

@@ -1,10 +1,7 @@
 """Pseudo-labels for unlabelled scans (``dtsbench train --unlabelled``): a teacher agent labels them.
 
-The teacher (segmenter + temporal fuser, ``TrainConfig.teacher``) streams through every scan of a
-sequence in order (the scan loop, ``dtsbench.evaluation.loop.run``); its fused labels become the
-targets of the scans **without** ground truth only (labelled frames are for checking, never
-fitted). A point whose fused probability of its arg-max class is below ``min_confidence`` gets
-IGNORE. Each scan is also projected turned about z (``yaw_views``): another real view of its street.
+The teacher (segmenter + temporal fuser) streams through every scan in order; its fused labels
+become the targets of the scans without ground truth only, IGNORE below ``min_confidence``.
 """
 from __future__ import annotations
 
@@ -30,16 +27,13 @@ class PseudoFrame:
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
                    min_confidence: float = 0.6, progress: bool = False) -> Iterator[PseudoFrame]:
-    """Stream a data set through the teacher agent; yield the frames without ground truth, labelled.
-
-    The teacher must predict the objects class set.
-    """
+    """Stream a data set through the teacher agent (objects class set); yield the frames without
+    ground truth, labelled."""
     from dtsbench.agent import build_agent
     from dtsbench.datasets.base import open_dataset
     from dtsbench.evaluation.loop import run
     from dtsbench.evaluation.plan import Plan
     from dtsbench.runtime.progress import progress_bar
-
     agent = build_agent(teacher, [fuser])
     classes = getattr(agent.segmenter, "classes", OBJECTS)
     if tuple(getattr(classes, "names", classes)) != OBJECTS.names:
@@ -63,8 +57,7 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
 
 def rotate_yaw(points: np.ndarray, yaw_deg: float) -> np.ndarray:
     """The points turned by ``yaw_deg`` about the sensor's z axis (intensity kept)."""
-    a = np.deg2rad(yaw_deg)
-    c, s = np.cos(a), np.sin(a)
+    c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
     out = points.copy()
     out[:, 0] = c * points[:, 0] - s * points[:, 1]
     out[:, 1] = s * points[:, 0] + c * points[:, 1]

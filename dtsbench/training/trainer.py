@@ -1,10 +1,8 @@
 """The training loop (``train``) and a data set opened, projected and trained on (``train_on_dataset``).
 
-The recipe is the paper's (``losses``); how a frame becomes an example is ``data``. Validation is
-pixel IoU over the held-out frames (intersections and unions summed over all of them), after every
-epoch; the score is its mean over the class set's ``scored_classes``. The working checkpoint holds
-everything a resume needs to continue bit for bit (optimiser, every random stream, the epoch's
-order, every step's loss); everything a run used is recorded in its ``meta``.
+Validation is pixel IoU over the held-out frames after every epoch, scored as the mean over the
+class set's ``scored_classes``. The working checkpoint holds everything a resume needs to continue
+bit for bit (optimiser, every random stream, the epoch's order, every step's loss).
 """
 from __future__ import annotations
 
@@ -31,7 +29,6 @@ def load_anchor(path, view, nc: int, norm: dict, device):
     import torch
 
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
-
     state = ckpt.load(path)
     ckpt.check_compatible(state, path, view=view, num_classes=nc)
     model = ckpt.build_model(state, path).float().eval().to(device).requires_grad_(False)
@@ -48,7 +45,6 @@ def write_checkpoint(path: Path, model, **kw) -> None:
     import shutil
 
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
-
     try:
         ckpt.save(path, model, **kw)
         return
@@ -70,7 +66,6 @@ def random_states(rng: np.random.Generator, cuda: bool) -> dict:
     import random
 
     import torch
-
     st = rng.bit_generator.state
     out = {"rng": {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
                    "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])},
@@ -85,7 +80,6 @@ def set_random_states(rng: np.random.Generator, prog: dict) -> None:
     import random
 
     import torch
-
     if "rng" in prog:
         d = prog["rng"]
         rng.bit_generator.state = {"bit_generator": d["bit_generator"],
@@ -106,16 +100,13 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
           pseudo_ex: Examples | None = None, pseudo_val: Examples | None = None) -> dict:
     """Train a DBLiDARNet; returns the final meta record.
 
-    ``out``       the working checkpoint (float32 + optimiser state), written every
-                  ``checkpoint_every`` steps and at every validation; ``resume`` reads it. Given
-                  finished weights (no optimiser state) and a ``cfg.teacher``, ``resume`` starts
-                  a new fine-tuning run from them (recorded as ``init_from``).
-    ``best_out``  a half-precision, optimiser-free copy of the best-validating model (by mean
-                  IoU over the scored classes), rewritten whenever validation improves.
-    ``pseudo_ex`` teacher-labelled examples of unlabelled scans, a share ``cfg.real_share`` of
-                  every epoch's items; ``pseudo_val`` held-out ones, validated beside ``val_ex``
-                  (the best model is the best mean of the two mIoUs).
-    A non-finite loss stops the run before that update (one DtsbenchError line).
+    ``out``: the working checkpoint (float32 + optimiser state), written every ``checkpoint_every``
+    steps and at every validation; ``resume`` reads it, or with finished weights (no optimiser
+    state) and a ``cfg.teacher`` starts a fine-tuning run from them (``init_from``). ``best_out``:
+    a half-precision copy of the best-validating model. ``pseudo_ex``: teacher-labelled examples,
+    a share ``cfg.real_share`` of every epoch's items; ``pseudo_val``: held-out ones, validated
+    beside ``val_ex`` (best: the best mean of the two mIoUs). A non-finite loss stops the run
+    before that update (one DtsbenchError line).
     """
     import torch
     from tqdm import tqdm
@@ -125,7 +116,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.segmenters.dblidarnet.net import PRESETS, DBLiDARNet
     from dtsbench.training.distributed import DistContext
-
     check(cfg)
     if len(train_ex) == 0:
         raise DtsbenchError("no training frames")
@@ -180,7 +170,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     ema = None
     if cfg.weight_ema > 0:
         import copy
-
         ema = copy.deepcopy(model).eval().requires_grad_(False)
         if state is not None and "ema_state_dict" in state and init_from is None:
             ema.load_state_dict(state["ema_state_dict"])
@@ -368,15 +357,11 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
                      best_out: Path | None = None, resume: Path | None = None,
                      progress: bool = False, log: Callable[[str], None] = print,
                      record: "dict | Sequence[dict] | None" = None, unlabelled: Sequence = ()) -> dict:
-    """Open one or several data sets (``dtsbench.datasets.base.open_dataset``), project their frames, and train.
-
-    Several data sets (e.g. two simulated benchmarks' train splits) are mixed: their training and
-    validation frames are pooled; they must share a class set. ``record`` is one dict per data set
-    (``"validation": "val"``: validate on that benchmark's own val split instead of a tail).
-    """
+    """Open one or several data sets, project their frames, and train; several are pooled (one
+    class set). ``record``: one dict per data set (``"validation": "val"``: validate on that
+    benchmark's own val split instead of a tail)."""
     from dtsbench.datasets.base import open_dataset
     from dtsbench.projection import get_view
-
     check(cfg)
     datas = [data] if isinstance(data, (str, os.PathLike)) else list(data)
     records = [record or {}] if record is None or isinstance(record, dict) else list(record)
