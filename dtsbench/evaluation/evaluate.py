@@ -199,7 +199,6 @@ def _here(agent, seqs: dict, lengths: dict, classes, scorers: list, max_frames, 
           show: bool) -> Iterator[SequenceResult]:
     """The sequences scored in this process, one after another."""
     from types import SimpleNamespace
-
     from dtsbench.runtime.progress import progress_bar
     for seq_id, seq in seqs.items():
         with progress_bar(total=lengths[seq_id], desc=f"sequence {seq_id}", unit="scan", disable=not show,

@@ -21,7 +21,6 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
     hash} of the dtsbench version, every plugin class's source file (the segmenter's, each fuser's),
     the segmenter's checkpoint (its ``path``) and every option value that names an existing file."""
     import inspect
-
     from dtsbench.segmenters.dblidarnet.checkpoint import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}
     plugins = [("segmenter", agent.segmenter)] + [(f"fuser {n}", f) for n, f in agent.fusers.items()]

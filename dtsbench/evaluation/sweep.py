@@ -53,7 +53,6 @@ def _folder(name: str) -> str:
 def _trial(config: dict) -> None:
     """One Ray Tune trial: the fuser with one setting on the recorded outputs."""
     from ray import tune
-
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.runtime.threads import one_thread_process
     one_thread_process()
@@ -153,7 +152,6 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
     except ImportError:
         raise DtsbenchError("dtsbench sweep runs its trials on Ray Tune: pip install 'dtsbench[tune]'") from None
     import logging
-
     from dtsbench.evaluation.cluster import RaySession, cluster_cpus
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)

@@ -74,15 +74,11 @@ class DistContext:
         distributed, this share's weighted cross-entropy sum over the global weight sum, times world."""
         import torch
         import torch.distributed as dist
-        import torch.nn.functional as F
+        from dtsbench.training.losses import weighted_ce, weighted_loss
         if not self.active:
-            from dtsbench.training.losses import weighted_loss
             loss = weighted_loss(logits, target, weights)
             return loss, float(loss.detach())
-        valid = target >= 0
-        t = target.clamp_min(0)
-        ce = F.cross_entropy(logits, t, reduction="none")
-        w = weights[t] * valid
+        ce, w = weighted_ce(logits, target, weights)
         sums = torch.stack([(ce.detach() * w).sum(), w.sum()]).double()
         dist.all_reduce(sums)
         denom = float(sums[1])

@@ -65,15 +65,18 @@ def conv_weight_l2(model) -> "torch.Tensor":
     return total
 
 
+def weighted_ce(logits, target, weights):
+    """(per-pixel softmax cross-entropy, per-pixel class weight, 0 where unscored)."""
+    import torch.nn.functional as F
+    t = target.clamp_min(0)
+    return F.cross_entropy(logits, t, reduction="none"), weights[t] * (target >= 0)
+
+
 def weighted_loss(logits, target, weights):
     """Weighted softmax cross-entropy, mean over the weight of the scored pixels (0 if none)."""
-    import torch.nn.functional as F
-    valid = target >= 0
-    if not bool(valid.any()):
+    if not bool((target >= 0).any()):
         return logits.sum() * 0.0
-    t = target.clamp_min(0)
-    ce = F.cross_entropy(logits, t, reduction="none")
-    w = weights[t] * valid
+    ce, w = weighted_ce(logits, target, weights)
     return (ce * w).sum() / w.sum().clamp_min(1e-12)
 
 

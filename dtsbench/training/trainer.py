@@ -27,7 +27,6 @@ def load_anchor(path, view, nc: int, norm: dict, device):
     """The frozen network of ``TrainConfig.distill`` and the per-channel map from the student's
     normalised input to its own: (model, scale, shift), input_anchor = input * scale + shift."""
     import torch
-
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     state = ckpt.load(path)
     ckpt.check_compatible(state, path, view=view, num_classes=nc)
@@ -43,7 +42,6 @@ def write_checkpoint(path: Path, model, **kw) -> None:
     """``checkpoint.save``, atomically; a write the system refuses (a full disk, no permission)
     is one OutputError line, and the file that was at ``path`` stays as it was."""
     import shutil
-
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     try:
         ckpt.save(path, model, **kw)
@@ -64,7 +62,6 @@ def random_states(rng: np.random.Generator, cuda: bool) -> dict:
     """Every random stream a step draws from: the data's numpy Generator, torch's CPU generator
     (dropout), each CUDA device's where the run is on CUDA, Python's ``random``."""
     import random
-
     import torch
     st = rng.bit_generator.state
     out = {"rng": {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
@@ -78,7 +75,6 @@ def random_states(rng: np.random.Generator, cuda: bool) -> dict:
 def set_random_states(rng: np.random.Generator, prog: dict) -> None:
     """Restore what ``random_states`` saved (the entries present)."""
     import random
-
     import torch
     if "rng" in prog:
         d = prog["rng"]
@@ -110,7 +106,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     """
     import torch
     from tqdm import tqdm
-
     from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
     from dtsbench.projection import get_view
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
@@ -232,8 +227,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             for logits, lab in example_logits(scored_model, ex, norm, device):
                 cm.update(lab, logits.argmax(1))
             iou, miou = cm.compute(), cm.miou(scored)
-            rec[f"{key}_iou"] = {classes.names[c]: (None if np.isnan(iou[c]) else round(float(iou[c]), 4))
-                                 for c in range(nc)}
+            rec[f"{key}_iou"] = {n: None if np.isnan(v) else round(float(v), 4) for n, v in zip(classes.names, iou)}
             rec[f"{key}_miou"] = None if math.isnan(miou) else round(miou, 4)
             if not math.isnan(miou):
                 scores.append(miou)
@@ -343,8 +337,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     if not history or history[-1]["step"] != step:
         log(f"stopped ({stop_reason}) at step {step}")
         checkpoint_and_validate(partial=True)
-    meta_base["stop_reason"] = stop_reason
-    meta_base["minutes"] = round((time.monotonic() - t0) / 60, 2)
+    meta_base.update(stop_reason=stop_reason, minutes=round((time.monotonic() - t0) / 60, 2))
     save_working()
     if best_out is not None and not Path(best_out).exists():
         save_best()
