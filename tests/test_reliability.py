@@ -652,11 +652,13 @@ def test_a_fault_inside_a_plugin_constructor_is_not_called_bad_options(tmp_path)
 
 
 def test_open3d_complaints_are_inside_the_one_line(tmp_path):
-    (tmp_path / "000000.ply").write_text("garbage\n")
+    # a header the dtsbench check passes and RPly refuses: RPly prints its complaint from C++
+    (tmp_path / "000000.ply").write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float128 x\n"
+                                         "end_header\n1\n")
     p = run("inspect", tmp_path)
     line = one_error_line(p)
-    assert p.stdout == ""  # RPly printed "Wrong magic number" on its own before
-    assert "RPly: Wrong magic number" in line and str(tmp_path / "000000.ply") in line
+    assert p.stdout == ""
+    assert "RPly: Unexpected token 'float128'" in line and str(tmp_path / "000000.ply") in line
 
 
 WARNING_FUSER = '''

@@ -52,6 +52,8 @@ def write_checkpoint(path: Path, model, **kw) -> None:
     try:
         ckpt.save(path, model, **kw)
         return
+    except OutputError as exc:   # the atomic writer's own line: say what happened to the old file
+        reason = str(exc).split("cannot be written: ", 1)[-1]
     except OSError as exc:
         reason = exc.strerror or str(exc) or type(exc).__name__
     except RuntimeError as exc:   # torch's own file writer reports a failed write so
