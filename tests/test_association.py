@@ -9,10 +9,19 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dtsbench.fusers import association as A
-from dtsbench.fusers.association import Associator, associate, match_points
+from dtsbench.fusers.association import Associator, associate
 from dtsbench.scan import Scan
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti" / "sequences" / "00"
+
+
+def match_points(prev_xyz, cur_xyz, *, gate=A.DEFAULT_GATE, method="projection", return_distance=False):
+    """The association's search on point arrays already in one frame: (N_cur,) indices, -1 where
+    none within ``gate``; with ``return_distance`` also the squared distances."""
+    prev_xyz = np.asarray(prev_xyz, np.float32)
+    px, py, pz = (np.ascontiguousarray(prev_xyz[:, k]) for k in range(3))
+    match, d2 = A._match(px, py, pz, np.asarray(cur_xyz, np.float32), gate, method)
+    return (match, d2) if return_distance else match
 
 
 def _rot(yaw, pitch, roll):
@@ -362,3 +371,29 @@ def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k
         d_all = np.linalg.norm(Q[mine][None] - X[rows][hit][:, None], axis=2)
         unique = (np.sort(d_all, 1)[:, 1] > np.sort(d_all, 1)[:, 0]) if mine.size > 1 else np.ones(hit.sum(), bool)
         assert np.all(j[rows][hit][unique] == mine[jj[hit][unique]])
+
+
+def test_like_bayes_associates_as_the_bayes_fuser_does_on_a_sim_sequence(tmp_path):
+    """A fuser built on ``Associator.like_bayes()`` (the README's example) gets every scan's
+    matches exactly as the Bayes fuser's own association; the plain ``Associator()`` (ego motion
+    only) does not on the same moving scene."""
+    import inspect
+
+    from dtsbench.datasets.base import open_dataset
+    from dtsbench.fusers.bayes import BayesFuser
+    from dtsbench.sim.writer import simulate
+
+    ds = open_dataset(simulate(tmp_path / "sim", sequences=1, frames=4, seed=5))
+    bayes, user, ego = BayesFuser(), Associator.like_bayes(), Associator()
+    defaults = inspect.signature(BayesFuser).parameters
+    assert [getattr(user, k) for k in ("gate", "method", "pose", "motion")] == \
+        [defaults[k].default for k in ("gate", "method", "pose", "motion")]
+    seen, step = [], bayes.associator.step
+    bayes.associator.step = lambda scan: seen.append(step(scan)) or seen[-1]
+    moved = differs = False
+    for scan, _ in ds.sequence(ds.sequences[0]):
+        bayes.update(scan, np.full((len(scan), 4), 0.25, np.float32))
+        np.testing.assert_array_equal(user.step(scan), seen[-1])
+        moved |= bool(user.last_objects and user.last_objects.moved)
+        differs |= not np.array_equal(ego.step(scan), seen[-1])
+    assert len(seen) == 4 and moved and differs

@@ -307,7 +307,7 @@ def test_coverage_auto_and_full_turn_checkpoints(tmp_path):
 
 def test_sets_no_thread_counts_and_refuses_removed_options_in_one_line(tmp_path):
     """Building and running the segmenter leaves torch's thread count as the caller set it; the
-    options it no longer has (threads, fast) are refused by the agent in one line."""
+    options it no longer has (threads, fast, adapt) are refused by the agent in one line."""
     from dtsbench.agent import build_agent
     from dtsbench.errors import PluginError
 
@@ -320,10 +320,18 @@ def test_sets_no_thread_counts_and_refuses_removed_options_in_one_line(tmp_path)
             assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
-    for opts in ({"threads": 1}, {"fast": False}):
+    for opts in ({"threads": 1}, {"fast": False}, {"adapt": "bn"}):
         with pytest.raises(PluginError) as err:
             build_agent("dblidarnet", ["none"], segmenter_opts={"weights": str(path), **opts})
         assert "\n" not in str(err.value) and next(iter(opts)) in str(err.value)
+
+
+def test_clone_gives_the_same_answer_with_its_own_runner(tmp_path):
+    seg = DBLiDARNetSegmenter(tiny_checkpoint(tmp_path / "t.pt"), backend="fast-numba")
+    twin = seg.clone()
+    assert twin._runner is not seg._runner and twin.model is seg.model
+    scan = random_scan(seed=3)
+    np.testing.assert_array_equal(twin.predict(scan), seg.predict(scan))
 
 
 def test_empty_scan(tmp_path):

@@ -37,8 +37,7 @@ def build(log) -> dict:
             times[seg] = time.perf_counter() - t0
         # the association's exact search of the points next to the sensor (rare in real scans)
         pts = ((np.random.default_rng(0).random((64, 3)) - 0.5) * 0.5).astype(np.float32)
-        for parallel in (False, True):
-            nearest_within(pts, pts + np.float32(0.01), 0.5, parallel=parallel)
+        nearest_within(pts, pts + np.float32(0.01), 0.5)
     left = uncached()
     log(f"dtsbench: kernels cached ({len(before) - len(left)} compiled in {sum(times.values()):.0f} s"
         + (f"; still uncached: {', '.join(left)}" if left else "") + ")")

@@ -5,21 +5,13 @@ For every point of scan t and every class c (``dtsbench.fusers.logodds``):
     l_t = logit(xi_t) + l_{t-1}[match] - l_0
 
 ``match`` is the point's nearest previous point within ``gate`` metres after motion compensation
-(``dtsbench.fusers.association.Associator``); a point without one starts from the prior
-(l_{t-1} = l_0). Inference is the class with the largest log odds.
-
-``update`` returns softmax(l_t) over the classes (``output="softmax"``, default): rows that sum
-to 1 like a segmenter's, whose arg-max is the class of largest log odds — the paper's inference.
-Exact ties (two classes both at the clamp bound) are broken by the current measurement.
-``output="belief"`` returns the per-class beliefs sigmoid(l_t) (each in [0, 1], rows do not sum
-to 1), ``output="logodds"`` l_t itself. ``fuser.logodds`` always holds the current l_t.
-
-With a clamp (the default), the update runs in odds, o = exp(l), as one compiled pass over the
-points: o_t = xi / (1 - xi) * o_{t-1}[match] / o_0, clipped to [exp(-clamp), exp(clamp)] — the
-same filter (exp of the log-odds update; ``tests/test_bayes_props.py`` checks them against each
-other) without a logarithm or exponential per point and class, and softmax(l_t) is o_t over its
-row sum. Unbounded (``clamp="none"``, the paper's filter) it runs in log odds with numpy, where
-odds could overflow.
+(``Associator.like_bayes``); a point without one starts from the prior (l_{t-1} = l_0).
+``update`` returns softmax(l_t) (``output="softmax"``, default: the class of largest log odds
+wins, exact ties at the clamp bound go to the current measurement), sigmoid(l_t) (``"belief"``)
+or l_t (``"logodds"``); ``fuser.logodds`` holds l_t. With a clamp (the default) the update runs
+in odds, o = exp(l), as one compiled pass: o_t = xi / (1 - xi) * o_{t-1}[match] / o_0 clipped to
+[exp(-clamp), exp(clamp)], softmax(l_t) being o_t over its row sum; unbounded (``clamp="none"``,
+the paper's filter) it runs in log odds with numpy, where odds could overflow.
 """
 from __future__ import annotations
 
@@ -44,11 +36,10 @@ _ODDS_MAX_CLAMP = 30.0  # largest clamp run in odds (float32 odds stay far from 
 def _odds_step(prev, match, xi, inv_o0, o_lo, o_hi, eps, tie, out, scores):
     """One filter step of every point in odds. ``prev`` and ``out`` are (N+1, C): row 0 holds the
     prior's odds (where a point without a match starts), row 1 + i point i's odds. ``scores``
-    gets softmax(l_t) = o_t * (1 + tie * xi) / row sum (the tie factor only breaks exact ties,
-    as exp(tie * xi) would). NaN probabilities count as 0.5, as ``logodds.logit`` does."""
+    gets softmax(l_t) = o_t * (1 + tie * xi) / row sum (the tie factor only breaks exact ties).
+    NaN probabilities count as 0.5, as ``logodds.logit`` does."""
     n, c = xi.shape
-    e0 = eps
-    e1 = 1.0 - eps
+    e0, e1 = eps, 1.0 - eps
     for k in range(c):
         out[0, k] = prev[0, k]
     for i in prange(n):
@@ -71,20 +62,15 @@ def _odds_step(prev, match, xi, inv_o0, o_lo, o_hi, eps, tie, out, scores):
 class BayesFuser:
     """Binary Bayes filters (one per point and class) carried through data association.
 
-    prior   "uniform" (default: 1/C per class, so a measurement of 1/C leaves the belief where it
-            was), one probability for every class, or one per class ("0.7,0.1,0.1,0.1").
-    gate    metres; nearest-neighbour matches farther than this are dropped (default 0.5).
-    clamp   |log odds| bound, or "none" for unbounded as in the paper (default 3: a belief at
-            the bound is overturned by one or two confident contrary measurements).
-    eps     probabilities are clipped to [eps, 1 - eps] before the logit (default 0.05: one
-            measurement is worth at most 2.94 in log odds).
-    motion  "object" (default: ego-motion plus each moving object's own rigid motion, as the
-            paper's point-wise motion does) or "ego" (the scans' relative pose only; faster).
-    pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp".
-    method  association search: "projection" (default; the compiled exact grid search), "fast"
-            (the same without proofs: the exact nearest neighbour for 99.7 % of points) or
-            "kdtree" (scipy, exact); see ``dtsbench.fusers.association``.
-    output  "softmax" (default), "belief" or "logodds": what ``update`` returns.
+    prior   "uniform" (default: 1/C per class), one probability for every class, or one per class
+    gate    metres; matches farther than this are dropped (default 0.5)
+    clamp   |log odds| bound, or "none" for unbounded as in the paper (default 3)
+    eps     probabilities are clipped to [eps, 1 - eps] before the logit (default 0.05)
+    motion  "object" (default: ego-motion plus each moving object's own rigid motion) or "ego"
+    pose    "auto" (data poses; ICP where every pose is the identity), "data" or "icp"
+    method  association search: "projection" (default, exact), "fast" or "kdtree"
+    output  "softmax" (default), "belief" or "logodds": what ``update`` returns
+    docs/fusers.md ("Defaults") says why each default.
     """
 
     name = "bayes"
@@ -100,8 +86,8 @@ class BayesFuser:
         if output not in OUTPUTS:
             raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, got {output!r}")
         self.output = output
-        self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
-                                     pose=pose, method=method)
+        self.associator = Associator.like_bayes(gate=as_float(gate, "gate", positive=True),
+                                                motion=motion, pose=pose, method=method)
         if not isinstance(self.prior, str):  # a bad probability fails now, not at the first scan
             lo.prior_logodds(self.prior, np.size(self.prior))
         self.reset()
@@ -123,10 +109,6 @@ class BayesFuser:
             self._logodds = np.log(self._odds[1:])
         return self._logodds
 
-    @property
-    def _in_odds(self) -> bool:
-        return self.clamp is not None and self.clamp <= _ODDS_MAX_CLAMP
-
     def update(self, scan: Scan, probs: np.ndarray) -> np.ndarray:
         xi = check_probs(scan, probs)
         n, c = xi.shape
@@ -136,7 +118,7 @@ class BayesFuser:
             self._l0 = lo.prior_logodds(self.prior, c).astype(np.float32)
         l0 = self._l0
         match = self.associator.step(scan)
-        if self._in_odds:
+        if self.clamp is not None and self.clamp <= _ODDS_MAX_CLAMP:
             return self._update_odds(match, xi)
         if self._logodds is None:
             l_prev = np.broadcast_to(l0, (n, c))
@@ -153,8 +135,7 @@ class BayesFuser:
         if prev is None:  # first scan: every point starts from the prior (match is all -1)
             prev = np.exp(self._l0.astype(np.float64)).astype(np.float32)[None, :]
             match = np.full(n, -1, np.int64)
-        out = np.empty((n + 1, c), np.float32)
-        scores = np.empty((n, c), np.float32)
+        out, scores = np.empty((n + 1, c), np.float32), np.empty((n, c), np.float32)
         inv_o0 = np.exp(-self._l0.astype(np.float64))
         _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), np.ascontiguousarray(xi),
                    inv_o0, math.exp(-self.clamp), math.exp(self.clamp), float(self.eps),
@@ -163,8 +144,7 @@ class BayesFuser:
         if self.output == "logodds":
             return self.logodds.copy()
         if self.output == "belief":
-            o = out[1:]
-            return o / (np.float32(1.0) + o)
+            return out[1:] / (np.float32(1.0) + out[1:])
         return scores
 
     def _scores(self, l_t: np.ndarray, xi: np.ndarray) -> np.ndarray:

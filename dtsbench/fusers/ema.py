@@ -1,8 +1,6 @@
-"""Exponential moving average of class probabilities through the data association.
-
-p_t = alpha * probs_t + (1 - alpha) * p_{t-1}[match] for a matched point, probs_t for a point
-without a match; rows stay probability distributions. A simple baseline against the Bayes
-filter: bounded memory by construction (an old measurement's weight decays as (1 - alpha)^age).
+"""Exponential moving average of class probabilities through the data association (a baseline
+against the Bayes filter): p_t = alpha * probs_t + (1 - alpha) * p_{t-1}[match] for a matched
+point, probs_t for one without a match.
 """
 from __future__ import annotations
 
@@ -19,8 +17,7 @@ class EMAFuser:
     """Exponential moving average of probabilities along each point's chain of matches.
 
     alpha   weight of the current scan's probabilities, in (0, 1] (default 0.5; 1 = no fusion).
-    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``; motion
-            "object" by default there and here, so that the fusers compare on one association).
+    gate, motion, pose, method: the Bayes fuser's association (``Associator.like_bayes``).
     """
 
     name = "ema"
@@ -30,8 +27,8 @@ class EMAFuser:
         self.alpha = as_float(alpha, "alpha", positive=True)
         if self.alpha > 1:
             raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
-        self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
-                                     pose=pose, method=method)
+        self.associator = Associator.like_bayes(gate=as_float(gate, "gate", positive=True),
+                                                motion=motion, pose=pose, method=method)
         self.reset()
 
     def reset(self) -> None:

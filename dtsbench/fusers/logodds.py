@@ -1,15 +1,10 @@
 """The binary Bayes filter with a static state, in log odds, as pure functions.
 
-The paper's update for one point and one class c (its equation for l_t):
-
-    l_t = logit(xi_t) + l_{t-1} - l_0
-
-with xi_t the segmenter's probability of c at this point, l_{t-1} the belief carried over from
-the associated point of the previous scan and l_0 = logit(prior). A point with no
-correspondence starts from the prior (l_{t-1} = l_0), so its first belief is logit(xi_t).
+The paper's update for one point and class c is l_t = logit(xi_t) + l_{t-1} - l_0: xi_t the
+segmenter's probability of c, l_{t-1} the belief carried over from the associated point of the
+previous scan (l_0 for a point without one) and l_0 = logit(prior).
 Probabilities are clipped to [eps, 1 - eps] before the logit so that 0 and 1 stay finite, and
-the log odds may be clamped to [-clamp, clamp] (occupancy-mapping style) so that a belief built
-over many scans can still be overturned.
+the log odds may be clamped to [-clamp, clamp] so that a long-held belief can be overturned.
 """
 from __future__ import annotations
 
@@ -18,20 +13,13 @@ from typing import Sequence
 import numpy as np
 
 DEFAULT_EPS = 0.05
-"""Probability clipping: one measurement moves the log odds by at most logit(0.95) = 2.94. A
-segmenter that outputs exactly 0 / 1 (the projection baseline does for half its points) would
-otherwise write +-9.2 (eps 1e-4) per scan, and one wrong scan would outweigh several right ones.
-On sim-v2 / projection (first 50 scans of each test sequence, motion="object", clamp 3): eps
-0.05 gives mIoU 61.3 against 58.7 with eps 1e-4. See README "Bayes filter defaults"."""
+"""Probability clipping: one measurement moves the log odds by at most logit(0.95) = 2.94, so one
+exactly 0 / 1 output cannot outweigh several others (docs/fusers.md, "Defaults")."""
 
 DEFAULT_CLAMP = 3.0
-"""Log-odds bound (|l| <= 3, belief in [0.047, 0.953]), as occupancy mapping bounds its cells:
-a belief at the bound is overturned by one or two confident contrary measurements, so an error
-that the data association carries over (a point matched to the wrong object) does not persist.
-sim-v2 test, motion="object", eps 0.05, mIoU gain over no fusion for clamp 3 / 5 / 7 / 10:
-projection baseline +5.5 / +3.3 / +1.5 / -0.6, DBLiDARNet (intermediate checkpoint) +3.8 / +4.7 /
-+5.1 / +5.7. 3 has the best worst case and the best sum; a well-calibrated network gains more
-with a larger bound (``clamp=10``). See README "Bayes filter defaults"."""
+"""Log-odds bound (|l| <= 3, belief in [0.047, 0.953]), as occupancy mapping bounds its cells: a
+belief at the bound is overturned by one or two confident contrary measurements, so an error
+the data association carries over does not persist (docs/fusers.md, "Defaults")."""
 
 
 def logit(p: np.ndarray, eps: float = DEFAULT_EPS) -> np.ndarray:
@@ -45,13 +33,11 @@ def logit(p: np.ndarray, eps: float = DEFAULT_EPS) -> np.ndarray:
 
 def sigmoid(l: np.ndarray) -> np.ndarray:
     """The belief 1 / (1 + exp(-l)) of log odds ``l`` (stable for large |l|)."""
-    l = np.asarray(l)
-    return 0.5 * (1.0 + np.tanh(0.5 * l))
+    return 0.5 * (1.0 + np.tanh(0.5 * np.asarray(l)))
 
 
 def prior_logodds(prior: "str | float | Sequence[float]", num_classes: int) -> np.ndarray:
-    """(C,) log odds l_0 of a prior given as "uniform" (1/C per class), one probability for
-    every class, or one probability per class."""
+    """(C,) log odds l_0 of a prior: "uniform" (1/C per class), one probability, or one per class."""
     if isinstance(prior, str):
         if prior != "uniform":
             raise ValueError(f"prior must be 'uniform', a probability or one per class, got {prior!r}")
@@ -67,13 +53,10 @@ def prior_logodds(prior: "str | float | Sequence[float]", num_classes: int) -> n
     return np.log(p) - np.log1p(-p)
 
 
-def update(
-    l_prev: np.ndarray, xi: np.ndarray, l0: np.ndarray, *, eps: float = DEFAULT_EPS,
-    clamp: float | None = DEFAULT_CLAMP,
-) -> np.ndarray:
-    """One filter step: logit(xi) + l_prev - l0, clamped to [-clamp, clamp] (None: unbounded).
-
-    Shapes broadcast: (N, C) measurements, (N, C) previous log odds, (C,) prior log odds."""
+def update(l_prev: np.ndarray, xi: np.ndarray, l0: np.ndarray, *, eps: float = DEFAULT_EPS,
+           clamp: float | None = DEFAULT_CLAMP) -> np.ndarray:
+    """One filter step: logit(xi) + l_prev - l0, clamped to [-clamp, clamp] (None: unbounded);
+    shapes broadcast: (N, C) measurements, (N, C) previous log odds, (C,) prior log odds."""
     l = logit(xi, eps) + l_prev - l0
     if clamp is not None:
         np.clip(l, -clamp, clamp, out=l)

@@ -11,9 +11,6 @@ class NoFuser:
 
     name = "none"
 
-    def __init__(self) -> None:
-        pass
-
     def reset(self) -> None:
         pass
 

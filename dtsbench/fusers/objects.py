@@ -1,29 +1,11 @@
 """Per-object motion compensation: move each moving object of the previous scan to where it is now.
 
-Ego-motion alone aligns the static world; a car at 10 m/s is still a metre off in the next
-10 Hz scan, so its points would match background (or nothing) there. ``compensate_objects``
-takes the previous scan already in the current frame (ego-compensated) and the current scan:
-
-1. drops the ground (points less than ``ground_clearance`` above the lowest point of their
-   2 m bird's-eye cell, over both scans);
-2. clusters the remaining points of both scans together by connected components of a
-   bird's-eye occupancy grid (``cell`` metres, 8-connected): an object's previous and current
-   positions overlap or touch, so they fall in one cluster;
-3. for every object-sized cluster (both scans have ``min_points``, extent at most
-   ``max_extent``) fits a planar rigid motion (yaw + x, y shift, plus a z shift) of its
-   previous points onto its current points by ICP (nearest neighbours + Kabsch, from the
-   centroid shift);
-4. keeps the fit where it explains the cluster much better than no motion (mean residual
-   below ``improvement`` x the ego-only residual, and a shift over ``min_shift``) and moves
-   that cluster's previous points by it (all points over the cluster's cells, the low ones that
-   step 1 dropped included).
-
-Vectorised over points and clusters: one ICP for all clusters at once (``fit_cluster_motions``),
-its nearest neighbours searched exactly within each cluster in per-cluster dense grids
-(``_ClusterGrid``, numba) and its Kabsch steps in closed form; the ground pass, the point moves
-and the per-cluster sums are compiled loops (numba caches them on disk). On the real KITTI pairs
-of ``../shared/data`` this gives the same moved points as a cKDTree / SVD implementation to
-3e-14 m in about half its time (``scripts/bench_association.py``, row motion=object).
+Ego-motion aligns the static world, but a car at 10 m/s is a metre off in the next 10 Hz scan.
+``compensate_objects`` drops the ground, clusters the non-ground points of both scans on a
+bird's-eye occupancy grid (an object's two positions touch), fits a planar rigid motion by ICP
+to every object-sized cluster (all at once: nearest neighbours exactly in per-cluster dense grids,
+``_ClusterGrid``, Kabsch steps in closed form) and moves a cluster's previous points where the
+fit explains it much better than no motion.
 """
 from __future__ import annotations
 
@@ -40,12 +22,10 @@ class ObjectMotion:
     """What ``compensate_objects`` found: per moved cluster, its previous-point indices and 4x4."""
 
     moved: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
-    clusters: int = 0
 
 
 MAX_HEIGHT = 50.0
-"""Metres: a cluster whose points span more height than this is no moving object (and its
-per-cluster grid would not fit in memory)."""
+"""Metres: a cluster taller than this is no moving object (and its grid would not fit in memory)."""
 
 GRID_CELL = 0.3
 """Metres: cell size of the per-cluster grids that the ICP's nearest-neighbour searches use."""
@@ -56,8 +36,7 @@ def _grid_build(Q, q_cid, k, cell):
     """Every cluster's current points counting-sorted into its own dense 3-D grid of ``cell``
     metres over its bounding box: (lo (k, 3), dims (k, 3), base (k,), start, order)."""
     n = Q.shape[0]
-    lo = np.full((k, 3), np.inf)
-    hi = np.full((k, 3), -np.inf)
+    lo, hi = np.full((k, 3), np.inf), np.full((k, 3), -np.inf)
     for i in range(n):
         c = q_cid[i]
         for a in range(3):
@@ -66,15 +45,13 @@ def _grid_build(Q, q_cid, k, cell):
                 lo[c, a] = v
             if v > hi[c, a]:
                 hi[c, a] = v
-    dims = np.zeros((k, 3), np.int64)
-    base = np.zeros(k + 1, np.int64)
+    dims, base = np.zeros((k, 3), np.int64), np.zeros(k + 1, np.int64)
     for c in range(k):
         if lo[c, 0] <= hi[c, 0]:
             for a in range(3):
                 dims[c, a] = int((hi[c, a] - lo[c, a]) / cell) + 1
         base[c + 1] = base[c] + dims[c, 0] * dims[c, 1] * dims[c, 2]
-    key = np.empty(n, np.int64)
-    start = np.zeros(base[k] + 1, np.int64)
+    key, start = np.empty(n, np.int64), np.zeros(base[k] + 1, np.int64)
     for i in range(n):
         c = q_cid[i]
         ix = min(int((Q[i, 0] - lo[c, 0]) / cell), dims[c, 0] - 1)
@@ -84,8 +61,7 @@ def _grid_build(Q, q_cid, k, cell):
         start[key[i] + 1] += 1
     for t in range(base[k]):
         start[t + 1] += start[t]
-    fill = start[:-1].copy()
-    order = np.empty(n, np.int64)
+    fill, order = start[:-1].copy(), np.empty(n, np.int64)
     for i in range(n):
         t = fill[key[i]]
         fill[key[i]] = t + 1
@@ -96,32 +72,22 @@ def _grid_build(Q, q_cid, k, cell):
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _grid_nearest(X, ids, bound, Q, lo, dims, base, start, order, cell, dist, index):
     """For every row of X its nearest Q point of cluster ids[row] at distance < bound: the
-    distance (inf if none) and the Q index (len(Q) if none); ties go to the lowest index.
-
-    Shells of cells (Chebyshev radius 0, 1, ...) around the query's cell, each clipped to the
-    cluster's grid; after shell s every unvisited point is at least (s + m) * cell away, m the
-    query's smallest distance to its own cell's faces (in cells), which ends the search."""
+    distance (inf if none) and the Q index (len(Q) if none), ties to the lowest index, over shells
+    of cells (Chebyshev radius s) around the query's cell, clipped to the cluster's grid; after
+    shell s every unvisited point is (s + m) * cell away or more, m the query's smallest distance
+    to its own cell's faces (in cells), which ends the search."""
     n_q = Q.shape[0]
     for r in prange(X.shape[0]):
         c = ids[r]
-        x = X[r, 0]
-        y = X[r, 1]
-        z = X[r, 2]
-        best = bound * bound
-        bi = -1
-        dist[r] = np.inf
-        index[r] = n_q
-        nx = dims[c, 0]
-        ny = dims[c, 1]
-        nz = dims[c, 2]
+        x, y, z = X[r, 0], X[r, 1], X[r, 2]
+        best, bi, dist[r], index[r] = bound * bound, -1, np.inf, n_q
+        nx, ny, nz = dims[c, 0], dims[c, 1], dims[c, 2]
         if nx == 0 or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             continue  # a cluster without points, or a query that is not a point
         u = min(max((x - lo[c, 0]) / cell, -1e9), 1e9)
         v = min(max((y - lo[c, 1]) / cell, -1e9), 1e9)
         w = min(max((z - lo[c, 2]) / cell, -1e9), 1e9)
-        ix = int(math.floor(u))
-        iy = int(math.floor(v))
-        iz = int(math.floor(w))
+        ix, iy, iz = int(math.floor(u)), int(math.floor(v)), int(math.floor(w))
         m = min(max(min(u - ix, 1.0 - (u - ix), v - iy, 1.0 - (v - iy), w - iz, 1.0 - (w - iz)), 0.0), 0.5)
         # beyond this shell radius no cell of the grid is left
         last = max(abs(ix) + nx, abs(iy) + ny, abs(iz) + nz)
@@ -132,34 +98,26 @@ def _grid_nearest(X, ids, bound, Q, lo, dims, base, start, order, cell, dist, in
                 for b in range(max(iy - s, 0), min(iy + s, ny - 1) + 1):
                     eb = ea or b == iy - s or b == iy + s
                     if eb:
-                        z0 = max(iz - s, 0)
-                        z1 = min(iz + s, nz - 1)
-                        step = 1
+                        z0, z1, step = max(iz - s, 0), min(iz + s, nz - 1), 1
                     else:  # only the top and bottom cells of this column lie on the shell
-                        z0 = iz - s
-                        z1 = iz + s
-                        step = 2 * s
+                        z0, z1, step = iz - s, iz + s, 2 * s
                     g = z0
                     while g <= z1:
                         if 0 <= g < nz:
                             cc = base[c] + (a * ny + b) * nz + g
                             for t in range(start[cc], start[cc + 1]):
                                 j = order[t]
-                                dx = x - Q[j, 0]
-                                dy = y - Q[j, 1]
-                                dz = z - Q[j, 2]
+                                dx, dy, dz = x - Q[j, 0], y - Q[j, 1], z - Q[j, 2]
                                 d2 = dx * dx + dy * dy + dz * dz
                                 if d2 < best or (d2 == best and bi >= 0 and j < bi):
-                                    best = d2
-                                    bi = j
+                                    best, bi = d2, j
                         g += step
             reach = (s + m) * cell
             if reach >= bound or (bi >= 0 and reach * reach > best) or s >= last:
                 break
             s += 1
         if bi >= 0:
-            dist[r] = math.sqrt(best)
-            index[r] = bi
+            dist[r], index[r] = math.sqrt(best), bi
 
 
 class _ClusterGrid:
@@ -186,15 +144,12 @@ class _ClusterGrid:
 def _ground_mask_kernel(xyz, clearance, cell, extent, out):
     """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance,
     for the rows (x, y, z) of ``xyz``."""
-    n = int(2 * extent / cell)
-    m = xyz.shape[0]
-    key = np.empty(m, np.int64)
-    low = np.full(n * n, np.inf, np.float32)
+    n, m = int(2 * extent / cell), xyz.shape[0]
+    key, low = np.empty(m, np.int64), np.full(n * n, np.inf, np.float32)
     for i in range(m):
         ix = min(max(int((xyz[i, 0] + extent) / cell), 0), n - 1)
         iy = min(max(int((xyz[i, 1] + extent) / cell), 0), n - 1)
-        k = ix * n + iy
-        key[i] = k
+        key[i] = k = ix * n + iy
         zf = np.float32(xyz[i, 2])
         if zf < low[k]:
             low[k] = zf
@@ -203,27 +158,20 @@ def _ground_mask_kernel(xyz, clearance, cell, extent, out):
         out[i] = xyz[i, 2] < low[key[i]] + c32
 
 
-def _ground_mask(xyz: np.ndarray, clearance: float, cell: float = 2.0,
-                 extent: float = 100.0) -> np.ndarray:
+def _ground_mask(xyz: np.ndarray, clearance: float, cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
     """Points (rows of the (N, 3) float64 ``xyz``) less than ``clearance`` above the lowest point
     of their 2 m bird's-eye cell."""
     out = np.empty(xyz.shape[0], np.bool_)
-    _ground_mask_kernel(np.ascontiguousarray(xyz, np.float64), float(clearance), float(cell),
-                        float(extent), out)
+    _ground_mask_kernel(np.ascontiguousarray(xyz, np.float64), float(clearance), float(cell), float(extent), out)
     return out
 
 
 @nb.njit(cache=True, nogil=True)
 def _kabsch_2d(P, Q, cid, k):
     """(k, 4, 4) rigid motions (yaw about z, x/y/z shift), the one of cluster c minimising
-    |R P + t - Q| over the paired rows of ``cid == c`` (identity where a cluster has none).
-
-    In the plane the best rotation has the closed form yaw = atan2(H01 - H10, H00 + H11), H the
-    cross-covariance sum of (p - mean p)(q - mean q)^T (what the SVD of Kabsch's method gives,
-    without reflections)."""
-    cnt = np.zeros(k, np.int64)
-    cp = np.zeros((k, 3))
-    cq = np.zeros((k, 3))
+    |R P + t - Q| over the paired rows of ``cid == c`` (identity where a cluster has none): in
+    the plane Kabsch's rotation is yaw = atan2(H01 - H10, H00 + H11), H the cross-covariance."""
+    cnt, cp, cq = np.zeros(k, np.int64), np.zeros((k, 3)), np.zeros((k, 3))
     for i in range(cid.shape[0]):
         c = cid[i]
         cnt[c] += 1
@@ -238,10 +186,8 @@ def _kabsch_2d(P, Q, cid, k):
     H = np.zeros((k, 4))
     for i in range(cid.shape[0]):
         c = cid[i]
-        a0 = P[i, 0] - cp[c, 0]
-        a1 = P[i, 1] - cp[c, 1]
-        b0 = Q[i, 0] - cq[c, 0]
-        b1 = Q[i, 1] - cq[c, 1]
+        a0, a1 = P[i, 0] - cp[c, 0], P[i, 1] - cp[c, 1]
+        b0, b1 = Q[i, 0] - cq[c, 0], Q[i, 1] - cq[c, 1]
         H[c, 0] += a0 * b0
         H[c, 1] += a0 * b1
         H[c, 2] += a1 * b0
@@ -253,12 +199,8 @@ def _kabsch_2d(P, Q, cid, k):
         if cnt[c] == 0:
             continue
         yaw = math.atan2(H[c, 1] - H[c, 2], H[c, 0] + H[c, 3])
-        co = math.cos(yaw)
-        si = math.sin(yaw)
-        T[c, 0, 0] = co
-        T[c, 0, 1] = -si
-        T[c, 1, 0] = si
-        T[c, 1, 1] = co
+        co, si = math.cos(yaw), math.sin(yaw)
+        T[c, 0, 0], T[c, 0, 1], T[c, 1, 0], T[c, 1, 1] = co, -si, si, co
         T[c, 0, 3] = cq[c, 0] - (co * cp[c, 0] - si * cp[c, 1])
         T[c, 1, 3] = cq[c, 1] - (si * cp[c, 0] + co * cp[c, 1])
         T[c, 2, 3] = cq[c, 2] - cp[c, 2]
@@ -271,9 +213,7 @@ def _apply_each(T, P, cid):
     out = np.empty((P.shape[0], 3))
     for i in range(P.shape[0]):
         c = cid[i]
-        x = P[i, 0]
-        y = P[i, 1]
-        z = P[i, 2]
+        x, y, z = P[i, 0], P[i, 1], P[i, 2]
         for a in range(3):
             out[i, a] = T[c, a, 0] * x + T[c, a, 1] * y + T[c, a, 2] * z + T[c, a, 3]
     return out
@@ -283,15 +223,11 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
                         k: int, iterations: int = 10, max_distance: float = 2.0,
                         static_residual: float = 0.05, max_points: int = 256,
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ICP of every cluster's previous points onto its current points, all clusters at once:
-    ((k, 4, 4) motions, residual before, residual after), residuals as the mean
-    nearest-neighbour distance truncated at 1 m (a median would miss an object sliding along
-    itself, whose long faces still overlap). Rows of P and Q belong to cluster ``p_cid`` /
-    ``q_cid`` (0..k-1, each cluster's rows contiguous in P); every nearest neighbour is searched
-    among the current points of the same cluster only (``_ClusterGrid``).
-    A cluster already within ``static_residual`` without motion is not fitted (identity); at
-    most ``max_points`` evenly spaced points of each cluster's P take part. Each cluster starts
-    from its centroid shift (x, y) and stops when its step moves less than 1 mm."""
+    """ICP of every cluster's previous points onto its current points, all at once (rows of P, Q in
+    clusters ``p_cid`` / ``q_cid`` 0..k-1, each contiguous in P): ((k, 4, 4) motions, residual before,
+    residual after), a residual being the mean distance to the cluster's nearest current point,
+    truncated at 1 m. A cluster within ``static_residual`` unmoved is not fitted; at most ``max_points``
+    evenly spaced points take part; each starts from its centroid shift and stops at a step < 1 mm."""
     # at most max_points evenly spaced rows of each cluster's P
     cnt = np.bincount(p_cid, minlength=k)
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -341,12 +277,8 @@ def compensate_objects(
 
     Both inputs (N, 3) in the current sensor frame (the previous scan ego-compensated)."""
     from scipy import ndimage
-
-    prev_xyz = np.asarray(prev_xyz, dtype=np.float64)
-    cur_xyz = np.asarray(cur_xyz, dtype=np.float64)
-    out = prev_xyz.copy()
-    info = ObjectMotion()
-    n_prev = prev_xyz.shape[0]
+    prev_xyz, cur_xyz = np.asarray(prev_xyz, dtype=np.float64), np.asarray(cur_xyz, dtype=np.float64)
+    out, info, n_prev = prev_xyz.copy(), ObjectMotion(), prev_xyz.shape[0]
     if n_prev == 0 or cur_xyz.shape[0] == 0:
         return out, info
     both = np.concatenate([prev_xyz, cur_xyz])
@@ -359,7 +291,6 @@ def compensate_objects(
     occ = np.zeros((n, n), dtype=bool)
     occ[ix[keep], iy[keep]] = True
     comp, n_comp = ndimage.label(occ, structure=np.ones((3, 3), dtype=bool))
-    info.clusters = int(n_comp)
     if n_comp == 0:
         return out, info
     comp_all = np.where(inside, comp[ix, iy], 0)  # the cluster under each point, ground included
@@ -375,8 +306,7 @@ def compensate_objects(
     if ok.any():   # nothing that moves is taller than MAX_HEIGHT (and a taller grid would not fit memory)
         z = both[:, 2]
         sel = np.flatnonzero(ok[label])
-        zlo = np.full(n_comp + 1, np.inf)
-        zhi = np.full(n_comp + 1, -np.inf)
+        zlo, zhi = np.full(n_comp + 1, np.inf), np.full(n_comp + 1, -np.inf)
         np.minimum.at(zlo, label[sel], z[sel])
         np.maximum.at(zhi, label[sel], z[sel])
         ok &= (zhi - zlo) <= MAX_HEIGHT
@@ -389,10 +319,8 @@ def compensate_objects(
     ip = np.flatnonzero(ok[lab_prev])
     ip = ip[np.argsort(lab_prev[ip], kind="stable")]
     ic = np.flatnonzero(ok[lab_cur])
-    T, before, after = fit_cluster_motions(prev_xyz[ip], number[lab_prev[ip]], cur_xyz[ic],
-                                           number[lab_cur[ic]], candidates.size)
-    k = candidates.size
-    p_cid = number[lab_prev[ip]]
+    k, p_cid = candidates.size, number[lab_prev[ip]]
+    T, before, after = fit_cluster_motions(prev_xyz[ip], p_cid, cur_xyz[ic], number[lab_cur[ic]], k)
     centre = np.stack([np.bincount(p_cid, prev_xyz[ip, j], k) for j in range(3)], 1) \
         / np.maximum(np.bincount(p_cid, minlength=k), 1)[:, None]
     moved_centre = np.einsum("kij,kj->ki", T[:, :3, :3], centre) + T[:, :3, 3]
@@ -405,8 +333,8 @@ def compensate_objects(
     pts = np.flatnonzero((cl_prev >= 0) & moving[np.maximum(cl_prev, 0)])
     out[pts] = _apply_each(T, prev_xyz[pts], cl_prev[pts])
     order = np.argsort(cl_prev[pts], kind="stable")
-    bounds = np.searchsorted(cl_prev[pts][order], np.flatnonzero(moving), side="left")
-    ends = np.searchsorted(cl_prev[pts][order], np.flatnonzero(moving), side="right")
-    for c, a, b in zip(np.flatnonzero(moving), bounds, ends):
-        info.moved.append((pts[order[a:b]], T[c]))
+    movers = np.flatnonzero(moving)
+    bounds = np.searchsorted(cl_prev[pts][order], movers, side="left")
+    ends = np.searchsorted(cl_prev[pts][order], movers, side="right")
+    info.moved = [(pts[order[a:b]], T[c]) for c, a, b in zip(movers, bounds, ends)]
     return out, info

@@ -1,9 +1,6 @@
-"""Majority vote over the last k associated labels: a simple temporal fuser to compare against.
-
-Each point carries a (k,) history of arg-max labels through the data association (the newest
-first; -1 where the chain of matches is shorter than k). ``update`` returns, per class, its share
-of the votes, with the current measurement added at half a vote's weight so that ties go to the
-class the segmenter prefers now; rows sum to 1.
+"""Majority vote over the last k associated labels (a simple fuser to compare against): each point
+carries its newest-first (k,) arg-max history (-1 past the chain of matches); ``update`` returns
+each class's share of the votes, the current measurement at half a vote so that ties go to it.
 """
 from __future__ import annotations
 
@@ -20,8 +17,7 @@ class MajorityVoteFuser:
     """Majority of the last ``k`` labels along each point's chain of matches.
 
     k       votes kept per point, the current scan's included (default 5).
-    gate, motion, pose, method: as for the Bayes fuser (``dtsbench.fusers.bayes``; motion
-            "object" by default there and here, so that the fusers compare on one association).
+    gate, motion, pose, method: the Bayes fuser's association (``Associator.like_bayes``).
     """
 
     name = "vote"
@@ -29,8 +25,8 @@ class MajorityVoteFuser:
     def __init__(self, k: Any = 5, gate: Any = DEFAULT_GATE, motion: str = "object",
                  pose: str = "auto", method: str = "projection"):
         self.k = as_int(k, "k")
-        self.associator = Associator(gate=as_float(gate, "gate", positive=True), motion=motion,
-                                     pose=pose, method=method)
+        self.associator = Associator.like_bayes(gate=as_float(gate, "gate", positive=True),
+                                                motion=motion, pose=pose, method=method)
         self.reset()
 
     def reset(self) -> None:

@@ -1,7 +1,4 @@
-"""Segmenters: a scan in, per-point class probabilities out (see ``base.Segmenter``).
-
-- ``base``: the Segmenter protocol
-- ``oracle``: the ground truth as one-hot probabilities (a diagnostic)
-- ``dblidarnet``: the paper's network, its checkpoints and its CPU runners
-- ``projection``: the training-free baseline from range-image geometry and object sizes
+"""Segmenters: a scan in, per-point class probabilities out: the protocol (``base``), the ground
+truth as a diagnostic (``oracle``), the paper's network (``dblidarnet``) and the training-free
+baseline (``projection``).
 """

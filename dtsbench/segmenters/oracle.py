@@ -1,14 +1,8 @@
 """The ``oracle`` segmenter: the ground truth as one-hot probabilities (a diagnostic, not a method).
 
-It checks the pipeline end to end with a known answer (IoU 1.0 on every class present) and
-shows what a fuser or the streaming clock alone costs. It is the only component the evaluation
-loop hands ground truth to: the loop calls ``observe_ground_truth(labels)`` just before
-``predict(scan)`` because ``needs_ground_truth`` is True. Every report marks it "(diagnostic)".
-
-Points whose ground truth is IGNORE, and every point of a scan without ground truth, get the
-uniform distribution (the oracle knows nothing there; their arg-max is class 0). Ignored points
-are not scored, so this does not change any IoU, but a fuser downstream sees "no information"
-rather than a confident background.
+It checks the pipeline with a known answer; reports mark it "(diagnostic)". With
+``needs_ground_truth`` the loop calls ``observe_ground_truth(labels)`` just before ``predict(scan)``.
+IGNORE points, and every point of a scan without ground truth, get the uniform distribution.
 """
 from __future__ import annotations
 
@@ -32,25 +26,20 @@ class OracleSegmenter:
 
     def __init__(self, classes: str | None = None):
         self.classes: ClassSet | None = None if classes is None else get_class_set(str(classes))
-        self._labels: np.ndarray | None = None
-        self._seen = False
+        self.reset()
 
     def reset(self) -> None:
-        self._labels = None
-        self._seen = False
+        self._labels, self._seen = None, False
 
     def observe_ground_truth(self, labels: np.ndarray | None) -> None:
-        self._labels = None if labels is None else np.asarray(labels)
-        self._seen = True
+        self._labels, self._seen = None if labels is None else np.asarray(labels), True
 
     def predict(self, scan: Scan) -> np.ndarray:
         if self.classes is None:
             raise PluginError("segmenter 'oracle': no class set; give classes=NAME or run it through dtsbench.evaluate")
         if not self._seen:
-            raise PluginError(
-                "segmenter 'oracle': predict() without observe_ground_truth(); "
-                "the oracle needs the loop to hand it each scan's ground truth"
-            )
+            raise PluginError("segmenter 'oracle': predict() without observe_ground_truth(); "
+                              "the oracle needs the loop to hand it each scan's ground truth")
         labels, self._labels, self._seen = self._labels, None, False
         n, c = len(scan), self.classes.num_classes
         if labels is None:

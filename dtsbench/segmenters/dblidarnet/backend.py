@@ -1,14 +1,10 @@
 """``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine.
 
-On first use the segmenter times its CPU backends side by side (``fast`` and, with numba,
-``fast-numba``; the plain module, never the fastest, is not timed; ``speed.compare_backends``,
-batch 1 at the size it runs on, alternated calls, medians) and keeps the fastest; the winner is
-remembered in ``$XDG_CACHE_HOME/dtsbench/backends.json`` (default ``~/.cache``;
-``DTSBENCH_CACHE_DIR`` overrides) under a key naming the machine (CPU model, usable cores),
-torch's version and thread count (chosen again for another count) and the input size, so that
-later runs reuse it without timing again. Every backend gives the plain module's outputs to
-float32 rounding, so the choice changes speed, not results beyond rounding. The timing is
-announced in one line; it takes a few seconds.
+On first use the segmenter times ``fast`` and (with numba) ``fast-numba`` at the size it runs on
+(the plain module, never the fastest, is not timed), says so in one line and remembers the faster
+in ``$XDG_CACHE_HOME/dtsbench/backends.json`` (``DTSBENCH_CACHE_DIR`` overrides) under a key naming
+the CPU, cores, torch's version, thread count and input size. Every backend gives the plain
+module's outputs to float32 rounding.
 """
 from __future__ import annotations
 
@@ -29,9 +25,7 @@ def cache_file() -> Path:
 
 def machine_key(size: tuple[int, int]) -> str:
     import torch
-
     from dtsbench.runtime.machine import machine
-
     m = machine()
     return (f"{m['cpu']} | {m['usable_cores']} cores | torch {torch.__version__} | "
             f"{torch.get_num_threads()} threads | {size[0]}x{size[1]}")
@@ -50,10 +44,8 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
     """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
     from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
     from dtsbench.segmenters.dblidarnet.speed import compare_backends, default_runners
-
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
-    path = cache_file()
-    key = machine_key(size)
+    path, key = cache_file(), machine_key(size)
     known = _load(path).get(key)
     if isinstance(known, dict) and known.get("backend") in ("plain", "fast", "fast-numba"):
         return known["backend"]
@@ -63,15 +55,12 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
         runners = {"fast": FastDBLiDARNet(model)}
     say(f"dtsbench: backend=auto: timing DBLiDARNet's CPU backends ({', '.join(runners)}) "
         f"at {size[0]}x{size[1]} once on this machine")
-    # the plain module is never the fastest (2.5-5x slower than both runners here, at every size
-    # and thread count): not timed, so that a first use at 64x2048 waits seconds, not a minute
     rows = compare_backends(model, [size], repeats=repeats, runners=runners, time_plain=False)
     best = min(rows, key=lambda r: r["median_ms"])
     say("dtsbench: backend=auto: " + ", ".join(f"{r['runner']} {r['median_ms']:.0f} ms" for r in rows)
         + f": {best['runner']} (remembered in {path})")
     data = _load(path)
     from datetime import datetime, timezone
-
     data[key] = {"backend": best["runner"], "median_ms": {r["runner"]: round(r["median_ms"], 2) for r in rows},
                  "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "load_1_5_15": [round(x, 2) for x in os.getloadavg()]}

@@ -14,9 +14,8 @@ A checkpoint is a ``torch.save``d dict::
     progress    (optional) {"step", "epoch", "rng"}: where training stopped
     ema_state_dict  (optional) a training run's exponential moving average of the weights
 
-Files are written atomically (temp file in the same folder, then ``os.replace``). Loading never
-unpickles arbitrary objects (``weights_only=True``), and every fault is a one-line
-``CheckpointError`` naming the file.
+Files are written atomically. Loading never unpickles arbitrary objects (``weights_only=True``);
+every fault is a one-line ``CheckpointError`` naming the file.
 """
 from __future__ import annotations
 
@@ -42,27 +41,16 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
          half: bool = False, extra: dict | None = None) -> Path:
     """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16;
     ``extra`` adds entries (e.g. a training run's averaged weights, ``ema_state_dict``)."""
-    path = Path(path)
     state = {}
     for k, v in model.state_dict().items():
         v = v.detach().to("cpu")
-        if half and v.is_floating_point():
-            v = v.half()
-        state[k] = v.clone()
+        state[k] = (v.half() if half and v.is_floating_point() else v).clone()
     obj: dict[str, Any] = {
-        "format": FORMAT,
-        "version": VERSION,
-        "config": model.config.to_dict(),
-        "classes": {"name": classes.name, "names": list(classes.names)},
-        "view": {k: v for k, v in asdict(view).items()},
+        "format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
+        "classes": {"name": classes.name, "names": list(classes.names)}, "view": asdict(view),
         "norm": {"mean": [float(x) for x in norm["mean"]], "std": [float(x) for x in norm["std"]]},
-        "state_dict": state,
-        "meta": meta or {},
-    }
-    if optimizer is not None:
-        obj["optimizer"] = optimizer
-    if progress is not None:
-        obj["progress"] = progress
+        "state_dict": state, "meta": meta or {}}
+    obj.update({k: v for k, v in (("optimizer", optimizer), ("progress", progress)) if v is not None})
     obj.update(extra or {})
     return save_obj(path, obj)
 
@@ -83,7 +71,6 @@ def save_obj(path: "str | os.PathLike[str]", obj: dict) -> Path:
     if missing:
         raise CheckpointError(f"{path}: refusing to write a checkpoint without {', '.join(missing)}")
     from dtsbench.runtime.atomic import atomic_write_with
-
     return atomic_write_with(path, lambda tmp: torch.save(obj, tmp))
 
 
@@ -99,21 +86,17 @@ def load(path: "str | os.PathLike[str]") -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
-        raise CheckpointError(
-            f"{path}: not a DBLiDARNet checkpoint (holds objects other than tensors and plain "
-            "data; refused without unpickling them)"
-        ) from None
+        raise CheckpointError(f"{path}: not a DBLiDARNet checkpoint (holds objects other than tensors and plain "
+                              "data; refused without unpickling them)") from None
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise CheckpointError(
-            f"{path}: not a readable PyTorch checkpoint ({type(exc).__name__}{': ' + reason[:120] if reason else ''})"
-        ) from None
+        raise CheckpointError(f"{path}: not a readable PyTorch checkpoint "
+                              f"({type(exc).__name__}{': ' + reason[:120] if reason else ''})") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a DBLiDARNet checkpoint (no '{FORMAT}' format tag)")
     if obj.get("version") != VERSION:
-        raise CheckpointError(
-            f"{path}: DBLiDARNet checkpoint version {obj.get('version')!r}, this dtsbench reads {VERSION}"
-        )
+        raise CheckpointError(f"{path}: DBLiDARNet checkpoint version {obj.get('version')!r}, "
+                              f"this dtsbench reads {VERSION}")
     missing = [k for k in _REQUIRED if k not in obj]
     if missing:
         raise CheckpointError(f"{path}: DBLiDARNet checkpoint lacks {', '.join(missing)}")
@@ -122,7 +105,7 @@ def load(path: "str | os.PathLike[str]") -> dict:
 
 
 def _check_fields(obj: dict, path: Path) -> None:
-    """Refuse a checkpoint whose fields have the wrong shape, naming the field (not a KeyError later)."""
+    """Refuse a checkpoint whose fields have the wrong shape, naming the field."""
 
     def bad(field: str, want: str, got: object) -> CheckpointError:
         text = type(got).__name__ if not isinstance(got, (str, int, float)) else repr(got)
@@ -135,8 +118,7 @@ def _check_fields(obj: dict, path: Path) -> None:
     for key in ("config", "classes", "norm", "state_dict", "view"):
         if key in obj and not isinstance(obj[key], dict):
             raise bad(key, "a mapping", obj[key])
-    classes = obj.get("classes", {})
-    names = classes.get("names")
+    names = obj.get("classes", {}).get("names")
     if not isinstance(names, (list, tuple)) or not names or not all(isinstance(n, str) for n in names):
         raise bad("classes.names", "a list of class names", names)
     norm = obj.get("norm", {})
@@ -151,7 +133,6 @@ def _check_fields(obj: dict, path: Path) -> None:
 def build_model(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>") -> torch.nn.Module:
     """The DBLiDARNet a loaded checkpoint describes, with its weights (float32, eval mode)."""
     from dtsbench.segmenters.dblidarnet.net import DBLiDARNet, DBLiDARNetConfig
-
     try:
         cfg = DBLiDARNetConfig.from_dict(dict(obj["config"]))
     except (TypeError, ValueError) as exc:
@@ -169,7 +150,6 @@ def build_model(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>") -> t
 def view_of(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>"):
     """The range-image View stored in a checkpoint."""
     from dtsbench.projection import View
-
     try:
         return View(**obj["view"])
     except (TypeError, ValueError) as exc:
@@ -179,17 +159,12 @@ def view_of(obj: dict, path: "str | os.PathLike[str]" = "<checkpoint>"):
 def check_compatible(obj: dict, path, *, view=None, num_classes: int | None = None) -> None:
     """Refuse a checkpoint made for another view or class count than the caller needs."""
     if num_classes is not None and len(obj["classes"]["names"]) != num_classes:
-        raise CheckpointError(
-            f"{path}: checkpoint has {len(obj['classes']['names'])} classes "
-            f"({', '.join(obj['classes']['names'])}), {num_classes} needed"
-        )
-    if view is not None:
-        stored = view_of(obj, path)
-        if stored != view:
-            raise CheckpointError(
-                f"{path}: checkpoint is for view {stored.name or stored} "
-                f"({stored.height}x{stored.width}), not {view.name or view} ({view.height}x{view.width})"
-            )
+        raise CheckpointError(f"{path}: checkpoint has {len(obj['classes']['names'])} classes "
+                              f"({', '.join(obj['classes']['names'])}), {num_classes} needed")
+    stored = None if view is None else view_of(obj, path)
+    if stored is not None and stored != view:
+        raise CheckpointError(f"{path}: checkpoint is for view {stored.name or stored} ({stored.height}x"
+                              f"{stored.width}), not {view.name or view} ({view.height}x{view.width})")
 
 
 def sha256(path: "str | os.PathLike[str]") -> str:

@@ -1,33 +1,12 @@
-"""Fast CPU inference for a trained DBLiDARNet (eval mode only): same outputs, fewer passes.
+"""Fast CPU inference for a trained DBLiDARNet (eval mode only): the module's outputs, fewer passes.
 
-What the plain module spends its time on, at 64x512: page faults of its fresh activations (with
-glibc's default malloc, ~480,000 a call), NCHW depthwise convolutions (db_4, db_5), the dense
-blocks' repeated ``torch.cat`` copies, and separate BatchNorm and ReLU passes per dense layer.
-This runner, built once from a module's weights:
-
-- keeps every feature map channels-last (NHWC), where oneDNN's convolutions are several times
-  faster on CPU than NCHW;
-- gives each dense block one NHWC buffer for its whole stack, kept between calls for the last
-  input size (no page faults): the block input is written into the first channels, every layer
-  writes its 16 new maps into the next slice, so nothing is concatenated; a decoder block's
-  buffer takes the up-convolution output, then the skip stack, whose encoder block works inside
-  it, so skips are never copied;
-- with ``kernels="numba"`` (``kernels.py``; the segmenter's ``backend="fast-numba"``): a standard
-  dense layer is one fused BN + ReLU pass into a scratch buffer, the oneDNN 3x3 convolution with the layer's own
-  weights, and a store of the new maps; a depth-separable layer (db_4, db_5) is one fused
-  BN + ReLU + 3x3 depthwise pass over row bands that stay in cache, each band multiplied by the
-  pointwise weights (``torch.addmm``) while hot; max-pools write straight into the next block's
-  buffer and the final 1x1 conv is one product on the stack's channels;
-- with ``kernels="torch"`` (the default, torch ops only; faster on a quiet machine): each layer's
-  BatchNorm and ReLU become one per-channel clamp with the BN scale folded into the conv weights
-  (see ``_Layer``); a depth-separable layer (db_4, db_5) runs a band of ``BAND_ROWS`` rows at a
-  time (BN + ReLU of the band, its depthwise convolution and the pointwise product while it is
-  in cache; the float32 default), or folded into one 3x3 convolution (``fold_depthwise=True``;
-  what bfloat16 runs, whose depthwise convolutions are slow);
-- runs under ``torch.inference_mode``; dropout is the identity in eval mode and is skipped.
-
-Outputs match the plain module to float32 rounding (the tests and ``scripts/bench_dblidarnet.py``
-check the largest absolute difference). A runner is not thread-safe (it reuses its buffers).
+Built once from a module's weights, the runner keeps every map channels-last and gives each dense
+block one NHWC buffer for its whole stack, kept for the last input size (no page faults): layers
+write their new maps into the next channels (no concatenation), and a decoder block's buffer holds
+the skip stack its encoder block works inside. Dense layers run with ``kernels="torch"`` (default:
+BN + ReLU as one clamp, the BN scale folded into the weights; depth-separable layers a band of
+``BAND_ROWS`` rows at a time, or folded into one 3x3 conv) or ``kernels="numba"`` (``kernels.py``).
+Outputs equal the module's to float32 rounding; a runner is not thread-safe (it reuses buffers).
 
 Long because: the runner's layers, blocks and buffer plan are one data structure built from one
 module's weights; split across files, each piece would need the others' buffer layout.
@@ -43,11 +22,8 @@ from dtsbench.segmenters.dblidarnet.net import DBLiDARNet, DenseBlock
 _CL = torch.channels_last
 
 PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-"""Convolution precisions: float32 (the default: outputs equal the module's to float rounding)
-or bfloat16 (opt-in: the dense-block buffers and the convolutions in bfloat16, with float32
-accumulation, bias and border terms; oneDNN runs them on AMX / AVX512-BF16 units where the CPU
-has them; outputs then differ from the module's by up to about 1e-2 relative, see
-``scripts/bench_dblidarnet.py`` for the measured difference and argmax agreement)."""
+"""Convolution precisions: float32 (the default) or bfloat16 (opt-in: buffers and convolutions in
+bfloat16 with float32 accumulation, bias and border terms; outputs within about 1e-2 relative)."""
 
 
 def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -60,17 +36,12 @@ def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class _Layer:
-    """One dense layer, BN and ReLU folded into one clamp and the convolution.
-
-    With the eval BN as ``scale * x + shift``, the conv input is ``z = relu(scale * x + shift)``.
-    Per channel ``z = scale * y + d`` where ``y = clamp(x, lo, hi)`` (``lo = -shift/scale`` for
-    scale > 0, ``hi = -shift/scale`` for scale < 0, ``y = 0`` for scale == 0) and ``d = shift``
-    (``relu(shift)`` for scale == 0). So ``conv(z) = conv_{W*scale}(y) + conv_W(d)``: the scale
-    goes into the weights, and ``conv_W(d)`` of the constant image ``d`` (zero-padded at the
-    border like the real input) is a per-output constant inside the image plus a correction on
-    the border rows and columns, both computed once per image size. One pass over the stack
-    (the clamp) instead of an affine pass and a ReLU pass.
-    """
+    """One dense layer, BN and ReLU folded into one clamp and the convolution: per channel
+    ``z = relu(scale * x + shift) = scale * y + d`` with ``y = clamp(x, lo, hi)`` (``lo`` or ``hi``
+    = -shift/scale by the sign of scale, d = shift; y = 0 and d = relu(shift) where scale is 0), so
+    ``conv(z) = conv_{W*scale}(y) + conv_W(d)``: the scale goes into the weights, and ``conv_W`` of
+    the constant image d (zero-padded like the input) is a constant inside the image plus border
+    corrections, computed once per image size."""
 
     def __init__(self, layer, banded: bool, dtype: torch.dtype = torch.float32):
         self.dtype = dtype
@@ -78,14 +49,12 @@ class _Layer:
         self.banded = None
         if layer.depth_separable and banded:
             # BN + ReLU, depthwise and pointwise as the module has them, run band by band
-            self.c = scale.numel()
             self.banded = (scale, shift,
                            layer.depthwise.weight.detach().float().contiguous(memory_format=_CL),
                            layer.pointwise.weight.detach().float()[:, :, 0, 0].t().contiguous(),
                            layer.pointwise.bias.detach().float().contiguous())
             return
         s, b = scale.double(), shift.double()
-        self.c = s.numel()
         inf = torch.tensor(float("inf"), dtype=torch.float64)
         thr = torch.where(s != 0, -b / torch.where(s != 0, s, torch.ones_like(s)), torch.zeros_like(s))
         self.lo = torch.where(s > 0, thr, torch.where(s < 0, -inf, torch.zeros_like(s))).to(dtype)
@@ -145,21 +114,13 @@ class _Layer:
 
 
 BAND_ROWS = 8
-"""Output rows a band of the banded depth-separable layers (the float32 default). On the 2-core
-development machine (shipped weights, 64x512, one interleaved run) the banded layers make the
-whole runner 5-10 % faster than folded 3x3 convolutions and whole-image depthwise + pointwise
-passes (one thread 416 vs 446 ms, two threads 240 vs 257 ms); on one db_5 layer 4 rows a band
-were faster on one thread and slower on two, 2 and 16 rows slower on both."""
+"""Output rows a band of the banded depth-separable layers (float32; measured fastest)."""
 
 
 class _FusedLayer:
-    """One dense layer for the numba kernels: its BN as (s, b), its convolution unchanged.
-
-    Standard: ``z = bn_relu(x)`` in one pass into a scratch buffer, then the oneDNN 3x3 conv of
-    ``z`` with the layer's own weights and bias (zero padding of ``z`` is exactly the module's).
-    Depth-separable: the 3x3 depthwise taps as (9, c) for ``separable_bands`` and the pointwise
-    weights as a (c, g) matrix for one product a band.
-    """
+    """One dense layer for the numba kernels: its BN as (s, b); a standard layer's 3x3 conv as it
+    is (it reads ``bn_relu``'s output, zero-padded like the module's), a depth-separable layer's
+    depthwise taps as (9, c) for ``separable_bands`` and pointwise weights as a (c, g) matrix."""
 
     def __init__(self, layer):
         scale, shift = _bn_affine(layer.norm)
@@ -179,24 +140,18 @@ class _FusedLayer:
 class _Block:
     def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32,
                  kernels: str = "torch"):
-        self.cin = block.in_channels
-        self.g = block.growth
-        self.new_only = block.new_only
-        self.kernels = kernels
+        self.cin, self.g, self.new_only, self.kernels = block.in_channels, block.growth, block.new_only, kernels
         if kernels == "numba":
             self.layers = [_FusedLayer(l) for l in block.layers]
-            self.ctot = self.cin + len(self.layers) * self.g
             self._passes: dict = {}
-            return
-        self.layers = [_Layer(l, banded, dtype) for l in block.layers]
+        else:
+            self.layers = [_Layer(l, banded, dtype) for l in block.layers]
         self.ctot = self.cin + len(self.layers) * self.g
 
     def run(self, parent: torch.Tensor, off: int, scratch: torch.Tensor) -> torch.Tensor:
-        """Run the block on the stack ``parent[..., off:off + ctot]`` of a contiguous
-        (B, H, W, P) buffer, whose first ``cin`` channels hold the block input.
-
-        Returns the block output as an NCHW-shaped, channels-last-strided view of ``parent``.
-        """
+        """Run the block on the stack ``parent[..., off:off + ctot]`` of a contiguous (B, H, W, P)
+        buffer whose first ``cin`` channels hold the block input; its output as an NCHW-shaped,
+        channels-last-strided view of ``parent``."""
         if self.kernels == "numba":
             self._run_fused(parent, off, scratch)
         else:
@@ -206,21 +161,19 @@ class _Block:
             for layer in self.layers:
                 if layer.banded is not None:
                     self._banded(layer, buf, c, scratch)
-                    c += self.g
-                    continue
-                s = scratch[: b * h * w * c].view(b, h, w, c)
-                torch.clamp(buf[..., :c], layer.lo, layer.hi, out=s)
-                y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
-                buf[..., c:c + self.g].copy_(y.permute(0, 2, 3, 1))
+                else:
+                    s = scratch[: b * h * w * c].view(b, h, w, c)
+                    torch.clamp(buf[..., :c], layer.lo, layer.hi, out=s)
+                    y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
+                    buf[..., c:c + self.g].copy_(y.permute(0, 2, 3, 1))
                 c += self.g
         first = off + (self.cin if self.new_only else 0)
         return parent[..., first:off + self.ctot].permute(0, 3, 1, 2)
 
     def _banded(self, layer: "_Layer", buf: torch.Tensor, c: int, scratch: torch.Tensor) -> None:
         """One depth-separable layer a band of ``BAND_ROWS`` output rows at a time: BN + ReLU of
-        the band's rows and their neighbours (zero rows beyond the image: the module's padding),
-        the 3x3 depthwise convolution of those, the 1x1 pointwise product, all while the band is
-        in cache; then the new maps into the stack."""
+        the band's rows and their neighbours (zero rows beyond the image), the depthwise and the
+        pointwise convolution while the band is in cache, then the new maps into the stack."""
         scale, shift, dw, pw_t, pw_b = layer.banded
         b, h, w, _ = buf.shape
         rows = min(BAND_ROWS, h)
@@ -248,8 +201,7 @@ class _Block:
         n = _kern.threads()
         for i in range(b):
             img = parent[i]
-            x = img.numpy()
-            c = self.cin
+            x, c = img.numpy(), self.cin
             for layer in self.layers:
                 if layer.separable:
                     self._separable(layer, img, x, off, c, n)
@@ -257,8 +209,7 @@ class _Block:
                     z = scratch[: h * w * c].view(1, h, w, c)
                     _kern.bn_relu(x, off, c, layer.s, layer.b, z[0].numpy())
                     y = F.conv2d(z.permute(0, 3, 1, 2), layer.weight, layer.bias, padding=1)
-                    _kern.put_rows(y[0].permute(1, 2, 0).reshape(h * w, self.g).numpy(), x, 0, h,
-                                   off + c)
+                    _kern.put_rows(y[0].permute(1, 2, 0).reshape(h * w, self.g).numpy(), x, 0, h, off + c)
                 c += self.g
 
     def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
@@ -266,15 +217,13 @@ class _Block:
         """One depth-separable layer: depthwise bands from the kernel, pointwise by addmm."""
         _kern = numba_kernels()
         h, w, _ = img.shape
-        key = (h, w, n)
-        sp = self._passes.get(key)
+        sp = self._passes.get((h, w, n))
         if sp is None:
-            sp = self._passes[key] = _kern.SeparablePass(h, w, self.ctot, n)
+            sp = self._passes[(h, w, n)] = _kern.SeparablePass(h, w, self.ctot, n)
         rings, d = sp.buffers(c)
         d_t = torch.from_numpy(d).view(-1, c)
         out = torch.empty(d_t.shape[0], self.g)
-        rows_per = sp.band * w
-        out_np = out.numpy()
+        rows_per, out_np = sp.band * w, out.numpy()
         for step in range(sp.steps):
             sp.run(x, off, c, layer.s, layer.b, layer.taps, rings, d, step)
             torch.addmm(layer.bias, d_t, layer.pw_t, out=out)
@@ -293,19 +242,13 @@ def numba_kernels():
 
 
 KERNELS = ("numba", "torch")
-"""Dense-layer kernels of ``FastDBLiDARNet``: "torch" (the default: torch ops only, a per-channel
-clamp with BN folded into the weights, see ``_Layer``) or "numba" (fused BN + ReLU passes and a
-fused depth-separable pass, ``kernels.py``)."""
+"""Dense-layer kernels of ``FastDBLiDARNet`` (the module's docstring); "torch" is the default."""
 
 
 class FastDBLiDARNet:
-    """Eval-mode CPU runner of a DBLiDARNet's weights: ``runner(x) -> logits`` like ``model(x)``.
-
-    ``fold_depthwise`` (torch kernels): True runs each depth-separable layer as one 3x3
-    convolution, False band by band (``BAND_ROWS``); None (the default) is False in float32 and
-    True in bfloat16. The runner copies the weights when built; rebuild it after changing the
-    module.
-    """
+    """Eval-mode CPU runner of a DBLiDARNet's weights (copied when built): ``runner(x) -> logits``
+    like ``model(x)``. ``fold_depthwise`` (torch kernels): True runs each depth-separable layer as
+    one 3x3 convolution, False band by band; None (the default) is False in float32, True in bfloat16."""
 
     def __init__(self, model: DBLiDARNet, fold_depthwise: bool | None = None,
                  precision: str = "float32", kernels: str = "torch"):
@@ -313,7 +256,6 @@ class FastDBLiDARNet:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         if kernels not in KERNELS:
             raise ValueError(f"kernels must be one of {', '.join(KERNELS)}, got {kernels!r}")
-        self.precision = precision
         self.dtype = dt = PRECISIONS[precision]
         if dt != torch.float32:
             fold_depthwise = True  # reduced-precision depthwise convs are slower than the folded ones
@@ -323,39 +265,30 @@ class FastDBLiDARNet:
             numba_kernels()        # fail here, in one line, rather than on the first call
         self.kernels = kernels
         self.config = cfg = model.config
-        self.conv_0 = (model.conv_0.weight.detach().to(dt).contiguous(memory_format=_CL),
-                       model.conv_0.bias.detach().float())
-        self.conv_1 = (model.conv_1.weight.detach().to(dt).contiguous(memory_format=_CL),
-                       model.conv_1.bias.detach().float())
+        self.conv_0, self.conv_1 = ((m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float())
+                                    for m in (model.conv_0, model.conv_1))
         n_enc = len(cfg.encoder_layers)
         self.blocks = [_Block(getattr(model, f"db_{i}"), banded, dt, kernels)
                        for i in range(n_enc + len(cfg.decoder_layers))]
-        self.td = []
-        for i in range(cfg.num_pools):
-            if cfg.downsample == "td":
-                td = getattr(model, f"td_{i}")
-                scale, shift = _bn_affine(td.norm)
-                self.td.append((scale, shift, td.conv.weight.detach().float().contiguous(memory_format=_CL),
-                                td.conv.bias.detach().float()))
-            else:
-                self.td.append(None)
-        self.up = []
-        for j in range(len(cfg.decoder_layers)):
-            m = getattr(model, f"up_conv_{j}")
-            self.up.append((m.weight.detach().to(dt).contiguous(memory_format=_CL),
-                            m.bias.detach().float(), m.stride, m.padding, m.output_padding))
+        tds = [getattr(model, f"td_{i}") if cfg.downsample == "td" else None for i in range(cfg.num_pools)]
+        self.td = [None if td is None else (*_bn_affine(td.norm), td.conv.weight.detach().float()
+                                            .contiguous(memory_format=_CL), td.conv.bias.detach().float())
+                   for td in tds]
+        ups = [getattr(model, f"up_conv_{j}") for j in range(len(cfg.decoder_layers))]
+        self.up = [(m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float(), m.stride,
+                    m.padding, m.output_padding) for m in ups]
         self.conv_2 = (model.conv_2.weight.detach().float().contiguous(memory_format=_CL),
                        model.conv_2.bias.detach().float())
         self.conv_2_t = (model.conv_2.weight.detach().float()[:, :, 0, 0].t().contiguous(),
                          model.conv_2.bias.detach().float())
-        self.num_classes = model.conv_2.out_channels
         self._scratch: torch.Tensor | None = None
         self._bufs: tuple | None = None
 
-    def _conv(self, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, **kw) -> torch.Tensor:
+    def _conv(self, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, conv=F.conv2d, **kw) -> torch.Tensor:
+        """``conv`` in the runner's precision, its bias added in float32."""
         if self.dtype == torch.float32:
-            return F.conv2d(x, w, b, **kw)
-        out = F.conv2d(x.to(self.dtype), w, None, **kw).float()
+            return conv(x, w, b, **kw)
+        out = conv(x.to(self.dtype), w, None, **kw).float()
         out += b[:, None, None]
         return out
 
@@ -378,13 +311,9 @@ class FastDBLiDARNet:
             return self._forward(x)
 
     def _buffers(self, b: int, hh: int, ww: int) -> list[tuple[torch.Tensor, int]]:
-        """(parent, channel offset) of every block's stack for a (b, hh, ww) padded input.
-
-        A decoder block's buffer holds, in order, the up-convolution output, the skip stack and
-        its new maps; the encoder block whose stack is that skip works inside it (offset = the
-        up-convolution's channels), so skips are never copied. Kept for the last input size:
-        fresh buffers of this size would cost a page fault per 4 KiB on every call.
-        """
+        """(parent, channel offset) of every block's stack for a (b, hh, ww) padded input: a decoder
+        block's buffer holds the up-convolution output, the skip stack (its encoder block works
+        inside it) and its new maps. Kept for the last input size (fresh ones page-fault)."""
         key = (b, hh, ww)
         if self._bufs is not None and self._bufs[0] == key:
             return self._bufs[1]
@@ -430,9 +359,7 @@ class FastDBLiDARNet:
         max_c = max(blk.ctot for blk in self.blocks)
         scratch = self._scratch_for(b * hh * ww * max_c)
         bufs = self._buffers(b, hh, ww)
-
-        x = self._conv(x, *self.conv_0, padding=1)
-        x = self._conv(x, *self.conv_1, padding=1)
+        x = self._conv(self._conv(x, *self.conv_0, padding=1), *self.conv_1, padding=1)
         n_enc = len(cfg.encoder_layers)
         for i in range(n_enc):
             blk = self.blocks[i]
@@ -451,21 +378,14 @@ class FastDBLiDARNet:
                     x = self._down(i, x)
         for j in range(len(cfg.decoder_layers)):
             wt, bias, stride, padding, out_pad = self.up[j]
-            if self.dtype == torch.float32:
-                up = F.conv_transpose2d(x, wt, bias, stride=stride, padding=padding,
-                                        output_padding=out_pad)
-            else:
-                up = F.conv_transpose2d(x.to(self.dtype), wt, None, stride=stride, padding=padding,
-                                        output_padding=out_pad).float()
-                up += bias[:, None, None]
+            up = self._conv(x, wt, bias, F.conv_transpose2d, stride=stride, padding=padding, output_padding=out_pad)
             blk = self.blocks[n_enc + j]
             parent, off = bufs[n_enc + j]
             self._place(up, parent, off)
             x = blk.run(parent, off, scratch)
         if self.kernels == "numba":
             # the 1x1 conv_2 as one product straight from the (strided) stack channels
-            parent, off = bufs[-1]
-            blk = self.blocks[-1]
+            (parent, off), blk = bufs[-1], self.blocks[-1]
             flat = parent[..., off + blk.cin:off + blk.ctot].reshape(-1, blk.ctot - blk.cin)
             x = torch.addmm(self.conv_2_t[1], flat, self.conv_2_t[0])
             x = x.view(b, hh, ww, -1).permute(0, 3, 1, 2)

@@ -1,26 +1,11 @@
 """Fused numba CPU kernels for DBLiDARNet's dense layers, on channels-last (H, W, C) stacks.
 
-A dense layer reads a prefix of its block's stack, applies its own eval BatchNorm and ReLU
-(``z = max(s * x + b, 0)`` per channel) and convolves. Done as separate torch ops, every step is
-a full pass over the stack through memory, which at 64x512 costs more than the arithmetic. The
-kernels here cut the passes:
-
-- ``bn_relu``: the BN + ReLU of a stack prefix in one pass, into a contiguous buffer that the
-  (oneDNN) 3x3 convolution of a standard dense layer then reads;
-- ``put_rows``: a layer's new maps into the stack (torch copies 16 strided values at a time);
-- ``max_pool``: the down-sampling max-pool from a block's stack straight into the next block's
-  buffer (no contiguous copy of the stack, no copy of the pooled maps);
-- ``separable_bands``: a depth-separable layer's BN + ReLU and 3x3 depthwise convolution in
-  one pass over its input, a band of rows at a time: each BN + ReLU row is computed once into a
-  ring of four rows (zero columns at both ends are the convolution's zero padding), the
-  depthwise sums of the band's rows go into a small buffer that stays in cache, and the caller
-  multiplies that by the 1x1 pointwise weights (one matrix product a band) while it is hot.
-  With several threads, each thread takes its own contiguous share of the rows as one band, so
-  a layer is one parallel call and one matrix product (``SeparablePass``).
-
-Float32 throughout; ``fastmath`` only lets LLVM vectorise and contract the sums (a different
-summation order: results equal torch's to float rounding). Compiled on first use and cached on
-disk by numba (``cache=True``, next to this file or in numba's user cache directory).
+Each cuts full passes over the stack through memory: ``bn_relu`` (BN + ReLU of a stack prefix in
+one pass, for a standard layer's oneDNN convolution), ``put_rows`` (a layer's new maps into the
+stack), ``max_pool`` (one block's stack straight into the next block's buffer) and
+``separable_bands`` (a depth-separable layer's BN + ReLU and depthwise convolution a band of rows
+at a time, into a cache-sized buffer the caller multiplies by the pointwise weights while hot;
+``SeparablePass``). Float32; ``fastmath`` only reorders sums (torch's results to float rounding).
 """
 from __future__ import annotations
 
@@ -51,8 +36,7 @@ bn_relu_parallel = nb.njit(parallel=True, **_JIT)(_bn_relu)
 def _put_rows(src, dst, r0, r1, ch0):
     """dst[r0:r1, :, ch0:ch0 + g] = src rows, for a contiguous ((r1 - r0) * W, g) src: a layer's
     new maps into its block's stack (a strided copy torch does 16 values at a time)."""
-    width = dst.shape[1]
-    g = src.shape[1]
+    width, g = dst.shape[1], src.shape[1]
     for r in prange(r1 - r0):
         for w in range(width):
             si = src[r * width + w]
@@ -126,8 +110,7 @@ def _depthwise_rows2(za, zb, zc, zd, k, d, e):
         b0 = zb[w]; b1 = zb[w + 1]; b2 = zb[w + 2]
         c0 = zc[w]; c1 = zc[w + 1]; c2 = zc[w + 2]
         e0 = zd[w]; e1 = zd[w + 1]; e2 = zd[w + 2]
-        d0 = d[w]
-        d1 = e[w]
+        d0, d1 = d[w], e[w]
         for ch in range(c):
             B0 = b0[ch]; B1 = b1[ch]; B2 = b2[ch]; C0 = c0[ch]; C1 = c1[ch]; C2 = c2[ch]
             K0 = k0[ch]; K1 = k1[ch]; K2 = k2[ch]; K3 = k3[ch]; K4 = k4[ch]; K5 = k5[ch]
@@ -149,11 +132,10 @@ def _fill(x, c0, c, s, b, ring, h):
 
 @nb.njit(inline="always", **_JIT)
 def _separable_rows(x, c0, c, s, b, k, ring, d, r0, r1, fresh):
-    """d[h - r0] = depthwise_k(BN + ReLU of x[..., c0:c0 + c]) for rows r0 <= h < r1.
-
-    ``ring`` (4, W + 2, c) holds BN + ReLU rows in slots row % 4; on entry to output row h it
-    holds rows h - 1 and h. ``fresh`` fills those two first, otherwise the ring is where the call
-    for the rows up to r0 left it. Rows go in pairs (``_depthwise_rows2``) where they can."""
+    """d[h - r0] = depthwise_k(BN + ReLU of x[..., c0:c0 + c]) for rows r0 <= h < r1. ``ring``
+    (4, W + 2, c) holds BN + ReLU rows in slots row % 4; on entry to output row h it holds rows
+    h - 1 and h: ``fresh`` fills those two first, else the ring is where the call for the rows up
+    to r0 left it. Rows go in pairs (``_depthwise_rows2``) where they can."""
     if fresh:
         ring[:, 0, :] = 0.0
         ring[:, ring.shape[1] - 1, :] = 0.0
@@ -190,39 +172,34 @@ separable_bands_parallel = nb.njit(parallel=True, **_JIT)(_separable_bands)
 def threads() -> int:
     """numba threads to use: torch's intra-op thread count, capped by numba's pool."""
     import torch
-
     return max(1, min(torch.get_num_threads(), nb.config.NUMBA_NUM_THREADS))
+
+
+def _run(serial, parallel, *args, parallel_ok: bool = True) -> None:
+    """A kernel on numba's threads (``threads()``), or its serial build on one."""
+    n = threads()
+    if n > 1 and parallel_ok:
+        nb.set_num_threads(n)
+        parallel(*args)
+    else:
+        serial(*args)
 
 
 def bn_relu(x: np.ndarray, c0: int, c: int, s: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = max(s * x[..., c0:c0 + c] + b, 0) for a contiguous (H, W, C) float32 x and a
     contiguous (H, W, c) out."""
-    n = threads()
-    if n > 1:
-        nb.set_num_threads(n)
-        bn_relu_parallel(x, c0, c, s, b, out)
-    else:
-        bn_relu_serial(x, c0, c, s, b, out)
+    _run(bn_relu_serial, bn_relu_parallel, x, c0, c, s, b, out)
 
 
 def put_rows(src: np.ndarray, dst: np.ndarray, r0: int, r1: int, ch0: int) -> None:
     """dst[r0:r1, :, ch0:ch0 + g] = src viewed as (r1 - r0, W, g); src contiguous (rows * W, g)."""
-    if threads() > 1 and r1 - r0 > 8:
-        nb.set_num_threads(threads())
-        put_rows_parallel(src, dst, r0, r1, ch0)
-    else:
-        put_rows_serial(src, dst, r0, r1, ch0)
+    _run(put_rows_serial, put_rows_parallel, src, dst, r0, r1, ch0, parallel_ok=r1 - r0 > 8)
 
 
 def max_pool(x: np.ndarray, c0: int, c: int, pool: tuple[int, int], out: np.ndarray, d0: int) -> None:
     """Non-overlapping (rows, cols) max-pool of channels c0..c0+c of an (H, W, C) x into channels
     d0..d0+c of an (H / rows, W / cols, D) out (both contiguous float32)."""
-    n = threads()
-    if n > 1:
-        nb.set_num_threads(n)
-        max_pool_parallel(x, c0, c, pool[0], pool[1], out, d0)
-    else:
-        max_pool_serial(x, c0, c, pool[0], pool[1], out, d0)
+    _run(max_pool_serial, max_pool_parallel, x, c0, c, pool[0], pool[1], out, d0)
 
 
 def band_rows(width: int, c: int, budget_bytes: int = 1 << 20) -> int:
@@ -232,14 +209,10 @@ def band_rows(width: int, c: int, budget_bytes: int = 1 << 20) -> int:
 
 
 class SeparablePass:
-    """Band bookkeeping and buffers for the depth-separable layers of one block at one size.
-
-    Rows are split into ``n`` contiguous thread shares (``starts``); every call of ``run``
-    fills band ``step`` of every share (at most ``band`` rows each) into ``d`` (n, band * W, c),
-    which the caller multiplies by the pointwise weights before the next call overwrites it.
-    Buffers are flat and viewed contiguously per layer width c (the kernels need unit-stride
-    channels to vectorise).
-    """
+    """Band bookkeeping and buffers for the depth-separable layers of one block at one size: rows
+    split into ``n`` contiguous thread shares (``starts``); ``run`` fills band ``step`` of every
+    share into ``d`` (n, band * W, c) for the caller's pointwise product. Flat buffers, viewed
+    contiguously per layer width c (unit-stride channels vectorise)."""
 
     def __init__(self, height: int, width: int, max_c: int, n_threads: int):
         self.height, self.width = height, width

@@ -1,26 +1,12 @@
 """DBLiDARNet as a PyTorch module: the dense-block encoder-decoder of the paper's Table I.
 
-The default configuration is the one the authors' code builds (see ``shared/design/FACTS.md``):
-
-    conv_0, conv_1   3x3 conv, 48 maps, bias, no normalisation or activation
-    db_0 (6 layers)  full stack 144  -> max-pool 2x2
-    db_1 (8)         full stack 272  -> max-pool 2x2
-    db_2 (10)        full stack 432
-    db_3 (15)        only its 240 new maps
-    up_conv_0        3x3 transposed conv, stride 2, 240 maps; concat db_1's stack -> 512
-    db_4 (8)         depth-separable, only its 128 new maps
-    up_conv_1        3x3 transposed conv, stride 2, 128 maps; concat db_0's stack -> 272
-    db_5 (6)         depth-separable, only its 96 new maps
-    conv_2           1x1 conv to the class maps
-
-A dense layer is BatchNorm -> ReLU -> 3x3 conv (16 maps, bias) -> dropout. A depth-separable
-layer replaces the conv with a 3x3 depthwise conv (multiplier 1, no bias) and a 1x1 pointwise
-conv (bias). The transposed convs have a bias. This reproduces the paper's counts exactly:
-2,867,972 parameters (5 inputs, 4 classes) and 3,631,476 with standard convs everywhere.
-
-The ablations of the paper's Table III are presets of ``DBLiDARNetConfig`` (``PRESETS``).
-Inputs whose height or width is not a multiple of the down-sampling factor are zero-padded at
-the bottom / right and the output cropped back, so any image size works.
+The default configuration is the one the authors' code builds (docs/segmenters.md): conv_0 and
+conv_1 (3x3, 48 maps), dense blocks db_0..db_5 of 6/8/10/15/8/6 layers (BN -> ReLU -> 3x3 conv
+of 16 maps -> dropout; depth-separable in db_4 and db_5), 2x2 max-pools after db_0 and db_1,
+db_3..db_5 passing on only their new maps, 3x3 transposed convs up with skips to db_1's and
+db_0's stacks, and conv_2 (1x1) to the classes: 2,867,972 parameters at 5 inputs / 4 classes.
+Table III's ablations are ``PRESETS``. Inputs not a multiple of the down-sampling factor are
+zero-padded at the bottom / right and the output cropped back.
 """
 from __future__ import annotations
 
@@ -33,38 +19,23 @@ from torch import nn
 
 @dataclass(frozen=True)
 class DBLiDARNetConfig:
-    """Every architectural choice of DBLiDARNet and its ablations.
-
-    encoder_layers   dense layers of the encoder blocks db_0 .. db_{E-1}
-    num_pools        down-sampling steps, after db_0 .. db_{num_pools-1}; the remaining
-                     encoder blocks work at the lowest resolution, the last one passes on only
-                     its new maps
-    decoder_layers   one block per up-sampling step (db_E, db_E+1, ...); each passes on only its
-                     new maps
-    pool             (rows, cols) factor of each down-sampling step: (2, 2), or (1, 2) for
-                     width-only
-    downsample       "maxpool" (DBLiDARNet) or "td" (Tiramisu transition-down: BN -> ReLU ->
-                     1x1 conv -> dropout -> max-pool)
-    depth_separable  names of the blocks built from depth-separable layers
-    """
+    """Every architectural choice of DBLiDARNet and its ablations."""
 
     in_channels: int = 5
     num_classes: int = 4
     stem_channels: int = 48
     growth: int = 16
-    encoder_layers: tuple[int, ...] = (6, 8, 10, 15)
-    num_pools: int = 2
-    decoder_layers: tuple[int, ...] = (8, 6)
-    pool: tuple[int, int] = (2, 2)
-    downsample: str = "maxpool"
-    depth_separable: tuple[str, ...] = ("db_4", "db_5")
+    encoder_layers: tuple[int, ...] = (6, 8, 10, 15)  # layers of db_0 .. db_{E-1}; the last passes on its new maps
+    num_pools: int = 2  # down-sampling steps, after db_0 .. db_{num_pools-1}
+    decoder_layers: tuple[int, ...] = (8, 6)  # a block per up-sampling step, each passing on its new maps
+    pool: tuple[int, int] = (2, 2)  # (rows, cols) factor of each down-sampling step: (2, 2) or (1, 2)
+    downsample: str = "maxpool"  # or "td" (Tiramisu's transition-down)
+    depth_separable: tuple[str, ...] = ("db_4", "db_5")  # the blocks of depth-separable layers
     dropout: float = 0.2
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "encoder_layers", tuple(int(n) for n in self.encoder_layers))
-        object.__setattr__(self, "decoder_layers", tuple(int(n) for n in self.decoder_layers))
-        object.__setattr__(self, "pool", tuple(int(p) for p in self.pool))
-        object.__setattr__(self, "depth_separable", tuple(str(n) for n in self.depth_separable))
+        for key, kind in (("encoder_layers", int), ("decoder_layers", int), ("pool", int), ("depth_separable", str)):
+            object.__setattr__(self, key, tuple(kind(v) for v in getattr(self, key)))
         if self.downsample not in ("maxpool", "td"):
             raise ValueError(f"downsample must be 'maxpool' or 'td', got {self.downsample!r}")
         if not 1 <= self.num_pools <= len(self.encoder_layers) - 1:
@@ -94,8 +65,7 @@ class DBLiDARNetConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "DBLiDARNetConfig":
-        known = {f for f in cls.__dataclass_fields__}
-        extra = sorted(set(d) - known)
+        extra = sorted(set(d) - set(cls.__dataclass_fields__))
         if extra:
             raise ValueError(f"unknown DBLiDARNet config keys {extra}")
         return cls(**d)
@@ -112,18 +82,14 @@ PRESETS: dict[str, DBLiDARNetConfig] = {
     "td-block": replace(DEFAULT_CONFIG, downsample="td"),
     # Table III: down-sample 8x: a third max-pool after db_2, and a third up-sampling stage
     # (up_conv_0 + db_2's stack -> db_4 with 10 layers, then db_5 8, db_6 6), all depth-separable.
-    "downsample-8x": replace(
-        DEFAULT_CONFIG, num_pools=3, decoder_layers=(10, 8, 6),
-        depth_separable=("db_4", "db_5", "db_6"),
-    ),
+    "downsample-8x": replace(DEFAULT_CONFIG, num_pools=3, decoder_layers=(10, 8, 6),
+                             depth_separable=("db_4", "db_5", "db_6")),
     # Table III: down-sample 4x along the width only (pool 1x2 twice), as SqueezeSeg does.
     "downsample-width-4x": replace(DEFAULT_CONFIG, pool=(1, 2)),
     # Table III: db_3 depth-separable as well (1,896,932 parameters).
     "db3-depth-separable": replace(DEFAULT_CONFIG, depth_separable=("db_3", "db_4", "db_5")),
     # Table III: db_2 and db_3 depth-separable as well (1,487,572 parameters).
-    "db3-db2-depth-separable": replace(
-        DEFAULT_CONFIG, depth_separable=("db_2", "db_3", "db_4", "db_5")
-    ),
+    "db3-db2-depth-separable": replace(DEFAULT_CONFIG, depth_separable=("db_2", "db_3", "db_4", "db_5")),
 }
 
 
@@ -144,30 +110,19 @@ class DenseLayer(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = F.relu(self.norm(x))
-        if self.depth_separable:
-            x = self.pointwise(self.depthwise(x))
-        else:
-            x = self.conv(x)
-        return self.drop(x)
+        return self.drop(self.pointwise(self.depthwise(x)) if self.depth_separable else self.conv(x))
 
 
 class DenseBlock(nn.Module):
-    """Dense layers, each fed the concatenation of the block input and all earlier new maps.
-
-    Returns the whole stack (input + new maps) or, with ``new_only``, just the new maps.
-    """
+    """Dense layers, each fed the block input and all earlier new maps; returns that whole stack
+    or, with ``new_only``, just the new maps."""
 
     def __init__(self, in_channels: int, num_layers: int, growth: int, depth_separable: bool,
                  dropout: float, new_only: bool):
         super().__init__()
-        self.in_channels = in_channels
-        self.growth = growth
-        self.new_only = new_only
-        self.depth_separable = depth_separable
-        self.layers = nn.ModuleList(
-            DenseLayer(in_channels + i * growth, growth, depth_separable, dropout)
-            for i in range(num_layers)
-        )
+        self.in_channels, self.growth, self.new_only, self.depth_separable = in_channels, growth, new_only, depth_separable
+        self.layers = nn.ModuleList(DenseLayer(in_channels + i * growth, growth, depth_separable, dropout)
+                                    for i in range(num_layers))
 
     @property
     def out_channels(self) -> int:
@@ -200,10 +155,8 @@ class TransitionDown(nn.Module):
 
 def up_conv(channels: int, stride: tuple[int, int]) -> nn.ConvTranspose2d:
     """3x3 transposed conv that multiplies the size by ``stride`` exactly (TF 'SAME')."""
-    return nn.ConvTranspose2d(
-        channels, channels, 3, stride=stride, padding=1,
-        output_padding=(stride[0] - 1, stride[1] - 1), bias=True,
-    )
+    return nn.ConvTranspose2d(channels, channels, 3, stride=stride, padding=1,
+                              output_padding=(stride[0] - 1, stride[1] - 1), bias=True)
 
 
 class DBLiDARNet(nn.Module):
@@ -216,14 +169,11 @@ class DBLiDARNet(nn.Module):
     def __init__(self, in_channels: int = 5, num_classes: int = 4,
                  config: DBLiDARNetConfig | None = None):
         super().__init__()
-        cfg = config or DEFAULT_CONFIG
-        cfg = replace(cfg, in_channels=in_channels, num_classes=num_classes)
-        self.config = cfg
+        self.config = cfg = replace(config or DEFAULT_CONFIG, in_channels=in_channels, num_classes=num_classes)
         g, c = cfg.growth, cfg.stem_channels
         self.conv_0 = nn.Conv2d(in_channels, c, 3, padding=1, bias=True)
         self.conv_1 = nn.Conv2d(c, c, 3, padding=1, bias=True)
         n_enc = len(cfg.encoder_layers)
-        self.encoder = []  # names, in order
         self.skip_channels: list[int] = []
         for i, n in enumerate(cfg.encoder_layers):
             name = f"db_{i}"
@@ -262,8 +212,7 @@ class DBLiDARNet(nn.Module):
                 x = getattr(self, f"td_{i}" if cfg.downsample == "td" else f"pool_{i}")(x)
         n_enc = len(cfg.encoder_layers)
         for j in range(len(cfg.decoder_layers)):
-            x = getattr(self, f"up_conv_{j}")(x)
-            x = torch.cat([x, skips[cfg.num_pools - 1 - j]], dim=1)
+            x = torch.cat([getattr(self, f"up_conv_{j}")(x), skips[cfg.num_pools - 1 - j]], dim=1)
             x = getattr(self, f"db_{n_enc + j}")(x)
         x = self.conv_2(x)
         if ph or pw:

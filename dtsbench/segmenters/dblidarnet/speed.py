@@ -1,12 +1,5 @@
-"""DBLiDARNet's CPU inference backends timed side by side on one input: median ms, ratio to plain.
-
-``compare_backends(model, sizes)`` runs the plain module and each fast runner alternately (so all
-see the same machine load) on a random normalised input of each size, batch 1, float32, and
-reports per runner the median and minimum ms, the median of the per-repeat ratios to the plain
-module, the largest absolute logit difference from it, the arg-max agreement and the minor page
-faults a call (with glibc's default malloc the plain module's large activations are fresh mmaps
-on every call; the fast runners keep their buffers). ``dtsbench bench --backends`` and
-``scripts/bench_dblidarnet.py`` print it.
+"""DBLiDARNet's CPU inference backends timed side by side, alternately (all see the same machine
+load), on a random input of each size, batch 1 (``dtsbench bench --backends``).
 """
 from __future__ import annotations
 
@@ -22,7 +15,6 @@ def default_runners(model: torch.nn.Module) -> dict[str, Callable[[torch.Tensor]
     """The segmenter's CPU backends for ``model`` (eval mode): fast (torch ops, the default),
     fast-numba (numba kernels)."""
     from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
-
     return {"fast": FastDBLiDARNet(model), "fast-numba": FastDBLiDARNet(model, kernels="numba")}
 
 

@@ -1,26 +1,10 @@
 """Ground labelling on a range image: flat column runs seed a smooth local ground-height map.
 
-The method is a vectorised variant of the column-wise angle test of Bogoslavskyi & Stachniss
-("Fast range image-based segmentation of sparse 3D laser scans", 2016/17):
-
-1. In every column of the range image, each return is paired with the nearest return below it
-   (the next lower laser that hit something). The inclination of the segment joining them,
-   ``atan2(|dz|, |d rho|)`` with ``rho`` the horizontal distance, is the pixel's slope; a pixel is
-   *flat* when the slope is under ``max_slope_deg`` or the height step is under ``step_tol``
-   (close to the sensor successive rings lie centimetres apart and noise dominates the angle).
-   The lowest return of a column takes the slope towards the return above it.
-2. Seeds: the flat run that starts at the lowest return of each column and climbs until the
-   first steep step (a cumulative count along the column from the bottom). A car side, a wall
-   or a trunk ends the run, so roofs and canopies never seed.
-3. A Cartesian grid of ``cell_size`` metres gets the mean seed height per cell; cells without a
-   seed take the value of the nearest seeded cell (Euclidean distance transform), and the map
-   is smoothed by a small minimum filter (a roof-height cell next to road cells takes the road).
-4. A return is ground when it lies less than ``height_tol`` above the map and is flat, or less
-   than ``steep_height_tol`` above it when it is not (the foot of a wall, a wheel or a leg
-   stays with its object). Steps 3-4 are repeated ``refine`` times with all ground returns as
-   seeds, which reaches road behind objects and gently sloping terrain.
-
-Everything is whole-array numpy / scipy.ndimage; there is no loop over pixels or points.
+A vectorised variant of the column-wise angle test of Bogoslavskyi & Stachniss (2016/17): the
+flat run climbing from each column's lowest return seeds a mean-height grid (empty cells from the
+nearest seeded cell, then a minimum filter); a return is ground when close enough above it
+(closer when steep), and the map is refitted ``refine`` times from every ground return
+(docs/segmenters.md, the projection baseline's step 2).
 """
 from __future__ import annotations
 
@@ -60,7 +44,6 @@ def _lower_neighbour(mask: np.ndarray) -> np.ndarray:
     """(H, W) row index of the nearest valid pixel strictly below each pixel; H where none."""
     h = mask.shape[0]
     rows = np.where(mask, np.arange(h)[:, None], h)
-    # Minimum over the rows below: reverse cumulative minimum, shifted by one row.
     below = np.minimum.accumulate(rows[::-1], axis=0)[::-1]
     out = np.full_like(rows, h)
     out[:-1] = below[1:]
@@ -77,17 +60,14 @@ def _upper_neighbour(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def flat_pixels(
-    z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float
-) -> np.ndarray:
-    """(H, W) bool: valid pixels whose step to the next lower return in their column is flat.
-
-    ``z`` and ``rho`` (H, W): height and horizontal distance of each pixel's return.
-    """
+def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float,
+                step_tol: float) -> np.ndarray:
+    """(H, W) bool: valid pixels whose step (height ``z``, horizontal distance ``rho``) to the next
+    lower return in their column is flat."""
     h = mask.shape[0]
     below = _lower_neighbour(mask)
     above = _upper_neighbour(mask)
-    # The lowest return of a column looks upwards instead.
+    # the lowest return of a column looks upwards instead
     other = np.where(below < h, below, above)
     has_other = mask & (other >= 0)
     o = np.clip(other, 0, h - 1)
@@ -100,8 +80,7 @@ def flat_pixels(
 
 def bottom_runs(flat: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(H, W) bool: the flat run climbing from each column's lowest return (empty pixels skipped)."""
-    # Going up from the bottom row, a pixel stays in the run while every valid pixel below it
-    # (itself included) is flat; empty pixels neither break nor extend the run.
+    # a pixel stays in the run while every valid pixel below it (itself included) is flat
     bad = (mask & ~flat)[::-1]
     ok = np.cumsum(bad, axis=0) == 0
     return (ok[::-1]) & mask
@@ -122,9 +101,8 @@ def _fill_grid(sum_z: np.ndarray, count: np.ndarray, min_filter: int) -> np.ndar
     return mean.astype(np.float32)
 
 
-def ground_map(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_size: float, half_extent: float, min_filter: int
-) -> GroundMap:
+def ground_map(x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_size: float, half_extent: float,
+               min_filter: int) -> GroundMap:
     """A ground-height map from seed returns (x, y, z) (1-D arrays, any length; empty -> z = 0)."""
     g = int(np.ceil(2 * half_extent / cell_size))
     flat_idx = _cell(x, half_extent, cell_size, g) * g + _cell(y, half_extent, cell_size, g)
@@ -133,27 +111,13 @@ def ground_map(
     return GroundMap(_fill_grid(sum_z, count, min_filter), cell_size, half_extent)
 
 
-def label_ground(
-    xyz: np.ndarray,
-    mask: np.ndarray,
-    *,
-    max_slope_deg: float = 10.0,
-    step_tol: float = 0.05,
-    height_tol: float = 0.25,
-    cell_size: float = 1.0,
-    half_extent: float = 80.0,
-    min_filter: int = 3,
-    refine: int = 1,
-    steep_height_tol: float = 0.1,
-) -> tuple[np.ndarray, GroundMap]:
-    """Ground pixels of a range image and the local ground-height map.
-
-    ``xyz`` (H, W, 3) per-pixel coordinates, ``mask`` (H, W) valid pixels.
-    Returns ((H, W) bool ground, GroundMap).
-    """
-    x = np.ascontiguousarray(xyz[..., 0])
-    y = np.ascontiguousarray(xyz[..., 1])
-    z = np.ascontiguousarray(xyz[..., 2])
+def label_ground(xyz: np.ndarray, mask: np.ndarray, *, max_slope_deg: float = 10.0, step_tol: float = 0.05,
+                 height_tol: float = 0.25, cell_size: float = 1.0, half_extent: float = 80.0,
+                 min_filter: int = 3, refine: int = 1, steep_height_tol: float = 0.1,
+                 ) -> tuple[np.ndarray, GroundMap]:
+    """((H, W) bool ground pixels, the ground-height map) of a range image's per-pixel ``xyz``
+    (H, W, 3) and valid ``mask``."""
+    x, y, z = (np.ascontiguousarray(xyz[..., k]) for k in range(3))
     flat = flat_pixels(z, np.hypot(x, y), mask, max_slope_deg, step_tol)
     seeds = bottom_runs(flat, mask)
     gmap = ground_map(x[seeds], y[seeds], z[seeds], cell_size, half_extent, min_filter)

@@ -1,7 +1,5 @@
-"""Per-segment shape features: footprint extents, heights above ground, surface roughness.
-
-All statistics are computed for every segment at once (``np.bincount`` sums and unbuffered
-``np.maximum.at`` / ``np.minimum.at`` reductions); nothing loops over segments or points.
+"""Per-segment shape features: footprint extents, heights above ground, surface roughness, for
+every segment at once (``np.bincount`` sums, unbuffered ``ufunc.at`` reductions).
 """
 from __future__ import annotations
 
@@ -12,32 +10,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SegmentFeatures:
-    """Per-segment features, each (S,) float64.
+    """Per-segment features, each (S,) float64."""
 
-    count   points in the segment
-    length  larger extent of the footprint along its principal axes (m)
-    width   smaller extent (m)
-    top     highest point above the segment's mean local ground height (m)
-    bottom  lowest point above it (m)
-    rough   share of the segment's points whose pixel lies on a rough surface (0..1)
-    """
-
-    count: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    top: np.ndarray
-    bottom: np.ndarray
-    rough: np.ndarray
+    count: np.ndarray  # points in the segment
+    length: np.ndarray  # larger extent of the footprint along its principal axes (m)
+    width: np.ndarray  # smaller extent (m)
+    top: np.ndarray  # highest point above the segment's mean local ground height (m)
+    bottom: np.ndarray  # lowest point above it (m)
+    rough: np.ndarray  # share of the segment's points whose pixel lies on a rough surface (0..1)
 
 
 def surface_roughness(rng: np.ndarray, seg: np.ndarray, tol: float) -> np.ndarray:
-    """(H, W) int8 per pixel: 1 rough, 0 smooth, -1 undefined.
-
-    A pixel is *rough* when the second difference of range along its row,
-    ``|r[c-1] + r[c+1] - 2 r[c]|``, exceeds ``tol`` metres; it is defined only where the pixel
-    and both row neighbours belong to the same segment. Smooth surfaces (car bodies, walls)
-    give a few centimetres; foliage tens of centimetres.
-    """
+    """(H, W) int8 per pixel: 1 rough (``|r[c-1] + r[c+1] - 2 r[c]| > tol`` metres along the row:
+    foliage, not car bodies or walls), 0 smooth, -1 undefined (a row neighbour in another segment)."""
     out = np.full(rng.shape, -1, np.int8)
     if rng.shape[1] < 3:
         return out
@@ -48,35 +33,25 @@ def surface_roughness(rng: np.ndarray, seg: np.ndarray, tol: float) -> np.ndarra
     return out
 
 
-def segment_features(
-    xyz: np.ndarray, ground_z: np.ndarray, rough: np.ndarray, seg: np.ndarray, num: int
-) -> SegmentFeatures:
-    """Features of ``num`` segments from their points.
-
-    ``xyz`` (M, 3) points, ``ground_z`` (M,) ground height under each, ``rough`` (M,) the
-    roughness flag of each point's pixel (1, 0, -1 undefined), ``seg`` (M,) segment id in
-    0..num-1. Heights above ground use each segment's mean ground height.
-    """
-    x = xyz[:, 0].astype(np.float64)
-    y = xyz[:, 1].astype(np.float64)
-    z = xyz[:, 2].astype(np.float64)
+def segment_features(xyz: np.ndarray, ground_z: np.ndarray, rough: np.ndarray, seg: np.ndarray,
+                     num: int) -> SegmentFeatures:
+    """Features of ``num`` segments from their (M, 3) points ``xyz``, the ground height under each,
+    their pixels' roughness flags and their segment ids ``seg`` (0..num-1); heights are above each
+    segment's mean ground height."""
+    x, y, z = (xyz[:, k].astype(np.float64) for k in range(3))
     count = np.bincount(seg, minlength=num).astype(np.float64)
     safe = np.maximum(count, 1.0)
-    mx = np.bincount(seg, x, num) / safe
-    my = np.bincount(seg, y, num) / safe
-    dx = x - mx[seg]
-    dy = y - my[seg]
+    dx, dy = x - (np.bincount(seg, x, num) / safe)[seg], y - (np.bincount(seg, y, num) / safe)[seg]
     sxx = np.bincount(seg, dx * dx, num)
     syy = np.bincount(seg, dy * dy, num)
     sxy = np.bincount(seg, dx * dy, num)
     # Principal axis of each footprint (closed form for a 2x2 symmetric matrix).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     c, s = np.cos(theta)[seg], np.sin(theta)[seg]
-    u = dx * c + dy * s
-    v = dy * c - dx * s
+    u, v = dx * c + dy * s, dy * c - dx * s
 
     def reduce(a: np.ndarray, fn: np.ufunc) -> np.ndarray:
-        # Unbuffered ufunc.at: one pass over the points, no sort (fast in numpy >= 1.25).
+        # unbuffered ufunc.at: one pass over the points, no sort
         out = np.full(num, -np.inf if fn is np.maximum else np.inf)
         fn.at(out, seg, a)
         out[count == 0] = 0.0
@@ -88,11 +63,6 @@ def segment_features(
     defined = rough >= 0
     n_rough = np.bincount(seg[defined], (rough[defined] == 1).astype(np.float64), num)
     n_defined = np.bincount(seg[defined], minlength=num).astype(np.float64)
-    return SegmentFeatures(
-        count=count,
-        length=np.maximum(ext_u, ext_v),
-        width=np.minimum(ext_u, ext_v),
-        top=reduce(z, np.maximum) - g,
-        bottom=reduce(z, np.minimum) - g,
-        rough=n_rough / np.maximum(n_defined, 1.0),
-    )
+    return SegmentFeatures(count=count, length=np.maximum(ext_u, ext_v), width=np.minimum(ext_u, ext_v),
+                           top=reduce(z, np.maximum) - g, bottom=reduce(z, np.minimum) - g,
+                           rough=n_rough / np.maximum(n_defined, 1.0))
