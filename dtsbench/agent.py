@@ -78,10 +78,8 @@ class Agent:
         self.segmenter = segmenter
         if isinstance(fusers, Mapping):
             items = [(str(k), v) for k, v in fusers.items()]
-        elif isinstance(fusers, (list, tuple)):
-            items = [(_fuser_name(f), f) for f in fusers]
         else:
-            items = [(_fuser_name(fusers), fusers)]
+            items = [(_fuser_name(f), f) for f in (fusers if isinstance(fusers, (list, tuple)) else [fusers])]
         if not items:
             raise DtsbenchError("an agent needs at least one fuser (use 'none' for no fusion)")
         names = [n for n, _ in items]
@@ -119,7 +117,6 @@ class Agent:
     def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str) -> np.ndarray:
         def fault(msg: str) -> PluginError:
             return PluginError(f"{label} returned a bad result from {what}{where}: {msg}")
-
         if not isinstance(out, np.ndarray):
             raise fault(f"expected a numpy array, got {type(out).__name__}")
         if out.ndim != 2 or out.shape[0] != n or (c is not None and out.shape[1] != c):
@@ -128,8 +125,7 @@ class Agent:
         if not np.issubdtype(out.dtype, np.floating):
             raise fault(f"dtype {out.dtype}, expected float32 scores")
         if out.size and not np.isfinite(out).all():
-            bad = int((~np.isfinite(out)).any(axis=1).sum())
-            raise fault(f"{bad} of {n} points have NaN or infinite scores")
+            raise fault(f"{int((~np.isfinite(out)).any(axis=1).sum())} of {n} points have NaN or infinite scores")
         return out
 
     def reset(self) -> None:
@@ -143,8 +139,8 @@ class Agent:
     def observe_ground_truth(self, labels: np.ndarray | None) -> None:
         """Hand this scan's ground truth to a segmenter that asks for it (the oracle); else no-op."""
         if self.needs_ground_truth:
-            label = plugin_label(self.segmenter, "segmenter", self.seg_name)
-            self._call(label, "observe_ground_truth()", self.segmenter.observe_ground_truth, labels)
+            self._call(plugin_label(self.segmenter, "segmenter", self.seg_name), "observe_ground_truth()",
+                       self.segmenter.observe_ground_truth, labels)
 
     def step(self, scan: Scan) -> AgentStep:
         """Segment once, fuse with every fuser, take each fuser's arg-max."""
@@ -174,8 +170,7 @@ class Agent:
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""
         where = self._scan_where = _where(scan)
-        n = len(scan)
-        c = probs.shape[1]
+        n, c = len(scan), probs.shape[1]
         if len(self.fusers) > 1 and probs.flags.writeable:
             # Every fuser gets the same array: read-only, so that no fuser can change another's input.
             probs = probs.view()
@@ -203,17 +198,12 @@ def _where(scan: Scan) -> str:
     return f" at scan {scan.sequence}/{scan.frame}" if scan.sequence else f" at frame {scan.frame}"
 
 
-def build_agent(
-    segmenter: str | Any = "dblidarnet",
-    fusers: str | list[Any] | Mapping[str, Any] = ("none",),
-    segmenter_opts: Mapping[str, Any] | None = None,
-    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
-) -> Agent:
-    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects.
-
-    ``fusers`` may be "a,b", a list of names / objects, or a mapping name -> object;
-    ``fuser_opts`` maps a fuser name to its keyword options.
-    """
+def build_agent(segmenter: str | Any = "dblidarnet", fusers: str | list[Any] | Mapping[str, Any] = ("none",),
+                segmenter_opts: Mapping[str, Any] | None = None,
+                fuser_opts: Mapping[str, Mapping[str, Any]] | None = None) -> Agent:
+    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects. ``fusers`` may be
+    "a,b", a list of names / objects, or a mapping name -> object; ``fuser_opts`` maps a fuser
+    name to its keyword options."""
     seg = segmenter
     if isinstance(segmenter, str):
         cls = plugins.load("segmenters", segmenter)
@@ -245,9 +235,8 @@ def build_agent(
 
 def _short_name(spec: str) -> str:
     """The name a fuser spec is reported under: ``bayes``, or ``MyFuser`` for ``file.py:MyFuser``."""
-    if ":" in spec and spec.rpartition(":")[0].endswith(".py"):
-        return spec.rpartition(":")[2]
-    return spec
+    path, _, cls = spec.rpartition(":")
+    return cls if path.endswith(".py") else spec
 
 
 def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
@@ -261,8 +250,7 @@ def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
         return cls(**opts)
     except DtsbenchError:
         raise
-    except Exception as exc:
-        # A fault inside the constructor: name the files it was given (a checkpoint), if any.
+    except Exception as exc:  # a fault inside the constructor: name the files it was given (a checkpoint)
         files = [f"{k}={v}" for k, v in opts.items()
                  if isinstance(v, (str, os.PathLike)) and str(v) and os.path.isfile(v)]
         given = f" from {', '.join(files)}" if files else ""

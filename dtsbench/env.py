@@ -1,26 +1,14 @@
-"""The stream: a Gymnasium environment that hands an agent one LiDAR scan per step.
+"""The stream: a Gymnasium environment that hands an agent one LiDAR scan per step (``docs/gymnasium.md``).
 
-``StreamEnv`` plays one sequence of a data set through the scan loop's stream
-(``dtsbench.evaluation.loop.stream``). Importing this module registers one id per installed
-reader, named after its class (``KittiTrackingDataset`` -> ``dtsbench/KittiTracking-v0``), and
-``dtsbench/Synthetic-v0`` for the embedded benchmark; ``docs/gymnasium.md`` lists them.
-
-Spaces are fixed-size, as Gymnasium's are, with finite bounds so that they can be sampled
-(``gymnasium.spaces.Sequence`` would check points one by one in Python, and a sampled
-variable-length action could not match the scan, so ``check_env`` could not pass):
-
-observation  Dict(points (max_points, 4) float32 x y z intensity, zero-padded from num_points on;
-             num_points; pose (4, 4) sensor-to-world; timestamp (1,) seconds). Never ground truth;
-             ``scan_from_obs`` gives the Scan back. A scan of more than max_points points is
-             refused (DataError), never truncated. After the last scan: num_points 0.
-action       MultiDiscrete([C] * max_points), one class id per point (a (num_points,) array too).
-reward       the scan's mean IoU over the classes present in its ground truth or the action,
-             background included; 0.0 without ground truth. The benchmark's score is
-             ``env.confusion.miou(scored)`` over the sequence.
-info         frame, sequence, num_points, has_labels; after a step also confusion, the scan's
-             (C, C) int64 matrix. terminated: on the sequence's last scan; truncated: never.
-
-Ground truth is reachable only as ``env.unwrapped.ground_truth``, for the diagnostic oracle.
+``StreamEnv`` plays one sequence through the scan loop's stream (``dtsbench.evaluation.loop.stream``).
+Importing this module registers one id per installed reader (``KittiTrackingDataset`` ->
+``dtsbench/KittiTracking-v0``) and ``dtsbench/Synthetic-v0`` for the embedded benchmark.
+Spaces are fixed-size with finite bounds, so that they can be sampled and ``check_env`` passes:
+``points`` (max_points, 4) float32 zero-padded from ``num_points`` on (a larger scan is refused,
+never truncated; after the last scan num_points is 0), ``pose``, ``timestamp``; never ground truth,
+which only ``env.unwrapped.ground_truth`` gives (for the diagnostic oracle). The action is one class
+id per point; the reward the scan's mean IoU over the classes present, background included (0.0
+without ground truth); ``info["confusion"]`` the scan's (C, C) matrix.
 """
 from __future__ import annotations
 
@@ -33,7 +21,7 @@ from gymnasium import spaces
 
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.loop import stream
-from dtsbench.metrics.confusion import ConfusionMatrix
+from dtsbench.metrics.confusion import ConfusionMatrix, iou_of, mean_present
 from dtsbench.scan import Scan
 
 DEFAULT_MAX_POINTS = 2 ** 18
@@ -48,17 +36,9 @@ class StreamEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(
-        self,
-        path: str | os.PathLike[str] | None = None,
-        sequence: str | None = None,
-        *,
-        format: str | None = None,
-        classes: str | None = None,
-        dataset: Any = None,
-        max_points: int = DEFAULT_MAX_POINTS,
-        max_frames: int | None = None,
-    ):
+    def __init__(self, path: str | os.PathLike[str] | None = None, sequence: str | None = None, *,
+                 format: str | None = None, classes: str | None = None, dataset: Any = None,
+                 max_points: int = DEFAULT_MAX_POINTS, max_frames: int | None = None):
         super().__init__()
         if dataset is None:
             if path is None:
@@ -68,30 +48,25 @@ class StreamEnv(gym.Env):
             dataset = open_dataset(path, format=format, classes=classes)
         self.dataset = dataset
         self.classes = dataset.classes
-        seqs = list(dataset.sequences)
+        seqs, root = list(dataset.sequences), getattr(dataset, "root", None)
         if not seqs:
-            raise DataError(getattr(dataset, "root", None), "the data set holds no sequences")
-        if sequence is None:
-            sequence = seqs[0]
-        sequence = str(sequence)
+            raise DataError(root, "the data set holds no sequences")
+        sequence = str(seqs[0] if sequence is None else sequence)
         if sequence not in seqs:
-            raise DataError(getattr(dataset, "root", None), f"no sequence {sequence!r}; it holds {', '.join(seqs)}")
+            raise DataError(root, f"no sequence {sequence!r}; it holds {', '.join(seqs)}")
         self.sequence_id = sequence
         self.sequence = dataset.sequence(sequence)
         n = len(self.sequence)
         self.num_frames = n if max_frames is None else min(n, int(max_frames))
         if self.num_frames < 1:
-            raise DataError(getattr(dataset, "root", None), f"sequence {sequence!r} has no scans")
+            raise DataError(root, f"sequence {sequence!r} has no scans")
         self.max_points = int(max_points)
         c = self.classes.num_classes
-        self.observation_space = spaces.Dict(
-            {
-                "points": spaces.Box(-COORD_LIMIT, COORD_LIMIT, shape=(self.max_points, 4), dtype=np.float32),
-                "num_points": spaces.Discrete(self.max_points + 1),
-                "pose": spaces.Box(-POSE_LIMIT, POSE_LIMIT, shape=(4, 4), dtype=np.float64),
-                "timestamp": spaces.Box(0.0, POSE_LIMIT, shape=(1,), dtype=np.float64),
-            }
-        )
+        self.observation_space = spaces.Dict({
+            "points": spaces.Box(-COORD_LIMIT, COORD_LIMIT, shape=(self.max_points, 4), dtype=np.float32),
+            "num_points": spaces.Discrete(self.max_points + 1),
+            "pose": spaces.Box(-POSE_LIMIT, POSE_LIMIT, shape=(4, 4), dtype=np.float64),
+            "timestamp": spaces.Box(0.0, POSE_LIMIT, shape=(1,), dtype=np.float64)})
         self.action_space = spaces.MultiDiscrete(np.full(self.max_points, c, dtype=np.int64))
         self.confusion = ConfusionMatrix(c)
         self._index = 0
@@ -104,13 +79,9 @@ class StreamEnv(gym.Env):
     def scan_from_obs(obs: dict[str, Any], sequence: str = "", frame: int = 0) -> Scan:
         """The Scan an observation stands for (the padding cut off)."""
         n = int(obs["num_points"])
-        return Scan(
-            points=np.asarray(obs["points"][:n], dtype=np.float32),
-            pose=np.asarray(obs["pose"], dtype=np.float64),
-            timestamp=float(np.asarray(obs["timestamp"]).reshape(-1)[0]),
-            sequence=sequence,
-            frame=frame,
-        )
+        return Scan(points=np.asarray(obs["points"][:n], dtype=np.float32),
+                    pose=np.asarray(obs["pose"], dtype=np.float64),
+                    timestamp=float(np.asarray(obs["timestamp"]).reshape(-1)[0]), sequence=sequence, frame=frame)
 
     @property
     def ground_truth(self) -> np.ndarray | None:
@@ -121,11 +92,8 @@ class StreamEnv(gym.Env):
         _, frame, _ = next(self._frames)
         n = len(frame.scan)
         if n > self.max_points:
-            raise DataError(
-                frame.scan.source,
-                f"scan has {n} points, more than the environment's max_points={self.max_points}; "
-                "make the environment with a larger max_points",
-            )
+            raise DataError(frame.scan.source, f"scan has {n} points, more than the environment's max_points="
+                                               f"{self.max_points}; make the environment with a larger max_points")
         if n and float(np.abs(frame.scan.points).max()) > COORD_LIMIT:
             raise DataError(frame.scan.source, f"scan has a coordinate or intensity beyond +-{COORD_LIMIT:g}")
         self._frame = frame
@@ -138,12 +106,8 @@ class StreamEnv(gym.Env):
             n = len(scan)
             points[:n] = scan.points
             self._last_pose, self._last_ts = scan.pose.copy(), float(scan.timestamp)
-        return {
-            "points": points,
-            "num_points": n,
-            "pose": self._last_pose.copy(),
-            "timestamp": np.array([max(self._last_ts, 0.0)], dtype=np.float64),
-        }
+        return {"points": points, "num_points": n, "pose": self._last_pose.copy(),
+                "timestamp": np.array([max(self._last_ts, 0.0)], dtype=np.float64)}
 
     def _info(self, frame, **extra: Any) -> dict[str, Any]:
         return {"frame": self._index, "sequence": self.sequence_id, "num_points": len(frame.scan),
@@ -168,9 +132,8 @@ class StreamEnv(gym.Env):
         n = len(frame.scan)
         act = np.asarray(action)
         if act.ndim != 1 or act.shape[0] not in (n, self.max_points):
-            raise DtsbenchError(
-                f"action must hold one class id per point: ({n},) or ({self.max_points},), got {act.shape}"
-            )
+            raise DtsbenchError(f"action must hold one class id per point: ({n},) or ({self.max_points},), "
+                                f"got {act.shape}")
         labels = act[:n].astype(np.int64, copy=False)
         c = self.classes.num_classes
         if n and (labels.min() < 0 or labels.max() >= c):
@@ -180,9 +143,8 @@ class StreamEnv(gym.Env):
         if frame.labels is not None:
             cm = self.confusion.counts(frame.labels, labels)
             self.confusion.matrix += cm
-            iou = ConfusionMatrix(c, cm).compute()
-            present = ~np.isnan(iou)
-            reward = float(iou[present].mean()) if present.any() else 0.0
+            reward = mean_present(iou_of(cm))
+            reward = 0.0 if np.isnan(reward) else reward
         info = self._info(frame, confusion=cm)
         self._index += 1
         terminated = self._index >= self.num_frames
@@ -193,14 +155,8 @@ class StreamEnv(gym.Env):
         return self._obs(), reward, terminated, False, info
 
 
-def _synthetic_env(
-    sequence: str | None = None,
-    *,
-    benchmark: str | None = None,
-    split: str = "test",
-    path: str | os.PathLike[str] | None = None,
-    **kwargs: Any,
-) -> StreamEnv:
+def _synthetic_env(sequence: str | None = None, *, benchmark: str | None = None, split: str = "test",
+                   path: str | os.PathLike[str] | None = None, **kwargs: Any) -> StreamEnv:
     """The embedded simulated benchmark (generated into the cache on first use)."""
     if path is None:
         from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path

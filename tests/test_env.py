@@ -18,6 +18,12 @@ from dtsbench.segmenters.oracle import OracleSegmenter
 
 from toydata_benchmark import SHARED_DATA, ConstantFuser, ToyDataset, write_kitti_tracking, write_semantic_kitti
 
+
+def present(cm: ConfusionMatrix) -> np.ndarray:
+    """(C,) bool: the class occurs in the ground truth or the predictions."""
+    return (cm.matrix.sum(axis=0) + cm.matrix.sum(axis=1)) > 0
+
+
 SEMANTIC_KITTI = SHARED_DATA / "semantickitti"
 
 
@@ -77,7 +83,7 @@ def test_check_env_in_memory_and_oracle_scores_one():
     rewards, cm = run_oracle(env)
     assert rewards == [1.0, 1.0, 1.0]
     iou = cm.compute()
-    assert np.all(iou[cm.present()] == 1.0)
+    assert np.all(iou[present(cm)] == 1.0)
 
 
 def test_spaces_and_observation_hold_no_labels():
@@ -155,7 +161,7 @@ def test_kitti_tracking_env(tmp_path):
     _check(env)
     rewards, cm = run_oracle(env)
     assert len(rewards) == 3 and all(r == 1.0 for r in rewards)
-    assert np.all(cm.compute()[cm.present()] == 1.0)
+    assert np.all(cm.compute()[present(cm)] == 1.0)
 
 
 def test_synthetic_env_on_a_given_path(tmp_path):
@@ -182,7 +188,7 @@ def test_semantic_kitti_env_real_scans(classes):
     rewards, cm = run_oracle(env)
     assert rewards == [1.0, 1.0, 1.0]  # frames 0-2 are labelled, frame 3 is not
     iou = cm.compute()
-    assert cm.present().sum() >= 2 and np.all(iou[cm.present()] == 1.0)
+    assert present(cm).sum() >= 2 and np.all(iou[present(cm)] == 1.0)
 
 
 def test_squeezeseg_env(tmp_path):

@@ -1,11 +1,9 @@
 """The IoU scorer: a confusion matrix accumulated over scans, merged over sequences, read as IoU.
 
-Rows are ground truth, columns predictions. Ground truth ``IGNORE`` (-1) is dropped before
-counting (the SemanticKITTI convention), so ignored points are neither true nor false.
-IoU of class c is TP / (TP + FP + FN) on the summed counts: intersections and unions are summed
-over every scan of a sequence (and over every sequence for a total) before dividing, which is the
-paper's and the authors' convention, not a mean of per-scan IoUs. A class absent from both the
-ground truth and the predictions has no IoU: NaN here, "-" in tables, ``null`` in JSON.
+Rows are ground truth, columns predictions; ground truth ``IGNORE`` (-1) is not counted. IoU of a
+class is TP / (TP + FP + FN) on counts summed over every scan (and sequence) before dividing
+(``docs/metrics.md``). A class absent from both ground truth and predictions has no IoU: NaN here,
+"-" in tables, ``null`` in JSON.
 """
 from __future__ import annotations
 
@@ -26,13 +24,21 @@ def iou_of(matrix: np.ndarray) -> np.ndarray:
         return np.where(union > 0, tp / np.where(union > 0, union, 1.0), np.nan)
 
 
-def scored_classes(classes: ClassSet) -> tuple[int, ...]:
-    """The class ids that enter the mean IoU of a class set.
+def mean_present(iou: np.ndarray, classes: Sequence[int] | None = None) -> float:
+    """Mean of ``iou`` over ``classes`` (default all) that are not NaN; NaN if none is."""
+    iou = iou if classes is None else iou[list(classes)]
+    iou = iou[~np.isnan(iou)]
+    return float(iou.mean()) if iou.size else float("nan")
 
-    Every class except one named ``background``: for the paper's OBJECTS set that is car,
-    pedestrian and cyclist (1..3) — background is a class of the matrix and is reported, but
-    the paper's mean leaves it out; for ``semantic-kitti-19`` all 19 classes.
-    """
+
+def rounded(x: float) -> float | None:
+    """``x`` for a JSON record: rounded to 6 places, None for NaN."""
+    return None if np.isnan(x) else round(float(x), 6)
+
+
+def scored_classes(classes: ClassSet) -> tuple[int, ...]:
+    """The class ids that enter the mean IoU: every class except one named ``background``
+    (car, pedestrian and cyclist of the paper's OBJECTS; all 19 of ``semantic-kitti-19``)."""
     return tuple(i for i, n in enumerate(classes.names) if n != "background")
 
 
@@ -89,6 +95,9 @@ class ConfusionMatrix:
     def __add__(self, other: "ConfusionMatrix") -> "ConfusionMatrix":
         return ConfusionMatrix(self.num_classes, self.matrix).merge(other)
 
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ConfusionMatrix) and np.array_equal(self.matrix, other.matrix)
+
     def reset(self) -> None:
         self.matrix[:] = 0
 
@@ -97,21 +106,13 @@ class ConfusionMatrix:
         """Number of scored points counted."""
         return int(self.matrix.sum())
 
-    def present(self) -> np.ndarray:
-        """(C,) bool: class occurs in the ground truth or the predictions."""
-        return (self.matrix.sum(axis=0) + self.matrix.sum(axis=1)) > 0
-
     def compute(self) -> np.ndarray:
         """(C,) float64 IoU per class; NaN where a class is absent from gt and predictions."""
         return iou_of(self.matrix)
 
     def miou(self, classes: Sequence[int] | None = None) -> float:
         """Mean IoU over ``classes`` (default all) that are present; NaN if none is."""
-        iou = self.compute()
-        if classes is not None:
-            iou = iou[list(classes)]
-        iou = iou[~np.isnan(iou)]
-        return float(iou.mean()) if iou.size else float("nan")
+        return mean_present(self.compute(), classes)
 
     def miou_absent_zero(self, classes: Sequence[int] | None = None) -> float:
         """Mean IoU over ``classes`` (default all), a class absent from ground truth and
@@ -128,9 +129,3 @@ class ConfusionMatrix:
     def fromlist(cls, rows: list[list[int]]) -> "ConfusionMatrix":
         m = np.asarray(rows, dtype=np.int64)
         return cls(m.shape[0], m)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, ConfusionMatrix) and np.array_equal(self.matrix, other.matrix)
-
-    def __repr__(self) -> str:
-        return f"ConfusionMatrix({self.num_classes}, total={self.total})"

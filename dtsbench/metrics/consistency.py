@@ -1,17 +1,10 @@
 """Temporal consistency: how often a point's predicted label flips between scans while its ground truth does not.
 
-Two consecutive scans are linked point to point by the fusers' data association
-(``dtsbench.fusers.association.associate``). A linked pair counts when the ground truth says it is
-the same surface: the same class in both scans (not IGNORE) and, where the data has instance
-ids, the same instance. Over those pairs:
-
-* **flip rate** = the fraction whose *predicted* label differs between the two scans (0 is steady);
-* **VC_n** (after Liu et al., 2020) = over windows of n consecutive scans along which a point's
-  chain of links stays unbroken and its ground truth constant, the share whose prediction also
-  stays constant (1 is steady). VC_2 = 1 - flip rate.
-
-``TemporalConsistency`` holds the counts (``update`` scan by scan, ``compute``, ``merge``,
-``reset``); the chain state (the previous scan) is per sequence and never merged.
+Consecutive scans are linked point to point by the fusers' association; a linked pair counts when
+the ground truth calls it the same surface (same class, not IGNORE, same instance where the data
+has instance ids). Over those pairs the flip rate and VC_n are defined in ``docs/metrics.md``.
+``TemporalConsistency`` holds the counts; its chain state (the previous scan) is per sequence and
+never merged.
 """
 from __future__ import annotations
 
@@ -21,7 +14,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.confusion import scored_classes
+from dtsbench.metrics.confusion import rounded, scored_classes
 from dtsbench.scan import Scan
 
 Associate = Callable[[Scan, Scan], np.ndarray]
@@ -33,28 +26,17 @@ def default_associate(gate: float | None = None) -> Associate:
     from dtsbench.fusers import association
 
     g = association.DEFAULT_GATE if gate is None else float(gate)
-
-    def _associate(prev: Scan, cur: Scan) -> np.ndarray:
-        return association.associate(prev, cur, gate=g)
-
-    return _associate
+    return lambda prev, cur: association.associate(prev, cur, gate=g)
 
 
-def same_surface(
-    match: np.ndarray,
-    gt_prev: np.ndarray,
-    gt_cur: np.ndarray,
-    inst_prev: np.ndarray | None = None,
-    inst_cur: np.ndarray | None = None,
-) -> np.ndarray:
+def same_surface(match: np.ndarray, gt_prev: np.ndarray, gt_cur: np.ndarray,
+                 inst_prev: np.ndarray | None = None, inst_cur: np.ndarray | None = None) -> np.ndarray:
     """(N_cur,) bool: linked (``match >= 0``) to a previous point of the same ground-truth class
     (not IGNORE) and, when both scans carry instance ids, the same instance."""
-    ok = match >= 0
-    src = np.where(ok, match, 0)
     if len(gt_prev) == 0:
         return np.zeros(len(gt_cur), dtype=bool)
-    ok &= gt_cur != IGNORE
-    ok &= gt_prev[src] == gt_cur
+    src = np.maximum(match, 0)
+    ok = (match >= 0) & (gt_cur != IGNORE) & (gt_prev[src] == gt_cur)
     if inst_prev is not None and inst_cur is not None:
         ok &= inst_prev[src] == inst_cur
     return ok
@@ -68,12 +50,7 @@ def _pooled(num: np.ndarray, den: np.ndarray, classes: Iterable[int] | None) -> 
 
 def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     out = np.full(num.shape, np.nan)
-    np.divide(num, den, out=out, where=den > 0)
-    return out
-
-
-def _clean(x: float) -> float | None:
-    return None if np.isnan(x) else round(float(x), 6)
+    return np.divide(num, den, out=out, where=den > 0)
 
 
 @dataclass(frozen=True)
@@ -135,17 +112,13 @@ class ConsistencyResult:
     def as_record(self, names: Sequence[str], scored: Iterable[int] | None = None) -> dict:
         """JSON-ready numbers: pooled over the scored classes, over all classes, and per class."""
         scored = None if scored is None else list(scored)
-        rec: dict = {
-            "flip_rate": _clean(self.flip_rate(scored)),
-            "flip_rate_all": _clean(self.flip_rate()),
-            "flip_rate_per_class": {n: _clean(v) for n, v in zip(names, self.flip_rate_per_class)},
-            "flip_pairs": {n: int(v) for n, v in zip(names, self.pairs)},
-        }
+        rec: dict = {"flip_rate": rounded(self.flip_rate(scored)), "flip_rate_all": rounded(self.flip_rate()),
+                     "flip_rate_per_class": {n: rounded(v) for n, v in zip(names, self.flip_rate_per_class)}}
         for k, n in enumerate(self.ns):
             if n != 2:
-                rec[f"vc{n}"] = _clean(self.vc(n, scored))
+                rec[f"vc{n}"] = rounded(self.vc(n, scored))
                 rec[f"vc{n}_per_class"] = {
-                    name: _clean(v) for name, v in zip(names, _ratio(self.steady[k], self.windows[k]))}
+                    name: rounded(v) for name, v in zip(names, _ratio(self.steady[k], self.windows[k]))}
         return rec
 
 
@@ -163,15 +136,8 @@ class TemporalConsistency:
     ``use_instances`` require the same instance id too, where the data has instance ids
     """
 
-    def __init__(
-        self,
-        num_classes: int,
-        n: int | Sequence[int] = 5,
-        *,
-        associate: Associate | None = None,
-        gate: float | None = None,
-        use_instances: bool = True,
-    ) -> None:
+    def __init__(self, num_classes: int, n: int | Sequence[int] = 5, *, associate: Associate | None = None,
+                 gate: float | None = None, use_instances: bool = True) -> None:
         ns = {int(n)} if np.isscalar(n) else {int(v) for v in n}
         if any(v < 2 for v in ns):
             raise ValueError(f"VC_n needs windows of n >= 2 scans, got {sorted(ns)}")
@@ -184,9 +150,8 @@ class TemporalConsistency:
 
     def reset(self) -> None:
         """Forget all counts and the chain."""
-        c, k = self.num_classes, len(self.ns)
-        self.windows = np.zeros((k, c), dtype=np.int64)
-        self.steady = np.zeros((k, c), dtype=np.int64)
+        self.windows = np.zeros((len(self.ns), self.num_classes), dtype=np.int64)
+        self.steady = np.zeros_like(self.windows)
         self._prev: tuple | None = None
 
     def merge(self, other: "TemporalConsistency") -> "TemporalConsistency":
@@ -210,14 +175,11 @@ class TemporalConsistency:
             raise ValueError(f"ground-truth labels must be ({n_pts},), got {gt.shape}")
         inst = getattr(frame, "instances", None) if self.use_instances else None
         inst = None if inst is None else np.asarray(inst, dtype=np.int64)
-
         valid = (gt != IGNORE) & (gt >= 0) & (gt < self.num_classes)
         gt_run = valid.astype(np.int64)
         pred_run = np.ones(n_pts, dtype=np.int64)
         prev = self._prev
-        if prev is not None and prev[0].sequence != scan.sequence:
-            prev = None
-        if prev is not None and n_pts:
+        if prev is not None and prev[0].sequence == scan.sequence and n_pts:
             p_scan, p_gt, p_inst, p_pred, p_gt_run, p_pred_run = prev
             if match is None:
                 if self._associate is None:
@@ -226,14 +188,12 @@ class TemporalConsistency:
             match = np.asarray(match, dtype=np.int64)
             if match.shape != (n_pts,):
                 raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
-            linked = match >= 0
-            src = np.where(linked, match, 0)
             if len(p_scan):
+                src = np.maximum(match, 0)
                 inst_pair = (p_inst, inst) if (p_inst is not None and inst is not None) else (None, None)
                 same = same_surface(match, p_gt, gt, *inst_pair) & valid
                 gt_run = np.where(same, p_gt_run[src] + 1, gt_run)
-                keep = linked & (p_pred[src] == pred)
-                pred_run = np.where(keep, p_pred_run[src] + 1, 1)
+                pred_run = np.where((match >= 0) & (p_pred[src] == pred), p_pred_run[src] + 1, 1)
         if n_pts:
             cls = np.where(valid, gt, 0)
             for k, win in enumerate(self.ns):
@@ -268,9 +228,8 @@ class ConsistencyScorer:
 
     @property
     def config(self) -> dict:
-        probe = TemporalConsistency(1, self.n, associate=lambda a, b: None)
-        return {"consistency": {"n": list(probe.ns), "gate": self.gate,
-                                "use_instances": self.use_instances}}
+        ns = TemporalConsistency(1, self.n).ns
+        return {"consistency": {"n": list(ns), "gate": self.gate, "use_instances": self.use_instances}}
 
     def reset(self, sequence, classes, fusers) -> None:
         if self._associate is None:
@@ -295,7 +254,6 @@ class ConsistencyScorer:
     def fields(r: ConsistencyResult, classes) -> dict:
         names, scored = tuple(classes.names), scored_classes(classes)
         rec = r.as_record(names, scored)
-        rec.pop("flip_pairs", None)
         rec["counts"] = {**r.counts(), "classes": list(names), "scored": list(scored)}
         return {"consistency": rec}
 

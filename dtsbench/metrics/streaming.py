@@ -1,12 +1,11 @@
-"""Streaming IoU: the score of every scan against the output the agent had ready by its deadline.
+"""Streaming IoU (after Li, Wang and Ramanan, ECCV 2020): every scan scored against the output the
+agent had ready by its deadline.
 
-After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR. The
-streaming clock (``dtsbench.evaluation.streaming_clock``) decides which output that is; this
-module only scores what it hands over: per scored scan, the labels ready in time (its own
-output, or an earlier scan's carried onto it by the fusers' association: ``carry_labels``) and
-how many scans old they were. A point no output covered in time is ``MISSING`` and counts as
-wrong: a false negative of its true class, in the extra last column of the (C, C+1) counts.
-``StreamingCounts`` accumulates and merges the counts; ``StreamingResult`` is their frozen form.
+The streaming clock (``dtsbench.evaluation.streaming_clock``) decides which output that is; this
+module scores what it hands over: per scan, the labels ready in time (its own, or an earlier scan's
+carried onto it by ``carry_labels``) and how many scans old they were. A point no output covered in
+time is ``MISSING``: a false negative of its true class, in the extra last column of the (C, C+1)
+counts. ``StreamingCounts`` accumulates and merges; ``StreamingResult`` is their frozen form.
 """
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.confusion import iou_of
+from dtsbench.metrics.confusion import iou_of, mean_present, rounded
 
 MISSING = -2
 """The label of a point that no output covered in time: matches no class (never IGNORE)."""
@@ -86,38 +85,28 @@ class StreamingResult:
         return iou_of(np.vstack([self.confusion, np.zeros((1, c + 1), np.int64)]))[:c]
 
     def miou(self, classes: Iterable[int] | None = None) -> float:
-        iou = self.iou if classes is None else self.iou[list(classes)]
-        iou = iou[~np.isnan(iou)]
-        return float(iou.mean()) if iou.size else float("nan")
+        return mean_present(self.iou, classes)
 
     @property
     def staleness(self) -> float | None:
         return self.staleness_sum / self.staleness_count if self.staleness_count else None
 
     def as_record(self, names: Sequence[str], scored: Iterable[int] | None = None) -> dict:
-        def clean(x: float) -> float | None:
-            return None if np.isnan(x) else round(float(x), 6)
-
         return {
-            "stream_iou": {n: clean(v) for n, v in zip(names, self.iou)},
-            "stream_miou": clean(self.miou(scored)),
+            "stream_iou": {n: rounded(v) for n, v in zip(names, self.iou)},
+            "stream_miou": rounded(self.miou(scored)),
             "stream_scans_processed": self.processed,
             "stream_scans_scored": self.scans,
-            "stream_missing_fraction": clean(self.missing / self.points) if self.points else None,
+            "stream_missing_fraction": rounded(self.missing / self.points) if self.points else None,
             "stream_staleness_scans": None if self.staleness is None else round(self.staleness, 6),
             "stream_latency_ms": None if self.mean_latency_s is None else round(self.mean_latency_s * 1000, 4),
         }
 
 
 class StreamingCounts:
-    """The counts behind a ``StreamingResult``, accumulated scan by scan.
-
-    ``add_output(latency_s)`` once per output the worker produced; ``add_scan(gt, labels,
-    staleness)`` once per labelled scan, with the labels that were ready by its deadline
-    (``MISSING`` where none). ``merge`` adds the counts of other sequences (or workers);
-    ``compute`` freezes them. ``dtsbench.evaluation.streaming_clock.StreamingScorer`` is the
-    clock that feeds it.
-    """
+    """The counts behind a ``StreamingResult``, accumulated scan by scan (fed by
+    ``dtsbench.evaluation.streaming_clock.StreamingScorer``): ``add_output`` once per output of
+    the agent, ``add_scan`` once per labelled scan; ``merge`` adds other sequences' counts."""
 
     def __init__(self, num_classes: int, *, latency: dict | None = None) -> None:
         self.num_classes = int(num_classes)

@@ -18,15 +18,16 @@ FUSER_COLORS = ("#8c8c8c", "#6a3d9a", "#b15928", "#e7298a", "#66a61e", "#1f78b4"
 """Bars of fusers (kept apart from the class colours)."""
 
 
-def figure_bars(
-    records: Sequence[Mapping],
-    path: str | os.PathLike[str],
-    *,
-    iou_key: str = "miou",
-    flip_key: str = "flip_rate",
-    stream_key: str | None = None,
-    title: str | None = None,
-) -> Path:
+def _gains(ax, xs, ys, gains, up_is_good: bool) -> None:
+    """Annotate each bar top (xs, ys) with its gain, green where better, red where worse."""
+    for xi, yi, g in zip(xs, ys, gains):
+        if not np.isnan(g):
+            ax.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points", ha="center",
+                        va="bottom", fontsize=7, color="#006d2c" if (g >= 0 if up_is_good else g <= 0) else WRONG)
+
+
+def figure_bars(records: Sequence[Mapping], path: str | os.PathLike[str], *, iou_key: str = "miou",
+                flip_key: str = "flip_rate", stream_key: str | None = None, title: str | None = None) -> Path:
     """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the first fuser annotated.
 
     ``records``: one mapping per (sequence, fuser) with ``sequence``, ``fuser``, ``iou_key``
@@ -45,39 +46,30 @@ def figure_bars(
         v = None if key is None else table.get((s, f), {}).get(key)
         return float("nan") if v is None else float(v)
 
-    has_stream = stream_key is not None and any(
-        not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
-    fig_w = max(6.0, 1.2 + len(seqs) * (0.32 * len(fusers) * (2 if has_stream else 1) + 0.4))
+    def row(f, key):
+        return np.array([value(s, f, key) for s in seqs]) * 100
+
+    has_stream = stream_key is not None and any(not np.isnan(value(s, f, stream_key)) for s in seqs for f in fusers)
+    bars = 2 if has_stream else 1  # per fuser
+    per = len(fusers) * bars
+    fig_w = max(6.0, 1.2 + len(seqs) * (0.32 * per + 0.4))
     fig, (ax_iou, ax_flip) = plt.subplots(2, 1, figsize=(min(fig_w, 24.0), 6.4), sharex=True)
     x = np.arange(len(seqs), dtype=np.float64)
-    per = len(fusers) * (2 if has_stream else 1)
     width = 0.8 / per
     for i, f in enumerate(fusers):
         colour = FUSER_COLORS[i % len(FUSER_COLORS)]
-        slot = i * (2 if has_stream else 1)
-        off = (slot - (per - 1) / 2) * width
-        iou = np.array([value(s, f, iou_key) for s in seqs]) * 100
+        off = (i * bars - (per - 1) / 2) * width
+        iou = row(f, iou_key)
         ax_iou.bar(x + off, iou, width, color=colour, label=f"{f}")
         if has_stream:
-            siou = np.array([value(s, f, stream_key) for s in seqs]) * 100
-            ax_iou.bar(x + off + width, siou, width, color=colour, alpha=0.45, hatch="///",
+            ax_iou.bar(x + off + width, row(f, stream_key), width, color=colour, alpha=0.45, hatch="///",
                        edgecolor="white", label=f"{f} (streaming)")
-        flips = np.array([value(s, f, flip_key) for s in seqs]) * 100
+        flips = row(f, flip_key)
         foff = off + (width / 2 if has_stream else 0.0)  # centred under the fuser's pair
         ax_flip.bar(x + foff, flips, width, color=colour)
         if f != base:
-            gain = iou - np.array([value(s, base, iou_key) for s in seqs]) * 100
-            for xi, yi, g in zip(x + off, iou, gain):
-                if not np.isnan(g):
-                    ax_iou.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
-                                    ha="center", va="bottom", fontsize=7,
-                                    color="#006d2c" if g >= 0 else WRONG)
-            fbase = np.array([value(s, base, flip_key) for s in seqs]) * 100
-            for xi, yi, g in zip(x + foff, flips, flips - fbase):
-                if not np.isnan(g):
-                    ax_flip.annotate(f"{g:+.1f}", (xi, yi), xytext=(0, 2), textcoords="offset points",
-                                     ha="center", va="bottom", fontsize=7,
-                                     color="#006d2c" if g <= 0 else WRONG)
+            _gains(ax_iou, x + off, iou, iou - row(base, iou_key), True)
+            _gains(ax_flip, x + foff, flips, flips - row(base, flip_key), False)
     ax_iou.set_ylabel("mIoU (%)")
     top = np.nanmax([value(s, f, k) for s in seqs for f in fusers for k in (iou_key, stream_key) if k] + [0.01])
     ax_iou.set_ylim(0, min(100.0, top * 100 * 1.12 + 2))
@@ -89,8 +81,7 @@ def figure_bars(
     ftop = np.nanmax([value(s, f, flip_key) for s in seqs for f in fusers] + [0.001])
     ax_flip.set_ylim(0, ftop * 100 * 1.25 + 0.1)
     ax_flip.grid(axis="y", alpha=0.3)
-    ax_flip.set_xticks(x)
-    ax_flip.set_xticklabels(seqs, fontsize=8)
+    ax_flip.set_xticks(x, seqs, fontsize=8)
     ax_flip.set_xlabel("sequence")
     fig.tight_layout()
     return save_figure(fig, path)
@@ -123,9 +114,7 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
     hatches = ["", "//", "..", "xx", "\\\\", "oo"]
     for k, cls in enumerate(scored):
         ax = axes[k // cols][k % cols]
-        color = OBJECT_COLORS.get(cls)
-        if color is None:
-            color = plt.get_cmap("tab20")(k % 20)
+        color = OBJECT_COLORS.get(cls) or plt.get_cmap("tab20")(k % 20)
         for j, f in enumerate(fusers):
             vals = [by.get((s, f), {}).get("iou", {}).get(cls) for s in seqs]
             h = [100 * v if v is not None else 0.0 for v in vals]
@@ -136,8 +125,7 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
                 if v is None:
                     ax.text(b.get_x() + b.get_width() / 2, 1, "-", ha="center", va="bottom", fontsize=7)
         ax.set_title(cls)
-        ax.set_xticks(x)
-        ax.set_xticklabels(seqs, rotation=45 if len(seqs) > 6 else 0, fontsize=8)
+        ax.set_xticks(x, seqs, rotation=45 if len(seqs) > 6 else 0, fontsize=8)
         ax.set_ylim(0, 105)
         ax.set_xlabel("sequence", fontsize=9)
         ax.set_ylabel(f"{cls} IoU (%)", fontsize=9)
@@ -164,10 +152,8 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
 def figure_sweep(table: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
     """Total mIoU of every setting of a ``dtsbench sweep`` beside the ``none`` baseline (sweep.png)."""
     plt = pyplot()
-    keys = list(table["grid"])
-    base = table["baseline"]
-    labels = ["none"] + [" ".join(f"{k}={r['setting'][k]}" for k in keys) for r in table["rows"]]
-    vals = [base["miou"] or 0.0] + [(r["total"]["miou"] or 0.0) for r in table["rows"]]
+    labels = ["none"] + [" ".join(f"{k}={r['setting'][k]}" for k in table["grid"]) for r in table["rows"]]
+    vals = [table["baseline"]["miou"] or 0.0] + [(r["total"]["miou"] or 0.0) for r in table["rows"]]
     fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(labels) + 2), 3.5))
     ax.bar(range(len(vals)), [100 * v for v in vals], color=["0.6"] + ["C0"] * (len(vals) - 1))
     ax.set_xticks(range(len(vals)), labels, rotation=45, ha="right", fontsize=8)

@@ -1,10 +1,8 @@
 """Pictures of scans (PNG, headless): the range-image strip of the paper's Figure 1 and a bird's-eye view.
 
-Every function takes plain arrays or records, writes one PNG atomically and returns its path, so
-``dtsbench evaluate --figures`` and ``dtsbench render`` share them: ``draw_window`` draws a
-``Window`` (filled by ``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and
-``bev.png``. Class colours come from the class set and are the same in every figure; wrong
-points are red, points the ground truth does not score pale (range images) or sand (from above).
+Each function takes plain arrays, writes one PNG atomically and returns its path; ``draw_window``
+draws a ``Window`` (filled by ``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and
+``bev.png``. Class colours come from the class set; wrong points are red, unscored ones pale.
 """
 from __future__ import annotations
 
@@ -19,16 +17,11 @@ from dtsbench.runtime.atomic import atomic_path
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 from dtsbench.projection import get_view, project
 
-WRONG = (0.86, 0.0, 0.0)
-"""Colour of a wrongly labelled point."""
-UNSCORED = (0.91, 0.91, 0.88)
-"""Colour of a point whose ground truth is IGNORE (not scored), in the range images."""
-UNSCORED_BEV = (0.80, 0.77, 0.66)
-"""Colour of a not-scored point seen from above (darker than UNSCORED, which would vanish on white)."""
-EMPTY = (1.0, 1.0, 1.0)
-"""Colour of a range-image pixel with no return."""
-MISSED = (0.0, 0.0, 0.0)
-"""Colour of a point that had no label in time (streaming) or a class id outside the set."""
+WRONG = (0.86, 0.0, 0.0)  # a wrongly labelled point
+UNSCORED = (0.91, 0.91, 0.88)  # ground truth IGNORE, in the range images
+UNSCORED_BEV = (0.80, 0.77, 0.66)  # the same seen from above (UNSCORED would vanish on white)
+EMPTY = (1.0, 1.0, 1.0)  # a range-image pixel with no return
+MISSED = (0.0, 0.0, 0.0)  # no label in time (streaming), or a class id outside the set
 
 
 def pyplot():
@@ -55,14 +48,9 @@ def class_palette(classes: ClassSet) -> np.ndarray:
     return np.vstack([classes.color_array(), WRONG, UNSCORED, MISSED]).astype(np.float64)
 
 
-def point_color_index(
-    labels: np.ndarray, gt: np.ndarray | None, classes: ClassSet, errors: bool
-) -> np.ndarray:
-    """(N,) index into ``class_palette``: a class colour, or WRONG / UNSCORED / MISSED.
-
-    ``errors`` False colours ``labels`` by class (ground truth, or a plain prediction);
-    True colours a prediction against ``gt``: right = its class colour, wrong = red.
-    """
+def point_color_index(labels: np.ndarray, gt: np.ndarray | None, classes: ClassSet, errors: bool) -> np.ndarray:
+    """(N,) index into ``class_palette``: a class colour, or WRONG / UNSCORED / MISSED. ``errors``
+    True colours a prediction against ``gt`` (wrong = red), False colours ``labels`` by class."""
     c = len(classes)
     labels = np.asarray(labels, dtype=np.int64)
     idx = np.where((labels >= 0) & (labels < c), labels, c + 2)
@@ -95,13 +83,10 @@ def _legend(fig, classes: ClassSet, extra: Sequence[tuple[str, tuple]], y: float
 
 
 def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
-    if gt is None:
+    keep = None if gt is None else np.asarray(gt) != IGNORE
+    if keep is None or not keep.any():
         return ""
-    keep = np.asarray(gt) != IGNORE
-    if not keep.any():
-        return ""
-    wrong = int(np.count_nonzero(np.asarray(pred)[keep] != np.asarray(gt)[keep]))
-    return f"{wrong} wrong"
+    return f"{int(np.count_nonzero(np.asarray(pred)[keep] != np.asarray(gt)[keep]))} wrong"
 
 
 def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray | None], view,
@@ -125,32 +110,16 @@ def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarra
     return max(0, r0 - margin), min(v.height, r1 + margin), max(0, c0 - margin), min(v.width, c1 + margin)
 
 
-def figure_strip(
-    points: Sequence[np.ndarray],
-    ground_truth: Sequence[np.ndarray | None],
-    predictions: Mapping[str, Sequence[np.ndarray]],
-    path: str | os.PathLike[str],
-    *,
-    classes: ClassSet = OBJECTS,
-    view="kitti-tracking",
-    frames: Sequence[int] | None = None,
-    title: str | None = None,
-    row_stretch: float = 1.6,
-    crop: bool = True,
-    scale: float = 2.0,
-) -> Path:
-    """The paper's Figure 1: consecutive scans as range images, one row per scan, one column per
-    labelling (ground truth, then each prediction).
+def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray | None],
+                 predictions: Mapping[str, Sequence[np.ndarray]], path: str | os.PathLike[str], *,
+                 classes: ClassSet = OBJECTS, view="kitti-tracking", frames: Sequence[int] | None = None,
+                 title: str | None = None, row_stretch: float = 1.6, crop: bool = True, scale: float = 2.0) -> Path:
+    """The paper's Figure 1: one row per scan, one column per labelling (ground truth, then each of
+    ``predictions``: column title -> per scan (N,) labels, wrong points red, titled with their count).
 
-    ``points``        per scan, (N, >=3) points in the sensor frame
-    ``ground_truth``  per scan, (N,) labels (IGNORE where unscored) or None
-    ``predictions``   column title -> per scan (N,) labels, e.g. {"segmenter": [...], "fused (bayes)": [...]}
-    The ground-truth column is in class colours; a prediction shows correct points in their
-    class colour and wrong ones in red (against the ground truth), each panel titled with its
-    count of wrong points. ``crop`` cuts every panel to the window that holds the scored points
-    (``scored_window``: the camera's field of view on KITTI-style data); ``scale`` screen pixels
-    per range-image column (at 100 dpi), ``row_stretch`` times that per row, so that a degree
-    looks the same both ways.
+    ``points`` per scan (N, >=3) in the sensor frame; ``ground_truth`` per scan (N,) or None.
+    ``crop`` cuts every panel to ``scored_window``; ``scale`` screen pixels per range-image column
+    (at 100 dpi), ``row_stretch`` times that per row, so that a degree looks the same both ways.
     """
     plt = pyplot()
     v = get_view(view)
@@ -160,16 +129,13 @@ def figure_strip(
     if len(ground_truth) != n or any(len(p) != n for p in predictions.values()):
         raise ValueError("every row needs one labelling per scan")
     palette = class_palette(classes)
-    cols = [("ground truth", None)] + list(predictions.items())
     have_gt = any(g is not None for g in ground_truth)
-    if not have_gt:
-        cols = cols[1:]
+    cols = [("ground truth", None)] * have_gt + list(predictions.items())
     r0, r1, c0, c1 = scored_window(points, ground_truth, v) if crop else (0, v.height, 0, v.width)
     panel_w = (c1 - c0) * scale / 100.0
     panel_h = (r1 - r0) * row_stretch * scale / 100.0
-    left, right, gap_w, gap_h = 0.9, 0.1, 0.12, 0.3
+    left, right, gap_w, gap_h, bottom = 0.9, 0.1, 0.12, 0.3, 0.45
     head = 0.45 + (0.35 if title else 0.0)  # column titles (two lines), then the figure's title
-    bottom = 0.45
     fig_w = left + len(cols) * (panel_w + gap_w) - gap_w + right
     fig_h = head + n * (panel_h + gap_h) + bottom
     fig, axes = plt.subplots(n, len(cols), figsize=(fig_w, fig_h), squeeze=False)
@@ -181,16 +147,12 @@ def figure_strip(
             ax = axes[k, j]
             if labelling is None:  # a scan without ground truth in a window with some: all "not scored"
                 shown = gt if gt is not None else np.full(len(points[k]), IGNORE, np.int64)
-                ci = point_color_index(shown, None, classes, errors=False)
-                note = ""
+                ci, note = point_color_index(shown, None, classes, errors=False), ""
             else:
-                pred = labelling[k]
-                ci = point_color_index(pred, gt, classes, errors=True)
-                note = _accuracy(pred, gt)
-            img = range_image_rgb(points[k], ci, palette, v)[r0:r1, c0:c1]
-            ax.imshow(img, interpolation="nearest", aspect=row_stretch)
-            ax.set_xticks([])
-            ax.set_yticks([])
+                ci, note = point_color_index(labelling[k], gt, classes, errors=True), _accuracy(labelling[k], gt)
+            ax.imshow(range_image_rgb(points[k], ci, palette, v)[r0:r1, c0:c1], interpolation="nearest",
+                      aspect=row_stretch)
+            ax.set(xticks=[], yticks=[])
             for sp in ax.spines.values():
                 sp.set_linewidth(0.5)
             if k == 0:
@@ -207,26 +169,18 @@ def figure_strip(
     return save_figure(fig, path)
 
 
-def figure_bev(
-    points: np.ndarray,
-    ground_truth: np.ndarray | None,
-    prediction: np.ndarray,
-    path: str | os.PathLike[str],
-    *,
-    classes: ClassSet = OBJECTS,
-    extent: tuple[float, float, float, float] | None = None,
-    title: str | None = None,
-    show_errors: bool = True,
-) -> Path:
+def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: np.ndarray,
+               path: str | os.PathLike[str], *, classes: ClassSet = OBJECTS,
+               extent: tuple[float, float, float, float] | None = None, title: str | None = None,
+               show_errors: bool = True) -> Path:
     """A bird's-eye view of one scan coloured by class: ground truth beside the prediction.
 
     ``extent`` (x_min, x_max, y_min, y_max) metres in the sensor frame (x forward, drawn up);
-    default: the scored points' bounding box with a margin (all points when nothing is scored),
-    within 60 m. With ``show_errors`` a third panel shows the wrong points in red.
+    default: the scored points' bounding box with a margin, within 60 m. With ``show_errors`` a
+    third panel shows the wrong points in red.
     """
     plt = pyplot()
-    pts = np.asarray(points)
-    xy = pts[:, :2]
+    xy = np.asarray(points)[:, :2]
     pred = np.asarray(prediction, dtype=np.int64)
     gt = None if ground_truth is None else np.asarray(ground_truth, dtype=np.int64)
     if extent is None:
@@ -242,21 +196,18 @@ def figure_bev(
         panels.append(("ground truth", point_color_index(gt, None, classes, errors=False)))
     panels.append(("prediction", point_color_index(pred, None, classes, errors=False)))
     if gt is not None and show_errors:
-        right = np.where(pred == gt, 0, len(classes))  # background grey / red
-        right = np.where(gt == IGNORE, len(classes) + 1, right)
-        panels.append(("errors", right))
-    w_in = 4.2 * (y1 - y0) / max(x1 - x0, 1e-6)
-    w_in = float(np.clip(w_in, 2.5, 6.0))
+        panels.append(("errors", np.where(gt == IGNORE, len(classes) + 1,
+                                          np.where(pred == gt, 0, len(classes)))))  # grey / red
+    w_in = float(np.clip(4.2 * (y1 - y0) / max(x1 - x0, 1e-6), 2.5, 6.0))
     fig, axes = plt.subplots(1, len(panels), figsize=(w_in * len(panels) + 0.4, 5.0), squeeze=False)
     c = len(classes)
     palette[c + 1] = UNSCORED_BEV
     for ax, (name, ci) in zip(axes[0], panels):
-        sel = inside
-        # not scored first, then background, both large enough to see the street; objects and
-        # errors on top, larger
+        # not scored first, then background; objects and errors on top, larger
         is_obj = (ci >= 1) & (ci != c + 1) if name != "errors" else (ci == c)
-        for mask, size in ((sel & (ci == c + 1), 1.2), (sel & ~is_obj & (ci != c + 1), 1.6), (sel & is_obj, 3.0)):
-            # plot -y on the horizontal axis so the sensor's left is on the left, x forward up
+        for mask, size in ((inside & (ci == c + 1), 1.2), (inside & ~is_obj & (ci != c + 1), 1.6),
+                           (inside & is_obj, 3.0)):
+            # -y on the horizontal axis: the sensor's left is on the left, x forward up
             ax.scatter(-xy[mask, 1], xy[mask, 0], s=size, c=palette[ci[mask]], marker=".",
                        linewidths=0, rasterized=True)
         ax.plot([0], [0], marker="^", color="k", markersize=5)
@@ -295,10 +246,8 @@ def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> 
     """Write ``<prefix>strip.png`` and ``<prefix>bev.png`` for a rendered window into ``out``."""
     out = Path(out)
     seg = w.segmenter_name + (" (diagnostic)" if w.diagnostic else "")
-    rows = {f"segmenter\n{seg}": w.segmenter}
     fusers = [f for f in w.fused if f != "none"]
-    for f in fusers:
-        rows[f"fused\n{f}"] = w.fused[f]
+    rows = {f"segmenter\n{seg}": w.segmenter, **{f"fused\n{f}": w.fused[f] for f in fusers}}
     span = f"{w.frames[0]}-{w.frames[-1]}" if len(w.frames) > 1 else f"{w.frames[0]}"
     title = (f"sequence {w.sequence}, frames {span}: {seg}"
              + (f" + {', '.join(fusers)}" if fusers else "") + " (red = wrong)")
@@ -307,10 +256,8 @@ def draw_window(w: Window, out: str | os.PathLike[str], *, prefix: str = "") -> 
     last = len(w.frames) - 1
     name = fusers[0] if fusers else None
     pred = w.fused[name][last] if name else w.segmenter[last]
-    bev = figure_bev(w.points[last], w.ground_truth[last], pred, out / f"{prefix}bev.png",
-                     classes=w.classes,
-                     title=f"sequence {w.sequence}, frame {w.frames[last]}: "
-                           f"{seg}" + (f" + {name}" if name else ""))
+    bev = figure_bev(w.points[last], w.ground_truth[last], pred, out / f"{prefix}bev.png", classes=w.classes,
+                     title=f"sequence {w.sequence}, frame {w.frames[last]}: {seg}" + (f" + {name}" if name else ""))
     return [strip, bev]
 
 
