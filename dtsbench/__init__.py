@@ -1,8 +1,6 @@
 """dtsbench: a streaming benchmark for temporally consistent LiDAR semantic segmentation.
 
-The public API, imported on first use: ``evaluate`` (``dtsbench.evaluation.evaluate``),
-``open_dataset`` (``dtsbench.datasets.base``), ``Scan`` (``dtsbench.scan``), ``IGNORE`` and
-``OBJECTS`` (``dtsbench.labels``).
+The public API, imported on first use: ``evaluate``, ``open_dataset``, ``Scan``, ``IGNORE``, ``OBJECTS``.
 """
 from __future__ import annotations
 
@@ -23,7 +21,6 @@ def __getattr__(name: str):
         from dtsbench.scan import Scan as value
     elif name in ("IGNORE", "OBJECTS"):
         from dtsbench import labels
-
         value = getattr(labels, name)
     else:
         raise AttributeError(f"module 'dtsbench' has no attribute {name!r}")

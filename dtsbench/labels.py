@@ -1,9 +1,7 @@
-"""Class sets and label maps: which class ids a benchmark scores, their names and colours.
+"""Class sets: which class ids 0..C-1 a benchmark scores, their names and colours.
 
-Every class set numbers its classes 0..C-1. One id, ``IGNORE`` (-1), marks ground truth that is
-not scored (unlabelled points, KITTI's DontCare / Van / ... boxes, points outside the labelled
-field of view); it is dropped from the confusion matrix, as SemanticKITTI does.
-Label maps from on-disk ids to these ids are data: YAML files in ``dtsbench/data/``.
+``IGNORE`` (-1) marks ground truth that is not scored (unlabelled points, KITTI's DontCare / Van /
+... boxes, points outside the labelled field of view). Label maps are YAML in ``dtsbench/data/``.
 """
 from __future__ import annotations
 
@@ -72,9 +70,8 @@ def _semantic_kitti_19() -> ClassSet:
     cfg = load_yaml("semantic-kitti")
     inv = cfg["learning_map_inv"]
     ids = sorted(k for k in inv if k != 0)
-    names = tuple(cfg["labels"][inv[k]] for k in ids)
-    colors = tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids)  # BGR -> RGB
-    return ClassSet(name="semantic-kitti-19", names=names, colors=colors)
+    return ClassSet(name="semantic-kitti-19", names=tuple(cfg["labels"][inv[k]] for k in ids),
+                    colors=tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids))  # BGR
 
 
 SEMANTIC_KITTI_19 = _semantic_kitti_19()

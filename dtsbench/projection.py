@@ -5,13 +5,11 @@ A ``View`` is an image size and a field of view; rows come from the pitch, colum
 
     col = (0.5 - atan2(y, x) / hfov) * W       row = (fov_up - asin(z / r)) / (fov_up - fov_down) * H
 
-Column 0 is the view's left edge, row 0 its top; the full view (hfov 360 deg) wraps. A point is
-in view when its range is finite and > 0 and both values fall inside the image; a point outside
-(behind the sensor for a front view) gets ``in_view`` False and row/col -1, never clamped. The
-nearest point owns a pixel (equal ranges: the lowest index), chosen without a Python loop. The
-image channels are x, y, z, intensity and range of the owner (0 where empty; stored
-channel-first). ``gather`` reads per-pixel values back to every point (its own pixel, owner or
-not); ``scatter`` writes per-point values into the image through the owners.
+Column 0 is the view's left edge, row 0 its top; the full view (hfov 360 deg) wraps. A point is in
+view when its range is finite and > 0 and both values fall inside the image; one outside gets
+``in_view`` False and row/col -1, never clamped. The nearest point owns a pixel (equal ranges: the
+lowest index). ``gather`` reads per-pixel values back to every point (owner or not); ``scatter``
+writes per-point values into the image through the owners.
 """
 from __future__ import annotations
 
@@ -103,9 +101,7 @@ class Projection:
         """Per-pixel values (H, W, ...) -> per-point values (N, ...); ``fill`` outside the view."""
         per_pixel = np.asarray(per_pixel)
         if per_pixel.shape[:2] != self.mask.shape:
-            raise ValueError(
-                f"gather: expected an array of shape {self.mask.shape} + (...), got {per_pixel.shape}"
-            )
+            raise ValueError(f"gather: expected an array of shape {self.mask.shape} + (...), got {per_pixel.shape}")
         out = np.empty((self.num_points,) + per_pixel.shape[2:], dtype=per_pixel.dtype)
         inside = self.in_view
         out[inside] = per_pixel[self.rows[inside], self.cols[inside]]
@@ -123,13 +119,9 @@ class Projection:
 
 
 def _pixels(xyz: np.ndarray, view: View) -> tuple:
-    """Pixel coordinates of candidate points, in float32 (the points' precision).
-
-    Returns (cand, rows, cols, rng, ok): ``cand`` the indices of the candidate points (None: all
-    points), and for each candidate its row, column, range and whether it is in view (rows and
-    cols are garbage where not). For a front view (hfov <= 180 deg) the candidates are the points
-    a cheap test (x > 0, |y| < x tan(hfov/2 + 1 deg)) keeps; the exact test follows on those.
-    """
+    """(cand, rows, cols, rng, ok) in float32: ``cand`` the candidate points' indices (None: all; a
+    front view keeps those with x > 0, |y| < x tan(hfov/2 + 1 deg)), and per candidate its row,
+    column (garbage where not in view), range and whether it is in view."""
     x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     cand = None
     with np.errstate(invalid="ignore", over="ignore"):
@@ -138,8 +130,7 @@ def _pixels(xyz: np.ndarray, view: View) -> tuple:
             cand = np.flatnonzero((x > 0) & (np.abs(y) <= x * np.float32(slack)))
             x, y, z = x[cand], y[cand], z[cand]
         rng = np.sqrt(x * x + y * y + z * z)
-    up = np.radians(view.fov_up_deg)
-    down = np.radians(view.fov_down_deg)
+    up, down = np.radians(view.fov_up_deg), np.radians(view.fov_down_deg)
     with np.errstate(invalid="ignore", divide="ignore"):
         u = np.arctan2(y, x)
         u *= np.float32(-view.width / np.radians(view.hfov_deg))
@@ -162,8 +153,7 @@ def _full_arrays(n: int, cand, rows, cols, ok) -> tuple[np.ndarray, np.ndarray, 
     """(rows, cols, in_view) for all n points, -1 / False outside the view."""
     if cand is None:
         out = ~ok
-        rows[out] = -1
-        cols[out] = -1
+        rows[out] = cols[out] = -1
         return rows, cols, ok
     sel = cand[ok]
     all_rows = np.full(n, -1, dtype=np.int32)
@@ -223,12 +213,5 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     for ch in range(min(points.shape[1], 4)):
         planes[ch, pix] = gathered[:, ch]
     planes[4, pix] = rng[won]
-    return Projection(
-        view=view,
-        image=planes.reshape(5, h, w).transpose(1, 2, 0),
-        mask=mask.reshape(h, w),
-        rows=rows,
-        cols=cols,
-        in_view=in_view,
-        owner=owner.reshape(h, w),
-    )
+    return Projection(view=view, image=planes.reshape(5, h, w).transpose(1, 2, 0), mask=mask.reshape(h, w),
+                      rows=rows, cols=cols, in_view=in_view, owner=owner.reshape(h, w))

@@ -12,15 +12,12 @@ class Scan:
     """One sweep in the sensor frame.
 
     points    (N, 4) float32: x, y, z (metres, sensor frame: x forward, y left, z up), intensity
-    pose      (4, 4) float64: sensor-to-world transform (world = the first scan's sensor frame
-              for the KITTI readers)
-    timestamp seconds since the start of the sequence
-    sequence  sequence id (a string such as "0004" or "00")
-    frame     frame index within the sequence
+    pose      (4, 4) float64: sensor-to-world transform (world = the first scan's sensor frame for KITTI)
+    timestamp seconds since the start of the sequence; sequence: its id ("0004"); frame: its index
     source    the file the points came from (for error messages), or None
 
-    ``points`` and ``pose`` are read-only views: every stage sees the same scan, and a segmenter
-    or fuser that edits it in place fails in one line instead of changing what the others score.
+    ``points`` and ``pose`` are read-only views: a plugin that edits them in place fails in one line
+    instead of changing what the others score.
     """
 
     points: np.ndarray
@@ -56,18 +53,13 @@ class Scan:
 
     @property
     def stem(self) -> str:
-        """The name of this scan's files of per-scan outputs (predictions, probabilities): its
-        source file's name when that is a number (``000042`` of ``000042.bin``), else its frame
-        number in six digits."""
-        if self.source:
-            name = os.path.splitext(os.path.basename(self.source))[0]
-            if name.isdigit():
-                return name
-        return f"{int(self.frame):06d}"
+        """The name of this scan's per-scan output files: its source file's name when that is a
+        number (``000042`` of ``000042.bin``), else its frame number in six digits."""
+        name = os.path.splitext(os.path.basename(self.source))[0] if self.source else ""
+        return name if name.isdigit() else f"{int(self.frame):06d}"
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
-    """A read-only view of ``a`` (the caller's own array stays writable)."""
-    v = a.view()
+    v = a.view()  # the caller's own array stays writable
     v.flags.writeable = False
     return v

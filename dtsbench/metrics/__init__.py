@@ -1,8 +1,6 @@
-"""Scores: the IoU confusion matrix (``confusion``), temporal consistency (``consistency``) and
-latency-aware streaming IoU (``streaming``), each with update / compute / merge.
-
-A metric imports nothing above it: no agent, no evaluation loop, no CLI (``tests/test_layout.py``).
-"""
+"""Scores, each with update / compute / merge: IoU (``confusion``), temporal consistency
+(``consistency``), latency-aware streaming IoU (``streaming``). No metric imports the agent, the
+evaluation loop or the CLI (``tests/test_layout.py``)."""
 from __future__ import annotations
 
 from dtsbench.metrics import consistency as _consistency

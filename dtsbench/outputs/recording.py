@@ -1,10 +1,8 @@
 """A run as a Rerun recording (``evaluate --rerun`` / ``render --rerun``): watch the labels over time in 3-D.
 
-Written headless to an ``.rrd`` file (``rerun run.rrd`` opens it); needs the optional group
-``viewer`` (``rerun-sdk``). Timelines ``scan`` (frame number) and ``time`` (seconds); per sequence
-the pose, the points of ground truth, segmenter and each fuser by class, the flips against the
-previous scan (the fusers' association) and per-scan mIoU and flip rate: the entities are listed
-in ``docs/robots.md``. ``RerunRecorder`` is a sink of the scan loop (``dtsbench.evaluation.scorers``).
+Written headless to an ``.rrd`` file (``rerun run.rrd`` opens it; needs the optional group ``viewer``)
+on the timelines ``scan`` and ``time``; the entities are listed in ``docs/robots.md``.
+``RerunRecorder`` is a sink of the scan loop (``dtsbench.evaluation.scorers``).
 """
 from __future__ import annotations
 
@@ -18,7 +16,7 @@ import numpy as np
 
 from dtsbench.errors import DtsbenchError, OutputError
 from dtsbench.fusers.association import associate
-from dtsbench.labels import IGNORE, ClassSet
+from dtsbench.labels import ClassSet
 from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
 from dtsbench.runtime.atomic import output_folder, replaceable
 
@@ -39,8 +37,7 @@ def require_rerun():
 
 def _entity(name: str) -> str:
     """A sequence or fuser name as one entity-path part."""
-    out = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in str(name))
-    return out or "_"
+    return "".join(c if (c.isalnum() or c in "-_.") else "_" for c in str(name)) or "_"
 
 
 class RerunRecorder:
@@ -50,8 +47,7 @@ class RerunRecorder:
     in_process = True   # one recording, in scan order: the run stays in this process
 
     def __init__(self, path: "str | os.PathLike[str]"):
-        rr = require_rerun()
-        self.rr = rr
+        self.rr = rr = require_rerun()
         self.path = Path(path)
         replaceable(self.path)
         output_folder(self.path.parent)
@@ -72,9 +68,8 @@ class RerunRecorder:
         self._prev = None  # (scan, {row: labels})
 
     def resume(self, done: list[str], todo: list[str]) -> None:
-        """A run into an ``--out`` whose sequences ``done`` finished before: with nothing left to
-        compute the existing recording is kept as it is; otherwise it is refused, since the new one
-        would hold only ``todo``."""
+        """A resumed run (``done`` finished before): with nothing left ``todo`` the existing recording
+        is kept; otherwise refused, since the new one would hold only ``todo``."""
         if not todo and self.path.is_file():
             self.keep_old = True
             return
@@ -98,18 +93,20 @@ class RerunRecorder:
 
     def window_scan(self, out, drawn: bool) -> None:
         """Log a scan (``drawn``), or remember it as the previous scan only (a warm-up scan)."""
-        step = out.step
-        seg = np.argmax(step.probs, axis=1) if len(out.scan) else np.zeros(0, np.int64)
+        seg = np.argmax(out.step.probs, axis=1) if len(out.scan) else np.zeros(0, np.int64)
         if drawn:
-            self.log_scan(out.scan, out.frame.labels, seg, step.labels)
+            self.log_scan(out.scan, out.frame.labels, seg, out.step.labels)
         else:
-            rows = {"segmenter": seg, **{f"fused/{_entity(f)}": v for f, v in step.labels.items()}}
-            self._prev = (out.scan, {k: np.asarray(v) for k, v in rows.items()})
+            self._prev = (out.scan, self._rows(seg, out.step.labels))
+
+    @staticmethod
+    def _rows(segmenter: np.ndarray, fused: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {"segmenter": np.asarray(segmenter), **{f"fused/{_entity(f)}": np.asarray(v) for f, v in fused.items()}}
 
     def _ids(self, labels: np.ndarray) -> np.ndarray:
         c = len(self.classes.names)
         lab = np.asarray(labels, np.int64)
-        return np.where((lab == IGNORE) | (lab < 0) | (lab >= c), c, lab).astype(np.uint16)
+        return np.where((lab < 0) | (lab >= c), c, lab).astype(np.uint16)  # IGNORE too: "unscored"
 
     def log_scan(self, scan, ground_truth: np.ndarray | None, segmenter: np.ndarray,
                  fused: Mapping[str, np.ndarray]) -> None:
@@ -126,8 +123,7 @@ class RerunRecorder:
         xyz = np.ascontiguousarray(scan.points[:, :3], dtype=np.float32)
         if ground_truth is not None:
             self.rec.log(f"{ego}/ground_truth", rr.Points3D(xyz, class_ids=self._ids(ground_truth), radii=RADIUS))
-        rows = {"segmenter": np.asarray(segmenter)}
-        rows.update({f"fused/{_entity(f)}": np.asarray(v) for f, v in fused.items()})
+        rows = self._rows(segmenter, fused)
         for row, labels in rows.items():
             self.rec.log(f"{ego}/{row}", rr.Points3D(xyz, class_ids=self._ids(labels), radii=RADIUS))
         match = None
@@ -148,8 +144,7 @@ class RerunRecorder:
             if linked:
                 self.rec.log(f"metrics/{seq}/flip_rate/{_entity(name)}", rr.Scalars(float(flipped.sum()) / linked))
             if ground_truth is not None and len(scan):
-                cm = ConfusionMatrix(len(self.classes.names)).update(ground_truth, labels)
-                m = cm.miou(scored)
+                m = ConfusionMatrix(len(self.classes.names)).update(ground_truth, labels).miou(scored)
                 if np.isfinite(m):
                     self.rec.log(f"metrics/{seq}/iou/{_entity(name)}", rr.Scalars(float(m)))
         self._prev = (scan, rows)
@@ -182,10 +177,8 @@ class RerunRecorder:
             self.rec.flush(blocking=True)
         except TypeError:  # older SDKs: flush() without arguments
             self.rec.flush()
-        try:
+        with suppress(AttributeError):
             self.rec.disconnect()
-        except AttributeError:
-            pass
         self.rec = None
 
     def __enter__(self) -> "RerunRecorder":
@@ -196,12 +189,9 @@ class RerunRecorder:
 
 
 def read_recording(path: "str | os.PathLike[str]") -> dict[str, Any]:
-    """What an .rrd holds, read back through Rerun's own API (``rerun.chunk.RrdReader``).
-
-    Returns {"entities": {entity path: {"rows": rows on the ``scan`` timeline, "components":
-    [names], "scans": sorted scan numbers}}, "static": [entity paths logged static],
-    "application_id": ...}.
-    """
+    """What an .rrd holds, read through ``rerun.chunk.RrdReader``: {"entities": {entity path: {"rows":
+    rows on the ``scan`` timeline, "components": [names], "scans": sorted scan numbers}}, "static":
+    [entity paths logged static], "application_id": ...}."""
     require_rerun()
     from rerun.chunk import RrdReader
 

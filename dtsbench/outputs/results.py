@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
-from dtsbench.runtime.atomic import atomic_path, fsync_folder
+from dtsbench.runtime.atomic import atomic_path, fsync_folder, write_file
 
 
 def _clean(value: Any) -> Any:
@@ -32,9 +32,7 @@ def _flat(prefix: str, value: Any, out: dict[str, Any]) -> None:
     if isinstance(value, dict):
         for k, v in value.items():
             _flat(f"{prefix}.{k}" if prefix else str(k), v, out)
-    elif isinstance(value, (list, tuple)):
-        return  # matrices and lists stay in the JSON
-    else:
+    elif not isinstance(value, (list, tuple)):  # matrices and lists stay in the JSON
         out[prefix] = value
 
 
@@ -44,25 +42,16 @@ CSV_SKIP = {"confusion", "scored_classes", "sequences", "iou", "timings_ms", "ti
 def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[dict[str, Any]]:
     rows = []
     for r in records:
-        row: dict[str, Any] = {
-            "sequence": r["sequence"],
-            "segmenter": r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else ""),
-            "fuser": r["fuser"],
-            "classes": r["classes"],
-            "miou": r["miou"],
-        }
+        row: dict[str, Any] = {"sequence": r["sequence"],
+                               "segmenter": r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else ""),
+                               "fuser": r["fuser"], "classes": r["classes"], "miou": r["miou"]}
         if "miou_official" in r:
             row["miou_official"] = r["miou_official"]
-        for n in class_names:
-            row[f"iou_{n}"] = r["iou"].get(n)
-        for k in ("scans", "scored_scans", "scored_points", "scans_per_s"):
-            row[k] = r.get(k)
-        for k, v in (r.get("timings_ms") or {}).items():
-            row[f"ms_{k}"] = v
+        row.update({f"iou_{n}": r["iou"].get(n) for n in class_names})
+        row.update({k: r.get(k) for k in ("scans", "scored_scans", "scored_points", "scans_per_s")})
+        row.update({f"ms_{k}": v for k, v in (r.get("timings_ms") or {}).items()})
         for k, v in r.items():
-            if k in CSV_SKIP or k in row or k in ("segmenter", "diagnostic"):
-                continue
-            if isinstance(v, dict):
+            if isinstance(v, dict) and k not in CSV_SKIP and k not in row and k not in ("segmenter", "diagnostic"):
                 _flat(k, v, row)
         rows.append(row)
     return rows
@@ -86,15 +75,8 @@ def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
     for row in rows:
         w.writerow({k: ("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v)) for k, v in row.items()})
     with atomic_path(out / "results.json") as tmp_json:
-        _write_synced(tmp_json, json_text)
+        write_file(tmp_json, json_text.encode("utf-8"), fsync=True)
         with atomic_path(out / "results.csv") as tmp_csv:
-            _write_synced(tmp_csv, buf.getvalue())
+            write_file(tmp_csv, buf.getvalue().encode("utf-8"), fsync=True)
         # the CSV has replaced its old version here; the JSON does as this block ends
     fsync_folder(out)
-
-
-def _write_synced(path: Path, text: str) -> None:
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())

@@ -1,9 +1,8 @@
 """Atomic file writes: a temporary file in the same folder, then ``os.replace`` over the target.
 
-A reader never sees a half-written file; an interrupted run leaves the previous version (or
-nothing). A write the system refuses raises ``OutputError`` naming the target and leaves no
-temporary file. Only a regular file is ever replaced: a device, pipe, socket, folder or symbolic
-link is refused in one line (as root, ``--out /dev/null`` would replace the device node).
+A reader never sees a half-written file; a refused write raises ``OutputError`` naming the target
+and leaves no temporary file. Only a regular file is ever replaced: a device, pipe, socket, folder
+or symbolic link is refused (as root, ``--out /dev/null`` would replace the device node).
 ``output_folder`` makes an output folder; ``folder_lock`` holds it for one process at a time.
 """
 from __future__ import annotations
@@ -26,10 +25,8 @@ def _umask() -> int:
 
 @contextmanager
 def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path``, on error it goes.
-
-    The file gets the usual permissions (0666 less the umask), not mkstemp's private 0600.
-    """
+    """Yield a temporary path beside ``path``; on success it replaces ``path`` (with the usual
+    permissions, 0666 less the umask, not mkstemp's 0600), on error it goes."""
     path = Path(path)
     output_folder(path.parent)
     replaceable(path)
@@ -107,9 +104,8 @@ _held: dict[str, list] = {}  # real path -> [open lock file, depth]: the lock is
 def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterator[Path]:
     """Hold the output folder ``folder`` (made if need be) for this process, or refuse in one line.
 
-    An exclusive ``flock`` on ``folder/.dtsbench.lock`` (holding the holder's pid for the message),
-    which the kernel drops when the process ends however it ends. Reentrant (the CLI holds the
-    folder and ``evaluate`` takes it again inside). A folder made here that holds only the lock
+    An exclusive ``flock`` on ``folder/.dtsbench.lock`` (holding the pid, for the message), which
+    the kernel drops when the process ends; reentrant. A folder made here that holds only the lock
     file when released (a run that failed before writing) is removed again.
     """
     created = not os.path.lexists(folder)
@@ -171,14 +167,19 @@ def atomic_write_with(path: "str | os.PathLike[str]", write: Callable[[Path], ob
     return Path(path)
 
 
+def write_file(path: "str | os.PathLike[str]", data: bytes, *, fsync: bool = False) -> None:
+    """Write ``data`` to ``path`` in place (``fsync`` for results that must survive a crash)."""
+    with open(path, "wb") as fh:
+        fh.write(data)
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
 def atomic_write_bytes(path: "str | os.PathLike[str]", data: bytes, *, fsync: bool = False) -> Path:
     """Write ``data`` to ``path`` atomically (``fsync`` first for results that must survive a crash)."""
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            if fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
+        write_file(tmp, data, fsync=fsync)
     return Path(path)
 
 

@@ -2,28 +2,25 @@
 from __future__ import annotations
 
 import os
+from contextlib import suppress
 from typing import Any
 
 from dtsbench.runtime.threads import usable_cores
 
 
 def cpu_model_and_flags() -> tuple[str, set[str]]:
-    """The first core's model name and CPU flags from /proc/cpuinfo (``platform``'s name and no
-    flags where there is none)."""
+    """The first core's model name and CPU flags from /proc/cpuinfo (else ``platform``'s, no flags)."""
     import platform
 
     model = platform.processor() or platform.machine()
     flags: set[str] = set()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:   # the first core's lines: its model name comes before its flags
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                elif line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    break
-    except OSError:
-        pass
+    with suppress(OSError), open("/proc/cpuinfo") as fh:
+        for line in fh:   # the first core's lines: its model name comes before its flags
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+            elif line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
     return model, flags
 
 
@@ -44,15 +41,11 @@ def machine() -> dict[str, Any]:
 
 
 def describe_machine(m: dict[str, Any] | None, load: float | None = None, when: str = "before") -> str:
-    """One line for a machine record: ``"vm, AMD EPYC (AVX2), 2 CPUs, load 0.7 before"``.
-
-    Reads ``machine()``'s keys and those of the records written before it was shared (``cores``,
-    ``load_1min``); ``load`` overrides the record's one-minute load (a load taken earlier), and
-    ``when`` says when the load was taken."""
+    """One line for a machine record (``machine()``'s keys, or older records' ``cores``, ``load_1min``):
+    ``"vm, AMD EPYC (AVX2), 2 CPUs, load 0.7 before"``; ``load`` overrides the record's own."""
     if not isinstance(m, dict) or not m:
         return "machine and load not recorded"
-    parts = [str(m[k]) for k in ("node", "host", "cpu") if m.get(k)]
-    out = ", ".join(parts)
+    out = ", ".join(str(m[k]) for k in ("node", "host", "cpu") if m.get(k))
     if m.get("vector"):
         out += f" ({m['vector'].upper()})"
     cores = m.get("cpus", m.get("cores"))

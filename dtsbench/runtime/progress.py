@@ -1,10 +1,8 @@
-"""Progress on stderr: a tqdm bar on a terminal, plain lines elsewhere (a CI log, a pipe).
+"""Progress on stderr: a tqdm bar on a terminal (redrawn every second, so its clock ticks), plain lines elsewhere.
 
-``progress_bar(**tqdm_options)``: where stderr is not a terminal, a ``PlainLines`` bar prints
-``dtsbench: <desc>: <n>/<total> <unit>s (<elapsed>)`` when it starts, every
-``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 9) whether or not it advanced (a run waiting for
-kernels or Ray's workers never falls silent), and when it completes; no carriage returns, no
-cursor movement. On a terminal the tqdm bar is redrawn every second, so its clock ticks.
+Off a terminal a ``PlainLines`` bar prints ``dtsbench: <desc>: <n>/<total> <unit>s (<elapsed>)``
+when it starts, every ``DTSBENCH_PROGRESS_INTERVAL`` seconds (default 9) whether or not it
+advanced (a run waiting for workers never falls silent), and when it completes.
 """
 from __future__ import annotations
 
@@ -61,8 +59,7 @@ class PlainLines(Bar):
         kwargs["file"] = kwargs.get("file") or sys.stderr
         kwargs["dynamic_ncols"] = False
         kwargs["mininterval"] = min(self._interval, 1.0)  # tqdm asks display() this often at most
-        # on close tqdm calls display(msg="") (the last line, printed when new) and writes "\r"
-        # only if it returns True; with leave it would also write "\n"
+        # on close tqdm calls display(msg="") and writes "\r" only if it returns True ("\n" with leave)
         kwargs["leave"] = False
         super().__init__(*args, **kwargs)
 
@@ -89,9 +86,8 @@ def progress_bar(*args, **kwargs) -> tqdm:
     """A tqdm bar (``tqdm(*args, **kwargs)``) on a terminal; ``PlainLines`` where stderr is not one."""
     if kwargs.get("disable"):
         return tqdm(*args, **kwargs)
-    stream = kwargs.get("file") or sys.stderr
     try:
-        terminal = stream.isatty()
+        terminal = (kwargs.get("file") or sys.stderr).isatty()
     except (AttributeError, ValueError):
         terminal = False
     return Bar(*args, **kwargs) if terminal else PlainLines(*args, **kwargs)

@@ -1,17 +1,14 @@
-"""How many threads torch and numba use: one, or the cores free at this moment.
+"""How many threads torch and numba use, as the execution plan (``dtsbench.evaluation.plan``) decides.
 
-The execution plan (``dtsbench.evaluation.plan``) decides; this module carries it out. Every
-worker of a parallel plan is pinned to one thread (``pinned``, ``one_thread_process``):
-parallelism comes from more workers. A serial plan ``adapt``s before each scan: usable cores
-minus the other runnable threads of ``/proc/loadavg``, at least 1, since two threads that wait
-on each other at every operation collapse when someone else takes a core. ``passive_wait``
-(run by ``import dtsbench``) sets ``OMP_WAIT_POLICY=PASSIVE``: idle OpenMP threads sleep.
+A parallel plan's workers run one thread each (``pinned``, ``one_thread_process``); a serial plan
+``adapt``s before each scan to the usable cores less the other runnable threads of
+``/proc/loadavg`` (threads that wait on each other collapse when someone else takes a core).
 """
 from __future__ import annotations
 
 import os
 import sys
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 ONE_THREAD_ENV = {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
 """The environment of a single-threaded worker process: OpenMP (torch), MKL / OpenBLAS, numba."""
@@ -51,10 +48,8 @@ def one_thread_process() -> None:
     """This process (a worker) runs torch, numba and BLAS on one thread from now on."""
     for k, v in ONE_THREAD_ENV.items():
         os.environ.setdefault(k, v)
-    try:
+    with suppress(ImportError):
         import torch  # noqa: F401  (so that apply() reaches it)
-    except ImportError:
-        pass
     apply(1)
 
 
@@ -82,8 +77,7 @@ def fair_threads(cores: int, others: int) -> int:
 def adapt() -> int:
     """Set torch's and numba's thread counts to the cores free now; returns the count."""
     n = usable_cores()
-    if n > 1:
-        n = fair_threads(n, other_runnable())
+    n = fair_threads(n, other_runnable()) if n > 1 else n
     apply(n)
     return n
 
@@ -95,10 +89,6 @@ def apply(n: int) -> None:
     if torch is not None and torch.get_num_threads() != n:
         torch.set_num_threads(n)
     numba = sys.modules.get("numba")
-    if numba is not None:
-        try:
-            k = min(n, numba.config.NUMBA_NUM_THREADS)
-            if numba.get_num_threads() != k:
-                numba.set_num_threads(k)
-        except (ValueError, RuntimeError, AttributeError):
-            pass
+    with suppress(ValueError, RuntimeError, AttributeError):
+        if numba is not None and numba.get_num_threads() != min(n, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
