@@ -1,11 +1,8 @@
 """The agent: one segmenter feeding one or more fusers, checked and timed at every scan.
 
-``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities
-to every fuser, so fusers are compared on identical network outputs. Every call into a plugin is
-guarded: an exception, or an output of the wrong shape, a non-float dtype, a non-finite value
-(or, from the segmenter, rows that are not probabilities), becomes a one-line ``PluginError``
-naming the plugin, the scan and the fault. ``AgentStep.timings`` holds the seconds of each stage
-("segment", and "fuse:<name>" for each fuser).
+``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities to
+every fuser. An exception in a plugin, or a bad output (shape, dtype, non-finite values, rows that
+are not probabilities), becomes a one-line ``PluginError`` naming the plugin, the scan and the fault.
 """
 from __future__ import annotations
 
@@ -30,7 +27,7 @@ class AgentStep:
     probs: np.ndarray                                   # (N, C) segmenter output
     fused: dict[str, np.ndarray] = field(default_factory=dict)   # fuser -> (N, C) scores
     labels: dict[str, np.ndarray] = field(default_factory=dict)  # fuser -> (N,) int64 arg-max
-    timings: dict[str, float] = field(default_factory=dict)      # stage -> seconds
+    timings: dict[str, float] = field(default_factory=dict)      # "segment", "fuse:<name>" -> seconds
 
 
 PROB_TOLERANCE = 1e-2
@@ -67,12 +64,9 @@ def _fuser_name(f: Any) -> str:
 
 
 class Agent:
-    """A segmenter and its fusers, driven scan by scan.
-
-    ``fusers``: a mapping name -> fuser, or a list of fusers (named by their ``name`` attribute,
-    else their class name). The first fuser's labels are ``act``'s answer. ``segmenter`` None:
-    fusers only, fed probabilities computed elsewhere through ``fuse`` (a replay).
-    """
+    """A segmenter and its fusers, driven scan by scan. ``fusers``: a mapping name -> fuser, or a list
+    (named by their ``name``, else their class); the first one's labels are ``act``'s. ``segmenter``
+    None: fusers only, fed elsewhere's probabilities through ``fuse`` (a replay)."""
 
     def __init__(self, segmenter: Any, fusers: Mapping[str, Any] | list[Any] | Any):
         self.segmenter = segmenter
@@ -114,7 +108,8 @@ class Agent:
             raise PluginError(f"{label} raised in {what}{where}: {_one_line(exc)}") from exc
 
     @staticmethod
-    def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str) -> np.ndarray:
+    def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str, probs: bool = False) -> np.ndarray:
+        """``out`` if it is (n, c) finite float scores (and, with ``probs``, rows of probabilities)."""
         def fault(msg: str) -> PluginError:
             return PluginError(f"{label} returned a bad result from {what}{where}: {msg}")
         if not isinstance(out, np.ndarray):
@@ -126,6 +121,12 @@ class Agent:
             raise fault(f"dtype {out.dtype}, expected float32 scores")
         if out.size and not np.isfinite(out).all():
             raise fault(f"{int((~np.isfinite(out)).any(axis=1).sum())} of {n} points have NaN or infinite scores")
+        if probs and out.size:  # in [0, 1], each row summing to 1
+            lo, hi = float(out.min()), float(out.max())
+            off = float(np.abs(out.sum(axis=1, dtype=np.float64) - 1.0).max())
+            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
+                raise fault(f"not probabilities (values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away "
+                            "from 1); return each point's class probabilities, rows summing to 1")
         return out
 
     def reset(self) -> None:
@@ -151,21 +152,13 @@ class Agent:
         (``step``'s first half). ``segmenter``: a copy of the agent's to run instead (one per
         thread of a scan-parallel plan, ``dtsbench.evaluation.loop``)."""
         seg = self.segmenter if segmenter is None else segmenter
-        where = _where(scan)
-        classes = getattr(seg, "classes", None)
+        where, classes = _where(scan), getattr(seg, "classes", None)
         label = plugin_label(seg, "segmenter", self.seg_name)
         t0 = time.perf_counter()
         probs = self._call(label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
-        probs = self._check(label, "predict()", probs, len(scan), None if classes is None else len(classes), where)
-        if probs.size:  # probabilities: in [0, 1], each row summing to 1
-            lo, hi = float(probs.min()), float(probs.max())
-            off = float(np.abs(probs.sum(axis=1, dtype=np.float64) - 1.0).max())
-            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
-                raise PluginError(f"{label} returned a bad result from predict(){where}: not probabilities "
-                                  f"(values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away from 1); "
-                                  "return each point's class probabilities, rows summing to 1")
-        return probs, t1 - t0
+        c = None if classes is None else len(classes)
+        return self._check(label, "predict()", probs, len(scan), c, where, probs=True), t1 - t0
 
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""

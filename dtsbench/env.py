@@ -19,6 +19,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from dtsbench import plugins
+from dtsbench.datasets.base import open_dataset
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.loop import stream
 from dtsbench.metrics.confusion import ConfusionMatrix, iou_of, mean_present
@@ -43,8 +45,6 @@ class StreamEnv(gym.Env):
         if dataset is None:
             if path is None:
                 raise DtsbenchError("StreamEnv needs path= (a data set folder) or dataset=")
-            from dtsbench.datasets.base import open_dataset
-
             dataset = open_dataset(path, format=format, classes=classes)
         self.dataset = dataset
         self.classes = dataset.classes
@@ -160,7 +160,6 @@ def _synthetic_env(sequence: str | None = None, *, benchmark: str | None = None,
     """The embedded simulated benchmark (generated into the cache on first use)."""
     if path is None:
         from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
-
         path = benchmark_path(benchmark or DEFAULT_BENCHMARK, split, progress=False)
     kwargs.setdefault("format", "kitti_tracking")
     return StreamEnv(path, sequence, **kwargs)
@@ -169,8 +168,6 @@ def _synthetic_env(sequence: str | None = None, *, benchmark: str | None = None,
 def env_ids() -> dict[str, str | None]:
     """Gymnasium id -> reader (entry-point name) for every installed reader, and the embedded
     benchmark's id (reader None): the id names the reader's class without ``Dataset``."""
-    from dtsbench import plugins
-
     ids: dict[str, str | None] = {}
     for name, ep in sorted(plugins.available("datasets").items()):
         cls_name = ep.value.rpartition(":")[2].rpartition(".")[2]

@@ -18,12 +18,8 @@ IGNORE = -1
 """The one ignore id of every class set: ground truth with this id is not scored."""
 
 # The paper's colours: car green, pedestrian orange, cyclist blue (background grey).
-OBJECT_COLORS = {
-    "background": (0.78, 0.78, 0.78),
-    "car": (0.10, 0.70, 0.20),
-    "pedestrian": (1.00, 0.55, 0.00),
-    "cyclist": (0.15, 0.35, 0.95),
-}
+OBJECT_COLORS = {"background": (0.78, 0.78, 0.78), "car": (0.10, 0.70, 0.20), "pedestrian": (1.00, 0.55, 0.00),
+                 "cyclist": (0.15, 0.35, 0.95)}
 
 
 @dataclass(frozen=True)
@@ -49,11 +45,7 @@ class ClassSet:
         return np.asarray(self.colors, dtype=np.float64)
 
 
-OBJECTS = ClassSet(
-    name="objects",
-    names=("background", "car", "pedestrian", "cyclist"),
-    colors=tuple(OBJECT_COLORS[n] for n in ("background", "car", "pedestrian", "cyclist")),
-)
+OBJECTS = ClassSet(name="objects", names=tuple(OBJECT_COLORS), colors=tuple(OBJECT_COLORS.values()))
 """The paper's 4-class task: background, car, pedestrian, cyclist (scored on classes 1..3)."""
 
 

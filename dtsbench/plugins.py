@@ -7,19 +7,16 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from dtsbench.errors import PluginError
 
-GROUPS = {
-    "datasets": "dtsbench.datasets",
-    "segmenters": "dtsbench.segmenters",
-    "fusers": "dtsbench.fusers",
-}
+GROUPS = {"datasets": "dtsbench.datasets", "segmenters": "dtsbench.segmenters", "fusers": "dtsbench.fusers"}
 
 
 def available(kind: str) -> dict[str, Any]:
     """name -> EntryPoint of every installed plugin of a kind ("datasets", "segmenters", "fusers")."""
-    group = GROUPS[kind]
-    return {ep.name: ep for ep in entry_points(group=group)}
+    return {ep.name: ep for ep in entry_points(group=GROUPS[kind])}
 
 
 def _load_from_file(spec: str, kind: str) -> type:
@@ -57,15 +54,12 @@ def load(kind: str, name: str) -> type:
     try:
         return eps[name].load()
     except Exception as exc:
-        raise PluginError(
-            f"{kind[:-1]} {name!r} ({eps[name].value}) failed to load: {type(exc).__name__}: {exc}"
-        ) from exc
+        raise PluginError(f"{kind[:-1]} {name!r} ({eps[name].value}) failed to load: "
+                          f"{type(exc).__name__}: {exc}") from exc
 
 
 def parse_value(text: str) -> Any:
     """An option value as a YAML scalar: 0.3 -> float, 3 -> int, true -> bool, null -> None."""
-    import yaml
-
     try:
         return yaml.safe_load(text) if text != "" else ""
     except yaml.YAMLError:

@@ -78,11 +78,8 @@ class Projection:
     """A projected scan: the image, and for every point the pixel it fell on.
 
     image    (H, W, 5) float32: x, y, z, intensity, range of the owning point (0 where empty)
-    mask     (H, W) bool: pixel has an owner
-    rows     (N,) int32 row of each point, -1 outside the view
-    cols     (N,) int32 column of each point, -1 outside the view
-    in_view  (N,) bool
-    owner    (H, W) int64 index of the point that owns the pixel (the nearest), -1 where empty
+    mask     (H, W) bool: pixel has an owner; owner (H, W) int64: its index (the nearest), else -1
+    rows, cols, in_view  (N,) int32, int32, bool: each point's pixel, -1 / False outside the view
     """
 
     view: View

@@ -125,15 +125,11 @@ class ConsistencyResult:
 class TemporalConsistency:
     """Flip rate and VC_n accumulated over the scans of a sequence, mergeable across sequences.
 
-    ``update(frame, pred)`` with a ``dtsbench.datasets.base.Frame`` (its scan, ground-truth
-    labels and, if present, instances) and the agent's (N,) labels for that scan, in order.
-    A new sequence id starts a new chain. Frames without ground truth keep the chain of
-    predictions going but count nothing and break the ground-truth chain.
-
-    ``n``         window length(s) of VC_n (each >= 2); VC_2 is 1 - flip rate and always kept
-    ``associate`` ``(prev, cur) -> (N_cur,) indices``; default the fusers' ``associate``
-    ``gate``      the association gate in metres for the default associator
-    ``use_instances`` require the same instance id too, where the data has instance ids
+    ``update(frame, pred)``, in scan order, with a ``dtsbench.datasets.base.Frame`` and the agent's
+    (N,) labels. A new sequence id starts a new chain; a frame without ground truth counts nothing
+    and breaks the ground-truth chain. ``n``: the window length(s) of VC_n (each >= 2; 2 is always
+    kept); ``associate`` default the fusers' with ``gate`` (metres); ``use_instances``: require the
+    same instance id too, where the data has them.
     """
 
     def __init__(self, num_classes: int, n: int | Sequence[int] = 5, *, associate: Associate | None = None,
@@ -169,8 +165,7 @@ class TemporalConsistency:
         pred = np.asarray(pred)
         if pred.shape != (n_pts,):
             raise ValueError(f"predicted labels must be ({n_pts},), got {pred.shape}")
-        gt = frame.labels
-        gt = np.full(n_pts, IGNORE, dtype=np.int64) if gt is None else np.asarray(gt, np.int64)
+        gt = np.full(n_pts, IGNORE, dtype=np.int64) if frame.labels is None else np.asarray(frame.labels, np.int64)
         if gt.shape != (n_pts,):
             raise ValueError(f"ground-truth labels must be ({n_pts},), got {gt.shape}")
         inst = getattr(frame, "instances", None) if self.use_instances else None
@@ -190,8 +185,7 @@ class TemporalConsistency:
                 raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
             if len(p_scan):
                 src = np.maximum(match, 0)
-                inst_pair = (p_inst, inst) if (p_inst is not None and inst is not None) else (None, None)
-                same = same_surface(match, p_gt, gt, *inst_pair) & valid
+                same = same_surface(match, p_gt, gt, p_inst, inst) & valid
                 gt_run = np.where(same, p_gt_run[src] + 1, gt_run)
                 pred_run = np.where((match >= 0) & (p_pred[src] == pred), p_pred_run[src] + 1, 1)
         if n_pts:
@@ -207,13 +201,9 @@ class TemporalConsistency:
 
 
 class ConsistencyScorer:
-    """Flip rate and VC_n of every fuser, a scorer of the evaluation (``dtsbench.evaluation.scorers``).
-
-    The association between consecutive scans is computed once per scan and shared by all
-    fusers. Each record gets ``record["consistency"]``: ``flip_rate`` (pooled over the scored
-    classes), ``flip_rate_all`` (all classes, background included), ``vc<n>``, per-class values
-    and the raw ``counts`` that totals are merged from.
-    """
+    """Flip rate and VC_n of every fuser, a scorer of the evaluation (``dtsbench.evaluation.scorers``),
+    the association computed once per scan for all fusers. Each record gets ``record["consistency"]``:
+    ``as_record``'s numbers and the raw ``counts`` that totals are merged from."""
 
     name = "consistency"
 

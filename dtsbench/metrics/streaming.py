@@ -35,10 +35,8 @@ class StreamingResult:
     """Streaming IoU and how stale the scored outputs were.
 
     confusion   (C, C+1) counts: ground truth by prediction, last column = missing
-    iou         (C,) streaming IoU, NaN where a class is absent (as offline)
-    scans       scans scored; processed: scans the agent ran on
+    scans       scans scored; processed: scans the agent ran on; points: scored points
     missing     scored points that no output covered in time
-    points      scored points (ground truth not IGNORE)
     staleness   mean number of scans between a scored scan and its output (None if none)
     latency     what the latency model was (for the record)
     """

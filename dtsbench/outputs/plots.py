@@ -26,10 +26,8 @@ MISSED = (0.0, 0.0, 0.0)  # no label in time (streaming), or a class id outside 
 
 def pyplot():
     import matplotlib
-
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
-
     return plt
 
 
@@ -73,13 +71,11 @@ def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.nda
     return rgb
 
 
-def _legend(fig, classes: ClassSet, extra: Sequence[tuple[str, tuple]], y: float = 0.01) -> None:
+def _legend(fig, classes: ClassSet, extra: Sequence[tuple[str, tuple]]) -> None:
     from matplotlib.patches import Patch
-
-    handles = [Patch(color=col, label=name) for name, col in zip(classes.names, classes.colors)]
-    handles += [Patch(color=col, label=name) for name, col in extra]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False,
-               fontsize=9, bbox_to_anchor=(0.5, y))
+    handles = [Patch(color=col, label=name) for name, col in [*zip(classes.names, classes.colors), *extra]]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False, fontsize=9,
+               bbox_to_anchor=(0.5, 0.0))
 
 
 def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
@@ -165,7 +161,7 @@ def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray
                 ax.set_ylabel(label, fontsize=10, rotation=0, ha="right", va="center", labelpad=6)
     if title:
         fig.suptitle(title, fontsize=11, y=1 - 0.1 / fig_h, va="top")
-    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)], y=0.0)
+    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED)])
     return save_figure(fig, path)
 
 
@@ -211,9 +207,7 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
             ax.scatter(-xy[mask, 1], xy[mask, 0], s=size, c=palette[ci[mask]], marker=".",
                        linewidths=0, rasterized=True)
         ax.plot([0], [0], marker="^", color="k", markersize=5)
-        ax.set_xlim(-y1, -y0)
-        ax.set_ylim(x0, x1)
-        ax.set_aspect("equal")
+        ax.set(xlim=(-y1, -y0), ylim=(x0, x1), aspect="equal")
         ax.set_title(name + ("" if name == "ground truth" else f"  ({_accuracy(pred, gt)})" if gt is not None else ""),
                      fontsize=9)
         ax.set_xlabel("to the right of the sensor (m)", fontsize=8)
@@ -222,7 +216,7 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.1, 1, 0.95 if title else 1))
-    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED_BEV)], y=0.0)
+    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED_BEV)])
     return save_figure(fig, path, dpi=110)
 
 

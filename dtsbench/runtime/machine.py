@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import platform
 from contextlib import suppress
 from typing import Any
 
@@ -10,8 +11,6 @@ from dtsbench.runtime.threads import usable_cores
 
 def cpu_model_and_flags() -> tuple[str, set[str]]:
     """The first core's model name and CPU flags from /proc/cpuinfo (else ``platform``'s, no flags)."""
-    import platform
-
     model = platform.processor() or platform.machine()
     flags: set[str] = set()
     with suppress(OSError), open("/proc/cpuinfo") as fh:
@@ -26,8 +25,6 @@ def cpu_model_and_flags() -> tuple[str, set[str]]:
 
 def machine() -> dict[str, Any]:
     """The machine a timing was taken on: CPU model, cores, load averages now."""
-    import platform
-
     model, flags = cpu_model_and_flags()
     # the widest x86 vector unit: oneDNN picks DBLiDARNet's convolution kernels by it, so machines
     # with the same core count can time it several-fold apart; a timing says which it had

@@ -54,13 +54,11 @@ class PlainLines(Bar):
 
     def __init__(self, *args, **kwargs):
         self._interval = _interval()
-        self._printed_at = -float("inf")
-        self._printed_n = -1
-        kwargs["file"] = kwargs.get("file") or sys.stderr
-        kwargs["dynamic_ncols"] = False
-        kwargs["mininterval"] = min(self._interval, 1.0)  # tqdm asks display() this often at most
-        # on close tqdm calls display(msg="") and writes "\r" only if it returns True ("\n" with leave)
-        kwargs["leave"] = False
+        self._printed_at, self._printed_n = -float("inf"), -1
+        # tqdm asks display() every mininterval at most; on close it calls display(msg="") and writes
+        # "\r" only if that returns True ("\n" too with leave)
+        kwargs.update(file=kwargs.get("file") or sys.stderr, dynamic_ncols=False,
+                      mininterval=min(self._interval, 1.0), leave=False)
         super().__init__(*args, **kwargs)
 
     def display(self, msg=None, pos=None):
