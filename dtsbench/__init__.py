@@ -4,24 +4,20 @@ The public API, imported on first use: ``evaluate``, ``open_dataset``, ``Scan``,
 """
 from __future__ import annotations
 
+import importlib
+
 from dtsbench.runtime.threads import passive_wait as _passive_wait
 
 __version__ = "0.1.0"
 __all__ = ["Scan", "open_dataset", "IGNORE", "OBJECTS", "__version__", "evaluate"]
 
+_HOMES = {"evaluate": "dtsbench.evaluation.evaluate", "open_dataset": "dtsbench.datasets.base",
+          "Scan": "dtsbench.scan", "IGNORE": "dtsbench.labels", "OBJECTS": "dtsbench.labels"}
+
 _passive_wait()  # idle OpenMP threads sleep (effective when dtsbench is imported before torch)
 
 
 def __getattr__(name: str):
-    if name == "evaluate":
-        from dtsbench.evaluation.evaluate import evaluate as value
-    elif name == "open_dataset":
-        from dtsbench.datasets.base import open_dataset as value
-    elif name == "Scan":
-        from dtsbench.scan import Scan as value
-    elif name in ("IGNORE", "OBJECTS"):
-        from dtsbench import labels
-        value = getattr(labels, name)
-    else:
+    if name not in _HOMES:
         raise AttributeError(f"module 'dtsbench' has no attribute {name!r}")
-    return value
+    return getattr(importlib.import_module(_HOMES[name]), name)

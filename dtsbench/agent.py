@@ -175,10 +175,8 @@ class Agent:
             fused = self._call(label, "update()", f.update, scan, probs, where=where)
             fused = self._check(label, "update()", fused, n, c, where)
             labels = fused.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
-            t1 = time.perf_counter()
-            result.fused[name] = fused
-            result.labels[name] = labels.astype(np.int64, copy=False)
-            result.timings[f"fuse:{name}"] = t1 - t0
+            result.timings[f"fuse:{name}"] = time.perf_counter() - t0
+            result.fused[name], result.labels[name] = fused, labels.astype(np.int64, copy=False)
         return result
 
     def act(self, scan: Scan) -> np.ndarray:
@@ -199,8 +197,7 @@ def build_agent(segmenter: str | Any = "dblidarnet", fusers: str | list[Any] | M
     name to its keyword options."""
     seg = segmenter
     if isinstance(segmenter, str):
-        cls = plugins.load("segmenters", segmenter)
-        seg = _construct(cls, "segmenter", segmenter, dict(segmenter_opts or {}))
+        seg = _construct(plugins.load("segmenters", segmenter), "segmenter", segmenter, dict(segmenter_opts or {}))
         if not getattr(seg, "name", None):
             seg.name = segmenter
     fuser_opts = dict(fuser_opts or {})

@@ -56,8 +56,7 @@ class StreamEnv(gym.Env):
             raise DataError(root, f"no sequence {sequence!r}; it holds {', '.join(seqs)}")
         self.sequence_id = sequence
         self.sequence = dataset.sequence(sequence)
-        n = len(self.sequence)
-        self.num_frames = n if max_frames is None else min(n, int(max_frames))
+        self.num_frames = len(self.sequence) if max_frames is None else min(len(self.sequence), int(max_frames))
         if self.num_frames < 1:
             raise DataError(root, f"sequence {sequence!r} has no scans")
         self.max_points = int(max_points)
@@ -72,8 +71,7 @@ class StreamEnv(gym.Env):
         self._index = 0
         self._frames = iter(())
         self._frame = None  # None: no sequence in progress (before reset, after the last scan)
-        self._last_pose = np.eye(4)
-        self._last_ts = 0.0
+        self._last_pose, self._last_ts = np.eye(4), 0.0
 
     @staticmethod
     def scan_from_obs(obs: dict[str, Any], sequence: str = "", frame: int = 0) -> Scan:

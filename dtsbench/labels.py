@@ -52,8 +52,7 @@ OBJECTS = ClassSet(name="objects", names=tuple(OBJECT_COLORS), colors=tuple(OBJE
 @lru_cache(maxsize=None)
 def load_yaml(name: str) -> dict:
     """Load a shipped label-map YAML (``dtsbench/data/<name>.yaml``)."""
-    text = resources.files("dtsbench.data").joinpath(f"{name}.yaml").read_text()
-    return yaml.safe_load(text)
+    return yaml.safe_load(resources.files("dtsbench.data").joinpath(f"{name}.yaml").read_text())
 
 
 def _semantic_kitti_19() -> ClassSet:
@@ -86,5 +85,4 @@ def class_set_of(names: tuple[str, ...], name: str = "custom") -> ClassSet:
     for cs in _REGISTRY.values():
         if cs.names == names:
             return cs
-    grey = (0.5, 0.5, 0.5)
-    return ClassSet(name=name, names=names, colors=tuple(OBJECT_COLORS.get(n, grey) for n in names))
+    return ClassSet(name=name, names=names, colors=tuple(OBJECT_COLORS.get(n, (0.5, 0.5, 0.5)) for n in names))

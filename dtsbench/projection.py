@@ -65,12 +65,9 @@ view (64x324, front 90 deg) and the RangeNet++ full turn (64x2048)."""
 
 def get_view(view: "str | View") -> View:
     """A View, or the one named in ``VIEWS``."""
-    if isinstance(view, View):
-        return view
-    try:
-        return VIEWS[view]
-    except KeyError:
-        raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}") from None
+    if not isinstance(view, View) and view not in VIEWS:
+        raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+    return VIEWS.get(view, view)
 
 
 @dataclass(frozen=True, eq=False)

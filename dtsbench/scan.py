@@ -31,12 +31,10 @@ class Scan:
         pts = np.asarray(self.points)
         if pts.ndim != 2 or pts.shape[1] != 4:
             raise ValueError(f"Scan.points must be (N, 4), got {pts.shape}")
-        if pts.dtype != np.float32:
-            pts = pts.astype(np.float32)
         pose = np.asarray(self.pose, dtype=np.float64)
         if pose.shape != (4, 4):
             raise ValueError(f"Scan.pose must be 4x4, got {pose.shape}")
-        object.__setattr__(self, "points", _read_only(pts))
+        object.__setattr__(self, "points", _read_only(pts.astype(np.float32, copy=False)))
         object.__setattr__(self, "pose", _read_only(pose))
 
     def __len__(self) -> int:

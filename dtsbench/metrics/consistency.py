@@ -60,8 +60,7 @@ class ConsistencyResult:
     ns             the window lengths n of VC_n (2 among them)
     windows        (len(ns), C) n-scan windows with a constant ground truth, by class
     steady         (len(ns), C) of those, windows whose prediction stayed constant too
-    pairs, flips   (C,) linked same-surface pairs of consecutive scans (the 2-scan windows), and
-                   how many flipped
+    pairs, flips   (C,) the 2-scan windows (linked same-surface pairs) and how many flipped
     """
 
     ns: tuple[int, ...]
@@ -139,9 +138,7 @@ class TemporalConsistency:
             raise ValueError(f"VC_n needs windows of n >= 2 scans, got {sorted(ns)}")
         self.num_classes = int(num_classes)
         self.ns = tuple(sorted(ns | {2}))
-        self._associate = associate
-        self._gate = gate
-        self.use_instances = use_instances
+        self._associate, self._gate, self.use_instances = associate, gate, use_instances
         self.reset()
 
     def reset(self) -> None:
@@ -209,10 +206,7 @@ class ConsistencyScorer:
 
     def __init__(self, n: int | Sequence[int] = 5, *, gate: float | None = None,
                  associate: Associate | None = None, use_instances: bool = True) -> None:
-        self.n = n
-        self.gate = gate
-        self.use_instances = use_instances
-        self._associate = associate
+        self.n, self.gate, self.use_instances, self._associate = n, gate, use_instances, associate
         self._tc: dict[str, TemporalConsistency] = {}
         self._prev: Scan | None = None
 

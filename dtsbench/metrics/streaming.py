@@ -60,9 +60,7 @@ class StreamingResult:
 
     def counts(self) -> dict:
         """The raw counts as JSON (what ``from_counts`` and totals read back)."""
-        out = {k: getattr(self, k) for k in self.COUNTS}
-        out["confusion"] = self.confusion.tolist()
-        return out
+        return {**{k: getattr(self, k) for k in self.COUNTS}, "confusion": self.confusion.tolist()}
 
     @classmethod
     def from_counts(cls, counts: dict, latency: dict | None = None) -> "StreamingResult":

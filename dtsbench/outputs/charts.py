@@ -112,15 +112,18 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
     width = 0.8 / max(len(fusers), 1)
     x = np.arange(len(seqs))
     hatches = ["", "//", "..", "xx", "\\\\", "oo"]
+
+    def style(j):  # fuser j's bars
+        return {"alpha": 1.0 - 0.5 * j / max(len(fusers), 1), "hatch": hatches[j % len(hatches)],
+                "edgecolor": "black", "linewidth": 0.4}
+
     for k, cls in enumerate(scored):
         ax = axes[k // cols][k % cols]
         color = OBJECT_COLORS.get(cls) or plt.get_cmap("tab20")(k % 20)
         for j, f in enumerate(fusers):
             vals = [by.get((s, f), {}).get("iou", {}).get(cls) for s in seqs]
             h = [100 * v if v is not None else 0.0 for v in vals]
-            bars = ax.bar(x + (j - (len(fusers) - 1) / 2) * width, h, width, color=color,
-                          alpha=1.0 - 0.5 * j / max(len(fusers), 1), hatch=hatches[j % len(hatches)],
-                          edgecolor="black", linewidth=0.4, label=f)
+            bars = ax.bar(x + (j - (len(fusers) - 1) / 2) * width, h, width, color=color, label=f, **style(j))
             for b, v in zip(bars, vals):
                 if v is None:
                     ax.text(b.get_x() + b.get_width() / 2, 1, "-", ha="center", va="bottom", fontsize=7)
@@ -132,8 +135,7 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
         ax.grid(axis="y", alpha=0.3)
     for k in range(ncls, rows * cols):
         axes[k // cols][k % cols].axis("off")
-    handles = [Patch(facecolor=(0.6, 0.6, 0.6), alpha=1.0 - 0.5 * j / max(len(fusers), 1),
-                     hatch=hatches[j % len(hatches)], edgecolor="black", linewidth=0.4) for j in range(len(fusers))]
+    handles = [Patch(facecolor=(0.6, 0.6, 0.6), **style(j)) for j in range(len(fusers))]
     # the title, then the legend (as many lines as it needs), right above the panels: no empty band
     ncol = min(len(fusers), 6)
     legend_lines = int(math.ceil(len(fusers) / ncol))

@@ -51,8 +51,7 @@ class RerunRecorder:
         self.path = Path(path)
         replaceable(self.path)
         output_folder(self.path.parent)
-        # written beside the target and moved over it by close(): an older recording survives a
-        # run that fails, and a reader never sees half a file
+        # written beside the target and moved over it by close(): a failed run leaves the old one
         try:
             fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp.rrd", dir=self.path.parent)
             os.close(fd)
@@ -63,9 +62,7 @@ class RerunRecorder:
         self.rec = rr.RecordingStream("dtsbench")
         self.rec.save(os.fspath(self._tmp))
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the sensor frame: x ahead, z up
-        self.sequence = ""
-        self.classes: ClassSet | None = None
-        self._prev = None  # (scan, {row: labels})
+        self.sequence, self.classes, self._prev = "", None, None  # _prev: (scan, {row: labels})
 
     def resume(self, done: list[str], todo: list[str]) -> None:
         """A resumed run (``done`` finished before): with nothing left ``todo`` the existing recording
@@ -79,9 +76,7 @@ class RerunRecorder:
                                          "--out to record every sequence")
 
     def reset(self, sequence: str, classes: ClassSet, fusers) -> None:
-        self.sequence = str(sequence)
-        self.classes = classes
-        self._prev = None
+        self.sequence, self.classes, self._prev = str(sequence), classes, None
         rr = self.rr
         infos = [rr.AnnotationInfo(id=i, label=n, color=tuple(int(round(255 * c)) for c in col))
                  for i, (n, col) in enumerate(zip(classes.names, classes.color_array()))]

@@ -1,8 +1,7 @@
 """The results files of an evaluation: results.json (everything) and results.csv, written atomically.
 
 A class absent from a sequence's ground truth and predictions is ``null`` in JSON and an empty
-cell in CSV; the diagnostic oracle is named "oracle (diagnostic)" in the CSV. The terminal tables
-are ``dtsbench.outputs.tables``, the IoU figure ``dtsbench.outputs.charts.figure_iou``.
+cell in CSV; the diagnostic oracle is named "oracle (diagnostic)" in the CSV.
 """
 from __future__ import annotations
 

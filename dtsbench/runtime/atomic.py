@@ -139,24 +139,20 @@ def folder_lock(folder: "str | os.PathLike[str]", what: str = "--out") -> Iterat
     except OSError as exc:
         fh.close()
         raise OutputError(lock_path, f"cannot lock it: {_reason(exc)}") from exc
-    try:
+    with suppress(OSError):  # the pid is only for the message; the lock holds without it
         fh.seek(0)
         fh.truncate()
         fh.write(f"{os.getpid()}\n")
         fh.flush()
-    except OSError:
-        pass  # the pid is only for the message; the lock holds without it
     _held[key] = [fh, 1]
     try:
         yield folder
     finally:
         del _held[key]
-        try:
+        with suppress(OSError):
             if created and os.listdir(folder) == [LOCK_NAME]:
                 os.unlink(lock_path)  # while still held: no other run can be using it
                 os.rmdir(folder)
-        except OSError:
-            pass
         fh.close()  # releases the flock
 
 
