@@ -1,11 +1,8 @@
 """The agent: one segmenter feeding one or more fusers, checked and timed at every scan.
 
-``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities
-to every fuser, so fusers are compared on identical network outputs. Every call into a plugin is
-guarded: an exception, or an output of the wrong shape, a non-float dtype, a non-finite value
-(or, from the segmenter, rows that are not probabilities), becomes a one-line ``PluginError``
-naming the plugin, the scan and the fault. ``AgentStep.timings`` holds the seconds of each stage
-("segment", and "fuse:<name>" for each fuser).
+``Agent(segmenter, fusers)`` runs the segmenter ONCE per scan and hands the same probabilities to
+every fuser. An exception in a plugin, or a bad output (shape, dtype, non-finite values, rows that
+are not probabilities), becomes a one-line ``PluginError`` naming the plugin, the scan and the fault.
 """
 from __future__ import annotations
 
@@ -30,7 +27,7 @@ class AgentStep:
     probs: np.ndarray                                   # (N, C) segmenter output
     fused: dict[str, np.ndarray] = field(default_factory=dict)   # fuser -> (N, C) scores
     labels: dict[str, np.ndarray] = field(default_factory=dict)  # fuser -> (N,) int64 arg-max
-    timings: dict[str, float] = field(default_factory=dict)      # stage -> seconds
+    timings: dict[str, float] = field(default_factory=dict)      # "segment", "fuse:<name>" -> seconds
 
 
 PROB_TOLERANCE = 1e-2
@@ -67,21 +64,16 @@ def _fuser_name(f: Any) -> str:
 
 
 class Agent:
-    """A segmenter and its fusers, driven scan by scan.
-
-    ``fusers``: a mapping name -> fuser, or a list of fusers (named by their ``name`` attribute,
-    else their class name). The first fuser's labels are ``act``'s answer. ``segmenter`` None:
-    fusers only, fed probabilities computed elsewhere through ``fuse`` (a replay).
-    """
+    """A segmenter and its fusers, driven scan by scan. ``fusers``: a mapping name -> fuser, or a list
+    (named by their ``name``, else their class); the first one's labels are ``act``'s. ``segmenter``
+    None: fusers only, fed elsewhere's probabilities through ``fuse`` (a replay)."""
 
     def __init__(self, segmenter: Any, fusers: Mapping[str, Any] | list[Any] | Any):
         self.segmenter = segmenter
         if isinstance(fusers, Mapping):
             items = [(str(k), v) for k, v in fusers.items()]
-        elif isinstance(fusers, (list, tuple)):
-            items = [(_fuser_name(f), f) for f in fusers]
         else:
-            items = [(_fuser_name(fusers), fusers)]
+            items = [(_fuser_name(f), f) for f in (fusers if isinstance(fusers, (list, tuple)) else [fusers])]
         if not items:
             raise DtsbenchError("an agent needs at least one fuser (use 'none' for no fusion)")
         names = [n for n, _ in items]
@@ -116,10 +108,10 @@ class Agent:
             raise PluginError(f"{label} raised in {what}{where}: {_one_line(exc)}") from exc
 
     @staticmethod
-    def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str) -> np.ndarray:
+    def _check(label: str, what: str, out: Any, n: int, c: int | None, where: str, probs: bool = False) -> np.ndarray:
+        """``out`` if it is (n, c) finite float scores (and, with ``probs``, rows of probabilities)."""
         def fault(msg: str) -> PluginError:
             return PluginError(f"{label} returned a bad result from {what}{where}: {msg}")
-
         if not isinstance(out, np.ndarray):
             raise fault(f"expected a numpy array, got {type(out).__name__}")
         if out.ndim != 2 or out.shape[0] != n or (c is not None and out.shape[1] != c):
@@ -128,8 +120,13 @@ class Agent:
         if not np.issubdtype(out.dtype, np.floating):
             raise fault(f"dtype {out.dtype}, expected float32 scores")
         if out.size and not np.isfinite(out).all():
-            bad = int((~np.isfinite(out)).any(axis=1).sum())
-            raise fault(f"{bad} of {n} points have NaN or infinite scores")
+            raise fault(f"{int((~np.isfinite(out)).any(axis=1).sum())} of {n} points have NaN or infinite scores")
+        if probs and out.size:  # in [0, 1], each row summing to 1
+            lo, hi = float(out.min()), float(out.max())
+            off = float(np.abs(out.sum(axis=1, dtype=np.float64) - 1.0).max())
+            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
+                raise fault(f"not probabilities (values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away "
+                            "from 1); return each point's class probabilities, rows summing to 1")
         return out
 
     def reset(self) -> None:
@@ -143,8 +140,8 @@ class Agent:
     def observe_ground_truth(self, labels: np.ndarray | None) -> None:
         """Hand this scan's ground truth to a segmenter that asks for it (the oracle); else no-op."""
         if self.needs_ground_truth:
-            label = plugin_label(self.segmenter, "segmenter", self.seg_name)
-            self._call(label, "observe_ground_truth()", self.segmenter.observe_ground_truth, labels)
+            self._call(plugin_label(self.segmenter, "segmenter", self.seg_name), "observe_ground_truth()",
+                       self.segmenter.observe_ground_truth, labels)
 
     def step(self, scan: Scan) -> AgentStep:
         """Segment once, fuse with every fuser, take each fuser's arg-max."""
@@ -155,27 +152,18 @@ class Agent:
         (``step``'s first half). ``segmenter``: a copy of the agent's to run instead (one per
         thread of a scan-parallel plan, ``dtsbench.evaluation.loop``)."""
         seg = self.segmenter if segmenter is None else segmenter
-        where = _where(scan)
-        classes = getattr(seg, "classes", None)
+        where, classes = _where(scan), getattr(seg, "classes", None)
         label = plugin_label(seg, "segmenter", self.seg_name)
         t0 = time.perf_counter()
         probs = self._call(label, "predict()", seg.predict, scan, where=where)
         t1 = time.perf_counter()
-        probs = self._check(label, "predict()", probs, len(scan), None if classes is None else len(classes), where)
-        if probs.size:  # probabilities: in [0, 1], each row summing to 1
-            lo, hi = float(probs.min()), float(probs.max())
-            off = float(np.abs(probs.sum(axis=1, dtype=np.float64) - 1.0).max())
-            if lo < -PROB_TOLERANCE or hi > 1 + PROB_TOLERANCE or off > PROB_TOLERANCE:
-                raise PluginError(f"{label} returned a bad result from predict(){where}: not probabilities "
-                                  f"(values {lo:.3g}..{hi:.3g}, rows summing up to {off:.3g} away from 1); "
-                                  "return each point's class probabilities, rows summing to 1")
-        return probs, t1 - t0
+        c = None if classes is None else len(classes)
+        return self._check(label, "predict()", probs, len(scan), c, where, probs=True), t1 - t0
 
     def fuse(self, scan: Scan, probs: np.ndarray, segment_s: float = 0.0) -> AgentStep:
         """Every fuser on ``probs`` (``segment``'s output for ``scan``), each one's arg-max."""
         where = self._scan_where = _where(scan)
-        n = len(scan)
-        c = probs.shape[1]
+        n, c = len(scan), probs.shape[1]
         if len(self.fusers) > 1 and probs.flags.writeable:
             # Every fuser gets the same array: read-only, so that no fuser can change another's input.
             probs = probs.view()
@@ -187,10 +175,8 @@ class Agent:
             fused = self._call(label, "update()", f.update, scan, probs, where=where)
             fused = self._check(label, "update()", fused, n, c, where)
             labels = fused.argmax(axis=1) if n else np.zeros(0, dtype=np.int64)
-            t1 = time.perf_counter()
-            result.fused[name] = fused
-            result.labels[name] = labels.astype(np.int64, copy=False)
-            result.timings[f"fuse:{name}"] = t1 - t0
+            result.timings[f"fuse:{name}"] = time.perf_counter() - t0
+            result.fused[name], result.labels[name] = fused, labels.astype(np.int64, copy=False)
         return result
 
     def act(self, scan: Scan) -> np.ndarray:
@@ -203,21 +189,15 @@ def _where(scan: Scan) -> str:
     return f" at scan {scan.sequence}/{scan.frame}" if scan.sequence else f" at frame {scan.frame}"
 
 
-def build_agent(
-    segmenter: str | Any = "dblidarnet",
-    fusers: str | list[Any] | Mapping[str, Any] = ("none",),
-    segmenter_opts: Mapping[str, Any] | None = None,
-    fuser_opts: Mapping[str, Mapping[str, Any]] | None = None,
-) -> Agent:
-    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects.
-
-    ``fusers`` may be "a,b", a list of names / objects, or a mapping name -> object;
-    ``fuser_opts`` maps a fuser name to its keyword options.
-    """
+def build_agent(segmenter: str | Any = "dblidarnet", fusers: str | list[Any] | Mapping[str, Any] = ("none",),
+                segmenter_opts: Mapping[str, Any] | None = None,
+                fuser_opts: Mapping[str, Mapping[str, Any]] | None = None) -> Agent:
+    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects. ``fusers`` may be
+    "a,b", a list of names / objects, or a mapping name -> object; ``fuser_opts`` maps a fuser
+    name to its keyword options."""
     seg = segmenter
     if isinstance(segmenter, str):
-        cls = plugins.load("segmenters", segmenter)
-        seg = _construct(cls, "segmenter", segmenter, dict(segmenter_opts or {}))
+        seg = _construct(plugins.load("segmenters", segmenter), "segmenter", segmenter, dict(segmenter_opts or {}))
         if not getattr(seg, "name", None):
             seg.name = segmenter
     fuser_opts = dict(fuser_opts or {})
@@ -245,9 +225,8 @@ def build_agent(
 
 def _short_name(spec: str) -> str:
     """The name a fuser spec is reported under: ``bayes``, or ``MyFuser`` for ``file.py:MyFuser``."""
-    if ":" in spec and spec.rpartition(":")[0].endswith(".py"):
-        return spec.rpartition(":")[2]
-    return spec
+    path, _, cls = spec.rpartition(":")
+    return cls if path.endswith(".py") else spec
 
 
 def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
@@ -261,8 +240,7 @@ def _construct(cls: type, kind: str, name: str, opts: dict[str, Any]) -> Any:
         return cls(**opts)
     except DtsbenchError:
         raise
-    except Exception as exc:
-        # A fault inside the constructor: name the files it was given (a checkpoint), if any.
+    except Exception as exc:  # a fault inside the constructor: name the files it was given (a checkpoint)
         files = [f"{k}={v}" for k, v in opts.items()
                  if isinstance(v, (str, os.PathLike)) and str(v) and os.path.isfile(v)]
         given = f" from {', '.join(files)}" if files else ""

@@ -1,9 +1,7 @@
-"""Class sets and label maps: which class ids a benchmark scores, their names and colours.
+"""Class sets: which class ids 0..C-1 a benchmark scores, their names and colours.
 
-Every class set numbers its classes 0..C-1. One id, ``IGNORE`` (-1), marks ground truth that is
-not scored (unlabelled points, KITTI's DontCare / Van / ... boxes, points outside the labelled
-field of view); it is dropped from the confusion matrix, as SemanticKITTI does.
-Label maps from on-disk ids to these ids are data: YAML files in ``dtsbench/data/``.
+``IGNORE`` (-1) marks ground truth that is not scored (unlabelled points, KITTI's DontCare / Van /
+... boxes, points outside the labelled field of view). Label maps are YAML in ``dtsbench/data/``.
 """
 from __future__ import annotations
 
@@ -20,12 +18,8 @@ IGNORE = -1
 """The one ignore id of every class set: ground truth with this id is not scored."""
 
 # The paper's colours: car green, pedestrian orange, cyclist blue (background grey).
-OBJECT_COLORS = {
-    "background": (0.78, 0.78, 0.78),
-    "car": (0.10, 0.70, 0.20),
-    "pedestrian": (1.00, 0.55, 0.00),
-    "cyclist": (0.15, 0.35, 0.95),
-}
+OBJECT_COLORS = {"background": (0.78, 0.78, 0.78), "car": (0.10, 0.70, 0.20), "pedestrian": (1.00, 0.55, 0.00),
+                 "cyclist": (0.15, 0.35, 0.95)}
 
 
 @dataclass(frozen=True)
@@ -51,19 +45,14 @@ class ClassSet:
         return np.asarray(self.colors, dtype=np.float64)
 
 
-OBJECTS = ClassSet(
-    name="objects",
-    names=("background", "car", "pedestrian", "cyclist"),
-    colors=tuple(OBJECT_COLORS[n] for n in ("background", "car", "pedestrian", "cyclist")),
-)
+OBJECTS = ClassSet(name="objects", names=tuple(OBJECT_COLORS), colors=tuple(OBJECT_COLORS.values()))
 """The paper's 4-class task: background, car, pedestrian, cyclist (scored on classes 1..3)."""
 
 
 @lru_cache(maxsize=None)
 def load_yaml(name: str) -> dict:
     """Load a shipped label-map YAML (``dtsbench/data/<name>.yaml``)."""
-    text = resources.files("dtsbench.data").joinpath(f"{name}.yaml").read_text()
-    return yaml.safe_load(text)
+    return yaml.safe_load(resources.files("dtsbench.data").joinpath(f"{name}.yaml").read_text())
 
 
 def _semantic_kitti_19() -> ClassSet:
@@ -72,9 +61,8 @@ def _semantic_kitti_19() -> ClassSet:
     cfg = load_yaml("semantic-kitti")
     inv = cfg["learning_map_inv"]
     ids = sorted(k for k in inv if k != 0)
-    names = tuple(cfg["labels"][inv[k]] for k in ids)
-    colors = tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids)  # BGR -> RGB
-    return ClassSet(name="semantic-kitti-19", names=names, colors=colors)
+    return ClassSet(name="semantic-kitti-19", names=tuple(cfg["labels"][inv[k]] for k in ids),
+                    colors=tuple(tuple(c / 255.0 for c in reversed(cfg["color_map"][inv[k]])) for k in ids))  # BGR
 
 
 SEMANTIC_KITTI_19 = _semantic_kitti_19()
@@ -97,5 +85,4 @@ def class_set_of(names: tuple[str, ...], name: str = "custom") -> ClassSet:
     for cs in _REGISTRY.values():
         if cs.names == names:
             return cs
-    grey = (0.5, 0.5, 0.5)
-    return ClassSet(name=name, names=names, colors=tuple(OBJECT_COLORS.get(n, grey) for n in names))
+    return ClassSet(name=name, names=names, colors=tuple(OBJECT_COLORS.get(n, (0.5, 0.5, 0.5)) for n in names))
