@@ -87,9 +87,10 @@ def test_published_version_writes_the_same_bytes(tmp_path, version):
 
     key = (np.__version__, open3d.__version__, platform.machine())
     flags = _avx512_flags()
-    if key != FROZEN_ON or not flags:
-        pytest.skip(f"bytes recorded on numpy, open3d, machine = {FROZEN_ON} with AVX-512, not {key}, "
-                    f"AVX-512 flags {flags or 'none'}")
+    if key != FROZEN_ON:
+        pytest.skip(f"bytes recorded on numpy, open3d, machine = {FROZEN_ON}, this is {key}")
+    if not flags:
+        pytest.skip("bytes recorded on AVX-512 CPUs; this CPU has no AVX-512")
     from dtsbench.sim.writer import simulate
 
     simulate(tmp_path, sequences=1, frames=2, seed=2024, sim_version=version)

@@ -10,9 +10,9 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import (Benchmark, Classes, Data, FixedFrame, Format, FuserOpts, Fusers, Progress, RayAddress,
-                                  Rerun, Segmenter, SegmenterOpts, Split, Topic, Weights, Workers, bag_opts,
-                                  parse_fuser_opts, parse_fusers, parse_opts, split_list)
+from dtsbench.cli.options import (DATA, OUTPUT, STREAM, Benchmark, Classes, Data, FixedFrame, Format, FuserOpts, Fusers,
+                                  Progress, RayAddress, Rerun, Segmenter, SegmenterOpts, Split, Topic, Weights, Workers,
+                                  bag_opts, opt, parse_fuser_opts, parse_fusers, parse_opts, split_list)
 
 
 def _table_width(table) -> int:
@@ -40,59 +40,48 @@ def evaluate(
     benchmark: Benchmark = None,
     split: Split = "test",
     data_format: Format = None,
-    sequences: Optional[list[str]] = typer.Option(None, "--sequence", "-s",
-                                                  help="Sequence ids to run (repeat or comma-separate; default all)."),
+    sequences: Optional[list[str]] = opt(None, "--sequence", "-s", panel=DATA, metavar="IDS",
+                                         help="Sequences to run (repeat or comma-separate; default all)."),
+    max_frames: Optional[int] = opt(None, "--max-frames", panel=DATA, min=1, metavar="N",
+                                    help="At most N scans a sequence."),
+    classes: Classes = None,
+    topic: Topic = None,
+    fixed_frame: FixedFrame = None,
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
     fuser: Fusers = "none",
     fuser_opt: FuserOpts = None,
-    classes: Classes = None,
-    out: Optional[Path] = typer.Option(None, "--out",
-                                       help="Results folder (results.json, results.csv, iou.png); default runs/eval-<time>. "
-                                            "Rerun with the same folder to resume."),
-    save_predictions: Optional[Path] = typer.Option(None, "--save-predictions",
-                                                    help="Write each scan's labels as .label files in the data's own format here."),
-    save_probabilities: Optional[Path] = typer.Option(
-        None, "--save-probabilities", help="Write each scan's segmenter probabilities here (float16 .npz, one file a "
-                                           "scan, sequences/SEQ/probabilities/FRAME.npz): --segmenter predictions "
-                                           "--segmenter-opt path=DIR replays them through any fuser."),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="At most N scans per sequence."),
-    progress: Progress = None,
-    as_json: bool = typer.Option(False, "--json", help="Print the records as JSON instead of tables."),
-    clock: str = typer.Option("offline", "--clock",
-                              help="offline: each scan is scored against the agent's own output for it. stream: also "
-                                   "replay the sensor at its real rate (10 Hz, from the timestamps) and score every scan "
-                                   "against the latest output ready before the next scan arrives, carried into it by "
-                                   "the data association (streaming IoU beside offline IoU, after Li et al. 2020)."),
-    latency: str = typer.Option("simulated", "--latency",
-                                help="With --clock stream: simulated (fixed per-stage times divided by --speed: "
-                                     "reproducible on a loaded machine) or measured (each scan's own time / --speed)."),
-    speed: float = typer.Option(1.0, "--speed",
-                                help="With --clock stream: divide every latency by this factor (10 = what a 10x "
-                                     "faster machine would get)."),
-    stage_ms: Optional[str] = typer.Option(None, "--stage-ms",
-                                           help="With --latency simulated: per-stage median ms as segment=630,fuse=6 "
-                                                "(fuse:NAME=MS for one fuser) or a 'dtsbench bench --json' file. Default: "
-                                                "those of the results being resumed in --out, else measured by a short "
-                                                "bench run first (printed, so a rerun can pass them)."),
-    vc_n: int = typer.Option(5, "--vc-n", min=2,
-                             help="Window of the VC_n consistency score: the share of points whose label stays "
-                                  "constant over n scans while their ground truth does."),
-    figures: bool = typer.Option(False, "--figures",
-                                 help="Also write strip.png (range images: ground truth / segmenter / fused, wrong "
-                                      "points red; the paper's Figure 1), bev.png and consistency.png into --out."),
-    topic: Topic = None,
-    fixed_frame: FixedFrame = None,
+    out: Optional[Path] = opt(None, "--out", panel=OUTPUT, metavar="DIR", help="Results folder (default "
+                              "runs/eval-<time>); rerun with the same one to resume."),
+    save_predictions: Optional[Path] = opt(None, "--save-predictions", panel=OUTPUT, metavar="DIR",
+                                           help="Write each scan's labels here (.label files, the data's format)."),
+    save_probabilities: Optional[Path] = opt(
+        None, "--save-probabilities", panel=OUTPUT, metavar="DIR", help="Write each scan's segmenter probabilities "
+        "here (.npz); `--segmenter predictions --segmenter-opt path=DIR` replays them."),
+    as_json: bool = opt(False, "--json", panel=OUTPUT, help="Print the records as JSON instead of tables."),
+    figures: bool = opt(False, "--figures", panel=OUTPUT, help="Also write strip.png (the paper's Figure 1), bev.png "
+                        "and consistency.png."),
     rerun: Rerun = None,
+    progress: Progress = None,
+    clock: str = opt("offline", "--clock", panel=STREAM, metavar="MODE", help="offline: score each scan against the "
+                     "output for it; stream: also replay the sensor at 10 Hz and score the latest output ready "
+                     "in time (streaming IoU, Li et al. 2020)."),
+    latency: str = opt("simulated", "--latency", panel=STREAM, metavar="MODE",
+                       help="With --clock stream: simulated (fixed stage times, reproducible) or measured."),
+    speed: float = opt(1.0, "--speed", panel=STREAM, metavar="X", help="With --clock stream: divide every latency "
+                       "by X (a machine X times faster)."),
+    stage_ms: Optional[str] = opt(None, "--stage-ms", panel=STREAM, metavar="MS", help="With --latency simulated: "
+                                  "segment=630,fuse=6 (fuse:NAME=MS for one fuser) or a `dtsbench bench --json` "
+                                  "file; default those in --out, else a short bench run."),
+    vc_n: int = opt(5, "--vc-n", panel=STREAM, min=2, metavar="N", help="Window of the VC_n consistency score "
+                    "(share of points whose label stays over n scans while their truth does)."),
     workers: Workers = "auto",
     ray_address: RayAddress = None,
 ) -> None:
-    """Score a segmenter and its temporal fusers: class IoU per sequence (Table IV of the paper) and totals.
+    """Score a segmenter and its fusers: class IoU per sequence (the paper's Table IV), totals, flip rates.
 
-    The segmenter runs once per scan and every fuser gets the same probabilities. IoU sums intersections and unions over all scans of a sequence (and over all sequences for the totals) before dividing; a class absent from a sequence shows "-". Scans without ground truth still stream through the agent but are not scored. The oracle segmenter (the ground truth as one-hot probabilities) is a diagnostic and is marked as such.
-
-    Writes results.json, results.csv and iou.png into --out after every finished sequence; rerun with the same --out to resume. With neither --data nor --benchmark it runs the default embedded benchmark's test split (generated into the cache on first use).
+    IoU sums intersections and unions over a sequence's scans before dividing; "-": the class is in neither truth nor prediction. Scans without ground truth stream through but are not scored (a run with none prints what it did). Writes results.json, results.csv and iou.png into --out after every sequence.
     """
     from dtsbench.evaluation.evaluate import evaluate as run_evaluate
     from dtsbench.evaluation.plan import parse_workers

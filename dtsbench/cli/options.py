@@ -1,4 +1,5 @@
-"""The command-line options several commands share (typer ``Annotated`` aliases: ``weights: Weights = None``) and their parsers."""
+"""The command-line options several commands share (typer ``Annotated`` aliases: ``weights: Weights = None``),
+grouped into the help panels ``DATA``, ``AGENT``, ``OUTPUT``, ``RUN``, and their parsers."""
 from __future__ import annotations
 
 import inspect
@@ -10,51 +11,57 @@ import typer
 from dtsbench.errors import DtsbenchError
 from dtsbench.plugins import parse_value
 
-Data = Annotated[Optional[Path], typer.Option(
-    "--data", help="Data set folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy set or a folder of "
-                   "scans) or a ROS bag (.mcap, .db3, .bag, a ROS 2 bag folder); the layout is detected.")]
-Benchmark = Annotated[Optional[str], typer.Option(
-    "--benchmark", help="An embedded simulated benchmark by name, instead of a data folder (with neither: "
-                        "the default one, see dtsbench.sim.benchmark.DEFAULT_BENCHMARK).")]
-Split = Annotated[str, typer.Option("--split", help="Split of the embedded benchmark: test, train, val (sim-v2: streets for choosing checkpoints) or test2 (sim-v2: a second test set on new streets).")]
-Format = Annotated[Optional[str], typer.Option(
-    "--format", help="Reader to use (kitti_tracking, semantic_kitti, squeezeseg, folder, rosbag) instead of "
-                     "detecting the layout.")]
-Classes = Annotated[Optional[str], typer.Option(
-    "--classes", help="Class set to score on where the data offers several (objects, semantic-kitti-19); "
-                      "default the segmenter's.")]
-Segmenter = Annotated[str, typer.Option(
-    "--segmenter", help="Segmenter plugin name (dblidarnet, projection, oracle, ...) or file.py:Class.")]
-SegmenterOpts = Annotated[Optional[list[str]], typer.Option(
-    "--segmenter-opt", help="Segmenter option key=value (YAML scalar); repeatable.")]
-Weights = Annotated[Optional[Path], typer.Option("--weights", help="Segmenter checkpoint (its 'weights' option).")]
-Fusers = Annotated[str, typer.Option(
-    "--fuser", help="Fuser(s), comma-separated (none, bayes, vote, ema, file.py:Class); all run on the "
-                    "same segmenter output.")]
-FuserOpts = Annotated[Optional[list[str]], typer.Option(
-    "--fuser-opt", help="Fuser option fuser:key=value (to that fuser) or key=value (to every fuser that "
-                        "takes the key); repeatable.")]
-Progress = Annotated[Optional[bool], typer.Option(
-    "--progress/--no-progress", help="Progress bars on stderr (default: when stderr is a terminal).")]
-Topic = Annotated[Optional[str], typer.Option(
-    "--topic", help="ROS bags: the sensor_msgs/PointCloud2 topic to read (default: the bag's only one).")]
-FixedFrame = Annotated[Optional[str], typer.Option(
-    "--fixed-frame", help="ROS bags: the tf frame the poses are expressed in (default: the root of the "
-                          "cloud frame's /tf tree; without /tf every pose is the identity).")]
-Rerun = Annotated[Optional[Path], typer.Option(
-    "--rerun", help="Also write a Rerun recording (.rrd) here, headless: the points by ground truth, "
-                    "segmenter and each fuser, the label flips, the ego pose, per-scan IoU and flip rate; "
-                    "open it with `rerun FILE` (optional dependency group viewer).")]
+DATA, AGENT, OUTPUT, STREAM, RUN = "Data", "Segmenter and fusers", "Output", "Streaming and consistency", "Run"
 
-Workers = Annotated[str, typer.Option(
-    "--workers", help="Sequences evaluated at once, each a Ray task on a single-threaded worker "
-                      "(Ray: the optional dependency group scale of dtsbench). N: N workers, N cores (1: this "
-                      "process on one thread, no Ray). auto (default): one per usable core when there are "
-                      "several sequences and at least 100 scans, else this process on the free cores. "
-                      "Results are the same whatever the count.")]
-RayAddress = Annotated[Optional[str], typer.Option(
-    "--ray-address", help="Join this Ray cluster (auto, or HOST:PORT of its head) instead of starting a "
-                          "local one; the data and --out must be on a file system every node sees.")]
+
+def opt(*names: str, panel: str, help: str, **kw: Any) -> Any:
+    """A typer option in a help panel (``--help`` groups the options by panel)."""
+    return typer.Option(*names, help=help, rich_help_panel=panel, **kw)
+
+
+Data = Annotated[Optional[Path], opt(
+    "--data", panel=DATA, metavar="PATH", help="Data folder (KITTI tracking, SemanticKITTI, SqueezeSeg, "
+    "scans) or ROS bag; the layout is detected.")]
+Benchmark = Annotated[Optional[str], opt(
+    "--benchmark", panel=DATA, metavar="NAME", help="Embedded simulated benchmark (sim-v2, sim-v4, ...) "
+    "instead of --data; with neither, the default one.")]
+Split = Annotated[str, opt("--split", panel=DATA, metavar="NAME",
+                           help="Benchmark split: test, train, val or test2.")]
+Format = Annotated[Optional[str], opt(
+    "--format", panel=DATA, metavar="READER", help="Reader (kitti_tracking, semantic_kitti, squeezeseg, folder, "
+    "rosbag) instead of detecting it.")]
+Classes = Annotated[Optional[str], opt(
+    "--classes", panel=DATA, metavar="SET", help="Class set where the data has several (objects, "
+    "semantic-kitti-19); default the segmenter's.")]
+Topic = Annotated[Optional[str], opt(
+    "--topic", panel=DATA, metavar="TOPIC", help="ROS bags: the PointCloud2 topic (default the only one).")]
+FixedFrame = Annotated[Optional[str], opt(
+    "--fixed-frame", panel=DATA, metavar="FRAME", help="ROS bags: the tf frame of the poses (default the "
+    "root of the /tf tree).")]
+Segmenter = Annotated[str, opt(
+    "--segmenter", panel=AGENT, metavar="NAME", help="dblidarnet, projection, oracle, a plugin or file.py:Class.")]
+SegmenterOpts = Annotated[Optional[list[str]], opt(
+    "--segmenter-opt", panel=AGENT, metavar="KEY=VAL", help="Segmenter option (YAML scalar); repeatable.")]
+Weights = Annotated[Optional[Path], opt("--weights", panel=AGENT, metavar="PATH",
+                                        help="Segmenter checkpoint (default the shipped weights).")]
+Fusers = Annotated[str, opt(
+    "--fuser", panel=AGENT, metavar="NAMES", help="Comma-separated: none, bayes, vote, ema, a plugin or "
+    "file.py:Class; all get the same segmenter output.")]
+FuserOpts = Annotated[Optional[list[str]], opt(
+    "--fuser-opt", panel=AGENT, metavar="[F:]KEY=VAL", help="Fuser option, to fuser F or to every fuser that "
+    "takes KEY; repeatable.")]
+Progress = Annotated[Optional[bool], opt(
+    "--progress/--no-progress", panel=OUTPUT, help="Progress bars on stderr (default: on a terminal).")]
+Rerun = Annotated[Optional[Path], opt(
+    "--rerun", panel=OUTPUT, metavar="FILE", help="Also write a Rerun recording (.rrd): points by ground "
+    "truth, segmenter and fuser, flips, pose; `rerun FILE` opens it (extra viewer).")]
+Workers = Annotated[str, opt(
+    "--workers", panel=RUN, metavar="N|auto", help="Sequences at once, each a single-threaded Ray worker "
+    "(extra scale); 1: this process, one thread, no Ray; auto: one per core for 2+ sequences and 100+ scans. "
+    "Results do not depend on it.")]
+RayAddress = Annotated[Optional[str], opt(
+    "--ray-address", panel=RUN, metavar="ADDR", help="Join this Ray cluster (auto or HOST:PORT); data and "
+    "--out on a file system every node sees.")]
 
 
 def bag_opts(topic: str | None, fixed_frame: str | None) -> dict[str, Any]:

@@ -62,13 +62,9 @@ def render(
 ) -> None:
     """Draw what the agent does on a few consecutive scans: the paper's Figure 1 and a bird's-eye view.
 
-    strip.png: one column per scan, rows ground truth / segmenter / each fuser as range images;
-    in the prediction rows correct points keep their class colour (car green, pedestrian orange,
-    cyclist blue) and wrong ones are red. bev.png: the last scan from above, ground truth beside
-    the first fuser's labels and its errors.
+    strip.png: one row per scan; columns ground truth, segmenter, each fuser (range images; in the prediction columns correct points keep their class colour, wrong ones are red). bev.png: the last scan from above, ground truth beside the labels of the first fuser other than none (the segmenter's with none alone) and their errors.
 
-    With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number of them; the PNGs
-    are drawn only when the window fits a strip), see dtsbench.outputs.recording.
+    The fusers see --warmup scans before A (fewer when A is smaller: the command says so). With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number; the PNGs only when they fit a strip).
     """
     from dtsbench.evaluation.figures import render_window
     from dtsbench.evaluation.resolve import open_agent
@@ -96,6 +92,9 @@ def render(
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
+    if warmup > start:
+        typer.echo(f"dtsbench: the fusers see {start} scans before frame {start}, not --warmup {warmup}: "
+                   "the sequence starts there", err=True)
     window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view,
                            on_scan=None if recorder is None else recorder.window_scan)
     if recorder is not None:
