@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,3 +44,27 @@ def test_empty_cache_is_announced_then_built(tmp_path):
     assert "kernels cached" in p.stderr and "still uncached" not in p.stderr
     p = _run(["-c", code], env)
     assert p.stdout.strip() == "0"
+
+
+KERNEL = "import numba\n\n@numba.njit(cache=True)\ndef twice(x):\n    return 2 * x\n"
+
+
+@pytest.mark.parametrize("user_dir", [False, True])
+def test_cache_is_found_where_numba_writes_it(tmp_path, user_dir):
+    """A module outside the package (as a wheel install puts it): its kernel, compiled in one process,
+    is found cached by the next one, in NUMBA_CACHE_DIR when set, else in __pycache__ beside it."""
+    mod = tmp_path / "site" / "kmod.py"
+    mod.parent.mkdir()
+    mod.write_text(KERNEL)
+    env = dict(os.environ, PYTHONPATH=f"{mod.parent}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env.pop("NUMBA_CACHE_DIR", None)
+    if user_dir:
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+    check = ("import kmod, sys; from dtsbench.runtime.kernels import _cached, cache_dir; "
+             "c = _cached(kmod.twice); sys.argv[1:] and kmod.twice(3); print(c, cache_dir(kmod.twice))")
+    assert _run(["-c", check], env).stdout.split()[0] == "False"
+    assert _run(["-c", check, "compile"], env).returncode == 0
+    cached, where = _run(["-c", check], env).stdout.split()
+    assert cached == "True"
+    assert where.startswith(env["NUMBA_CACHE_DIR"]) if user_dir else where == str(mod.parent / "__pycache__")
+    assert any(p.suffix == ".nbi" for p in Path(where).rglob("*"))

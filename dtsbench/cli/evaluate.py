@@ -88,10 +88,11 @@ def evaluate(
     from dtsbench.evaluation.scorers import evaluation_scorers
     from dtsbench.outputs.tables import extra_tables, iou_table, temporal_table, totals_table
     from dtsbench.runtime.atomic import folder_lock
-    from dtsbench.runtime.kernels import announce
+    from dtsbench.runtime.kernels import announce, watch
 
     fusers = parse_fusers(fuser)
-    announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
+    log = lambda m: typer.echo(m, err=True)  # noqa: E731
+    ctx.with_resource(watch(log, announce(log), quiet=None))  # a line now, one per kernel compiled
     if out is None:
         out = Path("runs") / datetime.now().strftime("eval-%Y%m%d-%H%M%S")
     # --out is held from its first read (stage times to resume) to the tables printed from it
@@ -116,7 +117,7 @@ def evaluate(
         max_frames=max_frames, progress=progress, command=command, format=data_format,
         data_opts=bag_opts(topic, fixed_frame), scorers=scorers,
         workers=parse_workers(workers), ray_address=ray_address, figures=figures,
-        log=lambda m: typer.echo(m, err=True))
+        log=log)
     if rerun is not None:
         recorder.close()
         if recorder.keep_old:

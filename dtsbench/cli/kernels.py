@@ -17,13 +17,13 @@ def build(log) -> None:
 
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.fusers.nn_search import nearest_within
-    from dtsbench.runtime.kernels import uncached
+    from dtsbench.runtime.kernels import uncached, watch
     from dtsbench.sim.writer import simulate
 
     before = uncached()
     log(f"dtsbench: building the numba kernels' cache ({len(before)} not cached yet)")
     times = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, watch(log, before):
         t0 = time.perf_counter()
         root = simulate(f"{tmp}/sim", sequences=1, frames=2, seed=0)
         times["simulate"] = time.perf_counter() - t0

@@ -3,12 +3,16 @@
 The Bayes update, the association's grid search, the object fusers' cluster sums and
 DBLiDARNet's ``fast-numba`` kernels are ``numba.njit(cache=True)``: the first use in a fresh
 environment compiles them (about a minute); ``dtsbench kernels`` builds the cache ahead and
-``announce`` says in one line, before a run, that they will compile now.
+``announce`` says in one line, before a run, that they will compile now, and ``watch`` prints a
+line per kernel as it is compiled (no silence over 10 s). Where the cache is: ``cache_dir``.
 """
 from __future__ import annotations
 
 import importlib
 import sys
+import threading
+import time
+from contextlib import contextmanager
 from typing import Callable, Iterator
 
 KERNEL_MODULES = (
@@ -49,19 +53,57 @@ def _cached(disp) -> bool:
         return True
 
 
+def cache_dir(disp) -> str | None:
+    """The folder numba reads and writes this kernel's cache in: NUMBA_CACHE_DIR when set, else the
+    ``__pycache__`` next to its module when writable, else numba's user-wide cache (what numba's own
+    locator chose; None where numba's internals moved)."""
+    try:
+        return str(disp._cache._cache_path)
+    except Exception:
+        return None
+
+
 def uncached() -> list[str]:
     """Kernels with no usable cache entry: they compile on first use."""
     return [name for name, d in dispatchers() if not _cached(d)]
 
 
-def announce(log: Callable[[str], None] | None = None) -> bool:
+def announce(log: Callable[[str], None] | None = None) -> list[str]:
     """One line before a run when kernels will compile (``dtsbench kernels`` builds the cache
-    beforehand); returns whether it said so."""
+    beforehand); returns the kernels it counted (empty: it said nothing)."""
     missing = uncached()
     if not missing:
-        return False
-    msg = (f"dtsbench: {len(missing)} numba kernels are not cached yet: each compiles on its first use in this "
-           "run (about a minute in all, longer on a busy machine; cached afterwards; "
-           "`dtsbench kernels` builds the cache ahead)")
+        return missing
+    where = sorted({d for name, disp in dispatchers() if name in missing and (d := cache_dir(disp))})
+    msg = (f"dtsbench: {len(missing)} numba kernels are not cached yet (in {', '.join(where) or 'numba cache'}): "
+           "those this run uses compile on first use (about a minute in all, longer on a busy machine); "
+           "`dtsbench kernels` compiles them all once, and this line goes")
     (log or (lambda m: print(m, file=sys.stderr, flush=True)))(msg)
-    return True
+    return missing
+
+
+@contextmanager
+def watch(log: Callable[[str], None], names: list[str], every: float = 2.0, quiet: float | None = 8.0):
+    """While the block runs: one line per kernel of ``names`` once its cache entry is on disk, and
+    one after ``quiet`` seconds without any (None: never), so that compiling is never silent for 10 s."""
+    stop, t0 = threading.Event(), time.perf_counter()
+
+    def poll() -> None:
+        left, last = set(names), t0
+        while left and not stop.wait(every):
+            now = time.perf_counter()
+            for name in sorted(left - set(uncached())):
+                left.discard(name)
+                last = now
+                log(f"dtsbench: kernel {name} compiled ({len(names) - len(left)}/{len(names)}, {now - t0:.0f} s)")
+            if left and quiet is not None and now - last >= quiet:
+                last = now
+                log(f"dtsbench: compiling numba kernels, {len(left)} to go ({now - t0:.0f} s)")
+
+    thread = threading.Thread(target=poll, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
