@@ -10,7 +10,11 @@ the embedded benchmark, a temporary NUMBA_CACHE_DIR for the compiled kernels):
    kernels);
 2. the same evaluation again into a new ``--out``: a later run.
 
-and writes the wall seconds of each, the bytes of the generated split, and the longest silence
+With ``--setup``, first the README's whole first command as one timed shell line, set-up included:
+``bash scripts/setup.sh && dtsbench evaluate ...`` in a new virtual environment (``--venv``, default a
+temporary one; it needs the package index), recorded as ``first_command_s`` and its longest silence.
+
+It writes the wall seconds of each, the bytes of the generated split, and the longest silence
 of each run (the longest time between two lines it printed, from its start to its exit: a
 user should never wait more than 10 s in silence), with the date, machine, load averages (before
 and after) and versions. Progress goes to a pipe here, so the runs print dtsbench's plain
@@ -77,10 +81,24 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "data" / "first_run.json")
     ap.add_argument("--fuser", default="none,bayes")
+    ap.add_argument("--setup", action="store_true", help="also time set-up + first evaluation as one command")
+    ap.add_argument("--venv", type=Path, help="with --setup: the new virtual environment's folder")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="dtsbench-first-run-"))
     try:
         env = dict(os.environ, DTSBENCH_CACHE=str(tmp / "cache"), NUMBA_CACHE_DIR=str(tmp / "numba"))
+        whole = {}
+        if args.setup:
+            venv = args.venv or tmp / "venv"
+            subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+            line = (f"bash scripts/setup.sh && dtsbench evaluate --segmenter dblidarnet --fuser {args.fuser} "
+                    f"--out {tmp / 'run0'}")
+            venv_env = dict(env, PATH=f"{venv / 'bin'}{os.pathsep}{env['PATH']}", PYTHON=str(venv / "bin" / "python"),
+                            NUMBA_CACHE_DIR=str(tmp / "numba0"), DTSBENCH_CACHE=str(tmp / "cache0"))
+            venv_env.pop("PYTHONPATH", None)
+            t, gap, around = timed(["bash", "-c", f"cd {ROOT} && {line}"], venv_env)
+            whole = {"first_command": line.rsplit(" --out", 1)[0], "first_command_s": round(t, 1),
+                     "first_command_longest_silence_s": round(gap, 1), "first_command_longest_silence_between": around}
         dts = [sys.executable, "-m", "dtsbench.cli"]
         before = machine()
         started = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -99,6 +117,7 @@ def main(argv=None) -> int:
             "first_longest_silence_s": round(first_gap, 1), "first_longest_silence_between": first_around,
             "later_longest_silence_s": round(later_gap, 1), "later_longest_silence_between": later_around,
             "scans": sum(r["scans"] for r in res["totals"] if r["fuser"] == res["totals"][0]["fuser"]),
+            **whole,
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

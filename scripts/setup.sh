@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up dtsbench on a fresh Debian machine: system packages, the CPU torch wheel, then the
-# project (editable) with its test, ROS, viewer and docs extras. Idempotent: a second run installs nothing new.
+# project (editable) with its test, ROS, viewer, scale, tune and docs extras. Idempotent: a second run installs
+# nothing new. pip prints what it does as it goes, and `dtsbench kernels` a line per kernel compiled.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
@@ -12,12 +13,14 @@ fi
 PY=${PYTHON:-python3}
 # The CPU wheel first: a bare torch requirement would pull a multi-GB CUDA build.
 if ! "$PY" -c "import torch" 2>/dev/null; then
-  "$PY" -m pip install -q torch==2.13.0
+  "$PY" -m pip install --progress-bar on torch==2.13.0
 fi
 # ros, viewer, scale and tune: the ROS bag reader, the Rerun recordings, Ray (evaluate --workers)
 # and Ray Tune (dtsbench sweep),
 # which the tests exercise; docs: mkdocs, Material and mkdocstrings (CI builds the site)
-"$PY" -m pip install -q -e ".[dev,ros,viewer,scale,tune,docs]"
+# editable_mode=compat: a path entry, not an import hook, so that a folder named dtsbench in the
+# working directory (the clone's parent) cannot shadow the package as an empty namespace package
+"$PY" -m pip install --progress-bar on -e ".[dev,ros,viewer,scale,tune,docs]" --config-settings editable_mode=compat
 # numba's on-disk cache of dtsbench's compiled kernels, so that the first evaluation does not
 # pause to compile them (about a minute; a no-op when they are cached)
 "$PY" -m dtsbench.cli kernels

@@ -1,4 +1,5 @@
-"""``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram)."""
+"""``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram) and
+what it lacks for scoring, fusion and training."""
 from __future__ import annotations
 
 import json
@@ -47,12 +48,13 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     for sid in seq_ids:
         seq = ds.sequence(sid)
         n = len(seq) if limit is None else min(limit, len(seq))
-        counts, labelled = [], 0
+        counts, labelled, posed = [], 0, False
         hist = np.zeros(len(names) + 1, dtype=np.int64)
         for i in tqdm(range(n), desc=f"sequence {sid}", unit="scan", disable=not progress, file=sys.stderr,
                       leave=False):
             fr = seq.frame(i)
             counts.append(len(fr.scan))
+            posed = posed or not np.allclose(fr.scan.pose, np.eye(4))
             if fr.labels is not None:
                 labelled += 1
                 hist += np.bincount(np.where(fr.labels < 0, len(names), fr.labels), minlength=len(names) + 1)
@@ -60,10 +62,27 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
         c = np.asarray(counts, dtype=np.int64)
         points = ({"min": int(c.min()), "median": float(np.median(c)), "max": int(c.max()), "total": int(c.sum())}
                   if c.size else {"min": 0, "median": 0.0, "max": 0, "total": 0})
-        out_seqs.append({"id": sid, "scans": len(seq), "scans_read": n, "labelled_scans": labelled,
+        out_seqs.append({"id": sid, "scans": len(seq), "scans_read": n, "labelled_scans": labelled, "posed": posed,
                          "points": points, "labels": by_class(hist)})
-    return {"path": str(ds.root), "format": ds.format, "split": getattr(ds, "split", None),
-            "class_set": ds.classes.name, "classes": names, "sequences": out_seqs, "labels": by_class(total_hist)}
+    out = {"path": str(ds.root), "format": ds.format, "split": getattr(ds, "split", None),
+           "class_set": ds.classes.name, "classes": names, "sequences": out_seqs, "labels": by_class(total_hist)}
+    return {**out, "uses": uses(out)}
+
+
+WHERE_LABELS = "KITTI tracking: label_02/ or point_labels/; SemanticKITTI: labels/; SqueezeSeg: the .npy's 6th channel"
+WHERE_POSES = "KITTI tracking: oxts/ and calib/; SemanticKITTI: poses.txt and calib.txt; ROS bags: /tf"
+
+
+def uses(summary: dict) -> dict[str, str]:
+    """For scoring, fusion and training: "ready (...)" or what the data set lacks, from a summary."""
+    labelled = sum(s["labelled_scans"] for s in summary["sequences"])
+    posed = any(s["posed"] for s in summary["sequences"])
+    return {"scoring": f"ready ({labelled} labelled scans)" if labelled else
+            f"lacks ground truth: no labelled scan ({WHERE_LABELS}); scans stream through, nothing is scored",
+            "fusion": "ready (the scans have poses)" if posed else
+            f"lacks poses ({WHERE_POSES}): the fusers estimate the motion by ICP instead (slower, less exact)",
+            "training": f"ready ({labelled} labelled scans)" if labelled else
+            f"lacks labelled scans ({WHERE_LABELS})"}
 
 
 def _print_tables(summary: dict) -> None:
@@ -74,6 +93,8 @@ def _print_tables(summary: dict) -> None:
     console.print(f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
                   + (f" ({summary['split']} split)" if summary.get("split") else "")
                   + f", class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)")
+    for use, verdict in summary["uses"].items():
+        console.print(f"{use}: {verdict}")
     seqs = Table(title="Sequences", show_lines=False)
     for col in ("sequence", "scans", "labelled", "points min", "points median", "points max"):
         seqs.add_column(col, justify="right" if col != "sequence" else "left")
@@ -118,8 +139,7 @@ def inspect(
         "Read at most this many scans per sequence (for a quick look at a big set).")),
     progress: Progress = None,
 ) -> None:
-    """Show what a data set holds: the format detected, its sequences, scans per sequence, points
-    per scan (min / median / max) and the labelled points per class. Scans are read one at a time."""
+    """Show what a data set holds: the format detected, its sequences, scans per sequence, points per scan (min / median / max), the labelled points per class, and what it lacks for scoring (labels), fusion (poses) and training (labels). Scans are read one at a time."""
     from dtsbench.cli import one_line_warnings
     from dtsbench.datasets.base import open_dataset
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from datetime import datetime
 from pathlib import Path
 from typing import Optional
@@ -110,6 +111,7 @@ def evaluate(
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
         scorers = [*scorers, recorder]
+    t0 = time.perf_counter()
     results = run_evaluate(
         data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
         segmenter=segmenter, segmenter_opts=seg_opts, weights=weights, fusers=fusers, fuser_opts=fuser_opts,
@@ -125,6 +127,9 @@ def evaluate(
     if as_json:
         typer.echo(json.dumps(results, indent=1))
         return
+    if not any(t.get("scored_scans") for t in results.totals):   # predict-only: no ground truth to score
+        return _summary(results.totals, time.perf_counter() - t0, [out / "results.json", out / "results.csv",
+                        save_predictions, save_probabilities, rerun])
     tables = [iou_table(results.records, results.totals), totals_table(results.totals, results.class_names)]
     console = _console(max(_table_width(t) for t in tables))
     temporal = temporal_table(results.records, results.totals)
@@ -134,6 +139,15 @@ def evaluate(
     console.print(f"results: {out / 'results.json'}, {out / 'results.csv'}, {out / 'iou.png'}"
                   + (f", {out / 'strip.png'}, {out / 'bev.png'}, {out / 'consistency.png'}" if figures else "")
                   + (f", {rerun} (open it with: rerun {rerun})" if rerun is not None else ""))
+
+
+def _summary(totals: list[dict], seconds: float, paths: list[Optional[Path]]) -> None:
+    """What a run without ground truth did: scans, time, files written."""
+    scans = max((t.get("scans", 0) for t in totals), default=0)
+    wrote = [f"{p} ({sum(f.is_file() for f in p.rglob('*'))} files)" if p.is_dir() else str(p)
+             for p in paths if p is not None and p.exists()]
+    typer.echo(f"no ground truth: {scans} scans through {totals[0]['segmenter'] if totals else '-'} and "
+               f"{', '.join(t['fuser'] for t in totals)} in {seconds:.0f} s, nothing scored; wrote {', '.join(wrote)}")
 
 
 @app.command()
