@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import Format, Progress, split_list
+from dtsbench.cli.options import Classes, Format, MaxFrames, Progress, Sequences, split_list
 
 
 def _default_path() -> Path:
@@ -69,20 +69,17 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     return {**out, "uses": uses(out)}
 
 
-WHERE_LABELS = "KITTI tracking: label_02/ or point_labels/; SemanticKITTI: labels/; SqueezeSeg: the .npy's 6th channel"
-WHERE_POSES = "KITTI tracking: oxts/ and calib/; SemanticKITTI: poses.txt and calib.txt; ROS bags: /tf"
+LABELS = "KITTI tracking: label_02/ or point_labels/; SemanticKITTI: labels/; SqueezeSeg: the .npy's 6th channel"
 
 
 def uses(summary: dict) -> dict[str, str]:
     """For scoring, fusion and training: "ready (...)" or what the data set lacks, from a summary."""
-    labelled = sum(s["labelled_scans"] for s in summary["sequences"])
-    posed = any(s["posed"] for s in summary["sequences"])
-    return {"scoring": f"ready ({labelled} labelled scans)" if labelled else
-            f"lacks ground truth: no labelled scan ({WHERE_LABELS}); scans stream through, nothing is scored",
-            "fusion": "ready (the scans have poses)" if posed else
-            f"lacks poses ({WHERE_POSES}): the fusers estimate the motion by ICP instead (slower, less exact)",
-            "training": f"ready ({labelled} labelled scans)" if labelled else
-            f"lacks labelled scans ({WHERE_LABELS})"}
+    n = sum(s["labelled_scans"] for s in summary["sequences"])
+    return {"scoring": f"ready ({n} labelled scans)" if n else f"lacks ground truth ({LABELS}): nothing is scored",
+            "fusion": "ready (the scans have poses)" if any(s["posed"] for s in summary["sequences"]) else
+            "lacks poses (KITTI tracking: oxts/ and calib/; SemanticKITTI: poses.txt and calib.txt; ROS bags: /tf): "
+            "the fusers estimate the motion by ICP instead (slower, less exact)",
+            "training": f"ready ({n} labelled scans)" if n else f"lacks labelled scans ({LABELS})"}
 
 
 def _print_tables(summary: dict) -> None:
@@ -126,17 +123,13 @@ def _print_tables(summary: dict) -> None:
 
 @app.command()
 def inspect(
-    path: Optional[Path] = typer.Argument(None, show_default=False, help=(
-        "Data set root folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy, or a folder of "
-        ".bin/.pcd/.ply scans). Default: the embedded simulated benchmark (generated on first use).")),
+    path: Optional[Path] = typer.Argument(None, show_default=False, help="Data set folder or ROS bag (any layout "
+                                          "dtsbench reads); default the embedded benchmark's test split."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout instead of tables."),
-    classes: Optional[str] = typer.Option(None, "--classes", help=(
-        "Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'.")),
+    classes: Classes = None,
     format: Format = None,
-    sequence: Optional[list[str]] = typer.Option(None, "--sequence", "-s", help=(
-        "Only this sequence (repeat or comma-separate for several). Default: all.")),
-    limit: Optional[int] = typer.Option(None, "--max-frames", min=1, help=(
-        "Read at most this many scans per sequence (for a quick look at a big set).")),
+    sequence: Sequences = None,
+    limit: MaxFrames = None,
     progress: Progress = None,
 ) -> None:
     """Show what a data set holds: the format detected, its sequences, scans per sequence, points per scan (min / median / max), the labelled points per class, and what it lacks for scoring (labels), fusion (poses) and training (labels). Scans are read one at a time."""

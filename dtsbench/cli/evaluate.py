@@ -11,27 +11,23 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import (DATA, OUTPUT, STREAM, Benchmark, Classes, Data, FixedFrame, Format, FuserOpts, Fusers,
-                                  Progress, RayAddress, Rerun, Segmenter, SegmenterOpts, Split, Topic, Weights, Workers,
-                                  bag_opts, opt, parse_fuser_opts, parse_fusers, parse_opts, split_list)
+from dtsbench.cli.options import (OUTPUT, STREAM, Benchmark, Classes, Data, FixedFrame, Format, FuserOpts, Fusers, MaxFrames,
+                                  Progress, RayAddress, Rerun, Segmenter, SegmenterOpts, Sequences, Split, Topic, Weights,
+                                  Workers, bag_opts, opt, parse_fuser_opts, parse_fusers, parse_opts, split_list)
 
 
 def _table_width(table) -> int:
     """Characters a rich table needs so that no header or cell is cut."""
-    width = 1
-    for col in table.columns:
-        lines = [ln for c in [col.header, *col._cells] for ln in str(c).replace("[bold]", "").replace("[/bold]", "").split("\n")]
-        width += max(max(map(len, lines)), 3) + 3
-    return width
+    def lines(col):
+        return [ln for c in [col.header, *col._cells] for ln in str(c).replace("[bold]", "").replace("[/bold]", "").split("\n")]
+    return 1 + sum(max(max(map(len, lines(col))), 3) + 3 for col in table.columns)
 
 
 def _console(min_width: int = 80):
     from rich.console import Console
 
     c = Console()
-    if c.width < min_width:
-        c = Console(width=min_width)
-    return c
+    return c if c.width >= min_width else Console(width=min_width)
 
 
 @app.command()
@@ -41,10 +37,8 @@ def evaluate(
     benchmark: Benchmark = None,
     split: Split = "test",
     data_format: Format = None,
-    sequences: Optional[list[str]] = opt(None, "--sequence", "-s", panel=DATA, metavar="IDS",
-                                         help="Sequences to run (repeat or comma-separate; default all)."),
-    max_frames: Optional[int] = opt(None, "--max-frames", panel=DATA, min=1, metavar="N",
-                                    help="At most N scans a sequence."),
+    sequences: Sequences = None,
+    max_frames: MaxFrames = None,
     classes: Classes = None,
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
@@ -53,28 +47,27 @@ def evaluate(
     weights: Weights = None,
     fuser: Fusers = "none",
     fuser_opt: FuserOpts = None,
-    out: Optional[Path] = opt(None, "--out", panel=OUTPUT, metavar="DIR", help="Results folder (default "
-                              "runs/eval-<time>); rerun with the same one to resume."),
+    out: Optional[Path] = opt(None, "--out", panel=OUTPUT, metavar="DIR",
+                              help="Results folder (default runs/eval-<time>); rerun with the same one to resume."),
     save_predictions: Optional[Path] = opt(None, "--save-predictions", panel=OUTPUT, metavar="DIR",
                                            help="Write each scan's labels here (.label files, the data's format)."),
-    save_probabilities: Optional[Path] = opt(
-        None, "--save-probabilities", panel=OUTPUT, metavar="DIR", help="Write each scan's segmenter probabilities "
-        "here (.npz); `--segmenter predictions --segmenter-opt path=DIR` replays them."),
+    save_probabilities: Optional[Path] = opt(None, "--save-probabilities", panel=OUTPUT, metavar="DIR", help="Write "
+        "each scan's segmenter probabilities here (.npz); `--segmenter predictions --segmenter-opt path=DIR` replays them."),
     as_json: bool = opt(False, "--json", panel=OUTPUT, help="Print the records as JSON instead of tables."),
     figures: bool = opt(False, "--figures", panel=OUTPUT, help="Also write strip.png (the paper's Figure 1), bev.png "
                         "and consistency.png."),
     rerun: Rerun = None,
     progress: Progress = None,
     clock: str = opt("offline", "--clock", panel=STREAM, metavar="MODE", help="offline: score each scan against the "
-                     "output for it; stream: also replay the sensor at 10 Hz and score the latest output ready "
-                     "in time (streaming IoU, Li et al. 2020)."),
+                     "output for it; stream: also replay the sensor at 10 Hz and score the latest output ready in time "
+                     "(streaming IoU, Li et al. 2020)."),
     latency: str = opt("simulated", "--latency", panel=STREAM, metavar="MODE",
                        help="With --clock stream: simulated (fixed stage times, reproducible) or measured."),
-    speed: float = opt(1.0, "--speed", panel=STREAM, metavar="X", help="With --clock stream: divide every latency "
-                       "by X (a machine X times faster)."),
+    speed: float = opt(1.0, "--speed", panel=STREAM, metavar="X",
+                       help="With --clock stream: divide every latency by X (a machine X times faster)."),
     stage_ms: Optional[str] = opt(None, "--stage-ms", panel=STREAM, metavar="MS", help="With --latency simulated: "
-                                  "segment=630,fuse=6 (fuse:NAME=MS for one fuser) or a `dtsbench bench --json` "
-                                  "file; default those in --out, else a short bench run."),
+                                  "segment=630,fuse=6 (fuse:NAME=MS for one fuser) or a `dtsbench bench --json` file; "
+                                  "default those in --out, else a short bench run."),
     vc_n: int = opt(5, "--vc-n", panel=STREAM, min=2, metavar="N", help="Window of the VC_n consistency score "
                     "(share of points whose label stays over n scans while their truth does)."),
     workers: Workers = "auto",
@@ -143,10 +136,8 @@ def evaluate(
 
 def _summary(totals: list[dict], seconds: float, paths: list[Optional[Path]]) -> None:
     """What a run without ground truth did: scans, time, files written."""
-    scans = max((t.get("scans", 0) for t in totals), default=0)
-    wrote = [f"{p} ({sum(f.is_file() for f in p.rglob('*'))} files)" if p.is_dir() else str(p)
-             for p in paths if p is not None and p.exists()]
-    typer.echo(f"no ground truth: {scans} scans through {totals[0]['segmenter'] if totals else '-'} and "
+    wrote = [f"{p} ({sum(f.is_file() for f in p.rglob('*'))} files)" if p.is_dir() else str(p) for p in paths if p and p.exists()]
+    typer.echo(f"no ground truth: {max(t['scans'] for t in totals)} scans through {totals[0]['segmenter']} and "
                f"{', '.join(t['fuser'] for t in totals)} in {seconds:.0f} s, nothing scored; wrote {', '.join(wrote)}")
 
 
@@ -170,13 +161,9 @@ def bench(
     repeats: int = typer.Option(7, "--repeats", min=1, help="With --backends: timed calls of each backend at each size, alternated (the table shows their median)."),
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
-    workers: Optional[str] = typer.Option(None, "--workers",
-                                          help="Instead: run the whole evaluation (every sequence, at most --frames "
-                                               "scans each) once per worker count of this list (1,2: this process, "
-                                               "then 2 Ray workers) and print scans/s per count and the scaling "
-                                               "factor, measured in one run (docs/scaling.md)."),
-    save: Optional[Path] = typer.Option(None, "--save", help="With --workers: also write the result (date, machine, "
-                                                             "load, scans/s, scaling) to this JSON file."),
+    workers: Optional[str] = typer.Option(None, "--workers", help="Instead: the whole evaluation (at most --max-frames "
+                                          "scans a sequence) once per worker count of this list (1,2): scans/s and scaling."),
+    save: Optional[Path] = typer.Option(None, "--save", help="With --workers: also write the result to this JSON file."),
     progress: Progress = None,
 ) -> None:
     """Time each stage per scan (read, project, segment, fuse, score) and end to end.

@@ -22,25 +22,21 @@ def build(log) -> None:
 
     before = uncached()
     log(f"dtsbench: building the numba kernels' cache ({len(before)} not cached yet)")
-    times = {}
+    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, watch(log, before):
-        t0 = time.perf_counter()
         root = simulate(f"{tmp}/sim", sequences=1, frames=2, seed=0)
-        times["simulate"] = time.perf_counter() - t0
         for seg, opts in (("dblidarnet", {"backend": "fast-numba"}), ("oracle", {})):
-            t0 = time.perf_counter()
             try:
                 evaluate(root, segmenter=seg, segmenter_opts=opts, fusers="none,bayes,vote,ema",
                          max_frames=2, progress=False, figure=False, command="dtsbench kernels")
             except Exception as exc:  # e.g. no shipped weights: the fusers' kernels still compile
                 log(f"dtsbench: warning: kernels through {seg}: {' '.join(str(exc).split())}")
-            times[seg] = time.perf_counter() - t0
         # the association's exact search of the points next to the sensor (rare in real scans)
         pts = ((np.random.default_rng(0).random((64, 3)) - 0.5) * 0.5).astype(np.float32)
         for parallel in (False, True):
             nearest_within(pts, pts + np.float32(0.01), 0.5, parallel=parallel)
     left = uncached()
-    log(f"dtsbench: kernels cached ({len(before) - len(left)} compiled in {sum(times.values()):.0f} s"
+    log(f"dtsbench: kernels cached ({len(before) - len(left)} compiled in {time.perf_counter() - t0:.0f} s"
         + (f"; still uncached: {', '.join(left)}" if left else "") + ")")
 
 

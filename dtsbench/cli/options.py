@@ -14,7 +14,7 @@ from dtsbench.plugins import parse_value
 DATA, AGENT, OUTPUT, STREAM, RUN = "Data", "Segmenter and fusers", "Output", "Streaming and consistency", "Run"
 
 
-def opt(*names: str, panel: str, help: str, **kw: Any) -> Any:
+def opt(*names: Any, panel: str, help: str, **kw: Any) -> Any:
     """A typer option in a help panel (``--help`` groups the options by panel)."""
     return typer.Option(*names, help=help, rich_help_panel=panel, **kw)
 
@@ -25,40 +25,38 @@ Data = Annotated[Optional[Path], opt(
 Benchmark = Annotated[Optional[str], opt(
     "--benchmark", panel=DATA, metavar="NAME", help="Embedded simulated benchmark (sim-v2, sim-v4, ...) "
     "instead of --data; with neither, the default one.")]
-Split = Annotated[str, opt("--split", panel=DATA, metavar="NAME",
-                           help="Benchmark split: test, train, val or test2.")]
+Split = Annotated[str, opt("--split", panel=DATA, metavar="NAME", help="Benchmark split: test, train, val or test2.")]
 Format = Annotated[Optional[str], opt(
     "--format", panel=DATA, metavar="READER", help="Reader (kitti_tracking, semantic_kitti, squeezeseg, folder, "
     "rosbag) instead of detecting it.")]
 Classes = Annotated[Optional[str], opt(
     "--classes", panel=DATA, metavar="SET", help="Class set where the data has several (objects, "
     "semantic-kitti-19); default the segmenter's.")]
-Topic = Annotated[Optional[str], opt(
-    "--topic", panel=DATA, metavar="TOPIC", help="ROS bags: the PointCloud2 topic (default the only one).")]
+Sequences = Annotated[Optional[list[str]], opt("--sequence", "-s", panel=DATA, metavar="IDS", help="Sequences "
+                                                 "(repeat or comma-separate; default all).")]
+MaxFrames = Annotated[Optional[int], opt("--max-frames", panel=DATA, min=1, metavar="N", help="At most N scans a sequence.")]
+Topic = Annotated[Optional[str], opt("--topic", panel=DATA, metavar="TOPIC", help="ROS bags: the PointCloud2 topic.")]
 FixedFrame = Annotated[Optional[str], opt(
     "--fixed-frame", panel=DATA, metavar="FRAME", help="ROS bags: the tf frame of the poses (default the "
     "root of the /tf tree).")]
-Segmenter = Annotated[str, opt(
-    "--segmenter", panel=AGENT, metavar="NAME", help="dblidarnet, projection, oracle, a plugin or file.py:Class.")]
+Segmenter = Annotated[str, opt("--segmenter", panel=AGENT, metavar="NAME",
+                                help="dblidarnet, projection, oracle, a plugin or file.py:Class.")]
 SegmenterOpts = Annotated[Optional[list[str]], opt(
     "--segmenter-opt", panel=AGENT, metavar="KEY=VAL", help="Segmenter option (YAML scalar); repeatable.")]
-Weights = Annotated[Optional[Path], opt("--weights", panel=AGENT, metavar="PATH",
-                                        help="Segmenter checkpoint (default the shipped weights).")]
+Weights = Annotated[Optional[Path], opt("--weights", panel=AGENT, metavar="PATH", help="Segmenter checkpoint.")]
 Fusers = Annotated[str, opt(
     "--fuser", panel=AGENT, metavar="NAMES", help="Comma-separated: none, bayes, vote, ema, a plugin or "
     "file.py:Class; all get the same segmenter output.")]
 FuserOpts = Annotated[Optional[list[str]], opt(
     "--fuser-opt", panel=AGENT, metavar="[F:]KEY=VAL", help="Fuser option, to fuser F or to every fuser that "
     "takes KEY; repeatable.")]
-Progress = Annotated[Optional[bool], opt(
-    "--progress/--no-progress", panel=OUTPUT, help="Progress bars on stderr (default: on a terminal).")]
+Progress = Annotated[Optional[bool], opt("--progress/--no-progress", panel=OUTPUT, help="Progress bars on stderr "
+                                          "(default: on a terminal).")]
 Rerun = Annotated[Optional[Path], opt(
     "--rerun", panel=OUTPUT, metavar="FILE", help="Also write a Rerun recording (.rrd): points by ground "
     "truth, segmenter and fuser, flips, pose; `rerun FILE` opens it (extra viewer).")]
-Workers = Annotated[str, opt(
-    "--workers", panel=RUN, metavar="N|auto", help="Sequences at once, each a single-threaded Ray worker "
-    "(extra scale); 1: this process, one thread, no Ray; auto: one per core for 2+ sequences and 100+ scans. "
-    "Results do not depend on it.")]
+Workers = Annotated[str, opt("--workers", panel=RUN, metavar="N|auto", help="Sequences at once, each a single-threaded "
+    "Ray worker (extra scale); 1: this process, one thread; auto: one per core for 2+ sequences and 100+ scans.")]
 RayAddress = Annotated[Optional[str], opt(
     "--ray-address", panel=RUN, metavar="ADDR", help="Join this Ray cluster (auto or HOST:PORT); data and "
     "--out on a file system every node sees.")]

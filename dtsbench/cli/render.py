@@ -35,12 +35,9 @@ def parse_frames(text: str) -> tuple[int, int]:
 @app.command()
 def render(
     ctx: typer.Context,
-    path: Optional[Path] = typer.Argument(None, help="Data set folder (any layout dtsbench reads); "
-                                                     "left out: the embedded benchmark."),
-    sequence: Optional[str] = typer.Option(None, "--sequence", "-s",
-                                           help="Sequence id (default: the first)."),
-    frames: str = typer.Option("10:16", "--frames",
-                               help=f"Frames A:B to draw (A to B-1, at most {MAX_STRIP} scans)."),
+    path: Optional[Path] = typer.Argument(None, help="Data set folder (any layout); default the embedded benchmark."),
+    sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="Sequence id (default: the first)."),
+    frames: str = typer.Option("10:16", "--frames", help=f"Frames A:B to draw (A to B-1, at most {MAX_STRIP} scans)."),
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
@@ -52,9 +49,8 @@ def render(
     split: Split = "test",
     data_format: Format = None,
     classes: Classes = None,
-    view: Optional[str] = typer.Option(None, "--view",
-                                       help="Range-image view of the strip: kitti-tracking (64x324, front 90 deg; the default), "
-                                            "squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
+    view: Optional[str] = typer.Option(None, "--view", help="Strip view: kitti-tracking (64x324, front 90 deg; the "
+                                       "default), squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
     out: Path = typer.Option(Path("."), "--out", help="Folder for strip.png and bev.png."),
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
@@ -93,8 +89,7 @@ def render(
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
     if warmup > start:
-        typer.echo(f"dtsbench: the fusers see {start} scans before frame {start}, not --warmup {warmup}: "
-                   "the sequence starts there", err=True)
+        typer.echo(f"dtsbench: the fusers see {start} scans before frame {start}, not --warmup {warmup}", err=True)
     window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view,
                            on_scan=None if recorder is None else recorder.window_scan)
     if recorder is not None:

@@ -7,8 +7,8 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, Progress, RayAddress, Segmenter,
-                                  SegmenterOpts, Split, Weights, parse_opts, split_list)
+from dtsbench.cli.options import (Benchmark, Classes, Data, Format, FuserOpts, MaxFrames, Progress, RayAddress, Segmenter,
+                                  SegmenterOpts, Sequences, Split, Weights, parse_opts, split_list)
 
 
 @app.command()
@@ -17,7 +17,7 @@ def sweep(
     benchmark: Benchmark = None,
     split: Split = "test",
     data_format: Format = None,
-    sequences: Optional[list[str]] = typer.Option(None, "--sequence", "-s", help="Sequence ids (repeat or comma-separate; default all)."),
+    sequences: Sequences = None,
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
@@ -30,7 +30,7 @@ def sweep(
     classes: Classes = None,
     out: Path = typer.Option(..., "--out", help="Sweep folder (outputs/, baseline/, trials/, sweep.csv, sweep.md, "
                                                 "sweep.png); rerun with it to resume."),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="At most N scans per sequence."),
+    max_frames: MaxFrames = None,
     workers: str = typer.Option("auto", "--workers", help="Trials at once (auto: one per usable core)."),
     ray_address: RayAddress = None,
     progress: Progress = None,
