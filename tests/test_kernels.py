@@ -68,3 +68,28 @@ def test_cache_is_found_where_numba_writes_it(tmp_path, user_dir):
     assert cached == "True"
     assert where.startswith(env["NUMBA_CACHE_DIR"]) if user_dir else where == str(mod.parent / "__pycache__")
     assert any(p.suffix == ".nbi" for p in Path(where).rglob("*"))
+
+
+def test_watch_prints_a_line_per_kernel_and_never_stays_silent(monkeypatch):
+    """``watch`` (what ``dtsbench kernels`` and a first ``evaluate`` run under): one line as each
+    kernel's cache appears, and a line whenever ``quiet`` seconds pass without one."""
+    import time
+
+    from dtsbench.runtime import kernels
+
+    left = ["a.k1", "a.k2"]
+    monkeypatch.setattr(kernels, "uncached", lambda: list(left))
+    lines: list[tuple[float, str]] = []
+    t0 = time.perf_counter()
+    with kernels.watch(lambda m: lines.append((time.perf_counter() - t0, m)), list(left), every=0.05, quiet=0.2):
+        time.sleep(1.5)
+        left.remove("a.k1")
+        time.sleep(0.3)
+        left.remove("a.k2")
+        time.sleep(0.2)
+    text = [m for _, m in lines]
+    assert [m.split()[2] for m in text if " compiled (" in m] == ["a.k1", "a.k2"]
+    assert "(1/2," in text[[i for i, m in enumerate(text) if "a.k1" in m][0]]
+    assert any("2 to go" in m for m in text) and any("1 to go" in m for m in text)
+    stamps = [0.0, *(t for t, _ in lines)]
+    assert max(b - a for a, b in zip(stamps, stamps[1:])) < 1.2   # without the quiet lines: 1.5 s
