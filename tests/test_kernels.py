@@ -38,10 +38,14 @@ def test_empty_cache_is_announced_then_built(tmp_path):
     assert p.returncode == 0, p.stderr
     notices = [line for line in p.stderr.splitlines() if "numba kernels are not cached yet" in line]
     assert len(notices) == 1 and notices[0].startswith("dtsbench: ")
+    assert any(line.startswith("dtsbench: kernel dtsbench.fusers.") and " compiled (" in line
+               for line in p.stderr.splitlines())   # a line per kernel this run compiled
 
     p = _run(["-m", "dtsbench.cli", "kernels"], env)
     assert p.returncode == 0, p.stderr
     assert "kernels cached" in p.stderr and "still uncached" not in p.stderr
+    todo = int(p.stderr.split("kernels' cache (")[1].split()[0])
+    assert sum(" compiled (" in line for line in p.stderr.splitlines()) == todo   # a line per kernel
     p = _run(["-c", code], env)
     assert p.stdout.strip() == "0"
 

@@ -90,8 +90,8 @@ def watch(log: Callable[[str], None], names: list[str], every: float = 2.0, quie
 
     def poll() -> None:
         left, last = set(names), t0
-        while left and not stop.wait(every):
-            now = time.perf_counter()
+        while left:
+            stopped, now = stop.wait(every), time.perf_counter()   # a last look once the block is done
             for name in sorted(left - set(uncached())):
                 left.discard(name)
                 last = now
@@ -99,6 +99,8 @@ def watch(log: Callable[[str], None], names: list[str], every: float = 2.0, quie
             if left and quiet is not None and now - last >= quiet:
                 last = now
                 log(f"dtsbench: compiling numba kernels, {len(left)} to go ({now - t0:.0f} s)")
+            if stopped:
+                return
 
     thread = threading.Thread(target=poll, daemon=True)
     thread.start()
