@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -37,9 +38,62 @@ def test_empty_cache_is_announced_then_built(tmp_path):
     assert p.returncode == 0, p.stderr
     notices = [line for line in p.stderr.splitlines() if "numba kernels are not cached yet" in line]
     assert len(notices) == 1 and notices[0].startswith("dtsbench: ")
+    assert any(line.startswith("dtsbench: kernel dtsbench.fusers.") and " compiled (" in line
+               for line in p.stderr.splitlines())   # a line per kernel this run compiled
 
     p = _run(["-m", "dtsbench.cli", "kernels"], env)
     assert p.returncode == 0, p.stderr
     assert "kernels cached" in p.stderr and "still uncached" not in p.stderr
+    todo = int(p.stderr.split("kernels' cache (")[1].split()[0])
+    assert sum(" compiled (" in line for line in p.stderr.splitlines()) == todo   # a line per kernel
     p = _run(["-c", code], env)
     assert p.stdout.strip() == "0"
+
+
+KERNEL = "import numba\n\n@numba.njit(cache=True)\ndef twice(x):\n    return 2 * x\n"
+
+
+@pytest.mark.parametrize("user_dir", [False, True])
+def test_cache_is_found_where_numba_writes_it(tmp_path, user_dir):
+    """A module outside the package (as a wheel install puts it): its kernel, compiled in one process,
+    is found cached by the next one, in NUMBA_CACHE_DIR when set, else in __pycache__ beside it."""
+    mod = tmp_path / "site" / "kmod.py"
+    mod.parent.mkdir()
+    mod.write_text(KERNEL)
+    env = dict(os.environ, PYTHONPATH=f"{mod.parent}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env.pop("NUMBA_CACHE_DIR", None)
+    if user_dir:
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+    check = ("import kmod, sys; from dtsbench.runtime.kernels import _cached, cache_dir; "
+             "c = _cached(kmod.twice); sys.argv[1:] and kmod.twice(3); print(c, cache_dir(kmod.twice))")
+    assert _run(["-c", check], env).stdout.split()[0] == "False"
+    assert _run(["-c", check, "compile"], env).returncode == 0
+    cached, where = _run(["-c", check], env).stdout.split()
+    assert cached == "True"
+    assert where.startswith(env["NUMBA_CACHE_DIR"]) if user_dir else where == str(mod.parent / "__pycache__")
+    assert any(p.suffix == ".nbi" for p in Path(where).rglob("*"))
+
+
+def test_watch_prints_a_line_per_kernel_and_never_stays_silent(monkeypatch):
+    """``watch`` (what ``dtsbench kernels`` and a first ``evaluate`` run under): one line as each
+    kernel's cache appears, and a line whenever ``quiet`` seconds pass without one."""
+    import time
+
+    from dtsbench.runtime import kernels
+
+    left = ["a.k1", "a.k2"]
+    monkeypatch.setattr(kernels, "uncached", lambda: list(left))
+    lines: list[tuple[float, str]] = []
+    t0 = time.perf_counter()
+    with kernels.watch(lambda m: lines.append((time.perf_counter() - t0, m)), list(left), every=0.05, quiet=0.2):
+        time.sleep(1.5)
+        left.remove("a.k1")
+        time.sleep(0.3)
+        left.remove("a.k2")
+        time.sleep(0.2)
+    text = [m for _, m in lines]
+    assert [m.split()[2] for m in text if " compiled (" in m] == ["a.k1", "a.k2"]
+    assert "(1/2," in text[[i for i, m in enumerate(text) if "a.k1" in m][0]]
+    assert any("2 to go" in m for m in text) and any("1 to go" in m for m in text)
+    stamps = [0.0, *(t for t, _ in lines)]
+    assert max(b - a for a, b in zip(stamps, stamps[1:])) < 1.2   # without the quiet lines: 1.5 s

@@ -1,4 +1,5 @@
-"""``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram)."""
+"""``dtsbench inspect``: what a data set holds (format, sequences, scans, points, label histogram) and
+what it lacks for scoring, fusion and training."""
 from __future__ import annotations
 
 import json
@@ -9,7 +10,7 @@ from typing import Optional
 import typer
 
 from dtsbench.cli import app
-from dtsbench.cli.options import Format, Progress, split_list
+from dtsbench.cli.options import Classes, Format, MaxFrames, Progress, Sequences, split_list
 
 
 def _default_path() -> Path:
@@ -47,12 +48,13 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     for sid in seq_ids:
         seq = ds.sequence(sid)
         n = len(seq) if limit is None else min(limit, len(seq))
-        counts, labelled = [], 0
+        counts, labelled, posed = [], 0, False
         hist = np.zeros(len(names) + 1, dtype=np.int64)
         for i in tqdm(range(n), desc=f"sequence {sid}", unit="scan", disable=not progress, file=sys.stderr,
                       leave=False):
             fr = seq.frame(i)
             counts.append(len(fr.scan))
+            posed = posed or not np.allclose(fr.scan.pose, np.eye(4))
             if fr.labels is not None:
                 labelled += 1
                 hist += np.bincount(np.where(fr.labels < 0, len(names), fr.labels), minlength=len(names) + 1)
@@ -60,10 +62,24 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
         c = np.asarray(counts, dtype=np.int64)
         points = ({"min": int(c.min()), "median": float(np.median(c)), "max": int(c.max()), "total": int(c.sum())}
                   if c.size else {"min": 0, "median": 0.0, "max": 0, "total": 0})
-        out_seqs.append({"id": sid, "scans": len(seq), "scans_read": n, "labelled_scans": labelled,
+        out_seqs.append({"id": sid, "scans": len(seq), "scans_read": n, "labelled_scans": labelled, "posed": posed,
                          "points": points, "labels": by_class(hist)})
-    return {"path": str(ds.root), "format": ds.format, "split": getattr(ds, "split", None),
-            "class_set": ds.classes.name, "classes": names, "sequences": out_seqs, "labels": by_class(total_hist)}
+    out = {"path": str(ds.root), "format": ds.format, "split": getattr(ds, "split", None),
+           "class_set": ds.classes.name, "classes": names, "sequences": out_seqs, "labels": by_class(total_hist)}
+    return {**out, "uses": uses(out)}
+
+
+LABELS = "KITTI tracking: label_02/ or point_labels/; SemanticKITTI: labels/; SqueezeSeg: the .npy's 6th channel"
+
+
+def uses(summary: dict) -> dict[str, str]:
+    """For scoring, fusion and training: "ready (...)" or what the data set lacks, from a summary."""
+    n = sum(s["labelled_scans"] for s in summary["sequences"])
+    return {"scoring": f"ready ({n} labelled scans)" if n else f"lacks ground truth ({LABELS}): nothing is scored",
+            "fusion": "ready (the scans have poses)" if any(s["posed"] for s in summary["sequences"]) else
+            "lacks poses (KITTI tracking: oxts/ and calib/; SemanticKITTI: poses.txt and calib.txt; ROS bags: /tf): "
+            "the fusers estimate the motion by ICP instead (slower, less exact)",
+            "training": f"ready ({n} labelled scans)" if n else f"lacks labelled scans ({LABELS})"}
 
 
 def _print_tables(summary: dict) -> None:
@@ -74,6 +90,8 @@ def _print_tables(summary: dict) -> None:
     console.print(f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
                   + (f" ({summary['split']} split)" if summary.get("split") else "")
                   + f", class set [cyan]{summary['class_set']}[/cyan], {len(summary['sequences'])} sequence(s)")
+    for use, verdict in summary["uses"].items():
+        console.print(f"{use}: {verdict}")
     seqs = Table(title="Sequences", show_lines=False)
     for col in ("sequence", "scans", "labelled", "points min", "points median", "points max"):
         seqs.add_column(col, justify="right" if col != "sequence" else "left")
@@ -105,21 +123,16 @@ def _print_tables(summary: dict) -> None:
 
 @app.command()
 def inspect(
-    path: Optional[Path] = typer.Argument(None, show_default=False, help=(
-        "Data set root folder (KITTI tracking, SemanticKITTI, SqueezeSeg .npy, or a folder of "
-        ".bin/.pcd/.ply scans). Default: the embedded simulated benchmark (generated on first use).")),
+    path: Optional[Path] = typer.Argument(None, show_default=False, help="Data set folder or ROS bag (any layout "
+                                          "dtsbench reads); default the embedded benchmark's test split."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout instead of tables."),
-    classes: Optional[str] = typer.Option(None, "--classes", help=(
-        "Class set where a format offers several: 'objects' (default) or 'semantic-kitti-19'.")),
+    classes: Classes = None,
     format: Format = None,
-    sequence: Optional[list[str]] = typer.Option(None, "--sequence", "-s", help=(
-        "Only this sequence (repeat or comma-separate for several). Default: all.")),
-    limit: Optional[int] = typer.Option(None, "--max-frames", min=1, help=(
-        "Read at most this many scans per sequence (for a quick look at a big set).")),
+    sequence: Sequences = None,
+    limit: MaxFrames = None,
     progress: Progress = None,
 ) -> None:
-    """Show what a data set holds: the format detected, its sequences, scans per sequence, points
-    per scan (min / median / max) and the labelled points per class. Scans are read one at a time."""
+    """Show what a data set holds: the format detected, its sequences, scans per sequence, points per scan (min / median / max), the labelled points per class, and what it lacks for scoring (labels), fusion (poses) and training (labels). Scans are read one at a time."""
     from dtsbench.cli import one_line_warnings
     from dtsbench.datasets.base import open_dataset
 

@@ -35,12 +35,9 @@ def parse_frames(text: str) -> tuple[int, int]:
 @app.command()
 def render(
     ctx: typer.Context,
-    path: Optional[Path] = typer.Argument(None, help="Data set folder (any layout dtsbench reads); "
-                                                     "left out: the embedded benchmark."),
-    sequence: Optional[str] = typer.Option(None, "--sequence", "-s",
-                                           help="Sequence id (default: the first)."),
-    frames: str = typer.Option("10:16", "--frames",
-                               help=f"Frames A:B to draw (A to B-1, at most {MAX_STRIP} scans)."),
+    path: Optional[Path] = typer.Argument(None, help="Data set folder (any layout); default the embedded benchmark."),
+    sequence: Optional[str] = typer.Option(None, "--sequence", "-s", help="Sequence id (default: the first)."),
+    frames: str = typer.Option("10:16", "--frames", help=f"Frames A:B to draw (A to B-1, at most {MAX_STRIP} scans)."),
     segmenter: Segmenter = "dblidarnet",
     segmenter_opt: SegmenterOpts = None,
     weights: Weights = None,
@@ -52,9 +49,8 @@ def render(
     split: Split = "test",
     data_format: Format = None,
     classes: Classes = None,
-    view: Optional[str] = typer.Option(None, "--view",
-                                       help="Range-image view of the strip: kitti-tracking (64x324, front 90 deg; the default), "
-                                            "squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
+    view: Optional[str] = typer.Option(None, "--view", help="Strip view: kitti-tracking (64x324, front 90 deg; the "
+                                       "default), squeezeseg (64x512) or full (64x2048, 360 deg: very wide)."),
     out: Path = typer.Option(Path("."), "--out", help="Folder for strip.png and bev.png."),
     topic: Topic = None,
     fixed_frame: FixedFrame = None,
@@ -62,13 +58,9 @@ def render(
 ) -> None:
     """Draw what the agent does on a few consecutive scans: the paper's Figure 1 and a bird's-eye view.
 
-    strip.png: one column per scan, rows ground truth / segmenter / each fuser as range images;
-    in the prediction rows correct points keep their class colour (car green, pedestrian orange,
-    cyclist blue) and wrong ones are red. bev.png: the last scan from above, ground truth beside
-    the first fuser's labels and its errors.
+    strip.png: one row per scan; columns ground truth, segmenter, each fuser (range images; in the prediction columns correct points keep their class colour, wrong ones are red). bev.png: the last scan from above, ground truth beside the labels of the first fuser other than none (the segmenter's with none alone) and their errors.
 
-    With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number of them; the PNGs
-    are drawn only when the window fits a strip), see dtsbench.outputs.recording.
+    The fusers see --warmup scans before A (fewer when A is smaller: the command says so). With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number; the PNGs only when they fit a strip).
     """
     from dtsbench.evaluation.figures import render_window
     from dtsbench.evaluation.resolve import open_agent
@@ -96,6 +88,8 @@ def render(
     seq_id = sequence if sequence is not None else dataset.sequences[0]
     if recorder is not None:
         recorder.reset(str(seq_id), dataset.classes, agent.fuser_names)
+    if warmup > start:
+        typer.echo(f"dtsbench: the fusers see {start} scans before frame {start}, not --warmup {warmup}", err=True)
     window = render_window(agent, dataset, str(seq_id), start, stop, warmup=warmup, view=view,
                            on_scan=None if recorder is None else recorder.window_scan)
     if recorder is not None:
