@@ -4,7 +4,8 @@ A record holds what the scorers made of that fuser on that sequence (``IoUScorer
 mIoU, the confusion matrix; consistency; streaming), the scan counts and the median and mean
 per-stage times. A total holds the fields of the scorers' results summed over the sequences
 (each restored from its record: intersections and unions are summed before dividing) and the
-times of all their scans.
+times of all their scans. With per-scan counts (``dtsbench.metrics.bootstrap.ScanCounts``) each
+sequence's records and the totals get paired bootstrap intervals of every IoU and gain over ``none``.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from dtsbench.evaluation.scorers import IoUScorer, is_sink
 from dtsbench.labels import ClassSet
+from dtsbench.metrics.bootstrap import attach_intervals
 from dtsbench.metrics.confusion import scored_classes
 
 RESULTS_VERSION = 1
@@ -111,4 +113,7 @@ def total_records(records: list[dict], scan_timings: Mapping[str, Mapping], clas
         tail = [k for k in rec if k not in ORDER and k != "sequences"]
         out.append({**{k: v for k, v in rec.items() if k in ORDER or k == "sequences"},
                     **{k: rec[k] for k in tail}})
+    for s in dict.fromkeys(r["sequence"] for r in per):
+        attach_intervals([r for r in per if r["sequence"] == s], classes)
+    attach_intervals(out, classes)
     return out

@@ -27,6 +27,7 @@ from dtsbench.evaluation.streaming_clock import (
     parse_stage_ms,
 )
 from dtsbench.labels import ClassSet
+from dtsbench.metrics.bootstrap import ScanCounts
 from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
 from dtsbench.metrics.consistency import Associate, ConsistencyScorer, default_associate
 from dtsbench.metrics.streaming import StreamingResult
@@ -252,7 +253,7 @@ def evaluation_scorers(fusers: Sequence[str], fuser_opts: Mapping | None = None,
         raise DtsbenchError(f"--latency {latency!r}: choose simulated or measured")
     if not speed > 0:
         raise DtsbenchError(f"--speed {speed}: must be > 0")
-    scorers: list = [ConsistencyScorer(n=vc_n, gate=gate)]
+    scorers: list = [ConsistencyScorer(n=vc_n, gate=gate), ScanCounts()]
     if clock == "offline":
         return scorers
     stages = None

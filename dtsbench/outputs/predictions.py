@@ -104,6 +104,18 @@ PROBABILITY_DTYPE = np.float16
 """What ``--save-probabilities`` stores: half precision is ample for a probability."""
 
 
+def to_float16(probs: np.ndarray) -> np.ndarray:
+    """``probs`` in ``PROBABILITY_DTYPE`` with every row's arg-max kept: where rounding made a
+    tie or swapped the largest two, the original arg-max is raised one step above the row's max."""
+    p = np.asarray(probs)
+    q = p.astype(PROBABILITY_DTYPE)
+    if q.size:
+        want = p.argmax(axis=1)
+        rows = np.flatnonzero(q.argmax(axis=1) != want)
+        q[rows, want[rows]] = np.nextafter(q[rows].max(axis=1), PROBABILITY_DTYPE(np.inf))
+    return q
+
+
 def probability_path(root: Path, sequence: str, stem: str) -> Path:
     """``ROOT/sequences/SEQ/probabilities/STEM.npz``: one file a scan."""
     return Path(root) / "sequences" / sequence / "probabilities" / f"{stem}.npz"
@@ -111,7 +123,7 @@ def probability_path(root: Path, sequence: str, stem: str) -> Path:
 
 class ProbabilityFiles:
     """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``
-    (``probability_path``): arrays ``probs`` (float16, compressed) and ``classes`` (the class
+    (``probability_path``): arrays ``probs`` (``to_float16``, compressed) and ``classes`` (the class
     names); the predictions segmenter reads them back."""
 
     def __init__(self, root: Path):
@@ -127,8 +139,13 @@ class ProbabilityFiles:
 
     def update(self, out) -> None:
         buf = io.BytesIO()
-        np.savez_compressed(buf, probs=np.asarray(out.step.probs).astype(PROBABILITY_DTYPE), classes=self._names)
-        atomic_write_bytes(probability_path(self.root, out.scan.sequence, out.scan.stem), buf.getvalue())
+        np.savez_compressed(buf, probs=to_float16(out.step.probs), classes=self._names)
+        path = probability_path(self.root, out.scan.sequence, out.scan.stem)
+        try:   # atomic: a full disk leaves the old file or none, never half of one
+            atomic_write_bytes(path, buf.getvalue())
+        except OSError as exc:
+            raise OutputError(path, f"cannot be written ({exc.strerror or exc}); the finished sequences' "
+                                    "files and results are kept: rerun with the same --out to go on") from None
 
 
 def _refuse_missing(root: Path, missing: list[str], flag: str) -> None:

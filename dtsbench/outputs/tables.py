@@ -58,11 +58,27 @@ TABLE_WIDTH = 100
 """Columns every table fits: the paper's 4 classes with any number of fusers, 19 with up to 5."""
 
 
-def _with_gain(v: float | None, base: float | None, show_gain: bool) -> str:
+def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) -> str:
+    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's bootstrap
+    interval ``ci`` excludes 0."""
     text = pct(v)
     if show_gain and v is not None and base is not None:
-        text += f" ({100.0 * (v - base):+.1f})"
+        text += f" ({100.0 * (v - base):+.1f})" + ("*" if ci is not None and (ci[0] > 0 or ci[1] < 0) else "")
     return text
+
+
+def _gain_ci(rec: dict[str, Any] | None, c: str):
+    if rec is None:
+        return None
+    return rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
+
+
+def _ci_note(records: list[dict[str, Any]]) -> str:
+    b = next((r["bootstrap"] for r in records if "bootstrap" in r), None)
+    if b is None:
+        return ""
+    return (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
+            f"resamples over {b['unit']}s, seed {b['seed']}).")
 
 
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
@@ -86,6 +102,7 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     gains = len(fusers) > 1
     title = f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}"
     caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
+    caption += _ci_note(list(records) + list(totals or [])) if gains else ""
     table = Table(title=title, caption=caption)
 
     def value(s, f, c):
@@ -118,7 +135,7 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
                 cells = [s if f == fusers[0] else "", f]
                 for c in columns:
                     v = value(s, f, c)
-                    text = _with_gain(v, value(s, base, c), gains and f != base)
+                    text = _with_gain(v, value(s, base, c), gains and f != base, _gain_ci(by.get((s, f)), c))
                     if gains and v is not None and v == best_of(value(s, g, c) for g in fusers):
                         text = f"[bold]{text}[/bold]"
                     cells.append(text)
@@ -135,7 +152,7 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
                 top = best_of(vals)
                 cells = [s if i == 0 else "", c]
                 for f, v in zip(fusers, vals):
-                    text = _with_gain(v, vals[0], gains and f != base)
+                    text = _with_gain(v, vals[0], gains and f != base, _gain_ci(by.get((s, f)), c))
                     if gains and v is not None and v == top:
                         text = f"[bold]{text}[/bold]"
                     cells.append(text)
@@ -194,7 +211,7 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
 
     known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "miou_official", "scans",
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
-             "confusion", "sequences", "scored_classes"}
+             "confusion", "sequences", "scored_classes", "bootstrap", "scan_counts"}
     tables = []
     known |= set(exclude)
     names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
