@@ -48,6 +48,7 @@ nav:
   - Your own robot (ROS bags, Rerun): robots.md
   - Segmenters: segmenters.md
   - Fusers: fusers.md
+  - "Does a Bayes filter help my network?": predictions.md
   - Writing plugins: plugins.md
   - Metrics: metrics.md
   - The Gymnasium stream: gymnasium.md

@@ -235,6 +235,14 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
     return tables
 
 
+def replay_ratio(result: dict[str, Any]) -> float | None:
+    """End to end over reading alone (the scan and, for ``--segmenter predictions``, its file):
+    what the fusers and scoring cost on top of replaying a network's outputs."""
+    st = result["stages"]
+    read = sum(st[k]["median_ms"] for k in ("read", "segment") if k in st)
+    return st["end_to_end"]["median_ms"] / read if "end_to_end" in st and read > 0 else None
+
+
 def bench_table(result: dict[str, Any]):
     from rich.table import Table
 
@@ -260,6 +268,9 @@ def bench_table(result: dict[str, Any]):
         k = result.get("segment_workers") or 0
         how = "one stage after another" if not k else f"segmenting ahead in {k} thread(s)"
         t.add_row(f"wall clock per scan ({how}; mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")
+    ratio = replay_ratio(result)
+    if ratio is not None:
+        t.add_row("end to end / reading (read + segment)", f"{ratio:.2f}x", "")
     rtf = result.get("real_time_factor")
     t.caption = (f"real-time factor vs a {result['sensor_hz']:g} Hz sensor: "
                  + ("-" if rtf is None else f"{rtf:.2f}x") + " of latency (end to end)"
