@@ -210,3 +210,18 @@ def test_full_disk_loses_no_finished_sequence(tmp_path, monkeypatch):
     replay = evaluate(ds, segmenter="predictions", segmenter_opts={"path": P}, fusers="none", progress=False,
                       figure=False)
     assert all(v in (None, 1.0) for r in replay.totals for v in r["iou"].values())
+
+
+def test_bench_shows_the_replay_ratio():
+    from rich.console import Console
+
+    from dtsbench.outputs.tables import bench_table, replay_ratio
+
+    st = {k: {"median_ms": v, "scans_per_s": 1000 / v} for k, v in
+          (("read", 20.0), ("segment", 10.0), ("fuse:bayes", 25.0), ("score:bayes", 5.0), ("end_to_end", 60.0))}
+    res = {"segmenter": "predictions", "fusers": ["bayes"], "sequence": "00", "scans": 8, "points_median": 124000,
+           "stages": st, "sensor_hz": 10.0, "real_time_factor": 100 / 60}
+    assert replay_ratio(res) == 2.0
+    con = Console(width=100, record=True)
+    con.print(bench_table(res))
+    assert "end to end / reading (read + segment)" in con.export_text() and "2.00x" in con.export_text()

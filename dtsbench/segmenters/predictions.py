@@ -179,7 +179,7 @@ def _finite_mask(scan: Scan, n: int) -> np.ndarray | None:
     """The scan's finite points among the ``n`` of its source ``.bin`` (as the reader kept them),
     or None when the source is no such file."""
     src = scan.source
-    if not src or not str(src).endswith(".bin") or os.path.getsize(src) != 16 * n:
+    if not src or not str(src).endswith(".bin") or not os.path.isfile(src) or os.path.getsize(src) != 16 * n:
         return None
     keep = np.isfinite(np.fromfile(src, "<f4").reshape(-1, 4)).all(axis=1)
     return keep if int(keep.sum()) == len(scan) else None
