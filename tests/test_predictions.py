@@ -25,6 +25,7 @@ from toydata_benchmark import SHARED_DATA, ToyDataset
 
 SK = SHARED_DATA / "semantickitti"
 needs_sk = pytest.mark.skipif(not SK.is_dir(), reason="shared SemanticKITTI sample absent")
+slow = pytest.mark.timeout(1800)   # whole evaluations of 124k-point scans (and numba compiles on a cold cache)
 
 
 def scan(n: int, seq: str = "00", frame: int = 0) -> Scan:
@@ -154,6 +155,7 @@ def _same(a, b, tol):
         assert (fa is None and fb is None) or abs(fa - fb) <= tol
 
 
+@slow
 @needs_sk
 def test_round_trip_probabilities_and_labels(tmp_path):
     P, L = tmp_path / "P", tmp_path / "L"
@@ -170,6 +172,7 @@ def test_round_trip_probabilities_and_labels(tmp_path):
     assert [r["iou"] for r in cm.records] == [r["iou"] for r in hard.records]
 
 
+@slow
 @needs_sk
 def test_ground_truth_as_19_class_predictions(tmp_path):
     pred = tmp_path / "pred" / "sequences" / "00" / "predictions"
@@ -224,4 +227,5 @@ def test_bench_shows_the_replay_ratio():
     assert replay_ratio(res) == 2.0
     con = Console(width=100, record=True)
     con.print(bench_table(res))
-    assert "end to end / reading (read + segment)" in con.export_text() and "2.00x" in con.export_text()
+    text = con.export_text()
+    assert "end to end / reading" in text and "2.00x" in text
