@@ -1,15 +1,14 @@
 """The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each sequence is one task that scores it as this process would (``scorers.score_sequence``) and
-returns its ``SequenceResult``; the driver writes ``results.json`` after each, so resume works per
-finished sequence. A local instance has N single-threaded workers at the caller's priority (Ray
-nices them by 15 by default, which starves them beside a busy process); ``ray_address`` joins a
-cluster, whose nodes must see the data and ``--out``. A worker builds the agent once per run; a
-task whose worker dies is retried once, then the run stops naming the sequence; an error inside
-a task stops it with that error's own line. Needs ``pip install 'dtsbench[scale]'``.
+Each sequence is one task scored as this process would (``scorers.score_sequence``); the driver
+writes ``results.json`` after each, so resume works per finished sequence. A local instance has N
+single-threaded workers at the caller's priority (Ray's default nice 15 starves them beside a busy
+process); ``ray_address`` joins a cluster whose nodes see the data and ``--out``. A worker builds
+the agent once per run; a task whose worker dies is retried once. Needs ``dtsbench[scale]``.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import sys
 import time
@@ -21,14 +20,6 @@ from dtsbench.evaluation.resolve import open_agent
 from dtsbench.evaluation.scorers import score_sequence
 from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
 
-def _import_ray():
-    try:
-        import ray
-    except ImportError:
-        raise DtsbenchError("--workers > 1 and --ray-address run on Ray, which is not installed: "
-                            "pip install 'dtsbench[scale]' (or pip install ray)") from None
-    return ray
-
 
 class RayStartError(DtsbenchError):
     """Ray did not start (``local``: a local instance this process tried to start) or could not be joined."""
@@ -39,9 +30,8 @@ class RayStartError(DtsbenchError):
 
 
 class RaySession:
-    """A Ray instance for one run: joins ``address`` ("auto", "HOST:PORT"), uses the one this
-    process already has, else starts a local one with ``num_cpus`` single-threaded workers and
-    stops it at the end."""
+    """A Ray instance for one run: joins ``address`` ("auto", "HOST:PORT"), uses this process's, else
+    starts a local one with ``num_cpus`` single-threaded workers and stops it at the end."""
 
     def __init__(self, num_cpus: int | None = None, address: str | None = None):
         self.num_cpus = num_cpus
@@ -49,15 +39,16 @@ class RaySession:
         self.started = False
 
     def __enter__(self):
-        ray = _import_ray()
+        try:
+            import ray
+        except ImportError:
+            raise DtsbenchError("--workers > 1 and --ray-address run on Ray, which is not installed: "
+                                "pip install 'dtsbench[scale]' (or pip install ray)") from None
         if ray.is_initialized():
             return ray
         import logging
-
-        kwargs: dict[str, Any] = dict(
-            include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
-            configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
-        )
+        kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
+                                      configure_logging=True, runtime_env={"env_vars": dict(ONE_THREAD_ENV)})
         if self.address:
             reach(self.address)
         try:
@@ -66,16 +57,12 @@ class RaySession:
             else:
                 n = self.num_cpus or usable_cores()
                 print(f"dtsbench: starting a local Ray instance with {n} single-threaded workers", file=sys.stderr)
-                # never a `ray start` cluster found by chance; workers at this process's priority:
-                # Ray nices its workers by 15 by default, and beside any CPU-bound process at the
-                # normal priority they then get a few per cent of a core (measured: 3-4 %)
+                # never a `ray start` cluster found by chance; workers at this process's priority
                 ray.init(address="local", num_cpus=n, _system_config={"worker_niceness": 0}, **kwargs)
         except Exception as exc:   # Ray's start-up timeout on a busy machine is a bare Exception
             where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
-            try:   # what a half-started instance left behind
+            with contextlib.suppress(Exception):   # what a half-started instance left behind
                 ray.shutdown()
-            except Exception:
-                pass
             raise RayStartError(f"cannot start or join {where}: {_first_line(exc)}",
                                 local=not self.address) from None
         self.started = True
@@ -84,21 +71,18 @@ class RaySession:
     def __exit__(self, *exc):
         if self.started:
             import ray
-
             ray.shutdown()
         return False
 
 
 CONNECT_TIMEOUT_S = 10.0
-"""How long ``--ray-address HOST:PORT`` may take to answer a TCP connection before the run gives up
-(Ray itself retries an unreachable head for minutes)."""
+"""Seconds ``--ray-address HOST:PORT`` has to answer a TCP connection (Ray retries for minutes)."""
 
 
 def reach(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) that does not accept a connection in
     ``timeout`` seconds; "auto" and other forms are left to Ray."""
     import socket
-
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not port.isdigit() or not host:
         return
@@ -124,12 +108,8 @@ def _recipe_state(blob: bytes):
     hit = _CACHE.get(key)
     if hit is None:
         from ray import cloudpickle
-
         recipe = cloudpickle.loads(blob)
-        a = recipe["agent"]
-        agent, dataset, _ = open_agent(a["segmenter"], a["fusers"], a["segmenter_opts"], a["fuser_opts"],
-                                       weights=a["weights"], data=a["data"], classes=a["classes"],
-                                       format=a["format"], data_opts=a["data_opts"])
+        agent, dataset, _ = open_agent(**recipe["agent"])
         _CACHE.clear()  # one run at a time per worker
         hit = _CACHE[key] = (recipe, agent, dataset)
     return hit
@@ -182,10 +162,9 @@ def _first_line(exc: BaseException) -> str:
 
 def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: int | None,
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
-    """Yield ``(sequence id, its SequenceResult)`` for every sequence of ``todo`` as its task
-    finishes, at most ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts the
-    scans of all workers. Raises DtsbenchError naming the sequence whose worker died twice, or the
-    task's own DtsbenchError; the other tasks are cancelled."""
+    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most
+    ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts all workers' scans. A
+    worker that died twice or a task's DtsbenchError stops the run; the other tasks are cancelled."""
     todo = list(todo)
     if not todo:
         return
@@ -232,16 +211,13 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
             tick()
         finally:
             for ref in running:
-                try:
+                with contextlib.suppress(Exception):  # already finished or gone
                     ray.cancel(ref, force=True)
-                except Exception:  # already finished or gone
-                    pass
 
 
 def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
-    """``on_ray``'s items (``run_sequences``); if the local Ray instance it starts fails to start,
-    ``here``'s instead (the same sequences in this process), said in one line through ``log``:
-    for ``--workers auto``, which asked for no Ray in particular. A named cluster's error stands."""
+    """``on_ray``'s items, or ``here``'s (said through ``log``) where the local Ray instance it starts
+    fails to start (``--workers auto``); a named cluster's error stands."""
     try:
         first = next(on_ray)
     except StopIteration:
@@ -260,15 +236,3 @@ def ray_else(on_ray: Iterator, here: Iterator, log) -> Iterator:
     finally:
         on_ray.close()
 
-
-def recipe_for(*, segmenter, fusers, segmenter_opts, fuser_opts, weights, source, classes, format,
-               data_opts, max_frames, scorers) -> dict[str, Any]:
-    """What a worker needs to score a sequence exactly as this process would: the agent's
-    recipe, the data, the scorers and sinks (each task gets fresh copies)."""
-    return {
-        "agent": dict(segmenter=segmenter, fusers=fusers, segmenter_opts=dict(segmenter_opts or {}),
-                      fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
-                      format=format, data_opts=dict(data_opts or {})),
-        "max_frames": max_frames,
-        "scorers": list(scorers),
-    }

@@ -31,12 +31,11 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
              data_opts: Mapping[str, Any] | None = None) -> Dataset:
     """Open ``data`` on the class set the segmenter predicts (or ``classes``), or refuse clearly;
     ``data_opts``: the reader's own options (``open_dataset``'s ``options``)."""
+    want = classes or (seg_classes.name if seg_classes is not None else None)
     if isinstance(data, Dataset):
         ds = data
     else:
         from dtsbench.datasets.base import open_dataset
-
-        want = classes or (seg_classes.name if seg_classes is not None else None)
         try:
             ds = open_dataset(data, format=format, classes=want, options=data_opts)
         except DataError:
@@ -45,7 +44,6 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
             # A reader with one class set may refuse any ``classes`` argument: open it plainly
             # and check below that its class set is the one asked for.
             ds = open_dataset(data, format=format, options=data_opts)
-    want = classes or (seg_classes.name if seg_classes is not None else None)
     where = getattr(ds, "root", data)
     if want is not None and ds.classes.name != want:
         raise DtsbenchError(
@@ -75,11 +73,8 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
                benchmark: str | None = None, split: str = "test", classes: str | None = None,
                format: str | None = None, data_opts: Mapping[str, Any] | None = None,
                progress: bool = False) -> tuple[Agent, Dataset, Any]:
-    """The agent and the data set it runs on, as (agent, dataset, source path or Dataset).
-
-    ``weights`` goes to the segmenter as its ``weights`` option; a segmenter without a class set
-    of its own (the oracle) takes the data's.
-    """
+    """(agent, dataset, source path or Dataset); ``weights`` goes to the segmenter as its
+    ``weights`` option; a segmenter without a class set of its own (the oracle) takes the data's."""
     agent = build_agent(segmenter, fusers, with_weights(segmenter_opts, weights), fuser_opts)
     seg = agent.segmenter
     source = resolve_data(data, benchmark, split, progress=progress)
@@ -89,4 +84,3 @@ def open_agent(segmenter: Any, fusers: Any, segmenter_opts: Mapping[str, Any] | 
     if hasattr(seg, "scored_field"):
         seg.scored_field = getattr(dataset, "scored_field", "full")   # DBLiDARNet's coverage="auto"
     return agent, dataset, source
-

@@ -16,24 +16,12 @@ from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.records import versions
 
 
-def file_hash(path: "str | os.PathLike[str]") -> str:
-    """sha256 of a file's content (hex): the checkpoints' own hash (``checkpoint.sha256``)."""
-    from dtsbench.segmenters.dblidarnet.checkpoint import sha256
-
-    return sha256(path)
-
-
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
-    """What a resume must find unchanged besides the settings: {what: content hash}.
-
-    The dtsbench version; the source file of every plugin class (the segmenter and each fuser,
-    a ``file.py:Class`` plugin's file included); the checkpoint the segmenter loaded (its
-    ``path`` attribute) and every option value that names an existing file (``--weights``, a
-    fuser's file option). The settings hold only paths, so without these an edited
-    ``my_fuser.py`` or a checkpoint replaced at the same path would mix old and new sequences.
-    """
+    """What a resume must find unchanged besides the settings (which hold only paths): {what: content
+    hash} of the dtsbench version, every plugin class's source file (the segmenter's, each fuser's),
+    the segmenter's checkpoint (its ``path``) and every option value that names an existing file."""
     import inspect
-
+    from dtsbench.segmenters.dblidarnet.checkpoint import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}
     plugins = [("segmenter", agent.segmenter)] + [(f"fuser {n}", f) for n, f in agent.fusers.items()]
     for what, obj in plugins:
@@ -42,13 +30,12 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
         except TypeError:  # a class defined in C or in no file
             src = None
         if src and os.path.isfile(src):
-            out[f"{what} source {os.path.abspath(src)}"] = file_hash(src)
+            out[f"{what} source {os.path.abspath(src)}"] = sha256(src)
 
     def walk(value: Any) -> Iterable[str]:
         if isinstance(value, Mapping):
-            for v in value.values():
-                yield from walk(v)
-        elif isinstance(value, (list, tuple)):
+            value = list(value.values())
+        if isinstance(value, (list, tuple)):
             for v in value:
                 yield from walk(v)
         elif isinstance(value, (str, os.PathLike)) and str(value) and os.path.isfile(value):
@@ -56,7 +43,7 @@ def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
 
     files = list(walk([getattr(agent.segmenter, "path", None), *options]))
     for f in dict.fromkeys(files):
-        out[f"file {f}"] = file_hash(f)
+        out[f"file {f}"] = sha256(f)
     return out
 
 
@@ -94,12 +81,10 @@ def load_previous(out: Path, config: dict) -> dict | None:
 
 
 def holding_out(fn):
-    """Run ``fn`` holding its ``out`` folder (``dtsbench.runtime.atomic.folder_lock``): a second run into
-    the same folder is refused in one line while this one writes there, instead of both writing
-    and one printing the other's results."""
+    """Run ``fn`` holding its ``out`` folder (``dtsbench.runtime.atomic.folder_lock``): a second run
+    into the same folder is refused in one line while this one writes there."""
     import functools
     import inspect
-
     sig = inspect.signature(fn)
 
     @functools.wraps(fn)
@@ -108,12 +93,10 @@ def holding_out(fn):
         if out is None:
             return fn(*args, **kwargs)
         from dtsbench.runtime.atomic import folder_lock
-
         with folder_lock(out):
             return fn(*args, **kwargs)
 
     return wrapper
-
 
 
 def previous_stage_ms(out: Path) -> dict[str, float] | None:

@@ -3,13 +3,10 @@
 After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR: scan j
 arrives at its timestamp a_j; the agent is one worker that, when free, takes the latest scan that
 has arrived (overtaken scans are skipped, never queued); its output for scan k is ready at
-finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (the next scan's
-arrival; ``grace`` sets a_j + grace, 0 being Li et al.'s strict rule) against the latest output
-ready by then, carried into it by the fusers' data association (a point with no match counts as
-wrong). So an agent faster than the sensor scores its offline IoU, a slower one stale outputs.
-Latency is measured, or simulated from fixed per-stage times over a speed factor (reproducible on
-a loaded machine). ``StreamingScorer`` runs the clock online (``wants`` -> ``submit`` -> ``score``)
-into the counts of ``dtsbench.metrics.streaming``.
+finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (``grace``: a_j + grace,
+0 being Li et al.'s strict rule) against the latest output ready by then, carried into it by the
+fusers' data association (a point with no match counts as wrong). Latency is measured, or
+simulated from fixed per-stage times over a speed factor (reproducible on a loaded machine).
 """
 from __future__ import annotations
 
@@ -31,11 +28,8 @@ SENSOR_PERIOD = 0.1
 # -- latency ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SimulatedLatency:
-    """A deterministic latency: the sum of fixed per-stage times, divided by ``speed``.
-
-    ``stage_ms`` e.g. ``{"segment": 630.0, "fuse": 6.0}`` (milliseconds per scan);
-    ``speed`` 10 asks what a 10x faster machine would get.
-    """
+    """A deterministic latency: the sum of fixed per-stage times ``stage_ms`` (e.g. ``{"segment":
+    630.0, "fuse": 6.0}``, ms per scan) over ``speed`` (10: what a 10x faster machine would get)."""
 
     stage_ms: Mapping[str, float]
     speed: float = 1.0
@@ -102,29 +96,15 @@ class _Output:
 class StreamingScorer(StreamingCounts):
     """The streaming clock run online over one sequence, with its confusion counts.
 
-    Per scan, in order::
-
-        if scorer.wants(scan):                 # is the worker free before the next scan?
-            labels = agent.act(scan)           # only the scans it would really process
-            scorer.submit(scan, labels, latency_s)
-        scorer.score(frame)                    # against the latest output ready in time
-
-    ``reset_sequence()`` (or a new sequence id) restarts the clock; counts accumulate and
-    ``merge`` across sequences (``dtsbench.metrics.streaming.StreamingCounts``). Options:
-    ``period`` (s, 0.1 = 10 Hz), ``grace`` (deadline a_j + grace instead of a_j + period),
-    ``associate`` / ``gate`` for carrying outputs.
+    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)`` (only the scans the
+    worker would take), then ``score(frame)`` against the latest output ready in time. A new
+    sequence id (or ``reset_sequence()``) restarts the clock; counts accumulate and ``merge``
+    across sequences. ``period`` (s), ``grace`` (deadline a_j + grace instead of a_j + period),
+    ``associate`` / ``gate`` carry an output to later scans.
     """
 
-    def __init__(
-        self,
-        num_classes: int,
-        *,
-        period: float = SENSOR_PERIOD,
-        grace: float | None = None,
-        associate: Associate | None = None,
-        gate: float | None = None,
-        latency: dict | None = None,
-    ) -> None:
+    def __init__(self, num_classes: int, *, period: float = SENSOR_PERIOD, grace: float | None = None,
+                 associate: Associate | None = None, gate: float | None = None, latency: dict | None = None) -> None:
         if not period > 0:
             raise ValueError(f"the sensor period must be > 0 s, got {period}")
         self.period = float(period)
@@ -143,11 +123,6 @@ class StreamingScorer(StreamingCounts):
         self._index = 0  # position of the next scan in the sequence
         self._outputs: deque[_Output] = deque()
         self._last_source = -1
-
-    def associator(self) -> Associate:
-        if self._associate is None:
-            self._associate = default_associate(self._gate)
-        return self._associate
 
     def _arrive(self, scan: Scan) -> None:
         if self._sequence is not None and scan.sequence != self._sequence:
@@ -176,12 +151,9 @@ class StreamingScorer(StreamingCounts):
         self.add_output(latency_s)
         return finish
 
-    def deadline(self, scan: Scan) -> float:
-        return float(scan.timestamp) + (self.period if self.grace is None else float(self.grace))
-
     def current(self, scan: Scan) -> np.ndarray:
         """The labels the agent had for this scan by its deadline (``MISSING`` where none)."""
-        d = self.deadline(scan)
+        d = float(scan.timestamp) + (self.period if self.grace is None else float(self.grace))
         ready = [o for o in self._outputs if o.finish <= d and o.index <= self._index]
         # Outputs older than the latest ready one can never be scored again: drop them.
         while ready and self._outputs[0] is not ready[-1]:
@@ -193,7 +165,9 @@ class StreamingScorer(StreamingCounts):
         self._last_source = out.index
         if out.index == self._index:
             return out.labels
-        match = np.asarray(self.associator()(out.scan, scan), dtype=np.int64)
+        if self._associate is None:
+            self._associate = default_associate(self._gate)
+        match = np.asarray(self._associate(out.scan, scan), dtype=np.int64)
         if match.shape != (len(scan),):
             raise ValueError(f"associate returned {match.shape}, expected ({len(scan)},)")
         return carry_labels(out.labels, match)
@@ -210,10 +184,4 @@ class StreamingScorer(StreamingCounts):
         return labels
 
 
-__all__ = [
-    "SENSOR_PERIOD",
-    "MeasuredLatency",
-    "SimulatedLatency",
-    "StreamingScorer",
-    "parse_stage_ms",
-]
+__all__ = ["SENSOR_PERIOD", "MeasuredLatency", "SimulatedLatency", "StreamingScorer", "parse_stage_ms"]
