@@ -3,6 +3,7 @@
 A record holds the scorers' fields for that fuser on that sequence, the scan counts and the median
 and mean per-stage times; a total, the fields of the scorers' results summed over the sequences
 (each restored from its record: intersections and unions summed before dividing) and all their times.
+With per-scan counts (``dtsbench.metrics.bootstrap.ScanCounts``) each sequence's records and the totals get paired bootstrap intervals of every IoU and gain over ``none``.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from dtsbench.evaluation.scorers import IoUScorer, is_sink
 from dtsbench.labels import ClassSet
+from dtsbench.metrics.bootstrap import attach_intervals
 from dtsbench.metrics.confusion import scored_classes
 
 RESULTS_VERSION = 1
@@ -109,4 +111,7 @@ def total_records(records: list[dict], scan_timings: Mapping[str, Mapping], clas
         tail = [k for k in rec if k not in ORDER and k != "sequences"]
         out.append({**{k: v for k, v in rec.items() if k in ORDER or k == "sequences"},
                     **{k: rec[k] for k in tail}})
+    for s in dict.fromkeys(r["sequence"] for r in per):
+        attach_intervals([r for r in per if r["sequence"] == s], classes)
+    attach_intervals(out, classes)
     return out
