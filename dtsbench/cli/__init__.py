@@ -27,7 +27,7 @@ app = typer.Typer(
 )
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
-for _name in ("data", "sim", "evaluate", "train", "calibrate", "render", "sweep", "kernels"):
+for _name in ("data", "sim", "evaluate", "train", "reproduce", "calibrate", "render", "sweep", "kernels"):
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 

@@ -15,6 +15,8 @@ Decisions:
 - The set carries no poses: every pose is the identity (so temporal fusion across its frames has
   no ego-motion to work with), and timestamps are frame number * 0.1 s.
 - An array that is not (H, W, 6) is refused naming the file.
+- ``split="train"`` (or any list name) keeps only the scans named in the set's
+  ``ImageSet/<split>.txt`` (one file stem a line, beside ``lidar_2d/``); a missing list is refused.
 """
 from __future__ import annotations
 
@@ -90,6 +92,19 @@ def _npy_folder(root: Path) -> Path:
     return root / "lidar_2d" if (root / "lidar_2d").is_dir() else root
 
 
+def image_set(root: Path, split: str) -> set[str]:
+    """The file stems of ``ImageSet/<split>.txt`` beside ``lidar_2d/`` (in ``root`` or its parent)."""
+    lists = [d / "ImageSet" / f"{split}.txt" for d in (root, root.parent)]
+    path = next((p for p in lists if p.is_file()), lists[0])
+    try:
+        return {line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()}
+    except FileNotFoundError:
+        raise DataError(path, f"no ImageSet list {split!r}: download the SqueezeSeg ImageSet lists "
+                              "(data/ImageSet/ of github.com/BichenWuUCB/SqueezeSeg) next to lidar_2d/") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"cannot read the ImageSet list ({exc})") from None
+
+
 class SqueezeSegDataset(Dataset):
     """The SqueezeSeg / DBLiDARNet front-view range images (car, pedestrian, cyclist)."""
 
@@ -97,13 +112,17 @@ class SqueezeSegDataset(Dataset):
     scored_field = "camera"
     description = "*.npy range images 64x512x6 named <drive>_<frame>.npy, or in lidar_2d/ (SqueezeSeg)"
 
-    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None):
+    def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, split: str | None = None):
         super().__init__(root, classes)
         if classes not in (None, "objects"):
             raise DataError(self.root, f"the SqueezeSeg set offers the class set 'objects' only, not {classes!r}")
         folder = _npy_folder(self.root)
         drives: dict[str, list[tuple[int, Path]]] = {}
-        for p in folder.glob("*.npy"):
+        files = list(folder.glob("*.npy"))
+        if split is not None:
+            listed = image_set(self.root, split)
+            files = [p for p in files if p.stem in listed]
+        for p in files:
             m = _NAME.match(p.stem)
             if m is None:
                 raise DataError(p, "file name is not <drive>_<frame>.npy")
