@@ -54,6 +54,7 @@ nav:
   - Figures: visualising.md
   - Simulator: simulator.md
   - Training: training.md
+  - Reproducing the paper: reproduce.md
   - Scaling out: scaling.md
   - Performance: performance.md
   - Reference:

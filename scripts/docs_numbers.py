@@ -538,6 +538,33 @@ PLAN_LABELS = {"serial": "serial, one thread", "free": "serial, free cores", "th
 RECORDED_MODES = {"0": "free", "2": "threads"}
 
 
+REPRODUCE = ROOT / "docs" / "data" / "reproduce_table4_smoke.json"
+PAPER_SCALE = {"table4": 7561 / 2, "table2": 8057}
+"""Training frames per unit at paper scale: a Table IV fold trains on half of KITTI tracking's 20
+sequences of Table IV (7,561 of its 8,008 training scans, 0001 left out), Table II on SqueezeSeg's
+8,057-scan train list (the sets' published sizes)."""
+
+
+def block_reproduce_cost() -> str:
+    """What `dtsbench reproduce table4` cost in the smoke run, and paper-scale training estimated
+    from its seconds per step (docs/data/reproduce_table4_smoke.json)."""
+    if not REPRODUCE.exists():
+        return "Not measured yet: run the smoke command above with `--out` and copy its results.json here.\n"
+    d = json.loads(REPRODUCE.read_text())
+    done, mc = d["done"], d.get("machine")
+    wall = sum(u["wall_s"] for u in done)
+    per_step = sum(u["seconds_per_step"] for u in done) / len(done)
+    steps = d["recipe"]["epochs"] * PAPER_SCALE["table4"] / d["recipe"]["batch_size"]
+    return (f"Measured: `{d['command']}` took {wall / 60:.1f} min for its {len(done)} folds "
+            f"({_date(d.get('started'))}, {describe_machine(mc)}; "
+            f"`{rel(REPRODUCE)}`), {per_step:.1f} s per training step at 64x324, batch 2.\n\n"
+            f"Estimate, not a measurement: paper scale is {d['recipe']['epochs']} epochs of about "
+            f"{PAPER_SCALE['table4']:.0f} frames per fold, {steps:.0f} steps per fold; at the smoke run's "
+            f"seconds per step that is about {2 * steps * per_step / 3600:.0f} h of training for Table IV on this CPU "
+            f"(Table II: {d['recipe']['epochs'] * PAPER_SCALE['table2'] / 2:.0f} steps at 64x512, more per step). "
+            "No GPU was available to measure; time one with `--steps 200 --device cuda` and scale the same way.\n")
+
+
 BLOCKS = {
     "scaling": block_scaling,
     "headline": block_headline,
@@ -555,6 +582,7 @@ BLOCKS = {
     "real_confusion": block_real_confusion,
     "sim_to_real": block_sim_to_real,
     "rosbag_memory": block_rosbag_memory,
+    "reproduce_cost": block_reproduce_cost,
 }
 
 _BLOCK = re.compile(r"(<!-- numbers:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /numbers:(?P=name) -->)", re.S)

@@ -68,9 +68,10 @@ def _one_line(capsys, argv) -> str:
     from dtsbench.cli import main
 
     assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert "\n" not in err and err.startswith("dtsbench: error:")
-    return err
+    lines = capsys.readouterr().err.strip().splitlines()   # notes (a benchmark generated) come before it
+    errors = [line for line in lines if line.startswith("dtsbench: error:")]
+    assert len(errors) == 1 and errors[0] == lines[-1]
+    return errors[0]
 
 
 def test_bad_input_is_one_line(tmp_path, capsys):
@@ -90,12 +91,18 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "o" / "results.json").exists()
 
 
+@pytest.fixture(scope="module")
+def sim_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
 @pytest.fixture
-def tiny_benchmark(tmp_path, monkeypatch):
-    """A small simulated benchmark as the default one (4 x 4 train scans, 2 x 3 test scans)."""
+def tiny_benchmark(sim_cache, monkeypatch):
+    """A small simulated benchmark as the default one (4 x 4 train scans, 2 x 3 test scans),
+    generated once per module."""
     from dtsbench.sim import benchmark as B
 
-    monkeypatch.setenv("DTSBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("DTSBENCH_CACHE", str(sim_cache))
     sim = B.BENCHMARKS[B.DEFAULT_BENCHMARK].sim_version
     splits = {"train": B.SplitSpec(seed=1, sequences=4, frames=4), "test": B.SplitSpec(seed=2, sequences=2, frames=3)}
     monkeypatch.setitem(B.BENCHMARKS, "tiny", B.BenchmarkSpec("tiny", "", splits, sim_version=sim))

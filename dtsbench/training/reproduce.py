@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from dataclasses import asdict, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -146,6 +147,12 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
                  data_record={"path": str(root), **rec, **unit["train"]}, progress=progress, log=log)
 
 
+def _now() -> str:
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
 def _pct(v) -> float | None:
     return None if v is None else round(100.0 * float(v), 1)
 
@@ -225,6 +232,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     """Run (or go on with) one table's protocol into ``out``; returns the results.json content."""
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.evaluation.records import versions
+    from dtsbench.runtime.machine import machine
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
 
     if table not in TABLES:
@@ -251,13 +259,14 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
               "data": {"root": str(root), "simulated": simulated}, "view": base.view, "recipe": settings["recipe"],
               "folds": [{"train": u["train"]["sequences"], "test": u["test"]["sequences"]} for u in todo]
               if table == "table4" else None,
-              "versions": versions(), "done": [], "rows": [], "complete": False}
+              "versions": versions(), "machine": machine(), "started": (prev or {}).get("started", _now()), "finished": None,
+              "done": [], "rows": [], "complete": False}
     for unit in todo:
         if unit["name"] in finished:
             log(f"{unit['name']}: finished in an earlier run, skipped")
             result["done"].append(finished[unit["name"]])
             continue
-        udir, frames = out / unit["name"], None
+        udir, frames, t0 = out / unit["name"], None, time.monotonic()
         ckpt = udir / "model.pt"
         if max_frames:
             frames = max_frames * len(unit["train"].get("sequences") or _opened(root, table, unit["train"]).sequences)
@@ -276,13 +285,14 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
             "train_minutes": meta.get("minutes"), "train_config": asdict(cfg),
             "seconds_per_step": None if not meta["step"] else round(60 * (meta.get("minutes") or 0) / max(
                 meta["step"] - (meta["runs"][-1]["start_step"] if meta.get("runs") else 0), 1), 3),
-            "eval": str(udir / "eval" / "results.json"),
+            "eval": str(udir / "eval" / "results.json"), "wall_s": round(time.monotonic() - t0, 1),
             "records": [{k: r[k] for k in ("sequence", "segmenter", "fuser", "diagnostic", "iou", "confusion", "scans", "scored_scans")} for r in res.records],
             "totals": {t["fuser"]: t["iou"] for t in res.totals}})
         result["rows"] = comparison(table, result["done"], paper)
         _write(out, result)
     result["rows"] = comparison(table, result["done"], paper)
     result["complete"] = len(result["done"]) == len(todo)
+    result["finished"] = _now()
     if main:
         _write(out, result)
     return result
