@@ -33,6 +33,9 @@ pedestrian and cyclist (the authors' [1, 4, 10, 20]); no sensor augmentation (dt
 VIEWS = {"table4": "kitti-tracking", "table2": "squeezeseg", "table3": "squeezeseg"}
 """Section V-B: 64 x 324 x 5 for KITTI tracking; Section IV: 64 x 512 x 5 for SqueezeSeg."""
 FUSERS = {"table4": ("none", "bayes"), "table2": ("none",), "table3": ("none",)}
+FUSER_OPTS = {"bayes": {"method": "kdtree"}}
+"""The paper's association, the nearest previous point (Euclidean), by scipy's exact k-d tree:
+the same matches as the default compiled search, with nothing to compile on a fresh machine."""
 METHODS = {"none": "DBLiDARNet", "bayes": "Bayes filter"}
 CLASSES = ("car", "pedestrian", "cyclist")
 SIM_FRAMES = 25
@@ -165,6 +168,8 @@ def _row(name: str, method: str, ours: dict | None, paper: Sequence | None) -> d
         vals = [v for v in d.values() if v is not None]
         d["mean"] = round(float(np.mean(vals)), 1) if vals else None
     diff = {c: None if o[c] is None or p[c] is None else round(o[c] - p[c], 1) for c in o}
+    if [o[c] is None for c in CLASSES] != [p[c] is None for c in CLASSES]:
+        diff["mean"] = None   # means over different classes are not compared
     return {"row": name, "method": method, "ours": o, "paper": p, "diff": diff}
 
 
@@ -175,9 +180,9 @@ def comparison(table: str, done: list[dict], paper: dict) -> list[dict]:
     from dtsbench.labels import OBJECTS
 
     if table != "table4":
-        ours = {u["row"]: u["totals"] for u in done}
-        return [_row(row, "none", ours[row]["none"] if row in ours else None, vals)
-                for row, vals in paper["rows"].items()]
+        ours = {u["row"]: u for u in done}
+        return [_row(row, ours[row]["preset"] if row in ours else "-", ours[row]["totals"]["none"] if row in ours
+                     else None, vals) for row, vals in paper["rows"].items()]
     recs = [r for u in done for r in u["records"]]
     by = {(r["sequence"], r["fuser"]): r["iou"] for r in recs}
     rows = []
@@ -247,7 +252,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
                              **RECIPE))
     paper = paper_tables()[table]
     settings = {"table": table, "data": str(root), "simulated": simulated, "steps": steps, "max_frames": max_frames,
-                "recipe": {**RECIPE, "view": base.view, "epochs": base.epochs}, "units": todo}
+                "recipe": {**RECIPE, "view": base.view, "epochs": base.epochs, "fuser_opts": FUSER_OPTS}, "units": todo}
     prev_path = out / "results.json"
     prev = json.loads(prev_path.read_text()) if prev_path.is_file() else None
     if prev is not None and prev.get("settings") != json.loads(json.dumps(settings)):
@@ -276,7 +281,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
             continue
         res = evaluate(data=root, format="kitti_tracking" if table == "table4" else "squeezeseg",
                        data_opts={"split": unit["test"].get("split")}, sequences=unit["test"].get("sequences"),
-                       fusers=FUSERS[table], weights=ckpt, segmenter_opts={"device": device} if device else None,
+                       fusers=FUSERS[table], fuser_opts=FUSER_OPTS if table == "table4" else None, weights=ckpt, segmenter_opts={"device": device} if device else None,
                        max_frames=max_frames, out=udir / "eval", progress=progress, figure=False, log=log,
                        command=command)
         result["done"].append({
