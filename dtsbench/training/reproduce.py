@@ -143,6 +143,13 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
     from dtsbench.training.data import load_dataset_examples
     from dtsbench.training.trainer import train
 
+    if ckpt.is_file():   # a run that finished (its last save records why it stopped) is not touched again
+        from dtsbench.segmenters.dblidarnet import checkpoint
+
+        meta = checkpoint.load(ckpt).get("meta", {})
+        if "stop_reason" in meta and meta.get("train_config", {}).get("steps") == cfg.steps:
+            log(f"{unit['name']}: {ckpt} finished training ({meta['stop_reason']}), kept")
+            return meta
     ds = _opened(root, table, unit["train"])
     tr, va, rec = load_dataset_examples(ds, get_view(cfg.view), cfg, progress=progress)
     log(f"{unit['name']}: {rec['train_frames']} training frames, {rec['val_frames']} validation frames")
