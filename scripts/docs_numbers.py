@@ -557,10 +557,12 @@ def block_reproduce_cost() -> str:
     steps = d["recipe"]["epochs"] * PAPER_SCALE["table4"] / d["recipe"]["batch_size"]
     return (f"Measured: `{d['command']}` took {wall / 60:.1f} min for its {len(done)} folds "
             f"({_date(d.get('started'))}, {describe_machine(mc)}; "
-            f"`{rel(REPRODUCE)}`), {per_step:.1f} s per training step at 64x324, batch 2.\n\n"
+            f"`{rel(REPRODUCE)}`), {per_step:.1f} s of training wall time per step at 64x324, batch 2 (with so "
+            "few steps the final validation and the checkpoint writes are in it, and the load recorded "
+            "slows it: an upper bound).\n\n"
             f"Estimate, not a measurement: paper scale is {d['recipe']['epochs']} epochs of about "
             f"{PAPER_SCALE['table4']:.0f} frames per fold, {steps:.0f} steps per fold; at the smoke run's "
-            f"seconds per step that is about {2 * steps * per_step / 3600:.0f} h of training for Table IV on this CPU "
+            f"seconds per step that is at most about {2 * steps * per_step / 3600:.0f} h of training for Table IV on this CPU "
             f"(Table II: {d['recipe']['epochs'] * PAPER_SCALE['table2'] / 2:.0f} steps at 64x512, more per step). "
             "No GPU was available to measure; time one with `--steps 200 --device cuda` and scale the same way.\n")
 
