@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 import dtsbench
-from dtsbench.datasets.oxts import format_oxts, oxts_from_poses
 from dtsbench.projection import VIEWS, project
+from dtsbench.sim.kitti_format import oxts_records, oxts_text
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SEMKITTI = DATA / "semantickitti"
@@ -36,7 +36,7 @@ def tracking_copy(tmp: Path, scan: Path) -> Path:
         (split / sub).mkdir(parents=True)
     shutil.copy(TRACKING / "calib" / "0000.txt", split / "calib" / "0000.txt")
     shutil.copy(TRACKING / "label_02" / "0000.txt", split / "label_02" / "0000.txt")
-    (split / "oxts" / "0000.txt").write_text(format_oxts(oxts_from_poses(np.eye(4)[None])))
+    (split / "oxts" / "0000.txt").write_text(oxts_text(oxts_records(np.eye(4)[None])))
     (split / "velodyne" / "0000").mkdir(parents=True)
     shutil.copy(scan, split / "velodyne" / "0000" / "000000.bin")
     return tmp

@@ -9,9 +9,9 @@ import pytest
 
 import dtsbench
 from dtsbench.cli import main
-from dtsbench.datasets.io import NonFiniteWarning, write_bin, write_label
+from dtsbench.datasets.io import NonFiniteWarning
 from dtsbench.labels import IGNORE
-from readers_fixtures import SEMKITTI, TRACKING, build_tracking
+from readers_fixtures import SEMKITTI, TRACKING, build_tracking, write_bin, write_label
 
 needs_tracking = pytest.mark.skipif(not TRACKING.exists(), reason="shared KITTI tracking labels absent")
 

@@ -10,14 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dtsbench
-from dtsbench.datasets.calib import format_tracking_calib, read_calib_file, read_odometry_calib, read_tracking_calib
-from dtsbench.datasets.io import write_bin, write_label
+from dtsbench.datasets.calib import read_calib_file, read_odometry_calib, read_tracking_calib
 from dtsbench.datasets.kitti_tracking import KittiTrackingDataset, box_labels, read_label_02
 from dtsbench.datasets.oxts import EARTH_RADIUS, imu_poses, read_oxts
-from dtsbench.datasets.semantic_kitti import SEMANTIC_KITTI_19, label_lut
-from dtsbench.labels import IGNORE, OBJECTS, get_class_set
+from dtsbench.datasets.semantic_kitti import label_lut
+from dtsbench.labels import IGNORE, OBJECTS, SEMANTIC_KITTI_19, get_class_set
 from dtsbench.projection import project
-from readers_fixtures import RAW, REAL_CALIB, SEMKITTI, TRACKING, build_tracking
+from readers_fixtures import (RAW, REAL_CALIB, SEMKITTI, TRACKING, build_tracking, format_tracking_calib, write_bin,
+                              write_label, write_npy_scan)
 
 needs_semkitti = pytest.mark.skipif(not SEMKITTI.exists(), reason="shared SemanticKITTI files absent")
 needs_tracking = pytest.mark.skipif(not TRACKING.exists(), reason="shared KITTI tracking labels absent")
@@ -288,8 +288,6 @@ def test_box_labels_behind_the_camera_and_in_dontcare_regions_are_ignored():
 
 @needs_semkitti
 def test_squeezeseg_npy_from_a_real_scan(tmp_path):
-    from dtsbench.datasets.squeezeseg import write_npy_scan
-
     f = dtsbench.open_dataset(SEMKITTI).sequence("00").frame(0)
     proj = project(f.scan.points, "squeezeseg")
     lab = proj.scatter(np.where(f.labels < 0, 0, f.labels), fill=0)
@@ -313,7 +311,6 @@ def test_squeezeseg_npy_from_a_real_scan(tmp_path):
 
 
 def test_squeezeseg_lidar_2d_subfolder(tmp_path):
-    from dtsbench.datasets.squeezeseg import write_npy_scan
 
     image = np.zeros((64, 512, 6), dtype=np.float32)
     image[10, 20] = [5, 1, 0, 0.5, np.sqrt(26), 2]

@@ -21,8 +21,9 @@ pytest.importorskip("rosbags")
 
 import dtsbench  # noqa: E402
 from dtsbench.cli import main  # noqa: E402
-from dtsbench.datasets.rosbag import (POINTFIELD_TYPES, Field, TfBuffer, decode_pointcloud2,  # noqa: E402
-                                      matrix_to_quat, quat_to_matrix, write_bag)
+from dtsbench.datasets.rosbag import write_bag  # noqa: E402
+from dtsbench.datasets.rosbag_messages import (POINTFIELD_TYPES, Field, TfBuffer, decode_pointcloud2,  # noqa: E402
+                                               matrix_to_quat, quat_to_matrix)
 from readers_fixtures import RAW, SEMKITTI  # noqa: E402
 
 needs_semkitti = pytest.mark.skipif(not SEMKITTI.exists(), reason="shared SemanticKITTI files absent")
@@ -192,8 +193,8 @@ def test_decoder_any_layout_datatype_and_point_step(layout):
     for r in range(height):
         data[r * row_step:r * row_step + row_bytes] = flat[r * row_bytes:(r + 1) * row_bytes]
     # the gaps inside a point hold garbage too: decode must read the named fields only
-    got = decode_pointcloud2(fields, bytes(data), height=height, width=width, point_step=point_step,
-                             row_step=row_step, is_bigendian=big)
+    got, kept = decode_pointcloud2(fields, bytes(data), height=height, width=width, point_step=point_step,
+                                   row_step=row_step, is_bigendian=big)
     x, y, z = (values[k].astype(np.float32) for k in "xyz")
     keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
     inten_name = next((k for k in ("intensity", "reflectivity") if k in values), None)
@@ -202,6 +203,7 @@ def test_decoder_any_layout_datatype_and_point_step(layout):
     want = np.column_stack([x, y, z, inten]).astype(np.float32)[keep]
     assert got.dtype == np.float32 and got.shape == (int(keep.sum()), 4)
     assert same_bits(got, want)
+    assert (kept is None) == keep.all() and (kept is None or np.array_equal(kept, keep))
 
 
 def test_decoder_refuses_clouds_it_cannot_read():
@@ -217,7 +219,7 @@ def test_decoder_refuses_clouds_it_cannot_read():
         decode_pointcloud2([*xyz[:2], Field("z", 8, 8)], bytes(24), **ok)
     with pytest.raises(ValueError, match="row_step"):
         decode_pointcloud2(xyz, bytes(48), height=2, width=2, point_step=12, row_step=20)
-    assert decode_pointcloud2(xyz, b"", height=0, width=0, point_step=12, row_step=0).shape == (0, 4)
+    assert decode_pointcloud2(xyz, b"", height=0, width=0, point_step=12, row_step=0)[0].shape == (0, 4)
 
 
 # --- tf ----------------------------------------------------------------------------------------

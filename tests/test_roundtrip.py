@@ -8,12 +8,12 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import dtsbench
-from dtsbench.datasets.calib import TrackingCalib, format_tracking_calib, read_tracking_calib
-from dtsbench.datasets.io import read_label, read_points, split_label, write_bin, write_label, write_points
-from dtsbench.datasets.oxts import format_oxts, imu_poses, oxts_from_poses, read_oxts, relative_to_first
-from dtsbench.datasets.squeezeseg import write_npy_scan
+from dtsbench.datasets.calib import TrackingCalib, read_tracking_calib
+from dtsbench.datasets.io import read_label, read_points
+from dtsbench.datasets.oxts import imu_poses, read_oxts, relative_to_first
 from dtsbench.labels import IGNORE
-from readers_fixtures import REAL_CALIB, imu_motion
+from readers_fixtures import (REAL_CALIB, format_oxts, format_tracking_calib, imu_motion, oxts_from_poses, split_label,
+                              write_bin, write_label, write_npy_scan, write_points)
 
 needs_calib = pytest.mark.skipif(not REAL_CALIB.exists(), reason="shared KITTI calib files absent")
 

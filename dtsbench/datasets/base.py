@@ -1,6 +1,7 @@
 """The reader interface every format implements, and ``open_dataset`` that picks one by layout."""
 from __future__ import annotations
 
+import inspect
 import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -9,6 +10,7 @@ from typing import Any, ClassVar, Iterator, Mapping
 
 import numpy as np
 
+from dtsbench import plugins
 from dtsbench.errors import DataError
 from dtsbench.labels import ClassSet
 from dtsbench.scan import Scan
@@ -18,12 +20,11 @@ from dtsbench.scan import Scan
 class Frame:
     """A scan with the ground truth that travels beside it (never handed to an agent).
 
-    labels     (N,) int64 class ids of the data set's class set, IGNORE (-1) where not scored;
-               None for a scan without ground truth (a test split, an unlabelled frame).
-    instances  (N,) int64 instance ids (0 = none) where the data has them, else None.
-    kept       (M,) bool over the M points of the source file: which of them are the scan's N
-               points (the others had non-finite coordinates and were dropped); None when every
-               point was kept. A prediction file holds one label per point of the source file.
+    labels     (N,) int64 class ids of the data set's class set, IGNORE (-1) where not scored; None
+               without ground truth.
+    instances  (N,) int64 instance ids (0 = none), or None.
+    kept       (M,) bool over the M points of the source file: which are the scan's N (the others had
+               non-finite coordinates); None when all were kept. A prediction file has M labels.
     """
 
     scan: Scan
@@ -63,9 +64,7 @@ class Dataset(ABC):
 
     format: ClassVar[str]          # entry-point name, e.g. "kitti_tracking"
     description: ClassVar[str]     # one line, shown when no layout matches
-    # Which points can carry ground truth: "full" (any point of the scan: SemanticKITTI, your
-    # own data) or "camera" (only those in the left camera's image: KITTI tracking, SqueezeSeg).
-    # A segmenter may use it to skip what is never scored (DBLiDARNet's coverage="auto").
+    # Which points can carry ground truth: "full" (any) or "camera" (those in the left camera's image)
     scored_field: ClassVar[str] = "full"
 
     def __init__(self, root: str | os.PathLike[str], classes: str | None = None):
@@ -98,34 +97,27 @@ def open_dataset(
 ) -> Dataset:
     """Open a data set folder, choosing the reader from its layout (or ``format`` by name).
 
-    ``classes`` picks the class set where a format offers several (SemanticKITTI: "objects" —
-    the car / pedestrian / cyclist reduction — or "semantic-kitti-19"). ``options``: the reader's
-    own keyword options (a ROS bag's ``topic`` and ``fixed_frame``); None values are left out, and
-    a reader that takes none of them refuses them in one line.
+    ``classes`` picks the class set where a format offers several (SemanticKITTI: "objects" or
+    "semantic-kitti-19"). ``options``: the reader's own keyword options (a ROS bag's ``topic`` and
+    ``fixed_frame``); None values are left out, one the reader does not take is refused in one line.
     """
-    from dtsbench import plugins
-
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(path)
-    cls = _reader(root, format, plugins)
+    cls = _reader(root, format)
     if opts:
-        import inspect
-
-        params = inspect.signature(cls).parameters
-        unknown = [k for k in opts if k not in params]
+        unknown = [k for k in opts if k not in inspect.signature(cls).parameters]
         if unknown:
             flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
             raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
     return cls(root, classes=classes, **opts)
 
 
-def _reader(root: Path, format: str | None, plugins) -> type:
+def _reader(root: Path, format: str | None) -> type:
     """The reader class for ``root``: ``format``'s, else the first whose layout matches."""
     if not root.exists():
         raise DataError(root, "no such file or folder")
     readers = plugins.available("datasets")
     if not root.is_dir():
-        # A reader that takes a single file (a ROS bag) says so with ``accepts_files``.
         for name in ([format] if format is not None else sorted(readers)):
             cls = plugins.load("datasets", name)
             if getattr(cls, "accepts_files", False) and (format is not None or cls.detect(root)):
@@ -134,9 +126,7 @@ def _reader(root: Path, format: str | None, plugins) -> type:
     if format is not None:
         return plugins.load("datasets", format)
     looked = []
-    # Most specific layouts first; the plain folder of scans is the fallback.
-    order = sorted(readers, key=lambda n: (n == "folder", n))
-    for name in order:
+    for name in sorted(readers, key=lambda n: (n == "folder", n)):  # the plain folder of scans last
         cls = plugins.load("datasets", name)
         looked.append(f"{name} ({cls.description})")
         if cls.detect(root):

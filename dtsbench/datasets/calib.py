@@ -1,11 +1,8 @@
 """KITTI calibration files: the tracking ``calib/SSSS.txt`` and the odometry ``calib.txt``.
 
-A calibration file is lines of ``KEY VALUES...`` or ``KEY: VALUES...``. The KITTI tracking files
-name the matrices P0..P3, R_rect, Tr_velo_cam, Tr_imu_velo; copies written with the
-object-detection names (R0_rect, Tr_velo_to_cam, Tr_imu_to_velo) are accepted too. The odometry /
-SemanticKITTI ``calib.txt`` holds P0..P3 and Tr (velodyne -> camera 0).
-
-Matrices come back as 4x4 float64 homogeneous transforms (R_rect padded with a 1; P as 3x4).
+Lines of ``KEY VALUES...`` or ``KEY: VALUES...``; the object-detection spellings (R0_rect,
+Tr_velo_to_cam, Tr_imu_to_velo) are accepted beside the tracking ones. Rigid matrices come back as
+4x4 float64 transforms, P as 3x4.
 """
 from __future__ import annotations
 
@@ -34,9 +31,8 @@ _SPELLING = {alias: canon for canon, aliases in _ALIASES.items() for alias in al
 def read_calib_file(path: "str | Path") -> dict[str, np.ndarray]:
     """Every ``KEY[:] numbers`` line of a calibration file, under its canonical name, as 1-D arrays."""
     path = Path(path)
-    text = read_text(path, "calibration file")
     out: dict[str, np.ndarray] = {}
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, "calibration file").splitlines(), start=1):
         line = line.strip()
         if not line:
             continue
@@ -108,18 +104,3 @@ def read_odometry_calib(path: "str | Path") -> np.ndarray:
     if "Tr" not in v and "Tr_velo_cam" in v:
         v["Tr"] = v["Tr_velo_cam"]
     return check_rigid(homogeneous(_matrix(path, v, "Tr", (3, 4))), path, "Tr")
-
-
-def format_tracking_calib(calib: TrackingCalib, P: "list[np.ndarray] | None" = None) -> str:
-    """Calibration text in the KITTI tracking spelling (P0..P3, R_rect, Tr_velo_cam, Tr_imu_velo)."""
-    mats = list(P) if P is not None else [calib.P2] * 4
-    mats[2] = calib.P2
-
-    def row(key: str, m: np.ndarray) -> str:
-        return key + " " + " ".join(f"{x:.12e}" for x in np.asarray(m).reshape(-1))
-
-    lines = [row(f"P{i}", m) for i, m in enumerate(mats)]
-    lines.append(row("R_rect", calib.R_rect[:3, :3]))
-    lines.append(row("Tr_velo_cam", calib.Tr_velo_cam[:3, :4]))
-    lines.append(row("Tr_imu_velo", calib.Tr_imu_velo[:3, :4]))
-    return "\n".join(lines) + "\n"

@@ -1,14 +1,8 @@
 """Plain folder of scans (predict-only): ``.bin`` / ``.pcd`` / ``.ply`` files, no labels, no poses.
 
-Layout: scan files directly in the root, or in ``velodyne/`` or ``velodyne_points/data/`` below it
-(KITTI raw). ``.bin`` is KITTI's float32 x, y, z, reflectance; ``.pcd`` and ``.ply`` are read
-through open3d (positions, and an ``intensity`` attribute when present, else 0). The files form one
-sequence named after the root folder, ordered by frame number where the names are numbers (else by
-name); formats may be mixed.
-
-Decisions: labels are None (nothing to score, only to predict); every pose is the identity (no
-ego-motion known, so a temporal fuser sees a static sensor); timestamps are the position in the
-sequence * 0.1 s. Non-finite coordinates are dropped with a warning.
+The scan files lie in the root, ``velodyne/`` or ``velodyne_points/data/`` (KITTI raw) and form one
+sequence named after the root, ordered by frame number where the names are numbers (else by name).
+Every pose is the identity; timestamps are the position in the sequence * 0.1 s.
 """
 from __future__ import annotations
 

@@ -1,27 +1,15 @@
-"""Reading and writing single scan and label files, with the checks every reader shares.
+"""Reading single scan, label and text files, with the checks every reader shares.
 
-Formats:
-
-- ``.bin`` (KITTI velodyne): little-endian float32 records x, y, z, reflectance, 16 bytes a point;
-  a size that is not a multiple of 16 is refused.
-- ``.label`` (SemanticKITTI, and dtsbench's ``point_labels``): one little-endian uint32 per point
-  of the matching ``.bin``, lower 16 bits the class, upper 16 bits the instance; a count that
-  differs from the scan's is refused ("label file has X points, scan has Y").
-- ``.pcd`` / ``.ply``: through open3d's tensor I/O, positions plus an ``intensity`` attribute when
-  the file has one (0 otherwise).
-
-Non-finite coordinates (NaN or +-inf) and coordinates beyond ``MAX_COORD`` (1 km from the sensor:
-no LiDAR returns from there; a wrong byte order or a garbage file gives such values) are *dropped
-with a warning* naming the file (``warnings.warn``, category ``NonFiniteWarning``):
-``finite_points`` returns the points kept and the boolean mask of kept points, and readers apply
-the same mask to the labels so the two stay aligned. A point with a non-finite intensity only is
-kept, with intensity 0.
-
-Writes are atomic: a temporary file in the target folder, then ``os.replace``.
+``.bin``: little-endian float32 x, y, z, reflectance; ``.label``: one little-endian uint32 per point
+(lower 16 bits the class, upper 16 the instance); ``.pcd`` / ``.ply`` through open3d. Points with
+non-finite coordinates or beyond ``MAX_COORD`` are dropped with a ``NonFiniteWarning`` naming the
+file (``finite_points`` returns the mask, which readers apply to the labels too). Every fault is one
+``DataError`` naming the file.
 """
 from __future__ import annotations
 
 import os
+import stat
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
@@ -29,16 +17,13 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from dtsbench.runtime.atomic import atomic_write_with
 from dtsbench.errors import DataError
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
 LABEL_IGNORE_16 = 0xFFFF
 
-
 MAX_COORD = 1000.0
-"""Metres: a coordinate beyond this from the sensor is no return of any LiDAR (an HDL-64E reaches
-about 120 m); such points are dropped, as non-finite ones are."""
+"""Metres: a coordinate beyond this is no return of any LiDAR (wrong byte order, a garbage file)."""
 
 
 class NonFiniteWarning(UserWarning):
@@ -46,8 +31,8 @@ class NonFiniteWarning(UserWarning):
 
 
 class IgnoredInputWarning(UserWarning):
-    """Input a reader could not use and left out: ``points`` ground-truth points scored as
-    ignored, or ``files`` files skipped (``dtsbench inspect`` counts them)."""
+    """Input a reader left out: ``points`` ground-truth points scored as ignored, or ``files`` files
+    skipped (``dtsbench inspect`` counts them)."""
 
     def __init__(self, path: "str | os.PathLike[str]", message: str, *, points: int = 0, files: int = 0):
         super().__init__(f"{os.fspath(path)}: {message}")
@@ -57,7 +42,7 @@ class IgnoredInputWarning(UserWarning):
 
 
 def warn_ignored(path: "str | os.PathLike[str]", message: str, *, points: int = 0, files: int = 0) -> None:
-    """Warn (once per file: the message names it) about input left out, counted by inspect."""
+    """Warn about input left out (once per file: the message names it)."""
     warnings.warn(IgnoredInputWarning(path, message, points=points, files=files), stacklevel=3)
 
 
@@ -75,8 +60,6 @@ def _file_size(path: Path, what: str) -> int:
         st = path.stat()
     except OSError as exc:
         raise cannot_read(path, exc, what) from None
-    import stat
-
     if stat.S_ISDIR(st.st_mode):
         raise DataError(path, f"{what} is a folder, not a file")
     return st.st_size
@@ -106,9 +89,8 @@ def read_bin(path: "str | os.PathLike[str]") -> np.ndarray:
     path = Path(path)
     size = _file_size(path, "scan file")
     if size % 16:
-        raise DataError(
-            path, f"file size {size} bytes is not a multiple of 16 (4 float32 per point): not a KITTI .bin scan"
-        )
+        raise DataError(path, f"file size {size} bytes is not a multiple of 16 (4 float32 per point): "
+                              "not a KITTI .bin scan")
     return _fromfile(path, "<f4", "scan file").reshape(-1, 4)
 
 
@@ -123,21 +105,12 @@ def read_label(path: "str | os.PathLike[str]", num_points: int | None = None) ->
     return _fromfile(path, "<u4", "label file")
 
 
-def split_label(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(class ids, instance ids) of raw uint32 labels: lower and upper 16 bits."""
-    raw = np.asarray(raw, dtype=np.uint32)
-    return raw & np.uint32(0xFFFF), raw >> np.uint32(16)
-
-
 def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> tuple[np.ndarray, np.ndarray | None]:
-    """Drop points with non-finite coordinates or beyond ``MAX_COORD`` (warning naming ``path``).
-
-    Returns (points, keep) where ``keep`` is the boolean mask of kept points, or None when every
-    point was kept (the common case costs two passes and no copy).
-    """
+    """(points, keep): the points without those with non-finite coordinates or beyond ``MAX_COORD``
+    (a warning naming ``path``), and the mask of kept points or None when all were kept. A
+    non-finite intensity becomes 0."""
     if not len(points):
         return points, None
-    # the common case: every coordinate finite and near (NaN fails the comparison), intensity finite
     if float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all():
         return points, None
     xyz_ok = (np.abs(points[:, :3]) <= MAX_COORD).all(axis=1)
@@ -183,8 +156,8 @@ def read_points(path: "str | os.PathLike[str]") -> np.ndarray:
 
 @contextmanager
 def _native_output_captured() -> Iterator[list[str]]:
-    """Capture what native code writes to file descriptors 1 and 2 while inside; yields a list
-    that holds the captured text (one string) once the block has ended."""
+    """Capture what native code writes to file descriptors 1 and 2 inside; the list yielded holds
+    the text once the block has ended."""
     import sys
     import tempfile
 
@@ -217,8 +190,7 @@ def _native_output_captured() -> Iterator[list[str]]:
 
 
 MAX_POINTS = 10_000_000
-"""More points than this in one scan file is refused before it is read (an HDL-64E sweep has about
-120,000; a header that lies about its size would otherwise make open3d allocate gigabytes)."""
+"""More points than this in a .pcd / .ply header is refused before open3d allocates them."""
 
 
 def _header_lines(path: Path, end: tuple[str, ...], limit: int = 64) -> list[str]:
@@ -240,8 +212,8 @@ def _header_lines(path: Path, end: tuple[str, ...], limit: int = 64) -> list[str
 
 
 def check_point_cloud_header(path: Path) -> None:
-    """Refuse, in one line, a ``.pcd`` / ``.ply`` whose header is incomplete, inconsistent, or
-    promises more points than ``MAX_POINTS`` or than the file holds (binary data)."""
+    """Refuse a ``.pcd`` / ``.ply`` whose header is incomplete, inconsistent, or promises more points
+    than ``MAX_POINTS`` or than the file holds."""
     size = path.stat().st_size
     if path.suffix.lower() == ".pcd":
         head = {ln.split(" ", 1)[0].upper(): ln.split()[1:] for ln in _header_lines(path, ("data",))
@@ -276,16 +248,13 @@ def check_point_cloud_header(path: Path) -> None:
 
 
 def read_open3d(path: Path) -> np.ndarray:
-    """A ``.pcd`` / ``.ply`` point cloud through open3d: (N, 4) float32 with intensity (or 0).
-
-    The header is checked first (``check_point_cloud_header``): open3d trusts it."""
+    """A ``.pcd`` / ``.ply`` through open3d (header checked first): (N, 4) float32, intensity or 0."""
     if not path.is_file():
         raise DataError(path, "scan file not found")
     check_point_cloud_header(path)
     import open3d as o3d
 
-    # open3d (and its RPly) print their complaints from C++ straight to the process's stdout and
-    # stderr: captured here, so that the DataError below is the one line and carries the cause
+    # open3d prints its complaints from C++ to stdout / stderr: captured into the one-line error
     with _native_output_captured() as said:
         try:
             with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -309,18 +278,9 @@ def read_open3d(path: Path) -> np.ndarray:
     return out
 
 
-def _atomic_write(path: Path, write) -> None:
-    atomic_write_with(path, lambda tmp: write(str(tmp)))
-
-
 def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.ndarray:
-    """A ``.npy`` array of a plain number type, checked before anything is allocated.
-
-    Refused in one line: a missing or unreadable file, a file that is not ``.npy`` (an ``.npz``
-    renamed, a 0-byte file), a dtype that is not bool / integer / float (str, object, structured,
-    datetime), and a header whose shape does not match the file's size (a header claiming
-    hundreds of GiB is refused before any allocation). Never unpickles.
-    """
+    """A ``.npy`` array of bool / integer / float, its header checked against the file's size before
+    anything is allocated; never unpickles."""
     from numpy.lib import format as npformat
 
     path = Path(path)
@@ -357,68 +317,9 @@ def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.nda
     return data.reshape(shape, order=order)
 
 
-def write_bin(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
-    """Write (N, 4) points as a KITTI ``.bin`` (atomic)."""
-    pts = np.ascontiguousarray(points, dtype="<f4")
-    if pts.ndim != 2 or pts.shape[1] != 4:
-        raise ValueError(f"write_bin: points must be (N, 4), got {pts.shape}")
-    _atomic_write(Path(path), lambda tmp: pts.tofile(tmp))
-
-
-def write_label(
-    path: "str | os.PathLike[str]", classes: np.ndarray, instances: np.ndarray | None = None
-) -> None:
-    """Write a ``.label`` file: class ids (0..65535; negative -> 0xFFFF ignore) and instances."""
-    cls = np.asarray(classes, dtype=np.int64)
-    cls = np.where(cls < 0, LABEL_IGNORE_16, cls)
-    if (cls > 0xFFFF).any():
-        raise ValueError("write_label: class ids must fit in 16 bits")
-    raw = cls.astype(np.uint32)
-    if instances is not None:
-        inst = np.asarray(instances, dtype=np.int64)
-        if inst.shape != cls.shape or (inst < 0).any() or (inst > 0xFFFF).any():
-            raise ValueError("write_label: instances must be (N,) ids in 0..65535")
-        raw |= inst.astype(np.uint32) << np.uint32(16)
-    out = raw.astype("<u4")
-    _atomic_write(Path(path), lambda tmp: out.tofile(tmp))
-
-
-def write_open3d(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
-    """Write (N, 4) points as ``.pcd`` (binary) or ``.ply`` with an ``intensity`` attribute (atomic)."""
-    import open3d as o3d
-
-    path = Path(path)
-    if path.suffix.lower() not in (".pcd", ".ply"):
-        raise ValueError(f"write_open3d: {path.suffix} is neither .pcd nor .ply")
-    pts = np.ascontiguousarray(points, dtype=np.float32)
-    pcd = o3d.t.geometry.PointCloud()
-    pcd.point.positions = o3d.core.Tensor(np.ascontiguousarray(pts[:, :3]))
-    pcd.point.intensity = o3d.core.Tensor(np.ascontiguousarray(pts[:, 3:4]))
-
-    def write(tmp: str) -> None:
-        if not o3d.t.io.write_point_cloud(tmp, pcd, write_ascii=False):
-            raise OSError(f"{path}: open3d failed to write the point cloud")
-
-    _atomic_write(path, write)
-
-
-def write_points(path: "str | os.PathLike[str]", points: np.ndarray) -> None:
-    """Write a scan in the format its suffix names (.bin, .pcd, .ply)."""
-    suffix = Path(path).suffix.lower()
-    if suffix == ".bin":
-        write_bin(path, points)
-    elif suffix in (".pcd", ".ply"):
-        write_open3d(path, points)
-    else:
-        raise ValueError(f"write_points: unsupported format {suffix!r}")
-
-
 def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np.ndarray:
-    """A text file of rows of numbers (poses.txt, times.txt, oxts) as a float64 array (rows, cols).
-
-    Every non-blank line must hold the same number of fields, at least ``min_fields``; ``what``
-    names the file in the error ("oxts file not found").
-    """
+    """A text file of rows of numbers (poses.txt, times.txt, oxts) as (rows, cols) float64; every
+    non-blank line holds the same number of fields, at least ``min_fields``."""
     text = read_text(path, what)
     rows = []
     width = None
@@ -440,21 +341,14 @@ def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np
 
 
 RIGID_TOLERANCE = 1e-3
-"""How far a pose's rotation may be from orthonormal (max |R^T R - I|, |det R - 1|): KITTI files
-print rotations with 6-7 significant digits (errors ~1e-6); a scaled, sheared or zero matrix is off
-by far more."""
+"""How far a rotation may be from orthonormal (max |R^T R - I|, |det R - 1|); KITTI's are ~1e-6 off."""
 
 
 def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: str = "pose",
                 ids: "Sequence[int] | None" = None) -> np.ndarray:
-    """Refuse non-finite or non-rigid (4, 4) transforms read from ``path`` (DataError naming the first).
-
-    ``transforms`` is (F, 4, 4) or (4, 4): every entry finite, the rotation part orthonormal with
-    determinant +1 (within ``RIGID_TOLERANCE``) and the last row 0 0 0 1. ``ids`` (F,) are the
-    frame numbers of a stack read one a line (the message names "{what} {id} (line {id + 1})").
-    A NaN pose would make every fuser match nothing and score like no fusion, silently; an
-    all-zero or scaled one would break the inverses the readers take. Returns ``transforms``.
-    """
+    """``transforms`` ((F, 4, 4) or (4, 4)) if every one is finite and rigid (within ``RIGID_TOLERANCE``,
+    last row 0 0 0 1), else a DataError naming the first bad one: "{what} {id} (line {id + 1})"
+    with the frame numbers ``ids`` of a stack read one a line."""
     stack = np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4)
     finite = np.isfinite(stack).all(axis=(1, 2))
     R = np.where(finite[:, None, None], stack[:, :3, :3], 0.0)
@@ -488,7 +382,6 @@ def frame_number(path: Path) -> int:
 def list_frames(folder: Path, suffixes: "tuple[str, ...]" = (".bin",)) -> list[Path]:
     """Scan files of a folder (not hidden ones) sorted by frame number, or by name where names are not numbers."""
     try:
-        # hidden files are skipped: among them the temporaries of an atomic write in progress
         named = [p for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith(".")]
     except FileNotFoundError:
         raise DataError(folder, "folder not found") from None

@@ -1,43 +1,13 @@
 """KITTI tracking reader: scans, poses from oxts, and point labels from the 3D boxes of label_02.
 
-Layout (the root is the folder holding ``training/`` and/or ``testing/``, or one of those split
-folders itself; ``split=`` picks one, else ``training`` when present)::
-
-    training/velodyne/SSSS/FFFFFF.bin        float32 x, y, z, reflectance
-    training/label_02/SSSS.txt               17 fields a line: frame track_id type truncated
-                                             occluded alpha x1 y1 x2 y2 h w l x y z rotation_y
-    training/calib/SSSS.txt                  P0..P3, R_rect, Tr_velo_cam, Tr_imu_velo (either spelling)
-    training/oxts/SSSS.txt                   one GPS/IMU line per frame
-    training/point_labels/SSSS/FFFFFF.label  optional exact labels (dtsbench's simulator writes them)
-
-Ground truth (class set OBJECTS: background, car, pedestrian, cyclist):
-
-- From boxes: points go into the rectified camera frame (R_rect @ Tr_velo_cam); a point is inside
-  a box when, in the box frame (origin at the bottom centre, rotated by rotation_y about the camera
-  y axis, which points down), |x| <= l/2, |z| <= w/2 and -h <= y <= 0. The type -> class map is
-  data (``dtsbench/data/kitti-tracking.yaml``): Car, Pedestrian, Cyclist are scored; a point in a
-  box of any other type (Van, Truck, Tram, Person(_sitting), Misc) is IGNORE unless it also lies in
-  a scored box; DontCare lines carry only 2D regions, and points projecting into one are IGNORE
-  (switch ``dontcare_regions``). A point inside several scored boxes takes the first box's class
-  (file order). Points in no box are background. Instances: track id + 1 of the first box holding
-  the point, 0 for none.
-- From ``point_labels/SSSS/FFFFFF.label`` where that file exists (lower 16 bits the OBJECTS class,
-  0xFFFF ignore; upper 16 bits the instance = track id + 1). It replaces the boxes for that frame.
-- Either way, points outside the left colour camera's image (P2 into 1242 x 375, in front of the
-  camera) are IGNORE: KITTI labels nothing there.
-
-Decisions on missing files:
-
-- ``calib/SSSS.txt`` is required for every sequence (poses and labels need it).
-- A labelled split (named ``training``, or holding ``label_02/`` or ``point_labels/``) needs
-  ``label_02/SSSS.txt`` for each sequence, unless ``point_labels/SSSS/`` exists; a frame with
-  neither a point-label file nor a label_02 file is refused. An unlabelled split (``testing``)
-  gives labels None.
-- ``oxts/SSSS.txt`` is required in a labelled split; in an unlabelled split a missing oxts file
-  gives identity poses and a warning. The oxts file must have a line for every scan's frame number.
-- Poses: T_world_velo = T_world_imu @ inv(Tr_imu_velo) with the devkit's Mercator projection
-  (``dtsbench.datasets.oxts``), relative to the sequence's first scan. Timestamps: frame * 0.1 s.
-- Non-finite coordinates are dropped with a warning, the labels with them.
+The root holds ``training/`` and / or ``testing/`` (``split=`` picks one, else ``training``), or is a
+split folder: ``velodyne/SSSS/FFFFFF.bin``, ``label_02/SSSS.txt``, ``calib/SSSS.txt``, ``oxts/SSSS.txt``
+and, optionally, exact labels in ``point_labels/SSSS/FFFFFF.label`` (the simulator's), which replace
+the boxes for their frame. The rules (docs/datasets.md): class set OBJECTS; the type map in
+``dtsbench/data/kitti-tracking.yaml``; a point in several scored boxes takes the first one's class
+and track id + 1 as its instance; points in an unscored box or a DontCare region, and points outside
+the left camera's image, are IGNORE. A labelled split needs label_02 (or point_labels) and oxts for
+every sequence; a missing oxts file in ``testing`` gives identity poses. Timestamps: frame * 0.1 s.
 """
 from __future__ import annotations
 
@@ -93,10 +63,9 @@ def _empty_boxes() -> Boxes:
 def read_label_02(path: "str | Path") -> dict[int, Boxes]:
     """A label_02 file as frame number -> Boxes (checks every line's field count and type)."""
     path = Path(path)
-    text = read_text(path, "label file")
     types = type_map()
     frames, tracks, names, nums = [], [], [], []
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, "label file").splitlines(), start=1):
         f = line.split()
         if not f:
             continue
@@ -122,19 +91,14 @@ def read_label_02(path: "str | Path") -> dict[int, Boxes]:
     order = np.argsort(frame_arr, kind="stable")
     uniq, starts = np.unique(frame_arr[order], return_index=True)
     for fr, sel in zip(uniq, np.split(order, starts[1:])):
-        out[int(fr)] = Boxes(
-            cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
-            dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13],
-        )
+        out[int(fr)] = Boxes(cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
+                             dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13])
     return out
 
 
 def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(in_fov (N,) bool, rectified camera coordinates (M, 3) and pixels (M, 2) of the M points in it).
-
-    A point is in the field of view when it lies in front of the camera and projects with P2 into
-    the image of ``image_size`` (width, height). Computed in float32 (the points' precision),
-    column by column: a BLAS call for a 3x3 transform is slower than this on a busy machine.
+    """(in_fov (N,) bool, rectified camera coordinates (M, 3) and pixels (M, 2) of the M points in it):
+    in front of the camera and inside the P2 image of ``image_size``. float32, column by column (no BLAS).
     """
     V = calib.velo_to_rect.astype(np.float32)
     M = (calib.P2 @ calib.velo_to_rect).astype(np.float32)  # velodyne -> homogeneous pixels
@@ -157,12 +121,8 @@ def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) ->
 
 
 def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
-    """The (point, box) pairs with point inside 3D box (DontCare boxes hold nothing).
-
-    Returns (points, boxes) index arrays, sorted by point then box. A cheap test against each
-    box's bounding circle in the ground plane and its height range keeps the candidate pairs;
-    the exact test in the box frame runs on those only.
-    """
+    """(points, boxes) index arrays of the pairs with the point inside the 3D box, sorted by point then
+    box (DontCare boxes hold nothing); the exact test runs on the pairs within each box's bounding circle."""
     m, b = rect.shape[0], len(boxes)
     none = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
     if m == 0 or b == 0:
@@ -190,9 +150,8 @@ def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> tuple[np.ndarray, np.ndar
     return pi[ok], bi[ok]
 
 
-def box_labels(
-    xyz: np.ndarray, boxes: Boxes, calib: TrackingCalib, *, image_size=(1242, 375), dontcare_regions: bool = True
-) -> tuple[np.ndarray, np.ndarray]:
+def box_labels(xyz: np.ndarray, boxes: Boxes, calib: TrackingCalib, *, image_size=(1242, 375),
+               dontcare_regions: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(labels, instances) of points (N, 3) in the velodyne frame from one frame's boxes."""
     n = xyz.shape[0]
     in_fov, rect, uv = camera_fov(xyz, calib, image_size)
@@ -208,8 +167,7 @@ def box_labels(
         pi, bi = points_in_boxes(rect, boxes)
         cls = boxes.cls[bi]
         lab[pi[cls == IGNORE]] = IGNORE
-        # Pairs come sorted by point, then box: a point's first pair is its first box in file order.
-        sc = cls > 0
+        sc = cls > 0   # pairs sorted by point, then box: a point's first pair is its first box
         pts_sc, first = np.unique(pi[sc], return_index=True)
         lab[pts_sc] = cls[sc][first]
         tr = boxes.track[bi] >= 0
@@ -305,10 +263,8 @@ class KittiTrackingSequence(Sequence):
         raw_points = read_bin(path)
         points, keep = finite_points(raw_points, path)
         number = self.numbers[index]
-        scan = Scan(
-            points=points, pose=self.poses[index], timestamp=number * 0.1,
-            sequence=self.id, frame=number, source=os.fspath(path),
-        )
+        scan = Scan(points=points, pose=self.poses[index], timestamp=number * 0.1, sequence=self.id, frame=number,
+                    source=os.fspath(path))
         if not self.labelled:
             return Frame(scan, None, None, kept=keep)
         lpath = self.point_label_dir / f"{path.stem}.label"
@@ -330,10 +286,8 @@ class KittiTrackingSequence(Sequence):
             return Frame(scan, labels, instances, kept=keep)
         if not self.label_path.is_file():
             raise DataError(lpath, f"label file not found (and no {self.label_path} to derive it from)")
-        labels, instances = box_labels(
-            points[:, :3], self.boxes(number), self.calib,
-            image_size=self.image_size, dontcare_regions=self.dontcare_regions,
-        )
+        labels, instances = box_labels(points[:, :3], self.boxes(number), self.calib, image_size=self.image_size,
+                                       dontcare_regions=self.dontcare_regions)
         return Frame(scan, labels, instances, kept=keep)
 
 
@@ -342,10 +296,8 @@ class KittiTrackingDataset(Dataset):
 
     format = "kitti_tracking"
     scored_field = "camera"
-    description = (
-        "training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
-        "oxts/SSSS.txt (KITTI tracking)"
-    )
+    description = ("training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
+                   "oxts/SSSS.txt (KITTI tracking)")
 
     def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, split: str | None = None):
         super().__init__(root, classes)
@@ -356,11 +308,8 @@ class KittiTrackingDataset(Dataset):
         velo = self.split_dir / "velodyne"
         if not velo.is_dir():
             raise DataError(velo, "folder not found: this KITTI tracking folder holds no scans")
-        self.labelled = self.split != "testing" and (
-            self.split == "training"
-            or (self.split_dir / "label_02").is_dir()
-            or (self.split_dir / "point_labels").is_dir()
-        )
+        self.labelled = self.split != "testing" and (self.split == "training" or (self.split_dir / "label_02").is_dir()
+                                                     or (self.split_dir / "point_labels").is_dir())
         try:
             self._ids = sorted(p.name for p in velo.iterdir() if p.is_dir())
         except OSError as exc:

@@ -1,40 +1,11 @@
 """ROS bags as data sets (predict-only): ROS 2 (MCAP or sqlite3) and ROS 1 ``.bag``, through ``rosbags``.
 
-Layout: a bag file (``.mcap``, ``.db3``, ``.bag``), a ROS 2 bag folder (``metadata.yaml`` beside
-its storage files), or a folder holding several of these (one sequence per bag, named after the
-file without its suffix, or the bag folder's name). Needs the optional dependency group ``ros``
-(``pip install 'dtsbench[ros]'``: the pure-Python ``rosbags``; no ROS install).
-
-Per sequence one ``sensor_msgs/PointCloud2`` topic is read: ``topic`` (``--topic``), or the only
-PointCloud2 topic of the bag (several: a one-line error listing them). Each message is one scan,
-streamed message by message (the bag is never loaded whole; a bag larger than memory works):
-
-- points: fields x, y, z and ``intensity`` (else ``reflectivity``, else 0) of any datatype
-  (int8 ... float64), any offsets, any ``point_step`` / ``row_step``, either byte order, decoded
-  at once through a numpy structured dtype; converted to float32 (float32 fields are kept bit for
-  bit); points with a non-finite x, y or z (the NaN padding of organised clouds) are dropped
-  silently; a non-finite intensity becomes 0. Intensities are kept in the sensor's own scale.
-- timestamp: the header stamp (the bag's log time where the stamp is 0), in seconds since the
-  sequence's first message.
-- pose: the cloud's ``header.frame_id`` in the fixed frame (``fixed_frame``, ``--fixed-frame``;
-  default the root of that frame's tree) from ``/tf`` and ``/tf_static`` at the cloud's stamp:
-  the chain of transforms composed, each dynamic one interpolated between the samples around the
-  stamp (linear translation, slerp rotation) and held at its first / last sample outside them.
-  Without transforms for the cloud's frame every pose is the identity (the fusers then estimate
-  the motion by ICP, as for a plain folder of scans); a named fixed frame that the cloud's frame
-  does not reach is refused.
-- labels None (nothing to score); ``--save-predictions`` writes one label file per message,
-  ``<sequence>/<message index:06d>.label``, with one label per point of the message (row-major;
-  a dropped NaN point gets 0xFFFF: ``Frame.kept``).
-
-Bad input is one ``DataError`` line: a truncated or unreadable bag, a topic that is not a
-PointCloud2, a cloud without x / y / z or whose data is shorter than its header says, a
-non-finite transform.
-
-The reader's options (``topic``, ``fixed_frame``) reach it as ``open_dataset``'s ``options``, which
-an evaluation records with its settings and hands to every worker. ``write_bag`` is the
-inverse (scans -> a bag with PointCloud2 + tf), used by the tests and ``scripts/bench_rosbag.py``.
-The PointCloud2 decoder and the tf tree are in ``dtsbench.datasets.rosbag_messages``.
+A bag file, a ROS 2 bag folder (``metadata.yaml``) or a folder of bags (one sequence each, named
+after the file without its suffix or the folder). One ``sensor_msgs/PointCloud2`` topic is read
+message by message (``topic``, else the bag's only one); each message is a scan, its timestamp the
+header stamp (else the log time) since the first message, its pose the cloud's frame in the fixed
+frame (``fixed_frame``, else the root of its tf tree) from ``/tf`` and ``/tf_static``, identity
+without transforms. docs/robots.md has the rules in full. ``write_bag`` goes the other way.
 """
 from __future__ import annotations
 
@@ -48,18 +19,7 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.io import finite_points, within
-from dtsbench.datasets.rosbag_messages import (  # noqa: F401  (the decoders are importable from here too)
-    INTENSITY_FIELDS,
-    POINTFIELD_TYPES,
-    Field,
-    TfBuffer,
-    cloud_dtype,
-    decode_pointcloud2,
-    encode_pointcloud2,
-    matrix_to_quat,
-    quat_to_matrix,
-    _strip,
-)
+from dtsbench.datasets.rosbag_messages import TfBuffer, decode_pointcloud2, encode_pointcloud2, matrix_to_quat, strip_frame
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.labels import OBJECTS, ClassSet, get_class_set
 from dtsbench.scan import Scan
@@ -68,6 +28,7 @@ BAG_SUFFIXES = (".mcap", ".db3", ".bag")
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 TFMESSAGE = "tf2_msgs/msg/TFMessage"
 TF_TOPICS = ("/tf", "/tf_static")
+
 
 def _rosbags():
     try:
@@ -78,7 +39,6 @@ def _rosbags():
     return AnyReader
 
 
-# -- the reader ---------------------------------------------------------------------------------
 def is_bag(path: Path) -> bool:
     """A bag file by suffix, or a ROS 2 bag folder (metadata.yaml)."""
     if path.is_dir():
@@ -105,7 +65,7 @@ class RosbagSequence(Sequence):
     def __init__(self, seq_id: str, path: Path, topic: str | None = None, fixed_frame: str | None = None):
         self.id = seq_id
         self.path = Path(path)
-        self.fixed_frame = _strip(fixed_frame) if fixed_frame else None
+        self.fixed_frame = strip_frame(fixed_frame) if fixed_frame else None
         AnyReader = _rosbags()
         try:
             with AnyReader([self.path]) as reader:
@@ -131,9 +91,7 @@ class RosbagSequence(Sequence):
         self.topic = topic
         self.count = int(topics[topic][1])
         self._tf: TfBuffer | None = None
-        self._reader = None
-        self._it = None
-        self._next = 0
+        self._reader, self._it, self._next = None, None, 0
         self._t0: int | None = None
         self._warned = False
 
@@ -144,7 +102,6 @@ class RosbagSequence(Sequence):
     def has_labels(self) -> bool:
         return False
 
-    # the tf tree: one pass over /tf and /tf_static, on the first frame read
     def tf(self) -> TfBuffer:
         """The bag's transforms, read on the first call (before any cloud: one generator at a time)."""
         if self._tf is not None:
@@ -166,7 +123,7 @@ class RosbagSequence(Sequence):
                         tr, rot = ts.transform.translation, ts.transform.rotation
                         t = np.array([tr.x, tr.y, tr.z], np.float64)
                         q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
-                        parent, child = _strip(ts.header.frame_id), _strip(ts.child_frame_id)
+                        parent, child = strip_frame(ts.header.frame_id), strip_frame(ts.child_frame_id)
                         if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
                             raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
                                                        f"{child} is not finite (or its rotation is zero)")
@@ -182,10 +139,11 @@ class RosbagSequence(Sequence):
 
     def pose(self, frame_id: str, stamp: int) -> np.ndarray:
         tf = self.tf()
-        frame_id = _strip(frame_id)
+        frame_id = strip_frame(frame_id)
         if self.fixed_frame is not None and not tf.knows(self.fixed_frame):
+            frames = set(tf.edges) | {e.parent for e in tf.edges.values()}
             raise DataError(self.path, f"--fixed-frame {self.fixed_frame!r} is not in /tf or /tf_static"
-                                       + (f" (its frames: {', '.join(sorted(self._frames(tf)))})" if tf else
+                                       + (f" (its frames: {', '.join(sorted(frames))})" if tf else
                                           " (the bag has no transforms)"))
         if not tf.knows(frame_id):
             if self.fixed_frame is not None:
@@ -204,11 +162,6 @@ class RosbagSequence(Sequence):
             raise DataError(self.path, f"the transform {target} <- {frame_id} at {stamp} ns is not finite")
         return T
 
-    @staticmethod
-    def _frames(tf: TfBuffer) -> set[str]:
-        return set(tf.edges) | {e.parent for e in tf.edges.values()}
-
-    # message by message
     def close(self) -> None:
         if getattr(self, "_reader", None) is not None:
             with contextlib.suppress(Exception):
@@ -259,8 +212,7 @@ class RosbagSequence(Sequence):
             msg = self._reader.deserialize(raw, conn.msgtype)
         except Exception as exc:
             raise _read_error(self.path, exc, f"topic {self.topic}: cannot decode message {index}") from None
-        stamp = _stamp_ns(msg.header) or int(logtime)
-        return msg, stamp
+        return msg, _stamp_ns(msg.header) or int(logtime)
 
     def frame(self, index: int) -> Frame:
         if not 0 <= index < self.count:
@@ -274,14 +226,12 @@ class RosbagSequence(Sequence):
             if self._t0 is None and i == 0:
                 self._t0 = self._decode(0, item)[1]
         msg, stamp = self._decode(index, self._raw(index))
-        if self._t0 is None:
-            if index != 0:
-                raise AssertionError("the first stamp is read before any later message")
+        if self._t0 is None:   # index 0: a later one is reached through it (the loop above)
             self._t0 = stamp
         try:
             points, kept = decode_pointcloud2(msg.fields, msg.data, height=msg.height, width=msg.width,
                                               point_step=msg.point_step, row_step=msg.row_step,
-                                              is_bigendian=bool(msg.is_bigendian), return_kept=True)
+                                              is_bigendian=bool(msg.is_bigendian))
         except ValueError as exc:
             raise DataError(self.path, f"topic {self.topic} message {index}: {exc}") from None
         points, near = finite_points(points, f"{self.path}: topic {self.topic} message {index}")

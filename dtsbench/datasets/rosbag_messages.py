@@ -1,11 +1,9 @@
-"""The messages a ROS bag reader decodes: sensor_msgs/PointCloud2 as (N, 4) float32, and the tf tree as poses.
+"""The messages a ROS bag reader decodes: sensor_msgs/PointCloud2 as (N, 4) float32, the tf tree as poses.
 
-``decode_pointcloud2`` reads x, y, z and intensity of any PointField datatype, offsets, point
-step and byte order through one numpy structured dtype (``cloud_dtype``), no loop over points;
-``encode_pointcloud2`` is its inverse. ``TfBuffer`` holds the ``/tf`` and ``/tf_static``
-transforms and composes the chain from a frame to a fixed frame at a stamp, each dynamic
-transform interpolated (linear translation, slerp rotation). ``dtsbench.datasets.rosbag`` is the
-reader that uses them (and documents the behaviour in full); nothing here needs ``rosbags``.
+``decode_pointcloud2`` reads any PointField datatype, offset, point step and byte order through one
+numpy structured dtype (no loop over points). ``TfBuffer`` composes the chain of ``/tf`` and
+``/tf_static`` transforms from a frame to another at a stamp, each dynamic one interpolated (linear
+translation, slerp rotation) and held at its first / last sample outside them. Needs no ``rosbags``.
 """
 from __future__ import annotations
 
@@ -20,7 +18,6 @@ INTENSITY_FIELDS = ("intensity", "reflectivity")
 POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-# -- PointCloud2 -> (N, 4) float32 ---------------------------------------------------------------
 @dataclass(frozen=True)
 class Field:
     """One sensor_msgs/PointField (name, byte offset in a point, datatype 1..8, count)."""
@@ -31,14 +28,10 @@ class Field:
     count: int = 1
 
 
-def cloud_dtype(fields: Iterable[Any], point_step: int, bigendian: bool = False,
-                names: Iterable[str] = ("x", "y", "z", *INTENSITY_FIELDS)) -> np.dtype:
-    """A structured dtype of ``itemsize`` point_step holding the wanted ``names`` among ``fields``.
-
-    The first field of each name counts; other fields are skipped (whatever their datatype).
-    Raises ValueError for a wanted field of an unknown datatype or one that overruns the point.
-    """
-    wanted = set(names)
+def cloud_dtype(fields: Iterable[Any], point_step: int, bigendian: bool = False) -> np.dtype:
+    """A structured dtype of ``itemsize`` point_step holding the first x, y, z and intensity fields
+    (others are skipped); ValueError for one of an unknown datatype or that overruns the point."""
+    wanted = {"x", "y", "z", *INTENSITY_FIELDS}
     order = ">" if bigendian else "<"
     out_names, formats, offsets = [], [], []
     for f in fields:
@@ -59,16 +52,11 @@ def cloud_dtype(fields: Iterable[Any], point_step: int, bigendian: bool = False,
 
 
 def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: int, point_step: int,
-                       row_step: int, is_bigendian: bool = False, return_kept: bool = False):
-    """A PointCloud2's points as (N, 4) float32 x, y, z, intensity; non-finite x/y/z dropped.
-
-    With ``return_kept``: (points, kept) where ``kept`` is the (height * width,) bool mask of the
-    message's points that were kept (row-major), or None when every point was.
-
-    ``data`` is the message's byte buffer (bytes or a uint8 array). Vectorised: one strided view
-    of the buffer through ``cloud_dtype``, no loop over points. Raises ValueError (with what is
-    wrong) for a cloud without x, y or z, a bad point_step / row_step, or data shorter than
-    ``height * row_step``.
+                       row_step: int, is_bigendian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """(points, kept): a PointCloud2's (N, 4) float32 x, y, z, intensity (else reflectivity, else 0)
+    without the points whose x, y or z is not finite, and the (height * width,) row-major mask of
+    those kept or None when all were. ``data``: bytes or a uint8 array. Raises ValueError saying
+    what is wrong (no x, y or z; a bad point_step or row_step; data shorter than the header says).
     """
     fields = list(fields)
     height, width, point_step, row_step = int(height), int(width), int(point_step), int(row_step)
@@ -80,7 +68,7 @@ def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: 
         raise ValueError(f"height {height} and width {width} must not be negative")
     n = height * width
     if n == 0:
-        return (np.zeros((0, 4), np.float32), None) if return_kept else np.zeros((0, 4), np.float32)
+        return np.zeros((0, 4), np.float32), None
     if point_step <= 0:
         raise ValueError(f"point_step {point_step} must be positive")
     if row_step < width * point_step and height > 1:
@@ -98,19 +86,12 @@ def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: 
     for k, name in enumerate(("x", "y", "z")):
         pts[:, k] = rec[name]
     inten = next((name for name in INTENSITY_FIELDS if name in dt.names), None)
-    if inten is None:
-        pts[:, 3] = 0.0
-    else:
-        pts[:, 3] = rec[inten]
-        bad_i = ~np.isfinite(pts[:, 3])
-        if bad_i.any():
-            pts[bad_i, 3] = 0.0
+    pts[:, 3] = 0.0 if inten is None else rec[inten]
+    pts[~np.isfinite(pts[:, 3]), 3] = 0.0
     keep = np.isfinite(pts[:, :3]).all(axis=1)
     if keep.all():
-        keep = None
-    else:
-        pts = pts[keep]
-    return (pts, keep) if return_kept else pts
+        return pts, None
+    return pts[keep], keep
 
 
 def encode_pointcloud2(points: np.ndarray) -> dict[str, Any]:
@@ -121,7 +102,6 @@ def encode_pointcloud2(points: np.ndarray) -> dict[str, Any]:
                 row_step=16 * len(pts), data=pts.view(np.uint8).reshape(-1), is_dense=True)
 
 
-# -- transforms ---------------------------------------------------------------------------------
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(x, y, z, w) quaternion -> 3x3 rotation (normalised first)."""
     x, y, z, w = np.asarray(q, np.float64) / np.linalg.norm(q)
@@ -152,7 +132,7 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     return (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / np.sin(th)
 
 
-def _strip(frame: str) -> str:
+def strip_frame(frame: str) -> str:
     return str(frame).lstrip("/")
 
 
@@ -174,14 +154,9 @@ class _Edge:
         """parent <- child at ``stamp`` (4x4)."""
         k = len(self.stamps)
         j = int(np.searchsorted(self.stamps, stamp))
-        if self.static or k == 1:
-            t, q = self.t[-1], self.q[-1]
-        elif j < k and self.stamps[j] == stamp:
-            t, q = self.t[j], self.q[j]
-        elif j == 0:
-            t, q = self.t[0], self.q[0]
-        elif j == k:
-            t, q = self.t[-1], self.q[-1]
+        if self.static or j in (0, k) or self.stamps[j] == stamp:   # a sample, or held at an end
+            i = k - 1 if self.static or j == k else j
+            t, q = self.t[i], self.q[i]
         else:
             s0, s1 = self.stamps[j - 1], self.stamps[j]
             a = float(stamp - s0) / float(s1 - s0)
@@ -200,7 +175,7 @@ class TfBuffer:
         self.edges: dict[str, _Edge] = {}
 
     def add(self, parent: str, child: str, stamp: int, t, q, static: bool) -> None:
-        parent, child = _strip(parent), _strip(child)
+        parent, child = strip_frame(parent), strip_frame(child)
         e = self.edges.get(child)
         if e is None or (static and not e.static):
             e = self.edges[child] = _Edge(parent, static)
@@ -223,12 +198,12 @@ class TfBuffer:
         return bool(self.edges)
 
     def knows(self, frame: str) -> bool:
-        frame = _strip(frame)
+        frame = strip_frame(frame)
         return frame in self.edges or any(e.parent == frame for e in self.edges.values())
 
     def chain(self, frame: str) -> list[str]:
         """``frame``, its parent, ..., the root of its tree."""
-        out = [_strip(frame)]
+        out = [strip_frame(frame)]
         while out[-1] in self.edges:
             p = self.edges[out[-1]].parent
             if p in out:  # a loop: stop (tf forbids them; do not hang on a bad bag)

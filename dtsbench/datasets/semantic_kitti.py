@@ -1,32 +1,11 @@
 """SemanticKITTI reader: ``sequences/NN/{velodyne,labels}``, ``poses.txt``, ``calib.txt``, ``times.txt``.
 
-Layout (the root may be the folder holding ``sequences/``, the ``sequences/`` folder itself, or one
-sequence folder ``NN/``)::
-
-    sequences/00/velodyne/000000.bin   float32 x, y, z, reflectance
-    sequences/00/labels/000000.label   uint32: lower 16 bits raw class id, upper 16 instance id
-    sequences/00/poses.txt             one row-major 3x4 camera-0 pose per frame
-    sequences/00/calib.txt             P0..P3 and Tr (velodyne -> camera 0)
-    sequences/00/times.txt             one timestamp (s) per frame (optional)
-
-Decisions:
-
-- Classes: ``classes="objects"`` (default) is the paper's car / pedestrian / cyclist task
-  (person -> pedestrian, bicyclist and motorcyclist -> cyclist, every other class background,
-  ``dtsbench/data/semantic-kitti-objects.yaml``); ``classes="semantic-kitti-19"`` is the official
-  19-class task numbered 0..18 (learning id - 1). Raw ids go through the official learning map
-  (``dtsbench/data/semantic-kitti.yaml``), so moving classes count as their static class; learning
-  id 0 ("unlabeled", "outlier", "other-structure", "other-object") and raw ids the map does not know
-  are IGNORE.
-- A frame without a ``.label`` file has labels None (test splits, the unlabelled frames of a
-  partly labelled folder); a ``.label`` whose point count differs from the scan is refused.
-- Poses: velodyne poses inv(Tr) @ P_i @ Tr, then relative to the sequence's first scan (its pose
-  is the identity). Without ``poses.txt`` every pose is the identity (a warning says so); with
-  ``poses.txt`` but without ``calib.txt`` the sequence is refused (the poses cannot be brought into
-  the velodyne frame).
-- Timestamps from ``times.txt`` relative to the first scan, else frame number * 0.1 s.
-- Non-finite coordinates are dropped with a warning and the labels are dropped with them
-  (``dtsbench.datasets.io.finite_points``).
+The root is the folder holding ``sequences/``, that folder, or one sequence folder. Raw label ids go
+through the official learning map (``dtsbench/data/semantic-kitti.yaml``) to ``classes="objects"``
+(default; ``semantic-kitti-objects.yaml``) or ``"semantic-kitti-19"`` (learning id - 1); ids the map
+does not know are IGNORE. A frame without a ``.label`` has labels None. Poses: inv(Tr) @ P_i @ Tr
+relative to the first scan (identity, with a warning, without ``poses.txt``); timestamps from
+``times.txt`` relative to the first scan, else frame * 0.1 s.
 """
 from __future__ import annotations
 
@@ -39,16 +18,14 @@ import numpy as np
 
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.calib import read_odometry_calib
-from dtsbench.datasets.io import cannot_read, check_rigid, finite_points, warn_ignored, frame_number, list_frames, read_bin, read_label, read_matrix_lines
+from dtsbench.datasets.io import (cannot_read, check_rigid, finite_points, frame_number, list_frames, read_bin, read_label,
+                                  read_matrix_lines, warn_ignored)
 from dtsbench.datasets.oxts import relative_to_first
 from dtsbench.errors import DataError
 from dtsbench.labels import IGNORE, OBJECTS, SEMANTIC_KITTI_19, ClassSet, get_class_set, load_yaml
 from dtsbench.scan import Scan
 
 CLASS_SETS = ("objects", "semantic-kitti-19")
-
-
-"""The official 19-class SemanticKITTI task, ids 0..18 (car, bicycle, ..., traffic-sign)."""
 
 
 @lru_cache(maxsize=None)
@@ -84,10 +61,8 @@ def label_lut(classes: str) -> np.ndarray:
 
 
 def _has_scans(folder: Path) -> bool:
-    """Whether a folder holds .bin files directly (SemanticKITTI's velodyne/, not KITTI tracking's).
-
-    A velodyne/ folder that exists but cannot be listed is refused naming it (not "no known
-    data set layout")."""
+    """Whether a folder holds .bin files directly (SemanticKITTI's velodyne/, not KITTI tracking's);
+    one that cannot be listed is refused naming it."""
     try:
         return folder.is_dir() and any(p.suffix == ".bin" for p in folder.iterdir())
     except PermissionError as exc:
@@ -173,14 +148,9 @@ class SemanticKittiSequence(Sequence):
         path = self.scans[index]
         raw_points = read_bin(path)
         points, keep = finite_points(raw_points, path)
-        scan = Scan(
-            points=points,
-            pose=self.poses[index] if self.poses is not None else np.eye(4),
-            timestamp=float(self.times[index]),
-            sequence=self.id,
-            frame=self.numbers[index],
-            source=os.fspath(path),
-        )
+        scan = Scan(points=points, pose=self.poses[index] if self.poses is not None else np.eye(4),
+                    timestamp=float(self.times[index]), sequence=self.id, frame=self.numbers[index],
+                    source=os.fspath(path))
         lpath = self.label_path(index)
         if not lpath.is_file():
             if lpath.exists() or lpath.is_symlink():
@@ -213,9 +183,7 @@ class SemanticKittiDataset(Dataset):
         super().__init__(root, classes)
         self._class_name = classes or "objects"
         if self._class_name not in CLASS_SETS:
-            raise DataError(
-                self.root, f"SemanticKITTI offers the class sets {', '.join(CLASS_SETS)}, not {classes!r}"
-            )
+            raise DataError(self.root, f"SemanticKITTI offers the class sets {', '.join(CLASS_SETS)}, not {classes!r}")
         base, folders = _sequence_root(self.root)
         if not folders:
             raise DataError(self.root, "no SemanticKITTI sequence folders (sequences/NN/velodyne/)")

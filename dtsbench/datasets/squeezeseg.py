@@ -1,20 +1,9 @@
 """SqueezeSeg range-image set reader: one ``.npy`` per scan, 64 x 512 x 6 float32.
 
-Layout: ``*.npy`` files directly in the root, or in ``lidar_2d/`` below it (the set's own
-layout), named ``<drive>_<frame>.npy`` such as ``2011_09_26_0001_0000000010.npy`` (drive
-``2011_09_26_0001``, frame 10). Channels: x, y, z, intensity, range, label.
-
-Decisions:
-
-- A scan is the image's valid pixels (range > 0), in row-major pixel order; its points are the
-  pixels' x, y, z, intensity. Pixels with non-finite coordinates are dropped with a warning.
-- Labels: the label channel through ``dtsbench/data/squeezeseg.yaml``: 0 ("unknown" in that set,
-  the background class the paper trains on) -> background, 1 car, 2 pedestrian, 3 cyclist; any
-  other value is refused. No instances.
-- A sequence is one drive, its frames ordered by frame number.
-- The set carries no poses: every pose is the identity (so temporal fusion across its frames has
-  no ego-motion to work with), and timestamps are frame number * 0.1 s.
-- An array that is not (H, W, 6) is refused naming the file.
+``*.npy`` files in the root or ``lidar_2d/``, named ``<drive>_<frame>.npy``; a drive is a sequence.
+Channels x, y, z, intensity, range, label; a scan is the pixels with range > 0 in row-major order.
+Labels through ``dtsbench/data/squeezeseg.yaml`` (0 background, 1 car, 2 pedestrian, 3 cyclist; any
+other value is refused); no instances, no poses (identity), timestamps frame * 0.1 s.
 """
 from __future__ import annotations
 
@@ -128,19 +117,3 @@ class SqueezeSegDataset(Dataset):
         if seq_id not in self._drives:
             raise DataError(self.root, f"no drive {seq_id!r}; drives: {', '.join(self._drives)}")
         return SqueezeSegSequence(seq_id, self._drives[seq_id])
-
-
-def write_npy_scan(path: "str | os.PathLike[str]", image: np.ndarray) -> None:
-    """Write a (H, W, 6) float32 range image as a SqueezeSeg ``.npy`` (atomic)."""
-    from dtsbench.datasets.io import _atomic_write
-
-    arr = np.ascontiguousarray(image, dtype=np.float32)
-    if arr.ndim != 3 or arr.shape[2] != 6:
-        raise ValueError(f"write_npy_scan: expected (H, W, 6), got {arr.shape}")
-
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.save(fh, arr)
-
-    _atomic_write(Path(path), write)
-
