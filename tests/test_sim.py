@@ -16,6 +16,7 @@ from dtsbench.sim.mesh import Material, merge, quad, rot_z
 from dtsbench.sim.scene import CAR, SENSOR_HEIGHT
 from dtsbench.sim.sensor import Lidar, hdl64e_elevations
 from dtsbench.sim.writer import SequenceSimulator, sequence_seed, simulate
+from readers_fixtures import poses_from_oxts
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +179,7 @@ def test_pose_round_trip_through_oxts_reference():
     poses = np.asarray(poses)
     rec = K.oxts_records(poses, heading=0.7)
     text = K.oxts_text(rec)
-    back = K.poses_from_oxts(np.array([[float(v) for v in ln.split()] for ln in text.splitlines()]))
+    back = poses_from_oxts(np.array([[float(v) for v in ln.split()] for ln in text.splitlines()]))
     want = np.linalg.inv(poses[0]) @ poses
     # Not exact: KITTI's Tr_imu_velo is orthonormal only to ~1e-7 (7 printed digits).
     assert np.abs(back[:, :3, 3] - want[:, :3, 3]).max() < 1e-4

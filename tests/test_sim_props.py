@@ -6,7 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dtsbench.sim import kitti_format as K
-from dtsbench.sim.mesh import Material, apply, box, ellipsoid, merge, rot_x, rot_y, rot_z, segment_cylinder
+from dtsbench.sim.mesh import Material, apply, box, ellipsoid, merge, rot_x, rot_z, segment_cylinder
+from readers_fixtures import poses_from_oxts, rot_y
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 small = st.floats(-0.2, 0.2, allow_nan=False)
@@ -26,7 +27,7 @@ def test_poses_survive_oxts_text(poses, heading):
     text = K.oxts_text(K.oxts_records(Ts, heading=heading))
     rows = np.array([[float(v) for v in ln.split()] for ln in text.splitlines()])
     assert rows.shape == (len(Ts), 30)
-    back = K.poses_from_oxts(rows)
+    back = poses_from_oxts(rows)
     want = np.linalg.inv(Ts[0]) @ Ts
     # KITTI's Tr_imu_velo is orthonormal only to ~1e-7, which bounds the agreement.
     dist = np.linalg.norm(Ts[:, :3, 3] - Ts[0, :3, 3], axis=1).max()

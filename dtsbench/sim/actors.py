@@ -1,25 +1,14 @@
-"""Shapes of the road users: a car (body, cabin, roof, 4 wheels), a pedestrian (legs, torso, arms,
-head; legs and arms swing with the gait) and a cyclist (a bicycle of tubes and two tyres, a rider
-whose legs follow the pedals).
+"""Shapes of the road users: a car, a pedestrian (legs and arms swing with the gait) and a cyclist
+(a rider whose legs follow the pedals).
 
-Every builder returns parts in the object's local frame: origin at the bottom centre of its
-3D box, x forward (length), y left (width), z up (height); the parts stay inside the box
-``l x w x h``, which is what the label_02 file records.
+Every builder returns parts in the object's local frame (origin at the bottom centre of its 3D box,
+x forward, y left, z up), inside the box ``l x w x h`` that label_02 records.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from dtsbench.sim.mesh import (
-    Material,
-    Part,
-    box,
-    ellipsoid,
-    segment_cylinder,
-    tapered_box,
-    torus,
-    wheel,
-)
+from dtsbench.sim.mesh import Material, Part, box, ellipsoid, segment_cylinder, tapered_box, torus, wheel
 
 TYRE = Material(0.05, 0.25)
 GLASS = Material(0.07, 0.45)
@@ -66,18 +55,14 @@ def car_parts(h: float, w: float, l: float, paint: float, style: float) -> list[
     r = float(np.clip(0.17 * h + 0.06, 0.29, 0.36))   # wheel radius
     clearance = 0.18
     belt = 0.55 * h + 0.05 * style * h                 # top of the lower body
-    parts = [
-        tapered_box(l, w, l - 0.12, w - 0.06, clearance, belt, body_mat),
-    ]
     cab_len = (0.5 + 0.15 * style) * l
     cab_top = cab_len * (0.62 + 0.1 * style)
     cab_x = -0.06 * l + 0.04 * style * l
     roof_h = 0.04
-    parts.append(
-        tapered_box(cab_len, w - 0.08, cab_top, w - 0.26, belt, h - roof_h, GLASS,
-                    x_top_shift=-0.05 * l, x0=cab_x)
-    )
-    parts.append(box((cab_top, w - 0.26, roof_h), (cab_x - 0.05 * l, 0.0, h - roof_h / 2), body_mat))
+    parts = [tapered_box(l, w, l - 0.12, w - 0.06, clearance, belt, body_mat),
+             tapered_box(cab_len, w - 0.08, cab_top, w - 0.26, belt, h - roof_h, GLASS, x_top_shift=-0.05 * l,
+                         x0=cab_x),
+             box((cab_top, w - 0.26, roof_h), (cab_x - 0.05 * l, 0.0, h - roof_h / 2), body_mat)]
     axle = 0.5 * l - 0.2 * l
     for sx in (-1.0, 1.0):
         for sy in (-1.0, 1.0):
@@ -98,8 +83,7 @@ def pedestrian_body(h: float, w: float, l: float, cloth_top: float) -> list[Part
 def pedestrian_limbs(h: float, w: float, l: float, phase: float, stride: float,
                      cloth_top: float, cloth_legs: float) -> list[Part]:
     """Legs and arms, swinging in opposition with the gait phase."""
-    top = Material(cloth_top)
-    legs = Material(cloth_legs)
+    top, legs = Material(cloth_top), Material(cloth_legs)
     hip_z, shoulder_z, hw = 0.52 * h, 0.81 * h, 0.28 * w
     swing = 0.42 * stride * np.sin(phase)
     leg_len = hip_z - 0.02
@@ -135,12 +119,8 @@ def _cyclist_frame(h: float, w: float, l: float):
 def cyclist_rigid(h: float, w: float, l: float, cloth: float, frame_albedo: float) -> list[Part]:
     """Bicycle (two tyres, tubes, handlebar) and the rider's torso, head and arms."""
     s, b, rw, P = _cyclist_frame(h, w, l)
-    frame = Material(frame_albedo, 0.2)
-    rider = Material(cloth)
-    parts: list[Part] = [
-        torus(rw - 0.02, 0.025, P["rear"], TYRE, segments=16, tube=4),
-        torus(rw - 0.02, 0.025, P["front"], TYRE, segments=16, tube=4),
-    ]
+    frame, rider = Material(frame_albedo, 0.2), Material(cloth)
+    parts = [torus(rw - 0.02, 0.025, P[k], TYRE, segments=16, tube=4) for k in ("rear", "front")]
     for a, c in (("rear", "bb"), ("bb", "seat"), ("seat", "head_tube"), ("bb", "head_tube"), ("rear", "seat"),
                  ("head_tube", "front"), ("head_tube", "bar")):
         parts.append(segment_cylinder(P[a], P[c], 0.022, frame, segments=5))

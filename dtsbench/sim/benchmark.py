@@ -1,12 +1,8 @@
-"""The embedded benchmark: named, versioned sets of simulated sequences, generated on first use
-into the user's cache folder and reused after.
+"""The embedded benchmark: named sets of simulated sequences (a fixed seed per split, so a name
+fixes the bytes), generated on first use into ``<cache>/<name>/<split>/`` as a KITTI tracking root.
 
-A benchmark has a fixed seed per split, so its bytes are fixed by its name and the simulator's
-code for that name; a name, once published, never changes what it generates (a better simulator
-gets a new name). The cache folder is ``$DTSBENCH_CACHE`` if set, else
-``$XDG_CACHE_HOME/dtsbench``, else ``~/.cache/dtsbench``; a split lives in
-``<cache>/<name>/<split>/`` as a KITTI tracking root, complete once its marker file
-``.complete`` exists (written last). An incomplete folder (an interrupted run) is regenerated.
+The cache is ``$DTSBENCH_CACHE``, else ``$XDG_CACHE_HOME/dtsbench``, else ``~/.cache/dtsbench``; a
+split is complete once its marker ``.complete`` (written last) matches its spec, else regenerated.
 """
 from __future__ import annotations
 
@@ -54,32 +50,15 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {spec.name: spec for spec in (
         "train 12 x 100 scans, test 4 x 100 scans, val 8 x 50 scans (streets of its own), "
         "test2 4 x 100 scans (a second test set on new streets).",
         **TRAIN_TEST_V2,
-        # val: streets of its own seed, for choosing and calibrating checkpoints (the tail of
-        # the train split shares the training streets). Eight short sequences rather than two
-        # long ones, for more streets: how often each class occurs varies from street to street,
-        # and the IoU-optimal decision thresholds follow it (docs/training.md, "A validation
-        # split of its own").
-        val=(20240303, 8, 50),
-        # test2: laid out like test, on streets of another seed: a second, unused estimate for
-        # judging a checkpoint picked with the help of test.
-        test2=(20240404, 4, 100),
+        val=(20240303, 8, 50),      # streets of their own, for choosing checkpoints (docs/training.md)
+        test2=(20240404, 4, 100),   # a second test set on new streets
     ),
-    # Not the default: the same streets, traffic and seeds as sim-v2, seen by a sensor with a
-    # rolling shutter (the scan skewed by the ego's motion, moving objects seen when the beam
-    # passes them) and per-laser range offsets and intensity gains; for robustness checks of
-    # what was trained on sim-v2.
     _benchmark(
         "sim-v3", 3,
         "sim-v2's streets and seeds with a rolling-shutter sensor and per-laser range offsets "
         "and intensity gains; train 12 x 100 scans, test 4 x 100 scans.",
         **TRAIN_TEST_V2,
     ),
-    # Made to look like KITTI's real scans: KITTI's own HDL-64E as measured from its scans
-    # (per-laser elevations and origin heights, reflectance distribution), the rolling shutter
-    # and laser constants of sim-v3, and background clutter of car and person size (vans,
-    # trucks, trailers, utility boxes, hydrants, posts, shrubs, low walls); seeds of its own.
-    # Hits are recomputed in float64 and points put on a 0.1 mm grid, so that the bytes do not
-    # depend on the CPU's vector code path.
     _benchmark(
         "sim-v4", 4,
         "KITTI's measured HDL-64E (laser elevations and heights, reflectance), rolling shutter, "
@@ -127,13 +106,10 @@ def is_complete(root: Path, spec: BenchmarkSpec, split: str) -> bool:
 
 
 def benchmark_path(name: str = DEFAULT_BENCHMARK, split: str = "test", progress: bool = True) -> Path:
-    """The KITTI-tracking root of a benchmark split, generated into the cache on first use.
-
-    ``progress`` shows a progress bar on a terminal while generating. Safe against concurrent
-    callers (a file lock) and interrupted runs (generated in a temporary folder, renamed when done).
-    """
+    """The KITTI-tracking root of a benchmark split, generated into the cache on first use (with a
+    progress bar if ``progress``); safe against concurrent callers (a file lock) and interrupted runs."""
     spec = get_benchmark(name)
-    _split(spec, split)  # an unknown split is refused here, before any generation
+    _split(spec, split)  # an unknown split is refused before any generation
     base = cache_dir() / spec.name
     root = base / split
     if is_complete(root, spec, split):
@@ -158,11 +134,10 @@ def generate(spec: BenchmarkSpec, split: str, root: Path, progress: bool = True)
     for stale in root.parent.glob(f".{root.name}.partial-*"):   # left by interrupted runs
         shutil.rmtree(stale, ignore_errors=True)
     tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
-    show = bool(progress)  # a bar on a terminal, plain lines elsewhere (dtsbench.runtime.progress): a log shows it is alive
-    if show:
+    if progress:
         print(f"dtsbench: generating benchmark {spec.name} split {split} into {root} (once)", file=sys.stderr)
     try:
-        simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=show,
+        simulate(tmp, sequences=sp.sequences, frames=sp.frames, seed=sp.seed, progress=bool(progress),
                  sim_version=spec.sim_version)
         marker = {"name": spec.name, "split": split, "spec": asdict(sp), "sim_version": spec.sim_version}
         (tmp / MARKER).write_text(json.dumps(marker, sort_keys=True) + "\n")

@@ -1,18 +1,10 @@
 """The real HDL-64E of KITTI, measured from its own scans: laser elevations, heights, reflectance.
 
-A KITTI ``.bin`` holds the 64 lasers one after another, each sweeping its azimuth from straight
-ahead once around, so a point's laser (its *ring*) is found from the order alone: a new ring
-starts where the azimuth turns from negative to non-negative (``rings``). Within a ring every
-return lies on the laser's cone, z = d tan(e) + h (d the horizontal distance), whatever it hits:
-a least-squares line per ring gives the laser's elevation e and the height h of its origin
-(``fit_lasers``). The tables below are the medians over the 15 real scans in ``../shared/data``
-(10 SemanticKITTI 00, 5 KITTI raw 2011_09_26; ``python scripts/measure_hdl64e.py`` recomputes
-and prints them): the upper block's origins sit about 8 cm above the lower block's, which is why
-no row of a real range image is empty where a simulated sensor with one origin leaves exact gaps.
-
-``REFLECTANCE_QUANTILES`` maps the simulator's intensity distribution onto KITTI's (quantile
-matching, measured on the same scans and on sim-v2's train split): KITTI's reflectance has a
-mass of near-zero returns and a peak near 0.3 that the shading model does not produce.
+A KITTI ``.bin`` holds the 64 lasers one after another, so a point's laser (its *ring*) follows from
+the order (``rings``); a ring's returns lie on its cone z = d tan(e) + h, which a least-squares fit
+gives (``fit_lasers``). The tables are medians over the 15 real scans in ``../shared/data``
+(``python scripts/measure_hdl64e.py`` recomputes them); ``REFLECTANCE_QUANTILES`` matches the
+simulator's intensity quantiles to KITTI's (on the same scans and sim-v2's train split).
 """
 from __future__ import annotations
 
@@ -49,8 +41,7 @@ the other (``reflectance``)."""
 
 def reflectance(intensity: np.ndarray) -> np.ndarray:
     """The simulator's intensity mapped onto KITTI's reflectance distribution (monotone)."""
-    src, dst = REFLECTANCE_QUANTILES
-    # equal source quantiles at the bottom map to the lowest real value; keep np.interp monotone
+    src, dst = REFLECTANCE_QUANTILES   # equal source quantiles at the bottom: keep np.interp monotone
     return np.interp(intensity, np.maximum.accumulate(np.asarray(src)), np.asarray(dst))
 
 
@@ -63,10 +54,8 @@ def rings(points: np.ndarray) -> np.ndarray:
 
 
 def fit_lasers(points: np.ndarray, min_distance: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
-    """Per ring: elevation (deg) and origin height (m) from z = d tan(e) + h, least squares.
-
-    Vectorised over rings with per-ring sums; rings with fewer than 10 points get NaN.
-    """
+    """Per ring: elevation (deg) and origin height (m) from z = d tan(e) + h, least squares (NaN for
+    rings with fewer than 10 points)."""
     ring = rings(points)
     d = np.hypot(points[:, 0], points[:, 1]).astype(np.float64)
     z = points[:, 2].astype(np.float64)

@@ -1,17 +1,16 @@
 """KITTI tracking text formats as the simulator writes them: calib, oxts and label_02 lines.
 
-The calibration is KITTI's own (tracking training sequence 0000: P0..P3, R_rect, Tr_velo_cam,
-Tr_imu_velo), written in the tracking spelling. Poses go out as oxts records chosen so that the
-devkit's conversion (Mercator projection with the scale of the first frame's latitude, rotation
-Rz(yaw) Ry(pitch) Rx(roll), then T_world_velo = T_world_imu @ inv(Tr_imu_velo), relative to the
-first scan) gives back the simulator's Velodyne poses.
+The calibration is KITTI's own (tracking training sequence 0000), in the tracking spelling; poses go
+out as oxts records whose devkit conversion (``dtsbench.datasets.oxts``) gives back the Velodyne poses.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from dtsbench.datasets.oxts import EARTH_RADIUS
+from dtsbench.sim.mesh import apply, rot_z
+
 IMAGE_WIDTH, IMAGE_HEIGHT = 1242, 375
-EARTH_RADIUS = 6378137.0
 
 # KITTI tracking calibration of training sequence 0000 (row-major).
 P_MATRICES = {
@@ -64,8 +63,6 @@ def calib_text() -> str:
 
 def camera_fov(points_velo: np.ndarray) -> np.ndarray:
     """(N,) bool: which Velodyne-frame points fall inside the left colour camera's image (P2)."""
-    from dtsbench.sim.mesh import apply
-
     cam = apply(velo_to_cam_rect(), points_velo[:, :3])
     uvw = apply(p2(), cam)
     z = uvw[:, 2]
@@ -75,7 +72,6 @@ def camera_fov(points_velo: np.ndarray) -> np.ndarray:
     return (cam[:, 2] > 0) & (z > 0) & (u >= 0) & (u < IMAGE_WIDTH) & (v >= 0) & (v < IMAGE_HEIGHT)
 
 
-# ---------------------------------------------------------------- poses <-> oxts
 def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
     """(roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll)."""
     pitch = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
@@ -84,34 +80,19 @@ def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def _rot_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
-def _fmt14(x: float) -> float:
-    return float(f"{x:.14f}")
-
-
 def oxts_records(velo_poses: np.ndarray, heading: float = 0.0) -> np.ndarray:
-    """(F, 30) oxts values whose devkit poses are ``velo_poses`` (F, 4, 4), relative to frame 0.
-
-    The world frame of ``velo_poses`` is placed at ORIGIN_LAT/LON/ALT, its x axis turned
-    ``heading`` radians from east. Velocities, accelerations and angular rates are finite
-    differences of the same poses (the devkit does not use them for poses).
-    """
+    """(F, 30) oxts values whose devkit poses are ``velo_poses`` (F, 4, 4), relative to frame 0: the
+    world frame placed at ORIGIN_LAT/LON/ALT, its x axis ``heading`` radians from east; velocities,
+    accelerations and angular rates are finite differences of the same poses."""
     poses = np.asarray(velo_poses, float)
     F = len(poses)
     imu = poses @ imu_to_velo()                      # T_world_imu = T_world_velo @ Tr_imu_velo
-    lat0 = _fmt14(ORIGIN_LAT)
+    lat0 = float(f"{ORIGIN_LAT:.14f}")   # as the file prints it
     scale = np.cos(np.deg2rad(lat0))
     mx0 = scale * np.deg2rad(ORIGIN_LON) * EARTH_RADIUS
     my0 = scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat0) / 2))
     A = np.eye(4)
-    A[:3, :3] = _rot_zyx(0.0, 0.0, heading)
+    A[:3, :3] = rot_z(heading)
     A[:3, 3] = np.array([mx0, my0, ORIGIN_ALT]) - A[:3, :3] @ imu[0, :3, 3]
     merc = A @ imu                                    # IMU poses in Mercator metres
     out = np.zeros((F, 30))
@@ -159,25 +140,6 @@ def oxts_text(records: np.ndarray) -> str:
     return "\n".join(lines) + "\n"
 
 
-def poses_from_oxts(records: np.ndarray) -> np.ndarray:
-    """The devkit's conversion (a reference for tests): (F, 30) oxts -> (F, 4, 4) Velodyne poses
-    relative to the first scan."""
-    rec = np.asarray(records, float)
-    scale = np.cos(np.deg2rad(rec[0, 0]))
-    out = []
-    for r in rec:
-        lat, lon, alt, roll, pitch, yaw = r[:6]
-        T = np.eye(4)
-        T[0, 3] = scale * np.deg2rad(lon) * EARTH_RADIUS
-        T[1, 3] = scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat) / 2))
-        T[2, 3] = alt
-        T[:3, :3] = _rot_zyx(roll, pitch, yaw)
-        out.append(T @ np.linalg.inv(imu_to_velo()))
-    out = np.asarray(out)
-    return np.linalg.inv(out[0]) @ out
-
-
-# ---------------------------------------------------------------- label_02
 def box_to_camera(bottom_world: np.ndarray, yaw_world: float, T_velo_world: np.ndarray):
     """Bottom centre (3,) and rotation_y of a box in rectified camera coordinates."""
     M = velo_to_cam_rect() @ T_velo_world

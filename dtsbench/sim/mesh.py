@@ -1,9 +1,8 @@
 """Triangle-mesh primitives in numpy (boxes, tapered boxes, cylinders, ellipsoids, tori) and their merging.
 
-A ``Part`` is one piece of an object with one material: vertices (V, 3) float64 in the owner's
-local frame, triangles (T, 3) int64. Objects are lists of parts; a frame's scene is every part,
-posed, merged into one triangle soup whose per-triangle attributes (class, instance, material)
-let the sensor label each ray hit exactly.
+A ``Part`` is one piece of an object with one material: vertices (V, 3) float64 in the owner's frame,
+triangles (T, 3) int64. A frame's parts, posed, merge into one ``TriangleSoup`` whose per-triangle
+class, instance and material let the sensor label each ray hit exactly.
 """
 from __future__ import annotations
 
@@ -37,11 +36,6 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rot_y(pitch: float) -> np.ndarray:
-    c, s = np.cos(pitch), np.sin(pitch)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 def rot_x(roll: float) -> np.ndarray:
     c, s = np.cos(roll), np.sin(roll)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -49,17 +43,10 @@ def rot_x(roll: float) -> np.ndarray:
 
 # Faces of a hexahedron whose corners are numbered bottom 0-3, top 4-7 (counter-clockwise seen
 # from above, starting at -x -y): outward-facing triangles.
-_HEX_TRIS = np.array(
-    [
-        [0, 2, 1], [0, 3, 2],  # bottom
-        [4, 5, 6], [4, 6, 7],  # top
-        [0, 1, 5], [0, 5, 4],  # -y side
-        [1, 2, 6], [1, 6, 5],  # +x side
-        [2, 3, 7], [2, 7, 6],  # +y side
-        [3, 0, 4], [3, 4, 7],  # -x side
-    ],
-    dtype=np.int64,
-)
+_HEX_TRIS = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7],     # bottom, top
+                      [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],     # -y, +x sides
+                      [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]],    # +y, -x sides
+                     dtype=np.int64)
 
 
 def hexahedron(bottom: np.ndarray, top: np.ndarray, material: Material) -> Part:
@@ -78,10 +65,8 @@ def box(size, center, material: Material) -> Part:
     return hexahedron(bottom, top, material)
 
 
-def tapered_box(
-    bottom_len: float, bottom_wid: float, top_len: float, top_wid: float,
-    z0: float, z1: float, material: Material, x_top_shift: float = 0.0, x0: float = 0.0,
-) -> Part:
+def tapered_box(bottom_len: float, bottom_wid: float, top_len: float, top_wid: float, z0: float, z1: float,
+                material: Material, x_top_shift: float = 0.0, x0: float = 0.0) -> Part:
     """A box whose top face is smaller (a car's cabin, a hood): bottom centred at x0, top at
     x0 + x_top_shift, spanning z0..z1."""
     def rect(length, width, cx, z):
@@ -135,10 +120,8 @@ def segment_cylinder(p0, p1, radius: float, material: Material, segments: int = 
 
 def wheel(radius: float, width: float, center, material: Material, segments: int = 14) -> Part:
     """A disc wheel: a cylinder whose axis is the y axis, centred at ``center``."""
-    c = cylinder(radius, width, material, segments)
-    # z axis -> y axis, centred on its width.
-    rot = rot_x(-np.pi / 2)
-    return c.transformed(rot, np.asarray(center, float) - np.array([0.0, width / 2, 0.0]))
+    c = cylinder(radius, width, material, segments)   # z axis -> y axis, centred on its width
+    return c.transformed(rot_x(-np.pi / 2), np.asarray(center, float) - np.array([0.0, width / 2, 0.0]))
 
 
 def ellipsoid(radii, center, material: Material, rings: int = 6, segments: int = 10) -> Part:
@@ -219,11 +202,5 @@ def merge(groups: list[tuple[list[Part], int, int]]) -> TriangleSoup:
     per_part_inst = np.array([i for ps, _, i in groups for _ in ps], dtype=np.int64)
     albedo = np.array([p.material.albedo for p in parts], dtype=np.float64)
     dropout = np.array([p.material.dropout for p in parts], dtype=np.float64)
-    return TriangleSoup(
-        np.concatenate([p.vertices for p in parts]).astype(np.float32),
-        tris.astype(np.uint32),
-        np.repeat(per_part_class, n_tri),
-        np.repeat(per_part_inst, n_tri),
-        np.repeat(albedo, n_tri),
-        np.repeat(dropout, n_tri),
-    )
+    return TriangleSoup(np.concatenate([p.vertices for p in parts]).astype(np.float32), tris.astype(np.uint32),
+                        *(np.repeat(a, n_tri) for a in (per_part_class, per_part_inst, albedo, dropout)))

@@ -1,10 +1,6 @@
-"""A scene: a procedural street with its road users, and the ego vehicle's exact path through it.
-
-The street (``street.py``) and its road users (``traffic.py``) are drawn from one seeded
-generator. The ego vehicle drives a right-hand lane at 8-14 m/s with a gentle speed variation
-and a slight weave, so its path curves mildly; its pose at any time is exact.
-``Scene.frame(t)`` returns the merged triangle soup of everything within sensor range at time t
-and the actors' boxes; the sensor (``sensor.py``) casts the rays.
+"""A scene: a procedural street with its road users (one seeded generator), and the ego vehicle's
+exact path through it (a right-hand lane at 8-14 m/s, a gentle speed variation and a slight weave).
+``Scene.frame(t)`` is the merged triangle soup within sensor range at time t, and the actors' boxes.
 """
 from __future__ import annotations
 
@@ -14,9 +10,7 @@ import numpy as np
 
 from dtsbench.sim.mesh import Part, TriangleSoup, merge, rot_z
 from dtsbench.sim.street import Street
-from dtsbench.sim.traffic import CAR, CYCLIST, KITTI_TYPES, PEDESTRIAN, Actor, Traffic
-
-__all__ = ["Scene", "FrameGeometry", "Actor", "CAR", "PEDESTRIAN", "CYCLIST", "KITTI_TYPES", "SENSOR_HEIGHT", "CULL_RANGE"]
+from dtsbench.sim.traffic import CAR, KITTI_TYPES, Actor, Traffic  # noqa: F401 (CAR, KITTI_TYPES: importable here)
 
 SENSOR_HEIGHT = 1.73          # KITTI's Velodyne above the road (m)
 CULL_RANGE = 130.0            # geometry beyond this distance from the sensor is left out
@@ -55,6 +49,7 @@ class Scene:
         self.ego_ay = float(r.uniform(0.05, 0.3))
         self.ego_wy = 2 * np.pi / float(r.uniform(7.0, 16.0))
         self.ego_py = float(r.uniform(0, 2 * np.pi))
+
     def ego_xy(self, t: float) -> tuple[float, float, float]:
         """(x, y, yaw) of the ego vehicle's reference point (below the sensor) at time t."""
         v0, dv, wv, pv = self.ego_speed, self.ego_dv, self.ego_wv, self.ego_pv
@@ -63,6 +58,7 @@ class Scene:
         dx = v0 + dv * np.sin(wv * t + pv)
         dy = self.ego_ay * self.ego_wy * np.cos(self.ego_wy * t + self.ego_py)
         return float(x), float(y), float(np.arctan2(dy, dx))
+
     def sensor_pose(self, t: float) -> np.ndarray:
         """4x4 Velodyne-to-world pose at time t (exact)."""
         x, y, yaw = self.ego_xy(t)
@@ -70,6 +66,7 @@ class Scene:
         T[:3, :3] = rot_z(yaw)
         T[:3, 3] = (x, y, SENSOR_HEIGHT)
         return T
+
     def ego_poses(self, ts: np.ndarray) -> np.ndarray:
         """(len(ts), 4, 4) Velodyne-to-world poses at times ts (``sensor_pose`` for many times)."""
         t = np.asarray(ts, float)
@@ -82,18 +79,15 @@ class Scene:
         T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
         T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = x, y, SENSOR_HEIGHT
         return T
+
     def frame(self, t: float, time_of=None) -> FrameGeometry:
         """The merged geometry within ``CULL_RANGE`` of the sensor at time t, and the actors' boxes.
-
-        ``time_of`` (rolling shutter): a function of an actor's world position at t giving the
-        time at which the sensor sees it; the actor is posed (and boxed) at that time instead."""
+        ``time_of`` (rolling shutter): an actor's world position at t -> the time the sensor sees
+        it, at which the actor is posed (and boxed) instead."""
         sx, sy, _ = self.ego_xy(t)
-        groups: list[tuple[list[Part], int, int]] = []
-        for xc, soup in self.static_chunks:
-            if abs(xc - sx) < CULL_RANGE + 15.0:
-                groups.append(soup)  # type: ignore[arg-type]
+        groups = [soup for xc, soup in self.static_chunks if abs(xc - sx) < CULL_RANGE + 15.0]
         boxes, classes, times = {}, {}, {}
-        actor_groups = []
+        actor_groups: list[tuple[list[Part], int, int]] = []
         for a in self.actors:
             pos, yaw, _ = a.state(t)
             if np.hypot(pos[0] - sx, pos[1] - sy) > CULL_RANGE:
@@ -116,11 +110,7 @@ class Scene:
 
 def _concat_soups(soups: list[TriangleSoup]) -> TriangleSoup:
     offsets = np.cumsum([0] + [len(s.vertices) for s in soups[:-1]])
-    return TriangleSoup(
-        np.concatenate([s.vertices for s in soups]),
-        np.concatenate([s.triangles + np.uint32(o) for s, o in zip(soups, offsets)]),
-        np.concatenate([s.tri_class for s in soups]),
-        np.concatenate([s.tri_instance for s in soups]),
-        np.concatenate([s.tri_albedo for s in soups]),
-        np.concatenate([s.tri_dropout for s in soups]),
-    )
+    return TriangleSoup(np.concatenate([s.vertices for s in soups]),
+                        np.concatenate([s.triangles + np.uint32(o) for s, o in zip(soups, offsets)]),
+                        *(np.concatenate([getattr(s, k) for s in soups])
+                          for k in ("tri_class", "tri_instance", "tri_albedo", "tri_dropout")))

@@ -1,16 +1,8 @@
 """A Velodyne HDL-64E model: 64 beams, one revolution per scan, cast through open3d's Embree scene.
 
-Beam elevations follow the real sensor's two laser blocks: the upper block's 32 lasers spread
-evenly from +2.0 to -8.33 degrees (about 1/3 degree apart), the lower block's 32 from -8.83 to
--24.8 degrees (about 1/2 degree apart). Each laser has a small fixed azimuth offset, as the real
-lasers do. 2,000 azimuth steps per revolution (0.18 degrees, the sensor at 10 Hz); the whole
-revolution is cast from the pose at the scan's time stamp (no rolling-shutter skew).
-
-Per return: Gaussian range noise (2 cm); a return is kept with a probability that falls with
-the returned energy (albedo, incidence angle, 1/r^2: dark, distant and grazing hits are lost),
-with the material's own drop-out probability (glass, tyres, foliage) and a soft cut-off near
-80 m (KITTI's files hold nothing beyond 80 m; the hard limit is 120 m); intensity in [0, 1]
-from the material's albedo and the incidence angle's cosine, with a little noise.
+The sensor model (beams, noise, drop-outs, intensity) is described in docs/simulator.md. A return
+is kept with a probability that falls with the returned energy (albedo, incidence, 1/r^2), times
+the material's and the sensor's drop-out and a soft cut-off near 80 m.
 """
 from __future__ import annotations
 
@@ -18,16 +10,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dtsbench.sim.hdl64e import ELEVATIONS_DEG, HEIGHTS_M, reflectance
 from dtsbench.sim.mesh import TriangleSoup, apply
 
 IGNORE_LABEL = 0xFFFF
 
 
 def hdl64e_elevations() -> np.ndarray:
-    """(64,) beam elevations in degrees, top to bottom."""
-    upper = np.linspace(2.0, -8.33, 32)
-    lower = np.linspace(-8.83, -24.8, 32)
-    return np.concatenate([upper, lower])
+    """(64,) beam elevations in degrees, top to bottom: the two laser blocks, evenly spread."""
+    return np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
 
 
 @dataclass(frozen=True)
@@ -39,37 +30,24 @@ class SensorModel:
     base_dropout: float = 0.02
     detect_energy: float = 0.015  # returned energy at which a hit is kept with probability 1 - 1/e
     soft_range: float = 78.0      # where the range cut-off halves the detection probability
-    # Off in sim-v2, on from sim-v3: each column fired at its own time as the head spins (the
-    # caller gives the column poses), and per-laser range offsets (m, standard deviation) and
-    # intensity gains (relative spread), fixed per sensor like its calibration.
-    rolling_shutter: bool = False
-    laser_range_bias: float = 0.0
-    laser_gain_spread: float = 0.0
+    rolling_shutter: bool = False   # each column fired at its own time (the caller gives the column poses)
+    laser_range_bias: float = 0.0   # per-laser range offsets (m, standard deviation), fixed per sensor
+    laser_gain_spread: float = 0.0  # per-laser intensity gains (relative spread)
     seed_offsets: int = 7       # seed of the fixed per-laser azimuth offsets
-    # From sim-v4 on: the real KITTI sensor as measured from its scans (``dtsbench.sim.hdl64e``):
-    # per-laser elevations and origin heights (so the range image's rows are filled as a real
-    # one's are, not with exact gaps), intensity mapped onto KITTI's reflectance distribution,
-    # and with exact_hits the distance and normal of every hit recomputed in float64 from the
-    # triangle Embree reports (Moller-Trumbore), so that Embree's last bits, which differ between
-    # its AVX2 and AVX-512 code paths, do not reach the files.
+    # KITTI's lasers as measured (``dtsbench.sim.hdl64e``), its reflectance scale, and every hit recomputed
+    # in float64 (``exact_hits``: Embree's AVX2 / AVX-512 last bits do not reach the files)
     measured_lasers: bool = False
     kitti_reflectance: bool = False
     exact_hits: bool = False
 
     def elevations(self) -> np.ndarray:
         """(64,) beam elevations in degrees, top to bottom."""
-        if self.measured_lasers:
-            from dtsbench.sim.hdl64e import ELEVATIONS_DEG
-
-            return np.asarray(ELEVATIONS_DEG, np.float64)
-        return hdl64e_elevations()
+        return np.asarray(ELEVATIONS_DEG, np.float64) if self.measured_lasers else hdl64e_elevations()
 
     def origins(self) -> np.ndarray:
         """(64, 3) origin of each laser in the sensor frame (all zero unless measured_lasers)."""
         o = np.zeros((64, 3))
         if self.measured_lasers:
-            from dtsbench.sim.hdl64e import HEIGHTS_M
-
             o[:, 2] = HEIGHTS_M
         return o
 
@@ -110,12 +88,9 @@ def rigid_inverse(pose: np.ndarray) -> np.ndarray:
 
 def exact_hits(verts: np.ndarray, triangles: np.ndarray, prim: np.ndarray, origins: np.ndarray,
                dirs: np.ndarray, t_hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (float64, inf where Embree found nothing) and unit normals of the hits,
-    recomputed from the hit triangles' float32 vertices with Moller-Trumbore in float64.
-
-    Only IEEE-exact float64 arithmetic (no fused or reordered sums), so the result depends on
-    which triangle was hit, not on the CPU's vector width.
-    """
+    """Distances (float64, inf where Embree found nothing) and unit normals of the hits, recomputed
+    from the hit triangles' float32 vertices with Moller-Trumbore in IEEE-exact float64 (no fused or
+    reordered sums): they depend on which triangle was hit, not on the CPU's vector width."""
     n_rays = len(t_hit)
     t = np.full(n_rays, np.inf)
     normals = np.zeros((n_rays, 3))
@@ -143,9 +118,8 @@ def exact_hits(verts: np.ndarray, triangles: np.ndarray, prim: np.ndarray, origi
 
 @dataclass(frozen=True, eq=False)
 class Sweep:
-    """One simulated scan in the sensor frame: points (N, 4) float32, and per point the class id
-    (OBJECTS) and instance id (track id + 1, 0 none); ``raw_instances`` holds the instance of
-    every ray hit before drop-outs (for the occlusion level of the labels)."""
+    """One scan in the sensor frame: points (N, 4) float32, per point the class (OBJECTS) and instance
+    (track id + 1, 0 none); ``raw_instances``: every ray hit's before drop-outs (for occlusion levels)."""
 
     points: np.ndarray
     classes: np.ndarray
@@ -159,8 +133,7 @@ class Lidar:
     def __init__(self, model: SensorModel | None = None):
         self.model = model or SensorModel()
         self._dirs = self.model.directions().astype(np.float64)
-        # (64 * azimuth_steps, 3) ray origins, beam-major like the directions
-        self._origins = np.repeat(self.model.origins(), self.model.azimuth_steps, axis=0)
+        self._origins = np.repeat(self.model.origins(), self.model.azimuth_steps, axis=0)   # beam-major
         self._rays = None   # the open3d tensor of the rays, made on first use
 
     def scan(self, soup: TriangleSoup, pose: np.ndarray, rng: np.random.Generator,
@@ -210,9 +183,6 @@ class Lidar:
         d = cast_dirs[idx]
         cos_inc = np.abs(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])
         albedo = soup.tri_albedo[tri]
-        # Detection: returned energy ~ albedo * (0.3 + 0.7 cos(incidence)) / r^2 against a soft
-        # threshold, times the material's and the sensor's own drop-out, and a soft cut-off near
-        # 80 m (KITTI's files hold no return beyond 80 m).
         energy = albedo * (0.3 + 0.7 * cos_inc) * (20.0 / np.maximum(r, 1.0)) ** 2
         p_keep = (1.0 - np.exp(-energy / m.detect_energy)) * (1.0 - soup.tri_dropout[tri]) * (1.0 - m.base_dropout)
         p_keep /= 1.0 + np.exp((r - m.soft_range) / 4.0)
@@ -229,16 +199,12 @@ class Lidar:
             inten = inten * gain[beam]
         inten = np.clip(inten, 0.0, 1.0)
         if m.kitti_reflectance:
-            from dtsbench.sim.hdl64e import reflectance
-
-            # KITTI stores reflectance in steps of 0.01
-            inten = np.round(reflectance(inten), 2)
+            inten = np.round(reflectance(inten), 2)   # KITTI's steps of 0.01
         pts = np.empty((len(idx), 4), np.float32)
         xyz = self._dirs[idx] * r[:, None]
         if m.measured_lasers:
             xyz += self._origins[idx]
-        # exact_hits: on a 0.1 mm grid, so that last-bit differences upstream (vector math
-        # libraries) cannot reach the file's float32 values but with a vanishing probability
+        # exact_hits: on a 0.1 mm grid, so that last-bit differences upstream do not reach the file
         pts[:, :3] = np.round(xyz, 4) if m.exact_hits else xyz
         pts[:, 3] = inten
         return Sweep(pts, soup.tri_class[tri], soup.tri_instance[tri], raw_inst)

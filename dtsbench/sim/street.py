@@ -1,9 +1,8 @@
-"""The static street: its layout (lanes, parking, sidewalks, side streets, crossings) and its
-background geometry (road, markings, kerbs and sidewalks, facades, gardens, trees, poles, signs,
-bins, bollards, benches, parked bicycles), all drawn from one seeded generator.
+"""The static street, drawn from one seeded generator: its layout (lanes, parking, sidewalks, side
+streets, crossings) and its background geometry (docs/simulator.md lists what stands there).
 
-The street runs along the world x axis (y left, z up, the road surface at z = 0); right-hand
-traffic, so the +x lanes are at y < 0. Side streets join at right angles, on one side or both.
+The street runs along the world x axis (y left, z up, the road at z = 0); right-hand traffic, so the
++x lanes are at y < 0. Side streets join at right angles, on one side or both.
 """
 from __future__ import annotations
 
@@ -26,9 +25,8 @@ SIGN = Material(0.9)
 
 @dataclass(frozen=True)
 class StreetLayout:
-    """Where things are across and along the street (metres). ``crossings``: x of the zebra
-    crossings; ``junctions``: side streets as (x centre, half width of their road, width of
-    their sidewalks, side: -1 right, 1 left, 0 both)."""
+    """Where things are across and along the street (m). ``crossings``: x of the zebra crossings;
+    ``junctions``: side streets as (x centre, road half width, sidewalk width, side: -1, 1 or 0 both)."""
 
     lane_width: float
     lanes_per_side: int
@@ -66,7 +64,6 @@ class Street:
         bike = float(r.choice([0.0, 1.5], p=[0.5, 0.5]))
         parking = tuple(float(r.choice([0.0, 2.2], p=[0.25, 0.75])) for _ in range(2))
         sidewalk = tuple(float(r.uniform(2.5, 5.5)) for _ in range(2))
-        # Side streets: (x centre, half width of their road, sidewalk width, sides (-1, 1 or 0 both)).
         junctions = []
         x = x_min + float(r.uniform(20, 120))
         while x < x_max - 30:
@@ -82,10 +79,8 @@ class Street:
 
     def in_junction(self, x: float, side: int, margin: float = 0.0) -> bool:
         """Whether x lies in the mouth of a side street on that side (widened by ``margin``)."""
-        for jx, jw, jsw, jside in self.layout.junctions:
-            if jside in (0, side) and abs(x - jx) < jw + jsw + margin:
-                return True
-        return False
+        return any(jside in (0, side) and abs(x - jx) < jw + jsw + margin
+                   for jx, jw, jsw, jside in self.layout.junctions)
 
     def build(self) -> list[tuple[float, TriangleSoup]]:
         """The background geometry, merged into chunks of 20 m along x (chunk centre, soup)."""
@@ -96,14 +91,12 @@ class Street:
         def add(p: Part) -> None:
             parts.append((float(p.vertices[:, 0].mean()), p))
 
-        # Ground and road surface, cut along x into 20 m tiles.
         edges = np.arange(x0, x1 + 20.0, 20.0)
         ry, ly = L.road_edge(-1), L.road_edge(1)
         for a, b in zip(edges[:-1], edges[1:]):
             add(quad([[a, -200, -0.02], [b, -200, -0.02], [b, 200, -0.02], [a, 200, -0.02]], GROUND))
             add(quad([[a, -ry, 0.0], [b, -ry, 0.0], [b, ly, 0.0], [a, ly, 0.0]], ROAD))
-        # Lane markings: dashed lines between lanes, a solid centre line, zebra crossings.
-        for side in (-1, 1):
+        for side in (-1, 1):   # markings: dashed lines between lanes, a solid centre line, zebra crossings
             for k in range(1, L.lanes_per_side):
                 y = side * k * L.lane_width
                 for xs in np.arange(x0, x1, 9.0):
@@ -113,7 +106,6 @@ class Street:
         for xc in L.crossings:
             for ys in np.arange(-ry + 0.3, ly - 0.3, 1.0):
                 add(quad([[xc - 2, ys, 0.004], [xc + 2, ys, 0.004], [xc + 2, ys + 0.5, 0.004], [xc - 2, ys + 0.5, 0.004]], MARKING))
-        # Sidewalks (their road-facing side is the kerb), cut where a side street joins.
         for side in (-1, 1):
             edge = L.road_edge(side)
             sw = L.sidewalk[0 if side < 0 else 1]
@@ -133,7 +125,6 @@ class Street:
                 self._clutter(add, side, edge, sw)
         for j in L.junctions:
             self._side_street(add, j)
-        # Chunk by x.
         xs = np.array([c for c, _ in parts])
         chunk = np.floor((xs - x0) / 20.0).astype(int)
         plist = [p for _, p in parts]
@@ -144,16 +135,14 @@ class Street:
         return chunks
 
     def _building(self, add, x0: float, x1: float, y_front: float, side: int) -> None:
-        """One building between x0 and x1, its front at ``y_front`` (on ``side`` of the street),
-        with shop windows, balconies or pilasters now and then."""
+        """A building between x0 and x1, its front at ``y_front``, turned by a degree or so, with shop
+        windows, balconies or pilasters now and then."""
         r = self.rng
         length = x1 - x0
         height = float(r.uniform(6, 22))
         mat = Material(float(r.uniform(0.3, 0.75)))
         depth = 12.0
-
         mid = (x0 + x1) / 2
-        # Not quite parallel to the street: turned by up to a degree or two about its front.
         turn = rot_z(float(r.normal(0.0, 0.012)))
         pivot = np.array([mid, y_front, 0.0])
 
@@ -161,16 +150,13 @@ class Street:
             add(box(size, centre, m).transformed(turn, pivot - turn @ pivot))
 
         put((length - 0.3, depth, height), (mid, side * (abs(y_front) + depth / 2), height / 2), mat)
-        if r.random() < 0.4:
-            # Shop windows on the ground floor.
+        if r.random() < 0.4:   # shop windows
             put((length - 0.3, 0.1, 2.8), (mid, side * (abs(y_front) - 0.05), 1.4), A.GLASS)
-        if r.random() < 0.3 and height > 8:
-            # Balconies along the upper floors.
+        if r.random() < 0.3 and height > 8:   # balconies
             for z in np.arange(4.0, height - 2.0, 3.0):
                 for bx in np.arange(x0 + 2.0, x1 - 2.0, float(r.uniform(4, 7))):
                     put((2.2, 1.0, 1.0), (bx + 1.1, side * (abs(y_front) - 0.5), z + 0.5), mat)
-        elif r.random() < 0.4:
-            # Pilasters: shallow vertical ribs along the front.
+        elif r.random() < 0.4:   # pilasters
             for bx in np.arange(x0 + 1.0, x1 - 0.5, float(r.uniform(3, 6))):
                 put((0.5, 0.35, height), (bx, side * (abs(y_front) - 0.17), height / 2), mat)
     def _facades(self, add, side: int, front: float) -> None:
@@ -179,7 +165,6 @@ class Street:
         x = L.x_min
         while x < L.x_max:
             length = float(r.uniform(8, 35))
-            # Stop the block at a side street's mouth.
             for jx, jw, jsw, js in L.junctions:
                 if js in (0, side) and x < jx - jw - jsw < x + length:
                     length = jx - jw - jsw - x
@@ -193,9 +178,7 @@ class Street:
                 x += length
                 continue
             kind = r.random()
-            if kind < 0.15:
-                # A front garden or a yard: a hedge or a fence along the sidewalk, trees and a
-                # house set far back.
+            if kind < 0.15:   # a front garden: a hedge or a fence, trees, the house set far back
                 hedge_h = float(r.uniform(0.8, 1.8))
                 if r.random() < 0.6:
                     add(box((length, 0.8, hedge_h), (x + length / 2, side * (front + 0.5), hedge_h / 2), FOLIAGE))
@@ -228,7 +211,6 @@ class Street:
             for sx in (-1, 1):
                 xc = jx + sx * (jw + jsw / 2)
                 add(box((jsw, abs(yb - ya), L.kerb_height + 0.05), (xc, (ya + yb) / 2, (L.kerb_height - 0.05) / 2), SIDEWALK))
-                # Buildings along the side street, fronts facing it.
                 y = edge + sw
                 while y < far:
                     length = float(r.uniform(10, 30))
@@ -236,8 +218,7 @@ class Street:
                     self._side_building(add, jx, sx, front, side, y, min(y + length, far))
                     y += length
     def _side_building(self, add, jx, sx, front, side, y0, y1) -> None:
-        """A building along a side street: its front faces the side street at |x - jx| = front,
-        spanning |y| from y0 to y1."""
+        """A building facing a side street at |x - jx| = front, spanning |y| from y0 to y1."""
         r = self.rng
         height = float(r.uniform(6, 20))
         depth = 12.0
@@ -246,9 +227,8 @@ class Street:
         yc = side * (y0 + y1) / 2
         add(box((depth, y1 - y0 - 0.3, height), (xc, yc, height / 2), mat))
     def _clutter(self, add, side: int, edge: float, sw: float) -> None:
-        """Background things of car and person size that real streets hold and KITTI does not
-        label as car, pedestrian or cyclist: vans, trucks and trailers parked beyond the
-        sidewalk, utility boxes, hydrants, posts with a sign, low walls, people-sized bushes."""
+        """Background of car and person size that KITTI does not label as car, pedestrian or cyclist:
+        vans, trucks, trailers, utility boxes, hydrants, posts with a sign, shrubs, low walls."""
         r = self.rng
         L = self.layout
         kz = L.kerb_height
@@ -296,8 +276,7 @@ class Street:
         L = self.layout
         y_kerb = side * (edge + 0.6)
         kz = L.kerb_height
-        # Trees in a row near the kerb: a trunk and a crown of two or three blobs.
-        if r.random() < 0.75:
+        if r.random() < 0.75:   # a row of trees: a trunk and a crown of two or three blobs
             spacing = float(r.uniform(8, 16))
             for x in np.arange(L.x_min + r.uniform(0, spacing), L.x_max, spacing):
                 if r.random() < 0.15 or self.in_junction(x, side, 2.0):
@@ -310,7 +289,6 @@ class Street:
                     sc = float(r.uniform(0.6, 0.9))
                     add(ellipsoid((rx * sc, rx * sc * r.uniform(0.8, 1.2), rz * sc),
                                   (x + off[0], y_kerb + side * 0.2 + off[1], kz + trunk_h + 0.7 * rz + off[2]), FOLIAGE))
-        # Street lights and signs.
         for x in np.arange(L.x_min + r.uniform(0, 30), L.x_max, float(r.uniform(22, 38))):
             if self.in_junction(x, side):
                 continue
@@ -322,8 +300,6 @@ class Street:
                 continue
             add(cylinder(0.04, 2.4, POLE, segments=6).transformed(np.eye(3), np.array([x, side * (edge + 0.4), kz])))
             add(box((0.03, 0.6, 0.6), (x, side * (edge + 0.4), kz + 2.2), SIGN))
-        # Bins, bollards, benches, bushes, parked bicycles: small things a network may take for
-        # a person or a cyclist.
         for x in r.uniform(L.x_min, L.x_max, size=int((L.x_max - L.x_min) / 12)):
             if self.in_junction(x, side):
                 continue
@@ -335,12 +311,10 @@ class Street:
                 add(cylinder(0.3, 1.05, Material(float(r.uniform(0.15, 0.6))), segments=10).transformed(np.eye(3), np.array([x, y, kz])))
             elif k < 0.7:
                 add(box((1.8, 0.5, 0.45), (x, y, kz + 0.225), Material(0.35)))
-            elif k < 0.8:
-                # A parked bicycle (no rider: background), along the kerb.
+            elif k < 0.8:   # a parked bicycle (no rider: background)
                 yaw = float(r.choice([0.0, np.pi]))
                 for part in A.cyclist_rigid(1.75, 0.6, 1.77, 0.3, float(r.uniform(0.2, 0.7)))[:10]:
                     add(part.transformed(rot_z(yaw), np.array([x, side * (edge + 0.5), kz])))
-            else:
-                # A bush.
+            else:   # a bush
                 rr = float(r.uniform(0.4, 0.9))
                 add(ellipsoid((rr, rr, rr * 0.8), (x, side * (edge + sw - rr), kz + rr * 0.7), FOLIAGE))

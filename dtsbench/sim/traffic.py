@@ -1,8 +1,6 @@
-"""The road users of a street and their paths: parked cars (on the street and its side streets),
-cars in every lane (one speed per lane, so they never collide; the ego's lane at the ego's mean
-speed, never near it), cars driving up to a junction and waiting, pedestrians walking, standing
-or in pairs on the sidewalks and crossing at the zebra crossings, cyclists at the road edge or
-in the bike lanes.
+"""The road users of a street and their paths: parked cars, cars in every lane (one speed per lane,
+so they never collide; the ego's lane at the ego's mean speed, never near it), cars waiting at
+junctions, pedestrians on the sidewalks and at the crossings, cyclists at the road edge.
 """
 from __future__ import annotations
 
@@ -20,11 +18,8 @@ KITTI_TYPES = {CAR: "Car", PEDESTRIAN: "Pedestrian", CYCLIST: "Cyclist"}
 
 @dataclass
 class Actor:
-    """A road user: class, KITTI track id, box (h, w, l), and a piecewise-linear path.
-
-    The path is a list of waypoints (t, x, y, z) with constant velocity between them (held at
-    the ends); ``heading`` fixes the yaw when the actor stands still.
-    """
+    """A road user: class, KITTI track id, box (h, w, l), and a path of waypoints (t, x, y, z) with
+    constant velocity between them (held at the ends); ``heading``: the yaw when standing still."""
 
     class_id: int
     track_id: int
@@ -47,8 +42,7 @@ class Actor:
             if dt > 0 and np.hypot(*d) > 1e-9:
                 yaw = float(np.arctan2(d[1], d[0]))
                 speed = float(np.hypot(*d) / dt)
-        elif len(ts) > 1:
-            # Held at an end: keep the heading of the nearest moving segment.
+        elif len(ts) > 1:   # held at an end: the heading of the nearest segment
             seg = (0, 1) if t < ts[0] else (len(ts) - 2, len(ts) - 1)
             d = wp[seg[1], 1:3] - wp[seg[0], 1:3]
             if np.hypot(*d) > 1e-9:
@@ -126,8 +120,7 @@ class Traffic:
                     pos = [0.0, x, y + float(r.normal(0, 0.12)), 0.0]
                     self._new_actor(CAR, dims, [pos], heading, self._car_style())
                 x += dims[2] / 2 + float(r.uniform(0.6, 3.0))
-        # Cars parked along the side streets, and cars driving up to the junction or away.
-        T = self.duration
+        T = self.duration   # cars parked along the side streets, and cars driving up to the junction
         for jx, jw, jsw, jside in L.junctions:
             for side in ((-1, 1) if jside == 0 else (jside,)):
                 edge = L.road_edge(side) + L.sidewalk[0 if side < 0 else 1]
@@ -138,8 +131,7 @@ class Traffic:
                         pos = [0.0, jx + (jw - 1.1) * float(r.choice([-1, 1])), side * (yy + dims[2] / 2), 0.0]
                         self._new_actor(CAR, dims, [pos], side * np.pi / 2 + float(r.normal(0, 0.03)), self._car_style())
                     yy += dims[2] + float(r.uniform(0.8, 4.0))
-                if r.random() < 0.6:
-                    # Approaching: drives towards the main street and waits at the stop line.
+                if r.random() < 0.6:   # drives towards the main street and waits at the stop line
                     dims = A.sample_car_dims(r)
                     stop = side * (L.road_edge(side) + 1.0 + dims[2] / 2)
                     speed = float(r.uniform(5, 10))
@@ -158,9 +150,7 @@ class Traffic:
             dims = A.sample_car_dims(r)
             x += dims[2] / 2
             if avoid is None or not avoid(x):
-                x_start = x
-                x_end = x + direction * speed * T
-                wp = [[0.0, x_start, y, 0.0], [T, x_end, y, 0.0]]
+                wp = [[0.0, x, y, 0.0], [T, x + direction * speed * T, y, 0.0]]
                 self._new_actor(CAR, dims, wp, 0.0 if direction > 0 else np.pi, self._car_style())
             x += dims[2] / 2 + gap_min + float(r.exponential(25.0))
     def _place_traffic(self) -> None:
@@ -170,8 +160,7 @@ class Traffic:
             direction = 1 if side < 0 else -1
             for k in range(L.lanes_per_side):
                 y = L.lane_y(side, k)
-                if abs(y - self.ego_lane_y) < 1e-6:
-                    # The ego's own lane: same mean speed as the ego, never within 12 m of it.
+                if abs(y - self.ego_lane_y) < 1e-6:   # the ego's lane: its mean speed, never within 12 m
                     margin = 12.0 + 2 * self.ego_dv / self.ego_wv
                     self._lane_cars(y, 1, self.ego_speed, 8.0, avoid=lambda x: -margin - 5 < x < margin)
                 else:
@@ -200,7 +189,6 @@ class Traffic:
                     if standing:
                         heading = float(r.uniform(-np.pi, np.pi))
                     self._new_actor(PEDESTRIAN, A.sample_pedestrian_dims(r), wp, heading, self._ped_style())
-        # People crossing the road at the zebra crossings.
         for xc in L.crossings:
             for _ in range(int(r.poisson(1.5))):
                 ry, ly = L.road_edge(-1) + 0.4, L.road_edge(1) + 0.4
@@ -209,8 +197,7 @@ class Traffic:
                 speed = float(r.uniform(1.0, 1.6))
                 t0 = float(r.uniform(-5.0, T))
                 t1 = t0 + abs(y1 - y0) / speed
-                x = xc + float(r.uniform(-1.5, 1.5))
-                # Step down from the kerb onto the road and up again on the far side.
+                x = xc + float(r.uniform(-1.5, 1.5))   # down from the kerb onto the road, up on the far side
                 ys = np.linspace(y0, y1, 12)
                 ts = np.linspace(t0, t1, 12)
                 zs = np.where((ys > -L.road_edge(-1)) & (ys < L.road_edge(1)), 0.0, kz)

@@ -1,15 +1,9 @@
 """Simulate sequences and write them in the KITTI tracking layout, with exact per-point labels.
 
-One sequence, ``SSSS``, under ``root/training/``:
-  velodyne/SSSS/FFFFFF.bin       float32 x y z intensity per point (sensor frame)
-  point_labels/SSSS/FFFFFF.label uint32 per point: class id (OBJECTS; 0xFFFF outside the camera
-                                 image, as KITTI scores only there) | instance id << 16
-                                 (instance = KITTI track id + 1, 0 = none)
-  label_02/SSSS.txt              KITTI boxes of the objects with points inside the camera image
-  calib/SSSS.txt                 KITTI's tracking calibration (sequence 0000's values)
-  oxts/SSSS.txt                  poses as oxts records (see kitti_format.oxts_records)
-Every file is written to a temporary name in its folder, then renamed: an interrupted run never
-leaves half a file. The same seed gives the same bytes.
+Sequence ``SSSS`` goes under ``root/training/``: ``velodyne/SSSS/FFFFFF.bin`` (sensor frame),
+``point_labels/SSSS/FFFFFF.label`` (OBJECTS class, 0xFFFF outside the camera image, | (track id +
+1) << 16), ``label_02``, ``calib`` (KITTI's sequence 0000) and ``oxts`` ``SSSS.txt``. Every file is
+written atomically; the same seed gives the same bytes.
 """
 from __future__ import annotations
 
@@ -33,20 +27,16 @@ SENSORS = {
                    measured_lasers=True, kitti_reflectance=True, exact_hits=True),
 }
 SIM_VERSIONS = tuple(SENSORS)
-"""Versions of the generated data; a benchmark names one, and a version's bytes never change
-once published (a change to the simulator goes behind a new version). Version 2 is the base
-sensor; version 3 adds the rolling shutter (each column
-at its own time: the ego's motion skews the scan, moving objects are seen when the beam passes
-them) and per-laser range offsets and intensity gains. Version 4 adds KITTI's own HDL-64E as
-measured from its scans (per-laser elevations and origin heights, reflectance distribution;
-``dtsbench.sim.hdl64e``) and hits recomputed exactly, for the same bytes on every CPU."""
+"""Versions of the generated data; a published version's bytes never change (a change to the
+simulator goes behind a new version). 2: the base sensor; 3: rolling shutter, per-laser range
+offsets and gains; 4: KITTI's measured HDL-64E (``dtsbench.sim.hdl64e``), hits recomputed exactly
+(the same bytes on every CPU), street clutter."""
 
 
 @dataclass(frozen=True, eq=False)
 class SimFrame:
-    """One simulated frame: points (N, 4) float32 in the sensor frame, pose (4x4 sensor-to-world
-    of the scene), per-point class (OBJECTS ids, no ignore) and instance, the camera field-of-view
-    mask, and the frame's label_02 lines."""
+    """Points (N, 4) float32 in the sensor frame, the 4x4 sensor-to-world pose, per-point class
+    (OBJECTS) and instance, the camera field-of-view mask, and the frame's label_02 lines."""
 
     points: np.ndarray
     pose: np.ndarray
@@ -74,9 +64,7 @@ class SequenceSimulator:
         self.frames = int(frames)
         self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT,
                            clutter=sim_version >= 4)
-        if sensor is None:
-            sensor = SENSORS[sim_version]
-        self.lidar = Lidar(sensor)
+        self.lidar = Lidar(sensor or SENSORS[sim_version])
         self.rng = np.random.default_rng(sensor_ss)
 
     def frame(self, index: int) -> SimFrame:
@@ -114,9 +102,7 @@ class SequenceSimulator:
             track = int(inst) - 1
             bottom, yaw, dims = geo.boxes[track]
             T_vw = T_velo_world
-            if self.lidar.model.rolling_shutter:
-                # Its points were measured (and are given) in the sensor frame of the instant
-                # the beam passed it: box it in that frame, as an annotator of the points would.
+            if self.lidar.model.rolling_shutter:   # boxed in the sensor frame of the instant the beam passed it
                 T_vw = np.linalg.inv(self.scene.sensor_pose(geo.times[track]))
             loc, ry = K.box_to_camera(bottom, yaw, T_vw)
             corners = K.box_corners_cam(loc, ry, dims)
@@ -164,7 +150,7 @@ def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100,
              progress: bool = False, first_index: int = 0, sim_version: int = 2) -> Path:
     """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
     tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
-    from dtsbench.runtime.progress import progress_bar as tqdm  # a bar on a terminal, plain lines elsewhere
+    from dtsbench.runtime.progress import progress_bar as tqdm
 
     out = Path(out)
     bar = tqdm(total=sequences * frames, desc="simulating", unit="scan", disable=not progress)
