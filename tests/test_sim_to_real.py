@@ -10,11 +10,41 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dtsbench.labels import IGNORE
-from dtsbench.sim.hdl64e import ELEVATIONS_DEG, HEIGHTS_M, fit_lasers, reflectance, rings
+from dtsbench.sim.hdl64e import ELEVATIONS_DEG, HEIGHTS_M, reflectance
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 RAW = SHARED / "kitti-raw-2011_09_26-unlabelled"
 SK = SHARED / "semantickitti"
+
+
+def rings(points: np.ndarray) -> np.ndarray:
+    """(N,) ring (laser) index of each point of a KITTI-ordered scan (its 64 lasers one after another, each
+    sweeping from straight ahead): a new ring starts where the azimuth turns from negative to non-negative."""
+    az = np.arctan2(points[:, 1], points[:, 0])
+    start = np.zeros(len(points), np.int64)
+    start[1:] = (az[1:] >= 0) & (az[:-1] < 0)
+    return np.cumsum(start)
+
+
+def fit_lasers(points: np.ndarray, min_distance: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per ring: elevation (deg) and origin height (m) from z = d tan(e) + h, least squares (NaN for
+    rings with fewer than 10 points)."""
+    ring = rings(points)
+    d = np.hypot(points[:, 0], points[:, 1]).astype(np.float64)
+    z = points[:, 2].astype(np.float64)
+    use = d > min_distance
+    ring, d, z = ring[use], d[use], z[use]
+    n = int(ring.max()) + 1 if len(ring) else 0
+    cnt = np.bincount(ring, minlength=n).astype(np.float64)
+    sd, sz = np.bincount(ring, d, n), np.bincount(ring, z, n)
+    sdd, sdz = np.bincount(ring, d * d, n), np.bincount(ring, d * z, n)
+    det = cnt * sdd - sd * sd
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (cnt * sdz - sd * sz) / det
+        h = (sz - slope * sd) / cnt
+    bad = cnt < 10
+    slope[bad], h[bad] = np.nan, np.nan
+    return np.degrees(np.arctan(slope)), h
 
 
 def _raw_scan(i: int = 0) -> np.ndarray:

@@ -15,16 +15,8 @@ from dtsbench.datasets.io import check_rigid, read_text
 from dtsbench.errors import DataError
 
 # canonical name -> accepted spellings
-_ALIASES = {
-    "P0": ("P0",),
-    "P1": ("P1",),
-    "P2": ("P2",),
-    "P3": ("P3",),
-    "R_rect": ("R_rect", "R0_rect", "R_rect_00", "R0"),
-    "Tr_velo_cam": ("Tr_velo_cam", "Tr_velo_to_cam"),
-    "Tr_imu_velo": ("Tr_imu_velo", "Tr_imu_to_velo"),
-    "Tr": ("Tr",),
-}
+_ALIASES = {**{k: (k,) for k in ("P0", "P1", "P2", "P3", "Tr")}, "R_rect": ("R_rect", "R0_rect", "R_rect_00", "R0"),
+            "Tr_velo_cam": ("Tr_velo_cam", "Tr_velo_to_cam"), "Tr_imu_velo": ("Tr_imu_velo", "Tr_imu_to_velo")}
 _SPELLING = {alias: canon for canon, aliases in _ALIASES.items() for alias in aliases}
 
 

@@ -1,10 +1,9 @@
 """The real HDL-64E of KITTI, measured from its own scans: laser elevations, heights, reflectance.
 
-A KITTI ``.bin`` holds the 64 lasers one after another, so a point's laser (its *ring*) follows from
-the order (``rings``); a ring's returns lie on its cone z = d tan(e) + h, which a least-squares fit
-gives (``fit_lasers``). The tables are medians over the 15 real scans in ``../shared/data``
-(``python scripts/measure_hdl64e.py`` recomputes them); ``REFLECTANCE_QUANTILES`` matches the
-simulator's intensity quantiles to KITTI's (on the same scans and sim-v2's train split).
+The laser tables are the medians, over the 15 real scans in ``../shared/data``, of a least-squares
+fit of each ring's cone z = d tan(e) + h (``tests/test_sim_to_real.py`` holds the fit;
+``git show 7c770ea:scripts/measure_hdl64e.py`` recomputed them); ``REFLECTANCE_QUANTILES`` matches
+the simulator's intensity quantiles to KITTI's (on the same scans and sim-v2's train split).
 """
 from __future__ import annotations
 
@@ -43,32 +42,3 @@ def reflectance(intensity: np.ndarray) -> np.ndarray:
     """The simulator's intensity mapped onto KITTI's reflectance distribution (monotone)."""
     src, dst = REFLECTANCE_QUANTILES   # equal source quantiles at the bottom: keep np.interp monotone
     return np.interp(intensity, np.maximum.accumulate(np.asarray(src)), np.asarray(dst))
-
-
-def rings(points: np.ndarray) -> np.ndarray:
-    """(N,) ring (laser) index of each point of a KITTI-ordered scan, 0 = the first laser stored."""
-    az = np.arctan2(points[:, 1], points[:, 0])
-    start = np.zeros(len(points), np.int64)
-    start[1:] = (az[1:] >= 0) & (az[:-1] < 0)
-    return np.cumsum(start)
-
-
-def fit_lasers(points: np.ndarray, min_distance: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
-    """Per ring: elevation (deg) and origin height (m) from z = d tan(e) + h, least squares (NaN for
-    rings with fewer than 10 points)."""
-    ring = rings(points)
-    d = np.hypot(points[:, 0], points[:, 1]).astype(np.float64)
-    z = points[:, 2].astype(np.float64)
-    use = d > min_distance
-    ring, d, z = ring[use], d[use], z[use]
-    n = int(ring.max()) + 1 if len(ring) else 0
-    cnt = np.bincount(ring, minlength=n).astype(np.float64)
-    sd, sz = np.bincount(ring, d, n), np.bincount(ring, z, n)
-    sdd, sdz = np.bincount(ring, d * d, n), np.bincount(ring, d * z, n)
-    det = cnt * sdd - sd * sd
-    with np.errstate(invalid="ignore", divide="ignore"):
-        slope = (cnt * sdz - sd * sz) / det
-        h = (sz - slope * sd) / cnt
-    bad = cnt < 10
-    slope[bad], h[bad] = np.nan, np.nan
-    return np.degrees(np.arctan(slope)), h
