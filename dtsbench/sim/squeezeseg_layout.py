@@ -9,6 +9,7 @@ exists (written last), and a complete one is reused as it is.
 """
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import Mapping
@@ -23,9 +24,8 @@ def write_lidar_2d(out: "str | os.PathLike[str]", lists: Mapping[str, "str | os.
     """Write ``out/lidar_2d`` and ``out/ImageSet/<name>.txt`` for each ``name -> KITTI root`` of
     ``lists`` (at most ``max_frames`` evenly spaced frames of each sequence); returns ``out``."""
     from dtsbench.datasets.base import open_dataset
-    from dtsbench.datasets.squeezeseg import write_npy_scan
     from dtsbench.projection import get_view, project
-    from dtsbench.runtime.atomic import atomic_write_text
+    from dtsbench.runtime.atomic import atomic_write_bytes, atomic_write_text
 
     out, view = Path(out), get_view("squeezeseg")
     if (out / MARKER).is_file():
@@ -41,7 +41,9 @@ def write_lidar_2d(out: "str | os.PathLike[str]", lists: Mapping[str, "str | os.
                 proj = project(fr.scan.points, view)
                 labels = np.maximum(proj.scatter(fr.labels, fill=0), 0).astype(np.float32)
                 stem = f"sim-{name}-{seq_id}_{int(fr.scan.frame):010d}"
-                write_npy_scan(out / "lidar_2d" / f"{stem}.npy", np.dstack([proj.image, labels]))
+                buf = io.BytesIO()
+                np.save(buf, np.ascontiguousarray(np.dstack([proj.image, labels]), dtype=np.float32))
+                atomic_write_bytes(out / "lidar_2d" / f"{stem}.npy", buf.getvalue())
                 stems.append(stem)
         atomic_write_text(out / "ImageSet" / f"{name}.txt", "".join(s + "\n" for s in stems))
     atomic_write_text(out / MARKER, "\n".join(lists) + "\n")
