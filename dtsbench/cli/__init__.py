@@ -39,11 +39,9 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 
     def show(message, category, filename, lineno, file=None, line=None):
         from tqdm import tqdm
-
         for key in ("points", "files") if ignored is not None else ():
             ignored[key] = ignored.get(key, 0) + int(getattr(message, key, 0))
         tqdm.write(f"dtsbench: warning: {' '.join(str(message).split())}", file=sys.stderr)
-
     with warnings.catch_warnings():
         warnings.showwarning = show
         warnings.filterwarnings("ignore", message=r"(?s).*TBB threading layer")
@@ -53,7 +51,6 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 def _broken_pipe() -> int:
     """Exit status 1 after a closed stdout, pointed at /dev/null so that the final flush is quiet."""
     import os
-
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
@@ -77,7 +74,6 @@ def main(argv: list[str] | None = None) -> int:
     written, or a usage error; 130 an interrupt ("dtsbench: interrupted").
     """
     from dtsbench.errors import DtsbenchError
-
     try:
         # typer returns an ``Exit``'s status and turns a KeyboardInterrupt into ``Exit(130)``
         with one_line_warnings():

@@ -44,7 +44,6 @@ def calibrate(
     """
     import numpy as np
     import torch
-
     from dtsbench.errors import DtsbenchError
     from dtsbench.runtime.atomic import atomic_write_text
     from dtsbench.labels import ClassSet
@@ -53,7 +52,6 @@ def calibrate(
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.training.calibration import fit_offsets, mix_weights, scored_pixels, with_offsets
     from dtsbench.training.data import VALIDATION_LABELS, benchmark_val_examples, validation_split_name
-
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     obj = ckpt.load(weights)
     names = list(obj["classes"]["names"])
@@ -71,7 +69,6 @@ def calibrate(
 
     def per_class(iou):
         return {n: (None if np.isnan(v) else round(100 * float(v), 2)) for n, v in zip(names, iou)}
-
     record = {"input": {"path": str(weights), "sha256": ckpt.sha256(weights)},
               "benchmark": benchmark, "split": VALIDATION_LABELS[where],
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,

@@ -15,7 +15,6 @@ from dtsbench.cli.options import Classes, Format, MaxFrames, Progress, Sequences
 
 def _default_path() -> Path:
     from dtsbench.errors import DtsbenchError
-
     try:
         from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
     except ImportError as exc:
@@ -30,9 +29,7 @@ def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, 
     """A JSON-ready summary of a data set, reading its scans one at a time."""
     import numpy as np
     from tqdm import tqdm
-
     from dtsbench.errors import DataError
-
     names = list(ds.classes.names)
 
     def by_class(hist):
@@ -85,7 +82,6 @@ def uses(summary: dict) -> dict[str, str]:
 def _print_tables(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
-
     console = Console()
     console.print(f"[bold]{summary['path']}[/bold]: format [cyan]{summary['format']}[/cyan]"
                   + (f" ({summary['split']} split)" if summary.get("split") else "")
@@ -135,7 +131,6 @@ def inspect(
     """Show what a data set holds: the format detected, its sequences, scans per sequence, points per scan (min / median / max), the labelled points per class, and what it lacks for scoring (labels), fusion (poses) and training (labels). Scans are read one at a time."""
     from dtsbench.cli import one_line_warnings
     from dtsbench.datasets.base import open_dataset
-
     root = path if path is not None else _default_path()
     show = sys.stderr.isatty() if progress is None else progress
     ignored = {"points": 0, "files": 0}

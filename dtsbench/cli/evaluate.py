@@ -25,7 +25,6 @@ def _table_width(table) -> int:
 
 def _console(min_width: int = 80):
     from rich.console import Console
-
     c = Console()
     return c if c.width >= min_width else Console(width=min_width)
 
@@ -83,7 +82,6 @@ def evaluate(
     from dtsbench.outputs.tables import extra_tables, iou_table, temporal_table, totals_table
     from dtsbench.runtime.atomic import folder_lock
     from dtsbench.runtime.kernels import announce, watch
-
     fusers = parse_fusers(fuser)
     log = lambda m: typer.echo(m, err=True)  # noqa: E731
     ctx.with_resource(watch(log, announce(log), quiet=None))  # a line now, one per kernel compiled
@@ -100,7 +98,6 @@ def evaluate(
                                  vc_n=vc_n)
     if rerun is not None:  # the recording follows the scans like a scorer (dtsbench.outputs.recording)
         from dtsbench.outputs.recording import RerunRecorder
-
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
         scorers = [*scorers, recorder]
@@ -173,7 +170,6 @@ def bench(
     from dtsbench.evaluation.bench import bench as run_bench
     from dtsbench.outputs.tables import bench_table
     from dtsbench.runtime.kernels import announce
-
     fusers = parse_fusers(fuser)
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
     common = dict(data=data, benchmark=benchmark, split=split, format=data_format, segmenter=segmenter,
@@ -190,7 +186,6 @@ def bench(
         _console(100).print(bench_table(result))
         if "backends" in result:
             from dtsbench.outputs.tables import backends_table
-
             _console(100).print(backends_table(result["backends"]))
 
 
@@ -200,7 +195,6 @@ def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: 
     from dtsbench.evaluation.bench_workers import bench_workers, workers_table
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.runtime.threads import usable_cores
-
     counts = [usable_cores() if (n := parse_workers(item)) is None else n for item in split_list([workers]) or []]
     if not counts:
         raise DtsbenchError("--workers: give worker counts, e.g. 1,2")
@@ -208,7 +202,6 @@ def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: 
                            command="dtsbench bench --workers", **kwargs)
     if save is not None:
         from dtsbench.runtime.atomic import atomic_write_text
-
         atomic_write_text(save, json.dumps(result, indent=1) + "\n")
     if as_json:
         typer.echo(json.dumps(result, indent=1))

@@ -12,14 +12,11 @@ def build(log) -> None:
     """Compile every kernel through the code that uses it: an evaluation of two simulated scans
     with every built-in fuser, and DBLiDARNet's fast-numba runner."""
     import tempfile
-
     import numpy as np
-
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.fusers.nn_search import nearest_within
     from dtsbench.runtime.kernels import uncached, watch
     from dtsbench.sim.writer import simulate
-
     before = uncached()
     log(f"dtsbench: building the numba kernels' cache ({len(before)} not cached yet)")
     t0 = time.perf_counter()

@@ -98,7 +98,6 @@ def parse_fuser_opts(items: list[str] | None, fusers: list[str]) -> dict[str, di
     """``fuser:key=value`` goes to that fuser; a plain ``key=value`` to every fuser that takes it."""
     from dtsbench import plugins
     from dtsbench.agent import _short_name
-
     names = {_short_name(f): f for f in fusers}
     out: dict[str, dict[str, Any]] = {n: {} for n in names}
     for item in items or []:

@@ -65,19 +65,16 @@ def render(
     from dtsbench.evaluation.figures import render_window
     from dtsbench.evaluation.resolve import open_agent
     from dtsbench.outputs.plots import draw_window
-
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:
         raise DtsbenchError(f"--frames {frames}: at most {MAX_STRIP} scans fit a strip")
     recorder = None
     if rerun is not None:
         from dtsbench.outputs.recording import RerunRecorder
-
         recorder = RerunRecorder(rerun)
         ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
     if view is not None:
         from dtsbench.projection import VIEWS
-
         if view not in VIEWS:
             raise DtsbenchError(f"--view {view!r}: known views are {', '.join(VIEWS)}")
     fusers = parse_fusers(fuser)

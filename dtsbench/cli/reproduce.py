@@ -34,9 +34,7 @@ def reproduce(
 ) -> None:
     """Run the paper's protocol for a table and print ours beside the paper's numbers (with differences)."""
     import os
-
     from dtsbench.training.reproduce import render, reproduce as run
-
     result = run(table, out, data=data, steps=steps, max_frames=max_frames, device=device, sequences=sequence,
                  progress=sys.stderr.isatty() if progress is None else progress,
                  log=lambda m: typer.echo(m, err=True), command=" ".join(["dtsbench", *sys.argv[1:]]))

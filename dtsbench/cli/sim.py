@@ -32,7 +32,6 @@ def simulate(
     """
     from dtsbench.errors import DtsbenchError
     from dtsbench.sim.writer import simulate as run
-
     if out.exists() and not out.is_dir():
         raise DtsbenchError(f"{out}: exists and is not a folder")
     show = sys.stderr.isatty() if progress is None else progress

@@ -40,12 +40,10 @@ def sweep(
     The segmenter runs once (its records are the `none` baseline) and its probabilities are recorded in OUT/outputs; every setting is then an evaluation of the fuser on those recorded outputs. Needs Ray Tune: the optional dependency group tune of dtsbench.
     """
     import sys
-
     from dtsbench.cli.evaluate import _console
     from dtsbench.errors import DtsbenchError
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.evaluation.sweep import parse_grid, sweep as run_sweep
-
     if "," in fuser:
         raise DtsbenchError("--fuser: sweep one fuser at a time")
     opts = {}
@@ -62,7 +60,6 @@ def sweep(
                       progress=sys.stderr.isatty() if progress is None else progress,
                       log=lambda m: typer.echo(m, err=True))
     from rich.table import Table
-
     keys = list(table["grid"])
     t = Table(title=f"dtsbench sweep: {fuser} on {table['segmenter']}'s outputs (total mIoU %)")
     for k in [*keys, "mIoU %", "gain vs none"]:

@@ -90,7 +90,6 @@ def train(
     from dtsbench.runtime.atomic import replaceable
     from dtsbench.training.config import check, from_values, parse_settings, read_config_file
     from dtsbench.training.trainer import train_on_dataset
-
     values = [(k, v, str(config)) for k, v in read_config_file(config).items()] if config is not None else []
     values += parse_settings(settings)
     flags = {"view": view, "preset": preset, "epochs": epochs, "steps": steps, "max_minutes": max_minutes,
@@ -114,7 +113,6 @@ def train(
     if benchmark:
         from dtsbench.sim.benchmark import benchmark_path
         from dtsbench.training.data import validation_split
-
         data = [benchmark_path(b, split="train") for b in benchmark]
         records = [{"benchmark": b, "split": "train", "validation": validation_split(b)} for b in benchmark]
     meta = train_on_dataset(data, cfg, out, format=fmt, classes=classes, best_out=best_out, resume=resume,

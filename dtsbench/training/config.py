@@ -173,7 +173,6 @@ def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConf
     def fail(name: str, rule: str):
         given = f"{where[name]}: " if name in where else ""
         raise DtsbenchError(f"{given}{name} = {getattr(cfg, name)!r} {rule}")
-
     for name, (ok, rule) in RULES.items():
         if getattr(cfg, name) is not None and not ok(getattr(cfg, name)):
             fail(name, rule)

@@ -93,7 +93,6 @@ class DistContext:
             return flag
         import torch
         import torch.distributed as dist
-
         # a collective's tensor lives on this process's GPU under nccl, else on the CPU
         t = torch.tensor([0.0 if flag else 1.0],
                          device=torch.device("cuda", self.local_rank) if dist.get_backend() == "nccl" else "cpu")
@@ -148,9 +147,7 @@ def _all_reduce_sum():
             t = t.clone()
             dist.all_reduce(t)
             return t
-
         backward = forward
-
     return AllReduceSum
 
 

@@ -48,7 +48,6 @@ KITTI_URL = "https://www.cvlibs.net/datasets/kitti/eval_tracking.php"
 def paper_tables() -> dict:
     """baselines/paper/deeptemporalseg.yaml: the paper's Tables II, III and IV as data."""
     import yaml
-
     here = Path(__file__).resolve().parents[2] / "baselines" / "paper" / "deeptemporalseg.yaml"
     paths = [here, *(Path(p) / "share" / "dtsbench" / "paper" / here.name for p in (sys.prefix, sys.base_prefix))]
     path = next((p for p in paths if p.is_file()), here)
@@ -73,7 +72,6 @@ def table4_folds(sequences: Sequence[str]) -> list[dict]:
 def check_device(device: str | None) -> None:
     """A CUDA request without CUDA, refused in one line."""
     import torch
-
     if device and device.startswith("cuda") and not torch.cuda.is_available():
         built = "built without CUDA" if torch.version.cuda is None else "no CUDA device visible"
         raise DtsbenchError(f"--device {device}: CUDA is not available here (torch {torch.__version__}, {built}); "
@@ -84,12 +82,10 @@ def resolve_data(table: str, data: "Path | None", out: Path, max_frames: int | N
     """(the data root, whether simulated): ``data`` checked for what the table needs, or the
     embedded benchmark (sim-v2; for Tables II/III written in the SqueezeSeg layout into ``out``)."""
     from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
-
     if data is None:
         if table == "table4":
             return benchmark_path(DEFAULT_BENCHMARK, "train"), True
         from dtsbench.sim.squeezeseg_layout import write_lidar_2d
-
         parts = {"train": benchmark_path(DEFAULT_BENCHMARK, "train"), "val": benchmark_path(DEFAULT_BENCHMARK, "test")}
         return write_lidar_2d(out / "sim-squeezeseg", parts, max_frames or SIM_FRAMES), True
     data = Path(data)
@@ -102,7 +98,6 @@ def resolve_data(table: str, data: "Path | None", out: Path, max_frames: int | N
                             f"data_tracking_velodyne.zip (with label_2, calib, oxts) from {KITTI_URL}")
     else:
         from dtsbench.datasets.squeezeseg import image_set
-
         for split in ("train", "val"):
             image_set(data, split)
     return data, False
@@ -112,7 +107,6 @@ def units(table: str, root: Path, sequences: Sequence[str] | None, simulated: bo
     """The units of work: name, preset, and where each trains and tests."""
     if table == "table4":
         from dtsbench.datasets.base import open_dataset
-
         have = open_dataset(root, format="kitti_tracking").sequences
         pool = have if simulated else [s for s in have if s in paper_tables()["table4"]["rows"]]
         if sequences:
@@ -130,7 +124,6 @@ def units(table: str, root: Path, sequences: Sequence[str] | None, simulated: bo
 def _opened(root: Path, table: str, where: dict):
     """The data set of a unit's ``train`` or ``test`` side, restricted to its sequences."""
     from dtsbench.datasets.base import open_dataset
-
     fmt = "kitti_tracking" if table == "table4" else "squeezeseg"
     ds = open_dataset(root, format=fmt, options={"split": where.get("split")})
     seqs = where.get("sequences", ds.sequences)
@@ -142,10 +135,8 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
     from dtsbench.projection import get_view
     from dtsbench.training.data import load_dataset_examples
     from dtsbench.training.trainer import train
-
     if ckpt.is_file():   # a run that finished (its last save records why it stopped) is not touched again
         from dtsbench.segmenters.dblidarnet import checkpoint
-
         meta = checkpoint.load(ckpt).get("meta", {})
         if "stop_reason" in meta and meta.get("train_config", {}).get("steps") == cfg.steps:
             log(f"{unit['name']}: {ckpt} finished training ({meta['stop_reason']}), kept")
@@ -159,7 +150,6 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
 
 def _now() -> str:
     from datetime import datetime, timezone
-
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
@@ -185,7 +175,6 @@ def comparison(table: str, done: list[dict], paper: dict) -> list[dict]:
     and our pooled total; Tables II/III one row per preset (the totals of its evaluation)."""
     from dtsbench.evaluation.records import total_records
     from dtsbench.labels import OBJECTS
-
     if table != "table4":
         ours = {u["row"]: u for u in done}
         return [_row(row, ours[row]["preset"] if row in ours else "-", ours[row]["totals"]["none"] if row in ours
@@ -229,7 +218,6 @@ def render(result: dict) -> str:
 
 def _write(out: Path, result: dict) -> None:
     from dtsbench.runtime.atomic import atomic_write_text
-
     atomic_write_text(out / "results.json", json.dumps(result, indent=1) + "\n")
     lines = ["row,method,class,ours,paper,diff"] + [
         ",".join(map(str, (f'"{r["row"]}"', r["method"], c, *("" if r[k][c] is None else r[k][c]
@@ -246,7 +234,6 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     from dtsbench.evaluation.records import versions
     from dtsbench.runtime.machine import machine
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
-
     if table not in TABLES:
         raise DtsbenchError(f"no table {table!r}; tables: {', '.join(TABLES)}")
     check_device(device)

@@ -126,7 +126,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     nc = classes.num_classes
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-
     state = ckpt.load(resume) if resume is not None else None
     if state is not None:
         ckpt.check_compatible(state, resume, view=view, num_classes=nc)
@@ -188,7 +187,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     def meta() -> dict:
         return {**meta_base, "history": history, "best_val_miou": best, "step": step, "epoch": epoch,
                 "steps_per_epoch": steps_per_epoch}
-
     saved_at = None   # the step of this run's last working checkpoint
     order: np.ndarray | None = None   # the order of items of the epoch ``order_of``
     order_of = epoch
@@ -214,7 +212,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
             f"that update; {kept} (causes: a learning rate too high for the data, NaN or inf weights "
             "in the resumed checkpoint)")
-
     scored = scored_classes(classes)
 
     def validate() -> dict:
@@ -241,7 +238,6 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     def drop_lr() -> None:
         for g in opt.param_groups:
             g["lr"] = cfg.lr * cfg.lr_drop_factor
-
     limit_steps = cfg.steps if cfg.steps is not None else cfg.epochs * steps_per_epoch
     dropped = False
     if state is not None and cfg.lr_drop_at is not None and init_from is None:
