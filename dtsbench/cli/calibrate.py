@@ -73,8 +73,7 @@ def calibrate(
               "benchmark": benchmark, "split": VALIDATION_LABELS[where],
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,
               "class_mix": {"trained": [round(float(x), 6) for x in mix]} if trained else mix,
-              "val_miou_before": round(100 * fit.miou_before, 2),
-              "val_miou_after": round(100 * fit.miou_after, 2),
+              "val_miou_before": round(100 * fit.miou_before, 2), "val_miou_after": round(100 * fit.miou_after, 2),
               "val_iou_before": per_class(fit.iou_before), "val_iou_after": per_class(fit.iou_after)}
     calibrated = with_offsets(obj, fit.offsets, record)
     ckpt.save_obj(out, calibrated)

@@ -196,8 +196,7 @@ def load_pseudo_examples(unlabelled: Sequence, view, cfg: TrainConfig, progress:
               "held_out_yaw_views": len(held_out_yaws(view)), "images": len(train_ex),
               "pixel_share_by_class": (np.bincount(labelled.astype(np.int64), minlength=4)
                                        / max(labelled.size, 1)).round(4).tolist()}
-    log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, "
-        f"teacher {cfg.teacher}")
+    log(f"{len(train_fr)} pseudo-labelled scans x {len(yaws)} yaw views, {len(val_fr)} held out, teacher {cfg.teacher}")
     return train_ex, val_ex, record
 
 

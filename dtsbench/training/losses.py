@@ -85,6 +85,5 @@ def distill_loss(logits, anchor_logits, mask):
     import torch.nn.functional as F
     if not bool(mask.any()):
         return logits.sum() * 0.0
-    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none",
-                  log_target=True).sum(1)
+    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none", log_target=True).sum(1)
     return (kl * mask).sum() / mask.sum()

@@ -42,8 +42,7 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:
         seq = ds.sequence(seq_id)
-        with progress_bar(total=len(seq), desc=f"teacher on {name}/{seq_id}", disable=not progress,
-                          leave=False) as bar:
+        with progress_bar(total=len(seq), desc=f"teacher on {name}/{seq_id}", disable=not progress, leave=False) as bar:
             for out in run(agent, seq, plan=Plan("serial", 1, None)):
                 bar.update(1)
                 if out.frame.labels is not None:

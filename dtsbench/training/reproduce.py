@@ -1,14 +1,11 @@
 """The paper's experiments as protocols run end to end: ``reproduce("table4" | "table2" | "table3", ...)``.
 
-A protocol is data: its view (``VIEWS``), the recipe (``RECIPE``), the fusers scored (``FUSERS``)
-and its units of work. Table IV: two folds of KITTI tracking sequences (``table4_folds``), each
-trained on the other's test sequences; Tables II and III: one network preset per row, trained on
-the SqueezeSeg ``ImageSet/train.txt`` scans and tested on ``val.txt``. A unit trains through
-``trainer.train`` (working checkpoint ``<out>/<unit>/model.pt``) and is scored by ``evaluate``
-(``<out>/<unit>/eval``). ``<out>/results.json`` and ``results.csv`` (atomic, rewritten after each
-unit) hold the folds, the recipe, the checkpoints, the versions and our rows beside the paper's.
-A rerun with the same ``out`` and settings skips finished units and resumes an unfinished
-unit's checkpoint; other settings in the same ``out`` are refused.
+A protocol is data (``VIEWS``, ``RECIPE``, ``FUSERS``) and units of work: Table IV two folds of
+KITTI tracking sequences, each trained on the other's test sequences; Tables II/III one preset per
+row, trained on SqueezeSeg ``train.txt`` and tested on ``val.txt``. A unit trains into
+``<out>/<unit>/model.pt`` and is evaluated into ``<out>/<unit>/eval``; ``<out>/results.json`` and
+``results.csv`` are rewritten after each unit. A rerun with the same settings skips finished units
+and resumes an unfinished one; other settings in the same ``out`` are refused.
 """
 from __future__ import annotations
 
@@ -136,8 +133,8 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
     from dtsbench.training.data import load_dataset_examples
     from dtsbench.training.trainer import train
     if ckpt.is_file():   # a run that finished (its last save records why it stopped) is not touched again
-        from dtsbench.segmenters.dblidarnet import checkpoint
-        meta = checkpoint.load(ckpt).get("meta", {})
+        from dtsbench.segmenters.dblidarnet.checkpoint import load
+        meta = load(ckpt).get("meta", {})
         if "stop_reason" in meta and meta.get("train_config", {}).get("steps") == cfg.steps:
             log(f"{unit['name']}: {ckpt} finished training ({meta['stop_reason']}), kept")
             return meta
@@ -153,13 +150,9 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def _pct(v) -> float | None:
-    return None if v is None else round(100.0 * float(v), 1)
-
-
 def _row(name: str, method: str, ours: dict | None, paper: Sequence | None) -> dict:
     """One line of the comparison: IoU % per class (and their mean), ours, the paper's, the difference."""
-    o = {c: _pct((ours or {}).get(c)) for c in CLASSES}
+    o = {c: None if (v := (ours or {}).get(c)) is None else round(100.0 * float(v), 1) for c in CLASSES}
     p = {c: (None if paper is None or paper[i] == "-" else float(paper[i])) for i, c in enumerate(CLASSES)}
     for d in (o, p):
         vals = [v for v in d.values() if v is not None]
@@ -242,8 +235,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     if simulated:
         log(f"dtsbench: {SIMULATED}")
     todo = units(table, root, sequences, simulated)
-    base = check(TrainConfig(view=VIEWS[table], steps=steps, device=device, max_val_frames=max_frames or 64,
-                             **RECIPE))
+    base = check(TrainConfig(view=VIEWS[table], steps=steps, device=device, max_val_frames=max_frames or 64, **RECIPE))
     paper = paper_tables()[table]
     settings = {"table": table, "data": str(root), "simulated": simulated, "steps": steps, "max_frames": max_frames,
                 "recipe": {**RECIPE, "view": base.view, "epochs": base.epochs, "fuser_opts": FUSER_OPTS}, "units": todo}

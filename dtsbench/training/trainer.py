@@ -66,12 +66,10 @@ def random_states(rng: np.random.Generator, cuda: bool) -> dict:
     import random
     import torch
     st = rng.bit_generator.state
-    out = {"rng": {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
-                   "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])},
-           "torch_rng": torch.get_rng_state(), "python_rng": random.getstate()}
-    if cuda:
-        out["cuda_rng"] = torch.cuda.get_rng_state_all()
-    return out
+    return {"rng": {"bit_generator": st["bit_generator"], "state": {k: str(v) for k, v in st["state"].items()},
+                    "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])},
+            "torch_rng": torch.get_rng_state(), "python_rng": random.getstate(),
+            **({"cuda_rng": torch.cuda.get_rng_state_all()} if cuda else {})}
 
 
 def set_random_states(rng: np.random.Generator, prog: dict) -> None:
@@ -79,10 +77,7 @@ def set_random_states(rng: np.random.Generator, prog: dict) -> None:
     import random
     import torch
     if "rng" in prog:
-        d = prog["rng"]
-        rng.bit_generator.state = {"bit_generator": d["bit_generator"],
-                                   "state": {k: int(v) for k, v in d["state"].items()},
-                                   "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
+        rng.bit_generator.state = {**prog["rng"], "state": {k: int(v) for k, v in prog["rng"]["state"].items()}}
     if "torch_rng" in prog:
         torch.set_rng_state(prog["torch_rng"])
     if "python_rng" in prog:
@@ -181,8 +176,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                  "data": data_record or {}, "class_names": list(classes.names), "class_frequencies": freq.tolist(),
                  "class_weights": [float(x) for x in weights],
                  "recipe": "weighted softmax CE; L2 %.1e*sum(w^2)/2 over conv weights; Adam lr %.1e; batch %d"
-                           % (cfg.l2, cfg.lr, cfg.batch_size),
-                 "torch": str(torch.__version__)}
+                           % (cfg.l2, cfg.lr, cfg.batch_size), "torch": str(torch.__version__)}
 
     def meta() -> dict:
         return {**meta_base, "history": history, "best_val_miou": best, "step": step, "epoch": epoch,
@@ -195,8 +189,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
         nonlocal saved_at
         if not dist_ctx.is_main:
             return
-        write_checkpoint(out, model, classes=classes, view=view, norm=norm, meta=meta(),
-                         optimizer=opt.state_dict(),
+        write_checkpoint(out, model, classes=classes, view=view, norm=norm, meta=meta(), optimizer=opt.state_dict(),
                          progress={"step": step, "epoch": epoch, **random_states(rng, device.type == "cuda"),
                                    **({} if order is None else {"order": torch.from_numpy(order.astype(np.int64)),
                                                                 "order_epoch": order_of}),
@@ -208,8 +201,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     def not_finite(value: float) -> DtsbenchError:
         kept = (f"{out} keeps step {saved_at}" if saved_at is not None
                 else f"{out} is as it was" if Path(out).is_file() else f"nothing was written to {out}")
-        return DtsbenchError(
-            f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
+        return DtsbenchError(f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
             f"that update; {kept} (causes: a learning rate too high for the data, NaN or inf weights "
             "in the resumed checkpoint)")
     scored = scored_classes(classes)
@@ -281,8 +273,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 idx = order[b:b + cfg.batch_size]
                 img, lab = batcher.batch(idx)
                 img, lab = dist_ctx.shard(img), dist_ctx.shard(lab)  # all of it in a plain run
-                x = torch.from_numpy(img).permute(0, 3, 1, 2).to(device).contiguous(
-                    memory_format=torch.channels_last)
+                x = torch.from_numpy(img).permute(0, 3, 1, 2).to(device).contiguous(memory_format=torch.channels_last)
                 y = torch.from_numpy(lab.astype(np.int64)).to(device)
                 logits = net(x)
                 loss, lv = dist_ctx.weighted_loss(logits, y, w_t)  # lv: the global batch's loss
@@ -383,14 +374,11 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
         trains.append(tr)
         vals.append(va)
         recs.append(rec)
-    rec = recs[0] if len(recs) == 1 else {
-        "datasets": recs, "train_frames": sum(r["train_frames"] for r in recs),
-        "val_frames": sum(r["val_frames"] for r in recs),
-        "frames_available": sum(r["frames_available"] for r in recs),
+    rec = recs[0] if len(recs) == 1 else {"datasets": recs, "train_frames": sum(r["train_frames"] for r in recs),
+        "val_frames": sum(r["val_frames"] for r in recs), "frames_available": sum(r["frames_available"] for r in recs),
         "sequences": [f"{r.get('benchmark', i)}/{q}" for i, r in enumerate(recs) for q in r["sequences"]],
         "path": ", ".join(r["path"] for r in recs),
-        "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs),
-        "split": recs[0].get("split")}
+        "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs), "split": recs[0].get("split")}
     train_ex, val_ex = concat_examples(trains), concat_examples(vals) if any(len(v) for v in vals) else vals[0]
     pseudo_ex = pseudo_val = None
     if unlabelled:
