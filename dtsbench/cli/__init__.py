@@ -13,18 +13,11 @@ import warnings
 import typer
 from typer import _click   # typer's own copy of click (pinned in pyproject): its usage errors
 
-app = typer.Typer(
-    name="dtsbench",
-    help=(
-        "dtsbench: a streaming benchmark for temporally consistent LiDAR semantic segmentation.\n\n"
-        "Streams KITTI-format sequences scan by scan through a segmenter and a temporal fuser, "
-        "and scores class-wise IoU (accumulated over each sequence), temporal consistency and "
-        "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."
-    ),
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+app = typer.Typer(name="dtsbench", no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, help=(
+    "dtsbench: a streaming benchmark for temporally consistent LiDAR semantic segmentation.\n\n"
+    "Streams KITTI-format sequences scan by scan through a segmenter and a temporal fuser, "
+    "and scores class-wise IoU (accumulated over each sequence), temporal consistency and "
+    "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."))
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
 for _name in ("data", "sim", "evaluate", "train", "reproduce", "calibrate", "render", "sweep", "kernels"):

@@ -46,12 +46,9 @@ def sweep(
     from dtsbench.evaluation.sweep import parse_grid, sweep as run_sweep
     if "," in fuser:
         raise DtsbenchError("--fuser: sweep one fuser at a time")
-    opts = {}
-    for item in fuser_opt or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise DtsbenchError(f"--fuser-opt {item!r}: write it as key=value")
-        opts.update(parse_opts([f"{key.rpartition(':')[2]}={value}"], "--fuser-opt"))
+    # F:KEY=VAL and KEY=VAL alike: the one fuser swept takes them all
+    opts = parse_opts([i.partition("=")[0].rpartition(":")[2] + "=" + i.partition("=")[2] if "=" in i else i
+                       for i in fuser_opt or []], "--fuser-opt")
     table = run_sweep(fuser=fuser, grid=parse_grid([*(grid or []), *(more or [])]), out=out, data=data,
                       benchmark=benchmark, split=split, segmenter=segmenter,
                       segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights,

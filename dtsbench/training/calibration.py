@@ -63,13 +63,6 @@ def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | Non
     return iou_of(np.bincount(labels * c + pred, weights=weights, minlength=c * c)[: c * c].reshape(c, c))
 
 
-def _mean_iou(iou: np.ndarray, scored: "tuple[int, ...]") -> float:
-    """The mean of the ``scored`` classes' IoUs that are present (``ConfusionMatrix.miou``'s rule)."""
-    v = np.asarray(iou, np.float64)[list(scored)]
-    v = v[~np.isnan(v)]
-    return float(v.mean()) if v.size else float("nan")
-
-
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Per-pixel weights that give the scored pixels the class mix ``target`` (shares per class):
     a pixel of class c weighs target[c] / observed[c] (a label-shift correction); ignored pixels
@@ -113,6 +106,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     fixed, ``_rival``), keeping a strictly better one; stops after ``rounds`` rounds or a round
     without a change. ``weights`` (per pixel, e.g. ``mix_weights``) makes every IoU a weighted one.
     """
+    from dtsbench.metrics.confusion import mean_present
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
@@ -128,7 +122,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     scored = tuple(range(1, c)) if scored is None else tuple(scored)
     b = np.zeros(c)
     iou0 = iou_at(logits, labels, b, weights)
-    start = best = _mean_iou(iou0, scored)
+    start = best = mean_present(iou0, scored)
     done = 0
     for done in range(1, rounds + 1):
         changed = False
@@ -138,7 +132,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
             for g in GRID:
                 if g == keep:
                     continue
-                s = _mean_iou(_iou_trying(logits, labels, k, g, other, top, weights), scored)
+                s = mean_present(_iou_trying(logits, labels, k, g, other, top, weights), scored)
                 if s > best + 1e-12:
                     best, b[k], changed = s, g, True
         if not changed:

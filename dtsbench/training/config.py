@@ -79,9 +79,7 @@ def coerce(name: str, value: Any, where: str) -> Any:
     if (base is bool and isinstance(value, bool) or base is str and isinstance(value, str)
             or base is int and _number(value) and isinstance(value, int)):
         return value
-    if base is float and _number(value):
-        return float(value)
-    if base is float and isinstance(value, str):
+    if base is float and (_number(value) or isinstance(value, str)):
         try:
             return float(value)   # YAML reads 1e-5 (no dot) as a string
         except ValueError:
@@ -152,15 +150,13 @@ def _share(hi: float = 1.0, open_end: bool = False):
 RULES = {
     **{name: _at_least(1) for name in ("epochs", "steps", "batch_size", "max_frames", "max_val_frames",
                                        "checkpoint_every", "val_every", "threads", "yaw_views")},
-    "crop_width": _at_least(8),
-    "seed": _at_least(0),
+    "crop_width": _at_least(8), "seed": _at_least(0),
     **{name: ((lambda v: math.isfinite(v) and v > 0), "must be a finite number > 0")
        for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
     "l2": ((lambda v: math.isfinite(v) and v >= 0), "must be a finite number >= 0"),
     **{name: _share() for name in ("object_crop_prob", "lr_drop_at", "real_masks")},
     **{name: _share(open_end=True) for name in ("dropout", "val_fraction")},
-    "real_share": _share(0.95),
-    "weight_ema": ((lambda v: 0.0 <= v < 1.0), "must be 0 (off) or a decay in (0, 1)"),
+    "real_share": _share(0.95), "weight_ema": ((lambda v: 0.0 <= v < 1.0), "must be 0 (off) or a decay in (0, 1)"),
 }
 """field -> (whether a value other than None is acceptable, what is asked of it)."""
 
