@@ -1,7 +1,7 @@
 """``dtsbench train`` under ``torchrun``: data-parallel training with torch.distributed (DDP).
 
 Every process draws the same global batch from the same seed and keeps items ``rank::world``; the
-loss is normalised by the global weight sum and BatchNorm by the global batch (``global_batchnorm``;
+loss is normalised by the global weight sum and BatchNorm by the global batch (``wrap``;
 SyncBatchNorm is CUDA-only), so N processes compute what one does, to float rounding (docs/scaling.md).
 """
 from __future__ import annotations
@@ -9,7 +9,6 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass
-from typing import Any
 
 
 @dataclass
@@ -60,8 +59,11 @@ class DistContext:
         BatchNorm (parameters and buffers stay ``model``'s: checkpoints save ``model``)."""
         if not self.active:
             return model
+        from torch import nn
         from torch.nn.parallel import DistributedDataParallel as DDP
-        global_batchnorm(model)
+        for mod in model.modules():   # in place: same parameters, buffers and state-dict keys
+            if isinstance(mod, nn.BatchNorm2d) and not getattr(type(mod), "_dtsbench_global", False):
+                mod.__class__ = _global_class(type(mod))
         dev = next(model.parameters()).device
         return DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None)
 
@@ -154,13 +156,3 @@ def _all_reduce_sum():
 @functools.cache
 def _global_class(cls: type) -> type:
     return type(f"Global{cls.__name__}", (cls,), {"forward": _global_bn_forward, "_dtsbench_global": True})
-
-
-def global_batchnorm(model) -> Any:
-    """Make every BatchNorm2d of ``model`` normalise over the global batch (in place; same
-    parameters, buffers and state-dict keys)."""
-    from torch import nn
-    for mod in model.modules():
-        if isinstance(mod, nn.BatchNorm2d) and not getattr(type(mod), "_dtsbench_global", False):
-            mod.__class__ = _global_class(type(mod))
-    return model

@@ -66,15 +66,6 @@ def table4_folds(sequences: Sequence[str]) -> list[dict]:
     return [{"train": tests[1 - k], "test": tests[k]} for k in range(2)]
 
 
-def check_device(device: str | None) -> None:
-    """A CUDA request without CUDA, refused in one line."""
-    import torch
-    if device and device.startswith("cuda") and not torch.cuda.is_available():
-        built = "built without CUDA" if torch.version.cuda is None else "no CUDA device visible"
-        raise DtsbenchError(f"--device {device}: CUDA is not available here (torch {torch.__version__}, {built}); "
-                            "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
-
-
 def resolve_data(table: str, data: "Path | None", out: Path, max_frames: int | None) -> tuple[Path, bool]:
     """(the data root, whether simulated): ``data`` checked for what the table needs, or the
     embedded benchmark (sim-v2; for Tables II/III written in the SqueezeSeg layout into ``out``)."""
@@ -229,7 +220,11 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
     if table not in TABLES:
         raise DtsbenchError(f"no table {table!r}; tables: {', '.join(TABLES)}")
-    check_device(device)
+    import torch
+    if device and device.startswith("cuda") and not torch.cuda.is_available():
+        built = "built without CUDA" if torch.version.cuda is None else "no CUDA device visible"
+        raise DtsbenchError(f"--device {device}: CUDA is not available here (torch {torch.__version__}, {built}); "
+                            "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
     out = Path(out)
     root, simulated = resolve_data(table, data, out, max_frames)
     if simulated:
