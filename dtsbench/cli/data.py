@@ -18,9 +18,8 @@ def _default_path() -> Path:
     try:
         from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
     except ImportError as exc:
-        raise DtsbenchError(
-            f"the embedded benchmark is not available ({exc}); give a data set folder: dtsbench inspect PATH"
-        ) from None
+        raise DtsbenchError(f"the embedded benchmark is not available ({exc}); give a data set folder: "
+                            "dtsbench inspect PATH") from None
     typer.echo(f"inspecting the embedded benchmark {DEFAULT_BENCHMARK!r} (test split)", err=True)
     return Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=True))  # plain lines off a terminal
 

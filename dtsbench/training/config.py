@@ -105,8 +105,7 @@ def read_config_file(path: "str | os.PathLike[str]") -> dict[str, Any]:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise DtsbenchError(f"{path}: not a YAML file{at}") from None
+        raise DtsbenchError(f"{path}: not a YAML file{'' if mark is None else f' (line {mark.line + 1})'}") from None
     if data is None:
         return {}
     if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):

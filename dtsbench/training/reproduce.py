@@ -252,11 +252,10 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
             log(f"{unit['name']}: finished in an earlier run, skipped")
             result["done"].append(finished[unit["name"]])
             continue
-        udir, frames, t0 = out / unit["name"], None, time.monotonic()
+        udir, t0 = out / unit["name"], time.monotonic()
         ckpt = udir / "model.pt"
-        if max_frames:
-            frames = max_frames * len(unit["train"].get("sequences") or _opened(root, table, unit["train"]).sequences)
-        cfg = replace(base, preset=unit["preset"], max_frames=frames)
+        cfg = replace(base, preset=unit["preset"], max_frames=max_frames * len(
+            unit["train"].get("sequences") or _opened(root, table, unit["train"]).sequences) if max_frames else None)
         meta = train_unit(root, table, unit, cfg, ckpt, log, progress)
         if not main:
             continue
