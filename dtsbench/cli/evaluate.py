@@ -102,12 +102,12 @@ def evaluate(
         ctx.call_on_close(recorder.discard)   # a run that fails leaves an older recording as it was
         scorers = [*scorers, recorder]
     t0 = time.perf_counter()
-    results = run_evaluate(data=data, benchmark=benchmark, split=split, sequences=split_list(sequences),
-        segmenter=segmenter, segmenter_opts=seg_opts, weights=weights, fusers=fusers, fuser_opts=fuser_opts,
-        classes=classes, out=out, save_predictions=save_predictions, save_probabilities=save_probabilities,
-        max_frames=max_frames, progress=progress, command=command, format=data_format,
-        data_opts=bag_opts(topic, fixed_frame), scorers=scorers,
-        workers=parse_workers(workers), ray_address=ray_address, figures=figures, log=log)
+    results = run_evaluate(
+        data=data, benchmark=benchmark, split=split, sequences=split_list(sequences), segmenter=segmenter,
+        segmenter_opts=seg_opts, weights=weights, fusers=fusers, fuser_opts=fuser_opts, classes=classes, out=out,
+        save_predictions=save_predictions, save_probabilities=save_probabilities, max_frames=max_frames,
+        progress=progress, command=command, format=data_format, data_opts=bag_opts(topic, fixed_frame),
+        scorers=scorers, workers=parse_workers(workers), ray_address=ray_address, figures=figures, log=log)
     if rerun is not None:
         recorder.close()
         if recorder.keep_old:

@@ -201,9 +201,9 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     def not_finite(value: float) -> DtsbenchError:
         kept = (f"{out} keeps step {saved_at}" if saved_at is not None
                 else f"{out} is as it was" if Path(out).is_file() else f"nothing was written to {out}")
-        return DtsbenchError(f"step {step + 1}: the training loss is {value} (not finite), so training stopped before "
-            f"that update; {kept} (causes: a learning rate too high for the data, NaN or inf weights "
-            "in the resumed checkpoint)")
+        return DtsbenchError(f"step {step + 1}: the training loss is {value} (not finite), so training stopped "
+                             f"before that update; {kept} (causes: a learning rate too high for the data, NaN or "
+                             "inf weights in the resumed checkpoint)")
     scored = scored_classes(classes)
 
     def validate() -> dict:
@@ -374,8 +374,8 @@ def train_on_dataset(data: "str | os.PathLike[str] | Sequence[str | os.PathLike[
         trains.append(tr)
         vals.append(va)
         recs.append(rec)
-    rec = recs[0] if len(recs) == 1 else {"datasets": recs, "train_frames": sum(r["train_frames"] for r in recs),
-        "val_frames": sum(r["val_frames"] for r in recs), "frames_available": sum(r["frames_available"] for r in recs),
+    rec = recs[0] if len(recs) == 1 else {
+        "datasets": recs, **{k: sum(r[k] for r in recs) for k in ("train_frames", "val_frames", "frames_available")},
         "sequences": [f"{r.get('benchmark', i)}/{q}" for i, r in enumerate(recs) for q in r["sequences"]],
         "path": ", ".join(r["path"] for r in recs),
         "benchmark": "+".join(str(r.get("benchmark", r["path"])) for r in recs), "split": recs[0].get("split")}
