@@ -61,11 +61,9 @@ def _raised_in(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status.
-
-    0 success; 2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be
-    written, or a usage error; 130 an interrupt ("dtsbench: interrupted").
-    """
+    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status: 0 success;
+    2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be written, or a
+    usage error; 130 an interrupt ("dtsbench: interrupted")."""
     from dtsbench.errors import DtsbenchError
     try:
         # typer returns an ``Exit``'s status and turns a KeyboardInterrupt into ``Exit(130)``

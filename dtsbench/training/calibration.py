@@ -52,8 +52,7 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
-    """Per-class IoU of ``pred``, each pixel counting its weight where ``weights`` are given;
-    ignored pixels (label < 0) count nothing."""
+    """Per-class IoU of ``pred``, each pixel counting its ``weights`` if given; ignored pixels (label < 0) nothing."""
     from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
     if weights is None:
         return ConfusionMatrix(c).update(labels, pred).compute()
@@ -81,8 +80,7 @@ def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def _rival(logits: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """For each pixel, the best other class than ``k`` under offsets ``b`` and its score: what
-    class ``k`` must beat, fixed while only ``b[k]`` is tried."""
+    """Per pixel, the best class but ``k`` under offsets ``b`` and its score: what ``k`` must beat."""
     z = logits + b.astype(np.float32)
     z[:, k] = -np.inf
     other = z.argmax(1)

@@ -27,8 +27,7 @@ class PseudoFrame:
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
                    min_confidence: float = 0.6, progress: bool = False) -> Iterator[PseudoFrame]:
-    """Stream a data set through the teacher agent (objects class set); yield the frames without
-    ground truth, labelled."""
+    """Stream a data set through the teacher agent (objects class set); yield its frames without ground truth."""
     from dtsbench.agent import build_agent
     from dtsbench.datasets.base import open_dataset
     from dtsbench.evaluation.loop import run

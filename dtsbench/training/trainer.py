@@ -91,15 +91,13 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
           best_out: Path | None = None, resume: Path | None = None, data_record: dict | None = None,
           progress: bool = False, log: Callable[[str], None] = print,
           pseudo_ex: Examples | None = None, pseudo_val: Examples | None = None) -> dict:
-    """Train a DBLiDARNet; returns the final meta record.
-
-    ``out``: the working checkpoint (float32 + optimiser state), written every ``checkpoint_every``
-    steps and at every validation; ``resume`` reads it, or with finished weights (no optimiser
-    state) and a ``cfg.teacher`` starts a fine-tuning run from them (``init_from``). ``best_out``:
-    a half-precision copy of the best-validating model. ``pseudo_ex``: teacher-labelled examples,
-    a share ``cfg.real_share`` of every epoch's items; ``pseudo_val``: held-out ones, validated
-    beside ``val_ex`` (best: the best mean of the two mIoUs). A non-finite loss stops the run
-    before that update (one DtsbenchError line).
+    """Train a DBLiDARNet; returns the final meta record. ``out``: the working checkpoint (float32 +
+    optimiser state), written every ``checkpoint_every`` steps and at every validation; ``resume``
+    reads it, or with finished weights (no optimiser state) and a ``cfg.teacher`` starts a
+    fine-tuning run from them (``init_from``). ``best_out``: a half-precision copy of the
+    best-validating model. ``pseudo_ex``: teacher-labelled examples, a share ``cfg.real_share`` of
+    every epoch's items; ``pseudo_val``: held-out ones, validated beside ``val_ex`` (best: the best
+    mean of the two mIoUs). A non-finite loss stops the run before that update (one DtsbenchError line).
     """
     import torch
     from tqdm import tqdm
