@@ -106,9 +106,8 @@ def train(
                             "give them with --unlabelled")
     if bool(data) == bool(benchmark):
         raise DtsbenchError("give --data PATH or --benchmark NAME (either repeatable), not both")
-    for path in (out, best_out):   # a folder, a link, a device: refused before any work, not after it
-        if path is not None:
-            replaceable(path)
+    for path in [p for p in (out, best_out) if p is not None]:   # a folder, a link, a device: refused now
+        replaceable(path)
     records: list[dict] = [{} for _ in data or []]
     if benchmark:
         from dtsbench.sim.benchmark import benchmark_path

@@ -34,9 +34,8 @@ def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:
         try:
             w = np.asarray([float(x) for x in spec.split(",")])
         except ValueError:
-            raise DtsbenchError(
-                f"unknown class weights {spec!r}; use inverse-sqrt, median-freq, squeezeseg, none or a,b,c,d"
-            ) from None
+            raise DtsbenchError(f"unknown class weights {spec!r}; use inverse-sqrt, median-freq, squeezeseg, "
+                                "none or a,b,c,d") from None
         if len(w) != c:
             raise DtsbenchError(f"class weights {spec!r} give {len(w)} values, the data has {c} classes")
         return w
