@@ -13,18 +13,11 @@ import warnings
 import typer
 from typer import _click   # typer's own copy of click (pinned in pyproject): its usage errors
 
-app = typer.Typer(
-    name="dtsbench",
-    help=(
-        "dtsbench: a streaming benchmark for temporally consistent LiDAR semantic segmentation.\n\n"
-        "Streams KITTI-format sequences scan by scan through a segmenter and a temporal fuser, "
-        "and scores class-wise IoU (accumulated over each sequence), temporal consistency and "
-        "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."
-    ),
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+app = typer.Typer(name="dtsbench", no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, help=(
+    "dtsbench: a streaming benchmark for temporally consistent LiDAR semantic segmentation.\n\n"
+    "Streams KITTI-format sequences scan by scan through a segmenter and a temporal fuser, "
+    "and scores class-wise IoU (accumulated over each sequence), temporal consistency and "
+    "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."))
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
 for _name in ("data", "sim", "evaluate", "train", "reproduce", "calibrate", "render", "sweep", "kernels"):
@@ -39,11 +32,9 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 
     def show(message, category, filename, lineno, file=None, line=None):
         from tqdm import tqdm
-
         for key in ("points", "files") if ignored is not None else ():
             ignored[key] = ignored.get(key, 0) + int(getattr(message, key, 0))
         tqdm.write(f"dtsbench: warning: {' '.join(str(message).split())}", file=sys.stderr)
-
     with warnings.catch_warnings():
         warnings.showwarning = show
         warnings.filterwarnings("ignore", message=r"(?s).*TBB threading layer")
@@ -53,7 +44,6 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 def _broken_pipe() -> int:
     """Exit status 1 after a closed stdout, pointed at /dev/null so that the final flush is quiet."""
     import os
-
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
@@ -71,13 +61,10 @@ def _raised_in(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status.
-
-    0 success; 2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be
-    written, or a usage error; 130 an interrupt ("dtsbench: interrupted").
-    """
+    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return its exit status: 0 success;
+    2 a DtsbenchError (one line ``dtsbench: error: ...``), an output that cannot be written, or a
+    usage error; 130 an interrupt ("dtsbench: interrupted")."""
     from dtsbench.errors import DtsbenchError
-
     try:
         # typer returns an ``Exit``'s status and turns a KeyboardInterrupt into ``Exit(130)``
         with one_line_warnings():

@@ -40,20 +40,15 @@ def sweep(
     The segmenter runs once (its records are the `none` baseline) and its probabilities are recorded in OUT/outputs; every setting is then an evaluation of the fuser on those recorded outputs. Needs Ray Tune: the optional dependency group tune of dtsbench.
     """
     import sys
-
     from dtsbench.cli.evaluate import _console
     from dtsbench.errors import DtsbenchError
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.evaluation.sweep import parse_grid, sweep as run_sweep
-
     if "," in fuser:
         raise DtsbenchError("--fuser: sweep one fuser at a time")
-    opts = {}
-    for item in fuser_opt or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise DtsbenchError(f"--fuser-opt {item!r}: write it as key=value")
-        opts.update(parse_opts([f"{key.rpartition(':')[2]}={value}"], "--fuser-opt"))
+    # F:KEY=VAL and KEY=VAL alike: the one fuser swept takes them all
+    opts = parse_opts([i.partition("=")[0].rpartition(":")[2] + "=" + i.partition("=")[2] if "=" in i else i
+                       for i in fuser_opt or []], "--fuser-opt")
     table = run_sweep(fuser=fuser, grid=parse_grid([*(grid or []), *(more or [])]), out=out, data=data,
                       benchmark=benchmark, split=split, segmenter=segmenter,
                       segmenter_opts=parse_opts(segmenter_opt, "--segmenter-opt"), weights=weights,
@@ -62,7 +57,6 @@ def sweep(
                       progress=sys.stderr.isatty() if progress is None else progress,
                       log=lambda m: typer.echo(m, err=True))
     from rich.table import Table
-
     keys = list(table["grid"])
     t = Table(title=f"dtsbench sweep: {fuser} on {table['segmenter']}'s outputs (total mIoU %)")
     for k in [*keys, "mIoU %", "gain vs none"]:

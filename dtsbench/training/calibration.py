@@ -52,8 +52,7 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
-    """Per-class IoU of ``pred``, each pixel counting its weight where ``weights`` are given;
-    ignored pixels (label < 0) count nothing."""
+    """Per-class IoU of ``pred``, each pixel counting its ``weights`` if given; ignored pixels (label < 0) nothing."""
     from dtsbench.metrics.confusion import ConfusionMatrix, iou_of
     if weights is None:
         return ConfusionMatrix(c).update(labels, pred).compute()
@@ -61,13 +60,6 @@ def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | Non
         ok = labels >= 0
         labels, pred, weights = labels[ok], pred[ok], weights[ok]
     return iou_of(np.bincount(labels * c + pred, weights=weights, minlength=c * c)[: c * c].reshape(c, c))
-
-
-def _mean_iou(iou: np.ndarray, scored: "tuple[int, ...]") -> float:
-    """The mean of the ``scored`` classes' IoUs that are present (``ConfusionMatrix.miou``'s rule)."""
-    v = np.asarray(iou, np.float64)[list(scored)]
-    v = v[~np.isnan(v)]
-    return float(v.mean()) if v.size else float("nan")
 
 
 def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -88,8 +80,7 @@ def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def _rival(logits: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """For each pixel, the best other class than ``k`` under offsets ``b`` and its score: what
-    class ``k`` must beat, fixed while only ``b[k]`` is tried."""
+    """Per pixel, the best class but ``k`` under offsets ``b`` and its score: what ``k`` must beat."""
     z = logits + b.astype(np.float32)
     z[:, k] = -np.inf
     other = z.argmax(1)
@@ -113,6 +104,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     fixed, ``_rival``), keeping a strictly better one; stops after ``rounds`` rounds or a round
     without a change. ``weights`` (per pixel, e.g. ``mix_weights``) makes every IoU a weighted one.
     """
+    from dtsbench.metrics.confusion import mean_present
     logits = np.asarray(logits, np.float32)
     labels = np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
@@ -128,7 +120,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     scored = tuple(range(1, c)) if scored is None else tuple(scored)
     b = np.zeros(c)
     iou0 = iou_at(logits, labels, b, weights)
-    start = best = _mean_iou(iou0, scored)
+    start = best = mean_present(iou0, scored)
     done = 0
     for done in range(1, rounds + 1):
         changed = False
@@ -138,7 +130,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
             for g in GRID:
                 if g == keep:
                     continue
-                s = _mean_iou(_iou_trying(logits, labels, k, g, other, top, weights), scored)
+                s = mean_present(_iou_trying(logits, labels, k, g, other, top, weights), scored)
                 if s > best + 1e-12:
                     best, b[k], changed = s, g, True
         if not changed:

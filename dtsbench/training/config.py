@@ -79,9 +79,7 @@ def coerce(name: str, value: Any, where: str) -> Any:
     if (base is bool and isinstance(value, bool) or base is str and isinstance(value, str)
             or base is int and _number(value) and isinstance(value, int)):
         return value
-    if base is float and _number(value):
-        return float(value)
-    if base is float and isinstance(value, str):
+    if base is float and (_number(value) or isinstance(value, str)):
         try:
             return float(value)   # YAML reads 1e-5 (no dot) as a string
         except ValueError:
@@ -107,8 +105,7 @@ def read_config_file(path: "str | os.PathLike[str]") -> dict[str, Any]:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise DtsbenchError(f"{path}: not a YAML file{at}") from None
+        raise DtsbenchError(f"{path}: not a YAML file{'' if mark is None else f' (line {mark.line + 1})'}") from None
     if data is None:
         return {}
     if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):
@@ -152,15 +149,13 @@ def _share(hi: float = 1.0, open_end: bool = False):
 RULES = {
     **{name: _at_least(1) for name in ("epochs", "steps", "batch_size", "max_frames", "max_val_frames",
                                        "checkpoint_every", "val_every", "threads", "yaw_views")},
-    "crop_width": _at_least(8),
-    "seed": _at_least(0),
+    "crop_width": _at_least(8), "seed": _at_least(0),
     **{name: ((lambda v: math.isfinite(v) and v > 0), "must be a finite number > 0")
        for name in ("lr", "max_minutes", "lr_drop_factor", "distill_weight")},
     "l2": ((lambda v: math.isfinite(v) and v >= 0), "must be a finite number >= 0"),
     **{name: _share() for name in ("object_crop_prob", "lr_drop_at", "real_masks")},
     **{name: _share(open_end=True) for name in ("dropout", "val_fraction")},
-    "real_share": _share(0.95),
-    "weight_ema": ((lambda v: 0.0 <= v < 1.0), "must be 0 (off) or a decay in (0, 1)"),
+    "real_share": _share(0.95), "weight_ema": ((lambda v: 0.0 <= v < 1.0), "must be 0 (off) or a decay in (0, 1)"),
 }
 """field -> (whether a value other than None is acceptable, what is asked of it)."""
 
@@ -173,7 +168,6 @@ def check(cfg: TrainConfig, where: Mapping[str, str] | None = None) -> TrainConf
     def fail(name: str, rule: str):
         given = f"{where[name]}: " if name in where else ""
         raise DtsbenchError(f"{given}{name} = {getattr(cfg, name)!r} {rule}")
-
     for name, (ok, rule) in RULES.items():
         if getattr(cfg, name) is not None and not ok(getattr(cfg, name)):
             fail(name, rule)

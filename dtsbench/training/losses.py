@@ -34,9 +34,8 @@ def class_weights(spec: str, freq: np.ndarray) -> np.ndarray:
         try:
             w = np.asarray([float(x) for x in spec.split(",")])
         except ValueError:
-            raise DtsbenchError(
-                f"unknown class weights {spec!r}; use inverse-sqrt, median-freq, squeezeseg, none or a,b,c,d"
-            ) from None
+            raise DtsbenchError(f"unknown class weights {spec!r}; use inverse-sqrt, median-freq, squeezeseg, "
+                                "none or a,b,c,d") from None
         if len(w) != c:
             raise DtsbenchError(f"class weights {spec!r} give {len(w)} values, the data has {c} classes")
         return w
@@ -85,6 +84,5 @@ def distill_loss(logits, anchor_logits, mask):
     import torch.nn.functional as F
     if not bool(mask.any()):
         return logits.sum() * 0.0
-    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none",
-                  log_target=True).sum(1)
+    kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(anchor_logits, 1), reduction="none", log_target=True).sum(1)
     return (kl * mask).sum() / mask.sum()

@@ -27,8 +27,7 @@ class PseudoFrame:
 
 def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", fuser: str = "bayes",
                    min_confidence: float = 0.6, progress: bool = False) -> Iterator[PseudoFrame]:
-    """Stream a data set through the teacher agent (objects class set); yield the frames without
-    ground truth, labelled."""
+    """Stream a data set through the teacher agent (objects class set); yield its frames without ground truth."""
     from dtsbench.agent import build_agent
     from dtsbench.datasets.base import open_dataset
     from dtsbench.evaluation.loop import run
@@ -42,8 +41,7 @@ def teacher_frames(data: "str | os.PathLike[str]", teacher: str = "projection", 
     name = os.path.basename(os.path.normpath(os.fspath(data)))
     for seq_id in ds.sequences:
         seq = ds.sequence(seq_id)
-        with progress_bar(total=len(seq), desc=f"teacher on {name}/{seq_id}", disable=not progress,
-                          leave=False) as bar:
+        with progress_bar(total=len(seq), desc=f"teacher on {name}/{seq_id}", disable=not progress, leave=False) as bar:
             for out in run(agent, seq, plan=Plan("serial", 1, None)):
                 bar.update(1)
                 if out.frame.labels is not None:

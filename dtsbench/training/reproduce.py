@@ -1,14 +1,11 @@
 """The paper's experiments as protocols run end to end: ``reproduce("table4" | "table2" | "table3", ...)``.
 
-A protocol is data: its view (``VIEWS``), the recipe (``RECIPE``), the fusers scored (``FUSERS``)
-and its units of work. Table IV: two folds of KITTI tracking sequences (``table4_folds``), each
-trained on the other's test sequences; Tables II and III: one network preset per row, trained on
-the SqueezeSeg ``ImageSet/train.txt`` scans and tested on ``val.txt``. A unit trains through
-``trainer.train`` (working checkpoint ``<out>/<unit>/model.pt``) and is scored by ``evaluate``
-(``<out>/<unit>/eval``). ``<out>/results.json`` and ``results.csv`` (atomic, rewritten after each
-unit) hold the folds, the recipe, the checkpoints, the versions and our rows beside the paper's.
-A rerun with the same ``out`` and settings skips finished units and resumes an unfinished
-unit's checkpoint; other settings in the same ``out`` are refused.
+A protocol is data (``VIEWS``, ``RECIPE``, ``FUSERS``) and units of work: Table IV two folds of
+KITTI tracking sequences, each trained on the other's test sequences; Tables II/III one preset per
+row, trained on SqueezeSeg ``train.txt`` and tested on ``val.txt``. A unit trains into
+``<out>/<unit>/model.pt`` and is evaluated into ``<out>/<unit>/eval``; ``<out>/results.json`` and
+``results.csv`` are rewritten after each unit. A rerun with the same settings skips finished units
+and resumes an unfinished one; other settings in the same ``out`` are refused.
 """
 from __future__ import annotations
 
@@ -48,7 +45,6 @@ KITTI_URL = "https://www.cvlibs.net/datasets/kitti/eval_tracking.php"
 def paper_tables() -> dict:
     """baselines/paper/deeptemporalseg.yaml: the paper's Tables II, III and IV as data."""
     import yaml
-
     here = Path(__file__).resolve().parents[2] / "baselines" / "paper" / "deeptemporalseg.yaml"
     paths = [here, *(Path(p) / "share" / "dtsbench" / "paper" / here.name for p in (sys.prefix, sys.base_prefix))]
     path = next((p for p in paths if p.is_file()), here)
@@ -70,26 +66,14 @@ def table4_folds(sequences: Sequence[str]) -> list[dict]:
     return [{"train": tests[1 - k], "test": tests[k]} for k in range(2)]
 
 
-def check_device(device: str | None) -> None:
-    """A CUDA request without CUDA, refused in one line."""
-    import torch
-
-    if device and device.startswith("cuda") and not torch.cuda.is_available():
-        built = "built without CUDA" if torch.version.cuda is None else "no CUDA device visible"
-        raise DtsbenchError(f"--device {device}: CUDA is not available here (torch {torch.__version__}, {built}); "
-                            "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
-
-
 def resolve_data(table: str, data: "Path | None", out: Path, max_frames: int | None) -> tuple[Path, bool]:
     """(the data root, whether simulated): ``data`` checked for what the table needs, or the
     embedded benchmark (sim-v2; for Tables II/III written in the SqueezeSeg layout into ``out``)."""
     from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
-
     if data is None:
         if table == "table4":
             return benchmark_path(DEFAULT_BENCHMARK, "train"), True
         from dtsbench.sim.squeezeseg_layout import write_lidar_2d
-
         parts = {"train": benchmark_path(DEFAULT_BENCHMARK, "train"), "val": benchmark_path(DEFAULT_BENCHMARK, "test")}
         return write_lidar_2d(out / "sim-squeezeseg", parts, max_frames or SIM_FRAMES), True
     data = Path(data)
@@ -102,7 +86,6 @@ def resolve_data(table: str, data: "Path | None", out: Path, max_frames: int | N
                             f"data_tracking_velodyne.zip (with label_2, calib, oxts) from {KITTI_URL}")
     else:
         from dtsbench.datasets.squeezeseg import image_set
-
         for split in ("train", "val"):
             image_set(data, split)
     return data, False
@@ -112,7 +95,6 @@ def units(table: str, root: Path, sequences: Sequence[str] | None, simulated: bo
     """The units of work: name, preset, and where each trains and tests."""
     if table == "table4":
         from dtsbench.datasets.base import open_dataset
-
         have = open_dataset(root, format="kitti_tracking").sequences
         pool = have if simulated else [s for s in have if s in paper_tables()["table4"]["rows"]]
         if sequences:
@@ -130,7 +112,6 @@ def units(table: str, root: Path, sequences: Sequence[str] | None, simulated: bo
 def _opened(root: Path, table: str, where: dict):
     """The data set of a unit's ``train`` or ``test`` side, restricted to its sequences."""
     from dtsbench.datasets.base import open_dataset
-
     fmt = "kitti_tracking" if table == "table4" else "squeezeseg"
     ds = open_dataset(root, format=fmt, options={"split": where.get("split")})
     seqs = where.get("sequences", ds.sequences)
@@ -142,11 +123,9 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
     from dtsbench.projection import get_view
     from dtsbench.training.data import load_dataset_examples
     from dtsbench.training.trainer import train
-
     if ckpt.is_file():   # a run that finished (its last save records why it stopped) is not touched again
-        from dtsbench.segmenters.dblidarnet import checkpoint
-
-        meta = checkpoint.load(ckpt).get("meta", {})
+        from dtsbench.segmenters.dblidarnet.checkpoint import load
+        meta = load(ckpt).get("meta", {})
         if "stop_reason" in meta and meta.get("train_config", {}).get("steps") == cfg.steps:
             log(f"{unit['name']}: {ckpt} finished training ({meta['stop_reason']}), kept")
             return meta
@@ -159,17 +138,12 @@ def train_unit(root: Path, table: str, unit: dict, cfg: TrainConfig, ckpt: Path,
 
 def _now() -> str:
     from datetime import datetime, timezone
-
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
-def _pct(v) -> float | None:
-    return None if v is None else round(100.0 * float(v), 1)
 
 
 def _row(name: str, method: str, ours: dict | None, paper: Sequence | None) -> dict:
     """One line of the comparison: IoU % per class (and their mean), ours, the paper's, the difference."""
-    o = {c: _pct((ours or {}).get(c)) for c in CLASSES}
+    o = {c: None if (v := (ours or {}).get(c)) is None else round(100.0 * float(v), 1) for c in CLASSES}
     p = {c: (None if paper is None or paper[i] == "-" else float(paper[i])) for i, c in enumerate(CLASSES)}
     for d in (o, p):
         vals = [v for v in d.values() if v is not None]
@@ -185,7 +159,6 @@ def comparison(table: str, done: list[dict], paper: dict) -> list[dict]:
     and our pooled total; Tables II/III one row per preset (the totals of its evaluation)."""
     from dtsbench.evaluation.records import total_records
     from dtsbench.labels import OBJECTS
-
     if table != "table4":
         ours = {u["row"]: u for u in done}
         return [_row(row, ours[row]["preset"] if row in ours else "-", ours[row]["totals"]["none"] if row in ours
@@ -229,7 +202,6 @@ def render(result: dict) -> str:
 
 def _write(out: Path, result: dict) -> None:
     from dtsbench.runtime.atomic import atomic_write_text
-
     atomic_write_text(out / "results.json", json.dumps(result, indent=1) + "\n")
     lines = ["row,method,class,ours,paper,diff"] + [
         ",".join(map(str, (f'"{r["row"]}"', r["method"], c, *("" if r[k][c] is None else r[k][c]
@@ -246,17 +218,19 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     from dtsbench.evaluation.records import versions
     from dtsbench.runtime.machine import machine
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
-
     if table not in TABLES:
         raise DtsbenchError(f"no table {table!r}; tables: {', '.join(TABLES)}")
-    check_device(device)
+    import torch
+    if device and device.startswith("cuda") and not torch.cuda.is_available():
+        built = "built without CUDA" if torch.version.cuda is None else "no CUDA device visible"
+        raise DtsbenchError(f"--device {device}: CUDA is not available here (torch {torch.__version__}, {built}); "
+                            "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
     out = Path(out)
     root, simulated = resolve_data(table, data, out, max_frames)
     if simulated:
         log(f"dtsbench: {SIMULATED}")
     todo = units(table, root, sequences, simulated)
-    base = check(TrainConfig(view=VIEWS[table], steps=steps, device=device, max_val_frames=max_frames or 64,
-                             **RECIPE))
+    base = check(TrainConfig(view=VIEWS[table], steps=steps, device=device, max_val_frames=max_frames or 64, **RECIPE))
     paper = paper_tables()[table]
     settings = {"table": table, "data": str(root), "simulated": simulated, "steps": steps, "max_frames": max_frames,
                 "recipe": {**RECIPE, "view": base.view, "epochs": base.epochs, "fuser_opts": FUSER_OPTS}, "units": todo}
@@ -278,11 +252,10 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
             log(f"{unit['name']}: finished in an earlier run, skipped")
             result["done"].append(finished[unit["name"]])
             continue
-        udir, frames, t0 = out / unit["name"], None, time.monotonic()
+        udir, t0 = out / unit["name"], time.monotonic()
         ckpt = udir / "model.pt"
-        if max_frames:
-            frames = max_frames * len(unit["train"].get("sequences") or _opened(root, table, unit["train"]).sequences)
-        cfg = replace(base, preset=unit["preset"], max_frames=frames)
+        cfg = replace(base, preset=unit["preset"], max_frames=max_frames * len(
+            unit["train"].get("sequences") or _opened(root, table, unit["train"]).sequences) if max_frames else None)
         meta = train_unit(root, table, unit, cfg, ckpt, log, progress)
         if not main:
             continue
