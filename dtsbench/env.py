@@ -3,12 +3,10 @@
 ``StreamEnv`` plays one sequence through the scan loop's stream (``dtsbench.evaluation.loop.stream``).
 Importing this module registers one id per installed reader (``KittiTrackingDataset`` ->
 ``dtsbench/KittiTracking-v0``) and ``dtsbench/Synthetic-v0`` for the embedded benchmark.
-Spaces are fixed-size with finite bounds, so that they can be sampled and ``check_env`` passes:
-``points`` (max_points, 4) float32 zero-padded from ``num_points`` on (a larger scan is refused,
-never truncated; after the last scan num_points is 0), ``pose``, ``timestamp``; never ground truth,
-which only ``env.unwrapped.ground_truth`` gives (for the diagnostic oracle). The action is one class
-id per point; the reward the scan's mean IoU over the classes present, background included (0.0
-without ground truth); ``info["confusion"]`` the scan's (C, C) matrix.
+Spaces are fixed-size with finite bounds (``check_env`` passes): ``points`` zero-padded to
+``max_points`` (a larger scan is refused, never truncated); ground truth is never observed, only
+``env.unwrapped.ground_truth`` gives it (for the diagnostic oracle). Spaces, action and reward:
+``docs/gymnasium.md``.
 """
 from __future__ import annotations
 
@@ -46,8 +44,7 @@ class StreamEnv(gym.Env):
             if path is None:
                 raise DtsbenchError("StreamEnv needs path= (a data set folder) or dataset=")
             dataset = open_dataset(path, format=format, classes=classes)
-        self.dataset = dataset
-        self.classes = dataset.classes
+        self.dataset, self.classes = dataset, dataset.classes
         seqs, root = list(dataset.sequences), getattr(dataset, "root", None)
         if not seqs:
             raise DataError(root, "the data set holds no sequences")
@@ -68,8 +65,7 @@ class StreamEnv(gym.Env):
             "timestamp": spaces.Box(0.0, POSE_LIMIT, shape=(1,), dtype=np.float64)})
         self.action_space = spaces.MultiDiscrete(np.full(self.max_points, c, dtype=np.int64))
         self.confusion = ConfusionMatrix(c)
-        self._index = 0
-        self._frames = iter(())
+        self._index, self._frames = 0, iter(())
         self._frame = None  # None: no sequence in progress (before reset, after the last scan)
         self._last_pose, self._last_ts = np.eye(4), 0.0
 
@@ -136,13 +132,11 @@ class StreamEnv(gym.Env):
         c = self.classes.num_classes
         if n and (labels.min() < 0 or labels.max() >= c):
             raise DtsbenchError(f"action ids must be in 0..{c - 1}")
-        reward = 0.0
-        cm = np.zeros((c, c), dtype=np.int64)
+        reward, cm = 0.0, np.zeros((c, c), dtype=np.int64)
         if frame.labels is not None:
             cm = self.confusion.counts(frame.labels, labels)
             self.confusion.matrix += cm
-            reward = mean_present(iou_of(cm))
-            reward = 0.0 if np.isnan(reward) else reward
+            reward = float(np.nan_to_num(mean_present(iou_of(cm)), nan=0.0))
         info = self._info(frame, confusion=cm)
         self._index += 1
         terminated = self._index >= self.num_frames

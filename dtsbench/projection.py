@@ -150,12 +150,8 @@ def _full_arrays(n: int, cand, rows, cols, ok) -> tuple[np.ndarray, np.ndarray, 
         rows[out] = cols[out] = -1
         return rows, cols, ok
     sel = cand[ok]
-    all_rows = np.full(n, -1, dtype=np.int32)
-    all_cols = np.full(n, -1, dtype=np.int32)
-    in_view = np.zeros(n, dtype=bool)
-    all_rows[sel] = rows[ok]
-    all_cols[sel] = cols[ok]
-    in_view[sel] = True
+    all_rows, all_cols, in_view = np.full(n, -1, np.int32), np.full(n, -1, np.int32), np.zeros(n, bool)
+    all_rows[sel], all_cols[sel], in_view[sel] = rows[ok], cols[ok], True
     return all_rows, all_cols, in_view
 
 
@@ -177,7 +173,6 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     h, w = view.height, view.width
     n, size = points.shape[0], h * w
     cand, r, c, rng, ok = _pixels(points, view)
-
     # Nearest wins, lowest index among equal ranges: one min-reduction per pixel over the key
     # (float32 bits of the range << 32 | candidate position); non-negative float32 bit patterns
     # sort as the values do. Candidates outside the view go to a spare bin past the image. ufunc.at is
@@ -200,7 +195,6 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     owner = np.full(size, -1, dtype=np.int64)
     owner[pix] = owners
     rows, cols, in_view = _full_arrays(n, cand, r, c, ok)
-
     # Channel-first storage: image.transpose(2, 0, 1) is the contiguous (5, H, W) a network takes.
     planes = np.zeros((5, size), dtype=np.float32)
     gathered = points.take(owners, axis=0)

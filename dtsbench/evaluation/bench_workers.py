@@ -40,11 +40,9 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     ray_version = {}
     with contextlib.suppress(Exception):
         ray_version["ray"] = version("ray")
-
     # untimed: one scan in this process first, so that no count pays for the first read of the
     # data, a generated benchmark or compiling kernels
     evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
-
     for n in counts:
         t0 = time.perf_counter()
         with RaySession(num_cpus=n) if n > 1 else contextlib.nullcontext() as ray:

@@ -2,9 +2,8 @@
 
 Each sequence is one task scored as this process would (``scorers.score_sequence``); the driver
 writes ``results.json`` after each, so resume works per finished sequence. A local instance has N
-single-threaded workers at the caller's priority (Ray's default nice 15 starves them beside a busy
-process); ``ray_address`` joins a cluster whose nodes see the data and ``--out``. A worker builds
-the agent once per run; a task whose worker dies is retried once. Needs ``dtsbench[scale]``.
+single-threaded workers at the caller's priority; a worker builds the agent once per run; a task
+whose worker dies is retried once (``docs/scaling.md``). Needs ``dtsbench[scale]``.
 """
 from __future__ import annotations
 
@@ -34,9 +33,7 @@ class RaySession:
     starts a local one with ``num_cpus`` single-threaded workers and stops it at the end."""
 
     def __init__(self, num_cpus: int | None = None, address: str | None = None):
-        self.num_cpus = num_cpus
-        self.address = address
-        self.started = False
+        self.num_cpus, self.address, self.started = num_cpus, address, False
 
     def __enter__(self):
         try:
@@ -170,8 +167,7 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
         return
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
-        blob = ray.cloudpickle.dumps(dict(recipe))
-        blob_ref = ray.put(blob)
+        blob_ref = ray.put(ray.cloudpickle.dumps(dict(recipe)))
         counter = ray.remote(num_cpus=0)(_Counter).remote() if bar is not None else None
         task = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=False)(run_sequence_task)
         queue = list(todo)

@@ -35,18 +35,9 @@ class Results(list):
     def __init__(self, data: dict[str, Any]):
         super().__init__([*data["records"], *data.get("totals", [])])
         self.data = data
-
-    @property
-    def records(self) -> list[dict[str, Any]]:
-        return self.data["records"]
-
-    @property
-    def totals(self) -> list[dict[str, Any]]:
-        return self.data.get("totals", [])
-
-    @property
-    def class_names(self) -> list[str]:
-        return self.data["class_names"]
+        self.records: list[dict[str, Any]] = data["records"]
+        self.totals: list[dict[str, Any]] = data.get("totals", [])
+        self.class_names: list[str] = data["class_names"]
 
 
 def _log(message: str) -> None:
@@ -67,23 +58,15 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
 
     data        a data set folder or a Dataset; None: the embedded ``benchmark`` (default
                 ``DEFAULT_BENCHMARK``), split ``split``; ``sequences``: ids to run (default all)
-    segmenter   plugin name or object; ``segmenter_opts`` its options, ``weights`` its checkpoint
-                (passed as the ``weights`` option)
+    segmenter   plugin name or object, ``segmenter_opts`` its options, ``weights`` its checkpoint
     fusers      "a,b", a list of names/objects or {name: object}; ``fuser_opts`` {fuser: {option: value}}
-    classes     the class set to score on (default: the segmenter's)
-    data_opts   the reader's own options (a ROS bag's ``topic``, ``fixed_frame``): part of the
-                settings a resume must find unchanged, and handed to every worker
+    classes     the class set to score on (default: the segmenter's); ``data_opts`` the reader's options
     out         folder for results.json / results.csv / iou.png (None: write nothing)
-    save_predictions    folder for per-scan .label files (one sub-folder per fuser when several)
-    save_probabilities  folder for per-scan segmenter probabilities (.npz, float16), which
-                ``--segmenter predictions --segmenter-opt path=FOLDER`` reads back
-    max_frames  at most this many scans per sequence
+    save_predictions / save_probabilities  folders for per-scan .label / .npz (float16) files
     scorers     scorers beside IoU, and sinks (``dtsbench.evaluation.scorers``)
     figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png, consistency.png
-    workers     1 (default): this process, one scan at a time on one thread; N > 1: N Ray
-                workers; None: auto (``plan``). The records are the same, in the same order,
-                whatever the plan (timings aside)
-    ray_address join this Ray cluster ("auto", "HOST:PORT") instead of starting a local one
+    workers     1 (default): this process; N > 1: N Ray workers; None: auto (``plan``); the
+                records are the same whatever the plan; ``ray_address`` a Ray cluster to join
     log         where one-line notes go (stage times measured, a plan's fallback)
     """
     from dtsbench.outputs.charts import figure_iou
@@ -105,7 +88,6 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
         raise DataError(getattr(dataset, "root", None),
                         f"no sequence {', '.join(missing)}; it holds {', '.join(available) or 'none'}")
     chosen = available if sequences is None else sequences
-
     out_dir = None if out is None else Path(out)
     _fill_stage_ms(scorers, agent, dataset, chosen, out_dir, log)
     config = json.loads(json.dumps({
@@ -126,12 +108,8 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "finished": None, "complete": False,
         "config": config, "class_names": list(cs.names), "records": [], "scan_timings_ms": {}}
     done = _resume(results, None if out_dir is None else load_previous(out_dir, config), chosen, agent.fuser_names)
-
-    sinks = []
-    if save_predictions is not None:
-        sinks.append(LabelFiles(dataset, Path(save_predictions), agent.fuser_names))
-    if save_probabilities is not None:
-        sinks.append(ProbabilityFiles(Path(save_probabilities)))
+    sinks = [LabelFiles(dataset, Path(save_predictions), agent.fuser_names)] if save_predictions is not None else []
+    sinks += [ProbabilityFiles(Path(save_probabilities))] if save_probabilities is not None else []
     todo = [s for s in chosen if s not in done]
     if done:   # sinks that cannot write what finished before say so (or keep what is there)
         for s in [*scorers, *sinks]:
@@ -151,7 +129,11 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
                                 fuser_opts=dict(fuser_opts or {}), weights=weights, data=source, classes=classes,
                                 format=format, data_opts=dict(data_opts or {})),
                   "max_frames": max_frames, "scorers": [*scorers, *sinks]}   # each task gets fresh copies
-        finished = _on_ray(the_plan, here, todo, overall, log, recipe, fallback=workers is None and ray_address is None)
+        from dtsbench.evaluation.cluster import ray_else, run_sequences
+        on_ray = (res for _, res in run_sequences(recipe, todo, workers=the_plan.workers, address=the_plan.address,
+                                                  bar=overall))
+        # an auto plan runs in this process where a local Ray instance does not start
+        finished = ray_else(on_ray, here, log) if workers is None and ray_address is None else on_ray
     try:
         for res in finished:
             for f in agent.fuser_names:
@@ -205,15 +187,6 @@ def _here(agent, seqs: dict, lengths: dict, classes, scorers: list, max_frames, 
                           position=1, leave=False, file=sys.stderr, dynamic_ncols=True) as bar:
             both = SimpleNamespace(update=lambda k, bar=bar: (bar.update(k), overall.update(k)))
             yield score_sequence(agent, seq, classes, scorers, max_frames=max_frames, plan=plan, bar=both)
-
-
-def _on_ray(plan: Plan, here: Iterator, todo: list[str], overall, log, recipe: dict, *,
-            fallback: bool) -> Iterator[SequenceResult]:
-    """The sequences as Ray tasks (``recipe``: what a worker needs to score one as this process
-    would); with ``fallback`` (an auto plan) in this process where a local Ray instance does not start."""
-    from dtsbench.evaluation.cluster import ray_else, run_sequences
-    on_ray = (res for _, res in run_sequences(recipe, todo, workers=plan.workers, address=plan.address, bar=overall))
-    return ray_else(on_ray, here, log) if fallback else on_ray
 
 
 def _fill_stage_ms(scorers: list, agent, dataset, chosen: list[str], out: Path | None, log) -> None:

@@ -52,12 +52,12 @@ def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], 
     """strip.png, bev.png (6 scans of the first sequence through ``agent``) and consistency.png
     (mIoU and flip rate per sequence, from ``results``) into ``out``."""
     from dtsbench.outputs import charts, plots
+    from dtsbench.outputs.tables import seg_title
     out = Path(out)
     records = list(results["records"]) + list(results.get("totals", []))
     paths = [charts.figure_bars(charts.bar_records(records), out / "consistency.png",
                                stream_key="stream_miou",
-                               title=f"mIoU and flip rate per sequence: {records[0]['segmenter']}"
-                                     + (" (diagnostic)" if records[0].get("diagnostic") else ""))]
+                               title=f"mIoU and flip rate per sequence: {seg_title(records)}")]
     seq_id = str(records[0]["sequence"])
     n = len(dataset.sequence(seq_id))
     start = max(0, min(10, n - 6))   # 6 scans after 10 of history

@@ -3,11 +3,8 @@
 ``plan`` turns the request, the machine (usable cores, whether Ray is installed) and the run (its
 scans per sequence, a ``stateless`` segmenter) into a ``Plan``: ``serial`` (this process, scans in
 order), ``threads`` (the next scans segmented at once in threads, one copy of a stateless segmenter
-each, fused here in order) or ``ray`` (a sequence per single-threaded Ray worker). Parallel plans
-and ``--workers 1`` run torch and numba on one thread a process; an ``auto`` plan that stays serial
-gives each scan the free cores. Every plan gives the same records. A local Ray instance takes
-seconds to start, so ``auto`` uses Ray only for ``AUTO_MIN_SCANS`` scans over two sequences or more
-(docs/scaling.md).
+each, fused here in order) or ``ray`` (a sequence per single-threaded Ray worker). Every plan
+gives the same records; when ``auto`` picks which is in ``docs/scaling.md``.
 """
 from __future__ import annotations
 

@@ -30,7 +30,6 @@ ORDER = ("sequence", "segmenter", "fuser", "diagnostic", "classes", "scored_clas
 
 def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": sys.version.split()[0]}
     for pkg in ("dtsbench", "numpy", "torch", "gymnasium", "open3d-cpu"):
         try:
@@ -50,23 +49,16 @@ def jsonable(value: Any) -> Any:
         return value.item()
     if isinstance(value, os.PathLike):
         return os.fspath(value)
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return repr(value)
+    return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
 
 
 def _stage_stats(times_ms: Mapping[str, list[float]], fuser: str) -> tuple[dict, dict]:
-    stages = {
-        "read": times_ms.get("read", []),
-        "segment": times_ms.get("segment", []),
-        "fuse": times_ms.get(f"fuse:{fuser}", []),
-        "score": times_ms.get(f"score:{fuser}", []),
-    }
+    keys = {"read": "read", "segment": "segment", "fuse": f"fuse:{fuser}", "score": f"score:{fuser}"}
+    stages = {k: times_ms.get(key, []) for k, key in keys.items()}
     n = min((len(v) for v in stages.values()), default=0)
     if n:
         stages["end_to_end"] = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values()).tolist()
-    med = {k: (float(np.median(v)) if len(v) else None) for k, v in stages.items()}
-    mean = {k: (float(np.mean(v)) if len(v) else None) for k, v in stages.items()}
+    med, mean = ({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
     return med, mean
 
 
@@ -76,13 +68,10 @@ def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, cla
     """One record: the scorers' ``fields`` of one fuser beside the counts and stage times."""
     med, mean = _stage_stats(times_ms, fuser)
     e2e = mean.get("end_to_end")
-    rec = {
-        "sequence": sequence, "segmenter": segmenter, "fuser": fuser, "diagnostic": bool(diagnostic),
-        "classes": classes.name, "scored_classes": [classes.names[i] for i in scored_classes(classes)],
-        "scans": int(scans), "scored_scans": int(scored_scans),
-        "timings_ms": med, "timings_mean_ms": mean, "scans_per_s": (1000.0 / e2e) if e2e else None,
-        **jsonable(dict(fields)),
-    }
+    rec = {"sequence": sequence, "segmenter": segmenter, "fuser": fuser, "diagnostic": bool(diagnostic),
+           "classes": classes.name, "scored_classes": [classes.names[i] for i in scored_classes(classes)],
+           "scans": int(scans), "scored_scans": int(scored_scans), "timings_ms": med, "timings_mean_ms": mean,
+           "scans_per_s": (1000.0 / e2e) if e2e else None, **jsonable(dict(fields))}
     first = [k for k in ORDER if k in rec]
     return {k: rec[k] for k in [*first, *(k for k in rec if k not in ORDER)]}
 

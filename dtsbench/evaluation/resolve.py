@@ -46,16 +46,12 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
             ds = open_dataset(data, format=format, options=data_opts)
     where = getattr(ds, "root", data)
     if want is not None and ds.classes.name != want:
-        raise DtsbenchError(
-            f"{where}: the data is scored on class set {ds.classes.name!r} "
-            f"({', '.join(ds.classes.names)}) and offers no {want!r} reduction; "
-            "pass --classes with a class set it offers, or a segmenter trained for it"
-        )
+        raise DtsbenchError(f"{where}: the data is scored on class set {ds.classes.name!r} "
+                            f"({', '.join(ds.classes.names)}) and offers no {want!r} reduction; "
+                            "pass --classes with a class set it offers, or a segmenter trained for it")
     if seg_classes is not None and tuple(seg_classes.names) != tuple(ds.classes.names):
-        raise DtsbenchError(
-            f"{where}: the segmenter predicts {seg_classes.name!r} ({', '.join(seg_classes.names)}) "
-            f"but the data is scored on {ds.classes.name!r} ({', '.join(ds.classes.names)})"
-        )
+        raise DtsbenchError(f"{where}: the segmenter predicts {seg_classes.name!r} ({', '.join(seg_classes.names)}) "
+                            f"but the data is scored on {ds.classes.name!r} ({', '.join(ds.classes.names)})")
     return ds
 
 

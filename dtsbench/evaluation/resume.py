@@ -73,10 +73,8 @@ def load_previous(out: Path, config: dict) -> dict | None:
                 raise DtsbenchError(
                     f"{path}: {changed[0]} changed since these results were computed (content hash or version "
                     "differs): resuming would mix results of the old and the new; give a new --out or delete it")
-        raise DtsbenchError(
-            f"{path}: holds an evaluation with other settings ({', '.join(diff)} differ); "
-            "give a new --out or delete it"
-        )
+        raise DtsbenchError(f"{path}: holds an evaluation with other settings ({', '.join(diff)} differ); "
+                            "give a new --out or delete it")
     return prev
 
 

@@ -18,13 +18,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from dtsbench.errors import DataError, DtsbenchError
-from dtsbench.evaluation.streaming_clock import (
-    SENSOR_PERIOD,
-    MeasuredLatency,
-    SimulatedLatency,
-    StreamingScorer,
-    parse_stage_ms,
-)
+from dtsbench.evaluation.streaming_clock import (SENSOR_PERIOD, MeasuredLatency, SimulatedLatency, StreamingScorer,
+                                                  parse_stage_ms)
 from dtsbench.labels import ClassSet
 from dtsbench.metrics.bootstrap import ScanCounts
 from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
@@ -65,10 +60,8 @@ class IoUScorer:
     @staticmethod
     def fields(cm: ConfusionMatrix, classes: ClassSet) -> dict[str, Any]:
         scored = scored_classes(classes)
-        out: dict[str, Any] = {
-            "iou": {n: _nan_none(v) for n, v in zip(classes.names, cm.compute())},
-            "miou": _nan_none(cm.miou(scored)),
-        }
+        out: dict[str, Any] = {"iou": {n: _nan_none(v) for n, v in zip(classes.names, cm.compute())},
+                               "miou": _nan_none(cm.miou(scored))}
         if classes.name in OFFICIAL_MIOU_CLASS_SETS:
             out["miou_official"] = cm.miou_absent_zero(scored)
         out["scored_points"] = cm.total
@@ -97,11 +90,7 @@ def _shared(associate: Associate) -> Associate:
 def fuser_factory(specs: Sequence[str], fuser_opts: Mapping[str, Mapping] | None = None):
     """``() -> {name: fresh fuser}`` for fuser plugin specs, named as the evaluation names them."""
     from dtsbench.agent import build_agent
-
-    def make() -> dict:
-        return dict(build_agent(None, list(specs), None, fuser_opts).fusers)
-
-    return make
+    return lambda: dict(build_agent(None, list(specs), None, fuser_opts).fusers)
 
 
 class StreamingIoUScorer:
@@ -131,13 +120,8 @@ class StreamingIoUScorer:
         self.needs_latency = latency == "measured"   # measured latencies: no scan-parallel run
         self.speed = float(speed)
         self.stage_ms = None if stage_ms is None else {k: float(v) for k, v in stage_ms.items()}
-        self.period = float(period)
-        self.grace = grace
-        self.gate = gate
-        self._associate = associate
-        self._agents: dict = {}
-        self._clocks: dict[str, StreamingScorer] = {}
-        self._models: dict = {}
+        self.period, self.grace, self.gate, self._associate = float(period), grace, gate, associate
+        self._agents, self._clocks, self._models = {}, {}, {}   # per fuser, made by reset()
 
     @property
     def needs_stage_ms(self) -> bool:

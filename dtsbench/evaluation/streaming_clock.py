@@ -1,12 +1,9 @@
 """The streaming clock: which scans a single worker takes, and which output each scan is scored with.
 
-After Li, Wang and Ramanan, "Towards Streaming Perception" (ECCV 2020), for a 10 Hz LiDAR: scan j
-arrives at its timestamp a_j; the agent is one worker that, when free, takes the latest scan that
-has arrived (overtaken scans are skipped, never queued); its output for scan k is ready at
-finish_k = start_k + latency_k. Scan j is scored at its deadline a_j + T (``grace``: a_j + grace,
-0 being Li et al.'s strict rule) against the latest output ready by then, carried into it by the
-fusers' data association (a point with no match counts as wrong). Latency is measured, or
-simulated from fixed per-stage times over a speed factor (reproducible on a loaded machine).
+After Li, Wang and Ramanan (ECCV 2020; the rules are in ``docs/metrics.md``): the agent is one
+worker that, when free, takes the latest scan that has arrived (overtaken scans are skipped); scan
+j is scored at its deadline a_j + T (or a_j + ``grace``) against the latest output ready by then,
+carried into it by the fusers' association. Latency is measured, or simulated from fixed stage times.
 """
 from __future__ import annotations
 
@@ -107,10 +104,7 @@ class StreamingScorer(StreamingCounts):
                  associate: Associate | None = None, gate: float | None = None, latency: dict | None = None) -> None:
         if not period > 0:
             raise ValueError(f"the sensor period must be > 0 s, got {period}")
-        self.period = float(period)
-        self.grace = grace
-        self._associate = associate
-        self._gate = gate
+        self.period, self.grace, self._associate, self._gate = float(period), grace, associate, gate
         super().__init__(num_classes, latency=latency)
 
     def reset(self) -> None:

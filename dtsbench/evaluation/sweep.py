@@ -155,13 +155,11 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
     from dtsbench.evaluation.cluster import RaySession, cluster_cpus
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
-        tuner = tune.Tuner(
-            tune.with_resources(_trial, {"cpu": 1}),
-            param_space={"job": job, "setting": tune.grid_search(todo)},
-            tune_config=tune.TuneConfig(max_concurrent_trials=limit),
-            run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
-                                      verbose=0, failure_config=tune.FailureConfig(max_failures=1)),
-        )
+        tuner = tune.Tuner(tune.with_resources(_trial, {"cpu": 1}),
+                           param_space={"job": job, "setting": tune.grid_search(todo)},
+                           tune_config=tune.TuneConfig(max_concurrent_trials=limit),
+                           run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
+                                                     verbose=0, failure_config=tune.FailureConfig(max_failures=1)))
         # Tune's own logging down to critical while the trials run: a failed trial is one line of ours
         loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
         levels = [lg.level for lg in loggers]

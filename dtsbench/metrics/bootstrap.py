@@ -1,14 +1,10 @@
 """Is the gain real? Paired bootstrap confidence intervals of IoU and of gains over ``none``.
 
-``ScanCounts`` (a scorer) records each labelled scan's per-class intersection and union; a
-record holds them as ``scan_counts``. ``attach_intervals`` resamples units with replacement (the
-scans of one sequence; the sequences when there are several) ``resamples`` times from a seeded
-generator, sums the resampled intersections and unions (IoU is a ratio of sums, never a mean of
-per-scan IoUs) and takes the percentile interval at ``level``. Every fuser is resampled with the
-same draws, so a gain's interval is paired: a fuser equal to ``none`` gets exactly [0, 0].
-Each record gets ``iou_ci`` {class: [lo, hi]}, ``miou_ci``, and (beside ``none``) ``gain_ci``
-{class: [lo, hi]} and ``miou_gain_ci``, in IoU fractions, and ``bootstrap`` {resamples, seed,
-level, unit, units}.
+``ScanCounts`` (a scorer) records each labelled scan's per-class intersection and union
+(``scan_counts``); ``attach_intervals`` resamples the units (the scans of one sequence, or the
+sequences) from a seeded generator, sums the resampled counts (IoU is a ratio of sums) and takes
+percentile intervals. Every fuser gets the same draws, so a gain's interval is paired. The record
+fields are listed in ``docs/predictions.md``.
 """
 from __future__ import annotations
 
@@ -99,12 +95,8 @@ def _miou(iou: np.ndarray, scored: Sequence[int]) -> np.ndarray:
 def _interval(samples: np.ndarray, level: float) -> list:
     """[lo, hi] percentiles along axis 0 (None where a resample had no such class)."""
     a = (1.0 - level) / 2.0
-    if samples.ndim == 1:
-        samples = samples[:, None]
-    out = []
-    for col in samples.T:
-        out.append(None if np.isnan(col).any() else [float(np.quantile(col, a)), float(np.quantile(col, 1 - a))])
-    return out
+    cols = samples[:, None] if samples.ndim == 1 else samples
+    return [None if np.isnan(c).any() else [float(np.quantile(c, a)), float(np.quantile(c, 1 - a))] for c in cols.T]
 
 
 def intervals(counts: Mapping[str, tuple[np.ndarray, np.ndarray]], base: str | None, scored: Sequence[int],

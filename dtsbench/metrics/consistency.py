@@ -24,7 +24,6 @@ Associate = Callable[[Scan, Scan], np.ndarray]
 def default_associate(gate: float | None = None) -> Associate:
     """The fusers' association (``dtsbench.fusers.association.associate``) with a fixed gate."""
     from dtsbench.fusers import association
-
     g = association.DEFAULT_GATE if gate is None else float(gate)
     return lambda prev, cur: association.associate(prev, cur, gate=g)
 

@@ -88,15 +88,12 @@ class StreamingResult:
         return self.staleness_sum / self.staleness_count if self.staleness_count else None
 
     def as_record(self, names: Sequence[str], scored: Iterable[int] | None = None) -> dict:
-        return {
-            "stream_iou": {n: rounded(v) for n, v in zip(names, self.iou)},
-            "stream_miou": rounded(self.miou(scored)),
-            "stream_scans_processed": self.processed,
-            "stream_scans_scored": self.scans,
-            "stream_missing_fraction": rounded(self.missing / self.points) if self.points else None,
-            "stream_staleness_scans": None if self.staleness is None else round(self.staleness, 6),
-            "stream_latency_ms": None if self.mean_latency_s is None else round(self.mean_latency_s * 1000, 4),
-        }
+        return {"stream_iou": {n: rounded(v) for n, v in zip(names, self.iou)},
+                "stream_miou": rounded(self.miou(scored)),
+                "stream_scans_processed": self.processed, "stream_scans_scored": self.scans,
+                "stream_missing_fraction": rounded(self.missing / self.points) if self.points else None,
+                "stream_staleness_scans": None if self.staleness is None else round(self.staleness, 6),
+                "stream_latency_ms": None if self.mean_latency_s is None else round(self.mean_latency_s * 1000, 4)}
 
 
 class StreamingCounts:

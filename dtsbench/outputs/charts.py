@@ -97,7 +97,6 @@ def bar_records(records: Sequence[Mapping]) -> list[dict]:
 def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
     """Per-sequence IoU bars per fuser, one panel per scored class (iou.png of a results file)."""
     from matplotlib.patches import Patch
-
     plt = pyplot()
     records = results["records"] + results.get("totals", [])
     fusers = list(dict.fromkeys(r["fuser"] for r in records))

@@ -32,9 +32,7 @@ class PredictionWriter:
         self.inverse = _inverse_map(dataset) if self.semantic_kitti else None
 
     def folder(self, sequence: str) -> Path:
-        if self.semantic_kitti:
-            return self.root / "sequences" / sequence / "predictions"
-        return self.root / sequence
+        return self.root / "sequences" / sequence / "predictions" if self.semantic_kitti else self.root / sequence
 
     def path(self, scan) -> Path:
         return self.folder(scan.sequence) / f"{scan.stem}.label"
@@ -49,16 +47,12 @@ class PredictionWriter:
         """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
         points) spreads them back over every point of the file, a dropped point getting
         ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
-        ids = labels.astype(np.uint32)
-        if self.inverse is not None:
-            ids = self.inverse[labels]
+        ids = labels.astype(np.uint32) if self.inverse is None else self.inverse[labels]
         if kept is not None:
             full = np.full(len(kept), self.dropped_id, dtype=np.uint32)
             full[kept] = ids
             ids = full
-        p = self.path(scan)
-        atomic_write_bytes(p, ids.astype("<u4").tobytes())
-        return p
+        return atomic_write_bytes(self.path(scan), ids.astype("<u4").tobytes())
 
 
 def _inverse_map(dataset: Dataset) -> np.ndarray:
@@ -82,9 +76,7 @@ class LabelFiles:
     fuser when there are several), through ``PredictionWriter``."""
 
     def __init__(self, dataset: Dataset, root: Path, fusers: list[str]):
-        root = Path(root)
-        several = len(fusers) > 1
-        self.writers = {f: PredictionWriter(dataset, root / f if several else root) for f in fusers}
+        self.writers = {f: PredictionWriter(dataset, Path(root) / f if len(fusers) > 1 else root) for f in fusers}
 
     def resume(self, done: list[str], todo: list[str]) -> None:
         """Refuse a resumed run whose finished sequences have no predictions here: they would

@@ -57,8 +57,7 @@ class RerunRecorder:
             os.close(fd)
         except OSError as exc:
             raise OutputError(self.path, f"cannot be written: {exc.strerror or exc}") from None
-        self._tmp = Path(tmp)
-        self.keep_old = False
+        self._tmp, self.keep_old = Path(tmp), False
         self.rec = rr.RecordingStream("dtsbench")
         self.rec.save(os.fspath(self._tmp))
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the sensor frame: x ahead, z up
@@ -189,7 +188,6 @@ def read_recording(path: "str | os.PathLike[str]") -> dict[str, Any]:
     [entity paths logged static], "application_id": ...}."""
     require_rerun()
     from rerun.chunk import RrdReader
-
     reader = RrdReader(os.fspath(path))
     recs = reader.recordings()
     if not recs:

@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
+from dtsbench.outputs.tables import seg_title
 from dtsbench.runtime.atomic import atomic_path, fsync_folder, write_file
 
 
@@ -22,9 +23,7 @@ def _clean(value: Any) -> Any:
         return None
     if isinstance(value, dict):
         return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
+    return [_clean(v) for v in value] if isinstance(value, (list, tuple)) else value
 
 
 def _flat(prefix: str, value: Any, out: dict[str, Any]) -> None:
@@ -41,9 +40,8 @@ CSV_SKIP = {"confusion", "scored_classes", "sequences", "iou", "timings_ms", "ti
 def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[dict[str, Any]]:
     rows = []
     for r in records:
-        row: dict[str, Any] = {"sequence": r["sequence"],
-                               "segmenter": r["segmenter"] + (" (diagnostic)" if r.get("diagnostic") else ""),
-                               "fuser": r["fuser"], "classes": r["classes"], "miou": r["miou"]}
+        row: dict[str, Any] = {"sequence": r["sequence"], "segmenter": seg_title([r]), "fuser": r["fuser"],
+                               "classes": r["classes"], "miou": r["miou"]}
         if "miou_official" in r:
             row["miou_official"] = r["miou_official"]
         row.update({f"iou_{n}": r["iou"].get(n) for n in class_names})

@@ -9,15 +9,15 @@ from __future__ import annotations
 
 from typing import Any, Iterable
 
+from dtsbench.metrics.bootstrap import excludes_zero
+
 
 def pct(v: float | None) -> str:
     return "-" if v is None else f"{100.0 * v:.1f}"
 
 
 def gain(a: float | None, b: float | None) -> str:
-    if a is None or b is None:
-        return "-"
-    return f"{100.0 * (b - a):+.1f}"
+    return "-" if a is None or b is None else f"{100.0 * (b - a):+.1f}"
 
 
 def change_by_sequence(records: list[dict[str, Any]], scored: list[str], base: str, other: str) -> list[str]:
@@ -48,10 +48,8 @@ OFFICIAL_NOTE = ("official mIoU: the SemanticKITTI API's mean (evaluate_semantic
 
 def _miou_caption(records: list[dict[str, Any]]) -> str:
     first = records[0] if records else {}
-    note = MIOU_NOTE
-    if "miou_official" in first:
-        note += " " + OFFICIAL_NOTE.format(n=len(first.get("scored_classes", [])))
-    return note
+    official = " " + OFFICIAL_NOTE.format(n=len(first.get("scored_classes", []))) if "miou_official" in first else ""
+    return MIOU_NOTE + official
 
 
 TABLE_WIDTH = 100
@@ -63,21 +61,17 @@ def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) ->
     interval ``ci`` excludes 0."""
     text = pct(v)
     if show_gain and v is not None and base is not None:
-        text += f" ({100.0 * (v - base):+.1f})" + ("*" if ci is not None and (ci[0] > 0 or ci[1] < 0) else "")
+        text += f" ({100.0 * (v - base):+.1f})" + ("*" if excludes_zero(ci) else "")
     return text
 
 
 def _gain_ci(rec: dict[str, Any] | None, c: str):
-    if rec is None:
-        return None
-    return rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
+    return None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
 
 
 def _ci_note(records: list[dict[str, Any]]) -> str:
     b = next((r["bootstrap"] for r in records if "bootstrap" in r), None)
-    if b is None:
-        return ""
-    return (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
+    return "" if b is None else (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
             f"resamples over {b['unit']}s, seed {b['seed']}).")
 
 
@@ -89,7 +83,6 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     With ``miou_official`` in the records an "official mIoU" follows mIoU.
     """
     from rich.table import Table
-
     if not records:
         return Table(title="no records")
     fusers = list(dict.fromkeys(r["fuser"] for r in records))
@@ -109,54 +102,31 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
         rec = by.get((s, f))
         if rec is None:
             return None
-        if c == "mIoU":
-            return rec["miou"]
-        if c == "official mIoU":
-            return rec.get("miou_official")
-        return rec["iou"].get(c)
+        return rec["miou"] if c == "mIoU" else rec.get("miou_official") if c == "official mIoU" else rec["iou"].get(c)
 
-    def best_of(vals):
-        return max((v for v in vals if v is not None), default=None)
+    def cell(s, f, c):
+        v = value(s, f, c)
+        text = _with_gain(v, value(s, base, c), gains and f != base, _gain_ci(by.get((s, f)), c))
+        top = max((x for x in (value(s, g, c) for g in fusers) if x is not None), default=None)
+        return f"[bold]{text}[/bold]" if gains and v is not None and v == top else text
 
     rows = seqs + (["total"] if totals else [])
     columns = scored + means
     by_fuser_rows = len(columns) <= 6  # few classes: one column per class; many: one per fuser
     table.add_column("Seq.", justify="left")
-    if by_fuser_rows:
-        table.add_column("fuser", justify="left")
-        for c in columns:
-            table.add_column(c, justify="right")
-        for s in rows:
-            if s == "total" or s != rows[0]:
-                table.add_section()
+    table.add_column("fuser" if by_fuser_rows else "class", justify="left")
+    for c in columns if by_fuser_rows else fusers:
+        table.add_column(c, justify="right")
+    for s in rows:
+        if s == "total" or s != rows[0]:
+            table.add_section()
+        if by_fuser_rows:
             for f in fusers:
-                if (s, f) not in by:
-                    continue
-                cells = [s if f == fusers[0] else "", f]
-                for c in columns:
-                    v = value(s, f, c)
-                    text = _with_gain(v, value(s, base, c), gains and f != base, _gain_ci(by.get((s, f)), c))
-                    if gains and v is not None and v == best_of(value(s, g, c) for g in fusers):
-                        text = f"[bold]{text}[/bold]"
-                    cells.append(text)
-                table.add_row(*cells)
-    else:
-        table.add_column("class", justify="left")
-        for f in fusers:
-            table.add_column(f, justify="right")
-        for s in rows:
-            if s == "total" or s != rows[0]:
-                table.add_section()
+                if (s, f) in by:
+                    table.add_row(s if f == fusers[0] else "", f, *[cell(s, f, c) for c in columns])
+        else:
             for i, c in enumerate(columns):
-                vals = [value(s, f, c) for f in fusers]
-                top = best_of(vals)
-                cells = [s if i == 0 else "", c]
-                for f, v in zip(fusers, vals):
-                    text = _with_gain(v, vals[0], gains and f != base, _gain_ci(by.get((s, f)), c))
-                    if gains and v is not None and v == top:
-                        text = f"[bold]{text}[/bold]"
-                    cells.append(text)
-                table.add_row(*cells)
+                table.add_row(s if i == 0 else "", c, *[cell(s, f, c) for f in fusers])
     return table
 
 
@@ -166,14 +136,11 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
     One row per fuser, one column per class for a handful of classes; for more (semantic-kitti-19)
     one row per class and one column per fuser, so that the table fits ``TABLE_WIDTH``."""
     from rich.table import Table
-
     official = bool(totals) and "miou_official" in totals[0]
     seg = seg_title(totals) if totals else ""
     table = Table(title=f"Totals (intersections and unions summed over all sequences): segmenter {seg}",
                   caption=_miou_caption(totals))
-    means = [("mIoU", lambda r: pct(r["miou"]))]
-    if official:
-        means.append(("official mIoU", lambda r: pct(r.get("miou_official"))))
+    means = [("mIoU", lambda r: pct(r["miou"]))] + [("official mIoU", lambda r: pct(r.get("miou_official")))] * official
 
     def ms(r):
         v = (r.get("timings_ms") or {}).get("end_to_end")
@@ -185,9 +152,7 @@ def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
         table.title = "Totals (intersections and unions summed over all sequences)"
         table.caption = f"Segmenter {seg}. " + table.caption
         table.add_column("fuser")
-        for n in class_names:
-            table.add_column(n, justify="right")
-        for name, _ in means + tail:
+        for name in [*class_names, *(name for name, _ in means + tail)]:
             table.add_column(name, justify="right")
         for r in totals:
             table.add_row(r["fuser"], *[pct(r["iou"].get(n)) for n in class_names],
@@ -208,12 +173,10 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
     """One table per extra scorer: the top-level scalar values of its total per fuser
     (nested per-class values and raw counts stay in results.json / results.csv)."""
     from rich.table import Table
-
     known = {"sequence", "segmenter", "fuser", "diagnostic", "classes", "iou", "miou", "miou_official", "scans",
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
-             "confusion", "sequences", "scored_classes", "bootstrap", "scan_counts"}
+             "confusion", "sequences", "scored_classes", "bootstrap", "scan_counts"} | set(exclude)
     tables = []
-    known |= set(exclude)
     names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
     for name in names:
         keys: list[str] = []
@@ -245,7 +208,6 @@ def replay_ratio(result: dict[str, Any]) -> float | None:
 
 def bench_table(result: dict[str, Any]):
     from rich.table import Table
-
     t = Table(title=(f"dtsbench bench: {seg_title([result])} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
                      f"{result['scans']} scans of ~{result['points_median']} points"))
     t.add_column("stage")
@@ -283,7 +245,6 @@ def backends_table(rows: list[dict[str, Any]]):
     """DBLiDARNet's inference backends side by side (``dtsbench.segmenters.dblidarnet.speed.compare_backends`` rows)."""
     import torch
     from rich.table import Table
-
     t = Table(title=f"DBLiDARNet CPU inference, batch 1, float32, {torch.get_num_threads()} torch thread(s), "
                     "runners alternated in one run")
     for name, justify in (("size", "left"), ("backend", "left"), ("median ms", "right"),
@@ -302,7 +263,6 @@ def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] |
     """Per sequence and fuser (one row each, so the width does not grow with the fusers): mIoU
     beside flip rate, VC_n and (``--clock stream``) streaming mIoU."""
     from rich.table import Table
-
     rows_in = list(records) + list(totals or [])
     if not any("consistency" in r or "streaming" in r for r in rows_in):
         return None
@@ -315,11 +275,9 @@ def temporal_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] |
     cols = [("mIoU", lambda r: r.get("miou")),
             ("flip", lambda r: (r.get("consistency") or {}).get("flip_rate"))]
     cols += [(k.upper().replace("VC", "VC_"), lambda r, k=k: (r.get("consistency") or {}).get(k)) for k in vc_keys]
-    if stream:
-        cols.append(("stream mIoU", lambda r: (r.get("streaming") or {}).get("stream_miou")))
-    caption = "flip: flip rate (lower is steadier); VC_n: share of n-scan windows a label stays constant (higher is steadier)"
-    if stream:
-        caption += "; stream mIoU: streaming mIoU"
+    cols += [("stream mIoU", lambda r: (r.get("streaming") or {}).get("stream_miou"))] if stream else []
+    caption = ("flip: flip rate (lower is steadier); VC_n: share of n-scan windows a label stays constant (higher is "
+               "steadier)" + ("; stream mIoU: streaming mIoU" if stream else ""))
     table = Table(title=f"Temporal consistency (%): segmenter {seg_title(rows_in)}", caption=caption + ".")
     table.add_column("Seq.")
     table.add_column("fuser")

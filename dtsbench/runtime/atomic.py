@@ -174,9 +174,7 @@ def write_file(path: "str | os.PathLike[str]", data: bytes, *, fsync: bool = Fal
 
 def atomic_write_bytes(path: "str | os.PathLike[str]", data: bytes, *, fsync: bool = False) -> Path:
     """Write ``data`` to ``path`` atomically (``fsync`` first for results that must survive a crash)."""
-    with atomic_path(path) as tmp:
-        write_file(tmp, data, fsync=fsync)
-    return Path(path)
+    return atomic_write_with(path, lambda tmp: write_file(tmp, data, fsync=fsync))
 
 
 def atomic_write_text(path: "str | os.PathLike[str]", text: str, *, fsync: bool = False) -> Path:

@@ -1,10 +1,8 @@
 """dtsbench's compiled (numba) kernels: whether their on-disk cache is built.
 
-The Bayes update, the association's grid search, the object fusers' cluster sums and
-DBLiDARNet's ``fast-numba`` kernels are ``numba.njit(cache=True)``: the first use in a fresh
-environment compiles them (about a minute); ``dtsbench kernels`` builds the cache ahead and
-``announce`` says in one line, before a run, that they will compile now, and ``watch`` prints a
-line per kernel as it is compiled (no silence over 10 s). Where the cache is: ``cache_dir``.
+The kernels of ``KERNEL_MODULES`` are ``numba.njit(cache=True)``: the first use in a fresh
+environment compiles them (about a minute). ``dtsbench kernels`` builds the cache ahead;
+``announce`` says before a run that they will compile, ``watch`` prints a line per kernel compiled.
 """
 from __future__ import annotations
 
@@ -15,12 +13,8 @@ import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
 
-KERNEL_MODULES = (
-    "dtsbench.fusers.bayes",
-    "dtsbench.fusers.nn_search",
-    "dtsbench.fusers.objects",
-    "dtsbench.segmenters.dblidarnet.kernels",
-)
+KERNEL_MODULES = ("dtsbench.fusers.bayes", "dtsbench.fusers.nn_search", "dtsbench.fusers.objects",
+                  "dtsbench.segmenters.dblidarnet.kernels")
 
 
 def dispatchers() -> Iterator[tuple[str, object]]:
@@ -47,8 +41,7 @@ def dispatchers() -> Iterator[tuple[str, object]]:
 def _cached(disp) -> bool:
     """Whether numba has a usable on-disk entry for this kernel (any signature, current source)."""
     try:
-        cache_file = disp._cache._cache_file
-        return bool(cache_file._load_index())
+        return bool(disp._cache._cache_file._load_index())
     except Exception:  # numba's internals moved: say nothing rather than something wrong
         return True
 
