@@ -4,8 +4,7 @@ Every chosen sequence goes through the scan loop into the scorers (``scorers.sco
 here or as Ray tasks as the plan says; the ``Results`` hold one record per (sequence, fuser) and
 one ``"sequence": "total"`` record per fuser (``records``). With ``out``, ``results.json`` and
 ``results.csv`` are written atomically after EACH finished sequence, and a rerun with the same
-settings skips those (``resume``). Scans without ground truth go through the agent unscored; only
-the diagnostic oracle (``needs_ground_truth``) is handed ground truth.
+settings skips those (``resume``). Scans without ground truth go through the agent unscored.
 """
 from __future__ import annotations
 

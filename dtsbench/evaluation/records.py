@@ -58,8 +58,7 @@ def _stage_stats(times_ms: Mapping[str, list[float]], fuser: str) -> tuple[dict,
     n = min((len(v) for v in stages.values()), default=0)
     if n:
         stages["end_to_end"] = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values()).tolist()
-    med, mean = ({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
-    return med, mean
+    return tuple({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
 
 
 def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, classes: ClassSet,

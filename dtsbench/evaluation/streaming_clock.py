@@ -138,9 +138,7 @@ class StreamingScorer(StreamingCounts):
         latency_s = float(latency_s)
         if not (math.isfinite(latency_s) and latency_s >= 0):
             raise ValueError(f"latency must be finite and >= 0 s, got {latency_s}")
-        start = max(self._free, float(scan.timestamp))
-        finish = start + latency_s
-        self._free = finish
+        self._free = finish = max(self._free, float(scan.timestamp)) + latency_s   # started when free and arrived
         self._outputs.append(_Output(self._index, scan, labels, finish))
         self.add_output(latency_s)
         return finish

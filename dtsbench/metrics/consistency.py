@@ -3,8 +3,6 @@
 Consecutive scans are linked point to point by the fusers' association; a linked pair counts when
 the ground truth calls it the same surface (same class, not IGNORE, same instance where the data
 has instance ids). Over those pairs the flip rate and VC_n are defined in ``docs/metrics.md``.
-``TemporalConsistency`` holds the counts; its chain state (the previous scan) is per sequence and
-never merged.
 """
 from __future__ import annotations
 

@@ -88,8 +88,7 @@ def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
 def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray | None], view,
                   margin: int = 2) -> tuple[int, int, int, int]:
     """(row0, row1, col0, col1): the range-image window that holds every scored point of the scans
-    (ground truth not IGNORE), ``margin`` pixels wider, within the view; the whole view when
-    nothing is scored. A strip cropped to it shows what the scores are about, not the pale rest."""
+    (ground truth not IGNORE), ``margin`` pixels wider, within the view; the whole view when none."""
     v = get_view(view)
     r0, r1, c0, c1 = v.height, 0, v.width, 0
     for pts, gt in zip(points, ground_truth):

@@ -120,9 +120,7 @@ class RerunRecorder:
         rows = self._rows(segmenter, fused)
         for row, labels in rows.items():
             self.rec.log(f"{ego}/{row}", rr.Points3D(xyz, class_ids=self._ids(labels), radii=RADIUS))
-        match = None
-        if self._prev is not None and len(scan) and len(self._prev[0]):
-            match = associate(self._prev[0], scan)
+        match = associate(self._prev[0], scan) if self._prev is not None and len(scan) and len(self._prev[0]) else None
         scored = scored_classes(self.classes)
         for row, labels in rows.items():
             name = row.rsplit("/", 1)[-1]

@@ -210,14 +210,11 @@ def bench_table(result: dict[str, Any]):
     from rich.table import Table
     t = Table(title=(f"dtsbench bench: {seg_title([result])} + {', '.join(result['fusers'])}, sequence {result['sequence']}, "
                      f"{result['scans']} scans of ~{result['points_median']} points"))
-    t.add_column("stage")
-    t.add_column("median ms", justify="right")
-    t.add_column("scans/s", justify="right")
+    for name, justify in (("stage", "left"), ("median ms", "right"), ("scans/s", "right")):
+        t.add_column(name, justify=justify)
     order = ["read", "project", "segment"] + [k for k in result["stages"] if k.startswith("fuse:")] + \
         [k for k in result["stages"] if k.startswith("score:")] + ["end_to_end"]
-    for k in order:
-        if k not in result["stages"]:
-            continue
+    for k in (k for k in order if k in result["stages"]):
         st = result["stages"][k]
         label = k if k != "project" else f"project ({result.get('view')}; inside segment)"
         if k == "end_to_end":

@@ -47,9 +47,7 @@ def _cached(disp) -> bool:
 
 
 def cache_dir(disp) -> str | None:
-    """The folder numba reads and writes this kernel's cache in: NUMBA_CACHE_DIR when set, else the
-    ``__pycache__`` next to its module when writable, else numba's user-wide cache (what numba's own
-    locator chose; None where numba's internals moved)."""
+    """The folder numba's own locator chose for this kernel's cache; None where numba's internals moved."""
     try:
         return str(disp._cache._cache_path)
     except Exception:
