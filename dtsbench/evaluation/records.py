@@ -95,10 +95,8 @@ def total_records(records: list[dict], scan_timings: Mapping[str, Mapping], clas
                 times.setdefault(k, []).extend(v)
         rec = make_record("total", rs[0]["segmenter"], f, rs[0]["diagnostic"], classes,
                           sum(r["scans"] for r in rs), sum(r["scored_scans"] for r in rs), times, fields)
-        rec["sequences"] = [r["sequence"] for r in rs]
-        tail = [k for k in rec if k not in ORDER and k != "sequences"]
-        out.append({**{k: v for k, v in rec.items() if k in ORDER or k == "sequences"},
-                    **{k: rec[k] for k in tail}})
+        out.append({**{k: v for k, v in rec.items() if k in ORDER}, "sequences": [r["sequence"] for r in rs],
+                    **{k: v for k, v in rec.items() if k not in ORDER and k != "sequences"}})
     for s in dict.fromkeys(r["sequence"] for r in per):
         attach_intervals([r for r in per if r["sequence"] == s], classes)
     attach_intervals(out, classes)

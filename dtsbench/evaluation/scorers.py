@@ -274,9 +274,7 @@ def score_sequence(agent, sequence, classes: ClassSet, scorers: Iterable[Any] = 
         if bar is not None:
             bar.update(1)
     fields: dict[str, dict[str, Any]] = {f: {} for f in fusers}
-    for s in all_scorers:
-        if is_sink(s):
-            continue
+    for s in (s for s in all_scorers if not is_sink(s)):
         for f, result in s.state().items():
             fields[f].update(s.fields(result, classes))
     return SequenceResult(sequence.id, scans, scored, times, fields)
