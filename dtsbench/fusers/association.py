@@ -35,24 +35,11 @@ def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
 
 def _match(px, py, pz, cur_points, gate, method):
     """(match, squared distance) of the current points against the previous columns px, py, pz."""
+    from dtsbench.fusers.nn_search import kdtree_within, nearest_within
     if method == "kdtree":
-        return _match_kdtree(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
-    from dtsbench.fusers.nn_search import nearest_within
+        return kdtree_within(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
     cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
     return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection")
-
-
-def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
-    from scipy.spatial import cKDTree
-    n_cur = cur_xyz.shape[0]
-    if prev_xyz.shape[0] == 0 or n_cur == 0:
-        return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
-    tree = cKDTree(prev_xyz)
-    # cKDTree keeps distances strictly below the bound: nudge it so that exactly the gate matches
-    d, i = tree.query(cur_xyz, distance_upper_bound=np.nextafter(gate, np.inf))
-    ok = np.isfinite(d) & (d <= gate)
-    match = np.where(ok, i, -1).astype(np.int64)
-    return match, np.where(ok, d * d, np.inf).astype(np.float32)
 
 
 def _check(gate: float, method: str) -> None:

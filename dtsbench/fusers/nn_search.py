@@ -480,21 +480,23 @@ def nearest_within(prev_xyz, cur_xyz, gate: float, *, exact: bool = True) -> tup
         if near_q.size * near_p.size <= BRUTE_LIMIT:
             _brute(cx, cy, cz, near_q, px, py, pz, near_p, gate, match, dist2)
         else:
-            _near_kdtree(cx, cy, cz, near_q, px, py, pz, near_p, gate, match, dist2)
+            m, dist2[near_q] = kdtree_within(np.stack([px[near_p], py[near_p], pz[near_p]], 1),
+                                             np.stack([cx[near_q], cy[near_q], cz[near_q]], 1), gate)
+            match[near_q] = np.append(near_p, -1)[m]  # m = -1 (no match) takes the appended -1
     return match, dist2.astype(np.float32)
 
 
-def _near_kdtree(cx, cy, cz, qidx, px, py, pz, pidx, gate, match, dist2):
+def kdtree_within(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """``nearest_within`` by scipy's cKDTree (the reference): (N_cur,) int64 index or -1, float32
+    squared distance or inf."""
     from scipy.spatial import cKDTree
-    match[qidx] = -1
-    if pidx.size == 0:
-        return
-    tree = cKDTree(np.stack([px[pidx], py[pidx], pz[pidx]], 1).astype(np.float64))
-    d, i = tree.query(np.stack([cx[qidx], cy[qidx], cz[qidx]], 1).astype(np.float64),
-                      distance_upper_bound=np.nextafter(gate, np.inf))
+    n_cur = cur_xyz.shape[0]
+    if prev_xyz.shape[0] == 0 or n_cur == 0:
+        return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
+    # cKDTree keeps distances strictly below the bound: nudge it so that exactly the gate matches
+    d, i = cKDTree(prev_xyz).query(cur_xyz, distance_upper_bound=np.nextafter(gate, np.inf))
     ok = np.isfinite(d) & (d <= gate)
-    match[qidx[ok]] = pidx[i[ok]]
-    dist2[qidx[ok]] = d[ok] ** 2
+    return np.where(ok, i, -1).astype(np.int64), np.where(ok, d * d, np.inf).astype(np.float32)
 
 
 def _columns(xyz):

@@ -299,8 +299,7 @@ def compensate_objects(
     cnt_prev = np.bincount(lab_prev, minlength=n_comp + 1)
     cnt_cur = np.bincount(lab_cur, minlength=n_comp + 1)
     slices = ndimage.find_objects(comp)
-    sizes = np.array([[(s[0].stop - s[0].start) * cell, (s[1].stop - s[1].start) * cell]
-                      for s in slices])
+    sizes = np.array([[(s[0].stop - s[0].start) * cell, (s[1].stop - s[1].start) * cell] for s in slices])
     ok = np.zeros(n_comp + 1, dtype=bool)
     ok[1:] = (cnt_prev[1:] >= min_points) & (cnt_cur[1:] >= min_points) & (sizes.max(1) <= max_extent)
     if ok.any():   # nothing that moves is taller than MAX_HEIGHT (and a taller grid would not fit memory)

@@ -1,25 +1,12 @@
 """``--segmenter predictions``: a network's outputs on disk, read back scan by scan.
 
-``path=DIR`` holds one file a scan, found in this order:
-
-- probabilities, as ``dtsbench evaluate --save-probabilities DIR`` writes them:
-  ``DIR/sequences/SEQ/probabilities/FRAME.npz`` with ``probs`` (N, C) (any float type, rows
-  summing to 1) and ``classes`` (the C class names);
-- hard labels, as ``--save-predictions`` and the SemanticKITTI submission format have them:
-  ``DIR/sequences/SEQ/predictions/FRAME.label`` (uint32, lower 16 bits a raw SemanticKITTI id,
-  mapped through the run's class set's label map, ``moving-*`` included), or ``DIR/SEQ/FRAME.label``
-  in the class set's own ids (other formats; 0xFFFF: no label). A file with one entry per point of
-  the scan's ``.bin`` (non-finite points included) is accepted as the writer makes it.
-
-Hard labels become probabilities through an explicit likelihood (``docs/predictions.md``):
-``confidence=P`` (the label gets P, every other class (1 - P) / (C - 1)) or ``confusion=FILE``
-(a labelled dtsbench run's results.json: row j is P(true class | predicted j), the column j of
-the confusion matrix of its ``none`` total, add-one smoothed). A raw id the map knows but does
-not score (unlabeled, outlier) gets the uniform row.
-
-Every mismatch is one line naming the file: a missing scan, a file that is not such an archive or
-is truncated, a row count other than the scan's points, a class list other than the run's,
-probabilities that are not finite, negative or do not sum to 1, ids outside the map.
+``path=DIR`` holds one file a scan, looked for in this order (docs/predictions.md has the layouts):
+``DIR/sequences/SEQ/probabilities/FRAME.npz`` (``probs`` (N, C), ``classes``), SemanticKITTI
+``DIR/sequences/SEQ/predictions/FRAME.label`` (raw ids through the run's label map) or
+``DIR/SEQ/FRAME.label`` (the class set's own ids, 0xFFFF none). Hard labels become probabilities
+through ``confidence=P`` or ``confusion=RESULTS.json`` (row j: P(true | predicted j), add-one
+smoothed); an id the map knows but does not score gets the uniform row. Every mismatch is one line
+naming the file.
 """
 from __future__ import annotations
 

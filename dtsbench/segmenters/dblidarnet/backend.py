@@ -39,8 +39,7 @@ def _load(path: Path) -> dict:
         return {}
 
 
-def choose(model, size: tuple[int, int], *, repeats: int = 3,
-           log: Callable[[str], None] | None = None) -> str:
+def choose(model, size: tuple[int, int], *, repeats: int = 3, log: Callable[[str], None] | None = None) -> str:
     """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
     from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
     from dtsbench.segmenters.dblidarnet.speed import compare_backends, default_runners

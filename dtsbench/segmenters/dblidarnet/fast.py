@@ -35,6 +35,11 @@ def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
     return scale.float().contiguous(), shift.float().contiguous()
 
 
+def _wb(m, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """A convolution's (weight in ``dtype``, channels-last; bias in float32)."""
+    return m.weight.detach().to(dtype).contiguous(memory_format=_CL), m.bias.detach().float()
+
+
 class _Layer:
     """One dense layer, BN and ReLU folded into one clamp and the convolution: per channel
     ``z = relu(scale * x + shift) = scale * y + d`` with ``y = clamp(x, lo, hi)`` (``lo`` or ``hi``
@@ -84,8 +89,7 @@ class _Layer:
             if h >= 3 and w >= 3:
                 inner = full[:, h // 2, w // 2].clone()
                 e = full - inner[:, None, None]
-                borders = (e[:, 0, :].float(), e[:, -1, :].float(),
-                           e[:, 1:-1, 0].float(), e[:, 1:-1, -1].float())
+                borders = (e[:, 0, :].float(), e[:, -1, :].float(), e[:, 1:-1, 0].float(), e[:, 1:-1, -1].float())
                 self._const[key] = (inner.float(), borders, None)
             else:
                 self._const[key] = (None, None, full.float())
@@ -133,13 +137,11 @@ class _FusedLayer:
             self.pw_t = layer.pointwise.weight.detach().float()[:, :, 0, 0].t().contiguous()
             self.bias = layer.pointwise.bias.detach().float().contiguous()
         else:
-            self.weight = layer.conv.weight.detach().float().contiguous(memory_format=_CL)
-            self.bias = layer.conv.bias.detach().float().contiguous()
+            self.weight, self.bias = _wb(layer.conv)
 
 
 class _Block:
-    def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32,
-                 kernels: str = "torch"):
+    def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32, kernels: str = "torch"):
         self.cin, self.g, self.new_only, self.kernels = block.in_channels, block.growth, block.new_only, kernels
         if kernels == "numba":
             self.layers = [_FusedLayer(l) for l in block.layers]
@@ -212,8 +214,7 @@ class _Block:
                     _kern.put_rows(y[0].permute(1, 2, 0).reshape(h * w, self.g).numpy(), x, 0, h, off + c)
                 c += self.g
 
-    def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
-                   n: int) -> None:
+    def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int, n: int) -> None:
         """One depth-separable layer: depthwise bands from the kernel, pointwise by addmm."""
         _kern = numba_kernels()
         h, w, _ = img.shape
@@ -265,20 +266,15 @@ class FastDBLiDARNet:
             numba_kernels()        # fail here, in one line, rather than on the first call
         self.kernels = kernels
         self.config = cfg = model.config
-        self.conv_0, self.conv_1 = ((m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float())
-                                    for m in (model.conv_0, model.conv_1))
+        self.conv_0, self.conv_1 = _wb(model.conv_0, dt), _wb(model.conv_1, dt)
         n_enc = len(cfg.encoder_layers)
         self.blocks = [_Block(getattr(model, f"db_{i}"), banded, dt, kernels)
                        for i in range(n_enc + len(cfg.decoder_layers))]
         tds = [getattr(model, f"td_{i}") if cfg.downsample == "td" else None for i in range(cfg.num_pools)]
-        self.td = [None if td is None else (*_bn_affine(td.norm), td.conv.weight.detach().float()
-                                            .contiguous(memory_format=_CL), td.conv.bias.detach().float())
-                   for td in tds]
+        self.td = [None if td is None else (*_bn_affine(td.norm), *_wb(td.conv)) for td in tds]
         ups = [getattr(model, f"up_conv_{j}") for j in range(len(cfg.decoder_layers))]
-        self.up = [(m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float(), m.stride,
-                    m.padding, m.output_padding) for m in ups]
-        self.conv_2 = (model.conv_2.weight.detach().float().contiguous(memory_format=_CL),
-                       model.conv_2.bias.detach().float())
+        self.up = [(*_wb(m, dt), m.stride, m.padding, m.output_padding) for m in ups]
+        self.conv_2 = _wb(model.conv_2)
         self.conv_2_t = (model.conv_2.weight.detach().float()[:, :, 0, 0].t().contiguous(),
                          model.conv_2.bias.detach().float())
         self._scratch: torch.Tensor | None = None

@@ -101,8 +101,7 @@ class DenseLayer(nn.Module):
         self.depth_separable = depth_separable
         self.norm = nn.BatchNorm2d(in_channels)
         if depth_separable:
-            self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=1,
-                                       groups=in_channels, bias=False)
+            self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=1, groups=in_channels, bias=False)
             self.pointwise = nn.Conv2d(in_channels, growth, 1, bias=True)
         else:
             self.conv = nn.Conv2d(in_channels, growth, 3, padding=1, bias=True)
@@ -166,8 +165,7 @@ class DBLiDARNet(nn.Module):
     so forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``).
     """
 
-    def __init__(self, in_channels: int = 5, num_classes: int = 4,
-                 config: DBLiDARNetConfig | None = None):
+    def __init__(self, in_channels: int = 5, num_classes: int = 4, config: DBLiDARNetConfig | None = None):
         super().__init__()
         self.config = cfg = replace(config or DEFAULT_CONFIG, in_channels=in_channels, num_classes=num_classes)
         g, c = cfg.growth, cfg.stem_channels
@@ -177,8 +175,7 @@ class DBLiDARNet(nn.Module):
         self.skip_channels: list[int] = []
         for i, n in enumerate(cfg.encoder_layers):
             name = f"db_{i}"
-            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout,
-                               new_only=(i == n_enc - 1))
+            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout, new_only=(i == n_enc - 1))
             self.add_module(name, block)
             c = block.out_channels
             if i < cfg.num_pools:

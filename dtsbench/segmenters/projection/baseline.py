@@ -172,8 +172,7 @@ class ProjectionSegmenter:
         full_turn = self.view.full_turn
         seg = segment_range_image(xyz, rng, proj.mask & ~ground, ground, min_beta_deg=self.min_beta_deg,
                                   max_gap=self.max_gap, max_skip=self.max_skip, wrap=full_turn)
-        seg = absorb_fragments(xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window,
-                               full_turn)
+        seg = absorb_fragments(xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, full_turn)
         rough = surface_roughness(rng, seg, self.rough_tol)
         # Each point reads its pixel (points outside the view read a spare slot holding "no
         # segment"), and takes its segment only when about as far as the pixel's owner: one far

@@ -60,8 +60,7 @@ def _upper_neighbour(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float,
-                step_tol: float) -> np.ndarray:
+def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float) -> np.ndarray:
     """(H, W) bool: valid pixels whose step (height ``z``, horizontal distance ``rho``) to the next
     lower return in their column is flat."""
     h = mask.shape[0]
