@@ -20,7 +20,7 @@ def match_points(prev_xyz, cur_xyz, *, gate=A.DEFAULT_GATE, method="projection",
     none within ``gate``; with ``return_distance`` also the squared distances."""
     prev_xyz = np.asarray(prev_xyz, np.float32)
     px, py, pz = (np.ascontiguousarray(prev_xyz[:, k]) for k in range(3))
-    match, d2 = A._match(px, py, pz, np.asarray(cur_xyz, np.float32), gate, method)
+    match, d2 = A._match((px, py, pz), np.asarray(cur_xyz, np.float32), gate, method)
     return (match, d2) if return_distance else match
 
 

@@ -25,21 +25,13 @@ def relative_pose(prev: Scan, cur: Scan) -> np.ndarray:
     return np.linalg.inv(cur.pose) @ prev.pose
 
 
-def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, z float32 columns of ``xyz`` (N, >=3) moved by the 4x4 ``T`` (one compiled pass;
-    float32 arithmetic in the order of the numpy expression R @ p + t)."""
-    from dtsbench.fusers.nn_search import transform_points
-    out = transform_points(xyz, T)
-    return out[0], out[1], out[2]
-
-
-def _match(px, py, pz, cur_points, gate, method):
-    """(match, squared distance) of the current points against the previous columns px, py, pz."""
+def _match(prev_cols, cur_points, gate, method):
+    """(match, squared distance) of the current points against the previous points' x, y, z
+    float32 columns ``prev_cols`` (``nn_search.transform_points``' rows)."""
     from dtsbench.fusers.nn_search import kdtree_within, nearest_within
     if method == "kdtree":
-        return kdtree_within(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
-    cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
-    return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection")
+        return kdtree_within(np.stack(prev_cols, 1), np.asarray(cur_points)[:, :3], gate)
+    return nearest_within(tuple(prev_cols), cur_points, gate, exact=method == "projection")
 
 
 def _check(gate: float, method: str) -> None:
@@ -55,10 +47,10 @@ def associate(prev: Scan, cur: Scan, *, gate: float = DEFAULT_GATE, method: str 
     within ``gate`` metres (-1 where none), after moving ``prev`` into ``cur``'s frame with
     ``T`` (default: the relative pose ``inv(cur.pose) @ prev.pose``); with ``return_distance``
     also the squared distances (inf where unmatched)."""
+    from dtsbench.fusers.nn_search import transform_points
     _check(gate, method)
     T = relative_pose(prev, cur) if T is None else np.asarray(T, np.float64)
-    px, py, pz = transform(prev.points, T)
-    match, d2 = _match(px, py, pz, cur.points, gate, method)
+    match, d2 = _match(transform_points(prev.points, T), cur.points, gate, method)
     return (match, d2) if return_distance else match
 
 
@@ -115,11 +107,11 @@ class Associator:
         if prev is None:
             self.last_T, self.last_objects = None, None
             return np.full(len(scan), -1, np.int64)
+        from dtsbench.fusers.nn_search import transform_points
         self.last_T = T = self.relative_pose(prev, scan)
-        px, py, pz = transform(prev.points, T)
+        cols = transform_points(prev.points, T)
         if self.motion == "object":
             from dtsbench.fusers.objects import compensate_objects
-
-            moved, self.last_objects = compensate_objects(np.stack([px, py, pz], 1), scan.xyz)
-            px, py, pz = (np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
-        return _match(px, py, pz, scan.points, self.gate, self.method)[0]
+            moved, self.last_objects = compensate_objects(np.stack(cols, 1), scan.xyz)
+            cols = tuple(np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
+        return _match(cols, scan.points, self.gate, self.method)[0]

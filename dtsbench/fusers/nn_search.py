@@ -163,6 +163,7 @@ def _bound(s, c, reach):
     return s
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
 def _asin_upper(s):
     """An upper bound of asin(s) for s in [0, 1) (chords of the convex asin), within 0.2% for
     s <= 0.1."""
@@ -173,9 +174,6 @@ def _asin_upper(s):
     if s <= 0.8:
         return 0.5235987755982989 + (s - 0.5) * 3.0969564220233686  # chord 0.5 .. 0.8
     return 0.9272952180016123 + (s - 0.8) * 3.2175055439664220  # chord 0.8 .. 1
-
-
-_asin_upper_jit = nb.njit(cache=True, nogil=True, inline="always")(_asin_upper)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -251,7 +249,7 @@ def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, R0, R1, C0, C1, s
                 jlo = jq - cols // 2
                 jhi = jlo + cols - 1
             else:
-                w = (_asin_upper_jit(sn) + margin) * colscale
+                w = (_asin_upper(sn) + margin) * colscale
                 jlo, jhi = int(math.floor(uq - w)), int(math.floor(uq + w))
             if seeded and R0 <= i <= R1:
                 # the rectangle's columns of this row are in best already: scan what lies

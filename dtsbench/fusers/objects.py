@@ -143,7 +143,7 @@ class _ClusterGrid:
 @nb.njit(cache=True, nogil=True)
 def _ground_mask_kernel(xyz, clearance, cell, extent, out):
     """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance,
-    for the rows (x, y, z) of ``xyz``."""
+    for the rows (x, y, z) of the (N, 3) float64 ``xyz``."""
     n, m = int(2 * extent / cell), xyz.shape[0]
     key, low = np.empty(m, np.int64), np.full(n * n, np.inf, np.float32)
     for i in range(m):
@@ -156,14 +156,6 @@ def _ground_mask_kernel(xyz, clearance, cell, extent, out):
     c32 = np.float32(clearance)
     for i in range(m):
         out[i] = xyz[i, 2] < low[key[i]] + c32
-
-
-def _ground_mask(xyz: np.ndarray, clearance: float, cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
-    """Points (rows of the (N, 3) float64 ``xyz``) less than ``clearance`` above the lowest point
-    of their 2 m bird's-eye cell."""
-    out = np.empty(xyz.shape[0], np.bool_)
-    _ground_mask_kernel(np.ascontiguousarray(xyz, np.float64), float(clearance), float(cell), float(extent), out)
-    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -284,7 +276,9 @@ def compensate_objects(
     both = np.concatenate([prev_xyz, cur_xyz])
     x, y = both[:, 0], both[:, 1]
     inside = (np.abs(x) < extent) & (np.abs(y) < extent)
-    keep = inside & ~_ground_mask(both, ground_clearance)
+    ground = np.empty(both.shape[0], np.bool_)  # within ground_clearance of its 2 m cell's lowest point
+    _ground_mask_kernel(both, float(ground_clearance), 2.0, 100.0, ground)
+    keep = inside & ~ground
     n = int(np.ceil(2 * extent / cell))
     ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
     iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)

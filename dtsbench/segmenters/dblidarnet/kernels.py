@@ -16,6 +16,7 @@ from numba import prange
 _FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 _ZERO = np.float32(0.0)  # float32: a 0.0 literal would make the ReLU a float64 op
 _JIT = dict(fastmath=_FASTMATH, nogil=True, cache=True, boundscheck=False)
+_PAIR = lambda f: (nb.njit(**_JIT)(f), nb.njit(parallel=True, **_JIT)(f))  # (serial, parallel) builds
 
 
 def _bn_relu(x, c0, c, s, b, out):
@@ -29,8 +30,7 @@ def _bn_relu(x, c0, c, s, b, out):
                 oi[ch] = v if v > _ZERO else _ZERO
 
 
-bn_relu_serial = nb.njit(**_JIT)(_bn_relu)
-bn_relu_parallel = nb.njit(parallel=True, **_JIT)(_bn_relu)
+bn_relu_serial, bn_relu_parallel = _PAIR(_bn_relu)
 
 
 def _put_rows(src, dst, r0, r1, ch0):
@@ -45,8 +45,7 @@ def _put_rows(src, dst, r0, r1, ch0):
                 di[o] = si[o]
 
 
-put_rows_serial = nb.njit(**_JIT)(_put_rows)
-put_rows_parallel = nb.njit(parallel=True, **_JIT)(_put_rows)
+put_rows_serial, put_rows_parallel = _PAIR(_put_rows)
 
 
 def _max_pool(x, c0, c, ph, pw, out, d0):
@@ -66,8 +65,7 @@ def _max_pool(x, c0, c, ph, pw, out, d0):
                             o[ch] = v[ch] if v[ch] > o[ch] else o[ch]
 
 
-max_pool_serial = nb.njit(**_JIT)(_max_pool)
-max_pool_parallel = nb.njit(parallel=True, **_JIT)(_max_pool)
+max_pool_serial, max_pool_parallel = _PAIR(_max_pool)
 
 
 @nb.njit(inline="always", **_JIT)
@@ -165,8 +163,7 @@ def _separable_bands(x, c0, c, s, b, k, rings, d, starts, step, band):
             _separable_rows(x, c0, c, s, b, k, rings[t], d[t], r0, r1, step == 0)
 
 
-separable_bands_serial = nb.njit(**_JIT)(_separable_bands)
-separable_bands_parallel = nb.njit(parallel=True, **_JIT)(_separable_bands)
+separable_bands_serial, separable_bands_parallel = _PAIR(_separable_bands)
 
 
 def threads() -> int:
@@ -236,13 +233,9 @@ class SeparablePass:
 
     def shares(self, step: int) -> list[tuple[int, int, int]]:
         """(thread, r0, r1) of band ``step``, for the shares that still have rows."""
-        out = []
-        for t in range(self.n):
-            r0 = int(self.starts[t]) + step * self.band
-            r1 = min(r0 + self.band, int(self.starts[t + 1]))
-            if r0 < r1:
-                out.append((t, r0, r1))
-        return out
+        r0 = self.starts[:-1] + step * self.band
+        r1 = np.minimum(r0 + self.band, self.starts[1:])
+        return [(t, int(a), int(b)) for t, (a, b) in enumerate(zip(r0, r1)) if a < b]
 
     def run(self, x, c0, c, s, b, k, rings, d, step: int) -> None:
         """Band ``step`` of depthwise(BN + ReLU(x[..., c0:c0 + c])) of every share into ``d``."""

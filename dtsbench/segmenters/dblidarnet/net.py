@@ -41,19 +41,14 @@ class DBLiDARNetConfig:
         if not 1 <= self.num_pools <= len(self.encoder_layers) - 1:
             raise ValueError("num_pools must leave at least one encoder block at the bottom")
         if len(self.decoder_layers) != self.num_pools:
-            raise ValueError(
-                f"one decoder block per down-sampling step: {self.num_pools} pools but "
-                f"{len(self.decoder_layers)} decoder blocks"
-            )
+            raise ValueError(f"one decoder block per down-sampling step: {self.num_pools} pools but "
+                             f"{len(self.decoder_layers)} decoder blocks")
         if len(self.pool) != 2 or min(self.pool) < 1:
             raise ValueError(f"pool must be (rows, cols) >= 1, got {self.pool}")
-        names = set(self.block_names())
+        names = {f"db_{i}" for i in range(len(self.encoder_layers) + len(self.decoder_layers))}
         unknown = [n for n in self.depth_separable if n not in names]
         if unknown:
             raise ValueError(f"depth_separable names unknown blocks {unknown}; blocks: {sorted(names)}")
-
-    def block_names(self) -> list[str]:
-        return [f"db_{i}" for i in range(len(self.encoder_layers) + len(self.decoder_layers))]
 
     @property
     def factor(self) -> tuple[int, int]:
