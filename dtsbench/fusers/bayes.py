@@ -1,17 +1,12 @@
-"""The paper's fuser: per point and class a binary Bayes filter with a static state, in log odds.
-
-For every point of scan t and every class c (``dtsbench.fusers.logodds``):
-
-    l_t = logit(xi_t) + l_{t-1}[match] - l_0
-
-``match`` is the point's nearest previous point within ``gate`` metres after motion compensation
-(``Associator.like_bayes``); a point without one starts from the prior (l_{t-1} = l_0).
-``update`` returns softmax(l_t) (``output="softmax"``, default: the class of largest log odds
-wins, exact ties at the clamp bound go to the current measurement), sigmoid(l_t) (``"belief"``)
-or l_t (``"logodds"``); ``fuser.logodds`` holds l_t. With a clamp (the default) the update runs
-in odds, o = exp(l), as one compiled pass: o_t = xi / (1 - xi) * o_{t-1}[match] / o_0 clipped to
-[exp(-clamp), exp(clamp)], softmax(l_t) being o_t over its row sum; unbounded (``clamp="none"``,
-the paper's filter) it runs in log odds with numpy, where odds could overflow.
+"""The paper's fuser: per point and class a binary Bayes filter with a static state, in log odds
+(``dtsbench.fusers.logodds``, docs/fusers.md): l_t = logit(xi_t) + l_{t-1}[match] - l_0, ``match``
+the point's nearest previous point within ``gate`` metres after motion compensation
+(``Associator.like_bayes``), l_{t-1} = l_0 (the prior) for a point without one. ``update`` returns
+softmax(l_t) (default; exact ties at the clamp bound go to the current measurement), sigmoid(l_t)
+(``output="belief"``) or l_t (``"logodds"``); ``fuser.logodds`` holds l_t. With a clamp (the
+default) the update runs in odds, o = exp(l), as one compiled pass: o_t = xi / (1 - xi) *
+o_{t-1}[match] / o_0 clipped to [exp(-clamp), exp(clamp)]; unbounded (``clamp="none"``, the
+paper's filter) in log odds with numpy, where odds could overflow.
 """
 from __future__ import annotations
 

@@ -4,12 +4,10 @@ Long because: one search whose cached numba kernels inline into one another; num
 not see a change to a kernel in another file, so split up, an edit would leave stale callers.
 
 ``nearest_within(prev, cur, gate)``: for every ``cur`` point the nearest ``prev`` point at distance
-<= ``gate`` (one frame, the sensor at the origin), or -1. The prev points are counting-sorted into
-a grid of directions; blocks of 16 consecutive cur points are compared in float32 with every prev
-point of a rectangle of cells around them, and a point whose best does not provably beat every
-cell outside it (lower bounds from the widened cell edges' sines and cosines) searches on outwards
-(docs/fusers.md, "How it searches"); ties go to the lowest index. Points nearer than ``NEAR_GATES``
-gates are matched by brute force.
+<= ``gate`` (one frame, the sensor at the origin), or -1, ties to the lowest index: the prev points
+counting-sorted into a grid of directions, searched a block of 16 cur points at a time with proven
+lower bounds from the widened cell edges (docs/fusers.md, "How it searches"); points nearer than
+``NEAR_GATES`` gates by brute force.
 """
 from __future__ import annotations
 

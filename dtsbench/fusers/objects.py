@@ -265,9 +265,8 @@ def compensate_objects(
     ground_clearance: float = 0.3, min_points: int = 10, max_extent: float = 8.0,
     min_shift: float = 0.2, improvement: float = 0.7,
 ) -> tuple[np.ndarray, ObjectMotion]:
-    """(prev_xyz with moving clusters moved onto their current positions, what was moved).
-
-    Both inputs (N, 3) in the current sensor frame (the previous scan ego-compensated)."""
+    """(prev_xyz with moving clusters moved onto their current positions, what was moved), both
+    inputs (N, 3) in the current sensor frame (the previous scan ego-compensated)."""
     from scipy import ndimage
     prev_xyz, cur_xyz = np.asarray(prev_xyz, dtype=np.float64), np.asarray(cur_xyz, dtype=np.float64)
     out, info, n_prev = prev_xyz.copy(), ObjectMotion(), prev_xyz.shape[0]

@@ -130,7 +130,6 @@ class PredictionsSegmenter:
         table = self._likelihood(cs)
         if self.kitti:
             from dtsbench.datasets.semantic_kitti import known_raw_ids, label_lut
-
             sem = (raw & 0xFFFF).astype(np.int64)
             bad = ~known_raw_ids()[sem]
             ids = label_lut(cs.name)[sem] if cs.name in ("objects", "semantic-kitti-19") else None

@@ -65,7 +65,6 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3, log: Callable[[str
                  "load_1_5_15": [round(x, 2) for x in os.getloadavg()]}
     try:
         from dtsbench.runtime.atomic import atomic_write_text
-
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json.dumps(data, indent=1) + "\n")
     except OSError as exc:  # a read-only home: choose again next time

@@ -288,11 +288,6 @@ class FastDBLiDARNet:
         out += b[:, None, None]
         return out
 
-    def _scratch_for(self, numel: int) -> torch.Tensor:
-        if self._scratch is None or self._scratch.numel() < numel:
-            self._scratch = torch.empty(numel, dtype=self.dtype)
-        return self._scratch
-
     def _down(self, i: int, x: torch.Tensor) -> torch.Tensor:
         pool = self.config.pool
         td = self.td[i]
@@ -301,10 +296,6 @@ class FastDBLiDARNet:
             y = torch.addcmul(shift, x.permute(0, 2, 3, 1), scale).clamp_min_(0.0)
             x = F.conv2d(y.permute(0, 3, 1, 2), w, b)
         return F.max_pool2d(x, pool, stride=pool)
-
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        with torch.inference_mode():
-            return self._forward(x)
 
     def _buffers(self, b: int, hh: int, ww: int) -> list[tuple[torch.Tensor, int]]:
         """(parent, channel offset) of every block's stack for a (b, hh, ww) padded input: a decoder
@@ -342,7 +333,8 @@ class FastDBLiDARNet:
             rows = x[k].permute(1, 2, 0).reshape(-1, c)  # a view when x is channels-last
             put(rows.numpy(), parent[k].numpy(), 0, parent.shape[1], off)
 
-    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+    @torch.inference_mode()
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
         cfg = self.config
         x = x.float()
         h, w = x.shape[-2:]
@@ -352,8 +344,10 @@ class FastDBLiDARNet:
             x = F.pad(x, (0, pw, 0, ph))
         x = x.contiguous(memory_format=_CL)
         b, _, hh, ww = x.shape
-        max_c = max(blk.ctot for blk in self.blocks)
-        scratch = self._scratch_for(b * hh * ww * max_c)
+        need = b * hh * ww * max(blk.ctot for blk in self.blocks)
+        if self._scratch is None or self._scratch.numel() < need:
+            self._scratch = torch.empty(need, dtype=self.dtype)
+        scratch = self._scratch
         bufs = self._buffers(b, hh, ww)
         x = self._conv(self._conv(x, *self.conv_0, padding=1), *self.conv_1, padding=1)
         n_enc = len(cfg.encoder_layers)

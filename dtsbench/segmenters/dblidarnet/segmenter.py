@@ -122,7 +122,6 @@ class DBLiDARNetSegmenter:
         self._runner = None
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet.fast import PRECISIONS
-
             if precision not in PRECISIONS:
                 raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
             self._runner = self._new_runner("numba" if self.backend == "fast-numba" else "torch")

@@ -40,32 +40,22 @@ def _cell(v: np.ndarray, half_extent: float, cell_size: float, g: int) -> np.nda
     return t.astype(np.int64)
 
 
-def _lower_neighbour(mask: np.ndarray) -> np.ndarray:
-    """(H, W) row index of the nearest valid pixel strictly below each pixel; H where none."""
+def _neighbours(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) row indices of the nearest valid pixel strictly below each pixel (H where none) and
+    strictly above it (-1 where none)."""
     h = mask.shape[0]
-    rows = np.where(mask, np.arange(h)[:, None], h)
-    below = np.minimum.accumulate(rows[::-1], axis=0)[::-1]
-    out = np.full_like(rows, h)
-    out[:-1] = below[1:]
-    return out
-
-
-def _upper_neighbour(mask: np.ndarray) -> np.ndarray:
-    """(H, W) row index of the nearest valid pixel strictly above each pixel; -1 where none."""
-    h = mask.shape[0]
-    rows = np.where(mask, np.arange(h)[:, None], -1)
-    above = np.maximum.accumulate(rows, axis=0)
-    out = np.full_like(rows, -1)
-    out[1:] = above[:-1]
-    return out
+    rows = np.arange(h)[:, None]
+    below, above = np.full(mask.shape, h, np.int64), np.full(mask.shape, -1, np.int64)
+    below[:-1] = np.minimum.accumulate(np.where(mask, rows, h)[::-1], axis=0)[::-1][1:]
+    above[1:] = np.maximum.accumulate(np.where(mask, rows, -1), axis=0)[:-1]
+    return below, above
 
 
 def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float) -> np.ndarray:
     """(H, W) bool: valid pixels whose step (height ``z``, horizontal distance ``rho``) to the next
     lower return in their column is flat."""
     h = mask.shape[0]
-    below = _lower_neighbour(mask)
-    above = _upper_neighbour(mask)
+    below, above = _neighbours(mask)
     # the lowest return of a column looks upwards instead
     other = np.where(below < h, below, above)
     has_other = mask & (other >= 0)
