@@ -2,9 +2,8 @@
 
 ``associate(prev, cur)`` moves the previous scan's points into the current sensor frame
 (``inv(cur.pose) @ prev.pose``) and matches every current point to its nearest previous point
-within ``gate`` metres (-1 where none) by ``method``: ``"projection"`` (default: the exact O(N)
-search of ``dtsbench.fusers.nn_search``), ``"fast"`` (the same without its proofs: every -1 is
-exact, a few matches slightly farther than the nearest) or ``"kdtree"`` (scipy, the reference).
+within ``gate`` metres (-1 where none) by ``method`` (docs/fusers.md): ``"projection"`` (default,
+exact, ``dtsbench.fusers.nn_search``), ``"fast"`` (without its proofs) or ``"kdtree"`` (scipy).
 ``Associator`` adds state, ICP where the data has no poses and per-object motion compensation.
 """
 from __future__ import annotations

@@ -68,9 +68,7 @@ def _transform(points, T, out):
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     """(3, N) float32: the x, y, z rows of ``points[:, :3]`` moved by the 4x4 ``T``."""
-    points = np.asarray(points)
-    if points.dtype != np.float32:
-        points = points.astype(np.float32)
+    points = np.asarray(points, dtype=np.float32)
     out = np.empty((3, points.shape[0]), np.float32)
     if points.shape[0]:
         _transform(points, np.ascontiguousarray(T, dtype=np.float64), out)
@@ -458,8 +456,7 @@ def nearest_within(prev_xyz, cur_xyz, gate: float, *, exact: bool = True) -> tup
     index or -1, (N_cur,) float32 squared distance or inf) of ``prev_xyz`` and ``cur_xyz``, (N, 3)
     arrays or tuples of three (N,) float32 columns, on numba's threads. ``exact=False`` skips the
     proofs: a point keeps its block rectangle's nearest match (every -1 is still exact)."""
-    px, py, pz = _columns(prev_xyz)
-    cx, cy, cz = _columns(cur_xyz)
+    (px, py, pz), (cx, cy, cz) = _columns(prev_xyz), _columns(cur_xyz)
     gate, n_cur = float(gate), cx.shape[0]
     match, dist2 = np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float64)
     if px.shape[0] == 0 or n_cur == 0:

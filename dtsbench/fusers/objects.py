@@ -233,8 +233,7 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     def residual(d):
         return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
 
-    d0, _ = nearest(P, cid, 1.0)
-    before = residual(d0)
+    before = residual(nearest(P, cid, 1.0)[0])
     T = np.tile(np.eye(4), (k, 1, 1))
     active = before > static_residual
     wq = np.maximum(np.bincount(q_cid, minlength=k), 1)
@@ -249,14 +248,12 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
         bound = max(max_distance, 1e-3)
         d, j = nearest(Pm, cid[rows], bound)
         keep = d < bound
-        n_keep = np.bincount(cid[rows][keep], minlength=k)
-        active &= n_keep >= 3
+        active &= np.bincount(cid[rows][keep], minlength=k) >= 3
         sel = keep & active[cid[rows]]
         T_step = _kabsch_2d(Pm[sel], Q[j[sel]], cid[rows][sel], k)
         T[active] = T_step[active] @ T[active]
         active &= np.linalg.norm(T_step[:, :3, 3], axis=1) >= 1e-3
-    d1, _ = nearest(_apply_each(T, P, cid), cid, 1.0)
-    after = np.where(before > static_residual, residual(d1), before)
+    after = np.where(before > static_residual, residual(nearest(_apply_each(T, P, cid), cid, 1.0)[0]), before)
     return T, before, after
 
 
@@ -279,8 +276,7 @@ def compensate_objects(
     _ground_mask_kernel(both, float(ground_clearance), 2.0, 100.0, ground)
     keep = inside & ~ground
     n = int(np.ceil(2 * extent / cell))
-    ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
-    iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)
+    ix, iy = (np.clip(((v + extent) / cell).astype(np.int64), 0, n - 1) for v in (x, y))
     occ = np.zeros((n, n), dtype=bool)
     occ[ix[keep], iy[keep]] = True
     comp, n_comp = ndimage.label(occ, structure=np.ones((3, 3), dtype=bool))
@@ -289,8 +285,7 @@ def compensate_objects(
     comp_all = np.where(inside, comp[ix, iy], 0)  # the cluster under each point, ground included
     label = np.where(keep, comp_all, 0)
     lab_prev, lab_cur = label[:n_prev], label[n_prev:]
-    cnt_prev = np.bincount(lab_prev, minlength=n_comp + 1)
-    cnt_cur = np.bincount(lab_cur, minlength=n_comp + 1)
+    cnt_prev, cnt_cur = (np.bincount(lab, minlength=n_comp + 1) for lab in (lab_prev, lab_cur))
     slices = ndimage.find_objects(comp)
     sizes = np.array([[(s[0].stop - s[0].start) * cell, (s[1].stop - s[1].start) * cell] for s in slices])
     ok = np.zeros(n_comp + 1, dtype=bool)
@@ -326,7 +321,6 @@ def compensate_objects(
     out[pts] = _apply_each(T, prev_xyz[pts], cl_prev[pts])
     order = np.argsort(cl_prev[pts], kind="stable")
     movers = np.flatnonzero(moving)
-    bounds = np.searchsorted(cl_prev[pts][order], movers, side="left")
-    ends = np.searchsorted(cl_prev[pts][order], movers, side="right")
+    bounds, ends = (np.searchsorted(cl_prev[pts][order], movers, side=side) for side in ("left", "right"))
     info.moved = [(pts[order[a:b]], T[c]) for c, a, b in zip(movers, bounds, ends)]
     return out, info

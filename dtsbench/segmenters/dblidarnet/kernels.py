@@ -1,11 +1,7 @@
-"""Fused numba CPU kernels for DBLiDARNet's dense layers, on channels-last (H, W, C) stacks.
-
-Each cuts full passes over the stack through memory: ``bn_relu`` (BN + ReLU of a stack prefix in
-one pass, for a standard layer's oneDNN convolution), ``put_rows`` (a layer's new maps into the
-stack), ``max_pool`` (one block's stack straight into the next block's buffer) and
-``separable_bands`` (a depth-separable layer's BN + ReLU and depthwise convolution a band of rows
-at a time, into a cache-sized buffer the caller multiplies by the pointwise weights while hot;
-``SeparablePass``). Float32; ``fastmath`` only reorders sums (torch's results to float rounding).
+"""Fused numba CPU kernels for DBLiDARNet's dense layers, on channels-last (H, W, C) stacks, each
+cutting full passes over the stack through memory (``bn_relu``, ``put_rows``, ``max_pool``, and
+``separable_bands`` with its ``SeparablePass``), each in a serial and a parallel build. Float32;
+``fastmath`` only reorders sums (torch's results to float rounding).
 """
 from __future__ import annotations
 

@@ -1,14 +1,12 @@
 """``--segmenter dblidarnet``: a trained DBLiDARNet checkpoint as a per-scan segmenter.
 
 Scan -> range image in the checkpoint's view -> the checkpoint's input normalisation -> network
--> softmax -> every point reads its pixel's probabilities (points sharing a pixel share them).
-A checkpoint of a partial (front) view labels the whole turn with ``coverage="full"``: the scan
-is turned so that each of ``sectors`` directions faces forward and each point gets the mean over
-the views that saw it; ``coverage="view"`` runs on the checkpoint's view only; ``"auto"`` is
-"view" when the data scores only the camera's field of view (``scored_field``, set by the
-evaluation), else "full" (docs/segmenters.md, "The whole turn"). Points the network does not see
-get class 0 (background), or 1/C each with ``outside="uniform"``. The segmenter sets no thread
-counts.
+-> softmax -> every point reads its pixel's probabilities. ``coverage`` (docs/segmenters.md, "The
+whole turn"): "full" turns the scan so that each of ``sectors`` directions faces a partial view
+and averages the views that saw a point, "view" runs on the checkpoint's view only, "auto" is
+"view" where the data scores only the camera's field of view (``scored_field``, set by the
+evaluation). Points no view sees get background, or 1/C each with ``outside="uniform"``; no
+thread counts are set.
 """
 from __future__ import annotations
 
