@@ -109,7 +109,6 @@ class PredictionsSegmenter:
                 raise DataError(path, f"holds rows that do not sum to 1 (off by up to {off:.3g})")
         return probs
 
-    # -- hard labels --------------------------------------------------------------------------
     def _from_labels(self, path: Path, scan: Scan) -> np.ndarray:
         try:
             data = path.read_bytes()

@@ -41,10 +41,8 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
          half: bool = False, extra: dict | None = None) -> Path:
     """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16;
     ``extra`` adds entries (e.g. a training run's averaged weights, ``ema_state_dict``)."""
-    state = {}
-    for k, v in model.state_dict().items():
-        v = v.detach().to("cpu")
-        state[k] = (v.half() if half and v.is_floating_point() else v).clone()
+    cpu = {k: v.detach().to("cpu") for k, v in model.state_dict().items()}
+    state = {k: (v.half() if half and v.is_floating_point() else v).clone() for k, v in cpu.items()}
     obj: dict[str, Any] = {
         "format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
         "classes": {"name": classes.name, "names": list(classes.names)}, "view": asdict(view),

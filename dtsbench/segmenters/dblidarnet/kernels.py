@@ -212,9 +212,8 @@ class SeparablePass:
         self.n = n = max(1, min(n_threads, height))
         self.starts = np.linspace(0, height, n + 1).round().astype(np.int64)
         share = int((self.starts[1:] - self.starts[:-1]).max())
-        # one thread: cache-sized bands; several: one band a share, so that a layer is one
-        # parallel call and one matrix product (on a loaded machine every parallel call can
-        # wait a scheduler slice for its threads; cache-sized bands made hundreds of them)
+        # one thread: cache-sized bands; several: one band a share, so that a layer is one parallel
+        # call (each may wait a scheduler slice for its threads on a loaded machine) and one product
         self.band = min(band_rows(width, max_c), share) if n == 1 else share
         self.steps = -(-share // self.band)
         self._ring = np.empty(n * 4 * (width + 2) * max_c, np.float32)

@@ -75,8 +75,7 @@ PRESETS: dict[str, DBLiDARNetConfig] = {
     "no-depth-separable": replace(DEFAULT_CONFIG, depth_separable=()),
     # Table III: Tiramisu transition-down blocks instead of max-pooling.
     "td-block": replace(DEFAULT_CONFIG, downsample="td"),
-    # Table III: down-sample 8x: a third max-pool after db_2, and a third up-sampling stage
-    # (up_conv_0 + db_2's stack -> db_4 with 10 layers, then db_5 8, db_6 6), all depth-separable.
+    # Table III: down-sample 8x: a third max-pool after db_2, a third up-sampling stage (db_4..db_6).
     "downsample-8x": replace(DEFAULT_CONFIG, num_pools=3, decoder_layers=(10, 8, 6),
                              depth_separable=("db_4", "db_5", "db_6")),
     # Table III: down-sample 4x along the width only (pool 1x2 twice), as SqueezeSeg does.

@@ -115,7 +115,15 @@ class DBLiDARNetSegmenter:
         # backend=auto: chosen by measurement at the size and thread count of each scan; "fast" until then
         self._auto_backend = backend == "auto" and self.device.type == "cpu"
         self._auto_choice: dict[tuple, tuple[str, object]] = {}
-        self.backend = "fast" if backend == "auto" else self._check_backend(backend)
+        if backend != "auto" and backend not in BACKENDS:
+            raise CheckpointError(f"backend must be one of auto, {', '.join(BACKENDS)}, got {backend!r}")
+        if backend == "fast-numba":
+            from dtsbench.segmenters.dblidarnet.fast import numba_kernels
+            try:
+                numba_kernels()
+            except ImportError as exc:
+                raise CheckpointError(f"backend 'fast-numba': {exc}") from None
+        self.backend = "fast" if backend == "auto" else backend
         self._precision = precision
         self._runner = None
         if self.device.type == "cpu" and self.backend != "plain":
@@ -127,19 +135,6 @@ class DBLiDARNetSegmenter:
             if self.device.type != "cpu":
                 self.backend = "plain"
             self.model = self.model.to(self.device)
-
-    @staticmethod
-    def _check_backend(backend: str) -> str:
-        """``backend`` itself, refused in one line if unknown or not installed."""
-        from dtsbench.segmenters.dblidarnet.fast import numba_kernels
-        if backend not in BACKENDS:
-            raise CheckpointError(f"backend must be one of auto, {', '.join(BACKENDS)}, got {backend!r}")
-        if backend == "fast-numba":
-            try:
-                numba_kernels()
-            except ImportError as exc:
-                raise CheckpointError(f"backend 'fast-numba': {exc}") from None
-        return backend
 
     @property
     def stateless(self) -> bool:

@@ -164,8 +164,7 @@ class ProjectionSegmenter:
         from dtsbench.projection import project
         pts = scan.points
         proj = project(pts, self.view)
-        xyz = np.ascontiguousarray(proj.image[..., :3])
-        rng = np.ascontiguousarray(proj.image[..., 4])
+        xyz, rng = np.ascontiguousarray(proj.image[..., :3]), np.ascontiguousarray(proj.image[..., 4])
         ground, gmap = label_ground(xyz, proj.mask, max_slope_deg=self.ground_slope_deg,
                                     step_tol=self.ground_step_tol, height_tol=self.ground_height_tol,
                                     steep_height_tol=self.ground_steep_tol, cell_size=self.ground_cell)
@@ -174,9 +173,8 @@ class ProjectionSegmenter:
                                   max_gap=self.max_gap, max_skip=self.max_skip, wrap=full_turn)
         seg = absorb_fragments(xyz, seg, self.fragment_points, self.fragment_radius, self.fragment_window, full_turn)
         rough = surface_roughness(rng, seg, self.rough_tol)
-        # Each point reads its pixel (points outside the view read a spare slot holding "no
-        # segment"), and takes its segment only when about as far as the pixel's owner: one far
-        # behind the owner belongs to whatever it hit.
+        # Each point reads its pixel (outside the view: a spare slot holding "no segment"), and takes
+        # its segment only when about as far as the pixel's owner (one far behind hit something else).
         h, w = proj.mask.shape
         pix = np.where(proj.in_view, proj.rows.astype(np.int64) * w + proj.cols, h * w)
         seg_flat = np.append(seg.reshape(-1), -1)

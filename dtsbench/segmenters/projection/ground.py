@@ -25,8 +25,7 @@ class GroundMap:
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground z under each (x, y), clamped to the grid's border cells."""
         g = self.heights.shape[0]
-        ix = _cell(x, self.half_extent, self.cell_size, g)
-        iy = _cell(y, self.half_extent, self.cell_size, g)
+        ix, iy = (_cell(v, self.half_extent, self.cell_size, g) for v in (x, y))
         ix *= g
         ix += iy
         return self.heights.reshape(-1).take(ix)

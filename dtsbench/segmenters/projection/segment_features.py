@@ -42,9 +42,7 @@ def segment_features(xyz: np.ndarray, ground_z: np.ndarray, rough: np.ndarray, s
     count = np.bincount(seg, minlength=num).astype(np.float64)
     safe = np.maximum(count, 1.0)
     dx, dy = x - (np.bincount(seg, x, num) / safe)[seg], y - (np.bincount(seg, y, num) / safe)[seg]
-    sxx = np.bincount(seg, dx * dx, num)
-    syy = np.bincount(seg, dy * dy, num)
-    sxy = np.bincount(seg, dx * dy, num)
+    sxx, syy, sxy = (np.bincount(seg, a, num) for a in (dx * dx, dy * dy, dx * dy))
     # Principal axis of each footprint (closed form for a 2x2 symmetric matrix).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     c, s = np.cos(theta)[seg], np.sin(theta)[seg]
