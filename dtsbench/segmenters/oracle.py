@@ -1,8 +1,6 @@
-"""The ``oracle`` segmenter: the ground truth as one-hot probabilities (a diagnostic, not a method).
-
-It checks the pipeline with a known answer; reports mark it "(diagnostic)". With
-``needs_ground_truth`` the loop calls ``observe_ground_truth(labels)`` just before ``predict(scan)``.
-IGNORE points, and every point of a scan without ground truth, get the uniform distribution.
+"""The ``oracle`` segmenter: the ground truth as one-hot probabilities (a diagnostic, not a method:
+it checks the pipeline with a known answer; reports mark it "(diagnostic)"). IGNORE points, and
+every point of a scan without ground truth, get the uniform distribution.
 """
 from __future__ import annotations
 

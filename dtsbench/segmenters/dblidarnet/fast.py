@@ -2,14 +2,10 @@
 
 Built once from a module's weights, the runner keeps every map channels-last and gives each dense
 block one NHWC buffer for its whole stack, kept for the last input size (no page faults): layers
-write their new maps into the next channels (no concatenation), and a decoder block's buffer holds
-the skip stack its encoder block works inside. Dense layers run with ``kernels="torch"`` (default:
-BN + ReLU as one clamp, the BN scale folded into the weights; depth-separable layers a band of
-``BAND_ROWS`` rows at a time, or folded into one 3x3 conv) or ``kernels="numba"`` (``kernels.py``).
-Outputs equal the module's to float32 rounding; a runner is not thread-safe (it reuses buffers).
-
-Long because: the runner's layers, blocks and buffer plan are one data structure built from one
-module's weights; split across files, each piece would need the others' buffer layout.
+write their new maps into the next channels, and a decoder block's buffer holds the skip stack its
+encoder block works inside. Dense layers run with ``kernels="torch"`` (default; BN + ReLU as one
+clamp, depth-separable layers band by band or folded into one 3x3 conv) or ``kernels="numba"``
+(``kernels.py``). Outputs equal the module's to float32 rounding; a runner is not thread-safe.
 """
 from __future__ import annotations
 

@@ -1,12 +1,8 @@
 """DBLiDARNet as a PyTorch module: the dense-block encoder-decoder of the paper's Table I.
 
-The default configuration is the one the authors' code builds (docs/segmenters.md): conv_0 and
-conv_1 (3x3, 48 maps), dense blocks db_0..db_5 of 6/8/10/15/8/6 layers (BN -> ReLU -> 3x3 conv
-of 16 maps -> dropout; depth-separable in db_4 and db_5), 2x2 max-pools after db_0 and db_1,
-db_3..db_5 passing on only their new maps, 3x3 transposed convs up with skips to db_1's and
-db_0's stacks, and conv_2 (1x1) to the classes: 2,867,972 parameters at 5 inputs / 4 classes.
-Table III's ablations are ``PRESETS``. Inputs not a multiple of the down-sampling factor are
-zero-padded at the bottom / right and the output cropped back.
+The default configuration is the one the authors' code builds (docs/segmenters.md has its layers
+and parameter counts); Table III's ablations are ``PRESETS``. Inputs not a multiple of the
+down-sampling factor are zero-padded at the bottom / right and the output cropped back.
 """
 from __future__ import annotations
 

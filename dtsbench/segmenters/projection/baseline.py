@@ -1,12 +1,9 @@
-"""The projection baseline: a training-free segmenter from range-image geometry and object sizes.
-
-``--segmenter projection``: no weights, no state, any scan. The scan's range image (``view``)
-loses its ground (``ground``), is cut into segments at range discontinuities
-(``range_segments``), each segment is described by its size, height above the ground and surface
-roughness (``segment_features``) and classified with soft per-class likelihoods of those
-(``SIZE_PRIORS``, ``classify_segments``). docs/segmenters.md lists the five steps with every
-option. Points on the ground, in no segment, outside the view or hidden behind their pixel's
-return get ``[1, 0, 0, 0]``. Output: (N, 4) float32 over ``OBJECTS``.
+"""The projection baseline (``--segmenter projection``): a training-free segmenter from range-image
+geometry and object sizes, no weights, no state, any scan: range image (``view``), ground removed
+(``ground``), segments cut at range discontinuities (``range_segments``), each classified from its
+size, height and roughness (``segment_features``, ``SIZE_PRIORS``, ``classify_segments``): the five
+steps of docs/segmenters.md. Points on the ground, in no segment, outside the view or hidden behind
+their pixel's return get ``[1, 0, 0, 0]``. Output: (N, 4) float32 over ``OBJECTS``.
 """
 from __future__ import annotations
 
