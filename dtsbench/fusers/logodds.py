@@ -13,13 +13,11 @@ from typing import Sequence
 import numpy as np
 
 DEFAULT_EPS = 0.05
-"""Probability clipping: one measurement moves the log odds by at most logit(0.95) = 2.94, so one
-exactly 0 / 1 output cannot outweigh several others (docs/fusers.md, "Defaults")."""
+"""Probability clipping: one measurement moves the log odds by at most 2.94 (docs/fusers.md, "Defaults")."""
 
 DEFAULT_CLAMP = 3.0
-"""Log-odds bound (|l| <= 3, belief in [0.047, 0.953]), as occupancy mapping bounds its cells: a
-belief at the bound is overturned by one or two confident contrary measurements, so an error
-the data association carries over does not persist (docs/fusers.md, "Defaults")."""
+"""Log-odds bound (belief in [0.047, 0.953]): one or two confident contrary measurements overturn a
+belief at the bound (docs/fusers.md, "Defaults")."""
 
 
 def logit(p: np.ndarray, eps: float = DEFAULT_EPS) -> np.ndarray:

@@ -1,11 +1,9 @@
 """Per-object motion compensation: move each moving object of the previous scan to where it is now.
 
-Ego-motion aligns the static world, but a car at 10 m/s is a metre off in the next 10 Hz scan.
 ``compensate_objects`` drops the ground, clusters the non-ground points of both scans on a
-bird's-eye occupancy grid (an object's two positions touch), fits a planar rigid motion by ICP
-to every object-sized cluster (all at once: nearest neighbours exactly in per-cluster dense grids,
-``_ClusterGrid``, Kabsch steps in closed form) and moves a cluster's previous points where the
-fit explains it much better than no motion.
+bird's-eye occupancy grid (an object's two positions touch), fits a planar rigid motion by ICP to
+every object-sized cluster at once (``_ClusterGrid``, closed-form Kabsch steps) and moves a
+cluster's previous points where the fit explains it much better than no motion.
 """
 from __future__ import annotations
 

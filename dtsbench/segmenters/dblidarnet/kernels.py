@@ -179,8 +179,7 @@ def _run(serial, parallel, *args, parallel_ok: bool = True) -> None:
 
 
 def bn_relu(x: np.ndarray, c0: int, c: int, s: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = max(s * x[..., c0:c0 + c] + b, 0) for a contiguous (H, W, C) float32 x and a
-    contiguous (H, W, c) out."""
+    """out = max(s * x[..., c0:c0 + c] + b, 0) (contiguous float32 x, out)."""
     _run(bn_relu_serial, bn_relu_parallel, x, c0, c, s, b, out)
 
 
@@ -190,8 +189,7 @@ def put_rows(src: np.ndarray, dst: np.ndarray, r0: int, r1: int, ch0: int) -> No
 
 
 def max_pool(x: np.ndarray, c0: int, c: int, pool: tuple[int, int], out: np.ndarray, d0: int) -> None:
-    """Non-overlapping (rows, cols) max-pool of channels c0..c0+c of an (H, W, C) x into channels
-    d0..d0+c of an (H / rows, W / cols, D) out (both contiguous float32)."""
+    """``_max_pool`` with a (rows, cols) ``pool`` (both arrays contiguous float32)."""
     _run(max_pool_serial, max_pool_parallel, x, c0, c, pool[0], pool[1], out, d0)
 
 

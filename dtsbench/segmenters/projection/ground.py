@@ -1,10 +1,8 @@
 """Ground labelling on a range image: flat column runs seed a smooth local ground-height map.
 
-A vectorised variant of the column-wise angle test of Bogoslavskyi & Stachniss (2016/17): the
-flat run climbing from each column's lowest return seeds a mean-height grid (empty cells from the
-nearest seeded cell, then a minimum filter); a return is ground when close enough above it
-(closer when steep), and the map is refitted ``refine`` times from every ground return
-(docs/segmenters.md, the projection baseline's step 2).
+A vectorised variant of Bogoslavskyi & Stachniss's column-wise angle test (docs/segmenters.md, the
+projection baseline's step 2): each column's lowest flat run seeds a mean-height grid; a return is
+ground when close enough above it (closer when steep); the map is refitted ``refine`` times.
 """
 from __future__ import annotations
 
