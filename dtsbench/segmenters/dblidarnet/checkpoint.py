@@ -10,9 +10,8 @@ A checkpoint is a ``torch.save``d dict::
     norm        {"mean": [5 floats], "std": [5 floats]}: input normalisation, per channel
     state_dict  the network's tensors (float32, or float16 for a shipped file)
     meta        free-form training record (data, frames, steps, recipe, validation IoU ...)
-    optimizer   (optional) the optimiser state, for ``dtsbench train --resume``
-    progress    (optional) {"step", "epoch", "rng"}: where training stopped
-    ema_state_dict  (optional) a training run's exponential moving average of the weights
+    optimizer, progress, ema_state_dict   (optional, ``TRAINING_STATE``) the optimiser state, where
+                training stopped ({"step", "epoch", "rng"}) and the weights' moving average
 
 Files are written atomically. Loading never unpickles arbitrary objects (``weights_only=True``);
 every fault is a one-line ``CheckpointError`` naming the file.

@@ -122,9 +122,8 @@ class DenseBlock(nn.Module):
         stack = x
         new: list[torch.Tensor] = []
         for layer in self.layers:
-            y = layer(stack)
-            new.append(y)
-            stack = torch.cat([stack, y], dim=1)
+            new.append(layer(stack))
+            stack = torch.cat([stack, new[-1]], dim=1)
         return torch.cat(new, dim=1) if self.new_only else stack
 
 

@@ -47,9 +47,8 @@ def shipped_weights_path() -> Path:
 
 
 def _class_set(names: list[str], name: str) -> ClassSet:
-    if tuple(names) == OBJECTS.names:
-        return OBJECTS
-    return ClassSet(name=name or "checkpoint", names=tuple(names), colors=tuple((0.5, 0.5, 0.5) for _ in names))
+    return OBJECTS if tuple(names) == OBJECTS.names else ClassSet(
+        name=name or "checkpoint", names=tuple(names), colors=tuple((0.5, 0.5, 0.5) for _ in names))
 
 
 class DBLiDARNetSegmenter:
