@@ -284,7 +284,7 @@ def test_real_kitti_scans_exact_search_equals_kdtree_and_default_agrees_on_99_pe
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")
 def test_icp_recovers_the_motion_between_real_scans():
-    from dtsbench.fusers.registration import estimate_relative_pose
+    from dtsbench.fusers.association import estimate_relative_pose
 
     a = np.fromfile(DATA / "velodyne" / "000000.bin", np.float32).reshape(-1, 4)
     rng = np.random.default_rng(0)

@@ -4,7 +4,9 @@
 (``inv(cur.pose) @ prev.pose``) and matches every current point to its nearest previous point
 within ``gate`` metres (-1 where none) by ``method`` (docs/fusers.md): ``"projection"`` (default,
 exact, ``dtsbench.fusers.nn_search``), ``"fast"`` (without its proofs) or ``"kdtree"`` (scipy).
-``Associator`` adds state, ICP where the data has no poses and per-object motion compensation.
+``Associator`` adds state, per-object motion compensation and, where the data has no poses, the
+relative pose by registration (``estimate_relative_pose``: open3d point-to-plane ICP between
+voxel-downsampled scans, coarse to fine, from the last estimate: constant velocity).
 """
 from __future__ import annotations
 
@@ -17,6 +19,41 @@ DEFAULT_GATE = 0.5
 a car at 10 m/s moves between 10 Hz scans (docs/fusers.md, "Defaults")."""
 
 METHODS = ("projection", "fast", "kdtree")
+
+DEFAULT_VOXELS = (1.0, 0.5)
+"""Voxel sizes (m) of the coarse-to-fine ICP passes; each searches correspondences within two
+voxels (enough for the ~1 m a car moves between 10 Hz scans from an identity start)."""
+
+
+def _cloud(xyz: np.ndarray, voxel: float):
+    import open3d as o3d
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64)))
+    pc = pc.voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=20))
+    return pc
+
+
+def estimate_relative_pose(prev_xyz: np.ndarray, cur_xyz: np.ndarray, *, init: np.ndarray | None = None,
+                           voxels: tuple[float, ...] = DEFAULT_VOXELS, max_iterations: int = 30) -> np.ndarray:
+    """4x4 float64 transform of ``prev_xyz``'s frame into ``cur_xyz``'s frame, by ICP; ``init``
+    (identity by default) unchanged where either scan has under 20 points after downsampling."""
+    import open3d as o3d
+    reg = o3d.pipelines.registration
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    prev_xyz, cur_xyz = np.asarray(prev_xyz)[:, :3], np.asarray(cur_xyz)[:, :3]
+    for voxel in voxels:
+        src, tgt = _cloud(prev_xyz, voxel), _cloud(cur_xyz, voxel)
+        if len(src.points) < 20 or len(tgt.points) < 20:
+            return T
+        result = reg.registration_icp(src, tgt, 2.0 * voxel, T, reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(max_iteration=max_iterations))
+        T = np.asarray(result.transformation, dtype=np.float64)
+    return T
+
+
+def is_identity(pose: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether a 4x4 pose is (numerically) the identity: the mark of data without poses."""
+    return bool(np.allclose(np.asarray(pose), np.eye(4), atol=tol, rtol=0.0))
 
 
 def relative_pose(prev: Scan, cur: Scan) -> np.ndarray:
@@ -62,7 +99,7 @@ class Associator:
     to the previous ``step`` and returns (N,) int64 indices into that scan's points (-1: no match;
     all -1 for the first scan after ``reset``).
 
-    pose    "data": the scans' poses; "icp": registration (``dtsbench.fusers.registration``);
+    pose    "data": the scans' poses; "icp": registration (``estimate_relative_pose``);
             "auto" (default): the data's poses unless both are the identity (no poses), then ICP
     motion  "ego" (default): the relative pose only; "object": also move each moving object by
             its own rigid motion (``dtsbench.fusers.objects``; what ``like_bayes`` sets)
@@ -94,11 +131,9 @@ class Associator:
         self.last_objects = None
 
     def relative_pose(self, prev: Scan, cur: Scan) -> np.ndarray:
-        from dtsbench.fusers import registration
-        if self.pose == "data" or (self.pose == "auto" and not (registration.is_identity(prev.pose)
-                                                                and registration.is_identity(cur.pose))):
+        if self.pose == "data" or (self.pose == "auto" and not (is_identity(prev.pose) and is_identity(cur.pose))):
             return relative_pose(prev, cur)
-        self._velocity = registration.estimate_relative_pose(prev.xyz, cur.xyz, init=self._velocity)
+        self._velocity = estimate_relative_pose(prev.xyz, cur.xyz, init=self._velocity)
         return self._velocity
 
     def step(self, scan: Scan) -> np.ndarray:

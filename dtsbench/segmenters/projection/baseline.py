@@ -1,6 +1,6 @@
 """The projection baseline (``--segmenter projection``): a training-free segmenter from range-image
 geometry and object sizes, no weights, no state, any scan: range image (``view``), ground removed
-(``ground``), segments cut at range discontinuities (``range_segments``), each classified from its
+(``label_ground``), segments cut at range discontinuities (``range_segments``), each classified from its
 size, height and roughness (``segment_features``, ``SIZE_PRIORS``, ``classify_segments``): the five
 steps of docs/segmenters.md. Points on the ground, in no segment, outside the view or hidden behind
 their pixel's return get ``[1, 0, 0, 0]``. Output: (N, 4) float32 over ``OBJECTS``.
@@ -11,13 +11,176 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from dtsbench.errors import PluginError
 from dtsbench.labels import OBJECTS
 from dtsbench.scan import Scan
-from dtsbench.segmenters.projection.ground import label_ground
 from dtsbench.segmenters.projection.range_segments import absorb_fragments, segment_range_image
-from dtsbench.segmenters.projection.segment_features import SegmentFeatures, segment_features, surface_roughness
+
+
+@dataclass(frozen=True)
+class GroundMap:
+    """A local ground-height map on a Cartesian grid centred on the sensor."""
+
+    heights: np.ndarray  # (G, G) float32 ground z per cell
+    cell_size: float
+    half_extent: float
+
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Ground z under each (x, y), clamped to the grid's border cells."""
+        g = self.heights.shape[0]
+        ix, iy = (_cell(v, self.half_extent, self.cell_size, g) for v in (x, y))
+        ix *= g
+        ix += iy
+        return self.heights.reshape(-1).take(ix)
+
+
+def _cell(v: np.ndarray, half_extent: float, cell_size: float, g: int) -> np.ndarray:
+    """Grid index along one axis, clamped to 0..g-1 (int64, same shape as ``v``; NaN -> 0)."""
+    t = (v + half_extent) * (1.0 / cell_size)
+    np.fmax(t, 0, out=t)  # fmax/fmin drop NaN in favour of the bound
+    np.fmin(t, g - 1, out=t)
+    return t.astype(np.int64)
+
+
+def _neighbours(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) row indices of the nearest valid pixel strictly below each pixel (H where none) and
+    strictly above it (-1 where none)."""
+    h = mask.shape[0]
+    rows = np.arange(h)[:, None]
+    below, above = np.full(mask.shape, h, np.int64), np.full(mask.shape, -1, np.int64)
+    below[:-1] = np.minimum.accumulate(np.where(mask, rows, h)[::-1], axis=0)[::-1][1:]
+    above[1:] = np.maximum.accumulate(np.where(mask, rows, -1), axis=0)[:-1]
+    return below, above
+
+
+def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg: float, step_tol: float) -> np.ndarray:
+    """(H, W) bool: valid pixels whose step (height ``z``, horizontal distance ``rho``) to the next
+    lower return in their column is flat."""
+    h = mask.shape[0]
+    below, above = _neighbours(mask)
+    # the lowest return of a column looks upwards instead
+    other = np.where(below < h, below, above)
+    has_other = mask & (other >= 0)
+    o = np.clip(other, 0, h - 1)
+    dz = np.abs(z - np.take_along_axis(z, o, axis=0))
+    drho = np.abs(rho - np.take_along_axis(rho, o, axis=0))
+    flat = dz <= np.float32(np.tan(np.radians(max_slope_deg))) * drho
+    flat |= dz < step_tol
+    return flat & has_other
+
+
+def bottom_runs(flat: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the flat run climbing from each column's lowest return (empty pixels skipped)."""
+    # a pixel stays in the run while every valid pixel below it (itself included) is flat
+    bad = (mask & ~flat)[::-1]
+    ok = np.cumsum(bad, axis=0) == 0
+    return (ok[::-1]) & mask
+
+
+def _fill_grid(sum_z: np.ndarray, count: np.ndarray, min_filter: int) -> np.ndarray:
+    """Mean per cell; empty cells take their nearest filled cell; then a min filter."""
+    have = count > 0
+    mean = np.zeros(sum_z.shape, np.float64)
+    mean[have] = sum_z[have] / count[have]
+    if not have.any():
+        return mean.astype(np.float32)
+    if not have.all():
+        _, (ix, iy) = ndimage.distance_transform_edt(~have, return_indices=True)
+        mean = mean[ix, iy]
+    if min_filter > 1:
+        mean = ndimage.minimum_filter(mean, size=min_filter, mode="nearest")
+    return mean.astype(np.float32)
+
+
+def ground_map(x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_size: float, half_extent: float,
+               min_filter: int) -> GroundMap:
+    """A ground-height map from seed returns (x, y, z) (1-D arrays, any length; empty -> z = 0)."""
+    g = int(np.ceil(2 * half_extent / cell_size))
+    flat_idx = _cell(x, half_extent, cell_size, g) * g + _cell(y, half_extent, cell_size, g)
+    sum_z = np.bincount(flat_idx, weights=z, minlength=g * g).reshape(g, g)
+    count = np.bincount(flat_idx, minlength=g * g).reshape(g, g)
+    return GroundMap(_fill_grid(sum_z, count, min_filter), cell_size, half_extent)
+
+
+def label_ground(xyz: np.ndarray, mask: np.ndarray, *, max_slope_deg: float = 10.0, step_tol: float = 0.05,
+                 height_tol: float = 0.25, cell_size: float = 1.0, half_extent: float = 80.0,
+                 min_filter: int = 3, refine: int = 1, steep_height_tol: float = 0.1,
+                 ) -> tuple[np.ndarray, GroundMap]:
+    """((H, W) bool ground pixels, the ground-height map) of a range image's per-pixel ``xyz``
+    (H, W, 3) and valid ``mask`` (step 2), by a vectorised variant of Bogoslavskyi & Stachniss's
+    column-wise angle test: each column's lowest flat run seeds a mean-height grid; a return is
+    ground when close enough above it (closer when steep); the map is refitted ``refine`` times."""
+    x, y, z = (np.ascontiguousarray(xyz[..., k]) for k in range(3))
+    flat = flat_pixels(z, np.hypot(x, y), mask, max_slope_deg, step_tol)
+    seeds = bottom_runs(flat, mask)
+    gmap = ground_map(x[seeds], y[seeds], z[seeds], cell_size, half_extent, min_filter)
+    tol = np.where(flat, np.float32(height_tol), np.float32(steep_height_tol))
+    ground = np.zeros_like(mask)
+    for it in range(refine + 1):
+        ground = mask & (z - gmap.height_at(x, y) < tol)
+        if it < refine:
+            gmap = ground_map(x[ground], y[ground], z[ground], cell_size, half_extent, min_filter)
+    return ground, gmap
+
+
+@dataclass(frozen=True)
+class SegmentFeatures:
+    """Per-segment features, each (S,) float64."""
+
+    count: np.ndarray  # points in the segment
+    length: np.ndarray  # larger extent of the footprint along its principal axes (m)
+    width: np.ndarray  # smaller extent (m)
+    top: np.ndarray  # highest point above the segment's mean local ground height (m)
+    bottom: np.ndarray  # lowest point above it (m)
+    rough: np.ndarray  # share of the segment's points whose pixel lies on a rough surface (0..1)
+
+
+def surface_roughness(rng: np.ndarray, seg: np.ndarray, tol: float) -> np.ndarray:
+    """(H, W) int8 per pixel: 1 rough (``|r[c-1] + r[c+1] - 2 r[c]| > tol`` metres along the row:
+    foliage, not car bodies or walls), 0 smooth, -1 undefined (a row neighbour in another segment)."""
+    out = np.full(rng.shape, -1, np.int8)
+    if rng.shape[1] < 3:
+        return out
+    mid = seg[:, 1:-1]
+    same = (mid >= 0) & (seg[:, :-2] == mid) & (seg[:, 2:] == mid)
+    d2 = np.abs(rng[:, :-2] + rng[:, 2:] - 2.0 * rng[:, 1:-1])
+    out[:, 1:-1] = np.where(same, (d2 > tol).astype(np.int8), np.int8(-1))
+    return out
+
+
+def segment_features(xyz: np.ndarray, ground_z: np.ndarray, rough: np.ndarray, seg: np.ndarray,
+                     num: int) -> SegmentFeatures:
+    """Features of ``num`` segments from their (M, 3) points ``xyz``, the ground height under each,
+    their pixels' roughness flags and their segment ids ``seg`` (0..num-1); heights are above each
+    segment's mean ground height."""
+    x, y, z = (xyz[:, k].astype(np.float64) for k in range(3))
+    count = np.bincount(seg, minlength=num).astype(np.float64)
+    safe = np.maximum(count, 1.0)
+    dx, dy = x - (np.bincount(seg, x, num) / safe)[seg], y - (np.bincount(seg, y, num) / safe)[seg]
+    sxx, syy, sxy = (np.bincount(seg, a, num) for a in (dx * dx, dy * dy, dx * dy))
+    # Principal axis of each footprint (closed form for a 2x2 symmetric matrix).
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    c, s = np.cos(theta)[seg], np.sin(theta)[seg]
+    u, v = dx * c + dy * s, dy * c - dx * s
+
+    def reduce(a: np.ndarray, fn: np.ufunc) -> np.ndarray:
+        # unbuffered ufunc.at: one pass over the points, no sort
+        out = np.full(num, -np.inf if fn is np.maximum else np.inf)
+        fn.at(out, seg, a)
+        out[count == 0] = 0.0
+        return out
+
+    ext_u = reduce(u, np.maximum) - reduce(u, np.minimum)
+    ext_v = reduce(v, np.maximum) - reduce(v, np.minimum)
+    g = np.bincount(seg, ground_z.astype(np.float64), num) / safe
+    defined = rough >= 0
+    n_rough = np.bincount(seg[defined], (rough[defined] == 1).astype(np.float64), num)
+    n_defined = np.bincount(seg[defined], minlength=num).astype(np.float64)
+    return SegmentFeatures(count=count, length=np.maximum(ext_u, ext_v), width=np.minimum(ext_u, ext_v),
+                           top=reduce(z, np.maximum) - g, bottom=reduce(z, np.minimum) - g,
+                           rough=n_rough / np.maximum(n_defined, 1.0))
 
 
 @dataclass(frozen=True)
