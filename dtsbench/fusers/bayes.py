@@ -87,10 +87,6 @@ class BayesFuser:
             lo.prior_logodds(self.prior, np.size(self.prior))
         self.reset()
 
-    @property
-    def gate(self) -> float:
-        return self.associator.gate
-
     def reset(self) -> None:
         self.associator.reset()
         self._logodds: np.ndarray | None = None
