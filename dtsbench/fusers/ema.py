@@ -42,8 +42,7 @@ class EMAFuser:
         if self.state is not None:
             ok = match >= 0
             a = np.float32(self.alpha)
-            prev = take_rows(self.state, np.maximum(match, 0))
-            blend = a * p + (np.float32(1) - a) * prev
+            blend = a * p + (np.float32(1) - a) * take_rows(self.state, np.maximum(match, 0))
             out[ok] = blend[ok]
         self.state = out
         return out.copy()

@@ -493,10 +493,9 @@ def kdtree_within(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float) -> tup
 
 
 def _columns(xyz):
-    cols = xyz
     if not isinstance(xyz, tuple):
-        a = np.asarray(xyz)
-        if a.ndim != 2 or a.shape[1] < 3:
-            raise ValueError(f"expected (N, 3) points, got shape {a.shape}")
-        cols = (a[:, 0], a[:, 1], a[:, 2])
-    return tuple(np.ascontiguousarray(c, dtype=np.float32) for c in cols)
+        xyz = np.asarray(xyz)
+        if xyz.ndim != 2 or xyz.shape[1] < 3:
+            raise ValueError(f"expected (N, 3) points, got shape {xyz.shape}")
+        xyz = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    return tuple(np.ascontiguousarray(c, dtype=np.float32) for c in xyz)

@@ -12,11 +12,8 @@ from dtsbench.scan import Scan
 
 
 class OracleSegmenter:
-    """Ground truth as one-hot probabilities.
-
-    ``classes``: the class set name. Left out (None), the oracle adopts the class set of the data
-    it is evaluated on (the loop assigns ``.classes``).
-    """
+    """Ground truth as one-hot probabilities. ``classes``: the class set name; left out (None), the
+    class set of the data it is evaluated on (the loop assigns ``.classes``)."""
 
     name = "oracle"
     diagnostic = True

@@ -93,8 +93,7 @@ class _Layer:
 
     def conv(self, y: torch.Tensor) -> torch.Tensor:
         """The layer's new maps (B, g, H, W) from the clamped stack ``y`` (channels-last)."""
-        h, w = y.shape[-2:]
-        bias, borders, full = self.constant(h, w)
+        bias, borders, full = self.constant(*y.shape[-2:])
         if self.dtype != torch.float32:
             # reduced-precision convolution (oneDNN / AMX), bias and border terms in float32
             out = F.conv2d(y, self.weight, None, padding=1).float()
@@ -285,8 +284,7 @@ class FastDBLiDARNet:
         return out
 
     def _down(self, i: int, x: torch.Tensor) -> torch.Tensor:
-        pool = self.config.pool
-        td = self.td[i]
+        pool, td = self.config.pool, self.td[i]
         if td is not None:
             scale, shift, w, b = td
             y = torch.addcmul(shift, x.permute(0, 2, 3, 1), scale).clamp_min_(0.0)

@@ -148,11 +148,9 @@ def up_conv(channels: int, stride: tuple[int, int]) -> nn.ConvTranspose2d:
 
 
 class DBLiDARNet(nn.Module):
-    """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits.
-
-    Sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...)
-    so forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``).
-    """
+    """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits; the
+    sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...) so
+    forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``)."""
 
     def __init__(self, in_channels: int = 5, num_classes: int = 4, config: DBLiDARNetConfig | None = None):
         super().__init__()

@@ -123,8 +123,7 @@ class DBLiDARNetSegmenter:
             except ImportError as exc:
                 raise CheckpointError(f"backend 'fast-numba': {exc}") from None
         self.backend = "fast" if backend == "auto" else backend
-        self._precision = precision
-        self._runner = None
+        self._precision, self._runner = precision, None
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet.fast import PRECISIONS
             if precision not in PRECISIONS:
@@ -200,8 +199,7 @@ class DBLiDARNetSegmenter:
         """(N, C) probabilities of the points in one pass over the view, and which points it saw."""
         from dtsbench.projection import project
         proj = project(points, self.view)
-        probs = self.pixel_probabilities(proj.image)
-        return proj.gather(probs, fill=0.0).astype(np.float32, copy=False), proj.in_view
+        return proj.gather(self.pixel_probabilities(proj.image), fill=0.0).astype(np.float32, copy=False), proj.in_view
 
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, C) float32 probabilities for the scan's points."""

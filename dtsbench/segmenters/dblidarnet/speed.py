@@ -12,8 +12,7 @@ import torch
 
 
 def default_runners(model: torch.nn.Module) -> dict[str, Callable[[torch.Tensor], torch.Tensor]]:
-    """The segmenter's CPU backends for ``model`` (eval mode): fast (torch ops, the default),
-    fast-numba (numba kernels)."""
+    """The segmenter's CPU backends for ``model`` (eval mode): fast (torch ops), fast-numba."""
     from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
     return {"fast": FastDBLiDARNet(model), "fast-numba": FastDBLiDARNet(model, kernels="numba")}
 

@@ -172,8 +172,7 @@ def segment_features(xyz: np.ndarray, ground_z: np.ndarray, rough: np.ndarray, s
         out[count == 0] = 0.0
         return out
 
-    ext_u = reduce(u, np.maximum) - reduce(u, np.minimum)
-    ext_v = reduce(v, np.maximum) - reduce(v, np.minimum)
+    ext_u, ext_v = (reduce(a, np.maximum) - reduce(a, np.minimum) for a in (u, v))
     g = np.bincount(seg, ground_z.astype(np.float64), num) / safe
     defined = rough >= 0
     n_rough = np.bincount(seg[defined], (rough[defined] == 1).astype(np.float64), num)
@@ -277,9 +276,7 @@ _SCORING = ("softness", "size_softness", "rough_softness", "min_points", "backgr
 
 class ProjectionSegmenter:
     """Ground removal + range-image segmentation + size classification; no weights, no state.
-
-    Keyword options (all optional): the parameters of docs/segmenters.md's five steps.
-    """
+    Keyword options (all optional): the parameters of docs/segmenters.md's five steps."""
 
     name = "projection"
     classes = OBJECTS

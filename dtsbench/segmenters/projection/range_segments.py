@@ -28,8 +28,7 @@ def _ahead(a: np.ndarray, k: int, axis: int, wrap: bool) -> np.ndarray:
 def _pairs_along(obj: np.ndarray, blocked: np.ndarray, axis: int, max_skip: int,
                  wrap: bool) -> tuple[np.ndarray, np.ndarray]:
     """Flat pixel-index pairs (a, b): b is the next object pixel after a along ``axis``."""
-    h, w = obj.shape
-    idx = np.arange(h * w).reshape(h, w)
+    idx = np.arange(obj.size).reshape(obj.shape)
     firsts, seconds = [], []
     skippable = ~obj & ~blocked  # pixels the search may look past: empty and not ground
     between_ok = np.ones_like(obj)
@@ -60,8 +59,7 @@ def segment_range_image(xyz: np.ndarray, rng: np.ndarray, obj: np.ndarray, groun
     a, b = np.concatenate([a_h, a_v]), np.concatenate([b_h, b_v])
     p = np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1, 3)
     r = np.ascontiguousarray(rng, dtype=np.float32).reshape(-1)
-    pa, pb = p[a], p[b]
-    ra, rb = r[a], r[b]
+    pa, pb, ra, rb = p[a], p[b], r[a], r[b]
     cos_alpha = np.einsum("ij,ij->i", pa, pb) / np.maximum(ra * rb, np.float32(1e-12))
     np.clip(cos_alpha, -1.0, 1.0, out=cos_alpha)
     sin_alpha = np.sqrt(1.0 - cos_alpha * cos_alpha)
