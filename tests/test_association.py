@@ -20,7 +20,7 @@ def match_points(prev_xyz, cur_xyz, *, gate=A.DEFAULT_GATE, method="projection",
     none within ``gate``; with ``return_distance`` also the squared distances."""
     prev_xyz = np.asarray(prev_xyz, np.float32)
     px, py, pz = (np.ascontiguousarray(prev_xyz[:, k]) for k in range(3))
-    match, d2 = A._match(px, py, pz, np.asarray(cur_xyz, np.float32), gate, method)
+    match, d2 = A._match((px, py, pz), np.asarray(cur_xyz, np.float32), gate, method)
     return (match, d2) if return_distance else match
 
 
@@ -284,7 +284,7 @@ def test_real_kitti_scans_exact_search_equals_kdtree_and_default_agrees_on_99_pe
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="real KITTI scans not in ../shared/data")
 def test_icp_recovers_the_motion_between_real_scans():
-    from dtsbench.fusers.registration import estimate_relative_pose
+    from dtsbench.fusers.association import estimate_relative_pose
 
     a = np.fromfile(DATA / "velodyne" / "000000.bin", np.float32).reshape(-1, 4)
     rng = np.random.default_rng(0)

@@ -2,10 +2,11 @@
 
 ``associate(prev, cur)`` moves the previous scan's points into the current sensor frame
 (``inv(cur.pose) @ prev.pose``) and matches every current point to its nearest previous point
-within ``gate`` metres (-1 where none) by ``method``: ``"projection"`` (default: the exact O(N)
-search of ``dtsbench.fusers.nn_search``), ``"fast"`` (the same without its proofs: every -1 is
-exact, a few matches slightly farther than the nearest) or ``"kdtree"`` (scipy, the reference).
-``Associator`` adds state, ICP where the data has no poses and per-object motion compensation.
+within ``gate`` metres (-1 where none) by ``method`` (docs/fusers.md): ``"projection"`` (default,
+exact, ``dtsbench.fusers.nn_search``), ``"fast"`` (without its proofs) or ``"kdtree"`` (scipy).
+``Associator`` adds state, per-object motion compensation and, where the data has no poses, the
+relative pose by registration (``estimate_relative_pose``: open3d point-to-plane ICP between
+voxel-downsampled scans, coarse to fine, from the last estimate: constant velocity).
 """
 from __future__ import annotations
 
@@ -19,40 +20,54 @@ a car at 10 m/s moves between 10 Hz scans (docs/fusers.md, "Defaults")."""
 
 METHODS = ("projection", "fast", "kdtree")
 
+DEFAULT_VOXELS = (1.0, 0.5)
+"""Voxel sizes (m) of the coarse-to-fine ICP passes; each searches correspondences within two
+voxels (enough for the ~1 m a car moves between 10 Hz scans from an identity start)."""
+
+
+def _cloud(xyz: np.ndarray, voxel: float):
+    import open3d as o3d
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64)))
+    pc = pc.voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=20))
+    return pc
+
+
+def estimate_relative_pose(prev_xyz: np.ndarray, cur_xyz: np.ndarray, *, init: np.ndarray | None = None,
+                           voxels: tuple[float, ...] = DEFAULT_VOXELS, max_iterations: int = 30) -> np.ndarray:
+    """4x4 float64 transform of ``prev_xyz``'s frame into ``cur_xyz``'s frame, by ICP; ``init``
+    (identity by default) unchanged where either scan has under 20 points after downsampling."""
+    import open3d as o3d
+    reg = o3d.pipelines.registration
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    prev_xyz, cur_xyz = np.asarray(prev_xyz)[:, :3], np.asarray(cur_xyz)[:, :3]
+    for voxel in voxels:
+        src, tgt = _cloud(prev_xyz, voxel), _cloud(cur_xyz, voxel)
+        if len(src.points) < 20 or len(tgt.points) < 20:
+            return T
+        result = reg.registration_icp(src, tgt, 2.0 * voxel, T, reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(max_iteration=max_iterations))
+        T = np.asarray(result.transformation, dtype=np.float64)
+    return T
+
+
+def is_identity(pose: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether a 4x4 pose is (numerically) the identity: the mark of data without poses."""
+    return bool(np.allclose(np.asarray(pose), np.eye(4), atol=tol, rtol=0.0))
+
 
 def relative_pose(prev: Scan, cur: Scan) -> np.ndarray:
     """4x4 transform taking points of ``prev``'s sensor frame into ``cur``'s sensor frame."""
     return np.linalg.inv(cur.pose) @ prev.pose
 
 
-def transform(xyz: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, z float32 columns of ``xyz`` (N, >=3) moved by the 4x4 ``T`` (one compiled pass;
-    float32 arithmetic in the order of the numpy expression R @ p + t)."""
-    from dtsbench.fusers.nn_search import transform_points
-    out = transform_points(xyz, T)
-    return out[0], out[1], out[2]
-
-
-def _match(px, py, pz, cur_points, gate, method):
-    """(match, squared distance) of the current points against the previous columns px, py, pz."""
+def _match(prev_cols, cur_points, gate, method):
+    """(match, squared distance) of the current points against the previous points' x, y, z
+    float32 columns ``prev_cols`` (``nn_search.transform_points``' rows)."""
+    from dtsbench.fusers.nn_search import kdtree_within, nearest_within
     if method == "kdtree":
-        return _match_kdtree(np.stack([px, py, pz], 1), np.asarray(cur_points)[:, :3], gate)
-    from dtsbench.fusers.nn_search import nearest_within
-    cx, cy, cz = (np.ascontiguousarray(cur_points[:, k], dtype=np.float32) for k in range(3))
-    return nearest_within((px, py, pz), (cx, cy, cz), gate, exact=method == "projection")
-
-
-def _match_kdtree(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float):
-    from scipy.spatial import cKDTree
-    n_cur = cur_xyz.shape[0]
-    if prev_xyz.shape[0] == 0 or n_cur == 0:
-        return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
-    tree = cKDTree(prev_xyz)
-    # cKDTree keeps distances strictly below the bound: nudge it so that exactly the gate matches
-    d, i = tree.query(cur_xyz, distance_upper_bound=np.nextafter(gate, np.inf))
-    ok = np.isfinite(d) & (d <= gate)
-    match = np.where(ok, i, -1).astype(np.int64)
-    return match, np.where(ok, d * d, np.inf).astype(np.float32)
+        return kdtree_within(np.stack(prev_cols, 1), np.asarray(cur_points)[:, :3], gate)
+    return nearest_within(tuple(prev_cols), cur_points, gate, exact=method == "projection")
 
 
 def _check(gate: float, method: str) -> None:
@@ -68,10 +83,10 @@ def associate(prev: Scan, cur: Scan, *, gate: float = DEFAULT_GATE, method: str 
     within ``gate`` metres (-1 where none), after moving ``prev`` into ``cur``'s frame with
     ``T`` (default: the relative pose ``inv(cur.pose) @ prev.pose``); with ``return_distance``
     also the squared distances (inf where unmatched)."""
+    from dtsbench.fusers.nn_search import transform_points
     _check(gate, method)
     T = relative_pose(prev, cur) if T is None else np.asarray(T, np.float64)
-    px, py, pz = transform(prev.points, T)
-    match, d2 = _match(px, py, pz, cur.points, gate, method)
+    match, d2 = _match(transform_points(prev.points, T), cur.points, gate, method)
     return (match, d2) if return_distance else match
 
 
@@ -84,7 +99,7 @@ class Associator:
     to the previous ``step`` and returns (N,) int64 indices into that scan's points (-1: no match;
     all -1 for the first scan after ``reset``).
 
-    pose    "data": the scans' poses; "icp": registration (``dtsbench.fusers.registration``);
+    pose    "data": the scans' poses; "icp": registration (``estimate_relative_pose``);
             "auto" (default): the data's poses unless both are the identity (no poses), then ICP
     motion  "ego" (default): the relative pose only; "object": also move each moving object by
             its own rigid motion (``dtsbench.fusers.objects``; what ``like_bayes`` sets)
@@ -116,11 +131,9 @@ class Associator:
         self.last_objects = None
 
     def relative_pose(self, prev: Scan, cur: Scan) -> np.ndarray:
-        from dtsbench.fusers import registration
-        if self.pose == "data" or (self.pose == "auto" and not (registration.is_identity(prev.pose)
-                                                                and registration.is_identity(cur.pose))):
+        if self.pose == "data" or (self.pose == "auto" and not (is_identity(prev.pose) and is_identity(cur.pose))):
             return relative_pose(prev, cur)
-        self._velocity = registration.estimate_relative_pose(prev.xyz, cur.xyz, init=self._velocity)
+        self._velocity = estimate_relative_pose(prev.xyz, cur.xyz, init=self._velocity)
         return self._velocity
 
     def step(self, scan: Scan) -> np.ndarray:
@@ -128,11 +141,11 @@ class Associator:
         if prev is None:
             self.last_T, self.last_objects = None, None
             return np.full(len(scan), -1, np.int64)
+        from dtsbench.fusers.nn_search import transform_points
         self.last_T = T = self.relative_pose(prev, scan)
-        px, py, pz = transform(prev.points, T)
+        cols = transform_points(prev.points, T)
         if self.motion == "object":
             from dtsbench.fusers.objects import compensate_objects
-
-            moved, self.last_objects = compensate_objects(np.stack([px, py, pz], 1), scan.xyz)
-            px, py, pz = (np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
-        return _match(px, py, pz, scan.points, self.gate, self.method)[0]
+            moved, self.last_objects = compensate_objects(np.stack(cols, 1), scan.xyz)
+            cols = tuple(np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
+        return _match(cols, scan.points, self.gate, self.method)[0]

@@ -4,12 +4,10 @@ Long because: one search whose cached numba kernels inline into one another; num
 not see a change to a kernel in another file, so split up, an edit would leave stale callers.
 
 ``nearest_within(prev, cur, gate)``: for every ``cur`` point the nearest ``prev`` point at distance
-<= ``gate`` (one frame, the sensor at the origin), or -1. The prev points are counting-sorted into
-a grid of directions; blocks of 16 consecutive cur points are compared in float32 with every prev
-point of a rectangle of cells around them, and a point whose best does not provably beat every
-cell outside it (lower bounds from the widened cell edges' sines and cosines) searches on outwards
-(docs/fusers.md, "How it searches"); ties go to the lowest index. Points nearer than ``NEAR_GATES``
-gates are matched by brute force.
+<= ``gate`` (one frame, the sensor at the origin), or -1, ties to the lowest index: the prev points
+counting-sorted into a grid of directions, searched a block of 16 cur points at a time with proven
+lower bounds from the widened cell edges (docs/fusers.md, "How it searches"); points nearer than
+``NEAR_GATES`` gates by brute force.
 """
 from __future__ import annotations
 
@@ -70,9 +68,7 @@ def _transform(points, T, out):
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     """(3, N) float32: the x, y, z rows of ``points[:, :3]`` moved by the 4x4 ``T``."""
-    points = np.asarray(points)
-    if points.dtype != np.float32:
-        points = points.astype(np.float32)
+    points = np.asarray(points, dtype=np.float32)
     out = np.empty((3, points.shape[0]), np.float32)
     if points.shape[0]:
         _transform(points, np.ascontiguousarray(T, dtype=np.float64), out)
@@ -163,6 +159,7 @@ def _bound(s, c, reach):
     return s
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
 def _asin_upper(s):
     """An upper bound of asin(s) for s in [0, 1) (chords of the convex asin), within 0.2% for
     s <= 0.1."""
@@ -173,9 +170,6 @@ def _asin_upper(s):
     if s <= 0.8:
         return 0.5235987755982989 + (s - 0.5) * 3.0969564220233686  # chord 0.5 .. 0.8
     return 0.9272952180016123 + (s - 0.8) * 3.2175055439664220  # chord 0.8 .. 1
-
-
-_asin_upper_jit = nb.njit(cache=True, nogil=True, inline="always")(_asin_upper)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -251,7 +245,7 @@ def _search_one(x, y, z, rho, r, iq, uq, jq, best, bi, seeded, R0, R1, C0, C1, s
                 jlo = jq - cols // 2
                 jhi = jlo + cols - 1
             else:
-                w = (_asin_upper_jit(sn) + margin) * colscale
+                w = (_asin_upper(sn) + margin) * colscale
                 jlo, jhi = int(math.floor(uq - w)), int(math.floor(uq + w))
             if seeded and R0 <= i <= R1:
                 # the rectangle's columns of this row are in best already: scan what lies
@@ -462,8 +456,7 @@ def nearest_within(prev_xyz, cur_xyz, gate: float, *, exact: bool = True) -> tup
     index or -1, (N_cur,) float32 squared distance or inf) of ``prev_xyz`` and ``cur_xyz``, (N, 3)
     arrays or tuples of three (N,) float32 columns, on numba's threads. ``exact=False`` skips the
     proofs: a point keeps its block rectangle's nearest match (every -1 is still exact)."""
-    px, py, pz = _columns(prev_xyz)
-    cx, cy, cz = _columns(cur_xyz)
+    (px, py, pz), (cx, cy, cz) = _columns(prev_xyz), _columns(cur_xyz)
     gate, n_cur = float(gate), cx.shape[0]
     match, dist2 = np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float64)
     if px.shape[0] == 0 or n_cur == 0:
@@ -480,28 +473,29 @@ def nearest_within(prev_xyz, cur_xyz, gate: float, *, exact: bool = True) -> tup
         if near_q.size * near_p.size <= BRUTE_LIMIT:
             _brute(cx, cy, cz, near_q, px, py, pz, near_p, gate, match, dist2)
         else:
-            _near_kdtree(cx, cy, cz, near_q, px, py, pz, near_p, gate, match, dist2)
+            m, dist2[near_q] = kdtree_within(np.stack([px[near_p], py[near_p], pz[near_p]], 1),
+                                             np.stack([cx[near_q], cy[near_q], cz[near_q]], 1), gate)
+            match[near_q] = np.append(near_p, -1)[m]  # m = -1 (no match) takes the appended -1
     return match, dist2.astype(np.float32)
 
 
-def _near_kdtree(cx, cy, cz, qidx, px, py, pz, pidx, gate, match, dist2):
+def kdtree_within(prev_xyz: np.ndarray, cur_xyz: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """``nearest_within`` by scipy's cKDTree (the reference): (N_cur,) int64 index or -1, float32
+    squared distance or inf."""
     from scipy.spatial import cKDTree
-    match[qidx] = -1
-    if pidx.size == 0:
-        return
-    tree = cKDTree(np.stack([px[pidx], py[pidx], pz[pidx]], 1).astype(np.float64))
-    d, i = tree.query(np.stack([cx[qidx], cy[qidx], cz[qidx]], 1).astype(np.float64),
-                      distance_upper_bound=np.nextafter(gate, np.inf))
+    n_cur = cur_xyz.shape[0]
+    if prev_xyz.shape[0] == 0 or n_cur == 0:
+        return np.full(n_cur, -1, np.int64), np.full(n_cur, np.inf, np.float32)
+    # cKDTree keeps distances strictly below the bound: nudge it so that exactly the gate matches
+    d, i = cKDTree(prev_xyz).query(cur_xyz, distance_upper_bound=np.nextafter(gate, np.inf))
     ok = np.isfinite(d) & (d <= gate)
-    match[qidx[ok]] = pidx[i[ok]]
-    dist2[qidx[ok]] = d[ok] ** 2
+    return np.where(ok, i, -1).astype(np.int64), np.where(ok, d * d, np.inf).astype(np.float32)
 
 
 def _columns(xyz):
-    cols = xyz
     if not isinstance(xyz, tuple):
-        a = np.asarray(xyz)
-        if a.ndim != 2 or a.shape[1] < 3:
-            raise ValueError(f"expected (N, 3) points, got shape {a.shape}")
-        cols = (a[:, 0], a[:, 1], a[:, 2])
-    return tuple(np.ascontiguousarray(c, dtype=np.float32) for c in cols)
+        xyz = np.asarray(xyz)
+        if xyz.ndim != 2 or xyz.shape[1] < 3:
+            raise ValueError(f"expected (N, 3) points, got shape {xyz.shape}")
+        xyz = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    return tuple(np.ascontiguousarray(c, dtype=np.float32) for c in xyz)

@@ -1,11 +1,9 @@
 """Per-object motion compensation: move each moving object of the previous scan to where it is now.
 
-Ego-motion aligns the static world, but a car at 10 m/s is a metre off in the next 10 Hz scan.
 ``compensate_objects`` drops the ground, clusters the non-ground points of both scans on a
-bird's-eye occupancy grid (an object's two positions touch), fits a planar rigid motion by ICP
-to every object-sized cluster (all at once: nearest neighbours exactly in per-cluster dense grids,
-``_ClusterGrid``, Kabsch steps in closed form) and moves a cluster's previous points where the
-fit explains it much better than no motion.
+bird's-eye occupancy grid (an object's two positions touch), fits a planar rigid motion by ICP to
+every object-sized cluster at once (``_ClusterGrid``, closed-form Kabsch steps) and moves a
+cluster's previous points where the fit explains it much better than no motion.
 """
 from __future__ import annotations
 
@@ -143,7 +141,7 @@ class _ClusterGrid:
 @nb.njit(cache=True, nogil=True)
 def _ground_mask_kernel(xyz, clearance, cell, extent, out):
     """out = z below the lowest z of its ``cell``-metre bird's-eye cell (float32) + clearance,
-    for the rows (x, y, z) of ``xyz``."""
+    for the rows (x, y, z) of the (N, 3) float64 ``xyz``."""
     n, m = int(2 * extent / cell), xyz.shape[0]
     key, low = np.empty(m, np.int64), np.full(n * n, np.inf, np.float32)
     for i in range(m):
@@ -156,14 +154,6 @@ def _ground_mask_kernel(xyz, clearance, cell, extent, out):
     c32 = np.float32(clearance)
     for i in range(m):
         out[i] = xyz[i, 2] < low[key[i]] + c32
-
-
-def _ground_mask(xyz: np.ndarray, clearance: float, cell: float = 2.0, extent: float = 100.0) -> np.ndarray:
-    """Points (rows of the (N, 3) float64 ``xyz``) less than ``clearance`` above the lowest point
-    of their 2 m bird's-eye cell."""
-    out = np.empty(xyz.shape[0], np.bool_)
-    _ground_mask_kernel(np.ascontiguousarray(xyz, np.float64), float(clearance), float(cell), float(extent), out)
-    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -241,8 +231,7 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     def residual(d):
         return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
 
-    d0, _ = nearest(P, cid, 1.0)
-    before = residual(d0)
+    before = residual(nearest(P, cid, 1.0)[0])
     T = np.tile(np.eye(4), (k, 1, 1))
     active = before > static_residual
     wq = np.maximum(np.bincount(q_cid, minlength=k), 1)
@@ -257,14 +246,12 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
         bound = max(max_distance, 1e-3)
         d, j = nearest(Pm, cid[rows], bound)
         keep = d < bound
-        n_keep = np.bincount(cid[rows][keep], minlength=k)
-        active &= n_keep >= 3
+        active &= np.bincount(cid[rows][keep], minlength=k) >= 3
         sel = keep & active[cid[rows]]
         T_step = _kabsch_2d(Pm[sel], Q[j[sel]], cid[rows][sel], k)
         T[active] = T_step[active] @ T[active]
         active &= np.linalg.norm(T_step[:, :3, 3], axis=1) >= 1e-3
-    d1, _ = nearest(_apply_each(T, P, cid), cid, 1.0)
-    after = np.where(before > static_residual, residual(d1), before)
+    after = np.where(before > static_residual, residual(nearest(_apply_each(T, P, cid), cid, 1.0)[0]), before)
     return T, before, after
 
 
@@ -273,9 +260,8 @@ def compensate_objects(
     ground_clearance: float = 0.3, min_points: int = 10, max_extent: float = 8.0,
     min_shift: float = 0.2, improvement: float = 0.7,
 ) -> tuple[np.ndarray, ObjectMotion]:
-    """(prev_xyz with moving clusters moved onto their current positions, what was moved).
-
-    Both inputs (N, 3) in the current sensor frame (the previous scan ego-compensated)."""
+    """(prev_xyz with moving clusters moved onto their current positions, what was moved), both
+    inputs (N, 3) in the current sensor frame (the previous scan ego-compensated)."""
     from scipy import ndimage
     prev_xyz, cur_xyz = np.asarray(prev_xyz, dtype=np.float64), np.asarray(cur_xyz, dtype=np.float64)
     out, info, n_prev = prev_xyz.copy(), ObjectMotion(), prev_xyz.shape[0]
@@ -284,10 +270,11 @@ def compensate_objects(
     both = np.concatenate([prev_xyz, cur_xyz])
     x, y = both[:, 0], both[:, 1]
     inside = (np.abs(x) < extent) & (np.abs(y) < extent)
-    keep = inside & ~_ground_mask(both, ground_clearance)
+    ground = np.empty(both.shape[0], np.bool_)  # within ground_clearance of its 2 m cell's lowest point
+    _ground_mask_kernel(both, float(ground_clearance), 2.0, 100.0, ground)
+    keep = inside & ~ground
     n = int(np.ceil(2 * extent / cell))
-    ix = np.clip(((x + extent) / cell).astype(np.int64), 0, n - 1)
-    iy = np.clip(((y + extent) / cell).astype(np.int64), 0, n - 1)
+    ix, iy = (np.clip(((v + extent) / cell).astype(np.int64), 0, n - 1) for v in (x, y))
     occ = np.zeros((n, n), dtype=bool)
     occ[ix[keep], iy[keep]] = True
     comp, n_comp = ndimage.label(occ, structure=np.ones((3, 3), dtype=bool))
@@ -296,11 +283,9 @@ def compensate_objects(
     comp_all = np.where(inside, comp[ix, iy], 0)  # the cluster under each point, ground included
     label = np.where(keep, comp_all, 0)
     lab_prev, lab_cur = label[:n_prev], label[n_prev:]
-    cnt_prev = np.bincount(lab_prev, minlength=n_comp + 1)
-    cnt_cur = np.bincount(lab_cur, minlength=n_comp + 1)
+    cnt_prev, cnt_cur = (np.bincount(lab, minlength=n_comp + 1) for lab in (lab_prev, lab_cur))
     slices = ndimage.find_objects(comp)
-    sizes = np.array([[(s[0].stop - s[0].start) * cell, (s[1].stop - s[1].start) * cell]
-                      for s in slices])
+    sizes = np.array([[(s[0].stop - s[0].start) * cell, (s[1].stop - s[1].start) * cell] for s in slices])
     ok = np.zeros(n_comp + 1, dtype=bool)
     ok[1:] = (cnt_prev[1:] >= min_points) & (cnt_cur[1:] >= min_points) & (sizes.max(1) <= max_extent)
     if ok.any():   # nothing that moves is taller than MAX_HEIGHT (and a taller grid would not fit memory)
@@ -334,7 +319,6 @@ def compensate_objects(
     out[pts] = _apply_each(T, prev_xyz[pts], cl_prev[pts])
     order = np.argsort(cl_prev[pts], kind="stable")
     movers = np.flatnonzero(moving)
-    bounds = np.searchsorted(cl_prev[pts][order], movers, side="left")
-    ends = np.searchsorted(cl_prev[pts][order], movers, side="right")
+    bounds, ends = (np.searchsorted(cl_prev[pts][order], movers, side=side) for side in ("left", "right"))
     info.moved = [(pts[order[a:b]], T[c]) for c, a, b in zip(movers, bounds, ends)]
     return out, info

@@ -39,8 +39,7 @@ def _load(path: Path) -> dict:
         return {}
 
 
-def choose(model, size: tuple[int, int], *, repeats: int = 3,
-           log: Callable[[str], None] | None = None) -> str:
+def choose(model, size: tuple[int, int], *, repeats: int = 3, log: Callable[[str], None] | None = None) -> str:
     """The fastest CPU backend for ``model`` at ``size`` (H, W) on this machine (remembered)."""
     from dtsbench.segmenters.dblidarnet.fast import FastDBLiDARNet
     from dtsbench.segmenters.dblidarnet.speed import compare_backends, default_runners
@@ -66,7 +65,6 @@ def choose(model, size: tuple[int, int], *, repeats: int = 3,
                  "load_1_5_15": [round(x, 2) for x in os.getloadavg()]}
     try:
         from dtsbench.runtime.atomic import atomic_write_text
-
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json.dumps(data, indent=1) + "\n")
     except OSError as exc:  # a read-only home: choose again next time

@@ -10,9 +10,8 @@ A checkpoint is a ``torch.save``d dict::
     norm        {"mean": [5 floats], "std": [5 floats]}: input normalisation, per channel
     state_dict  the network's tensors (float32, or float16 for a shipped file)
     meta        free-form training record (data, frames, steps, recipe, validation IoU ...)
-    optimizer   (optional) the optimiser state, for ``dtsbench train --resume``
-    progress    (optional) {"step", "epoch", "rng"}: where training stopped
-    ema_state_dict  (optional) a training run's exponential moving average of the weights
+    optimizer, progress, ema_state_dict   (optional, ``TRAINING_STATE``) the optimiser state, where
+                training stopped ({"step", "epoch", "rng"}) and the weights' moving average
 
 Files are written atomically. Loading never unpickles arbitrary objects (``weights_only=True``);
 every fault is a one-line ``CheckpointError`` naming the file.
@@ -41,10 +40,8 @@ def save(path: "str | os.PathLike[str]", model: torch.nn.Module, *, classes, vie
          half: bool = False, extra: dict | None = None) -> Path:
     """Write a checkpoint for ``model`` (a DBLiDARNet); ``half`` stores float tensors as float16;
     ``extra`` adds entries (e.g. a training run's averaged weights, ``ema_state_dict``)."""
-    state = {}
-    for k, v in model.state_dict().items():
-        v = v.detach().to("cpu")
-        state[k] = (v.half() if half and v.is_floating_point() else v).clone()
+    cpu = {k: v.detach().to("cpu") for k, v in model.state_dict().items()}
+    state = {k: (v.half() if half and v.is_floating_point() else v).clone() for k, v in cpu.items()}
     obj: dict[str, Any] = {
         "format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
         "classes": {"name": classes.name, "names": list(classes.names)}, "view": asdict(view),

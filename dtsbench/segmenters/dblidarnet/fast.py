@@ -2,14 +2,10 @@
 
 Built once from a module's weights, the runner keeps every map channels-last and gives each dense
 block one NHWC buffer for its whole stack, kept for the last input size (no page faults): layers
-write their new maps into the next channels (no concatenation), and a decoder block's buffer holds
-the skip stack its encoder block works inside. Dense layers run with ``kernels="torch"`` (default:
-BN + ReLU as one clamp, the BN scale folded into the weights; depth-separable layers a band of
-``BAND_ROWS`` rows at a time, or folded into one 3x3 conv) or ``kernels="numba"`` (``kernels.py``).
-Outputs equal the module's to float32 rounding; a runner is not thread-safe (it reuses buffers).
-
-Long because: the runner's layers, blocks and buffer plan are one data structure built from one
-module's weights; split across files, each piece would need the others' buffer layout.
+write their new maps into the next channels, and a decoder block's buffer holds the skip stack its
+encoder block works inside. Dense layers run with ``kernels="torch"`` (default; BN + ReLU as one
+clamp, depth-separable layers band by band or folded into one 3x3 conv) or ``kernels="numba"``
+(``kernels.py``). Outputs equal the module's to float32 rounding; a runner is not thread-safe.
 """
 from __future__ import annotations
 
@@ -33,6 +29,11 @@ def _bn_affine(bn: torch.nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
     scale = w * inv
     shift = b - bn.running_mean.double() * scale
     return scale.float().contiguous(), shift.float().contiguous()
+
+
+def _wb(m, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """A convolution's (weight in ``dtype``, channels-last; bias in float32)."""
+    return m.weight.detach().to(dtype).contiguous(memory_format=_CL), m.bias.detach().float()
 
 
 class _Layer:
@@ -84,8 +85,7 @@ class _Layer:
             if h >= 3 and w >= 3:
                 inner = full[:, h // 2, w // 2].clone()
                 e = full - inner[:, None, None]
-                borders = (e[:, 0, :].float(), e[:, -1, :].float(),
-                           e[:, 1:-1, 0].float(), e[:, 1:-1, -1].float())
+                borders = (e[:, 0, :].float(), e[:, -1, :].float(), e[:, 1:-1, 0].float(), e[:, 1:-1, -1].float())
                 self._const[key] = (inner.float(), borders, None)
             else:
                 self._const[key] = (None, None, full.float())
@@ -93,8 +93,7 @@ class _Layer:
 
     def conv(self, y: torch.Tensor) -> torch.Tensor:
         """The layer's new maps (B, g, H, W) from the clamped stack ``y`` (channels-last)."""
-        h, w = y.shape[-2:]
-        bias, borders, full = self.constant(h, w)
+        bias, borders, full = self.constant(*y.shape[-2:])
         if self.dtype != torch.float32:
             # reduced-precision convolution (oneDNN / AMX), bias and border terms in float32
             out = F.conv2d(y, self.weight, None, padding=1).float()
@@ -133,13 +132,11 @@ class _FusedLayer:
             self.pw_t = layer.pointwise.weight.detach().float()[:, :, 0, 0].t().contiguous()
             self.bias = layer.pointwise.bias.detach().float().contiguous()
         else:
-            self.weight = layer.conv.weight.detach().float().contiguous(memory_format=_CL)
-            self.bias = layer.conv.bias.detach().float().contiguous()
+            self.weight, self.bias = _wb(layer.conv)
 
 
 class _Block:
-    def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32,
-                 kernels: str = "torch"):
+    def __init__(self, block: DenseBlock, banded: bool, dtype: torch.dtype = torch.float32, kernels: str = "torch"):
         self.cin, self.g, self.new_only, self.kernels = block.in_channels, block.growth, block.new_only, kernels
         if kernels == "numba":
             self.layers = [_FusedLayer(l) for l in block.layers]
@@ -212,8 +209,7 @@ class _Block:
                     _kern.put_rows(y[0].permute(1, 2, 0).reshape(h * w, self.g).numpy(), x, 0, h, off + c)
                 c += self.g
 
-    def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int,
-                   n: int) -> None:
+    def _separable(self, layer: _FusedLayer, img: torch.Tensor, x: np.ndarray, off: int, c: int, n: int) -> None:
         """One depth-separable layer: depthwise bands from the kernel, pointwise by addmm."""
         _kern = numba_kernels()
         h, w, _ = img.shape
@@ -265,20 +261,15 @@ class FastDBLiDARNet:
             numba_kernels()        # fail here, in one line, rather than on the first call
         self.kernels = kernels
         self.config = cfg = model.config
-        self.conv_0, self.conv_1 = ((m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float())
-                                    for m in (model.conv_0, model.conv_1))
+        self.conv_0, self.conv_1 = _wb(model.conv_0, dt), _wb(model.conv_1, dt)
         n_enc = len(cfg.encoder_layers)
         self.blocks = [_Block(getattr(model, f"db_{i}"), banded, dt, kernels)
                        for i in range(n_enc + len(cfg.decoder_layers))]
         tds = [getattr(model, f"td_{i}") if cfg.downsample == "td" else None for i in range(cfg.num_pools)]
-        self.td = [None if td is None else (*_bn_affine(td.norm), td.conv.weight.detach().float()
-                                            .contiguous(memory_format=_CL), td.conv.bias.detach().float())
-                   for td in tds]
+        self.td = [None if td is None else (*_bn_affine(td.norm), *_wb(td.conv)) for td in tds]
         ups = [getattr(model, f"up_conv_{j}") for j in range(len(cfg.decoder_layers))]
-        self.up = [(m.weight.detach().to(dt).contiguous(memory_format=_CL), m.bias.detach().float(), m.stride,
-                    m.padding, m.output_padding) for m in ups]
-        self.conv_2 = (model.conv_2.weight.detach().float().contiguous(memory_format=_CL),
-                       model.conv_2.bias.detach().float())
+        self.up = [(*_wb(m, dt), m.stride, m.padding, m.output_padding) for m in ups]
+        self.conv_2 = _wb(model.conv_2)
         self.conv_2_t = (model.conv_2.weight.detach().float()[:, :, 0, 0].t().contiguous(),
                          model.conv_2.bias.detach().float())
         self._scratch: torch.Tensor | None = None
@@ -292,23 +283,13 @@ class FastDBLiDARNet:
         out += b[:, None, None]
         return out
 
-    def _scratch_for(self, numel: int) -> torch.Tensor:
-        if self._scratch is None or self._scratch.numel() < numel:
-            self._scratch = torch.empty(numel, dtype=self.dtype)
-        return self._scratch
-
     def _down(self, i: int, x: torch.Tensor) -> torch.Tensor:
-        pool = self.config.pool
-        td = self.td[i]
+        pool, td = self.config.pool, self.td[i]
         if td is not None:
             scale, shift, w, b = td
             y = torch.addcmul(shift, x.permute(0, 2, 3, 1), scale).clamp_min_(0.0)
             x = F.conv2d(y.permute(0, 3, 1, 2), w, b)
         return F.max_pool2d(x, pool, stride=pool)
-
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        with torch.inference_mode():
-            return self._forward(x)
 
     def _buffers(self, b: int, hh: int, ww: int) -> list[tuple[torch.Tensor, int]]:
         """(parent, channel offset) of every block's stack for a (b, hh, ww) padded input: a decoder
@@ -346,7 +327,8 @@ class FastDBLiDARNet:
             rows = x[k].permute(1, 2, 0).reshape(-1, c)  # a view when x is channels-last
             put(rows.numpy(), parent[k].numpy(), 0, parent.shape[1], off)
 
-    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+    @torch.inference_mode()
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
         cfg = self.config
         x = x.float()
         h, w = x.shape[-2:]
@@ -356,8 +338,10 @@ class FastDBLiDARNet:
             x = F.pad(x, (0, pw, 0, ph))
         x = x.contiguous(memory_format=_CL)
         b, _, hh, ww = x.shape
-        max_c = max(blk.ctot for blk in self.blocks)
-        scratch = self._scratch_for(b * hh * ww * max_c)
+        need = b * hh * ww * max(blk.ctot for blk in self.blocks)
+        if self._scratch is None or self._scratch.numel() < need:
+            self._scratch = torch.empty(need, dtype=self.dtype)
+        scratch = self._scratch
         bufs = self._buffers(b, hh, ww)
         x = self._conv(self._conv(x, *self.conv_0, padding=1), *self.conv_1, padding=1)
         n_enc = len(cfg.encoder_layers)

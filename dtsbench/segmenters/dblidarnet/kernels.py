@@ -1,11 +1,7 @@
-"""Fused numba CPU kernels for DBLiDARNet's dense layers, on channels-last (H, W, C) stacks.
-
-Each cuts full passes over the stack through memory: ``bn_relu`` (BN + ReLU of a stack prefix in
-one pass, for a standard layer's oneDNN convolution), ``put_rows`` (a layer's new maps into the
-stack), ``max_pool`` (one block's stack straight into the next block's buffer) and
-``separable_bands`` (a depth-separable layer's BN + ReLU and depthwise convolution a band of rows
-at a time, into a cache-sized buffer the caller multiplies by the pointwise weights while hot;
-``SeparablePass``). Float32; ``fastmath`` only reorders sums (torch's results to float rounding).
+"""Fused numba CPU kernels for DBLiDARNet's dense layers, on channels-last (H, W, C) stacks, each
+cutting full passes over the stack through memory (``bn_relu``, ``put_rows``, ``max_pool``, and
+``separable_bands`` with its ``SeparablePass``), each in a serial and a parallel build. Float32;
+``fastmath`` only reorders sums (torch's results to float rounding).
 """
 from __future__ import annotations
 
@@ -16,6 +12,7 @@ from numba import prange
 _FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 _ZERO = np.float32(0.0)  # float32: a 0.0 literal would make the ReLU a float64 op
 _JIT = dict(fastmath=_FASTMATH, nogil=True, cache=True, boundscheck=False)
+_PAIR = lambda f: (nb.njit(**_JIT)(f), nb.njit(parallel=True, **_JIT)(f))  # (serial, parallel) builds
 
 
 def _bn_relu(x, c0, c, s, b, out):
@@ -29,8 +26,7 @@ def _bn_relu(x, c0, c, s, b, out):
                 oi[ch] = v if v > _ZERO else _ZERO
 
 
-bn_relu_serial = nb.njit(**_JIT)(_bn_relu)
-bn_relu_parallel = nb.njit(parallel=True, **_JIT)(_bn_relu)
+bn_relu_serial, bn_relu_parallel = _PAIR(_bn_relu)
 
 
 def _put_rows(src, dst, r0, r1, ch0):
@@ -45,8 +41,7 @@ def _put_rows(src, dst, r0, r1, ch0):
                 di[o] = si[o]
 
 
-put_rows_serial = nb.njit(**_JIT)(_put_rows)
-put_rows_parallel = nb.njit(parallel=True, **_JIT)(_put_rows)
+put_rows_serial, put_rows_parallel = _PAIR(_put_rows)
 
 
 def _max_pool(x, c0, c, ph, pw, out, d0):
@@ -66,8 +61,7 @@ def _max_pool(x, c0, c, ph, pw, out, d0):
                             o[ch] = v[ch] if v[ch] > o[ch] else o[ch]
 
 
-max_pool_serial = nb.njit(**_JIT)(_max_pool)
-max_pool_parallel = nb.njit(parallel=True, **_JIT)(_max_pool)
+max_pool_serial, max_pool_parallel = _PAIR(_max_pool)
 
 
 @nb.njit(inline="always", **_JIT)
@@ -165,8 +159,7 @@ def _separable_bands(x, c0, c, s, b, k, rings, d, starts, step, band):
             _separable_rows(x, c0, c, s, b, k, rings[t], d[t], r0, r1, step == 0)
 
 
-separable_bands_serial = nb.njit(**_JIT)(_separable_bands)
-separable_bands_parallel = nb.njit(parallel=True, **_JIT)(_separable_bands)
+separable_bands_serial, separable_bands_parallel = _PAIR(_separable_bands)
 
 
 def threads() -> int:
@@ -186,8 +179,7 @@ def _run(serial, parallel, *args, parallel_ok: bool = True) -> None:
 
 
 def bn_relu(x: np.ndarray, c0: int, c: int, s: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = max(s * x[..., c0:c0 + c] + b, 0) for a contiguous (H, W, C) float32 x and a
-    contiguous (H, W, c) out."""
+    """out = max(s * x[..., c0:c0 + c] + b, 0) (contiguous float32 x, out)."""
     _run(bn_relu_serial, bn_relu_parallel, x, c0, c, s, b, out)
 
 
@@ -197,8 +189,7 @@ def put_rows(src: np.ndarray, dst: np.ndarray, r0: int, r1: int, ch0: int) -> No
 
 
 def max_pool(x: np.ndarray, c0: int, c: int, pool: tuple[int, int], out: np.ndarray, d0: int) -> None:
-    """Non-overlapping (rows, cols) max-pool of channels c0..c0+c of an (H, W, C) x into channels
-    d0..d0+c of an (H / rows, W / cols, D) out (both contiguous float32)."""
+    """``_max_pool`` with a (rows, cols) ``pool`` (both arrays contiguous float32)."""
     _run(max_pool_serial, max_pool_parallel, x, c0, c, pool[0], pool[1], out, d0)
 
 
@@ -219,9 +210,8 @@ class SeparablePass:
         self.n = n = max(1, min(n_threads, height))
         self.starts = np.linspace(0, height, n + 1).round().astype(np.int64)
         share = int((self.starts[1:] - self.starts[:-1]).max())
-        # one thread: cache-sized bands; several: one band a share, so that a layer is one
-        # parallel call and one matrix product (on a loaded machine every parallel call can
-        # wait a scheduler slice for its threads; cache-sized bands made hundreds of them)
+        # one thread: cache-sized bands; several: one band a share, so that a layer is one parallel
+        # call (each may wait a scheduler slice for its threads on a loaded machine) and one product
         self.band = min(band_rows(width, max_c), share) if n == 1 else share
         self.steps = -(-share // self.band)
         self._ring = np.empty(n * 4 * (width + 2) * max_c, np.float32)
@@ -236,13 +226,9 @@ class SeparablePass:
 
     def shares(self, step: int) -> list[tuple[int, int, int]]:
         """(thread, r0, r1) of band ``step``, for the shares that still have rows."""
-        out = []
-        for t in range(self.n):
-            r0 = int(self.starts[t]) + step * self.band
-            r1 = min(r0 + self.band, int(self.starts[t + 1]))
-            if r0 < r1:
-                out.append((t, r0, r1))
-        return out
+        r0 = self.starts[:-1] + step * self.band
+        r1 = np.minimum(r0 + self.band, self.starts[1:])
+        return [(t, int(a), int(b)) for t, (a, b) in enumerate(zip(r0, r1)) if a < b]
 
     def run(self, x, c0, c, s, b, k, rings, d, step: int) -> None:
         """Band ``step`` of depthwise(BN + ReLU(x[..., c0:c0 + c])) of every share into ``d``."""

@@ -1,12 +1,8 @@
 """DBLiDARNet as a PyTorch module: the dense-block encoder-decoder of the paper's Table I.
 
-The default configuration is the one the authors' code builds (docs/segmenters.md): conv_0 and
-conv_1 (3x3, 48 maps), dense blocks db_0..db_5 of 6/8/10/15/8/6 layers (BN -> ReLU -> 3x3 conv
-of 16 maps -> dropout; depth-separable in db_4 and db_5), 2x2 max-pools after db_0 and db_1,
-db_3..db_5 passing on only their new maps, 3x3 transposed convs up with skips to db_1's and
-db_0's stacks, and conv_2 (1x1) to the classes: 2,867,972 parameters at 5 inputs / 4 classes.
-Table III's ablations are ``PRESETS``. Inputs not a multiple of the down-sampling factor are
-zero-padded at the bottom / right and the output cropped back.
+The default configuration is the one the authors' code builds (docs/segmenters.md has its layers
+and parameter counts); Table III's ablations are ``PRESETS``. Inputs not a multiple of the
+down-sampling factor are zero-padded at the bottom / right and the output cropped back.
 """
 from __future__ import annotations
 
@@ -41,19 +37,14 @@ class DBLiDARNetConfig:
         if not 1 <= self.num_pools <= len(self.encoder_layers) - 1:
             raise ValueError("num_pools must leave at least one encoder block at the bottom")
         if len(self.decoder_layers) != self.num_pools:
-            raise ValueError(
-                f"one decoder block per down-sampling step: {self.num_pools} pools but "
-                f"{len(self.decoder_layers)} decoder blocks"
-            )
+            raise ValueError(f"one decoder block per down-sampling step: {self.num_pools} pools but "
+                             f"{len(self.decoder_layers)} decoder blocks")
         if len(self.pool) != 2 or min(self.pool) < 1:
             raise ValueError(f"pool must be (rows, cols) >= 1, got {self.pool}")
-        names = set(self.block_names())
+        names = {f"db_{i}" for i in range(len(self.encoder_layers) + len(self.decoder_layers))}
         unknown = [n for n in self.depth_separable if n not in names]
         if unknown:
             raise ValueError(f"depth_separable names unknown blocks {unknown}; blocks: {sorted(names)}")
-
-    def block_names(self) -> list[str]:
-        return [f"db_{i}" for i in range(len(self.encoder_layers) + len(self.decoder_layers))]
 
     @property
     def factor(self) -> tuple[int, int]:
@@ -80,8 +71,7 @@ PRESETS: dict[str, DBLiDARNetConfig] = {
     "no-depth-separable": replace(DEFAULT_CONFIG, depth_separable=()),
     # Table III: Tiramisu transition-down blocks instead of max-pooling.
     "td-block": replace(DEFAULT_CONFIG, downsample="td"),
-    # Table III: down-sample 8x: a third max-pool after db_2, and a third up-sampling stage
-    # (up_conv_0 + db_2's stack -> db_4 with 10 layers, then db_5 8, db_6 6), all depth-separable.
+    # Table III: down-sample 8x: a third max-pool after db_2, a third up-sampling stage (db_4..db_6).
     "downsample-8x": replace(DEFAULT_CONFIG, num_pools=3, decoder_layers=(10, 8, 6),
                              depth_separable=("db_4", "db_5", "db_6")),
     # Table III: down-sample 4x along the width only (pool 1x2 twice), as SqueezeSeg does.
@@ -101,8 +91,7 @@ class DenseLayer(nn.Module):
         self.depth_separable = depth_separable
         self.norm = nn.BatchNorm2d(in_channels)
         if depth_separable:
-            self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=1,
-                                       groups=in_channels, bias=False)
+            self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=1, groups=in_channels, bias=False)
             self.pointwise = nn.Conv2d(in_channels, growth, 1, bias=True)
         else:
             self.conv = nn.Conv2d(in_channels, growth, 3, padding=1, bias=True)
@@ -133,9 +122,8 @@ class DenseBlock(nn.Module):
         stack = x
         new: list[torch.Tensor] = []
         for layer in self.layers:
-            y = layer(stack)
-            new.append(y)
-            stack = torch.cat([stack, y], dim=1)
+            new.append(layer(stack))
+            stack = torch.cat([stack, new[-1]], dim=1)
         return torch.cat(new, dim=1) if self.new_only else stack
 
 
@@ -160,14 +148,11 @@ def up_conv(channels: int, stride: tuple[int, int]) -> nn.ConvTranspose2d:
 
 
 class DBLiDARNet(nn.Module):
-    """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits.
+    """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits; the
+    sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...) so
+    forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``)."""
 
-    Sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...)
-    so forward hooks see Table I's layers; max-pools are ``pool_i`` (or TD blocks ``td_i``).
-    """
-
-    def __init__(self, in_channels: int = 5, num_classes: int = 4,
-                 config: DBLiDARNetConfig | None = None):
+    def __init__(self, in_channels: int = 5, num_classes: int = 4, config: DBLiDARNetConfig | None = None):
         super().__init__()
         self.config = cfg = replace(config or DEFAULT_CONFIG, in_channels=in_channels, num_classes=num_classes)
         g, c = cfg.growth, cfg.stem_channels
@@ -177,8 +162,7 @@ class DBLiDARNet(nn.Module):
         self.skip_channels: list[int] = []
         for i, n in enumerate(cfg.encoder_layers):
             name = f"db_{i}"
-            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout,
-                               new_only=(i == n_enc - 1))
+            block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout, new_only=(i == n_enc - 1))
             self.add_module(name, block)
             c = block.out_channels
             if i < cfg.num_pools:

@@ -1,14 +1,12 @@
 """``--segmenter dblidarnet``: a trained DBLiDARNet checkpoint as a per-scan segmenter.
 
 Scan -> range image in the checkpoint's view -> the checkpoint's input normalisation -> network
--> softmax -> every point reads its pixel's probabilities (points sharing a pixel share them).
-A checkpoint of a partial (front) view labels the whole turn with ``coverage="full"``: the scan
-is turned so that each of ``sectors`` directions faces forward and each point gets the mean over
-the views that saw it; ``coverage="view"`` runs on the checkpoint's view only; ``"auto"`` is
-"view" when the data scores only the camera's field of view (``scored_field``, set by the
-evaluation), else "full" (docs/segmenters.md, "The whole turn"). Points the network does not see
-get class 0 (background), or 1/C each with ``outside="uniform"``. The segmenter sets no thread
-counts.
+-> softmax -> every point reads its pixel's probabilities. ``coverage`` (docs/segmenters.md, "The
+whole turn"): "full" turns the scan so that each of ``sectors`` directions faces a partial view
+and averages the views that saw a point, "view" runs on the checkpoint's view only, "auto" is
+"view" where the data scores only the camera's field of view (``scored_field``, set by the
+evaluation). Points no view sees get background, or 1/C each with ``outside="uniform"``; no
+thread counts are set.
 """
 from __future__ import annotations
 
@@ -49,9 +47,8 @@ def shipped_weights_path() -> Path:
 
 
 def _class_set(names: list[str], name: str) -> ClassSet:
-    if tuple(names) == OBJECTS.names:
-        return OBJECTS
-    return ClassSet(name=name or "checkpoint", names=tuple(names), colors=tuple((0.5, 0.5, 0.5) for _ in names))
+    return OBJECTS if tuple(names) == OBJECTS.names else ClassSet(
+        name=name or "checkpoint", names=tuple(names), colors=tuple((0.5, 0.5, 0.5) for _ in names))
 
 
 class DBLiDARNetSegmenter:
@@ -117,12 +114,18 @@ class DBLiDARNetSegmenter:
         # backend=auto: chosen by measurement at the size and thread count of each scan; "fast" until then
         self._auto_backend = backend == "auto" and self.device.type == "cpu"
         self._auto_choice: dict[tuple, tuple[str, object]] = {}
-        self.backend = "fast" if backend == "auto" else self._check_backend(backend)
-        self._precision = precision
-        self._runner = None
+        if backend != "auto" and backend not in BACKENDS:
+            raise CheckpointError(f"backend must be one of auto, {', '.join(BACKENDS)}, got {backend!r}")
+        if backend == "fast-numba":
+            from dtsbench.segmenters.dblidarnet.fast import numba_kernels
+            try:
+                numba_kernels()
+            except ImportError as exc:
+                raise CheckpointError(f"backend 'fast-numba': {exc}") from None
+        self.backend = "fast" if backend == "auto" else backend
+        self._precision, self._runner = precision, None
         if self.device.type == "cpu" and self.backend != "plain":
             from dtsbench.segmenters.dblidarnet.fast import PRECISIONS
-
             if precision not in PRECISIONS:
                 raise CheckpointError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
             self._runner = self._new_runner("numba" if self.backend == "fast-numba" else "torch")
@@ -130,19 +133,6 @@ class DBLiDARNetSegmenter:
             if self.device.type != "cpu":
                 self.backend = "plain"
             self.model = self.model.to(self.device)
-
-    @staticmethod
-    def _check_backend(backend: str) -> str:
-        """``backend`` itself, refused in one line if unknown or not installed."""
-        from dtsbench.segmenters.dblidarnet.fast import numba_kernels
-        if backend not in BACKENDS:
-            raise CheckpointError(f"backend must be one of auto, {', '.join(BACKENDS)}, got {backend!r}")
-        if backend == "fast-numba":
-            try:
-                numba_kernels()
-            except ImportError as exc:
-                raise CheckpointError(f"backend 'fast-numba': {exc}") from None
-        return backend
 
     @property
     def stateless(self) -> bool:
@@ -209,8 +199,7 @@ class DBLiDARNetSegmenter:
         """(N, C) probabilities of the points in one pass over the view, and which points it saw."""
         from dtsbench.projection import project
         proj = project(points, self.view)
-        probs = self.pixel_probabilities(proj.image)
-        return proj.gather(probs, fill=0.0).astype(np.float32, copy=False), proj.in_view
+        return proj.gather(self.pixel_probabilities(proj.image), fill=0.0).astype(np.float32, copy=False), proj.in_view
 
     def predict(self, scan: Scan) -> np.ndarray:
         """(N, C) float32 probabilities for the scan's points."""
