@@ -7,12 +7,12 @@ from __future__ import annotations
 import json
 import re
 import shlex
+import shutil
 from pathlib import Path
 
 import pytest
 
 from dtsbench.cli import main
-from dtsbench.fusers.association import Associator
 
 from toydata_benchmark import write_semantic_kitti
 
@@ -42,8 +42,12 @@ def data(tmp_path_factory) -> dict[str, str]:
     from dtsbench.sim.writer import simulate
 
     tmp = tmp_path_factory.mktemp("docs-data")
+    sk = write_semantic_kitti(tmp / "sk", n_seqs=1, n_points=300)
+    pred = tmp / "pred"
+    for labels in sorted(Path(sk).glob("sequences/*/labels")):   # its ground truth as a submission folder
+        shutil.copytree(labels, pred / labels.relative_to(sk).parent / "predictions")
     return {"path/to/kitti_tracking": str(simulate(tmp / "kt", sequences=1, frames=3, seed=0)),
-            "../shared/data/semantickitti": str(write_semantic_kitti(tmp / "sk", n_seqs=1, n_points=300))}
+            "../shared/data/semantickitti": str(sk), "path/to/predictions": str(pred)}
 
 
 def _run(code: str, data: dict[str, str], where: Path) -> dict:
@@ -62,8 +66,6 @@ def test_the_pages_hold_the_blocks_this_test_runs():
 
 @pytest.mark.parametrize("where,code", BLOCKS, ids=[w for w, _ in BLOCKS])
 def test_block_runs_as_written(where, code, data, tmp_path, monkeypatch):
-    if "like_bayes" in code and not hasattr(Associator, "like_bayes"):
-        pytest.skip("Associator.like_bayes is not in this tree yet (another branch adds it)")
     monkeypatch.chdir(tmp_path)
     ns = _run(code, data, tmp_path / "block.py")
     if "env" in ns:   # the Gymnasium loop ran to the sequence's end
@@ -71,8 +73,6 @@ def test_block_runs_as_written(where, code, data, tmp_path, monkeypatch):
 
 
 def test_readme_fuser_runs_through_its_command_with_the_bayes_association(data, tmp_path, monkeypatch):
-    if not hasattr(Associator, "like_bayes"):
-        pytest.skip("Associator.like_bayes is not in this tree yet (another branch adds it)")
     from dtsbench.fusers.bayes import BayesFuser
 
     readme = (REPO / "README.md").read_text()

@@ -2,7 +2,9 @@
 ``dtsbench kernels`` builds numba's cache so that it need not."""
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -24,12 +26,38 @@ def test_cached_kernels_are_listed_and_inline_helpers_are_not():
     assert not [n for n in names if n.endswith("_atan2_jit")]  # inline="always": no cache of its own
 
 
+UNCACHED = ("dtsbench.fusers.bayes._odds_step", "dtsbench.fusers.nn_search._transform",  # the run compiles these
+            "dtsbench.fusers.nn_search._brute")                                              # `kernels` this one
+
+
+def _seed_cache_but(env: dict, left_out: tuple[str, ...]) -> None:
+    """Copy this environment's built kernel cache into env's NUMBA_CACHE_DIR, less ``left_out``'s
+    index files (the others take minutes to compile and go through the same code)."""
+    from dtsbench.runtime.kernels import cache_dir, dispatchers
+
+    where = ("import json; from dtsbench.runtime.kernels import cache_dir, dispatchers; "
+             "print(json.dumps({n: [cache_dir(d), d._cache._cache_file._index_path] for n, d in dispatchers()}))")
+    target = json.loads(_run(["-c", where], env).stdout)
+    for name, disp in dispatchers():
+        src, dst = Path(cache_dir(disp)), Path(target[name][0])
+        if src.is_dir():
+            shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.pyc"), dirs_exist_ok=True)
+    for name in left_out:
+        Path(target[name][1]).unlink(missing_ok=True)
+
+
 @pytest.mark.slow
 def test_empty_cache_is_announced_then_built(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
     code = "from dtsbench.runtime.kernels import uncached; print(len(uncached()))"
     p = _run(["-c", code], env)
-    assert p.returncode == 0 and int(p.stdout) > 0, p.stderr
+    assert p.returncode == 0 and int(p.stdout) == 18, p.stderr   # an empty cache: all of them
+    from dtsbench.runtime.kernels import uncached
+
+    _seed_cache_but(env, UNCACHED)
+    if not uncached():   # this environment's cache is built (scripts/setup.sh builds it): it was seeded
+        p = _run(["-c", code], env)
+        assert int(p.stdout) == len(UNCACHED), p.stderr
 
     # no terminal: the notice is one plain line on stderr before the run
     root = write_semantic_kitti(tmp_path / "sk", n_seqs=1, n_frames=2, n_points=100, seed=1)
@@ -97,3 +125,34 @@ def test_watch_prints_a_line_per_kernel_and_never_stays_silent(monkeypatch):
     assert any("2 to go" in m for m in text) and any("1 to go" in m for m in text)
     stamps = [0.0, *(t for t, _ in lines)]
     assert max(b - a for a, b in zip(stamps, stamps[1:])) < 1.2   # without the quiet lines: 1.5 s
+
+
+ONE_FORM = """
+import numpy as np
+from dtsbench.fusers import bayes, nn_search
+from dtsbench.fusers.bayes import BayesFuser
+from dtsbench.scan import Scan
+
+rng = np.random.default_rng(0)
+pts = (rng.random((200, 4)) * 20).astype(np.float32)
+frozen = pts.copy(); frozen.flags.writeable = False
+for a, b in ((pts, pts + 0.01), (frozen, frozen[:, :3]), (pts[:, :3], frozen)):   # writable, read-only, strided
+    nn_search.nearest_within(a, b, 0.5)
+    nn_search.nearest_within(a[:8] * 1e-3, b[:8] * 1e-3, 0.5)   # the exact search next to the sensor
+    nn_search.transform_points(a, np.eye(4))
+f = BayesFuser(pose="data")
+probs = np.full((200, 4), 0.25, np.float32)
+ro = probs.copy(); ro.flags.writeable = False
+for t, p in enumerate((probs, ro, probs[:, ::-1], probs.astype(np.float64))):
+    f.update(Scan(pts, frame=t), p)
+print({n: len(getattr(m, n).signatures) for m, n in ((bayes, "_odds_step"), (nn_search, "_transform"),
+       (nn_search, "_build"), (nn_search, "_query"), (nn_search, "_brute"))})
+"""
+
+
+def test_a_kernel_compiles_once_whatever_the_arrays_writability_and_strides():
+    """Writable, read-only and strided inputs are three numba types: each would compile (and cache)
+    the kernel again, a minute for the association's search."""
+    p = _run(["-c", ONE_FORM], dict(os.environ))
+    assert p.returncode == 0, p.stderr
+    assert set(eval(p.stdout).values()) == {1}, p.stdout

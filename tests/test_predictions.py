@@ -168,8 +168,16 @@ def test_round_trip_probabilities_and_labels(tmp_path):
     assert [r["iou"] for r in hard.records] == [r["iou"] for r in replay.records]
     assert [r["confusion"] for r in hard.totals] == [r["confusion"] for r in replay.totals]
     # the labelled run's confusion matrix as the likelihood
+    # the labelled run's confusion matrix as the likelihood: a point labelled j takes, with no fusion,
+    # the class most likely true given j (column j's arg-max), so each column of the confusion moves there
     cm = _run(tmp_path, "e", "none", segmenter="predictions", segmenter_opts={"path": L, "confusion": tmp_path / "c" / "results.json"})
-    assert [r["iou"] for r in cm.records] == [r["iou"] for r in hard.records]
+    m = np.asarray(hard.totals[0]["confusion"], dtype=np.float64) + 1.0
+    to = (m / m.sum(axis=0, keepdims=True)).T.astype(np.float32).argmax(axis=1)
+    assert (to != np.arange(len(to))).any()   # the projection's cyclists are mostly wrong: a column moves
+    for rh, rc in zip(hard.records + hard.totals, cm.records + cm.totals):
+        moved = np.zeros_like(np.asarray(rh["confusion"]))
+        np.add.at(moved.T, to, np.asarray(rh["confusion"]).T)
+        assert np.asarray(rc["confusion"]).tolist() == moved.tolist()
 
 
 @slow

@@ -70,12 +70,15 @@ def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data
     cases = [
         (("--resume", nan, "--out", nan, "--steps", "4"), nan, "step 3:", f"{nan} is as it was"),
         (("--lr", "1e30", "--out", out, "--best-out", best, "--steps", "4"), out, "step 2:", f"{out} is as it was"),
-        (("--set", "l2=nan", "--out", out, "--best-out", best), out, "step 1:", f"{out} is as it was"),
-        (("--class-weights", "nan,1,1,1", "--out", out, "--best-out", best), out, "step 1:", f"{out} is as it was"),
     ]
     for args, path, at, said in cases:
         line = one_error_line(train("--data", data, "--seed", "3", *args))
         assert at in line and "not finite" in line and said in line, (args, line)
+    # a setting that can only make the loss non-finite is refused before the first step
+    for args, said in ((("--set", "l2=nan"), "--set l2=nan: l2 = nan must be a finite number >= 0"),
+                       (("--class-weights", "nan,1,1,1"), "must be finite numbers >= 0")):
+        line = one_error_line(train("--data", data, "--seed", "3", *args, "--out", out, "--best-out", best))
+        assert said in line and "step" not in line, (args, line)
     assert out.read_bytes() == kept and best.read_bytes() == kept_best and nan.read_bytes() == nan_bytes
     # a checkpoint written in the run before the loss went wrong is the one kept
     fresh = tmp_path / "fresh.pt"

@@ -9,8 +9,8 @@ from dtsbench.cli import app
 
 
 def build(log) -> None:
-    """Compile every kernel through the code that uses it: an evaluation of two simulated scans
-    with every built-in fuser, and DBLiDARNet's fast-numba runner."""
+    """Compile every uncached kernel through the code that uses it: an evaluation of two simulated
+    scans with every built-in fuser, through DBLiDARNet's fast-numba runner where its kernels are uncached."""
     import tempfile
     import numpy as np
     from dtsbench.evaluation.evaluate import evaluate
@@ -22,7 +22,8 @@ def build(log) -> None:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, watch(log, before):
         root = simulate(f"{tmp}/sim", sequences=1, frames=2, seed=0)
-        for seg, opts in (("dblidarnet", {"backend": "fast-numba"}), ("oracle", {})):
+        net = any(name.startswith("dtsbench.segmenters.") for name in before)
+        for seg, opts in (("dblidarnet", {"backend": "fast-numba"}),) * net + (("oracle", {}),):
             try:
                 evaluate(root, segmenter=seg, segmenter_opts=opts, fusers="none,bayes,vote,ema",
                          max_frames=2, progress=False, figure=False, command="dtsbench kernels")

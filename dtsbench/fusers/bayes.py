@@ -19,6 +19,7 @@ from numba import prange
 
 from dtsbench.fusers import logodds as lo
 from dtsbench.fusers.association import DEFAULT_GATE, Associator
+from dtsbench.fusers.nn_search import kernel_input
 from dtsbench.fusers.options import as_float, as_optional_bound, as_prior, check_probs, row_sum, take_rows
 from dtsbench.scan import Scan
 
@@ -128,7 +129,7 @@ class BayesFuser:
             match = np.full(n, -1, np.int64)
         out, scores = np.empty((n + 1, c), np.float32), np.empty((n, c), np.float32)
         inv_o0 = np.exp(-self._l0.astype(np.float64))
-        _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), np.ascontiguousarray(xi),
+        _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), kernel_input(xi, np.float32),
                    inv_o0, math.exp(-self.clamp), math.exp(self.clamp), float(self.eps),
                    _TIE_BREAK, out, scores)
         self._odds, self._logodds = out, None

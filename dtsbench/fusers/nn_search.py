@@ -68,7 +68,7 @@ def _transform(points, T, out):
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     """(3, N) float32: the x, y, z rows of ``points[:, :3]`` moved by the 4x4 ``T``."""
-    points = np.asarray(points, dtype=np.float32)
+    points = kernel_input(points, np.float32)
     out = np.empty((3, points.shape[0]), np.float32)
     if points.shape[0]:
         _transform(points, np.ascontiguousarray(T, dtype=np.float64), out)
@@ -498,4 +498,13 @@ def _columns(xyz):
         if xyz.ndim != 2 or xyz.shape[1] < 3:
             raise ValueError(f"expected (N, 3) points, got shape {xyz.shape}")
         xyz = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
-    return tuple(np.ascontiguousarray(c, dtype=np.float32) for c in xyz)
+    return tuple(kernel_input(c, np.float32) for c in xyz)
+
+
+def kernel_input(a, dtype) -> np.ndarray:
+    """``a`` as a C-contiguous, read-only array of ``dtype`` (a view where it already is one): numba
+    compiles a kernel once per array type, and writable, read-only and strided arrays are three
+    types, so a kernel's read-only inputs always come in this one form (one compile, one cache entry)."""
+    a = np.ascontiguousarray(a, dtype=dtype).view()
+    a.flags.writeable = False
+    return a
