@@ -112,9 +112,9 @@ def _global_bn_forward(self, x):
     """BatchNorm2d over the items of every process (training); the module's own otherwise."""
     import torch
     import torch.distributed as dist
-    all_reduce = _all_reduce_sum().apply
     if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
         return type(self).__mro__[1].forward(self, x)
+    from torch.distributed.nn.functional import all_reduce
     c = x.shape[1]
     xs = x.float()
     # two passes (the global mean, then the mean squared deviation); all_reduce is differentiable
@@ -134,23 +134,6 @@ def _global_bn_forward(self, x):
     if self.affine:
         y = y * self.weight[None, :, None, None] + self.bias[None, :, None, None]
     return y.to(x.dtype)
-
-
-@functools.cache
-def _all_reduce_sum():
-    import torch
-    import torch.distributed as dist
-
-    class AllReduceSum(torch.autograd.Function):
-        """Sum over the processes; its gradient is the sum of every process's gradient."""
-
-        @staticmethod
-        def forward(ctx, t):
-            t = t.clone()
-            dist.all_reduce(t)
-            return t
-        backward = forward
-    return AllReduceSum
 
 
 @functools.cache
