@@ -165,8 +165,4 @@ def check_compatible(obj: dict, path, *, view=None, num_classes: int | None = No
 
 
 def sha256(path: "str | os.PathLike[str]") -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
