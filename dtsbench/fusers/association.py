@@ -1,12 +1,9 @@
 """Data association between consecutive scans: each current point's nearest previous point.
 
-``associate(prev, cur)`` moves the previous scan's points into the current sensor frame
-(``inv(cur.pose) @ prev.pose``) and matches every current point to its nearest previous point
-within ``gate`` metres (-1 where none) by ``method`` (docs/fusers.md): ``"projection"`` (default,
-exact, ``dtsbench.fusers.nn_search``), ``"fast"`` (without its proofs) or ``"kdtree"`` (scipy).
+``associate`` matches by ``method`` (docs/fusers.md): ``"projection"`` (default, exact,
+``dtsbench.fusers.nn_search``), ``"fast"`` (without its proofs) or ``"kdtree"`` (scipy).
 ``Associator`` adds state, per-object motion compensation and, where the data has no poses, the
-relative pose by registration (``estimate_relative_pose``: open3d point-to-plane ICP between
-voxel-downsampled scans, coarse to fine, from the last estimate: constant velocity).
+relative pose by open3d point-to-plane ICP (``estimate_relative_pose``, from the last estimate).
 """
 from __future__ import annotations
 

@@ -1,3 +1,1 @@
-"""DBLiDARNet (``--segmenter dblidarnet``): the segmenter, the network, its checkpoints, the fast
-CPU runner and its numba kernels, and the CPU backends timed and chosen (``backend="auto"``).
-"""
+"""DBLiDARNet (``--segmenter dblidarnet``): the segmenter, the network, its checkpoints, its CPU runners."""
