@@ -128,10 +128,9 @@ class BayesFuser:
             prev = np.exp(self._l0.astype(np.float64)).astype(np.float32)[None, :]
             match = np.full(n, -1, np.int64)
         out, scores = np.empty((n + 1, c), np.float32), np.empty((n, c), np.float32)
-        inv_o0 = np.exp(-self._l0.astype(np.float64))
         _odds_step(prev, np.ascontiguousarray(match, dtype=np.int64), kernel_input(xi, np.float32),
-                   inv_o0, math.exp(-self.clamp), math.exp(self.clamp), float(self.eps),
-                   _TIE_BREAK, out, scores)
+                   np.exp(-self._l0.astype(np.float64)), math.exp(-self.clamp), math.exp(self.clamp),
+                   float(self.eps), _TIE_BREAK, out, scores)
         self._odds, self._logodds = out, None
         if self.output == "logodds":
             return self.logodds.copy()

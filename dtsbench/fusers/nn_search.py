@@ -447,8 +447,7 @@ def grid_shape(n: int) -> tuple[int, int]:
     """(rows, cols) of the direction grid for ``n`` previous points: about one point per cell,
     cells about 2.5 times as tall as wide in angle (64 x 2048 for a 120k-point KITTI scan)."""
     cols = min(int(2 ** round(math.log2(max(16.0, math.sqrt(max(n, 1) * 32.0))))), 8192)
-    rows = int(min(256, max(2, round(n / cols))))
-    return rows, cols
+    return int(min(256, max(2, round(n / cols)))), cols
 
 
 def nearest_within(prev_xyz, cur_xyz, gate: float, *, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:

@@ -130,8 +130,7 @@ class _ClusterGrid:
         """(distance, index) like ``cKDTree.query(..., distance_upper_bound=bound)`` on each
         query's own cluster: a distance below ``bound`` or inf, the index or len(Q)."""
         X = np.ascontiguousarray(X, dtype=np.float64)
-        dist = np.empty(X.shape[0], np.float64)
-        index = np.empty(X.shape[0], np.int64)
+        dist, index = np.empty(X.shape[0], np.float64), np.empty(X.shape[0], np.int64)
         if X.shape[0]:
             _grid_nearest(X, np.ascontiguousarray(ids, dtype=np.int64), float(bound), self.Q,
                           *self.parts, self.cell, dist, index)

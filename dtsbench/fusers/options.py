@@ -23,9 +23,7 @@ def as_float(value: Any, name: str, *, positive: bool = False) -> float:
 
 def as_optional_bound(value: Any, name: str) -> float | None:
     """A positive bound, or None for "no bound" (None, False, 0, inf, "none", "off")."""
-    if value is None or value is False:
-        return None
-    if isinstance(value, str) and value.strip().lower() in _OFF:
+    if value is None or value is False or (isinstance(value, str) and value.strip().lower() in _OFF):
         return None
     try:
         v = float(value)

@@ -44,9 +44,7 @@ class MajorityVoteFuser:
             carried = take_rows(self.history, np.maximum(match, 0))[:, : self.k - 1]
             hist[ok, 1:] = carried[ok]
         self.history = hist
-        flat = hist.astype(np.int64)
-        flat += (np.arange(n, dtype=np.int64) * c)[:, None]
-        flat = flat[hist >= 0]
+        flat = (hist.astype(np.int64) + (np.arange(n, dtype=np.int64) * c)[:, None])[hist >= 0]
         votes = np.bincount(flat, minlength=n * c).reshape(n, c).astype(np.float32)
         votes += 0.5 * p
         votes /= row_sum(votes)[:, None]
