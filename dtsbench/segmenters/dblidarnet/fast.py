@@ -164,8 +164,7 @@ class _Block:
                     y = layer.conv(s.permute(0, 3, 1, 2))             # (B, g, H, W) channels-last
                     buf[..., c:c + self.g].copy_(y.permute(0, 2, 3, 1))
                 c += self.g
-        first = off + (self.cin if self.new_only else 0)
-        return parent[..., first:off + self.ctot].permute(0, 3, 1, 2)
+        return parent[..., off + (self.cin if self.new_only else 0):off + self.ctot].permute(0, 3, 1, 2)
 
     def _banded(self, layer: "_Layer", buf: torch.Tensor, c: int, scratch: torch.Tensor) -> None:
         """One depth-separable layer a band of ``BAND_ROWS`` output rows at a time: BN + ReLU of
@@ -262,9 +261,8 @@ class FastDBLiDARNet:
         self.kernels = kernels
         self.config = cfg = model.config
         self.conv_0, self.conv_1 = _wb(model.conv_0, dt), _wb(model.conv_1, dt)
-        n_enc = len(cfg.encoder_layers)
         self.blocks = [_Block(getattr(model, f"db_{i}"), banded, dt, kernels)
-                       for i in range(n_enc + len(cfg.decoder_layers))]
+                       for i in range(len(cfg.encoder_layers) + len(cfg.decoder_layers))]
         tds = [getattr(model, f"td_{i}") if cfg.downsample == "td" else None for i in range(cfg.num_pools)]
         self.td = [None if td is None else (*_bn_affine(td.norm), *_wb(td.conv)) for td in tds]
         ups = [getattr(model, f"up_conv_{j}") for j in range(len(cfg.decoder_layers))]

@@ -109,7 +109,7 @@ class DenseBlock(nn.Module):
     def __init__(self, in_channels: int, num_layers: int, growth: int, depth_separable: bool,
                  dropout: float, new_only: bool):
         super().__init__()
-        self.in_channels, self.growth, self.new_only, self.depth_separable = in_channels, growth, new_only, depth_separable
+        self.in_channels, self.growth, self.new_only = in_channels, growth, new_only
         self.layers = nn.ModuleList(DenseLayer(in_channels + i * growth, growth, depth_separable, dropout)
                                     for i in range(num_layers))
 

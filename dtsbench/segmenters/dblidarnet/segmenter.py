@@ -46,11 +46,6 @@ def shipped_weights_path() -> Path:
     return checkout
 
 
-def _class_set(names: list[str], name: str) -> ClassSet:
-    return OBJECTS if tuple(names) == OBJECTS.names else ClassSet(
-        name=name or "checkpoint", names=tuple(names), colors=tuple((0.5, 0.5, 0.5) for _ in names))
-
-
 class DBLiDARNetSegmenter:
     """DBLiDARNet segmenter.
 
@@ -98,7 +93,9 @@ class DBLiDARNetSegmenter:
         if not self.view.full_turn and self.sectors < tiles:
             raise CheckpointError(f"sectors={self.sectors}: {tiles} views of {self.view.hfov_deg:g} "
                                   f"degrees are needed to cover the turn")
-        self.classes = _class_set(list(obj["classes"]["names"]), obj["classes"].get("name", ""))
+        names = tuple(obj["classes"]["names"])
+        self.classes = OBJECTS if names == OBJECTS.names else ClassSet(
+            name=obj["classes"].get("name") or "checkpoint", names=names, colors=((0.5, 0.5, 0.5),) * len(names))
         self.meta = obj.get("meta", {})
         self._mean, self._std = (np.asarray(obj["norm"][k], np.float32) for k in ("mean", "std"))
         if self._mean.shape != (5,) or self._std.shape != (5,) or not (self._std > 0).all():

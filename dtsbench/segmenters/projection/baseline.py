@@ -74,9 +74,7 @@ def flat_pixels(z: np.ndarray, rho: np.ndarray, mask: np.ndarray, max_slope_deg:
 def bottom_runs(flat: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(H, W) bool: the flat run climbing from each column's lowest return (empty pixels skipped)."""
     # a pixel stays in the run while every valid pixel below it (itself included) is flat
-    bad = (mask & ~flat)[::-1]
-    ok = np.cumsum(bad, axis=0) == 0
-    return (ok[::-1]) & mask
+    return (np.cumsum((mask & ~flat)[::-1], axis=0) == 0)[::-1] & mask
 
 
 def _fill_grid(sum_z: np.ndarray, count: np.ndarray, min_filter: int) -> np.ndarray:
