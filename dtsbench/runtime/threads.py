@@ -76,8 +76,7 @@ def fair_threads(cores: int, others: int) -> int:
 
 def adapt() -> int:
     """Set torch's and numba's thread counts to the cores free now; returns the count."""
-    n = usable_cores()
-    n = fair_threads(n, other_runnable()) if n > 1 else n
+    n = fair_threads(usable_cores(), other_runnable())   # one core: 1 whatever the load
     apply(n)
     return n
 

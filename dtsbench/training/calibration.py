@@ -47,8 +47,7 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
            weights: np.ndarray | None = None) -> np.ndarray:
     """Per-class IoU (NaN where a class is neither true nor predicted) of argmax(logits + offsets);
     with ``weights``, each pixel counts its weight (``mix_weights``)."""
-    pred = (logits + np.asarray(offsets, np.float32)).argmax(1)
-    return _iou(labels, pred, logits.shape[1], weights)
+    return _iou(labels, (logits + np.asarray(offsets, np.float32)).argmax(1), logits.shape[1], weights)
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
@@ -93,8 +92,7 @@ def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.nda
     arg-max (ties go to the lower class id, as ``argmax`` does) without recomputing it."""
     zk = logits[:, k] + np.float32(g)
     wins = (zk > top) | ((zk == top) & (k < other))
-    pred = np.where(wins, k, other)
-    return _iou(labels, pred, logits.shape[1], weights)
+    return _iou(labels, np.where(wins, k, other), logits.shape[1], weights)
 
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:

@@ -137,8 +137,7 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
 
 def normalisation(images: np.ndarray) -> dict:
     """Per-channel mean / std over the filled pixels (range > 0) of (M, H, W, 5) images."""
-    filled = images[..., 4] > 0
-    vals = images[filled].astype(np.float64)
+    vals = images[images[..., 4] > 0].astype(np.float64)   # the filled pixels
     if vals.shape[0] < 2:
         return {"mean": [0.0] * images.shape[-1], "std": [1.0] * images.shape[-1]}
     mean, std = vals.mean(axis=0), vals.std(axis=0)
@@ -267,8 +266,7 @@ class Batcher:
             if cfg.real_masks > 0:
                 self.masks = pseudo.images[..., 4] <= 0
         self.ex = ex
-        self.mean = np.asarray(norm["mean"], np.float32)
-        self.std = np.asarray(norm["std"], np.float32)
+        self.mean, self.std = (np.asarray(norm[k], np.float32) for k in ("mean", "std"))
         self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
 
     def epoch_order(self) -> np.ndarray:
@@ -312,8 +310,7 @@ def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
     """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
     full width, the model in eval mode (restored afterwards)."""
     import torch
-    mean = torch.tensor(norm["mean"], dtype=torch.float32)
-    std = torch.tensor(norm["std"], dtype=torch.float32)
+    mean, std = (torch.tensor(norm[k], dtype=torch.float32) for k in ("mean", "std"))
     was_training = model.training
     model.eval()
     try:

@@ -132,6 +132,10 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     model = model.to(device).to(memory_format=torch.channels_last)
     net = dist_ctx.wrap(model)  # model itself, or its DDP wrapper (global BatchNorm)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+
+    def set_lr(lr: float) -> None:
+        for g in opt.param_groups:
+            g["lr"] = lr
     step, epoch = 0, 0
     best: float | None = None    # the best validation score so far; None: no validation yet
     history: list[dict] = []
@@ -141,8 +145,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
     if state is not None and ("optimizer" in state or cfg.teacher is None):
         if "optimizer" in state:
             opt.load_state_dict(state["optimizer"])
-            for g in opt.param_groups:
-                g["lr"] = cfg.lr
+            set_lr(cfg.lr)
         prog = state.get("progress", {})
         step, epoch = int(prog.get("step", 0)), int(prog.get("epoch", 0))
         history = list(old.get("history", []))
@@ -225,16 +228,13 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             rec["best"] = True
         return rec
 
-    def drop_lr() -> None:
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * cfg.lr_drop_factor
     limit_steps = cfg.steps if cfg.steps is not None else cfg.epochs * steps_per_epoch
     dropped = False
     if state is not None and cfg.lr_drop_at is not None and init_from is None:
         # a resumed run keeps its drop; a fine-tuning run starts at the full learning rate
         dropped = bool(prog.get("lr_dropped", old.get("lr_dropped", False)))
         if dropped:
-            drop_lr()
+            set_lr(cfg.lr * cfg.lr_drop_factor)
 
     def checkpoint_and_validate(partial: bool) -> None:
         rec = {**validate(), "train_loss": None if running is None else round(running, 4),
@@ -301,7 +301,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 minutes = (time.monotonic() - t0) / 60
                 fraction = max(step / max(limit_steps, 1), minutes / cfg.max_minutes if cfg.max_minutes else 0.0)
                 if cfg.lr_drop_at is not None and not dropped and fraction >= cfg.lr_drop_at:
-                    drop_lr()
+                    set_lr(cfg.lr * cfg.lr_drop_factor)
                     dropped = True
                     log(f"step {step}: learning rate dropped to {cfg.lr * cfg.lr_drop_factor:g}")
                 if cfg.val_every and step % cfg.val_every == 0 and step % steps_per_epoch != 0:
