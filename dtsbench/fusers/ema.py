@@ -1,7 +1,5 @@
-"""Exponential moving average of class probabilities through the data association (a baseline
-against the Bayes filter): p_t = alpha * probs_t + (1 - alpha) * p_{t-1}[match] for a matched
-point, probs_t for one without a match.
-"""
+"""Exponential moving average of class probabilities through the data association (a baseline against
+the Bayes filter): p_t = alpha * probs_t + (1 - alpha) * p_{t-1}[match], probs_t where no match."""
 from __future__ import annotations
 
 from typing import Any

@@ -275,9 +275,8 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
             "totals": {t["fuser"]: t["iou"] for t in res.totals}})
         result["rows"] = comparison(table, result["done"], paper)
         _write(out, result)
-    result["rows"] = comparison(table, result["done"], paper)
-    result["complete"] = len(result["done"]) == len(todo)
-    result["finished"] = _now()
+    result.update(rows=comparison(table, result["done"], paper), complete=len(result["done"]) == len(todo),
+                  finished=_now())
     if main:
         _write(out, result)
     return result

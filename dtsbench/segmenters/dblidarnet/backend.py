@@ -1,10 +1,6 @@
-"""``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine.
-
-On first use the segmenter times ``fast`` and (with numba) ``fast-numba`` at the size it runs on
-(the plain module, never the fastest, is not timed), says so in one line and remembers the faster
-in ``$XDG_CACHE_HOME/dtsbench/backends.json`` (``DTSBENCH_CACHE_DIR`` overrides) under a key naming
-the CPU, cores, torch's version, thread count and input size. Every backend gives the plain
-module's outputs to float32 rounding.
+"""``backend=auto``: DBLiDARNet's CPU backend chosen by measurement, once per machine (docs/segmenters.md,
+"CPU backends"): the faster of ``fast`` and (with numba) ``fast-numba`` at the size the segmenter runs
+on, said in one line and remembered in ``cache_file()`` under ``machine_key``.
 """
 from __future__ import annotations
 
