@@ -217,7 +217,6 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     residual after), a residual being the mean distance to the cluster's nearest current point,
     truncated at 1 m. A cluster within ``static_residual`` unmoved is not fitted; at most ``max_points``
     evenly spaced points take part; each starts from its centroid shift and stops at a step < 1 mm."""
-    # at most max_points evenly spaced rows of each cluster's P
     cnt = np.bincount(p_cid, minlength=k)
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     take = np.minimum(cnt, max_points)

@@ -1,11 +1,7 @@
 """``--segmenter dblidarnet``: a trained DBLiDARNet checkpoint as a per-scan segmenter.
 
 Scan -> range image in the checkpoint's view -> the checkpoint's input normalisation -> network
--> softmax -> every point reads its pixel's probabilities. ``coverage`` (docs/segmenters.md, "The
-whole turn"): "full" turns the scan so that each of ``sectors`` directions faces a partial view
-and averages the views that saw a point, "view" runs on the checkpoint's view only, "auto" is
-"view" where the data scores only the camera's field of view (``scored_field``, set by the
-evaluation). Points no view sees get background, or 1/C each with ``outside="uniform"``; no
+-> softmax -> every point reads its pixel's probabilities (``coverage``: over which directions); no
 thread counts are set.
 """
 from __future__ import annotations
@@ -58,7 +54,10 @@ class DBLiDARNetSegmenter:
     view         refuse a checkpoint made for another view (a name in ``projection.VIEWS``)
     precision    CPU fast runner only: "float32" (default) or "bfloat16" (opt-in: faster on CPUs
                  with AMX / AVX512-BF16, probabilities within about 1e-2 of float32)
-    coverage     "auto" (default), "full" or "view": see the module's docstring
+    coverage     "auto" (default): "view" where the data scores only the camera's field of view
+                 (``scored_field``, set by the evaluation), else "full"; "full": the scan turned so that
+                 each of ``sectors`` directions faces the view, the views that saw a point averaged;
+                 "view": the checkpoint's view only (docs/segmenters.md, "The whole turn")
     sectors      coverage="full", partial view: directions turned to (default: twice the views needed)
     """
 
