@@ -65,8 +65,7 @@ def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Per-pixel weights that give the scored pixels the class mix ``target`` (shares per class):
     a pixel of class c weighs target[c] / observed[c] (a label-shift correction); ignored pixels
     (label < 0) weigh 0."""
-    labels = np.asarray(labels, np.int64)
-    target = np.asarray(target, np.float64)
+    labels, target = np.asarray(labels, np.int64), np.asarray(target, np.float64)
     ok = labels >= 0
     if not ok.any():
         raise DtsbenchError("no scored pixels to reweight")
@@ -103,8 +102,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     without a change. ``weights`` (per pixel, e.g. ``mix_weights``) makes every IoU a weighted one.
     """
     from dtsbench.metrics.confusion import mean_present
-    logits = np.asarray(logits, np.float32)
-    labels = np.asarray(labels, np.int64)
+    logits, labels = np.asarray(logits, np.float32), np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
         raise ValueError(f"logits {logits.shape} and labels {labels.shape} do not match")
     if weights is not None:

@@ -205,8 +205,7 @@ def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple
     range noise N(0, sigma), sigma in [0, 3] cm, along each ray; intensity gain [0.5, 1.5], gamma
     [0.6, 1.6] and N(0, 0.03) noise, clipped to [0, 1], or (probability 0.2) its mean over the
     image; z shifted by U(-0.1, 0.1) m."""
-    img = img.astype(np.float32, copy=True)
-    lab = lab.copy()
+    img, lab = img.astype(np.float32, copy=True), lab.copy()
     h, w = lab.shape
     filled = img[..., 4] > 0
     drop = rng.random(h) < 0.04
