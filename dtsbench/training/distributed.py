@@ -38,11 +38,10 @@ class DistContext:
                 return cls()
         except ValueError:
             return cls()
-        owns = False
-        if not dist.is_initialized():
+        owns = not dist.is_initialized()
+        if owns:
             cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
             dist.init_process_group(backend="nccl" if cuda else "gloo", init_method="env://")
-            owns = True
         return cls(rank=dist.get_rank(), world=dist.get_world_size(),
                    local_rank=int(os.environ.get("LOCAL_RANK", "0")), owns_group=owns)
 

@@ -57,11 +57,8 @@ def conv_weight_l2(model) -> "torch.Tensor":
     """sum(w^2) / 2 over the convolution weights (not biases, not BatchNorm)."""
     import torch
     from torch import nn
-    total = torch.zeros((), device=next(model.parameters()).device)
-    for mod in model.modules():
-        if isinstance(mod, (nn.Conv2d, nn.ConvTranspose2d)):
-            total = total + mod.weight.pow(2).sum() / 2
-    return total
+    convs = (m for m in model.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)))
+    return sum((m.weight.pow(2).sum() / 2 for m in convs), torch.zeros((), device=next(model.parameters()).device))
 
 
 def weighted_ce(logits, target, weights):
