@@ -130,8 +130,7 @@ class _ClusterGrid:
         """(distance, index) like ``cKDTree.query(..., distance_upper_bound=bound)`` on each
         query's own cluster: a distance below ``bound`` or inf, the index or len(Q)."""
         X = np.ascontiguousarray(X, dtype=np.float64)
-        dist = np.empty(X.shape[0], np.float64)
-        index = np.empty(X.shape[0], np.int64)
+        dist, index = np.empty(X.shape[0], np.float64), np.empty(X.shape[0], np.int64)
         if X.shape[0]:
             _grid_nearest(X, np.ascontiguousarray(ids, dtype=np.int64), float(bound), self.Q,
                           *self.parts, self.cell, dist, index)
@@ -218,7 +217,6 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     residual after), a residual being the mean distance to the cluster's nearest current point,
     truncated at 1 m. A cluster within ``static_residual`` unmoved is not fitted; at most ``max_points``
     evenly spaced points take part; each starts from its centroid shift and stops at a step < 1 mm."""
-    # at most max_points evenly spaced rows of each cluster's P
     cnt = np.bincount(p_cid, minlength=k)
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     take = np.minimum(cnt, max_points)

@@ -47,8 +47,7 @@ def iou_at(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray,
            weights: np.ndarray | None = None) -> np.ndarray:
     """Per-class IoU (NaN where a class is neither true nor predicted) of argmax(logits + offsets);
     with ``weights``, each pixel counts its weight (``mix_weights``)."""
-    pred = (logits + np.asarray(offsets, np.float32)).argmax(1)
-    return _iou(labels, pred, logits.shape[1], weights)
+    return _iou(labels, (logits + np.asarray(offsets, np.float32)).argmax(1), logits.shape[1], weights)
 
 
 def _iou(labels: np.ndarray, pred: np.ndarray, c: int, weights: np.ndarray | None) -> np.ndarray:
@@ -66,8 +65,7 @@ def mix_weights(labels: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Per-pixel weights that give the scored pixels the class mix ``target`` (shares per class):
     a pixel of class c weighs target[c] / observed[c] (a label-shift correction); ignored pixels
     (label < 0) weigh 0."""
-    labels = np.asarray(labels, np.int64)
-    target = np.asarray(target, np.float64)
+    labels, target = np.asarray(labels, np.int64), np.asarray(target, np.float64)
     ok = labels >= 0
     if not ok.any():
         raise DtsbenchError("no scored pixels to reweight")
@@ -93,8 +91,7 @@ def _iou_trying(logits, labels, k: int, g: float, other: np.ndarray, top: np.nda
     arg-max (ties go to the lower class id, as ``argmax`` does) without recomputing it."""
     zk = logits[:, k] + np.float32(g)
     wins = (zk > top) | ((zk == top) & (k < other))
-    pred = np.where(wins, k, other)
-    return _iou(labels, pred, logits.shape[1], weights)
+    return _iou(labels, np.where(wins, k, other), logits.shape[1], weights)
 
 
 def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights: np.ndarray | None = None, scored: "tuple[int, ...] | None" = None) -> Fit:
@@ -105,8 +102,7 @@ def fit_offsets(logits: np.ndarray, labels: np.ndarray, rounds: int = 4, weights
     without a change. ``weights`` (per pixel, e.g. ``mix_weights``) makes every IoU a weighted one.
     """
     from dtsbench.metrics.confusion import mean_present
-    logits = np.asarray(logits, np.float32)
-    labels = np.asarray(labels, np.int64)
+    logits, labels = np.asarray(logits, np.float32), np.asarray(labels, np.int64)
     if logits.ndim != 2 or labels.shape != (logits.shape[0],):
         raise ValueError(f"logits {logits.shape} and labels {labels.shape} do not match")
     if weights is not None:

@@ -137,8 +137,7 @@ def benchmark_val_examples(benchmark: str, view, max_val_frames: int | None = No
 
 def normalisation(images: np.ndarray) -> dict:
     """Per-channel mean / std over the filled pixels (range > 0) of (M, H, W, 5) images."""
-    filled = images[..., 4] > 0
-    vals = images[filled].astype(np.float64)
+    vals = images[images[..., 4] > 0].astype(np.float64)   # the filled pixels
     if vals.shape[0] < 2:
         return {"mean": [0.0] * images.shape[-1], "std": [1.0] * images.shape[-1]}
     mean, std = vals.mean(axis=0), vals.std(axis=0)
@@ -206,8 +205,7 @@ def augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> tuple
     range noise N(0, sigma), sigma in [0, 3] cm, along each ray; intensity gain [0.5, 1.5], gamma
     [0.6, 1.6] and N(0, 0.03) noise, clipped to [0, 1], or (probability 0.2) its mean over the
     image; z shifted by U(-0.1, 0.1) m."""
-    img = img.astype(np.float32, copy=True)
-    lab = lab.copy()
+    img, lab = img.astype(np.float32, copy=True), lab.copy()
     h, w = lab.shape
     filled = img[..., 4] > 0
     drop = rng.random(h) < 0.04
@@ -267,8 +265,7 @@ class Batcher:
             if cfg.real_masks > 0:
                 self.masks = pseudo.images[..., 4] <= 0
         self.ex = ex
-        self.mean = np.asarray(norm["mean"], np.float32)
-        self.std = np.asarray(norm["std"], np.float32)
+        self.mean, self.std = (np.asarray(norm[k], np.float32) for k in ("mean", "std"))
         self.object_pixels = [np.flatnonzero((lab > 0).any(axis=0)) for lab in ex.labels]
 
     def epoch_order(self) -> np.ndarray:
@@ -312,8 +309,7 @@ def example_logits(model, ex: Examples, norm: dict, device, batch: int = 2):
     """Yield (logits (B, C, H, W) float32 numpy, labels (B, H, W) int64) over a set of examples at
     full width, the model in eval mode (restored afterwards)."""
     import torch
-    mean = torch.tensor(norm["mean"], dtype=torch.float32)
-    std = torch.tensor(norm["std"], dtype=torch.float32)
+    mean, std = (torch.tensor(norm[k], dtype=torch.float32) for k in ("mean", "std"))
     was_training = model.training
     model.eval()
     try:

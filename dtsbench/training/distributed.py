@@ -38,11 +38,10 @@ class DistContext:
                 return cls()
         except ValueError:
             return cls()
-        owns = False
-        if not dist.is_initialized():
+        owns = not dist.is_initialized()
+        if owns:
             cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
             dist.init_process_group(backend="nccl" if cuda else "gloo", init_method="env://")
-            owns = True
         return cls(rank=dist.get_rank(), world=dist.get_world_size(),
                    local_rank=int(os.environ.get("LOCAL_RANK", "0")), owns_group=owns)
 
@@ -112,9 +111,9 @@ def _global_bn_forward(self, x):
     """BatchNorm2d over the items of every process (training); the module's own otherwise."""
     import torch
     import torch.distributed as dist
-    all_reduce = _all_reduce_sum().apply
     if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
         return type(self).__mro__[1].forward(self, x)
+    from torch.distributed.nn.functional import all_reduce
     c = x.shape[1]
     xs = x.float()
     # two passes (the global mean, then the mean squared deviation); all_reduce is differentiable
@@ -134,23 +133,6 @@ def _global_bn_forward(self, x):
     if self.affine:
         y = y * self.weight[None, :, None, None] + self.bias[None, :, None, None]
     return y.to(x.dtype)
-
-
-@functools.cache
-def _all_reduce_sum():
-    import torch
-    import torch.distributed as dist
-
-    class AllReduceSum(torch.autograd.Function):
-        """Sum over the processes; its gradient is the sum of every process's gradient."""
-
-        @staticmethod
-        def forward(ctx, t):
-            t = t.clone()
-            dist.all_reduce(t)
-            return t
-        backward = forward
-    return AllReduceSum
 
 
 @functools.cache
