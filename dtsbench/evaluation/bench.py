@@ -1,8 +1,6 @@
 """``dtsbench bench``: the median time of each stage on one sequence, end to end, and the real-time factor.
 
-The scans go through the scan loop as ``dtsbench evaluate`` runs them in one process (the
-in-process part of the auto plan: a scan per core for a stateless segmenter, else one after
-another on the free cores), so the figures are those of an evaluation on this machine.
+The scans go through the scan loop as ``dtsbench evaluate`` runs them in one process.
 """
 from __future__ import annotations
 
@@ -40,12 +38,9 @@ def bench(data: Any = None, benchmark: str | None = None, sequence: str | None =
           plan: Plan | None = None) -> dict[str, Any]:
     """Median ms and scans/s of each stage on one sequence, end to end, and the real-time factor.
 
-    Stages per scan: read, project (the segmenter's ``view``, else the full view; timed apart, in a
-    serial plan only), segment, fuse:<f> (``update`` + arg-max), score:<f>. End to end = read +
-    segment + fuse + score of the first fuser; real-time factor = sensor period / end to end. The
-    first ``warmup`` scans run uncounted; ``wall_per_scan_ms`` is the mean wall time from one scan's
-    end to the next's. ``plan``: default what ``dtsbench evaluate`` does in one process (threaded
-    scans: stage times are latencies, the wall time the throughput). ``backends``: also time a CPU
+    Stages per scan: read, project (timed apart, in a serial plan only), segment, fuse:<f>, score:<f>;
+    end to end = read + segment + fuse + score of the first fuser, after ``warmup`` uncounted scans.
+    ``plan``: default what ``dtsbench evaluate`` does in one process. ``backends``: also time a CPU
     DBLiDARNet's inference backends at its view's size and ``backend_sizes`` (``result["backends"]``).
     """
     from dtsbench.runtime.machine import machine
@@ -118,8 +113,8 @@ def _bench_view(seg: Any):
     """The segmenter's projection view (a View, or a name in projection.VIEWS), else "full"."""
     from dtsbench import projection
     view = getattr(seg, "view", None)
-    if isinstance(view, str) and view in projection.VIEWS:
-        return projection.VIEWS[view], view
-    if view is None or isinstance(view, str) or not hasattr(view, "height"):
+    if isinstance(view, str):
+        view = projection.VIEWS.get(view)
+    if not hasattr(view, "height"):
         return projection.VIEWS["full"], "full"
     return view, getattr(view, "name", "custom")

@@ -23,11 +23,8 @@ def _warm_worker(hold_s: float) -> int:
 
 
 def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_kwargs) -> dict[str, Any]:
-    """Scans/s of the same evaluation with each worker count, side by side in one run.
-
-    Every count runs ``evaluate(..., workers=n)`` (1: this process; more: a local Ray instance whose
-    start-up is reported apart); scans/s = scans / wall seconds, after one untimed warm-up scan here.
-    ``scaling``: scans/s over the first count's; ``identical``: the same records (timings aside)."""
+    """Scans/s of ``evaluate(..., workers=n)`` for each count n (Ray's start-up reported apart), after one
+    untimed warm-up scan here; ``scaling``: over the first count's; ``identical``: the same records."""
     from datetime import datetime, timezone
     counts = [int(c) for c in counts]
     if not counts or min(counts) < 1:
@@ -36,10 +33,6 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     rows, first, identical = [], None, True
     before = machine()
     import torch  # noqa: F401  (imported before the clock, as the workers have it)
-    from importlib.metadata import version
-    ray_version = {}
-    with contextlib.suppress(Exception):
-        ray_version["ray"] = version("ray")
     # untimed: one scan in this process first, so that no count pays for the first read of the
     # data, a generated benchmark or compiling kernels
     evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
@@ -66,7 +59,7 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
         r["scaling"] = (r["scans_per_s"] / base) if base and r["scans_per_s"] else None
     return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "machine_before": before, "machine_after": machine(), "workers": rows,
-            "identical": identical, "versions": {**versions(), **ray_version}}
+            "identical": identical, "versions": versions("ray")}
 
 
 def workers_table(result: dict[str, Any]):

@@ -1,9 +1,7 @@
 """The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each sequence is one task scored as this process would (``scorers.score_sequence``); the driver
-writes ``results.json`` after each, so resume works per finished sequence. A local instance has N
-single-threaded workers at the caller's priority; a worker builds the agent once per run; a task
-whose worker dies is retried once (``docs/scaling.md``). Needs ``dtsbench[scale]``.
+Each sequence is one task scored as this process would (``scorers.score_sequence``); how the tasks
+run, and are retried, is in ``docs/scaling.md``. Needs ``dtsbench[scale]``.
 """
 from __future__ import annotations
 

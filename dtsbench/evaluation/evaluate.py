@@ -1,10 +1,8 @@
 """``evaluate``: a segmenter and its fusers over a data set's sequences, scored, resumable.
 
 Every chosen sequence goes through the scan loop into the scorers (``scorers.score_sequence``),
-here or as Ray tasks as the plan says; the ``Results`` hold one record per (sequence, fuser) and
-one ``"sequence": "total"`` record per fuser (``records``). With ``out``, ``results.json`` and
-``results.csv`` are written atomically after EACH finished sequence, and a rerun with the same
-settings skips those (``resume``). Scans without ground truth go through the agent unscored.
+here or as Ray tasks as the plan says. With ``out``, results.json and results.csv are rewritten
+after EACH finished sequence, and a rerun with the same settings skips those (``resume``).
 """
 from __future__ import annotations
 

@@ -1,9 +1,4 @@
-"""The figures of ``dtsbench evaluate --figures`` and ``dtsbench render``: a window of scans through the agent, drawn.
-
-``render_window`` runs the scan loop over frames A:B of a sequence (after warm-up scans that give
-the fusers a history) into a ``dtsbench.outputs.plots.Window``, which ``plots.draw_window`` draws
-(strip.png, bev.png); ``evaluation_figures`` adds consistency.png for ``evaluate --figures``.
-"""
+"""The figures of ``dtsbench evaluate --figures`` and ``dtsbench render``: a window of scans through the agent, drawn."""
 from __future__ import annotations
 
 import os

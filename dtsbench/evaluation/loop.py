@@ -1,9 +1,7 @@
 """The scan loop: one sequence, scan by scan, through the agent; every consumer iterates it.
 
-``stream(sequence)`` reads the frames in order, checked, with their read times; ``run(agent,
-sequence)`` yields one ``ScanOutput`` per scan (the frame, the agent's step, the stage times), in
-order here or with the next scans segmented ahead in threads as the plan says (the outputs are the
-same). Ground truth reaches only a segmenter that asks for it, just before it predicts that scan.
+``stream(sequence)`` reads the frames in order, checked; ``run(agent, sequence)`` yields one
+``ScanOutput`` per scan, in order, whatever the plan.
 """
 from __future__ import annotations
 

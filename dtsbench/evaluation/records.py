@@ -1,9 +1,7 @@
 """The records of an evaluation: one per (sequence, segmenter, fuser), and the ``"total"`` ones.
 
 A record holds the scorers' fields for that fuser on that sequence, the scan counts and the median
-and mean per-stage times; a total, the fields of the scorers' results summed over the sequences
-(each restored from its record: intersections and unions summed before dividing) and all their times.
-With per-scan counts (``dtsbench.metrics.bootstrap.ScanCounts``) each sequence's records and the totals get paired bootstrap intervals of every IoU and gain over ``none``.
+and mean per-stage times; a total, the scorers' results summed over the sequences and all their times.
 """
 from __future__ import annotations
 
@@ -28,10 +26,11 @@ ORDER = ("sequence", "segmenter", "fuser", "diagnostic", "classes", "scored_clas
 """The keys of a record in the order results.json has them (the scorers' other fields follow)."""
 
 
-def versions() -> dict[str, str]:
+def versions(*extra: str) -> dict[str, str]:
+    """Python's and the installed packages' versions (dtsbench, numpy, torch, ..., then ``extra``)."""
     from importlib.metadata import PackageNotFoundError, version
     out = {"python": sys.version.split()[0]}
-    for pkg in ("dtsbench", "numpy", "torch", "gymnasium", "open3d-cpu"):
+    for pkg in ("dtsbench", "numpy", "torch", "gymnasium", "open3d-cpu", *extra):
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
@@ -45,7 +44,7 @@ def jsonable(value: Any) -> Any:
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]
-    if isinstance(value, (np.generic,)):
+    if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, os.PathLike):
         return os.fspath(value)

@@ -1,8 +1,4 @@
-"""What an evaluation runs: the data set (a path, a Dataset or an embedded benchmark) and the agent on it.
-
-``open_agent`` builds the agent (the segmenter once, every fuser) and opens the data on the
-class set the segmenter predicts, or refuses in one line when the two do not match.
-"""
+"""What an evaluation runs: the data set (a path, a Dataset or an embedded benchmark) and the agent on it."""
 from __future__ import annotations
 
 import os

@@ -1,9 +1,4 @@
-"""Resuming an evaluation: what must be unchanged to continue a results.json, and the lock on its folder.
-
-A rerun into the same ``out`` continues only when its settings equal the stored ones and the
-content hashes of the plugins' source files, checkpoints and option files (``fingerprints``)
-are unchanged; ``holding_out`` keeps a second run out of a folder while one writes there.
-"""
+"""Resuming an evaluation: what must be unchanged to continue a results.json, and the lock on its folder."""
 from __future__ import annotations
 
 import json

@@ -61,11 +61,9 @@ class IoUScorer:
     def fields(cm: ConfusionMatrix, classes: ClassSet) -> dict[str, Any]:
         scored = scored_classes(classes)
         out: dict[str, Any] = {"iou": {n: _nan_none(v) for n, v in zip(classes.names, cm.compute())},
-                               "miou": _nan_none(cm.miou(scored))}
+                               "miou": _nan_none(cm.miou(scored)), "scored_points": cm.total, "confusion": cm.tolist()}
         if classes.name in OFFICIAL_MIOU_CLASS_SETS:
             out["miou_official"] = cm.miou_absent_zero(scored)
-        out["scored_points"] = cm.total
-        out["confusion"] = cm.tolist()
         return out
 
     @staticmethod

@@ -1,10 +1,7 @@
 """``dtsbench sweep``: a fuser's options over a grid, every setting on the same segmenter outputs.
 
-The segmenter runs once (``evaluate`` with the fuser ``none``, saving its probabilities to
-``OUT/outputs``: its records are the ``none`` baseline); every setting is one Ray Tune trial, an
-``evaluate`` of the fuser on those outputs (the ``predictions`` segmenter) into
-``OUT/trials/NAME``; ``OUT/sweep.csv``, ``sweep.md`` and ``sweep.png`` compare them. A rerun
-resumes: the recording and the finished trials are kept (a trial whose fuser changed is refused).
+The segmenter runs once into ``OUT/outputs`` (its records are the ``none`` baseline); every setting
+is one Ray Tune trial, an ``evaluate`` of the fuser on those outputs into ``OUT/trials/NAME``.
 """
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 """Predictions on disk: each scan's labels as ``.label`` files in the data's own ids
 (``--save-predictions``) and its segmenter probabilities as ``.npz`` files (``--save-probabilities``).
 
-Both are sinks of the scan loop (``dtsbench.evaluation.scorers``): one file a scan, written
-atomically as the scan is done. The layouts are in ``docs/getting-started.md``.
+Both are sinks of the scan loop, one file a scan written atomically; the layouts are in ``docs/getting-started.md``.
 """
 from __future__ import annotations
 
@@ -18,13 +17,8 @@ from dtsbench.runtime.atomic import atomic_write_bytes
 
 
 class PredictionWriter:
-    """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids.
-
-    SemanticKITTI: ``sequences/NN/predictions/FFFFFF.label`` in the original SemanticKITTI ids:
-    the 19 classes through the label map's inverse, the objects through the inverse of the API
-    config ``semantic-kitti-objects-api.yaml`` (background 40, car 10, pedestrian 30, cyclist 31).
-    Every other format: ``SSSS/FFFFFF.label`` in the class set's ids.
-    """
+    """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids
+    (SemanticKITTI: its original ids, ``sequences/NN/predictions/FFFFFF.label``; else ``SSSS/FFFFFF.label``)."""
 
     def __init__(self, dataset: Dataset, root: Path):
         self.root = Path(root)

@@ -1,8 +1,7 @@
 """A run as a Rerun recording (``evaluate --rerun`` / ``render --rerun``): watch the labels over time in 3-D.
 
-Written headless to an ``.rrd`` file (``rerun run.rrd`` opens it; needs the optional group ``viewer``)
-on the timelines ``scan`` and ``time``; the entities are listed in ``docs/robots.md``.
-``RerunRecorder`` is a sink of the scan loop (``dtsbench.evaluation.scorers``).
+Written headless to an ``.rrd`` file on the timelines ``scan`` and ``time``; the entities are listed
+in ``docs/robots.md``.
 """
 from __future__ import annotations
 
