@@ -1,10 +1,7 @@
 """Is the gain real? Paired bootstrap confidence intervals of IoU and of gains over ``none``.
 
-``ScanCounts`` (a scorer) records each labelled scan's per-class intersection and union
-(``scan_counts``); ``attach_intervals`` resamples the units (the scans of one sequence, or the
-sequences) from a seeded generator, sums the resampled counts (IoU is a ratio of sums) and takes
-percentile intervals. Every fuser gets the same draws, so a gain's interval is paired. The record
-fields are listed in ``docs/predictions.md``.
+``ScanCounts`` (a scorer) records each labelled scan's intersections and unions; ``attach_intervals``
+resamples the units with the same seeded draws for every fuser. The fields: ``docs/predictions.md``.
 """
 from __future__ import annotations
 
@@ -14,7 +11,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from dtsbench.labels import ClassSet
-from dtsbench.metrics.confusion import scored_classes
+from dtsbench.metrics.confusion import ratio, scored_classes
 
 RESAMPLES = 1000
 SEED = 0
@@ -81,11 +78,6 @@ def resample_weights(units: int, resamples: int = RESAMPLES, seed: int = SEED) -
     return np.bincount(flat, minlength=resamples * units).reshape(resamples, units).astype(np.float64)
 
 
-def _iou(inter: np.ndarray, union: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(union > 0, inter / np.where(union > 0, union, 1), np.nan)
-
-
 def _miou(iou: np.ndarray, scored: Sequence[int]) -> np.ndarray:
     sub = iou[..., list(scored)]
     n = np.sum(~np.isnan(sub), axis=-1)
@@ -116,7 +108,7 @@ def intervals(counts: Mapping[str, tuple[np.ndarray, np.ndarray]], base: str | N
         i, u = np.asarray(i, np.float64), np.asarray(u, np.float64)
         if keys is not None:
             i, u = m @ i, m @ u
-        iou[f] = _iou(w @ i, w @ u)   # (B, C)
+        iou[f] = ratio(w @ i, w @ u)   # (B, C)
     out = {}
     for f, s in iou.items():
         r: dict[str, Any] = {"iou": _interval(s, level), "miou": _interval(_miou(s, scored), level)[0]}

@@ -14,14 +14,17 @@ import numpy as np
 from dtsbench.labels import IGNORE, ClassSet
 
 
+def ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """``num / den`` elementwise as float64, NaN where ``den`` is not positive."""
+    return np.divide(num, den, out=np.full(np.shape(num), np.nan), where=np.asarray(den) > 0)
+
+
 def iou_of(matrix: np.ndarray) -> np.ndarray:
     """(C,) float64 IoU per class of a (C, C) matrix (rows truth, columns prediction) of counts or
     weights; NaN where a class is absent from both."""
     m = np.asarray(matrix, np.float64)
     tp = np.diag(m)
-    union = m.sum(axis=0) + m.sum(axis=1) - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(union > 0, tp / np.where(union > 0, union, 1.0), np.nan)
+    return ratio(tp, m.sum(axis=0) + m.sum(axis=1) - tp)
 
 
 def mean_present(iou: np.ndarray, classes: Sequence[int] | None = None) -> float:

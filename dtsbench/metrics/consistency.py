@@ -12,7 +12,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from dtsbench.labels import IGNORE
-from dtsbench.metrics.confusion import rounded, scored_classes
+from dtsbench.metrics.confusion import ratio, rounded, scored_classes
 from dtsbench.scan import Scan
 
 Associate = Callable[[Scan, Scan], np.ndarray]
@@ -43,11 +43,6 @@ def _pooled(num: np.ndarray, den: np.ndarray, classes: Iterable[int] | None) -> 
     idx = slice(None) if classes is None else np.asarray(list(classes), dtype=np.int64)
     d = int(np.sum(den[idx]))
     return float(np.sum(num[idx]) / d) if d else float("nan")
-
-
-def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-    out = np.full(num.shape, np.nan)
-    return np.divide(num, den, out=out, where=den > 0)
 
 
 @dataclass(frozen=True)
@@ -94,7 +89,7 @@ class ConsistencyResult:
 
     @property
     def flip_rate_per_class(self) -> np.ndarray:
-        return _ratio(self.flips, self.pairs)
+        return ratio(self.flips, self.pairs)
 
     def flip_rate(self, classes: Iterable[int] | None = None) -> float:
         """Flips / pairs pooled over ``classes`` (default all); NaN when there were no pairs."""
@@ -114,7 +109,7 @@ class ConsistencyResult:
             if n != 2:
                 rec[f"vc{n}"] = rounded(self.vc(n, scored))
                 rec[f"vc{n}_per_class"] = {
-                    name: rounded(v) for name, v in zip(names, _ratio(self.steady[k], self.windows[k]))}
+                    name: rounded(v) for name, v in zip(names, ratio(self.steady[k], self.windows[k]))}
         return rec
 
 
