@@ -131,32 +131,31 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
                                                   bar=overall))
         # an auto plan runs in this process where a local Ray instance does not start
         finished = ray_else(on_ray, here, log) if workers is None and ray_address is None else on_ray
+
+    def save() -> None:
+        results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
+        if out_dir is not None:
+            write_results(out_dir, results)
+            if figure and results["records"]:
+                figure_iou(results, out_dir / "iou.png")
     try:
         for res in finished:
             for f in agent.fuser_names:
                 results["records"].append(make_record(res.sequence, agent.seg_name, f, diagnostic, cs, res.scans,
                                                       res.scored_scans, res.times_ms, res.fields[f]))
             results["scan_timings_ms"][res.sequence] = res.times_ms
-            results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
-            if out_dir is not None:
-                write_results(out_dir, results)
-                if figure:
-                    figure_iou(results, out_dir / "iou.png")
+            save()
     finally:
         finished.close()  # a stopped run: the Ray tasks still running are cancelled
         overall.close()
     order = {s: i for i, s in enumerate(chosen)}
     results["records"].sort(key=lambda r: (order[r["sequence"]], agent.fuser_names.index(r["fuser"])))
     results["scan_timings_ms"] = {s: results["scan_timings_ms"][s] for s in chosen if s in results["scan_timings_ms"]}
-    results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
     results.update(complete=True, finished=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    if out_dir is not None:
-        write_results(out_dir, results)
-        if figure and results["records"]:
-            figure_iou(results, out_dir / "iou.png")
-        if figures and results["records"]:
-            from dtsbench.evaluation.figures import evaluation_figures
-            evaluation_figures(out_dir, results, agent, dataset)
+    save()
+    if figures and out_dir is not None and results["records"]:
+        from dtsbench.evaluation.figures import evaluation_figures
+        evaluation_figures(out_dir, results, agent, dataset)
     return Results(results)
 
 
