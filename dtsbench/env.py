@@ -1,12 +1,7 @@
 """The stream: a Gymnasium environment that hands an agent one LiDAR scan per step (``docs/gymnasium.md``).
 
-``StreamEnv`` plays one sequence through the scan loop's stream (``dtsbench.evaluation.loop.stream``).
-Importing this module registers one id per installed reader (``KittiTrackingDataset`` ->
-``dtsbench/KittiTracking-v0``) and ``dtsbench/Synthetic-v0`` for the embedded benchmark.
-Spaces are fixed-size with finite bounds (``check_env`` passes): ``points`` zero-padded to
-``max_points`` (a larger scan is refused, never truncated); ground truth is never observed, only
-``env.unwrapped.ground_truth`` gives it (for the diagnostic oracle). Spaces, action and reward:
-``docs/gymnasium.md``.
+Importing this module registers one id per installed reader (``dtsbench/KittiTracking-v0``, ...)
+and ``dtsbench/Synthetic-v0``. Ground truth is never observed: ``env.unwrapped.ground_truth`` gives it.
 """
 from __future__ import annotations
 

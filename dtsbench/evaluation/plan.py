@@ -1,10 +1,7 @@
 """The execution plan: how an evaluation runs on this machine, from ``--workers`` and ``--ray-address``.
 
-``plan`` turns the request, the machine (usable cores, whether Ray is installed) and the run (its
-scans per sequence, a ``stateless`` segmenter) into a ``Plan``: ``serial`` (this process, scans in
-order), ``threads`` (the next scans segmented at once in threads, one copy of a stateless segmenter
-each, fused here in order) or ``ray`` (a sequence per single-threaded Ray worker). Every plan
-gives the same records; when ``auto`` picks which is in ``docs/scaling.md``.
+``plan`` turns the request, the machine and the run into a ``Plan``: ``serial``, ``threads`` or ``ray``.
+Every plan gives the same records; what each does, and when ``auto`` picks which, is in ``docs/scaling.md``.
 """
 from __future__ import annotations
 

@@ -1,9 +1,7 @@
 """The streaming clock: which scans a single worker takes, and which output each scan is scored with.
 
-After Li, Wang and Ramanan (ECCV 2020; the rules are in ``docs/metrics.md``): the agent is one
-worker that, when free, takes the latest scan that has arrived (overtaken scans are skipped); scan
-j is scored at its deadline a_j + T (or a_j + ``grace``) against the latest output ready by then,
-carried into it by the fusers' association. Latency is measured, or simulated from fixed stage times.
+After Li, Wang and Ramanan (ECCV 2020; the rules are in ``docs/metrics.md``). Latency is measured,
+or simulated from fixed stage times.
 """
 from __future__ import annotations
 

@@ -2,10 +2,8 @@
 agent had ready by its deadline.
 
 The streaming clock (``dtsbench.evaluation.streaming_clock``) decides which output that is; this
-module scores what it hands over: per scan, the labels ready in time (its own, or an earlier scan's
-carried onto it by ``carry_labels``) and how many scans old they were. A point no output covered in
-time is ``MISSING``: a false negative of its true class, in the extra last column of the (C, C+1)
-counts. ``StreamingCounts`` accumulates and merges; ``StreamingResult`` is their frozen form.
+module scores it. A point no output covered in time is ``MISSING``: a false negative of its true
+class, in the extra last column of the (C, C+1) counts (``docs/metrics.md``).
 """
 from __future__ import annotations
 
