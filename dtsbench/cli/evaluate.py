@@ -190,7 +190,7 @@ def bench(
 def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: Optional[bool], **kwargs) -> None:
     """``dtsbench bench --workers 1,2``: the evaluation once per worker count, side by side."""
     from dtsbench.errors import DtsbenchError
-    from dtsbench.evaluation.bench_workers import bench_workers, workers_table
+    from dtsbench.evaluation.bench import bench_workers, workers_table
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.runtime.threads import usable_cores
     counts = [usable_cores() if (n := parse_workers(item)) is None else n for item in split_list([workers]) or []]

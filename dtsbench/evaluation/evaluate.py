@@ -13,9 +13,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
+import numpy as np
+
 from dtsbench.datasets.base import Dataset
 from dtsbench.errors import DataError, DtsbenchError
-from dtsbench.evaluation.loop import scan_parallel
+from dtsbench.evaluation.loop import run, scan_parallel
 from dtsbench.evaluation.plan import Plan, plan as make_plan
 from dtsbench.evaluation.records import RESULTS_VERSION, jsonable, make_record, total_records, versions
 from dtsbench.evaluation.resolve import open_agent, with_weights
@@ -195,11 +197,14 @@ def _fill_stage_ms(scorers: list, agent, dataset, chosen: list[str], out: Path |
     stages = previous_stage_ms(out) if out is not None else None
     if stages:
         log(f"streaming: stage times from {out}/results.json: {format_stage_ms(stages)}")
-    else:
-        from dtsbench.evaluation.bench import stage_medians
-        frames = 10
-        medians = stage_medians(agent, dataset.sequence(chosen[0]), frames=frames)
-        stages = {k: round(v, 3) for k, v in medians.items() if k == "segment" or k.startswith("fuse:")}
+    else:   # the median ms of each stage over 10 scans after 2 uncounted ones
+        frames, warmup, seq = 10, 2, dataset.sequence(chosen[0])
+        times: dict[str, list[float]] = {}
+        for k, out in enumerate(run(agent, seq, stop=frames + warmup)):
+            if k >= warmup or len(seq) <= warmup:
+                for stage, v in out.timings.items():
+                    times.setdefault(stage, []).append(v * 1000.0)
+        stages = {k: round(float(np.median(v)), 3) for k, v in times.items() if k == "segment" or k.startswith("fuse:")}
         log(f"streaming: measured stage times (median ms of {frames} scans): {format_stage_ms(stages)}; "
             f"rerun with --stage-ms {format_stage_ms(stages)} to reproduce exactly")
     if "segment" not in stages:
