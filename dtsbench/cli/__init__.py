@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import sys
+import traceback
 import warnings
 
 import typer
@@ -54,10 +55,8 @@ def _broken_pipe() -> int:
 
 def _raised_in(exc: BaseException) -> str:
     """``file:line`` of the frame that raised ``exc`` (the last one of its traceback)."""
-    tb = exc.__traceback__
-    while tb is not None and tb.tb_next is not None:
-        tb = tb.tb_next
-    return f"{tb.tb_frame.f_code.co_filename}:{tb.tb_lineno}" if tb is not None else "<unknown>"
+    frames = traceback.extract_tb(exc.__traceback__)
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else "<unknown>"
 
 
 def main(argv: list[str] | None = None) -> int:

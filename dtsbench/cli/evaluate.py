@@ -93,7 +93,6 @@ def evaluate(
         else " ".join(sys.argv)
     seg_opts = parse_opts(segmenter_opt, "--segmenter-opt")
     fuser_opts = parse_fuser_opts(fuser_opt, fusers)
-    # temporal consistency always; streaming IoU with --clock stream (the fusers replayed on the clock)
     scorers = evaluation_scorers(fusers, fuser_opts, clock=clock, latency=latency, speed=speed, stage_ms=stage_ms,
                                  vc_n=vc_n)
     if rerun is not None:  # the recording follows the scans like a scorer (dtsbench.outputs.recording)

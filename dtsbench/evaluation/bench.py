@@ -133,8 +133,7 @@ def bench_workers(counts: Iterable[int], *, progress: bool = False, **evaluate_k
     rows, first, identical = [], None, True
     before = machine()
     import torch  # noqa: F401  (imported before the clock, as the workers have it)
-    # untimed: one scan in this process first, so that no count pays for the first read of the
-    # data, a generated benchmark or compiling kernels
+    # untimed: one scan here first, so that no count pays for the first read, a generated benchmark or kernels
     evaluate(workers=1, progress=False, figure=False, **{**evaluate_kwargs, "max_frames": 1})
     for n in counts:
         t0 = time.perf_counter()

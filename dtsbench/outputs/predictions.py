@@ -31,19 +31,13 @@ class PredictionWriter:
     def path(self, scan) -> Path:
         return self.folder(scan.sequence) / f"{scan.stem}.label"
 
-    @property
-    def dropped_id(self) -> int:
-        """The id written for a point the reader dropped (non-finite coordinates): SemanticKITTI's
-        0 (unlabeled); 0xFFFF (the ignore id of dtsbench's .label files) in the other formats."""
-        return 0 if self.semantic_kitti else 0xFFFF
-
     def write(self, scan, labels: np.ndarray, kept: np.ndarray | None = None) -> Path:
         """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
-        points) spreads them back over every point of the file, a dropped point getting
-        ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
+        points) spreads them back over every point of the file, a point the reader dropped getting
+        SemanticKITTI's 0 (unlabeled), else 0xFFFF (the ignore id of dtsbench's .label files)."""
         ids = labels.astype(np.uint32) if self.inverse is None else self.inverse[labels]
         if kept is not None:
-            full = np.full(len(kept), self.dropped_id, dtype=np.uint32)
+            full = np.full(len(kept), 0 if self.semantic_kitti else 0xFFFF, dtype=np.uint32)
             full[kept] = ids
             ids = full
         return atomic_write_bytes(self.path(scan), ids.astype("<u4").tobytes())

@@ -93,10 +93,10 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     base = fusers[0]
     means = ["mIoU"] + (["official mIoU"] if official else [])
     gains = len(fusers) > 1
-    title = f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}"
     caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
     caption += _ci_note(list(records) + list(totals or [])) if gains else ""
-    table = Table(title=title, caption=caption)
+    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}",
+                  caption=caption)
 
     def value(s, f, c):
         rec = by.get((s, f))
