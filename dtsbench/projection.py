@@ -5,11 +5,9 @@ A ``View`` is an image size and a field of view; rows come from the pitch, colum
 
     col = (0.5 - atan2(y, x) / hfov) * W       row = (fov_up - asin(z / r)) / (fov_up - fov_down) * H
 
-Column 0 is the view's left edge, row 0 its top; the full view (hfov 360 deg) wraps. A point is in
-view when its range is finite and > 0 and both values fall inside the image; one outside gets
-``in_view`` False and row/col -1, never clamped. The nearest point owns a pixel (equal ranges: the
-lowest index). ``gather`` reads per-pixel values back to every point (owner or not); ``scatter``
-writes per-point values into the image through the owners.
+Column 0 is the view's left edge, row 0 its top; the full view (hfov 360 deg) wraps. A point outside
+the view (or whose range is not finite and > 0) gets ``in_view`` False and row/col -1, never clamped.
+The nearest point owns a pixel (equal ranges: the lowest index).
 """
 from __future__ import annotations
 

@@ -165,7 +165,7 @@ def bench(
     Prints the median ms and scans/s of every stage and the real-time factor against the sensor (10 Hz: a factor of 1 keeps up exactly). The projection is timed apart, for the segmenter's own view (else the full 360-degree view); a segmenter projects inside its predict, so it is not added to the end-to-end time.
     """
     from dtsbench.evaluation.bench import bench as run_bench
-    from dtsbench.outputs.tables import bench_table
+    from dtsbench.outputs.tables import backends_table, bench_table
     from dtsbench.runtime.kernels import announce
     fusers = parse_fusers(fuser)
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
@@ -182,7 +182,6 @@ def bench(
     else:
         _console(100).print(bench_table(result))
         if "backends" in result:
-            from dtsbench.outputs.tables import backends_table
             _console(100).print(backends_table(result["backends"]))
 
 

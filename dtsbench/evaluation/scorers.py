@@ -92,14 +92,10 @@ def fuser_factory(specs: Sequence[str], fuser_opts: Mapping[str, Mapping] | None
 
 
 class StreamingIoUScorer:
-    """Streaming IoU of every fuser: a second, fresh instance of each (``make_fusers() -> {name:
-    fuser}``, see ``fuser_factory``) is fed only the scans the streaming clock lets a single worker
-    take, with the probabilities the segmenter already computed. Latency of fuser f on a scan:
-    ``latency="simulated"``: (stage_ms["segment"] + stage_ms["fuse:<f>"] (or "fuse")) / speed, the
-    same on every scan (``stage_ms`` None: measured by the evaluation first, ``needs_stage_ms``);
-    ``latency="measured"``: (this scan's segment time + the replayed fuser's update time) / speed.
-    Each record gets ``record["streaming"]`` (``StreamingResult.as_record`` and the raw ``counts``).
-    """
+    """Streaming IoU of every fuser: a fresh instance of each (``make_fusers() -> {name: fuser}``, see
+    ``fuser_factory``) is fed only the scans the streaming clock lets a single worker take, with the
+    segmenter's probabilities. Latency (``docs/metrics.md``): ``"simulated"`` from ``stage_ms`` (None:
+    measured by the evaluation first) or ``"measured"`` on each scan, over ``speed``."""
 
     name = "streaming"
 

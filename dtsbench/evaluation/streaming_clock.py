@@ -91,11 +91,9 @@ class _Output:
 class StreamingScorer(StreamingCounts):
     """The streaming clock run online over one sequence, with its confusion counts.
 
-    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)`` (only the scans the
-    worker would take), then ``score(frame)`` against the latest output ready in time. A new
-    sequence id (or ``reset_sequence()``) restarts the clock; counts accumulate and ``merge``
-    across sequences. ``period`` (s), ``grace`` (deadline a_j + grace instead of a_j + period),
-    ``associate`` / ``gate`` carry an output to later scans.
+    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)``, then ``score(frame)``. A new
+    sequence id restarts the clock; counts accumulate across sequences. ``grace``: the deadline a_j + grace
+    instead of a_j + ``period`` (s); ``associate`` / ``gate`` carry an output to later scans.
     """
 
     def __init__(self, num_classes: int, *, period: float = SENSOR_PERIOD, grace: float | None = None,

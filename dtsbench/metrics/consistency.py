@@ -116,11 +116,9 @@ class ConsistencyResult:
 class TemporalConsistency:
     """Flip rate and VC_n accumulated over the scans of a sequence, mergeable across sequences.
 
-    ``update(frame, pred)``, in scan order, with a ``dtsbench.datasets.base.Frame`` and the agent's
-    (N,) labels. A new sequence id starts a new chain; a frame without ground truth counts nothing
-    and breaks the ground-truth chain. ``n``: the window length(s) of VC_n (each >= 2; 2 is always
-    kept); ``associate`` default the fusers' with ``gate`` (metres); ``use_instances``: require the
-    same instance id too, where the data has them.
+    ``update(frame, pred)`` in scan order; a new sequence id starts a new chain, a frame without ground
+    truth counts nothing and breaks the chain. ``n``: the window length(s) of VC_n (each >= 2; 2 is
+    always kept); ``associate``: default the fusers' with ``gate``; ``use_instances``: same instance too.
     """
 
     def __init__(self, num_classes: int, n: int | Sequence[int] = 5, *, associate: Associate | None = None,

@@ -30,10 +30,8 @@ def figure_bars(records: Sequence[Mapping], path: str | os.PathLike[str], *, iou
                 flip_key: str = "flip_rate", stream_key: str | None = None, title: str | None = None) -> Path:
     """Per sequence, mIoU and flip rate of each fuser as bars, the gain over the first fuser annotated.
 
-    ``records``: one mapping per (sequence, fuser) with ``sequence``, ``fuser``, ``iou_key``
-    (a fraction in [0, 1]) and ``flip_key`` (fraction); missing or None values leave a gap.
-    ``stream_key``: also draw streaming mIoU as a hatched bar beside each fuser's offline one.
-    """
+    ``records``: mappings with ``sequence``, ``fuser``, ``iou_key`` and ``flip_key`` (fractions; None
+    leaves a gap); ``stream_key``: also streaming mIoU, hatched beside each fuser's offline bar."""
     plt = pyplot()
     if not records:
         raise ValueError("figure_bars needs at least one record")

@@ -57,10 +57,8 @@ def csv_rows(records: Iterable[dict[str, Any]], class_names: list[str]) -> list[
 def write_results(out: str | os.PathLike[str], results: dict[str, Any]) -> None:
     """results.json (everything) and results.csv (one row per record, totals last), atomically.
 
-    Both are written in full and fsynced before either replaces its old version; then the CSV is
-    replaced and the JSON (what a resume reads) last, and the folder is fsynced: a crash leaves
-    the old pair, or a new CSV beside the old JSON for the moment between the two renames.
-    """
+    Both are fsynced before either replaces its old version, the JSON (what a resume reads) last: a
+    crash leaves the old pair, or for a moment a new CSV beside the old JSON."""
     out = Path(out)
     json_text = json.dumps(_clean(results), indent=1, allow_nan=False) + "\n"
     records = list(results.get("records", [])) + list(results.get("totals", []))

@@ -76,12 +76,9 @@ def _ci_note(records: list[dict[str, Any]]) -> str:
 
 
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """The paper's Table IV: per sequence, each fuser's class IoU with its gain over the first
-    fuser in brackets (the best bold), the totals as the last section. With few classes a row is
-    one (sequence, fuser) and a column one class; with many (semantic-kitti-19) a row is one
-    (sequence, class) and a column one fuser, so that the width does not grow with the classes.
-    With ``miou_official`` in the records an "official mIoU" follows mIoU.
-    """
+    """The paper's Table IV: per sequence, each fuser's class IoU with its gain over the first fuser in
+    brackets (the best bold), the totals last. With many classes (semantic-kitti-19) a row is one
+    (sequence, class) and a column one fuser, so that the width does not grow with the classes."""
     from rich.table import Table
     if not records:
         return Table(title="no records")
@@ -131,10 +128,8 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
 
 
 def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
-    """Totals per fuser: every class (background included), mIoU over the scored classes, speed.
-
-    One row per fuser, one column per class for a handful of classes; for more (semantic-kitti-19)
-    one row per class and one column per fuser, so that the table fits ``TABLE_WIDTH``."""
+    """Totals per fuser: every class (background included), mIoU over the scored classes, speed; for
+    many classes (semantic-kitti-19) one row per class, so that the table fits ``TABLE_WIDTH``."""
     from rich.table import Table
     official = bool(totals) and "miou_official" in totals[0]
     seg = seg_title(totals) if totals else ""
