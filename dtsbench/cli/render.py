@@ -1,6 +1,6 @@
 """``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view).
 
-``dtsbench.evaluation.figures.render_window`` runs the agent, ``dtsbench.outputs.plots.draw_window`` draws.
+``dtsbench.evaluation.evaluate.render_window`` runs the agent, ``dtsbench.outputs.plots.draw_window`` draws.
 """
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def render(
 
     The fusers see --warmup scans before A (fewer when A is smaller: the command says so). With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number; the PNGs only when they fit a strip).
     """
-    from dtsbench.evaluation.figures import render_window
+    from dtsbench.evaluation.evaluate import render_window
     from dtsbench.evaluation.resolve import open_agent
     from dtsbench.outputs.plots import draw_window
     start, stop = parse_frames(frames)

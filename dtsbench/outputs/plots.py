@@ -1,7 +1,7 @@
 """Pictures of scans (PNG, headless): the range-image strip of the paper's Figure 1 and a bird's-eye view.
 
 Each function takes plain arrays, writes one PNG atomically and returns its path; ``draw_window``
-draws a ``Window`` (filled by ``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and
+draws a ``Window`` (filled by ``dtsbench.evaluation.evaluate.render_window``) as ``strip.png`` and
 ``bev.png``. Class colours come from the class set; wrong points are red, unscored ones pale.
 """
 from __future__ import annotations
