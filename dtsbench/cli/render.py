@@ -63,7 +63,7 @@ def render(
     The fusers see --warmup scans before A (fewer when A is smaller: the command says so). With --rerun FILE.rrd also a Rerun recording of frames A..B-1 (any number; the PNGs only when they fit a strip).
     """
     from dtsbench.evaluation.evaluate import render_window
-    from dtsbench.evaluation.resolve import open_agent
+    from dtsbench.evaluation.loop import open_agent
     from dtsbench.outputs.plots import draw_window
     start, stop = parse_frames(frames)
     if stop - start > MAX_STRIP and rerun is None:

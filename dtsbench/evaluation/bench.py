@@ -15,10 +15,9 @@ import numpy as np
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.cluster import RaySession
 from dtsbench.evaluation.evaluate import evaluate
-from dtsbench.evaluation.loop import run, scan_parallel
+from dtsbench.evaluation.loop import open_agent, run, scan_parallel
 from dtsbench.evaluation.plan import Plan, plan as make_plan
 from dtsbench.evaluation.records import versions
-from dtsbench.evaluation.resolve import open_agent
 from dtsbench.evaluation.scorers import IoUScorer
 from dtsbench.runtime.machine import machine
 from dtsbench.runtime.threads import one_thread_process

@@ -12,8 +12,8 @@ import time
 from typing import Any, Iterable, Iterator, Mapping
 
 from dtsbench.errors import DtsbenchError
+from dtsbench.evaluation.loop import open_agent
 from dtsbench.evaluation.plan import SERIAL
-from dtsbench.evaluation.resolve import open_agent
 from dtsbench.evaluation.scorers import score_sequence
 from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
 

@@ -78,7 +78,7 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
           log=print) -> dict[str, Any]:
     """Run every setting of ``grid`` for ``fuser`` on one recording of the segmenter's outputs."""
     from dtsbench.evaluation.evaluate import evaluate
-    from dtsbench.evaluation.resolve import resolve_data
+    from dtsbench.evaluation.loop import resolve_data
     out = Path(out)
     combos = settings(grid)
     _make_fuser(fuser, {**(fuser_opts or {}), **combos[0]})  # a bad option fails here, in one line

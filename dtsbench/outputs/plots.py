@@ -52,14 +52,12 @@ def point_color_index(labels: np.ndarray, gt: np.ndarray | None, classes: ClassS
     c = len(classes)
     labels = np.asarray(labels, dtype=np.int64)
     idx = np.where((labels >= 0) & (labels < c), labels, c + 2)
-    if gt is not None:
-        gt = np.asarray(gt, dtype=np.int64)
-        if errors:
-            idx = np.where(labels != gt, c, idx)
-        idx = np.where(gt == IGNORE, c + 1, idx)
-    else:
-        idx = np.where(labels == IGNORE, c + 1, idx)
-    return idx
+    if gt is None:
+        return np.where(labels == IGNORE, c + 1, idx)
+    gt = np.asarray(gt, dtype=np.int64)
+    if errors:
+        idx = np.where(labels != gt, c, idx)
+    return np.where(gt == IGNORE, c + 1, idx)
 
 
 def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.ndarray, view) -> np.ndarray:

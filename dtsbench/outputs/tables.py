@@ -172,15 +172,11 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
              "confusion", "sequences", "scored_classes", "bootstrap", "scan_counts"} | set(exclude)
     tables = []
-    names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
-    for name in names:
-        keys: list[str] = []
-        flat_rows = []
-        for r in totals:
-            flat = {k: v for k, v in (r.get(name) or {}).items()
-                    if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None}
-            flat_rows.append((r["fuser"], flat))
-            keys += [k for k in flat if k not in keys]
+    for name in dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)):
+        flat_rows = [(r["fuser"], {k: v for k, v in (r.get(name) or {}).items()
+                                   if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None})
+                     for r in totals]
+        keys = list(dict.fromkeys(k for _, flat in flat_rows for k in flat))
         if not keys:
             continue
         t = Table(title=f"{name} (totals)")
