@@ -148,9 +148,8 @@ class Agent:
         return self.fuse(scan, *self.segment(scan))
 
     def segment(self, scan: Scan, segmenter: Any = None) -> tuple[np.ndarray, float]:
-        """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took
-        (``step``'s first half). ``segmenter``: a copy of the agent's to run instead (one per
-        thread of a scan-parallel plan, ``dtsbench.evaluation.loop``)."""
+        """The segmenter's checked (N, C) probabilities for ``scan`` and the seconds it took (``step``'s first
+        half); ``segmenter``: a copy of the agent's to run instead (a thread's, ``dtsbench.evaluation.loop``)."""
         seg = self.segmenter if segmenter is None else segmenter
         where, classes = _where(scan), getattr(seg, "classes", None)
         label = plugin_label(seg, "segmenter", self.seg_name)
@@ -192,9 +191,8 @@ def _where(scan: Scan) -> str:
 def build_agent(segmenter: str | Any = "dblidarnet", fusers: str | list[Any] | Mapping[str, Any] = ("none",),
                 segmenter_opts: Mapping[str, Any] | None = None,
                 fuser_opts: Mapping[str, Mapping[str, Any]] | None = None) -> Agent:
-    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects. ``fusers`` may be
-    "a,b", a list of names / objects, or a mapping name -> object; ``fuser_opts`` maps a fuser
-    name to its keyword options."""
+    """An Agent from plugin names (``dtsbench.plugins.load``) or ready objects. ``fusers``: "a,b", a list of
+    names / objects, or a mapping name -> object; ``fuser_opts``: fuser name -> its keyword options."""
     seg = segmenter
     if isinstance(segmenter, str):
         seg = _construct(plugins.load("segmenters", segmenter), "segmenter", segmenter, dict(segmenter_opts or {}))

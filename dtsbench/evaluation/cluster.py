@@ -157,9 +157,8 @@ def _first_line(exc: BaseException) -> str:
 
 def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: int | None,
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
-    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most
-    ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts all workers' scans. A
-    worker that died twice or a task's DtsbenchError stops the run; the other tasks are cancelled."""
+    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most ``workers``
+    at once (None: the cluster's CPUs); ``bar`` counts all workers' scans. A failure cancels the rest."""
     todo = list(todo)
     if not todo:
         return

@@ -41,10 +41,8 @@ class ScanOutput:
 
 
 def stream(sequence, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, Frame, float]]:
-    """(index, frame, read seconds) of frames ``start..stop-1`` of ``sequence``, read in order.
-
-    A frame whose labels are not one per point, whose coordinates are not finite or beyond
-    ``MAX_COORD``, or whose timestamp is not after the previous scan's is refused, naming its file."""
+    """(index, frame, read seconds) of frames ``start..stop-1`` of ``sequence``, read in order; a frame whose
+    labels, coordinates (beyond ``MAX_COORD``) or timestamp (not after the last) are wrong is refused."""
     stop = len(sequence) if stop is None else min(len(sequence), int(stop))
     last = None
     for i in range(max(0, int(start)), stop):

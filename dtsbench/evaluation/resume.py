@@ -12,9 +12,8 @@ from dtsbench.evaluation.records import versions
 
 
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
-    """What a resume must find unchanged besides the settings (which hold only paths): {what: content
-    hash} of the dtsbench version, every plugin class's source file (the segmenter's, each fuser's),
-    the segmenter's checkpoint (its ``path``) and every option value that names an existing file."""
+    """{what: content hash} a resume must find unchanged besides the settings: the dtsbench version, every
+    plugin class's source file, the segmenter's ``path`` and every option value that names a file."""
     import inspect
     from dtsbench.segmenters.dblidarnet.checkpoint import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}

@@ -94,9 +94,8 @@ def _interval(samples: np.ndarray, level: float) -> list:
 def intervals(counts: Mapping[str, tuple[np.ndarray, np.ndarray]], base: str | None, scored: Sequence[int],
               resamples: int = RESAMPLES, seed: int = SEED, level: float = LEVEL,
               groups: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
-    """{fuser: {"iou": [[lo, hi] | None per class], "miou": ..., "gain": ..., "miou_gain": ...}} from
-    each fuser's (S, C) per-scan intersections and unions; the units are the scans, or the distinct
-    ``groups`` (each scan's sequence) when there are several."""
+    """{fuser: {"iou": [[lo, hi] | None per class], "miou": ..., "gain": ..., "miou_gain": ...}} from each
+    fuser's (S, C) per-scan counts; the units are the scans, or the ``groups`` (sequences) when several."""
     first = next(iter(counts.values()))[0]
     keys = list(dict.fromkeys(groups)) if groups is not None and len(set(groups)) > 1 else None
     if keys is not None:

@@ -67,8 +67,7 @@ class LabelFiles:
         self.writers = {f: PredictionWriter(dataset, Path(root) / f if len(fusers) > 1 else root) for f in fusers}
 
     def resume(self, done: list[str], todo: list[str]) -> None:
-        """Refuse a resumed run whose finished sequences have no predictions here: they would
-        never be written."""
+        """Refuse a resumed run whose finished sequences have no predictions here: they would never be written."""
         for w in self.writers.values():
             _refuse_missing(w.root, [s for s in done if not any(w.folder(s).glob("*.label"))], "--save-predictions")
 
@@ -102,9 +101,8 @@ def probability_path(root: Path, sequence: str, stem: str) -> Path:
 
 
 class ProbabilityFiles:
-    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``
-    (``probability_path``): arrays ``probs`` (``to_float16``, compressed) and ``classes`` (the class
-    names); the predictions segmenter reads them back."""
+    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files (``probability_path``): arrays
+    ``probs`` (``to_float16``, compressed) and ``classes``; the predictions segmenter reads them back."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
