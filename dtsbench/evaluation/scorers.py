@@ -183,8 +183,7 @@ def load_stage_ms(text: str) -> dict[str, float]:
     path = Path(text)
     if "=" not in text and (path.suffix == ".json" or path.exists()):
         try:
-            stages = json.loads(path.read_text())["stages"]
-            out = {k: float(v["median_ms"]) for k, v in stages.items()
+            out = {k: float(v["median_ms"]) for k, v in json.loads(path.read_text())["stages"].items()
                    if k == "segment" or k.startswith("fuse:")}
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise DataError(path, f"not a 'dtsbench bench --json' result ({type(exc).__name__}: {exc})") from None

@@ -65,10 +65,6 @@ def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) ->
     return text
 
 
-def _gain_ci(rec: dict[str, Any] | None, c: str):
-    return None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
-
-
 def _ci_note(records: list[dict[str, Any]]) -> str:
     b = next((r["bootstrap"] for r in records if "bootstrap" in r), None)
     return "" if b is None else (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
@@ -102,8 +98,9 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
         return rec["miou"] if c == "mIoU" else rec.get("miou_official") if c == "official mIoU" else rec["iou"].get(c)
 
     def cell(s, f, c):
-        v = value(s, f, c)
-        text = _with_gain(v, value(s, base, c), gains and f != base, _gain_ci(by.get((s, f)), c))
+        v, rec = value(s, f, c), by.get((s, f))
+        ci = None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
+        text = _with_gain(v, value(s, base, c), gains and f != base, ci)
         top = max((x for x in (value(s, g, c) for g in fusers) if x is not None), default=None)
         return f"[bold]{text}[/bold]" if gains and v is not None and v == top else text
 
