@@ -1,7 +1,6 @@
-"""The ``dtsbench`` command: one sub-command per job, each in a module of this package.
+"""The ``dtsbench`` command: the modules of this package register its sub-commands on ``app``.
 
-Every module registers its commands on ``app``; ``main`` turns a DtsbenchError into one line on
-stderr and exit status 2 (never a traceback for bad input).
+``main`` turns a DtsbenchError into one line on stderr and exit status 2 (never a traceback for bad input).
 """
 from __future__ import annotations
 

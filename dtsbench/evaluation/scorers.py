@@ -1,11 +1,10 @@
 """The scorers of an evaluation, and one sequence scored: the scan loop's outputs into them.
 
-A scorer holds, per fuser, a result that adds up with ``+`` across sequences: ``reset(sequence,
-classes, fusers)``, ``update(out)`` (every scan, in order), ``state() -> {fuser: result}``,
-``fields(result, classes) -> {key: JSON}`` (what a record holds), ``restore(record) -> result``
-and optionally ``config``. A total is the fields of the sum of the results restored from its
-records, so a resumed run totals as an uninterrupted one. An object with only ``reset`` and
-``update`` is a sink: it sees every scan and adds no fields (a file writer, a Rerun recording).
+A scorer holds, per fuser, a result that adds up with ``+`` across sequences: ``reset(sequence, classes, fusers)``,
+``update(out)`` (every scan, in order), ``state() -> {fuser: result}``, ``fields(result, classes) -> {key: JSON}``
+(what a record holds), ``restore(record) -> result`` and optionally ``config``. A total is the fields of the sum of
+the results restored from its records, so a resumed run totals as an uninterrupted one. An object with only
+``reset`` and ``update`` is a sink: it sees every scan and adds no fields (a file writer, a Rerun recording).
 """
 from __future__ import annotations
 

@@ -1,9 +1,8 @@
 """The IoU scorer: a confusion matrix accumulated over scans, merged over sequences, read as IoU.
 
-Rows are ground truth, columns predictions; ground truth ``IGNORE`` (-1) is not counted. IoU of a
-class is TP / (TP + FP + FN) on counts summed over every scan (and sequence) before dividing
-(``docs/metrics.md``). A class absent from both ground truth and predictions has no IoU: NaN here,
-"-" in tables, ``null`` in JSON.
+Rows are ground truth, columns predictions; ground truth ``IGNORE`` (-1) is not counted. IoU of a class is
+TP / (TP + FP + FN) on counts summed over every scan (and sequence) before dividing (``docs/metrics.md``);
+a class absent from both ground truth and predictions has no IoU (NaN here, "-" in tables, ``null`` in JSON).
 """
 from __future__ import annotations
 

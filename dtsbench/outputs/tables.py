@@ -1,9 +1,7 @@
 """The terminal tables of an evaluation and a benchmark (rich): the paper's Table IV, totals, temporal consistency, stage times.
 
-IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's
-ground truth and predictions shows "-". The diagnostic oracle is always named "oracle
-(diagnostic)". Every table is laid out to fit ``TABLE_WIDTH`` columns. The results files they
-are read from are written by ``dtsbench.outputs.results``.
+IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's ground truth
+and predictions shows "-"; the diagnostic oracle is named "oracle (diagnostic)"; every table fits ``TABLE_WIDTH``.
 """
 from __future__ import annotations
 
