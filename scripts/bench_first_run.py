@@ -40,10 +40,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def versions() -> dict:
-    """The evaluation records' versions (``dtsbench.evaluation.records.versions``), numba besides."""
+    """The evaluation records' versions (``dtsbench.evaluation.scorers.versions``), numba besides."""
     from importlib.metadata import PackageNotFoundError, version
 
-    from dtsbench.evaluation.records import versions as record_versions
+    from dtsbench.evaluation.scorers import versions as record_versions
 
     out = record_versions()
     try:

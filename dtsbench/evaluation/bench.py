@@ -17,8 +17,7 @@ from dtsbench.evaluation.cluster import RaySession
 from dtsbench.evaluation.evaluate import evaluate
 from dtsbench.evaluation.loop import open_agent, run, scan_parallel
 from dtsbench.evaluation.plan import Plan, plan as make_plan
-from dtsbench.evaluation.records import versions
-from dtsbench.evaluation.scorers import IoUScorer
+from dtsbench.evaluation.scorers import IoUScorer, versions
 from dtsbench.runtime.machine import machine
 from dtsbench.runtime.threads import one_thread_process
 

@@ -20,9 +20,9 @@ from dtsbench.datasets.base import Dataset
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.loop import open_agent, run, scan_parallel, with_weights
 from dtsbench.evaluation.plan import Plan, plan as make_plan
-from dtsbench.evaluation.records import RESULTS_VERSION, jsonable, make_record, total_records, versions
 from dtsbench.evaluation.resume import fingerprints, holding_out, load_previous
-from dtsbench.evaluation.scorers import SequenceResult, format_stage_ms, score_sequence
+from dtsbench.evaluation.scorers import (RESULTS_VERSION, SequenceResult, format_stage_ms, jsonable, make_record,
+                                         score_sequence, total_records, versions)
 from dtsbench.outputs.plots import Window
 from dtsbench.runtime.machine import machine
 

@@ -8,7 +8,7 @@ from typing import Any, Iterable, Mapping
 
 from dtsbench.agent import Agent
 from dtsbench.errors import DataError, DtsbenchError
-from dtsbench.evaluation.records import versions
+from dtsbench.evaluation.scorers import versions
 
 
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:

@@ -1,14 +1,19 @@
-"""The scorers of an evaluation, and one sequence scored: the scan loop's outputs into them.
+"""The scorers of an evaluation, one sequence scored (the scan loop's outputs into them), and the records.
 
 A scorer holds, per fuser, a result that adds up with ``+`` across sequences: ``reset(sequence, classes, fusers)``,
 ``update(out)`` (every scan, in order), ``state() -> {fuser: result}``, ``fields(result, classes) -> {key: JSON}``
 (what a record holds), ``restore(record) -> result`` and optionally ``config``. A total is the fields of the sum of
 the results restored from its records, so a resumed run totals as an uninterrupted one. An object with only
 ``reset`` and ``update`` is a sink: it sees every scan and adds no fields (a file writer, a Rerun recording).
+A record holds one fuser's fields on one sequence, the scan counts and the median and mean per-stage times.
 """
 from __future__ import annotations
 
+import functools
 import json
+import operator
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +25,7 @@ from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.streaming_clock import (SENSOR_PERIOD, MeasuredLatency, SimulatedLatency, StreamingScorer,
                                                   parse_stage_ms)
 from dtsbench.labels import ClassSet
-from dtsbench.metrics.bootstrap import ScanCounts
+from dtsbench.metrics.bootstrap import ScanCounts, attach_intervals
 from dtsbench.metrics.confusion import ConfusionMatrix, scored_classes
 from dtsbench.metrics.consistency import Associate, ConsistencyScorer, default_associate
 from dtsbench.metrics.streaming import StreamingResult
@@ -272,5 +277,90 @@ def score_sequence(agent, sequence, classes: ClassSet, scorers: Iterable[Any] = 
     return SequenceResult(sequence.id, scans, scored, times, fields)
 
 
+# -- the records: one per (sequence, segmenter, fuser), and the "total" ones -----------------------
+RESULTS_VERSION = 1
+
+ORDER = ("sequence", "segmenter", "fuser", "diagnostic", "classes", "scored_classes", "iou", "miou",
+         "miou_official", "scans", "scored_scans", "scored_points", "timings_ms", "timings_mean_ms",
+         "scans_per_s", "confusion")
+"""The keys of a record in the order results.json has them (the scorers' other fields follow)."""
+
+
+def versions(*extra: str) -> dict[str, str]:
+    """Python's and the installed packages' versions (dtsbench, numpy, torch, ..., then ``extra``)."""
+    from importlib.metadata import PackageNotFoundError, version
+    out = {"python": sys.version.split()[0]}
+    for pkg in ("dtsbench", "numpy", "torch", "gymnasium", "open3d-cpu", *extra):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def jsonable(value: Any) -> Any:
+    """Options as JSON (paths and numpy scalars as plain values)."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
+
+
+def _stage_stats(times_ms: Mapping[str, list[float]], fuser: str) -> tuple[dict, dict]:
+    keys = {"read": "read", "segment": "segment", "fuse": f"fuse:{fuser}", "score": f"score:{fuser}"}
+    stages = {k: times_ms.get(key, []) for k, key in keys.items()}
+    n = min((len(v) for v in stages.values()), default=0)
+    if n:
+        stages["end_to_end"] = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values()).tolist()
+    return tuple({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
+
+
+def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, classes: ClassSet,
+                scans: int, scored_scans: int, times_ms: Mapping[str, list[float]],
+                fields: Mapping[str, Any]) -> dict[str, Any]:
+    """One record: the scorers' ``fields`` of one fuser beside the counts and stage times."""
+    med, mean = _stage_stats(times_ms, fuser)
+    e2e = mean.get("end_to_end")
+    rec = {"sequence": sequence, "segmenter": segmenter, "fuser": fuser, "diagnostic": bool(diagnostic),
+           "classes": classes.name, "scored_classes": [classes.names[i] for i in scored_classes(classes)],
+           "scans": int(scans), "scored_scans": int(scored_scans), "timings_ms": med, "timings_mean_ms": mean,
+           "scans_per_s": (1000.0 / e2e) if e2e else None, **jsonable(dict(fields))}
+    first = [k for k in ORDER if k in rec]
+    return {k: rec[k] for k in [*first, *(k for k in rec if k not in ORDER)]}
+
+
+def total_records(records: list[dict], scan_timings: Mapping[str, Mapping], classes: ClassSet,
+                  scorers: Iterable[Any] = ()) -> list[dict]:
+    """One ``sequence: "total"`` record per fuser: each scorer's results restored from the
+    fuser's per-sequence records and summed, the scan counts summed, the stage times pooled."""
+    per = [r for r in records if r["sequence"] != "total"]
+    scoring = [IoUScorer(), *(s for s in scorers if not is_sink(s))]
+    out = []
+    for f in dict.fromkeys(r["fuser"] for r in per):
+        rs = [r for r in per if r["fuser"] == f]
+        fields: dict[str, Any] = {}
+        for s in scoring:
+            parts = [p for p in (s.restore(r) for r in rs) if p is not None]
+            if parts:
+                fields.update(s.fields(functools.reduce(operator.add, parts), classes))
+        times: dict[str, list[float]] = {}
+        for r in rs:
+            for k, v in scan_timings.get(r["sequence"], {}).items():
+                times.setdefault(k, []).extend(v)
+        rec = make_record("total", rs[0]["segmenter"], f, rs[0]["diagnostic"], classes,
+                          sum(r["scans"] for r in rs), sum(r["scored_scans"] for r in rs), times, fields)
+        out.append({**{k: v for k, v in rec.items() if k in ORDER}, "sequences": [r["sequence"] for r in rs],
+                    **{k: v for k, v in rec.items() if k not in ORDER and k != "sequences"}})
+    for s in dict.fromkeys(r["sequence"] for r in per):
+        attach_intervals([r for r in per if r["sequence"] == s], classes)
+    attach_intervals(out, classes)
+    return out
+
+
 __all__ = ["IoUScorer", "SequenceResult", "StreamingIoUScorer", "evaluation_scorers", "fuser_factory",
-           "load_stage_ms", "score_sequence"]
+           "load_stage_ms", "make_record", "score_sequence", "total_records", "versions"]

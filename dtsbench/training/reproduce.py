@@ -157,7 +157,7 @@ def _row(name: str, method: str, ours: dict | None, paper: Sequence | None) -> d
 def comparison(table: str, done: list[dict], paper: dict) -> list[dict]:
     """Our rows beside the paper's: Table IV per sequence and method, with the mean over sequences
     and our pooled total; Tables II/III one row per preset (the totals of its evaluation)."""
-    from dtsbench.evaluation.records import total_records
+    from dtsbench.evaluation.scorers import total_records
     from dtsbench.labels import OBJECTS
     if table != "table4":
         ours = {u["row"]: u for u in done}
@@ -215,7 +215,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
               progress: bool = False, log: Callable[[str], None] = print, command: str = "") -> dict:
     """Run (or go on with) one table's protocol into ``out``; returns the results.json content."""
     from dtsbench.evaluation.evaluate import evaluate
-    from dtsbench.evaluation.records import versions
+    from dtsbench.evaluation.scorers import versions
     from dtsbench.runtime.machine import machine
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
     if table not in TABLES:
