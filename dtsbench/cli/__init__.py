@@ -44,11 +44,8 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 def _broken_pipe() -> int:
     """Exit status 1 after a closed stdout, pointed at /dev/null so that the final flush is quiet."""
     import os
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-    except (OSError, ValueError, AttributeError):
-        pass
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 1
 
 

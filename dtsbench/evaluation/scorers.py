@@ -9,6 +9,7 @@ A record holds one fuser's fields on one sequence, the scan counts and the media
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import operator
@@ -291,10 +292,8 @@ def versions(*extra: str) -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
     out = {"python": sys.version.split()[0]}
     for pkg in ("dtsbench", "numpy", "torch", "gymnasium", "open3d-cpu", *extra):
-        try:
+        with contextlib.suppress(PackageNotFoundError):
             out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            pass
     return out
 
 
