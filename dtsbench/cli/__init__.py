@@ -26,9 +26,8 @@ for _name in ("data", "evaluate", "train", "render", "sweep"):
 
 @contextlib.contextmanager
 def one_line_warnings(ignored: "dict[str, int] | None" = None):
-    """Every Python warning as ONE line ``dtsbench: warning: ...`` on stderr, written around any
-    progress bar; numba's notice that its TBB layer is too old is dropped (it falls back). With
-    ``ignored``, add the points and files of every IgnoredInputWarning to it ("points", "files")."""
+    """Every Python warning as ONE line ``dtsbench: warning: ...`` on stderr, around any progress bar; numba's
+    notice of an old TBB layer is dropped. ``ignored``: add every IgnoredInputWarning's points and files to it."""
 
     def show(message, category, filename, lineno, file=None, line=None):
         from tqdm import tqdm

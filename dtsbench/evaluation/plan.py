@@ -64,11 +64,9 @@ def ray_installed() -> bool:
 def plan(workers: int | None, address: str | None = None, *, scans: Mapping[str, int],
          stateless: bool, needs_latency: bool = False, in_process: bool = False,
          cores: int | None = None, have_ray: bool | None = None) -> Plan:
-    """The plan for a run (see the module docstring): ``workers`` the count asked for (None:
-    auto), ``address`` a Ray cluster to join, ``scans`` per sequence, ``stateless`` (the segmenter
-    may run on several scans at once), ``needs_latency`` (a scorer reads each scan's measured
-    latency, which a threaded scan's is not: no ``threads`` plan), ``in_process`` (the run must
-    stay in this process and in scan order: a Rerun recording)."""
+    """The plan for a run: ``workers`` the count asked for (None: auto), ``address`` a Ray cluster to join,
+    ``scans`` per sequence, ``stateless`` (the segmenter may run on several scans at once), ``needs_latency``
+    (a scorer reads each scan's measured latency: no ``threads`` plan), ``in_process`` (a Rerun recording)."""
     cores = usable_cores() if cores is None else int(cores)
     if address is not None or (workers is not None and workers > 1):
         if in_process:

@@ -188,9 +188,8 @@ class TemporalConsistency:
 
 
 class ConsistencyScorer:
-    """Flip rate and VC_n of every fuser, a scorer of the evaluation (``dtsbench.evaluation.scorers``),
-    the association computed once per scan for all fusers. Each record gets ``record["consistency"]``:
-    ``as_record``'s numbers and the raw ``counts`` that totals are merged from."""
+    """Flip rate and VC_n of every fuser, a scorer of the evaluation (the association computed once per scan);
+    each record gets ``record["consistency"]``: ``as_record``'s numbers and the raw ``counts``."""
 
     name = "consistency"
 

@@ -95,9 +95,8 @@ class StreamingResult:
 
 
 class StreamingCounts:
-    """The counts behind a ``StreamingResult``, accumulated scan by scan (fed by
-    ``dtsbench.evaluation.streaming_clock.StreamingScorer``): ``add_output`` once per output of
-    the agent, ``add_scan`` once per labelled scan; ``merge`` adds other sequences' counts."""
+    """The counts behind a ``StreamingResult``, accumulated scan by scan (by ``StreamingScorer``): ``add_output``
+    once per output of the agent, ``add_scan`` once per labelled scan; ``merge`` adds other sequences'."""
 
     def __init__(self, num_classes: int, *, latency: dict | None = None) -> None:
         self.num_classes = int(num_classes)
@@ -117,9 +116,8 @@ class StreamingCounts:
         self.latency_sum += latency_s
 
     def add_scan(self, gt: np.ndarray, labels: np.ndarray, staleness: int | None) -> None:
-        """Score one scan: ``gt`` (N,) its ground truth (IGNORE not scored), ``labels`` (N,) what
-        was ready by its deadline, ``staleness`` the scans between it and the output those labels
-        came from (None: no output was ready)."""
+        """Score one scan: ``gt`` (N,) its ground truth, ``labels`` (N,) what was ready by its deadline,
+        ``staleness`` the scans between it and the output those labels came from (None: none was ready)."""
         gt = np.asarray(gt, dtype=np.int64)
         if gt.shape != (len(labels),):
             raise ValueError(f"ground truth must be ({len(labels)},), got {gt.shape}")

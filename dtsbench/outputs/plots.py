@@ -107,13 +107,9 @@ def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray
                  predictions: Mapping[str, Sequence[np.ndarray]], path: str | os.PathLike[str], *,
                  classes: ClassSet = OBJECTS, view="kitti-tracking", frames: Sequence[int] | None = None,
                  title: str | None = None, row_stretch: float = 1.6, crop: bool = True, scale: float = 2.0) -> Path:
-    """The paper's Figure 1: one row per scan, one column per labelling (ground truth, then each of
-    ``predictions``: column title -> per scan (N,) labels, wrong points red, titled with their count).
-
-    ``points`` per scan (N, >=3) in the sensor frame; ``ground_truth`` per scan (N,) or None.
-    ``crop`` cuts every panel to ``scored_window``; ``scale`` screen pixels per range-image column
-    (at 100 dpi), ``row_stretch`` times that per row, so that a degree looks the same both ways.
-    """
+    """The paper's Figure 1: one row per scan, one column per labelling (ground truth, then each of ``predictions``:
+    column title -> per scan (N,) labels, wrong points red). ``crop`` cuts every panel to ``scored_window``;
+    ``scale``: screen pixels per range-image column (at 100 dpi), ``row_stretch`` times that per row."""
     plt = pyplot()
     v = get_view(view)
     n = len(points)
@@ -166,12 +162,9 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
                path: str | os.PathLike[str], *, classes: ClassSet = OBJECTS,
                extent: tuple[float, float, float, float] | None = None, title: str | None = None,
                show_errors: bool = True) -> Path:
-    """A bird's-eye view of one scan coloured by class: ground truth beside the prediction.
-
-    ``extent`` (x_min, x_max, y_min, y_max) metres in the sensor frame (x forward, drawn up);
-    default: the scored points' bounding box with a margin, within 60 m. With ``show_errors`` a
-    third panel shows the wrong points in red.
-    """
+    """A bird's-eye view of one scan coloured by class: ground truth beside the prediction (and, with
+    ``show_errors``, the wrong points in red). ``extent``: (x_min, x_max, y_min, y_max) metres in the sensor
+    frame; default the scored points' bounding box with a margin, within 60 m."""
     plt = pyplot()
     xy = np.asarray(points)[:, :2]
     pred = np.asarray(prediction, dtype=np.int64)

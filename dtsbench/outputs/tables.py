@@ -55,8 +55,7 @@ TABLE_WIDTH = 100
 
 
 def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) -> str:
-    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's bootstrap
-    interval ``ci`` excludes 0."""
+    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's interval ``ci`` excludes 0."""
     text = pct(v)
     if show_gain and v is not None and base is not None:
         text += f" ({100.0 * (v - base):+.1f})" + ("*" if excludes_zero(ci) else "")
