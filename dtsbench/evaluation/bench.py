@@ -31,11 +31,9 @@ def bench(data: Any = None, benchmark: str | None = None, sequence: str | None =
           plan: Plan | None = None) -> dict[str, Any]:
     """Median ms and scans/s of each stage on one sequence, end to end, and the real-time factor.
 
-    Stages per scan: read, project (timed apart, in a serial plan only), segment, fuse:<f>, score:<f>;
-    end to end = read + segment + fuse + score of the first fuser, after ``warmup`` uncounted scans.
-    ``plan``: default what ``dtsbench evaluate`` does in one process. ``backends``: also time a CPU
-    DBLiDARNet's inference backends at its view's size and ``backend_sizes`` (``result["backends"]``).
-    """
+    Stages per scan: read, project (timed apart, serial plan only), segment, fuse:<f>, score:<f>; end to end =
+    read + segment + fuse + score of the first fuser, after ``warmup`` uncounted scans. ``plan``: default what
+    ``dtsbench evaluate`` does in one process. ``backends``: also time a CPU DBLiDARNet's inference backends."""
     before = machine()   # the load the timings were taken under
     agent, dataset, _ = open_agent(segmenter, fusers, segmenter_opts, fuser_opts, weights=weights, data=data,
                                    benchmark=benchmark, split=split, classes=classes, format=format,

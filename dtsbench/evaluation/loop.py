@@ -14,7 +14,7 @@ from typing import Any, Iterator, Mapping
 import numpy as np
 
 from dtsbench.agent import Agent, AgentStep, build_agent
-from dtsbench.datasets.base import Dataset, Frame
+from dtsbench.datasets.base import Dataset, Frame, open_dataset
 from dtsbench.datasets.io import MAX_COORD
 from dtsbench.errors import DataError, DtsbenchError
 from dtsbench.evaluation.plan import SERIAL, Plan
@@ -156,7 +156,6 @@ def open_for(data: Any, seg_classes: ClassSet | None, classes: str | None, forma
     if isinstance(data, Dataset):
         ds = data
     else:
-        from dtsbench.datasets.base import open_dataset
         try:
             ds = open_dataset(data, format=format, classes=want, options=data_opts)
         except DataError:

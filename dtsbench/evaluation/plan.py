@@ -17,10 +17,9 @@ AUTO_MIN_SCANS = 100
 
 @dataclass(frozen=True)
 class Plan:
-    """How a run executes (see the module docstring): ``mode`` "serial", "threads" or "ray";
-    ``workers`` scans segmented at once ("threads"), tasks at once ("ray"; None: the cluster's CPUs),
-    1 for "serial"; ``threads`` torch / numba threads a process (1, or None: the free cores re-read
-    before every scan); ``address`` the Ray cluster to join (None: a local instance)."""
+    """How a run executes: ``mode`` "serial", "threads" or "ray"; ``workers`` scans segmented at once ("threads"),
+    tasks at once ("ray"; None: the cluster's CPUs), 1 for "serial"; ``threads`` torch / numba threads a process
+    (1, or None: the free cores re-read before every scan); ``address`` the Ray cluster to join (None: local)."""
 
     mode: str = "serial"
     workers: int | None = 1
