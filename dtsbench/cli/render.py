@@ -1,7 +1,4 @@
-"""``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view).
-
-``dtsbench.evaluation.evaluate.render_window`` runs the agent, ``dtsbench.outputs.plots.draw_window`` draws.
-"""
+"""``dtsbench render``: run the agent over a few scans and draw them (range-image strip and bird's-eye view)."""
 from __future__ import annotations
 
 from pathlib import Path

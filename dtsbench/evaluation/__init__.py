@@ -1,3 +1,2 @@
-"""The evaluation: agents driven over sequences by the one scan loop (``loop``), scored (``scorers``),
-resumable (``evaluate``, ``resume``), planned (``plan``, ``cluster``), timed (``bench``)
-and swept (``sweep``); the scores are in ``dtsbench.metrics``."""
+"""The evaluation: agents driven over sequences by the scan loop (``loop``), scored (``scorers``), resumable
+(``evaluate``, ``resume``), planned (``plan``, ``cluster``), timed (``bench``) and swept (``sweep``)."""

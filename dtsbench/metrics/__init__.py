@@ -1,6 +1,5 @@
-"""Scores, each with update / compute / merge: IoU (``confusion``), temporal consistency
-(``consistency``), latency-aware streaming IoU (``streaming``). No metric imports the agent, the
-evaluation loop or the CLI (``tests/test_layout.py``)."""
+"""Scores, each with update / compute / merge: IoU (``confusion``), temporal consistency (``consistency``),
+latency-aware streaming IoU (``streaming``). No metric imports the agent, the evaluation or the CLI."""
 from __future__ import annotations
 
 from dtsbench.metrics import consistency as _consistency

@@ -1,3 +1,2 @@
-"""What a run leaves behind: ``results`` (results.json / .csv), ``tables`` (the terminal tables),
-``charts`` (bar charts of the numbers), ``plots`` (pictures of scans), ``recording`` (a Rerun
-recording), ``predictions`` (each scan's ``.label`` and ``.npz`` files)."""
+"""What a run leaves behind: ``results`` (results.json / .csv), ``tables`` (the terminal tables), ``charts`` (bar
+charts), ``plots`` (pictures of scans), ``recording`` (a Rerun recording), ``predictions`` (.label / .npz files)."""
