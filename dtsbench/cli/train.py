@@ -1,7 +1,7 @@
 """``dtsbench train``, ``reproduce`` and ``calibrate``: train DBLiDARNet, rerun the paper's tables, calibrate a checkpoint.
 
-The options of ``train`` are the ones a run is usually changed by; every ``TrainConfig`` field is reachable through
-``--config FILE.yaml`` and ``--set KEY=VALUE``. Precedence, lowest first: the defaults, the file, ``--set``, the options.
+``train``'s options are those a run is usually changed by; every ``TrainConfig`` field is reachable through
+``--config FILE.yaml`` and ``--set KEY=VALUE`` (the precedence is in ``docs/training.md``).
 """
 from __future__ import annotations
 

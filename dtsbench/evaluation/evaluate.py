@@ -56,8 +56,8 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
              command: str | None = None, workers: int | None = 1, ray_address: str | None = None, log=_log) -> Results:
     """Evaluate a segmenter with one or more fusers; returns the ``Results`` (see the module doc).
 
-    data        a data set folder or a Dataset; None: the embedded ``benchmark`` (default
-                ``DEFAULT_BENCHMARK``), split ``split``; ``sequences``: ids to run (default all)
+    data        a data set folder or a Dataset; None: the embedded ``benchmark``, split ``split``
+    sequences   ids to run (default all)
     segmenter   plugin name or object, ``segmenter_opts`` its options, ``weights`` its checkpoint
     fusers      "a,b", a list of names/objects or {name: object}; ``fuser_opts`` {fuser: {option: value}}
     classes     the class set to score on (default: the segmenter's); ``data_opts`` the reader's options
@@ -65,8 +65,7 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
     save_predictions / save_probabilities  folders for per-scan .label / .npz (float16) files
     scorers     scorers beside IoU, and sinks (``dtsbench.evaluation.scorers``)
     figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png, consistency.png
-    workers     1 (default): this process; N > 1: N Ray workers; None: auto (``plan``); the
-                records are the same whatever the plan; ``ray_address`` a Ray cluster to join
+    workers     1 (default): this process; N > 1: N Ray workers; None: auto; ``ray_address`` a Ray cluster to join
     log         where one-line notes go (stage times measured, a plan's fallback)
     """
     from dtsbench.outputs.charts import figure_iou
