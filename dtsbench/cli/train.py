@@ -1,4 +1,4 @@
-"""``dtsbench train``, ``reproduce`` and ``calibrate``: train DBLiDARNet, rerun the paper's tables, calibrate a checkpoint.
+"""``dtsbench train``, ``reproduce`` and ``calibrate``: train DBLiDARNet, rerun the paper's tables, calibrate weights.
 
 ``train``'s options are those a run is usually changed by; every ``TrainConfig`` field is reachable through
 ``--config FILE.yaml`` and ``--set KEY=VALUE`` (the precedence is in ``docs/training.md``).
