@@ -138,8 +138,7 @@ def run_sequence_task(blob: bytes, seq_id: str, counter=None):
 class _Counter:
     """Scans finished by all workers since the driver last asked."""
 
-    def __init__(self):
-        self.n = 0
+    n = 0
 
     def add(self, k: int) -> None:
         self.n += int(k)

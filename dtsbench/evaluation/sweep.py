@@ -35,8 +35,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
 
 
 def settings(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
-    keys = list(grid)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+    return [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())]
 
 
 def setting_name(fuser: str, setting: Mapping[str, Any]) -> str:
