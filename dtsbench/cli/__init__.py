@@ -1,13 +1,13 @@
-"""The ``dtsbench`` command: one sub-command per job, each in a module of this package.
+"""The ``dtsbench`` command: the modules of this package register its sub-commands on ``app``.
 
-Every module registers its commands on ``app``; ``main`` turns a DtsbenchError into one line on
-stderr and exit status 2 (never a traceback for bad input).
+``main`` turns a DtsbenchError into one line on stderr and exit status 2 (never a traceback for bad input).
 """
 from __future__ import annotations
 
 import contextlib
 import importlib
 import sys
+import traceback
 import warnings
 
 import typer
@@ -20,15 +20,14 @@ app = typer.Typer(name="dtsbench", no_args_is_help=True, add_completion=False, p
     "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."))
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
-for _name in ("data", "sim", "evaluate", "train", "reproduce", "calibrate", "render", "sweep", "kernels"):
+for _name in ("data", "evaluate", "train", "render", "sweep"):
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 
 @contextlib.contextmanager
 def one_line_warnings(ignored: "dict[str, int] | None" = None):
-    """Every Python warning as ONE line ``dtsbench: warning: ...`` on stderr, written around any
-    progress bar; numba's notice that its TBB layer is too old is dropped (it falls back). With
-    ``ignored``, add the points and files of every IgnoredInputWarning to it ("points", "files")."""
+    """Every Python warning as ONE line ``dtsbench: warning: ...`` on stderr, around any progress bar; numba's
+    notice of an old TBB layer is dropped. ``ignored``: add every IgnoredInputWarning's points and files to it."""
 
     def show(message, category, filename, lineno, file=None, line=None):
         from tqdm import tqdm
@@ -44,20 +43,15 @@ def one_line_warnings(ignored: "dict[str, int] | None" = None):
 def _broken_pipe() -> int:
     """Exit status 1 after a closed stdout, pointed at /dev/null so that the final flush is quiet."""
     import os
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-    except (OSError, ValueError, AttributeError):
-        pass
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 1
 
 
 def _raised_in(exc: BaseException) -> str:
     """``file:line`` of the frame that raised ``exc`` (the last one of its traceback)."""
-    tb = exc.__traceback__
-    while tb is not None and tb.tb_next is not None:
-        tb = tb.tb_next
-    return f"{tb.tb_frame.f_code.co_filename}:{tb.tb_lineno}" if tb is not None else "<unknown>"
+    frames = traceback.extract_tb(exc.__traceback__)
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else "<unknown>"
 
 
 def main(argv: list[str] | None = None) -> int:

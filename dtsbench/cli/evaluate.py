@@ -93,7 +93,6 @@ def evaluate(
         else " ".join(sys.argv)
     seg_opts = parse_opts(segmenter_opt, "--segmenter-opt")
     fuser_opts = parse_fuser_opts(fuser_opt, fusers)
-    # temporal consistency always; streaming IoU with --clock stream (the fusers replayed on the clock)
     scorers = evaluation_scorers(fusers, fuser_opts, clock=clock, latency=latency, speed=speed, stage_ms=stage_ms,
                                  vc_n=vc_n)
     if rerun is not None:  # the recording follows the scans like a scorer (dtsbench.outputs.recording)
@@ -166,7 +165,7 @@ def bench(
     Prints the median ms and scans/s of every stage and the real-time factor against the sensor (10 Hz: a factor of 1 keeps up exactly). The projection is timed apart, for the segmenter's own view (else the full 360-degree view); a segmenter projects inside its predict, so it is not added to the end-to-end time.
     """
     from dtsbench.evaluation.bench import bench as run_bench
-    from dtsbench.outputs.tables import bench_table
+    from dtsbench.outputs.tables import backends_table, bench_table
     from dtsbench.runtime.kernels import announce
     fusers = parse_fusers(fuser)
     announce(lambda m: typer.echo(m, err=True))  # one line when numba kernels will compile now
@@ -183,14 +182,13 @@ def bench(
     else:
         _console(100).print(bench_table(result))
         if "backends" in result:
-            from dtsbench.outputs.tables import backends_table
             _console(100).print(backends_table(result["backends"]))
 
 
 def _bench_workers(workers: str, save: Optional[Path], as_json: bool, progress: Optional[bool], **kwargs) -> None:
     """``dtsbench bench --workers 1,2``: the evaluation once per worker count, side by side."""
     from dtsbench.errors import DtsbenchError
-    from dtsbench.evaluation.bench_workers import bench_workers, workers_table
+    from dtsbench.evaluation.bench import bench_workers, workers_table
     from dtsbench.evaluation.plan import parse_workers
     from dtsbench.runtime.threads import usable_cores
     counts = [usable_cores() if (n := parse_workers(item)) is None else n for item in split_list([workers]) or []]

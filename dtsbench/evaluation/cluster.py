@@ -1,9 +1,7 @@
 """The sequences of an evaluation as Ray tasks (a ``ray`` plan: ``--workers N``, ``--ray-address``).
 
-Each sequence is one task scored as this process would (``scorers.score_sequence``); the driver
-writes ``results.json`` after each, so resume works per finished sequence. A local instance has N
-single-threaded workers at the caller's priority; a worker builds the agent once per run; a task
-whose worker dies is retried once (``docs/scaling.md``). Needs ``dtsbench[scale]``.
+Each sequence is one task scored as this process would (``scorers.score_sequence``); how the tasks
+run, and are retried, is in ``docs/scaling.md``. Needs ``dtsbench[scale]``.
 """
 from __future__ import annotations
 
@@ -14,8 +12,8 @@ import time
 from typing import Any, Iterable, Iterator, Mapping
 
 from dtsbench.errors import DtsbenchError
+from dtsbench.evaluation.loop import open_agent
 from dtsbench.evaluation.plan import SERIAL
-from dtsbench.evaluation.resolve import open_agent
 from dtsbench.evaluation.scorers import score_sequence
 from dtsbench.runtime.threads import ONE_THREAD_ENV, one_thread_process, usable_cores
 
@@ -140,8 +138,7 @@ def run_sequence_task(blob: bytes, seq_id: str, counter=None):
 class _Counter:
     """Scans finished by all workers since the driver last asked."""
 
-    def __init__(self):
-        self.n = 0
+    n = 0
 
     def add(self, k: int) -> None:
         self.n += int(k)
@@ -159,9 +156,8 @@ def _first_line(exc: BaseException) -> str:
 
 def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: int | None,
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
-    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most
-    ``workers`` at once (None: the cluster's CPUs); ``bar`` (a tqdm) counts all workers' scans. A
-    worker that died twice or a task's DtsbenchError stops the run; the other tasks are cancelled."""
+    """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most ``workers``
+    at once (None: the cluster's CPUs); ``bar`` counts all workers' scans. A failure cancels the rest."""
     todo = list(todo)
     if not todo:
         return

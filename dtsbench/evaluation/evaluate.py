@@ -1,10 +1,9 @@
 """``evaluate``: a segmenter and its fusers over a data set's sequences, scored, resumable.
 
 Every chosen sequence goes through the scan loop into the scorers (``scorers.score_sequence``),
-here or as Ray tasks as the plan says; the ``Results`` hold one record per (sequence, fuser) and
-one ``"sequence": "total"`` record per fuser (``records``). With ``out``, ``results.json`` and
-``results.csv`` are written atomically after EACH finished sequence, and a rerun with the same
-settings skips those (``resume``). Scans without ground truth go through the agent unscored.
+here or as Ray tasks as the plan says. With ``out``, results.json and results.csv are rewritten
+after EACH finished sequence, and a rerun with the same settings skips those (``resume``).
+``render_window`` runs a window of scans through the agent for the figures of ``evaluate --figures`` and ``render``.
 """
 from __future__ import annotations
 
@@ -15,14 +14,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
+import numpy as np
+
 from dtsbench.datasets.base import Dataset
 from dtsbench.errors import DataError, DtsbenchError
-from dtsbench.evaluation.loop import scan_parallel
+from dtsbench.evaluation.loop import open_agent, run, scan_parallel, with_weights
 from dtsbench.evaluation.plan import Plan, plan as make_plan
-from dtsbench.evaluation.records import RESULTS_VERSION, jsonable, make_record, total_records, versions
-from dtsbench.evaluation.resolve import open_agent, with_weights
 from dtsbench.evaluation.resume import fingerprints, holding_out, load_previous
-from dtsbench.evaluation.scorers import SequenceResult, format_stage_ms, score_sequence
+from dtsbench.evaluation.scorers import (RESULTS_VERSION, SequenceResult, format_stage_ms, jsonable, make_record,
+                                         score_sequence, total_records, versions)
+from dtsbench.outputs.plots import Window
 from dtsbench.runtime.machine import machine
 
 
@@ -55,8 +56,8 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
              command: str | None = None, workers: int | None = 1, ray_address: str | None = None, log=_log) -> Results:
     """Evaluate a segmenter with one or more fusers; returns the ``Results`` (see the module doc).
 
-    data        a data set folder or a Dataset; None: the embedded ``benchmark`` (default
-                ``DEFAULT_BENCHMARK``), split ``split``; ``sequences``: ids to run (default all)
+    data        a data set folder or a Dataset; None: the embedded ``benchmark``, split ``split``
+    sequences   ids to run (default all)
     segmenter   plugin name or object, ``segmenter_opts`` its options, ``weights`` its checkpoint
     fusers      "a,b", a list of names/objects or {name: object}; ``fuser_opts`` {fuser: {option: value}}
     classes     the class set to score on (default: the segmenter's); ``data_opts`` the reader's options
@@ -64,8 +65,7 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
     save_predictions / save_probabilities  folders for per-scan .label / .npz (float16) files
     scorers     scorers beside IoU, and sinks (``dtsbench.evaluation.scorers``)
     figure      write iou.png into ``out``; ``figures``: also strip.png, bev.png, consistency.png
-    workers     1 (default): this process; N > 1: N Ray workers; None: auto (``plan``); the
-                records are the same whatever the plan; ``ray_address`` a Ray cluster to join
+    workers     1 (default): this process; N > 1: N Ray workers; None: auto; ``ray_address`` a Ray cluster to join
     log         where one-line notes go (stage times measured, a plan's fallback)
     """
     from dtsbench.outputs.charts import figure_iou
@@ -133,32 +133,30 @@ def evaluate(data: Any = None, benchmark: str | None = None, sequences: Iterable
                                                   bar=overall))
         # an auto plan runs in this process where a local Ray instance does not start
         finished = ray_else(on_ray, here, log) if workers is None and ray_address is None else on_ray
+
+    def save() -> None:
+        results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
+        if out_dir is not None:
+            write_results(out_dir, results)
+            if figure and results["records"]:
+                figure_iou(results, out_dir / "iou.png")
     try:
         for res in finished:
             for f in agent.fuser_names:
                 results["records"].append(make_record(res.sequence, agent.seg_name, f, diagnostic, cs, res.scans,
                                                       res.scored_scans, res.times_ms, res.fields[f]))
             results["scan_timings_ms"][res.sequence] = res.times_ms
-            results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
-            if out_dir is not None:
-                write_results(out_dir, results)
-                if figure:
-                    figure_iou(results, out_dir / "iou.png")
+            save()
     finally:
         finished.close()  # a stopped run: the Ray tasks still running are cancelled
         overall.close()
     order = {s: i for i, s in enumerate(chosen)}
     results["records"].sort(key=lambda r: (order[r["sequence"]], agent.fuser_names.index(r["fuser"])))
     results["scan_timings_ms"] = {s: results["scan_timings_ms"][s] for s in chosen if s in results["scan_timings_ms"]}
-    results["totals"] = total_records(results["records"], results["scan_timings_ms"], cs, scorers)
     results.update(complete=True, finished=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    if out_dir is not None:
-        write_results(out_dir, results)
-        if figure and results["records"]:
-            figure_iou(results, out_dir / "iou.png")
-        if figures and results["records"]:
-            from dtsbench.evaluation.figures import evaluation_figures
-            evaluation_figures(out_dir, results, agent, dataset)
+    save()
+    if figures and out_dir is not None and results["records"]:
+        evaluation_figures(out_dir, results, agent, dataset)
     return Results(results)
 
 
@@ -198,14 +196,65 @@ def _fill_stage_ms(scorers: list, agent, dataset, chosen: list[str], out: Path |
     stages = previous_stage_ms(out) if out is not None else None
     if stages:
         log(f"streaming: stage times from {out}/results.json: {format_stage_ms(stages)}")
-    else:
-        from dtsbench.evaluation.bench import stage_medians
-        frames = 10
-        medians = stage_medians(agent, dataset.sequence(chosen[0]), frames=frames)
-        stages = {k: round(v, 3) for k, v in medians.items() if k == "segment" or k.startswith("fuse:")}
+    else:   # the median ms of each stage over 10 scans after 2 uncounted ones
+        frames, warmup, seq = 10, 2, dataset.sequence(chosen[0])
+        times: dict[str, list[float]] = {}
+        for k, out in enumerate(run(agent, seq, stop=frames + warmup)):
+            if k >= warmup or len(seq) <= warmup:
+                for stage, v in out.timings.items():
+                    times.setdefault(stage, []).append(v * 1000.0)
+        stages = {k: round(float(np.median(v)), 3) for k, v in times.items() if k == "segment" or k.startswith("fuse:")}
         log(f"streaming: measured stage times (median ms of {frames} scans): {format_stage_ms(stages)}; "
             f"rerun with --stage-ms {format_stage_ms(stages)} to reproduce exactly")
     if "segment" not in stages:
         raise DtsbenchError("--stage-ms: give at least segment=MS")
     for s in wanting:
         s.stage_ms = dict(stages)
+
+
+# -- the figures: a window of scans through the agent, drawn ------------------------------------
+def render_window(agent, dataset, sequence: str, start: int, stop: int, *, warmup: int = 10,
+                  view: Any = None, on_scan: Any = None) -> Window:
+    """Run ``agent`` from frame max(0, start - warmup) to stop - 1; keep frames start..stop-1.
+
+    ``on_scan(out, drawn)``, when given, sees every scan run (a Rerun recording; ``drawn``: the
+    scan is one of the window's, not a warm-up one)."""
+    if sequence not in dataset.sequences:
+        raise DataError(getattr(dataset, "root", None),
+                        f"no sequence {sequence!r}; it holds {', '.join(dataset.sequences) or 'none'}")
+    seq = dataset.sequence(sequence)
+    if start >= len(seq):
+        raise DataError(getattr(dataset, "root", None),
+                        f"sequence {sequence} has {len(seq)} scans; --frames starts at {start}")
+    seg = agent.segmenter
+    w = Window(sequence, segmenter_name=agent.seg_name, classes=dataset.classes,
+               diagnostic=bool(getattr(seg, "diagnostic", False) or getattr(seg, "needs_ground_truth", False)),
+               fused={f: [] for f in agent.fuser_names}, view=view or "kitti-tracking")
+    for out in run(agent, seq, start=max(0, start - int(warmup)), stop=stop):
+        if on_scan is not None:
+            on_scan(out, out.index >= start)
+        if out.index < start:
+            continue
+        w.frames.append(int(out.scan.frame))
+        w.points.append(out.scan.points)
+        w.ground_truth.append(out.frame.labels)
+        w.segmenter.append(np.argmax(out.step.probs, axis=1) if len(out.scan) else np.zeros(0, np.int64))
+        for f in agent.fuser_names:
+            w.fused[f].append(out.step.labels[f])
+    return w
+
+
+def evaluation_figures(out: str | os.PathLike[str], results: Mapping[str, Any], agent, dataset) -> list[Path]:
+    """strip.png, bev.png (6 scans of the first sequence through ``agent``) and consistency.png
+    (mIoU and flip rate per sequence, from ``results``) into ``out``."""
+    from dtsbench.outputs import charts, plots
+    from dtsbench.outputs.tables import seg_title
+    out = Path(out)
+    records = list(results["records"]) + list(results.get("totals", []))
+    paths = [charts.figure_bars(charts.bar_records(records), out / "consistency.png",
+                               stream_key="stream_miou",
+                               title=f"mIoU and flip rate per sequence: {seg_title(records)}")]
+    seq_id = str(records[0]["sequence"])
+    n = len(dataset.sequence(seq_id))
+    start = max(0, min(10, n - 6))   # 6 scans after 10 of history
+    return paths + plots.draw_window(render_window(agent, dataset, seq_id, start, min(n, start + 6)), out)

@@ -1,10 +1,7 @@
 """The execution plan: how an evaluation runs on this machine, from ``--workers`` and ``--ray-address``.
 
-``plan`` turns the request, the machine (usable cores, whether Ray is installed) and the run (its
-scans per sequence, a ``stateless`` segmenter) into a ``Plan``: ``serial`` (this process, scans in
-order), ``threads`` (the next scans segmented at once in threads, one copy of a stateless segmenter
-each, fused here in order) or ``ray`` (a sequence per single-threaded Ray worker). Every plan
-gives the same records; when ``auto`` picks which is in ``docs/scaling.md``.
+``plan`` turns the request, the machine and the run into a ``Plan``: ``serial``, ``threads`` or ``ray``.
+Every plan gives the same records; what each does, and when ``auto`` picks which, is in ``docs/scaling.md``.
 """
 from __future__ import annotations
 
@@ -20,10 +17,9 @@ AUTO_MIN_SCANS = 100
 
 @dataclass(frozen=True)
 class Plan:
-    """How a run executes (see the module docstring): ``mode`` "serial", "threads" or "ray";
-    ``workers`` scans segmented at once ("threads"), tasks at once ("ray"; None: the cluster's CPUs),
-    1 for "serial"; ``threads`` torch / numba threads a process (1, or None: the free cores re-read
-    before every scan); ``address`` the Ray cluster to join (None: a local instance)."""
+    """How a run executes: ``mode`` "serial", "threads" or "ray"; ``workers`` scans segmented at once ("threads"),
+    tasks at once ("ray"; None: the cluster's CPUs), 1 for "serial"; ``threads`` torch / numba threads a process
+    (1, or None: the free cores re-read before every scan); ``address`` the Ray cluster to join (None: local)."""
 
     mode: str = "serial"
     workers: int | None = 1
@@ -67,11 +63,9 @@ def ray_installed() -> bool:
 def plan(workers: int | None, address: str | None = None, *, scans: Mapping[str, int],
          stateless: bool, needs_latency: bool = False, in_process: bool = False,
          cores: int | None = None, have_ray: bool | None = None) -> Plan:
-    """The plan for a run (see the module docstring): ``workers`` the count asked for (None:
-    auto), ``address`` a Ray cluster to join, ``scans`` per sequence, ``stateless`` (the segmenter
-    may run on several scans at once), ``needs_latency`` (a scorer reads each scan's measured
-    latency, which a threaded scan's is not: no ``threads`` plan), ``in_process`` (the run must
-    stay in this process and in scan order: a Rerun recording)."""
+    """The plan for a run: ``workers`` the count asked for (None: auto), ``address`` a Ray cluster to join,
+    ``scans`` per sequence, ``stateless`` (the segmenter may run on several scans at once), ``needs_latency``
+    (a scorer reads each scan's measured latency: no ``threads`` plan), ``in_process`` (a Rerun recording)."""
     cores = usable_cores() if cores is None else int(cores)
     if address is not None or (workers is not None and workers > 1):
         if in_process:

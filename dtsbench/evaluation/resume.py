@@ -1,9 +1,4 @@
-"""Resuming an evaluation: what must be unchanged to continue a results.json, and the lock on its folder.
-
-A rerun into the same ``out`` continues only when its settings equal the stored ones and the
-content hashes of the plugins' source files, checkpoints and option files (``fingerprints``)
-are unchanged; ``holding_out`` keeps a second run out of a folder while one writes there.
-"""
+"""Resuming an evaluation: what must be unchanged to continue a results.json, and the lock on its folder."""
 from __future__ import annotations
 
 import json
@@ -13,13 +8,12 @@ from typing import Any, Iterable, Mapping
 
 from dtsbench.agent import Agent
 from dtsbench.errors import DataError, DtsbenchError
-from dtsbench.evaluation.records import versions
+from dtsbench.evaluation.scorers import versions
 
 
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
-    """What a resume must find unchanged besides the settings (which hold only paths): {what: content
-    hash} of the dtsbench version, every plugin class's source file (the segmenter's, each fuser's),
-    the segmenter's checkpoint (its ``path``) and every option value that names an existing file."""
+    """{what: content hash} a resume must find unchanged besides the settings: the dtsbench version, every
+    plugin class's source file, the segmenter's ``path`` and every option value that names a file."""
     import inspect
     from dtsbench.segmenters.dblidarnet.checkpoint import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}

@@ -1,9 +1,7 @@
 """The streaming clock: which scans a single worker takes, and which output each scan is scored with.
 
-After Li, Wang and Ramanan (ECCV 2020; the rules are in ``docs/metrics.md``): the agent is one
-worker that, when free, takes the latest scan that has arrived (overtaken scans are skipped); scan
-j is scored at its deadline a_j + T (or a_j + ``grace``) against the latest output ready by then,
-carried into it by the fusers' association. Latency is measured, or simulated from fixed stage times.
+After Li, Wang and Ramanan (ECCV 2020; the rules are in ``docs/metrics.md``). Latency is measured,
+or simulated from fixed stage times.
 """
 from __future__ import annotations
 
@@ -93,11 +91,9 @@ class _Output:
 class StreamingScorer(StreamingCounts):
     """The streaming clock run online over one sequence, with its confusion counts.
 
-    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)`` (only the scans the
-    worker would take), then ``score(frame)`` against the latest output ready in time. A new
-    sequence id (or ``reset_sequence()``) restarts the clock; counts accumulate and ``merge``
-    across sequences. ``period`` (s), ``grace`` (deadline a_j + grace instead of a_j + period),
-    ``associate`` / ``gate`` carry an output to later scans.
+    Per scan, in order: ``if wants(scan): submit(scan, labels, latency_s)``, then ``score(frame)``. A new
+    sequence id restarts the clock; counts accumulate across sequences. ``grace``: the deadline a_j + grace
+    instead of a_j + ``period`` (s); ``associate`` / ``gate`` carry an output to later scans.
     """
 
     def __init__(self, num_classes: int, *, period: float = SENSOR_PERIOD, grace: float | None = None,

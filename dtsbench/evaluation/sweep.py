@@ -1,10 +1,7 @@
 """``dtsbench sweep``: a fuser's options over a grid, every setting on the same segmenter outputs.
 
-The segmenter runs once (``evaluate`` with the fuser ``none``, saving its probabilities to
-``OUT/outputs``: its records are the ``none`` baseline); every setting is one Ray Tune trial, an
-``evaluate`` of the fuser on those outputs (the ``predictions`` segmenter) into
-``OUT/trials/NAME``; ``OUT/sweep.csv``, ``sweep.md`` and ``sweep.png`` compare them. A rerun
-resumes: the recording and the finished trials are kept (a trial whose fuser changed is refused).
+The segmenter runs once into ``OUT/outputs`` (its records are the ``none`` baseline); every setting
+is one Ray Tune trial, an ``evaluate`` of the fuser on those outputs into ``OUT/trials/NAME``.
 """
 from __future__ import annotations
 
@@ -38,8 +35,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
 
 
 def settings(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
-    keys = list(grid)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+    return [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())]
 
 
 def setting_name(fuser: str, setting: Mapping[str, Any]) -> str:
@@ -81,7 +77,7 @@ def sweep(*, fuser: str, grid: Mapping[str, Sequence[Any]], out: "str | os.PathL
           log=print) -> dict[str, Any]:
     """Run every setting of ``grid`` for ``fuser`` on one recording of the segmenter's outputs."""
     from dtsbench.evaluation.evaluate import evaluate
-    from dtsbench.evaluation.resolve import resolve_data
+    from dtsbench.evaluation.loop import resolve_data
     out = Path(out)
     combos = settings(grid)
     _make_fuser(fuser, {**(fuser_opts or {}), **combos[0]})  # a bad option fails here, in one line

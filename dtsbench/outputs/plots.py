@@ -1,7 +1,7 @@
 """Pictures of scans (PNG, headless): the range-image strip of the paper's Figure 1 and a bird's-eye view.
 
 Each function takes plain arrays, writes one PNG atomically and returns its path; ``draw_window``
-draws a ``Window`` (filled by ``dtsbench.evaluation.figures.render_window``) as ``strip.png`` and
+draws a ``Window`` (filled by ``dtsbench.evaluation.evaluate.render_window``) as ``strip.png`` and
 ``bev.png``. Class colours come from the class set; wrong points are red, unscored ones pale.
 """
 from __future__ import annotations
@@ -52,14 +52,12 @@ def point_color_index(labels: np.ndarray, gt: np.ndarray | None, classes: ClassS
     c = len(classes)
     labels = np.asarray(labels, dtype=np.int64)
     idx = np.where((labels >= 0) & (labels < c), labels, c + 2)
-    if gt is not None:
-        gt = np.asarray(gt, dtype=np.int64)
-        if errors:
-            idx = np.where(labels != gt, c, idx)
-        idx = np.where(gt == IGNORE, c + 1, idx)
-    else:
-        idx = np.where(labels == IGNORE, c + 1, idx)
-    return idx
+    if gt is None:
+        return np.where(labels == IGNORE, c + 1, idx)
+    gt = np.asarray(gt, dtype=np.int64)
+    if errors:
+        idx = np.where(labels != gt, c, idx)
+    return np.where(gt == IGNORE, c + 1, idx)
 
 
 def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.ndarray, view) -> np.ndarray:
@@ -109,13 +107,9 @@ def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray
                  predictions: Mapping[str, Sequence[np.ndarray]], path: str | os.PathLike[str], *,
                  classes: ClassSet = OBJECTS, view="kitti-tracking", frames: Sequence[int] | None = None,
                  title: str | None = None, row_stretch: float = 1.6, crop: bool = True, scale: float = 2.0) -> Path:
-    """The paper's Figure 1: one row per scan, one column per labelling (ground truth, then each of
-    ``predictions``: column title -> per scan (N,) labels, wrong points red, titled with their count).
-
-    ``points`` per scan (N, >=3) in the sensor frame; ``ground_truth`` per scan (N,) or None.
-    ``crop`` cuts every panel to ``scored_window``; ``scale`` screen pixels per range-image column
-    (at 100 dpi), ``row_stretch`` times that per row, so that a degree looks the same both ways.
-    """
+    """The paper's Figure 1: one row per scan, one column per labelling (ground truth, then each of ``predictions``:
+    column title -> per scan (N,) labels, wrong points red). ``crop`` cuts every panel to ``scored_window``;
+    ``scale``: screen pixels per range-image column (at 100 dpi), ``row_stretch`` times that per row."""
     plt = pyplot()
     v = get_view(view)
     n = len(points)
@@ -168,12 +162,9 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
                path: str | os.PathLike[str], *, classes: ClassSet = OBJECTS,
                extent: tuple[float, float, float, float] | None = None, title: str | None = None,
                show_errors: bool = True) -> Path:
-    """A bird's-eye view of one scan coloured by class: ground truth beside the prediction.
-
-    ``extent`` (x_min, x_max, y_min, y_max) metres in the sensor frame (x forward, drawn up);
-    default: the scored points' bounding box with a margin, within 60 m. With ``show_errors`` a
-    third panel shows the wrong points in red.
-    """
+    """A bird's-eye view of one scan coloured by class: ground truth beside the prediction (and, with
+    ``show_errors``, the wrong points in red). ``extent``: (x_min, x_max, y_min, y_max) metres in the sensor
+    frame; default the scored points' bounding box with a margin, within 60 m."""
     plt = pyplot()
     xy = np.asarray(points)[:, :2]
     pred = np.asarray(prediction, dtype=np.int64)

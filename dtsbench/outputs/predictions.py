@@ -1,8 +1,7 @@
 """Predictions on disk: each scan's labels as ``.label`` files in the data's own ids
 (``--save-predictions``) and its segmenter probabilities as ``.npz`` files (``--save-probabilities``).
 
-Both are sinks of the scan loop (``dtsbench.evaluation.scorers``): one file a scan, written
-atomically as the scan is done. The layouts are in ``docs/getting-started.md``.
+Both are sinks of the scan loop, one file a scan written atomically; the layouts are in ``docs/getting-started.md``.
 """
 from __future__ import annotations
 
@@ -18,13 +17,8 @@ from dtsbench.runtime.atomic import atomic_write_bytes
 
 
 class PredictionWriter:
-    """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids.
-
-    SemanticKITTI: ``sequences/NN/predictions/FFFFFF.label`` in the original SemanticKITTI ids:
-    the 19 classes through the label map's inverse, the objects through the inverse of the API
-    config ``semantic-kitti-objects-api.yaml`` (background 40, car 10, pedestrian 30, cyclist 31).
-    Every other format: ``SSSS/FFFFFF.label`` in the class set's ids.
-    """
+    """Writes each scan's labels as one little-endian uint32 per point, in the data's own ids
+    (SemanticKITTI: its original ids, ``sequences/NN/predictions/FFFFFF.label``; else ``SSSS/FFFFFF.label``)."""
 
     def __init__(self, dataset: Dataset, root: Path):
         self.root = Path(root)
@@ -37,19 +31,13 @@ class PredictionWriter:
     def path(self, scan) -> Path:
         return self.folder(scan.sequence) / f"{scan.stem}.label"
 
-    @property
-    def dropped_id(self) -> int:
-        """The id written for a point the reader dropped (non-finite coordinates): SemanticKITTI's
-        0 (unlabeled); 0xFFFF (the ignore id of dtsbench's .label files) in the other formats."""
-        return 0 if self.semantic_kitti else 0xFFFF
-
     def write(self, scan, labels: np.ndarray, kept: np.ndarray | None = None) -> Path:
         """Write ``labels`` (N,) of ``scan``; ``kept`` (the Frame's mask over the source file's
-        points) spreads them back over every point of the file, a dropped point getting
-        ``dropped_id``: a prediction file has exactly as many entries as its ``.bin`` has points."""
+        points) spreads them back over every point of the file, a point the reader dropped getting
+        SemanticKITTI's 0 (unlabeled), else 0xFFFF (the ignore id of dtsbench's .label files)."""
         ids = labels.astype(np.uint32) if self.inverse is None else self.inverse[labels]
         if kept is not None:
-            full = np.full(len(kept), self.dropped_id, dtype=np.uint32)
+            full = np.full(len(kept), 0 if self.semantic_kitti else 0xFFFF, dtype=np.uint32)
             full[kept] = ids
             ids = full
         return atomic_write_bytes(self.path(scan), ids.astype("<u4").tobytes())
@@ -79,8 +67,7 @@ class LabelFiles:
         self.writers = {f: PredictionWriter(dataset, Path(root) / f if len(fusers) > 1 else root) for f in fusers}
 
     def resume(self, done: list[str], todo: list[str]) -> None:
-        """Refuse a resumed run whose finished sequences have no predictions here: they would
-        never be written."""
+        """Refuse a resumed run whose finished sequences have no predictions here: they would never be written."""
         for w in self.writers.values():
             _refuse_missing(w.root, [s for s in done if not any(w.folder(s).glob("*.label"))], "--save-predictions")
 
@@ -114,9 +101,8 @@ def probability_path(root: Path, sequence: str, stem: str) -> Path:
 
 
 class ProbabilityFiles:
-    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files under ``root``
-    (``probability_path``): arrays ``probs`` (``to_float16``, compressed) and ``classes`` (the class
-    names); the predictions segmenter reads them back."""
+    """The segmenter's (N, C) probabilities of every scan as ``.npz`` files (``probability_path``): arrays
+    ``probs`` (``to_float16``, compressed) and ``classes``; the predictions segmenter reads them back."""
 
     def __init__(self, root: Path):
         self.root = Path(root)

@@ -1,9 +1,7 @@
 """The terminal tables of an evaluation and a benchmark (rich): the paper's Table IV, totals, temporal consistency, stage times.
 
-IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's
-ground truth and predictions shows "-". The diagnostic oracle is always named "oracle
-(diagnostic)". Every table is laid out to fit ``TABLE_WIDTH`` columns. The results files they
-are read from are written by ``dtsbench.outputs.results``.
+IoU is shown in percent with one decimal, as the paper does; a class absent from a sequence's ground truth
+and predictions shows "-"; the diagnostic oracle is named "oracle (diagnostic)"; every table fits ``TABLE_WIDTH``.
 """
 from __future__ import annotations
 
@@ -57,16 +55,11 @@ TABLE_WIDTH = 100
 
 
 def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) -> str:
-    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's bootstrap
-    interval ``ci`` excludes 0."""
+    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's interval ``ci`` excludes 0."""
     text = pct(v)
     if show_gain and v is not None and base is not None:
         text += f" ({100.0 * (v - base):+.1f})" + ("*" if excludes_zero(ci) else "")
     return text
-
-
-def _gain_ci(rec: dict[str, Any] | None, c: str):
-    return None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
 
 
 def _ci_note(records: list[dict[str, Any]]) -> str:
@@ -76,12 +69,9 @@ def _ci_note(records: list[dict[str, Any]]) -> str:
 
 
 def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None = None):
-    """The paper's Table IV: per sequence, each fuser's class IoU with its gain over the first
-    fuser in brackets (the best bold), the totals as the last section. With few classes a row is
-    one (sequence, fuser) and a column one class; with many (semantic-kitti-19) a row is one
-    (sequence, class) and a column one fuser, so that the width does not grow with the classes.
-    With ``miou_official`` in the records an "official mIoU" follows mIoU.
-    """
+    """The paper's Table IV: per sequence, each fuser's class IoU with its gain over the first fuser in
+    brackets (the best bold), the totals last. With many classes (semantic-kitti-19) a row is one
+    (sequence, class) and a column one fuser, so that the width does not grow with the classes."""
     from rich.table import Table
     if not records:
         return Table(title="no records")
@@ -93,10 +83,10 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     base = fusers[0]
     means = ["mIoU"] + (["official mIoU"] if official else [])
     gains = len(fusers) > 1
-    title = f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}"
     caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
     caption += _ci_note(list(records) + list(totals or [])) if gains else ""
-    table = Table(title=title, caption=caption)
+    table = Table(title=f"Class IoU (%) per sequence: segmenter {seg_title(records)}, on {records[0]['classes']}",
+                  caption=caption)
 
     def value(s, f, c):
         rec = by.get((s, f))
@@ -105,8 +95,9 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
         return rec["miou"] if c == "mIoU" else rec.get("miou_official") if c == "official mIoU" else rec["iou"].get(c)
 
     def cell(s, f, c):
-        v = value(s, f, c)
-        text = _with_gain(v, value(s, base, c), gains and f != base, _gain_ci(by.get((s, f)), c))
+        v, rec = value(s, f, c), by.get((s, f))
+        ci = None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
+        text = _with_gain(v, value(s, base, c), gains and f != base, ci)
         top = max((x for x in (value(s, g, c) for g in fusers) if x is not None), default=None)
         return f"[bold]{text}[/bold]" if gains and v is not None and v == top else text
 
@@ -131,10 +122,8 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
 
 
 def totals_table(totals: list[dict[str, Any]], class_names: list[str]):
-    """Totals per fuser: every class (background included), mIoU over the scored classes, speed.
-
-    One row per fuser, one column per class for a handful of classes; for more (semantic-kitti-19)
-    one row per class and one column per fuser, so that the table fits ``TABLE_WIDTH``."""
+    """Totals per fuser: every class (background included), mIoU over the scored classes, speed; for
+    many classes (semantic-kitti-19) one row per class, so that the table fits ``TABLE_WIDTH``."""
     from rich.table import Table
     official = bool(totals) and "miou_official" in totals[0]
     seg = seg_title(totals) if totals else ""
@@ -177,15 +166,11 @@ def extra_tables(totals: list[dict[str, Any]], exclude: Iterable[str] = ()):
              "scored_scans", "scored_points", "timings_ms", "timings_mean_ms", "scans_per_s",
              "confusion", "sequences", "scored_classes", "bootstrap", "scan_counts"} | set(exclude)
     tables = []
-    names = list(dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)))
-    for name in names:
-        keys: list[str] = []
-        flat_rows = []
-        for r in totals:
-            flat = {k: v for k, v in (r.get(name) or {}).items()
-                    if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None}
-            flat_rows.append((r["fuser"], flat))
-            keys += [k for k in flat if k not in keys]
+    for name in dict.fromkeys(k for r in totals for k, v in r.items() if k not in known and isinstance(v, dict)):
+        flat_rows = [(r["fuser"], {k: v for k, v in (r.get(name) or {}).items()
+                                   if (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None})
+                     for r in totals]
+        keys = list(dict.fromkeys(k for _, flat in flat_rows for k in flat))
         if not keys:
             continue
         t = Table(title=f"{name} (totals)")
