@@ -20,7 +20,7 @@ app = typer.Typer(name="dtsbench", no_args_is_help=True, add_completion=False, p
     "latency-aware streaming IoU. With no data path it uses the embedded simulated benchmark."))
 
 # Each module adds its commands to ``app`` on import, in this order (the order of ``--help``).
-for _name in ("data", "evaluate", "train", "render", "sweep"):
+for _name in ("data", "evaluate", "train", "render", "sweep", "kernels"):
     importlib.import_module(f"dtsbench.cli.{_name}")
 
 
