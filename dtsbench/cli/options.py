@@ -40,7 +40,7 @@ FixedFrame = Annotated[Optional[str], opt(
     "--fixed-frame", panel=DATA, metavar="FRAME", help="ROS bags: the tf frame of the poses (default the "
     "root of the /tf tree).")]
 Segmenter = Annotated[str, opt("--segmenter", panel=AGENT, metavar="NAME",
-                                help="dblidarnet, projection, oracle, a plugin or file.py:Class.")]
+                                help="dblidarnet, projection, oracle, predictions, a plugin or file.py:Class.")]
 SegmenterOpts = Annotated[Optional[list[str]], opt(
     "--segmenter-opt", panel=AGENT, metavar="KEY=VAL", help="Segmenter option (YAML scalar); repeatable.")]
 Weights = Annotated[Optional[Path], opt("--weights", panel=AGENT, metavar="PATH", help="Segmenter checkpoint.")]
