@@ -555,7 +555,8 @@ def block_reproduce_cost() -> str:
     wall = sum(u["wall_s"] for u in done)
     per_step = sum(u["seconds_per_step"] for u in done) / len(done)
     steps = d["recipe"]["epochs"] * PAPER_SCALE["table4"] / d["recipe"]["batch_size"]
-    return (f"Measured: `{d['command']}` took {wall / 60:.1f} min for its {len(done)} folds "
+    command = re.sub(r"--out \S+", "--out OUT", d["command"])   # where it wrote is this machine's business
+    return (f"Measured: `{command}` took {wall / 60:.1f} min for its {len(done)} folds "
             f"({_date(d.get('started'))}, {describe_machine(mc)}; "
             f"`{rel(REPRODUCE)}`), {per_step:.1f} s of training wall time per step at 64x324, batch 2 (with so "
             "few steps the final validation and the checkpoint writes are in it, and the load recorded "
