@@ -154,6 +154,7 @@ def run_case(data: Path, out: Path, timeout: float = 300) -> dict:
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     errors = [ln for ln in lines if ln.startswith("dtsbench: error: ")]
     stray = [ln for ln in lines if not ln.startswith("dtsbench: ")]   # a traceback, a library's own output
+    stray += [ln for ln in p.stdout.splitlines() if "[Open3D" in ln]   # Open3D prints its warnings to stdout
     ok = not stray and ((p.returncode == 0 and not errors) or (p.returncode == 2 and len(errors) == 1))
     return {"exit": p.returncode, "ok": ok, "seconds": round(time.monotonic() - t0, 2),
             "stderr": p.stderr[-2000:] if not ok else (errors[0] if errors else "")}

@@ -286,6 +286,25 @@ def test_wrong_byte_order_and_extreme_coordinates_do_not_crash(tmp_path, kind):
         assert "dropped" in p.stderr and str(tmp_path) in p.stderr   # the warning names the file
 
 
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared SemanticKITTI sample absent")
+@pytest.mark.parametrize("which", [0, 1, 2])
+def test_a_scan_with_every_point_beyond_range_is_an_empty_scan_every_fuser_takes(tmp_path, which):
+    """All of one scan's points beyond 1 km (fuzz case 88 of seed 0): the scan is empty after the
+    warning, and the fusers go on; the Open3D registration printed 'Failed due to no data' to stdout."""
+    from scripts_loader import load_script
+
+    fuzz = load_script("fuzz_inputs")
+    scans = [s[:3000].copy() for s in fuzz.real_scans(3)]
+    scans[which][:, 0] = 1e6
+    data = fuzz.write_pcds(tmp_path / "case", scans)
+    p = run("evaluate", "--data", data, "--segmenter", "projection", "--fuser", "none,bayes,vote,ema",
+            "--fuser-opt", "bayes:pose=auto", "--max-frames", "3", "--workers", "1", "--out", tmp_path / "out",
+            "--no-progress")
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert f"{data / f'{which:06d}.pcd'}: dropped 3000 of 3000 points" in p.stderr
+    assert "Open3D" not in p.stdout + p.stderr
+
+
 # -- 5: dtsbench sweep: a failed trial is one line, an edited plugin is no resume, no duplicates -
 SWEEP_FUSER = '''
 class Picky:

@@ -38,6 +38,8 @@ def estimate_relative_pose(prev_xyz: np.ndarray, cur_xyz: np.ndarray, *, init: n
     reg = o3d.pipelines.registration
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     prev_xyz, cur_xyz = np.asarray(prev_xyz)[:, :3], np.asarray(cur_xyz)[:, :3]
+    if len(prev_xyz) < 20 or len(cur_xyz) < 20:   # fewer still after downsampling
+        return T
     for voxel in voxels:
         src, tgt = _cloud(prev_xyz, voxel), _cloud(cur_xyz, voxel)
         if len(src.points) < 20 or len(tgt.points) < 20:
@@ -135,7 +137,7 @@ class Associator:
 
     def step(self, scan: Scan) -> np.ndarray:
         prev, self._prev = self._prev, scan
-        if prev is None:
+        if prev is None or not len(prev) or not len(scan):   # nothing to match: every point starts afresh
             self.last_T, self.last_objects = None, None
             return np.full(len(scan), -1, np.int64)
         from dtsbench.fusers.nn_search import transform_points
