@@ -39,4 +39,32 @@ mkdir -p docs/data
 cp "$TMP/eval/results.json" docs/data/consistency_results.json
 python3 scripts/docs_numbers.py
 
+# changed.png (docs/predictions.md): the projection baseline's labels on the real SemanticKITTI
+# frames of ../shared/data, replayed as a predictions folder through the Bayes filter, drawn as
+# the reference of the fused labels: red points are those the filter changed (last scan).
+REAL=${REAL:-../shared/data/semantickitti}
+if [ -d "$REAL" ]; then
+  dtsbench evaluate --data "$REAL" --segmenter projection --fuser none --save-probabilities "$TMP/P" \
+    --no-progress --out "$TMP/proj" > /dev/null
+  python3 - "$REAL" "$TMP/P" "$OUT/changed.png" <<'PY'
+import sys
+from dtsbench.datasets.base import open_dataset
+from dtsbench.fusers.bayes import BayesFuser
+from dtsbench.outputs.plots import figure_bev
+from dtsbench.segmenters.predictions import PredictionsSegmenter
+
+data, pred, out = sys.argv[1:]
+ds = open_dataset(data)
+seg, bayes = PredictionsSegmenter(pred, classes=ds.classes.name), BayesFuser()
+seq = ds.sequence(ds.sequences[0])
+for i in range(len(seq)):
+    scan = seq.frame(i).scan
+    probs = seg.predict(scan)
+    fused = bayes.update(scan, probs).argmax(axis=1)
+figure_bev(scan.points, probs.argmax(axis=1), fused, out, classes=ds.classes,
+           names=("projection baseline", "Bayes filter", "changes"), wrong="changed",
+           title=f"Where the Bayes filter changed the baseline's labels (SemanticKITTI {seq.id}, scan {len(seq) - 1})")
+PY
+fi
+
 ls -l "$OUT"/*.png

@@ -76,11 +76,11 @@ def _legend(fig, classes: ClassSet, extra: Sequence[tuple[str, tuple]]) -> None:
                bbox_to_anchor=(0.5, 0.0))
 
 
-def _accuracy(pred: np.ndarray, gt: np.ndarray | None) -> str:
+def _accuracy(pred: np.ndarray, gt: np.ndarray | None, wrong: str = "wrong") -> str:
     keep = None if gt is None else np.asarray(gt) != IGNORE
     if keep is None or not keep.any():
         return ""
-    return f"{int(np.count_nonzero(np.asarray(pred)[keep] != np.asarray(gt)[keep]))} wrong"
+    return f"{int(np.count_nonzero(np.asarray(pred)[keep] != np.asarray(gt)[keep]))} {wrong}"
 
 
 def scored_window(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray | None], view,
@@ -161,10 +161,13 @@ def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray
 def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: np.ndarray,
                path: str | os.PathLike[str], *, classes: ClassSet = OBJECTS,
                extent: tuple[float, float, float, float] | None = None, title: str | None = None,
-               show_errors: bool = True) -> Path:
+               show_errors: bool = True, names: tuple[str, str, str] = ("ground truth", "prediction", "errors"),
+               wrong: str = "wrong") -> Path:
     """A bird's-eye view of one scan coloured by class: ground truth beside the prediction (and, with
     ``show_errors``, the wrong points in red). ``extent``: (x_min, x_max, y_min, y_max) metres in the sensor
-    frame; default the scored points' bounding box with a margin, within 60 m."""
+    frame; default the scored points' bounding box with a margin, within 60 m. ``names``: the three panels'
+    titles and ``wrong`` the word for a point that differs from the first (another reference than the ground
+    truth: a network's labels beside the fused ones, say)."""
     plt = pyplot()
     xy = np.asarray(points)[:, :2]
     pred = np.asarray(prediction, dtype=np.int64)
@@ -179,18 +182,18 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
     palette = class_palette(classes)
     panels = []
     if gt is not None:
-        panels.append(("ground truth", point_color_index(gt, None, classes, errors=False)))
-    panels.append(("prediction", point_color_index(pred, None, classes, errors=False)))
+        panels.append((0, point_color_index(gt, None, classes, errors=False)))
+    panels.append((1, point_color_index(pred, None, classes, errors=False)))
     if gt is not None and show_errors:
-        panels.append(("errors", np.where(gt == IGNORE, len(classes) + 1,
-                                          np.where(pred == gt, 0, len(classes)))))  # grey / red
+        panels.append((2, np.where(gt == IGNORE, len(classes) + 1,
+                                   np.where(pred == gt, 0, len(classes)))))  # grey / red
     w_in = float(np.clip(4.2 * (y1 - y0) / max(x1 - x0, 1e-6), 2.5, 6.0))
     fig, axes = plt.subplots(1, len(panels), figsize=(w_in * len(panels) + 0.4, 5.0), squeeze=False)
     c = len(classes)
     palette[c + 1] = UNSCORED_BEV
-    for ax, (name, ci) in zip(axes[0], panels):
+    for ax, (panel, ci) in zip(axes[0], panels):
         # not scored first, then background; objects and errors on top, larger
-        is_obj = (ci >= 1) & (ci != c + 1) if name != "errors" else (ci == c)
+        is_obj = (ci >= 1) & (ci != c + 1) if panel != 2 else (ci == c)
         for mask, size in ((inside & (ci == c + 1), 1.2), (inside & ~is_obj & (ci != c + 1), 1.6),
                            (inside & is_obj, 3.0)):
             # -y on the horizontal axis: the sensor's left is on the left, x forward up
@@ -198,15 +201,15 @@ def figure_bev(points: np.ndarray, ground_truth: np.ndarray | None, prediction: 
                        linewidths=0, rasterized=True)
         ax.plot([0], [0], marker="^", color="k", markersize=5)
         ax.set(xlim=(-y1, -y0), ylim=(x0, x1), aspect="equal")
-        ax.set_title(name + ("" if name == "ground truth" else f"  ({_accuracy(pred, gt)})" if gt is not None else ""),
-                     fontsize=9)
+        count = f"  ({_accuracy(pred, gt, wrong)})" if panel and gt is not None else ""
+        ax.set_title(names[panel] + count, fontsize=9)
         ax.set_xlabel("to the right of the sensor (m)", fontsize=8)
         ax.tick_params(labelsize=7)
     axes[0, 0].set_ylabel("ahead of the sensor (m)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.1, 1, 0.95 if title else 1))
-    _legend(fig, classes, [("wrong", WRONG), ("not scored", UNSCORED_BEV)])
+    _legend(fig, classes, [(wrong, WRONG), ("not scored", UNSCORED_BEV)])
     return save_figure(fig, path, dpi=110)
 
 
