@@ -117,6 +117,9 @@ def main(argv=None) -> int:
             "first_longest_silence_s": round(first_gap, 1), "first_longest_silence_between": first_around,
             "later_longest_silence_s": round(later_gap, 1), "later_longest_silence_between": later_around,
             "scans": sum(r["scans"] for r in res["totals"] if r["fuser"] == res["totals"][0]["fuser"]),
+            # what `evaluate`'s ms/scan column showed in the later run (the default plan, --workers auto)
+            "later_ms_per_scan": {r["fuser"]: round(r["timings_ms"]["end_to_end"], 1) for r in res["totals"]
+                                  if r["sequence"] == "total"},
             **whole,
         }
     finally:

@@ -373,9 +373,16 @@ def block_first_run() -> str:
     return (f"On a fresh machine the first run takes **{d['first_evaluate_s'] / 60:.1f} min** (it generates "
             f"the simulated test split, {d['test_split_bytes'] / 1e6:.0f} MB, and compiles the numba kernels, once "
             f"each; its longest silence between two printed lines: {d['first_longest_silence_s']:.0f} s); later "
-            f"runs {d['later_evaluate_s']:.0f} s. Measured by `python scripts/bench_first_run.py` "
-            f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {describe_machine(m)}; dtsbench {v.get('dtsbench', '?')}, "
-            f"torch {v.get('torch', '?')}.")
+            f"runs {d['later_evaluate_s']:.0f} s"
+            + (f", where the table's ms/scan (one scan's median latency, the default plan) read "
+               + ", ".join(f"{f} {ms:.0f} ms" for f, ms in d["later_ms_per_scan"].items())
+               if d.get("later_ms_per_scan") else "")
+            + (f". The README's whole first command, set-up included (`{d['first_command']}` in a new virtual "
+               f"environment): **{d['first_command_s'] / 60:.1f} min**, longest silence "
+               f"{d['first_command_longest_silence_s']:.0f} s" if d.get("first_command_s") else "")
+            + f". Measured by `python scripts/bench_first_run.py{' --setup' if d.get('first_command_s') else ''}` "
+            f"(`docs/data/first_run.json`), {_date(d.get('date'))}, {describe_machine(m)}; dtsbench "
+            f"{v.get('dtsbench', '?')}, torch {v.get('torch', '?')}.")
 
 
 CONSISTENCY = ROOT / "docs" / "data" / "consistency_results.json"
