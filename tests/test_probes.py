@@ -319,10 +319,11 @@ class Picky:
 '''
 
 
-def test_a_grid_with_a_value_twice_is_refused():
-    p = run("sweep", "--fuser", "bayes", "--grid", "clamp=5,5", "--out", "/tmp/never-made-sweep")
+def test_a_grid_with_a_value_twice_is_refused(tmp_path):
+    out = tmp_path / "never-made-sweep"
+    p = run("sweep", "--fuser", "bayes", "--grid", "clamp=5,5", "--out", out)
     assert "5 given twice" in one_error_line(p)
-    assert not Path("/tmp/never-made-sweep").exists()
+    assert not out.exists()
 
 
 @pytest.mark.slow
