@@ -131,7 +131,8 @@ def main() -> None:
               "bench_options": options, "limit": LIMIT, "plans": {}}
     for p in plans:
         rows = _rows(quiet[p], loaded[p], quiet2[p])
-        result["plans"][p] = {"plan": quiet[p]["plan"], "stages": rows,
+        result["plans"][p] = {"plan": quiet[p]["plan"], "scans": quiet[p]["scans"],
+                              "points_median": quiet[p]["points_median"], "stages": rows,
                               "end_to_end_ratio": rows["end_to_end"]["ratio"],
                               "wall_ratio": rows.get("wall_per_scan", {}).get("ratio")}
         print(f"{p}: {quiet[p]['plan']}")

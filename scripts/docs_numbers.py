@@ -18,6 +18,7 @@ Sources (all committed):
 - ``docs/data/consistency_results.json``: the run ``scripts/make_figures.sh`` drew consistency.png from;
 - ``docs/data/first_run.json``: ``python scripts/bench_first_run.py`` (the main job on a fresh machine);
 - ``docs/data/scaling.json``, ``docs/data/contention.json``: ``bash scripts/measure_scaling.sh``;
+- ``docs/data/replay_speed*.json``: ``scripts/bench_contention.py --plans serial --threads 1`` of a predictions replay;
 - ``docs/bench_rosbag.json`` and ``docs/data/sim_to_real.json``: studies whose scripts were removed
   after them (``git show 7c770ea:scripts/NAME.py`` has each); their blocks say so.
 
@@ -545,6 +546,36 @@ PLAN_LABELS = {"serial": "serial, one thread", "free": "serial, free cores", "th
 RECORDED_MODES = {"0": "free", "2": "threads"}
 
 
+REPLAY = {"real SemanticKITTI, sequence 00": ROOT / "docs" / "data" / "replay_speed.json",
+          "embedded benchmark, test 0000": ROOT / "docs" / "data" / "replay_speed_sim.json"}
+
+
+def block_replay_speed() -> str:
+    """Predictions replayed through the Bayes filter on one thread, quiet and beside a competing
+    CPU-bound process (scripts/bench_contention.py --plans serial --threads 1)."""
+    lines = ["| data | points a scan | scans timed | end to end ms quiet (first / last run) | beside a competing "
+             "process | end to end / reading | wall clock scans/s quiet / with it |", "|---|---:|---:|---:|---:|---:|---:|"]
+    notes = []
+    for label, path in REPLAY.items():
+        if not path.exists():
+            continue
+        d = json.loads(path.read_text())
+        p = d["plans"]["serial"]
+        st = p["stages"]
+        e2e, wall = st["end_to_end"], st["wall_per_scan"]
+        reading = min(st["read"]["quiet_ms"]) + min(st["segment"]["quiet_ms"])
+        lines.append(f"| {label} | {p['points_median']:,} | {p['scans']} | {e2e['quiet_ms'][0]:.1f} / "
+                     f"{e2e['quiet_ms'][1]:.1f} | {e2e['loaded_ms']:.1f} | {min(e2e['quiet_ms']) / reading:.1f}x | "
+                     f"{1000 / max(wall['quiet_ms']):.1f} / {1000 / wall['loaded_ms']:.1f} |")
+        notes.append(f"`{rel(path)}` {_date(d.get('date'))}, {describe_machine(d.get('machine_before'))}")
+    if not notes:
+        return "Not measured yet: `python scripts/bench_contention.py --plans serial --threads 1 ...` writes it.\n"
+    return "\n".join(lines + ["", "Medians; wall clock: the slower of the two quiet runs. `python "
+                               "scripts/bench_contention.py --plans serial --threads 1 --frames N --segmenter "
+                               "predictions --segmenter-opt path=P --fuser bayes --data DATA --out FILE`, P the "
+                               "projection baseline's `--save-probabilities` on DATA: " + "; ".join(notes) + "."])
+
+
 REPRODUCE = ROOT / "docs" / "data" / "reproduce_table4_smoke.json"
 PAPER_SCALE = {"table4": 7561 / 2, "table2": 8057}
 """Training frames per unit at paper scale: a Table IV fold trains on half of KITTI tracking's 20
@@ -593,6 +624,7 @@ BLOCKS = {
     "sim_to_real": block_sim_to_real,
     "rosbag_memory": block_rosbag_memory,
     "reproduce_cost": block_reproduce_cost,
+    "replay_speed": block_replay_speed,
 }
 
 _BLOCK = re.compile(r"(<!-- numbers:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /numbers:(?P=name) -->)", re.S)

@@ -334,11 +334,12 @@ def test_batched_icp_recovers_each_clusters_own_motion(seed, k):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.floats(0.05, 3.0), st.floats(0.05, 1.0))
-def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k, bound, cell):
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.floats(0.05, 3.0), st.floats(0.01, 64.0))
+def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k, bound, per_cell):
     """_ClusterGrid (the ICP's neighbour search) answers like one cKDTree per cluster queried with
     distance_upper_bound: the same distances (strictly below the bound, else inf) and, where
-    the nearest point is unique, the same index; never a point of another cluster."""
+    the nearest point is unique, the same index; never a point of another cluster. Whatever the
+    grid's cell size (``per_cell``); a seed (a point of the cluster to start from) changes nothing."""
     from scipy.spatial import cKDTree
 
     from dtsbench.fusers.objects import _ClusterGrid
@@ -350,8 +351,15 @@ def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k
     Q[: q_cid.size // 4] = np.round(Q[: q_cid.size // 4], 1)  # points on cell edges
     ids = rng.integers(0, k, 200)
     X = rng.normal(0, 2.0, (200, 3)) + rng.uniform(-4, 4, 3)
-    grid = _ClusterGrid(Q, q_cid, k, cell=cell)
+    grid = _ClusterGrid(Q, q_cid, k, per_cell=per_cell)
     d, j = grid.nearest(X, ids, bound)
+    # seeds: a random point of the query's own cluster, or none (len(Q))
+    first = np.concatenate([[0], np.cumsum(sizes)])
+    seeds = np.where(sizes[ids] > 0, first[ids] + (rng.random(200) * sizes[ids]).astype(np.int64), len(Q))
+    seeds[rng.random(200) < 0.3] = len(Q)
+    ds_, js_ = grid.nearest(X, ids, bound, seeds)
+    np.testing.assert_array_equal(ds_, d)
+    np.testing.assert_array_equal(js_, j)
     # a query that is not a point, or far outside every grid, finds nothing and ends
     bad = np.array([[np.nan, 0, 0], [np.inf, 0, 0], [1e300, -1e300, 0]])
     db, jb = grid.nearest(bad, np.zeros(3, np.int64), bound)

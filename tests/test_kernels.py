@@ -51,7 +51,7 @@ def test_empty_cache_is_announced_then_built(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
     code = "from dtsbench.runtime.kernels import uncached; print(len(uncached()))"
     p = _run(["-c", code], env)
-    assert p.returncode == 0 and int(p.stdout) == 18, p.stderr   # an empty cache: all of them
+    assert p.returncode == 0 and int(p.stdout) == 19, p.stderr   # an empty cache: all of them
     from dtsbench.runtime.kernels import uncached
 
     _seed_cache_but(env, UNCACHED)
@@ -145,8 +145,21 @@ probs = np.full((200, 4), 0.25, np.float32)
 ro = probs.copy(); ro.flags.writeable = False
 for t, p in enumerate((probs, ro, probs[:, ::-1], probs.astype(np.float64))):
     f.update(Scan(pts, frame=t), p)
+from dtsbench.fusers import objects
+g = np.stack(np.meshgrid(np.arange(-20, 20, 0.5), np.arange(-20, 20, 0.5)), -1).reshape(-1, 2)
+ground = np.c_[g, np.full(len(g), -1.7)]
+bx, by, bz = np.meshgrid(np.arange(0, 4, 0.1), np.arange(0, 1.8, 0.1), np.arange(0, 1.5, 0.1))
+car = np.stack([bx.ravel(), by.ravel(), bz.ravel()], 1) + [8.0, 3.0, -1.6]
+prev = np.concatenate([ground, car]).astype(np.float32)
+cur = np.concatenate([ground, car + [0.0, 1.0, 0.0]]).astype(np.float32)
+fp, fc = prev.copy(), cur.copy(); fp.flags.writeable = False; fc.flags.writeable = False
+wide = np.c_[cur, np.ones(len(cur), np.float32)]
+for a, b in ((prev, cur), (fp, fc), (np.asfortranarray(prev), wide[:, :3]), (prev.astype(np.float64), wide)):
+    assert objects.compensate_objects(a, b).moved   # the car moved a metre: found, whatever the arrays
 print({n: len(getattr(m, n).signatures) for m, n in ((bayes, "_odds_step"), (nn_search, "_transform"),
-       (nn_search, "_build"), (nn_search, "_query"), (nn_search, "_brute"))})
+       (nn_search, "_build"), (nn_search, "_query"), (nn_search, "_brute"), (objects, "_bev_cells"),
+       (objects, "_cluster_stats"), (objects, "_grid_build"), (objects, "_grid_nearest"),
+       (objects, "_kabsch_2d"), (objects, "_apply_each"))})
 """
 
 

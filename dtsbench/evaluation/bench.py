@@ -57,7 +57,8 @@ def bench(data: Any = None, benchmark: str | None = None, sequence: str | None =
     iou.reset(seq_id, dataset.classes, agent.fuser_names)
     times: dict[str, list[float]] = {}
     points = []
-    ends = [time.perf_counter()]   # when each scan was done (ends[0]: the start)
+    ends = [time.perf_counter()]   # when each scan was done (ends[0]: the start), less the bench's own work
+    apart = 0.0                    # seconds spent on timing the projection, which the loop does not do
     first = agent.fuser_names[0]
     for out in run(agent, seq, stop=n_total, plan=plan):
         iou.update(out)
@@ -67,7 +68,8 @@ def bench(data: Any = None, benchmark: str | None = None, sequence: str | None =
             t0 = time.perf_counter()
             project(out.scan.points, view)
             row["project"] = time.perf_counter() - t0
-        ends.append(time.perf_counter())
+            apart += row["project"]
+        ends.append(time.perf_counter() - apart)
         if out.index >= warm:
             points.append(len(out.scan))
             for k, v in row.items():

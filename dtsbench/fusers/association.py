@@ -145,6 +145,6 @@ class Associator:
         cols = transform_points(prev.points, T)
         if self.motion == "object":
             from dtsbench.fusers.objects import compensate_objects
-            moved, self.last_objects = compensate_objects(np.stack(cols, 1), scan.xyz)
-            cols = tuple(np.ascontiguousarray(moved[:, k], dtype=np.float32) for k in range(3))
+            self.last_objects = objects = compensate_objects(cols.T, scan.points)
+            cols[:, objects.points] = objects.xyz.T
         return _match(cols, scan.points, self.gate, self.method)[0]

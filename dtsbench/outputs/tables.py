@@ -209,9 +209,7 @@ def bench_table(result: dict[str, Any]):
         t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
     wall = result.get("wall_per_scan_ms")
     if wall is not None:
-        k = result.get("segment_workers") or 0
-        how = "one stage after another" if not k else f"segmenting ahead in {k} thread(s)"
-        t.add_row(f"wall clock per scan ({how}; mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")
+        t.add_row("wall clock per scan (mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")
     ratio = replay_ratio(result)
     if ratio is not None:
         t.add_row("end to end / reading (read + segment)", f"{ratio:.2f}x", "")
