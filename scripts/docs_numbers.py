@@ -577,6 +577,7 @@ def block_replay_speed() -> str:
 
 
 REPRODUCE = ROOT / "docs" / "data" / "reproduce_table4_smoke.json"
+REPRODUCE3 = ROOT / "docs" / "data" / "reproduce_table3_smoke.json"
 PAPER_SCALE = {"table4": 7561 / 2, "table2": 8057}
 """Training frames per unit at paper scale: a Table IV fold trains on half of KITTI tracking's 20
 sequences of Table IV (7,561 of its 8,008 training scans, 0001 left out), Table II on SqueezeSeg's
@@ -603,7 +604,23 @@ def block_reproduce_cost() -> str:
             f"{PAPER_SCALE['table4']:.0f} frames per fold, {steps:.0f} steps per fold; at the smoke run's "
             f"seconds per step that is at most about {2 * steps * per_step / 3600:.0f} h of training for Table IV on this CPU "
             f"(Table II: {d['recipe']['epochs'] * PAPER_SCALE['table2'] / 2:.0f} steps at 64x512, more per step). "
-            "No GPU was available to measure; time one with `--steps 200 --device cuda` and scale the same way.\n")
+            "No GPU was available to measure; time one with `--steps 200 --device cuda` and scale the same way.\n"
+            + _table3_cost())
+
+
+def _table3_cost() -> str:
+    """The table3 smoke run's time and its presets' seconds per step (docs/data/reproduce_table3_smoke.json)."""
+    if not REPRODUCE3.exists():
+        return ""
+    d = json.loads(REPRODUCE3.read_text())
+    done = d["done"]
+    wall, train = sum(u["wall_s"] for u in done), sum(u["train_minutes"] * 60 for u in done)
+    steps = ", ".join(f"{u['row']} {u['seconds_per_step']:.1f}" for u in done)
+    command = re.sub(r"--out \S+", "--out OUT", d["command"])
+    return (f"\nMeasured: `{command}` took {wall / 60:.1f} min for its {len(done)} presets "
+            f"({_date(d.get('started'))}, {describe_machine(d.get('machine'))}; `{rel(REPRODUCE3)}`), "
+            f"{100 * train / wall:.0f} % of it training; seconds per step at 64x512, batch 2: {steps}. "
+            "On a 2-core CPU the twenty steps of each preset are what the smoke run costs.\n")
 
 
 BLOCKS = {
