@@ -49,10 +49,12 @@ def bench(data: Any = None, benchmark: str | None = None, sequence: str | None =
     warm = min(int(warmup), max(n_total - 1, 0))
     if plan is None:
         plan = make_plan(None, scans={seq_id: n_total}, stateless=scan_parallel(seg))
-    view, view_name = _bench_view(seg)
-    project = None
-    if plan.mode == "serial":
-        from dtsbench.projection import project
+    from dtsbench import projection
+    view = getattr(seg, "view", None)   # the segmenter's (a View, or a name in projection.VIEWS), else "full"
+    view = projection.VIEWS.get(view) if isinstance(view, str) else view
+    view = view if hasattr(view, "height") else projection.VIEWS["full"]
+    view_name = getattr(view, "name", "custom")
+    project = projection.project if plan.mode == "serial" else None
     iou = IoUScorer()   # times itself: score:<fuser>
     iou.reset(seq_id, dataset.classes, agent.fuser_names)
     times: dict[str, list[float]] = {}
@@ -99,17 +101,6 @@ def _time_backends(seg: Any, view: Any, sizes: Sequence[tuple[int, int]], repeat
     from dtsbench.segmenters.dblidarnet.speed import compare_backends
     todo = list(dict.fromkeys([(view.height, view.width), *[tuple(map(int, s)) for s in sizes]]))
     return compare_backends(model, todo, repeats=repeats)
-
-
-def _bench_view(seg: Any):
-    """The segmenter's projection view (a View, or a name in projection.VIEWS), else "full"."""
-    from dtsbench import projection
-    view = getattr(seg, "view", None)
-    if isinstance(view, str):
-        view = projection.VIEWS.get(view)
-    if not hasattr(view, "height"):
-        return projection.VIEWS["full"], "full"
-    return view, getattr(view, "name", "custom")
 
 
 # -- bench --workers: the evaluation at each worker count ---------------------------------------

@@ -158,15 +158,14 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
     """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most ``workers``
     at once (None: the cluster's CPUs); ``bar`` counts all workers' scans. A failure cancels the rest."""
-    todo = list(todo)
-    if not todo:
+    queue = list(todo)
+    if not queue:
         return
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
         blob_ref = ray.put(ray.cloudpickle.dumps(dict(recipe)))
         counter = ray.remote(num_cpus=0)(_Counter).remote() if bar is not None else None
         task = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=False)(run_sequence_task)
-        queue = list(todo)
         running: dict[Any, str] = {}
 
         def submit():

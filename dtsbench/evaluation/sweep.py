@@ -157,19 +157,17 @@ def _run_trials(job: dict, todo: list[dict], out: Path, workers: int | None, add
                            run_config=tune.RunConfig(name="tune", storage_path=os.fspath((out / "ray").resolve()),
                                                      verbose=0, failure_config=tune.FailureConfig(max_failures=1)))
         # Tune's own logging down to critical while the trials run: a failed trial is one line of ours
-        loggers = [logging.getLogger(n) for n in ("ray", "ray.tune", "ray.train", "ray.air")]
-        levels = [lg.level for lg in loggers]
-        for lg in loggers:
+        levels = {lg: lg.level for lg in map(logging.getLogger, ("ray", "ray.tune", "ray.train", "ray.air"))}
+        for lg in levels:
             lg.setLevel(logging.CRITICAL)
         try:
             results = tuner.fit()
         finally:
-            for lg, lv in zip(loggers, levels):
-                lg.setLevel(lv)
+            for lg, level in levels.items():
+                lg.setLevel(level)
         errors = [r for r in results if r.error is not None]
         for r in errors:
-            setting = (r.config or {}).get("setting")
-            log(f"dtsbench: sweep: the trial of {setting} failed: {_last_line(r.error)}")
+            log(f"dtsbench: sweep: the trial of {(r.config or {}).get('setting')} failed: {_last_line(r.error)}")
         if errors:
             raise DtsbenchError(f"{len(errors)} of {len(todo)} sweep settings failed (each named above); "
                                 "finished settings are kept")
@@ -193,10 +191,10 @@ def write_outputs(out: Path, table: dict) -> None:
     for r in table["rows"]:
         t = r["total"]
         gain = None if t["miou"] is None or base["miou"] is None else t["miou"] - base["miou"]
-        vals = [str(r["setting"][k]) for k in keys]
-        lines.append(",".join([*vals, pct(t["miou"]), pct(gain), *[pct(t["iou"][n]) for n in names]]))
-        md.append("| " + " | ".join([*vals, pct(t["miou"]), ("" if gain is None else f"{100 * gain:+.2f}"),
-                                     *[pct(t["iou"][n]) for n in names]]) + " |")
+        vals, ious = [str(r["setting"][k]) for k in keys], [pct(t["iou"][n]) for n in names]
+        lines.append(",".join([*vals, pct(t["miou"]), pct(gain), *ious]))
+        md.append("| " + " | ".join([*vals, pct(t["miou"]), "" if gain is None else f"{100 * gain:+.2f}", *ious])
+                  + " |")
     atomic_write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     atomic_write_text(out / "sweep.md", "\n".join(md) + "\n")
     from dtsbench.outputs.charts import figure_sweep

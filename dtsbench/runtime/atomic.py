@@ -17,12 +17,6 @@ from typing import Callable, Iterator
 from dtsbench.errors import OutputError
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 @contextmanager
 def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` (with the usual
@@ -37,7 +31,9 @@ def atomic_path(path: "str | os.PathLike[str]") -> Iterator[Path]:
         raise OutputError(path, f"cannot be written: {_reason(exc)}") from exc
     try:
         yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
+        mask = os.umask(0)   # read back at once: os.umask only reads by setting
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         replaceable(path)
         os.replace(tmp, path)
     except OSError as exc:

@@ -27,16 +27,11 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def current() -> int:
-    """torch's thread count now (the usable cores where torch is not imported)."""
-    torch = sys.modules.get("torch")
-    return torch.get_num_threads() if torch is not None else usable_cores()
-
-
 @contextmanager
 def pinned(n: int):
     """Exactly ``n`` threads inside the ``with`` block, the previous count after."""
-    before = current()
+    torch = sys.modules.get("torch")   # the count now: torch's, else the usable cores
+    before = torch.get_num_threads() if torch is not None else usable_cores()
     apply(n)
     try:
         yield
