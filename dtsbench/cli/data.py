@@ -13,17 +13,6 @@ from dtsbench.cli import app
 from dtsbench.cli.options import Classes, Format, MaxFrames, Progress, Sequences, split_list
 
 
-def _default_path() -> Path:
-    from dtsbench.errors import DtsbenchError
-    try:
-        from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
-    except ImportError as exc:
-        raise DtsbenchError(f"the embedded benchmark is not available ({exc}); give a data set folder: "
-                            "dtsbench inspect PATH") from None
-    typer.echo(f"inspecting the embedded benchmark {DEFAULT_BENCHMARK!r} (test split)", err=True)
-    return Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=True))  # plain lines off a terminal
-
-
 def summarise(ds, limit: int | None = None, sequences: list[str] | None = None, progress: bool = False) -> dict:
     """A JSON-ready summary of a data set, reading its scans one at a time."""
     import numpy as np
@@ -130,11 +119,19 @@ def inspect(
     """Show what a data set holds: the format detected, its sequences, scans per sequence, points per scan (min / median / max), the labelled points per class, and what it lacks for scoring (labels), fusion (poses) and training (labels). Scans are read one at a time."""
     from dtsbench.cli import one_line_warnings
     from dtsbench.datasets.base import open_dataset
-    root = path if path is not None else _default_path()
+    from dtsbench.errors import DtsbenchError
+    if path is None:
+        try:
+            from dtsbench.sim.benchmark import DEFAULT_BENCHMARK, benchmark_path
+        except ImportError as exc:
+            raise DtsbenchError(f"the embedded benchmark is not available ({exc}); give a data set folder: "
+                                "dtsbench inspect PATH") from None
+        typer.echo(f"inspecting the embedded benchmark {DEFAULT_BENCHMARK!r} (test split)", err=True)
+        path = Path(benchmark_path(DEFAULT_BENCHMARK, split="test", progress=True))  # plain lines off a terminal
     show = sys.stderr.isatty() if progress is None else progress
     ignored = {"points": 0, "files": 0}
     with one_line_warnings(ignored):
-        ds = open_dataset(root, format=format, classes=classes)
+        ds = open_dataset(path, format=format, classes=classes)
         summary = summarise(ds, limit=limit, sequences=split_list(sequence), progress=show)
     summary["left_out"] = ignored   # what the readers left out, each named in a warning above
     if json_out:

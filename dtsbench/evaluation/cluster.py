@@ -97,23 +97,18 @@ def cluster_cpus(ray) -> int:
 _CACHE: dict[str, Any] = {}
 
 
-def _recipe_state(blob: bytes):
-    """(recipe, agent, dataset) of a pickled recipe, built once per worker process and run."""
+def run_sequence_task(blob: bytes, seq_id: str, counter=None):
+    """One sequence in a worker: ``score_sequence`` on the agent of the pickled recipe ``blob`` (built
+    once per worker process and run); its SequenceResult."""
+    one_thread_process()
     key = hashlib.sha256(blob).hexdigest()
-    hit = _CACHE.get(key)
-    if hit is None:
+    if key not in _CACHE:
         from ray import cloudpickle
         recipe = cloudpickle.loads(blob)
         agent, dataset, _ = open_agent(**recipe["agent"])
         _CACHE.clear()  # one run at a time per worker
-        hit = _CACHE[key] = (recipe, agent, dataset)
-    return hit
-
-
-def run_sequence_task(blob: bytes, seq_id: str, counter=None):
-    """One sequence in a worker: ``score_sequence`` on the recipe's agent; its SequenceResult."""
-    one_thread_process()
-    recipe, agent, dataset = _recipe_state(blob)
+        _CACHE[key] = (recipe, agent, dataset)
+    recipe, agent, dataset = _CACHE[key]
 
     class _Bar:  # scans done -> the driver's progress bar, at most ~5 messages a second
         pending, last = 0, 0.0

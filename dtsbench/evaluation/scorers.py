@@ -151,9 +151,8 @@ class StreamingIoUScorer:
             raise ValueError(f"streaming: no fresh instance of fuser(s) {', '.join(missing)}")
         self._agents, self._clocks, self._models = {}, {}, {}
         for f in fusers:
-            agent = Agent(None, {f: built[f]})
-            agent.reset()
-            self._agents[f] = agent
+            self._agents[f] = Agent(None, {f: built[f]})
+            self._agents[f].reset()
             self._models[f] = self.latency_model(f)
             self._clocks[f] = StreamingScorer(len(classes), period=self.period, grace=self.grace,
                                               associate=shared, latency=self._models[f].describe())
@@ -310,20 +309,16 @@ def jsonable(value: Any) -> Any:
     return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
 
 
-def _stage_stats(times_ms: Mapping[str, list[float]], fuser: str) -> tuple[dict, dict]:
+def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, classes: ClassSet,
+                scans: int, scored_scans: int, times_ms: Mapping[str, list[float]],
+                fields: Mapping[str, Any]) -> dict[str, Any]:
+    """One record: the scorers' ``fields`` of one fuser beside the counts and stage times."""
     keys = {"read": "read", "segment": "segment", "fuse": f"fuse:{fuser}", "score": f"score:{fuser}"}
     stages = {k: times_ms.get(key, []) for k, key in keys.items()}
     n = min((len(v) for v in stages.values()), default=0)
     if n:
         stages["end_to_end"] = sum(np.asarray(v[:n], dtype=np.float64) for v in stages.values()).tolist()
-    return tuple({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
-
-
-def make_record(sequence: str, segmenter: str, fuser: str, diagnostic: bool, classes: ClassSet,
-                scans: int, scored_scans: int, times_ms: Mapping[str, list[float]],
-                fields: Mapping[str, Any]) -> dict[str, Any]:
-    """One record: the scorers' ``fields`` of one fuser beside the counts and stage times."""
-    med, mean = _stage_stats(times_ms, fuser)
+    med, mean = ({k: (float(stat(v)) if len(v) else None) for k, v in stages.items()} for stat in (np.median, np.mean))
     e2e = mean.get("end_to_end")
     rec = {"sequence": sequence, "segmenter": segmenter, "fuser": fuser, "diagnostic": bool(diagnostic),
            "classes": classes.name, "scored_classes": [classes.names[i] for i in scored_classes(classes)],

@@ -14,13 +14,6 @@ import time
 from tqdm import tqdm
 
 
-def _interval() -> float:
-    try:
-        return max(0.0, float(os.environ.get("DTSBENCH_PROGRESS_INTERVAL", "9")))
-    except ValueError:
-        return 9.0
-
-
 def _clock(seconds: float) -> str:
     seconds = int(seconds)
     return f"{seconds // 60}:{seconds % 60:02d}" if seconds >= 60 else f"{seconds} s"
@@ -53,7 +46,10 @@ class PlainLines(Bar):
     """A tqdm bar that prints plain, complete lines (see the module doc)."""
 
     def __init__(self, *args, **kwargs):
-        self._interval = _interval()
+        try:
+            self._interval = max(0.0, float(os.environ.get("DTSBENCH_PROGRESS_INTERVAL", "9")))
+        except ValueError:
+            self._interval = 9.0
         self._printed_at, self._printed_n = -float("inf"), -1
         # tqdm asks display() every mininterval at most; on close it calls display(msg="") and writes
         # "\r" only if that returns True ("\n" too with leave)

@@ -141,12 +141,6 @@ class TransitionDown(nn.Module):
         return self.pool(self.drop(self.conv(F.relu(self.norm(x)))))
 
 
-def up_conv(channels: int, stride: tuple[int, int]) -> nn.ConvTranspose2d:
-    """3x3 transposed conv that multiplies the size by ``stride`` exactly (TF 'SAME')."""
-    return nn.ConvTranspose2d(channels, channels, 3, stride=stride, padding=1,
-                              output_padding=(stride[0] - 1, stride[1] - 1), bias=True)
-
-
 class DBLiDARNet(nn.Module):
     """DBLiDARNet: (B, in_channels, H, W) range image -> (B, num_classes, H, W) class logits; the
     sub-modules carry the paper's layer names (``conv_0``, ``db_3``, ``up_conv_1``, ``conv_2``...) so
@@ -172,7 +166,9 @@ class DBLiDARNet(nn.Module):
                 else:
                     self.add_module(f"pool_{i}", nn.MaxPool2d(cfg.pool, stride=cfg.pool))
         for j, n in enumerate(cfg.decoder_layers):
-            self.add_module(f"up_conv_{j}", up_conv(c, cfg.pool))
+            # a 3x3 transposed conv that multiplies the size by the pool factor exactly (TF 'SAME')
+            self.add_module(f"up_conv_{j}", nn.ConvTranspose2d(c, c, 3, stride=cfg.pool, padding=1, bias=True,
+                                                               output_padding=(cfg.pool[0] - 1, cfg.pool[1] - 1)))
             c = c + self.skip_channels[cfg.num_pools - 1 - j]
             name = f"db_{n_enc + j}"
             block = DenseBlock(c, n, g, name in cfg.depth_separable, cfg.dropout, new_only=True)
