@@ -269,8 +269,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
                 if step >= limit_steps:
                     break
                 idx = order[b:b + cfg.batch_size]
-                img, lab = batcher.batch(idx)
-                img, lab = dist_ctx.shard(img), dist_ctx.shard(lab)  # all of it in a plain run
+                img, lab = map(dist_ctx.shard, batcher.batch(idx))  # all of it in a plain run
                 x = torch.from_numpy(img).permute(0, 3, 1, 2).to(device).contiguous(memory_format=torch.channels_last)
                 y = torch.from_numpy(lab.astype(np.int64)).to(device)
                 logits = net(x)
