@@ -97,23 +97,18 @@ def cluster_cpus(ray) -> int:
 _CACHE: dict[str, Any] = {}
 
 
-def _recipe_state(blob: bytes):
-    """(recipe, agent, dataset) of a pickled recipe, built once per worker process and run."""
+def run_sequence_task(blob: bytes, seq_id: str, counter=None):
+    """One sequence in a worker: ``score_sequence`` on the agent of the pickled recipe ``blob`` (built
+    once per worker process and run); its SequenceResult."""
+    one_thread_process()
     key = hashlib.sha256(blob).hexdigest()
-    hit = _CACHE.get(key)
-    if hit is None:
+    if key not in _CACHE:
         from ray import cloudpickle
         recipe = cloudpickle.loads(blob)
         agent, dataset, _ = open_agent(**recipe["agent"])
         _CACHE.clear()  # one run at a time per worker
-        hit = _CACHE[key] = (recipe, agent, dataset)
-    return hit
-
-
-def run_sequence_task(blob: bytes, seq_id: str, counter=None):
-    """One sequence in a worker: ``score_sequence`` on the recipe's agent; its SequenceResult."""
-    one_thread_process()
-    recipe, agent, dataset = _recipe_state(blob)
+        _CACHE[key] = (recipe, agent, dataset)
+    recipe, agent, dataset = _CACHE[key]
 
     class _Bar:  # scans done -> the driver's progress bar, at most ~5 messages a second
         pending, last = 0, 0.0
@@ -158,15 +153,14 @@ def run_sequences(recipe: Mapping[str, Any], todo: Iterable[str], *, workers: in
                   address: str | None = None, bar=None) -> Iterator[tuple[str, Any]]:
     """``(sequence id, SequenceResult)`` of every sequence of ``todo`` as its task finishes, at most ``workers``
     at once (None: the cluster's CPUs); ``bar`` counts all workers' scans. A failure cancels the rest."""
-    todo = list(todo)
-    if not todo:
+    queue = list(todo)
+    if not queue:
         return
     with RaySession(num_cpus=workers, address=address) as ray:
         limit = workers or cluster_cpus(ray)
         blob_ref = ray.put(ray.cloudpickle.dumps(dict(recipe)))
         counter = ray.remote(num_cpus=0)(_Counter).remote() if bar is not None else None
         task = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=False)(run_sequence_task)
-        queue = list(todo)
         running: dict[Any, str] = {}
 
         def submit():
