@@ -1,6 +1,11 @@
 """Reliability, third round (issue 30): what probing the ROS, Rerun, Ray, sweep and training paths
 found, each case through the installed ``dtsbench`` command: one line and exit 2 (or a clean
-exit 0), never a signal, a traceback or a silently wrong or lost result."""
+exit 0), never a signal, a traceback or a silently wrong or lost result.
+
+The tests that run the command many times (``forked``) run it as forks of one process that has made
+evaluate's slow imports (torch, Open3D, matplotlib) once (``forked_cli``): each run is still a process
+of its own through the same entry point, with its own exit status, signal and output; the other tests
+run the installed command."""
 from __future__ import annotations
 
 import json
@@ -12,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from forked_cli import ForkedCli
 from toydata_benchmark import SHARED_DATA, write_semantic_kitti
 
 DTSBENCH = shutil.which("dtsbench") or "dtsbench"
@@ -20,6 +26,14 @@ REAL = SHARED_DATA / "semantickitti"
 
 def run(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([DTSBENCH, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def forked():
+    """``forked(*args)``: ``run(*args)`` as a fork of one process that has imported what evaluate imports."""
+    cli = ForkedCli()
+    yield lambda *args, timeout=300: cli.run(args, timeout=timeout)
+    cli.close()
 
 
 NOTES = ("dtsbench: warning: ", "dtsbench: starting a local Ray instance", "dtsbench sweep: ",
@@ -76,43 +90,43 @@ def test_training_into_a_device_node_leaves_the_device(tmp_path):
 
 
 # -- 3: a Rerun recording is written whole, and never lost to a rerun or a failed run ----------
-def test_rerun_recordings_survive_reruns_and_failures(tmp_path):
+def test_rerun_recordings_survive_reruns_and_failures(tmp_path, forked):
     pytest.importorskip("rerun")
     data = semantic(tmp_path, n_seqs=2, n_frames=3)
     rrd, out = tmp_path / "run.rrd", tmp_path / "out"
     args = ["evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", out,
             "--no-progress", "--rerun", rrd]
-    p = run(*args)
+    p = forked(*args)
     assert p.returncode == 0, p.stderr
     size = rrd.stat().st_size
     assert size > 10_000 and not list(tmp_path.glob(".run.rrd.*"))
     # the same command again: every sequence is finished, the recording stays as it was
-    p = run(*args)
+    p = forked(*args)
     assert p.returncode == 0, p.stderr
     assert "kept as it was" in p.stderr and rrd.stat().st_size == size
     # a run that fails (bad input) leaves the old recording
     bad = tmp_path / "bad"
     shutil.copytree(data, bad)
     (bad / "sequences" / "00" / "velodyne" / "000001.bin").write_bytes(b"\0" * 7)
-    p = run("evaluate", "--data", bad, "--segmenter", "oracle", "--out", tmp_path / "out2", "--no-progress",
+    p = forked("evaluate", "--data", bad, "--segmenter", "oracle", "--out", tmp_path / "out2", "--no-progress",
             "--rerun", rrd)
     assert "000001.bin" in one_error_line(p)
     assert rrd.stat().st_size == size and not list(tmp_path.glob(".run.rrd.*"))
     # a resumed run would record only the remaining sequences: refused, the file kept
     partial = tmp_path / "partial"
-    assert run("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
+    assert forked("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
                "--no-progress", "--sequence", "00").returncode == 0
     cfg = json.loads((partial / "results.json").read_text())
     cfg["config"]["sequences"] = ["00", "01"]   # as if the run had stopped after its first sequence
     cfg["complete"] = False
     (partial / "results.json").write_text(json.dumps(cfg))
-    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
+    p = forked("evaluate", "--data", data, "--segmenter", "oracle", "--fuser", "none,bayes", "--out", partial,
             "--no-progress", "--rerun", rrd)
     assert "a resumed run records only the sequences it computes: 00 finished before" in one_error_line(p)
     assert rrd.stat().st_size == size
     # places where no file can be made: one line each
     for where in ("/proc/x/run.rrd", "/proc/run.rrd"):
-        line = one_error_line(run("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "o3",
+        line = one_error_line(forked("evaluate", "--data", data, "--segmenter", "oracle", "--out", tmp_path / "o3",
                                   "--rerun", where))
         assert line.startswith("dtsbench: error: /proc/"), line
 
@@ -171,17 +185,17 @@ def test_a_segmenter_that_returns_no_probabilities_fails_in_one_line(tmp_path, o
 
 
 # -- 11: --save-predictions on a resumed run ---------------------------------------------------
-def test_save_predictions_on_a_resumed_run_is_refused_or_complete(tmp_path):
+def test_save_predictions_on_a_resumed_run_is_refused_or_complete(tmp_path, forked):
     data = semantic(tmp_path, n_seqs=2, n_frames=2)
     out = tmp_path / "out"
-    assert run("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress").returncode == 0
-    p = run("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress",
+    assert forked("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress").returncode == 0
+    p = forked("evaluate", "--data", data, "--segmenter", "oracle", "--out", out, "--no-progress",
             "--save-predictions", tmp_path / "pred")
     assert "has no files of sequence(s) 00, 01" in one_error_line(p)
     out2, pred = tmp_path / "out2", tmp_path / "pred2"
     args = ["evaluate", "--data", data, "--segmenter", "oracle", "--out", out2, "--no-progress", "--save-predictions", pred]
-    assert run(*args).returncode == 0
-    p = run(*args)   # the same run again: its predictions are all there
+    assert forked(*args).returncode == 0
+    p = forked(*args)   # the same run again: its predictions are all there
     assert p.returncode == 0, p.stderr
     assert len(list(pred.rglob("*.label"))) == 4
 
@@ -224,16 +238,16 @@ def test_the_topic_is_a_setting_a_resume_must_find_unchanged(tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_workers_read_the_topic_and_the_fixed_frame_asked_for(tmp_path):
+def test_ray_workers_read_the_topic_and_the_fixed_frame_asked_for(tmp_path, forked):
     pytest.importorskip("ray")
     bag = _two_topic_bag(tmp_path)
     base = ["evaluate", "--data", bag, "--segmenter", "projection", "--no-progress", "--workers", "2"]
-    p = run(*base, "--topic", "/rear", "--out", tmp_path / "ray", timeout=600)
+    p = forked(*base, "--topic", "/rear", "--out", tmp_path / "ray", timeout=600)
     assert p.returncode == 0, p.stderr
     rec = json.loads((tmp_path / "ray" / "results.json").read_text())["records"][0]
     assert rec["scans"] == 3
     assert "--fixed-frame 'nowhere' is not in /tf" in one_error_line(
-        run(*base, "--topic", "/rear", "--fixed-frame", "nowhere", "--out", tmp_path / "ray2", timeout=600))
+        forked(*base, "--topic", "/rear", "--fixed-frame", "nowhere", "--out", tmp_path / "ray2", timeout=600))
 
 
 # -- 8: time runs forward ----------------------------------------------------------------------
@@ -327,7 +341,7 @@ def test_a_grid_with_a_value_twice_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_path):
+def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_path, forked):
     pytest.importorskip("ray.tune")
     data = semantic(tmp_path, n_seqs=1, n_frames=2)
     plugin = tmp_path / "picky.py"
@@ -335,7 +349,7 @@ def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_
     out = tmp_path / "sweep"
     args = ["sweep", "--data", data, "--segmenter", "oracle", "--fuser", f"{plugin}:Picky", "--out", out,
             "--workers", "2", "--grid", "level=1,2,5,6"]
-    p = run(*args, timeout=900)
+    p = forked(*args, timeout=900)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-3000:]
     failed = [ln for ln in p.stderr.splitlines() if "failed:" in ln]
     assert len(failed) == 1 and "{'level': 5}" in failed[0] and "level 5 is refused on purpose" in failed[0]
@@ -343,7 +357,7 @@ def test_sweep_failures_are_one_line_each_and_an_edited_plugin_is_no_resume(tmp_
     assert len(p.stderr.strip().splitlines()) < 12, p.stderr
     # the plugin changes: the finished trials are not kept beside new ones
     plugin.write_text(SWEEP_FUSER + "\n# edited\n")
-    p = run(*args[:-1], "level=1,2", timeout=900)
+    p = forked(*args[:-1], "level=1,2", timeout=900)
     assert "changed since this trial ran" in one_error_line(p)
 
 

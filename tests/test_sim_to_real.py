@@ -203,7 +203,10 @@ def test_rotate_yaw_turns_about_z():
 @pytest.mark.skipif(not SK.exists(), reason="needs ../shared/data")
 def test_shipped_weights_beat_the_training_free_baseline_on_the_labelled_real_frames(tmp_path):
     """Issue 16's check, as a user runs it: `dtsbench evaluate --data SK --segmenter dblidarnet
-    --fuser none` (the shipped weights) against the projection baseline on the 3 labelled frames."""
+    --fuser none` (the shipped weights) against the projection baseline on the 3 labelled frames.
+    Those are frames 0-2 (3-9 have no ground truth): ``--max-frames 3`` scores the same frames with
+    the same confusion as the whole sequence (with ``--fuser none`` a frame's labels do not depend on
+    the frames after it) and skips segmenting 7 frames nothing is scored on."""
     import json
 
     from dtsbench.cli import main
@@ -212,8 +215,10 @@ def test_shipped_weights_beat_the_training_free_baseline_on_the_labelled_real_fr
     for seg in ("dblidarnet", "projection"):
         out = tmp_path / seg
         assert main(["evaluate", "--data", str(SK), "--segmenter", seg, "--fuser", "none", "--workers", "1",
-                     "--out", str(out), "--no-progress"]) == 0
-        got[seg] = json.loads((out / "results.json").read_text())["totals"][0]["iou"]
+                     "--max-frames", "3", "--out", str(out), "--no-progress"]) == 0
+        total = json.loads((out / "results.json").read_text())["totals"][0]
+        assert total["scored_scans"] == 3, total["scored_scans"]     # every labelled frame of SK
+        got[seg] = total["iou"]
     dbl, proj = got["dblidarnet"], got["projection"]
     assert dbl["car"] >= 0.70 and dbl["car"] >= proj["car"], got
     assert dbl["cyclist"] > 0 and dbl["background"] >= 0.97, got

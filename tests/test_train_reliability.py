@@ -1,6 +1,11 @@
 """``dtsbench train`` as a user runs it (the installed command): bad values refused before any work,
 a non-finite loss stops the run and keeps the last good checkpoint, a refused checkpoint write is
-one line and keeps the old file, a resumed run is the uninterrupted one bit for bit."""
+one line and keeps the old file, a resumed run is the uninterrupted one bit for bit.
+
+The runs of the non-finite-loss test are forks of one process that has imported torch once
+(``forked_cli``: each still a process of its own, through the same entry point); the others are
+fresh processes of the installed command (the full-disk test's sitecustomize runs at start-up, and
+the resume test must see a fresh interpreter, hash seed included, for every part of a run)."""
 from __future__ import annotations
 
 import shutil
@@ -12,6 +17,7 @@ import pytest
 import torch
 
 from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
+from forked_cli import ForkedCli
 
 _HERE = Path(sys.executable).with_name("dtsbench")
 DTSBENCH = str(_HERE) if _HERE.exists() else (shutil.which("dtsbench") or "dtsbench")
@@ -28,6 +34,15 @@ def data(tmp_path_factory) -> Path:
 def train(*args, env=None) -> subprocess.CompletedProcess:
     return subprocess.run([DTSBENCH, "train", *map(str, args), *SMALL], capture_output=True, text=True,
                           timeout=300, env=env)
+
+
+@pytest.fixture(scope="module")
+def forked():
+    """``dtsbench train ARGS`` as forks of one process that has made train's imports."""
+    cli = ForkedCli("import torch, dtsbench.cli, dtsbench.training.trainer, dtsbench.segmenters.dblidarnet.net\n"
+                    "import dtsbench.segmenters.dblidarnet.checkpoint, dtsbench.training.data\n")
+    yield lambda *args: cli.run(["train", *args, *SMALL], timeout=300)
+    cli.close()
 
 
 def one_error_line(p: subprocess.CompletedProcess) -> str:
@@ -56,9 +71,9 @@ def test_values_out_of_range_are_refused_before_any_work(tmp_path, args, names):
 
 
 @pytest.mark.slow
-def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_path):
+def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data, tmp_path, forked):
     out, best = tmp_path / "w.pt", tmp_path / "best.pt"
-    good = train("--data", data, "--steps", "2", "--seed", "3", "--out", out, "--best-out", best)
+    good = forked("--data", data, "--steps", "2", "--seed", "3", "--out", out, "--best-out", best)
     assert good.returncode == 0, good.stderr[-2000:]
     kept, kept_best = out.read_bytes(), best.read_bytes()
     nan = tmp_path / "nan.pt"
@@ -72,17 +87,17 @@ def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(data
         (("--lr", "1e30", "--out", out, "--best-out", best, "--steps", "4"), out, "step 2:", f"{out} is as it was"),
     ]
     for args, path, at, said in cases:
-        line = one_error_line(train("--data", data, "--seed", "3", *args))
+        line = one_error_line(forked("--data", data, "--seed", "3", *args))
         assert at in line and "not finite" in line and said in line, (args, line)
     # a setting that can only make the loss non-finite is refused before the first step
     for args, said in ((("--set", "l2=nan"), "--set l2=nan: l2 = nan must be a finite number >= 0"),
                        (("--class-weights", "nan,1,1,1"), "must be finite numbers >= 0")):
-        line = one_error_line(train("--data", data, "--seed", "3", *args, "--out", out, "--best-out", best))
+        line = one_error_line(forked("--data", data, "--seed", "3", *args, "--out", out, "--best-out", best))
         assert said in line and "step" not in line, (args, line)
     assert out.read_bytes() == kept and best.read_bytes() == kept_best and nan.read_bytes() == nan_bytes
     # a checkpoint written in the run before the loss went wrong is the one kept
     fresh = tmp_path / "fresh.pt"
-    line = one_error_line(train("--data", data, "--seed", "3", "--lr", "1e30", "--steps", "4",
+    line = one_error_line(forked("--data", data, "--seed", "3", "--lr", "1e30", "--steps", "4",
                                 "--set", "checkpoint_every=1", "--out", fresh))
     assert "step 2:" in line and f"{fresh} keeps step 1" in line, line
     assert ckpt.load(fresh)["progress"]["step"] == 1
