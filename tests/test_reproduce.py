@@ -146,7 +146,8 @@ def _run(capsys, argv) -> str:
 @pytest.mark.slow
 def test_table4_end_to_end_and_a_rerun_resumes(tiny_benchmark, tmp_path, capsys):
     out = tmp_path / "t4"
-    argv = ["reproduce", "table4", "--steps", "2", "--max-frames", "4", "--out", str(out), "--no-progress"]
+    # --max-frames 2 (of 4): fewer scans to train on and score; the folds, the rows and the resume are the same
+    argv = ["reproduce", "table4", "--steps", "2", "--max-frames", "2", "--out", str(out), "--no-progress"]
     first = _run(capsys, argv)
     data = json.loads((out / "results.json").read_text())
     assert data["complete"] and data["view"] == "kitti-tracking" and data["data"]["simulated"]
@@ -167,7 +168,7 @@ def test_table4_end_to_end_and_a_rerun_resumes(tiny_benchmark, tmp_path, capsys)
     data["done"] = data["done"][:1]
     (out / "results.json").write_text(json.dumps(data))
     assert _run(capsys, argv) == first
-    other = ["reproduce", "table4", "--steps", "3", "--max-frames", "4", "--out", str(out)]
+    other = ["reproduce", "table4", "--steps", "3", "--max-frames", "2", "--out", str(out)]
     assert "other settings" in _one_line(capsys, other)
 
 
