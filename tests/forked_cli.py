@@ -77,15 +77,20 @@ class ForkedCli:
 
     def __init__(self, preload: str = EVALUATE):
         self.proc = subprocess.Popen([sys.executable, "-c", _SERVER, preload], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True, bufsize=1)
+                                     stdout=subprocess.PIPE, bufsize=0)
+        self.buf = b""   # what the server said past the last whole line read (select sees only the pipe)
         self.tmp = tempfile.TemporaryDirectory(prefix="forked-cli-")
         self.count = 0
 
     def _reply(self, timeout: float) -> dict:
-        ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
-        line = self.proc.stdout.readline() if ready else ""
-        if not line:
-            raise RuntimeError(f"the forked-cli server stopped or timed out (exit {self.proc.poll()})")
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self.buf:
+            ready, _, _ = select.select([fd], [], [], timeout)
+            chunk = os.read(fd, 65536) if ready else b""
+            if not chunk:
+                raise RuntimeError(f"the forked-cli server stopped or timed out (exit {self.proc.poll()})")
+            self.buf += chunk
+        line, self.buf = self.buf.split(b"\n", 1)
         return json.loads(line)
 
     def run(self, argv, timeout: float = 300, cwd=None, env=None) -> subprocess.CompletedProcess:
@@ -94,8 +99,9 @@ class ForkedCli:
         out, err = (Path(self.tmp.name) / f"{self.count}.{k}" for k in ("out", "err"))
         req = {"argv": argv, "stdout": str(out), "stderr": str(err), "cwd": str(cwd) if cwd else None,
                "env": dict(os.environ if env is None else env)}
-        self.proc.stdin.write(json.dumps(req) + "\n")
-        self.proc.stdin.flush()
+        data = memoryview(json.dumps(req).encode() + b"\n")
+        while data:                    # an unbuffered pipe may take part of it at a time
+            data = data[self.proc.stdin.write(data):]
         pid = self._reply(60)["pid"]
         try:
             code = self._reply(timeout)["returncode"]
