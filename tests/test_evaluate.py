@@ -417,3 +417,17 @@ def test_fusers_cannot_change_each_others_input():
         evaluate(ds, segmenter="oracle", fusers=["none", InPlace()], progress=False)
     alone = evaluate(ds, segmenter="oracle", fusers=[InPlace()], progress=False)  # its own copy to spoil
     assert alone[0]["miou"] == 1.0
+
+
+def test_an_evaluation_without_the_network_does_not_import_torch(tmp_path):
+    """torch (2 s to import) is DBLiDARNet's: the projection baseline with no fuser runs the whole
+    command without it (the resume fingerprint once pulled it in through the checkpoint reader's hash)."""
+    root = write_kitti_tracking(tmp_path / "kt", n_seqs=1, n_frames=2, n_points=200, seed=0)
+    code = ("import sys; from dtsbench.cli import entry\n"
+            f"sys.argv = ['dtsbench', 'evaluate', '--data', {str(root)!r}, '--segmenter', 'projection', "
+            f"'--fuser', 'none', '--out', {str(tmp_path / 'run')!r}, '--no-progress']\n"
+            "try:\n    entry()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('torch' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1] == "False"
