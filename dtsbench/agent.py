@@ -17,7 +17,7 @@ import numpy as np
 
 from dtsbench import plugins
 from dtsbench.errors import DtsbenchError, PluginError
-from dtsbench.scan import Scan
+from dtsbench.scan import Scan, read_only
 
 
 @dataclass
@@ -115,8 +115,7 @@ class Agent:
         if not isinstance(out, np.ndarray):
             raise fault(f"expected a numpy array, got {type(out).__name__}")
         if out.ndim != 2 or out.shape[0] != n or (c is not None and out.shape[1] != c):
-            want = f"({n}, {c})" if c is not None else f"({n}, C)"
-            raise fault(f"shape {tuple(out.shape)}, expected {want}")
+            raise fault(f"shape {tuple(out.shape)}, expected ({n}, {'C' if c is None else c})")
         if not np.issubdtype(out.dtype, np.floating):
             raise fault(f"dtype {out.dtype}, expected float32 scores")
         if out.size and not np.isfinite(out).all():
@@ -165,8 +164,7 @@ class Agent:
         n, c = len(scan), probs.shape[1]
         if len(self.fusers) > 1 and probs.flags.writeable:
             # Every fuser gets the same array: read-only, so that no fuser can change another's input.
-            probs = probs.view()
-            probs.flags.writeable = False
+            probs = read_only(probs)
         result = AgentStep(probs=probs, timings={"segment": segment_s})
         for name, f in self.fusers.items():
             label = plugin_label(f, "fuser", name)

@@ -94,10 +94,9 @@ class Projection:
         per_pixel = np.asarray(per_pixel)
         if per_pixel.shape[:2] != self.mask.shape:
             raise ValueError(f"gather: expected an array of shape {self.mask.shape} + (...), got {per_pixel.shape}")
-        out = np.empty((self.num_points,) + per_pixel.shape[2:], dtype=per_pixel.dtype)
+        out = np.full((self.num_points,) + per_pixel.shape[2:], fill, dtype=per_pixel.dtype)
         inside = self.in_view
         out[inside] = per_pixel[self.rows[inside], self.cols[inside]]
-        out[~inside] = fill
         return out
 
     def scatter(self, per_point: np.ndarray, fill=0) -> np.ndarray:
@@ -195,9 +194,8 @@ def project(points: np.ndarray, view: "str | View" = "full") -> Projection:
     rows, cols, in_view = _full_arrays(n, cand, r, c, ok)
     # Channel-first storage: image.transpose(2, 0, 1) is the contiguous (5, H, W) a network takes.
     planes = np.zeros((5, size), dtype=np.float32)
-    gathered = points.take(owners, axis=0)
-    for ch in range(min(points.shape[1], 4)):
-        planes[ch, pix] = gathered[:, ch]
+    gathered = points.take(owners, axis=0)[:, :4]
+    planes[:gathered.shape[1], pix] = gathered.T
     planes[4, pix] = rng[won]
     return Projection(view=view, image=planes.reshape(5, h, w).transpose(1, 2, 0), mask=mask.reshape(h, w),
                       rows=rows, cols=cols, in_view=in_view, owner=owner.reshape(h, w))

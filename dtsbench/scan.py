@@ -34,8 +34,8 @@ class Scan:
         pose = np.asarray(self.pose, dtype=np.float64)
         if pose.shape != (4, 4):
             raise ValueError(f"Scan.pose must be 4x4, got {pose.shape}")
-        object.__setattr__(self, "points", _read_only(pts.astype(np.float32, copy=False)))
-        object.__setattr__(self, "pose", _read_only(pose))
+        object.__setattr__(self, "points", read_only(pts.astype(np.float32, copy=False)))
+        object.__setattr__(self, "pose", read_only(pose))
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -57,7 +57,7 @@ class Scan:
         return name if name.isdigit() else f"{int(self.frame):06d}"
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
+def read_only(a: np.ndarray) -> np.ndarray:
     v = a.view()  # the caller's own array stays writable
     v.flags.writeable = False
     return v

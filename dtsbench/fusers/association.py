@@ -110,10 +110,9 @@ class Associator:
                  pose: str = "auto", motion: str = "ego"):
         gate = float(gate)
         _check(gate, method)
-        if pose not in POSE_MODES:
-            raise ValueError(f"pose must be one of {', '.join(POSE_MODES)}, got {pose!r}")
-        if motion not in MOTION_MODES:
-            raise ValueError(f"motion must be one of {', '.join(MOTION_MODES)}, got {motion!r}")
+        for what, value, modes in (("pose", pose, POSE_MODES), ("motion", motion, MOTION_MODES)):
+            if value not in modes:
+                raise ValueError(f"{what} must be one of {', '.join(modes)}, got {value!r}")
         self.gate, self.method, self.pose, self.motion = gate, method, pose, motion
         self.reset()
 

@@ -332,17 +332,16 @@ def fit_cluster_motions(P: np.ndarray, p_cid: np.ndarray, Q: np.ndarray, q_cid: 
     step = (cnt[cid] - 1) / np.maximum(take[cid] - 1, 1)
     P = P[first[cid] + (rank * step).astype(np.int64)]
     nearest = _ClusterGrid(Q, q_cid, k).nearest
+    wp, wq = (np.maximum(np.bincount(c, minlength=k), 1) for c in (cid, q_cid))
 
     def residual(d):
-        return np.bincount(cid, np.minimum(d, 1.0), k) / np.maximum(np.bincount(cid, minlength=k), 1)
+        return np.bincount(cid, np.minimum(d, 1.0), k) / wp
 
     d, seed = nearest(P, cid, 1.0)  # seed: each row's last nearest point, where the next search starts
     before = residual(d)
     T = np.tile(np.eye(4), (k, 1, 1))
     active = before > static_residual
-    wq = np.maximum(np.bincount(q_cid, minlength=k), 1)
-    shift = np.stack([np.bincount(q_cid, Q[:, j], k) / wq - np.bincount(cid, P[:, j], k)
-                      / np.maximum(np.bincount(cid, minlength=k), 1) for j in range(2)], 1)
+    shift = np.stack([np.bincount(q_cid, Q[:, j], k) / wq - np.bincount(cid, P[:, j], k) / wp for j in range(2)], 1)
     T[active, :2, 3] = shift[active]
     for _ in range(iterations):
         rows = np.flatnonzero(active[cid])

@@ -74,10 +74,8 @@ def take_rows(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``a[idx]`` for a C-contiguous (N, C) array, as one gather of C-wide records (several times
     faster than numpy's row fancy-indexing for small C)."""
     a = np.ascontiguousarray(a)
-    if a.ndim == 2 and not len(a):   # an empty previous scan: nothing to take, every match is -1
+    if not len(a) or not a.shape[1]:   # an empty previous scan (every match is -1), or no columns
         return np.zeros((len(idx), a.shape[1]), a.dtype)
-    if a.ndim != 2 or a.shape[1] == 0:
-        return a[idx]
     rec = a.view(np.dtype((np.void, a.shape[1] * a.itemsize))).reshape(-1)
     return rec.take(idx).view(a.dtype).reshape(len(idx), a.shape[1])
 
