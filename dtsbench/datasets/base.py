@@ -104,11 +104,10 @@ def open_dataset(
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(path)
     cls = _reader(root, format)
-    if opts:
-        unknown = [k for k in opts if k not in inspect.signature(cls).parameters]
-        if unknown:
-            flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
-            raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
+    unknown = [k for k in opts if k not in inspect.signature(cls).parameters]
+    if unknown:
+        flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
+        raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
     return cls(root, classes=classes, **opts)
 
 

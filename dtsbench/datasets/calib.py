@@ -44,8 +44,7 @@ def read_calib_file(path: "str | Path") -> dict[str, np.ndarray]:
 
 def _matrix(path: Path, values: dict[str, np.ndarray], name: str, shape: tuple[int, int]) -> np.ndarray:
     if name not in values:
-        spellings = " / ".join(_ALIASES.get(name, (name,)))
-        raise DataError(path, f"calibration has no {spellings} line")
+        raise DataError(path, f"calibration has no {' / '.join(_ALIASES.get(name, (name,)))} line")
     v = values[name]
     if v.size != shape[0] * shape[1]:
         raise DataError(path, f"{name} has {v.size} values, expected {shape[0] * shape[1]}")

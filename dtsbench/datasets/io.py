@@ -109,9 +109,7 @@ def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> 
     """(points, keep): the points without those with non-finite coordinates or beyond ``MAX_COORD``
     (a warning naming ``path``), and the mask of kept points or None when all were kept. A
     non-finite intensity becomes 0."""
-    if not len(points):
-        return points, None
-    if float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all():
+    if not len(points) or (float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all()):
         return points, None
     xyz_ok = (np.abs(points[:, :3]) <= MAX_COORD).all(axis=1)
     bad_intensity = ~np.isfinite(points[:, 3])
@@ -124,11 +122,8 @@ def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> 
     dropped = int((~xyz_ok).sum())
     why = ("NaN or infinite coordinates" if not far else f"coordinates beyond {MAX_COORD:g} m" if far == dropped
            else f"NaN, infinite or beyond-{MAX_COORD:g}-m coordinates")
-    warnings.warn(
-        f"{os.fspath(path) if path is not None else '<points>'}: dropped {dropped} of {len(points)} points with {why}",
-        NonFiniteWarning,
-        stacklevel=3,
-    )
+    where = os.fspath(path) if path is not None else "<points>"
+    warnings.warn(f"{where}: dropped {dropped} of {len(points)} points with {why}", NonFiniteWarning, stacklevel=3)
     return points[xyz_ok], xyz_ok
 
 
@@ -271,10 +266,9 @@ def read_open3d(path: Path) -> np.ndarray:
     xyz = attrs["positions"].numpy()
     out = np.zeros((xyz.shape[0], 4), dtype=np.float32)
     out[:, :3] = xyz
-    for key in ("intensity", "intensities", "reflectance", "scalar_intensity"):
-        if key in attrs:
-            out[:, 3] = attrs[key].numpy().reshape(-1)
-            break
+    key = next((k for k in ("intensity", "intensities", "reflectance", "scalar_intensity") if k in attrs), None)
+    if key is not None:
+        out[:, 3] = attrs[key].numpy().reshape(-1)
     return out
 
 
@@ -313,8 +307,7 @@ def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.nda
             data = np.fromfile(fh, dtype=dtype, count=count)
         except OSError as exc:
             raise cannot_read(path, exc, what) from None
-    order = "F" if fortran else "C"
-    return data.reshape(shape, order=order)
+    return data.reshape(shape, order="F" if fortran else "C")
 
 
 def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np.ndarray:
@@ -360,11 +353,9 @@ def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: st
         return transforms
     i = int(np.flatnonzero(~rigid)[0])
     where = what if ids is None else f"{what} {int(ids[i])} (line {int(ids[i]) + 1})"
-    if not finite[i]:
-        fault = "is not finite (NaN or infinite values)"
-    else:
-        fault = (f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
-                 "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
+    fault = ("is not finite (NaN or infinite values)" if not finite[i] else
+             f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
+             "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
     bad = int((~rigid).sum())
     more = f"; {bad} of {len(stack)} are bad" if bad > 1 else ""
     raise DataError(path, f"{where} {fault}{more}")
@@ -372,8 +363,7 @@ def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: st
 
 def frame_number(path: Path) -> int:
     """The frame number in a file name such as ``000042.bin`` (DataError if the stem is not digits)."""
-    stem = path.stem
-    digits = stem.rsplit("_", 1)[-1]
+    digits = path.stem.rsplit("_", 1)[-1]
     if not digits.isdigit():
         raise DataError(path, "file name is not a frame number (expected e.g. 000042" + path.suffix + ")")
     return int(digits)

@@ -35,8 +35,7 @@ SPLITS = ("training", "testing")
 @lru_cache(maxsize=None)
 def type_map() -> dict[str, int]:
     """KITTI object type -> OBJECTS class id, or IGNORE (from kitti-tracking.yaml)."""
-    cfg = load_yaml("kitti-tracking")
-    return {t: (IGNORE if c == "ignore" else OBJECTS.index(c)) for t, c in cfg["types"].items()}
+    return {t: (IGNORE if c == "ignore" else OBJECTS.index(c)) for t, c in load_yaml("kitti-tracking")["types"].items()}
 
 
 @dataclass(frozen=True)
@@ -225,14 +224,13 @@ class KittiTrackingSequence(Sequence):
 
     def _read_poses(self) -> np.ndarray:
         path = self.split_dir / "oxts" / f"{self.id}.txt"
-        n = len(self.scans)
-        if not n:
+        if not self.scans:
             return np.zeros((0, 4, 4))
         if not path.is_file():
             if self.labelled:
                 raise DataError(path, "oxts file not found (needed for the poses of a labelled split)")
             warnings.warn(f"{path}: not found; every pose of sequence {self.id} is the identity", stacklevel=3)
-            return np.tile(np.eye(4), (n, 1, 1))
+            return np.tile(np.eye(4), (len(self.scans), 1, 1))
         oxts = read_oxts(path)
         need = max(self.numbers) + 1
         if oxts.shape[0] < need:

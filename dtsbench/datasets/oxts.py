@@ -63,5 +63,4 @@ def relative_to_first(poses: np.ndarray) -> np.ndarray:
 
 def velodyne_poses(oxts: np.ndarray, Tr_imu_velo: np.ndarray) -> np.ndarray:
     """(F, 4, 4) velodyne-to-world poses, world = the first frame's velodyne frame."""
-    T_world_velo = imu_poses(oxts) @ np.linalg.inv(Tr_imu_velo)
-    return relative_to_first(T_world_velo)
+    return relative_to_first(imu_poses(oxts) @ np.linalg.inv(Tr_imu_velo))

@@ -41,9 +41,7 @@ def _rosbags():
 
 def is_bag(path: Path) -> bool:
     """A bag file by suffix, or a ROS 2 bag folder (metadata.yaml)."""
-    if path.is_dir():
-        return (path / "metadata.yaml").is_file()
-    return path.suffix in BAG_SUFFIXES and path.is_file()
+    return (path / "metadata.yaml").is_file() if path.is_dir() else path.suffix in BAG_SUFFIXES and path.is_file()
 
 
 def _stamp_ns(header: Any) -> int:
@@ -71,8 +69,6 @@ class RosbagSequence(Sequence):
             with AnyReader([self.path]) as reader:
                 topics = {name: (info.msgtype, info.msgcount) for name, info in reader.topics.items()}
                 self._tf_topics = [t for t in TF_TOPICS if topics.get(t, (None,))[0] == TFMESSAGE]
-        except DtsbenchError:
-            raise
         except Exception as exc:  # rosbags' reader, storage and type-system errors
             raise _read_error(self.path, exc) from None
         clouds = sorted(t for t, (mt, _) in topics.items() if mt == POINTCLOUD2)
@@ -187,8 +183,7 @@ class RosbagSequence(Sequence):
         reader = self._open_reader()
         if self._it is not None:
             self._it.close()
-        conns = [c for c in reader.connections if c.topic == self.topic]
-        self._it = reader.messages(connections=conns)
+        self._it = reader.messages(connections=[c for c in reader.connections if c.topic == self.topic])
         self._next = 0
 
     def _raw(self, index: int):
@@ -198,8 +193,6 @@ class RosbagSequence(Sequence):
             self.close()
             raise DataError(self.path, f"topic {self.topic}: the bag ends after {index} messages, its index "
                                        f"says {self.count} (truncated?)") from None
-        except DtsbenchError:
-            raise
         except Exception as exc:
             self.close()
             raise _read_error(self.path, exc, f"topic {self.topic}: cannot read message {index}") from None
@@ -278,10 +271,8 @@ class RosbagDataset(Dataset):
 
     @classmethod
     def detect(cls, root: Path) -> bool:
-        if is_bag(root):
-            return True
-        return root.is_dir() and any(p.suffix in BAG_SUFFIXES or (p / "metadata.yaml").is_file()
-                                     for p in root.iterdir())
+        return is_bag(root) or root.is_dir() and any(p.suffix in BAG_SUFFIXES or (p / "metadata.yaml").is_file()
+                                                     for p in root.iterdir())
 
     @property
     def classes(self) -> ClassSet:
@@ -299,7 +290,6 @@ class RosbagDataset(Dataset):
         return self._open[seq_id]
 
 
-# -- writing (tests, benchmarks, converting a KITTI folder) -------------------------------------
 def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: str = "/points",
               frame_id: str = "velodyne", odom_frame: str = "odom", map_frame: str = "map",
               tf: bool = True, storage: str = "mcap", t0_ns: int = 1_317_000_000 * 1_000_000_000) -> Path:

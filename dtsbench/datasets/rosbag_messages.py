@@ -89,9 +89,7 @@ def decode_pointcloud2(fields: Iterable[Any], data: Any, *, height: int, width: 
     pts[:, 3] = 0.0 if inten is None else rec[inten]
     pts[~np.isfinite(pts[:, 3]), 3] = 0.0
     keep = np.isfinite(pts[:, :3]).all(axis=1)
-    if keep.all():
-        return pts, None
-    return pts[keep], keep
+    return (pts, None) if keep.all() else (pts[keep], keep)
 
 
 def encode_pointcloud2(points: np.ndarray) -> dict[str, Any]:

@@ -76,8 +76,7 @@ def _sequence_root(root: Path) -> tuple[Path, list[Path]]:
     if (root / "velodyne").is_dir():
         return root.parent, [root]
     base = root / "sequences" if (root / "sequences").is_dir() else root
-    seqs = sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
-    return base, seqs
+    return base, sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
 
 
 class SemanticKittiSequence(Sequence):
@@ -113,26 +112,22 @@ class SemanticKittiSequence(Sequence):
         cam = np.tile(np.eye(4), (rows.shape[0], 1, 1))
         cam[:, :3, :4] = rows.reshape(-1, 3, 4)
         check_rigid(cam[self.numbers], poses_path, "pose of frame", ids=self.numbers)
-        velo = np.linalg.inv(Tr) @ cam @ Tr
-        return relative_to_first(velo[self.numbers])
+        return relative_to_first((np.linalg.inv(Tr) @ cam @ Tr)[self.numbers])
 
     def _read_times(self) -> np.ndarray:
-        numbers = np.asarray(self.numbers, dtype=np.float64)
         times_path = self.folder / "times.txt"
-        if not self.scans:
-            return numbers
-        if times_path.is_file():
-            t = read_matrix_lines(times_path)
-            if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
-                raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
-            back = np.flatnonzero(np.diff(t[:, 0]) <= 0)
-            if back.size:
-                k = int(back[0]) + 1   # 0-based line of the first time that does not increase
-                raise DataError(times_path, f"line {k + 1}: time {t[k, 0]:g} s is not after line {k}'s "
-                                            f"{t[k - 1, 0]:g} s; the times of a sequence must increase")
-            t = t[self.numbers, 0]
-            return t - t[0]
-        return numbers * 0.1
+        if not self.scans or not times_path.is_file():
+            return np.asarray(self.numbers, dtype=np.float64) * 0.1
+        t = read_matrix_lines(times_path)
+        if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
+            raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
+        back = np.flatnonzero(np.diff(t[:, 0]) <= 0)
+        if back.size:
+            k = int(back[0]) + 1   # 0-based line of the first time that does not increase
+            raise DataError(times_path, f"line {k + 1}: time {t[k, 0]:g} s is not after line {k}'s "
+                                        f"{t[k - 1, 0]:g} s; the times of a sequence must increase")
+        t = t[self.numbers, 0]
+        return t - t[0]
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -169,8 +164,7 @@ class SemanticKittiSequence(Sequence):
             shown = ", ".join(str(int(i)) for i in ids[:5]) + (", ..." if len(ids) > 5 else "")
             warn_ignored(lpath, f"{int(unknown.sum())} points have raw label ids not in the label map ({shown}): "
                                 "scored as ignored", points=int(unknown.sum()))
-        instances = halves[1::2].astype(np.int64)
-        return Frame(scan, labels, instances, kept=keep)
+        return Frame(scan, labels, halves[1::2].astype(np.int64), kept=keep)
 
 
 class SemanticKittiDataset(Dataset):

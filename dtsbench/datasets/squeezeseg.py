@@ -27,9 +27,8 @@ _NAME = re.compile(r"^(?P<drive>.+)_(?P<frame>\d+)$")
 @lru_cache(maxsize=None)
 def label_lut() -> np.ndarray:
     """Label channel value -> OBJECTS id (values outside the map -> a sentinel checked by the reader)."""
-    cfg = load_yaml("squeezeseg")
     lut = np.full(256, -2, dtype=np.int64)
-    for value, name in cfg["labels"].items():
+    for value, name in load_yaml("squeezeseg")["labels"].items():
         lut[int(value)] = IGNORE if name == "ignore" else OBJECTS.index(name)
     lut.setflags(write=False)
     return lut
@@ -42,8 +41,7 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(path, f"array of shape {arr.shape}, expected (64, 512, 6): x y z intensity range label")
     pix = arr.reshape(-1, 6)
     with np.errstate(invalid="ignore"):
-        valid = pix[:, 4] > 0
-    pix = pix[valid]
+        pix = pix[pix[:, 4] > 0]
     points = np.ascontiguousarray(pix[:, :4], dtype=np.float32)
     raw = pix[:, 5]
     ok = np.isfinite(raw) & (raw >= 0) & (raw < 256) & (raw == np.round(raw))
