@@ -72,8 +72,7 @@ class ScanCounts:
 
 def resample_weights(units: int, resamples: int = RESAMPLES, seed: int = SEED) -> np.ndarray:
     """(B, units) how often each unit is drawn in each of ``resamples`` bootstrap samples."""
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, units, size=(resamples, units))
+    idx = np.random.default_rng(seed).integers(0, units, size=(resamples, units))
     flat = (idx + units * np.arange(resamples)[:, None]).ravel()
     return np.bincount(flat, minlength=resamples * units).reshape(resamples, units).astype(np.float64)
 

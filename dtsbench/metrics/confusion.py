@@ -66,15 +66,13 @@ class ConfusionMatrix:
 
     def counts(self, gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
         """The (C, C) matrix of one scan, without accumulating it."""
-        gt = np.asarray(gt).reshape(-1)
-        pred = np.asarray(pred).reshape(-1)
+        gt = np.asarray(gt, dtype=np.int64).reshape(-1)
+        pred = np.asarray(pred, dtype=np.int64).reshape(-1)
         if gt.shape != pred.shape:
             raise ValueError(f"ground truth has {gt.size} points but the prediction {pred.size}")
         c = self.num_classes
         if gt.size == 0:
             return np.zeros((c, c), dtype=np.int64)
-        gt = gt.astype(np.int64, copy=False)
-        pred = pred.astype(np.int64, copy=False)
         lo, hi = int(gt.min()), int(gt.max())
         if (lo < 0 and lo != IGNORE) or hi >= c:
             raise ValueError(f"ground truth ids must be in 0..{c - 1} or IGNORE ({IGNORE})")
@@ -119,10 +117,7 @@ class ConfusionMatrix:
     def miou_absent_zero(self, classes: Sequence[int] | None = None) -> float:
         """Mean IoU over ``classes`` (default all), a class absent from ground truth and
         predictions counting 0: the SemanticKITTI API's mean (``evaluate_semantics.py``)."""
-        iou = np.nan_to_num(self.compute(), nan=0.0)
-        if classes is not None:
-            iou = iou[list(classes)]
-        return float(iou.mean()) if iou.size else float("nan")
+        return mean_present(np.nan_to_num(self.compute(), nan=0.0), classes)
 
     def tolist(self) -> list[list[int]]:
         return self.matrix.tolist()
