@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from dtsbench.runtime.atomic import atomic_path
+from dtsbench.runtime.atomic import atomic_write_with
 from dtsbench.labels import IGNORE, OBJECTS, ClassSet
 from dtsbench.projection import get_view, project
 
@@ -34,11 +34,9 @@ def pyplot():
 def save_figure(fig, path: str | os.PathLike[str], dpi: int = 100) -> Path:
     """Write ``fig`` as a PNG atomically (temp file in the same folder, then ``os.replace``)."""
     try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=dpi)
+        return atomic_write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
     finally:
         pyplot().close(fig)
-    return Path(path)
 
 
 def class_palette(classes: ClassSet) -> np.ndarray:
@@ -62,8 +60,7 @@ def point_color_index(labels: np.ndarray, gt: np.ndarray | None, classes: ClassS
 
 def range_image_rgb(points: np.ndarray, color_index: np.ndarray, palette: np.ndarray, view) -> np.ndarray:
     """(H, W, 3) image: each pixel in the colour of the point that owns it (nearest), EMPTY where none."""
-    proj = project(np.asarray(points), view)
-    idx = proj.scatter(np.asarray(color_index, dtype=np.int64), fill=-1)
+    idx = project(np.asarray(points), view).scatter(np.asarray(color_index, dtype=np.int64), fill=-1)
     rgb = np.full(idx.shape + (3,), EMPTY, dtype=np.float64)
     rgb[idx >= 0] = palette[idx[idx >= 0]]
     return rgb

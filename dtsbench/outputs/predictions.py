@@ -44,19 +44,13 @@ class PredictionWriter:
 
 
 def _inverse_map(dataset: Dataset) -> np.ndarray:
-    """Class id -> SemanticKITTI id of a SemanticKITTI data set's class set."""
+    """Class id -> SemanticKITTI id of a SemanticKITTI data set's class set (OBJECTS or its 19 classes)."""
     cs = dataset.classes
-    inv = getattr(dataset, "inverse_label_map", None)
-    if inv is not None:
-        return np.asarray(inv() if callable(inv) else inv, dtype=np.uint32)
-    if tuple(cs.names) == ("background", "car", "pedestrian", "cyclist"):
-        # the API config's learning ids are the OBJECTS ids + 1 (0 is its unlabeled)
-        api = {int(k): int(v) for k, v in load_yaml("semantic-kitti-objects-api")["learning_map_inv"].items()}
-        return np.asarray([api[i + 1] for i in range(cs.num_classes)], dtype=np.uint32)
-    inv_map = {int(k): int(v) for k, v in load_yaml("semantic-kitti")["learning_map_inv"].items()}
-    # learning_map_inv numbers the 19 classes 1..19 (0 is unlabeled); ours are 0..18.
-    offset = 1 if len(inv_map) == cs.num_classes + 1 else 0
-    return np.asarray([inv_map[i + offset] for i in range(cs.num_classes)], dtype=np.uint32)
+    objects = tuple(cs.names) == ("background", "car", "pedestrian", "cyclist")
+    config = load_yaml("semantic-kitti-objects-api" if objects else "semantic-kitti")
+    # learning_map_inv numbers our classes 0..C-1 as 1..C (its 0 is unlabeled)
+    inv = {int(k): int(v) for k, v in config["learning_map_inv"].items()}
+    return np.asarray([inv[i + 1] for i in range(cs.num_classes)], dtype=np.uint32)
 
 
 class LabelFiles:
