@@ -96,9 +96,8 @@ def _split(spec: BenchmarkSpec, split: str) -> SplitSpec:
 
 
 def is_complete(root: Path, spec: BenchmarkSpec, split: str) -> bool:
-    marker = root / MARKER
     try:
-        info = json.loads(marker.read_text())
+        info = json.loads((root / MARKER).read_text())
     except (OSError, ValueError):
         return False
     return (info.get("name") == spec.name and info.get("split") == split

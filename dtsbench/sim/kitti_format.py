@@ -54,10 +54,8 @@ def imu_to_velo() -> np.ndarray:
 def calib_text() -> str:
     """A calib/SSSS.txt in KITTI's tracking spelling."""
     fmt = lambda vals: " ".join(f"{v:.12e}" for v in vals)  # noqa: E731
-    lines = [f"{k}: {fmt(v)}" for k, v in P_MATRICES.items()]
-    lines.append(f"R_rect {fmt(R_RECT)}")
-    lines.append(f"Tr_velo_cam {fmt(TR_VELO_CAM)}")
-    lines.append(f"Tr_imu_velo {fmt(TR_IMU_VELO)}")
+    rigid = (("R_rect", R_RECT), ("Tr_velo_cam", TR_VELO_CAM), ("Tr_imu_velo", TR_IMU_VELO))
+    lines = [f"{k}: {fmt(v)}" for k, v in P_MATRICES.items()] + [f"{k} {fmt(v)}" for k, v in rigid]
     return "\n".join(lines) + "\n"
 
 
@@ -170,10 +168,7 @@ def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:
     z = np.maximum(hom[:, 2], 0.1)
     u, v = hom[:, 0] / z, hom[:, 1] / z
     raw = np.array([u.min(), v.min(), u.max(), v.max()])
-    clipped = np.array([
-        np.clip(raw[0], 0, IMAGE_WIDTH - 1), np.clip(raw[1], 0, IMAGE_HEIGHT - 1),
-        np.clip(raw[2], 0, IMAGE_WIDTH - 1), np.clip(raw[3], 0, IMAGE_HEIGHT - 1),
-    ])
+    clipped = np.clip(raw, 0, (IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1) * 2)
     area = max((raw[2] - raw[0]) * (raw[3] - raw[1]), 1e-9)
     carea = max((clipped[2] - clipped[0]) * (clipped[3] - clipped[1]), 0.0)
     truncated = float(np.clip(1.0 - carea / area, 0.0, 1.0))

@@ -30,25 +30,20 @@ class Scene:
     """A street with its road users over ``duration`` seconds, from ``rng``."""
 
     def __init__(self, rng: np.random.Generator, duration: float, clutter: bool = False):
-        self.rng = rng
         self.duration = float(duration)
-        self._ego_setup()
+        self.ego_speed = float(rng.uniform(8.0, 14.0))
+        self.ego_dv = float(rng.uniform(0.0, 1.5))
+        self.ego_wv = 2 * np.pi / float(rng.uniform(6.0, 14.0))
+        self.ego_pv = float(rng.uniform(0, 2 * np.pi))
+        self.ego_ay = float(rng.uniform(0.05, 0.3))
+        self.ego_wy = 2 * np.pi / float(rng.uniform(7.0, 16.0))
+        self.ego_py = float(rng.uniform(0, 2 * np.pi))
         travel = (self.ego_speed + self.ego_dv) * self.duration
         self.street = Street(rng, -CULL_RANGE - 20.0, travel + CULL_RANGE + 20.0, clutter=clutter)
         self.layout = self.street.layout
         self.static_chunks: list[tuple[float, TriangleSoup]] = self.street.build()
         self.actors: list[Actor] = Traffic(rng, self.street, self.duration,
                                            (self.ego_speed, self.ego_dv, self.ego_wv)).actors
-
-    def _ego_setup(self) -> None:
-        r = self.rng
-        self.ego_speed = float(r.uniform(8.0, 14.0))
-        self.ego_dv = float(r.uniform(0.0, 1.5))
-        self.ego_wv = 2 * np.pi / float(r.uniform(6.0, 14.0))
-        self.ego_pv = float(r.uniform(0, 2 * np.pi))
-        self.ego_ay = float(r.uniform(0.05, 0.3))
-        self.ego_wy = 2 * np.pi / float(r.uniform(7.0, 16.0))
-        self.ego_py = float(r.uniform(0, 2 * np.pi))
 
     def ego_xy(self, t: float) -> tuple[float, float, float]:
         """(x, y, yaw) of the ego vehicle's reference point (below the sensor) at time t."""

@@ -54,8 +54,7 @@ class SimFrame:
 class SequenceSimulator:
     """A scene and a sensor for one sequence, both drawn from one seed."""
 
-    def __init__(self, seed: int | np.random.SeedSequence, frames: int, sensor: SensorModel | None = None,
-                 sim_version: int = 2):
+    def __init__(self, seed: int | np.random.SeedSequence, frames: int, sim_version: int = 2):
         if sim_version not in SIM_VERSIONS:
             raise DtsbenchError(f"unknown simulator version {sim_version}; known: {', '.join(map(str, SIM_VERSIONS))}")
         self.sim_version = sim_version
@@ -64,7 +63,7 @@ class SequenceSimulator:
         self.frames = int(frames)
         self.scene = Scene(np.random.default_rng(scene_ss), duration=max(self.frames - 1, 1) * FRAME_DT,
                            clutter=sim_version >= 4)
-        self.lidar = Lidar(sensor or SENSORS[sim_version])
+        self.lidar = Lidar(SENSORS[sim_version])
         self.rng = np.random.default_rng(sensor_ss)
 
     def frame(self, index: int) -> SimFrame:
@@ -90,8 +89,7 @@ class SequenceSimulator:
         return SimFrame(sweep.points, pose, sweep.classes, sweep.instances, fov, lines)
 
     def _labels(self, index, geo, pose, sweep, fov) -> list[str]:
-        inst_fov = sweep.instances[fov & (sweep.instances > 0)]
-        present = np.unique(inst_fov)
+        present = np.unique(sweep.instances[fov & (sweep.instances > 0)])
         if len(present) == 0:
             return []
         visible = np.bincount(sweep.raw_instances, minlength=int(present.max()) + 1)
@@ -121,11 +119,11 @@ class SequenceSimulator:
         return lines
 
 
-def write_sequence(root: str | os.PathLike[str], seq_id: str, seed, frames: int,
-                   progress=None, sensor: SensorModel | None = None, sim_version: int = 2) -> Path:
+def write_sequence(root: str | os.PathLike[str], seq_id: str, seed, frames: int, progress=None,
+                   sim_version: int = 2) -> Path:
     """Simulate ``frames`` frames from ``seed`` and write sequence ``seq_id`` under root/training."""
     train = Path(root) / "training"
-    sim = SequenceSimulator(seed, frames, sensor, sim_version=sim_version)
+    sim = SequenceSimulator(seed, frames, sim_version=sim_version)
     atomic_write_bytes(train / "calib" / f"{seq_id}.txt", K.calib_text().encode())
     poses, label_lines = [], []
     for i in range(sim.frames):
@@ -147,17 +145,16 @@ def sequence_seed(seed: int, index: int) -> np.random.SeedSequence:
 
 
 def simulate(out: str | os.PathLike[str], sequences: int = 1, frames: int = 100, seed: int = 0,
-             progress: bool = False, first_index: int = 0, sim_version: int = 2) -> Path:
+             progress: bool = False, sim_version: int = 2) -> Path:
     """Write ``sequences`` simulated sequences of ``frames`` frames each into ``out`` (a KITTI
-    tracking root); sequence k (0-based) is seeded by (seed, first_index + k)."""
+    tracking root); sequence k (0-based) is seeded by (seed, k)."""
     from dtsbench.runtime.progress import progress_bar as tqdm
 
     out = Path(out)
     bar = tqdm(total=sequences * frames, desc="simulating", unit="scan", disable=not progress)
     try:
         for k in range(sequences):
-            idx = first_index + k
-            write_sequence(out, f"{idx:04d}", sequence_seed(seed, idx), frames, progress=bar.update,
+            write_sequence(out, f"{k:04d}", sequence_seed(seed, k), frames, progress=bar.update,
                            sim_version=sim_version)
     finally:
         bar.close()
