@@ -31,16 +31,14 @@ def scan_folder(root: Path) -> Path:
 class FolderSequence(Sequence):
     """The scan files of one folder."""
 
+    has_labels = False
+
     def __init__(self, seq_id: str, files: list[Path]):
         self.id = seq_id
         self.files = files
 
     def __len__(self) -> int:
         return len(self.files)
-
-    @property
-    def has_labels(self) -> bool:
-        return False
 
     def frame(self, index: int) -> Frame:
         path = self.files[index]

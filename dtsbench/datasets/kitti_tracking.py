@@ -25,7 +25,7 @@ from dtsbench.datasets.io import (LABEL_IGNORE_16, cannot_read, check_rigid, fin
                                   read_label, read_text, warn_ignored)
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.labels import IGNORE, OBJECTS, load_yaml
 from dtsbench.scan import Scan
 
 LABEL_FIELDS = 17
@@ -294,6 +294,7 @@ class KittiTrackingDataset(Dataset):
 
     format = "kitti_tracking"
     scored_field = "camera"
+    classes = OBJECTS
     description = ("training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
                    "oxts/SSSS.txt (KITTI tracking)")
 
@@ -327,10 +328,6 @@ class KittiTrackingDataset(Dataset):
     @classmethod
     def detect(cls, root: Path) -> bool:
         return any(_is_split_folder(root / s) for s in SPLITS) or _is_split_folder(root)
-
-    @property
-    def classes(self) -> ClassSet:
-        return OBJECTS
 
     @property
     def sequences(self) -> list[str]:

@@ -60,6 +60,8 @@ def _read_error(path: Path, exc: BaseException, what: str = "cannot read the bag
 class RosbagSequence(Sequence):
     """One PointCloud2 topic of one bag, read message by message."""
 
+    has_labels = False
+
     def __init__(self, seq_id: str, path: Path, topic: str | None = None, fixed_frame: str | None = None):
         self.id = seq_id
         self.path = Path(path)
@@ -94,10 +96,6 @@ class RosbagSequence(Sequence):
     def __len__(self) -> int:
         return self.count
 
-    @property
-    def has_labels(self) -> bool:
-        return False
-
     def tf(self) -> TfBuffer:
         """The bag's transforms, read on the first call (before any cloud: one generator at a time)."""
         if self._tf is not None:
@@ -114,7 +112,6 @@ class RosbagSequence(Sequence):
                     k = seen[topic]
                     seen[topic] = k + 1
                     msg = reader.deserialize(raw, conn.msgtype)
-                    static = conn.topic == "/tf_static"
                     for ts in msg.transforms:
                         tr, rot = ts.transform.translation, ts.transform.rotation
                         t = np.array([tr.x, tr.y, tr.z], np.float64)
@@ -123,7 +120,7 @@ class RosbagSequence(Sequence):
                         if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
                             raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
                                                        f"{child} is not finite (or its rotation is zero)")
-                        buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, static)
+                        buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, topic == "/tf_static")
             except DtsbenchError:
                 self.close()
                 raise
@@ -299,14 +296,12 @@ def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: s
     Stamps: ``t0_ns`` + each scan's timestamp. With ``tf``: ``/tf`` ``odom_frame -> frame_id`` at
     each scan's stamp (its pose) and ``/tf_static`` ``map_frame -> odom_frame`` (the identity).
     """
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     path = Path(path)
     ros1 = storage == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     if TFMESSAGE not in ts.types:  # ROS 1's store lacks tf2_msgs: its one-line definition
-        from rosbags.typesys import get_types_from_msg
-
         ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TFMESSAGE))
     T = ts.types
     if ros1:

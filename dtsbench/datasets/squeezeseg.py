@@ -18,7 +18,7 @@ import numpy as np
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.io import finite_points, read_npy
 from dtsbench.errors import DataError
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.labels import IGNORE, OBJECTS, load_yaml
 from dtsbench.scan import Scan
 
 _NAME = re.compile(r"^(?P<drive>.+)_(?P<frame>\d+)$")
@@ -96,6 +96,7 @@ class SqueezeSegDataset(Dataset):
 
     format = "squeezeseg"
     scored_field = "camera"
+    classes = OBJECTS
     description = "*.npy range images 64x512x6 named <drive>_<frame>.npy, or in lidar_2d/ (SqueezeSeg)"
 
     def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, split: str | None = None):
@@ -120,10 +121,6 @@ class SqueezeSegDataset(Dataset):
     @classmethod
     def detect(cls, root: Path) -> bool:
         return any(True for _ in _npy_folder(root).glob("*.npy"))
-
-    @property
-    def classes(self) -> ClassSet:
-        return OBJECTS
 
     @property
     def sequences(self) -> list[str]:
