@@ -1,8 +1,7 @@
 """The real HDL-64E of KITTI, measured from its own scans: laser elevations, heights, reflectance.
 
-The laser tables are the medians, over the 15 real scans in ``../shared/data``, of a least-squares
-fit of each ring's cone z = d tan(e) + h (``tests/test_sim_to_real.py`` holds the fit;
-``git show 7c770ea:scripts/measure_hdl64e.py`` recomputed them); ``REFLECTANCE_QUANTILES`` matches
+The laser tables are the medians, over the 15 real scans in ``../shared/data``, of a least-squares fit of each
+ring's cone z = d tan(e) + h (``tests/test_sim_to_real.py`` holds the fit); ``REFLECTANCE_QUANTILES`` matches
 the simulator's intensity quantiles to KITTI's (on the same scans and sim-v2's train split).
 """
 from __future__ import annotations

@@ -40,7 +40,6 @@ class Scene:
         self.ego_py = float(rng.uniform(0, 2 * np.pi))
         travel = (self.ego_speed + self.ego_dv) * self.duration
         self.street = Street(rng, -CULL_RANGE - 20.0, travel + CULL_RANGE + 20.0, clutter=clutter)
-        self.layout = self.street.layout
         self.static_chunks: list[tuple[float, TriangleSoup]] = self.street.build()
         self.actors: list[Actor] = Traffic(rng, self.street, self.duration,
                                            (self.ego_speed, self.ego_dv, self.ego_wv)).actors

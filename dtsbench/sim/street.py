@@ -125,12 +125,10 @@ class Street:
                 self._clutter(add, side, edge, sw)
         for j in L.junctions:
             self._side_street(add, j)
-        xs = np.array([c for c, _ in parts])
-        chunk = np.floor((xs - x0) / 20.0).astype(int)
-        plist = [p for _, p in parts]
+        chunk = np.floor((np.array([c for c, _ in parts]) - x0) / 20.0).astype(int)
         chunks = []
         for c in np.unique(chunk):
-            sel = [plist[i] for i in np.flatnonzero(chunk == c)]
+            sel = [parts[i][1] for i in np.flatnonzero(chunk == c)]
             chunks.append((x0 + (c + 0.5) * 20.0, merge([(sel, 0, 0)])))
         return chunks
 

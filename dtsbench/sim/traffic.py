@@ -182,12 +182,9 @@ class Traffic:
                 speed = 0.0 if standing else float(r.uniform(0.8, 1.7))
                 direction = 1.0 if r.random() < 0.5 else -1.0
                 for g in range(group):
-                    ay = float(np.clip(abs(y) + 0.7 * g, edge + 0.3, edge + sw - 0.3))
-                    yy = side * ay
+                    yy = side * float(np.clip(abs(y) + 0.7 * g, edge + 0.3, edge + sw - 0.3))
                     wp = [[0.0, x, yy, kz], [T, x + direction * speed * T, yy, kz]]
-                    heading = 0.0 if direction > 0 else np.pi
-                    if standing:
-                        heading = float(r.uniform(-np.pi, np.pi))
+                    heading = float(r.uniform(-np.pi, np.pi)) if standing else 0.0 if direction > 0 else np.pi
                     self._new_actor(PEDESTRIAN, A.sample_pedestrian_dims(r), wp, heading, self._ped_style())
         for xc in L.crossings:
             for _ in range(int(r.poisson(1.5))):

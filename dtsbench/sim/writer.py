@@ -57,7 +57,6 @@ class SequenceSimulator:
     def __init__(self, seed: int | np.random.SeedSequence, frames: int, sim_version: int = 2):
         if sim_version not in SIM_VERSIONS:
             raise DtsbenchError(f"unknown simulator version {sim_version}; known: {', '.join(map(str, SIM_VERSIONS))}")
-        self.sim_version = sim_version
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
         scene_ss, sensor_ss = ss.spawn(2)
         self.frames = int(frames)
