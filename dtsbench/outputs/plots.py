@@ -115,8 +115,7 @@ def figure_strip(points: Sequence[np.ndarray], ground_truth: Sequence[np.ndarray
     if len(ground_truth) != n or any(len(p) != n for p in predictions.values()):
         raise ValueError("every row needs one labelling per scan")
     palette = class_palette(classes)
-    have_gt = any(g is not None for g in ground_truth)
-    cols = [("ground truth", None)] * have_gt + list(predictions.items())
+    cols = [("ground truth", None)] * any(g is not None for g in ground_truth) + list(predictions.items())
     r0, r1, c0, c1 = scored_window(points, ground_truth, v) if crop else (0, v.height, 0, v.width)
     panel_w = (c1 - c0) * scale / 100.0
     panel_h = (r1 - r0) * row_stretch * scale / 100.0

@@ -76,12 +76,11 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     if not records:
         return Table(title="no records")
     fusers = list(dict.fromkeys(r["fuser"] for r in records))
-    official = "miou_official" in records[0]
     scored = records[0]["scored_classes"]
     seqs = list(dict.fromkeys(r["sequence"] for r in records))
     by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
     base = fusers[0]
-    means = ["mIoU"] + (["official mIoU"] if official else [])
+    means = ["mIoU"] + (["official mIoU"] if "miou_official" in records[0] else [])
     gains = len(fusers) > 1
     caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
     caption += _ci_note(list(records) + list(totals or [])) if gains else ""
