@@ -71,14 +71,6 @@ def _has_scans(folder: Path) -> bool:
         return False
 
 
-def _sequence_root(root: Path) -> tuple[Path, list[Path]]:
-    """(folder holding the sequence folders, the sequence folders) for any accepted root."""
-    if (root / "velodyne").is_dir():
-        return root.parent, [root]
-    base = root / "sequences" if (root / "sequences").is_dir() else root
-    return base, sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
-
-
 class SemanticKittiSequence(Sequence):
     """One ``sequences/NN`` folder, read scan by scan."""
 
@@ -178,7 +170,11 @@ class SemanticKittiDataset(Dataset):
         self._class_name = classes or "objects"
         if self._class_name not in CLASS_SETS:
             raise DataError(self.root, f"SemanticKITTI offers the class sets {', '.join(CLASS_SETS)}, not {classes!r}")
-        base, folders = _sequence_root(self.root)
+        if (self.root / "velodyne").is_dir():   # one sequence folder
+            folders = [self.root]
+        else:
+            base = self.root / "sequences" if (self.root / "sequences").is_dir() else self.root
+            folders = sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
         if not folders:
             raise DataError(self.root, "no SemanticKITTI sequence folders (sequences/NN/velodyne/)")
         self._folders = {p.name: p for p in folders}

@@ -54,14 +54,6 @@ TABLE_WIDTH = 100
 """Columns every table fits: the paper's 4 classes with any number of fusers, 19 with up to 5."""
 
 
-def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) -> str:
-    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's interval ``ci`` excludes 0."""
-    text = pct(v)
-    if show_gain and v is not None and base is not None:
-        text += f" ({100.0 * (v - base):+.1f})" + ("*" if excludes_zero(ci) else "")
-    return text
-
-
 def _ci_note(records: list[dict[str, Any]]) -> str:
     b = next((r["bootstrap"] for r in records if "bootstrap" in r), None)
     return "" if b is None else (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
@@ -96,7 +88,9 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     def cell(s, f, c):
         v, rec = value(s, f, c), by.get((s, f))
         ci = None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
-        text = _with_gain(v, value(s, base, c), gains and f != base, ci)
+        text, b = pct(v), value(s, base, c)
+        if gains and f != base and v is not None and b is not None:   # the gain, * where its interval excludes 0
+            text += f" ({gain(b, v)})" + ("*" if excludes_zero(ci) else "")
         top = max((x for x in (value(s, g, c) for g in fusers) if x is not None), default=None)
         return f"[bold]{text}[/bold]" if gains and v is not None and v == top else text
 
