@@ -22,10 +22,7 @@ SUBFOLDERS = ("velodyne", "velodyne_points/data")
 
 def scan_folder(root: Path) -> Path:
     """The folder that holds the scan files: the root, or a known subfolder of it."""
-    for sub in SUBFOLDERS:
-        if (root / sub).is_dir() and list_frames(root / sub, SCAN_SUFFIXES):
-            return root / sub
-    return root
+    return next((root / s for s in SUBFOLDERS if (root / s).is_dir() and list_frames(root / s, SCAN_SUFFIXES)), root)
 
 
 class FolderSequence(Sequence):

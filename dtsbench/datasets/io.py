@@ -94,15 +94,18 @@ def read_bin(path: "str | os.PathLike[str]") -> np.ndarray:
     return _fromfile(path, "<f4", "scan file").reshape(-1, 4)
 
 
-def read_label(path: "str | os.PathLike[str]", num_points: int | None = None) -> np.ndarray:
-    """A ``.label`` file as (N,) uint32, checked against the scan's point count."""
+def read_label(path: "str | os.PathLike[str]", num_points: int | None = None,
+               keep: np.ndarray | None = None) -> np.ndarray:
+    """A ``.label`` file as (N,) uint32, checked against the scan's point count; with ``keep`` (the mask
+    ``finite_points`` returned) only the labels of the points kept."""
     path = Path(path)
     size = _file_size(path, "label file")
     if size % 4:
         raise DataError(path, f"file size {size} bytes is not a multiple of 4 (one uint32 per point)")
     if num_points is not None and size // 4 != num_points:
         raise DataError(path, f"label file has {size // 4} points, scan has {num_points}")
-    return _fromfile(path, "<u4", "label file")
+    labels = _fromfile(path, "<u4", "label file")
+    return labels if keep is None else labels[keep]
 
 
 def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> tuple[np.ndarray, np.ndarray | None]:

@@ -185,10 +185,7 @@ def _resolve_split(root: Path, split: str | None) -> Path:
         if not (root / split).is_dir():
             raise DataError(root / split, "split folder not found")
         return root / split
-    for s in SPLITS:
-        if (root / s).is_dir():
-            return root / s
-    return root
+    return next((root / s for s in SPLITS if (root / s).is_dir()), root)
 
 
 def _is_split_folder(path: Path) -> bool:
@@ -270,9 +267,7 @@ class KittiTrackingSequence(Sequence):
             warn_ignored(lpath, "not a regular file (a folder or a broken link): labels come from label_02 "
                                 "instead", files=1)
         if lpath.is_file():
-            raw = read_label(lpath, raw_points.shape[0])
-            if keep is not None:
-                raw = raw[keep]
+            raw = read_label(lpath, raw_points.shape[0], keep)
             cls16 = (raw & np.uint32(0xFFFF)).astype(np.int64)
             bad = (cls16 >= len(OBJECTS)) & (cls16 != LABEL_IGNORE_16)
             if bad.any():

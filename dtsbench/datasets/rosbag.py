@@ -250,12 +250,9 @@ class RosbagDataset(Dataset):
         _rosbags()
         if not self.root.exists():
             raise DataError(self.root, "no such file or folder")
-        if is_bag(self.root):
-            bags = [self.root]
-        elif self.root.is_dir():
+        bags = [self.root] if is_bag(self.root) else []
+        if not bags and self.root.is_dir():
             bags = sorted(p for p in self.root.iterdir() if is_bag(p))
-        else:
-            bags = []
         if not bags:
             raise DataError(self.root, f"not a ROS bag ({', '.join(BAG_SUFFIXES)} or a folder with metadata.yaml)")
         self.bags: dict[str, Path] = {}

@@ -144,9 +144,7 @@ class SemanticKittiSequence(Sequence):
                 warn_ignored(lpath, "not a regular file (a folder or a broken link): the scan is treated as "
                                     "unlabelled", files=1)
             return Frame(scan, None, None, kept=keep)
-        raw = read_label(lpath, raw_points.shape[0])
-        if keep is not None:
-            raw = raw[keep]
+        raw = read_label(lpath, raw_points.shape[0], keep)
         halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
         sem = halves[0::2]
         labels = self._lut8.take(sem).astype(np.int64)
