@@ -75,8 +75,7 @@ def cache_dir() -> Path:
     if env:
         return Path(env).expanduser()
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "dtsbench"
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "dtsbench"
 
 
 def get_benchmark(name: str) -> BenchmarkSpec:

@@ -179,6 +179,5 @@ def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:
 
 def label_line(frame: int, track_id: int, kitti_type: str, truncated: int, occluded: int,
                alpha: float, bbox, dims, loc, ry: float) -> str:
-    h, w, l = dims
-    vals = [alpha, *bbox, h, w, l, *loc, ry]
+    vals = [alpha, *bbox, *dims, *loc, ry]   # dims: h, w, l
     return f"{frame} {track_id} {kitti_type} {truncated} {occluded} " + " ".join(f"{v:.6f}" for v in vals)
