@@ -51,8 +51,7 @@ _HEX_TRIS = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7],     # bottom, 
 
 def hexahedron(bottom: np.ndarray, top: np.ndarray, material: Material) -> Part:
     """A six-faced solid from 4 bottom and 4 top corners (each (4, 3), ordered as ``_HEX_TRIS``)."""
-    v = np.concatenate([np.asarray(bottom, float), np.asarray(top, float)], axis=0)
-    return Part(v, _HEX_TRIS.copy(), material)
+    return Part(np.concatenate([np.asarray(bottom, float), np.asarray(top, float)], axis=0), _HEX_TRIS.copy(), material)
 
 
 def box(size, center, material: Material) -> Part:

@@ -91,8 +91,7 @@ class Scene:
                 ta = float(time_of(pos))
                 pos, yaw, _ = a.state(ta)
             rot = rot_z(yaw)
-            posed = [p.transformed(rot, pos) for p in a.parts(ta)]
-            actor_groups.append((posed, a.class_id, a.track_id + 1))
+            actor_groups.append(([p.transformed(rot, pos) for p in a.parts(ta)], a.class_id, a.track_id + 1))
             boxes[a.track_id] = (pos, yaw, a.dims)
             classes[a.track_id] = a.class_id
             times[a.track_id] = ta

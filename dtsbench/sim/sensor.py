@@ -60,15 +60,13 @@ class SensorModel:
         az = np.pi - step * (np.arange(self.azimuth_steps) + 0.5)
         A = az[None, :] + np.deg2rad(offsets)[:, None]
         E = np.broadcast_to(el[:, None], A.shape)
-        d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
-        return d.reshape(-1, 3)
+        return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
 
     def laser_constants(self) -> tuple[np.ndarray, np.ndarray]:
         """(64,) range offsets (m) and (64,) intensity gains of the lasers."""
         g = np.random.default_rng(self.seed_offsets + 1)
         bias = g.normal(0.0, 1.0, 64) * self.laser_range_bias
-        gain = 1.0 + g.uniform(-1.0, 1.0, 64) * self.laser_gain_spread
-        return bias, gain
+        return bias, 1.0 + g.uniform(-1.0, 1.0, 64) * self.laser_gain_spread
 
     def column_times(self) -> np.ndarray:
         """(azimuth_steps,) firing time of each column relative to the scan's time stamp (s):
@@ -94,8 +92,7 @@ def exact_hits(verts: np.ndarray, triangles: np.ndarray, prim: np.ndarray, origi
     n_rays = len(t_hit)
     t = np.full(n_rays, np.inf)
     normals = np.zeros((n_rays, 3))
-    ok = np.isfinite(t_hit)
-    idx = np.flatnonzero(ok)
+    idx = np.flatnonzero(np.isfinite(t_hit))
     tri = np.asarray(triangles)[prim[idx].astype(np.int64)]
     v = np.asarray(verts, np.float64)
     v0, v1, v2 = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
@@ -167,8 +164,7 @@ class Lidar:
             cast_dirs, cast_origins = dirs, o
         else:
             if self._rays is None:
-                rays = np.concatenate([self._origins, self._dirs], axis=1).astype(np.float32)
-                self._rays = o3d.core.Tensor(rays)
+                self._rays = o3d.core.Tensor(np.concatenate([self._origins, self._dirs], axis=1).astype(np.float32))
             hit = scene.cast_rays(self._rays)
             cast_dirs, cast_origins = self._dirs, self._origins
         rng_t = hit["t_hit"].numpy()
@@ -235,12 +231,10 @@ class Lidar:
         if not rows_cols:
             return {}
         ray_idx = np.unique(np.concatenate(rows_cols))
-        instances = np.fromiter(boxes.keys(), dtype=np.int64)
-        sel = np.isin(soup.tri_instance, instances)
+        sel = np.isin(soup.tri_instance, np.fromiter(boxes.keys(), dtype=np.int64))
         if not sel.any():
             return {}
-        tris = soup.triangles[sel]
-        used, inverse = np.unique(tris.reshape(-1), return_inverse=True)
+        used, inverse = np.unique(soup.triangles[sel].reshape(-1), return_inverse=True)
         verts = apply(np.linalg.inv(pose), soup.vertices[used]).astype(np.float32)
         tri_inst = soup.tri_instance[sel]
         scene = o3d.t.geometry.RaycastingScene()
@@ -255,6 +249,5 @@ class Lidar:
         if not ok.any():
             return {}
         base = int(inst.max()) + 1
-        pairs = np.unique(ray_ids[ok] * base + inst[ok])
-        counts = np.bincount(pairs % base)
+        counts = np.bincount(np.unique(ray_ids[ok] * base + inst[ok]) % base)
         return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
