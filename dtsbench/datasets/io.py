@@ -316,10 +316,9 @@ def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.nda
 def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np.ndarray:
     """A text file of rows of numbers (poses.txt, times.txt, oxts) as (rows, cols) float64; every
     non-blank line holds the same number of fields, at least ``min_fields``."""
-    text = read_text(path, what)
     rows = []
     width = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, what).splitlines(), start=1):
         fields = line.split()
         if not fields:
             continue
