@@ -106,11 +106,9 @@ def oxts_records(velo_poses: np.ndarray, heading: float = 0.0) -> np.ndarray:
     out[0, 0] = lat0
     # Motion in the IMU frame by central differences (10 Hz).
     dt = 0.1
-    pos = merc[:, :3, 3]
-    vel = np.gradient(pos, dt, axis=0) if F > 1 else np.zeros((F, 3))
+    vel = np.gradient(merc[:, :3, 3], dt, axis=0) if F > 1 else np.zeros((F, 3))
     acc = np.gradient(vel, dt, axis=0) if F > 1 else np.zeros((F, 3))
-    yaws = np.unwrap(out[:, 5])
-    wz = np.gradient(yaws, dt) if F > 1 else np.zeros(F)
+    wz = np.gradient(np.unwrap(out[:, 5]), dt) if F > 1 else np.zeros(F)
     for i in range(F):
         Rt = merc[i, :3, :3].T
         v_body = Rt @ vel[i]

@@ -171,8 +171,7 @@ class Lidar:
         if m.exact_hits:
             rng_t, normals = exact_hits(verts, soup.triangles, hit["primitive_ids"].numpy(),
                                         cast_origins, cast_dirs, rng_t)
-        ok = np.isfinite(rng_t) & (rng_t < m.max_range) & (rng_t > m.min_range)
-        idx = np.flatnonzero(ok)
+        idx = np.flatnonzero(np.isfinite(rng_t) & (rng_t < m.max_range) & (rng_t > m.min_range))
         r = rng_t[idx].astype(np.float64)
         tri = hit["primitive_ids"].numpy()[idx].astype(np.int64)
         n = normals[idx] if m.exact_hits else hit["primitive_normals"].numpy()[idx]

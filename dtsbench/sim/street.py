@@ -41,8 +41,7 @@ class StreetLayout:
 
     def road_edge(self, side: int) -> float:
         """|y| of the kerb on a side (-1 right, +1 left)."""
-        p = self.parking[0 if side < 0 else 1]
-        return self.lanes_per_side * self.lane_width + self.bike_lane + p
+        return self.lanes_per_side * self.lane_width + self.bike_lane + self.parking[0 if side < 0 else 1]
 
     def lane_y(self, side: int, k: int) -> float:
         return side * (k + 0.5) * self.lane_width
@@ -222,8 +221,7 @@ class Street:
         depth = 12.0
         mat = Material(float(r.uniform(0.3, 0.75)))
         xc = jx + sx * (front + depth / 2)
-        yc = side * (y0 + y1) / 2
-        add(box((depth, y1 - y0 - 0.3, height), (xc, yc, height / 2), mat))
+        add(box((depth, y1 - y0 - 0.3, height), (xc, side * (y0 + y1) / 2, height / 2), mat))
     def _clutter(self, add, side: int, edge: float, sw: float) -> None:
         """Background of car and person size that KITTI does not label as car, pedestrian or cyclist:
         vans, trucks, trailers, utility boxes, hydrants, posts with a sign, shrubs, low walls."""

@@ -52,8 +52,7 @@ class Actor:
     def distance(self, t: float) -> float:
         """Path length walked by time t (drives the gait / crank phase)."""
         wp = self.waypoints
-        seg = np.hypot(np.diff(wp[:, 1]), np.diff(wp[:, 2]))
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(wp[:, 1]), np.diff(wp[:, 2])))])
         return float(np.interp(t, wp[:, 0], cum))
 
     def parts(self, t: float) -> list[Part]:
@@ -69,8 +68,7 @@ class Actor:
                 self._rigid = A.pedestrian_body(h, w, l, st["top"])
             _, _, speed = self.state(t)
             phase = st["phase0"] + 2 * np.pi * self.distance(t) / (1.35 * h / 1.75)
-            stride = min(1.0, speed / 1.3)
-            return self._rigid + A.pedestrian_limbs(h, w, l, phase, stride, st["top"], st["legs"])
+            return self._rigid + A.pedestrian_limbs(h, w, l, phase, min(1.0, speed / 1.3), st["top"], st["legs"])
         if self._rigid is None:
             self._rigid = A.cyclist_rigid(h, w, l, st["top"], st["frame"])
         phase = st["phase0"] + self.distance(t) / (0.34 * 2.6)
@@ -123,8 +121,7 @@ class Traffic:
         T = self.duration   # cars parked along the side streets, and cars driving up to the junction
         for jx, jw, jsw, jside in L.junctions:
             for side in ((-1, 1) if jside == 0 else (jside,)):
-                edge = L.road_edge(side) + L.sidewalk[0 if side < 0 else 1]
-                yy = edge + 8.0
+                yy = L.road_edge(side) + L.sidewalk[0 if side < 0 else 1] + 8.0
                 while yy < 80.0:
                     dims = A.sample_car_dims(r)
                     if r.random() < 0.5:
@@ -173,8 +170,7 @@ class Traffic:
         for side in (-1, 1):
             edge = L.road_edge(side)
             sw = L.sidewalk[0 if side < 0 else 1]
-            n = int(r.poisson((L.x_max - L.x_min) / 100 * r.uniform(3, 12)))
-            for _ in range(n):
+            for _ in range(int(r.poisson((L.x_max - L.x_min) / 100 * r.uniform(3, 12)))):
                 x = float(r.uniform(L.x_min, L.x_max))
                 y = side * (edge + float(r.uniform(0.5, sw - 0.4)))
                 group = 2 if r.random() < 0.25 else 1
@@ -189,8 +185,7 @@ class Traffic:
         for xc in L.crossings:
             for _ in range(int(r.poisson(1.5))):
                 ry, ly = L.road_edge(-1) + 0.4, L.road_edge(1) + 0.4
-                start_side = -1 if r.random() < 0.5 else 1
-                y0, y1 = (-ry, ly) if start_side < 0 else (ly, -ry)
+                y0, y1 = (-ry, ly) if r.random() < 0.5 else (ly, -ry)   # from the right or the left kerb
                 speed = float(r.uniform(1.0, 1.6))
                 t0 = float(r.uniform(-5.0, T))
                 t1 = t0 + abs(y1 - y0) / speed
@@ -210,8 +205,7 @@ class Traffic:
         for side in (-1, 1):
             direction = 1 if side < 0 else -1
             y = side * (L.lanes_per_side * L.lane_width + (L.bike_lane / 2 if L.bike_lane else -0.3))
-            n = int(r.poisson((L.x_max - L.x_min) / 100 * r.uniform(0.8, 2.5)))
-            for _ in range(n):
+            for _ in range(int(r.poisson((L.x_max - L.x_min) / 100 * r.uniform(0.8, 2.5)))):
                 speed = float(r.uniform(3.0, 7.0))
                 x = float(r.uniform(L.x_min - speed * T, L.x_max))
                 yy = y + float(r.normal(0, 0.05))
