@@ -359,8 +359,7 @@ def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: st
              f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
              "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
     bad = int((~rigid).sum())
-    more = f"; {bad} of {len(stack)} are bad" if bad > 1 else ""
-    raise DataError(path, f"{where} {fault}{more}")
+    raise DataError(path, f"{where} {fault}" + (f"; {bad} of {len(stack)} are bad" if bad > 1 else ""))
 
 
 def frame_number(path: Path) -> int:

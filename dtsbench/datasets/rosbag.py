@@ -111,8 +111,7 @@ class RosbagSequence(Sequence):
                     topic = conn.topic
                     k = seen[topic]
                     seen[topic] = k + 1
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    for ts in msg.transforms:
+                    for ts in reader.deserialize(raw, conn.msgtype).transforms:
                         tr, rot = ts.transform.translation, ts.transform.rotation
                         t = np.array([tr.x, tr.y, tr.z], np.float64)
                         q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
