@@ -172,8 +172,7 @@ class TemporalConsistency:
                 raise ValueError(f"associate returned {match.shape}, expected ({n_pts},)")
             if len(p_scan):
                 src = np.maximum(match, 0)
-                same = same_surface(match, p_gt, gt, p_inst, inst) & valid
-                gt_run = np.where(same, p_gt_run[src] + 1, gt_run)
+                gt_run = np.where(same_surface(match, p_gt, gt, p_inst, inst) & valid, p_gt_run[src] + 1, gt_run)
                 pred_run = np.where((match >= 0) & (p_pred[src] == pred), p_pred_run[src] + 1, 1)
         if n_pts:
             cls = np.where(valid, gt, 0)
