@@ -51,12 +51,10 @@ class Sequence(ABC):
         return True
 
     def frames(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self.frame(i)
+        return (self.frame(i) for i in range(len(self)))
 
     def __iter__(self) -> Iterator[tuple[Scan, np.ndarray | None]]:
-        for f in self.frames():
-            yield f.scan, f.labels
+        return ((f.scan, f.labels) for f in self.frames())
 
 
 class Dataset(ABC):
@@ -87,8 +85,7 @@ class Dataset(ABC):
     def sequence(self, seq_id: str) -> Sequence: ...
 
     def __iter__(self) -> Iterator[Sequence]:
-        for s in self.sequences:
-            yield self.sequence(s)
+        return (self.sequence(s) for s in self.sequences)
 
 
 def open_dataset(

@@ -86,13 +86,11 @@ def read_label_02(path: "str | Path") -> dict[int, Boxes]:
     num = np.asarray(nums, dtype=np.float64)  # truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
     cls = np.asarray([types[n] for n in names], dtype=np.int64)
     dontcare = np.asarray([n == "DontCare" for n in names])
-    out: dict[int, Boxes] = {}
     order = np.argsort(frame_arr, kind="stable")
     uniq, starts = np.unique(frame_arr[order], return_index=True)
-    for fr, sel in zip(uniq, np.split(order, starts[1:])):
-        out[int(fr)] = Boxes(cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
-                             dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13])
-    return out
+    return {int(fr): Boxes(cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
+                           dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13])
+            for fr, sel in zip(uniq, np.split(order, starts[1:]))}
 
 
 def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
