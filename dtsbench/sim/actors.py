@@ -31,8 +31,7 @@ def sample_car_dims(rng: np.random.Generator) -> tuple[float, float, float]:
 def sample_pedestrian_dims(rng: np.random.Generator) -> tuple[float, float, float]:
     """(h, w, l) around KITTI's mean pedestrian (1.76 x 0.66 x 0.84 m); one in 12 is a child."""
     if rng.random() < 1 / 12:
-        h = float(rng.uniform(1.05, 1.45))
-        return h, float(rng.uniform(0.42, 0.55)), float(rng.uniform(0.45, 0.7))
+        return float(rng.uniform(1.05, 1.45)), float(rng.uniform(0.42, 0.55)), float(rng.uniform(0.45, 0.7))
     h = float(np.clip(rng.normal(1.74, 0.1), 1.45, 2.0))
     w = float(np.clip(rng.normal(0.64, 0.06), 0.5, 0.8))
     l = float(np.clip(rng.normal(0.8, 0.1), 0.55, 1.05))

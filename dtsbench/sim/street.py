@@ -174,8 +174,7 @@ class Street:
             if length < 3.0:
                 x += length
                 continue
-            kind = r.random()
-            if kind < 0.15:   # a front garden: a hedge or a fence, trees, the house set far back
+            if r.random() < 0.15:   # a front garden: a hedge or a fence, trees, the house set far back
                 hedge_h = float(r.uniform(0.8, 1.8))
                 if r.random() < 0.6:
                     add(box((length, 0.8, hedge_h), (x + length / 2, side * (front + 0.5), hedge_h / 2), FOLIAGE))
@@ -220,8 +219,7 @@ class Street:
         height = float(r.uniform(6, 20))
         depth = 12.0
         mat = Material(float(r.uniform(0.3, 0.75)))
-        xc = jx + sx * (front + depth / 2)
-        add(box((depth, y1 - y0 - 0.3, height), (xc, side * (y0 + y1) / 2, height / 2), mat))
+        add(box((depth, y1 - y0 - 0.3, height), (jx + sx * (front + depth / 2), side * (y0 + y1) / 2, height / 2), mat))
     def _clutter(self, add, side: int, edge: float, sw: float) -> None:
         """Background of car and person size that KITTI does not label as car, pedestrian or cyclist:
         vans, trucks, trailers, utility boxes, hydrants, posts with a sign, shrubs, low walls."""
