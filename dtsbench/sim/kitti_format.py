@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dtsbench.datasets.calib import homogeneous
 from dtsbench.datasets.oxts import EARTH_RADIUS
 from dtsbench.sim.mesh import apply, rot_z
 
@@ -30,25 +31,17 @@ TR_IMU_VELO = [9.999976e-01, 7.553071e-04, -2.035826e-03, -8.086759e-01, -7.8540
 ORIGIN_LAT, ORIGIN_LON, ORIGIN_ALT = 49.0110000000, 8.4220000000, 114.0
 
 
-def _h(m12) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :] = np.asarray(m12, float).reshape(3, 4)
-    return T
-
-
 def p2() -> np.ndarray:
     return np.asarray(P_MATRICES["P2"], float).reshape(3, 4)
 
 
 def velo_to_cam_rect() -> np.ndarray:
     """4x4 map from Velodyne coordinates to rectified camera coordinates (R_rect @ Tr_velo_cam)."""
-    R = np.eye(4)
-    R[:3, :3] = np.asarray(R_RECT, float).reshape(3, 3)
-    return R @ _h(TR_VELO_CAM)
+    return homogeneous(np.reshape(R_RECT, (3, 3))) @ homogeneous(np.reshape(TR_VELO_CAM, (3, 4)))
 
 
 def imu_to_velo() -> np.ndarray:
-    return _h(TR_IMU_VELO)
+    return homogeneous(np.reshape(TR_IMU_VELO, (3, 4)))
 
 
 def calib_text() -> str:
