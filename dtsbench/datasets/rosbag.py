@@ -314,9 +314,7 @@ def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: s
 
     def header(stamp: int, frame: str, seq: int = 0):
         time = T["builtin_interfaces/msg/Time"](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
-        if ros1:
-            return T["std_msgs/msg/Header"](seq=seq, stamp=time, frame_id=frame)
-        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame, **({"seq": seq} if ros1 else {}))  # ROS 1: seq
 
     def transform(parent: str, child: str, stamp: int, pose: np.ndarray):
         q = matrix_to_quat(pose[:3, :3])
