@@ -134,8 +134,7 @@ def box_to_camera(bottom_world: np.ndarray, yaw_world: float, T_velo_world: np.n
     M = velo_to_cam_rect() @ T_velo_world
     loc = M[:3, :3] @ bottom_world + M[:3, 3]
     d = M[:3, :3] @ np.array([np.cos(yaw_world), np.sin(yaw_world), 0.0])
-    ry = float(np.arctan2(-d[2], d[0]))
-    return loc, ry
+    return loc, float(np.arctan2(-d[2], d[0]))
 
 
 def wrap_angle(a: float) -> float:
@@ -149,8 +148,7 @@ def box_corners_cam(loc: np.ndarray, ry: float, dims) -> np.ndarray:
     y = np.array([0, 0, 0, 0, -1, -1, -1, -1]) * h
     z = np.array([1, -1, -1, 1, 1, -1, -1, 1]) * w / 2
     c, s = np.cos(ry), np.sin(ry)
-    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return (R @ np.stack([x, y, z])).T + loc
+    return (np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.stack([x, y, z])).T + loc   # R_y(ry) @ corners
 
 
 def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:

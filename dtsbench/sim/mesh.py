@@ -113,8 +113,7 @@ def segment_cylinder(p0, p1, radius: float, material: Material, segments: int = 
     x /= np.sqrt(x @ x)
     y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     v, t = _unit_cylinder(segments)
-    M = np.column_stack([x * radius, y * radius, z * length])
-    return Part(v @ M.T + p0, t, material)
+    return Part(v @ np.column_stack([x * radius, y * radius, z * length]).T + p0, t, material)
 
 
 def wheel(radius: float, width: float, center, material: Material, segments: int = 14) -> Part:
