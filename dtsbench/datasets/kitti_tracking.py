@@ -120,9 +120,8 @@ def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) ->
 def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
     """(points, boxes) index arrays of the pairs with the point inside the 3D box, sorted by point then
     box (DontCare boxes hold nothing); the exact test runs on the pairs within each box's bounding circle."""
-    m, b = rect.shape[0], len(boxes)
     none = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
-    if m == 0 or b == 0:
+    if rect.shape[0] == 0 or len(boxes) == 0:
         return none
     h, w, l = (boxes.dims[:, k].astype(np.float32) for k in range(3))
     valid = ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
@@ -271,10 +270,8 @@ class KittiTrackingSequence(Sequence):
             if bad.any():
                 raise DataError(lpath, f"class id {int(cls16[bad][0])} is not one of 0..{len(OBJECTS) - 1} or 0xFFFF")
             labels = np.where(cls16 == LABEL_IGNORE_16, IGNORE, cls16)
-            instances = (raw >> np.uint32(16)).astype(np.int64)
-            in_fov, _, _ = camera_fov(points[:, :3], self.calib, self.image_size)
-            labels[~in_fov] = IGNORE
-            return Frame(scan, labels, instances, kept=keep)
+            labels[~camera_fov(points[:, :3], self.calib, self.image_size)[0]] = IGNORE   # outside the image
+            return Frame(scan, labels, (raw >> np.uint32(16)).astype(np.int64), kept=keep)
         if not self.label_path.is_file():
             raise DataError(lpath, f"label file not found (and no {self.label_path} to derive it from)")
         labels, instances = box_labels(points[:, :3], self.boxes(number), self.calib, image_size=self.image_size,

@@ -42,7 +42,6 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     pix = arr.reshape(-1, 6)
     with np.errstate(invalid="ignore"):
         pix = pix[pix[:, 4] > 0]
-    points = np.ascontiguousarray(pix[:, :4], dtype=np.float32)
     raw = pix[:, 5]
     ok = np.isfinite(raw) & (raw >= 0) & (raw < 256) & (raw == np.round(raw))
     lab = np.full(raw.shape[0], -2, dtype=np.int64)
@@ -50,7 +49,7 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if (lab == -2).any():
         bad = float(raw[lab == -2][0])
         raise DataError(path, f"label value {bad!r} is not one of {sorted(load_yaml('squeezeseg')['labels'])}")
-    return points, lab
+    return np.ascontiguousarray(pix[:, :4], dtype=np.float32), lab
 
 
 class SqueezeSegSequence(Sequence):
