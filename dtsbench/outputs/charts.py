@@ -135,9 +135,8 @@ def figure_iou(results: Mapping[str, Any], path: str | os.PathLike[str]) -> Path
     handles = [Patch(facecolor=(0.6, 0.6, 0.6), **style(j)) for j in range(len(fusers))]
     # the title, then the legend (as many lines as it needs), right above the panels: no empty band
     ncol = min(len(fusers), 6)
-    legend_lines = int(math.ceil(len(fusers) / ncol))
     fig_w, fig_h = fig.get_size_inches()
-    head_in = 0.3 + 0.22 * legend_lines
+    head_in = 0.3 + 0.22 * int(math.ceil(len(fusers) / ncol))   # the legend's lines
     fig.set_size_inches(fig_w, fig_h + head_in - 0.4)
     fig_h = fig.get_size_inches()[1]
     fig.tight_layout(rect=(0, 0, 1, 1 - head_in / fig_h))

@@ -194,10 +194,9 @@ def bench_table(result: dict[str, Any]):
         [k for k in result["stages"] if k.startswith("score:")] + ["end_to_end"]
     for k in (k for k in order if k in result["stages"]):
         st = result["stages"][k]
-        label = k if k != "project" else f"project ({result.get('view')}; inside segment)"
+        label = {"project": f"project ({result.get('view')}; inside segment)", "end_to_end": "end to end"}.get(k, k)
         if k == "end_to_end":
             t.add_section()
-            label = "end to end"
         sps = st["scans_per_s"]
         t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
     wall = result.get("wall_per_scan_ms")
