@@ -44,9 +44,8 @@ class FolderSequence(Sequence):
             number = frame_number(path)
         except DataError:
             number = index
-        scan = Scan(points=points, pose=np.eye(4), timestamp=index * 0.1, sequence=self.id,
-                    frame=number, source=os.fspath(path))
-        return Frame(scan, None, None, kept=keep)
+        return Frame(Scan(points=points, pose=np.eye(4), timestamp=index * 0.1, sequence=self.id, frame=number,
+                          source=os.fspath(path)), kept=keep)
 
 
 class FolderDataset(Dataset):

@@ -228,9 +228,8 @@ class RosbagSequence(Sequence):
         pose = self.pose(msg.header.frame_id, stamp)
         if index == self.count - 1:
             self.close()
-        scan = Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
-                    frame=index, source=f"{self.path}:{self.topic}[{index}]")
-        return Frame(scan, None, None, kept=kept)
+        return Frame(Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
+                          frame=index, source=f"{self.path}:{self.topic}[{index}]"), kept=kept)
 
 
 class RosbagDataset(Dataset):

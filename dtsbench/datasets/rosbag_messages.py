@@ -224,5 +224,4 @@ class TfBuffer:
         T_src = self._up(ps[:ps.index(common) + 1], stamp)
         if common == pt[0]:
             return T_src
-        T_tgt = self._up(pt[:pt.index(common) + 1], stamp)
-        return np.linalg.inv(T_tgt) @ T_src
+        return np.linalg.inv(self._up(pt[:pt.index(common) + 1], stamp)) @ T_src

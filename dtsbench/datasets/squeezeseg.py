@@ -68,9 +68,8 @@ class SqueezeSegSequence(Sequence):
         points, keep = finite_points(points, path)
         if keep is not None:
             labels = labels[keep]
-        scan = Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id,
-                    frame=number, source=os.fspath(path))
-        return Frame(scan, labels, None, kept=keep)
+        return Frame(Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id, frame=number,
+                          source=os.fspath(path)), labels, kept=keep)
 
 
 def _npy_folder(root: Path) -> Path:
