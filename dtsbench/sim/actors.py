@@ -148,8 +148,7 @@ def cyclist_legs(h: float, w: float, l: float, phase: float, cloth: float) -> li
         dist = float(np.linalg.norm(d))
         reach = min(dist, thigh + shin - 1e-3)
         # Knee by the law of cosines, bent forward (+x) in the x-z plane.
-        cos_a = (thigh ** 2 + reach ** 2 - shin ** 2) / (2 * thigh * reach)
-        a = np.arccos(np.clip(cos_a, -1.0, 1.0))
+        a = np.arccos(np.clip((thigh ** 2 + reach ** 2 - shin ** 2) / (2 * thigh * reach), -1.0, 1.0))
         u = d / max(dist, 1e-9)
         perp = np.array([-u[2], 0.0, u[0]])
         if perp[0] < 0:

@@ -96,8 +96,7 @@ class Scene:
             classes[a.track_id] = a.class_id
             times[a.track_id] = ta
         static = _concat_soups(groups)
-        dynamic = merge(actor_groups) if actor_groups else None
-        soup = static if dynamic is None else _concat_soups([static, dynamic])
+        soup = _concat_soups([static, merge(actor_groups)]) if actor_groups else static
         return FrameGeometry(soup, boxes, classes, times)
 
 

@@ -140,10 +140,8 @@ class Traffic:
         r = self.rng
         L = self.layout
         T = self.duration
-        span0 = L.x_min - speed * T
-        span1 = L.x_max + speed * T
-        x = span0 + float(r.uniform(0, 30))
-        while x < span1:
+        x = L.x_min - speed * T + float(r.uniform(0, 30))
+        while x < L.x_max + speed * T:
             dims = A.sample_car_dims(r)
             x += dims[2] / 2
             if avoid is None or not avoid(x):
@@ -188,12 +186,10 @@ class Traffic:
                 y0, y1 = (-ry, ly) if r.random() < 0.5 else (ly, -ry)   # from the right or the left kerb
                 speed = float(r.uniform(1.0, 1.6))
                 t0 = float(r.uniform(-5.0, T))
-                t1 = t0 + abs(y1 - y0) / speed
                 x = xc + float(r.uniform(-1.5, 1.5))   # down from the kerb onto the road, up on the far side
                 ys = np.linspace(y0, y1, 12)
-                ts = np.linspace(t0, t1, 12)
                 zs = np.where((ys > -L.road_edge(-1)) & (ys < L.road_edge(1)), 0.0, kz)
-                wp = np.column_stack([ts, np.full(12, x), ys, zs])
+                wp = np.column_stack([np.linspace(t0, t0 + abs(y1 - y0) / speed, 12), np.full(12, x), ys, zs])
                 self._new_actor(PEDESTRIAN, A.sample_pedestrian_dims(r), wp, np.pi / 2 * np.sign(y1 - y0), self._ped_style())
     def _ped_style(self) -> dict:
         r = self.rng
