@@ -95,11 +95,10 @@ def intervals(counts: Mapping[str, tuple[np.ndarray, np.ndarray]], base: str | N
               groups: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
     """{fuser: {"iou": [[lo, hi] | None per class], "miou": ..., "gain": ..., "miou_gain": ...}} from each
     fuser's (S, C) per-scan counts; the units are the scans, or the ``groups`` (sequences) when several."""
-    first = next(iter(counts.values()))[0]
     keys = list(dict.fromkeys(groups)) if groups is not None and len(set(groups)) > 1 else None
     if keys is not None:
         m = (np.asarray(groups)[None, :] == np.asarray(keys)[:, None]).astype(np.float64)  # (G, S)
-    units = len(keys) if keys is not None else len(first)
+    units = len(keys) if keys is not None else len(next(iter(counts.values()))[0])   # the groups or the scans
     w = resample_weights(units, resamples, seed)
     iou = {}
     for f, (i, u) in counts.items():
