@@ -94,8 +94,7 @@ def oxts_records(velo_poses: np.ndarray, heading: float = 0.0) -> np.ndarray:
         # KITTI's Tr_imu_velo is orthonormal only to ~1e-7, so the IMU rotation is taken as the
         # nearest rotation (polar decomposition); poses come back within ~1e-7 rad and ~1e-5 m.
         U, _, Vt = np.linalg.svd(merc[i, :3, :3])
-        roll, pitch, yaw = _euler_zyx(U @ Vt)
-        out[i, :6] = (lat, lon, mz, roll, pitch, yaw)
+        out[i, :6] = (lat, lon, mz, *_euler_zyx(U @ Vt))   # then roll, pitch, yaw
     out[0, 0] = lat0
     # Motion in the IMU frame by central differences (10 Hz).
     dt = 0.1

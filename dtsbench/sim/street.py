@@ -70,8 +70,7 @@ class Street:
             x += float(r.uniform(90, 220))
         # Zebra crossings: beside most junctions, and a few between them.
         crossings = [jx - jw - jsw - 2.5 for jx, jw, jsw, _ in junctions if r.random() < 0.7]
-        for _ in range(int(r.poisson((x_max - x_min) / 250))):
-            crossings.append(float(r.uniform(x_min + 20, x_max - 20)))
+        crossings += [float(r.uniform(x_min + 20, x_max - 20)) for _ in range(int(r.poisson((x_max - x_min) / 250)))]
         self.ego_lane_y = -(0.5 * lane_w) if lanes == 1 else -(float(r.choice([0.5, 1.5])) * lane_w)
         return StreetLayout(lane_w, lanes, bike, parking, sidewalk, float(r.uniform(0.1, 0.16)),
                             x_min, x_max, tuple(sorted(crossings)), tuple(junctions))

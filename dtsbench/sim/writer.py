@@ -102,8 +102,7 @@ class SequenceSimulator:
             if self.lidar.model.rolling_shutter:   # boxed in the sensor frame of the instant the beam passed it
                 T_vw = np.linalg.inv(self.scene.sensor_pose(geo.times[track]))
             loc, ry = K.box_to_camera(bottom, yaw, T_vw)
-            corners = K.box_corners_cam(loc, ry, dims)
-            placed[int(inst)] = (track, dims, loc, ry, corners)
+            placed[int(inst)] = (track, dims, loc, ry, K.box_corners_cam(loc, ry, dims))
         through = self.lidar.rays_through(
             geo.soup, pose, {i: corners @ cam_to_velo[:3, :3].T + cam_to_velo[:3, 3] for i, (*_, corners) in placed.items()})
         lines = []
