@@ -197,8 +197,7 @@ def bench_table(result: dict[str, Any]):
         label = {"project": f"project ({result.get('view')}; inside segment)", "end_to_end": "end to end"}.get(k, k)
         if k == "end_to_end":
             t.add_section()
-        sps = st["scans_per_s"]
-        t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
+        t.add_row(label, f"{st['median_ms']:.2f}", "-" if st["scans_per_s"] is None else f"{st['scans_per_s']:.1f}")
     wall = result.get("wall_per_scan_ms")
     if wall is not None:
         t.add_row("wall clock per scan (mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")
