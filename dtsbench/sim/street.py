@@ -108,7 +108,7 @@ class Street:
             edge = L.road_edge(side)
             sw = L.sidewalk[0 if side < 0 else 1]
             cuts = sorted((jx - jw, jx + jw) for jx, jw, _, js in L.junctions if js in (0, side))
-            ends = [x0, *(e for cut in cuts for e in cut), x1]   # the sidewalk runs from x0 to a side street, ...
+            ends = [x0, *(e for cut in cuts for e in cut), x1]   # sidewalk runs: x0 to a side street, ..., one to x1
             for a0, b0 in zip(ends[0::2], ends[1::2]):
                 for a, b in zip(np.arange(a0, b0, 20.0), np.minimum(np.arange(a0, b0, 20.0) + 20.0, b0)):
                     if b - a > 0.05:

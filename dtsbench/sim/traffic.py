@@ -178,7 +178,7 @@ class Traffic:
                 for g in range(group):
                     yy = side * float(np.clip(abs(y) + 0.7 * g, edge + 0.3, edge + sw - 0.3))
                     wp = [[0.0, x, yy, kz], [T, x + direction * speed * T, yy, kz]]
-                    heading = float(r.uniform(-np.pi, np.pi)) if standing else 0.0 if direction > 0 else np.pi
+                    heading = float(r.uniform(-np.pi, np.pi)) if standing else (0.0 if direction > 0 else np.pi)
                     self._new_actor(PEDESTRIAN, A.sample_pedestrian_dims(r), wp, heading, self._ped_style())
         for xc in L.crossings:
             for _ in range(int(r.poisson(1.5))):
