@@ -51,12 +51,10 @@ class Sequence(ABC):
         return True
 
     def frames(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self.frame(i)
+        return (self.frame(i) for i in range(len(self)))
 
     def __iter__(self) -> Iterator[tuple[Scan, np.ndarray | None]]:
-        for f in self.frames():
-            yield f.scan, f.labels
+        return ((f.scan, f.labels) for f in self.frames())
 
 
 class Dataset(ABC):
@@ -87,8 +85,7 @@ class Dataset(ABC):
     def sequence(self, seq_id: str) -> Sequence: ...
 
     def __iter__(self) -> Iterator[Sequence]:
-        for s in self.sequences:
-            yield self.sequence(s)
+        return (self.sequence(s) for s in self.sequences)
 
 
 def open_dataset(
@@ -104,11 +101,10 @@ def open_dataset(
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(path)
     cls = _reader(root, format)
-    if opts:
-        unknown = [k for k in opts if k not in inspect.signature(cls).parameters]
-        if unknown:
-            flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
-            raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
+    unknown = [k for k in opts if k not in inspect.signature(cls).parameters]
+    if unknown:
+        flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
+        raise DataError(root, f"{flags}: not an option of the {cls.format} reader (ROS bags take them)")
     return cls(root, classes=classes, **opts)
 
 

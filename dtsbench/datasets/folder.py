@@ -22,14 +22,13 @@ SUBFOLDERS = ("velodyne", "velodyne_points/data")
 
 def scan_folder(root: Path) -> Path:
     """The folder that holds the scan files: the root, or a known subfolder of it."""
-    for sub in SUBFOLDERS:
-        if (root / sub).is_dir() and list_frames(root / sub, SCAN_SUFFIXES):
-            return root / sub
-    return root
+    return next((root / s for s in SUBFOLDERS if (root / s).is_dir() and list_frames(root / s, SCAN_SUFFIXES)), root)
 
 
 class FolderSequence(Sequence):
     """The scan files of one folder."""
+
+    has_labels = False
 
     def __init__(self, seq_id: str, files: list[Path]):
         self.id = seq_id
@@ -38,10 +37,6 @@ class FolderSequence(Sequence):
     def __len__(self) -> int:
         return len(self.files)
 
-    @property
-    def has_labels(self) -> bool:
-        return False
-
     def frame(self, index: int) -> Frame:
         path = self.files[index]
         points, keep = finite_points(read_points(path), path)
@@ -49,9 +44,8 @@ class FolderSequence(Sequence):
             number = frame_number(path)
         except DataError:
             number = index
-        scan = Scan(points=points, pose=np.eye(4), timestamp=index * 0.1, sequence=self.id,
-                    frame=number, source=os.fspath(path))
-        return Frame(scan, None, None, kept=keep)
+        return Frame(Scan(points=points, pose=np.eye(4), timestamp=index * 0.1, sequence=self.id, frame=number,
+                          source=os.fspath(path)), kept=keep)
 
 
 class FolderDataset(Dataset):

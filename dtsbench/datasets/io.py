@@ -94,24 +94,25 @@ def read_bin(path: "str | os.PathLike[str]") -> np.ndarray:
     return _fromfile(path, "<f4", "scan file").reshape(-1, 4)
 
 
-def read_label(path: "str | os.PathLike[str]", num_points: int | None = None) -> np.ndarray:
-    """A ``.label`` file as (N,) uint32, checked against the scan's point count."""
+def read_label(path: "str | os.PathLike[str]", num_points: int | None = None,
+               keep: np.ndarray | None = None) -> np.ndarray:
+    """A ``.label`` file as (N,) uint32, checked against the scan's point count; with ``keep`` (the mask
+    ``finite_points`` returned) only the labels of the points kept."""
     path = Path(path)
     size = _file_size(path, "label file")
     if size % 4:
         raise DataError(path, f"file size {size} bytes is not a multiple of 4 (one uint32 per point)")
     if num_points is not None and size // 4 != num_points:
         raise DataError(path, f"label file has {size // 4} points, scan has {num_points}")
-    return _fromfile(path, "<u4", "label file")
+    labels = _fromfile(path, "<u4", "label file")
+    return labels if keep is None else labels[keep]
 
 
 def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> tuple[np.ndarray, np.ndarray | None]:
     """(points, keep): the points without those with non-finite coordinates or beyond ``MAX_COORD``
     (a warning naming ``path``), and the mask of kept points or None when all were kept. A
     non-finite intensity becomes 0."""
-    if not len(points):
-        return points, None
-    if float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all():
+    if not len(points) or (float(np.abs(points[:, :3]).max()) <= MAX_COORD and np.isfinite(points[:, 3]).all()):
         return points, None
     xyz_ok = (np.abs(points[:, :3]) <= MAX_COORD).all(axis=1)
     bad_intensity = ~np.isfinite(points[:, 3])
@@ -124,11 +125,8 @@ def finite_points(points: np.ndarray, path: "str | os.PathLike[str] | None") -> 
     dropped = int((~xyz_ok).sum())
     why = ("NaN or infinite coordinates" if not far else f"coordinates beyond {MAX_COORD:g} m" if far == dropped
            else f"NaN, infinite or beyond-{MAX_COORD:g}-m coordinates")
-    warnings.warn(
-        f"{os.fspath(path) if path is not None else '<points>'}: dropped {dropped} of {len(points)} points with {why}",
-        NonFiniteWarning,
-        stacklevel=3,
-    )
+    where = os.fspath(path) if path is not None else "<points>"
+    warnings.warn(f"{where}: dropped {dropped} of {len(points)} points with {why}", NonFiniteWarning, stacklevel=3)
     return points[xyz_ok], xyz_ok
 
 
@@ -271,10 +269,9 @@ def read_open3d(path: Path) -> np.ndarray:
     xyz = attrs["positions"].numpy()
     out = np.zeros((xyz.shape[0], 4), dtype=np.float32)
     out[:, :3] = xyz
-    for key in ("intensity", "intensities", "reflectance", "scalar_intensity"):
-        if key in attrs:
-            out[:, 3] = attrs[key].numpy().reshape(-1)
-            break
+    key = next((k for k in ("intensity", "intensities", "reflectance", "scalar_intensity") if k in attrs), None)
+    if key is not None:
+        out[:, 3] = attrs[key].numpy().reshape(-1)
     return out
 
 
@@ -313,17 +310,15 @@ def read_npy(path: "str | os.PathLike[str]", what: str = "array file") -> np.nda
             data = np.fromfile(fh, dtype=dtype, count=count)
         except OSError as exc:
             raise cannot_read(path, exc, what) from None
-    order = "F" if fortran else "C"
-    return data.reshape(shape, order=order)
+    return data.reshape(shape, order="F" if fortran else "C")
 
 
 def read_matrix_lines(path: Path, what: str = "file", min_fields: int = 1) -> np.ndarray:
     """A text file of rows of numbers (poses.txt, times.txt, oxts) as (rows, cols) float64; every
     non-blank line holds the same number of fields, at least ``min_fields``."""
-    text = read_text(path, what)
     rows = []
     width = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, what).splitlines(), start=1):
         fields = line.split()
         if not fields:
             continue
@@ -360,20 +355,16 @@ def check_rigid(transforms: np.ndarray, path: "str | os.PathLike[str]", what: st
         return transforms
     i = int(np.flatnonzero(~rigid)[0])
     where = what if ids is None else f"{what} {int(ids[i])} (line {int(ids[i]) + 1})"
-    if not finite[i]:
-        fault = "is not finite (NaN or infinite values)"
-    else:
-        fault = (f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
-                 "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
+    fault = ("is not finite (NaN or infinite values)" if not finite[i] else
+             f"is not a rigid transform (rotation part: max |R^T R - I| = {ortho[i]:.3g}, det = {det[i]:.3g}; "
+             "expected an orthonormal rotation with det +1, last row 0 0 0 1)")
     bad = int((~rigid).sum())
-    more = f"; {bad} of {len(stack)} are bad" if bad > 1 else ""
-    raise DataError(path, f"{where} {fault}{more}")
+    raise DataError(path, f"{where} {fault}" + (f"; {bad} of {len(stack)} are bad" if bad > 1 else ""))
 
 
 def frame_number(path: Path) -> int:
     """The frame number in a file name such as ``000042.bin`` (DataError if the stem is not digits)."""
-    stem = path.stem
-    digits = stem.rsplit("_", 1)[-1]
+    digits = path.stem.rsplit("_", 1)[-1]
     if not digits.isdigit():
         raise DataError(path, "file name is not a frame number (expected e.g. 000042" + path.suffix + ")")
     return int(digits)

@@ -25,7 +25,7 @@ from dtsbench.datasets.io import (LABEL_IGNORE_16, cannot_read, check_rigid, fin
                                   read_label, read_text, warn_ignored)
 from dtsbench.datasets.oxts import read_oxts, relative_to_first, velodyne_poses
 from dtsbench.errors import DataError
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.labels import IGNORE, OBJECTS, load_yaml
 from dtsbench.scan import Scan
 
 LABEL_FIELDS = 17
@@ -35,8 +35,7 @@ SPLITS = ("training", "testing")
 @lru_cache(maxsize=None)
 def type_map() -> dict[str, int]:
     """KITTI object type -> OBJECTS class id, or IGNORE (from kitti-tracking.yaml)."""
-    cfg = load_yaml("kitti-tracking")
-    return {t: (IGNORE if c == "ignore" else OBJECTS.index(c)) for t, c in cfg["types"].items()}
+    return {t: (IGNORE if c == "ignore" else OBJECTS.index(c)) for t, c in load_yaml("kitti-tracking")["types"].items()}
 
 
 @dataclass(frozen=True)
@@ -87,13 +86,11 @@ def read_label_02(path: "str | Path") -> dict[int, Boxes]:
     num = np.asarray(nums, dtype=np.float64)  # truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
     cls = np.asarray([types[n] for n in names], dtype=np.int64)
     dontcare = np.asarray([n == "DontCare" for n in names])
-    out: dict[int, Boxes] = {}
     order = np.argsort(frame_arr, kind="stable")
     uniq, starts = np.unique(frame_arr[order], return_index=True)
-    for fr, sel in zip(uniq, np.split(order, starts[1:])):
-        out[int(fr)] = Boxes(cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
-                             dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13])
-    return out
+    return {int(fr): Boxes(cls=cls[sel], track=track_arr[sel], dontcare=dontcare[sel], box2d=num[sel, 3:7],
+                           dims=num[sel, 7:10], loc=num[sel, 10:13], ry=num[sel, 13])
+            for fr, sel in zip(uniq, np.split(order, starts[1:]))}
 
 
 def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,9 +120,8 @@ def camera_fov(xyz: np.ndarray, calib: TrackingCalib, image_size=(1242, 375)) ->
 def points_in_boxes(rect: np.ndarray, boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
     """(points, boxes) index arrays of the pairs with the point inside the 3D box, sorted by point then
     box (DontCare boxes hold nothing); the exact test runs on the pairs within each box's bounding circle."""
-    m, b = rect.shape[0], len(boxes)
     none = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
-    if m == 0 or b == 0:
+    if rect.shape[0] == 0 or len(boxes) == 0:
         return none
     h, w, l = (boxes.dims[:, k].astype(np.float32) for k in range(3))
     valid = ~boxes.dontcare & (h > 0) & (w > 0) & (l > 0)
@@ -186,10 +182,7 @@ def _resolve_split(root: Path, split: str | None) -> Path:
         if not (root / split).is_dir():
             raise DataError(root / split, "split folder not found")
         return root / split
-    for s in SPLITS:
-        if (root / s).is_dir():
-            return root / s
-    return root
+    return next((root / s for s in SPLITS if (root / s).is_dir()), root)
 
 
 def _is_split_folder(path: Path) -> bool:
@@ -225,14 +218,13 @@ class KittiTrackingSequence(Sequence):
 
     def _read_poses(self) -> np.ndarray:
         path = self.split_dir / "oxts" / f"{self.id}.txt"
-        n = len(self.scans)
-        if not n:
+        if not self.scans:
             return np.zeros((0, 4, 4))
         if not path.is_file():
             if self.labelled:
                 raise DataError(path, "oxts file not found (needed for the poses of a labelled split)")
             warnings.warn(f"{path}: not found; every pose of sequence {self.id} is the identity", stacklevel=3)
-            return np.tile(np.eye(4), (n, 1, 1))
+            return np.tile(np.eye(4), (len(self.scans), 1, 1))
         oxts = read_oxts(path)
         need = max(self.numbers) + 1
         if oxts.shape[0] < need:
@@ -272,18 +264,14 @@ class KittiTrackingSequence(Sequence):
             warn_ignored(lpath, "not a regular file (a folder or a broken link): labels come from label_02 "
                                 "instead", files=1)
         if lpath.is_file():
-            raw = read_label(lpath, raw_points.shape[0])
-            if keep is not None:
-                raw = raw[keep]
+            raw = read_label(lpath, raw_points.shape[0], keep)
             cls16 = (raw & np.uint32(0xFFFF)).astype(np.int64)
             bad = (cls16 >= len(OBJECTS)) & (cls16 != LABEL_IGNORE_16)
             if bad.any():
                 raise DataError(lpath, f"class id {int(cls16[bad][0])} is not one of 0..{len(OBJECTS) - 1} or 0xFFFF")
             labels = np.where(cls16 == LABEL_IGNORE_16, IGNORE, cls16)
-            instances = (raw >> np.uint32(16)).astype(np.int64)
-            in_fov, _, _ = camera_fov(points[:, :3], self.calib, self.image_size)
-            labels[~in_fov] = IGNORE
-            return Frame(scan, labels, instances, kept=keep)
+            labels[~camera_fov(points[:, :3], self.calib, self.image_size)[0]] = IGNORE   # outside the image
+            return Frame(scan, labels, (raw >> np.uint32(16)).astype(np.int64), kept=keep)
         if not self.label_path.is_file():
             raise DataError(lpath, f"label file not found (and no {self.label_path} to derive it from)")
         labels, instances = box_labels(points[:, :3], self.boxes(number), self.calib, image_size=self.image_size,
@@ -296,6 +284,7 @@ class KittiTrackingDataset(Dataset):
 
     format = "kitti_tracking"
     scored_field = "camera"
+    classes = OBJECTS
     description = ("training/ or testing/ with velodyne/SSSS/*.bin, label_02/SSSS.txt, calib/SSSS.txt, "
                    "oxts/SSSS.txt (KITTI tracking)")
 
@@ -329,10 +318,6 @@ class KittiTrackingDataset(Dataset):
     @classmethod
     def detect(cls, root: Path) -> bool:
         return any(_is_split_folder(root / s) for s in SPLITS) or _is_split_folder(root)
-
-    @property
-    def classes(self) -> ClassSet:
-        return OBJECTS
 
     @property
     def sequences(self) -> list[str]:

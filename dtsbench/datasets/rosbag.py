@@ -41,9 +41,7 @@ def _rosbags():
 
 def is_bag(path: Path) -> bool:
     """A bag file by suffix, or a ROS 2 bag folder (metadata.yaml)."""
-    if path.is_dir():
-        return (path / "metadata.yaml").is_file()
-    return path.suffix in BAG_SUFFIXES and path.is_file()
+    return (path / "metadata.yaml").is_file() if path.is_dir() else path.suffix in BAG_SUFFIXES and path.is_file()
 
 
 def _stamp_ns(header: Any) -> int:
@@ -62,6 +60,8 @@ def _read_error(path: Path, exc: BaseException, what: str = "cannot read the bag
 class RosbagSequence(Sequence):
     """One PointCloud2 topic of one bag, read message by message."""
 
+    has_labels = False
+
     def __init__(self, seq_id: str, path: Path, topic: str | None = None, fixed_frame: str | None = None):
         self.id = seq_id
         self.path = Path(path)
@@ -71,8 +71,6 @@ class RosbagSequence(Sequence):
             with AnyReader([self.path]) as reader:
                 topics = {name: (info.msgtype, info.msgcount) for name, info in reader.topics.items()}
                 self._tf_topics = [t for t in TF_TOPICS if topics.get(t, (None,))[0] == TFMESSAGE]
-        except DtsbenchError:
-            raise
         except Exception as exc:  # rosbags' reader, storage and type-system errors
             raise _read_error(self.path, exc) from None
         clouds = sorted(t for t, (mt, _) in topics.items() if mt == POINTCLOUD2)
@@ -98,10 +96,6 @@ class RosbagSequence(Sequence):
     def __len__(self) -> int:
         return self.count
 
-    @property
-    def has_labels(self) -> bool:
-        return False
-
     def tf(self) -> TfBuffer:
         """The bag's transforms, read on the first call (before any cloud: one generator at a time)."""
         if self._tf is not None:
@@ -117,9 +111,7 @@ class RosbagSequence(Sequence):
                     topic = conn.topic
                     k = seen[topic]
                     seen[topic] = k + 1
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    static = conn.topic == "/tf_static"
-                    for ts in msg.transforms:
+                    for ts in reader.deserialize(raw, conn.msgtype).transforms:
                         tr, rot = ts.transform.translation, ts.transform.rotation
                         t = np.array([tr.x, tr.y, tr.z], np.float64)
                         q = np.array([rot.x, rot.y, rot.z, rot.w], np.float64)
@@ -127,7 +119,7 @@ class RosbagSequence(Sequence):
                         if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-6:
                             raise DataError(self.path, f"{conn.topic} message {k}: the transform {parent} -> "
                                                        f"{child} is not finite (or its rotation is zero)")
-                        buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, static)
+                        buf.add(parent, child, _stamp_ns(ts.header) or logtime, t, q, topic == "/tf_static")
             except DtsbenchError:
                 self.close()
                 raise
@@ -187,8 +179,7 @@ class RosbagSequence(Sequence):
         reader = self._open_reader()
         if self._it is not None:
             self._it.close()
-        conns = [c for c in reader.connections if c.topic == self.topic]
-        self._it = reader.messages(connections=conns)
+        self._it = reader.messages(connections=[c for c in reader.connections if c.topic == self.topic])
         self._next = 0
 
     def _raw(self, index: int):
@@ -198,8 +189,6 @@ class RosbagSequence(Sequence):
             self.close()
             raise DataError(self.path, f"topic {self.topic}: the bag ends after {index} messages, its index "
                                        f"says {self.count} (truncated?)") from None
-        except DtsbenchError:
-            raise
         except Exception as exc:
             self.close()
             raise _read_error(self.path, exc, f"topic {self.topic}: cannot read message {index}") from None
@@ -239,9 +228,8 @@ class RosbagSequence(Sequence):
         pose = self.pose(msg.header.frame_id, stamp)
         if index == self.count - 1:
             self.close()
-        scan = Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
-                    frame=index, source=f"{self.path}:{self.topic}[{index}]")
-        return Frame(scan, None, None, kept=kept)
+        return Frame(Scan(points=points, pose=pose, timestamp=(stamp - self._t0) * 1e-9, sequence=self.id,
+                          frame=index, source=f"{self.path}:{self.topic}[{index}]"), kept=kept)
 
 
 class RosbagDataset(Dataset):
@@ -260,12 +248,9 @@ class RosbagDataset(Dataset):
         _rosbags()
         if not self.root.exists():
             raise DataError(self.root, "no such file or folder")
-        if is_bag(self.root):
-            bags = [self.root]
-        elif self.root.is_dir():
+        bags = [self.root] if is_bag(self.root) else []
+        if not bags and self.root.is_dir():
             bags = sorted(p for p in self.root.iterdir() if is_bag(p))
-        else:
-            bags = []
         if not bags:
             raise DataError(self.root, f"not a ROS bag ({', '.join(BAG_SUFFIXES)} or a folder with metadata.yaml)")
         self.bags: dict[str, Path] = {}
@@ -278,10 +263,8 @@ class RosbagDataset(Dataset):
 
     @classmethod
     def detect(cls, root: Path) -> bool:
-        if is_bag(root):
-            return True
-        return root.is_dir() and any(p.suffix in BAG_SUFFIXES or (p / "metadata.yaml").is_file()
-                                     for p in root.iterdir())
+        return is_bag(root) or root.is_dir() and any(p.suffix in BAG_SUFFIXES or (p / "metadata.yaml").is_file()
+                                                     for p in root.iterdir())
 
     @property
     def classes(self) -> ClassSet:
@@ -299,7 +282,6 @@ class RosbagDataset(Dataset):
         return self._open[seq_id]
 
 
-# -- writing (tests, benchmarks, converting a KITTI folder) -------------------------------------
 def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: str = "/points",
               frame_id: str = "velodyne", odom_frame: str = "odom", map_frame: str = "map",
               tf: bool = True, storage: str = "mcap", t0_ns: int = 1_317_000_000 * 1_000_000_000) -> Path:
@@ -309,14 +291,12 @@ def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: s
     Stamps: ``t0_ns`` + each scan's timestamp. With ``tf``: ``/tf`` ``odom_frame -> frame_id`` at
     each scan's stamp (its pose) and ``/tf_static`` ``map_frame -> odom_frame`` (the identity).
     """
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     path = Path(path)
     ros1 = storage == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     if TFMESSAGE not in ts.types:  # ROS 1's store lacks tf2_msgs: its one-line definition
-        from rosbags.typesys import get_types_from_msg
-
         ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TFMESSAGE))
     T = ts.types
     if ros1:
@@ -333,9 +313,7 @@ def write_bag(path: "str | os.PathLike[str]", scans: Iterable[Scan], *, topic: s
 
     def header(stamp: int, frame: str, seq: int = 0):
         time = T["builtin_interfaces/msg/Time"](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
-        if ros1:
-            return T["std_msgs/msg/Header"](seq=seq, stamp=time, frame_id=frame)
-        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame, **({"seq": seq} if ros1 else {}))  # ROS 1: seq
 
     def transform(parent: str, child: str, stamp: int, pose: np.ndarray):
         q = matrix_to_quat(pose[:3, :3])

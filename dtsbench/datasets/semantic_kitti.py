@@ -71,15 +71,6 @@ def _has_scans(folder: Path) -> bool:
         return False
 
 
-def _sequence_root(root: Path) -> tuple[Path, list[Path]]:
-    """(folder holding the sequence folders, the sequence folders) for any accepted root."""
-    if (root / "velodyne").is_dir():
-        return root.parent, [root]
-    base = root / "sequences" if (root / "sequences").is_dir() else root
-    seqs = sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
-    return base, seqs
-
-
 class SemanticKittiSequence(Sequence):
     """One ``sequences/NN`` folder, read scan by scan."""
 
@@ -113,26 +104,22 @@ class SemanticKittiSequence(Sequence):
         cam = np.tile(np.eye(4), (rows.shape[0], 1, 1))
         cam[:, :3, :4] = rows.reshape(-1, 3, 4)
         check_rigid(cam[self.numbers], poses_path, "pose of frame", ids=self.numbers)
-        velo = np.linalg.inv(Tr) @ cam @ Tr
-        return relative_to_first(velo[self.numbers])
+        return relative_to_first((np.linalg.inv(Tr) @ cam @ Tr)[self.numbers])
 
     def _read_times(self) -> np.ndarray:
-        numbers = np.asarray(self.numbers, dtype=np.float64)
         times_path = self.folder / "times.txt"
-        if not self.scans:
-            return numbers
-        if times_path.is_file():
-            t = read_matrix_lines(times_path)
-            if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
-                raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
-            back = np.flatnonzero(np.diff(t[:, 0]) <= 0)
-            if back.size:
-                k = int(back[0]) + 1   # 0-based line of the first time that does not increase
-                raise DataError(times_path, f"line {k + 1}: time {t[k, 0]:g} s is not after line {k}'s "
-                                            f"{t[k - 1, 0]:g} s; the times of a sequence must increase")
-            t = t[self.numbers, 0]
-            return t - t[0]
-        return numbers * 0.1
+        if not self.scans or not times_path.is_file():
+            return np.asarray(self.numbers, dtype=np.float64) * 0.1
+        t = read_matrix_lines(times_path)
+        if t.shape[0] < max(self.numbers) + 1 or t.shape[1] != 1:
+            raise DataError(times_path, f"expected one time a line for frames 0..{max(self.numbers)}")
+        back = np.flatnonzero(np.diff(t[:, 0]) <= 0)
+        if back.size:
+            k = int(back[0]) + 1   # 0-based line of the first time that does not increase
+            raise DataError(times_path, f"line {k + 1}: time {t[k, 0]:g} s is not after line {k}'s "
+                                        f"{t[k - 1, 0]:g} s; the times of a sequence must increase")
+        t = t[self.numbers, 0]
+        return t - t[0]
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -157,9 +144,7 @@ class SemanticKittiSequence(Sequence):
                 warn_ignored(lpath, "not a regular file (a folder or a broken link): the scan is treated as "
                                     "unlabelled", files=1)
             return Frame(scan, None, None, kept=keep)
-        raw = read_label(lpath, raw_points.shape[0])
-        if keep is not None:
-            raw = raw[keep]
+        raw = read_label(lpath, raw_points.shape[0], keep)
         halves = raw.view("<u2")  # little-endian uint32: lower 16 bits first, then upper 16
         sem = halves[0::2]
         labels = self._lut8.take(sem).astype(np.int64)
@@ -169,8 +154,7 @@ class SemanticKittiSequence(Sequence):
             shown = ", ".join(str(int(i)) for i in ids[:5]) + (", ..." if len(ids) > 5 else "")
             warn_ignored(lpath, f"{int(unknown.sum())} points have raw label ids not in the label map ({shown}): "
                                 "scored as ignored", points=int(unknown.sum()))
-        instances = halves[1::2].astype(np.int64)
-        return Frame(scan, labels, instances, kept=keep)
+        return Frame(scan, labels, halves[1::2].astype(np.int64), kept=keep)
 
 
 class SemanticKittiDataset(Dataset):
@@ -184,7 +168,11 @@ class SemanticKittiDataset(Dataset):
         self._class_name = classes or "objects"
         if self._class_name not in CLASS_SETS:
             raise DataError(self.root, f"SemanticKITTI offers the class sets {', '.join(CLASS_SETS)}, not {classes!r}")
-        base, folders = _sequence_root(self.root)
+        if (self.root / "velodyne").is_dir():   # one sequence folder
+            folders = [self.root]
+        else:
+            base = self.root / "sequences" if (self.root / "sequences").is_dir() else self.root
+            folders = sorted(p for p in base.iterdir() if p.is_dir() and _has_scans(p / "velodyne"))
         if not folders:
             raise DataError(self.root, "no SemanticKITTI sequence folders (sequences/NN/velodyne/)")
         self._folders = {p.name: p for p in folders}

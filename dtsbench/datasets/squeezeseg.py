@@ -18,7 +18,7 @@ import numpy as np
 from dtsbench.datasets.base import Dataset, Frame, Sequence
 from dtsbench.datasets.io import finite_points, read_npy
 from dtsbench.errors import DataError
-from dtsbench.labels import IGNORE, OBJECTS, ClassSet, load_yaml
+from dtsbench.labels import IGNORE, OBJECTS, load_yaml
 from dtsbench.scan import Scan
 
 _NAME = re.compile(r"^(?P<drive>.+)_(?P<frame>\d+)$")
@@ -27,9 +27,8 @@ _NAME = re.compile(r"^(?P<drive>.+)_(?P<frame>\d+)$")
 @lru_cache(maxsize=None)
 def label_lut() -> np.ndarray:
     """Label channel value -> OBJECTS id (values outside the map -> a sentinel checked by the reader)."""
-    cfg = load_yaml("squeezeseg")
     lut = np.full(256, -2, dtype=np.int64)
-    for value, name in cfg["labels"].items():
+    for value, name in load_yaml("squeezeseg")["labels"].items():
         lut[int(value)] = IGNORE if name == "ignore" else OBJECTS.index(name)
     lut.setflags(write=False)
     return lut
@@ -42,9 +41,7 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(path, f"array of shape {arr.shape}, expected (64, 512, 6): x y z intensity range label")
     pix = arr.reshape(-1, 6)
     with np.errstate(invalid="ignore"):
-        valid = pix[:, 4] > 0
-    pix = pix[valid]
-    points = np.ascontiguousarray(pix[:, :4], dtype=np.float32)
+        pix = pix[pix[:, 4] > 0]
     raw = pix[:, 5]
     ok = np.isfinite(raw) & (raw >= 0) & (raw < 256) & (raw == np.round(raw))
     lab = np.full(raw.shape[0], -2, dtype=np.int64)
@@ -52,7 +49,7 @@ def read_npy_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if (lab == -2).any():
         bad = float(raw[lab == -2][0])
         raise DataError(path, f"label value {bad!r} is not one of {sorted(load_yaml('squeezeseg')['labels'])}")
-    return points, lab
+    return np.ascontiguousarray(pix[:, :4], dtype=np.float32), lab
 
 
 class SqueezeSegSequence(Sequence):
@@ -71,9 +68,8 @@ class SqueezeSegSequence(Sequence):
         points, keep = finite_points(points, path)
         if keep is not None:
             labels = labels[keep]
-        scan = Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id,
-                    frame=number, source=os.fspath(path))
-        return Frame(scan, labels, None, kept=keep)
+        return Frame(Scan(points=points, pose=np.eye(4), timestamp=number * 0.1, sequence=self.id, frame=number,
+                          source=os.fspath(path)), labels, kept=keep)
 
 
 def _npy_folder(root: Path) -> Path:
@@ -98,6 +94,7 @@ class SqueezeSegDataset(Dataset):
 
     format = "squeezeseg"
     scored_field = "camera"
+    classes = OBJECTS
     description = "*.npy range images 64x512x6 named <drive>_<frame>.npy, or in lidar_2d/ (SqueezeSeg)"
 
     def __init__(self, root: "str | os.PathLike[str]", classes: str | None = None, split: str | None = None):
@@ -122,10 +119,6 @@ class SqueezeSegDataset(Dataset):
     @classmethod
     def detect(cls, root: Path) -> bool:
         return any(True for _ in _npy_folder(root).glob("*.npy"))
-
-    @property
-    def classes(self) -> ClassSet:
-        return OBJECTS
 
     @property
     def sequences(self) -> list[str]:

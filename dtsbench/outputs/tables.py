@@ -54,14 +54,6 @@ TABLE_WIDTH = 100
 """Columns every table fits: the paper's 4 classes with any number of fusers, 19 with up to 5."""
 
 
-def _with_gain(v: float | None, base: float | None, show_gain: bool, ci=None) -> str:
-    """``v`` in percent, its gain over ``base`` in brackets, ``*`` when the gain's interval ``ci`` excludes 0."""
-    text = pct(v)
-    if show_gain and v is not None and base is not None:
-        text += f" ({100.0 * (v - base):+.1f})" + ("*" if excludes_zero(ci) else "")
-    return text
-
-
 def _ci_note(records: list[dict[str, Any]]) -> str:
     b = next((r["bootstrap"] for r in records if "bootstrap" in r), None)
     return "" if b is None else (f" *: the gain's {100 * b['level']:g}% paired bootstrap interval excludes 0 ({b['resamples']} "
@@ -76,12 +68,11 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     if not records:
         return Table(title="no records")
     fusers = list(dict.fromkeys(r["fuser"] for r in records))
-    official = "miou_official" in records[0]
     scored = records[0]["scored_classes"]
     seqs = list(dict.fromkeys(r["sequence"] for r in records))
     by = {(r["sequence"], r["fuser"]): r for r in list(records) + list(totals or [])}
     base = fusers[0]
-    means = ["mIoU"] + (["official mIoU"] if official else [])
+    means = ["mIoU"] + (["official mIoU"] if "miou_official" in records[0] else [])
     gains = len(fusers) > 1
     caption = _miou_caption(records) + (f" In brackets: the change from {base}." if gains else "")
     caption += _ci_note(list(records) + list(totals or [])) if gains else ""
@@ -97,7 +88,9 @@ def iou_table(records: list[dict[str, Any]], totals: list[dict[str, Any]] | None
     def cell(s, f, c):
         v, rec = value(s, f, c), by.get((s, f))
         ci = None if rec is None else rec.get("miou_gain_ci") if c == "mIoU" else (rec.get("gain_ci") or {}).get(c)
-        text = _with_gain(v, value(s, base, c), gains and f != base, ci)
+        text, b = pct(v), value(s, base, c)
+        if gains and f != base and v is not None and b is not None:   # the gain, * where its interval excludes 0
+            text += f" ({gain(b, v)})" + ("*" if excludes_zero(ci) else "")
         top = max((x for x in (value(s, g, c) for g in fusers) if x is not None), default=None)
         return f"[bold]{text}[/bold]" if gains and v is not None and v == top else text
 
@@ -201,12 +194,10 @@ def bench_table(result: dict[str, Any]):
         [k for k in result["stages"] if k.startswith("score:")] + ["end_to_end"]
     for k in (k for k in order if k in result["stages"]):
         st = result["stages"][k]
-        label = k if k != "project" else f"project ({result.get('view')}; inside segment)"
+        label = {"project": f"project ({result.get('view')}; inside segment)", "end_to_end": "end to end"}.get(k, k)
         if k == "end_to_end":
             t.add_section()
-            label = "end to end"
-        sps = st["scans_per_s"]
-        t.add_row(label, f"{st['median_ms']:.2f}", "-" if sps is None else f"{sps:.1f}")
+        t.add_row(label, f"{st['median_ms']:.2f}", "-" if st["scans_per_s"] is None else f"{st['scans_per_s']:.1f}")
     wall = result.get("wall_per_scan_ms")
     if wall is not None:
         t.add_row("wall clock per scan (mean)", f"{wall:.2f}", f"{1000.0 / wall:.1f}")

@@ -31,8 +31,7 @@ def sample_car_dims(rng: np.random.Generator) -> tuple[float, float, float]:
 def sample_pedestrian_dims(rng: np.random.Generator) -> tuple[float, float, float]:
     """(h, w, l) around KITTI's mean pedestrian (1.76 x 0.66 x 0.84 m); one in 12 is a child."""
     if rng.random() < 1 / 12:
-        h = float(rng.uniform(1.05, 1.45))
-        return h, float(rng.uniform(0.42, 0.55)), float(rng.uniform(0.45, 0.7))
+        return float(rng.uniform(1.05, 1.45)), float(rng.uniform(0.42, 0.55)), float(rng.uniform(0.45, 0.7))
     h = float(np.clip(rng.normal(1.74, 0.1), 1.45, 2.0))
     w = float(np.clip(rng.normal(0.64, 0.06), 0.5, 0.8))
     l = float(np.clip(rng.normal(0.8, 0.1), 0.55, 1.05))
@@ -149,8 +148,7 @@ def cyclist_legs(h: float, w: float, l: float, phase: float, cloth: float) -> li
         dist = float(np.linalg.norm(d))
         reach = min(dist, thigh + shin - 1e-3)
         # Knee by the law of cosines, bent forward (+x) in the x-z plane.
-        cos_a = (thigh ** 2 + reach ** 2 - shin ** 2) / (2 * thigh * reach)
-        a = np.arccos(np.clip(cos_a, -1.0, 1.0))
+        a = np.arccos(np.clip((thigh ** 2 + reach ** 2 - shin ** 2) / (2 * thigh * reach), -1.0, 1.0))
         u = d / max(dist, 1e-9)
         perp = np.array([-u[2], 0.0, u[0]])
         if perp[0] < 0:

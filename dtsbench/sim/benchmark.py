@@ -75,8 +75,7 @@ def cache_dir() -> Path:
     if env:
         return Path(env).expanduser()
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "dtsbench"
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "dtsbench"
 
 
 def get_benchmark(name: str) -> BenchmarkSpec:
@@ -96,9 +95,8 @@ def _split(spec: BenchmarkSpec, split: str) -> SplitSpec:
 
 
 def is_complete(root: Path, spec: BenchmarkSpec, split: str) -> bool:
-    marker = root / MARKER
     try:
-        info = json.loads(marker.read_text())
+        info = json.loads((root / MARKER).read_text())
     except (OSError, ValueError):
         return False
     return (info.get("name") == spec.name and info.get("split") == split

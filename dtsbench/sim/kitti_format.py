@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dtsbench.datasets.calib import homogeneous
 from dtsbench.datasets.oxts import EARTH_RADIUS
 from dtsbench.sim.mesh import apply, rot_z
 
@@ -30,34 +31,24 @@ TR_IMU_VELO = [9.999976e-01, 7.553071e-04, -2.035826e-03, -8.086759e-01, -7.8540
 ORIGIN_LAT, ORIGIN_LON, ORIGIN_ALT = 49.0110000000, 8.4220000000, 114.0
 
 
-def _h(m12) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :] = np.asarray(m12, float).reshape(3, 4)
-    return T
-
-
 def p2() -> np.ndarray:
     return np.asarray(P_MATRICES["P2"], float).reshape(3, 4)
 
 
 def velo_to_cam_rect() -> np.ndarray:
     """4x4 map from Velodyne coordinates to rectified camera coordinates (R_rect @ Tr_velo_cam)."""
-    R = np.eye(4)
-    R[:3, :3] = np.asarray(R_RECT, float).reshape(3, 3)
-    return R @ _h(TR_VELO_CAM)
+    return homogeneous(np.reshape(R_RECT, (3, 3))) @ homogeneous(np.reshape(TR_VELO_CAM, (3, 4)))
 
 
 def imu_to_velo() -> np.ndarray:
-    return _h(TR_IMU_VELO)
+    return homogeneous(np.reshape(TR_IMU_VELO, (3, 4)))
 
 
 def calib_text() -> str:
     """A calib/SSSS.txt in KITTI's tracking spelling."""
     fmt = lambda vals: " ".join(f"{v:.12e}" for v in vals)  # noqa: E731
-    lines = [f"{k}: {fmt(v)}" for k, v in P_MATRICES.items()]
-    lines.append(f"R_rect {fmt(R_RECT)}")
-    lines.append(f"Tr_velo_cam {fmt(TR_VELO_CAM)}")
-    lines.append(f"Tr_imu_velo {fmt(TR_IMU_VELO)}")
+    rigid = (("R_rect", R_RECT), ("Tr_velo_cam", TR_VELO_CAM), ("Tr_imu_velo", TR_IMU_VELO))
+    lines = [f"{k}: {fmt(v)}" for k, v in P_MATRICES.items()] + [f"{k} {fmt(v)}" for k, v in rigid]
     return "\n".join(lines) + "\n"
 
 
@@ -103,16 +94,13 @@ def oxts_records(velo_poses: np.ndarray, heading: float = 0.0) -> np.ndarray:
         # KITTI's Tr_imu_velo is orthonormal only to ~1e-7, so the IMU rotation is taken as the
         # nearest rotation (polar decomposition); poses come back within ~1e-7 rad and ~1e-5 m.
         U, _, Vt = np.linalg.svd(merc[i, :3, :3])
-        roll, pitch, yaw = _euler_zyx(U @ Vt)
-        out[i, :6] = (lat, lon, mz, roll, pitch, yaw)
+        out[i, :6] = (lat, lon, mz, *_euler_zyx(U @ Vt))   # then roll, pitch, yaw
     out[0, 0] = lat0
     # Motion in the IMU frame by central differences (10 Hz).
     dt = 0.1
-    pos = merc[:, :3, 3]
-    vel = np.gradient(pos, dt, axis=0) if F > 1 else np.zeros((F, 3))
+    vel = np.gradient(merc[:, :3, 3], dt, axis=0) if F > 1 else np.zeros((F, 3))
     acc = np.gradient(vel, dt, axis=0) if F > 1 else np.zeros((F, 3))
-    yaws = np.unwrap(out[:, 5])
-    wz = np.gradient(yaws, dt) if F > 1 else np.zeros(F)
+    wz = np.gradient(np.unwrap(out[:, 5]), dt) if F > 1 else np.zeros(F)
     for i in range(F):
         Rt = merc[i, :3, :3].T
         v_body = Rt @ vel[i]
@@ -145,8 +133,7 @@ def box_to_camera(bottom_world: np.ndarray, yaw_world: float, T_velo_world: np.n
     M = velo_to_cam_rect() @ T_velo_world
     loc = M[:3, :3] @ bottom_world + M[:3, 3]
     d = M[:3, :3] @ np.array([np.cos(yaw_world), np.sin(yaw_world), 0.0])
-    ry = float(np.arctan2(-d[2], d[0]))
-    return loc, ry
+    return loc, float(np.arctan2(-d[2], d[0]))
 
 
 def wrap_angle(a: float) -> float:
@@ -160,8 +147,7 @@ def box_corners_cam(loc: np.ndarray, ry: float, dims) -> np.ndarray:
     y = np.array([0, 0, 0, 0, -1, -1, -1, -1]) * h
     z = np.array([1, -1, -1, 1, 1, -1, -1, 1]) * w / 2
     c, s = np.cos(ry), np.sin(ry)
-    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return (R @ np.stack([x, y, z])).T + loc
+    return (np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.stack([x, y, z])).T + loc   # R_y(ry) @ corners
 
 
 def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:
@@ -170,10 +156,7 @@ def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:
     z = np.maximum(hom[:, 2], 0.1)
     u, v = hom[:, 0] / z, hom[:, 1] / z
     raw = np.array([u.min(), v.min(), u.max(), v.max()])
-    clipped = np.array([
-        np.clip(raw[0], 0, IMAGE_WIDTH - 1), np.clip(raw[1], 0, IMAGE_HEIGHT - 1),
-        np.clip(raw[2], 0, IMAGE_WIDTH - 1), np.clip(raw[3], 0, IMAGE_HEIGHT - 1),
-    ])
+    clipped = np.clip(raw, 0, (IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1) * 2)
     area = max((raw[2] - raw[0]) * (raw[3] - raw[1]), 1e-9)
     carea = max((clipped[2] - clipped[0]) * (clipped[3] - clipped[1]), 0.0)
     truncated = float(np.clip(1.0 - carea / area, 0.0, 1.0))
@@ -184,6 +167,5 @@ def image_box(corners_cam: np.ndarray) -> tuple[np.ndarray, float]:
 
 def label_line(frame: int, track_id: int, kitti_type: str, truncated: int, occluded: int,
                alpha: float, bbox, dims, loc, ry: float) -> str:
-    h, w, l = dims
-    vals = [alpha, *bbox, h, w, l, *loc, ry]
+    vals = [alpha, *bbox, *dims, *loc, ry]   # dims: h, w, l
     return f"{frame} {track_id} {kitti_type} {truncated} {occluded} " + " ".join(f"{v:.6f}" for v in vals)

@@ -51,8 +51,7 @@ _HEX_TRIS = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7],     # bottom, 
 
 def hexahedron(bottom: np.ndarray, top: np.ndarray, material: Material) -> Part:
     """A six-faced solid from 4 bottom and 4 top corners (each (4, 3), ordered as ``_HEX_TRIS``)."""
-    v = np.concatenate([np.asarray(bottom, float), np.asarray(top, float)], axis=0)
-    return Part(v, _HEX_TRIS.copy(), material)
+    return Part(np.concatenate([np.asarray(bottom, float), np.asarray(top, float)], axis=0), _HEX_TRIS.copy(), material)
 
 
 def box(size, center, material: Material) -> Part:
@@ -114,8 +113,7 @@ def segment_cylinder(p0, p1, radius: float, material: Material, segments: int = 
     x /= np.sqrt(x @ x)
     y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     v, t = _unit_cylinder(segments)
-    M = np.column_stack([x * radius, y * radius, z * length])
-    return Part(v @ M.T + p0, t, material)
+    return Part(v @ np.column_stack([x * radius, y * radius, z * length]).T + p0, t, material)
 
 
 def wheel(radius: float, width: float, center, material: Material, segments: int = 14) -> Part:

@@ -41,8 +41,7 @@ class StreetLayout:
 
     def road_edge(self, side: int) -> float:
         """|y| of the kerb on a side (-1 right, +1 left)."""
-        p = self.parking[0 if side < 0 else 1]
-        return self.lanes_per_side * self.lane_width + self.bike_lane + p
+        return self.lanes_per_side * self.lane_width + self.bike_lane + self.parking[0 if side < 0 else 1]
 
     def lane_y(self, side: int, k: int) -> float:
         return side * (k + 0.5) * self.lane_width
@@ -71,8 +70,7 @@ class Street:
             x += float(r.uniform(90, 220))
         # Zebra crossings: beside most junctions, and a few between them.
         crossings = [jx - jw - jsw - 2.5 for jx, jw, jsw, _ in junctions if r.random() < 0.7]
-        for _ in range(int(r.poisson((x_max - x_min) / 250))):
-            crossings.append(float(r.uniform(x_min + 20, x_max - 20)))
+        crossings += [float(r.uniform(x_min + 20, x_max - 20)) for _ in range(int(r.poisson((x_max - x_min) / 250)))]
         self.ego_lane_y = -(0.5 * lane_w) if lanes == 1 else -(float(r.choice([0.5, 1.5])) * lane_w)
         return StreetLayout(lane_w, lanes, bike, parking, sidewalk, float(r.uniform(0.1, 0.16)),
                             x_min, x_max, tuple(sorted(crossings)), tuple(junctions))
@@ -110,12 +108,8 @@ class Street:
             edge = L.road_edge(side)
             sw = L.sidewalk[0 if side < 0 else 1]
             cuts = sorted((jx - jw, jx + jw) for jx, jw, _, js in L.junctions if js in (0, side))
-            spans, start = [], x0
-            for c0, c1 in cuts:
-                spans.append((start, c0))
-                start = c1
-            spans.append((start, x1))
-            for a0, b0 in spans:
+            ends = [x0, *(e for cut in cuts for e in cut), x1]   # sidewalk runs: x0 to a side street, ..., one to x1
+            for a0, b0 in zip(ends[0::2], ends[1::2]):
                 for a, b in zip(np.arange(a0, b0, 20.0), np.minimum(np.arange(a0, b0, 20.0) + 20.0, b0)):
                     if b - a > 0.05:
                         add(box((b - a, sw, L.kerb_height + 0.05), ((a + b) / 2, side * (edge + sw / 2), (L.kerb_height - 0.05) / 2), SIDEWALK))
@@ -125,12 +119,10 @@ class Street:
                 self._clutter(add, side, edge, sw)
         for j in L.junctions:
             self._side_street(add, j)
-        xs = np.array([c for c, _ in parts])
-        chunk = np.floor((xs - x0) / 20.0).astype(int)
-        plist = [p for _, p in parts]
+        chunk = np.floor((np.array([c for c, _ in parts]) - x0) / 20.0).astype(int)
         chunks = []
         for c in np.unique(chunk):
-            sel = [plist[i] for i in np.flatnonzero(chunk == c)]
+            sel = [parts[i][1] for i in np.flatnonzero(chunk == c)]
             chunks.append((x0 + (c + 0.5) * 20.0, merge([(sel, 0, 0)])))
         return chunks
 
@@ -177,8 +169,7 @@ class Street:
             if length < 3.0:
                 x += length
                 continue
-            kind = r.random()
-            if kind < 0.15:   # a front garden: a hedge or a fence, trees, the house set far back
+            if r.random() < 0.15:   # a front garden: a hedge or a fence, trees, the house set far back
                 hedge_h = float(r.uniform(0.8, 1.8))
                 if r.random() < 0.6:
                     add(box((length, 0.8, hedge_h), (x + length / 2, side * (front + 0.5), hedge_h / 2), FOLIAGE))
@@ -223,9 +214,7 @@ class Street:
         height = float(r.uniform(6, 20))
         depth = 12.0
         mat = Material(float(r.uniform(0.3, 0.75)))
-        xc = jx + sx * (front + depth / 2)
-        yc = side * (y0 + y1) / 2
-        add(box((depth, y1 - y0 - 0.3, height), (xc, yc, height / 2), mat))
+        add(box((depth, y1 - y0 - 0.3, height), (jx + sx * (front + depth / 2), side * (y0 + y1) / 2, height / 2), mat))
     def _clutter(self, add, side: int, edge: float, sw: float) -> None:
         """Background of car and person size that KITTI does not label as car, pedestrian or cyclist:
         vans, trucks, trailers, utility boxes, hydrants, posts with a sign, shrubs, low walls."""
