@@ -334,12 +334,12 @@ def test_batched_icp_recovers_each_clusters_own_motion(seed, k):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.floats(0.05, 3.0), st.floats(0.01, 64.0))
-def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k, bound, per_cell):
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.floats(0.05, 3.0), st.floats(0.05, 1.0))
+def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k, bound, cell):
     """_ClusterGrid (the ICP's neighbour search) answers like one cKDTree per cluster queried with
     distance_upper_bound: the same distances (strictly below the bound, else inf) and, where
     the nearest point is unique, the same index; never a point of another cluster. Whatever the
-    grid's cell size (``per_cell``); a seed (a point of the cluster to start from) changes nothing."""
+    grid's cell size; a seed (a point of the cluster to start from) changes nothing."""
     from scipy.spatial import cKDTree
 
     from dtsbench.fusers.objects import _ClusterGrid
@@ -351,7 +351,7 @@ def test_cluster_grid_is_the_exact_nearest_neighbour_within_each_cluster(seed, k
     Q[: q_cid.size // 4] = np.round(Q[: q_cid.size // 4], 1)  # points on cell edges
     ids = rng.integers(0, k, 200)
     X = rng.normal(0, 2.0, (200, 3)) + rng.uniform(-4, 4, 3)
-    grid = _ClusterGrid(Q, q_cid, k, per_cell=per_cell)
+    grid = _ClusterGrid(Q, q_cid, k, cell=cell)
     d, j = grid.nearest(X, ids, bound)
     # seeds: a random point of the query's own cluster, or none (len(Q))
     first = np.concatenate([[0], np.cumsum(sizes)])

@@ -29,49 +29,38 @@ class ObjectMotion:
 
 
 MAX_HEIGHT = 50.0
-"""Metres: a cluster taller than this is no moving object."""
+"""Metres: a cluster taller than this is no moving object (and its grid would not fit in memory)."""
 
-GRID_POINTS = 4.0
-"""Points a cell of the per-cluster grids (the ICP's nearest-neighbour searches) holds on average
-over its cluster's bounding box: the grid's cell size."""
-MIN_CELL, MAX_CELL = 0.05, 4.0
-"""Metres: the smallest and largest cell of those grids."""
+GRID_CELL = 0.3
+"""Metres: cell size of the per-cluster grids that the ICP's nearest-neighbour searches use."""
 
 
 @nb.njit(cache=True, nogil=True)
-def _grid_build(Q, q_cid, k, per_cell):
-    """Every cluster's current points counting-sorted into its own dense 3-D grid over its
-    bounding box, of cubic cells sized to hold ``per_cell`` points on average over the box (so that
-    a grid has about as many cells as its cluster points: a near car is dense, a far one sparse):
-    (lo (k, 3), cell (k,), dims (k, 3), base (k,), start, order)."""
+def _grid_build(Q, q_cid, k, cell):
+    """Every cluster's current points counting-sorted into its own dense 3-D grid of ``cell``
+    metres over its bounding box: (lo (k, 3), dims (k, 3), base (k,), start, order)."""
     n = Q.shape[0]
     lo, hi = np.full((k, 3), np.inf), np.full((k, 3), -np.inf)
-    count = np.zeros(k, np.int64)
     for i in range(n):
         c = q_cid[i]
-        count[c] += 1
         for a in range(3):
             v = Q[i, a]
             if v < lo[c, a]:
                 lo[c, a] = v
             if v > hi[c, a]:
                 hi[c, a] = v
-    cell, dims, base = np.ones(k), np.zeros((k, 3), np.int64), np.zeros(k + 1, np.int64)
+    dims, base = np.zeros((k, 3), np.int64), np.zeros(k + 1, np.int64)
     for c in range(k):
-        if count[c]:
-            volume = 1.0
+        if lo[c, 0] <= hi[c, 0]:
             for a in range(3):
-                volume *= hi[c, a] - lo[c, a] + MIN_CELL
-            cell[c] = min(max((volume * per_cell / count[c]) ** (1.0 / 3.0), MIN_CELL), MAX_CELL)
-            for a in range(3):
-                dims[c, a] = int((hi[c, a] - lo[c, a]) / cell[c]) + 1
+                dims[c, a] = int((hi[c, a] - lo[c, a]) / cell) + 1
         base[c + 1] = base[c] + dims[c, 0] * dims[c, 1] * dims[c, 2]
     key, start = np.empty(n, np.int64), np.zeros(base[k] + 1, np.int64)
     for i in range(n):
         c = q_cid[i]
-        ix = min(int((Q[i, 0] - lo[c, 0]) / cell[c]), dims[c, 0] - 1)
-        iy = min(int((Q[i, 1] - lo[c, 1]) / cell[c]), dims[c, 1] - 1)
-        iz = min(int((Q[i, 2] - lo[c, 2]) / cell[c]), dims[c, 2] - 1)
+        ix = min(int((Q[i, 0] - lo[c, 0]) / cell), dims[c, 0] - 1)
+        iy = min(int((Q[i, 1] - lo[c, 1]) / cell), dims[c, 1] - 1)
+        iz = min(int((Q[i, 2] - lo[c, 2]) / cell), dims[c, 2] - 1)
         key[i] = base[c] + (ix * dims[c, 1] + iy) * dims[c, 2] + iz
         start[key[i] + 1] += 1
     for t in range(base[k]):
@@ -81,11 +70,11 @@ def _grid_build(Q, q_cid, k, per_cell):
         t = fill[key[i]]
         fill[key[i]] = t + 1
         order[t] = i
-    return lo, cell, dims, base, start, order
+    return lo, dims, base, start, order
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _grid_nearest(X, ids, seed, bound, Q, lo, cells, dims, base, start, order, dist, index):
+def _grid_nearest(X, ids, seed, bound, Q, lo, dims, base, start, order, cell, dist, index):
     """For every row of X its nearest Q point of cluster ids[row] at distance < bound: the
     distance (inf if none) and the Q index (len(Q) if none), ties to the lowest index, starting
     from the candidate Q[seed[row]] of that cluster (none where seed[row] is len(Q)), over shells
@@ -104,7 +93,7 @@ def _grid_nearest(X, ids, seed, bound, Q, lo, cells, dims, base, start, order, d
             d2 = dx * dx + dy * dy + dz * dz
             if d2 < best:
                 best, bi = d2, j
-        nx, ny, nz, cell = dims[c, 0], dims[c, 1], dims[c, 2], cells[c]
+        nx, ny, nz = dims[c, 0], dims[c, 1], dims[c, 2]
         if nx == 0 or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             continue  # a cluster without points, or a query that is not a point
         u = min(max((x - lo[c, 0]) / cell, -1e9), 1e9)
@@ -168,9 +157,9 @@ def _gap(u, a):
 class _ClusterGrid:
     """Nearest current point of the same cluster, exactly, from per-cluster dense grids."""
 
-    def __init__(self, Q: np.ndarray, q_cid: np.ndarray, k: int, per_cell: float = GRID_POINTS):
-        self.Q = kernel_input(Q, np.float64)
-        self.parts = _grid_build(self.Q, kernel_input(q_cid, np.int64), int(k), float(per_cell))
+    def __init__(self, Q: np.ndarray, q_cid: np.ndarray, k: int, cell: float = GRID_CELL):
+        self.Q, self.cell = kernel_input(Q, np.float64), float(cell)
+        self.parts = _grid_build(self.Q, kernel_input(q_cid, np.int64), int(k), self.cell)
 
     def nearest(self, X: np.ndarray, ids: np.ndarray, bound: float,
                 seed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -184,32 +173,8 @@ class _ClusterGrid:
             seed = np.full(X.shape[0], self.Q.shape[0], np.int64)
         if X.shape[0]:
             _grid_nearest(X, kernel_input(ids, np.int64), kernel_input(seed, np.int64), float(bound), self.Q,
-                          *self.parts, dist, index)
+                          *self.parts, self.cell, dist, index)
         return dist, index
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _bin_rows(xyz, at, extent, cell, n, ix, iy, gkey, low):
-    """Rows of ``xyz`` into positions ``at``.. of the bird's-eye cell indices (``ix``, ``iy``: -1
-    outside |x|, |y| < extent), their 2 m ground cell and that cell's lowest z."""
-    for i in range(xyz.shape[0]):
-        x, y, z = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float32(xyz[i, 2])
-        gx = min(max(int((x + 100.0) / 2.0), 0), 99)
-        gy = min(max(int((y + 100.0) / 2.0), 0), 99)
-        gkey[at + i] = t = gx * 100 + gy
-        if z < low[t]:
-            low[t] = z
-        if abs(x) < extent and abs(y) < extent:
-            ix[at + i], iy[at + i] = min(int((x + extent) / cell), n - 1), min(int((y + extent) / cell), n - 1)
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _keep_rows(xyz, at, clearance, ix, iy, gkey, low, keep, occ):
-    for i in range(xyz.shape[0]):
-        j = at + i
-        if ix[j] >= 0 and not np.float64(xyz[i, 2]) < low[gkey[j]] + clearance:
-            keep[j] = True
-            occ[ix[j], iy[j]] = True
 
 
 @nb.njit(cache=True, nogil=True)
@@ -218,16 +183,27 @@ def _bev_cells(prev, cur, extent, cell, clearance):
     metres over |x|, |y| < ``extent``: each point's cell (ix, iy; -1 outside the grid), whether
     it is kept (inside and not ground: not below its 2 m cell's lowest z plus ``clearance``, in
     float32; 2 m cells over 100 m) and the (n, n) occupancy of the kept points."""
-    n_prev, m = prev.shape[0], prev.shape[0] + cur.shape[0]
-    n = int(math.ceil(2 * extent / cell))
+    m, n = prev.shape[0] + cur.shape[0], int(math.ceil(2 * extent / cell))
     gkey, low = np.empty(m, np.int64), np.full(100 * 100, np.inf, np.float32)
     ix, iy, keep = np.full(m, -1, np.int64), np.full(m, -1, np.int64), np.zeros(m, np.bool_)
     occ = np.zeros((n, n), np.bool_)
-    _bin_rows(prev, 0, extent, cell, n, ix, iy, gkey, low)
-    _bin_rows(cur, n_prev, extent, cell, n, ix, iy, gkey, low)
+    parts = ((prev, 0), (cur, prev.shape[0]))
+    for xyz, at in parts:   # each point's ground cell and cell, each ground cell's lowest z
+        for i in range(xyz.shape[0]):
+            x, y, z = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float32(xyz[i, 2])
+            gx, gy = min(max(int((x + 100.0) / 2.0), 0), 99), min(max(int((y + 100.0) / 2.0), 0), 99)
+            gkey[at + i] = t = gx * 100 + gy
+            if z < low[t]:
+                low[t] = z
+            if abs(x) < extent and abs(y) < extent:
+                ix[at + i], iy[at + i] = min(int((x + extent) / cell), n - 1), min(int((y + extent) / cell), n - 1)
     c32 = np.float32(clearance)
-    _keep_rows(prev, 0, c32, ix, iy, gkey, low, keep, occ)
-    _keep_rows(cur, n_prev, c32, ix, iy, gkey, low, keep, occ)
+    for xyz, at in parts:
+        for i in range(xyz.shape[0]):
+            j = at + i
+            if ix[j] >= 0 and not np.float64(xyz[i, 2]) < low[gkey[j]] + c32:
+                keep[j] = True
+                occ[ix[j], iy[j]] = True
     return ix, iy, keep, occ
 
 
