@@ -50,6 +50,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
+    from dtsbench.runtime.atomic import sha256
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.segmenters.dblidarnet.segmenter import DEFAULT_WEIGHTS, SIM_ONLY_WEIGHTS
     from dtsbench.segmenters.dblidarnet.net import count_parameters
@@ -101,7 +102,7 @@ def main() -> None:
          else f"# DBLiDARNet, `{args.weights.name}` (model card; not the default)"),
         "",
         f"- File: `{args.weights.name}`, {args.weights.stat().st_size / 1e6:.2f} MB "
-        f"(float16 tensors), sha256 `{ckpt.sha256(args.weights)}`",
+        f"(float16 tensors), sha256 `{sha256(args.weights)}`",
         f"- Network: DBLiDARNet preset `{cfg.get('preset', 'dblidarnet')}`, "
         f"{count_parameters(model):,} parameters, {obj['config']['in_channels']} input channels "
         f"(x, y, z, intensity, range), classes {', '.join(obj['classes']['names'])}",

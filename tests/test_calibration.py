@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from dtsbench.cli import main
 from dtsbench.errors import DtsbenchError
+from dtsbench.runtime.atomic import sha256
 from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
 from dtsbench.training.calibration import (BIAS_KEY, _iou_trying, _rival, fit_offsets, iou_at, mix_weights,
                                            scored_pixels, with_offsets)
@@ -204,8 +205,8 @@ def test_command_writes_a_loadable_calibrated_checkpoint(tmp_path, monkeypatch, 
     rec = json.loads(js.read_text())
     assert got["meta"]["calibrations"][-1]["offsets"] == rec["offsets"]
     assert rec["val_miou_after"] >= rec["val_miou_before"] and rec["frames"] == 4
-    assert rec["input"]["sha256"] == ckpt.sha256(src) and rec["split"] == "val"
-    assert rec["output_sha256"] == ckpt.sha256(out)   # how the docs match a fit to its agreement run
+    assert rec["input"]["sha256"] == sha256(src) and rec["split"] == "val"
+    assert rec["output_sha256"] == sha256(out)   # how the docs match a fit to its agreement run
     assert "optimizer" not in got and "wrote" in capsys.readouterr().out
 
 

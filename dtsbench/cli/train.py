@@ -194,6 +194,7 @@ def calibrate(
     from dtsbench.labels import ClassSet
     from dtsbench.metrics.confusion import scored_classes
     from dtsbench.projection import get_view
+    from dtsbench.runtime.atomic import sha256
     from dtsbench.segmenters.dblidarnet import checkpoint as ckpt
     from dtsbench.training.calibration import fit_offsets, mix_weights, scored_pixels, with_offsets
     from dtsbench.training.data import VALIDATION_LABELS, benchmark_val_examples, validation_split_name
@@ -214,7 +215,7 @@ def calibrate(
 
     def per_class(iou):
         return {n: (None if np.isnan(v) else round(100 * float(v), 2)) for n, v in zip(names, iou)}
-    record = {"input": {"path": str(weights), "sha256": ckpt.sha256(weights)},
+    record = {"input": {"path": str(weights), "sha256": sha256(weights)},
               "benchmark": benchmark, "split": VALIDATION_LABELS[where],
               "frames": len(ex), "pixels": int(len(labels)), "rounds": fit.rounds,
               "class_mix": {"trained": [round(float(x), 6) for x in mix]} if trained else mix,
@@ -227,4 +228,4 @@ def calibrate(
                f"{record['val_miou_before']:.2f} -> {record['val_miou_after']:.2f} ({len(ex)} frames)")
     if json_out is not None:
         atomic_write_text(json_out, json.dumps({**record, "offsets": calibrated["meta"]["calibrations"][-1]["offsets"],
-                                                "output": str(out), "output_sha256": ckpt.sha256(out)}, indent=1) + "\n")
+                                                "output": str(out), "output_sha256": sha256(out)}, indent=1) + "\n")

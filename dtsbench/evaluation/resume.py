@@ -14,11 +14,8 @@ from dtsbench.evaluation.scorers import versions
 def fingerprints(agent: Agent, options: Iterable[Any] = ()) -> dict[str, str]:
     """{what: content hash} a resume must find unchanged besides the settings: the dtsbench version, every
     plugin class's source file, the segmenter's ``path`` and every option value that names a file."""
-    import hashlib
     import inspect
-
-    def sha256(path) -> str:   # the checkpoint reader's hash, without importing torch with it
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    from dtsbench.runtime.atomic import sha256
     out = {"dtsbench version": versions().get("dtsbench", "?")}
     plugins = [("segmenter", agent.segmenter)] + [(f"fuser {n}", f) for n, f in agent.fusers.items()]
     for what, obj in plugins:

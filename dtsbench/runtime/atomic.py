@@ -3,10 +3,12 @@
 A reader never sees a half-written file; a refused write raises ``OutputError`` naming the target
 and leaves no temporary file. Only a regular file is ever replaced: a device, pipe, socket, folder
 or symbolic link is refused (as root, ``--out /dev/null`` would replace the device node).
-``output_folder`` makes an output folder; ``folder_lock`` holds it for one process at a time.
+``output_folder`` makes an output folder; ``folder_lock`` holds it for one process at a time;
+``sha256`` is the content hash by which records and resume fingerprints name a file.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 import tempfile
@@ -175,3 +177,8 @@ def atomic_write_bytes(path: "str | os.PathLike[str]", data: bytes, *, fsync: bo
 
 def atomic_write_text(path: "str | os.PathLike[str]", text: str, *, fsync: bool = False) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def sha256(path: "str | os.PathLike[str]") -> str:
+    """The SHA-256 hex digest of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

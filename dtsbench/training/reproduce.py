@@ -217,7 +217,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
     from dtsbench.evaluation.evaluate import evaluate
     from dtsbench.evaluation.scorers import versions
     from dtsbench.runtime.machine import machine
-    from dtsbench.segmenters.dblidarnet import checkpoint as ckpt_mod
+    from dtsbench.runtime.atomic import sha256
     if table not in TABLES:
         raise DtsbenchError(f"no table {table!r}; tables: {', '.join(TABLES)}")
     import torch
@@ -266,7 +266,7 @@ def reproduce(table: str, out: "str | os.PathLike[str]", *, data: "Path | None" 
                        command=command)
         result["done"].append({
             "name": unit["name"], "row": unit["row"], "preset": unit["preset"], "train": unit["train"],
-            "test": unit["test"], "checkpoint": str(ckpt), "sha256": ckpt_mod.sha256(ckpt), "step": meta["step"],
+            "test": unit["test"], "checkpoint": str(ckpt), "sha256": sha256(ckpt), "step": meta["step"],
             "train_minutes": meta.get("minutes"), "train_config": asdict(cfg),
             "seconds_per_step": None if not meta["step"] else round(60 * (meta.get("minutes") or 0) / max(
                 meta["step"] - (meta["runs"][-1]["start_step"] if meta.get("runs") else 0), 1), 3),

@@ -17,6 +17,7 @@ import numpy as np
 
 from dtsbench.errors import DtsbenchError, OutputError
 from dtsbench.labels import OBJECTS, ClassSet
+from dtsbench.runtime.atomic import sha256
 from dtsbench.training.config import TrainConfig, check
 from dtsbench.training.data import (Batcher, Examples, benchmark_val_examples, class_frequencies, concat_examples,
                                     example_logits, load_dataset_examples, load_pseudo_examples, normalisation)
@@ -155,7 +156,7 @@ def train(train_ex: Examples, val_ex: Examples, classes: ClassSet, cfg: TrainCon
             + ("" if "optimizer" in state else " (no optimiser state: Adam restarts)"))
     elif state is not None:   # fine-tuning finished weights on new data: a new run from step 0
         log(f"fine-tuning {resume} (a new run; the checkpoint is recorded as 'init_from')")
-        init_from = {"path": str(resume), "sha256": ckpt.sha256(resume), "best_val_miou": old.get("best_val_miou"),
+        init_from = {"path": str(resume), "sha256": sha256(resume), "best_val_miou": old.get("best_val_miou"),
                      "step": old.get("step")}
     # Polyak averaging: the moving average of the weights (BatchNorm statistics included) is
     # what is validated and kept as the best model

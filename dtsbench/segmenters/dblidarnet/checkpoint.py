@@ -18,7 +18,6 @@ every fault is a one-line ``CheckpointError`` naming the file.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import pickle
 import zipfile
@@ -162,7 +161,3 @@ def check_compatible(obj: dict, path, *, view=None, num_classes: int | None = No
     if stored is not None and stored != view:
         raise CheckpointError(f"{path}: checkpoint is for view {stored.name or stored} ({stored.height}x"
                               f"{stored.width}), not {view.name or view} ({view.height}x{view.width})")
-
-
-def sha256(path: "str | os.PathLike[str]") -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
